@@ -1,0 +1,338 @@
+"""Topics -> transitions: episodes, actions and rewards from time-ordered per-topic arrays.
+
+Transition k of an episode is (s_k, a_k, r_k, s_{k+1}) with a_k = the effort carried by state
+k+1 (the action applied over the step that led there) and r_k = the one reward message whose
+bag time lies in (t(s_k), t(s_{k+1})]. Episodes come from the episode topic when there is one,
+else from empty efforts and stamp jumps. Bad data never becomes a transition: each kind is
+counted, reported in ``problems`` and the episode is split where it was.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from poem_ros.bags.layout import EpisodeEvent
+from poem_ros.config import ConfigError, system_dims
+from poem_ros.core.dataset import Transitions
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+
+__all__ = ['StateStream', 'Stream', 'REWARD_FUNCTIONS', 'align', 'reward_function',
+           'pendulum_reward', 'quadratic_reward']
+
+REWARD_FUNCTIONS = ('auto', 'pendulum', 'quadratic')
+_GAP_FACTOR = 3.0
+
+# Segment end kinds: bit 1 = terminated, bit 2 = truncated, 0 = no end event seen.
+_TERM, _TRUNC = 1, 2
+
+
+@dataclass(frozen=True)
+class StateStream:
+    """The joint_states topic as arrays, in bag-time order.
+
+    ``defects[i]`` is '' or why message i could not be mapped to a state (found while
+    extracting, e.g. unknown joint names); its ``states`` row is then ignored.
+    """
+
+    stamps: np.ndarray
+    times: np.ndarray
+    states: np.ndarray
+    efforts: Sequence[np.ndarray]
+    defects: Sequence[str] = ()
+
+
+@dataclass(frozen=True)
+class Stream:
+    """Another topic as bag times (n,) and one 1-D value array per message."""
+
+    times: np.ndarray
+    values: Sequence[np.ndarray]
+
+
+def pendulum_reward(states: np.ndarray, actions: np.ndarray, max_torque: float) -> np.ndarray:
+    """Gymnasium Pendulum-v1 reward -(wrap(θ)² + 0.1 θ̇² + 0.001 u²), u clipped to the torque limit."""
+    th, thdot = states[:, 0], states[:, 1]
+    u = np.clip(actions[:, 0], -max_torque, max_torque)
+    wrapped = np.mod(th + np.pi, 2.0 * np.pi) - np.pi
+    return -(wrapped ** 2 + 0.1 * thdot ** 2 + 0.001 * u ** 2)
+
+
+def quadratic_reward(states: np.ndarray, actions: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """LQR reward -(xᵀQx + uᵀRu) per row."""
+    return -(np.einsum('ni,ij,nj->n', states, q, states) + np.einsum('ni,ij,nj->n', actions, r, actions))
+
+
+def reward_function(cfg: dict[str, Any]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The configured reward r(s, a) for bags without a reward topic (topics.reward_function)."""
+    kind = cfg['topics']['reward_function']
+    if kind not in REWARD_FUNCTIONS:
+        raise ConfigError(f"topics.reward_function must be one of {', '.join(REWARD_FUNCTIONS)}, "
+                          f'got {kind!r}')
+    sysc = cfg['system']
+    if kind == 'auto':
+        kind = 'pendulum' if sysc['name'] == 'pendulum' else 'quadratic'
+    ds, da = system_dims(cfg)
+    if kind == 'pendulum':
+        if ds != 2:
+            raise ConfigError(f'the pendulum reward needs a 2-D state (θ, θ̇), the system has {ds}')
+        max_torque = float(sysc['max_torque'])
+        return lambda s, a: pendulum_reward(s, a, max_torque)
+    if len(sysc['Q']) != ds * ds or len(sysc['R']) != da * da:
+        raise ConfigError(f'the quadratic reward needs system.Q with {ds * ds} and system.R with '
+                          f'{da * da} numbers (row-major)')
+    q = np.asarray(sysc['Q'], np.float64).reshape(ds, ds)
+    r = np.asarray(sysc['R'], np.float64).reshape(da, da)
+    return lambda s, a: quadratic_reward(s, a, q, r)
+
+
+def _stack(values: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ragged 1-D arrays -> (n, width) matrix (NaN where a row has another length) and lengths."""
+    n = len(values)
+    lengths = np.fromiter((np.size(v) for v in values), dtype=np.int64, count=n)
+    out = np.full((n, width), np.nan)
+    rows = np.flatnonzero(lengths == width)
+    if rows.size and width:
+        out[rows] = np.stack([np.asarray(values[i], np.float64).reshape(-1) for i in rows])
+    return out, lengths
+
+
+def _time_order(times: np.ndarray) -> np.ndarray:
+    """Stable permutation that puts a topic in bag-time order."""
+    return np.argsort(np.asarray(times, np.int64), kind='stable')
+
+
+def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per state i, the last command logged before it (zero-order hold), and whether one was."""
+    order = _time_order(commands.times)
+    ct = np.asarray(commands.times, np.int64)[order]
+    cv, lengths = _stack([commands.values[i] for i in order], da)
+    good = (lengths == da) & np.isfinite(cv).all(axis=1)
+    ct, cv = ct[good], cv[good]
+    j = np.searchsorted(ct, times, side='left') - 1
+    have = j >= 0
+    actions = np.full((times.size, da), np.nan)
+    actions[have] = cv[j[have]]
+    return actions, have
+
+
+class _Problems:
+    """Counts problems by kind, so each kind is reported once with its count."""
+
+    def __init__(self) -> None:
+        """Start empty."""
+        self.counts: Counter[str] = Counter()
+
+    def add(self, kind: str, n: int = 1) -> None:
+        """Record ``n`` occurrences of a kind (ignored when zero)."""
+        if n:
+            self.counts[kind] += int(n)
+
+    def lines(self) -> list[str]:
+        """One line per kind, in order of first appearance."""
+        return [f'{n} x {kind}' for kind, n in self.counts.items()]
+
+
+def _heuristic_segments(stamps: np.ndarray, has_effort: np.ndarray, state_ok: np.ndarray,
+                        split_on_effort: bool, problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
+    """Episodes without an episode topic: a new one at an empty effort or a stamp jump/reversal."""
+    m = stamps.size
+    diff = np.diff(stamps)
+    ok_pair = state_ok[:-1] & state_ok[1:]
+    steps = diff[ok_pair & (diff > 0)]
+    start = np.zeros(m, dtype=bool)
+    start[0] = m > 0
+    if m > 1:
+        back = diff <= 0
+        problems.add('joint_states stamp(s) not after the previous one (episode split there)',
+                     int(np.count_nonzero(back & ok_pair)))
+        start[1:] |= back
+        if steps.size:
+            start[1:] |= diff > _GAP_FACTOR * float(np.median(steps))
+        if split_on_effort:
+            start[1:] |= ~has_effort[1:]
+    seg = np.cumsum(start) - 1
+    end_kind = np.full(int(start.sum()), _TRUNC, dtype=np.int64)
+    return seg, end_kind
+
+
+def _event_segments(times: np.ndarray, events: Stream, problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
+    """Episodes from START / TERMINATED / TRUNCATED events, each matched to the last state logged
+    at or before it; states outside every episode get segment -1."""
+    m = times.size
+    seg = np.full(m, -1, dtype=np.int64)
+    order = _time_order(events.times)
+    et = np.asarray(events.times, np.int64)[order]
+    ev, lengths = _stack([events.values[i] for i in order], 2)
+    at = np.searchsorted(times, et, side='right') - 1
+    bounds: list[list[int]] = []
+    open_ep: list[int] | None = None
+    for k in range(et.size):
+        if lengths[k] != 2 or not np.isfinite(ev[k]).all() or int(ev[k, 1]) not in set(EpisodeEvent):
+            problems.add('malformed episode message(s) (ignored)')
+            continue
+        ep_id, event, j = int(ev[k, 0]), EpisodeEvent(int(ev[k, 1])), int(at[k])
+        if j < 0:
+            problems.add('episode event(s) before the first joint_states message (ignored)')
+            continue
+        if event == EpisodeEvent.START:
+            if open_ep is not None:
+                problems.add('episode(s) without an end event (last transition marked truncated)')
+                open_ep[1] = max(open_ep[0], j - 1)
+            open_ep = [j, j, 0, ep_id]
+            bounds.append(open_ep)
+            continue
+        flag = _TERM if event == EpisodeEvent.TERMINATED else _TRUNC
+        if open_ep is not None and j >= open_ep[0]:
+            if open_ep[3] != ep_id:
+                problems.add('episode end event(s) whose id differs from their start')
+            open_ep[1], open_ep[2], open_ep = j, flag, None
+        elif bounds and bounds[-1][1] == j and bounds[-1][3] == ep_id:
+            bounds[-1][2] |= flag
+        else:
+            problems.add('episode end event(s) without a start (ignored)')
+    if open_ep is not None:
+        problems.add('episode(s) without an end event (last transition marked truncated)')
+        open_ep[1] = m - 1
+    for s, (lo, hi, _, _) in enumerate(bounds):
+        seg[lo:hi + 1] = s
+    outside = int(np.count_nonzero(seg < 0))
+    problems.add('joint_states message(s) outside every episode (ignored)', outside)
+    end_kind = np.array([b[2] for b in bounds], dtype=np.int64)
+    return seg, end_kind
+
+
+def _match_rewards(times: np.ndarray, rewards: Stream, problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
+    """Per consecutive state pair, the reward logged in (t_k, t_{k+1}] and whether exactly one was."""
+    order = _time_order(rewards.times)
+    rt = np.asarray(rewards.times, np.int64)[order]
+    rv, lengths = _stack([rewards.values[i] for i in order], 1)
+    good = (lengths == 1) & np.isfinite(rv[:, 0])
+    problems.add('reward message(s) empty, non-finite or not scalar (ignored)',
+                 int(np.count_nonzero(~good)))
+    rt, rv = rt[good], rv[good, 0]
+    lo = np.searchsorted(rt, times[:-1], side='right')
+    hi = np.searchsorted(rt, times[1:], side='right')
+    one = (hi - lo) == 1
+    value = np.full(lo.size, np.nan)
+    value[one] = rv[lo[one]]
+    return value, one
+
+
+def _empty(ds: int, da: int) -> Transitions:
+    """A batch with no transitions of the given dimensions."""
+    z = np.zeros(0)
+    return Transitions(np.zeros((0, ds)), np.zeros((0, da)), z, np.zeros((0, ds)),
+                       z.astype(bool), z.astype(bool), z.astype(np.int64))
+
+
+def _state_ok(x: np.ndarray, defects: np.ndarray, problems: _Problems) -> np.ndarray:
+    """Which messages hold a usable state: mapped while extracting, and finite."""
+    for kind, n in Counter(defects[defects != '']).items():
+        problems.add(f'joint_states message(s) unusable: {kind}', n)
+    finite = np.isfinite(x).all(axis=1)
+    problems.add('joint_states message(s) with NaN/inf state',
+                 int(np.count_nonzero((defects == '') & ~finite)))
+    return (defects == '') & finite
+
+
+def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, commands: Stream | None,
+             da: int, problems: _Problems) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Per state, the action that led to it and whether it is usable; True when from commands."""
+    if not (lengths > 0).any() and commands is not None and len(commands.times):
+        actions, ok = _zoh_actions(times, commands, da)
+        problems.add('joint_states carry no effort: actions taken from the last command before each state')
+        return actions, ok, True
+    ok = (lengths == da) & np.isfinite(efforts).all(axis=1)
+    problems.add(f'effort(s) of wrong length (expected {da})',
+                 int(np.count_nonzero((lengths > 0) & (lengths != da))))
+    problems.add('effort(s) with NaN/inf', int(np.count_nonzero((lengths == da) & ~ok)))
+    return efforts, ok, False
+
+
+def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
+           problems: _Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(terminated, truncated, episode) of the kept pairs k: an episode is a run of consecutive
+    pairs; its end takes the segment's end event, or truncated where bad data cut it short."""
+    new_run = np.ones(k.size, dtype=bool)
+    new_run[1:] = k[1:] != k[:-1] + 1
+    last = np.ones(k.size, dtype=bool)
+    last[:-1] = new_run[1:]
+    padded = np.r_[seg, -2]
+    ends_segment = padded[k + 2] != padded[k + 1]
+    kind = end_kind[seg[k]]
+    terminated = last & ends_segment & ((kind & _TERM) > 0)
+    truncated = last & (~ends_segment | ((kind & _TRUNC) > 0) | (kind == 0))
+    problems.add('episode(s) split by dropped transitions (part ends marked truncated)',
+                 int(np.count_nonzero(last & ~ends_segment)))
+    return terminated, truncated, np.cumsum(new_run) - 1
+
+
+def align(states: StateStream, cfg: dict[str, Any], *, rewards: Stream | None = None,
+          events: Stream | None = None, commands: Stream | None = None) -> tuple[Transitions, list[str]]:
+    """Turn one bag's topics into transitions and a list of problems found on the way.
+
+    Args:
+        states: the joint_states topic; ``states.states`` rows are raw states (positions ++ velocities).
+        cfg: the config (system dims, reward function when ``rewards`` is None).
+        rewards: the reward topic, or None to compute rewards with topics.reward_function.
+        events: the episode topic, or None to split episodes on empty efforts and stamp jumps.
+        commands: the commands topic; used for actions only when no joint_states carries an effort.
+
+    Returns:
+        (transitions with episodes numbered 0..E-1, problems as one line per kind).
+    """
+    ds, da = system_dims(cfg)
+    reward_of = reward_function(cfg) if rewards is None else None
+    problems = _Problems()
+    order = _time_order(states.times)
+    times = np.asarray(states.times, np.int64)[order]
+    stamps = np.asarray(states.stamps, np.int64)[order]
+    x = np.asarray(states.states, np.float64).reshape(-1, ds)[order]
+    m = times.size
+    if m < 2:
+        problems.add('joint_states topic with fewer than 2 messages')
+        return _empty(ds, da), problems.lines()
+    defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
+    state_ok = _state_ok(x, defects, problems)
+    efforts, lengths = _stack([states.efforts[i] for i in order], da)
+    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, da, problems)
+
+    with_events = events is not None and len(events.times) > 0
+    if with_events:
+        seg, end_kind = _event_segments(times, events, problems)
+    else:
+        seg, end_kind = _heuristic_segments(stamps, lengths > 0, state_ok, not from_commands, problems)
+
+    pair_ok = (seg[:-1] == seg[1:]) & (seg[:-1] >= 0) & state_ok[:-1] & state_ok[1:]
+    later = stamps[1:] > stamps[:-1]
+    if with_events:
+        problems.add('joint_states stamp(s) not after the previous one (transition dropped)',
+                     int(np.count_nonzero(pair_ok & ~later)))
+    pair_ok &= later
+    problems.add('transition(s) without a usable action (dropped)',
+                 int(np.count_nonzero(pair_ok & ~action_ok[1:])))
+    pair_ok &= action_ok[1:]
+
+    a = actions[1:]
+    if rewards is not None:
+        r, one = _match_rewards(times, rewards, problems)
+        problems.add("transition(s) without exactly one reward message in (t(s), t(s')] (dropped)",
+                     int(np.count_nonzero(pair_ok & ~one)))
+        pair_ok &= one
+    else:
+        r = np.full(m - 1, np.nan)
+        if reward_of is not None and pair_ok.any():
+            r[pair_ok] = reward_of(x[:-1][pair_ok], a[pair_ok])
+
+    k = np.flatnonzero(pair_ok)
+    if not k.size:
+        return _empty(ds, da), problems.lines()
+    terminated, truncated, episodes = _flags(k, seg, end_kind, problems)
+    tr = Transitions(x[:-1][k], a[k], r[k], x[1:][k], terminated, truncated, episodes)
+    return tr, problems.lines()

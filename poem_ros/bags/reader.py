@@ -1,0 +1,302 @@
+"""Read rosbag2 bags (mcap or sqlite3, zstd or not, ours or foreign) into Transitions.
+
+A bag is a rosbag2 directory (metadata.yaml + storage files), a directory that lost its
+metadata.yaml but holds .mcap/.db3 files, or a single .mcap/.db3 file. Messages are decoded with
+the definitions embedded in the bag, or with the ROS 2 Jazzy types when it has none.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader
+
+from poem_ros.bags.align import StateStream, Stream, align
+from poem_ros.bags.errors import BagError
+from poem_ros.bags.layout import (
+    COMMAND_TYPE,
+    EPISODE_TYPE,
+    JOINT_STATE_TYPE,
+    REWARD_TYPE,
+    StateSpec,
+    TopicNames,
+    action_from_effort,
+    joint_index,
+    state_from_joint_state,
+    state_spec,
+    topic_names,
+    typestore,
+)
+from poem_ros.core.dataset import Transitions
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from rosbags.interfaces import Connection
+
+__all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data']
+
+log = logging.getLogger(__name__)
+
+_STORAGE_SUFFIXES = {'.mcap': 'mcap', '.db3': 'sqlite3'}
+
+
+@dataclass
+class _Contents:
+    """What one pass over a bag found: metadata, topic summary and the layout topics' data."""
+
+    path: Path
+    storage: str
+    compression: str | None
+    custom_data: dict[str, str]
+    topics: dict[str, dict[str, Any]]
+    message_count: int
+    duration_s: float
+    states: StateStream | None = None
+    streams: dict[str, Stream] = field(default_factory=dict)
+    fatal: list[str] = field(default_factory=list)
+
+
+def _storage_files(path: Path) -> list[Path]:
+    """Uncompressed storage files directly in a directory, sorted by name."""
+    return sorted(p for p in path.iterdir() if p.is_file() and p.suffix in _STORAGE_SUFFIXES)
+
+
+def _metadata(path: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml."""
+    try:
+        doc = yaml.safe_load((path / 'metadata.yaml').read_text())
+        info = doc['rosbag2_bagfile_information']
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise BagError(f'bag {path}: unreadable metadata.yaml ({type(exc).__name__}: {exc})') from None
+    if not isinstance(info, dict):
+        raise BagError(f'bag {path}: metadata.yaml holds no rosbag2_bagfile_information mapping')
+    return info
+
+
+def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, str]]:
+    """What AnyReader should open for a bag path, with storage, compression and custom_data."""
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f'bag not found: {p}')
+    if p.is_file() and p.name == 'metadata.yaml':
+        p = p.parent
+    if p.is_file():
+        if p.suffix not in _STORAGE_SUFFIXES:
+            raise BagError(f'{p} is not a bag: expected a rosbag2 directory or a .mcap/.db3 file')
+        return [p], _STORAGE_SUFFIXES[p.suffix], None, {}
+    if (p / 'metadata.yaml').is_file():
+        info = _metadata(p)
+        custom = {str(k): str(v) for k, v in (info.get('custom_data') or {}).items()}
+        storage = str(info.get('storage_identifier', 'unknown'))
+        return [p], storage, (info.get('compression_mode') or '').lower() or None, custom
+    files = _storage_files(p)
+    if not files:
+        raise BagError(f'{p} is not a bag: no metadata.yaml and no .mcap or .db3 file in it')
+    kinds = {_STORAGE_SUFFIXES[f.suffix] for f in files}
+    if len(kinds) > 1:
+        raise BagError(f'{p} has no metadata.yaml and mixes .mcap and .db3 files; open one of them')
+    return files, kinds.pop(), None, {}
+
+
+def _topic_summary(reader: AnyReader) -> dict[str, dict[str, Any]]:
+    """Topic -> {'type', 'count'}, JSON-able."""
+    return {name: {'type': info.msgtype or 'mixed', 'count': int(info.msgcount)}
+            for name, info in reader.topics.items()}
+
+
+def _missing_topic(contents: _Contents, names: TopicNames) -> str:
+    """One line saying the joint_states topic is absent, what there is, and how to map it."""
+    found = ', '.join(f"{t} ({v['type']})" for t, v in contents.topics.items()) or 'none'
+    js = [t for t, v in contents.topics.items() if v['type'] == JOINT_STATE_TYPE]
+    hint = f'JointState topics in the bag: {", ".join(js)}; ' if js else ''
+    return (f'bag {contents.path} has no topic {names.joint_states} ({JOINT_STATE_TYPE}); '
+            f'expected {", ".join(names.types())}; found: {found}; {hint}map them in the config with '
+            f"topics.joint_states (an absolute name like '/joint_states' is used as is) or "
+            f"topics.namespace (now '{names.namespace}')")
+
+
+def _connections(reader: AnyReader, topic: str, msgtype: str, contents: _Contents) -> list[Connection]:
+    """The reader's connections of a layout topic; a wrong type is fatal for reading."""
+    conns = [c for c in reader.connections if c.topic == topic]
+    wrong = sorted({c.msgtype for c in conns if c.msgtype != msgtype})
+    if wrong:
+        contents.fatal.append(f'bag {contents.path}: topic {topic} has type {", ".join(wrong)}, '
+                              f'expected {msgtype}; point topics.* at a topic of that type')
+        return []
+    return conns
+
+
+def _decode(reader: AnyReader, conns: list[Connection]) -> tuple[np.ndarray, list[Any]]:
+    """Bag times and decoded messages of some connections, in time order."""
+    times: list[int] = []
+    msgs: list[Any] = []
+    for conn, t_ns, raw in reader.messages(connections=conns):
+        times.append(t_ns)
+        msgs.append(reader.deserialize(raw, conn.msgtype))
+    return np.asarray(times, dtype=np.int64), msgs
+
+
+def _state_stream(times: np.ndarray, msgs: list[Any], spec: StateSpec) -> tuple[StateStream, list[str]]:
+    """JointState messages -> raw states by joint name, efforts -> actions, defects labelled;
+    also the labels of the messages that lack configured joints."""
+    m = len(msgs)
+    states = np.full((m, spec.state_dim), np.nan)
+    stamps = np.empty(m, dtype=np.int64)
+    efforts: list[np.ndarray] = []
+    defects: list[str] = []
+    index: dict[tuple[str, ...], np.ndarray | str] = {}
+    unmapped: list[str] = []
+    for i, msg in enumerate(msgs):
+        stamps[i] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        names = tuple(msg.name)
+        if names not in index:
+            try:
+                index[names] = joint_index(names, spec)
+            except BagError as exc:
+                index[names] = str(exc)
+        idx = index[names]
+        if isinstance(idx, str):
+            defects.append(idx)
+            unmapped.append(idx)
+            efforts.append(np.asarray(msg.effort, np.float64))
+            continue
+        try:
+            states[i] = state_from_joint_state(names, msg.position, msg.velocity, spec, idx)
+            defects.append('')
+        except BagError as exc:
+            defects.append(str(exc))
+        efforts.append(action_from_effort(names, msg.effort, spec, idx))
+    return StateStream(stamps=stamps, times=times, states=states, efforts=efforts, defects=defects), unmapped
+
+
+def _values(msgs: list[Any], scalar: bool) -> list[np.ndarray]:
+    """Message payloads as 1-D float arrays (``data`` of Float64 or of a MultiArray)."""
+    if scalar:
+        return [np.array([m.data], np.float64) for m in msgs]
+    return [np.asarray(m.data, np.float64) for m in msgs]
+
+
+def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames) -> _Contents:
+    """Summary and layout-topic data of an open reader; decoding failures mean a corrupt bag."""
+    count = int(reader.message_count)
+    duration = round(max(0, reader.end_time - reader.start_time) / 1e9, 6) if count else 0.0
+    contents = _Contents(path=path, storage='', compression=None, custom_data={},
+                         topics=_topic_summary(reader), message_count=count, duration_s=duration)
+    if not count:
+        contents.fatal.append(f'bag {path} is empty (no messages)')
+        return contents
+    if names.joint_states not in contents.topics:
+        contents.fatal.append(_missing_topic(contents, names))
+    wanted = {names.joint_states: JOINT_STATE_TYPE, names.reward: REWARD_TYPE,
+              names.episode: EPISODE_TYPE, names.commands: COMMAND_TYPE}
+    decoded: dict[str, tuple[np.ndarray, list[Any]]] = {}
+    try:
+        for topic, msgtype in wanted.items():
+            if conns := _connections(reader, topic, msgtype, contents):
+                decoded[msgtype] = _decode(reader, conns)
+    except Exception as exc:
+        raise BagError(f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}') from None
+    for msgtype, (times, msgs) in decoded.items():
+        if msgtype == JOINT_STATE_TYPE:
+            contents.states, unmapped = _state_stream(times, msgs, spec)
+            if unmapped and len(unmapped) == len(msgs):
+                contents.fatal.append(f'bag {path}: {unmapped[0]}')
+        else:
+            contents.streams[msgtype] = Stream(times, _values(msgs, scalar=msgtype == REWARD_TYPE))
+    return contents
+
+
+def _load(path: str | Path, cfg: dict[str, Any]) -> _Contents:
+    """Open a bag once and pull out its summary and the layout topics."""
+    paths, storage, compression, custom = _resolve(path)
+    spec, names = state_spec(cfg), topic_names(cfg)
+    try:
+        reader = AnyReader(paths, default_typestore=typestore())
+        reader.open()
+    except Exception as exc:
+        raise BagError(f'cannot open bag {path} (corrupt, truncated or not rosbag2?): '
+                       f'{type(exc).__name__}: {exc}') from None
+    try:
+        contents = _read_open(reader, Path(path), spec, names)
+    finally:
+        reader.close()
+    contents.storage, contents.compression, contents.custom_data = storage, compression, custom
+    return contents
+
+
+def _align(contents: _Contents, cfg: dict[str, Any]) -> tuple[Transitions, list[str]]:
+    """Run the alignment on loaded contents."""
+    assert contents.states is not None
+    s = contents.streams
+    return align(contents.states, cfg, rewards=s.get(REWARD_TYPE), events=s.get(EPISODE_TYPE),
+                 commands=s.get(COMMAND_TYPE))
+
+
+def read_bag(path: str | Path, cfg: dict[str, Any]) -> tuple[Transitions, list[str]]:
+    """Transitions of one bag and the problems met (dropped data, each kind counted once).
+
+    Raises:
+        BagError: missing path, not a bag, corrupt, empty, no joint_states topic, wrong joints.
+    """
+    contents = _load(path, cfg)
+    if contents.fatal:
+        raise BagError(contents.fatal[0])
+    return _align(contents, cfg)
+
+
+def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: dict[str, Any]) -> Transitions:
+    """Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
+
+    Problems in the data are logged as warnings; a set of bags that yields no transition at all
+    raises.
+
+    Raises:
+        BagError: as :func:`read_bag`, or when no transition could be extracted.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    if not paths:
+        raise BagError('no bag paths given')
+    parts, all_problems = [], []
+    for p in paths:
+        tr, problems = read_bag(p, cfg)
+        for line in problems:
+            log.warning('bag %s: %s', p, line)
+        parts.append(tr)
+        all_problems += [f'{p}: {line}' for line in problems]
+    out = Transitions.concatenate(parts)
+    if not len(out):
+        detail = '; '.join(all_problems) or 'no consecutive joint_states pairs'
+        raise BagError(f'no transitions could be extracted from {", ".join(map(str, paths))}: {detail}')
+    return out
+
+
+def bag_info(path: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
+    """A JSON-able summary: storage, topics (type, count), duration, episodes, transitions, problems.
+
+    Only a bag that cannot be opened raises; anything that stops transitions being read is
+    listed under ``problems``.
+    """
+    contents = _load(path, cfg)
+    problems = list(contents.fatal)
+    episodes = transitions = 0
+    if not problems and contents.states is not None:
+        tr, found = _align(contents, cfg)
+        episodes, transitions = tr.num_episodes, len(tr)
+        problems += found
+    return {'path': str(contents.path), 'storage': contents.storage, 'compression': contents.compression,
+            'topics': contents.topics, 'messages': contents.message_count,
+            'duration_s': contents.duration_s, 'episodes': episodes, 'transitions': transitions,
+            'expected_topics': topic_names(cfg).types(), 'custom_data_keys': sorted(contents.custom_data),
+            'problems': problems}
+
+
+def bag_custom_data(path: str | Path) -> dict[str, str]:
+    """The bag's custom_data (e.g. ``poem_ros.config``, the config that wrote it); {} if none."""
+    return _resolve(path)[3]

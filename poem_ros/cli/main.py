@@ -1,0 +1,306 @@
+"""The `poem` command: generate bags, fit POEM, evaluate, check values and gradients, benchmark.
+
+Every failure the user can cause (a bad bag, config or run) is one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+__all__ = ['main', 'build_parser']
+
+EXAMPLES = """examples:
+  poem generate pendulum --config config/pendulum.yaml --out data/grid --grid 50x50x3
+  poem fit data/grid --config config/pendulum.yaml --out runs/grid-s0 --seed 0
+  poem evaluate runs/grid-s0 --config config/pendulum.yaml --json
+  poem generate lqr --config config/lqr.yaml --out data/lqr --episodes 2000 --steps 20 --behavior noisy-linear
+  poem gradcheck --config config/lqr.yaml --data data/lqr --policies 40 --seed 0 --json
+  poem bag info data/grid --json
+"""
+
+
+def _grid(text: str) -> tuple[int, ...]:
+    """'50x50x3' → (50, 50, 3)."""
+    try:
+        shape = tuple(int(v) for v in text.lower().split('x'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'grid must look like 50x50x3, got {text!r}') from None
+    if len(shape) != 3 or min(shape) < 1:
+        raise argparse.ArgumentTypeError(f'grid needs three positive sizes (angles x velocities x actions), got {text!r}')
+    return shape
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand."""
+    p = argparse.ArgumentParser(prog='poem', description='Learn robot control policies from rosbag2 bags with POEM '
+                                '(off-policy policy gradients on a Gaussian mixture model of the logged transitions).',
+                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
+
+    g = sub.add_parser('generate', help='simulate a dataset and write it as a rosbag2 bag',
+                       description='Simulate the pendulum or the LQR and write the transitions as a bag in the '
+                       'topic layout the sim node publishes (joint_states, commands, reward, episode).')
+    g.add_argument('system', choices=['pendulum', 'lqr'])
+    g.add_argument('--config', type=Path, help='parameter file (defaults: the built-in settings)')
+    g.add_argument('--out', type=Path, required=True, help='bag directory to create')
+    g.add_argument('--grid', type=_grid, help='uniform grid angles x velocities x actions (pendulum), e.g. 50x50x3')
+    g.add_argument('--episodes', type=int, help='number of episodes (default data.episodes)')
+    g.add_argument('--steps', type=int, help='steps per episode (default data.steps)')
+    g.add_argument('--behavior', choices=['random', 'noisy-linear', 'energy', 'zero'],
+                   help='behaviour policy (default behavior.kind)')
+    g.add_argument('--seed', type=int, default=0)
+    g.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    g.add_argument('--compression', choices=['file', 'message', 'storage'], help='zstd compression mode')
+
+    f = sub.add_parser('fit', help='fit POEM to bags and write a run directory with a deployable actor',
+                       description='Read the bags, fit the mixture, optimise the policy on the model only and write '
+                       'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json}. '
+                       'An interrupted fit resumes from RUN.partial.')
+    f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
+    f.add_argument('--config', type=Path)
+    f.add_argument('--out', type=Path, required=True, help='run directory to create')
+    f.add_argument('--method', choices=['poem'], default='poem')
+    f.add_argument('--seed', type=int, default=0, help='drives mixture init, policy init and resampling')
+    f.add_argument('--components', help="override mixture.components: N, or a comma list to choose from by BIC")
+    f.add_argument('--iterations', type=int, help='override optimizer.iterations')
+    f.add_argument('--quiet', action='store_true', help='no progress bar')
+
+    e = sub.add_parser('evaluate', help="judge a run's actor.pt2 on the true system",
+                       description='pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...}.')
+    e.add_argument('run', type=Path)
+    e.add_argument('--config', type=Path, help='default: RUN/config.yaml')
+    e.add_argument('--json', action='store_true')
+
+    v = sub.add_parser('value', help="POEM's value of the behaviour gain against the truth on a state grid")
+    v.add_argument('--config', type=Path)
+    v.add_argument('--data', type=Path, nargs='+', required=True)
+    v.add_argument('--seed', type=int, default=0)
+    v.add_argument('--json', action='store_true')
+
+    c = sub.add_parser('gradcheck', help="angles between POEM's gradient and the true one over many policies")
+    c.add_argument('--config', type=Path)
+    c.add_argument('--data', type=Path, nargs='+', required=True)
+    c.add_argument('--policies', type=int, help='default gradcheck.policies')
+    c.add_argument('--seed', type=int, default=0)
+    c.add_argument('--json', action='store_true')
+
+    b = sub.add_parser('bench', help='time and accuracy of each transition integral; mixture fit speed')
+    b.add_argument('--config', type=Path)
+    b.add_argument('--seed', type=int, default=0)
+    b.add_argument('--reference-samples', type=int, default=20000, help='Monte-Carlo draws of the reference')
+    b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
+    b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
+    b.add_argument('--json', action='store_true')
+
+    bag = sub.add_parser('bag', help='inspect or convert bags')
+    bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION')
+    bi = bsub.add_parser('info', help='topics, counts, duration, episodes, extractable transitions, problems')
+    bi.add_argument('bag', type=Path)
+    bi.add_argument('--config', type=Path)
+    bi.add_argument('--json', action='store_true')
+    bx = bsub.add_parser('export', help='write the extracted transitions to an .npz file')
+    bx.add_argument('bag', type=Path)
+    bx.add_argument('--config', type=Path)
+    bx.add_argument('--out', type=Path, required=True)
+    return p
+
+
+def _config(path: Path | None, system: str | None = None) -> dict[str, Any]:
+    """Load the config; a positional system overrides the default system but never a file's."""
+    from poem_ros.config import ConfigError, load_config
+    cfg = load_config(path)
+    if system is not None and cfg['system']['name'] != system:
+        if path is not None:
+            raise ConfigError(f"{path} configures system '{cfg['system']['name']}', not '{system}'")
+        cfg = load_config(None, overrides={'system': {'name': system}})
+    return cfg
+
+
+def _emit(obj: dict[str, Any], as_json: bool) -> None:
+    """Print JSON, or a readable key: value listing."""
+    if as_json:
+        print(json.dumps(obj, default=float))
+        return
+    for key, value in obj.items():
+        if isinstance(value, float):
+            print(f'{key}: {value:.6g}')
+        elif isinstance(value, (list, dict)) and len(json.dumps(value, default=float)) > 200:
+            print(f'{key}: ({len(value)} entries; use --json)')
+        else:
+            print(f'{key}: {value}')
+
+
+def _cmd_generate(a: argparse.Namespace) -> int:
+    from poem_ros.bags import write_bag
+    from poem_ros.envs.generators import generate
+    cfg = _config(a.config, a.system)
+    data = generate(cfg, grid=a.grid, episodes=a.episodes, steps=a.steps, behavior=a.behavior, seed=a.seed)
+    stats = write_bag(a.out, data, cfg, storage=a.storage, compression=a.compression,
+                      custom_data={'poem_ros.generator': json.dumps({'grid': a.grid, 'episodes': a.episodes,
+                                                                      'steps': a.steps, 'behavior': a.behavior,
+                                                                      'seed': a.seed})})
+    print(f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}')
+    return 0
+
+
+def _cmd_fit(a: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from poem_ros.bags import read_transitions
+    from poem_ros.config import merge
+    from poem_ros.pipeline import fit_run
+    cfg = _config(a.config)
+    over: dict[str, Any] = {}
+    if a.components:
+        comps = [int(c) for c in a.components.replace('auto', '25,50,100,200').split(',')]
+        over['mixture'] = {'components': comps}
+    if a.iterations is not None:
+        over['optimizer'] = {'iterations': a.iterations}
+    if over:
+        cfg = merge(cfg, over)
+    data = read_transitions(a.bags, cfg)
+    bar = tqdm(total=cfg['optimizer']['iterations'], desc='poem fit', unit='it', disable=a.quiet, file=sys.stderr,
+               dynamic_ncols=True)
+
+    def progress(row: dict[str, Any]) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"Ĵ {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
+
+    def log(msg: str) -> None:
+        if not a.quiet:
+            tqdm.write(msg, file=sys.stderr)
+
+    try:
+        summary = fit_run(cfg, data, a.out, a.seed, log, progress, sources=[str(b) for b in a.bags])
+    finally:
+        bar.close()
+    print(f"wrote {a.out}: Ĵ {summary['j_hat']:.6g}, k {summary['components']}, "
+          f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
+          f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})")
+    return 0
+
+
+def _cmd_evaluate(a: argparse.Namespace) -> int:
+    from poem_ros.report.evaluation import evaluate_run
+    path = a.config if a.config is not None else a.run / 'config.yaml'
+    cfg = _config(path)
+    _emit(evaluate_run(a.run, cfg), a.json)
+    return 0
+
+
+def _cmd_value(a: argparse.Namespace) -> int:
+    from poem_ros.bags import read_transitions
+    from poem_ros.report.value import value_prediction
+    cfg = _config(a.config)
+    _emit(value_prediction(cfg, read_transitions(a.data, cfg), a.seed), a.json)
+    return 0
+
+
+def _cmd_gradcheck(a: argparse.Namespace) -> int:
+    from poem_ros.bags import read_transitions
+    from poem_ros.report.gradcheck import gradcheck
+    cfg = _config(a.config)
+    n = a.policies if a.policies is not None else cfg['gradcheck']['policies']
+    _emit(gradcheck(cfg, read_transitions(a.data, cfg), n, a.seed), a.json)
+    return 0
+
+
+def _cmd_bench(a: argparse.Namespace) -> int:
+    from poem_ros.envs.generators import generate
+    from poem_ros.report.bench import bench_integrals, bench_mixture
+    cfg = _config(a.config)
+    lqr = cfg['system']['name'] == 'lqr'
+    if a.quick:
+        data = generate(cfg, episodes=40, steps=10, seed=a.seed) if lqr else generate(cfg, grid=(10, 10, 3), seed=a.seed)
+        from poem_ros.config import merge
+        cfg = merge(cfg, {'mixture': {'components': [8]}, 'transition': {'samples': 200}})
+        out = bench_integrals(cfg, data, a.seed, policies=1, reference_samples=2000, repeats=1)
+        out['mixture'] = bench_mixture(cfg, data, 8, a.seed)
+    else:
+        data = generate(cfg, seed=a.seed) if lqr else generate(cfg, grid=tuple(cfg['data']['grid']), seed=a.seed)
+        out = bench_integrals(cfg, data, a.seed, reference_samples=a.reference_samples)
+        mix_data = generate(cfg, episodes=2000, steps=20, seed=a.seed) if lqr else data
+        out['mixture'] = bench_mixture(cfg, mix_data, a.mixture_components, a.seed)
+    _emit(out, a.json)
+    return 0
+
+
+def _cmd_bag(a: argparse.Namespace) -> int:
+    from poem_ros.bags import bag_info, read_transitions
+    from poem_ros.bags.reader import bag_custom_data
+    from poem_ros.config import load_config
+    cfg_path = a.config
+    if cfg_path is None:
+        cfg = _config_from_bag(a.bag, bag_custom_data, load_config)
+    else:
+        cfg = _config(cfg_path)
+    if a.bag_command == 'info':
+        _emit(bag_info(a.bag, cfg), a.json)
+        return 0
+    data = read_transitions([a.bag], cfg)
+    data.to_npz(str(a.out))
+    print(f'wrote {len(data)} transitions in {data.num_episodes} episodes to {a.out}')
+    return 0
+
+
+def _config_from_bag(bag: Path, custom_data: Any, load_config: Any) -> dict[str, Any]:
+    """The config a poem_ros bag carries, else the defaults (a stock bag of the default topics)."""
+    import tempfile
+    try:
+        text = custom_data(bag).get('poem_ros.config')
+    except Exception:  # noqa: BLE001 - a bag without custom data (or unreadable) falls back to defaults
+        text = None
+    if not text:
+        return load_config(None)
+    with tempfile.NamedTemporaryFile('w', suffix='.yaml', delete=False) as fh:
+        fh.write(text)
+    try:
+        return load_config(fh.name)
+    finally:
+        Path(fh.name).unlink()
+
+
+COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluate, 'value': _cmd_value,
+            'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag}
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions that mean bad input, reported as one line."""
+    from poem_ros.bags import BagError
+    from poem_ros.config import ConfigError
+    from poem_ros.core.dataset import DataError
+    from poem_ros.core.mixture import MixtureError
+    from poem_ros.core.poem import SingularSystemError
+    from poem_ros.envs.lqr import UnstableGainError
+    from poem_ros.pipeline import RunError
+    from poem_ros.report.evaluation import RunNotFoundError
+    return (BagError, ConfigError, DataError, MixtureError, SingularSystemError, UnstableGainError, RunError,
+            RunNotFoundError, FileNotFoundError, ValueError, InterruptedError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `poem` console script."""
+    args = build_parser().parse_args(argv)
+    warnings.filterwarnings('ignore', category=UserWarning)
+    logging.basicConfig(level=logging.WARNING, format='poem: warning: %(message)s')
+    import torch
+    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    try:
+        return COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        print('poem: interrupted', file=sys.stderr)
+        return 130
+    except _user_errors() as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f'poem: error: {msg}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

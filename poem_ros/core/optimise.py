@@ -1,0 +1,137 @@
+"""Gradient ascent on Ĵ with Adam, checkpoint selection by held-out models, and a resumable state.
+
+Steps whose Ĵ leaves the range any policy could reach under the data's rewards
+([min r, max r]/(1 − γ)) are rejected and the learning rate halved: such a Ĵ is the reward
+regression extrapolating, not a better policy. The returned actor is the checkpoint that scores
+best on the held-out objective when there is one, else the last accepted iterate.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from poem_ros.core.poem import EnsembleObjective, SingularSystemError
+from poem_ros.core.policies import atomic_write_bytes
+
+__all__ = ['OptimiserSettings', 'OptimisationResult', 'optimise']
+
+
+@dataclass(frozen=True)
+class OptimiserSettings:
+    """Adam and loop settings."""
+
+    lr: float = 3e-3
+    iterations: int = 600
+    seed: int = 0
+    eval_every: int = 25
+    checkpoint_every: int = 50
+    j_bounds: tuple[float, float] = (float('-inf'), float('inf'))
+
+
+@dataclass
+class OptimisationResult:
+    """The selected actor's state, where it came from and the per-iteration metrics."""
+
+    best_state: dict[str, torch.Tensor]
+    best_iteration: int
+    best_score: float
+    final_j_hat: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+    rejected_steps: int = 0
+
+
+def _grad_norm(actor: nn.Module) -> float:
+    """Euclidean norm of the accumulated gradient."""
+    grads = [p.grad.reshape(-1) for p in actor.parameters() if p.grad is not None]
+    return float(torch.cat(grads).norm()) if grads else 0.0
+
+
+def _save_checkpoint(path: Path, actor: nn.Module, opt: torch.optim.Optimizer, it: int,
+                     best: dict[str, Any], history: list[dict[str, Any]]) -> None:
+    """Everything needed to resume, written atomically."""
+    buf = io.BytesIO()
+    torch.save({'actor': actor.state_dict(), 'optimizer': opt.state_dict(), 'iteration': it,
+                'best': best, 'history': json.dumps(history)}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def optimise(actor: nn.Module, objective: EnsembleObjective, settings: OptimiserSettings,
+             holdout: EnsembleObjective | None = None, checkpoint: Path | None = None,
+             on_iteration: Callable[[dict[str, Any]], None] | None = None,
+             should_stop: Callable[[], bool] | None = None) -> OptimisationResult:
+    """Maximise Ĵ; resume from ``checkpoint`` when it exists; call ``on_iteration`` with metrics."""
+    torch.manual_seed(settings.seed)
+    opt = torch.optim.Adam(actor.parameters(), lr=settings.lr)
+    history: list[dict[str, Any]] = []
+    start = 0
+    best: dict[str, Any] = {'state': copy.deepcopy(actor.state_dict()), 'iteration': 0, 'score': float('-inf')}
+    if checkpoint is not None and Path(checkpoint).is_file():
+        blob = torch.load(str(checkpoint), weights_only=False)
+        actor.load_state_dict(blob['actor'])
+        opt.load_state_dict(blob['optimizer'])
+        start, best, history = int(blob['iteration']), blob['best'], json.loads(blob['history'])
+    lo, hi = settings.j_bounds
+    rejected = 0
+    last_j = float('nan')
+    last_good: dict[str, torch.Tensor] | None = None
+    for it in range(start, settings.iterations + 1):
+        if should_stop is not None and should_stop():
+            break
+        scored = holdout is not None and (it % settings.eval_every == 0 or it == settings.iterations)
+        if scored:
+            assert holdout is not None
+            try:
+                score = holdout.evaluate(actor)[0]
+            except SingularSystemError:
+                score = float('-inf')
+            if score > best['score']:
+                best = {'state': copy.deepcopy(actor.state_dict()), 'iteration': it, 'score': score}
+        if it == settings.iterations:
+            break
+        t0 = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        try:
+            j, members = objective.backward(actor, scale=-1.0)
+        except SingularSystemError:
+            j, members = float('nan'), []
+        ok = lo <= j <= hi
+        gnorm = _grad_norm(actor) if ok else float('nan')
+        if ok or last_good is None:
+            if ok:
+                last_good = copy.deepcopy(actor.state_dict())
+                last_j = j
+            if math.isfinite(gnorm) or not ok:
+                opt.step()
+        else:
+            rejected += 1
+            actor.load_state_dict(last_good)
+            for group in opt.param_groups:
+                group['lr'] *= 0.5
+            opt.zero_grad(set_to_none=True)
+        row: dict[str, Any] = {'iteration': it, 'j_hat': j, 'grad_norm': gnorm,
+                               'seconds': time.perf_counter() - t0, 'lr': opt.param_groups[0]['lr']}
+        if len(members) > 1:
+            row['j_members'] = members
+        if scored:
+            row['j_holdout'] = score
+        if not ok:
+            row['rejected'] = True
+        history.append(row)
+        if on_iteration is not None:
+            on_iteration(row)
+        if checkpoint is not None and settings.checkpoint_every and (it + 1) % settings.checkpoint_every == 0:
+            _save_checkpoint(Path(checkpoint), actor, opt, it + 1, best, history)
+    if holdout is None:
+        best = {'state': copy.deepcopy(actor.state_dict()), 'iteration': len(history) + start, 'score': last_j}
+    return OptimisationResult(best['state'], int(best['iteration']), float(best['score']), last_j, history, rejected)

@@ -1,0 +1,150 @@
+"""Deterministic actors: raw physical states in, physical actions out, every transform inside.
+
+An actor is exported with torch.export to ``actor.pt2`` (dynamic batch, float64), loadable with
+``torch.export.load(path).module()`` and no project code; ``actor.state.pt`` keeps the state
+dict with the JSON hyper-parameters that rebuild it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from poem_ros.core.representation import StateMap, Standardizer
+
+__all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'load_exported', 'save_state',
+           'load_state', 'atomic_write_bytes']
+
+_ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU}
+
+
+class MLPActor(nn.Module):
+    """u = limit · tanh(MLP(standardise(φ(s)))) (plain MLP output when unbounded), from raw states."""
+
+    def __init__(self, state_map: StateMap, input_scale: Standardizer, action_dim: int,
+                 hidden: list[int], activation: str, limit: torch.Tensor | None) -> None:
+        """Build the layers; ``limit`` (da,) is the actuator bound in physical units, None if none."""
+        super().__init__()
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f'policy.activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}')
+        self.state_map = state_map
+        self.input_scale = input_scale
+        sizes = [state_map.model_dim, *hidden]
+        layers: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(a, b, dtype=torch.float64), _ACTIVATIONS[activation]()]
+        layers.append(nn.Linear(sizes[-1], action_dim, dtype=torch.float64))
+        self.net = nn.Sequential(*layers)
+        self.bounded = limit is not None
+        self.register_buffer('limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64))
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        """Actions for a batch of raw states (n, ds)."""
+        out = self.net(self.input_scale(self.state_map.forward(states)))
+        return self.limit * torch.tanh(out) if self.bounded else out
+
+
+class LinearActor(nn.Module):
+    """u = K s (diagonal or full gain), optionally clipped smoothly to a bound."""
+
+    def __init__(self, state_dim: int, action_dim: int, structure: str, init_gain: torch.Tensor,
+                 limit: torch.Tensor | None) -> None:
+        """``init_gain`` is (da, ds); 'diagonal' learns only its diagonal."""
+        super().__init__()
+        if structure not in ('diagonal', 'full'):
+            raise ValueError(f"policy.gain_structure must be 'diagonal' or 'full', got {structure!r}")
+        if structure == 'diagonal' and state_dim != action_dim:
+            raise ValueError('a diagonal gain needs action_dim == state_dim')
+        self.structure = structure
+        init = init_gain.to(torch.float64)
+        self.gain = nn.Parameter(torch.diagonal(init).clone() if structure == 'diagonal' else init.clone())
+        self.bounded = limit is not None
+        self.register_buffer('limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64))
+
+    def matrix(self) -> torch.Tensor:
+        """The gain K (da, ds)."""
+        return torch.diag(self.gain) if self.structure == 'diagonal' else self.gain
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        """Actions for a batch of raw states (n, ds)."""
+        u = states @ self.matrix().T
+        return self.limit * torch.tanh(u / self.limit) if self.bounded else u
+
+
+def build_actor(spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer) -> nn.Module:
+    """Rebuild an actor from its JSON spec (what :func:`save_state` stores)."""
+    limit = torch.as_tensor(spec['limit'], dtype=torch.float64) if spec.get('limit') is not None else None
+    if spec['kind'] == 'mlp':
+        return MLPActor(state_map, input_scale, spec['action_dim'], list(spec['hidden']), spec['activation'], limit)
+    if spec['kind'] == 'linear':
+        init = torch.as_tensor(spec['init_gain'], dtype=torch.float64).reshape(spec['action_dim'], spec['state_dim'])
+        return LinearActor(spec['state_dim'], spec['action_dim'], spec['structure'], init, limit)
+    raise ValueError(f"policy.kind must be 'mlp' or 'linear', got {spec['kind']!r}")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write via a temp file in the same directory and rename, so readers never see half a file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
+    """torch.export the actor with a dynamic batch dimension and save it atomically."""
+    actor = actor.eval()
+    example = torch.zeros(2, state_dim, dtype=torch.float64)
+    batch = torch.export.Dim('batch', min=1, max=1 << 20)
+    with torch.no_grad():
+        program = torch.export.export(actor, (example,), dynamic_shapes=({0: batch},))
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
+    os.close(fd)
+    try:
+        torch.export.save(program, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_exported(path: Path) -> nn.Module:
+    """Load an exported actor as a callable module (no project code involved)."""
+    return torch.export.load(str(path)).module()
+
+
+def save_state(actor: nn.Module, spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer,
+               path: Path) -> None:
+    """State dict plus the JSON hyper-parameters that rebuild the actor."""
+    import io
+    buf = io.BytesIO()
+    torch.save({'state_dict': actor.state_dict(), 'spec': json.dumps(spec),
+                'state_map': json.dumps(state_map.to_dict()),
+                'input_mean': input_scale.mean, 'input_std': input_scale.std}, buf)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def load_state(path: Path) -> tuple[nn.Module, dict[str, Any]]:
+    """Rebuild an actor saved by :func:`save_state`."""
+    blob = torch.load(str(path), weights_only=True)
+    spec = json.loads(blob['spec'])
+    sm = json.loads(blob['state_map'])
+    actor = build_actor(spec, StateMap(sm['state_dim'], tuple(sm['angles'])),
+                        Standardizer(blob['input_mean'], blob['input_std']))
+    actor.load_state_dict(blob['state_dict'])
+    return actor, spec

@@ -1,0 +1,201 @@
+"""Discrete-time LQR x' = Ax + Bu, r = -(xᵀQx + uᵀRu), with closed-form values and gradients.
+
+For a linear policy u = Kx the value is V(x) = -xᵀPx, the expected return J(K) = -tr(P Σ) with
+Σ = E[x0 x0ᵀ], and its gradient is exact — the ground truth POEM's estimates are judged against.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from poem_ros.config import system_dims
+
+__all__ = ['UnstableGainError', 'LQRParams', 'InitialStates', 'lqr_step', 'closed_loop',
+           'spectral_radius', 'policy_value_matrix', 'discounted_state_covariance',
+           'expected_return', 'expected_return_gradient', 'optimal_gain', 'thesis_params',
+           'THESIS_GAMMA']
+
+THESIS_GAMMA = 0.5
+
+
+class UnstableGainError(ValueError):
+    """Raised when sqrt(γ)·ρ(A + BK) ≥ 1, so the discounted value of u = Kx is infinite."""
+
+
+def _matrix(values: Any, rows: int, cols: int) -> np.ndarray:
+    """A row-major list (or array) as a (rows, cols) float64 matrix."""
+    return np.asarray(values, dtype=np.float64).reshape(rows, cols)
+
+
+@dataclass(frozen=True)
+class LQRParams:
+    """System matrices: A (ds, ds), B (ds, da), Q (ds, ds), R (da, da)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+
+    def __post_init__(self) -> None:
+        """Coerce to float64 and check the shapes agree, so later algebra can trust them."""
+        A, B = np.atleast_2d(np.asarray(self.A, np.float64)), np.atleast_2d(np.asarray(self.B, np.float64))
+        Q, R = np.atleast_2d(np.asarray(self.Q, np.float64)), np.atleast_2d(np.asarray(self.R, np.float64))
+        ds, da = A.shape[0], B.shape[1]
+        if A.shape != (ds, ds) or B.shape != (ds, da) or Q.shape != (ds, ds) or R.shape != (da, da):
+            raise ValueError(f'inconsistent LQR shapes A{A.shape} B{B.shape} Q{Q.shape} R{R.shape}')
+        for name, value in (('A', A), ('B', B), ('Q', Q), ('R', R)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def state_dim(self) -> int:
+        """Dimension of x."""
+        return int(self.A.shape[0])
+
+    @property
+    def action_dim(self) -> int:
+        """Dimension of u."""
+        return int(self.B.shape[1])
+
+    @staticmethod
+    def from_config(cfg: dict[str, Any]) -> LQRParams:
+        """Read the row-major A, B, Q, R of ``cfg['system']`` with its state and action dims."""
+        s = cfg['system']
+        ds, da = int(s['state_dim']), int(s['action_dim'])
+        return LQRParams(_matrix(s['A'], ds, ds), _matrix(s['B'], ds, da),
+                         _matrix(s['Q'], ds, ds), _matrix(s['R'], da, da))
+
+
+def thesis_params() -> LQRParams:
+    """The thesis's system: A = diag(1.2, 1.1), B = I, Q = diag(0.4, 0.8), R = I (γ = 0.5)."""
+    return LQRParams(np.diag([1.2, 1.1]), np.eye(2), np.diag([0.4, 0.8]), np.eye(2))
+
+
+@dataclass(frozen=True)
+class InitialStates:
+    """The start distribution µ0: ``kind`` 'fixed' (uniform over ``points`` (m, ds)) or 'uniform' box."""
+
+    kind: str
+    points: np.ndarray | None = None
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        """Coerce arrays and check the kind has what it needs."""
+        if self.kind == 'fixed':
+            if self.points is None:
+                raise ValueError("InitialStates kind 'fixed' needs points")
+            object.__setattr__(self, 'points', np.atleast_2d(np.asarray(self.points, np.float64)))
+        elif self.kind == 'uniform':
+            if self.low is None or self.high is None:
+                raise ValueError("InitialStates kind 'uniform' needs low and high")
+            low = np.asarray(self.low, np.float64).reshape(-1)
+            high = np.asarray(self.high, np.float64).reshape(-1)
+            if low.shape != high.shape or np.any(high < low):
+                raise ValueError('InitialStates low and high must match in size with low <= high')
+            object.__setattr__(self, 'low', low)
+            object.__setattr__(self, 'high', high)
+        else:
+            raise ValueError(f"InitialStates kind must be 'fixed' or 'uniform', got {self.kind!r}")
+
+    @property
+    def state_dim(self) -> int:
+        """Dimension of a start state."""
+        return int(self.points.shape[1] if self.kind == 'fixed' else self.low.shape[0])
+
+    @staticmethod
+    def from_config(cfg: dict[str, Any]) -> InitialStates:
+        """Build µ0 from ``cfg['initial_state']``; kind 'data' raises (the caller passes fixed points)."""
+        init = cfg['initial_state']
+        ds, _ = system_dims(cfg)
+        if init['kind'] == 'fixed':
+            return InitialStates('fixed', points=np.asarray(init['value'], np.float64).reshape(-1, ds))
+        if init['kind'] == 'uniform':
+            return InitialStates('uniform', low=init['low'], high=init['high'])
+        raise ValueError(f"initial_state.kind {init['kind']!r} has no closed form here; "
+                         "pass the data's start states as InitialStates('fixed', points=...)")
+
+    def second_moment(self) -> np.ndarray:
+        """Σ = E[x0 x0ᵀ] (ds, ds), all the closed-form return needs of µ0."""
+        if self.kind == 'fixed':
+            return self.points.T @ self.points / self.points.shape[0]
+        mean = (self.low + self.high) / 2.0
+        return np.diag((self.high - self.low) ** 2 / 12.0) + np.outer(mean, mean)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Draw n start states (n, ds) from µ0 (fixed: points chosen uniformly with replacement)."""
+        if self.kind == 'fixed':
+            return self.points[rng.integers(self.points.shape[0], size=n)].copy()
+        return rng.uniform(self.low, self.high, size=(n, self.low.shape[0]))
+
+
+def lqr_step(params: LQRParams, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One unclipped step for a batch: (x' = Ax + Bu (n, ds), r = -(xᵀQx + uᵀRu) (n,))."""
+    xs = np.asarray(x, dtype=np.float64).reshape(-1, params.state_dim)
+    us = np.asarray(u, dtype=np.float64).reshape(xs.shape[0], params.action_dim)
+    reward = -(np.einsum('ni,ij,nj->n', xs, params.Q, xs) + np.einsum('ni,ij,nj->n', us, params.R, us))
+    return xs @ params.A.T + us @ params.B.T, reward
+
+
+def closed_loop(params: LQRParams, K: np.ndarray) -> np.ndarray:
+    """A + BK for the policy u = Kx."""
+    return params.A + params.B @ np.asarray(K, dtype=np.float64).reshape(params.action_dim, params.state_dim)
+
+
+def spectral_radius(M: np.ndarray) -> float:
+    """Largest eigenvalue modulus."""
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def _stable_closed_loop(params: LQRParams, K: np.ndarray, gamma: float) -> np.ndarray:
+    """sqrt(γ)(A + BK), or UnstableGainError when its spectral radius is at least one."""
+    scaled = np.sqrt(gamma) * closed_loop(params, K)
+    rho = spectral_radius(scaled)
+    if rho >= 1.0:
+        raise UnstableGainError(f'sqrt(gamma)*rho(A+BK) = {rho:.6g} >= 1: the discounted value is infinite')
+    return scaled
+
+
+def policy_value_matrix(params: LQRParams, K: np.ndarray, gamma: float) -> np.ndarray:
+    """P with V(x) = -xᵀPx for u = Kx: P = Q + KᵀRK + γ(A+BK)ᵀP(A+BK)."""
+    Kx = np.asarray(K, dtype=np.float64).reshape(params.action_dim, params.state_dim)
+    scaled = _stable_closed_loop(params, Kx, gamma)
+    P = scipy.linalg.solve_discrete_lyapunov(scaled.T, params.Q + Kx.T @ params.R @ Kx)
+    return (P + P.T) / 2.0
+
+
+def discounted_state_covariance(params: LQRParams, K: np.ndarray, gamma: float,
+                                sigma: np.ndarray) -> np.ndarray:
+    """X = Σ_t γ^t E[x_t x_tᵀ] = Σ + γ(A+BK) X (A+BK)ᵀ, the weight of each state in the gradient."""
+    scaled = _stable_closed_loop(params, K, gamma)
+    X = scipy.linalg.solve_discrete_lyapunov(scaled, np.asarray(sigma, dtype=np.float64))
+    return (X + X.T) / 2.0
+
+
+def expected_return(params: LQRParams, K: np.ndarray, gamma: float, init: InitialStates) -> float:
+    """J(K) = E_µ0[V(x0)] = -tr(P Σ), the discounted expected return of u = Kx."""
+    P = policy_value_matrix(params, K, gamma)
+    return float(-np.trace(P @ init.second_moment()))
+
+
+def expected_return_gradient(params: LQRParams, K: np.ndarray, gamma: float,
+                             init: InitialStates) -> np.ndarray:
+    """dJ/dK = -2 (RK + γBᵀP(A+BK)) X, same shape (da, ds) as K, with X the discounted covariance."""
+    Kx = np.asarray(K, dtype=np.float64).reshape(params.action_dim, params.state_dim)
+    P = policy_value_matrix(params, Kx, gamma)
+    X = discounted_state_covariance(params, Kx, gamma, init.second_moment())
+    Acl = closed_loop(params, Kx)
+    return -2.0 * (params.R @ Kx + gamma * params.B.T @ P @ Acl) @ X
+
+
+def optimal_gain(params: LQRParams, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """(K*, P*) of the discounted problem, from the Riccati equation of (sqrt(γ)A, sqrt(γ)B)."""
+    root = np.sqrt(gamma)
+    P = scipy.linalg.solve_discrete_are(root * params.A, root * params.B, params.Q, params.R)
+    P = (P + P.T) / 2.0
+    BtP = params.B.T @ P
+    K = -np.linalg.solve(params.R + gamma * BtP @ params.B, gamma * BtP @ params.A)
+    return K, P

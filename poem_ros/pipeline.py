@@ -1,0 +1,275 @@
+"""Bags → transitions → mixture → optimisation → run directory: what `poem fit` and the learner call.
+
+The run directory is built under ``RUN.partial`` (where a checkpoint lets an interrupted fit
+resume) and renamed to ``RUN`` only when every file is written, so nothing half-finished ever
+looks like a run. The true system is never consulted here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from poem_ros.config import dump_config, system_dims
+from poem_ros.core.dataset import DataError, Transitions
+from poem_ros.core.mixture import EMSettings
+from poem_ros.core.model import ModelSettings, PoemModel, fit_model
+from poem_ros.core.optimise import OptimisationResult, OptimiserSettings, optimise
+from poem_ros.core.poem import EnsembleObjective, Objective
+from poem_ros.core.policies import build_actor, export_actor, save_state
+from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.core.transition import make_integral
+
+__all__ = ['Problem', 'prepare', 'fit_run', 'RunError', 'state_map_for', 'action_limits', 'initial_states',
+           'make_actor', 'model_settings', 'objective_for', 'actor_spec']
+
+
+class RunError(RuntimeError):
+    """A run directory cannot be written (exists already, bad target)."""
+
+
+def state_map_for(cfg: dict[str, Any]) -> StateMap:
+    """(cos θ, sin θ, θ̇) for the pendulum unless mixture.representation is 'raw'."""
+    ds, _ = system_dims(cfg)
+    rep = cfg['mixture']['representation']
+    if rep not in ('auto', 'raw', 'angle'):
+        raise ValueError(f"mixture.representation must be auto, raw or angle, got {rep!r}")
+    if cfg['system']['name'] == 'pendulum' and rep in ('auto', 'angle'):
+        return StateMap(ds, (0,))
+    return StateMap(ds, ())
+
+
+def action_limits(cfg: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Actuator bounds (±inf for the LQR)."""
+    _, da = system_dims(cfg)
+    if cfg['system']['name'] == 'pendulum':
+        t = cfg['system']['max_torque']
+        return np.full(da, -t), np.full(da, t)
+    return np.full(da, -np.inf), np.full(da, np.inf)
+
+
+def initial_states(cfg: dict[str, Any], data: Transitions | None, seed: int, count: int = 256) -> np.ndarray:
+    """The states µ0 averages over: fixed points, a seeded sample of the box, or data episode starts."""
+    ds, _ = system_dims(cfg)
+    init = cfg['initial_state']
+    if init['kind'] == 'fixed':
+        return np.asarray(init['value'], dtype=np.float64).reshape(-1, ds)
+    if init['kind'] == 'uniform':
+        rng = np.random.default_rng(seed)
+        return rng.uniform(init['low'], init['high'], size=(count, ds))
+    if data is None:
+        raise ValueError("initial_state.kind 'data' needs transitions")
+    starts = data.states[data.episode_starts]
+    if len(starts) > count:
+        starts = starts[np.random.default_rng(seed).choice(len(starts), count, replace=False)]
+    return starts
+
+
+def model_settings(cfg: dict[str, Any]) -> ModelSettings:
+    """The mixture part of the config as settings."""
+    m = cfg['mixture']
+    return ModelSettings(components=tuple(m['components']), covariance=m['covariance'],
+                         em=EMSettings(ridge=m['ridge'], tol=m['tol'], max_iter=m['max_iter'],
+                                       kmeans_init=m['kmeans_init']),
+                         dequantize=m['dequantize'], action_floor=m['action_floor'],
+                         q_kind=cfg['qvalue']['kind'], q_iterations=cfg['qvalue']['iterations'])
+
+
+def actor_spec(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The JSON hyper-parameters of the configured actor."""
+    ds, da = system_dims(cfg)
+    low, high = action_limits(cfg)
+    pol = cfg['policy']
+    limit = high.tolist() if np.all(np.isfinite(high)) else None
+    init = pol['init_gain'] or (cfg['behavior']['gain'] if len(cfg['behavior']['gain']) == ds * da else [0.0] * ds * da)
+    return {'kind': pol['kind'], 'state_dim': ds, 'action_dim': da, 'hidden': list(pol['hidden']),
+            'activation': pol['activation'], 'limit': limit, 'structure': pol['gain_structure'],
+            'init_gain': list(init)}
+
+
+def make_actor(cfg: dict[str, Any], state_map: StateMap, data: Transitions, seed: int) -> tuple[nn.Module, dict[str, Any], Standardizer]:
+    """A freshly initialised actor whose input scaling comes from the data."""
+    torch.manual_seed(seed)
+    scale = Standardizer.fit(state_map.forward(torch.as_tensor(data.states)))
+    spec = actor_spec(cfg)
+    return build_actor(spec, state_map, scale), spec, scale
+
+
+def objective_for(cfg: dict[str, Any], model: PoemModel, s0: np.ndarray, support: np.ndarray, seed: int) -> Objective:
+    """One model's Ĵ with the configured transition integral."""
+    tr = cfg['transition']
+    integral = make_integral(tr['integral'], model, tr['samples'], seed, torch.as_tensor(support))
+    return Objective(model, integral, torch.as_tensor(s0), cfg['gamma'])
+
+
+def _split(data: Transitions, fraction: float, seed: int) -> tuple[Transitions, Transitions | None]:
+    """Train/held-out split by whole episodes."""
+    if fraction <= 0:
+        return data, None
+    episodes = np.unique(data.episodes)
+    rng = np.random.default_rng(seed + 7919)
+    held = rng.random(episodes.size) < fraction
+    if held.all() or not held.any():
+        return data, None
+    mask = np.isin(data.episodes, episodes[held])
+    return data.subset(~mask), data.subset(mask)
+
+
+def _support(data: Transitions, count: int, seed: int) -> np.ndarray:
+    """Support states of the projected integral: a seeded subsample of logged states."""
+    states = np.concatenate([data.states, data.next_states])
+    idx = np.random.default_rng(seed + 104729).choice(len(states), min(count, len(states)), replace=False)
+    return states[idx]
+
+
+@dataclass
+class Problem:
+    """Everything an optimisation needs, built from config, data and seed alone."""
+
+    cfg: dict[str, Any]
+    models: list[PoemModel]
+    objective: EnsembleObjective
+    holdout: EnsembleObjective | None
+    actor: nn.Module
+    spec: dict[str, Any]
+    state_map: StateMap
+    input_scale: Standardizer
+    bic: dict[int, float]
+    settings: OptimiserSettings
+    fit_seconds: float
+
+
+def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
+            log: Callable[[str], None] = lambda _: None) -> Problem:
+    """Fit the mixture(s), build objectives and an initial actor."""
+    if len(data) == 0:
+        raise DataError('no transitions to learn from')
+    ds, da = system_dims(cfg)
+    if data.state_dim != ds or data.action_dim != da:
+        raise DataError(f'data has state/action dims {data.state_dim}/{data.action_dim}, '
+                        f'config {cfg["system"]["name"]} expects {ds}/{da}')
+    guard = cfg['guard']
+    train, held = _split(data, guard['holdout_fraction'], seed)
+    sm = state_map_for(cfg)
+    low, high = action_limits(cfg)
+    settings = model_settings(cfg)
+    s0 = initial_states(cfg, data, seed)
+    t0 = time.perf_counter()
+    models, bic = [], {}
+    rng = np.random.default_rng(seed)
+    for member in range(max(1, guard['ensemble'])):
+        part = train
+        if member > 0:
+            eps = np.unique(train.episodes)
+            pick = rng.choice(eps, eps.size, replace=True)
+            order = np.concatenate([np.flatnonzero(train.episodes == e) for e in pick]) if eps.size < 2000 else \
+                np.flatnonzero(np.isin(train.episodes, pick))
+            part = train.subset(order)
+        log(f'fitting mixture {member + 1}/{max(1, guard["ensemble"])} on {len(part)} transitions')
+        model, scores = fit_model(part, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
+        models.append(model)
+        bic = bic or scores
+    support = _support(train, cfg['transition']['support'], seed)
+    members = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
+    objective = EnsembleObjective(members, guard['pessimism'])
+    holdout = None
+    if held is not None:
+        k_h = max(2, min(models[0].k, len(held) // (4 * (models[0].layout.dim + 1))))
+        log(f'fitting held-out mixture (k {k_h}) on {len(held)} transitions')
+        held_settings = ModelSettings(**{**settings.__dict__, 'components': (k_h,)})
+        hmodel, _ = fit_model(held, sm, cfg['gamma'], held_settings, low, high, seed + 555)
+        holdout = EnsembleObjective([objective_for(cfg, hmodel, s0, _support(held, cfg['transition']['support'], seed),
+                                                   seed + 99)])
+    fit_seconds = time.perf_counter() - t0
+    actor, spec, scale = make_actor(cfg, sm, data, seed)
+    rmin, rmax = float(data.rewards.min()), float(data.rewards.max())
+    g = cfg['gamma']
+    margin = 0.05 * max(abs(rmin), abs(rmax), 1e-9) / (1 - g)
+    opt = cfg['optimizer']
+    osettings = OptimiserSettings(lr=opt['lr'], iterations=opt['iterations'], seed=seed,
+                                  eval_every=guard['eval_every'], checkpoint_every=opt['checkpoint_every'],
+                                  j_bounds=(rmin / (1 - g) - margin, rmax / (1 - g) + margin))
+    return Problem(cfg, models, objective, holdout, actor, spec, sm, scale, bic, osettings, fit_seconds)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    """JSON file via rename."""
+    tmp = path.with_suffix(path.suffix + '.tmp')
+    tmp.write_text(json.dumps(obj, indent=2, default=float))
+    os.replace(tmp, path)
+
+
+def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
+            log: Callable[[str], None] = lambda _: None,
+            on_iteration: Callable[[dict[str, Any]], None] | None = None,
+            should_stop: Callable[[], bool] | None = None,
+            sources: list[str] | None = None) -> dict[str, Any]:
+    """The whole offline job into a run directory; returns the summary (also summary.json)."""
+    out = Path(out)
+    if out.exists():
+        raise RunError(f'run directory {out} exists already; choose another --out or remove it')
+    partial = out.with_name(out.name + '.partial')
+    partial.mkdir(parents=True, exist_ok=True)
+    problem = prepare(cfg, data, seed, log)
+    (partial / 'config.yaml').write_text(dump_config(cfg))
+    np.savez(partial / 'mixture.npz', **problem.models[0].to_numpy())
+    metrics = open(partial / 'metrics.jsonl', 'a')
+
+    def record(row: dict[str, Any]) -> None:
+        metrics.write(json.dumps(row, default=float) + '\n')
+        metrics.flush()
+        if on_iteration is not None:
+            on_iteration(row)
+
+    t0 = time.perf_counter()
+    try:
+        result: OptimisationResult = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
+                                              partial / 'checkpoint.pt', record, should_stop)
+    finally:
+        metrics.close()
+    if should_stop is not None and should_stop():
+        raise InterruptedError('fit stopped before it finished; the partial run can resume')
+    opt_seconds = time.perf_counter() - t0
+    problem.actor.load_state_dict(result.best_state)
+    j_final = problem.objective.evaluate(problem.actor)[0]
+    save_state(problem.actor, problem.spec, problem.state_map, problem.input_scale, partial / 'actor.state.pt')
+    export_actor(problem.actor, problem.spec['state_dim'], partial / 'actor.pt2')
+    iters = [h for h in result.history if not h.get('rejected')]
+    summary = {
+        'method': 'poem', 'seed': seed, 'system': cfg['system']['name'], 'transitions': len(data),
+        'episodes': data.num_episodes, 'sources': sources or [], 'components': problem.models[0].k,
+        'bic': {str(k): v for k, v in problem.bic.items()}, 'ensemble': len(problem.models),
+        'integral': cfg['transition']['integral'], 'gamma': cfg['gamma'],
+        'mixture_seconds': problem.fit_seconds, 'optimise_seconds': opt_seconds,
+        'seconds_per_iteration': opt_seconds / max(1, len(result.history)),
+        'iterations': len(result.history), 'rejected_steps': result.rejected_steps,
+        'selected_iteration': result.best_iteration, 'selection_score': result.best_score,
+        'selected_by': 'holdout' if problem.holdout is not None else 'last',
+        'j_hat': j_final, 'j_hat_last_iterate': result.final_j_hat,
+        'mixture_converged': bool(problem.models[0].mixture.converged),
+        'em_iterations': len(problem.models[0].mixture.history),
+    }
+    if problem.spec['kind'] == 'linear':
+        summary['gain'] = problem.actor.matrix().detach().reshape(-1).tolist()
+    _write_json(partial / 'summary.json', summary)
+    ckpt = partial / 'checkpoint.pt'
+    if ckpt.exists():
+        ckpt.unlink()
+    if out.exists():
+        shutil.rmtree(partial)
+        raise RunError(f'run directory {out} appeared while fitting')
+    os.replace(partial, out)
+    if not math.isfinite(summary['j_hat']):
+        log('warning: final Ĵ is not finite')
+    return summary

@@ -1,0 +1,85 @@
+"""Speed and accuracy of the transition integrals (`poem bench`), and the mixture fit's speed.
+
+For each rule: seconds per optimisation iteration (Ĵ and ∇Ĵ), the relative error of P
+(Frobenius) and the angle of ∇θĴ, both against a large Monte-Carlo reference integral, at a
+few fixed seeded policies. The data come from the config's own generator.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.mixture import EMSettings, fit_mixture
+from poem_ros.core.model import build_columns, fit_model
+from poem_ros.core.poem import Objective
+from poem_ros.core.representation import Standardizer
+from poem_ros.core.transition import BlockIntegral
+from poem_ros.pipeline import action_limits, initial_states, make_actor, model_settings, state_map_for
+from poem_ros.report.gradcheck import angle_deg
+
+__all__ = ['bench_integrals', 'bench_mixture', 'BENCH_RULES']
+
+BENCH_RULES = ('mc', 'crn', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented')
+
+
+def _gradient(obj: Objective, actor: torch.nn.Module) -> tuple[np.ndarray, float]:
+    """∇Ĵ as one vector, and the seconds it took."""
+    actor.zero_grad()
+    t0 = time.perf_counter()
+    obj.backward(actor)
+    dt = time.perf_counter() - t0
+    return torch.cat([p.grad.reshape(-1) for p in actor.parameters()]).numpy().copy(), dt
+
+
+def bench_integrals(cfg: dict[str, Any], data: Transitions, seed: int, policies: int = 3,
+                    reference_samples: int = 20000, repeats: int = 3,
+                    rules: tuple[str, ...] = BENCH_RULES) -> dict[str, Any]:
+    """Per rule: seconds per iteration, P relative error and gradient angle vs the reference."""
+    sm = state_map_for(cfg)
+    low, high = action_limits(cfg)
+    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, seed)
+    s0 = torch.as_tensor(initial_states(cfg, data, seed))
+    actors = [make_actor(cfg, sm, data, seed + i)[0] for i in range(policies)]
+    ref = BlockIntegral('crn', model, reference_samples, seed + 17)
+    ref_obj = Objective(model, ref, s0, cfg['gamma'])
+    ref_p, ref_g = [], []
+    for actor in actors:
+        with torch.no_grad():
+            ref_p.append(ref.p_matrix(actor))
+        ref_g.append(_gradient(ref_obj, actor)[0])
+    out: dict[str, Any] = {}
+    for rule in rules:
+        integral = BlockIntegral(rule, model, cfg['transition']['samples'], seed)
+        obj = Objective(model, integral, s0, cfg['gamma'])
+        times, errs, angles = [], [], []
+        for actor, p_ref, g_ref in zip(actors, ref_p, ref_g):
+            with torch.no_grad():
+                p = integral.p_matrix(actor)
+            errs.append(float(torch.linalg.norm(p - p_ref) / torch.linalg.norm(p_ref)))
+            g, _ = _gradient(obj, actor)
+            angles.append(angle_deg(g, g_ref))
+            times += [_gradient(obj, actor)[1] for _ in range(repeats)]
+        out[rule] = {'seconds_per_iteration': float(np.median(times)), 'P_relative_error': float(np.mean(errs)),
+                     'grad_angle_deg': float(np.mean(angles)),
+                     'nodes_per_component': int(integral.nodes()[1].numel())}
+    return {'integrals': out, 'reference': {'rule': 'mc', 'samples': reference_samples},
+            'components': model.k, 'policies': policies}
+
+
+def bench_mixture(cfg: dict[str, Any], data: Transitions, k: int, seed: int) -> dict[str, Any]:
+    """Seconds to fit a k-component block mixture to the data (columns built as `poem fit` does)."""
+    sm = state_map_for(cfg)
+    low, high = action_limits(cfg)
+    settings = model_settings(cfg)
+    joint, layout = build_columns(data, sm, cfg['gamma'], settings, low, high, np.random.default_rng(seed))
+    z = Standardizer.fit(torch.as_tensor(joint))(torch.as_tensor(joint)).numpy()
+    t0 = time.perf_counter()
+    m = fit_mixture(z, k, EMSettings(block_split=layout.block_split, ridge=settings.em.ridge, tol=settings.em.tol,
+                                      max_iter=settings.em.max_iter, seed=seed))
+    return {'samples': len(data), 'components': k, 'seconds': time.perf_counter() - t0,
+            'em_iterations': len(m.history), 'converged': m.converged}

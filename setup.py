@@ -1,0 +1,46 @@
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = 'poem_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    description='Learn robot control policies from rosbag2 bags with POEM.',
+    license='Apache-2.0',
+    maintainer='poem_ros maintainers',
+    maintainer_email='maintainers@example.com',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'config'), sorted(glob('config/*.yaml'))),
+    ],
+    python_requires='>=3.10',
+    # Ranges, not pins: requirements.txt holds the exact versions CI installs.
+    # gymnasium stays >=1.0 (not higher) because d3rlpy==2.8.1 pins gymnasium==1.0.0.
+    install_requires=[
+        'setuptools',
+        'numpy>=1.24',
+        'scipy>=1.10',
+        'scikit-learn>=1.3',
+        'torch>=2.4',
+        'rosbags>=0.11.9,<0.12',
+        'gymnasium>=1.0',
+        'matplotlib>=3.7',
+        'tqdm>=4.60',
+        'PyYAML>=6',
+    ],
+    extras_require={
+        'test': ['pytest'],
+        'baselines': ['d3rlpy==2.8.1'],
+    },
+    zip_safe=True,
+    entry_points={
+        'console_scripts': [
+            'poem = poem_ros.cli.main:main',
+        ],
+    },
+)

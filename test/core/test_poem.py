@@ -1,0 +1,131 @@
+"""Ĵ and its gradient: the surrogate of eq. (4.11) equals autograd through the solve and FD."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from poem_ros.config import load_config
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.poem import EnsembleObjective, Objective, solve_value
+from poem_ros.core.transition import BlockIntegral, TaylorIntegral
+from poem_ros.envs.generators import generate
+from poem_ros.pipeline import make_actor, model_settings, objective_for, state_map_for, action_limits
+from poem_ros.core.model import fit_model
+
+LQR = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
+       'initial_state': {'kind': 'uniform'}, 'data': {'initial_low': [-1.0, -1.0], 'initial_high': [1.0, 1.0]},
+       'policy': {'kind': 'linear'}}
+
+
+def _problem(integral: str, covariance: str, policy: str = 'linear', k: int = 6):
+    over = {**LQR, 'mixture': {'components': [k], 'covariance': covariance},
+            'transition': {'integral': integral, 'samples': 64, 'support': 60},
+            'policy': {'kind': policy, 'hidden': [8]}}
+    cfg = load_config(None, overrides=over)
+    data = generate(cfg, episodes=30, steps=10, seed=0)
+    sm = state_map_for(cfg)
+    low, high = action_limits(cfg)
+    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, 0)
+    s0 = np.random.default_rng(1).uniform(-1, 1, (16, 2))
+    support = data.states[:60]
+    obj = objective_for(cfg, model, s0, support, 0)
+    actor, _, _ = make_actor(cfg, sm, data, 0)
+    return obj, actor
+
+
+def _full_autograd_j(obj: Objective, actor) -> torch.Tensor:
+    p = obj.integral.p_matrix(actor, obj.integral.nodes() if isinstance(obj.integral, BlockIntegral) else None)
+    lam = torch.eye(p.shape[0], dtype=p.dtype) - obj.gamma * p
+    v = torch.linalg.solve(lam, obj.model.reward)
+    return obj.model.policy_features(obj.initial_states, actor).mean(0) @ v
+
+
+def _grad(actor) -> torch.Tensor:
+    return torch.cat([p.grad.reshape(-1) for p in actor.parameters()])
+
+
+@pytest.mark.parametrize('integral,covariance,policy', [('crn', 'block', 'linear'), ('unscented', 'block', 'mlp'),
+                                                        ('gauss-hermite-3', 'block', 'linear'),
+                                                        ('taylor', 'full', 'linear'), ('taylor', 'full', 'mlp')])
+def test_surrogate_gradient_equals_autograd_through_solve(integral: str, covariance: str, policy: str) -> None:
+    obj, actor = _problem(integral, covariance, policy)
+    actor.zero_grad()
+    j = obj.backward(actor)
+    g_sur = _grad(actor).clone()
+    actor.zero_grad()
+    j_full = _full_autograd_j(obj, actor)
+    j_full.backward()
+    g_full = _grad(actor)
+    assert j == pytest.approx(float(j_full), rel=1e-10)
+    assert torch.allclose(g_sur, g_full, rtol=1e-6, atol=1e-10 * float(g_full.abs().max()))
+
+
+@pytest.mark.parametrize('integral,covariance', [('crn', 'block'), ('taylor', 'full'), ('projected', 'full')])
+def test_gradient_matches_finite_differences(integral: str, covariance: str) -> None:
+    obj, actor = _problem(integral, covariance)
+    actor.zero_grad()
+    obj.backward(actor)
+    g = actor.gain.grad.clone()
+    eps = 1e-6
+    fd = torch.zeros_like(g)
+    for i in range(g.numel()):
+        with torch.no_grad():
+            actor.gain[i] += eps
+        jp = obj.evaluate(actor)
+        with torch.no_grad():
+            actor.gain[i] -= 2 * eps
+        jm = obj.evaluate(actor)
+        with torch.no_grad():
+            actor.gain[i] += eps
+        fd[i] = (jp - jm) / (2 * eps)
+    assert torch.allclose(g, fd, rtol=1e-5, atol=1e-8)
+
+
+def test_value_solves_bellman() -> None:
+    rng = np.random.default_rng(0)
+    p = torch.as_tensor(rng.random((6, 6)) / 6)
+    r = torch.as_tensor(rng.normal(size=6))
+    e0 = torch.as_tensor(rng.random(6))
+    v, mu = solve_value(p, r, e0, 0.9)
+    assert torch.allclose(v, r + 0.9 * p @ v, atol=1e-12)
+    assert torch.allclose(mu, e0 + 0.9 * p.T @ mu, atol=1e-12)
+
+
+def test_pessimistic_ensemble_gradient_is_exact() -> None:
+    a, actor = _problem('crn', 'block', k=5)
+    b, _ = _problem('crn', 'block', k=4)
+    ens = EnsembleObjective([a, b], pessimism=1.0)
+    actor.zero_grad()
+    ens.backward(actor)
+    g = actor.gain.grad.clone()
+    eps = 1e-6
+    for i in range(g.numel()):
+        with torch.no_grad():
+            actor.gain[i] += eps
+        jp = ens.evaluate(actor)[0]
+        with torch.no_grad():
+            actor.gain[i] -= 2 * eps
+        jm = ens.evaluate(actor)[0]
+        with torch.no_grad():
+            actor.gain[i] += eps
+        assert float(g[i]) == pytest.approx((jp - jm) / (2 * eps), rel=1e-5, abs=1e-8)
+
+
+def test_terminal_transitions_end_the_value() -> None:
+    cfg = load_config(None, overrides={**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'}})
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-1, 1, (400, 2))
+    a = rng.normal(size=(400, 2))
+    r = -(s ** 2).sum(1) - (a ** 2).sum(1)
+    data = Transitions(s, a, r, s * 1.1, np.ones(400, bool), np.zeros(400, bool), np.arange(400))
+    sm = state_map_for(cfg)
+    low, high = action_limits(cfg)
+    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, 0)
+    assert model.layout.cont is not None
+    obj = objective_for(cfg, model, s[:10], s[:10], 0)
+    actor, _, _ = make_actor(cfg, sm, data, 0)
+    with torch.no_grad():
+        reward_model = (model.policy_features(obj.initial_states, actor) @ model.reward).mean()
+    assert obj.evaluate(actor) == pytest.approx(float(reward_model), rel=1e-9)

@@ -1,0 +1,145 @@
+"""Synthetic datasets: the pendulum grid, behaviour episodes and the generate entry point."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from poem_ros.config import load_config
+from poem_ros.envs.generators import (generate, noisy_linear_episodes, pendulum_grid, policy_episodes,
+                                      random_episodes)
+from poem_ros.envs.lqr import LQRParams, lqr_step, thesis_params
+from poem_ros.envs.pendulum import PendulumParams, pendulum_step
+from poem_ros.envs.systems import behaviour_policy, make_system
+
+LQR_CFG = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
+           'initial_state': {'kind': 'uniform', 'low': [-2.0, -2.0], 'high': [2.0, 2.0]}}
+
+
+def _assert_same(a, b):
+    """Two Transitions equal field by field."""
+    for key in ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes'):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def test_grid_shape_and_content():
+    """The default grid: 7500 one-step episodes, actions {-2, 0, 2}, true next states."""
+    params = PendulumParams()
+    data = pendulum_grid(params)
+    assert len(data) == 7500 and data.state_dim == 2 and data.action_dim == 1
+    assert set(np.unique(data.actions)) == {-2.0, 0.0, 2.0}
+    np.testing.assert_array_equal(np.unique(data.states[:, 0]), np.linspace(-np.pi, np.pi, 50))
+    np.testing.assert_array_equal(np.unique(data.states[:, 1]), np.linspace(-8.0, 8.0, 50))
+    nxt, rew = pendulum_step(params, data.states, data.actions)
+    np.testing.assert_array_equal(data.next_states, nxt)
+    np.testing.assert_array_equal(data.rewards, rew)
+    np.testing.assert_array_equal(data.episodes, np.arange(7500))
+    assert data.truncated.all() and not data.terminated.any() and data.num_episodes == 7500
+
+
+def test_grid_custom_shape():
+    """The grid follows shape and the torque limit."""
+    data = pendulum_grid(PendulumParams(max_torque=1.0), shape=(4, 5, 2))
+    assert len(data) == 40 and set(np.unique(data.actions)) == {-1.0, 1.0}
+
+
+def test_random_episodes_pendulum():
+    """Random-action episodes: layout, flags, limits and chained states."""
+    params = PendulumParams()
+    data = random_episodes(params, 6, 10, np.random.default_rng(0), [-np.pi, -1.0], [np.pi, 1.0])
+    assert len(data) == 60 and data.num_episodes == 6
+    np.testing.assert_array_equal(data.episodes, np.repeat(np.arange(6), 10))
+    starts = data.states[data.episode_starts]
+    assert np.all(np.abs(starts[:, 0]) <= np.pi) and np.all(np.abs(starts[:, 1]) <= 1.0)
+    assert np.all(np.abs(data.actions) <= 2.0) and np.unique(data.actions).size == 60
+    expected_trunc = np.zeros(60, dtype=bool)
+    expected_trunc[9::10] = True
+    np.testing.assert_array_equal(data.truncated, expected_trunc)
+    assert not data.terminated.any()
+    nxt, rew = pendulum_step(params, data.states, data.actions)
+    np.testing.assert_array_equal(data.next_states, nxt)
+    np.testing.assert_array_equal(data.rewards, rew)
+    continuing = ~data.truncated
+    np.testing.assert_array_equal(data.next_states[continuing], data.states[1:][continuing[:-1]])
+
+
+def test_noisy_linear_lqr_transitions():
+    """Noisy-linear LQR data satisfy x' = Ax + Bu to 1e-12 with the asked noise."""
+    params = thesis_params()
+    K = np.diag([-1.2, -1.1])
+    data = noisy_linear_episodes(params, K, 0.3, 20, 15, np.random.default_rng(1), [-2, -2], [2, 2])
+    assert len(data) == 300 and data.state_dim == 2 and data.action_dim == 2
+    np.testing.assert_allclose(data.next_states, data.states @ params.A.T + data.actions @ params.B.T,
+                               rtol=0, atol=1e-12)
+    _, rew = lqr_step(params, data.states, data.actions)
+    np.testing.assert_allclose(data.rewards, rew, rtol=0, atol=1e-12)
+    noise = data.actions - data.states @ K.T
+    assert 0.25 < noise.std() < 0.35 and abs(noise.mean()) < 0.05
+
+
+def test_policy_episodes_clips_and_takes_fixed_starts():
+    """Given starts are used and logged actions are the clipped ones."""
+    params = PendulumParams()
+    x0 = np.array([[np.pi, 0.0], [0.1, 0.2]])
+    data = policy_episodes(params, lambda s: np.full((s.shape[0], 1), 5.0), 2, 4,
+                           np.random.default_rng(0), initial_states=x0)
+    np.testing.assert_array_equal(data.states[data.episode_starts], x0)
+    assert np.all(data.actions == 2.0)
+
+
+def test_generate_grid_and_lqr_grid_error():
+    """generate builds the grid for the pendulum and refuses it for the LQR."""
+    cfg = load_config()
+    data = generate(cfg, grid=(50, 50, 3))
+    assert len(data) == 7500
+    with pytest.raises(ValueError, match='pendulum'):
+        generate(load_config(overrides=LQR_CFG), grid=(5, 5, 3))
+
+
+def test_generate_default_pendulum_episodes():
+    """generate with the default config gives pendulum episodes from the data box."""
+    cfg = load_config()
+    data = generate(cfg, episodes=4, steps=25)
+    assert len(data) == 100 and data.num_episodes == 4
+    starts = data.states[data.episode_starts]
+    assert np.all(np.abs(starts[:, 1]) <= 1.0)
+
+
+@pytest.mark.parametrize('overrides', [{}, LQR_CFG, {'behavior': {'kind': 'energy'}},
+                                       {'behavior': {'kind': 'noisy-linear', 'gain': [-1.0, -0.5]}}])
+def test_generate_is_deterministic(overrides):
+    """Same seed, same data; another seed, other data."""
+    cfg = load_config(overrides=overrides)
+    a = generate(cfg, episodes=5, steps=12, seed=7)
+    b = generate(cfg, episodes=5, steps=12, seed=7)
+    c = generate(cfg, episodes=5, steps=12, seed=8)
+    _assert_same(a, b)
+    assert not np.array_equal(a.states, c.states)
+
+
+def test_generate_lqr_uses_initial_state_box_and_noisy_linear():
+    """For the LQR, generate starts in initial_state's box and logs true transitions."""
+    cfg = load_config(overrides=LQR_CFG)
+    data = generate(cfg, episodes=30, steps=5, seed=3)
+    starts = data.states[data.episode_starts]
+    assert np.all(np.abs(starts) <= 2.0) and np.abs(starts).max() > 1.0
+    params = LQRParams.from_config(cfg)
+    np.testing.assert_allclose(data.next_states, data.states @ params.A.T + data.actions @ params.B.T,
+                               rtol=0, atol=1e-12)
+    noise = data.actions - data.states @ np.diag([-1.2, -1.1]).T
+    assert 0.2 < noise.std() < 0.4
+
+
+def test_behaviour_kinds():
+    """Every behaviour kind gives (n, da) actions; energy is pendulum-only."""
+    rng = np.random.default_rng(0)
+    cfg = load_config(overrides=LQR_CFG)
+    system = make_system(cfg)
+    x = np.ones((3, 2))
+    np.testing.assert_array_equal(behaviour_policy(cfg, system, rng, kind='zero')(x), np.zeros((3, 2)))
+    assert behaviour_policy(cfg, system, rng, kind='random')(x).shape == (3, 2)
+    with pytest.raises(ValueError, match='pendulum'):
+        behaviour_policy(cfg, system, rng, kind='energy')
+    pend = load_config()
+    u = behaviour_policy(pend, make_system(pend), rng, kind='energy')(np.array([[np.pi, 0.0]]))
+    assert u.shape == (1, 1) and abs(u[0, 0]) == 2.0
