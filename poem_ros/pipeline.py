@@ -167,17 +167,9 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     s0 = initial_states(cfg, data, seed)
     t0 = time.perf_counter()
     models, bic = [], {}
-    rng = np.random.default_rng(seed)
     for member in range(max(1, guard['ensemble'])):
-        part = train
-        if member > 0:
-            eps = np.unique(train.episodes)
-            pick = rng.choice(eps, eps.size, replace=True)
-            order = np.concatenate([np.flatnonzero(train.episodes == e) for e in pick]) if eps.size < 2000 else \
-                np.flatnonzero(np.isin(train.episodes, pick))
-            part = train.subset(order)
-        log(f'fitting mixture {member + 1}/{max(1, guard["ensemble"])} on {len(part)} transitions')
-        model, scores = fit_model(part, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
+        log(f'fitting mixture {member + 1}/{max(1, guard["ensemble"])} on {len(train)} transitions')
+        model, scores = fit_model(train, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
         models.append(model)
         bic = bic or scores
     support = _support(train, cfg['transition']['support'], seed)
@@ -195,11 +187,10 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     actor, spec, scale = make_actor(cfg, sm, data, seed)
     rmin, rmax = float(data.rewards.min()), float(data.rewards.max())
     g = cfg['gamma']
-    margin = 0.05 * max(abs(rmin), abs(rmax), 1e-9) / (1 - g)
     opt = cfg['optimizer']
     osettings = OptimiserSettings(lr=opt['lr'], iterations=opt['iterations'], seed=seed,
                                   eval_every=guard['eval_every'], checkpoint_every=opt['checkpoint_every'],
-                                  j_bounds=(rmin / (1 - g) - margin, rmax / (1 - g) + margin))
+                                  j_bounds=(rmin / (1 - g), rmax / (1 - g)))
     return Problem(cfg, models, objective, holdout, actor, spec, sm, scale, bic, osettings, fit_seconds)
 
 

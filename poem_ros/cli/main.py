@@ -11,7 +11,7 @@ import logging
 import sys
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 __all__ = ['main', 'build_parser']
 
@@ -36,12 +36,20 @@ def _grid(text: str) -> tuple[int, ...]:
     return shape
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser (also of every subcommand) whose usage errors are one line on stderr."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print `<prog>: error: <message> (see <prog> --help)` and exit 2."""
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    p = argparse.ArgumentParser(prog='poem', description='Learn robot control policies from rosbag2 bags with POEM '
-                                '(off-policy policy gradients on a Gaussian mixture model of the logged transitions).',
-                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
+    p = _Parser(prog='poem', description='Learn robot control policies from rosbag2 bags with POEM '
+                '(off-policy policy gradients on a Gaussian mixture model of the logged transitions).',
+                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND', parser_class=_Parser)
 
     g = sub.add_parser('generate', help='simulate a dataset and write it as a rosbag2 bag',
                        description='Simulate the pendulum or the LQR and write the transitions as a bag in the '
@@ -76,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('run', type=Path)
     e.add_argument('--config', type=Path, help='default: RUN/config.yaml')
     e.add_argument('--json', action='store_true')
+    e.add_argument('--plot', action='store_true', help='also write RUN/evaluation.png (Ĵ curve, rollout from hanging down)')
 
     v = sub.add_parser('value', help="POEM's value of the behaviour gain against the truth on a state grid")
     v.add_argument('--config', type=Path)
@@ -99,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--json', action='store_true')
 
     bag = sub.add_parser('bag', help='inspect or convert bags')
-    bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION')
+    bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION', parser_class=_Parser)
     bi = bsub.add_parser('info', help='topics, counts, duration, episodes, extractable transitions, problems')
     bi.add_argument('bag', type=Path)
     bi.add_argument('--config', type=Path)
@@ -136,6 +145,41 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
             print(f'{key}: {value}')
 
 
+def _limit_threads() -> None:
+    """Import torch and cap its threads at two (called by commands that compute, once their input is read)."""
+    import torch
+    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+
+
+class _Held(logging.Handler):
+    """Keeps log records instead of printing them."""
+
+    def __init__(self) -> None:
+        """An empty store of records."""
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Keep the record."""
+        self.records.append(record)
+
+
+def _read(paths: list[Path], cfg: dict[str, Any]) -> Any:
+    """read_transitions whose warnings are printed only when it succeeds (its error already repeats them)."""
+    from poem_ros.bags import read_transitions
+    logger, held = logging.getLogger('poem_ros.bags'), _Held()
+    propagate, logger.propagate = logger.propagate, False
+    logger.addHandler(held)
+    try:
+        data = read_transitions(paths, cfg)
+    finally:
+        logger.removeHandler(held)
+        logger.propagate = propagate
+    for record in held.records:
+        logger.handle(record)
+    return data
+
+
 def _cmd_generate(a: argparse.Namespace) -> int:
     from poem_ros.bags import write_bag
     from poem_ros.envs.generators import generate
@@ -150,11 +194,7 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 
 def _cmd_fit(a: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from poem_ros.bags import read_transitions
     from poem_ros.config import merge
-    from poem_ros.pipeline import fit_run
     cfg = _config(a.config)
     over: dict[str, Any] = {}
     if a.components:
@@ -164,7 +204,13 @@ def _cmd_fit(a: argparse.Namespace) -> int:
         over['optimizer'] = {'iterations': a.iterations}
     if over:
         cfg = merge(cfg, over)
-    data = read_transitions(a.bags, cfg)
+    if a.out.exists():  # refused before reading the bags (fit_run checks again, for races)
+        raise FileExistsError(f'run directory {a.out} exists already; choose another --out or remove it')
+    data = _read(a.bags, cfg)
+    _limit_threads()
+    from tqdm import tqdm
+
+    from poem_ros.pipeline import fit_run
     bar = tqdm(total=cfg['optimizer']['iterations'], desc='poem fit', unit='it', disable=a.quiet, file=sys.stderr,
                dynamic_ncols=True)
 
@@ -187,31 +233,37 @@ def _cmd_fit(a: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
+    _limit_threads()
     from poem_ros.report.evaluation import evaluate_run
     path = a.config if a.config is not None else a.run / 'config.yaml'
     cfg = _config(path)
-    _emit(evaluate_run(a.run, cfg), a.json)
+    figures = evaluate_run(a.run, cfg)
+    if a.plot:
+        from poem_ros.report.plots import plot_run
+        figures['plot'] = str(plot_run(a.run, cfg, figures))
+    _emit(figures, a.json)
     return 0
 
 
 def _cmd_value(a: argparse.Namespace) -> int:
-    from poem_ros.bags import read_transitions
+    _limit_threads()
     from poem_ros.report.value import value_prediction
     cfg = _config(a.config)
-    _emit(value_prediction(cfg, read_transitions(a.data, cfg), a.seed), a.json)
+    _emit(value_prediction(cfg, _read(a.data, cfg), a.seed), a.json)
     return 0
 
 
 def _cmd_gradcheck(a: argparse.Namespace) -> int:
-    from poem_ros.bags import read_transitions
+    _limit_threads()
     from poem_ros.report.gradcheck import gradcheck
     cfg = _config(a.config)
     n = a.policies if a.policies is not None else cfg['gradcheck']['policies']
-    _emit(gradcheck(cfg, read_transitions(a.data, cfg), n, a.seed), a.json)
+    _emit(gradcheck(cfg, _read(a.data, cfg), n, a.seed), a.json)
     return 0
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
+    _limit_threads()
     from poem_ros.envs.generators import generate
     from poem_ros.report.bench import bench_integrals, bench_mixture
     cfg = _config(a.config)
@@ -232,7 +284,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 
 def _cmd_bag(a: argparse.Namespace) -> int:
-    from poem_ros.bags import bag_info, read_transitions
+    from poem_ros.bags import bag_info
     from poem_ros.bags.reader import bag_custom_data
     from poem_ros.config import load_config
     cfg_path = a.config
@@ -243,7 +295,7 @@ def _cmd_bag(a: argparse.Namespace) -> int:
     if a.bag_command == 'info':
         _emit(bag_info(a.bag, cfg), a.json)
         return 0
-    data = read_transitions([a.bag], cfg)
+    data = _read([a.bag], cfg)
     data.to_npz(str(a.out))
     print(f'wrote {len(data)} transitions in {data.num_episodes} episodes to {a.out}')
     return 0
@@ -270,18 +322,37 @@ COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluat
             'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag}
 
 
+_USER_ERRORS = (('poem_ros.bags.errors', 'BagError'), ('poem_ros.config', 'ConfigError'),
+                ('poem_ros.core.dataset', 'DataError'), ('poem_ros.core.mixture', 'MixtureError'),
+                ('poem_ros.core.poem', 'SingularSystemError'), ('poem_ros.envs.lqr', 'UnstableGainError'),
+                ('poem_ros.pipeline', 'RunError'), ('poem_ros.report.evaluation', 'RunNotFoundError'))
+
+
 def _user_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions that mean bad input, reported as one line."""
-    from poem_ros.bags import BagError
-    from poem_ros.config import ConfigError
-    from poem_ros.core.dataset import DataError
-    from poem_ros.core.mixture import MixtureError
-    from poem_ros.core.poem import SingularSystemError
-    from poem_ros.envs.lqr import UnstableGainError
-    from poem_ros.pipeline import RunError
-    from poem_ros.report.evaluation import RunNotFoundError
-    return (BagError, ConfigError, DataError, MixtureError, SingularSystemError, UnstableGainError, RunError,
-            RunNotFoundError, FileNotFoundError, ValueError, InterruptedError)
+    """Exceptions that mean bad input, reported as one line; only loaded modules can have raised
+    theirs, so none is imported here (a bad bag fails fast, without loading torch)."""
+    found = (getattr(sys.modules.get(mod), name, None) for mod, name in _USER_ERRORS)
+    return (*(e for e in found if e is not None), FileNotFoundError, FileExistsError, ValueError, InterruptedError)
+
+
+def _singular_errors() -> tuple[type[BaseException], ...]:
+    """numpy's (so scipy's) and, once loaded, torch's linear-algebra failures: a singular system."""
+    from numpy.linalg import LinAlgError
+    torch = sys.modules.get('torch')
+    return (LinAlgError,) if torch is None else (LinAlgError, torch.linalg.LinAlgError)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first line of an exception's message, or its type name."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's last flush cannot hit the closed pipe again."""
+    import os
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -289,16 +360,19 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.filterwarnings('ignore', category=UserWarning)
     logging.basicConfig(level=logging.WARNING, format='poem: warning: %(message)s')
-    import torch
-    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     try:
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:
         print('poem: interrupted', file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        _silence_stdout()
+        return 141
+    except _singular_errors() as exc:
+        print(f'poem: error: singular or unsolvable linear system: {_one_line(exc)}', file=sys.stderr)
+        return 2
     except _user_errors() as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f'poem: error: {msg}', file=sys.stderr)
+        print(f'poem: error: {_one_line(exc)}', file=sys.stderr)
         return 2
 
 

@@ -113,9 +113,10 @@ class Transitions:
 
     def to_npz(self, path: str) -> None:
         """Save as a numpy archive with one array per field."""
-        np.savez(path, states=self.states, actions=self.actions, rewards=self.rewards,
-                 next_states=self.next_states, terminated=self.terminated,
-                 truncated=self.truncated, episodes=self.episodes)
+        with open(path, 'wb') as fh:
+            np.savez(fh, states=self.states, actions=self.actions, rewards=self.rewards,
+                     next_states=self.next_states, terminated=self.terminated,
+                     truncated=self.truncated, episodes=self.episodes)
 
     @staticmethod
     def from_npz(path: str) -> Transitions:

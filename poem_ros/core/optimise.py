@@ -3,7 +3,7 @@
 Steps whose Ĵ leaves the range any policy could reach under the data's rewards
 ([min r, max r]/(1 − γ)) are rejected and the learning rate halved: such a Ĵ is the reward
 regression extrapolating, not a better policy. The returned actor is the checkpoint that scores
-best on the held-out objective when there is one, else the last accepted iterate.
+best on the held-out objective when there is one, else the last iterate whose Ĵ was checked.
 """
 
 from __future__ import annotations
@@ -58,11 +58,12 @@ def _grad_norm(actor: nn.Module) -> float:
 
 
 def _save_checkpoint(path: Path, actor: nn.Module, opt: torch.optim.Optimizer, it: int,
-                     best: dict[str, Any], history: list[dict[str, Any]]) -> None:
+                     best: dict[str, Any], history: list[dict[str, Any]],
+                     last_good: dict[str, torch.Tensor] | None, last_j: float) -> None:
     """Everything needed to resume, written atomically."""
     buf = io.BytesIO()
     torch.save({'actor': actor.state_dict(), 'optimizer': opt.state_dict(), 'iteration': it,
-                'best': best, 'history': json.dumps(history)}, buf)
+                'best': best, 'history': json.dumps(history), 'last_good': last_good, 'last_j': last_j}, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -76,15 +77,16 @@ def optimise(actor: nn.Module, objective: EnsembleObjective, settings: Optimiser
     history: list[dict[str, Any]] = []
     start = 0
     best: dict[str, Any] = {'state': copy.deepcopy(actor.state_dict()), 'iteration': 0, 'score': float('-inf')}
+    last_j = float('nan')
+    last_good: dict[str, torch.Tensor] | None = None
     if checkpoint is not None and Path(checkpoint).is_file():
         blob = torch.load(str(checkpoint), weights_only=False)
         actor.load_state_dict(blob['actor'])
         opt.load_state_dict(blob['optimizer'])
         start, best, history = int(blob['iteration']), blob['best'], json.loads(blob['history'])
+        last_good, last_j = blob['last_good'], float(blob['last_j'])
     lo, hi = settings.j_bounds
-    rejected = 0
-    last_j = float('nan')
-    last_good: dict[str, torch.Tensor] | None = None
+    rejected = sum(1 for h in history if h.get('rejected'))
     for it in range(start, settings.iterations + 1):
         if should_stop is not None and should_stop():
             break
@@ -131,7 +133,9 @@ def optimise(actor: nn.Module, objective: EnsembleObjective, settings: Optimiser
         if on_iteration is not None:
             on_iteration(row)
         if checkpoint is not None and settings.checkpoint_every and (it + 1) % settings.checkpoint_every == 0:
-            _save_checkpoint(Path(checkpoint), actor, opt, it + 1, best, history)
+            _save_checkpoint(Path(checkpoint), actor, opt, it + 1, best, history, last_good, last_j)
     if holdout is None:
-        best = {'state': copy.deepcopy(actor.state_dict()), 'iteration': len(history) + start, 'score': last_j}
+        if last_good is not None:
+            actor.load_state_dict(last_good)
+        best = {'state': copy.deepcopy(actor.state_dict()), 'iteration': len(history), 'score': last_j}
     return OptimisationResult(best['state'], int(best['iteration']), float(best['score']), last_j, history, rejected)

@@ -1,0 +1,291 @@
+"""Bad input to `poem`: one clear line on stderr, a non-zero exit, no traceback, no finished-looking run.
+
+Covers a missing, empty or corrupt bag, a bag without the layout topics, NaN/inf states, a k the
+data cannot support, a singular system, argparse misuse, an unknown config key and an existing
+run directory. Each runs the real entry point as a subprocess; the two cases that need torch and a
+fitted mixture start in the background at once, so they overlap the quick ones.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+
+TINY_YAML = """\
+/**:
+  ros__parameters:
+    mixture:
+      components: [4]
+    optimizer:
+      iterations: 3
+"""
+
+UNKNOWN_KEY_YAML = """\
+/**:
+  ros__parameters:
+    mixture:
+      foo: 1
+"""
+
+# An LQR whose input does nothing (B = 0) and whose A is unstable even discounted: no
+# stabilising Riccati solution exists, so the true-system evaluation cannot be solved.
+SINGULAR_LQR_YAML = """\
+/**:
+  ros__parameters:
+    system:
+      name: lqr
+      dt: 1.0
+      state_dim: 2
+      action_dim: 2
+      A: [2.0, 0.0, 0.0, 2.0]
+      B: [0.0, 0.0, 0.0, 0.0]
+      episode_steps: 5
+    gamma: 0.5
+    initial_state:
+      kind: uniform
+      low: [-1.0, -1.0]
+      high: [1.0, 1.0]
+    behavior:
+      kind: noisy-linear
+      gain: [-1.2, 0.0, 0.0, -1.1]
+    mixture:
+      components: [4]
+    guard:
+      holdout_fraction: 0.0
+    policy:
+      kind: linear
+    optimizer:
+      iterations: 3
+"""
+
+
+def poem(cwd: Path, *args: object) -> subprocess.CompletedProcess[str]:
+    """Run `python -m poem_ros.cli.main ARGS` in cwd and capture its output."""
+    return subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)], cwd=cwd, env=ENV,
+                          capture_output=True, text=True, timeout=300)
+
+
+def ok(result: subprocess.CompletedProcess[str]) -> subprocess.CompletedProcess[str]:
+    """Assert exit 0 (showing stderr otherwise) and pass the result on."""
+    assert result.returncode == 0, f'{result.args} exited {result.returncode}:\n{result.stderr}'
+    return result
+
+
+def one_error_line(result: subprocess.CompletedProcess[str], *fragments: str) -> str:
+    """Assert a non-zero exit and exactly one non-empty stderr line, without a traceback, holding every
+    fragment; return the line."""
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode != 0, f'{result.args} succeeded:\n{result.stdout}'
+    assert 'Traceback' not in result.stderr, result.stderr
+    assert len(lines) == 1, f'{result.args} printed {len(lines)} stderr lines:\n{result.stderr}'
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def no_finished_run(run: Path) -> None:
+    """Nothing at RUN, and a RUN.partial (if any) holds no summary.json or actor.pt2."""
+    assert not run.exists(), sorted(p.name for p in run.iterdir())
+    partial = run.with_name(run.name + '.partial')
+    assert not (partial / 'summary.json').exists() and not (partial / 'actor.pt2').exists()
+
+
+def fit_fails(work: Path, bag: object, out: str, *fragments: str, extra: tuple[object, ...] = ()) -> str:
+    """`poem fit BAG --out OUT` fails with one line holding the fragments and leaves no run."""
+    line = one_error_line(poem(work, 'fit', bag, '--out', out, '--quiet', *extra), *fragments)
+    no_finished_run(work / out)
+    return line
+
+
+@pytest.fixture(scope='module')
+def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """This module's working directory, with the configs written."""
+    path = tmp_path_factory.mktemp('bad')
+    (path / 'tiny.yaml').write_text(TINY_YAML)
+    (path / 'unknown-key.yaml').write_text(UNKNOWN_KEY_YAML)
+    (path / 'singular.yaml').write_text(SINGULAR_LQR_YAML)
+    return path
+
+
+@pytest.fixture(scope='module')
+def grid_bag(work: Path) -> Path:
+    """A valid 6x6x3 pendulum grid bag (108 transitions)."""
+    ok(poem(work, 'generate', 'pendulum', '--config', 'tiny.yaml', '--out', 'grid', '--grid', '6x6x3'))
+    return work / 'grid'
+
+
+def _singular_run(work: Path) -> list[subprocess.CompletedProcess[str]]:
+    """Generate and fit (model only: it succeeds) the LQR whose true system is singular."""
+    return [poem(work, 'generate', 'lqr', '--config', 'singular.yaml', '--out', 'singular-bag',
+                 '--episodes', 20, '--steps', 5, '--behavior', 'noisy-linear'),
+            poem(work, 'fit', 'singular-bag', '--config', 'singular.yaml', '--out', 'singular-run',
+                 '--components', 4, '--iterations', 3, '--quiet')]
+
+
+@pytest.fixture(scope='module', autouse=True)
+def slow(work: Path, grid_bag: Path) -> Iterator[dict[str, Future]]:
+    """The slow commands, started one after the other in the background when the module begins."""
+    with ThreadPoolExecutor(1) as pool:
+        yield {'singular': pool.submit(_singular_run, work),
+               'k500': pool.submit(poem, work, 'fit', grid_bag.name, '--out', 'run-k500', '--quiet',
+                                   '--config', 'tiny.yaml', '--components', 500, '--iterations', 3)}
+
+
+def _typestore():
+    """The ROS 2 Jazzy message types of rosbags."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _chatter_bag(path: Path) -> None:
+    """A well-formed bag holding only an unrelated std_msgs/String topic."""
+    ts = _typestore()
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection('/chatter', 'std_msgs/msg/String', typestore=ts)
+        for i in range(5):
+            msg = ts.types['std_msgs/msg/String'](data=f'hello {i}')
+            w.write(conn, i * 100_000_000, ts.serialize_cdr(msg, 'std_msgs/msg/String'))
+
+
+def _pendulum_bag_of(path: Path, value: float) -> None:
+    """A bag in the pendulum layout (4 episodes of 3 steps) whose every joint state is ``value``."""
+    ts = _typestore()
+    t_ = ts.types
+
+    def header(t: int) -> object:
+        stamp = t_['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9)
+        return t_['std_msgs/msg/Header'](stamp=stamp, frame_id='')
+
+    def joint_state(t: int, effort: list[float]) -> object:
+        return t_['sensor_msgs/msg/JointState'](header=header(t), name=['pendulum_joint'],
+                                                position=np.array([value]), velocity=np.array([value]),
+                                                effort=np.array(effort, np.float64))
+
+    def array(kind: str, data: np.ndarray) -> object:
+        return t_[kind](layout=t_['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0), data=data)
+
+    types = {'/pendulum/joint_states': 'sensor_msgs/msg/JointState',
+             '/pendulum/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
+             '/pendulum/reward': 'std_msgs/msg/Float64', '/pendulum/episode': 'std_msgs/msg/Int64MultiArray'}
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {topic: w.add_connection(topic, kind, typestore=ts) for topic, kind in types.items()}
+
+        def put(topic: str, t: int, msg: object) -> None:
+            w.write(conns[topic], t, ts.serialize_cdr(msg, types[topic]))
+
+        t = 0
+        for ep in range(4):
+            put('/pendulum/joint_states', t, joint_state(t, []))
+            put('/pendulum/episode', t, array('std_msgs/msg/Int64MultiArray', np.array([ep, 0], np.int64)))
+            for _ in range(3):
+                put('/pendulum/effort_controller/commands', t + 1, array('std_msgs/msg/Float64MultiArray',
+                                                                         np.array([1.0])))
+                t += 50_000_000
+                put('/pendulum/joint_states', t, joint_state(t, [1.0]))
+                put('/pendulum/reward', t, t_['std_msgs/msg/Float64'](data=-1.0))
+            put('/pendulum/episode', t, array('std_msgs/msg/Int64MultiArray', np.array([ep, 2], np.int64)))
+            t += 10**9
+
+
+def test_missing_bag(work: Path) -> None:
+    fit_fails(work, 'no-such-bag', 'run-missing', 'bag not found', 'no-such-bag')
+    one_error_line(poem(work, 'bag', 'info', 'no-such-bag', '--json'), 'bag not found', 'no-such-bag')
+
+
+def test_empty_directory_is_not_a_bag(work: Path) -> None:
+    (work / 'empty').mkdir()
+    fit_fails(work, 'empty', 'run-empty', 'empty', 'is not a bag')
+
+
+@pytest.mark.parametrize('damage', ['garbage', 'truncated', 'truncated-file'])
+def test_corrupt_bag(work: Path, grid_bag: Path, damage: str) -> None:
+    mcap = grid_bag / 'grid.mcap'
+    if damage == 'truncated-file':
+        bag = work / 'cut.mcap'
+        bag.write_bytes(mcap.read_bytes()[:5000])
+    else:
+        bag = work / damage
+        bag.mkdir()
+        shutil.copy(grid_bag / 'metadata.yaml', bag / 'metadata.yaml')
+        data = os.urandom(4096) if damage == 'garbage' else mcap.read_bytes()[: mcap.stat().st_size // 2]
+        (bag / 'grid.mcap').write_bytes(data)
+    fit_fails(work, bag.name, f'run-{damage}', bag.name, 'corrupt')
+
+
+def test_bag_without_the_layout_topics(work: Path) -> None:
+    _chatter_bag(work / 'chatter')
+    line = fit_fails(work, 'chatter', 'run-chatter', 'chatter', 'has no topic /pendulum/joint_states')
+    assert '/chatter (std_msgs/msg/String)' in line
+
+
+@pytest.mark.parametrize('value', [float('nan'), float('inf')], ids=['nan', 'inf'])
+def test_bag_of_only_non_finite_states(work: Path, value: float) -> None:
+    name = f'bad-{value}'
+    _pendulum_bag_of(work / name, value)
+    fit_fails(work, name, f'run-{value}', 'no transitions could be extracted', name, 'NaN/inf')
+
+
+def test_k_the_data_cannot_support(work: Path, slow: dict[str, Future]) -> None:
+    one_error_line(slow['k500'].result(), 'cannot support 500 components')
+    no_finished_run(work / 'run-k500')
+
+
+def test_singular_system(work: Path, slow: dict[str, Future]) -> None:
+    for result in slow['singular'].result():
+        ok(result)
+    # judging the actor needs the true optimum: a Riccati equation without a stabilising solution
+    line = one_error_line(poem(work, 'evaluate', 'singular-run', '--json'), 'singular')
+    assert line.startswith('poem: error: ')
+
+
+@pytest.mark.parametrize('args, sub, fragment', [
+    (['generate', 'pendulum', '--out', 'g', '--grid', '50x50'], 'generate', "three positive sizes"),
+    (['fit', '--out', 'run-nobag'], 'fit', 'required: bags'),
+    (['bag'], 'bag', 'required: ACTION'),
+    (['frobnicate'], '', "invalid choice: 'frobnicate'"),
+], ids=['grid-of-two', 'fit-without-bag', 'bag-without-action', 'unknown-command'])
+def test_wrong_command_line(work: Path, args: list[str], sub: str, fragment: str) -> None:
+    result = poem(work, *args)
+    prog = f'poem {sub}'.strip()
+    line = one_error_line(result, fragment)
+    assert result.returncode == 2
+    assert line.startswith(f'{prog}: error: ') and line.endswith(f'(see {prog} --help)')
+    assert not (work / 'g').exists() and not (work / 'run-nobag').exists()
+
+
+def test_unknown_config_key(work: Path, grid_bag: Path) -> None:
+    line = fit_fails(work, grid_bag.name, 'run-unknown-key', "unknown config key 'mixture.foo'",
+                     extra=('--config', 'unknown-key.yaml'))
+    for valid in ('components', 'covariance', 'ridge'):
+        assert valid in line
+
+
+def test_existing_run_directory_is_refused(work: Path, grid_bag: Path) -> None:
+    run = work / 'run-exists'
+    run.mkdir()
+    (run / 'notes.txt').write_text('mine')
+    one_error_line(poem(work, 'fit', grid_bag.name, '--out', run.name, '--quiet', '--config', 'tiny.yaml'),
+                   'run-exists', 'exists already')
+    assert sorted(p.name for p in run.iterdir()) == ['notes.txt']
+    assert not (work / 'run-exists.partial').exists()
+
+
+def test_closed_stdout_is_no_traceback(work: Path, grid_bag: Path) -> None:
+    cmd = [sys.executable, '-m', 'poem_ros.cli.main', 'bag', 'info', grid_bag.name, '--json']
+    proc = subprocess.Popen(cmd, cwd=work, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # the reader of a pipe (`| head`) went away before anything was written
+    err = proc.stderr.read()
+    proc.wait(timeout=300)
+    assert 'Traceback' not in err and 'Exception ignored' not in err, err
+    assert proc.returncode != 0
