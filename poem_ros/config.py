@@ -87,7 +87,7 @@ DEFAULTS: dict[str, Any] = {
         'ensemble': 1,
         'pessimism': 0.0,
         'density_weight': 0.0,
-        'density_floor': -6.0,
+        'density_quantile': 0.05,
     },
     'policy': {
         'kind': 'mlp',

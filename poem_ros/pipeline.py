@@ -23,6 +23,7 @@ from torch import nn
 
 from poem_ros.config import dump_config, system_dims
 from poem_ros.core.dataset import DataError, Transitions
+from poem_ros.core.guards import DensityPenalty, density_floor
 from poem_ros.core.mixture import EMSettings
 from poem_ros.core.model import ModelSettings, PoemModel, fit_model
 from poem_ros.core.optimise import OptimisationResult, OptimiserSettings, optimise
@@ -174,7 +175,12 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
         bic = bic or scores
     support = _support(train, cfg['transition']['support'], seed)
     members = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
-    objective = EnsembleObjective(members, guard['pessimism'])
+    penalty = None
+    if guard['density_weight'] > 0:
+        judged = torch.as_tensor(np.concatenate([s0, support]))
+        penalty = DensityPenalty(models[0], judged, density_floor(models[0], train, guard['density_quantile']),
+                                 guard['density_weight'])
+    objective = EnsembleObjective(members, guard['pessimism'], penalty)
     holdout = None
     if held is not None:
         k_h = max(2, min(models[0].k, len(held) // (4 * (models[0].layout.dim + 1))))

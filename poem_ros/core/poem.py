@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from poem_ros.core.guards import DensityPenalty
 from poem_ros.core.model import PoemModel
 from poem_ros.core.transition import BlockIntegral, ProjectedIntegral, TaylorIntegral
 
@@ -107,15 +108,27 @@ class Objective:
 
 @dataclass
 class EnsembleObjective:
-    """Pessimistic Ĵ over several models: mean − β · standard deviation (§9)."""
+    """Pessimistic Ĵ over several models, mean − β · standard deviation, minus a density penalty (§9)."""
 
     members: list[Objective]
     pessimism: float = 0.0
+    penalty: DensityPenalty | None = None
+
+    def _penalty(self, actor: nn.Module, scale: float | None) -> float:
+        """The density penalty's value; with ``scale``, accumulate −scale·∇penalty too."""
+        if self.penalty is None:
+            return 0.0
+        if scale is None:
+            with torch.no_grad():
+                return float(self.penalty.value(actor))
+        pen = self.penalty.value(actor)
+        (-scale * pen).backward()
+        return float(pen.detach())
 
     def evaluate(self, actor: nn.Module) -> tuple[float, list[float]]:
-        """Combined Ĵ and each member's."""
+        """Combined objective and each member's Ĵ."""
         js = [m.evaluate(actor) for m in self.members]
-        return self._combine(js), js
+        return self._combine(js) - self._penalty(actor, None), js
 
     def _combine(self, js: list[float]) -> float:
         """mean − β std."""
@@ -124,15 +137,15 @@ class EnsembleObjective:
         return float(t.mean()) - self.pessimism * spread
 
     def backward(self, actor: nn.Module, scale: float = 1.0) -> tuple[float, list[float]]:
-        """Combined Ĵ; accumulates scale·∇(mean − β std) using each member's exact gradient."""
+        """Combined objective; accumulates scale·∇ of it using each member's exact gradient."""
         n = len(self.members)
         if n == 1 or self.pessimism == 0.0:
             js = [m.backward(actor, scale / n) for m in self.members]
-            return self._combine(js), js
+            return self._combine(js) - self._penalty(actor, scale), js
         js = [m.evaluate(actor) for m in self.members]
         t = torch.tensor(js, dtype=torch.float64)
         spread = float(t.std(unbiased=False))
         for m, j in zip(self.members, js):
             coef = 1.0 / n - self.pessimism * ((j - float(t.mean())) / (n * spread) if spread > 0 else 0.0)
             m.backward(actor, scale * coef)
-        return self._combine(js), js
+        return self._combine(js) - self._penalty(actor, scale), js

@@ -112,7 +112,7 @@ def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
     with torch.no_grad():
         program = torch.export.export(actor, (example,), dynamic_shapes=({0: batch},))
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.stem}.', suffix='.tmp.pt2')
     os.close(fd)
     try:
         torch.export.save(program, tmp)

@@ -94,6 +94,8 @@ def gradcheck(cfg: dict[str, Any], data: Transitions, policies: int, seed: int) 
         est = actor.gain.grad.detach().reshape(-1).numpy()
         rows.append({'params': theta.tolist(), 'grad_hat': est.tolist(), 'grad_true': truth.tolist(),
                      'angle_deg': angle_deg(est, truth)})
+    if not rows:
+        raise ValueError(f'none of {len(draws)} drawn gains is stable; change gradcheck.gain_mean/gain_std')
     angles = np.array([r['angle_deg'] for r in rows])
     truths = np.array([r['grad_true'] for r in rows])
     unit = truths / np.linalg.norm(truths, axis=1, keepdims=True)

@@ -129,3 +129,31 @@ def test_terminal_transitions_end_the_value() -> None:
     with torch.no_grad():
         reward_model = (model.policy_features(obj.initial_states, actor) @ model.reward).mean()
     assert obj.evaluate(actor) == pytest.approx(float(reward_model), rel=1e-9)
+
+
+def test_density_penalty_gradient_is_exact_and_lowers_the_objective() -> None:
+    from poem_ros.core.guards import DensityPenalty, density_floor
+    obj, actor = _problem('crn', 'block', k=5)
+    states = obj.initial_states
+    data_floor = density_floor(obj.model, Transitions(states.numpy(), actor(states).detach().numpy(),
+                                                      np.zeros(len(states)), states.numpy(),
+                                                      np.zeros(len(states), bool), np.zeros(len(states), bool),
+                                                      np.arange(len(states))), 0.9)
+    pen = DensityPenalty(obj.model, states, data_floor, 5.0)
+    ens = EnsembleObjective([obj], penalty=pen)
+    plain = EnsembleObjective([obj])
+    assert ens.evaluate(actor)[0] < plain.evaluate(actor)[0]
+    actor.zero_grad()
+    ens.backward(actor)
+    g = actor.gain.grad.clone()
+    eps = 1e-6
+    for i in range(g.numel()):
+        with torch.no_grad():
+            actor.gain[i] += eps
+        jp = ens.evaluate(actor)[0]
+        with torch.no_grad():
+            actor.gain[i] -= 2 * eps
+        jm = ens.evaluate(actor)[0]
+        with torch.no_grad():
+            actor.gain[i] += eps
+        assert float(g[i]) == pytest.approx((jp - jm) / (2 * eps), rel=1e-5, abs=1e-8)
