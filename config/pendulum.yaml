@@ -34,6 +34,7 @@
       covariance: block
       representation: auto
       dequantize: true
+      tol: 1.0e-6
     transition:
       integral: unscented
       samples: 2000

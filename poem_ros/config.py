@@ -66,7 +66,7 @@ DEFAULTS: dict[str, Any] = {
         'covariance': 'block',
         'representation': 'auto',
         'ridge': 1.0e-6,
-        'tol': 1.0e-6,
+        'tol': 1.0e-5,
         'max_iter': 300,
         'kmeans_init': 1,
         'action_floor': 'auto',

@@ -102,14 +102,19 @@ def log_gaussian(x: torch.Tensor, means: torch.Tensor, covariances: torch.Tensor
     return torch.cat(out, dim=0)
 
 
-def _m_step(x: torch.Tensor, resp: torch.Tensor, s: EMSettings) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _outer(x: torch.Tensor) -> torch.Tensor:
+    """Row-wise x xᵀ flattened (n, D²): computed once per fit, shared by both EM steps."""
+    return (x.unsqueeze(2) * x.unsqueeze(1)).reshape(x.shape[0], -1)
+
+
+def _m_step(x: torch.Tensor, outer: torch.Tensor, resp: torch.Tensor,
+            s: EMSettings) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Weighted means and constrained covariances; dead components get the global moments."""
     n, dim = x.shape
     nk = resp.sum(0)
     alive = nk > 1e-8 * n
     safe = torch.where(alive, nk, torch.ones_like(nk))
     means = (resp.T @ x) / safe.unsqueeze(1)
-    outer = (x.unsqueeze(2) * x.unsqueeze(1)).reshape(n, dim * dim)
     second = (resp.T @ outer).reshape(-1, dim, dim) / safe.view(-1, 1, 1)
     cov = second - means.unsqueeze(2) * means.unsqueeze(1)
     cov = 0.5 * (cov + cov.transpose(1, 2))
@@ -128,10 +133,20 @@ def _m_step(x: torch.Tensor, resp: torch.Tensor, s: EMSettings) -> tuple[torch.T
     return weights / weights.sum(), means, cov
 
 
-def _e_step(x: torch.Tensor, weights: torch.Tensor, means: torch.Tensor,
+def _e_step(x: torch.Tensor, outer: torch.Tensor, weights: torch.Tensor, means: torch.Tensor,
             cov: torch.Tensor) -> tuple[torch.Tensor, float]:
-    """Responsibilities (n, k) and the mean log-likelihood."""
-    logp = torch.log(weights) + log_gaussian(x, means, cov)
+    """Responsibilities (n, k) and the mean log-likelihood.
+
+    The Mahalanobis forms are expanded, xᵀPx − 2xᵀPµ + µᵀPµ, so two matrix products over the
+    precomputed x xᵀ replace an (n, k, D) intermediate (standardised data keeps this accurate).
+    """
+    chol = torch.linalg.cholesky(cov)
+    prec = torch.cholesky_inverse(chol)
+    pmu = (prec @ means.unsqueeze(2)).squeeze(2)
+    maha = outer @ prec.reshape(prec.shape[0], -1).T - 2.0 * (x @ pmu.T) + (pmu * means).sum(1)
+    half_logdet = torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    log_n = -0.5 * x.shape[1] * math.log(2.0 * math.pi) - half_logdet - 0.5 * maha
+    logp = torch.log(weights) + log_n
     norm = torch.logsumexp(logp, dim=1, keepdim=True)
     return torch.exp(logp - norm), float(norm.mean())
 
@@ -151,16 +166,17 @@ def fit_mixture(x: np.ndarray | torch.Tensor, k: int, settings: EMSettings) -> M
     km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(xt.numpy())
     resp = torch.zeros(n, k, dtype=torch.float64)
     resp[torch.arange(n), torch.as_tensor(km.labels_, dtype=torch.long)] = 1.0
-    weights, means, cov = _m_step(xt, resp, settings)
+    outer = _outer(xt)
+    weights, means, cov = _m_step(xt, outer, resp, settings)
     history: list[float] = []
     converged = False
     for _ in range(settings.max_iter):
-        resp, ll = _e_step(xt, weights, means, cov)
+        resp, ll = _e_step(xt, outer, weights, means, cov)
         history.append(ll)
         if len(history) > 1 and abs(history[-1] - history[-2]) < settings.tol * max(1.0, abs(history[-1])):
             converged = True
             break
-        weights, means, cov = _m_step(xt, resp, settings)
+        weights, means, cov = _m_step(xt, outer, resp, settings)
     return Mixture(weights, means, cov, history[-1], history, converged)
 
 

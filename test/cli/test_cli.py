@@ -139,7 +139,7 @@ def rounds(work: Path) -> list[dict[str, list[object]]]:
          'value': [*POEM, 'value', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--json'],
          'bag-info': [*POEM, 'bag', 'info', 'grid', '--json'],
          'bag-export': [*POEM, 'bag', 'export', 'grid', '--out', 'grid.npz']},
-        {'evaluate': [*POEM, 'evaluate', 'run-a', '--json'],
+        {'evaluate': [*POEM, 'evaluate', 'run-a', '--json', '--plot'],
          'evaluate-lqr': [*POEM, 'evaluate', 'lqr-run', '--json'],
          # a fresh interpreter (-I: neither cwd nor PYTHONPATH on sys.path) that never imports poem_ros
          'load-actors': [sys.executable, '-I', '-c', LOAD_ACTORS, *actors]},
@@ -206,9 +206,11 @@ def test_fit_writes_a_finished_run(work: Path, results: dict) -> None:
     assert summary['transitions'] == GRID_TRANSITIONS and finite(summary['j_hat'])
 
 
-def test_evaluate_pendulum_json(results: dict) -> None:
+def test_evaluate_pendulum_json(work: Path, results: dict) -> None:
     out = json_of(results['evaluate'])
     assert finite(out['hanging_down_500']) and finite(out['gym_mean_200'])
+    plot = work / out['plot']
+    assert plot.name == 'evaluation.png' and plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
 def test_same_seed_gives_the_same_actor(work: Path, results: dict) -> None:
