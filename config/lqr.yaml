@@ -1,5 +1,8 @@
 # LQR of the thesis (POEM.md §10): x' = Ax + Bu, r = -(x'Qx + u'Ru), gamma 0.5,
 # behaviour u = K_b x + N(0, 0.3^2) with K_b = diag(-1.2, -1.1), 2000 trajectories x 20 steps.
+# Full covariances with the Taylor integral (the dynamics are linear, so each component's
+# linear expert is exact) and the density guard, which stops the gain where the data ends
+# instead of running past K* into unstable gains on the reward regression's extrapolation.
 /**:
   ros__parameters:
     system:
@@ -29,11 +32,13 @@
       initial_high: [1.0, 1.0]
     mixture:
       components: [70]
-      covariance: block
+      covariance: full
     transition:
-      integral: unscented
+      integral: taylor
     guard:
       holdout_fraction: 0.0
+      density_weight: 1.0
+      density_quantile: 0.05
     policy:
       kind: linear
       gain_structure: diagonal

@@ -212,7 +212,11 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
             on_iteration: Callable[[dict[str, Any]], None] | None = None,
             should_stop: Callable[[], bool] | None = None,
             sources: list[str] | None = None) -> dict[str, Any]:
-    """The whole offline job into a run directory; returns the summary (also summary.json)."""
+    """The whole offline job into a run directory; returns the summary (also summary.json).
+
+    metrics.jsonl is streamed while optimising and rewritten whole at the end, so a resumed fit
+    ends with every iteration once.
+    """
     out = Path(out)
     if out.exists():
         raise RunError(f'run directory {out} exists already; choose another --out or remove it')
@@ -221,7 +225,7 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     problem = prepare(cfg, data, seed, log)
     (partial / 'config.yaml').write_text(dump_config(cfg))
     np.savez(partial / 'mixture.npz', **problem.models[0].to_numpy())
-    metrics = open(partial / 'metrics.jsonl', 'a')
+    metrics = open(partial / 'metrics.jsonl', 'w')
 
     def record(row: dict[str, Any]) -> None:
         metrics.write(json.dumps(row, default=float) + '\n')
@@ -238,11 +242,13 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     if should_stop is not None and should_stop():
         raise InterruptedError('fit stopped before it finished; the partial run can resume')
     opt_seconds = time.perf_counter() - t0
+    tmp = partial / 'metrics.jsonl.tmp'
+    tmp.write_text(''.join(json.dumps(row, default=float) + '\n' for row in result.history))
+    os.replace(tmp, partial / 'metrics.jsonl')
     problem.actor.load_state_dict(result.best_state)
     j_final = problem.objective.evaluate(problem.actor)[0]
     save_state(problem.actor, problem.spec, problem.state_map, problem.input_scale, partial / 'actor.state.pt')
     export_actor(problem.actor, problem.spec['state_dim'], partial / 'actor.pt2')
-    iters = [h for h in result.history if not h.get('rejected')]
     summary = {
         'method': 'poem', 'seed': seed, 'system': cfg['system']['name'], 'transitions': len(data),
         'episodes': data.num_episodes, 'sources': sources or [], 'components': problem.models[0].k,

@@ -183,7 +183,7 @@ def make_integral(name: str, model: PoemModel, samples: int, seed: int,
                   support: torch.Tensor | None = None) -> BlockIntegral | TaylorIntegral | ProjectedIntegral:
     """The integral named in config (transition.integral)."""
     if name == 'taylor':
-        if model.layout.block_split is not None and _is_block(model):
+        if _is_block(model):
             raise ValueError("transition.integral 'taylor' needs mixture.covariance: full")
         return TaylorIntegral(model)
     if name.startswith('projected'):

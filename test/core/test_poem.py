@@ -9,7 +9,7 @@ import torch
 from poem_ros.config import load_config
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.poem import EnsembleObjective, Objective, solve_value
-from poem_ros.core.transition import BlockIntegral, TaylorIntegral
+from poem_ros.core.transition import BlockIntegral
 from poem_ros.envs.generators import generate
 from poem_ros.pipeline import make_actor, model_settings, objective_for, state_map_for, action_limits
 from poem_ros.core.model import fit_model
