@@ -13,7 +13,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -173,6 +173,7 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
         model, scores = fit_model(train, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
         models.append(model)
         bic = bic or scores
+        settings = replace(settings, components=(model.k,))
     support = _support(train, cfg['transition']['support'], seed)
     members = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
     penalty = None
@@ -185,8 +186,7 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     if held is not None:
         k_h = max(2, min(models[0].k, len(held) // (4 * (models[0].layout.dim + 1))))
         log(f'fitting held-out mixture (k {k_h}) on {len(held)} transitions')
-        held_settings = ModelSettings(**{**settings.__dict__, 'components': (k_h,)})
-        hmodel, _ = fit_model(held, sm, cfg['gamma'], held_settings, low, high, seed + 555)
+        hmodel, _ = fit_model(held, sm, cfg['gamma'], replace(settings, components=(k_h,)), low, high, seed + 555)
         holdout = EnsembleObjective([objective_for(cfg, hmodel, s0, _support(held, cfg['transition']['support'], seed),
                                                    seed + 99)])
     fit_seconds = time.perf_counter() - t0

@@ -1,0 +1,65 @@
+"""The one pipeline `poem fit` and the learner share: guards wired in, atomic run dir, resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from poem_ros.config import load_config
+from poem_ros.envs.generators import generate
+from poem_ros.pipeline import RunError, fit_run
+
+OVERRIDES = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
+             'initial_state': {'kind': 'uniform'}, 'data': {'initial_low': [-1.0, -1.0], 'initial_high': [1.0, 1.0]},
+             'policy': {'kind': 'linear'}, 'mixture': {'components': [4]},
+             'transition': {'integral': 'unscented', 'support': 50},
+             'optimizer': {'iterations': 6, 'checkpoint_every': 2},
+             'guard': {'ensemble': 2, 'pessimism': 1.0, 'holdout_fraction': 0.3, 'eval_every': 2,
+                       'density_weight': 1.0}}
+
+
+@pytest.fixture(scope='module')
+def setup():
+    torch.set_num_threads(1)
+    cfg = load_config(None, overrides=OVERRIDES)
+    return cfg, generate(cfg, episodes=40, steps=6, seed=0)
+
+
+def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
+    cfg, data = setup
+    summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
+    run = tmp_path / 'run'
+    assert sorted(p.name for p in run.iterdir()) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl',
+                                                      'mixture.npz', 'summary.json']
+    assert not (tmp_path / 'run.partial').exists()
+    assert summary['ensemble'] == 2 and summary['selected_by'] == 'holdout'
+    assert summary['selected_iteration'] % 2 == 0
+    rows = [json.loads(line) for line in (run / 'metrics.jsonl').read_text().splitlines()]
+    assert [r['iteration'] for r in rows] == list(range(6))
+    assert all(len(r['j_members']) == 2 for r in rows)
+    assert json.loads((run / 'summary.json').read_text()) == json.loads(json.dumps(summary))
+    with pytest.raises(RunError, match='exists already'):
+        fit_run(cfg, data, run, seed=0)
+
+
+def test_interrupted_fit_resumes_to_the_same_result(tmp_path: Path, setup) -> None:
+    cfg, data = setup
+    calls = {'n': 0}
+
+    def stop_after_four() -> bool:
+        calls['n'] += 1
+        return calls['n'] > 4
+
+    with pytest.raises(InterruptedError):
+        fit_run(cfg, data, tmp_path / 'run', seed=0, should_stop=stop_after_four)
+    assert not (tmp_path / 'run').exists()
+    assert (tmp_path / 'run.partial' / 'checkpoint.pt').is_file()
+    assert not (tmp_path / 'run.partial' / 'summary.json').exists()
+    resumed = fit_run(cfg, data, tmp_path / 'run', seed=0)
+    straight = fit_run(cfg, data, tmp_path / 'straight', seed=0)
+    assert resumed['gain'] == pytest.approx(straight['gain'], rel=1e-12)
+    rows = [json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()]
+    assert [r['iteration'] for r in rows] == list(range(6))
