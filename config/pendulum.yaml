@@ -1,7 +1,8 @@
 # Swing-up pendulum (gymnasium Pendulum-v1 dynamics), learned from the thesis's uniform grid
 # (50 angles x 50 velocities x actions {-2, 0, 2} = 7500 one-step transitions).
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
-# mixture over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, unscented integral.
+# mixture over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, unscented integral,
+# and an ensemble of 3 mixtures (seeds) with the pessimistic objective mean - 1.0 * spread.
 /**:
   ros__parameters:
     system:
@@ -40,6 +41,8 @@
       samples: 2000
     guard:
       holdout_fraction: 0.0
+      ensemble: 3
+      pessimism: 1.0
     policy:
       kind: mlp
       hidden: [50]
