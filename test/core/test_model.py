@@ -16,14 +16,6 @@ from poem_ros.core.policies import LinearActor, MLPActor
 from poem_ros.core.representation import StateMap, Standardizer
 
 
-@pytest.fixture(autouse=True, scope='module')
-def _one_thread():
-    """Tiny problems: extra intra-op threads only contend for the shared cores."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 # --- representation ---------------------------------------------------------------------------------
 

@@ -23,14 +23,6 @@ LQR = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-line
        'policy': {'kind': 'linear'}}
 
 
-@pytest.fixture(autouse=True, scope='module')
-def _one_thread():
-    """Tiny problems: extra intra-op threads only contend for the shared cores."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 @pytest.fixture(scope='module')
 def problem(_one_thread):

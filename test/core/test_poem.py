@@ -46,6 +46,22 @@ def _grad(actor) -> torch.Tensor:
     return torch.cat([p.grad.reshape(-1) for p in actor.parameters()])
 
 
+def _fd_gain_gradient(evaluate, actor, eps: float = 1e-6) -> torch.Tensor:
+    """Central differences of ``evaluate(actor)`` in each entry of the linear actor's gain."""
+    fd = torch.zeros_like(actor.gain)
+    for i in range(actor.gain.numel()):
+        with torch.no_grad():
+            actor.gain[i] += eps
+        jp = evaluate(actor)
+        with torch.no_grad():
+            actor.gain[i] -= 2 * eps
+        jm = evaluate(actor)
+        with torch.no_grad():
+            actor.gain[i] += eps
+        fd[i] = (jp - jm) / (2 * eps)
+    return fd
+
+
 @pytest.mark.parametrize('integral,covariance,policy', [('crn', 'block', 'linear'), ('unscented', 'block', 'mlp'),
                                                         ('gauss-hermite-3', 'block', 'linear'),
                                                         ('taylor', 'full', 'linear'), ('taylor', 'full', 'mlp')])
@@ -68,19 +84,7 @@ def test_gradient_matches_finite_differences(integral: str, covariance: str) -> 
     actor.zero_grad()
     obj.backward(actor)
     g = actor.gain.grad.clone()
-    eps = 1e-6
-    fd = torch.zeros_like(g)
-    for i in range(g.numel()):
-        with torch.no_grad():
-            actor.gain[i] += eps
-        jp = obj.evaluate(actor)
-        with torch.no_grad():
-            actor.gain[i] -= 2 * eps
-        jm = obj.evaluate(actor)
-        with torch.no_grad():
-            actor.gain[i] += eps
-        fd[i] = (jp - jm) / (2 * eps)
-    assert torch.allclose(g, fd, rtol=1e-5, atol=1e-8)
+    assert torch.allclose(g, _fd_gain_gradient(obj.evaluate, actor), rtol=1e-5, atol=1e-8)
 
 
 def test_value_solves_bellman() -> None:
@@ -100,17 +104,7 @@ def test_pessimistic_ensemble_gradient_is_exact() -> None:
     actor.zero_grad()
     ens.backward(actor)
     g = actor.gain.grad.clone()
-    eps = 1e-6
-    for i in range(g.numel()):
-        with torch.no_grad():
-            actor.gain[i] += eps
-        jp = ens.evaluate(actor)[0]
-        with torch.no_grad():
-            actor.gain[i] -= 2 * eps
-        jm = ens.evaluate(actor)[0]
-        with torch.no_grad():
-            actor.gain[i] += eps
-        assert float(g[i]) == pytest.approx((jp - jm) / (2 * eps), rel=1e-5, abs=1e-8)
+    assert torch.allclose(g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8)
 
 
 def test_terminal_transitions_end_the_value() -> None:
@@ -146,14 +140,4 @@ def test_density_penalty_gradient_is_exact_and_lowers_the_objective() -> None:
     actor.zero_grad()
     ens.backward(actor)
     g = actor.gain.grad.clone()
-    eps = 1e-6
-    for i in range(g.numel()):
-        with torch.no_grad():
-            actor.gain[i] += eps
-        jp = ens.evaluate(actor)[0]
-        with torch.no_grad():
-            actor.gain[i] -= 2 * eps
-        jm = ens.evaluate(actor)[0]
-        with torch.no_grad():
-            actor.gain[i] += eps
-        assert float(g[i]) == pytest.approx((jp - jm) / (2 * eps), rel=1e-5, abs=1e-8)
+    assert torch.allclose(g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8)

@@ -14,14 +14,6 @@ from poem_ros.core.policies import (LinearActor, MLPActor, atomic_write_bytes, b
 from poem_ros.core.representation import StateMap, Standardizer
 
 
-@pytest.fixture(autouse=True, scope='module')
-def _one_thread():
-    """Tiny problems: extra intra-op threads only contend for the shared cores."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 PENDULUM = StateMap(2, (0,))
 SCALE = Standardizer(torch.tensor([0.1, -0.2, 0.5], dtype=torch.float64),

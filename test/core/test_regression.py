@@ -12,14 +12,6 @@ from poem_ros.core.mixture import Mixture
 from poem_ros.core.regression import GMR
 
 
-@pytest.fixture(autouse=True, scope='module')
-def _one_thread():
-    """Tiny problems: extra intra-op threads only contend for the shared cores."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def _mixture(k: int, dim: int, seed: int) -> Mixture:
     """A random full-covariance mixture (well conditioned, distinct means)."""

@@ -16,14 +16,6 @@ from poem_ros.core.representation import StateMap
 from poem_ros.core.transition import BlockIntegral, make_integral, standard_nodes
 
 
-@pytest.fixture(autouse=True, scope='module')
-def _one_thread():
-    """Tiny problems: extra intra-op threads only contend for the shared cores."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def _normal_moment(powers: tuple[int, ...]) -> float:
     """E[Π x_j^p_j] under N(0, I): Π (p_j − 1)!! for even p_j, else 0."""
