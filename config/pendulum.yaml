@@ -1,7 +1,7 @@
 # Swing-up pendulum (gymnasium Pendulum-v1 dynamics), learned from the thesis's uniform grid
 # (50 angles x 50 velocities x actions {-2, 0, 2} = 7500 one-step transitions).
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
-# mixture over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, unscented integral,
+# mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, unscented integral,
 # and an ensemble of 3 mixtures (seeds) with the pessimistic objective mean - 1.0 * spread.
 /**:
   ros__parameters:
@@ -31,7 +31,7 @@
       initial_low: [-3.141592653589793, -1.0]
       initial_high: [3.141592653589793, 1.0]
     mixture:
-      components: [100]
+      components: [70]
       covariance: block
       representation: auto
       dequantize: true
