@@ -7,14 +7,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from tiny_lqr import LQR
 
 from poem_ros.config import load_config
 from poem_ros.envs.generators import generate
 from poem_ros.pipeline import RunError, fit_run
 
-OVERRIDES = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
-             'initial_state': {'kind': 'uniform'}, 'data': {'initial_low': [-1.0, -1.0], 'initial_high': [1.0, 1.0]},
-             'policy': {'kind': 'linear'}, 'mixture': {'components': [4]},
+OVERRIDES = {**LQR, 'mixture': {'components': [4]},
              'transition': {'integral': 'unscented', 'support': 50},
              'optimizer': {'iterations': 6, 'checkpoint_every': 2},
              'guard': {'ensemble': 2, 'pessimism': 1.0, 'holdout_fraction': 0.3, 'eval_every': 2,

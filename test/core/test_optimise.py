@@ -10,34 +10,16 @@ import numpy as np
 import pytest
 import torch
 
-from poem_ros.config import load_config
-from poem_ros.core.model import fit_model
 from poem_ros.core.optimise import OptimiserSettings, optimise
 from poem_ros.core.poem import EnsembleObjective, SingularSystemError
-from poem_ros.envs.generators import generate
-from poem_ros.pipeline import action_limits, make_actor, model_settings, objective_for, state_map_for
-
-LQR = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
-       'initial_state': {'kind': 'uniform'}, 'data': {'initial_low': [-1.0, -1.0], 'initial_high': [1.0, 1.0]},
-       'mixture': {'components': [4]}, 'transition': {'integral': 'unscented', 'samples': 64, 'support': 40},
-       'policy': {'kind': 'linear'}}
-
-
+from tiny_lqr import tiny_lqr
 
 @pytest.fixture(scope='module')
 def problem(_one_thread):
     """A deterministic (unscented) Ĵ of a small LQR model, and a factory of identical fresh actors."""
-    cfg = load_config(None, overrides=LQR)
-    data = generate(cfg, episodes=20, steps=10, seed=0)
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, 0)
-    s0 = np.random.default_rng(1).uniform(-1, 1, (16, 2))
-    obj = objective_for(cfg, model, s0, data.states[:40], 0)
-
-    def fresh():
-        return make_actor(cfg, sm, data, 0)[0]
-
+    obj, fresh = tiny_lqr({'mixture': {'components': [4]},
+                           'transition': {'integral': 'unscented', 'samples': 64, 'support': 40}},
+                          episodes=20, support=40)
     return EnsembleObjective([obj]), fresh
 
 

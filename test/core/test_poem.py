@@ -6,33 +6,21 @@ import numpy as np
 import pytest
 import torch
 
+from tiny_lqr import LQR, tiny_lqr
+
 from poem_ros.config import load_config
 from poem_ros.core.dataset import Transitions
+from poem_ros.core.model import fit_model
 from poem_ros.core.poem import EnsembleObjective, Objective, solve_value
 from poem_ros.core.transition import BlockIntegral
-from poem_ros.envs.generators import generate
-from poem_ros.pipeline import make_actor, model_settings, objective_for, state_map_for, action_limits
-from poem_ros.core.model import fit_model
-
-LQR = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
-       'initial_state': {'kind': 'uniform'}, 'data': {'initial_low': [-1.0, -1.0], 'initial_high': [1.0, 1.0]},
-       'policy': {'kind': 'linear'}}
+from poem_ros.pipeline import action_limits, make_actor, model_settings, objective_for, state_map_for
 
 
 def _problem(integral: str, covariance: str, policy: str = 'linear', k: int = 6):
-    over = {**LQR, 'mixture': {'components': [k], 'covariance': covariance},
-            'transition': {'integral': integral, 'samples': 64, 'support': 60},
-            'policy': {'kind': policy, 'hidden': [8]}}
-    cfg = load_config(None, overrides=over)
-    data = generate(cfg, episodes=30, steps=10, seed=0)
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, 0)
-    s0 = np.random.default_rng(1).uniform(-1, 1, (16, 2))
-    support = data.states[:60]
-    obj = objective_for(cfg, model, s0, support, 0)
-    actor, _, _ = make_actor(cfg, sm, data, 0)
-    return obj, actor
+    obj, fresh = tiny_lqr({'mixture': {'components': [k], 'covariance': covariance},
+                           'transition': {'integral': integral, 'samples': 64, 'support': 60},
+                           'policy': {'kind': policy, 'hidden': [8]}}, episodes=30, support=60)
+    return obj, fresh()
 
 
 def _full_autograd_j(obj: Objective, actor) -> torch.Tensor:
