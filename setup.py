@@ -41,6 +41,11 @@ setup(
     entry_points={
         'console_scripts': [
             'poem = poem_ros.cli.main:main',
+            'sim = poem_ros.nodes.sim:main',
+            'behaviour = poem_ros.nodes.behaviour:main',
+            'recorder = poem_ros.nodes.recorder:main',
+            'learner = poem_ros.nodes.learner:main',
+            'policy_server = poem_ros.nodes.policy_server:main',
         ],
     },
 )

@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 __all__ = ['ConfigError', 'DEFAULTS', 'load_config', 'merge', 'flatten', 'unflatten', 'dump_config',
-           'system_dims']
+           'system_dims', 'resolve', 'dump_parameters']
 
 
 class ConfigError(ValueError):
@@ -52,6 +52,7 @@ DEFAULTS: dict[str, Any] = {
         'kind': 'random',
         'gain': [-1.2, 0.0, 0.0, -1.1],
         'noise_std': 0.3,
+        'seed': 0,
     },
     'data': {
         'grid': [50, 50, 3],
@@ -124,6 +125,41 @@ DEFAULTS: dict[str, Any] = {
         'episode': 'episode',
         'joints': [],
         'reward_function': 'auto',
+    },
+    'sim': {
+        'mode': 'realtime',
+        'clock': 'wall',
+        'publish_clock': False,
+        'episodes': 0,
+        'seed': 0,
+        'lockstep_timeout': 1.0,
+        'min_subscribers': 1,
+        'start_timeout': 0.0,
+        'terminate_above': 0.0,
+        'transition_log': '',
+    },
+    'recorder': {
+        'out': 'bags',
+        'storage': 'mcap',
+        'compression': 'none',
+        'split_size_mb': 0.0,
+        'split_duration_s': 0.0,
+        'queue_depth': 1000,
+        'report_every_s': 10.0,
+        'log_time': 'source',
+    },
+    'learner': {
+        'bags': [],
+        'bag_dir': '',
+        'out_dir': 'runs',
+        'seed': 0,
+        'learn_on_start': True,
+    },
+    'policy_server': {
+        'actor': '',
+        'policy_topic': '/learner/policy',
+        'stale_after': 0.5,
+        'report_every_s': 5.0,
     },
 }
 
@@ -231,6 +267,13 @@ def _parameters_of(doc: dict[str, Any], node: str | None) -> dict[str, Any]:
     return unflatten(params)
 
 
+def resolve(tree: dict[str, Any]) -> dict[str, Any]:
+    """A full, validated config from a (partial) nested tree, e.g. a node's ROS parameters."""
+    cfg = merge(DEFAULTS, tree)
+    _validate(cfg)
+    return cfg
+
+
 def load_config(path: str | Path | None = None, node: str | None = None,
                 overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Read a parameter file (or none) and return the full, validated config tree."""
@@ -288,6 +331,44 @@ def _validate(cfg: dict[str, Any]) -> None:
         raise ConfigError("policy.kind must be 'mlp' or 'linear'")
     if not 0.0 <= cfg['guard']['holdout_fraction'] < 0.9:
         raise ConfigError('guard.holdout_fraction must lie in [0, 0.9)')
+    _validate_nodes(cfg)
+
+
+def _validate_nodes(cfg: dict[str, Any]) -> None:
+    """Checks of the node groups (sim, recorder, learner, policy_server)."""
+    sim = cfg['sim']
+    if sim['mode'] not in ('realtime', 'lockstep'):
+        raise ConfigError(f"sim.mode must be realtime or lockstep, got {sim['mode']!r}")
+    if sim['clock'] not in ('wall', 'ros'):
+        raise ConfigError(f"sim.clock must be wall or ros, got {sim['clock']!r}")
+    if sim['episodes'] < 0 or sim['min_subscribers'] < 0 or cfg['system']['episode_steps'] < 1:
+        raise ConfigError('sim.episodes and sim.min_subscribers must be >= 0, system.episode_steps >= 1')
+    if sim['lockstep_timeout'] <= 0.0:
+        raise ConfigError('sim.lockstep_timeout must be positive (seconds)')
+    rec = cfg['recorder']
+    if rec['storage'] not in ('mcap', 'sqlite3'):
+        raise ConfigError(f"recorder.storage must be mcap or sqlite3, got {rec['storage']!r}")
+    if rec['compression'] not in ('none', 'file', 'message', 'storage'):
+        raise ConfigError(f"recorder.compression must be none, file, message or storage, got {rec['compression']!r}")
+    if rec['log_time'] not in ('source', 'received'):
+        raise ConfigError(f"recorder.log_time must be source or received, got {rec['log_time']!r}")
+    if rec['queue_depth'] < 1:
+        raise ConfigError('recorder.queue_depth must be at least 1')
+    if cfg['policy_server']['stale_after'] <= 0.0:
+        raise ConfigError('policy_server.stale_after must be positive (seconds)')
+
+
+def dump_parameters(cfg: dict[str, Any]) -> str:
+    """The config as a ROS parameter file (``--params-file``): :func:`dump_config` without empty
+    lists, which ROS cannot type; each dropped key must hold its default, so nothing changes."""
+    flat, defaults = flatten(cfg), flatten(DEFAULTS)
+    empty = [k for k, v in flat.items() if isinstance(v, list) and not v]
+    changed = [k for k in empty if defaults.get(k) != []]
+    if changed:
+        raise ConfigError(f'config key(s) {", ".join(changed)} are empty lists: ROS parameters cannot hold '
+                          'an empty list, so they cannot be passed to a node')
+    tree = unflatten({k: v for k, v in flat.items() if k not in empty})
+    return yaml.safe_dump({'/**': {'ros__parameters': tree}}, sort_keys=False)
 
 
 def dump_config(cfg: dict[str, Any]) -> str:

@@ -94,3 +94,21 @@ def test_poem_help_runs_from_install(install_prefix):
                           stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert 'usage: poem' in proc.stdout
+
+
+NODES = [e for e in EXES if e != 'poem']
+
+
+@pytest.mark.parametrize('exe', NODES)
+def test_node_executables_start_from_install(install_prefix, exe):
+    """Each node answers --help, and with a misspelt parameter stops with the valid keys (status 2)."""
+    site = next((install_prefix / 'lib').glob('python3*/site-packages'))
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(install_prefix), PYTHONPATH=str(site))
+    path = str(install_prefix / 'lib' / PKG / exe)
+    helped = subprocess.run([path, '--help'], env=env, cwd=install_prefix, stdin=subprocess.DEVNULL,
+                            capture_output=True, text=True, timeout=120)
+    assert helped.returncode == 0 and '--params-file' in helped.stdout, helped.stderr
+    bad = subprocess.run([path, '--ros-args', '-p', 'sim.modee:=lockstep'], env=env, cwd=install_prefix,
+                         stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2, bad.stderr
+    assert "unknown config key 'sim.modee'" in bad.stderr and 'lockstep_timeout' in bad.stderr

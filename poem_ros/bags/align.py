@@ -1,8 +1,9 @@
 """Topics -> transitions: episodes, actions and rewards from time-ordered per-topic arrays.
 
 Transition k of an episode is (s_k, a_k, r_k, s_{k+1}) with a_k = the effort carried by state
-k+1 (the action applied over the step that led there) and r_k = the one reward message whose
-bag time lies in (t(s_k), t(s_{k+1})]. Episodes come from the episode topic when there is one,
+k+1 (the action applied over the step that led there) and r_k = its step's reward message
+(matched in publishing order, since arrival order across topics varies; by nearest time where
+messages are missing). Episodes come from the episode topic when there is one,
 else from empty efforts and stamp jumps. Bad data never becomes a transition: each kind is
 counted, reported in ``problems`` and the episode is split where it was.
 """
@@ -207,8 +208,25 @@ def _event_segments(times: np.ndarray, events: Stream, problems: _Problems) -> t
     return seg, end_kind
 
 
-def _match_rewards(times: np.ndarray, rewards: Stream, problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
-    """Per consecutive state pair, the reward logged in (t_k, t_{k+1}] and whether exactly one was."""
+def _nearest_state(times: np.ndarray, rt: np.ndarray) -> np.ndarray:
+    """Index of the state logged nearest to each reward time (the later one on a tie)."""
+    m = times.size
+    after = np.clip(np.searchsorted(times, rt, side='left'), 0, m - 1)
+    before = np.clip(after - 1, 0, m - 1)
+    return np.where(np.abs(times[before] - rt) < np.abs(times[after] - rt), before, after)
+
+
+def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
+                   problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
+    """Per consecutive state pair (k, k+1), its reward and whether exactly one was found.
+
+    Each step publishes one reward with the state it reached, and one publisher's messages keep
+    their order, but topics are logged in arrival order, which varies: a reward may be logged
+    before or after its state. So when the rewards are as many as the reached states (every
+    state but an episode's first), the i-th reward goes to the i-th reached state, provided each
+    is logged between the reached states before and after its own; otherwise each reward goes to
+    the state logged nearest to it (and that is reported).
+    """
     order = _time_order(rewards.times)
     rt = np.asarray(rewards.times, np.int64)[order]
     rv, lengths = _stack([rewards.values[i] for i in order], 1)
@@ -216,12 +234,27 @@ def _match_rewards(times: np.ndarray, rewards: Stream, problems: _Problems) -> t
     problems.add('reward message(s) empty, non-finite or not scalar (ignored)',
                  int(np.count_nonzero(~good)))
     rt, rv = rt[good], rv[good, 0]
-    lo = np.searchsorted(rt, times[:-1], side='right')
-    hi = np.searchsorted(rt, times[1:], side='right')
-    one = (hi - lo) == 1
-    value = np.full(lo.size, np.nan)
-    value[one] = rv[lo[one]]
-    return value, one
+    m = times.size
+    reached = np.flatnonzero((seg[1:] == seg[:-1]) & (seg[1:] >= 0)) + 1
+    in_order = rt.size == reached.size and rt.size > 0
+    if in_order:
+        t = times[reached].astype(np.float64)
+        lo, hi = np.r_[-np.inf, t[:-1]], np.r_[t[1:], np.inf]
+        in_order = bool(np.all((lo < rt) & (rt < hi)))
+    if in_order:
+        target = reached
+    else:
+        if rt.size:
+            problems.add('reward(s) not matched in order to the reached states (matched by nearest time)',
+                         int(rt.size))
+        target = _nearest_state(times, rt)
+    pair = target - 1
+    use = pair >= 0
+    hits = np.bincount(pair[use], minlength=m - 1)[:m - 1]
+    value = np.full(m - 1, np.nan)
+    value[pair[use]] = rv[use]
+    one = hits == 1
+    return np.where(one, value, np.nan), one
 
 
 def _empty(ds: int, da: int) -> Transitions:
@@ -321,8 +354,8 @@ def align(states: StateStream, cfg: dict[str, Any], *, rewards: Stream | None = 
 
     a = actions[1:]
     if rewards is not None:
-        r, one = _match_rewards(times, rewards, problems)
-        problems.add("transition(s) without exactly one reward message in (t(s), t(s')] (dropped)",
+        r, one = _match_rewards(times, seg, rewards, problems)
+        problems.add('transition(s) without exactly one reward message (dropped)',
                      int(np.count_nonzero(pair_ok & ~one)))
         pair_ok &= one
     else:

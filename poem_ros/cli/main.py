@@ -22,6 +22,8 @@ EXAMPLES = """examples:
   poem generate lqr --config config/lqr.yaml --out data/lqr --episodes 2000 --steps 20 --behavior noisy-linear
   poem gradcheck --config config/lqr.yaml --data data/lqr --policies 40 --seed 0 --json
   poem bag info data/grid --json
+  poem demo --out runs/demo --json        # sim, recorder, learner, policy server as node processes
+  poem bench ros --rate 1000 --duration 60  # recorder loss and throughput, policy-server latency
 """
 
 
@@ -106,6 +108,23 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
     b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
     b.add_argument('--json', action='store_true')
+
+    d = sub.add_parser('demo', help='closed loop over topics: sim + random behaviour -> recorder -> learner -> '
+                       'policy server, judged from the recorded run',
+                       description='Run the nodes as separate processes: collect random-behaviour episodes '
+                       'with the sim and the recorder, fit them with the learner node, deploy the announced '
+                       'actor with the policy server from hanging down, and print the closed-loop return '
+                       'computed from the recorded joint_states next to the offline evaluation of the same '
+                       'actor.pt2.')
+    d.add_argument('--config', type=Path, help='parameter file (default: the shipped config/pendulum.yaml)')
+    d.add_argument('--out', type=Path, help='demo directory (default runs/demo-<time>); bags, runs, logs go here')
+    d.add_argument('--episodes', type=int, default=750, help='episodes collected (default 750)')
+    d.add_argument('--steps', type=int, default=10, help='steps per collected episode (default 10)')
+    d.add_argument('--iterations', type=int, help='override optimizer.iterations')
+    d.add_argument('--seed', type=int, default=0, help='seeds the sim, the behaviour and the fit')
+    d.add_argument('--realtime', action='store_true', help='step the sim on its 1/dt timer instead of lock step')
+    d.add_argument('--timeout', type=float, default=1800.0, help='seconds allowed per phase (default 1800)')
+    d.add_argument('--json', action='store_true')
 
     bag = sub.add_parser('bag', help='inspect or convert bags')
     bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION', parser_class=_Parser)
@@ -318,14 +337,37 @@ def _config_from_bag(bag: Path, custom_data: Any, load_config: Any) -> dict[str,
         Path(fh.name).unlink()
 
 
+def _cmd_demo(a: argparse.Namespace) -> int:
+    import time
+
+    from poem_ros.cli.demo import demo_config, run_demo
+    cfg = demo_config(a.config, a.iterations)
+    out = a.out or Path('runs') / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f'demo directory {out} exists and is not empty; choose another --out')
+    log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
+    result = run_demo(cfg, out, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log)
+    if a.json:
+        print(json.dumps(result, default=float))
+        return 0
+    key = next(k for k in result['closed_loop'] if k != 'episodes')
+    print(f"demo: closed-loop {key} over topics: {result['closed_loop'][key]:.2f} "
+          f"(offline poem evaluate of the same actor: {result['offline'].get(key, float('nan')):.2f}, "
+          f"difference {result['agreement']:.2g})")
+    print(f"demo: run {result['run']}, deployed bag {result['deployed_bag']}, summary {out / 'demo.json'}")
+    return 0
+
+
 COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluate, 'value': _cmd_value,
-            'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag}
+            'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag,
+            'demo': _cmd_demo}
 
 
 _USER_ERRORS = (('poem_ros.bags.errors', 'BagError'), ('poem_ros.config', 'ConfigError'),
                 ('poem_ros.core.dataset', 'DataError'), ('poem_ros.core.mixture', 'MixtureError'),
                 ('poem_ros.core.poem', 'SingularSystemError'), ('poem_ros.envs.lqr', 'UnstableGainError'),
-                ('poem_ros.pipeline', 'RunError'), ('poem_ros.report.evaluation', 'RunNotFoundError'))
+                ('poem_ros.pipeline', 'RunError'), ('poem_ros.report.evaluation', 'RunNotFoundError'),
+                ('poem_ros.cli.demo', 'DemoError'))
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -157,8 +157,19 @@ def test_reward_count_mismatch_drops_transition(cfg: dict) -> None:
     values.insert(3, np.array([9.0]))
     tr, problems = align(js, cfg, rewards=Stream(times, values), events=ev)
     assert len(tr) == 3
-    assert np.array_equal(tr.rewards, eps[0]['r'][[0, 2, 3]])
+    assert np.array_equal(tr.rewards, eps[0]['r'][[0, 2, 4]])
     assert any(p.startswith("2 x transition(s) without exactly one reward") for p in problems)
+
+
+def test_rewards_logged_out_of_order_still_match(cfg: dict) -> None:
+    """A reward logged just before or just after its state (arrival order varies) still belongs to it."""
+    rng = np.random.default_rng(9)
+    eps = _episodes(rng, [6])
+    js, rew, ev = _streams(eps, [[EpisodeEvent.TRUNCATED]])
+    jitter = np.array([-3, 2, -1, 4, -2, 1], np.int64) * (DT // 10)
+    tr, problems = align(js, cfg, rewards=Stream(rew.times + jitter, rew.values), events=ev)
+    assert problems == []
+    assert np.array_equal(tr.rewards, eps[0]['r'])
 
 
 def test_missing_end_event_marks_truncated(cfg: dict) -> None:

@@ -1,0 +1,144 @@
+"""`poem demo`: the whole product as separate node processes, judged on what the robot did.
+
+1. collect: sim + random behaviour + recorder; episodes of ``--steps`` steps from uniform starts
+   over the whole state box (so random torques visit every part of it) → ``OUT/bags/bag_0000``;
+2. learn and deploy: learner (fits the bag, announces the actor) + policy server (loads it) +
+   recorder + sim from hanging down for ``evaluate.steps`` steps → ``OUT/deploy/bag_0000``;
+3. judge: the closed-loop return computed from the deployed run's recorded joint_states, beside
+   the offline ``poem evaluate`` of the same actor.pt2.
+The sim runs in lock step by default (each step waits for the answer: deterministic, faster than
+real time); ``--realtime`` runs it on its 1/dt timer instead.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from poem_ros.bags import read_transitions, reward_function
+from poem_ros.config import dump_parameters, merge
+from poem_ros.nodes.processes import NodeProcess, ros_env, start_node, stop_all
+
+__all__ = ['DemoError', 'packaged_config', 'run_demo', 'closed_loop_returns']
+
+
+class DemoError(RuntimeError):
+    """A demo phase that did not finish (a node exited or timed out); the message names its log."""
+
+
+def packaged_config(name: str) -> Path:
+    """A config file shipped with the package: share/poem_ros/config (colcon) or the source tree's."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory('poem_ros')) / 'config' / name
+        if share.is_file():
+            return share
+    except (ImportError, LookupError, ValueError):
+        pass
+    return Path(__file__).resolve().parents[2] / 'config' / name
+
+
+def _params(cfg: dict[str, Any], over: dict[str, Any], path: Path) -> Path:
+    """Write the config with overrides as a ROS parameter file."""
+    path.write_text(dump_parameters(merge(cfg, over)))
+    return path
+
+
+def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: str) -> None:
+    """Wait for ``proc`` to exit 0 while the others keep running; raise naming the culprit's log."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        rc = proc.wait(0.2)
+        if rc is not None:
+            if rc != 0:
+                raise DemoError(f'{what}: {proc.name} exited with status {rc}; see {proc.log}:\n{proc.tail()}')
+            return
+        dead = [p for p in others if not p.running()]
+        if dead:
+            raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
+                            f'see {dead[0].log}:\n{dead[0].tail()}')
+    raise DemoError(f'{what}: {proc.name} did not finish within {timeout:.0f} s; see {proc.log}:\n{proc.tail()}')
+
+
+def closed_loop_returns(bags: list[Path], cfg: dict[str, Any]) -> list[float]:
+    """Undiscounted return of each recorded episode, with rewards recomputed from the recorded
+    joint_states (state and applied effort) by the configured reward function."""
+    data = read_transitions(bags, cfg)
+    rewards = reward_function(cfg)(data.states, data.actions)
+    return [float(rewards[data.episodes == e].sum()) for e in np.unique(data.episodes)]
+
+
+def run_demo(cfg: dict[str, Any], out: Path, episodes: int, steps: int, seed: int, realtime: bool = False,
+             timeout: float = 1800.0, log=print) -> dict[str, Any]:
+    """Run the three phases in ``out`` and return the closed-loop and offline figures."""
+    from poem_ros.report.evaluation import evaluate_run
+    out.mkdir(parents=True, exist_ok=True)
+    env, logs = ros_env(), out / 'logs'
+    mode = 'realtime' if realtime else 'lockstep'
+    speed = float(cfg['system']['max_speed']) if cfg['system']['name'] == 'pendulum' else 1.0
+    low = [-np.pi, -speed] if cfg['system']['name'] == 'pendulum' else list(cfg['data']['initial_low'])
+    high = [np.pi, speed] if cfg['system']['name'] == 'pendulum' else list(cfg['data']['initial_high'])
+    collect = _params(cfg, {'system': {'episode_steps': steps},
+                            'initial_state': {'kind': 'uniform', 'low': low, 'high': high},
+                            'behavior': {'kind': 'random', 'seed': seed},
+                            'sim': {'mode': mode, 'episodes': episodes, 'seed': seed, 'min_subscribers': 2,
+                                    'start_timeout': 120.0},
+                            'recorder': {'out': str(out / 'bags')}}, out / 'collect.yaml')
+    t0 = time.monotonic()
+    log(f'demo: collecting {episodes} episodes of {steps} steps (random behaviour, {mode}) into {out / "bags"}')
+    procs = [start_node(n, collect, logs / 'collect', env=env) for n in ('recorder', 'behaviour')]
+    sim = start_node('sim', collect, logs / 'collect', env=env)
+    try:
+        _wait(sim, procs, timeout, 'collect')
+    finally:
+        time.sleep(0.5)
+        stop_all(procs)
+    bag = out / 'bags' / 'bag_0000'
+    collect_s = time.monotonic() - t0
+
+    ev_steps = int(cfg['evaluate']['steps'])
+    deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
+                           'sim': {'mode': mode, 'episodes': 1, 'seed': seed, 'min_subscribers': 2,
+                                   'start_timeout': timeout},
+                           'recorder': {'out': str(out / 'deploy')},
+                           'learner': {'bags': [str(bag)], 'out_dir': str(out / 'runs'), 'seed': seed},
+                           'policy_server': {'policy_topic': '/learner/policy'}}, out / 'deploy.yaml')
+    log(f'demo: learner fits {bag}; the policy server serves its actor; sim runs {ev_steps} steps from '
+        f'{cfg["initial_state"]["value"]}')
+    t1 = time.monotonic()
+    procs = [start_node(n, deploy, logs / 'deploy', env=env) for n in ('recorder', 'policy_server', 'learner')]
+    sim = start_node('sim', deploy, logs / 'deploy', env=env)
+    try:
+        _wait(sim, procs, timeout, 'deploy')
+    finally:
+        time.sleep(0.5)
+        statuses = stop_all(procs)
+    deploy_s = time.monotonic() - t1
+    run = out / 'runs' / 'run_0000'
+    returns = closed_loop_returns([out / 'deploy' / 'bag_0000'], cfg)
+    offline = evaluate_run(run, cfg)
+    key = f'hanging_down_{ev_steps}' if cfg['system']['name'] == 'pendulum' else 'return'
+    summary = json.loads((run / 'summary.json').read_text())
+    result = {'closed_loop': {key: returns[0], 'episodes': len(returns)},
+              'offline': offline,
+              'agreement': abs(returns[0] - offline[key]) if key in offline else None,
+              'mode': mode, 'collected_bag': str(bag), 'deployed_bag': str(out / 'deploy' / 'bag_0000'),
+              'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
+              'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': round(deploy_s, 1)},
+              'exit_status': statuses}
+    (out / 'demo.json').write_text(json.dumps(result, indent=2, default=float))
+    return result
+
+
+def demo_config(path: Path | None, iterations: int | None) -> dict[str, Any]:
+    """The demo's config: the given file, else the shipped config/pendulum.yaml."""
+    from poem_ros.config import load_config
+    cfg = load_config(path if path is not None else packaged_config('pendulum.yaml'))
+    if iterations is not None:
+        cfg = merge(cfg, {'optimizer': {'iterations': iterations}})
+    return cfg
+

@@ -1,0 +1,69 @@
+"""The `behaviour` node: answers every state with a command from a behaviour policy.
+
+``behavior.kind``: random (uniform in the torque limits; N(0, noise_std²) for the LQR),
+noisy-linear (u = K x + noise), energy (the pendulum's energy-pumping swing-up), zero. Seeded by
+``behavior.seed``, so a lock-step run is reproducible.
+
+    behaviour --ros-args --params-file config/pendulum.yaml -p behavior.kind:=energy
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from poem_ros.bags.errors import BagError
+from poem_ros.bags.layout import state_from_joint_state, state_spec, topic_names
+from poem_ros.envs.systems import behaviour_policy, make_system
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node
+
+__all__ = ['BehaviourNode', 'main']
+
+
+class BehaviourNode(Node):
+    """State in, behaviour action out, one command per state."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the configured behaviour policy and wire its topics."""
+        super().__init__(kwargs.pop('node_name', 'behaviour'), **NODE_OPTIONS, **kwargs)
+        self.cfg = config_from_node(self)
+        self.system = make_system(self.cfg)
+        self.spec = state_spec(self.cfg)
+        self.topics = topic_names(self.cfg)
+        rng = np.random.default_rng(int(self.cfg['behavior']['seed']))
+        self.policy = behaviour_policy(self.cfg, self.system, rng)
+        self.answered = 0
+        self.ignored = 0
+        self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable())
+        self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
+        self.get_logger().info(f"behaviour '{self.cfg['behavior']['kind']}' on {self.topics.namespace}")
+
+    def _on_state(self, msg: JointState) -> None:
+        """Publish the behaviour's action for this state; unusable states are counted and skipped."""
+        try:
+            state = state_from_joint_state(list(msg.name), np.asarray(msg.position), np.asarray(msg.velocity),
+                                           self.spec)
+        except BagError as exc:
+            self.ignored += 1
+            self.get_logger().warning(f'{exc} (ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            return
+        if not np.all(np.isfinite(state)):
+            self.ignored += 1
+            self.get_logger().warning(f'state holds NaN/inf (ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            return
+        action = np.asarray(self.policy(state.reshape(1, -1)), np.float64).reshape(-1)
+        self.pub.publish(Float64MultiArray(data=action.tolist()))
+        self.answered += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``behaviour``."""
+    return run_node(BehaviourNode, args, __doc__)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,206 @@
+"""The `policy_server` node: a learned actor in closed loop, hot-swapped without a restart.
+
+Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
+computed by the exported actor (``actor.pt2``, loaded with torch.export, no project code), clamped
+to the torque limits and never NaN (a non-finite output becomes zero effort, with a warning).
+A path announced on ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and
+checked in a background thread and swapped in between two states, so no step is dropped; a file
+that does not load or answers badly is refused and the old actor stays, with the reason logged.
+When no state has arrived for ``policy_server.stale_after`` seconds it publishes zero effort once
+and warns. The command publisher exists only once an actor is loaded, so a lock-step sim waits
+for it. Inference latency (state in to command out) is published as p50/p99/max on ``~/latency``.
+
+    policy_server --ros-args --params-file config/pendulum.yaml -p policy_server.actor:=runs/r/actor.pt2
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from poem_ros.bags.errors import BagError
+from poem_ros.bags.layout import state_from_joint_state, state_spec, topic_names
+from poem_ros.envs.systems import make_system
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node
+
+__all__ = ['ActorError', 'load_checked_actor', 'PolicyServerNode', 'main']
+
+
+class ActorError(RuntimeError):
+    """An actor file that cannot be served (missing, corrupt, wrong shapes, non-finite output)."""
+
+
+def load_checked_actor(path: str | Path, state_dim: int, action_dim: int) -> torch.nn.Module:
+    """Load ``actor.pt2`` (or a run directory holding one) and check it maps (2, ds) to finite (2, da)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / 'actor.pt2'
+    if not p.is_file():
+        raise ActorError(f'no actor file at {p}')
+    try:
+        module = torch.export.load(str(p)).module()
+        with torch.no_grad():
+            out = module(torch.zeros(2, state_dim, dtype=torch.float64))
+    except Exception as exc:  # noqa: BLE001 - any failure to load or run means the file is unusable
+        raise ActorError(f'cannot load actor {p}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
+    if tuple(out.shape) != (2, action_dim) or not torch.isfinite(out).all():
+        raise ActorError(f'actor {p} maps a (2, {state_dim}) batch to shape {tuple(out.shape)} '
+                         f'(need (2, {action_dim}), finite)')
+    return module
+
+
+class PolicyServerNode(Node):
+    """States in, actor commands out; actors swapped in when announced."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Read the config, load the initial actor if one is named, subscribe."""
+        super().__init__(kwargs.pop('node_name', 'policy_server'), **NODE_OPTIONS, **kwargs)
+        torch.set_num_threads(1)
+        self.cfg = config_from_node(self)
+        self.opts = self.cfg['policy_server']
+        self.system = make_system(self.cfg)
+        self.spec = state_spec(self.cfg)
+        self.topics = topic_names(self.cfg)
+        self.actor: torch.nn.Module | None = None
+        self.actor_path: str = ''
+        self.swaps = 0
+        self.refused_actors = 0
+        self.answered = 0
+        self.ignored = 0
+        self.nonfinite = 0
+        self.latencies_us: deque[float] = deque(maxlen=20000)
+        self.pub_cmd = None
+        self._last_state = time.monotonic()
+        self._stale_reported = True
+        self._loading = threading.Lock()
+        self._pending: tuple[torch.nn.Module, str] | None = None
+        self.pub_latency = self.create_publisher(DiagnosticArray, '~/latency', reliable())
+        self.pub_active = self.create_publisher(String, '~/active', latched())
+        self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
+        self.create_subscription(String, self.opts['policy_topic'], self._on_policy, latched())
+        self.create_timer(min(0.1, self.opts['stale_after'] / 2), self._check_stale)
+        self.create_timer(max(0.1, float(self.opts['report_every_s'])), self._report)
+        if self.opts['actor'] and self.load(self.opts['actor']):
+            self._install_pending()
+        else:
+            self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.opts['policy_topic']}")
+
+    def load(self, path: str) -> bool:
+        """Load and check an actor and queue it for installation; on failure keep the current one
+        and say why. Safe to call from any thread."""
+        with self._loading:
+            try:
+                module = load_checked_actor(path, self.spec.state_dim, self.spec.action_dim)
+            except ActorError as exc:
+                self.refused_actors += 1
+                keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'
+                self.get_logger().error(f'{exc}; {keep}')
+                return False
+            self._pending = (module, str(path))
+            return True
+
+    def _install_pending(self) -> None:
+        """Swap in a loaded actor (executor thread, between two states)."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        self.actor, self.actor_path = pending
+        self.swaps += 1
+        if self.pub_cmd is None:
+            self.pub_cmd = self.create_publisher(Float64MultiArray, self.topics.commands, reliable())
+        self.pub_active.publish(String(data=self.actor_path))
+        self.get_logger().info(f'serving actor {self.actor_path} (actor #{self.swaps})')
+
+    def _on_policy(self, msg: String) -> None:
+        """Load an announced actor in the background; states keep being answered meanwhile."""
+        if msg.data and msg.data != self.actor_path:
+            threading.Thread(target=self.load, args=(msg.data,), name='actor-load', daemon=True).start()
+
+    def _on_state(self, msg: JointState) -> None:
+        """One command per state: actor output, clamped, zero when non-finite."""
+        t0 = time.perf_counter()
+        self._last_state = time.monotonic()
+        self._stale_reported = False
+        self._install_pending()
+        actor = self.actor
+        if actor is None or self.pub_cmd is None:
+            return
+        try:
+            state = state_from_joint_state(list(msg.name), np.asarray(msg.position), np.asarray(msg.velocity),
+                                           self.spec)
+        except BagError as exc:
+            self.ignored += 1
+            self.get_logger().warning(f'{exc} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            return
+        if not np.all(np.isfinite(state)):
+            self.ignored += 1
+            self.get_logger().warning(f'state holds NaN/inf (ignored; {self.ignored} so far)',
+                                      throttle_duration_sec=2.0)
+            return
+        with torch.no_grad():
+            action = actor(torch.from_numpy(state.reshape(1, -1))).numpy().reshape(-1)
+        if not np.all(np.isfinite(action)):
+            self.nonfinite += 1
+            self.get_logger().warning(f'actor output {action.tolist()} is not finite: zero effort sent '
+                                      f'({self.nonfinite} so far)', throttle_duration_sec=2.0)
+            action = np.zeros(self.spec.action_dim)
+        action = self.system.clip_actions(action)[0]
+        self.pub_cmd.publish(Float64MultiArray(data=action.tolist()))
+        self.answered += 1
+        self.latencies_us.append((time.perf_counter() - t0) * 1e6)
+
+    def _check_stale(self) -> None:
+        """Zero effort, once, when the state stream stops; install a newly loaded actor."""
+        self._install_pending()
+        idle = time.monotonic() - self._last_state
+        if self._stale_reported or idle < self.opts['stale_after']:
+            return
+        self._stale_reported = True
+        if self.pub_cmd is not None:
+            self.pub_cmd.publish(Float64MultiArray(data=[0.0] * self.spec.action_dim))
+        self.get_logger().warning(f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent')
+
+    def latency_summary(self) -> dict[str, float]:
+        """p50, p99 and max of state-to-command latency in microseconds, and the count."""
+        lat = np.asarray(self.latencies_us)
+        if not lat.size:
+            return {'count': 0}
+        p50, p99 = np.percentile(lat, [50, 99])
+        return {'count': int(lat.size), 'p50_us': float(p50), 'p99_us': float(p99), 'max_us': float(lat.max())}
+
+    def _report(self) -> None:
+        """Latency and counts on ~/latency."""
+        values = {**self.latency_summary(), 'answered': self.answered, 'ignored': self.ignored,
+                  'nonfinite': self.nonfinite, 'swaps': self.swaps, 'refused_actors': self.refused_actors,
+                  'actor': self.actor_path}
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: latency',
+                                  message=f"{values['answered']} command(s)", hardware_id=self.get_fully_qualified_name(),
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_latency.publish(msg)
+
+    def close(self) -> None:
+        """Log the final counts and latency."""
+        s = self.latency_summary()
+        lat = f", latency p50 {s['p50_us']:.0f} µs, p99 {s['p99_us']:.0f} µs" if s['count'] else ''
+        self.get_logger().info(f'answered {self.answered} state(s), ignored {self.ignored}{lat}')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``policy_server``."""
+    return run_node(PolicyServerNode, args, __doc__)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,98 @@
+"""What every poem_ros node shares: its config from ROS parameters, QoS, and the main loop.
+
+A node is started with the same parameter file the learner and ``poem`` read
+(``--ros-args --params-file config/pendulum.yaml``); every parameter it is given is a config key
+(``system.dt``, ``sim.mode`` …), declared from the overrides and checked by :mod:`poem_ros.config`,
+so a misspelt key stops the node with the list of valid ones instead of being ignored.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import TYPE_CHECKING, Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from poem_ros.config import ConfigError, resolve, unflatten
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+__all__ = ['NODE_OPTIONS', 'config_from_node', 'reliable', 'latched', 'stamp', 'run_node', 'spin_node']
+
+NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
+_ROS_OWN = {'use_sim_time', 'start_type_description_service'}
+
+
+def config_from_node(node: Node) -> dict[str, Any]:
+    """The node's parameters (minus ROS's own) as a full, validated poem_ros config."""
+    flat = {name: p.value for name, p in node.get_parameters_by_prefix('').items()
+            if name not in _ROS_OWN and not name.startswith('qos_overrides.')}
+    return resolve(unflatten(flat))
+
+
+def reliable(depth: int = 10) -> QoSProfile:
+    """RELIABLE, KEEP_LAST, volatile: the layout topics' QoS (ros2_control's default is compatible)."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth)
+
+
+def latched() -> QoSProfile:
+    """RELIABLE, TRANSIENT_LOCAL, depth 1: a late subscriber still gets the last message."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def stamp(t_ns: int) -> Any:
+    """builtin_interfaces/Time of a time in nanoseconds."""
+    from builtin_interfaces.msg import Time
+    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def spin_node(node: Node, context: Context | None = None) -> None:
+    """Spin until the context shuts down or the node says it is finished (``node.finished``)."""
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        while rclpy.ok(context=context) and not getattr(node, 'finished', False):
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+
+
+def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str | None = None) -> int:
+    """The Jazzy-safe main of a console script: init, build, spin, always close and shut down.
+
+    ``-h``/``--help`` before ``--ros-args`` prints ``doc`` (the node module's docstring) and the
+    config groups it reads. SIGINT (KeyboardInterrupt) and SIGTERM (ExternalShutdownException) end
+    it cleanly with status 0; a config error ends it with one line and status 2.
+    """
+    argv = sys.argv if args is None else args
+    own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    if {'-h', '--help'} & set(own):
+        print((doc or '').strip())
+        print('\nParameters are poem_ros config keys (see config/*.yaml); pass them with\n'
+              '  --ros-args --params-file config/pendulum.yaml -p group.key:=value')
+        return 0
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = make()
+        spin_node(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

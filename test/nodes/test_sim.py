@@ -1,0 +1,82 @@
+"""The sim node in-process: lock step with the behaviour and the recorder, bad commands, reset."""
+
+from __future__ import annotations
+
+import numpy as np
+from node_helpers import params
+from ros_helpers import spin_until
+
+from poem_ros.bags import read_bag
+from poem_ros.config import resolve
+
+COMMON = {'system': {'episode_steps': 15},
+          'initial_state': {'kind': 'uniform', 'low': [-3.0, -1.0], 'high': [3.0, 1.0]}}
+
+
+def test_lockstep_bag_holds_exactly_the_sims_transitions(ros_context, executor, tmp_path):
+    from poem_ros.nodes.behaviour import BehaviourNode
+    from poem_ros.nodes.recorder import RecorderNode
+    from poem_ros.nodes.sim import SimNode
+    log = tmp_path / 'sim_log.npz'
+    sim = SimNode(context=ros_context, parameter_overrides=params(
+        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 3, 'min_subscribers': 2, 'transition_log': str(log)}}))
+    beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
+    rec = RecorderNode(context=ros_context, parameter_overrides=params(
+        {**COMMON, 'recorder': {'out': str(tmp_path / 'bags'), 'storage': 'sqlite3'}}))
+    for node in (sim, beh, rec):
+        executor.add_node(node)
+    assert spin_until(executor, lambda: sim.finished, timeout=30.0)
+    assert spin_until(executor, lambda: rec.totals['/pendulum/episode'] >= 6, timeout=5.0)
+    rec.close()
+    tr, problems = read_bag(tmp_path / 'bags' / 'bag_0000', resolve(COMMON))
+    expected = np.load(log)
+    assert problems == [] and len(tr) == 45 and sim.timeouts == 0
+    for key in expected.files:
+        assert np.array_equal(getattr(tr, key), expected[key]), key
+
+
+def test_bad_commands_are_refused_and_never_applied(ros_context, executor):
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+
+    from poem_ros.nodes.sim import SimNode
+    sim = SimNode(context=ros_context, parameter_overrides=params(
+        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 0, 'lockstep_timeout': 0.2}}))
+    probe = Node('probe', context=ros_context)
+    pub = probe.create_publisher(Float64MultiArray, '/pendulum/effort_controller/commands', 10)
+    executor.add_node(sim)
+    executor.add_node(probe)
+    assert spin_until(executor, lambda: sim.count_publishers('/pendulum/effort_controller/commands') > 0)
+    assert spin_until(executor, lambda: sim.sim.running, timeout=5.0)
+    for data in ([1.0, 2.0], [float('nan')], [float('inf')]):
+        pub.publish(Float64MultiArray(data=data))
+    assert spin_until(executor, lambda: sim.rejected == 3, timeout=5.0)
+    assert sim.sim.step_in_episode == 0 or sim.timeouts > 0
+    pub.publish(Float64MultiArray(data=[5.0]))
+    assert spin_until(executor, lambda: sim.sim.step_in_episode >= 1 or not sim.sim.running, timeout=5.0)
+    assert np.all(np.abs(sim._command) <= 2.0) and np.all(np.isfinite(sim._command))
+
+
+def test_realtime_steps_on_its_timer_and_reset_service_starts_a_new_episode(ros_context, executor):
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from poem_ros.nodes.sim import SimNode
+    sim = SimNode(context=ros_context, parameter_overrides=params(
+        {'system': {'dt': 0.01, 'episode_steps': 1000}, 'sim': {'min_subscribers': 1, 'publish_clock': True}}))
+    probe = Node('probe', context=ros_context)
+    got: list[JointState] = []
+    probe.create_subscription(JointState, '/pendulum/joint_states', got.append, 50)
+    client = probe.create_client(Trigger, '/sim/reset')
+    executor.add_node(sim)
+    executor.add_node(probe)
+    assert spin_until(executor, lambda: len(got) >= 10, timeout=10.0)
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got[:10]]
+    assert np.all(np.diff(stamps) == 10_000_000) and len(got[0].effort) == 0 and len(got[1].effort) == 1
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, future.done, timeout=5.0) and future.result().success
+    assert sim.sim.episode == 1
+    n = len(got)
+    assert spin_until(executor, lambda: len(got) > n + 2, timeout=5.0)
+    assert any(len(m.effort) == 0 for m in got[n - 1:])
