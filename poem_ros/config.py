@@ -53,6 +53,7 @@ DEFAULTS: dict[str, Any] = {
         'gain': [-1.2, 0.0, 0.0, -1.1],
         'noise_std': 0.3,
         'seed': 0,
+        'levels': 3,
     },
     'data': {
         'grid': [50, 50, 3],
@@ -318,8 +319,10 @@ def _validate(cfg: dict[str, Any]) -> None:
     if init['kind'] == 'uniform' and (len(init['low']) != ds or len(init['high']) != ds):
         raise ConfigError(f'initial_state.low and .high need {ds} numbers each')
     beh = cfg['behavior']
-    if beh['kind'] not in ('random', 'noisy-linear', 'energy', 'zero'):
-        raise ConfigError(f"behavior.kind must be random, noisy-linear, energy or zero, got {beh['kind']!r}")
+    if beh['kind'] not in ('random', 'noisy-linear', 'energy', 'zero', 'sweep'):
+        raise ConfigError(f"behavior.kind must be random, noisy-linear, energy, zero or sweep, got {beh['kind']!r}")
+    if beh['levels'] < 1:
+        raise ConfigError('behavior.levels must be at least 1')
     if beh['kind'] == 'noisy-linear' and len(beh['gain']) != ds * da:
         raise ConfigError(f'behavior.gain needs {ds * da} numbers (action_dim x state_dim), got {len(beh["gain"])}')
     comps = cfg['mixture']['components']

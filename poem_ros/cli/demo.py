@@ -1,7 +1,9 @@
 """`poem demo`: the whole product as separate node processes, judged on what the robot did.
 
-1. collect: sim + random behaviour + recorder; episodes of ``--steps`` steps from uniform starts
-   over the whole state box (so random torques visit every part of it) → ``OUT/bags/bag_0000``;
+1. collect: sim + behaviour + recorder → ``OUT/bags/bag_0000``: ``--data grid`` (default) cycles
+   the sim through the thesis's 50 × 50 lattice of start states for one step each while the
+   behaviour sweeps the torques {-2, 0, 2}; ``--data random`` runs ``--episodes`` episodes of
+   ``--steps`` random torques from uniform starts over the whole state box;
 2. learn and deploy: learner (fits the bag, announces the actor) + policy server (loads it) +
    recorder + sim from hanging down for ``evaluate.steps`` steps → ``OUT/deploy/bag_0000``;
 3. judge: the closed-loop return computed from the deployed run's recorded joint_states, beside
@@ -37,7 +39,7 @@ def packaged_config(name: str) -> Path:
         share = Path(get_package_share_directory('poem_ros')) / 'config' / name
         if share.is_file():
             return share
-    except (ImportError, LookupError, ValueError):
+    except (ImportError, LookupError, ValueError, OSError):
         pass
     return Path(__file__).resolve().parents[2] / 'config' / name
 
@@ -72,24 +74,44 @@ def closed_loop_returns(bags: list[Path], cfg: dict[str, Any]) -> list[float]:
     return [float(rewards[data.episodes == e].sum()) for e in np.unique(data.episodes)]
 
 
-def run_demo(cfg: dict[str, Any], out: Path, episodes: int, steps: int, seed: int, realtime: bool = False,
-             timeout: float = 1800.0, log=print) -> dict[str, Any]:
+def collect_settings(cfg: dict[str, Any], data: str, episodes: int, steps: int, seed: int) -> dict[str, Any]:
+    """Config overrides of the collection phase: 'grid' cycles the sim through the data.grid
+    lattice of start states, one step each, while the behaviour sweeps the action levels (the
+    thesis's grid, logged over topics); 'random' runs random actions from uniform starts over the
+    whole state box."""
+    from poem_ros.envs.generators import pendulum_grid
+    from poem_ros.envs.pendulum import PendulumParams
+    if cfg['system']['name'] != 'pendulum':
+        low, high = list(cfg['data']['initial_low']), list(cfg['data']['initial_high'])
+        return {'system': {'episode_steps': steps}, 'behavior': {'kind': 'random', 'seed': seed},
+                'initial_state': {'kind': 'uniform', 'low': low, 'high': high}, 'sim': {'episodes': episodes}}
+    if data == 'grid':
+        grid = [int(g) for g in cfg['data']['grid']]
+        states = pendulum_grid(PendulumParams.from_config(cfg), grid).states
+        return {'system': {'episode_steps': 1}, 'behavior': {'kind': 'sweep', 'levels': grid[2]},
+                'initial_state': {'kind': 'fixed', 'value': states.reshape(-1).tolist()},
+                'sim': {'episodes': len(states)}}
+    speed = float(cfg['system']['max_speed'])
+    return {'system': {'episode_steps': steps}, 'behavior': {'kind': 'random', 'seed': seed},
+            'initial_state': {'kind': 'uniform', 'low': [-np.pi, -speed], 'high': [np.pi, speed]},
+            'sim': {'episodes': episodes}}
+
+
+def run_demo(cfg: dict[str, Any], out: Path, data: str, episodes: int, steps: int, seed: int,
+             realtime: bool = False, timeout: float = 1800.0, log=print) -> dict[str, Any]:
     """Run the three phases in ``out`` and return the closed-loop and offline figures."""
     from poem_ros.report.evaluation import evaluate_run
     out.mkdir(parents=True, exist_ok=True)
     env, logs = ros_env(), out / 'logs'
     mode = 'realtime' if realtime else 'lockstep'
-    speed = float(cfg['system']['max_speed']) if cfg['system']['name'] == 'pendulum' else 1.0
-    low = [-np.pi, -speed] if cfg['system']['name'] == 'pendulum' else list(cfg['data']['initial_low'])
-    high = [np.pi, speed] if cfg['system']['name'] == 'pendulum' else list(cfg['data']['initial_high'])
-    collect = _params(cfg, {'system': {'episode_steps': steps},
-                            'initial_state': {'kind': 'uniform', 'low': low, 'high': high},
-                            'behavior': {'kind': 'random', 'seed': seed},
-                            'sim': {'mode': mode, 'episodes': episodes, 'seed': seed, 'min_subscribers': 2,
+    over = collect_settings(cfg, data, episodes, steps, seed)
+    collect = _params(cfg, {**over,
+                            'sim': {**over['sim'], 'mode': mode, 'seed': seed, 'min_subscribers': 2,
                                     'start_timeout': 120.0},
                             'recorder': {'out': str(out / 'bags')}}, out / 'collect.yaml')
     t0 = time.monotonic()
-    log(f'demo: collecting {episodes} episodes of {steps} steps (random behaviour, {mode}) into {out / "bags"}')
+    log(f"demo: collecting {over['sim']['episodes']} episode(s) of {over['system']['episode_steps']} step(s) "
+        f"({over['behavior']['kind']} behaviour, {mode}) into {out / 'bags'}")
     procs = [start_node(n, collect, logs / 'collect', env=env) for n in ('recorder', 'behaviour')]
     sim = start_node('sim', collect, logs / 'collect', env=env)
     try:
@@ -126,7 +148,7 @@ def run_demo(cfg: dict[str, Any], out: Path, episodes: int, steps: int, seed: in
     result = {'closed_loop': {key: returns[0], 'episodes': len(returns)},
               'offline': offline,
               'agreement': abs(returns[0] - offline[key]) if key in offline else None,
-              'mode': mode, 'collected_bag': str(bag), 'deployed_bag': str(out / 'deploy' / 'bag_0000'),
+              'mode': mode, 'data': data, 'collected_bag': str(bag), 'deployed_bag': str(out / 'deploy' / 'bag_0000'),
               'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
               'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': round(deploy_s, 1)},
               'exit_status': statuses}

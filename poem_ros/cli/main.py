@@ -109,17 +109,21 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
     b.add_argument('--json', action='store_true')
 
-    d = sub.add_parser('demo', help='closed loop over topics: sim + random behaviour -> recorder -> learner -> '
+    d = sub.add_parser('demo', help='closed loop over topics: sim + behaviour -> recorder -> learner -> '
                        'policy server, judged from the recorded run',
-                       description='Run the nodes as separate processes: collect random-behaviour episodes '
+                       description='Run the nodes as separate processes: collect episodes '
                        'with the sim and the recorder, fit them with the learner node, deploy the announced '
                        'actor with the policy server from hanging down, and print the closed-loop return '
                        'computed from the recorded joint_states next to the offline evaluation of the same '
                        'actor.pt2.')
     d.add_argument('--config', type=Path, help='parameter file (default: the shipped config/pendulum.yaml)')
     d.add_argument('--out', type=Path, help='demo directory (default runs/demo-<time>); bags, runs, logs go here')
-    d.add_argument('--episodes', type=int, default=750, help='episodes collected (default 750)')
-    d.add_argument('--steps', type=int, default=10, help='steps per collected episode (default 10)')
+    d.add_argument('--data', choices=['grid', 'random'], default='grid',
+                   help='what the collection logs: grid = the data.grid lattice of start states, one step each '
+                   'with the sweep behaviour (the thesis grid, over topics); random = random torques from uniform '
+                   'starts (default grid)')
+    d.add_argument('--episodes', type=int, default=750, help='random data: episodes collected (default 750)')
+    d.add_argument('--steps', type=int, default=10, help='random data: steps per episode (default 10)')
     d.add_argument('--iterations', type=int, help='override optimizer.iterations')
     d.add_argument('--seed', type=int, default=0, help='seeds the sim, the behaviour and the fit')
     d.add_argument('--realtime', action='store_true', help='step the sim on its 1/dt timer instead of lock step')
@@ -346,7 +350,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f'demo directory {out} exists and is not empty; choose another --out')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = run_demo(cfg, out, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log)
+    result = run_demo(cfg, out, a.data, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log)
     if a.json:
         print(json.dumps(result, default=float))
         return 0

@@ -11,7 +11,7 @@ from poem_ros.envs.lqr import LQRParams, lqr_step
 from poem_ros.envs.pendulum import PendulumParams, Policy, energy_swingup_policy, pendulum_step
 
 __all__ = ['System', 'pendulum_system', 'lqr_system', 'as_system', 'make_system', 'random_policy',
-           'noisy_linear_policy', 'zero_policy', 'behaviour_policy']
+           'noisy_linear_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels']
 
 StepFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -113,6 +113,14 @@ def zero_policy(system: System) -> Policy:
     return policy
 
 
+def sweep_levels(system: System, count: int) -> np.ndarray:
+    """``count`` equally spaced actions (count, da) from the lower to the upper limit: the action
+    grid the 'sweep' behaviour cycles through, one level per episode."""
+    if not system.bounded:
+        raise ValueError(f"behavior 'sweep' needs bounded actions; system {system.name!r} has none")
+    return np.linspace(system.action_low, system.action_high, count)
+
+
 def behaviour_policy(cfg: dict[str, Any], system: System, rng: np.random.Generator,
                      kind: str | None = None) -> Policy:
     """The behaviour of ``cfg['behavior']`` (or ``kind``): random | noisy-linear | energy | zero.
@@ -135,4 +143,7 @@ def behaviour_policy(cfg: dict[str, Any], system: System, rng: np.random.Generat
         return energy_swingup_policy(system.params)
     if kind == 'zero':
         return zero_policy(system)
+    if kind == 'sweep':
+        raise ValueError("behavior 'sweep' holds one action level per episode, which only the behaviour node "
+                         "can do (it sees episode starts); offline, poem generate --grid gives the same data")
     raise ValueError(f"behavior.kind must be random, noisy-linear, energy or zero, got {kind!r}")

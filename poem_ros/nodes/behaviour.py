@@ -1,8 +1,10 @@
 """The `behaviour` node: answers every state with a command from a behaviour policy.
 
 ``behavior.kind``: random (uniform in the torque limits; N(0, noise_std²) for the LQR),
-noisy-linear (u = K x + noise), energy (the pendulum's energy-pumping swing-up), zero. Seeded by
-``behavior.seed``, so a lock-step run is reproducible.
+noisy-linear (u = K x + noise), energy (the pendulum's energy-pumping swing-up), zero, and sweep
+(``behavior.levels`` equally spaced actions between the limits, one level held per episode, in
+turn: with the sim cycling through grid start states it logs the thesis's grid over topics).
+Seeded by ``behavior.seed``, so a lock-step run is reproducible.
 
     behaviour --ros-args --params-file config/pendulum.yaml -p behavior.kind:=energy
 """
@@ -18,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from poem_ros.bags.errors import BagError
 from poem_ros.bags.layout import state_from_joint_state, state_spec, topic_names
-from poem_ros.envs.systems import behaviour_policy, make_system
+from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node
 
 __all__ = ['BehaviourNode', 'main']
@@ -35,7 +37,12 @@ class BehaviourNode(Node):
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
         rng = np.random.default_rng(int(self.cfg['behavior']['seed']))
-        self.policy = behaviour_policy(self.cfg, self.system, rng)
+        self.sweep = self.cfg['behavior']['kind'] == 'sweep'
+        if self.sweep:
+            self.levels = sweep_levels(self.system, int(self.cfg['behavior']['levels']))
+            self.starts = 0
+        else:
+            self.policy = behaviour_policy(self.cfg, self.system, rng)
         self.answered = 0
         self.ignored = 0
         self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable())
@@ -55,7 +62,11 @@ class BehaviourNode(Node):
             self.ignored += 1
             self.get_logger().warning(f'state holds NaN/inf (ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
             return
-        action = np.asarray(self.policy(state.reshape(1, -1)), np.float64).reshape(-1)
+        if self.sweep:
+            self.starts += len(msg.effort) == 0
+            action = self.levels[(self.starts - 1) % len(self.levels)]
+        else:
+            action = np.asarray(self.policy(state.reshape(1, -1)), np.float64).reshape(-1)
         self.pub.publish(Float64MultiArray(data=action.tolist()))
         self.answered += 1
 

@@ -7,7 +7,7 @@ middleware, so the order topics were published in survives a busy recorder) or a
 middleware received it (``received``, as rosbag2 does). A bag appears under its name only once
 closed; SIGINT or SIGTERM closes it. With
 ``recorder.split_size_mb`` or ``recorder.split_duration_s`` it starts the next bag at the first
-episode start after the limit, so no episode is cut. Each bag stores the resolved config as
+episode end after the limit, so no episode is cut. Each bag stores the resolved config as
 custom data ``poem_ros.config``, so ``poem fit BAG`` needs no config file.
 
     recorder --ros-args --params-file config/pendulum.yaml -p recorder.out:=bags/pendulum
@@ -25,7 +25,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, Int64MultiArray
 
-from poem_ros.bags.layout import COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, REWARD_TYPE, topic_names
+from poem_ros.bags.layout import COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, REWARD_TYPE, EpisodeEvent, topic_names
 from poem_ros.bags.writer import CONFIG_KEY, LAYOUT_KEY, LAYOUT_VERSION, BagWriter
 from poem_ros.config import dump_config
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node
@@ -62,6 +62,9 @@ class RecorderNode(Node):
         self.writer: BagWriter | None = None
         self._split_pending = False
         self._seen_episode_topic = False
+        self._previous: BagWriter | None = None
+        self._split_ns = 0
+        self._previous_deadline = 0.0
         self._stamp_key = f"{self.opts['log_time']}_timestamp"
         self._open_bag()
         types = self.topics.types()
@@ -69,6 +72,7 @@ class RecorderNode(Node):
             topic = next(t for t, m in types.items() if m == msgtype)
             self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic), reliable(self.opts['queue_depth']),
                                      raw=True)
+        self.create_timer(0.2, self._close_late)
         self.create_timer(max(0.1, float(self.opts['report_every_s'])), self._report)
         self.get_logger().info(f'recording {", ".join(types)} into {self.out}')
 
@@ -83,15 +87,21 @@ class RecorderNode(Node):
         self._bytes = 0
         self._opened = time.monotonic()
 
-    def _close_bag(self) -> None:
-        """Finish the current bag and log what it holds."""
-        if self.writer is None:
-            return
-        writer, self.writer = self.writer, None
+    @staticmethod
+    def _close(writer: BagWriter | None, log: Any) -> Path | None:
+        """Finish a bag and log what it holds."""
+        if writer is None:
+            return None
         path = writer.close()
-        self.bags.append(path)
         counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items())
-        self.get_logger().info(f'closed bag {path}: {counts}')
+        log.info(f'closed bag {path}: {counts}')
+        return path
+
+    def _close_previous(self) -> None:
+        """Close the bag before a split."""
+        previous, self._previous = self._previous, None
+        if previous is not None:
+            self.bags.append(self._close(previous, self.get_logger()))
 
     def _limit_reached(self) -> bool:
         """Whether the current bag is past its size or duration limit."""
@@ -99,32 +109,49 @@ class RecorderNode(Node):
         return bool((size > 0 and self._bytes >= size * 1e6)
                     or (duration > 0 and time.monotonic() - self._opened >= duration))
 
-    def _split_here(self, topic: str, raw: bytes) -> bool:
-        """With a split pending: true at an episode's first state (a state with empty effort), or
-        at once when the stream has no episode topic to respect."""
-        if topic != self.topics.joint_states:
-            return False
-        if not self._seen_episode_topic:
-            return True
-        return len(deserialize_message(raw, JointState).effort) == 0
+    def _split(self, t_ns: int) -> None:
+        """Start the next bag; messages logged up to ``t_ns`` still go to the previous one, which
+        stays open for a grace second (topics arrive out of order)."""
+        self._close_previous()
+        self._previous, self._split_ns = self.writer, t_ns
+        self._previous_deadline = time.monotonic() + 1.0
+        self._open_bag()
+        self._split_pending = False
 
     def _callback(self, topic: str):
         """The raw-bytes callback of one topic."""
         def write(raw: bytes, info: dict[str, Any]) -> None:
             if self.writer is None:
                 return
+            t = info.get(self._stamp_key) or time.time_ns()
             if topic == self.topics.episode:
                 self._seen_episode_topic = True
-            if self._split_pending and self._split_here(topic, raw):
-                self._close_bag()
-                self._open_bag()
-                self._split_pending = False
-            self.writer.write(topic, info.get(self._stamp_key) or time.time_ns(), raw)
+            if self._previous is not None and t <= self._split_ns:
+                self._previous.write(topic, t, raw)
+            else:
+                self.writer.write(topic, t, raw)
+                self._bytes += len(raw)
             self.totals[topic] += 1
-            self._bytes += len(raw)
             if not self._split_pending and self._limit_reached():
                 self._split_pending = True
+            if self._split_pending and self._at_episode_end(topic, raw):
+                self._split(t)
         return write
+
+    def _at_episode_end(self, topic: str, raw: bytes) -> bool:
+        """With a split pending: true at an episode's end event, or at once when the stream has
+        no episode topic to respect."""
+        if not self._seen_episode_topic:
+            return True
+        if topic != self.topics.episode:
+            return False
+        data = deserialize_message(raw, Int64MultiArray).data
+        return len(data) == 2 and int(data[1]) in (EpisodeEvent.TERMINATED, EpisodeEvent.TRUNCATED)
+
+    def _close_late(self) -> None:
+        """Close a split-off bag once its grace second has passed."""
+        if self._previous is not None and time.monotonic() > self._previous_deadline:
+            self._close_previous()
 
     def _report(self) -> None:
         """Periodic counts, so a long recording shows it is alive."""
@@ -132,8 +159,14 @@ class RecorderNode(Node):
         self.get_logger().info(f'recorded {counts} ({len(self.bags)} bag(s) closed)')
 
     def close(self) -> None:
-        """Close the open bag (called on shutdown, SIGINT or SIGTERM)."""
-        self._close_bag()
+        """Close the open bags (called on shutdown, SIGINT or SIGTERM)."""
+        self._close_previous()
+        writer, self.writer = self.writer, None
+        if writer is not None and not any(writer.counts.values()):
+            writer.abort()
+            self.get_logger().info(f'no messages since the last split: {writer.path} not written')
+        elif writer is not None:
+            self.bags.append(self._close(writer, self.get_logger()))
         total = sum(self.totals.values())
         self.get_logger().info(f'recorder stopped: {total} message(s) in {len(self.bags)} bag(s) under {self.out}')
 

@@ -59,7 +59,13 @@ def spin_node(node: Node, context: Context | None = None) -> None:
     executor.add_node(node)
     try:
         while rclpy.ok(context=context) and not getattr(node, 'finished', False):
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except Exception:
+                # A signal can shut the context down between ok() and the wait (an RCLError then).
+                if rclpy.ok(context=context):
+                    raise
+                break
     finally:
         executor.shutdown(timeout_sec=1.0)
 

@@ -52,9 +52,10 @@ class SimNode(Node):
         self._ending = False
         self._started = False
         self._wait_since = time.monotonic()
-        self.pub_state = self.create_publisher(JointState, self.topics.joint_states, reliable())
-        self.pub_reward = self.create_publisher(Float64, self.topics.reward, reliable())
-        self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable())
+        # A deep publisher history: a subscriber that lags (a busy recorder) is sent every step.
+        self.pub_state = self.create_publisher(JointState, self.topics.joint_states, reliable(100))
+        self.pub_reward = self.create_publisher(Float64, self.topics.reward, reliable(100))
+        self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable(100))
         self.pub_clock = self.create_publisher(ClockMsg, '/clock', reliable()) if self.opts['publish_clock'] else None
         self.create_subscription(Float64MultiArray, self.topics.commands, self._on_command, reliable())
         self.create_service(Trigger, '~/reset', self._on_reset)

@@ -1,0 +1,122 @@
+"""The policy server in-process: answers, clamps, never NaN, hot-swaps, refuses bad files, goes
+quiet safely when states stop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from node_helpers import linear_pendulum_actor, params
+from ros_helpers import spin_until
+
+
+@pytest.fixture
+def rig(ros_context, executor):
+    """A probe node publishing states and collecting commands, added to the executor."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, String
+
+    from poem_ros.nodes.runtime import latched
+
+    class Rig:
+        def __init__(self) -> None:
+            self.node = Node('probe', context=ros_context)
+            self.commands: list[list[float]] = []
+            self.node.create_subscription(Float64MultiArray, '/pendulum/effort_controller/commands',
+                                          lambda m: self.commands.append(list(m.data)), 50)
+            self.states = self.node.create_publisher(JointState, '/pendulum/joint_states', 50)
+            self.policy = self.node.create_publisher(String, '/learner/policy', latched())
+            executor.add_node(self.node)
+
+        def send(self, theta: float, omega: float, name: str = 'pendulum_joint') -> None:
+            self.states.publish(JointState(name=[name], position=[theta], velocity=[omega], effort=[]))
+
+        def answer(self, theta: float, omega: float, name: str = 'pendulum_joint', timeout: float = 5.0) -> list[float]:
+            n = len(self.commands)
+            self.send(theta, omega, name)
+            assert spin_until(executor, lambda: len(self.commands) > n, timeout=timeout)
+            return self.commands[-1]
+
+    return Rig()
+
+
+def _server(ros_context, executor, tree):
+    from poem_ros.nodes.policy_server import PolicyServerNode
+    node = PolicyServerNode(context=ros_context, parameter_overrides=params(tree))
+    executor.add_node(node)
+    return node
+
+
+def _connected(executor, rig, server) -> None:
+    assert spin_until(executor, lambda: server.pub_cmd is not None and server.pub_cmd.get_subscription_count() > 0
+                      and rig.states.get_subscription_count() > 0, timeout=10.0)
+
+
+def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig, actor_file):
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    _connected(executor, rig, server)
+    assert rig.answer(0.3, -0.2) == pytest.approx([2.0 * math.tanh((-0.3 + 0.1) / 2.0)], rel=1e-12)
+    big = rig.answer(100.0, 0.0)
+    assert -2.0 <= big[0] <= 2.0
+    assert server.answered == 2 and server.latency_summary()['count'] == 2
+
+
+def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, rig, actor_file):
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    _connected(executor, rig, server)
+    rig.send(float('nan'), 0.0)
+    rig.send(0.1, 0.0, name='elbow')
+    assert spin_until(executor, lambda: server.ignored == 2, timeout=5.0)
+    assert rig.commands == []
+    assert np.isfinite(rig.answer(0.1, 0.0)).all()
+
+
+def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_path):
+    from poem_ros.core.policies import export_actor
+
+    class Half(torch.nn.Module):
+        """Finite on the load check (zeros), NaN for large states."""
+
+        def forward(self, s: torch.Tensor) -> torch.Tensor:
+            return torch.where(s[:, :1] > 10.0, torch.full_like(s[:, :1], float('nan')), s[:, :1] * 0.0)
+
+    export_actor(Half(), 2, tmp_path / 'nan.pt2')
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(tmp_path / 'nan.pt2')}})
+    _connected(executor, rig, server)
+    assert rig.answer(20.0, 0.0) == [0.0]
+    assert server.nonfinite == 1
+
+
+def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(ros_context, executor, rig, actor_file,
+                                                                       tmp_path):
+    from std_msgs.msg import String
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    _connected(executor, rig, server)
+    before = rig.answer(0.5, 0.0)
+    new = linear_pendulum_actor(tmp_path / 'new.pt2', [0.5, 0.0])
+    rig.policy.publish(String(data=str(new)))
+    assert spin_until(executor, lambda: server.swaps == 2, timeout=20.0)
+    after = rig.answer(0.5, 0.0)
+    assert after == pytest.approx([2.0 * math.tanh(0.25 / 2.0)]) and after != before
+    corrupt = tmp_path / 'corrupt.pt2'
+    corrupt.write_bytes(new.read_bytes()[:200])
+    rig.policy.publish(String(data=str(corrupt)))
+    assert spin_until(executor, lambda: server.refused_actors == 1, timeout=20.0)
+    assert server.actor_path == str(new) and rig.answer(0.5, 0.0) == after
+
+
+def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, executor, rig, actor_file):
+    from std_msgs.msg import String
+    server = _server(ros_context, executor, {'policy_server': {'stale_after': 0.3}})
+    rig.send(0.1, 0.0)
+    assert spin_until(executor, lambda: False, timeout=0.5) is False
+    assert server.pub_cmd is None and rig.commands == []
+    rig.policy.publish(String(data=str(actor_file.parent)))
+    _connected(executor, rig, server)
+    rig.answer(0.1, 0.0)
+    n = len(rig.commands)
+    assert spin_until(executor, lambda: len(rig.commands) > n, timeout=5.0)
+    assert rig.commands[-1] == [0.0]

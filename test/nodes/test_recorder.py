@@ -1,0 +1,91 @@
+"""The recorder: every message received is in the bag after SIGINT or SIGTERM; bags split at
+episode starts; nothing half-written carries a bag's name."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+from node_helpers import params
+from ros_helpers import spin_until
+
+from poem_ros.bags import bag_info, read_bag
+from poem_ros.config import dump_parameters, load_config, resolve
+from poem_ros.nodes.processes import ros_env, start_node
+
+
+def _publisher(ros_context):
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Int64MultiArray
+
+    from poem_ros.nodes.runtime import reliable, stamp
+    node = Node('feeder', context=ros_context)
+    pubs = {'js': node.create_publisher(JointState, '/pendulum/joint_states', reliable(1000)),
+            'r': node.create_publisher(Float64, '/pendulum/reward', reliable(1000)),
+            'e': node.create_publisher(Int64MultiArray, '/pendulum/episode', reliable(1000))}
+
+    def state(ep: int, k: int, effort: list[float]) -> JointState:
+        msg = JointState(name=['pendulum_joint'], position=[0.1 * k], velocity=[0.0], effort=effort)
+        msg.header.stamp = stamp((ep * 100 + k) * 50_000_000)
+        return msg
+
+    def episode(ep: int, steps: int) -> None:
+        pubs['js'].publish(state(ep, 0, []))
+        pubs['e'].publish(Int64MultiArray(data=[ep, 0]))
+        for k in range(steps):
+            pubs['r'].publish(Float64(data=-float(k)))
+            pubs['js'].publish(state(ep, k + 1, [0.5]))
+        pubs['e'].publish(Int64MultiArray(data=[ep, 2]))
+    return node, pubs, episode
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_closes_the_bag_with_every_message_received(ros_context, executor, tmp_path, sig):
+    cfg = load_config(overrides={'recorder': {'out': str(tmp_path / 'bags'), 'report_every_s': 0.2}})
+    (tmp_path / 'p.yaml').write_text(dump_parameters(cfg))
+    proc = start_node('recorder', tmp_path / 'p.yaml', tmp_path / 'logs', env=ros_env())
+    node, pubs, episode = _publisher(ros_context)
+    executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0)
+        for ep in range(5):
+            episode(ep, 20)
+        spin_until(executor, lambda: False, timeout=1.5)
+    finally:
+        rc = proc.stop(sig)
+    assert rc == 0, proc.tail()
+    bag = tmp_path / 'bags' / 'bag_0000'
+    info = bag_info(bag, cfg)
+    counts = {t: v['count'] for t, v in info['topics'].items()}
+    assert counts == {'/pendulum/joint_states': 105, '/pendulum/reward': 100, '/pendulum/episode': 10,
+                      '/pendulum/effort_controller/commands': 0}
+    assert 'recorder stopped: 215 message(s)' in proc.log.read_text()
+    tr, problems = read_bag(bag, cfg)
+    assert problems == [] and len(tr) == 100 and tr.truncated.sum() == 5
+    assert not list((tmp_path / 'bags').glob('*.partial'))
+
+
+def test_split_by_size_starts_new_bags_at_episode_starts(ros_context, executor, tmp_path):
+    from poem_ros.nodes.recorder import RecorderNode
+    tree = {'recorder': {'out': str(tmp_path / 'bags'), 'split_size_mb': 0.002, 'compression': 'file'}}
+    rec = RecorderNode(context=ros_context, parameter_overrides=params(tree))
+    node, pubs, episode = _publisher(ros_context)
+    executor.add_node(rec)
+    executor.add_node(node)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=10.0)
+    for ep in range(6):
+        episode(ep, 10)
+        time.sleep(0.05)
+        spin_until(executor, lambda: False, timeout=0.2)
+    assert spin_until(executor, lambda: rec.totals['/pendulum/episode'] == 12, timeout=5.0)
+    rec.close()
+    bags = sorted((tmp_path / 'bags').iterdir())
+    assert len(bags) >= 2 and [b.name for b in bags][:2] == ['bag_0000', 'bag_0001']
+    cfg = resolve(tree)
+    parts = [read_bag(b, cfg) for b in bags]
+    assert all(problems == [] for _, problems in parts)
+    assert sum(len(tr) for tr, _ in parts) == 60
+    assert all(np.all(tr.truncated == (np.r_[tr.episodes[1:] != tr.episodes[:-1], True])) for tr, _ in parts)
