@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
-# The main job on the built-in pendulum: generate the thesis's 7500-sample grid bag, fit POEM,
-# judge the deployed actor.pt2 on the true pendulum, plot it. Creates or reuses .venv first.
+# The main job on the built-in pendulum, as ROS 2 nodes in separate processes (`poem demo`):
+# sim + sweep behaviour log the thesis's 50x50x3 grid over topics into a bag (recorder), the
+# learner node fits POEM to it and announces actor.pt2, the policy server swings the pendulum up
+# from hanging down in closed loop, and the return is computed from the recorded joint_states.
+# Then the same actor.pt2 is judged offline and plotted. Creates or reuses .venv first.
 #   bash scripts/pendulum_job.sh [OUT_DIR] [SEED]
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -9,24 +12,18 @@ bash scripts/venv.sh
 export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
 export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-$((30 + $$ % 60))}
 poem=${POEM_VENV:-$root/.venv}/bin/poem
-out=${1:-runs/pendulum}
+out=${1:-runs/pendulum-$(date +%Y%m%d-%H%M%S)}
 seed=${2:-0}
-cfg=config/pendulum.yaml
-mkdir -p "$out"
-bag=$out/grid-50x50x3
-if [[ -d $bag ]]; then
-    echo "job: reusing bag $bag"
-else
-    "$poem" generate pendulum --config "$cfg" --grid 50x50x3 --seed "$seed" --out "$bag"
-fi
-run=$out/run-seed$seed-$(date +%Y%m%d-%H%M%S)
-"$poem" fit "$bag" --config "$cfg" --out "$run" --seed "$seed"
-"$poem" evaluate "$run" --config "$cfg" --plot --json > "$run/evaluation.json"
-python3 - "$run" <<'PY'
+"$poem" demo --config config/pendulum.yaml --out "$out" --seed "$seed"
+run=$out/runs/run_0000
+"$poem" evaluate "$run" --config config/pendulum.yaml --plot --json > "$run/evaluation.json"
+python3 - "$out" "$run" <<'PY'
 import json, sys
-run = sys.argv[1]
-ev = json.load(open(f'{run}/evaluation.json'))
-print(f"job: return from hanging down over 500 steps: {ev['hanging_down_500']:.1f} "
-      f"(gymnasium mean over 20 episodes of 200 steps: {ev['gym_mean_200']:.1f})")
-print(f"job: run directory {run} (actor.pt2 deploys with the policy server); plot {ev['plot']}")
+out, run = sys.argv[1], sys.argv[2]
+demo, ev = json.load(open(f'{out}/demo.json')), json.load(open(f'{run}/evaluation.json'))
+print(f"job: closed-loop return from hanging down over 500 steps, over topics: "
+      f"{demo['closed_loop']['hanging_down_500']:.1f} (offline: {ev['hanging_down_500']:.1f}; "
+      f"gymnasium mean over 20 episodes of 200 steps: {ev['gym_mean_200']:.1f})")
+print(f"job: run directory {run} (actor.pt2 deploys with the policy server); plot {ev['plot']}; "
+      f"bags {out}/bags and {out}/deploy; node logs {out}/logs")
 PY

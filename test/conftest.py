@@ -32,11 +32,16 @@ def ros_context():
 
 @pytest.fixture
 def executor(ros_context):
-    """A SingleThreadedExecutor bound to `ros_context`."""
+    """A SingleThreadedExecutor bound to `ros_context`; its nodes are closed and destroyed afterwards."""
     from rclpy.executors import SingleThreadedExecutor
 
     ex = SingleThreadedExecutor(context=ros_context)
     try:
         yield ex
     finally:
+        for node in ex.get_nodes():  # closed and destroyed, so no publisher outlives its test
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
         ex.shutdown(timeout_sec=1.0)

@@ -102,8 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--json', action='store_true')
 
     b = sub.add_parser('bench', help='time and accuracy of each transition integral; mixture fit speed')
+    b.add_argument('target', nargs='?', choices=['integrals', 'ros'], default='integrals',
+                   help='integrals (default): the transition integrals and the mixture fit; ros: recorder loss '
+                   'and throughput at --rate Hz, policy-server latency (node processes over DDS)')
     b.add_argument('--config', type=Path)
     b.add_argument('--seed', type=int, default=0)
+    b.add_argument('--rate', type=float, default=1000.0, help='ros: state+command+reward messages per second')
+    b.add_argument('--duration', type=float, default=60.0, help='ros: seconds of publishing')
+    b.add_argument('--latency-states', type=int, default=2000, help='ros: states sent to the policy server')
+    b.add_argument('--actor', type=Path, help='ros: actor.pt2 (or run) served; default a fresh actor of the config')
+    b.add_argument('--out', type=Path, help='ros: where bags and logs go (default a temporary directory)')
     b.add_argument('--reference-samples', type=int, default=20000, help='Monte-Carlo draws of the reference')
     b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
     b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
@@ -285,7 +293,32 @@ def _cmd_gradcheck(a: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_ros(a: argparse.Namespace) -> int:
+    import tempfile
+
+    from poem_ros.cli.bench_ros import bench_policy_server, bench_recorder
+    cfg = _config(a.config)
+    with tempfile.TemporaryDirectory(prefix='poem-bench-ros-') as tmp:
+        out = a.out or Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        actor = a.actor
+        if actor is None:
+            from poem_ros.core.policies import export_actor
+            from poem_ros.envs.generators import generate
+            from poem_ros.pipeline import make_actor, state_map_for
+            data = generate(cfg, episodes=4, steps=10, seed=a.seed)
+            module, spec, _ = make_actor(cfg, state_map_for(cfg), data, a.seed)
+            actor = out / 'actor.pt2'
+            export_actor(module, spec['state_dim'], actor)
+        result = {'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
+                  'policy_server': bench_policy_server(cfg, actor, out / 'policy_server', a.latency_states)}
+    _emit(result, a.json)
+    return 0
+
+
 def _cmd_bench(a: argparse.Namespace) -> int:
+    if a.target == 'ros':
+        return _bench_ros(a)
     _limit_threads()
     from poem_ros.envs.generators import generate
     from poem_ros.report.bench import bench_integrals, bench_mixture

@@ -1,0 +1,155 @@
+"""`poem bench ros`: the recorder under load and the policy server's latency, over real DDS.
+
+Recorder: this process publishes state + command + reward at ``rate`` Hz for ``duration`` s to a
+recorder process, then counts what its bag holds (loss must be 0) and the write throughput.
+Policy server: a policy-server process answers ``latency_states`` states sent one at a time; the
+round trip (state out → command in) is timed here, and the server's own inference latency (state
+in → command out) is read from its ``~/latency`` report.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from poem_ros.bags import bag_info
+from poem_ros.config import dump_parameters, merge
+from poem_ros.nodes.processes import ros_env, start_node
+
+__all__ = ['bench_recorder', 'bench_policy_server']
+
+
+def _spin_until(executor: Any, predicate: Any, timeout: float) -> bool:
+    """Spin once at a time until ``predicate()`` or the timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        executor.spin_once(timeout_sec=0.01)
+    return bool(predicate())
+
+
+def _context() -> tuple[Any, Any, Any]:
+    """A fresh rclpy context, a node in it and an executor."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = Node('poem_bench', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    return ctx, node, executor
+
+
+def _close(ctx: Any, node: Any, executor: Any) -> None:
+    """Tear the bench node down."""
+    import rclpy
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def bench_recorder(cfg: dict[str, Any], out: Path, rate: float, duration: float) -> dict[str, Any]:
+    """Publish the layout topics at ``rate`` Hz to a recorder process; report loss and throughput."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from poem_ros.bags.layout import topic_names
+    from poem_ros.nodes.runtime import reliable, stamp
+    names = topic_names(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    params = out / 'recorder.yaml'
+    params.write_text(dump_parameters(merge(cfg, {'recorder': {'out': str(out / 'bags')}})))
+    proc = start_node('recorder', params, out / 'logs', env=ros_env())
+    ctx, node, executor = _context()
+    try:
+        pubs = {'js': node.create_publisher(JointState, names.joint_states, reliable(1000)),
+                'cmd': node.create_publisher(Float64MultiArray, names.commands, reliable(1000)),
+                'r': node.create_publisher(Float64, names.reward, reliable(1000))}
+        if not _spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 60.0):
+            raise RuntimeError(f'the recorder did not subscribe within 60 s; see {proc.log}')
+        period, sent, t0 = 1.0 / rate, 0, time.perf_counter()
+        total = int(rate * duration)
+        late = 0
+        while sent < total:
+            target = t0 + sent * period
+            now = time.perf_counter()
+            if now < target:
+                time.sleep(target - now)
+            elif now - target > period:
+                late += 1
+            msg = JointState(name=['pendulum_joint'], position=[0.001 * sent], velocity=[0.0], effort=[0.1])
+            msg.header.stamp = stamp(sent * 1_000_000)
+            pubs['js'].publish(msg)
+            pubs['cmd'].publish(Float64MultiArray(data=[0.1]))
+            pubs['r'].publish(Float64(data=-1.0))
+            sent += 1
+        send_s = time.perf_counter() - t0
+        _spin_until(executor, lambda: False, 2.0)
+    finally:
+        rc = proc.stop()
+        _close(ctx, node, executor)
+    close_s = time.perf_counter() - t0 - send_s
+    bag = out / 'bags' / 'bag_0000'
+    info = bag_info(bag, cfg)
+    counts = {t: v['count'] for t, v in info['topics'].items()}
+    want = {names.joint_states: sent, names.commands: sent, names.reward: sent}
+    lost = {t: n - counts.get(t, 0) for t, n in want.items()}
+    size = sum(f.stat().st_size for f in bag.iterdir())
+    return {'rate_hz': rate, 'duration_s': round(send_s, 2), 'published': 3 * sent,
+            'recorded': sum(counts.get(t, 0) for t in want), 'lost': lost, 'lost_total': sum(lost.values()),
+            'publisher_late_periods': late, 'messages_per_s': round(3 * sent / send_s, 1),
+            'bag_mb': round(size / 1e6, 3), 'bag_mb_per_s': round(size / 1e6 / send_s, 3),
+            'recorder_exit': rc, 'close_s_after_last_message': round(close_s, 2), 'bag': str(bag)}
+
+
+def bench_policy_server(cfg: dict[str, Any], actor: Path, out: Path, states: int) -> dict[str, Any]:
+    """Send states one at a time to a policy-server process; time round trips and read its report."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from poem_ros.bags.layout import topic_names
+    from poem_ros.nodes.runtime import reliable
+    names = topic_names(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    params = out / 'policy_server.yaml'
+    params.write_text(dump_parameters(merge(cfg, {'policy_server': {'actor': str(actor), 'report_every_s': 0.5}})))
+    proc = start_node('policy_server', params, out / 'logs', env=ros_env())
+    ctx, node, executor = _context()
+    got: list[float] = []
+    reports: list[dict[str, str]] = []
+    try:
+        pub = node.create_publisher(JointState, names.joint_states, reliable(10))
+        node.create_subscription(Float64MultiArray, names.commands, lambda m: got.append(time.perf_counter()), 10)
+        node.create_subscription(DiagnosticArray, '/policy_server/latency',
+                                 lambda m: reports.append({kv.key: kv.value for kv in m.status[0].values}), 10)
+        if not _spin_until(executor, lambda: pub.get_subscription_count() > 0 and node.count_publishers(names.commands),
+                           120.0):
+            raise RuntimeError(f'the policy server did not come up within 120 s; see {proc.log}')
+        rng = np.random.default_rng(0)
+        rtt = []
+        for _ in range(states):
+            n = len(got)
+            msg = JointState(name=['pendulum_joint'], position=[float(rng.uniform(-np.pi, np.pi))],
+                             velocity=[float(rng.uniform(-8, 8))], effort=[])
+            t = time.perf_counter()
+            pub.publish(msg)
+            if not _spin_until(executor, lambda n=n: len(got) > n, 1.0):
+                continue
+            rtt.append((got[-1] - t) * 1e6)
+        n_reports = len(reports)
+        _spin_until(executor, lambda: len(reports) > n_reports, 3.0)
+    finally:
+        proc.stop()
+        _close(ctx, node, executor)
+    rtt_a = np.asarray(rtt)
+    server = reports[-1] if reports else {}
+    return {'states': states, 'answered': int(rtt_a.size),
+            'round_trip_us': {'p50': float(np.percentile(rtt_a, 50)), 'p99': float(np.percentile(rtt_a, 99)),
+                              'max': float(rtt_a.max())} if rtt_a.size else {},
+            'server_inference_us': {k: float(server[k]) for k in ('p50_us', 'p99_us', 'max_us') if k in server},
+            'actor': str(actor)}

@@ -1,0 +1,71 @@
+"""Closed loop over topics equals the offline evaluation of the same actor.pt2 (lock step).
+
+In-process (sim + policy server + recorder in one executor) and as separate node processes
+(`poem demo` at a tiny size: collection, learner, policy server, deployment).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from node_helpers import params
+from ros_helpers import spin_until
+
+from poem_ros.config import dump_parameters, load_config
+
+TINY = {'gamma': 0.95, 'data': {'grid': [8, 8, 3]}, 'mixture': {'components': [4], 'max_iter': 30},
+        'guard': {'holdout_fraction': 0.0}, 'policy': {'hidden': [8]}, 'optimizer': {'iterations': 3},
+        'evaluate': {'steps': 40, 'gym_episodes': 2, 'gym_steps': 20}}
+
+
+@pytest.fixture(scope='module')
+def tiny_run(tmp_path_factory) -> Path:
+    """A finished pendulum run fitted to an 8 x 8 x 3 grid."""
+    from poem_ros.envs.generators import generate
+    from poem_ros.pipeline import fit_run
+    cfg = load_config(overrides=TINY)
+    out = tmp_path_factory.mktemp('run') / 'run'
+    fit_run(cfg, generate(cfg, grid=[8, 8, 3]), out, seed=0)
+    return out
+
+
+def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor, tiny_run, tmp_path):
+    from poem_ros.cli.demo import closed_loop_returns
+    from poem_ros.nodes.policy_server import PolicyServerNode
+    from poem_ros.nodes.recorder import RecorderNode
+    from poem_ros.nodes.sim import SimNode
+    from poem_ros.report.evaluation import evaluate_run
+    tree = {**TINY, 'system': {'episode_steps': 40}, 'recorder': {'out': str(tmp_path / 'bags')},
+            'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 2},
+            'policy_server': {'actor': str(tiny_run / 'actor.pt2')}}
+    sim = SimNode(context=ros_context, parameter_overrides=params(tree))
+    server = PolicyServerNode(context=ros_context, parameter_overrides=params(tree))
+    rec = RecorderNode(context=ros_context, parameter_overrides=params(tree))
+    for node in (sim, server, rec):
+        executor.add_node(node)
+    assert spin_until(executor, lambda: sim.finished, timeout=60.0)
+    assert spin_until(executor, lambda: rec.totals['/pendulum/episode'] >= 2, timeout=5.0)
+    rec.close()
+    cfg = load_config(overrides=tree)
+    over_topics = closed_loop_returns([tmp_path / 'bags' / 'bag_0000'], cfg)
+    offline = evaluate_run(tiny_run, cfg)['hanging_down_40']
+    assert len(over_topics) == 1 and sim.timeouts == 0 and server.answered == 41
+    assert over_topics[0] == pytest.approx(offline, abs=1e-6)
+
+
+def test_demo_as_node_processes_agrees_with_offline(tmp_path):
+    cfg_file = tmp_path / 'tiny.yaml'
+    cfg_file.write_text(dump_parameters(load_config(overrides=TINY)))
+    proc = subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', 'demo', '--config', str(cfg_file),
+                           '--out', str(tmp_path / 'demo'), '--json', '--timeout', '300'],
+                          capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout)
+    assert result['transitions'] == 8 * 8 * 3 and result['data'] == 'grid'
+    assert result['closed_loop']['hanging_down_40'] == pytest.approx(result['offline']['hanging_down_40'], abs=1e-6)
+    assert result['exit_status'] == {'recorder': 0, 'policy_server': 0, 'learner': 0}
+    assert (tmp_path / 'demo' / 'runs' / 'run_0000' / 'actor.pt2').is_file()
