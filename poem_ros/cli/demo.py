@@ -28,6 +28,9 @@ from poem_ros.nodes.processes import NodeProcess, ros_env, start_node, stop_all
 __all__ = ['DemoError', 'packaged_config', 'run_demo', 'closed_loop_returns']
 
 
+_FIT_FAILED = 'fit failed:'  # what the learner node logs when a fit raises
+
+
 class DemoError(RuntimeError):
     """A demo phase that did not finish (a node exited or timed out); the message names its log."""
 
@@ -59,11 +62,20 @@ def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: st
             if rc != 0:
                 raise DemoError(f'{what}: {proc.name} exited with status {rc}; see {proc.log}:\n{proc.tail()}')
             return
+        failed = [line for p in others for line in p.tail(5).splitlines() if _FIT_FAILED in line]
+        if failed:
+            reason = failed[0].split(_FIT_FAILED, 1)[1].strip()
+            raise DemoError(f'{what}: the learner could not fit the bag: {reason} (log: {logs_of(others)})')
         dead = [p for p in others if not p.running()]
         if dead:
             raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
                             f'see {dead[0].log}:\n{dead[0].tail()}')
     raise DemoError(f'{what}: {proc.name} did not finish within {timeout:.0f} s; see {proc.log}:\n{proc.tail()}')
+
+
+def logs_of(procs: list[NodeProcess]) -> str:
+    """The directory holding these processes' logs."""
+    return str(procs[0].log.parent) if procs else ''
 
 
 def closed_loop_returns(bags: list[Path], cfg: dict[str, Any]) -> list[float]:
