@@ -6,6 +6,7 @@ the transitions it computed all happen here, so tests drive it directly.
 
 from __future__ import annotations
 
+import itertools
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +57,7 @@ def start_sampler(cfg: dict[str, Any], system: System, rng: np.random.Generator)
     ds = system.state_dim
     if init['kind'] == 'fixed':
         points = np.asarray(init['value'], np.float64).reshape(-1, ds)
-        counter = iter(range(1 << 62))
+        counter = itertools.count()
         return lambda: points[next(counter) % len(points)].copy()
     low, high = ((init['low'], init['high']) if init['kind'] == 'uniform'
                  else (cfg['data']['initial_low'], cfg['data']['initial_high']))

@@ -18,10 +18,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from poem_ros.bags.errors import BagError
-from poem_ros.bags.layout import state_from_joint_state, state_spec, topic_names
+from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node, state_of
 
 __all__ = ['BehaviourNode', 'main']
 
@@ -51,16 +50,10 @@ class BehaviourNode(Node):
 
     def _on_state(self, msg: JointState) -> None:
         """Publish the behaviour's action for this state; unusable states are counted and skipped."""
-        try:
-            state = state_from_joint_state(list(msg.name), np.asarray(msg.position), np.asarray(msg.velocity),
-                                           self.spec)
-        except BagError as exc:
+        state, why = state_of(msg, self.spec)
+        if state is None:
             self.ignored += 1
-            self.get_logger().warning(f'{exc} (ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
-            return
-        if not np.all(np.isfinite(state)):
-            self.ignored += 1
-            self.get_logger().warning(f'state holds NaN/inf (ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
             return
         if self.sweep:
             self.starts += len(msg.effort) == 0

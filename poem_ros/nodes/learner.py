@@ -23,9 +23,9 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, next_numbered, reliable, run_node
 
-__all__ = ['LearnerNode', 'find_bags', 'next_run_path', 'main']
+__all__ = ['LearnerNode', 'find_bags', 'main']
 
 
 def find_bags(root: Path) -> list[Path]:
@@ -35,15 +35,6 @@ def find_bags(root: Path) -> list[Path]:
         return []
     return sorted(p.parent for p in root.rglob('metadata.yaml')
                   if not any(part.endswith('.partial') for part in p.parts))
-
-
-def next_run_path(out: Path) -> Path:
-    """``out/run_NNNN`` with the first index taken neither by a run nor by an unfinished one."""
-    taken = {p.name.removesuffix('.partial') for p in out.glob('run_*')} if out.is_dir() else set()
-    i = 0
-    while f'run_{i:04d}' in taken:
-        i += 1
-    return out / f'run_{i:04d}'
 
 
 class LearnerNode(Node):
@@ -85,7 +76,7 @@ class LearnerNode(Node):
                 return False, 'a fit is already running'
             if not bags:
                 return False, 'no bags: set learner.bags or learner.bag_dir (recorder.out)'
-            out = next_run_path(self.out_dir)
+            out = next_numbered(self.out_dir, 'run')
             self._worker = threading.Thread(target=self._fit, args=(bags, out), name='poem-fit', daemon=True)
             self._worker.start()
         return True, f'fitting {len(bags)} bag(s) into {out}'

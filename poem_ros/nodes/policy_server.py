@@ -28,10 +28,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from poem_ros.bags.errors import BagError
-from poem_ros.bags.layout import state_from_joint_state, state_spec, topic_names
+from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.envs.systems import make_system
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node, state_of
 
 __all__ = ['ActorError', 'load_checked_actor', 'PolicyServerNode', 'main']
 
@@ -135,17 +134,10 @@ class PolicyServerNode(Node):
         actor = self.actor
         if actor is None or self.pub_cmd is None:
             return
-        try:
-            state = state_from_joint_state(list(msg.name), np.asarray(msg.position), np.asarray(msg.velocity),
-                                           self.spec)
-        except BagError as exc:
+        state, why = state_of(msg, self.spec)
+        if state is None:
             self.ignored += 1
-            self.get_logger().warning(f'{exc} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
-            return
-        if not np.all(np.isfinite(state)):
-            self.ignored += 1
-            self.get_logger().warning(f'state holds NaN/inf (ignored; {self.ignored} so far)',
-                                      throttle_duration_sec=2.0)
+            self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
             return
         with torch.no_grad():
             action = actor(torch.from_numpy(state.reshape(1, -1))).numpy().reshape(-1)

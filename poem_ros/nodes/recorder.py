@@ -25,25 +25,23 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, Int64MultiArray
 
-from poem_ros.bags.layout import COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, REWARD_TYPE, EpisodeEvent, topic_names
+from poem_ros.bags.layout import (
+    COMMAND_TYPE,
+    EPISODE_TYPE,
+    JOINT_STATE_TYPE,
+    REWARD_TYPE,
+    EpisodeEvent,
+    topic_names,
+)
 from poem_ros.bags.writer import CONFIG_KEY, LAYOUT_KEY, LAYOUT_VERSION, BagWriter
 from poem_ros.config import dump_config
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, next_numbered, reliable, run_node
 
-__all__ = ['RecorderNode', 'next_bag_path', 'main']
+__all__ = ['RecorderNode', 'main']
 
 _CLASSES = {JOINT_STATE_TYPE: JointState, COMMAND_TYPE: Float64MultiArray, REWARD_TYPE: Float64,
             EPISODE_TYPE: Int64MultiArray}
 _ORDER = (REWARD_TYPE, JOINT_STATE_TYPE, EPISODE_TYPE, COMMAND_TYPE)
-
-
-def next_bag_path(out: Path) -> Path:
-    """``out/bag_NNNN`` with the first index not taken by a bag or an unfinished one."""
-    taken = {p.name.removesuffix('.partial') for p in out.glob('bag_*')} if out.is_dir() else set()
-    i = 0
-    while f'bag_{i:04d}' in taken:
-        i += 1
-    return out / f'bag_{i:04d}'
 
 
 class RecorderNode(Node):
@@ -81,7 +79,7 @@ class RecorderNode(Node):
         meta = {CONFIG_KEY: dump_config(self.cfg), LAYOUT_KEY: LAYOUT_VERSION,
                 'poem_ros.recorder': json.dumps(self.opts)}
         compression = None if self.opts['compression'] == 'none' else self.opts['compression']
-        self.writer = BagWriter(next_bag_path(self.out), self.topics, storage=self.opts['storage'],
+        self.writer = BagWriter(next_numbered(self.out, 'bag'), self.topics, storage=self.opts['storage'],
                                 compression=compression, custom_data=meta)
         self.writer.open()
         self._bytes = 0

@@ -9,12 +9,16 @@ so a misspelt key stops the node with the list of valid ones instead of being ig
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from poem_ros.bags.errors import BagError
+from poem_ros.bags.layout import StateSpec, state_from_joint_state
 from poem_ros.config import ConfigError, resolve, unflatten
 
 if TYPE_CHECKING:
@@ -23,7 +27,8 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'config_from_node', 'reliable', 'latched', 'stamp', 'run_node', 'spin_node']
+__all__ = ['NODE_OPTIONS', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of', 'next_numbered',
+           'run_node', 'spin_node']
 
 NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
 _ROS_OWN = {'use_sim_time', 'start_type_description_service'}
@@ -51,6 +56,28 @@ def stamp(t_ns: int) -> Any:
     """builtin_interfaces/Time of a time in nanoseconds."""
     from builtin_interfaces.msg import Time
     return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def state_of(msg: Any, spec: StateSpec) -> tuple[np.ndarray | None, str]:
+    """The raw state a JointState message carries, or None and why it is unusable (joints missing,
+    lengths wrong, NaN/inf)."""
+    try:
+        state = state_from_joint_state(list(msg.name), np.asarray(msg.position), np.asarray(msg.velocity), spec)
+    except BagError as exc:
+        return None, str(exc)
+    if not np.all(np.isfinite(state)):
+        return None, 'state holds NaN/inf'
+    return state, ''
+
+
+def next_numbered(out: Path, prefix: str) -> Path:
+    """``out/<prefix>_NNNN`` with the first index taken neither by a finished nor an unfinished
+    (``.partial``) entry."""
+    taken = {p.name.removesuffix('.partial') for p in out.glob(f'{prefix}_*')} if out.is_dir() else set()
+    i = 0
+    while f'{prefix}_{i:04d}' in taken:
+        i += 1
+    return out / f'{prefix}_{i:04d}'
 
 
 def spin_node(node: Node, context: Context | None = None) -> None:
