@@ -14,8 +14,8 @@ from typing import Any
 
 import yaml
 
-__all__ = ['ConfigError', 'DEFAULTS', 'load_config', 'merge', 'flatten', 'unflatten', 'dump_config',
-           'system_dims', 'resolve', 'dump_parameters']
+__all__ = ['ConfigError', 'DEFAULTS', 'METHODS', 'load_config', 'merge', 'flatten', 'unflatten', 'dump_config',
+           'system_dims', 'resolve', 'dump_parameters', 'packaged_config']
 
 
 class ConfigError(ValueError):
@@ -23,6 +23,9 @@ class ConfigError(ValueError):
 
 
 PI = math.pi
+
+METHODS = ('poem', 'nopg', 'semi')
+"""Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient."""
 
 DEFAULTS: dict[str, Any] = {
     'system': {
@@ -42,6 +45,7 @@ DEFAULTS: dict[str, Any] = {
         'episode_steps': 200,
     },
     'gamma': 0.98,
+    'method': 'poem',
     'initial_state': {
         'kind': 'fixed',
         'value': [PI, 0.0],
@@ -82,6 +86,15 @@ DEFAULTS: dict[str, Any] = {
         'integral': 'unscented',
         'samples': 2000,
         'support': 2000,
+    },
+    'nopg': {
+        'state_bandwidth_factor': 1.0,
+        'action_bandwidth_factor': 50.0,
+        'cv_bandwidths': 30,
+        'cv_folds': 5,
+        'cv_max_samples': 2000,
+        'sparse_k': 0,
+        'chunk': 1024,
     },
     'guard': {
         'holdout_fraction': 0.2,
@@ -166,6 +179,18 @@ DEFAULTS: dict[str, Any] = {
 
 _LIST_ALTERNATIVE = {('mixture', 'components')}
 _ANY_TYPE = {('mixture', 'action_floor')}
+
+
+def packaged_config(name: str) -> Path:
+    """A config file shipped with the package: share/poem_ros/config (colcon) or the source tree's."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory('poem_ros')) / 'config' / name
+        if share.is_file():
+            return share
+    except (ImportError, LookupError, ValueError, OSError):
+        pass
+    return Path(__file__).resolve().parents[1] / 'config' / name
 
 
 def system_dims(cfg: dict[str, Any]) -> tuple[int, int]:
@@ -330,6 +355,10 @@ def _validate(cfg: dict[str, Any]) -> None:
         raise ConfigError('mixture.components must be a positive integer or a list of them')
     if cfg['mixture']['covariance'] not in ('block', 'full'):
         raise ConfigError("mixture.covariance must be 'block' or 'full'")
+    if cfg['method'] not in METHODS:
+        raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {cfg['method']!r}")
+    if cfg['nopg']['cv_folds'] < 2 or cfg['nopg']['cv_bandwidths'] < 2:
+        raise ConfigError('nopg.cv_folds and nopg.cv_bandwidths must be at least 2')
     if cfg['policy']['kind'] not in ('mlp', 'linear'):
         raise ConfigError("policy.kind must be 'mlp' or 'linear'")
     if not 0.0 <= cfg['guard']['holdout_fraction'] < 0.9:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import resource
 import shutil
 import time
 from collections.abc import Callable
@@ -27,13 +28,14 @@ from poem_ros.core.guards import DensityPenalty, density_floor
 from poem_ros.core.mixture import EMSettings
 from poem_ros.core.model import ModelSettings, PoemModel, fit_model
 from poem_ros.core.optimise import OptimisationResult, OptimiserSettings, optimise
-from poem_ros.core.poem import EnsembleObjective, Objective
+from poem_ros.core.nopg import KernelModel, KernelObjective, KernelSettings, fit_kernel_model
+from poem_ros.core.poem import EnsembleObjective, Objective, SemiGradientObjective
 from poem_ros.core.policies import build_actor, export_actor, save_state
 from poem_ros.core.representation import StateMap, Standardizer
 from poem_ros.core.transition import make_integral
 
 __all__ = ['Problem', 'prepare', 'fit_run', 'RunError', 'state_map_for', 'action_limits', 'initial_states',
-           'make_actor', 'model_settings', 'objective_for', 'actor_spec']
+           'make_actor', 'model_settings', 'kernel_settings', 'objective_for', 'actor_spec']
 
 
 class RunError(RuntimeError):
@@ -85,6 +87,14 @@ def model_settings(cfg: dict[str, Any]) -> ModelSettings:
                                        kmeans_init=m['kmeans_init']),
                          dequantize=m['dequantize'], action_floor=m['action_floor'],
                          q_kind=cfg['qvalue']['kind'], q_iterations=cfg['qvalue']['iterations'])
+
+
+def kernel_settings(cfg: dict[str, Any]) -> KernelSettings:
+    """The nopg part of the config as settings."""
+    k = cfg['nopg']
+    return KernelSettings(state_factor=k['state_bandwidth_factor'], action_factor=k['action_bandwidth_factor'],
+                          cv_bandwidths=k['cv_bandwidths'], cv_folds=k['cv_folds'],
+                          cv_max_samples=k['cv_max_samples'], sparse_k=k['sparse_k'], chunk=k['chunk'])
 
 
 def actor_spec(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -140,6 +150,7 @@ class Problem:
 
     cfg: dict[str, Any]
     models: list[PoemModel]
+    kernels: KernelModel | None
     objective: EnsembleObjective
     holdout: EnsembleObjective | None
     actor: nn.Module
@@ -166,6 +177,8 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     low, high = action_limits(cfg)
     settings = model_settings(cfg)
     s0 = initial_states(cfg, data, seed)
+    if cfg['method'] == 'nopg':
+        return _prepare_nopg(cfg, data, s0, seed, log)
     t0 = time.perf_counter()
     models, bic = [], {}
     for member in range(max(1, guard['ensemble'])):
@@ -175,7 +188,9 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
         bic = bic or scores
         settings = replace(settings, components=(model.k,))
     support = _support(train, cfg['transition']['support'], seed)
-    members = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
+    members: list[Any] = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
+    if cfg['method'] == 'semi':
+        members = [SemiGradientObjective(m, torch.as_tensor(train.states)) for m in members]
     penalty = None
     if guard['density_weight'] > 0:
         judged = torch.as_tensor(np.concatenate([s0, support]))
@@ -191,13 +206,34 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
                                                    seed + 99)])
     fit_seconds = time.perf_counter() - t0
     actor, spec, scale = make_actor(cfg, sm, data, seed)
+    return Problem(cfg, models, None, objective, holdout, actor, spec, sm, scale, bic,
+                   _optimiser_settings(cfg, data, seed), fit_seconds)
+
+
+def _optimiser_settings(cfg: dict[str, Any], data: Transitions, seed: int) -> OptimiserSettings:
+    """Adam settings, with the Ĵ range any policy could reach under the data's rewards."""
     rmin, rmax = float(data.rewards.min()), float(data.rewards.max())
     g = cfg['gamma']
     opt = cfg['optimizer']
-    osettings = OptimiserSettings(lr=opt['lr'], iterations=opt['iterations'], seed=seed,
-                                  eval_every=guard['eval_every'], checkpoint_every=opt['checkpoint_every'],
-                                  j_bounds=(rmin / (1 - g), rmax / (1 - g)))
-    return Problem(cfg, models, objective, holdout, actor, spec, sm, scale, bic, osettings, fit_seconds)
+    return OptimiserSettings(lr=opt['lr'], iterations=opt['iterations'], seed=seed,
+                             eval_every=cfg['guard']['eval_every'], checkpoint_every=opt['checkpoint_every'],
+                             j_bounds=(rmin / (1 - g), rmax / (1 - g)))
+
+
+def _prepare_nopg(cfg: dict[str, Any], data: Transitions, s0: np.ndarray, seed: int,
+                  log: Callable[[str], None]) -> Problem:
+    """NOPG's kernel model over every transition, behind the same optimiser (no ensemble, guard or held-out split)."""
+    sm = state_map_for(cfg)
+    t0 = time.perf_counter()
+    log(f'NOPG: cross-validating kernel bandwidths on {len(data)} transitions')
+    kernels = fit_kernel_model(data, sm, kernel_settings(cfg))
+    log(f'NOPG: state bandwidths {np.round(kernels.state_bw.numpy(), 4).tolist()}, '
+        f'action {np.round(kernels.action_bw.numpy(), 4).tolist()}; P is {kernels.n} x {kernels.n}')
+    objective = EnsembleObjective([KernelObjective(kernels, torch.as_tensor(s0), cfg['gamma'])])
+    fit_seconds = time.perf_counter() - t0
+    actor, spec, scale = make_actor(cfg, sm, data, seed)
+    return Problem(cfg, [], kernels, objective, None, actor, spec, sm, scale, {},
+                   _optimiser_settings(cfg, data, seed), fit_seconds)
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -224,7 +260,11 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     partial.mkdir(parents=True, exist_ok=True)
     problem = prepare(cfg, data, seed, log)
     (partial / 'config.yaml').write_text(dump_config(cfg))
-    np.savez(partial / 'mixture.npz', **problem.models[0].to_numpy())
+    if problem.kernels is not None:
+        np.savez(partial / 'kernels.npz', state_bandwidth=problem.kernels.state_bw.numpy(),
+                 action_bandwidth=problem.kernels.action_bw.numpy())
+    else:
+        np.savez(partial / 'mixture.npz', **problem.models[0].to_numpy())
     metrics = open(partial / 'metrics.jsonl', 'w')
 
     def record(row: dict[str, Any]) -> None:
@@ -249,19 +289,23 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     j_final = problem.objective.evaluate(problem.actor)[0]
     save_state(problem.actor, problem.spec, problem.state_map, problem.input_scale, partial / 'actor.state.pt')
     export_actor(problem.actor, problem.spec['state_dim'], partial / 'actor.pt2')
+    mixture = problem.models[0] if problem.models else None
     summary = {
-        'method': 'poem', 'seed': seed, 'system': cfg['system']['name'], 'transitions': len(data),
-        'episodes': data.num_episodes, 'sources': sources or [], 'components': problem.models[0].k,
-        'bic': {str(k): v for k, v in problem.bic.items()}, 'ensemble': len(problem.models),
-        'integral': cfg['transition']['integral'], 'gamma': cfg['gamma'],
+        'method': cfg['method'], 'seed': seed, 'system': cfg['system']['name'], 'transitions': len(data),
+        'episodes': data.num_episodes, 'sources': sources or [],
+        'components': mixture.k if mixture is not None else problem.kernels.n,
+        'bic': {str(k): v for k, v in problem.bic.items()}, 'ensemble': max(1, len(problem.models)),
+        'integral': cfg['transition']['integral'] if mixture is not None else 'kernel (deterministic s′)',
+        'gamma': cfg['gamma'],
         'mixture_seconds': problem.fit_seconds, 'optimise_seconds': opt_seconds,
         'seconds_per_iteration': opt_seconds / max(1, len(result.history)),
         'iterations': len(result.history), 'rejected_steps': result.rejected_steps,
         'selected_iteration': result.best_iteration, 'selection_score': result.best_score,
         'selected_by': 'holdout' if problem.holdout is not None else 'last',
         'j_hat': j_final, 'j_hat_last_iterate': result.final_j_hat,
-        'mixture_converged': bool(problem.models[0].mixture.converged),
-        'em_iterations': len(problem.models[0].mixture.history),
+        'mixture_converged': bool(mixture.mixture.converged) if mixture is not None else True,
+        'em_iterations': len(mixture.mixture.history) if mixture is not None else 0,
+        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
     if problem.spec['kind'] == 'linear':
         summary['gain'] = problem.actor.matrix().detach().reshape(-1).tolist()

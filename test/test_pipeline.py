@@ -62,3 +62,20 @@ def test_interrupted_fit_resumes_to_the_same_result(tmp_path: Path, setup) -> No
     assert resumed['gain'] == pytest.approx(straight['gain'], rel=1e-12)
     rows = [json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()]
     assert [r['iteration'] for r in rows] == list(range(6))
+
+
+@pytest.mark.parametrize('method', ['nopg', 'semi'])
+def test_other_methods_write_the_same_run_and_raise_j_hat(tmp_path: Path, setup, method: str) -> None:
+    """NOPG's kernels and the semi-gradient sit behind the same optimiser and write the same files."""
+    cfg, data = setup
+    cfg = load_config(None, overrides={**OVERRIDES, 'method': method, 'guard': {'holdout_fraction': 0.0},
+                                       'optimizer': {'iterations': 15, 'lr': 0.02},
+                                       'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0}})
+    summary = fit_run(cfg, data, tmp_path / method, seed=0)
+    names = {p.name for p in (tmp_path / method).iterdir()}
+    assert {'actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl', 'summary.json'} <= names
+    assert ('kernels.npz' in names) == (method == 'nopg') and ('mixture.npz' in names) == (method == 'semi')
+    assert summary['method'] == method
+    assert summary['components'] == (len(data) if method == 'nopg' else 4)
+    rows = [json.loads(line) for line in (tmp_path / method / 'metrics.jsonl').read_text().splitlines()]
+    assert rows[-1]['j_hat'] > rows[0]['j_hat']

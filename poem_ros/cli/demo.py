@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 
 from poem_ros.bags import read_transitions, reward_function
-from poem_ros.config import dump_parameters, merge
+from poem_ros.config import dump_parameters, merge, packaged_config
 from poem_ros.nodes.processes import NodeProcess, ros_env, start_node, stop_all
 
-__all__ = ['DemoError', 'packaged_config', 'run_demo', 'closed_loop_returns']
+__all__ = ['DemoError', 'run_demo', 'closed_loop_returns']
 
 
 _FIT_FAILED = 'fit failed:'  # what the learner node logs when a fit raises
@@ -33,18 +33,6 @@ _FIT_FAILED = 'fit failed:'  # what the learner node logs when a fit raises
 
 class DemoError(RuntimeError):
     """A demo phase that did not finish (a node exited or timed out); the message names its log."""
-
-
-def packaged_config(name: str) -> Path:
-    """A config file shipped with the package: share/poem_ros/config (colcon) or the source tree's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        share = Path(get_package_share_directory('poem_ros')) / 'config' / name
-        if share.is_file():
-            return share
-    except (ImportError, LookupError, ValueError, OSError):
-        pass
-    return Path(__file__).resolve().parents[2] / 'config' / name
 
 
 def _params(cfg: dict[str, Any], over: dict[str, Any], path: Path) -> Path:

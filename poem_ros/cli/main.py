@@ -13,6 +13,8 @@ import warnings
 from pathlib import Path
 from typing import Any, NoReturn
 
+from poem_ros.config import METHODS
+
 __all__ = ['main', 'build_parser']
 
 EXAMPLES = """examples:
@@ -75,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
     f.add_argument('--config', type=Path)
     f.add_argument('--out', type=Path, required=True, help='run directory to create')
-    f.add_argument('--method', choices=['poem'], default='poem')
+    f.add_argument('--method', choices=list(METHODS),
+                   help='poem: the mixture and its exact gradient (default: the config\'s method); '
+                        'nopg: NOPG\'s n x n kernel model; semi: the mixture critic with the semi-gradient')
     f.add_argument('--seed', type=int, default=0, help='drives mixture init, policy init and resampling')
     f.add_argument('--components', help="override mixture.components: N, or a comma list to choose from by BIC")
     f.add_argument('--iterations', type=int, help='override optimizer.iterations')
@@ -102,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--json', action='store_true')
 
     b = sub.add_parser('bench', help='time and accuracy of each transition integral; mixture fit speed')
-    b.add_argument('target', nargs='?', choices=['integrals', 'ros'], default='integrals',
+    b.add_argument('target', nargs='?', choices=['integrals', 'ros', 'scaling'], default='integrals',
                    help='integrals (default): the transition integrals and the mixture fit; ros: recorder loss '
                    'and throughput at --rate Hz, policy-server latency (node processes over DDS)')
     b.add_argument('--config', type=Path)
@@ -111,7 +115,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--duration', type=float, default=60.0, help='ros: seconds of publishing')
     b.add_argument('--latency-states', type=int, default=2000, help='ros: states sent to the policy server')
     b.add_argument('--actor', type=Path, help='ros: actor.pt2 (or run) served; default a fresh actor of the config')
-    b.add_argument('--out', type=Path, help='ros: where bags and logs go (default a temporary directory)')
+    b.add_argument('--out', type=Path, help='ros: where bags and logs go (default a temporary directory); '
+                                            'scaling: where scaling.json/.png go (default .)')
+    b.add_argument('--sizes', default='1000,4000,16000,64000,256000',
+                   help='scaling: numbers of transitions n (comma list)')
+    b.add_argument('--methods', default='poem,nopg', help='scaling: methods measured')
+    b.add_argument('--steps', type=int, default=3, help='scaling: gradient steps timed per size (the fastest counts)')
+    b.add_argument('--cap', type=float, default=120.0,
+                   help='scaling: stop growing n for a method once one step takes longer (seconds)')
+    b.add_argument('--nopg-sparse-k', type=int, default=50,
+                   help="scaling: NOPG keeps the k largest entries of each row of P (0: dense P and LU)")
     b.add_argument('--reference-samples', type=int, default=20000, help='Monte-Carlo draws of the reference')
     b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
     b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
@@ -137,6 +150,30 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument('--realtime', action='store_true', help='step the sim on its 1/dt timer instead of lock step')
     d.add_argument('--timeout', type=float, default=1800.0, help='seconds allowed per phase (default 1800)')
     d.add_argument('--json', action='store_true')
+
+    cmp_ = sub.add_parser('compare', help='methods x datasets x seeds on the same bags, judged on the true system',
+                          description='Fit every method to every dataset for every seed (each a `poem fit` + '
+                                      '`poem evaluate` in a child process) and print, write and plot the table: '
+                                      'return (pendulum hanging_down_500, mean over seeds), gradient steps, wall '
+                                      'time, peak memory. Runs stay under OUT/runs for inspection.')
+    cmp_.add_argument('--config', type=Path, help='parameter file for every method without its own')
+    cmp_.add_argument('--config-for', action='append', default=[], metavar='METHOD=FILE',
+                      help='a method\'s own parameter file, e.g. nopg=config/pendulum_nopg.yaml (repeatable)')
+    cmp_.add_argument('--data', type=Path, nargs='+', required=True, help='one bag per dataset')
+    cmp_.add_argument('--methods', default='poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
+    cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
+    cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations for every method')
+    cmp_.add_argument('--out', type=Path, required=True, help='directory for runs, compare.json/.md/.png')
+    cmp_.add_argument('--json', action='store_true')
+
+    rep = sub.add_parser('reproduce', help="regenerate the thesis's chapter 5 as PNG figures + JSON + Markdown",
+                         description='Data distributions, value prediction against the truth (LQR closed form, '
+                                     'pendulum rollouts), gradient angles against the truth, learning curves '
+                                     'of the true return over seeds with Ĵ alongside — from the shipped configs.')
+    rep.add_argument('--out', type=Path, required=True, help='report directory (summary.md, summary.json, *.png)')
+    rep.add_argument('--quick', action='store_true', help='small sizes: a few minutes (what the tests run)')
+    rep.add_argument('--seeds', type=int, help='seeds of the learning curves (default 6; quick 2)')
+    rep.add_argument('--json', action='store_true')
 
     bag = sub.add_parser('bag', help='inspect or convert bags')
     bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION', parser_class=_Parser)
@@ -233,6 +270,8 @@ def _cmd_fit(a: argparse.Namespace) -> int:
         over['mixture'] = {'components': comps}
     if a.iterations is not None:
         over['optimizer'] = {'iterations': a.iterations}
+    if a.method is not None:
+        over['method'] = a.method
     if over:
         cfg = merge(cfg, over)
     if a.out.exists():  # refused before reading the bags (fit_run checks again, for races)
@@ -316,9 +355,37 @@ def _bench_ros(a: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_scaling(a: argparse.Namespace) -> int:
+    from poem_ros.config import packaged_config
+    from poem_ros.report.scaling import plot_scaling, scaling
+    config = a.config if a.config is not None else packaged_config('pendulum.yaml')
+    if _config(config)['system']['name'] != 'pendulum':
+        raise ValueError('bench scaling measures the pendulum; give a pendulum config')
+    sizes = [int(x) for x in a.sizes.split(',') if x.strip()]
+    methods = [m.strip() for m in a.methods.split(',') if m.strip()]
+    if not sizes or min(sizes) < 10 or any(m not in METHODS for m in methods):
+        raise ValueError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(METHODS)}")
+    overrides = {'poem': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
+                 'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
+                 'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}}}
+    log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
+    result = scaling(config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, log=log)
+    out = a.out or Path('.')
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'scaling.json').write_text(json.dumps(result, indent=2, default=float))
+    result['plot'] = str(plot_scaling(result, out / 'scaling.png'))
+    if a.json:
+        print(json.dumps(result, default=float))
+    else:
+        print(f"wrote {out / 'scaling.json'} and {result['plot']}")
+    return 0
+
+
 def _cmd_bench(a: argparse.Namespace) -> int:
     if a.target == 'ros':
         return _bench_ros(a)
+    if a.target == 'scaling':
+        return _bench_scaling(a)
     _limit_threads()
     from poem_ros.envs.generators import generate
     from poem_ros.report.bench import bench_integrals, bench_mixture
@@ -374,6 +441,68 @@ def _config_from_bag(bag: Path, custom_data: Any, load_config: Any) -> dict[str,
         Path(fh.name).unlink()
 
 
+def _cmd_compare(a: argparse.Namespace) -> int:
+    from poem_ros.report.compare import compare, markdown_table, plot_compare
+    methods = [m.strip() for m in a.methods.split(',') if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {', '.join(unknown)}; poem compare runs {', '.join(METHODS)}")
+    own = {}
+    for item in a.config_for:
+        method, sep, file = item.partition('=')
+        if not sep or method not in METHODS:
+            raise ValueError(f'--config-for takes METHOD=FILE with METHOD one of {", ".join(METHODS)}, got {item!r}')
+        own[method] = Path(file)
+    from poem_ros.config import packaged_config
+    default = a.config if a.config is not None else packaged_config('pendulum.yaml')
+    configs = {m: own.get(m, default) for m in methods}
+    system = _config(configs[methods[0]])['system']['name']
+    for m in methods:
+        if _config(configs[m])['system']['name'] != system:
+            raise ValueError(f'{configs[m]} configures another system than {configs[methods[0]]}')
+    datasets: dict[str, Path] = {}
+    for bag in a.data:
+        if not bag.exists():
+            raise FileNotFoundError(f'bag not found: {bag}')
+        name, i = bag.name, 2
+        while name in datasets:
+            name, i = f'{bag.name}-{i}', i + 1
+        datasets[name] = bag
+    if a.seeds < 1:
+        raise ValueError('--seeds must be at least 1')
+    log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
+    result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, system, a.iterations, log)
+    table = markdown_table(result)
+    (a.out / 'compare.md').write_text(table)
+    plot = plot_compare(result, a.out / 'compare.png')
+    if a.json:
+        print(json.dumps(result['table'], default=float))
+    else:
+        print(table, end='')
+        print(f'wrote {a.out / "compare.json"}, {a.out / "compare.md"}, {plot}')
+    return 0
+
+
+def _cmd_reproduce(a: argparse.Namespace) -> int:
+    _limit_threads()
+    from dataclasses import replace
+
+    from poem_ros.report.reproduce import Sizes, reproduce
+    sizes = Sizes.quick() if a.quick else Sizes()
+    if a.seeds is not None:
+        if a.seeds < 1:
+            raise ValueError('--seeds must be at least 1')
+        sizes = replace(sizes, seeds=a.seeds)
+    log = (lambda _: None) if a.json else (lambda m: print(f'reproduce: {m}', flush=True))
+    summary = reproduce(a.out, sizes, log)
+    if a.json:
+        print(json.dumps(summary, default=float))
+    else:
+        print(f"wrote {a.out / 'summary.md'}, {a.out / 'summary.json'} and {len(summary['figures'])} figures "
+              f"in {summary['seconds']:.0f} s")
+    return 0
+
+
 def _cmd_demo(a: argparse.Namespace) -> int:
     import time
 
@@ -397,7 +526,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 
 COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluate, 'value': _cmd_value,
             'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag,
-            'demo': _cmd_demo}
+            'demo': _cmd_demo, 'compare': _cmd_compare, 'reproduce': _cmd_reproduce}
 
 
 _USER_ERRORS = (('poem_ros.bags.errors', 'BagError'), ('poem_ros.config', 'ConfigError'),

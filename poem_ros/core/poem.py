@@ -9,6 +9,7 @@ An ensemble of models gives the pessimistic objective mean − β·spread of §9
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -17,7 +18,7 @@ from poem_ros.core.guards import DensityPenalty
 from poem_ros.core.model import PoemModel
 from poem_ros.core.transition import BlockIntegral, ProjectedIntegral, TaylorIntegral
 
-__all__ = ['Objective', 'EnsembleObjective', 'SingularSystemError', 'solve_value']
+__all__ = ['FeatureValue', 'Objective', 'SemiGradientObjective', 'EnsembleObjective', 'SingularSystemError', 'solve_value']
 
 
 class SingularSystemError(RuntimeError):
@@ -35,8 +36,36 @@ def solve_value(p: torch.Tensor, r: torch.Tensor, eps0: torch.Tensor, gamma: flo
     return v, mu
 
 
+class FeatureValue:
+    """V̂(s) = ε_θ(s)ᵀv* and Ĵ = ε0ᵀv* for an objective with ``model.policy_features``,
+    ``initial_states`` and ``value_vector`` — POEM's mixture features and NOPG's kernel weights alike."""
+
+    model: Any
+    initial_states: torch.Tensor
+
+    def value_vector(self, actor: nn.Module) -> torch.Tensor:
+        """v* of the actor (no graph)."""
+        raise NotImplementedError
+
+    def _eps0(self, actor: nn.Module) -> torch.Tensor:
+        """ε0 = mean of ε_θ over the initial states."""
+        return self.model.policy_features(self.initial_states, actor).mean(0)
+
+    def values(self, actor: nn.Module, states: torch.Tensor) -> torch.Tensor:
+        """V̂(s) = ε_θ(s)ᵀ v* at raw states."""
+        v = self.value_vector(actor)
+        with torch.no_grad():
+            return self.model.policy_features(states, actor) @ v
+
+    def evaluate(self, actor: nn.Module) -> float:
+        """Ĵ without gradients."""
+        v = self.value_vector(actor)
+        with torch.no_grad():
+            return float(self._eps0(actor) @ v)
+
+
 @dataclass
-class Objective:
+class Objective(FeatureValue):
     """Ĵ of one model, one integral and one initial-state set; gradients go into the actor."""
 
     model: PoemModel
@@ -44,10 +73,6 @@ class Objective:
     initial_states: torch.Tensor
     gamma: float
     projection_ridge: float = 1e-6
-
-    def _eps0(self, actor: nn.Module) -> torch.Tensor:
-        """ε0 = mean of ε_θ over the initial states."""
-        return self.model.policy_features(self.initial_states, actor).mean(0)
 
     def _projected_value(self, actor: nn.Module) -> torch.Tensor:
         """v of the projected Bellman equation Φᵀ(Φ − γΦ′)v = ΦᵀΦ r, differentiable."""
@@ -69,18 +94,6 @@ class Objective:
             p = self.integral.p_matrix(actor)
             v, _ = solve_value(p, self.model.reward, self._eps0(actor), self.gamma)
             return v
-
-    def values(self, actor: nn.Module, states: torch.Tensor) -> torch.Tensor:
-        """V̂(s) = ε_θ(s)ᵀ v* at raw states."""
-        v = self.value_vector(actor)
-        with torch.no_grad():
-            return self.model.policy_features(states, actor) @ v
-
-    def evaluate(self, actor: nn.Module) -> float:
-        """Ĵ without gradients."""
-        v = self.value_vector(actor)
-        with torch.no_grad():
-            return float(self._eps0(actor) @ v)
 
     def backward(self, actor: nn.Module, scale: float = 1.0) -> float:
         """Ĵ, and accumulate ``scale``·∇θĴ into the actor's .grad (exact, eq. 4.11)."""
@@ -107,10 +120,43 @@ class Objective:
 
 
 @dataclass
+class SemiGradientObjective:
+    """Ĵ of a base objective, ascended by the semi-gradient of OffPAC/DPG (thesis eq. 3.1).
+
+    The critic Q(s, a) = ε(s, a)ᵀv* of the current policy is held fixed and only the first action
+    moves: ∇θ mean_s ε(s, π_θ(s))ᵀ v* over the logged states, the ∇θQ term dropped. What this
+    loses against the full gradient is what POEM's closed-form solve buys.
+    """
+
+    base: Objective | Any
+    states: torch.Tensor
+
+    def value_vector(self, actor: nn.Module) -> torch.Tensor:
+        """The base objective's v*."""
+        return self.base.value_vector(actor)
+
+    def values(self, actor: nn.Module, states: torch.Tensor) -> torch.Tensor:
+        """The base objective's V̂."""
+        return self.base.values(actor, states)
+
+    def evaluate(self, actor: nn.Module) -> float:
+        """The base objective's Ĵ."""
+        return self.base.evaluate(actor)
+
+    def backward(self, actor: nn.Module, scale: float = 1.0) -> float:
+        """Ĵ, and accumulate ``scale``·(semi-gradient) into the actor's .grad."""
+        v = self.value_vector(actor)
+        q = self.base.model.policy_features(self.states, actor) @ v
+        (scale * q.mean()).backward()
+        with torch.no_grad():
+            return float(self.base.model.policy_features(self.base.initial_states, actor).mean(0) @ v)
+
+
+@dataclass
 class EnsembleObjective:
     """Pessimistic Ĵ over several models, mean − β · standard deviation, minus a density penalty (§9)."""
 
-    members: list[Objective]
+    members: list[Any]
     pessimism: float = 0.0
     penalty: DensityPenalty | None = None
 

@@ -1,0 +1,155 @@
+"""`poem compare`: methods × datasets × seeds on the same bags, judged by the same evaluation.
+
+Each cell is one `poem fit` and one `poem evaluate` in a child process, so its wall time and peak
+memory are its own; the runs stay under OUT/runs/<dataset>/<method>/seed_<s> for inspection.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ['CompareError', 'compare', 'markdown_table', 'plot_compare']
+
+SCORES = {'pendulum': 'hanging_down_500', 'lqr': 'J_true'}
+
+
+class CompareError(RuntimeError):
+    """A fit or an evaluation of the comparison failed; the message carries the child's last line."""
+
+
+def _poem(args: list[str], threads: int) -> subprocess.CompletedProcess[str]:
+    """Run the poem CLI in a child process with ``threads`` torch threads."""
+    env = {'OMP_NUM_THREADS': str(threads), 'MKL_NUM_THREADS': str(threads)}
+    return subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', *args], capture_output=True, text=True,
+                          env={**os.environ, **env}, check=False)
+
+
+def _last_line(proc: subprocess.CompletedProcess[str]) -> str:
+    """The child's last non-empty stderr line (its one-line error)."""
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    return lines[-1] if lines else f'exit status {proc.returncode}'
+
+
+def run_cell(bag: Path, config: Path, method: str, seed: int, run: Path, iterations: int | None,
+             threads: int = 2) -> dict[str, Any]:
+    """One fit + evaluation; returns the figures of the cell (or the reason it failed)."""
+    fit = ['fit', str(bag), '--config', str(config), '--method', method, '--seed', str(seed),
+           '--out', str(run), '--quiet']
+    if iterations is not None:
+        fit += ['--iterations', str(iterations)]
+    t0 = time.perf_counter()
+    proc = _poem(fit, threads)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        return {'error': _last_line(proc), 'wall_s': wall}
+    summary = json.loads((run / 'summary.json').read_text())
+    ev = _poem(['evaluate', str(run), '--json'], threads)
+    if ev.returncode != 0:
+        return {'error': _last_line(ev), 'wall_s': wall}
+    figures = json.loads(ev.stdout.strip().splitlines()[-1])
+    return {**figures, 'wall_s': wall, 'gradient_steps': summary['iterations'],
+            'seconds_per_iteration': summary['seconds_per_iteration'], 'peak_mb': summary['peak_rss_mb'],
+            'model_size': summary['components'], 'transitions': summary['transitions']}
+
+
+def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
+    """Mean, spread and range of the score over seeds, mean cost figures."""
+    ok = [c for c in cells if 'error' not in c]
+    if not ok:
+        return {'seeds': 0, 'errors': [c['error'] for c in cells]}
+    vals = np.array([c[score] for c in ok], dtype=np.float64)
+    out = {'seeds': len(ok), 'mean': float(vals.mean()), 'std': float(vals.std()), 'min': float(vals.min()),
+           'max': float(vals.max()), 'values': vals.tolist(),
+           'gym_mean_200': float(np.mean([c.get('gym_mean_200', math.nan) for c in ok])),
+           'gradient_steps': int(np.mean([c['gradient_steps'] for c in ok])),
+           'wall_s': float(np.mean([c['wall_s'] for c in ok])),
+           'peak_mb': float(np.max([c['peak_mb'] for c in ok]))}
+    if len(ok) < len(cells):
+        out['errors'] = [c['error'] for c in cells if 'error' in c]
+    return out
+
+
+def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], configs: dict[str, Path],
+            out: Path, system: str, iterations: int | None = None,
+            log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
+    """Every method on every dataset for every seed; writes OUT/compare.json and returns it."""
+    score = SCORES[system]
+    out.mkdir(parents=True, exist_ok=True)
+    table: dict[str, dict[str, Any]] = {}
+    cells: list[dict[str, Any]] = []
+    total, done = len(datasets) * len(methods) * len(seeds), 0
+    for dname, bag in datasets.items():
+        table[dname] = {}
+        for method in methods:
+            group = []
+            for seed in seeds:
+                run = out / 'runs' / dname / method / f'seed_{seed}'
+                if run.exists():
+                    raise FileExistsError(f'{run} exists already; give compare a fresh --out')
+                cell = run_cell(bag, configs[method], method, seed, run, iterations)
+                done += 1
+                shown = cell.get(score)
+                log(f'[{done}/{total}] {dname} {method} seed {seed}: '
+                    + (f"{score} {shown:.1f} ({cell['wall_s']:.0f} s)" if shown is not None else cell['error']))
+                group.append(cell)
+                cells.append({'dataset': dname, 'method': method, 'seed': seed, **cell})
+            table[dname][method] = _aggregate(group, score)
+    result = {'score': score, 'datasets': {k: str(v) for k, v in datasets.items()}, 'methods': methods,
+              'seeds': seeds, 'configs': {k: str(v) for k, v in configs.items()}, 'table': table, 'cells': cells}
+    (out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
+    return result
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """method × dataset → mean ± std of the score [min … max], steps, wall time, peak memory."""
+    score = result['score']
+    lines = [(f'| dataset | method | {score} mean ± std | min … max | gym_mean_200 | gradient steps | '
+              'wall s | peak MB |'), '|---|---|---|---|---|---|---|---|']
+    for dname, row in result['table'].items():
+        for method, agg in row.items():
+            if agg['seeds'] == 0:
+                lines.append(f"| {dname} | {method} | failed: {agg['errors'][0]} | | | | | |")
+                continue
+            lines.append(f"| {dname} | {method} | {agg['mean']:.1f} ± {agg['std']:.1f} (n={agg['seeds']}) | "
+                         f"{agg['min']:.1f} … {agg['max']:.1f} | {agg['gym_mean_200']:.1f} | {agg['gradient_steps']} | "
+                         f"{agg['wall_s']:.0f} | {agg['peak_mb']:.0f} |")
+    return '\n'.join(lines) + '\n'
+
+
+def plot_compare(result: dict[str, Any], path: Path) -> Path:
+    """Grouped bars of the mean score per dataset and method, every seed as a dot."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    datasets, methods = list(result['table']), result['methods']
+    width = 0.8 / max(1, len(methods))
+    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(datasets) * max(1, len(methods)) / 2, 4.2))
+    for m, method in enumerate(methods):
+        xs, means = [], []
+        for d, dname in enumerate(datasets):
+            agg = result['table'][dname][method]
+            x = d + (m - (len(methods) - 1) / 2) * width
+            if agg['seeds']:
+                xs.append(x)
+                means.append(agg['mean'])
+                ax.scatter(np.full(len(agg['values']), x), agg['values'], color='k', s=10, zorder=3)
+        ax.bar(xs, means, width=width * 0.95, label=method)
+    ax.set_xticks(range(len(datasets)), datasets)
+    ax.set_ylabel(result['score'] + ' (higher is better)')
+    ax.set_title('methods on the same data, judged on the true system')
+    ax.axhline(0.0, color='0.5', lw=0.5)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,199 @@
+"""`poem reproduce`: the thesis's chapter 5 regenerated from the shipped configs, as PNGs + JSON + Markdown.
+
+Sections (thesis figures): the data distributions (5.2, 5.4, 5.6); value prediction against the
+truth — LQR in closed form, the pendulum by rollouts of the same policy — on the LQR behaviour
+data, the pendulum grid and the pendulum random-policy data (5.3, 5.5, 5.7); the angle between
+POEM's gradient and the true one over drawn policies (5.8, 5.9); learning curves of the true return
+with Ĵ alongside, over seeds with datasets regenerated per seed (5.10, 5.11). ``quick`` shrinks
+every size so the whole report takes a few minutes (the test suite runs it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from poem_ros.config import load_config, merge, packaged_config
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.optimise import optimise
+from poem_ros.envs.generators import generate
+from poem_ros.pipeline import prepare
+from poem_ros.report import reproduce_plots as plots
+from poem_ros.report.evaluation import evaluate_policy, numpy_policy
+from poem_ros.report.gradcheck import gradcheck
+from poem_ros.report.value import value_prediction
+
+__all__ = ['Sizes', 'datasets', 'learning_curve', 'reproduce']
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Every size of the report; ``Sizes.quick()`` is the few-minute version."""
+
+    grid: tuple[int, int, int] = (50, 50, 3)
+    random_episodes: int = 80
+    random_steps: int = 200
+    lqr_episodes: int = 2000
+    lqr_steps: int = 20
+    pendulum_components: int = 0
+    lqr_components: int = 0
+    value_grid: int = 11
+    value_horizon: int = 300
+    lqr_policies: int = 40
+    pendulum_policies: int = 100
+    rollout_steps: int = 100
+    seeds: int = 6
+    pendulum_iterations: int = 0
+    lqr_iterations: int = 0
+    eval_every: int = 25
+    ensemble: int = 0
+
+    @staticmethod
+    def quick() -> Sizes:
+        """Small data, few policies, two seeds, short optimisations."""
+        return Sizes(grid=(12, 12, 3), random_episodes=20, random_steps=30, lqr_episodes=60, lqr_steps=10,
+                     pendulum_components=8, lqr_components=8, value_grid=5, value_horizon=60, lqr_policies=6,
+                     pendulum_policies=4, rollout_steps=30, seeds=2, pendulum_iterations=12, lqr_iterations=12,
+                     eval_every=4, ensemble=1)
+
+
+def _configs(sizes: Sizes) -> dict[str, dict[str, Any]]:
+    """The shipped pendulum and LQR configs with the report's sizes applied."""
+    pend = load_config(packaged_config('pendulum.yaml'))
+    lqr = load_config(packaged_config('lqr.yaml'))
+    common = {'evaluate': {'value_grid': sizes.value_grid, 'value_horizon': sizes.value_horizon},
+              'gradcheck': {'rollout_steps': sizes.rollout_steps}, 'guard': {'eval_every': sizes.eval_every}}
+    pend = merge(pend, common)
+    lqr = merge(lqr, common)
+    if sizes.pendulum_components:
+        pend = merge(pend, {'mixture': {'components': [sizes.pendulum_components]}})
+    if sizes.lqr_components:
+        lqr = merge(lqr, {'mixture': {'components': [sizes.lqr_components]}})
+    if sizes.pendulum_iterations:
+        pend = merge(pend, {'optimizer': {'iterations': sizes.pendulum_iterations}})
+    if sizes.lqr_iterations:
+        lqr = merge(lqr, {'optimizer': {'iterations': sizes.lqr_iterations}})
+    if sizes.ensemble:
+        pend = merge(pend, {'guard': {'ensemble': sizes.ensemble}})
+    return {'pendulum': pend, 'lqr': lqr}
+
+
+def datasets(cfgs: dict[str, dict[str, Any]], sizes: Sizes, seed: int) -> dict[str, tuple[dict[str, Any], Transitions]]:
+    """The three datasets of chapter 5, each with the config it belongs to."""
+    pend, lqr = cfgs['pendulum'], cfgs['lqr']
+    return {
+        'lqr_noisy_linear': (lqr, generate(lqr, episodes=sizes.lqr_episodes, steps=sizes.lqr_steps, seed=seed)),
+        'pendulum_grid': (pend, generate(pend, grid=sizes.grid, seed=seed)),
+        'pendulum_random': (pend, generate(pend, episodes=sizes.random_episodes, steps=sizes.random_steps,
+                                           behavior='random', seed=seed)),
+    }
+
+
+def learning_curve(cfg: dict[str, Any], data: Transitions, seed: int, every: int) -> dict[str, Any]:
+    """Optimise as `poem fit` does and record the true return every ``every`` iterations, Ĵ at each."""
+    problem = prepare(cfg, data, seed)
+    score = 'hanging_down_500' if cfg['system']['name'] == 'pendulum' else 'J_true'
+    truth: list[tuple[int, float]] = []
+
+    def record(row: dict[str, Any]) -> None:
+        if row['iteration'] % every == 0:
+            truth.append((row['iteration'], float(evaluate_policy(cfg, numpy_policy(problem.actor))[score])))
+
+    result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout, None, record)
+    problem.actor.load_state_dict(result.best_state)
+    final = float(evaluate_policy(cfg, numpy_policy(problem.actor))[score])
+    truth.append((len(result.history), final))
+    return {'iterations': [i for i, _ in truth], 'true': [v for _, v in truth],
+            'j_hat': [h['j_hat'] for h in result.history], 'final_true': final, 'score': score}
+
+
+def _band(curves: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and the half-width of a normal 95 % confidence band over seeds (finite values only)."""
+    arr = np.array(curves, dtype=np.float64)
+    arr = np.where(np.isfinite(arr), arr, np.nan)
+    mean = np.nanmean(arr, axis=0)
+    half = 1.96 * np.nanstd(arr, axis=0) / math.sqrt(max(1, arr.shape[0]))
+    return mean, half
+
+
+def reproduce(out: Path, sizes: Sizes, log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
+    """Write every figure of the report under ``out``; returns (and writes) the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(0)
+    cfgs = _configs(sizes)
+    t_start = time.perf_counter()
+    summary: dict[str, Any] = {'quick': sizes == Sizes.quick(), 'sizes': sizes.__dict__, 'figures': {}}
+    sets = datasets(cfgs, sizes, 0)
+    log('data distributions')
+    summary['figures']['data'] = str(plots.data_distributions({k: d for k, (_, d) in sets.items()},
+                                                              out / 'data_distributions.png'))
+    summary['value'] = {}
+    for name, (cfg, data) in sets.items():
+        log(f'value prediction: {name} ({len(data)} transitions)')
+        v = value_prediction(cfg, data, 0)
+        summary['value'][name] = {'relative_rmse': v['relative_rmse'], 'components': v['components']}
+        summary['figures'][f'value_{name}'] = str(plots.value_maps(v, name, out / f'value_{name}.png'))
+    summary['gradient'] = {}
+    angles = {}
+    for name, n in (('lqr_noisy_linear', sizes.lqr_policies), ('pendulum_grid', sizes.pendulum_policies)):
+        cfg, data = sets[name]
+        log(f'gradient direction: {name}, {n} policies')
+        g = gradcheck(cfg, data, n, 0)
+        angles[name] = [r['angle_deg'] for r in g['policies']]
+        summary['gradient'][name] = {'median_angle_deg': g['median_angle_deg'],
+                                     'fraction_below_90': g['fraction_below_90'],
+                                     'constant_median_angle_deg': g['constant_median_angle_deg'],
+                                     'policies': len(g['policies'])}
+    summary['figures']['gradient'] = str(plots.angle_histograms(angles, out / 'gradient_angles.png'))
+    summary['learning'] = {}
+    curves_plot = {}
+    for name in ('lqr_noisy_linear', 'pendulum_grid'):
+        runs = []
+        for seed in range(sizes.seeds):
+            cfg, data = datasets(cfgs, sizes, seed)[name]
+            log(f'learning curve: {name}, seed {seed + 1}/{sizes.seeds}')
+            runs.append(learning_curve(cfg, data, seed, sizes.eval_every))
+        mean, half = _band([r['true'] for r in runs])
+        jmean, jhalf = _band([r['j_hat'] for r in runs])
+        curves_plot[name] = {'iterations': runs[0]['iterations'], 'true_mean': mean, 'true_half': half,
+                             'j_mean': jmean, 'j_half': jhalf, 'score': runs[0]['score'],
+                             'finals': [r['final_true'] for r in runs]}
+        summary['learning'][name] = {'score': runs[0]['score'], 'final_true': [r['final_true'] for r in runs],
+                                     'final_mean': float(np.mean([r['final_true'] for r in runs])),
+                                     'final_j_hat': [r['j_hat'][-1] for r in runs]}
+    summary['figures']['learning'] = str(plots.learning_curves(curves_plot, out / 'learning_curves.png'))
+    summary['seconds'] = time.perf_counter() - t_start
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+    (out / 'summary.md').write_text(markdown(summary))
+    return summary
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    """The report's figures and numbers as Markdown."""
+    lines = ['# POEM, thesis chapter 5 regenerated', '',
+             f"{'Quick' if summary['quick'] else 'Full'} sizes; {summary['seconds']:.0f} s.", '',
+             '## Data (Figures 5.2, 5.4, 5.6)', '', '![data](data_distributions.png)', '',
+             '## Value prediction (Figures 5.3, 5.5, 5.7)', '', '| data | k | relative RMSE of V̂ |', '|---|---|---|']
+    for name, v in summary['value'].items():
+        lines.append(f"| {name} | {v['components']} | {v['relative_rmse']:.3f} |")
+    lines += [''] + [f'![value {name}](value_{name}.png)' for name in summary['value']]
+    lines += ['', '## Gradient direction (Figures 5.8, 5.9)', '',
+              '| data | policies | median angle | fraction < 90° | best constant direction |', '|---|---|---|---|---|']
+    for name, g in summary['gradient'].items():
+        lines.append(f"| {name} | {g['policies']} | {g['median_angle_deg']:.1f}° | {g['fraction_below_90']:.2f} | "
+                     f"{g['constant_median_angle_deg']:.1f}° |")
+    lines += ['', '![angles](gradient_angles.png)', '', '## Learning curves (Figures 5.10, 5.11)', '',
+              '| data | score | final true per seed | mean |', '|---|---|---|---|']
+    for name, c in summary['learning'].items():
+        finals = ', '.join(f'{v:.3g}' for v in c['final_true'])
+        lines.append(f"| {name} | {c['score']} | {finals} | {c['final_mean']:.4g} |")
+    lines += ['', '![learning](learning_curves.png)', '']
+    return '\n'.join(lines)

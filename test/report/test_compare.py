@@ -1,0 +1,68 @@
+"""`poem compare`: every cell a real fit + evaluation in a child process; failures kept in the table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from poem_ros.bags import write_bag
+from poem_ros.config import load_config
+from poem_ros.envs.generators import generate
+from poem_ros.report.compare import compare, markdown_table, plot_compare
+
+SMALL = """\
+/**:
+  ros__parameters:
+    mixture:
+      components: [{k}]
+    transition:
+      integral: unscented
+    guard:
+      ensemble: 1
+    nopg:
+      cv_bandwidths: 6
+    evaluate:
+      gym_episodes: 2
+"""
+
+
+@pytest.fixture(scope='module')
+def result(tmp_path_factory):
+    root = tmp_path_factory.mktemp('compare')
+    cfg = load_config(None)
+    bag = root / 'grid'
+    write_bag(bag, generate(cfg, grid=(6, 6, 3), seed=0), cfg)
+    ok, too_big = root / 'ok.yaml', root / 'big.yaml'
+    ok.write_text(SMALL.format(k=4))
+    too_big.write_text(SMALL.format(k=60))
+    res = compare({'grid': bag}, ['nopg', 'poem'], [0], {'nopg': ok, 'poem': too_big}, root / 'out', 'pendulum',
+                  iterations=3)
+    return root, res
+
+
+def test_every_cell_is_a_finished_run_with_its_figures(result) -> None:
+    root, res = result
+    agg = res['table']['grid']['nopg']
+    assert agg['seeds'] == 1 and agg['gradient_steps'] == 3
+    assert agg['mean'] < 0 and agg['peak_mb'] > 0 and agg['wall_s'] > 0
+    run = root / 'out' / 'runs' / 'grid' / 'nopg' / 'seed_0'
+    summary = json.loads((run / 'summary.json').read_text())
+    assert summary['method'] == 'nopg' and summary['components'] == 6 * 6 * 3
+    assert (run / 'actor.pt2').is_file()
+    assert json.loads((root / 'out' / 'compare.json').read_text())['table'] == json.loads(json.dumps(res['table']))
+
+
+def test_a_failing_method_is_reported_in_the_table_not_raised(result) -> None:
+    _, res = result
+    agg = res['table']['grid']['poem']
+    assert agg['seeds'] == 0 and 'cannot support 60 components' in agg['errors'][0]
+    table = markdown_table(res)
+    assert '| grid | nopg |' in table and '| grid | poem | failed:' in table
+
+
+def test_plot_renders(result, tmp_path: Path) -> None:
+    _, res = result
+    path = plot_compare(res, tmp_path / 'c.png')
+    assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
