@@ -26,6 +26,10 @@ EXAMPLES = """examples:
   poem bag info data/grid --json
   poem demo --out runs/demo --json        # sim, recorder, learner, policy server as node processes
   poem bench ros --rate 1000 --duration 60  # recorder loss and throughput, policy-server latency
+  poem fit data/nopg800 --config config/pendulum_nopg.yaml --method nopg --out runs/nopg   # the kernel baseline
+  poem compare --data data/grid --methods poem,semi --seeds 4 --out runs/compare   # table + plot on the same bags
+  poem bench scaling --sizes 1000,4000,16000 --out runs/scaling   # s/iteration and memory vs n, POEM and NOPG
+  poem reproduce --quick --out runs/report   # thesis chapter 5 as PNGs + summary.md (drop --quick: full sizes)
 """
 
 
@@ -123,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--steps', type=int, default=3, help='scaling: gradient steps timed per size (the fastest counts)')
     b.add_argument('--cap', type=float, default=120.0,
                    help='scaling: stop growing n for a method once one step takes longer (seconds)')
+    b.add_argument('--threads', type=int, default=2, help='scaling: torch threads of each measurement')
     b.add_argument('--nopg-sparse-k', type=int, default=50,
                    help="scaling: NOPG keeps the k largest entries of each row of P (0: dense P and LU)")
     b.add_argument('--reference-samples', type=int, default=20000, help='Monte-Carlo draws of the reference')
@@ -163,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument('--methods', default='poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
     cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
     cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations for every method')
+    cmp_.add_argument('--threads', type=int, default=2, help='torch threads of each fit (default 2; use 1 while '
+                                                              'other jobs share the cores)')
     cmp_.add_argument('--out', type=Path, required=True, help='directory for runs, compare.json/.md/.png')
     cmp_.add_argument('--json', action='store_true')
 
@@ -369,7 +376,7 @@ def _bench_scaling(a: argparse.Namespace) -> int:
                  'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
                  'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}}}
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = scaling(config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, log=log)
+    result = scaling(config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, max(1, a.threads), log)
     out = a.out or Path('.')
     out.mkdir(parents=True, exist_ok=True)
     (out / 'scaling.json').write_text(json.dumps(result, indent=2, default=float))
@@ -471,7 +478,8 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     if a.seeds < 1:
         raise ValueError('--seeds must be at least 1')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, system, a.iterations, log)
+    result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, system, a.iterations,
+                     max(1, a.threads), log)
     table = markdown_table(result)
     (a.out / 'compare.md').write_text(table)
     plot = plot_compare(result, a.out / 'compare.png')

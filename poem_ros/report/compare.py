@@ -80,9 +80,13 @@ def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
 
 
 def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], configs: dict[str, Path],
-            out: Path, system: str, iterations: int | None = None,
+            out: Path, system: str, iterations: int | None = None, threads: int = 2,
             log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Every method on every dataset for every seed; writes OUT/compare.json and returns it."""
+    """Every method on every dataset for every seed; writes OUT/compare.json and returns it.
+
+    ``threads`` is each child's torch/OpenMP thread count: keep children × threads within the cores,
+    or the spinning OpenMP threads of an oversubscribed machine inflate wall times tenfold.
+    """
     score = SCORES[system]
     out.mkdir(parents=True, exist_ok=True)
     table: dict[str, dict[str, Any]] = {}
@@ -96,7 +100,7 @@ def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], con
                 run = out / 'runs' / dname / method / f'seed_{seed}'
                 if run.exists():
                     raise FileExistsError(f'{run} exists already; give compare a fresh --out')
-                cell = run_cell(bag, configs[method], method, seed, run, iterations)
+                cell = run_cell(bag, configs[method], method, seed, run, iterations, threads)
                 done += 1
                 shown = cell.get(score)
                 log(f'[{done}/{total}] {dname} {method} seed {seed}: '
@@ -105,7 +109,7 @@ def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], con
                 cells.append({'dataset': dname, 'method': method, 'seed': seed, **cell})
             table[dname][method] = _aggregate(group, score)
     result = {'score': score, 'datasets': {k: str(v) for k, v in datasets.items()}, 'methods': methods,
-              'seeds': seeds, 'configs': {k: str(v) for k, v in configs.items()}, 'table': table, 'cells': cells}
+              'seeds': seeds, 'threads': threads, 'configs': {k: str(v) for k, v in configs.items()}, 'table': table, 'cells': cells}
     (out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
     return result
 
@@ -133,7 +137,7 @@ def plot_compare(result: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
     datasets, methods = list(result['table']), result['methods']
     width = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(datasets) * max(1, len(methods)) / 2, 4.2))
+    fig, ax = plt.subplots(figsize=(max(6.0, 2.2 + 0.8 * len(datasets) * max(1, len(methods))), 4.2))
     for m, method in enumerate(methods):
         xs, means = [], []
         for d, dname in enumerate(datasets):
@@ -146,7 +150,7 @@ def plot_compare(result: dict[str, Any], path: Path) -> Path:
         ax.bar(xs, means, width=width * 0.95, label=method)
     ax.set_xticks(range(len(datasets)), datasets)
     ax.set_ylabel(result['score'] + ' (higher is better)')
-    ax.set_title('methods on the same data, judged on the true system')
+    ax.set_title('same data, judged on the true system', fontsize=10)
     ax.axhline(0.0, color='0.5', lw=0.5)
     ax.legend(fontsize=8)
     fig.tight_layout()

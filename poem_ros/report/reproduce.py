@@ -4,7 +4,8 @@ Sections (thesis figures): the data distributions (5.2, 5.4, 5.6); value predict
 truth — LQR in closed form, the pendulum by rollouts of the same policy — on the LQR behaviour
 data, the pendulum grid and the pendulum random-policy data (5.3, 5.5, 5.7); the angle between
 POEM's gradient and the true one over drawn policies (5.8, 5.9); learning curves of the true return
-with Ĵ alongside, over seeds with datasets regenerated per seed (5.10, 5.11). ``quick`` shrinks
+with Ĵ alongside, over seeds with datasets regenerated per seed (5.10, 5.11); and the return over
+(samples, components) with BIC's choice of k marked. ``quick`` shrinks
 every size so the whole report takes a few minutes (the test suite runs it).
 """
 
@@ -23,12 +24,11 @@ import torch
 
 from poem_ros.config import load_config, merge, packaged_config
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.optimise import optimise
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import prepare
 from poem_ros.report import reproduce_plots as plots
-from poem_ros.report.evaluation import evaluate_policy, numpy_policy
 from poem_ros.report.gradcheck import gradcheck
+from poem_ros.report.learning import learning_curve
+from poem_ros.report.study import components_study, plot_study
 from poem_ros.report.value import value_prediction
 
 __all__ = ['Sizes', 'datasets', 'learning_curve', 'reproduce']
@@ -55,6 +55,8 @@ class Sizes:
     lqr_iterations: int = 0
     eval_every: int = 25
     ensemble: int = 0
+    study_grids: tuple[tuple[int, int, int], ...] = ((20, 20, 3), (35, 35, 3), (50, 50, 3))
+    study_components: tuple[int, ...] = (15, 30, 70, 120)
 
     @staticmethod
     def quick() -> Sizes:
@@ -62,7 +64,7 @@ class Sizes:
         return Sizes(grid=(12, 12, 3), random_episodes=20, random_steps=30, lqr_episodes=60, lqr_steps=10,
                      pendulum_components=8, lqr_components=8, value_grid=5, value_horizon=60, lqr_policies=6,
                      pendulum_policies=4, rollout_steps=30, seeds=2, pendulum_iterations=12, lqr_iterations=12,
-                     eval_every=4, ensemble=1)
+                     eval_every=4, ensemble=1, study_grids=((8, 8, 3), (12, 12, 3)), study_components=(4, 8))
 
 
 def _configs(sizes: Sizes) -> dict[str, dict[str, Any]]:
@@ -97,24 +99,6 @@ def datasets(cfgs: dict[str, dict[str, Any]], sizes: Sizes, seed: int) -> dict[s
     }
 
 
-def learning_curve(cfg: dict[str, Any], data: Transitions, seed: int, every: int) -> dict[str, Any]:
-    """Optimise as `poem fit` does and record the true return every ``every`` iterations, Ĵ at each."""
-    problem = prepare(cfg, data, seed)
-    score = 'hanging_down_500' if cfg['system']['name'] == 'pendulum' else 'J_true'
-    truth: list[tuple[int, float]] = []
-
-    def record(row: dict[str, Any]) -> None:
-        if row['iteration'] % every == 0:
-            truth.append((row['iteration'], float(evaluate_policy(cfg, numpy_policy(problem.actor))[score])))
-
-    result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout, None, record)
-    problem.actor.load_state_dict(result.best_state)
-    final = float(evaluate_policy(cfg, numpy_policy(problem.actor))[score])
-    truth.append((len(result.history), final))
-    return {'iterations': [i for i, _ in truth], 'true': [v for _, v in truth],
-            'j_hat': [h['j_hat'] for h in result.history], 'final_true': final, 'score': score}
-
-
 def _band(curves: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
     """Mean and the half-width of a normal 95 % confidence band over seeds (finite values only)."""
     arr = np.array(curves, dtype=np.float64)
@@ -122,6 +106,56 @@ def _band(curves: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
     mean = np.nanmean(arr, axis=0)
     half = 1.96 * np.nanstd(arr, axis=0) / math.sqrt(max(1, arr.shape[0]))
     return mean, half
+
+
+def _value_section(sets: dict[str, tuple[dict[str, Any], Transitions]], out: Path, summary: dict[str, Any],
+                   log: Callable[[str], None]) -> None:
+    """V̂ of the behaviour policy against the truth on every dataset, as maps."""
+    summary['value'] = {}
+    for name, (cfg, data) in sets.items():
+        log(f'value prediction: {name} ({len(data)} transitions)')
+        v = value_prediction(cfg, data, 0)
+        summary['value'][name] = {'relative_rmse': v['relative_rmse'], 'components': v['components']}
+        summary['figures'][f'value_{name}'] = str(plots.value_maps(v, name, out / f'value_{name}.png'))
+
+
+def _gradient_section(sets: dict[str, tuple[dict[str, Any], Transitions]], sizes: Sizes, out: Path,
+                      summary: dict[str, Any], log: Callable[[str], None]) -> None:
+    """Angles between POEM's gradient and the truth over drawn LQR and pendulum policies."""
+    summary['gradient'] = {}
+    angles = {}
+    for name, n in (('lqr_noisy_linear', sizes.lqr_policies), ('pendulum_grid', sizes.pendulum_policies)):
+        cfg, data = sets[name]
+        log(f'gradient direction: {name}, {n} policies')
+        g = gradcheck(cfg, data, n, 0)
+        angles[name] = [r['angle_deg'] for r in g['policies']]
+        summary['gradient'][name] = {'median_angle_deg': g['median_angle_deg'],
+                                     'fraction_below_90': g['fraction_below_90'],
+                                     'constant_median_angle_deg': g['constant_median_angle_deg'],
+                                     'policies': len(g['policies'])}
+    summary['figures']['gradient'] = str(plots.angle_histograms(angles, out / 'gradient_angles.png'))
+
+
+def _learning_section(cfgs: dict[str, dict[str, Any]], sizes: Sizes, out: Path, summary: dict[str, Any],
+                      log: Callable[[str], None]) -> None:
+    """True return along the optimisation over seeds (data regenerated per seed), Ĵ alongside."""
+    summary['learning'] = {}
+    curves_plot = {}
+    for name in ('lqr_noisy_linear', 'pendulum_grid'):
+        runs = []
+        for seed in range(sizes.seeds):
+            cfg, data = datasets(cfgs, sizes, seed)[name]
+            log(f'learning curve: {name}, seed {seed + 1}/{sizes.seeds}')
+            runs.append(learning_curve(cfg, data, seed, sizes.eval_every))
+        mean, half = _band([r['true'] for r in runs])
+        jmean, jhalf = _band([r['j_hat'] for r in runs])
+        finals = [r['final_true'] for r in runs]
+        curves_plot[name] = {'iterations': runs[0]['iterations'], 'true_mean': mean, 'true_half': half,
+                             'j_mean': jmean, 'j_half': jhalf, 'score': runs[0]['score'], 'finals': finals}
+        summary['learning'][name] = {'score': runs[0]['score'], 'final_true': finals,
+                                     'final_mean': float(np.mean(finals)),
+                                     'final_j_hat': [r['j_hat'][-1] for r in runs]}
+    summary['figures']['learning'] = str(plots.learning_curves(curves_plot, out / 'learning_curves.png'))
 
 
 def reproduce(out: Path, sizes: Sizes, log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
@@ -135,41 +169,13 @@ def reproduce(out: Path, sizes: Sizes, log: Callable[[str], None] = lambda _: No
     log('data distributions')
     summary['figures']['data'] = str(plots.data_distributions({k: d for k, (_, d) in sets.items()},
                                                               out / 'data_distributions.png'))
-    summary['value'] = {}
-    for name, (cfg, data) in sets.items():
-        log(f'value prediction: {name} ({len(data)} transitions)')
-        v = value_prediction(cfg, data, 0)
-        summary['value'][name] = {'relative_rmse': v['relative_rmse'], 'components': v['components']}
-        summary['figures'][f'value_{name}'] = str(plots.value_maps(v, name, out / f'value_{name}.png'))
-    summary['gradient'] = {}
-    angles = {}
-    for name, n in (('lqr_noisy_linear', sizes.lqr_policies), ('pendulum_grid', sizes.pendulum_policies)):
-        cfg, data = sets[name]
-        log(f'gradient direction: {name}, {n} policies')
-        g = gradcheck(cfg, data, n, 0)
-        angles[name] = [r['angle_deg'] for r in g['policies']]
-        summary['gradient'][name] = {'median_angle_deg': g['median_angle_deg'],
-                                     'fraction_below_90': g['fraction_below_90'],
-                                     'constant_median_angle_deg': g['constant_median_angle_deg'],
-                                     'policies': len(g['policies'])}
-    summary['figures']['gradient'] = str(plots.angle_histograms(angles, out / 'gradient_angles.png'))
-    summary['learning'] = {}
-    curves_plot = {}
-    for name in ('lqr_noisy_linear', 'pendulum_grid'):
-        runs = []
-        for seed in range(sizes.seeds):
-            cfg, data = datasets(cfgs, sizes, seed)[name]
-            log(f'learning curve: {name}, seed {seed + 1}/{sizes.seeds}')
-            runs.append(learning_curve(cfg, data, seed, sizes.eval_every))
-        mean, half = _band([r['true'] for r in runs])
-        jmean, jhalf = _band([r['j_hat'] for r in runs])
-        curves_plot[name] = {'iterations': runs[0]['iterations'], 'true_mean': mean, 'true_half': half,
-                             'j_mean': jmean, 'j_half': jhalf, 'score': runs[0]['score'],
-                             'finals': [r['final_true'] for r in runs]}
-        summary['learning'][name] = {'score': runs[0]['score'], 'final_true': [r['final_true'] for r in runs],
-                                     'final_mean': float(np.mean([r['final_true'] for r in runs])),
-                                     'final_j_hat': [r['j_hat'][-1] for r in runs]}
-    summary['figures']['learning'] = str(plots.learning_curves(curves_plot, out / 'learning_curves.png'))
+    _value_section(sets, out, summary, log)
+    _gradient_section(sets, sizes, out, summary, log)
+    _learning_section(cfgs, sizes, out, summary, log)
+    log('samples x components study')
+    study = components_study(cfgs['pendulum'], list(sizes.study_grids), list(sizes.study_components), 0, log)
+    summary['study'] = study
+    summary['figures']['study'] = str(plot_study(study, out / 'components_study.png'))
     summary['seconds'] = time.perf_counter() - t_start
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     (out / 'summary.md').write_text(markdown(summary))
@@ -195,5 +201,12 @@ def markdown(summary: dict[str, Any]) -> str:
     for name, c in summary['learning'].items():
         finals = ', '.join(f'{v:.3g}' for v in c['final_true'])
         lines.append(f"| {name} | {c['score']} | {finals} | {c['final_mean']:.4g} |")
-    lines += ['', '![learning](learning_curves.png)', '']
+    st = summary['study']
+    lines += ['', '![learning](learning_curves.png)', '', '## Choosing k: return over samples × components', '',
+              '| grid transitions | ' + ' | '.join(f'k {k}' for k in st['components']) + ' | BIC picks |',
+              '|---|' + '---|' * (len(st['components']) + 1)]
+    for n, row, pick in zip(st['samples'], st['returns'], st['bic_choice']):
+        cells = ' | '.join('n/a' if v is None else f'{v:.0f}' for v in row)
+        lines.append(f'| {n} | {cells} | {pick if pick is not None else "none"} |')
+    lines += ['', '![study](components_study.png)', '']
     return '\n'.join(lines)

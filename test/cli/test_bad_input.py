@@ -289,3 +289,17 @@ def test_closed_stdout_is_no_traceback(work: Path, grid_bag: Path) -> None:
     proc.wait(timeout=300)
     assert 'Traceback' not in err and 'Exception ignored' not in err, err
     assert proc.returncode != 0
+
+
+def test_compare_refuses_an_unknown_method_and_a_bad_config_for(work: Path, grid_bag: Path) -> None:
+    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,td3bc', '--out', 'cmp'),
+                   'unknown method(s) td3bc', 'poem, nopg, semi')
+    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--config-for', 'nopg', '--out', 'cmp'),
+                   '--config-for takes METHOD=FILE')
+    one_error_line(poem(work, 'compare', '--data', 'missing-bag', '--out', 'cmp'), 'bag not found: missing-bag')
+    assert not (work / 'cmp').exists()
+
+
+def test_unknown_method_in_config_is_one_line(work: Path, grid_bag: Path) -> None:
+    (work / 'method.yaml').write_text('/**:\n  ros__parameters:\n    method: iql\n')
+    fit_fails(work, grid_bag.name, 'run-method', 'method must be one of poem, nopg, semi', extra=('--config', 'method.yaml'))

@@ -19,7 +19,7 @@ def report(tmp_path_factory):
 def test_every_figure_is_a_png_and_named_in_the_markdown(report) -> None:
     out, summary = report
     md = (out / 'summary.md').read_text()
-    assert len(summary['figures']) == 6
+    assert len(summary['figures']) == 7
     for path in summary['figures'].values():
         name = path.rsplit('/', 1)[-1]
         assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

@@ -1,0 +1,83 @@
+"""Return against (samples, components): does the k that BIC picks learn the best policy?
+
+For each grid size and each k the pendulum is learned as `poem fit` would (the true system only
+judges the result), and BIC over the same list of k is computed on the same data, so the heat map
+shows both the return and where `--components auto` would land.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from poem_ros.config import merge
+from poem_ros.core.mixture import MixtureError
+from poem_ros.core.model import fit_model
+from poem_ros.envs.generators import generate
+from poem_ros.pipeline import action_limits, model_settings, state_map_for
+from poem_ros.report.learning import learning_curve
+
+__all__ = ['components_study', 'plot_study']
+
+
+def _bic_choice(cfg: dict[str, Any], data: Any, ks: list[int], seed: int) -> tuple[int, dict[int, float]]:
+    """The k BIC picks from the ``ks`` the data supports, with every score."""
+    settings = replace(model_settings(cfg), components=tuple(ks))
+    low, high = action_limits(cfg)
+    model, scores = fit_model(data, state_map_for(cfg), cfg['gamma'], settings, low, high, seed)
+    return model.k, scores
+
+
+def components_study(cfg: dict[str, Any], grids: list[tuple[int, int, int]], ks: list[int], seed: int,
+                     log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
+    """Final true return for every (grid, k) (None where the data cannot support k), BIC's choice per grid."""
+    returns = np.full((len(grids), len(ks)), np.nan)
+    chosen: list[int | None] = []
+    for gi, grid in enumerate(grids):
+        data = generate(cfg, grid=grid, seed=seed)
+        try:
+            chosen.append(_bic_choice(cfg, data, ks, seed)[0])
+        except MixtureError:
+            chosen.append(None)
+        for ki, k in enumerate(ks):
+            try:
+                run = learning_curve(merge(cfg, {'mixture': {'components': [k]}}), data, seed,
+                                     cfg['optimizer']['iterations'])
+            except MixtureError as exc:
+                log(f'study: {len(data)} samples, k {k}: {exc}')
+                continue
+            returns[gi, ki] = run['final_true']
+            log(f"study: {len(data)} samples, k {k}: {run['score']} {run['final_true']:.1f}")
+    return {'samples': [int(np.prod(g)) for g in grids], 'grids': [list(g) for g in grids], 'components': ks,
+            'returns': [[None if np.isnan(v) else float(v) for v in row] for row in returns],
+            'bic_choice': chosen, 'seed': seed}
+
+
+def plot_study(study: dict[str, Any], path: Path) -> Path:
+    """Heat map of the return over samples × components, BIC's pick outlined per row."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    vals = np.array([[np.nan if v is None else v for v in row] for row in study['returns']], dtype=float)
+    fig, ax = plt.subplots(figsize=(1.4 + 1.1 * len(study['components']), 1.4 + 0.8 * len(study['samples'])))
+    im = ax.imshow(vals, cmap='viridis', aspect='auto', origin='lower')
+    for (i, j), v in np.ndenumerate(vals):
+        ax.text(j, i, 'n/a' if np.isnan(v) else f'{v:.0f}', ha='center', va='center', fontsize=8,
+                color='w' if np.isnan(v) or v < np.nanmedian(vals) else 'k')
+    for i, k in enumerate(study['bic_choice']):
+        if k in study['components']:
+            j = study['components'].index(k)
+            ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec='tab:red', lw=2))
+    ax.set_xticks(range(len(study['components'])), [str(k) for k in study['components']])
+    ax.set_yticks(range(len(study['samples'])), [str(n) for n in study['samples']])
+    ax.set(xlabel='mixture components k', ylabel='grid transitions',
+           title='hanging-down return (red: BIC\'s k)')
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
