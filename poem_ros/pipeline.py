@@ -178,7 +178,7 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     settings = model_settings(cfg)
     s0 = initial_states(cfg, data, seed)
     if cfg['method'] == 'nopg':
-        return _prepare_nopg(cfg, data, s0, seed, log)
+        return _prepare_nopg(cfg, data, sm, s0, seed, log)
     t0 = time.perf_counter()
     models, bic = [], {}
     for member in range(max(1, guard['ensemble'])):
@@ -220,10 +220,9 @@ def _optimiser_settings(cfg: dict[str, Any], data: Transitions, seed: int) -> Op
                              j_bounds=(rmin / (1 - g), rmax / (1 - g)))
 
 
-def _prepare_nopg(cfg: dict[str, Any], data: Transitions, s0: np.ndarray, seed: int,
+def _prepare_nopg(cfg: dict[str, Any], data: Transitions, sm: StateMap, s0: np.ndarray, seed: int,
                   log: Callable[[str], None]) -> Problem:
     """NOPG's kernel model over every transition, behind the same optimiser (no ensemble, guard or held-out split)."""
-    sm = state_map_for(cfg)
     t0 = time.perf_counter()
     log(f'NOPG: cross-validating kernel bandwidths on {len(data)} transitions')
     kernels = fit_kernel_model(data, sm, kernel_settings(cfg))
