@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -18,26 +16,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ['CompareError', 'compare', 'markdown_table', 'plot_compare']
+from poem_ros.report.children import last_error_line, run_module
+
+__all__ = ['compare', 'markdown_table', 'plot_compare', 'run_cell']
 
 SCORES = {'pendulum': 'hanging_down_500', 'lqr': 'J_true'}
 
 
-class CompareError(RuntimeError):
-    """A fit or an evaluation of the comparison failed; the message carries the child's last line."""
-
-
 def _poem(args: list[str], threads: int) -> subprocess.CompletedProcess[str]:
     """Run the poem CLI in a child process with ``threads`` torch threads."""
-    env = {'OMP_NUM_THREADS': str(threads), 'MKL_NUM_THREADS': str(threads)}
-    return subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', *args], capture_output=True, text=True,
-                          env={**os.environ, **env}, check=False)
-
-
-def _last_line(proc: subprocess.CompletedProcess[str]) -> str:
-    """The child's last non-empty stderr line (its one-line error)."""
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    return lines[-1] if lines else f'exit status {proc.returncode}'
+    return run_module('poem_ros.cli.main', args, threads)
 
 
 def run_cell(bag: Path, config: Path, method: str, seed: int, run: Path, iterations: int | None,
@@ -51,11 +39,11 @@ def run_cell(bag: Path, config: Path, method: str, seed: int, run: Path, iterati
     proc = _poem(fit, threads)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        return {'error': _last_line(proc), 'wall_s': wall}
+        return {'error': last_error_line(proc), 'wall_s': wall}
     summary = json.loads((run / 'summary.json').read_text())
     ev = _poem(['evaluate', str(run), '--json'], threads)
     if ev.returncode != 0:
-        return {'error': _last_line(ev), 'wall_s': wall}
+        return {'error': last_error_line(ev), 'wall_s': wall}
     figures = json.loads(ev.stdout.strip().splitlines()[-1])
     return {**figures, 'wall_s': wall, 'gradient_steps': summary['iterations'],
             'seconds_per_iteration': summary['seconds_per_iteration'], 'peak_mb': summary['peak_rss_mb'],

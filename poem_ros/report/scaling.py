@@ -12,12 +12,12 @@ import argparse
 import json
 import os
 import resource
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from poem_ros.report.children import last_error_line, run_module
 
 __all__ = ['measure', 'nopg_bytes', 'plot_scaling', 'scaling']
 
@@ -65,15 +65,13 @@ def measure(config: Path | None, method: str, n: int, iterations: int, seed: int
 def _child(config: Path | None, method: str, n: int, iterations: int, seed: int, overrides: dict[str, Any],
            threads: int) -> dict[str, Any]:
     """:func:`measure` in a fresh interpreter; an error comes back as its last line."""
-    args = [sys.executable, '-m', 'poem_ros.report.scaling', '--method', method, '--n', str(n),
-            '--iterations', str(iterations), '--seed', str(seed), '--overrides', json.dumps(overrides)]
+    args = ['--method', method, '--n', str(n), '--iterations', str(iterations), '--seed', str(seed),
+            '--overrides', json.dumps(overrides)]
     if config is not None:
         args += ['--config', str(config)]
-    env = {**os.environ, 'OMP_NUM_THREADS': str(threads), 'MKL_NUM_THREADS': str(threads)}
-    proc = subprocess.run(args, capture_output=True, text=True, env=env, check=False)
+    proc = run_module('poem_ros.report.scaling', args, threads)
     if proc.returncode != 0:
-        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-        return {'method': method, 'n': n, 'error': lines[-1] if lines else f'exit {proc.returncode}'}
+        return {'method': method, 'n': n, 'error': last_error_line(proc)}
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
