@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ['ConfigError', 'DEFAULTS', 'METHODS', 'load_config', 'merge', 'flatten', 'unflatten', 'dump_config',
+__all__ = ['ConfigError', 'DEFAULTS', 'METHODS', 'ESTIMATORS', 'OFFLINE_RL', 'load_config', 'merge', 'flatten', 'unflatten', 'dump_config',
            'system_dims', 'resolve', 'dump_parameters', 'packaged_config']
 
 
@@ -24,8 +24,13 @@ class ConfigError(ValueError):
 
 PI = math.pi
 
-METHODS = ('poem', 'nopg', 'semi')
+ESTIMATORS = ('poem', 'nopg', 'semi')
 """Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient."""
+
+OFFLINE_RL = ('td3bc', 'iql', 'cql', 'bc')
+"""d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra `baselines`)."""
+
+METHODS = ESTIMATORS + OFFLINE_RL
 
 DEFAULTS: dict[str, Any] = {
     'system': {
@@ -69,6 +74,7 @@ DEFAULTS: dict[str, Any] = {
     },
     'mixture': {
         'components': [100],
+        'select_k': 'bic',
         'covariance': 'block',
         'representation': 'auto',
         'ridge': 1.0e-6,
@@ -95,6 +101,10 @@ DEFAULTS: dict[str, Any] = {
         'cv_max_samples': 2000,
         'sparse_k': 0,
         'chunk': 1024,
+    },
+    'baselines': {
+        'steps': 15000,
+        'steps_per_epoch': 1000,
     },
     'guard': {
         'holdout_fraction': 0.2,
@@ -353,10 +363,18 @@ def _validate(cfg: dict[str, Any]) -> None:
     comps = cfg['mixture']['components']
     if not comps or any(c < 1 for c in comps):
         raise ConfigError('mixture.components must be a positive integer or a list of them')
+    if cfg['mixture']['select_k'] not in ('bic', 'dp'):
+        raise ConfigError("mixture.select_k must be 'bic' (the lowest BIC of the components list) or 'dp' "
+                          "(a Dirichlet process truncated at the list's largest k)")
     if cfg['mixture']['covariance'] not in ('block', 'full'):
         raise ConfigError("mixture.covariance must be 'block' or 'full'")
     if cfg['method'] not in METHODS:
         raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {cfg['method']!r}")
+    steps, per_epoch = cfg['baselines']['steps'], cfg['baselines']['steps_per_epoch']
+    if steps < 1 or per_epoch < 1:
+        raise ConfigError('baselines.steps and baselines.steps_per_epoch must be at least 1')
+    if steps > per_epoch and steps % per_epoch:
+        raise ConfigError(f'baselines.steps ({steps}) must be a multiple of baselines.steps_per_epoch ({per_epoch})')
     if cfg['nopg']['cv_folds'] < 2 or cfg['nopg']['cv_bandwidths'] < 2:
         raise ConfigError('nopg.cv_folds and nopg.cv_bandwidths must be at least 2')
     if cfg['policy']['kind'] not in ('mlp', 'linear'):

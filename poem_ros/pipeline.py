@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from poem_ros.config import dump_config, system_dims
+from poem_ros.config import OFFLINE_RL, dump_config, system_dims
 from poem_ros.core.dataset import DataError, Transitions
 from poem_ros.core.guards import DensityPenalty, density_floor
 from poem_ros.core.mixture import EMSettings
@@ -82,7 +82,7 @@ def initial_states(cfg: dict[str, Any], data: Transitions | None, seed: int, cou
 def model_settings(cfg: dict[str, Any]) -> ModelSettings:
     """The mixture part of the config as settings."""
     m = cfg['mixture']
-    return ModelSettings(components=tuple(m['components']), covariance=m['covariance'],
+    return ModelSettings(components=tuple(m['components']), select_k=m['select_k'], covariance=m['covariance'],
                          em=EMSettings(ridge=m['ridge'], tol=m['tol'], max_iter=m['max_iter'],
                                        kmeans_init=m['kmeans_init']),
                          dequantize=m['dequantize'], action_floor=m['action_floor'],
@@ -255,6 +255,8 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     out = Path(out)
     if out.exists():
         raise RunError(f'run directory {out} exists already; choose another --out or remove it')
+    if cfg['method'] in OFFLINE_RL:
+        return _fit_offline_run(cfg, data, out, seed, log, on_iteration, should_stop, sources)
     partial = out.with_name(out.name + '.partial')
     partial.mkdir(parents=True, exist_ok=True)
     problem = prepare(cfg, data, seed, log)
@@ -308,6 +310,14 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     }
     if problem.spec['kind'] == 'linear':
         summary['gain'] = problem.actor.matrix().detach().reshape(-1).tolist()
+    _finish_run(partial, out, summary)
+    if not math.isfinite(summary['j_hat']):
+        log('warning: final Ĵ is not finite')
+    return summary
+
+
+def _finish_run(partial: Path, out: Path, summary: dict[str, Any]) -> None:
+    """Write summary.json, drop the checkpoint and rename RUN.partial to RUN."""
     _write_json(partial / 'summary.json', summary)
     ckpt = partial / 'checkpoint.pt'
     if ckpt.exists():
@@ -316,6 +326,54 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
         shutil.rmtree(partial)
         raise RunError(f'run directory {out} appeared while fitting')
     os.replace(partial, out)
-    if not math.isfinite(summary['j_hat']):
-        log('warning: final Ĵ is not finite')
+
+
+def _fit_offline_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int, log: Callable[[str], None],
+                     on_iteration: Callable[[dict[str, Any]], None] | None, should_stop: Callable[[], bool] | None,
+                     sources: list[str] | None) -> dict[str, Any]:
+    """A d3rlpy baseline into the same run directory (d3rlpy.d3 in place of the mixture; Ĵ does not exist)."""
+    from poem_ros.baselines import offline_rl as orl
+    d3rlpy = orl.require_d3rlpy()
+    if len(data) == 0:
+        raise DataError('no transitions to learn from')
+    sm = state_map_for(cfg)
+    base = cfg['baselines']
+    low, high = orl.action_box(data, *action_limits(cfg))
+    log(f"{cfg['method']}: d3rlpy {d3rlpy.__version__} defaults, {base['steps']} gradient steps on "
+        f'{len(data)} transitions, actions scaled from {low.tolist()} … {high.tolist()} to [-1, 1]')
+    partial = out.with_name(out.name + '.partial')
+    if partial.exists():
+        shutil.rmtree(partial)  # d3rlpy cannot resume a fit: start the partial run afresh
+    partial.mkdir(parents=True)
+    (partial / 'config.yaml').write_text(dump_config(cfg))
+    d3rlpy.seed(seed)
+    dataset, rows = orl.d3rlpy_dataset(data, sm)
+    algo = orl.make_algorithm(cfg['method'], low, high)
+    rows_out: list[dict[str, Any]] = []
+    with open(partial / 'metrics.jsonl', 'w') as metrics:
+        def record(row: dict[str, Any]) -> None:
+            metrics.write(json.dumps(row, default=float) + '\n')
+            metrics.flush()
+            rows_out.append(row)
+            if on_iteration is not None:
+                on_iteration(row)
+
+        t0 = time.perf_counter()
+        orl.train(algo, dataset, base['steps'], base['steps_per_epoch'], record, should_stop)
+        seconds = time.perf_counter() - t0
+    if should_stop is not None and should_stop():
+        raise InterruptedError('fit stopped before it finished')
+    orl.save_algorithm(algo, partial / 'd3rlpy.d3')
+    export_actor(orl.greedy_actor(algo, sm, low, high), data.state_dim, partial / 'actor.pt2')
+    steps = rows_out[-1]['iteration'] if rows_out else 0
+    summary = {
+        'method': cfg['method'], 'seed': seed, 'system': cfg['system']['name'], 'transitions': len(data),
+        'episodes': data.num_episodes, 'd3rlpy_episodes': rows.episodes, 'sources': sources or [],
+        'components': orl.parameter_count(algo), 'd3rlpy': d3rlpy.__version__,
+        'algorithm_config': json.loads(algo.config.serialize()), 'gamma': algo.config.gamma,
+        'mixture_seconds': 0.0, 'optimise_seconds': seconds, 'seconds_per_iteration': seconds / max(1, steps),
+        'iterations': steps, 'selected_iteration': steps, 'selected_by': 'last', 'j_hat': None,
+        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+    _finish_run(partial, out, summary)
     return summary

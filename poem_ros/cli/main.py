@@ -13,7 +13,7 @@ import warnings
 from pathlib import Path
 from typing import Any, NoReturn
 
-from poem_ros.config import METHODS
+from poem_ros.config import ESTIMATORS, METHODS, OFFLINE_RL
 
 __all__ = ['main', 'build_parser']
 
@@ -76,16 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser('fit', help='fit POEM to bags and write a run directory with a deployable actor',
                        description='Read the bags, fit the mixture, optimise the policy on the model only and write '
-                       'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json}. '
-                       'An interrupted fit resumes from RUN.partial.')
+                       'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json} '
+                       '(NOPG: kernels.npz for mixture.npz; a d3rlpy baseline: d3rlpy.d3, no actor.state.pt). '
+                       'An interrupted POEM or NOPG fit resumes from RUN.partial.')
     f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
     f.add_argument('--config', type=Path)
     f.add_argument('--out', type=Path, required=True, help='run directory to create')
     f.add_argument('--method', choices=list(METHODS),
                    help='poem: the mixture and its exact gradient (default: the config\'s method); '
-                        'nopg: NOPG\'s n x n kernel model; semi: the mixture critic with the semi-gradient')
+                        'nopg: NOPG\'s n x n kernel model; semi: the mixture critic with the semi-gradient; '
+                        'td3bc, iql, cql, bc: d3rlpy\'s algorithms with their defaults for baselines.steps '
+                        'gradient steps (needs pip install "poem_ros[baselines]")')
     f.add_argument('--seed', type=int, default=0, help='drives mixture init, policy init and resampling')
-    f.add_argument('--components', help="override mixture.components: N, or a comma list to choose from by BIC")
+    f.add_argument('--components', help="override mixture.components: N; a comma list to choose from by BIC; auto "
+                                         "(BIC over 25,50,100,200); dp (a Dirichlet-process mixture truncated at "
+                                         "200 decides k)")
     f.add_argument('--iterations', type=int, help='override optimizer.iterations')
     f.add_argument('--quiet', action='store_true', help='no progress bar')
 
@@ -123,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
                                             'scaling: where scaling.json/.png go (default .)')
     b.add_argument('--sizes', default='1000,4000,16000,64000,256000',
                    help='scaling: numbers of transitions n (comma list)')
-    b.add_argument('--methods', default='poem,nopg', help='scaling: methods measured')
+    b.add_argument('--methods', default='poem,nopg', help=f"scaling: methods measured, from {', '.join(ESTIMATORS)}")
     b.add_argument('--steps', type=int, default=3, help='scaling: gradient steps timed per size (the fastest counts)')
     b.add_argument('--cap', type=float, default=120.0,
                    help='scaling: stop growing n for a method once one step takes longer (seconds)')
@@ -164,7 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument('--config', type=Path, help='parameter file for every method without its own')
     cmp_.add_argument('--config-for', action='append', default=[], metavar='METHOD=FILE',
                       help='a method\'s own parameter file, e.g. nopg=config/pendulum_nopg.yaml (repeatable)')
-    cmp_.add_argument('--data', type=Path, nargs='+', required=True, help='one bag per dataset')
+    cmp_.add_argument('--data', type=Path, nargs='+', help='one bag per dataset')
+    cmp_.add_argument('--merge', type=Path, nargs='+', metavar='DIR',
+                      help='instead of fitting: merge the compare.json of earlier compares (e.g. methods run side '
+                           'by side) into one table and plot in --out')
     cmp_.add_argument('--methods', default='poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
     cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
     cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations for every method')
@@ -272,9 +280,11 @@ def _cmd_fit(a: argparse.Namespace) -> int:
     from poem_ros.config import merge
     cfg = _config(a.config)
     over: dict[str, Any] = {}
-    if a.components:
+    if a.components == 'dp':
+        over['mixture'] = {'components': [200], 'select_k': 'dp'}
+    elif a.components:
         comps = [int(c) for c in a.components.replace('auto', '25,50,100,200').split(',')]
-        over['mixture'] = {'components': comps}
+        over['mixture'] = {'components': comps, 'select_k': 'bic'}
     if a.iterations is not None:
         over['optimizer'] = {'iterations': a.iterations}
     if a.method is not None:
@@ -288,12 +298,18 @@ def _cmd_fit(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from poem_ros.pipeline import fit_run
-    bar = tqdm(total=cfg['optimizer']['iterations'], desc='poem fit', unit='it', disable=a.quiet, file=sys.stderr,
-               dynamic_ncols=True)
+    baseline = cfg['method'] in OFFLINE_RL
+    total = cfg['baselines']['steps'] if baseline else cfg['optimizer']['iterations']
+    bar = tqdm(total=total, desc=f"poem fit ({cfg['method']})", unit='step' if baseline else 'it', disable=a.quiet,
+               file=sys.stderr, dynamic_ncols=True)
 
     def progress(row: dict[str, Any]) -> None:
-        bar.update(1)
-        bar.set_postfix_str(f"Ĵ {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
+        if baseline:
+            bar.update(row['iteration'] - bar.n)
+            bar.set_postfix_str(' '.join(f'{k} {v:.3g}' for k, v in row.items() if k.endswith('loss')))
+        else:
+            bar.update(1)
+            bar.set_postfix_str(f"Ĵ {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
 
     def log(msg: str) -> None:
         if not a.quiet:
@@ -303,9 +319,13 @@ def _cmd_fit(a: argparse.Namespace) -> int:
         summary = fit_run(cfg, data, a.out, a.seed, log, progress, sources=[str(b) for b in a.bags])
     finally:
         bar.close()
-    print(f"wrote {a.out}: Ĵ {summary['j_hat']:.6g}, k {summary['components']}, "
-          f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
-          f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})")
+    if baseline:
+        print(f"wrote {a.out}: {cfg['method']} (d3rlpy {summary['d3rlpy']}), {summary['iterations']} gradient steps "
+              f"({summary['seconds_per_iteration']:.3g} s each), {summary['components']} parameters")
+    else:
+        print(f"wrote {a.out}: Ĵ {summary['j_hat']:.6g}, k {summary['components']}, "
+              f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
+              f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})")
     return 0
 
 
@@ -370,8 +390,8 @@ def _bench_scaling(a: argparse.Namespace) -> int:
         raise ValueError('bench scaling measures the pendulum; give a pendulum config')
     sizes = [int(x) for x in a.sizes.split(',') if x.strip()]
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
-    if not sizes or min(sizes) < 10 or any(m not in METHODS for m in methods):
-        raise ValueError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(METHODS)}")
+    if not sizes or min(sizes) < 10 or any(m not in ESTIMATORS for m in methods):
+        raise ValueError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}")
     overrides = {'poem': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
                  'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
                  'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}}}
@@ -449,7 +469,22 @@ def _config_from_bag(bag: Path, custom_data: Any, load_config: Any) -> dict[str,
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
-    from poem_ros.report.compare import compare, markdown_table, plot_compare
+    from poem_ros.report.compare import compare, merge
+    if a.merge:
+        if a.data:
+            raise ValueError('give either --data (fit and judge) or --merge (combine earlier results), not both')
+        results = []
+        for d in a.merge:
+            path = d / 'compare.json' if d.is_dir() else d
+            if not path.is_file():
+                raise FileNotFoundError(f'no compare.json in {d}')
+            results.append(json.loads(path.read_text()))
+        a.out.mkdir(parents=True, exist_ok=True)
+        result = merge(results)
+        (a.out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
+        return _report_compare(result, a)
+    if not a.data:
+        raise ValueError('poem compare needs --data BAG... (or --merge DIR...)')
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -480,6 +515,12 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
     result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, system, a.iterations,
                      max(1, a.threads), log)
+    return _report_compare(result, a)
+
+
+def _report_compare(result: dict[str, Any], a: argparse.Namespace) -> int:
+    """Write OUT/compare.md and compare.png and print the table (or its JSON)."""
+    from poem_ros.report.compare import markdown_table, plot_compare
     table = markdown_table(result)
     (a.out / 'compare.md').write_text(table)
     plot = plot_compare(result, a.out / 'compare.png')
@@ -541,7 +582,7 @@ _USER_ERRORS = (('poem_ros.bags.errors', 'BagError'), ('poem_ros.config', 'Confi
                 ('poem_ros.core.dataset', 'DataError'), ('poem_ros.core.mixture', 'MixtureError'),
                 ('poem_ros.core.poem', 'SingularSystemError'), ('poem_ros.envs.lqr', 'UnstableGainError'),
                 ('poem_ros.pipeline', 'RunError'), ('poem_ros.report.evaluation', 'RunNotFoundError'),
-                ('poem_ros.cli.demo', 'DemoError'))
+                ('poem_ros.cli.demo', 'DemoError'), ('poem_ros.baselines.offline_rl', 'BaselineError'))
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -15,7 +15,8 @@ import numpy as np
 import torch
 from sklearn.cluster import KMeans
 
-__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'fit_mixture', 'select_components', 'log_gaussian']
+__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'fit_mixture', 'select_components', 'log_gaussian', 'bic',
+           'dirichlet_process_k']
 
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -209,3 +210,22 @@ def select_components(x: np.ndarray, candidates: list[int], settings: EMSettings
             best = m
     assert best is not None
     return best, scores
+
+
+def dirichlet_process_k(x: np.ndarray, max_k: int, seed: int, min_samples: int | None = None) -> tuple[int, np.ndarray]:
+    """k from a truncated Dirichlet-process mixture (scikit-learn's variational fit, full covariances).
+
+    The components that keep at least ``min_samples`` (default dim + 1) of the data's weight are
+    counted; returns (k, sorted weights of every component of the truncation).
+    """
+    from sklearn.mixture import BayesianGaussianMixture
+    x = np.asarray(x, dtype=np.float64)
+    n, dim = x.shape
+    need = dim + 1 if min_samples is None else min_samples
+    max_k = max(1, min(max_k, n // need))
+    dp = BayesianGaussianMixture(n_components=max_k, covariance_type='full',
+                                 weight_concentration_prior_type='dirichlet_process', max_iter=500,
+                                 init_params='kmeans', reg_covar=1e-6, random_state=seed).fit(x)
+    weights = np.sort(dp.weights_)[::-1]
+    k = int(np.count_nonzero(weights * n >= need))
+    return max(1, k), weights

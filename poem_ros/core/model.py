@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.mixture import EMSettings, Mixture, fit_mixture, select_components
+from poem_ros.core.mixture import EMSettings, Mixture, dirichlet_process_k, fit_mixture, select_components
 from poem_ros.core.qvalues import estimate_q
 from poem_ros.core.regression import GMR
 from poem_ros.core.representation import StateMap, Standardizer
@@ -82,6 +82,7 @@ class ModelSettings:
     """What shapes the mixture: components, covariance kind, EM, discrete-action handling, q."""
 
     components: tuple[int, ...] = (100,)
+    select_k: str = 'bic'
     covariance: str = 'block'
     em: EMSettings = EMSettings()
     dequantize: bool = True
@@ -239,7 +240,8 @@ def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, set
 
 def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: ModelSettings,
               action_low: np.ndarray, action_high: np.ndarray, seed: int) -> tuple[PoemModel, dict[int, float]]:
-    """Build columns, standardise, fit the constrained mixture (k from the list by BIC)."""
+    """Build columns, standardise, fit the constrained mixture (k from the list by BIC, or by a Dirichlet process
+    truncated at the list's largest k)."""
     rng = np.random.default_rng(seed)
     joint, layout = build_columns(data, state_map, gamma, settings, action_low, action_high, rng)
     x = torch.as_tensor(joint)
@@ -249,7 +251,10 @@ def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: Mo
     em = EMSettings(block_split=layout.block_split if settings.covariance == 'block' else None,
                     ridge=em.ridge, tol=em.tol, max_iter=em.max_iter, kmeans_init=em.kmeans_init, seed=seed,
                     variance_floor=_variance_floor(data, layout, scaler, settings, action_low, action_high))
-    if len(settings.components) == 1:
+    if settings.select_k == 'dp':
+        k, _ = dirichlet_process_k(z, max(settings.components), seed)
+        mixture, scores = fit_mixture(z, k, em), {}
+    elif len(settings.components) == 1:
         mixture, scores = fit_mixture(z, settings.components[0], em), {}
     else:
         mixture, scores = select_components(z, list(settings.components), em)

@@ -23,6 +23,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from poem_ros.config import OFFLINE_RL
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, next_numbered, reliable, run_node
 
 __all__ = ['LearnerNode', 'find_bags', 'main']
@@ -103,12 +104,15 @@ class LearnerNode(Node):
         from poem_ros.bags import read_transitions
         from poem_ros.pipeline import fit_run
         torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
-        total = self.cfg['optimizer']['iterations']
+        baseline = self.cfg['method'] in OFFLINE_RL
+        total = self.cfg['baselines']['steps'] if baseline else self.cfg['optimizer']['iterations']
         t0 = time.perf_counter()
 
         def progress(row: dict[str, Any]) -> None:
+            figures = ({k: v for k, v in row.items() if k.endswith('loss')} if baseline
+                       else {'j_hat': row['j_hat'], 'grad_norm': row['grad_norm']})
             self._status(DiagnosticStatus.OK, f"iteration {row['iteration']}/{total}",
-                         {'iteration': row['iteration'], 'j_hat': row['j_hat'], 'grad_norm': row['grad_norm'],
+                         {'iteration': row['iteration'], **figures,
                           'seconds': round(time.perf_counter() - t0, 3), 'run': out})
 
         try:
@@ -131,8 +135,8 @@ class LearnerNode(Node):
         self._status(DiagnosticStatus.OK, 'done', {'iterations': summary['iterations'],
                                                   'j_hat': summary['j_hat'], 'run': out})
         self.pub_policy.publish(String(data=str(actor.resolve())))
-        self.get_logger().info(f"new actor {actor} (Ĵ {summary['j_hat']:.6g}) announced on "
-                               f'{self.pub_policy.topic_name}')
+        judged = f"Ĵ {summary['j_hat']:.6g}" if summary['j_hat'] is not None else self.cfg['method']
+        self.get_logger().info(f'new actor {actor} ({judged}) announced on {self.pub_policy.topic_name}')
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the running fit (if any) ends; True when none is running."""

@@ -102,6 +102,33 @@ def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], con
     return result
 
 
+def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """One result from several compare.json (e.g. methods run side by side on the two cores), re-aggregated from
+    their cells; a (dataset, method, seed) cell measured twice is an error."""
+    if not results:
+        raise ValueError('nothing to merge')
+    scores = {r['score'] for r in results}
+    if len(scores) != 1:
+        raise ValueError(f"cannot merge results judged by different scores: {', '.join(sorted(scores))}")
+    score = scores.pop()
+    cells, seen = [], set()
+    for r in results:
+        for c in r['cells']:
+            key = (c['dataset'], c['method'], c['seed'])
+            if key in seen:
+                raise ValueError(f'{key[0]} {key[1]} seed {key[2]} appears in more than one result')
+            seen.add(key)
+            cells.append(c)
+    methods = list(dict.fromkeys(m for r in results for m in r['methods']))
+    datasets = {k: v for r in results for k, v in r['datasets'].items()}
+    table = {d: {m: _aggregate([c for c in cells if c['dataset'] == d and c['method'] == m], score)
+                 for m in methods if any(c['dataset'] == d and c['method'] == m for c in cells)}
+             for d in datasets}
+    return {'score': score, 'datasets': datasets, 'methods': methods,
+            'seeds': sorted({c['seed'] for c in cells}), 'threads': max(r.get('threads', 0) for r in results),
+            'configs': {k: v for r in results for k, v in r.get('configs', {}).items()}, 'table': table, 'cells': cells}
+
+
 def markdown_table(result: dict[str, Any]) -> str:
     """method × dataset → mean ± std of the score [min … max], steps, wall time, peak memory."""
     score = result['score']
@@ -129,7 +156,7 @@ def plot_compare(result: dict[str, Any], path: Path) -> Path:
     for m, method in enumerate(methods):
         xs, means = [], []
         for d, dname in enumerate(datasets):
-            agg = result['table'][dname][method]
+            agg = result['table'][dname].get(method, {'seeds': 0})
             x = d + (m - (len(methods) - 1) / 2) * width
             if agg['seeds']:
                 xs.append(x)

@@ -292,14 +292,24 @@ def test_closed_stdout_is_no_traceback(work: Path, grid_bag: Path) -> None:
 
 
 def test_compare_refuses_an_unknown_method_and_a_bad_config_for(work: Path, grid_bag: Path) -> None:
-    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,td3bc', '--out', 'cmp'),
-                   'unknown method(s) td3bc', 'poem, nopg, semi')
+    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,sac', '--out', 'cmp'),
+                   'unknown method(s) sac', 'poem, nopg, semi, td3bc, iql, cql, bc')
     one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--config-for', 'nopg', '--out', 'cmp'),
                    '--config-for takes METHOD=FILE')
     one_error_line(poem(work, 'compare', '--data', 'missing-bag', '--out', 'cmp'), 'bag not found: missing-bag')
+    one_error_line(poem(work, 'compare', '--out', 'cmp'), 'needs --data BAG')
+    one_error_line(poem(work, 'compare', '--merge', 'nowhere', '--out', 'cmp'), 'no compare.json in nowhere')
     assert not (work / 'cmp').exists()
 
 
 def test_unknown_method_in_config_is_one_line(work: Path, grid_bag: Path) -> None:
-    (work / 'method.yaml').write_text('/**:\n  ros__parameters:\n    method: iql\n')
-    fit_fails(work, grid_bag.name, 'run-method', 'method must be one of poem, nopg, semi', extra=('--config', 'method.yaml'))
+    (work / 'method.yaml').write_text('/**:\n  ros__parameters:\n    method: sac\n')
+    fit_fails(work, grid_bag.name, 'run-method', 'method must be one of poem, nopg, semi, td3bc', extra=('--config', 'method.yaml'))
+
+
+def test_a_baseline_without_d3rlpy_names_the_extra(work: Path, grid_bag: Path) -> None:
+    without = "import sys; sys.modules['d3rlpy'] = None; from poem_ros.cli.main import main; sys.exit(main())"
+    result = subprocess.run([sys.executable, '-c', without, 'fit', grid_bag.name, '--method', 'iql', '--out', 'run-iql',
+                             '--quiet'], cwd=work, env=ENV, capture_output=True, text=True, timeout=300)
+    one_error_line(result, 'pip install "poem_ros[baselines]"')
+    no_finished_run(work / 'run-iql')

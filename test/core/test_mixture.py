@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from poem_ros.core.mixture import EMSettings, MixtureError, bic, fit_mixture, log_gaussian, select_components
+from poem_ros.core.mixture import (EMSettings, MixtureError, bic, dirichlet_process_k, fit_mixture, log_gaussian,
+                                   select_components)
 
 
 def _blobs(n: int = 600, seed: int = 0) -> np.ndarray:
@@ -55,6 +56,12 @@ def test_bic_prefers_the_true_number_of_clusters() -> None:
     best, scores = select_components(_blobs(900), [1, 3, 8], EMSettings(seed=0))
     assert best.k == 3 and min(scores, key=scores.get) == 3
     assert bic(best, 900, None) == pytest.approx(scores[3])
+
+
+def test_dirichlet_process_finds_the_true_number_of_clusters() -> None:
+    k, weights = dirichlet_process_k(_blobs(), 12, seed=0)
+    assert k == 3
+    assert weights.shape == (12,) and abs(weights.sum() - 1) < 1e-9 and weights[2] > 0.2
 
 
 def test_too_many_components_is_refused() -> None:

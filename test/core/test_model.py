@@ -190,6 +190,16 @@ def test_to_numpy_from_numpy_round_trip(tmp_path: Path) -> None:
     assert back.mixture.history == model.mixture.history
 
 
+def test_dirichlet_process_chooses_k_below_its_truncation() -> None:
+    data = _pendulum_like()
+    sm = StateMap(2, (0,))
+    model, scores = fit_model(data, sm, 0.9, ModelSettings(components=(30,), select_k='dp'), np.array([-2.0]),
+                              np.array([2.0]), 0)
+    again, _ = fit_model(data, sm, 0.9, ModelSettings(components=(30,), select_k='dp'), np.array([-2.0]),
+                         np.array([2.0]), 0)
+    assert 1 < model.k < 30 and scores == {} and again.k == model.k
+
+
 def test_reward_vector_is_in_physical_units() -> None:
     rng = np.random.default_rng(3)
     n = 400

@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from poem_ros.bags import write_bag
 from poem_ros.config import load_config
 from poem_ros.envs.generators import generate
-from poem_ros.report.compare import compare, markdown_table, plot_compare
+from poem_ros.report.compare import compare, markdown_table, merge, plot_compare
 
 SMALL = """\
 /**:
@@ -66,3 +67,31 @@ def test_plot_renders(result, tmp_path: Path) -> None:
     _, res = result
     path = plot_compare(res, tmp_path / 'c.png')
     assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_a_d3rlpy_baseline_is_a_cell_like_any_other(tmp_path: Path) -> None:
+    pytest.importorskip('d3rlpy')
+    cfg = load_config(None)
+    bag = tmp_path / 'grid'
+    write_bag(bag, generate(cfg, grid=(5, 5, 3), seed=0), cfg)
+    config = tmp_path / 'bc.yaml'
+    config.write_text(SMALL.format(k=4) + '    baselines:\n      steps: 20\n      steps_per_epoch: 10\n')
+    res = compare({'grid': bag}, ['bc'], [0], {'bc': config}, tmp_path / 'out', 'pendulum', threads=1)
+    agg = res['table']['grid']['bc']
+    assert agg['seeds'] == 1 and agg['gradient_steps'] == 20 and res['cells'][0]['model_size'] > 0
+    assert np.isfinite(agg['mean']) and '| grid | bc |' in markdown_table(res)
+
+
+def test_merge_re_aggregates_cells_and_refuses_a_cell_twice(result, tmp_path: Path) -> None:
+    _, res = result
+    other = json.loads(json.dumps(res))
+    other['methods'] = ['semi']
+    other['cells'] = [{**c, 'method': 'semi', 'seed': 1} for c in res['cells'] if c['method'] == 'nopg']
+    merged = merge([res, other])
+    assert merged['methods'] == ['nopg', 'poem', 'semi']
+    assert merged['table']['grid']['nopg'] == res['table']['grid']['nopg']
+    assert merged['table']['grid']['semi']['mean'] == res['table']['grid']['nopg']['mean']
+    assert '| grid | semi |' in markdown_table(merged)
+    assert plot_compare(merged, tmp_path / 'm.png').is_file()
+    with pytest.raises(ValueError, match='appears in more than one result'):
+        merge([res, res])

@@ -1,0 +1,1 @@
+"""Offline-RL baselines from d3rlpy (the optional extra ``poem_ros[baselines]``), fitted to our bags."""

@@ -1,0 +1,149 @@
+"""d3rlpy's offline-RL baselines (TD3+BC, IQL, CQL, BC) on our transitions, as `poem fit` run directories.
+
+Each algorithm runs with d3rlpy's defaults; the only setting we add is the action scaler that maps
+the actuator box (or, for an unbounded LQR, the data's range) onto the [-1, 1] of its tanh
+policies. Observations are the mixture's state representation ((cos θ, sin θ, θ̇) for the
+pendulum, as gymnasium observes it). The trained greedy policy is wrapped so actor.pt2 takes raw
+states in physical units like every other run, and the true system is never consulted.
+d3rlpy is the optional extra ``poem_ros[baselines]``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from poem_ros.baselines.episodes import EpisodeRows, episode_rows
+from poem_ros.config import OFFLINE_RL
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.representation import StateMap
+
+__all__ = ['BaselineError', 'GreedyActor', 'action_box', 'd3rlpy_dataset', 'greedy_actor', 'make_algorithm',
+           'parameter_count', 'require_d3rlpy', 'save_algorithm', 'train']
+
+_CONFIG_CLASS = {'td3bc': 'TD3PlusBCConfig', 'iql': 'IQLConfig', 'cql': 'CQLConfig', 'bc': 'BCConfig'}
+
+
+class BaselineError(RuntimeError):
+    """d3rlpy is missing, or it would not see the transitions we give it."""
+
+
+def require_d3rlpy() -> Any:
+    """Import d3rlpy with its log lines sent to stderr (our stdout carries results); explain how to get it."""
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):  # gym 0.26 (d3rlpy imports it, we never use it) prints a notice
+            import d3rlpy
+        import structlog
+    except ImportError as exc:
+        raise BaselineError(f'the d3rlpy baselines need the optional extra: pip install "poem_ros[baselines]" '
+                            f'(d3rlpy==2.8.1); import failed: {exc}') from None
+    structlog.configure(logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+                        wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+    return d3rlpy
+
+
+def d3rlpy_dataset(data: Transitions, state_map: StateMap) -> tuple[Any, EpisodeRows]:
+    """An MDPDataset holding exactly our transitions; raises if d3rlpy would see a different count."""
+    d3rlpy = require_d3rlpy()
+    with torch.no_grad():
+        obs = state_map.forward(torch.as_tensor(data.states)).numpy()
+        nxt = state_map.forward(torch.as_tensor(data.next_states)).numpy()
+    rows = episode_rows(data, obs, nxt)
+    dataset = d3rlpy.dataset.MDPDataset(rows.observations, rows.actions, rows.rewards, rows.terminals,
+                                        rows.timeouts, action_space=d3rlpy.constants.ActionSpace.CONTINUOUS)
+    if dataset.transition_count != len(data):
+        raise BaselineError(f'd3rlpy sees {dataset.transition_count} transitions in the dataset, we gave it '
+                            f'{len(data)}')
+    return dataset, rows
+
+
+def action_box(data: Transitions, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The actuator box where it is finite, the data's action range where it is not."""
+    lo = np.where(np.isfinite(low), low, data.actions.min(axis=0))
+    hi = np.where(np.isfinite(high), high, data.actions.max(axis=0))
+    if np.any(hi <= lo):
+        raise BaselineError('the actions span no range; a policy cannot be learned from them')
+    return lo, hi
+
+
+def make_algorithm(method: str, low: np.ndarray, high: np.ndarray) -> Any:
+    """d3rlpy's algorithm with its default settings and our action box, on the CPU."""
+    d3rlpy = require_d3rlpy()
+    if method not in _CONFIG_CLASS:
+        raise BaselineError(f"unknown baseline {method!r}; one of {', '.join(OFFLINE_RL)}")
+    scaler = d3rlpy.preprocessing.MinMaxActionScaler(minimum=low, maximum=high)
+    return getattr(d3rlpy.algos, _CONFIG_CLASS[method])(action_scaler=scaler).create(device='cpu:0')
+
+
+class GreedyActor(nn.Module):
+    """Raw float64 states → d3rlpy's greedy (tanh-squashed) action → actuator units, for torch.export."""
+
+    def __init__(self, head: nn.Module, state_map: StateMap, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        self.head = head
+        self.state_map = state_map
+        self.register_buffer('low', torch.as_tensor(low, dtype=torch.float32))
+        self.register_buffer('high', torch.as_tensor(high, dtype=torch.float32))
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        """Actions in physical units for a batch of raw states."""
+        obs = self.state_map.forward(states).to(torch.float32)
+        unit = self.head(obs).squashed_mu
+        return (self.low + (unit + 1.0) * 0.5 * (self.high - self.low)).to(torch.float64)
+
+
+def greedy_actor(algo: Any, state_map: StateMap, low: np.ndarray, high: np.ndarray) -> GreedyActor:
+    """Wrap a trained algorithm's policy (BC: its imitator) with our state map and action box."""
+    modules = algo.impl.modules
+    head = modules.imitator if hasattr(modules, 'imitator') else modules.policy
+    return GreedyActor(head, state_map, low, high).eval()
+
+
+def train(algo: Any, dataset: Any, steps: int, steps_per_epoch: int,
+          on_epoch: Callable[[dict[str, Any]], None] = lambda _: None,
+          should_stop: Callable[[], bool] | None = None) -> list[dict[str, Any]]:
+    """Run d3rlpy's fitter for ``steps`` gradient steps; one metrics row per epoch."""
+    d3rlpy = require_d3rlpy()
+    per_epoch = min(steps_per_epoch, steps)
+    if steps % per_epoch:
+        raise BaselineError(f'{steps} gradient steps are not a whole number of {per_epoch}-step epochs')
+    history: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    fitter = algo.fitter(dataset, n_steps=steps, n_steps_per_epoch=per_epoch,
+                         logger_adapter=d3rlpy.logging.NoopAdapterFactory(), show_progress=False)
+    for epoch, metrics in fitter:
+        row = {'iteration': epoch * per_epoch, 'epoch': epoch, 'seconds': time.perf_counter() - t0,
+               **{k: float(v) for k, v in metrics.items() if not k.startswith('time_')}}
+        history.append(row)
+        on_epoch(row)
+        if should_stop is not None and should_stop():
+            break
+    return history
+
+
+def parameter_count(algo: Any) -> int:
+    """Trainable parameters of every network of the algorithm (its model size)."""
+    seen: set[int] = set()
+    total = 0
+    for module in vars(algo.impl.modules).values():
+        if isinstance(module, nn.Module):
+            for p in module.parameters():
+                if id(p) not in seen:
+                    seen.add(id(p))
+                    total += p.numel()
+    return total
+
+
+def save_algorithm(algo: Any, path: Path) -> None:
+    """d3rlpy's own save (config + weights), so the trained algorithm can be reloaded with d3rlpy."""
+    algo.save(str(path))
