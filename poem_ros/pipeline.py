@@ -185,8 +185,10 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
         log(f'fitting mixture {member + 1}/{max(1, guard["ensemble"])} on {len(train)} transitions')
         model, scores = fit_model(train, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
         models.append(model)
+        if member == 0 and settings.select_k == 'dp':
+            log(f'Dirichlet process (truncated at {max(settings.components)}) chose k {model.k}')
         bic = bic or scores
-        settings = replace(settings, components=(model.k,))
+        settings = replace(settings, components=(model.k,), select_k='bic')  # members share k
     support = _support(train, cfg['transition']['support'], seed)
     members: list[Any] = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
     if cfg['method'] == 'semi':

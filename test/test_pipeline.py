@@ -11,7 +11,7 @@ from tiny_lqr import LQR
 
 from poem_ros.config import load_config
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import RunError, fit_run
+from poem_ros.pipeline import RunError, fit_run, prepare
 
 OVERRIDES = {**LQR, 'mixture': {'components': [4]},
              'transition': {'integral': 'unscented', 'support': 50},
@@ -42,6 +42,16 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
     assert json.loads((run / 'summary.json').read_text()) == json.loads(json.dumps(summary))
     with pytest.raises(RunError, match='exists already'):
         fit_run(cfg, data, run, seed=0)
+
+
+def test_dirichlet_k_is_chosen_once_and_shared_by_the_ensemble(setup) -> None:
+    cfg, data = setup
+    cfg = load_config(None, overrides={**OVERRIDES, 'mixture': {'components': [12], 'select_k': 'dp'}})
+    said: list[str] = []
+    problem = prepare(cfg, data, 0, said.append)
+    ks = {m.k for m in problem.models}
+    assert len(problem.models) == 2 and len(ks) == 1 and 1 < ks.pop() < 12
+    assert sum('Dirichlet process' in line for line in said) == 1
 
 
 def test_interrupted_fit_resumes_to_the_same_result(tmp_path: Path, setup) -> None:

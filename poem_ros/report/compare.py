@@ -152,7 +152,7 @@ def plot_compare(result: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
     datasets, methods = list(result['table']), result['methods']
     width = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(max(6.0, 2.2 + 0.8 * len(datasets) * max(1, len(methods))), 4.2))
+    fig, ax = plt.subplots(figsize=(min(14.0, max(6.0, 2.2 + 0.8 * len(datasets) * max(1, len(methods)))), 4.2))
     for m, method in enumerate(methods):
         xs, means = [], []
         for d, dname in enumerate(datasets):
