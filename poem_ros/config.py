@@ -14,8 +14,8 @@ from typing import Any
 
 import yaml
 
-__all__ = ['ConfigError', 'DEFAULTS', 'METHODS', 'ESTIMATORS', 'OFFLINE_RL', 'load_config', 'merge', 'flatten', 'unflatten', 'dump_config',
-           'system_dims', 'resolve', 'dump_parameters', 'packaged_config']
+__all__ = ['ConfigError', 'DEFAULTS', 'METHODS', 'ESTIMATORS', 'OFFLINE_RL', 'load_config', 'merge', 'flatten',
+           'unflatten', 'dump_config', 'system_dims', 'resolve', 'dump_parameters', 'packaged_config']
 
 
 class ConfigError(ValueError):
@@ -31,6 +31,7 @@ OFFLINE_RL = ('td3bc', 'iql', 'cql', 'bc')
 """d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra `baselines`)."""
 
 METHODS = ESTIMATORS + OFFLINE_RL
+"""Every value of the config's ``method`` (and of ``poem fit --method`` / ``poem compare --methods``)."""
 
 DEFAULTS: dict[str, Any] = {
     'system': {
