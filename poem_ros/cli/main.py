@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument('--components', help="override mixture.components: N; a comma list to choose from by BIC; auto "
                                          "(BIC over 25,50,100,200); dp (a Dirichlet-process mixture truncated at "
                                          "200 decides k)")
-    f.add_argument('--iterations', type=int, help='override optimizer.iterations')
+    f.add_argument('--iterations', type=int, help='override optimizer.iterations (a d3rlpy baseline runs baselines.steps)')
     f.add_argument('--quiet', action='store_true', help='no progress bar')
 
     e = sub.add_parser('evaluate', help="judge a run's actor.pt2 on the true system",
@@ -175,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
                            'by side) into one table and plot in --out')
     cmp_.add_argument('--methods', default='poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
     cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
-    cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations for every method')
+    cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations of poem, nopg and semi (the d3rlpy '
+                                                       'baselines run baselines.steps)')
     cmp_.add_argument('--threads', type=int, default=2, help='torch threads of each fit (default 2; use 1 while '
                                                               'other jobs share the cores)')
     cmp_.add_argument('--out', type=Path, required=True, help='directory for runs, compare.json/.md/.png')
