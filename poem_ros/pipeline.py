@@ -244,6 +244,16 @@ def _write_json(path: Path, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def _streamer(metrics: Any, on_iteration: Callable[[dict[str, Any]], None] | None) -> Callable[[dict[str, Any]], None]:
+    """A callback that appends each metrics row to the open metrics.jsonl at once, then passes it on."""
+    def record(row: dict[str, Any]) -> None:
+        metrics.write(json.dumps(row, default=float) + '\n')
+        metrics.flush()
+        if on_iteration is not None:
+            on_iteration(row)
+    return record
+
+
 def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
             log: Callable[[str], None] = lambda _: None,
             on_iteration: Callable[[dict[str, Any]], None] | None = None,
@@ -269,13 +279,7 @@ def fit_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: int,
     else:
         np.savez(partial / 'mixture.npz', **problem.models[0].to_numpy())
     metrics = open(partial / 'metrics.jsonl', 'w')
-
-    def record(row: dict[str, Any]) -> None:
-        metrics.write(json.dumps(row, default=float) + '\n')
-        metrics.flush()
-        if on_iteration is not None:
-            on_iteration(row)
-
+    record = _streamer(metrics, on_iteration)
     t0 = time.perf_counter()
     try:
         result: OptimisationResult = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
@@ -351,23 +355,16 @@ def _fit_offline_run(cfg: dict[str, Any], data: Transitions, out: Path, seed: in
     d3rlpy.seed(seed)
     dataset, rows = orl.d3rlpy_dataset(data, sm)
     algo = orl.make_algorithm(cfg['method'], low, high)
-    rows_out: list[dict[str, Any]] = []
     with open(partial / 'metrics.jsonl', 'w') as metrics:
-        def record(row: dict[str, Any]) -> None:
-            metrics.write(json.dumps(row, default=float) + '\n')
-            metrics.flush()
-            rows_out.append(row)
-            if on_iteration is not None:
-                on_iteration(row)
-
         t0 = time.perf_counter()
-        orl.train(algo, dataset, base['steps'], base['steps_per_epoch'], record, should_stop)
+        history = orl.train(algo, dataset, base['steps'], base['steps_per_epoch'], _streamer(metrics, on_iteration),
+                            should_stop)
         seconds = time.perf_counter() - t0
     if should_stop is not None and should_stop():
         raise InterruptedError('fit stopped before it finished')
     orl.save_algorithm(algo, partial / 'd3rlpy.d3')
     export_actor(orl.greedy_actor(algo, sm, low, high), data.state_dim, partial / 'actor.pt2')
-    steps = rows_out[-1]['iteration'] if rows_out else 0
+    steps = history[-1]['iteration'] if history else 0
     summary = {
         'method': cfg['method'], 'seed': seed, 'system': cfg['system']['name'], 'transitions': len(data),
         'episodes': data.num_episodes, 'd3rlpy_episodes': rows.episodes, 'sources': sources or [],
