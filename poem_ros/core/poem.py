@@ -183,15 +183,23 @@ class EnsembleObjective:
         return float(t.mean()) - self.pessimism * spread
 
     def backward(self, actor: nn.Module, scale: float = 1.0) -> tuple[float, list[float]]:
-        """Combined objective; accumulates scale·∇ of it using each member's exact gradient."""
+        """Combined objective; accumulates scale·∇ of it from one exact gradient per member."""
         n = len(self.members)
         if n == 1 or self.pessimism == 0.0:
             js = [m.backward(actor, scale / n) for m in self.members]
             return self._combine(js) - self._penalty(actor, scale), js
-        js = [m.evaluate(actor) for m in self.members]
+        params = [p for p in actor.parameters() if p.requires_grad]
+        held = [p.grad for p in params]
+        js, grads = [], []
+        for m in self.members:
+            for p in params:
+                p.grad = None
+            js.append(m.backward(actor, 1.0))
+            grads.append([torch.zeros_like(p) if p.grad is None else p.grad for p in params])
         t = torch.tensor(js, dtype=torch.float64)
         spread = float(t.std(unbiased=False))
-        for m, j in zip(self.members, js):
-            coef = 1.0 / n - self.pessimism * ((j - float(t.mean())) / (n * spread) if spread > 0 else 0.0)
-            m.backward(actor, scale * coef)
+        coefs = [1.0 / n - self.pessimism * ((j - float(t.mean())) / (n * spread) if spread > 0 else 0.0) for j in js]
+        for i, p in enumerate(params):
+            g = scale * sum(c * member[i] for c, member in zip(coefs, grads))
+            p.grad = g if held[i] is None else held[i] + g
         return self._combine(js) - self._penalty(actor, scale), js

@@ -5,6 +5,8 @@ Rules (all behind :func:`make_integral`):
 - ``crn``: the same draws kept for every call (common random numbers);
 - ``gauss-hermite-N``: tensor-product Gauss–Hermite with N nodes per axis (N^dm nodes);
 - ``unscented``: 2·dm + 1 sigma points;
+- ``sobol-N``: N scrambled Sobol points (N a power of 2) mapped to N(0, I), then shifted and whitened
+  so their mean and covariance are exact, as the unscented rule's are (quasi-Monte Carlo);
 - ``taylor``: linearise V̂ at each component's s′ mean, full covariances (thesis variant c);
 - ``projected[-RULE]``: locally-linear dynamics experts closed by projection over support states
   (variant e), the inner expectation by RULE (default unscented).
@@ -18,6 +20,8 @@ import math
 
 import numpy as np
 import torch
+from scipy.special import ndtri
+from scipy.stats import qmc
 from torch import nn
 
 from poem_ros.core.model import PoemModel
@@ -25,8 +29,8 @@ from poem_ros.core.model import PoemModel
 __all__ = ['standard_nodes', 'BlockIntegral', 'TaylorIntegral', 'ProjectedIntegral', 'make_integral',
            'INTEGRALS']
 
-INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'taylor',
-             'projected', 'projected-gauss-hermite-3')
+INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-32',
+             'sobol-64', 'sobol-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
 _CHUNK = 1 << 22
 
 
@@ -45,6 +49,8 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
         xi = np.stack([g.reshape(-1) for g in grids], axis=1)
         w = np.prod(np.stack([g.reshape(-1) for g in wgrid], axis=1), axis=1)
         return torch.as_tensor(xi), torch.as_tensor(w)
+    if rule.startswith('sobol-'):
+        return _sobol_nodes(int(rule.rsplit('-', 1)[1]), dim, generator)
     if rule == 'unscented':
         kappa = max(3.0 - dim, 0.0)
         spread = math.sqrt(dim + kappa)
@@ -54,6 +60,18 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
                        torch.full((2 * dim,), 0.5 / (dim + kappa), dtype=torch.float64)])
         return xi, w
     raise ValueError(f'unknown transition integral {rule!r}; valid: {", ".join(INTEGRALS)}')
+
+
+def _sobol_nodes(n: int, dim: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Scrambled Sobol nodes for N(0, I) with exact first and second moments, equal weights."""
+    if n < 2 * dim or n & (n - 1):
+        raise ValueError(f'sobol-N needs N a power of 2 and at least {2 * dim} (got {n})')
+    seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator)) if generator is not None else 0
+    xi = ndtri(qmc.Sobol(dim, scramble=True, seed=np.random.default_rng(seed)).random(n))
+    xi = xi - xi.mean(0)
+    chol = np.linalg.cholesky(xi.T @ xi / n)
+    xi = np.linalg.solve(chol, xi.T).T
+    return torch.as_tensor(xi), torch.full((n,), 1.0 / n, dtype=torch.float64)
 
 
 class BlockIntegral:

@@ -24,7 +24,7 @@ from poem_ros.report.gradcheck import angle_deg
 
 __all__ = ['bench_integrals', 'bench_mixture', 'BENCH_RULES']
 
-BENCH_RULES = ('mc', 'crn', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented')
+BENCH_RULES = ('mc', 'crn', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-64')
 
 
 def _gradient(obj: Objective, actor: torch.nn.Module) -> tuple[np.ndarray, float]:
@@ -67,7 +67,7 @@ def bench_integrals(cfg: dict[str, Any], data: Transitions, seed: int, policies:
         out[rule] = {'seconds_per_iteration': float(np.median(times)), 'P_relative_error': float(np.mean(errs)),
                      'grad_angle_deg': float(np.mean(angles)),
                      'nodes_per_component': int(integral.nodes()[1].numel())}
-    return {'integrals': out, 'reference': {'rule': 'mc', 'samples': reference_samples},
+    return {'integrals': out, 'reference': {'rule': 'crn', 'samples': reference_samples},
             'components': model.k, 'policies': policies}
 
 

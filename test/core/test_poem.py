@@ -95,6 +95,34 @@ def test_pessimistic_ensemble_gradient_is_exact() -> None:
     assert torch.allclose(g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8)
 
 
+def test_pessimistic_ensemble_solves_each_member_once_and_accumulates_scaled() -> None:
+    a, actor = _problem('crn', 'block', k=5)
+    b, _ = _problem('crn', 'block', k=4)
+    calls: list[str] = []
+
+    class Counted:
+        def __init__(self, inner, name: str) -> None:
+            self.inner, self.name = inner, name
+
+        def evaluate(self, actor):
+            calls.append(f'evaluate {self.name}')
+            return self.inner.evaluate(actor)
+
+        def backward(self, actor, scale: float = 1.0) -> float:
+            calls.append(f'backward {self.name}')
+            return self.inner.backward(actor, scale)
+
+    ens = EnsembleObjective([Counted(a, 'a'), Counted(b, 'b')], pessimism=1.0)
+    actor.zero_grad()
+    j, js = ens.backward(actor)
+    assert calls == ['backward a', 'backward b']
+    assert j == pytest.approx(ens.evaluate(actor)[0], rel=1e-12) and js == [a.evaluate(actor), b.evaluate(actor)]
+    g = actor.gain.grad.clone()
+    actor.gain.grad = torch.ones_like(g)
+    ens.backward(actor, scale=0.5)
+    torch.testing.assert_close(actor.gain.grad, 1.0 + 0.5 * g, rtol=1e-10, atol=1e-12)
+
+
 def test_terminal_transitions_end_the_value() -> None:
     cfg = load_config(None, overrides={**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'}})
     rng = np.random.default_rng(0)

@@ -84,6 +84,40 @@ def test_monte_carlo_nodes() -> None:
     assert torch.equal(xi, again)
 
 
+@pytest.mark.parametrize('dim', [2, 3])
+def test_sobol_matches_mean_and_covariance_exactly_and_is_seeded(dim: int) -> None:
+    xi, w = standard_nodes('sobol-64', dim, generator=torch.Generator().manual_seed(0))
+    assert xi.shape == (64, dim) and torch.all(w == 1.0 / 64)
+    torch.testing.assert_close(w @ xi, torch.zeros(dim, dtype=torch.float64), rtol=0, atol=1e-13)
+    torch.testing.assert_close((w[:, None] * xi).T @ xi, torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-12)
+    again, _ = standard_nodes('sobol-64', dim, generator=torch.Generator().manual_seed(0))
+    other, _ = standard_nodes('sobol-64', dim, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(xi, again) and not torch.allclose(xi, other)
+
+
+def test_sobol_integrates_a_smooth_function_far_better_than_as_many_random_draws() -> None:
+    """E[exp(aᵀx)] = exp(|a|²/2) under N(0, I): quasi-Monte Carlo against plain draws, 64 nodes, 8 seeds."""
+    a = torch.tensor([0.6, -0.4, 0.5], dtype=torch.float64)
+    truth = float(torch.exp(a @ a / 2))
+
+    def mean_error(rule: str) -> float:
+        errs = []
+        for seed in range(8):
+            xi, w = standard_nodes(rule, 3, 64, torch.Generator().manual_seed(seed))
+            errs.append(abs(float(w @ torch.exp(xi @ a)) - truth) / truth)
+        return float(np.mean(errs))
+
+    sobol, crn = mean_error('sobol-64'), mean_error('crn')
+    assert sobol < 0.03
+    assert sobol < crn / 4
+
+
+@pytest.mark.parametrize('n', [48, 4])
+def test_sobol_needs_a_power_of_two_above_twice_the_dimension(n: int) -> None:
+    with pytest.raises(ValueError, match='power of 2'):
+        standard_nodes(f'sobol-{n}', 3)
+
+
 def test_unknown_rule_is_refused() -> None:
     with pytest.raises(ValueError, match='unknown transition integral'):
         standard_nodes('simpson', 2)
@@ -120,7 +154,7 @@ def _actor() -> LinearActor:
     return LinearActor(2, 2, 'full', torch.tensor([[-0.8, 0.1], [0.2, -0.7]], dtype=torch.float64), None)
 
 
-@pytest.mark.parametrize('rule', ['crn', 'mc', 'gauss-hermite-3', 'unscented'])
+@pytest.mark.parametrize('rule', ['crn', 'mc', 'gauss-hermite-3', 'unscented', 'sobol-64'])
 def test_p_has_row_stochastic_top_block_and_zero_lower_rows(model, rule: str) -> None:
     integral = make_integral(rule, model, 200, 0)
     p = integral.p_matrix(_actor()).detach()
@@ -140,10 +174,10 @@ def test_terminal_model_scales_each_row_by_its_continuation() -> None:
 
 
 def test_nodes_reproduce_each_components_next_state_gaussian(model) -> None:
-    """Weighted mean and covariance of the (standardised) nodes are µ_i′ and Σ_i′ for GH and unscented."""
+    """Weighted mean and covariance of the (standardised) nodes are µ_i′ and Σ_i′ for GH, unscented, Sobol."""
     sl = model.layout.s_next
     mean, cov = model.mixture.means[:, sl], model.mixture.covariances[:, sl, sl]
-    for rule in ('gauss-hermite-3', 'unscented'):
+    for rule in ('gauss-hermite-3', 'unscented', 'sobol-64'):
         raw, w = BlockIntegral(rule, model).nodes()
         z = model.next_scale(model.state_map.forward(raw))
         m = torch.einsum('j,kjd->kd', w, z)
@@ -181,11 +215,12 @@ def _reference_rows(model, actor, draws: int, seed: int) -> torch.Tensor:
     return torch.stack(rows)
 
 
-def test_monte_carlo_and_gauss_hermite_estimate_the_same_integral(model) -> None:
+def test_monte_carlo_gauss_hermite_and_sobol_estimate_the_same_integral(model) -> None:
     actor = _actor()
     with torch.no_grad():
         gh = BlockIntegral('gauss-hermite-5', model).p_matrix(actor)[:K]
         mc = BlockIntegral('mc', model, samples=20000, seed=1).p_matrix(actor)[:K]
+        sobol = BlockIntegral('sobol-64', model, seed=1).p_matrix(actor)[:K]
     ref = _reference_rows(model, actor, 20000, seed=2)
     scale = float(ref.abs().max())
     # responsibilities: probabilities, compared absolutely; linear slots relative to their magnitude
@@ -193,6 +228,8 @@ def test_monte_carlo_and_gauss_hermite_estimate_the_same_integral(model) -> None
     assert float((gh[:, :K] - ref[:, :K]).abs().max()) < 0.02
     assert float((mc - ref).abs().max()) < 0.02 * scale
     assert float((gh - ref).abs().max()) < 0.03 * scale
+    assert float((sobol[:, :K] - ref[:, :K]).abs().max()) < 0.01  # 64 random draws: 0.034
+    assert float((sobol - ref).abs().max()) < 0.02 * scale
     # the responsibilities are spread over several components, so the comparison has teeth
     assert float(ref[:, :K].max(1).values.min()) < 0.9
 
