@@ -135,7 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--threads', type=int, default=2, help='scaling: torch threads of each measurement')
     b.add_argument('--nopg-sparse-k', type=int, default=50,
                    help="scaling: NOPG keeps the k largest entries of each row of P (0: dense P and LU)")
-    b.add_argument('--reference-samples', type=int, default=20000, help='Monte-Carlo draws of the reference')
+    b.add_argument('--policies', type=int, default=3,
+                   help='integrals: fresh seeded policies the angle and P error are averaged over (--quick: 1)')
+    b.add_argument('--reference-samples', type=int, default=20000,
+                   help='common random draws per component of the reference integral')
     b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
     b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
     b.add_argument('--json', action='store_true')
@@ -414,6 +417,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         return _bench_ros(a)
     if a.target == 'scaling':
         return _bench_scaling(a)
+    if a.policies < 1:
+        raise ValueError('--policies must be at least 1')
     _limit_threads()
     from poem_ros.envs.generators import generate
     from poem_ros.report.bench import bench_integrals, bench_mixture
@@ -427,7 +432,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         out['mixture'] = bench_mixture(cfg, data, 8, a.seed)
     else:
         data = generate(cfg, seed=a.seed) if lqr else generate(cfg, grid=tuple(cfg['data']['grid']), seed=a.seed)
-        out = bench_integrals(cfg, data, a.seed, reference_samples=a.reference_samples)
+        out = bench_integrals(cfg, data, a.seed, policies=a.policies, reference_samples=a.reference_samples)
         mix_data = generate(cfg, episodes=2000, steps=20, seed=a.seed) if lqr else data
         out['mixture'] = bench_mixture(cfg, mix_data, a.mixture_components, a.seed)
     _emit(out, a.json)

@@ -313,3 +313,7 @@ def test_a_baseline_without_d3rlpy_names_the_extra(work: Path, grid_bag: Path) -
                              '--quiet'], cwd=work, env=ENV, capture_output=True, text=True, timeout=300)
     one_error_line(result, 'pip install "poem_ros[baselines]"')
     no_finished_run(work / 'run-iql')
+
+
+def test_bench_refuses_no_policies(work: Path) -> None:
+    one_error_line(poem(work, 'bench', '--policies', '0', '--json'), '--policies must be at least 1')

@@ -257,7 +257,7 @@ def test_gradcheck_json(results: dict) -> None:
 
 def test_bench_quick_json(results: dict) -> None:
     out = json_of(results['bench'])
-    assert {'mc', 'unscented'} <= set(out['integrals'])
+    assert {'mc', 'unscented', 'sobol-64'} <= set(out['integrals'])
     for name, row in out['integrals'].items():
         for key in ('seconds_per_iteration', 'P_relative_error', 'grad_angle_deg'):
             assert finite(row[key]), (name, key)
