@@ -3,8 +3,9 @@
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
 # mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, unscented integral,
 # and an ensemble of 3 mixtures (seeds) with the pessimistic objective mean - 1.0 * spread.
-# transition.integral: sobol-64 is far closer to the exact integral (poem bench) but, at 4.6x the time a fit,
-# learns no more reliably here (3 of 4 seeds past -500 either way; README, What it reaches).
+# transition.integral: sobol-64 is far closer to the exact integral (poem bench) and, over seeds 0-5, clears -500
+# in 4 (worst -571) against unscented's 3 (worst -921), at 4.6x the time a fit; not yet the default here
+# (README, What it reaches).
 /**:
   ros__parameters:
     system:
