@@ -35,7 +35,8 @@ from poem_ros.core.representation import StateMap, Standardizer
 from poem_ros.core.transition import make_integral
 
 __all__ = ['Problem', 'prepare', 'fit_run', 'RunError', 'state_map_for', 'action_limits', 'initial_states',
-           'make_actor', 'model_settings', 'kernel_settings', 'objective_for', 'actor_spec']
+           'make_actor', 'model_settings', 'kernel_settings', 'objective_for', 'actor_spec', 'planned_steps',
+           'progress_figures']
 
 
 class RunError(RuntimeError):
@@ -242,6 +243,18 @@ def _write_json(path: Path, obj: Any) -> None:
     tmp = path.with_suffix(path.suffix + '.tmp')
     tmp.write_text(json.dumps(obj, indent=2, default=float))
     os.replace(tmp, path)
+
+
+def planned_steps(cfg: dict[str, Any]) -> int:
+    """Gradient steps a fit of this config runs: baselines.steps for a d3rlpy baseline, else optimizer.iterations."""
+    return cfg['baselines']['steps'] if cfg['method'] in OFFLINE_RL else cfg['optimizer']['iterations']
+
+
+def progress_figures(row: dict[str, Any]) -> dict[str, float]:
+    """What progress displays show of a metrics row: Ĵ and |∇| of an optimiser step, or a baseline's losses."""
+    if 'j_hat' in row:
+        return {'j_hat': row['j_hat'], 'grad_norm': row['grad_norm']}
+    return {k: v for k, v in row.items() if k.endswith('loss')}
 
 
 def _streamer(metrics: Any, on_iteration: Callable[[dict[str, Any]], None] | None) -> Callable[[dict[str, Any]], None]:

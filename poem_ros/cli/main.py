@@ -301,16 +301,15 @@ def _cmd_fit(a: argparse.Namespace) -> int:
     _limit_threads()
     from tqdm import tqdm
 
-    from poem_ros.pipeline import fit_run
+    from poem_ros.pipeline import fit_run, planned_steps, progress_figures
     baseline = cfg['method'] in OFFLINE_RL
-    total = cfg['baselines']['steps'] if baseline else cfg['optimizer']['iterations']
-    bar = tqdm(total=total, desc=f"poem fit ({cfg['method']})", unit='step' if baseline else 'it', disable=a.quiet,
+    bar = tqdm(total=planned_steps(cfg), desc=f"poem fit ({cfg['method']})", unit='step' if baseline else 'it', disable=a.quiet,
                file=sys.stderr, dynamic_ncols=True)
 
     def progress(row: dict[str, Any]) -> None:
         if baseline:
             bar.update(row['iteration'] - bar.n)
-            bar.set_postfix_str(' '.join(f'{k} {v:.3g}' for k, v in row.items() if k.endswith('loss')))
+            bar.set_postfix_str(' '.join(f'{k} {v:.3g}' for k, v in progress_figures(row).items()))
         else:
             bar.update(1)
             bar.set_postfix_str(f"Ĵ {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 from sklearn.cluster import KMeans
+from sklearn.mixture import BayesianGaussianMixture
 
 __all__ = ['MixtureError', 'Mixture', 'EMSettings', 'fit_mixture', 'select_components', 'log_gaussian', 'bic',
            'dirichlet_process_k']
@@ -218,7 +219,6 @@ def dirichlet_process_k(x: np.ndarray, max_k: int, seed: int, min_samples: int |
     The components that keep at least ``min_samples`` (default dim + 1) of the data's weight are
     counted; returns (k, sorted weights of every component of the truncation).
     """
-    from sklearn.mixture import BayesianGaussianMixture
     x = np.asarray(x, dtype=np.float64)
     n, dim = x.shape
     need = dim + 1 if min_samples is None else min_samples

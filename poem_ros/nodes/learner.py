@@ -23,7 +23,6 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from poem_ros.config import OFFLINE_RL
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, next_numbered, reliable, run_node
 
 __all__ = ['LearnerNode', 'find_bags', 'main']
@@ -102,17 +101,14 @@ class LearnerNode(Node):
         import torch
 
         from poem_ros.bags import read_transitions
-        from poem_ros.pipeline import fit_run
+        from poem_ros.pipeline import fit_run, planned_steps, progress_figures
         torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
-        baseline = self.cfg['method'] in OFFLINE_RL
-        total = self.cfg['baselines']['steps'] if baseline else self.cfg['optimizer']['iterations']
+        total = planned_steps(self.cfg)
         t0 = time.perf_counter()
 
         def progress(row: dict[str, Any]) -> None:
-            figures = ({k: v for k, v in row.items() if k.endswith('loss')} if baseline
-                       else {'j_hat': row['j_hat'], 'grad_norm': row['grad_norm']})
             self._status(DiagnosticStatus.OK, f"iteration {row['iteration']}/{total}",
-                         {'iteration': row['iteration'], **figures,
+                         {'iteration': row['iteration'], **progress_figures(row),
                           'seconds': round(time.perf_counter() - t0, 3), 'run': out})
 
         try:
