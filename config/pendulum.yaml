@@ -1,11 +1,11 @@
 # Swing-up pendulum (gymnasium Pendulum-v1 dynamics), learned from the thesis's uniform grid
 # (50 angles x 50 velocities x actions {-2, 0, 2} = 7500 one-step transitions).
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
-# mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, unscented integral,
-# and an ensemble of 3 mixtures (seeds) with the pessimistic objective mean - 1.0 * spread.
-# transition.integral: sobol-64 is far closer to the exact integral (poem bench) and, over seeds 0-5, clears -500
-# in 4 (worst -571) against unscented's 3 (worst -921), at 4.6x the time a fit; not yet the default here
-# (README, What it reaches).
+# mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, the sobol-64
+# transition integral (64 moment-matched scrambled Sobol points per component; poem bench puts its gradient
+# within a few degrees of Monte Carlo's at ~1/40 of the time), and an ensemble of 3 mixtures (seeds) with the
+# pessimistic objective mean - 1.0 * spread. Over seeds 0-5 it clears -500 in 4 (unscented, the cheaper rule,
+# in 3; README, What it reaches).
 /**:
   ros__parameters:
     system:
@@ -40,7 +40,7 @@
       dequantize: true
       tol: 1.0e-6
     transition:
-      integral: unscented
+      integral: sobol-64
       samples: 2000
     guard:
       holdout_fraction: 0.0

@@ -50,10 +50,18 @@ def _fd_gain_gradient(evaluate, actor, eps: float = 1e-6) -> torch.Tensor:
     return fd
 
 
-@pytest.mark.parametrize('integral,covariance,policy', [('crn', 'block', 'linear'), ('unscented', 'block', 'mlp'),
-                                                        ('gauss-hermite-3', 'block', 'linear'),
-                                                        ('taylor', 'full', 'linear'), ('taylor', 'full', 'mlp')])
-def test_surrogate_gradient_equals_autograd_through_solve(integral: str, covariance: str, policy: str) -> None:
+_SURROGATE_CASES = [('crn', 'block', 'linear'), ('unscented', 'block', 'mlp'), ('gauss-hermite-3', 'block', 'linear'),
+                    ('taylor', 'full', 'linear'), ('taylor', 'full', 'mlp')]
+
+
+@pytest.mark.parametrize('integral,covariance,policy,chunked',
+                         [case + (False,) for case in _SURROGATE_CASES]
+                         + [case + (True,) for case in _SURROGATE_CASES if case[1] == 'block'])
+def test_surrogate_gradient_equals_autograd_through_solve(integral: str, covariance: str, policy: str, chunked: bool,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """Both block paths (all rows built once with their graph, or chunk by chunk) give autograd's gradient."""
+    if chunked:
+        monkeypatch.setattr(BlockIntegral, 'chunks', lambda self, raw: [slice(i, i + 2) for i in range(0, raw.shape[0], 2)])
     obj, actor = _problem(integral, covariance, policy)
     actor.zero_grad()
     j = obj.backward(actor)
