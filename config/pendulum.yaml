@@ -3,7 +3,7 @@
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
 # mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, the sobol-64
 # transition integral (64 moment-matched scrambled Sobol points per component; poem bench puts its gradient
-# within a few degrees of Monte Carlo's at ~1/40 of the time), and an ensemble of 3 mixtures (seeds) with the
+# 2.5 / 7.5 degrees from the reference, against Monte Carlo-2000's 4.3 / 4.4, at 1/67 / 1/50 of the time), and an ensemble of 3 mixtures (seeds) with the
 # pessimistic objective mean - 1.0 * spread. Over seeds 0-5 it clears -500 in 4 (unscented, the cheaper rule,
 # in 3; README, What it reaches).
 /**:
