@@ -103,33 +103,22 @@ class Objective(FeatureValue):
             return float(j.detach())
         integral = self.integral
         nodes = integral.nodes() if isinstance(integral, BlockIntegral) else None
-        if isinstance(integral, BlockIntegral) and nodes is not None and len(integral.chunks(nodes[0])) == 1:
-            return self._backward_one_pass(actor, integral, nodes, scale)
+        if nodes is None or len(integral.chunks(nodes[0])) == 1:
+            p = integral.p_matrix(actor, nodes)
+            eps0 = self._eps0(actor)
+            v, mu = solve_value(p.detach(), self.model.reward, eps0.detach(), self.gamma)
+            (scale * (eps0 @ v + self.gamma * (mu @ (p @ v)))).backward()
+            return float(eps0.detach() @ v)
         with torch.no_grad():
             p = integral.p_matrix(actor, nodes)
             eps0 = self._eps0(actor)
             v, mu = solve_value(p, self.model.reward, eps0, self.gamma)
         (scale * (self._eps0(actor) @ v)).backward()
-        if isinstance(integral, BlockIntegral):
-            assert nodes is not None
-            raw, w = nodes
-            for comps in integral.chunks(raw):
-                rows = integral.rows(actor, raw, w, comps)
-                (scale * self.gamma * (mu[:integral.model.k][comps] @ (rows @ v))).backward()
-        else:
-            (scale * self.gamma * (mu @ (integral.p_matrix(actor) @ v))).backward()
-        return float(eps0 @ v)
-
-    def _backward_one_pass(self, actor: nn.Module, integral: BlockIntegral,
-                           nodes: tuple[torch.Tensor, torch.Tensor], scale: float) -> float:
-        """:meth:`backward` when all rows fit one chunk: P's rows are built once, with their graph, and reused."""
         raw, w = nodes
-        rows = integral.rows(actor, raw, w, slice(0, raw.shape[0]))
-        eps0 = self._eps0(actor)
-        p = torch.cat([rows.detach(), torch.zeros(rows.shape[1] - rows.shape[0], rows.shape[1], dtype=rows.dtype)])
-        v, mu = solve_value(p, self.model.reward, eps0.detach(), self.gamma)
-        (scale * (eps0 @ v + self.gamma * (mu[:rows.shape[0]] @ (rows @ v)))).backward()
-        return float(eps0.detach() @ v)
+        for comps in integral.chunks(raw):
+            rows = integral.rows(actor, raw, w, comps)
+            (scale * self.gamma * (mu[:integral.model.k][comps] @ (rows @ v))).backward()
+        return float(eps0 @ v)
 
 
 @dataclass
