@@ -3,6 +3,9 @@
 # Full covariances with the Taylor integral (the dynamics are linear, so each component's
 # linear expert is exact) and the density guard, which stops the gain where the data ends
 # instead of running past K* into unstable gains on the reward regression's extrapolation.
+# mixture.reward_experts: constant (component mean rewards, no Σ^{x,r} slopes) stops that optimism at
+# its source and turns the gradient on gains straddling K* (median 75° -> 22° at k 150, seed 0), but
+# blurs the value of the behaviour gain (relative RMSE 9.1 % here -> 16.3 % at k 150), so linear stays.
 /**:
   ros__parameters:
     system:

@@ -84,6 +84,7 @@ DEFAULTS: dict[str, Any] = {
         'kmeans_init': 1,
         'action_floor': 'auto',
         'dequantize': True,
+        'reward_experts': 'linear',
     },
     'qvalue': {
         'kind': 'auto',
@@ -369,6 +370,9 @@ def _validate(cfg: dict[str, Any]) -> None:
                           "(a Dirichlet process truncated at the list's largest k)")
     if cfg['mixture']['covariance'] not in ('block', 'full'):
         raise ConfigError("mixture.covariance must be 'block' or 'full'")
+    if cfg['mixture']['reward_experts'] not in ('linear', 'constant'):
+        raise ConfigError("mixture.reward_experts must be 'linear' (GMR's Σ^{x,r} slopes) or 'constant' "
+                          "(component mean rewards only)")
     if cfg['method'] not in METHODS:
         raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {cfg['method']!r}")
     steps, per_epoch = cfg['baselines']['steps'], cfg['baselines']['steps_per_epoch']

@@ -87,7 +87,8 @@ def model_settings(cfg: dict[str, Any]) -> ModelSettings:
                          em=EMSettings(ridge=m['ridge'], tol=m['tol'], max_iter=m['max_iter'],
                                        kmeans_init=m['kmeans_init']),
                          dequantize=m['dequantize'], action_floor=m['action_floor'],
-                         q_kind=cfg['qvalue']['kind'], q_iterations=cfg['qvalue']['iterations'])
+                         q_kind=cfg['qvalue']['kind'], q_iterations=cfg['qvalue']['iterations'],
+                         reward_experts=m['reward_experts'])
 
 
 def kernel_settings(cfg: dict[str, Any]) -> KernelSettings:

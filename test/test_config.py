@@ -17,6 +17,7 @@ def test_every_method_is_accepted(method: str) -> None:
     ({'baselines': {'steps': 1500, 'steps_per_epoch': 1000}}, 'must be a multiple of baselines.steps_per_epoch'),
     ({'baselines': {'steps': 0}}, 'at least 1'),
     ({'mixture': {'select_k': 'aic'}}, "mixture.select_k must be 'bic'"),
+    ({'mixture': {'reward_experts': 'quadratic'}}, "mixture.reward_experts must be 'linear'"),
 ])
 def test_inconsistent_settings_are_refused(over: dict, fragment: str) -> None:
     with pytest.raises(ConfigError, match=fragment.replace('.', r'\.').replace('(', r'\(')):

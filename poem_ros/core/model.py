@@ -20,7 +20,9 @@ from poem_ros.core.regression import GMR
 from poem_ros.core.representation import StateMap, Standardizer
 
 __all__ = ['Layout', 'PoemModel', 'ModelSettings', 'build_columns', 'fit_model', 'dequantize_actions',
-           'quantisation_scale']
+           'quantisation_scale', 'REWARD_EXPERTS']
+
+REWARD_EXPERTS = ('linear', 'constant')
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,7 @@ class ModelSettings:
     action_floor: float | str = 'auto'
     q_kind: str = 'auto'
     q_iterations: int = 30
+    reward_experts: str = 'linear'
 
 
 def quantisation_scale(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
@@ -120,8 +123,12 @@ def dequantize_actions(actions: np.ndarray, low: np.ndarray, high: np.ndarray,
 class PoemModel:
     """Mixture + standardisation + regressions; computes ε_θ(s) for any actor on raw states."""
 
-    def __init__(self, mixture: Mixture, scaler: Standardizer, layout: Layout, state_map: StateMap) -> None:
-        """Bind a fitted mixture to its column layout and maps."""
+    def __init__(self, mixture: Mixture, scaler: Standardizer, layout: Layout, state_map: StateMap,
+                 reward_experts: str = 'linear') -> None:
+        """Bind a fitted mixture to its column layout and maps; ``reward_experts`` is 'linear' or 'constant'."""
+        if reward_experts not in REWARD_EXPERTS:
+            raise ValueError(f"reward_experts must be one of {', '.join(REWARD_EXPERTS)}, got {reward_experts!r}")
+        self.reward_experts = reward_experts
         self.mixture = mixture
         self.scaler = scaler
         self.layout = layout
@@ -143,10 +150,15 @@ class PoemModel:
         return self.gmr.feature_dim
 
     def _reward_vector(self) -> torch.Tensor:
-        """χ_r in physical reward units (the standardisation's affine map carried through)."""
+        """χ_r in physical reward units (the standardisation's affine map carried through).
+
+        With constant experts the slots of Σ^{x,r} are zero: R̂ is then a convex combination of the components'
+        mean rewards and cannot extrapolate past the logged rewards where (s, a) leaves the data.
+        """
         chi = self.gmr.chi(self.layout.r)
         mean, std = self.scaler.mean[self.layout.r], self.scaler.std[self.layout.r]
-        return torch.cat([mean + std * chi[:self.k], std * chi[self.k:]])
+        slopes = std * chi[self.k:] if self.reward_experts == 'linear' else torch.zeros_like(chi[self.k:])
+        return torch.cat([mean + std * chi[:self.k], slopes])
 
     def continuation(self) -> torch.Tensor | None:
         """Per-component probability that a transition goes on (None without terminals)."""
@@ -186,7 +198,8 @@ class PoemModel:
         out = self.mixture.to_numpy()
         out.update(scaler_mean=self.scaler.mean.numpy(), scaler_std=self.scaler.std.numpy(),
                    layout=np.asarray([self.layout.model_dim, self.layout.action_dim, int(self.layout.has_continue)]),
-                   state_dim=np.asarray(self.state_map.state_dim), angles=np.asarray(self.state_map.angles, dtype=np.int64))
+                   state_dim=np.asarray(self.state_map.state_dim), angles=np.asarray(self.state_map.angles, dtype=np.int64),
+                   reward_experts=np.asarray(self.reward_experts))
         return out
 
     @staticmethod
@@ -196,7 +209,8 @@ class PoemModel:
         return PoemModel(Mixture.from_numpy(arrays),
                          Standardizer(torch.as_tensor(arrays['scaler_mean']), torch.as_tensor(arrays['scaler_std'])),
                          Layout(dm, da, bool(cont)),
-                         StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles'])))
+                         StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles'])),
+                         str(arrays['reward_experts']) if 'reward_experts' in arrays else 'linear')
 
 
 def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings: ModelSettings,
@@ -258,4 +272,4 @@ def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: Mo
         mixture, scores = fit_mixture(z, settings.components[0], em), {}
     else:
         mixture, scores = select_components(z, list(settings.components), em)
-    return PoemModel(mixture, scaler, layout, state_map), scores
+    return PoemModel(mixture, scaler, layout, state_map, settings.reward_experts), scores

@@ -221,6 +221,44 @@ def test_reward_vector_is_in_physical_units() -> None:
     np.testing.assert_allclose(pred_new, 3.0 * a_new[:, 0] + 1.0, rtol=0, atol=1e-4 * r.std())
 
 
+def _quadratic_reward_model(experts: str) -> tuple[PoemModel, np.ndarray]:
+    """A mixture of r = −(s² + a²) on a band of actions around a = −s, as the LQR behaviour logs it."""
+    rng = np.random.default_rng(5)
+    n = 2000
+    s = rng.uniform(-1, 1, (n, 1))
+    a = -s + 0.2 * rng.normal(size=(n, 1))
+    r = -(s ** 2 + a ** 2)[:, 0]
+    data = Transitions(s, a, r, 0.5 * s + a, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
+    inf = np.full(1, np.inf)
+    model, _ = fit_model(data, StateMap(1), 0.5, ModelSettings(components=(6,), reward_experts=experts), -inf, inf, 0)
+    return model, r
+
+
+def test_constant_reward_experts_never_leave_the_logged_rewards() -> None:
+    linear, r = _quadratic_reward_model('linear')
+    constant, _ = _quadratic_reward_model('constant')
+    # (s, a) over a box three times the data's: most of it lies far off the logged band a ≈ −s
+    x = torch.as_tensor(np.random.default_rng(0).uniform(-3, 3, (2000, 2)))
+    with torch.no_grad():
+        lin = (linear.features(x[:, :1], x[:, 1:]) @ linear.reward).numpy()
+        const = (constant.features(x[:, :1], x[:, 1:]) @ constant.reward).numpy()
+    # the tangent planes promise rewards above every logged one (r ≤ 0 everywhere); the means cannot
+    assert lin.max() > 0.1 > r.max()
+    assert const.min() >= r.min() and const.max() <= r.max()
+    k = constant.k
+    assert torch.count_nonzero(constant.reward[k:]) == 0
+    torch.testing.assert_close(constant.reward[:k], linear.reward[:k], rtol=0, atol=0)
+
+
+def test_reward_experts_survive_the_round_trip(tmp_path: Path) -> None:
+    model, _ = _quadratic_reward_model('constant')
+    np.savez(tmp_path / 'mixture.npz', **model.to_numpy())
+    with np.load(tmp_path / 'mixture.npz') as z:
+        back = PoemModel.from_numpy(dict(z))
+    assert back.reward_experts == 'constant'
+    assert torch.equal(back.reward, model.reward)
+
+
 def test_policy_features_use_the_actor() -> None:
     rng = np.random.default_rng(4)
     n = 300
