@@ -2,8 +2,10 @@
 # (50 angles x 50 velocities x actions {-2, 0, 2} = 7500 one-step transitions).
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
 # mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, the sobol-64
-# transition integral (64 moment-matched scrambled Sobol points per component; poem bench puts its gradient
-# 2.5 / 7.5 degrees from the reference, against Monte Carlo-2000's 4.3 / 4.4, at 1/67 / 1/50 of the time), and an ensemble of 3 mixtures (seeds) with the
+# transition integral (64 moment-matched scrambled Sobol points, one set for every component; poem bench puts
+# its gradient 2.5 / 7.5 degrees from the reference, against Monte Carlo-2000's 4.3 / 4.4, at 1/45 of the time;
+# rqmc-128, a scramble of its own per component, is 2.1 / 4.2 degrees at 1/26 / 1/23, and rqmc-64 learns about
+# as well as sobol-64: README), and an ensemble of 3 mixtures (seeds) with the
 # pessimistic objective mean - 1.0 * spread. Over seeds 0-5 it clears -500 in 4 (unscented, the cheaper rule,
 # in 3; README, What it reaches).
 /**:

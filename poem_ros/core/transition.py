@@ -7,6 +7,8 @@ Rules (all behind :func:`make_integral`):
 - ``unscented``: 2·dm + 1 sigma points;
 - ``sobol-N``: N scrambled Sobol points (N a power of 2) mapped to N(0, I), then shifted and whitened
   so their mean and covariance are exact, as the unscented rule's are (quasi-Monte Carlo);
+- ``rqmc-N``: the same, with an independent scramble for every component (randomised QMC), so the rows'
+  errors are independent instead of repeating one point set's error in every component;
 - ``taylor``: linearise V̂ at each component's s′ mean, full covariances (thesis variant c);
 - ``projected[-RULE]``: locally-linear dynamics experts closed by projection over support states
   (variant e), the inner expectation by RULE (default unscented).
@@ -26,11 +28,11 @@ from torch import nn
 
 from poem_ros.core.model import PoemModel
 
-__all__ = ['standard_nodes', 'BlockIntegral', 'TaylorIntegral', 'ProjectedIntegral', 'make_integral',
+__all__ = ['standard_nodes', 'sobol_sets', 'BlockIntegral', 'TaylorIntegral', 'ProjectedIntegral', 'make_integral',
            'INTEGRALS']
 
 INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-32',
-             'sobol-64', 'sobol-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
+             'sobol-64', 'sobol-128', 'rqmc-64', 'rqmc-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
 _CHUNK = 1 << 22
 
 
@@ -64,13 +66,20 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
 
 def _sobol_nodes(n: int, dim: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
     """Scrambled Sobol nodes for N(0, I) with exact first and second moments, equal weights."""
+    xi, w = sobol_sets(n, dim, 1, generator)
+    return xi[0], w
+
+
+def sobol_sets(n: int, dim: int, sets: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``sets`` independently scrambled Sobol node sets (sets, n, dim) for N(0, I), each moment-matched."""
     if n < 2 * dim or n & (n - 1):
-        raise ValueError(f'sobol-N needs N a power of 2 and at least {2 * dim} (got {n})')
+        raise ValueError(f'sobol-N and rqmc-N need N a power of 2 and at least {2 * dim} (got {n})')
     seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator)) if generator is not None else 0
-    xi = ndtri(qmc.Sobol(dim, scramble=True, seed=np.random.default_rng(seed)).random(n))
-    xi = xi - xi.mean(0)
-    chol = np.linalg.cholesky(xi.T @ xi / n)
-    xi = np.linalg.solve(chol, xi.T).T
+    rng = np.random.default_rng(seed)
+    xi = ndtri(np.stack([qmc.Sobol(dim, scramble=True, seed=rng).random(n) for _ in range(sets)]))
+    xi = xi - xi.mean(1, keepdims=True)
+    chol = np.linalg.cholesky(xi.transpose(0, 2, 1) @ xi / n)
+    xi = np.linalg.solve(chol, xi.transpose(0, 2, 1)).transpose(0, 2, 1)
     return torch.as_tensor(xi), torch.full((n,), 1.0 / n, dtype=torch.float64)
 
 
@@ -90,8 +99,13 @@ class BlockIntegral:
 
     def _draw(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw next states (k, J, ds) of every node and the weights (J,)."""
-        xi, w = standard_nodes(self.rule, self.model.layout.model_dim, self.samples, self.generator)
-        z = self.mean.unsqueeze(1) + torch.einsum('kab,jb->kja', self.chol, xi)
+        dim = self.model.layout.model_dim
+        if self.rule.startswith('rqmc-'):
+            xi, w = sobol_sets(int(self.rule.rsplit('-', 1)[1]), dim, self.model.k, self.generator)
+            z = self.mean.unsqueeze(1) + torch.einsum('kab,kjb->kja', self.chol, xi)
+        else:
+            xi, w = standard_nodes(self.rule, dim, self.samples, self.generator)
+            z = self.mean.unsqueeze(1) + torch.einsum('kab,jb->kja', self.chol, xi)
         return self.model.next_to_raw(z), w
 
     def nodes(self) -> tuple[torch.Tensor, torch.Tensor]:

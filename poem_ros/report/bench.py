@@ -24,7 +24,8 @@ from poem_ros.report.gradcheck import angle_deg
 
 __all__ = ['bench_integrals', 'bench_mixture', 'BENCH_RULES']
 
-BENCH_RULES = ('mc', 'crn', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-64', 'sobol-128')
+BENCH_RULES = ('mc', 'crn', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-64', 'sobol-128', 'rqmc-64',
+               'rqmc-128')
 
 
 def _gradient(obj: Objective, actor: torch.nn.Module) -> tuple[np.ndarray, float]:

@@ -13,7 +13,7 @@ from poem_ros.core.dataset import Transitions
 from poem_ros.core.model import ModelSettings, fit_model
 from poem_ros.core.policies import LinearActor
 from poem_ros.core.representation import StateMap
-from poem_ros.core.transition import BlockIntegral, make_integral, standard_nodes
+from poem_ros.core.transition import BlockIntegral, make_integral, sobol_sets, standard_nodes
 
 
 
@@ -95,6 +95,20 @@ def test_sobol_matches_mean_and_covariance_exactly_and_is_seeded(dim: int) -> No
     assert torch.equal(xi, again) and not torch.allclose(xi, other)
 
 
+def test_rqmc_sets_are_each_moment_matched_independent_and_seeded() -> None:
+    xi, w = sobol_sets(64, 3, 5, torch.Generator().manual_seed(0))
+    assert xi.shape == (5, 64, 3) and torch.all(w == 1.0 / 64)
+    torch.testing.assert_close(xi.mean(1), torch.zeros(5, 3, dtype=torch.float64), rtol=0, atol=1e-13)
+    eye = torch.eye(3, dtype=torch.float64).expand(5, 3, 3)
+    torch.testing.assert_close(xi.transpose(1, 2) @ xi / 64, eye, rtol=0, atol=1e-12)
+    # one scramble per set: no two sets share a node
+    assert float(torch.cdist(xi[0], xi[1]).min()) > 1e-6
+    # the first set is sobol-N's single set, and the seed fixes them all
+    torch.testing.assert_close(xi[0], standard_nodes('sobol-64', 3, generator=torch.Generator().manual_seed(0))[0],
+                               rtol=0, atol=0)
+    assert torch.equal(xi, sobol_sets(64, 3, 5, torch.Generator().manual_seed(0))[0])
+
+
 def test_sobol_integrates_a_smooth_function_far_better_than_as_many_random_draws() -> None:
     """E[exp(aᵀx)] = exp(|a|²/2) under N(0, I): quasi-Monte Carlo against plain draws, 64 nodes, 8 seeds."""
     a = torch.tensor([0.6, -0.4, 0.5], dtype=torch.float64)
@@ -154,7 +168,7 @@ def _actor() -> LinearActor:
     return LinearActor(2, 2, 'full', torch.tensor([[-0.8, 0.1], [0.2, -0.7]], dtype=torch.float64), None)
 
 
-@pytest.mark.parametrize('rule', ['crn', 'mc', 'gauss-hermite-3', 'unscented', 'sobol-64'])
+@pytest.mark.parametrize('rule', ['crn', 'mc', 'gauss-hermite-3', 'unscented', 'sobol-64', 'rqmc-64'])
 def test_p_has_row_stochastic_top_block_and_zero_lower_rows(model, rule: str) -> None:
     integral = make_integral(rule, model, 200, 0)
     p = integral.p_matrix(_actor()).detach()
@@ -177,7 +191,7 @@ def test_nodes_reproduce_each_components_next_state_gaussian(model) -> None:
     """Weighted mean and covariance of the (standardised) nodes are µ_i′ and Σ_i′ for GH, unscented, Sobol."""
     sl = model.layout.s_next
     mean, cov = model.mixture.means[:, sl], model.mixture.covariances[:, sl, sl]
-    for rule in ('gauss-hermite-3', 'unscented', 'sobol-64'):
+    for rule in ('gauss-hermite-3', 'unscented', 'sobol-64', 'rqmc-64'):
         raw, w = BlockIntegral(rule, model).nodes()
         z = model.next_scale(model.state_map.forward(raw))
         m = torch.einsum('j,kjd->kd', w, z)
@@ -221,6 +235,7 @@ def test_monte_carlo_gauss_hermite_and_sobol_estimate_the_same_integral(model) -
         gh = BlockIntegral('gauss-hermite-5', model).p_matrix(actor)[:K]
         mc = BlockIntegral('mc', model, samples=20000, seed=1).p_matrix(actor)[:K]
         sobol = BlockIntegral('sobol-64', model, seed=1).p_matrix(actor)[:K]
+        rqmc = BlockIntegral('rqmc-64', model, seed=1).p_matrix(actor)[:K]
     ref = _reference_rows(model, actor, 20000, seed=2)
     scale = float(ref.abs().max())
     # responsibilities: probabilities, compared absolutely; linear slots relative to their magnitude
@@ -230,6 +245,8 @@ def test_monte_carlo_gauss_hermite_and_sobol_estimate_the_same_integral(model) -
     assert float((gh - ref).abs().max()) < 0.03 * scale
     assert float((sobol[:, :K] - ref[:, :K]).abs().max()) < 0.01  # 64 random draws: 0.034
     assert float((sobol - ref).abs().max()) < 0.02 * scale
+    assert float((rqmc[:, :K] - ref[:, :K]).abs().max()) < 0.01
+    assert float((rqmc - ref).abs().max()) < 0.02 * scale
     # the responsibilities are spread over several components, so the comparison has teeth
     assert float(ref[:, :K].max(1).values.min()) < 0.9
 
