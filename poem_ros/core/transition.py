@@ -52,7 +52,8 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
         w = np.prod(np.stack([g.reshape(-1) for g in wgrid], axis=1), axis=1)
         return torch.as_tensor(xi), torch.as_tensor(w)
     if rule.startswith('sobol-'):
-        return _sobol_nodes(int(rule.rsplit('-', 1)[1]), dim, generator)
+        xi, w = sobol_sets(int(rule.rsplit('-', 1)[1]), dim, 1, generator)
+        return xi[0], w
     if rule == 'unscented':
         kappa = max(3.0 - dim, 0.0)
         spread = math.sqrt(dim + kappa)
@@ -62,12 +63,6 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
                        torch.full((2 * dim,), 0.5 / (dim + kappa), dtype=torch.float64)])
         return xi, w
     raise ValueError(f'unknown transition integral {rule!r}; valid: {", ".join(INTEGRALS)}')
-
-
-def _sobol_nodes(n: int, dim: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Scrambled Sobol nodes for N(0, I) with exact first and second moments, equal weights."""
-    xi, w = sobol_sets(n, dim, 1, generator)
-    return xi[0], w
 
 
 def sobol_sets(n: int, dim: int, sets: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
