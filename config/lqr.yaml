@@ -1,11 +1,12 @@
 # LQR of the thesis (POEM.md §10): x' = Ax + Bu, r = -(x'Qx + u'Ru), gamma 0.5,
 # behaviour u = K_b x + N(0, 0.3^2) with K_b = diag(-1.2, -1.1), 2000 trajectories x 20 steps.
-# Full covariances with the Taylor integral (the dynamics are linear, so each component's
-# linear expert is exact) and the density guard, which stops the gain where the data ends
-# instead of running past K* into unstable gains on the reward regression's extrapolation.
-# mixture.reward_experts: constant (component mean rewards, no Σ^{x,r} slopes) stops that optimism at
-# its source and turns the gradient on gains straddling K* (median 75° -> 22° at k 150, seed 0), but
-# blurs the value of the behaviour gain (relative RMSE 9.1 % here -> 16.3 % at k 150), so linear stays.
+# Full covariances with the Taylor integral (the dynamics are linear, so each component's linear expert
+# is exact), 300 components, and reward experts regressed on the state alone (mixture.reward_experts: state):
+# GMR's linear experts extend each component's tangent plane of the concave reward in the action, past the
+# logged band K_b x +- 0.3, and promise rewards no gain earns. With them (config/lqr_thesis.yaml, k 70) the
+# gradient on gains straddling K* is 75 degrees off; with state experts 24.5 degrees (seed 0; README).
+# The density guard (weight 0.3) stops the gain where the data ends instead of running past K* into
+# unstable gains.
 /**:
   ros__parameters:
     system:
@@ -34,13 +35,14 @@
       initial_low: [-1.0, -1.0]
       initial_high: [1.0, 1.0]
     mixture:
-      components: [70]
+      components: [300]
       covariance: full
+      reward_experts: state
     transition:
       integral: taylor
     guard:
       holdout_fraction: 0.0
-      density_weight: 1.0
+      density_weight: 0.3
       density_quantile: 0.05
     policy:
       kind: linear

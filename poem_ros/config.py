@@ -112,6 +112,7 @@ DEFAULTS: dict[str, Any] = {
         'holdout_fraction': 0.2,
         'eval_every': 25,
         'ensemble': 1,
+        'ensemble_data': 'seeds',
         'pessimism': 0.0,
         'density_weight': 0.0,
         'density_quantile': 0.05,
@@ -370,9 +371,9 @@ def _validate(cfg: dict[str, Any]) -> None:
                           "(a Dirichlet process truncated at the list's largest k)")
     if cfg['mixture']['covariance'] not in ('block', 'full'):
         raise ConfigError("mixture.covariance must be 'block' or 'full'")
-    if cfg['mixture']['reward_experts'] not in ('linear', 'constant'):
-        raise ConfigError("mixture.reward_experts must be 'linear' (GMR's Σ^{x,r} slopes) or 'constant' "
-                          "(component mean rewards only)")
+    if cfg['mixture']['reward_experts'] not in ('linear', 'state', 'constant'):
+        raise ConfigError("mixture.reward_experts must be 'linear' (GMR's Σ^{x,r} slopes), 'state' (slopes in "
+                          "φ(s) only, flat in the action) or 'constant' (component mean rewards only)")
     if cfg['method'] not in METHODS:
         raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {cfg['method']!r}")
     steps, per_epoch = cfg['baselines']['steps'], cfg['baselines']['steps_per_epoch']
@@ -384,6 +385,9 @@ def _validate(cfg: dict[str, Any]) -> None:
         raise ConfigError('nopg.cv_folds and nopg.cv_bandwidths must be at least 2')
     if cfg['policy']['kind'] not in ('mlp', 'linear'):
         raise ConfigError("policy.kind must be 'mlp' or 'linear'")
+    if cfg['guard']['ensemble_data'] not in ('seeds', 'bootstrap'):
+        raise ConfigError("guard.ensemble_data must be 'seeds' (every member fits all the data from its own seed) or "
+                          "'bootstrap' (every member fits its own resample of the episodes, with replacement)")
     if not 0.0 <= cfg['guard']['holdout_fraction'] < 0.9:
         raise ConfigError('guard.holdout_fraction must lie in [0, 0.9)')
     _validate_nodes(cfg)

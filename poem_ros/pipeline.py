@@ -36,7 +36,7 @@ from poem_ros.core.transition import make_integral
 
 __all__ = ['Problem', 'prepare', 'fit_run', 'RunError', 'state_map_for', 'action_limits', 'initial_states',
            'make_actor', 'model_settings', 'kernel_settings', 'objective_for', 'actor_spec', 'planned_steps',
-           'progress_figures']
+           'progress_figures', 'bootstrap_episodes']
 
 
 class RunError(RuntimeError):
@@ -139,6 +139,19 @@ def _split(data: Transitions, fraction: float, seed: int) -> tuple[Transitions, 
     return data.subset(~mask), data.subset(mask)
 
 
+def bootstrap_episodes(data: Transitions, seed: int) -> Transitions:
+    """A resample of whole episodes with replacement, as many as there are, renumbered so each copy is its own
+    episode (q is estimated within episodes)."""
+    _, first, counts = np.unique(data.episodes, return_index=True, return_counts=True)
+    draws = np.random.default_rng(seed + 15485863).integers(0, first.size, first.size)
+    lengths = counts[draws]
+    offsets = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    rows = np.repeat(first[draws], lengths) + np.arange(lengths.sum()) - offsets
+    d = data.subset(rows)
+    return Transitions(d.states, d.actions, d.rewards, d.next_states, d.terminated, d.truncated,
+                       np.repeat(np.arange(first.size), lengths))
+
+
 def _support(data: Transitions, count: int, seed: int) -> np.ndarray:
     """Support states of the projected integral: a seeded subsample of logged states."""
     states = np.concatenate([data.states, data.next_states])
@@ -183,9 +196,13 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
         return _prepare_nopg(cfg, data, sm, s0, seed, log)
     t0 = time.perf_counter()
     models, bic = [], {}
-    for member in range(max(1, guard['ensemble'])):
-        log(f'fitting mixture {member + 1}/{max(1, guard["ensemble"])} on {len(train)} transitions')
-        model, scores = fit_model(train, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
+    members_n = max(1, guard['ensemble'])
+    resample = guard['ensemble_data'] == 'bootstrap' and members_n > 1
+    for member in range(members_n):
+        fit_data = bootstrap_episodes(train, seed + 1000 * member) if resample else train
+        log(f'fitting mixture {member + 1}/{members_n} on {len(fit_data)} transitions'
+            + (' (a bootstrap resample of the episodes)' if resample else ''))
+        model, scores = fit_model(fit_data, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
         models.append(model)
         if member == 0 and settings.select_k == 'dp':
             log(f'Dirichlet process (truncated at {max(settings.components)}) chose k {model.k}')

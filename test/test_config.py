@@ -1,10 +1,19 @@
-"""Cross-key checks of the config: methods, baselines' step counts, how k is chosen."""
+"""Cross-key checks of the config: methods, baselines' step counts, how k is chosen; every shipped file loads."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
 from poem_ros.config import METHODS, ConfigError, load_config
+
+SHIPPED = sorted((Path(__file__).resolve().parents[1] / 'config').glob('*.yaml'))
+
+
+@pytest.mark.parametrize('path', SHIPPED, ids=[p.name for p in SHIPPED])
+def test_every_shipped_config_loads(path: Path) -> None:
+    assert load_config(path)['system']['name'] in ('pendulum', 'lqr')
 
 
 @pytest.mark.parametrize('method', METHODS)
@@ -18,6 +27,7 @@ def test_every_method_is_accepted(method: str) -> None:
     ({'baselines': {'steps': 0}}, 'at least 1'),
     ({'mixture': {'select_k': 'aic'}}, "mixture.select_k must be 'bic'"),
     ({'mixture': {'reward_experts': 'quadratic'}}, "mixture.reward_experts must be 'linear'"),
+    ({'guard': {'ensemble_data': 'jackknife'}}, "guard.ensemble_data must be 'seeds'"),
 ])
 def test_inconsistent_settings_are_refused(over: dict, fragment: str) -> None:
     with pytest.raises(ConfigError, match=fragment.replace('.', r'\.').replace('(', r'\(')):

@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from tiny_lqr import LQR
 
 from poem_ros.config import load_config
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import RunError, fit_run, prepare
+from poem_ros.pipeline import RunError, bootstrap_episodes, fit_run, prepare
 
 OVERRIDES = {**LQR, 'mixture': {'components': [4]},
              'transition': {'integral': 'unscented', 'support': 50},
@@ -89,3 +90,32 @@ def test_other_methods_write_the_same_run_and_raise_j_hat(tmp_path: Path, setup,
     assert summary['components'] == (len(data) if method == 'nopg' else 4)
     rows = [json.loads(line) for line in (tmp_path / method / 'metrics.jsonl').read_text().splitlines()]
     assert rows[-1]['j_hat'] > rows[0]['j_hat']
+
+
+def test_bootstrap_draws_whole_episodes_with_replacement(setup) -> None:
+    _, data = setup
+    a, b = bootstrap_episodes(data, 3), bootstrap_episodes(data, 3)
+    assert np.array_equal(a.states, b.states) and not np.array_equal(a.states, bootstrap_episodes(data, 4).states)
+    n = np.unique(data.episodes).size
+    assert np.array_equal(np.unique(a.episodes), np.arange(n)) and np.all(np.diff(a.episodes) >= 0)
+    source = {data.states[data.episodes == e].tobytes(): e for e in np.unique(data.episodes)}
+    drawn = [source[a.states[a.episodes == e].tobytes()] for e in range(n)]  # every copy is one logged episode
+    assert len(set(drawn)) < n  # with replacement: some episodes twice, some not at all
+    for e, src in zip(range(n), drawn):
+        assert np.array_equal(a.rewards[a.episodes == e], data.rewards[data.episodes == src])
+
+
+def test_bootstrap_ensemble_fits_each_member_on_its_own_resample(setup) -> None:
+    _, data = setup
+
+    def problem(log=lambda _: None, **guard):
+        over = {**OVERRIDES, 'guard': {**OVERRIDES['guard'], 'holdout_fraction': 0.0, **guard}}
+        return prepare(load_config(None, overrides=over), data, 0, log)
+
+    said: list[str] = []
+    boot, seeds = problem(said.append, ensemble_data='bootstrap'), problem()
+    assert sum('bootstrap resample' in line for line in said) == 2
+    for b, s in zip(boot.models, seeds.models):  # same seeds, other data: other mixtures, other standardisation
+        assert not torch.allclose(b.scaler.mean, s.scaler.mean)
+    single, alone = problem(ensemble=1, ensemble_data='bootstrap'), problem(ensemble=1)
+    assert torch.equal(single.models[0].mixture.means, alone.models[0].mixture.means)  # one member: all the data

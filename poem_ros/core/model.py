@@ -22,7 +22,7 @@ from poem_ros.core.representation import StateMap, Standardizer
 __all__ = ['Layout', 'PoemModel', 'ModelSettings', 'build_columns', 'fit_model', 'dequantize_actions',
            'quantisation_scale', 'REWARD_EXPERTS']
 
-REWARD_EXPERTS = ('linear', 'constant')
+REWARD_EXPERTS = ('linear', 'state', 'constant')
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class PoemModel:
 
     def __init__(self, mixture: Mixture, scaler: Standardizer, layout: Layout, state_map: StateMap,
                  reward_experts: str = 'linear') -> None:
-        """Bind a fitted mixture to its column layout and maps; ``reward_experts`` is 'linear' or 'constant'."""
+        """Bind a fitted mixture to its column layout and maps; ``reward_experts`` is one of REWARD_EXPERTS."""
         if reward_experts not in REWARD_EXPERTS:
             raise ValueError(f"reward_experts must be one of {', '.join(REWARD_EXPERTS)}, got {reward_experts!r}")
         self.reward_experts = reward_experts
@@ -152,13 +152,30 @@ class PoemModel:
     def _reward_vector(self) -> torch.Tensor:
         """χ_r in physical reward units (the standardisation's affine map carried through).
 
-        With constant experts the slots of Σ^{x,r} are zero: R̂ is then a convex combination of the components'
-        mean rewards and cannot extrapolate past the logged rewards where (s, a) leaves the data.
+        'linear' keeps GMR's slopes Σ^{x,r}. 'state' regresses r on φ(s) alone within each component (the action
+        marginalised), so R̂ is flat in the action and cannot extend a tangent plane in a past the logged action
+        band. 'constant' zeroes every slope: R̂ is a convex combination of the component mean rewards.
         """
         chi = self.gmr.chi(self.layout.r)
         mean, std = self.scaler.mean[self.layout.r], self.scaler.std[self.layout.r]
-        slopes = std * chi[self.k:] if self.reward_experts == 'linear' else torch.zeros_like(chi[self.k:])
-        return torch.cat([mean + std * chi[:self.k], slopes])
+        if self.reward_experts == 'linear':
+            slopes = chi[self.k:]
+        elif self.reward_experts == 'state':
+            slopes = self._state_slopes()
+        else:
+            slopes = torch.zeros_like(chi[self.k:])
+        return torch.cat([mean + std * chi[:self.k], std * slopes])
+
+    def _state_slopes(self) -> torch.Tensor:
+        """Σ^{xx} w, w = (Σ^{ss}⁻¹ Σ^{s,r}, 0): the slots of χ_r whose expert is r on φ(s) only, per component."""
+        cov = self.mixture.covariances
+        xi = torch.as_tensor(self.layout.x_index, dtype=torch.long)
+        ds = self.layout.model_dim
+        sxx = cov[:, xi][:, :, xi]
+        sxr = cov[:, xi, self.layout.r]
+        w = torch.zeros_like(sxr)
+        w[:, :ds] = torch.linalg.solve(sxx[:, :ds, :ds], sxr[:, :ds].unsqueeze(-1)).squeeze(-1)
+        return (sxx @ w.unsqueeze(-1)).squeeze(-1).reshape(-1)
 
     def continuation(self) -> torch.Tensor | None:
         """Per-component probability that a transition goes on (None without terminals)."""

@@ -250,6 +250,18 @@ def test_constant_reward_experts_never_leave_the_logged_rewards() -> None:
     torch.testing.assert_close(constant.reward[:k], linear.reward[:k], rtol=0, atol=0)
 
 
+def test_state_reward_experts_regress_on_the_state_alone() -> None:
+    state, _ = _quadratic_reward_model('state')
+    linear, _ = _quadratic_reward_model('linear')
+    k, cov, ri = state.k, state.mixture.covariances, state.layout.r
+    # back from χ's slots to each expert's coefficients w = Σxx⁻¹ slots (standardised units)
+    slots = (state.reward[k:] / state.scaler.std[ri]).reshape(k, 2)
+    w = torch.linalg.solve(cov[:, :2, :2], slots.unsqueeze(-1)).squeeze(-1)
+    assert torch.allclose(w[:, 1], torch.zeros(k, dtype=w.dtype), atol=1e-12)  # flat in the action
+    assert torch.allclose(w[:, 0], cov[:, 0, ri] / cov[:, 0, 0], rtol=1e-10)  # r on s, a marginalised
+    assert torch.equal(state.reward[:k], linear.reward[:k])  # same component means as the linear experts
+
+
 def test_reward_experts_survive_the_round_trip(tmp_path: Path) -> None:
     model, _ = _quadratic_reward_model('constant')
     np.savez(tmp_path / 'mixture.npz', **model.to_numpy())
