@@ -2,7 +2,8 @@
 # behaviour u = K_b x + N(0, 0.3^2) with K_b = diag(-1.2, -1.1), 2000 trajectories x 20 steps.
 # Full covariances with the Taylor integral (thesis variant c; the dynamics are linear, so each component's
 # linear expert is exact), GMR's linear reward experts, and the density guard, which stops the gain where the
-# data ends. config/lqr.yaml is the setting that also gets the gradient right on gains around K*.
+# data ends. On gains straddling K* its gradient is 75 degrees off; config/lqr.yaml (k 300, reward experts
+# in the state) is 24.5 / 32.6 / 33.1 degrees there at seeds 0 / 1 / 2 (README).
 /**:
   ros__parameters:
     system:
