@@ -36,7 +36,7 @@ from poem_ros.core.transition import make_integral
 
 __all__ = ['Problem', 'prepare', 'fit_run', 'RunError', 'state_map_for', 'action_limits', 'initial_states',
            'make_actor', 'model_settings', 'kernel_settings', 'objective_for', 'actor_spec', 'planned_steps',
-           'progress_figures', 'bootstrap_episodes']
+           'progress_figures', 'bootstrap_episodes', 'fit_ensemble']
 
 
 class RunError(RuntimeError):
@@ -177,6 +177,30 @@ class Problem:
     fit_seconds: float
 
 
+def fit_ensemble(cfg: dict[str, Any], data: Transitions, seed: int,
+                 log: Callable[[str], None] = lambda _: None) -> tuple[list[PoemModel], dict[int, float]]:
+    """The guard.ensemble mixtures (seeds seed + 1000·m, on bootstrap resamples if guard.ensemble_data says so),
+    sharing the k the first one chose, and the first one's BIC scores."""
+    sm = state_map_for(cfg)
+    low, high = action_limits(cfg)
+    settings = model_settings(cfg)
+    members_n = max(1, cfg['guard']['ensemble'])
+    resample = cfg['guard']['ensemble_data'] == 'bootstrap' and members_n > 1
+    models: list[PoemModel] = []
+    bic: dict[int, float] = {}
+    for member in range(members_n):
+        fit_data = bootstrap_episodes(data, seed + 1000 * member) if resample else data
+        log(f'fitting mixture {member + 1}/{members_n} on {len(fit_data)} transitions'
+            + (' (a bootstrap resample of the episodes)' if resample else ''))
+        model, scores = fit_model(fit_data, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
+        models.append(model)
+        if member == 0 and settings.select_k == 'dp':
+            log(f'Dirichlet process (truncated at {max(settings.components)}) chose k {model.k}')
+        bic = bic or scores
+        settings = replace(settings, components=(model.k,), select_k='bic')  # members share k
+    return models, bic
+
+
 def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
             log: Callable[[str], None] = lambda _: None) -> Problem:
     """Fit the mixture(s), build objectives and an initial actor."""
@@ -195,19 +219,7 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     if cfg['method'] == 'nopg':
         return _prepare_nopg(cfg, data, sm, s0, seed, log)
     t0 = time.perf_counter()
-    models, bic = [], {}
-    members_n = max(1, guard['ensemble'])
-    resample = guard['ensemble_data'] == 'bootstrap' and members_n > 1
-    for member in range(members_n):
-        fit_data = bootstrap_episodes(train, seed + 1000 * member) if resample else train
-        log(f'fitting mixture {member + 1}/{members_n} on {len(fit_data)} transitions'
-            + (' (a bootstrap resample of the episodes)' if resample else ''))
-        model, scores = fit_model(fit_data, sm, cfg['gamma'], settings, low, high, seed + 1000 * member)
-        models.append(model)
-        if member == 0 and settings.select_k == 'dp':
-            log(f'Dirichlet process (truncated at {max(settings.components)}) chose k {model.k}')
-        bic = bic or scores
-        settings = replace(settings, components=(model.k,), select_k='bic')  # members share k
+    models, bic = fit_ensemble(cfg, train, seed, log)
     support = _support(train, cfg['transition']['support'], seed)
     members: list[Any] = [objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)]
     if cfg['method'] == 'semi':
@@ -222,7 +234,8 @@ def prepare(cfg: dict[str, Any], data: Transitions, seed: int,
     if held is not None:
         k_h = max(2, min(models[0].k, len(held) // (4 * (models[0].layout.dim + 1))))
         log(f'fitting held-out mixture (k {k_h}) on {len(held)} transitions')
-        hmodel, _ = fit_model(held, sm, cfg['gamma'], replace(settings, components=(k_h,)), low, high, seed + 555)
+        hmodel, _ = fit_model(held, sm, cfg['gamma'], replace(settings, components=(k_h,), select_k='bic'),
+                            low, high, seed + 555)
         holdout = EnsembleObjective([objective_for(cfg, hmodel, s0, _support(held, cfg['transition']['support'], seed),
                                                    seed + 99)])
     fit_seconds = time.perf_counter() - t0

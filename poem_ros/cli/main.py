@@ -101,13 +101,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--json', action='store_true')
     e.add_argument('--plot', action='store_true', help='also write RUN/evaluation.png (Ĵ curve, rollout from hanging down)')
 
-    v = sub.add_parser('value', help="POEM's value of the behaviour gain against the truth on a state grid")
+    v = sub.add_parser('value', help="POEM's value of the behaviour gain against the truth on a state grid",
+                       description="POEM's value of the behaviour gain against the truth on a state grid; V̂ is "
+                                   'the mean over the guard.ensemble mixtures that poem fit would learn from.')
     v.add_argument('--config', type=Path)
     v.add_argument('--data', type=Path, nargs='+', required=True)
     v.add_argument('--seed', type=int, default=0)
     v.add_argument('--json', action='store_true')
 
-    c = sub.add_parser('gradcheck', help="angles between POEM's gradient and the true one over many policies")
+    c = sub.add_parser('gradcheck', help="angles between POEM's gradient and the true one over many policies",
+                       description="Angles between POEM's gradient and the true one over many policies. The "
+                                   'gradient is that of the objective poem fit ascends: the guard.ensemble mixtures '
+                                   'combined by guard.pessimism.')
     c.add_argument('--config', type=Path)
     c.add_argument('--data', type=Path, nargs='+', required=True)
     c.add_argument('--policies', type=int, help='default gradcheck.policies')

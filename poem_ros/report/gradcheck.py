@@ -4,6 +4,8 @@ LQR: diagonal gains drawn from N(gradcheck.gain_mean, gradcheck.gain_std), truth
 Pendulum: a two-parameter linear actor, truth by central finite differences of exact
 deterministic rollouts from the configured initial states. The best constant direction (the
 normalised mean of the true gradients, an oracle) is printed beside POEM as the bar to beat.
+The gradient is that of the objective `poem fit` ascends: the guard.ensemble mixtures combined by
+guard.pessimism (the density penalty left out: it is not part of Ĵ).
 """
 
 from __future__ import annotations
@@ -15,11 +17,11 @@ import torch
 
 from poem_ros.config import system_dims
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.model import fit_model
+from poem_ros.core.poem import EnsembleObjective
 from poem_ros.core.policies import LinearActor
 from poem_ros.envs.lqr import LQRParams, UnstableGainError, expected_return_gradient
 from poem_ros.envs.pendulum import PendulumParams, rollout
-from poem_ros.pipeline import action_limits, initial_states, model_settings, objective_for, state_map_for
+from poem_ros.pipeline import action_limits, fit_ensemble, initial_states, objective_for
 from poem_ros.report.evaluation import lqr_initial_states
 
 __all__ = ['angle_deg', 'gradcheck']
@@ -57,9 +59,8 @@ def _pendulum_truth(cfg: dict[str, Any], params: np.ndarray, s0: np.ndarray) -> 
 def gradcheck(cfg: dict[str, Any], data: Transitions, policies: int, seed: int) -> dict[str, Any]:
     """POEM's gradient and the true one for each drawn policy, their angles and summary figures."""
     ds, da = system_dims(cfg)
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, seed)
+    _, high = action_limits(cfg)
+    models, _ = fit_ensemble(cfg, data, seed)
     rng = np.random.default_rng(seed)
     lqr = cfg['system']['name'] == 'lqr'
     if lqr:
@@ -70,7 +71,8 @@ def gradcheck(cfg: dict[str, Any], data: Transitions, policies: int, seed: int) 
         s0 = initial_states(cfg, data, seed)
     support = np.concatenate([data.states, data.next_states])
     support = support[rng.choice(len(support), min(len(support), cfg['transition']['support']), replace=False)]
-    obj = objective_for(cfg, model, s0, support, seed)
+    obj = EnsembleObjective([objective_for(cfg, m, s0, support, seed + i) for i, m in enumerate(models)],
+                            cfg['guard']['pessimism'])
     rows: list[dict[str, Any]] = []
     draws = _draw_gains(cfg, 4 * policies, rng)
     for theta in draws:
@@ -104,4 +106,4 @@ def gradcheck(cfg: dict[str, Any], data: Transitions, policies: int, seed: int) 
     return {'policies': rows, 'median_angle_deg': float(np.median(angles)),
             'fraction_below_90': float(np.mean(angles < 90.0)),
             'constant_direction': const.tolist(), 'constant_median_angle_deg': float(np.median(const_angles)),
-            'components': model.k, 'integral': cfg['transition']['integral']}
+            'components': models[0].k, 'mixtures': len(models), 'integral': cfg['transition']['integral']}

@@ -1,7 +1,8 @@
 """Value prediction against the truth (`poem value`, thesis Figures 5.3, 5.5, 5.7).
 
 The configured behaviour gain is evaluated by POEM on the given data and by the truth on a grid
-over the initial-state box: LQR in closed form, the pendulum by deterministic rollouts.
+over the initial-state box: LQR in closed form, the pendulum by deterministic rollouts. V̂ is the
+mean over the guard.ensemble mixtures, the models `poem fit` learns from.
 """
 
 from __future__ import annotations
@@ -13,11 +14,10 @@ import torch
 
 from poem_ros.config import system_dims
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.model import fit_model
 from poem_ros.core.policies import LinearActor
 from poem_ros.envs.lqr import LQRParams, policy_value_matrix
 from poem_ros.envs.pendulum import PendulumParams, rollout
-from poem_ros.pipeline import action_limits, model_settings, objective_for, state_map_for
+from poem_ros.pipeline import action_limits, fit_ensemble, objective_for
 
 __all__ = ['state_grid', 'behaviour_actor', 'true_values', 'value_prediction']
 
@@ -62,17 +62,15 @@ def true_values(cfg: dict[str, Any], actor: LinearActor, states: np.ndarray) -> 
 
 def value_prediction(cfg: dict[str, Any], data: Transitions, seed: int) -> dict[str, Any]:
     """V̂ and V on the grid, and the relative RMSE ‖V̂ − V‖ / ‖V‖."""
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, seed)
+    models, _ = fit_ensemble(cfg, data, seed)
     states = state_grid(cfg, cfg['evaluate']['value_grid'])
     support = np.concatenate([data.states, data.next_states])
     support = support[np.random.default_rng(seed).choice(len(support), min(len(support), cfg['transition']['support']),
                                                           replace=False)]
-    obj = objective_for(cfg, model, states, support, seed)
     actor = behaviour_actor(cfg)
-    v_hat = obj.values(actor, torch.as_tensor(states)).numpy()
+    v_hat = np.mean([objective_for(cfg, m, states, support, seed + i).values(actor, torch.as_tensor(states)).numpy()
+                     for i, m in enumerate(models)], axis=0)
     v_true = true_values(cfg, actor, states)
     err = float(np.sqrt(np.mean((v_hat - v_true) ** 2)) / np.sqrt(np.mean(v_true ** 2)))
     return {'relative_rmse': err, 'states': states.tolist(), 'v_hat': v_hat.tolist(), 'v_true': v_true.tolist(),
-            'components': model.k, 'integral': cfg['transition']['integral']}
+            'components': models[0].k, 'mixtures': len(models), 'integral': cfg['transition']['integral']}
