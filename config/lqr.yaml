@@ -4,9 +4,10 @@
 # is exact), 300 components, and reward experts regressed on the state alone (mixture.reward_experts: state):
 # GMR's linear experts extend each component's tangent plane of the concave reward in the action, past the
 # logged band K_b x +- 0.3, and promise rewards no gain earns. With them (config/lqr_thesis.yaml, k 70) the
-# gradient on gains straddling K* is 75 degrees off; with state experts 24.5 degrees (seed 0; README).
-# The density guard (weight 0.3) stops the gain where the data ends instead of running past K* into
-# unstable gains.
+# gradient on gains straddling K* is 75 degrees off. With state experts and an ensemble of 3 mixtures
+# (the objective, poem gradcheck and poem value average them) it is 25.2 / 29.9 / 18.8 degrees at seeds
+# 0 / 1 / 2 (one mixture: 24.5 / 32.6 / 33.1; README). The density guard (weight 0.3) stops the gain where
+# the data ends instead of running past K* into unstable gains.
 /**:
   ros__parameters:
     system:
@@ -42,6 +43,7 @@
       integral: taylor
     guard:
       holdout_fraction: 0.0
+      ensemble: 3
       density_weight: 0.3
       density_quantile: 0.05
     policy:

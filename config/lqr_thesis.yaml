@@ -3,7 +3,7 @@
 # Full covariances with the Taylor integral (thesis variant c; the dynamics are linear, so each component's
 # linear expert is exact), GMR's linear reward experts, and the density guard, which stops the gain where the
 # data ends. On gains straddling K* its gradient is 75 degrees off; config/lqr.yaml (k 300, reward experts
-# in the state) is 24.5 / 32.6 / 33.1 degrees there at seeds 0 / 1 / 2 (README).
+# in the state, 3 mixtures) is 25.2 / 29.9 / 18.8 degrees there at seeds 0 / 1 / 2 (README).
 /**:
   ros__parameters:
     system:
