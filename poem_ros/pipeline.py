@@ -147,9 +147,7 @@ def bootstrap_episodes(data: Transitions, seed: int) -> Transitions:
     lengths = counts[draws]
     offsets = np.repeat(np.cumsum(lengths) - lengths, lengths)
     rows = np.repeat(first[draws], lengths) + np.arange(lengths.sum()) - offsets
-    d = data.subset(rows)
-    return Transitions(d.states, d.actions, d.rewards, d.next_states, d.terminated, d.truncated,
-                       np.repeat(np.arange(first.size), lengths))
+    return replace(data.subset(rows), episodes=np.repeat(np.arange(first.size), lengths))
 
 
 def _support(data: Transitions, count: int, seed: int) -> np.ndarray:
