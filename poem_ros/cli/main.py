@@ -102,10 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--plot', action='store_true', help='also write RUN/evaluation.png (Ĵ curve, rollout from hanging down)')
 
     v = sub.add_parser('value', help="POEM's value of the behaviour gain against the truth on a state grid",
-                       description="POEM's value of the behaviour gain against the truth on a state grid; V̂ is "
-                                   'the mean over the guard.ensemble mixtures that poem fit would learn from.')
+                       description="POEM's value of the behaviour gain (or of a run's actor, --actor) against the "
+                                   'truth on a state grid; V̂ is the mean over the guard.ensemble mixtures that poem '
+                                   'fit would learn from. With --actor it shows how far the model behind Ĵ is from '
+                                   'the true value of what poem fit learned.')
     v.add_argument('--config', type=Path)
     v.add_argument('--data', type=Path, nargs='+', required=True)
+    v.add_argument('--actor', type=Path, metavar='RUN',
+                   help="a finished run directory: value its actor.pt2 instead of the config's behaviour gain")
     v.add_argument('--seed', type=int, default=0)
     v.add_argument('--json', action='store_true')
 
@@ -352,9 +356,12 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 def _cmd_value(a: argparse.Namespace) -> int:
     _limit_threads()
+    from poem_ros.report.evaluation import load_actor
     from poem_ros.report.value import value_prediction
     cfg = _config(a.config)
-    _emit(value_prediction(cfg, _read(a.data, cfg), a.seed), a.json)
+    actor = load_actor(a.actor) if a.actor is not None else None
+    policy = f'actor of {a.actor}' if a.actor is not None else 'behaviour gain'
+    _emit(value_prediction(cfg, _read(a.data, cfg), a.seed, actor, policy), a.json)
     return 0
 
 

@@ -203,6 +203,11 @@ def test_missing_bag(work: Path) -> None:
     one_error_line(poem(work, 'bag', 'info', 'no-such-bag', '--json'), 'bag not found', 'no-such-bag')
 
 
+def test_value_of_an_actor_that_is_not_a_run(work: Path, grid_bag: Path) -> None:
+    one_error_line(poem(work, 'value', '--data', grid_bag, '--actor', 'no-such-run', '--json'),
+                   'no-such-run', 'is not a finished run directory')
+
+
 def test_empty_directory_is_not_a_bag(work: Path) -> None:
     (work / 'empty').mkdir()
     fit_fails(work, 'empty', 'run-empty', 'empty', 'is not a bag')

@@ -21,6 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from poem_ros.config import load_config
+from poem_ros.envs.lqr import LQRParams, policy_value_matrix
+from poem_ros.report.evaluation import linear_gain_of, load_actor, numpy_policy
+
 ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 GRID_TRANSITIONS = 6 * 6 * 3
 RUN_FILES = ('config.yaml', 'mixture.npz', 'actor.pt2', 'actor.state.pt', 'metrics.jsonl', 'summary.json')
@@ -141,6 +145,7 @@ def rounds(work: Path) -> list[dict[str, list[object]]]:
          'bag-export': [*POEM, 'bag', 'export', 'grid', '--out', 'grid.npz']},
         {'evaluate': [*POEM, 'evaluate', 'run-a', '--json', '--plot'],
          'evaluate-lqr': [*POEM, 'evaluate', 'lqr-run', '--json'],
+         'value-actor': [*POEM, 'value', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--actor', 'lqr-run', '--json'],
          # a fresh interpreter (-I: neither cwd nor PYTHONPATH on sys.path) that never imports poem_ros
          'load-actors': [sys.executable, '-I', '-c', LOAD_ACTORS, *actors]},
     ]
@@ -244,6 +249,19 @@ def test_value_json(results: dict) -> None:
     assert finite(out['relative_rmse'])
     assert len(out['states']) == len(out['v_hat']) == len(out['v_true']) == 3 * 3
     assert all(finite(v) for v in out['v_hat'] + out['v_true'])
+
+
+def test_value_of_a_runs_actor_is_its_closed_form_value(work: Path, results: dict) -> None:
+    out = json_of(results['value-actor'])
+    assert out['policy'] == 'actor of lqr-run'
+    cfg = load_config(work / 'lqr.yaml')
+    params = LQRParams.from_config(cfg)
+    gain = linear_gain_of(numpy_policy(load_actor(work / 'lqr-run')), params.state_dim)
+    assert gain is not None
+    states = np.asarray(out['states'])
+    p = policy_value_matrix(params, gain, cfg['gamma'])
+    np.testing.assert_allclose(out['v_true'], -np.einsum('ni,ij,nj->n', states, p, states), rtol=1e-9)
+    assert out['v_true'] != json_of(results['value'])['v_true']  # the run's gain, not the behaviour's
 
 
 def test_gradcheck_json(results: dict) -> None:

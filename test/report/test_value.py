@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 from tiny_lqr import LQR
+from torch import nn
 
 from poem_ros.config import load_config
+from poem_ros.core.policies import LinearActor
 from poem_ros.envs.generators import generate
 from poem_ros.pipeline import fit_ensemble, objective_for
 from poem_ros.report.gradcheck import gradcheck
-from poem_ros.report.value import behaviour_actor, value_prediction
+from poem_ros.report.value import behaviour_actor, state_grid, true_values, value_prediction
 
 
 def _config(ensemble: int) -> dict:
@@ -42,3 +44,40 @@ def test_gradcheck_reports_how_many_mixtures_it_averaged() -> None:
     assert [p['params'] for p in two['policies']] == [p['params'] for p in one['policies']]  # same draws
     assert two['policies'][0]['grad_hat'] != one['policies'][0]['grad_hat']
     assert all(np.isfinite(p['angle_deg']) for p in two['policies'])
+
+
+class _Bent(nn.Module):
+    """The behaviour gain plus a nonlinearity too small to change its value beyond 1e-6."""
+
+    def __init__(self, linear: nn.Module) -> None:
+        super().__init__()
+        self.linear = linear
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return self.linear(s) + 1e-7 * torch.tanh(s)
+
+
+def test_a_nonlinear_lqr_actor_is_valued_by_discounted_rollouts() -> None:
+    cfg = _config(1)
+    states = state_grid(cfg, 4)
+    closed = true_values(cfg, behaviour_actor(cfg), states)
+    rolled = true_values(cfg, _Bent(behaviour_actor(cfg)), states)
+    assert not np.array_equal(closed, rolled)  # the rollout branch, not the closed form
+    np.testing.assert_allclose(rolled, closed, rtol=1e-5)
+
+
+def test_value_of_a_given_actor_replaces_the_behaviour_gain() -> None:
+    torch.set_num_threads(1)
+    cfg = _config(1)
+    data = generate(cfg, episodes=60, steps=6, seed=0)
+    gain = torch.tensor([[-0.5, 0.0], [0.0, -0.4]], dtype=torch.float64)
+    actor = LinearActor(2, 2, 'full', gain, None)
+    out = value_prediction(cfg, data, 0, actor, 'a test gain')
+    assert out['policy'] == 'a test gain'
+    states = np.asarray(out['states'])
+    model = fit_ensemble(cfg, data, 0)[0][0]
+    with torch.no_grad():
+        v_hat = objective_for(cfg, model, states, data.states, 0).values(actor, torch.as_tensor(states)).numpy()
+    np.testing.assert_allclose(out['v_hat'], v_hat, rtol=1e-10)
+    np.testing.assert_allclose(out['v_true'], true_values(cfg, actor, states), rtol=1e-12)
+    assert not np.allclose(out['v_true'], value_prediction(cfg, data, 0)['v_true'])
