@@ -20,7 +20,7 @@ from poem_ros.core.policies import LinearActor
 from poem_ros.envs.lqr import LQRParams, lqr_step, policy_value_matrix
 from poem_ros.envs.pendulum import PendulumParams, rollout
 from poem_ros.pipeline import action_limits, fit_ensemble, objective_for
-from poem_ros.report.evaluation import linear_gain_of, numpy_policy
+from poem_ros.report.evaluation import linear_gain_of, lqr_horizon, numpy_policy
 
 __all__ = ['state_grid', 'behaviour_actor', 'true_values', 'value_prediction']
 
@@ -49,7 +49,6 @@ def true_values(cfg: dict[str, Any], actor: nn.Module, states: np.ndarray) -> np
     """V(s) of the actor: −xᵀPx for a linear LQR gain, discounted deterministic rollouts otherwise."""
     gamma = cfg['gamma']
     policy = numpy_policy(actor)
-    steps = cfg['evaluate']['value_horizon']
     if cfg['system']['name'] == 'lqr':
         params = LQRParams.from_config(cfg)
         gain = linear_gain_of(policy, params.state_dim)
@@ -57,10 +56,11 @@ def true_values(cfg: dict[str, Any], actor: nn.Module, states: np.ndarray) -> np
             p = policy_value_matrix(params, gain, gamma)
             return -np.einsum('ni,ij,nj->n', states, p, states)
         x, total = np.asarray(states, dtype=np.float64), np.zeros(len(states))
-        for t in range(steps):
+        for t in range(lqr_horizon(gamma)):
             x, r = lqr_step(params, x, policy(x))
             total += gamma ** t * r
         return total
+    steps = cfg['evaluate']['value_horizon']
     rewards = rollout(PendulumParams.from_config(cfg), policy, states, steps)['rewards']
     return rewards @ (gamma ** np.arange(steps))
 
