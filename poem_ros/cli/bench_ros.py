@@ -45,10 +45,15 @@ def _context() -> tuple[Any, Any, Any]:
 
 
 def _close(ctx: Any, node: Any, executor: Any) -> None:
-    """Tear the bench node down."""
+    """Tear the bench node down: out of the executor and destroyed first, then the executor and the context.
+
+    Call it while the other process still runs: once a CI run crashed (SIGSEGV in the rcl node's
+    destruction) when this participant was deleted just as the stopped process's one left the graph.
+    """
     import rclpy
-    executor.shutdown(timeout_sec=1.0)
+    executor.remove_node(node)
     node.destroy_node()
+    executor.shutdown(timeout_sec=1.0)
     rclpy.try_shutdown(context=ctx)
 
 
@@ -90,8 +95,10 @@ def bench_recorder(cfg: dict[str, Any], out: Path, rate: float, duration: float)
         send_s = time.perf_counter() - t0
         _spin_until(executor, lambda: False, 2.0)
     finally:
-        rc = proc.stop()
-        _close(ctx, node, executor)
+        try:
+            _close(ctx, node, executor)
+        finally:
+            rc = proc.stop()
     close_s = time.perf_counter() - t0 - send_s
     bag = out / 'bags' / 'bag_0000'
     info = bag_info(bag, cfg)
@@ -144,8 +151,10 @@ def bench_policy_server(cfg: dict[str, Any], actor: Path, out: Path, states: int
         n_reports = len(reports)
         _spin_until(executor, lambda: len(reports) > n_reports, 3.0)
     finally:
-        proc.stop()
-        _close(ctx, node, executor)
+        try:
+            _close(ctx, node, executor)
+        finally:
+            proc.stop()
     rtt_a = np.asarray(rtt)
     server = reports[-1] if reports else {}
     return {'states': states, 'answered': int(rtt_a.size),
