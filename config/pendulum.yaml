@@ -3,13 +3,16 @@
 # The thesis's exact setting is config/pendulum_thesis.yaml; this file is the one that learns:
 # mixture of 70 components over (cos th, sin th, th_dot), gamma 0.98, dequantised grid actions, the sobol-64
 # transition integral (64 moment-matched scrambled Sobol points, one set for every component; poem bench puts
-# its gradient 2.5 / 7.5 degrees from the reference, against Monte Carlo-2000's 4.3 / 4.4, at 1/45 of the time;
-# rqmc-128, a scramble of its own per component, is 2.1 / 4.2 degrees at 1/26 / 1/23, and rqmc-64 learns about
-# as well as sobol-64: README), and an ensemble of 3 mixtures (seeds) with the
-# pessimistic objective mean - 1.0 * spread. Over seeds 0-5 it clears -500 in 4 (unscented, the cheaper rule,
-# in 3; README, What it reaches).
+# its gradient 2.5 / 7.5 degrees from the reference, against Monte Carlo-2000's 4.3 / 4.4, at 1/45 of the time),
+# an ensemble of 3 mixtures (seeds) with the pessimistic objective mean - 1.0 * spread, and method: semi, the
+# semi-gradient of POEM's closed-form critic (mean over the logged states of Q(s, pi(s)), Q held fixed).
+# Over seeds 0-7 it clears -500 at 6 (seeds 0-5: -424 ... -458; seeds 6, 7: -1765, -597). The exact gradient
+# (--method poem) on the same mixtures clears it at 4 (seeds 2 and 5 swing up a pump late, 6 and 7 fail as with
+# the semi-gradient): the mixture values the upright pendulum at -222 where the truth is 0 (poem value --actor),
+# so J-hat cannot tell an on-time swing-up from a late one (README, What it reaches).
 /**:
   ros__parameters:
+    method: semi
     system:
       name: pendulum
       dt: 0.05

@@ -68,8 +68,9 @@ class Sizes:
 
 
 def _configs(sizes: Sizes) -> dict[str, dict[str, Any]]:
-    """The shipped pendulum and LQR configs with the report's sizes applied."""
-    pend = load_config(packaged_config('pendulum.yaml'))
+    """The shipped pendulum and LQR configs with the report's sizes applied, both with POEM's exact gradient
+    (the thesis's method; the shipped pendulum file itself learns with the semi-gradient)."""
+    pend = merge(load_config(packaged_config('pendulum.yaml')), {'method': 'poem'})
     lqr = load_config(packaged_config('lqr.yaml'))
     common = {'evaluate': {'value_grid': sizes.value_grid, 'value_horizon': sizes.value_horizon},
               'gradcheck': {'rollout_steps': sizes.rollout_steps}, 'guard': {'eval_every': sizes.eval_every}}
