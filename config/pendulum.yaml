@@ -6,9 +6,9 @@
 # its gradient 2.5 / 7.5 degrees from the reference, against Monte Carlo-2000's 4.3 / 4.4, at 1/45 of the time),
 # an ensemble of 3 mixtures (seeds) with the pessimistic objective mean - 1.0 * spread, and method: semi, the
 # semi-gradient of POEM's closed-form critic (mean over the logged states of Q(s, pi(s)), Q held fixed).
-# Over seeds 0-7 it clears -500 at 6 (seeds 0-5: -424 ... -458; seeds 6, 7: -1765, -597). The exact gradient
-# (--method poem) on the same mixtures clears it at 4 (seeds 2 and 5 swing up a pump late, 6 and 7 fail as with
-# the semi-gradient): the mixture values the upright pendulum at -222 where the truth is 0 (poem value --actor),
+# Over seeds 0-9 it clears -500 at 8 (seeds 0-5, 8, 9: -424 ... -458; seeds 6, 7: -1765, -597). The exact
+# gradient (--method poem) on the same mixtures clears it at 6 (seeds 2 and 5 swing up a pump late, 6 and 7 fail
+# as with the semi-gradient): the mixture values the upright pendulum at -222 where the truth is 0 (poem value --actor),
 # so J-hat cannot tell an on-time swing-up from a late one (README, What it reaches).
 /**:
   ros__parameters:
