@@ -20,7 +20,7 @@ from poem_ros.envs.lqr import InitialStates, LQRParams, UnstableGainError, expec
 from poem_ros.envs.pendulum import PendulumParams, Policy, gym_mean_return, hanging_down_return
 
 __all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run', 'evaluate_policy', 'lqr_initial_states',
-           'lqr_horizon', 'linear_gain_of']
+           'lqr_rollout_values', 'linear_gain_of']
 
 
 class RunNotFoundError(FileNotFoundError):
@@ -60,22 +60,24 @@ def linear_gain_of(policy: Policy, state_dim: int) -> np.ndarray | None:
     return k if np.allclose(policy(x), x @ k.T, rtol=1e-9, atol=1e-12) else None
 
 
-def lqr_horizon(gamma: float) -> int:
-    """Steps T with γ^T < 1e-10: past them a stable closed loop's discounted return is negligible."""
-    return int(np.ceil(np.log(1e-10) / np.log(max(gamma, 1e-3)))) if gamma > 0 else 1
+def lqr_rollout_values(params: LQRParams, policy: Policy, states: np.ndarray, gamma: float) -> np.ndarray:
+    """Discounted return from each state under any policy, to the step where γ^T < 1e-10; all −inf once a
+    state diverges."""
+    x = np.asarray(states, dtype=np.float64)
+    total, disc = np.zeros(len(x)), 1.0
+    steps = int(np.ceil(np.log(1e-10) / np.log(max(gamma, 1e-3)))) if gamma > 0 else 1
+    for _ in range(steps):
+        x, r = lqr_step(params, x, policy(x))
+        total += disc * r
+        disc *= gamma
+        if not np.all(np.isfinite(x)):
+            return np.full(len(total), float('-inf'))
+    return total
 
 
 def _lqr_rollout_return(params: LQRParams, policy: Policy, gamma: float, init: InitialStates) -> float:
-    """Monte-Carlo discounted return of any policy (horizon where γ^T < 1e-10)."""
-    x = init.sample(np.random.default_rng(0), 4000)
-    total, disc = 0.0, 1.0
-    for _ in range(lqr_horizon(gamma)):
-        x, r = lqr_step(params, x, policy(x))
-        total += disc * float(r.mean())
-        disc *= gamma
-        if not np.all(np.isfinite(x)):
-            return float('-inf')
-    return total
+    """Monte-Carlo discounted return of any policy over 4000 draws of µ0."""
+    return float(lqr_rollout_values(params, policy, init.sample(np.random.default_rng(0), 4000), gamma).mean())
 
 
 def evaluate_policy(cfg: dict[str, Any], policy: Policy) -> dict[str, Any]:

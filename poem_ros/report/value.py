@@ -17,10 +17,10 @@ from torch import nn
 from poem_ros.config import system_dims
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.policies import LinearActor
-from poem_ros.envs.lqr import LQRParams, lqr_step, policy_value_matrix
+from poem_ros.envs.lqr import LQRParams, policy_value_matrix
 from poem_ros.envs.pendulum import PendulumParams, rollout
 from poem_ros.pipeline import action_limits, fit_ensemble, objective_for
-from poem_ros.report.evaluation import linear_gain_of, lqr_horizon, numpy_policy
+from poem_ros.report.evaluation import linear_gain_of, lqr_rollout_values, numpy_policy
 
 __all__ = ['state_grid', 'behaviour_actor', 'true_values', 'value_prediction']
 
@@ -55,11 +55,7 @@ def true_values(cfg: dict[str, Any], actor: nn.Module, states: np.ndarray) -> np
         if gain is not None:
             p = policy_value_matrix(params, gain, gamma)
             return -np.einsum('ni,ij,nj->n', states, p, states)
-        x, total = np.asarray(states, dtype=np.float64), np.zeros(len(states))
-        for t in range(lqr_horizon(gamma)):
-            x, r = lqr_step(params, x, policy(x))
-            total += gamma ** t * r
-        return total
+        return lqr_rollout_values(params, policy, states, gamma)
     steps = cfg['evaluate']['value_horizon']
     rewards = rollout(PendulumParams.from_config(cfg), policy, states, steps)['rewards']
     return rewards @ (gamma ** np.arange(steps))
