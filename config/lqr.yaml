@@ -1,13 +1,5 @@
-# LQR of the thesis (POEM.md §10): x' = Ax + Bu, r = -(x'Qx + u'Ru), gamma 0.5,
-# behaviour u = K_b x + N(0, 0.3^2) with K_b = diag(-1.2, -1.1), 2000 trajectories x 20 steps.
-# Full covariances with the Taylor integral (the dynamics are linear, so each component's linear expert
-# is exact), 300 components, and reward experts regressed on the state alone (mixture.reward_experts: state):
-# GMR's linear experts extend each component's tangent plane of the concave reward in the action, past the
-# logged band K_b x +- 0.3, and promise rewards no gain earns. With them (config/lqr_thesis.yaml, k 70) the
-# gradient on gains straddling K* is 75 degrees off. With state experts and an ensemble of 3 mixtures
-# (the objective, poem gradcheck and poem value average them) it is 25.2 / 29.9 / 18.8 degrees at seeds
-# 0 / 1 / 2 (one mixture: 24.5 / 32.6 / 33.1; README). The density guard (weight 0.3) stops the gain where
-# the data ends instead of running past K* into unstable gains.
+# The thesis's LQR (gamma 0.5, noisy-linear behaviour, 2000 x 20 steps) with a model whose gradient points
+# the right way around K* (k 300, full covariances, Taylor integral, state reward experts, 3 mixtures). docs/results.md.
 /**:
   ros__parameters:
     system:

@@ -1,9 +1,4 @@
-# LQR of the thesis (POEM.md §10) with the thesis's k 70: x' = Ax + Bu, r = -(x'Qx + u'Ru), gamma 0.5,
-# behaviour u = K_b x + N(0, 0.3^2) with K_b = diag(-1.2, -1.1), 2000 trajectories x 20 steps.
-# Full covariances with the Taylor integral (thesis variant c; the dynamics are linear, so each component's
-# linear expert is exact), GMR's linear reward experts, and the density guard, which stops the gain where the
-# data ends. On gains straddling K* its gradient is 75 degrees off; config/lqr.yaml (k 300, reward experts
-# in the state, 3 mixtures) is 25.2 / 29.9 / 18.8 degrees there at seeds 0 / 1 / 2 (README).
+# The thesis's LQR at the thesis's k 70 with GMR's linear reward experts (docs/results.md).
 /**:
   ros__parameters:
     system:

@@ -1,8 +1,5 @@
-# NOPG's own pendulum example (Tosatto et al. 2020, public code examples/pendulum_nopg_d_uniform.py):
-# 800 one-step transitions on a 20 x 20 grid of (theta, theta_dot) x torques {-2, 2}, gamma 0.97,
-# kernel bandwidths by cross-validation (state x 1, action x 50), deterministic MLP 50 ReLU, Adam 1e-2 x 500,
-# judged from hanging down. `poem generate pendulum --config config/pendulum_nopg.yaml --grid 20x20x2 --out B`
-# then `poem fit B --config config/pendulum_nopg.yaml --out RUN` (method nopg is set here).
+# NOPG's own pendulum example (20 x 20 x {-2, 2} grid, gamma 0.97, method nopg): poem generate pendulum
+# --config config/pendulum_nopg.yaml --grid 20x20x2 --out B, then poem fit B --config ... (docs/results.md).
 /**:
   ros__parameters:
     system:

@@ -1,6 +1,5 @@
-# The thesis's exact pendulum setting (POEM.md §10): raw (th, th_dot) in the mixture, actions
-# {-2, 0, 2} as logged, gamma 0.95, Monte-Carlo integral with 2000 fresh draws per component.
-# Kept for reproduction: from hanging down it does not swing up (see README, "What it reaches").
+# The thesis's exact pendulum setting (raw states, gamma 0.95, Monte Carlo 2000), kept for reproduction;
+# it does not swing up (docs/results.md).
 /**:
   ros__parameters:
     system:

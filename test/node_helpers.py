@@ -7,7 +7,7 @@ from typing import Any
 
 import torch
 
-from poem_ros.config import flatten
+from poem_ros.settings import flatten
 
 
 def params(tree: dict[str, Any]) -> list[Any]:

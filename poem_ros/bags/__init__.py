@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from poem_ros.bags.align import StateStream, Stream, align, reward_function
-from poem_ros.bags.errors import BagError
+from poem_ros.bags.align import StateStream, Stream, align
+from poem_ros.errors import BagError
 from poem_ros.bags.layout import (
     COMMAND_TYPE,
     EPISODE_TYPE,
@@ -40,7 +40,6 @@ __all__ = [
     'joint_state_fields',
     'read_bag',
     'read_transitions',
-    'reward_function',
     'state_from_joint_state',
     'state_spec',
     'topic_names',

@@ -12,21 +12,21 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from poem_ros.bags.layout import EpisodeEvent
-from poem_ros.config import ConfigError, system_dims
 from poem_ros.core.dataset import Transitions
+from poem_ros.envs.systems import make_system
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Sequence
+    from collections.abc import Sequence
 
-__all__ = ['StateStream', 'Stream', 'REWARD_FUNCTIONS', 'align', 'reward_function',
-           'pendulum_reward', 'quadratic_reward']
+    from poem_ros.settings import Setup
 
-REWARD_FUNCTIONS = ('auto', 'pendulum', 'quadratic')
+__all__ = ['StateStream', 'Stream', 'align']
+
 _GAP_FACTOR = 3.0
 
 # Segment end kinds: bit 1 = terminated, bit 2 = truncated, 0 = no end event seen.
@@ -54,42 +54,6 @@ class Stream:
 
     times: np.ndarray
     values: Sequence[np.ndarray]
-
-
-def pendulum_reward(states: np.ndarray, actions: np.ndarray, max_torque: float) -> np.ndarray:
-    """Gymnasium Pendulum-v1 reward -(wrap(θ)² + 0.1 θ̇² + 0.001 u²), u clipped to the torque limit."""
-    th, thdot = states[:, 0], states[:, 1]
-    u = np.clip(actions[:, 0], -max_torque, max_torque)
-    wrapped = np.mod(th + np.pi, 2.0 * np.pi) - np.pi
-    return -(wrapped ** 2 + 0.1 * thdot ** 2 + 0.001 * u ** 2)
-
-
-def quadratic_reward(states: np.ndarray, actions: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """LQR reward -(xᵀQx + uᵀRu) per row."""
-    return -(np.einsum('ni,ij,nj->n', states, q, states) + np.einsum('ni,ij,nj->n', actions, r, actions))
-
-
-def reward_function(cfg: dict[str, Any]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """The configured reward r(s, a) for bags without a reward topic (topics.reward_function)."""
-    kind = cfg['topics']['reward_function']
-    if kind not in REWARD_FUNCTIONS:
-        raise ConfigError(f"topics.reward_function must be one of {', '.join(REWARD_FUNCTIONS)}, "
-                          f'got {kind!r}')
-    sysc = cfg['system']
-    if kind == 'auto':
-        kind = 'pendulum' if sysc['name'] == 'pendulum' else 'quadratic'
-    ds, da = system_dims(cfg)
-    if kind == 'pendulum':
-        if ds != 2:
-            raise ConfigError(f'the pendulum reward needs a 2-D state (θ, θ̇), the system has {ds}')
-        max_torque = float(sysc['max_torque'])
-        return lambda s, a: pendulum_reward(s, a, max_torque)
-    if len(sysc['Q']) != ds * ds or len(sysc['R']) != da * da:
-        raise ConfigError(f'the quadratic reward needs system.Q with {ds * ds} and system.R with '
-                          f'{da * da} numbers (row-major)')
-    q = np.asarray(sysc['Q'], np.float64).reshape(ds, ds)
-    r = np.asarray(sysc['R'], np.float64).reshape(da, da)
-    return lambda s, a: quadratic_reward(s, a, q, r)
 
 
 def _stack(values: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -306,22 +270,24 @@ def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
     return terminated, truncated, np.cumsum(new_run) - 1
 
 
-def align(states: StateStream, cfg: dict[str, Any], *, rewards: Stream | None = None,
+def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
           events: Stream | None = None, commands: Stream | None = None) -> tuple[Transitions, list[str]]:
     """Turn one bag's topics into transitions and a list of problems found on the way.
 
     Args:
         states: the joint_states topic; ``states.states`` rows are raw states (positions ++ velocities).
         cfg: the config (system dims, reward function when ``rewards`` is None).
-        rewards: the reward topic, or None to compute rewards with topics.reward_function.
+        rewards: the reward topic, or None to compute rewards with topics.reward_function (the system's
+            :meth:`~poem_ros.envs.systems.System.bag_reward`).
         events: the episode topic, or None to split episodes on empty efforts and stamp jumps.
         commands: the commands topic; used for actions only when no joint_states carries an effort.
 
     Returns:
         (transitions with episodes numbered 0..E-1, problems as one line per kind).
     """
-    ds, da = system_dims(cfg)
-    reward_of = reward_function(cfg) if rewards is None else None
+    system = make_system(cfg)
+    ds, da = system.state_dim, system.action_dim
+    reward_of = system.bag_reward(cfg) if rewards is None else None
     problems = _Problems()
     order = _time_order(states.times)
     times = np.asarray(states.times, np.int64)[order]

@@ -9,18 +9,20 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from poem_ros.bags.errors import BagError
-from poem_ros.config import ConfigError, system_dims
+from poem_ros.envs.systems import make_system
+from poem_ros.errors import BagError, ConfigError
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
     from rosbags.typesys.store import Typestore
+
+    from poem_ros.settings import Setup
 
 __all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent',
            'TopicNames', 'StateSpec', 'typestore', 'namespace', 'topic_names', 'default_joints',
@@ -77,9 +79,9 @@ def typestore() -> Typestore:
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def namespace(cfg: dict[str, Any]) -> str:
+def namespace(cfg: Setup) -> str:
     """``topics.namespace`` or ``/<system.name>``, as an absolute name without a trailing slash."""
-    ns = cfg['topics']['namespace'] or cfg['system']['name']
+    ns = cfg.topics.namespace or cfg.system.name
     return '/' + ns.strip('/')
 
 
@@ -90,32 +92,31 @@ def _join(ns: str, name: str) -> str:
     return ns.rstrip('/') + '/' + name.strip('/')
 
 
-def topic_names(cfg: dict[str, Any]) -> TopicNames:
+def topic_names(cfg: Setup) -> TopicNames:
     """The four layout topics for a config."""
-    ns, t = namespace(cfg), cfg['topics']
-    return TopicNames(namespace=ns, joint_states=_join(ns, t['joint_states']),
-                      commands=_join(ns, t['commands']), reward=_join(ns, t['reward']),
-                      episode=_join(ns, t['episode']))
+    ns, t = namespace(cfg), cfg.topics
+    return TopicNames(namespace=ns, joint_states=_join(ns, t.joint_states),
+                      commands=_join(ns, t.commands), reward=_join(ns, t.reward),
+                      episode=_join(ns, t.episode))
 
 
-def default_joints(cfg: dict[str, Any]) -> tuple[str, ...]:
-    """Joint names when ``topics.joints`` is empty: the pendulum's joint, or x1..xn for the LQR."""
-    if cfg['system']['name'] == 'pendulum':
-        return ('pendulum_joint',)
-    return tuple(f'x{i + 1}' for i in range(system_dims(cfg)[0]))
+def default_joints(cfg: Setup) -> tuple[str, ...]:
+    """Joint names when ``topics.joints`` is empty: the system's own (the pendulum's joint, x1..xn for the LQR)."""
+    return make_system(cfg).joints
 
 
-def state_spec(cfg: dict[str, Any]) -> StateSpec:
+def state_spec(cfg: Setup) -> StateSpec:
     """The state mapping of a config, checked against the system's state dimension."""
-    ds, da = system_dims(cfg)
-    joints = tuple(cfg['topics']['joints']) or default_joints(cfg)
-    spec = StateSpec(joints=joints, use_velocity=cfg['system']['name'] == 'pendulum', action_dim=da)
+    system = make_system(cfg)
+    ds, da = system.state_dim, system.action_dim
+    joints = tuple(cfg.topics.joints) or system.joints
+    spec = StateSpec(joints=joints, use_velocity='velocity' in system.state_fields, action_dim=da)
     if len(set(joints)) != len(joints):
         raise ConfigError(f'topics.joints names a joint twice: {list(joints)}')
     if spec.state_dim != ds:
         per = 'position and velocity' if spec.use_velocity else 'position'
         raise ConfigError(f"topics.joints names {len(joints)} joint(s) ({per} each) but system "
-                          f"'{cfg['system']['name']}' has state_dim {ds}")
+                          f"'{cfg.system.name}' has state_dim {ds}")
     return spec
 
 

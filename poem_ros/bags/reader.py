@@ -17,7 +17,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from poem_ros.bags.align import StateStream, Stream, align
-from poem_ros.bags.errors import BagError
+from poem_ros.errors import BagError
 from poem_ros.bags.layout import (
     COMMAND_TYPE,
     EPISODE_TYPE,
@@ -35,6 +35,7 @@ from poem_ros.bags.layout import (
 from poem_ros.core.dataset import Transitions
 
 if TYPE_CHECKING:
+    from poem_ros.settings import Setup
     from collections.abc import Sequence
 
     from rosbags.interfaces import Connection
@@ -212,7 +213,7 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
     return contents
 
 
-def _load(path: str | Path, cfg: dict[str, Any]) -> _Contents:
+def _load(path: str | Path, cfg: Setup) -> _Contents:
     """Open a bag once and pull out its summary and the layout topics."""
     paths, storage, compression, custom = _resolve(path)
     spec, names = state_spec(cfg), topic_names(cfg)
@@ -230,7 +231,7 @@ def _load(path: str | Path, cfg: dict[str, Any]) -> _Contents:
     return contents
 
 
-def _align(contents: _Contents, cfg: dict[str, Any]) -> tuple[Transitions, list[str]]:
+def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:
     """Run the alignment on loaded contents."""
     assert contents.states is not None
     s = contents.streams
@@ -238,7 +239,7 @@ def _align(contents: _Contents, cfg: dict[str, Any]) -> tuple[Transitions, list[
                  commands=s.get(COMMAND_TYPE))
 
 
-def read_bag(path: str | Path, cfg: dict[str, Any]) -> tuple[Transitions, list[str]]:
+def read_bag(path: str | Path, cfg: Setup) -> tuple[Transitions, list[str]]:
     """Transitions of one bag and the problems met (dropped data, each kind counted once).
 
     Raises:
@@ -250,7 +251,7 @@ def read_bag(path: str | Path, cfg: dict[str, Any]) -> tuple[Transitions, list[s
     return _align(contents, cfg)
 
 
-def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: dict[str, Any]) -> Transitions:
+def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup) -> Transitions:
     """Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
 
     Problems in the data are logged as warnings; a set of bags that yields no transition at all
@@ -277,7 +278,7 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: dict[str, An
     return out
 
 
-def bag_info(path: str | Path, cfg: dict[str, Any]) -> dict[str, Any]:
+def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:
     """A JSON-able summary: storage, topics (type, count), duration, episodes, transitions, problems.
 
     Only a bag that cannot be opened raises; anything that stops transitions being read is

@@ -10,12 +10,12 @@ import shutil
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
 
-from poem_ros.bags.errors import BagError
+from poem_ros.errors import BagError
 from poem_ros.bags.layout import (
     COMMAND_TYPE,
     EPISODE_TYPE,
@@ -29,9 +29,10 @@ from poem_ros.bags.layout import (
     topic_names,
     typestore,
 )
-from poem_ros.config import dump_config
+from poem_ros.settings import dump_config
 
 if TYPE_CHECKING:
+    from poem_ros.settings import Setup
     from types import TracebackType
 
     from rosbags.interfaces import Connection
@@ -269,7 +270,7 @@ def _write_episode(bag: BagWriter, topics: TopicNames, spec: StateSpec, tr: Tran
     return t
 
 
-def write_bag(path: str | Path, transitions: Transitions, cfg: dict[str, Any], storage: str = 'mcap',
+def write_bag(path: str | Path, transitions: Transitions, cfg: Setup, storage: str = 'mcap',
               compression: str | None = None, custom_data: dict[str, str] | None = None,
               start_ns: int = 0) -> BagStats:
     """Write transitions as the sim would have published them (see ``layout``), atomically.
@@ -294,9 +295,9 @@ def write_bag(path: str | Path, transitions: Transitions, cfg: dict[str, Any], s
     _check_dims(transitions, spec)
     if not len(transitions):
         raise BagError(f'no transitions to write to {path}')
-    dt_ns = round(float(cfg['system']['dt']) * 1e9)
+    dt_ns = round(float(cfg.system.dt) * 1e9)
     if dt_ns < 2:
-        raise BagError(f"system.dt must be positive (at least 2 ns), got {cfg['system']['dt']}")
+        raise BagError(f"system.dt must be positive (at least 2 ns), got {cfg.system.dt}")
     bounds, notes = _episode_bounds(transitions)
     meta = {CONFIG_KEY: dump_config(cfg), LAYOUT_KEY: LAYOUT_VERSION, **(custom_data or {})}
     t0 = t_end = int(start_ns)

@@ -24,7 +24,8 @@ import torch
 from torch import nn
 
 from poem_ros.baselines.episodes import EpisodeRows, episode_rows
-from poem_ros.config import OFFLINE_RL
+from poem_ros.errors import BaselineError
+from poem_ros.settings import OFFLINE_RL
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.representation import StateMap
 
@@ -32,10 +33,6 @@ __all__ = ['BaselineError', 'GreedyActor', 'action_box', 'd3rlpy_dataset', 'gree
            'parameter_count', 'require_d3rlpy', 'save_algorithm', 'train']
 
 _CONFIG_CLASS = {'td3bc': 'TD3PlusBCConfig', 'iql': 'IQLConfig', 'cql': 'CQLConfig', 'bc': 'BCConfig'}
-
-
-class BaselineError(RuntimeError):
-    """d3rlpy is missing, or it would not see the transitions we give it."""
 
 
 def require_d3rlpy() -> Any:

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from poem_ros.bags import bag_info
-from poem_ros.config import dump_parameters, merge
+from poem_ros.settings import dump_parameters
 from poem_ros.nodes.processes import ros_env, start_node
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['bench_recorder', 'bench_policy_server']
 
@@ -57,7 +60,7 @@ def _close(ctx: Any, node: Any, executor: Any) -> None:
     rclpy.try_shutdown(context=ctx)
 
 
-def bench_recorder(cfg: dict[str, Any], out: Path, rate: float, duration: float) -> dict[str, Any]:
+def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[str, Any]:
     """Publish the layout topics at ``rate`` Hz to a recorder process; report loss and throughput."""
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
@@ -67,7 +70,7 @@ def bench_recorder(cfg: dict[str, Any], out: Path, rate: float, duration: float)
     names = topic_names(cfg)
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'recorder.yaml'
-    params.write_text(dump_parameters(merge(cfg, {'recorder': {'out': str(out / 'bags')}})))
+    params.write_text(dump_parameters(cfg.override({'recorder': {'out': str(out / 'bags')}})))
     proc = start_node('recorder', params, out / 'logs', env=ros_env())
     ctx, node, executor = _context()
     try:
@@ -113,7 +116,7 @@ def bench_recorder(cfg: dict[str, Any], out: Path, rate: float, duration: float)
             'recorder_exit': rc, 'close_s_after_last_message': round(close_s, 2), 'bag': str(bag)}
 
 
-def bench_policy_server(cfg: dict[str, Any], actor: Path, out: Path, states: int) -> dict[str, Any]:
+def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict[str, Any]:
     """Send states one at a time to a policy-server process; time round trips and read its report."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
@@ -124,7 +127,7 @@ def bench_policy_server(cfg: dict[str, Any], actor: Path, out: Path, states: int
     names = topic_names(cfg)
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'policy_server.yaml'
-    params.write_text(dump_parameters(merge(cfg, {'policy_server': {'actor': str(actor), 'report_every_s': 0.5}})))
+    params.write_text(dump_parameters(cfg.override({'policy_server': {'actor': str(actor), 'report_every_s': 0.5}})))
     proc = start_node('policy_server', params, out / 'logs', env=ros_env())
     ctx, node, executor = _context()
     got: list[float] = []

@@ -1,6 +1,7 @@
 """The `poem` command: generate bags, fit POEM, evaluate, check values and gradients, benchmark.
 
-Every failure the user can cause (a bad bag, config or run) is one line on stderr and exit 2.
+Every failure the user can cause (a bad bag, config, run or argument: a :class:`~poem_ros.errors.PoemError`) is
+one line on stderr and exit 2; anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -11,9 +12,13 @@ import logging
 import sys
 import warnings
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
-from poem_ros.config import ESTIMATORS, METHODS, OFFLINE_RL
+from poem_ros.errors import ConfigError, PoemError, RunError, UsageError
+from poem_ros.settings import ESTIMATORS, METHODS, SYSTEMS, annotated_yaml, key_descriptions
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['main', 'build_parser']
 
@@ -30,15 +35,22 @@ EXAMPLES = """examples:
   poem compare --data data/grid --methods poem,semi --seeds 4 --out runs/compare   # table + plot on the same bags
   poem bench scaling --sizes 1000,4000,16000 --out runs/scaling   # s/iteration and memory vs n, POEM and NOPG
   poem reproduce --quick --out runs/report   # thesis chapter 5 as PNGs + summary.md (drop --quick: full sizes)
+  poem config show config/pendulum.yaml       # every key, resolved, with its description and range
 """
+
+
+def _integers(text: str, sep: str) -> list[int] | None:
+    """'50x50x3' (sep 'x') or '1000,4000' (sep ',') as integers; None if any part is not one."""
+    parts = [p.strip() for p in text.lower().split(sep) if p.strip()]
+    return [int(p) for p in parts] if parts and all(p.isdigit() for p in parts) else None
 
 
 def _grid(text: str) -> tuple[int, ...]:
     """'50x50x3' → (50, 50, 3)."""
-    try:
-        shape = tuple(int(v) for v in text.lower().split('x'))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'grid must look like 50x50x3, got {text!r}') from None
+    values = _integers(text, 'x')
+    if values is None:
+        raise argparse.ArgumentTypeError(f'grid must look like 50x50x3, got {text!r}')
+    shape = tuple(values)
     if len(shape) != 3 or min(shape) < 1:
         raise argparse.ArgumentTypeError(f'grid needs three positive sizes (angles x velocities x actions), got {text!r}')
     return shape
@@ -62,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser('generate', help='simulate a dataset and write it as a rosbag2 bag',
                        description='Simulate the pendulum or the LQR and write the transitions as a bag in the '
                        'topic layout the sim node publishes (joint_states, commands, reward, episode).')
-    g.add_argument('system', choices=['pendulum', 'lqr'])
+    g.add_argument('system', choices=list(SYSTEMS))
     g.add_argument('--config', type=Path, help='parameter file (defaults: the built-in settings)')
     g.add_argument('--out', type=Path, required=True, help='bag directory to create')
     g.add_argument('--grid', type=_grid, help='uniform grid angles x velocities x actions (pendulum), e.g. 50x50x3')
@@ -213,17 +225,28 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument('bag', type=Path)
     bx.add_argument('--config', type=Path)
     bx.add_argument('--out', type=Path, required=True)
+
+    cfg = sub.add_parser('config', help='show a config file resolved, every key with its description and range',
+                         description='Config files are ROS parameter files: every key lives under '
+                                     '/**: ros__parameters:, has a default, a type and a valid range. '
+                                     '`poem config show FILE` prints FILE resolved over the defaults.',
+                         epilog='keys:\n' + '\n'.join(f'  {k}: {h}' + (f' [{r}]' if r else '')
+                                                      for k, (h, r) in key_descriptions().items()),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    csub = cfg.add_subparsers(dest='config_command', required=True, metavar='ACTION', parser_class=_Parser)
+    cs = csub.add_parser('show', help='print the resolved config as a commented parameter file')
+    cs.add_argument('file', type=Path, nargs='?', help='parameter file (default: the built-in settings)')
     return p
 
 
-def _config(path: Path | None, system: str | None = None) -> dict[str, Any]:
+def _config(path: Path | None, system: str | None = None) -> Setup:
     """Load the config; a positional system overrides the default system but never a file's."""
-    from poem_ros.config import ConfigError, load_config
-    cfg = load_config(path)
-    if system is not None and cfg['system']['name'] != system:
+    from poem_ros.settings import load_setup
+    cfg = load_setup(path)
+    if system is not None and cfg.system.name != system:
         if path is not None:
-            raise ConfigError(f"{path} configures system '{cfg['system']['name']}', not '{system}'")
-        cfg = load_config(None, overrides={'system': {'name': system}})
+            raise ConfigError(f"{path} configures system '{cfg.system.name}', not '{system}'")
+        cfg = load_setup(None, overrides={'system': {'name': system}})
     return cfg
 
 
@@ -243,8 +266,8 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
 
 def _limit_threads() -> None:
     """Import torch and cap its threads at two (called by commands that compute, once their input is read)."""
-    import torch
-    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    from poem_ros.learn.run import limit_threads
+    limit_threads()
 
 
 class _Held(logging.Handler):
@@ -260,7 +283,7 @@ class _Held(logging.Handler):
         self.records.append(record)
 
 
-def _read(paths: list[Path], cfg: dict[str, Any]) -> Any:
+def _read(paths: list[Path], cfg: Setup) -> Any:
     """read_transitions whose warnings are printed only when it succeeds (its error already repeats them)."""
     from poem_ros.bags import read_transitions
     logger, held = logging.getLogger('poem_ros.bags'), _Held()
@@ -290,29 +313,26 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 
 def _cmd_fit(a: argparse.Namespace) -> int:
-    from poem_ros.config import merge
     cfg = _config(a.config)
     over: dict[str, Any] = {}
     if a.components == 'dp':
         over['mixture'] = {'components': [200], 'select_k': 'dp'}
     elif a.components:
-        comps = [int(c) for c in a.components.replace('auto', '25,50,100,200').split(',')]
+        comps = _integers(a.components.replace('auto', '25,50,100,200'), ',')
+        if comps is None:
+            raise UsageError(f'--components takes N, a comma list, auto or dp, got {a.components!r}')
         over['mixture'] = {'components': comps, 'select_k': 'bic'}
     if a.iterations is not None:
         over['optimizer'] = {'iterations': a.iterations}
     if a.method is not None:
         over['method'] = a.method
     if over:
-        cfg = merge(cfg, over)
-    if a.out.exists():  # refused before reading the bags (fit_run checks again, for races)
-        raise FileExistsError(f'run directory {a.out} exists already; choose another --out or remove it')
-    data = _read(a.bags, cfg)
-    _limit_threads()
+        cfg = cfg.override(over)
     from tqdm import tqdm
 
-    from poem_ros.pipeline import fit_run, planned_steps, progress_figures
-    baseline = cfg['method'] in OFFLINE_RL
-    bar = tqdm(total=planned_steps(cfg), desc=f"poem fit ({cfg['method']})", unit='step' if baseline else 'it', disable=a.quiet,
+    from poem_ros.learn.run import fit_bags, progress_figures
+    baseline = cfg.offline_rl
+    bar = tqdm(total=cfg.gradient_steps, desc=f"poem fit ({cfg.method})", unit='step' if baseline else 'it', disable=a.quiet,
                file=sys.stderr, dynamic_ncols=True)
 
     def progress(row: dict[str, Any]) -> None:
@@ -328,11 +348,11 @@ def _cmd_fit(a: argparse.Namespace) -> int:
             tqdm.write(msg, file=sys.stderr)
 
     try:
-        summary = fit_run(cfg, data, a.out, a.seed, log, progress, sources=[str(b) for b in a.bags])
+        summary = fit_bags(cfg, a.bags, a.out, a.seed, log, progress, read=_read)
     finally:
         bar.close()
     if baseline:
-        print(f"wrote {a.out}: {cfg['method']} (d3rlpy {summary['d3rlpy']}), {summary['iterations']} gradient steps "
+        print(f"wrote {a.out}: {cfg.method} (d3rlpy {summary['d3rlpy']}), {summary['iterations']} gradient steps "
               f"({summary['seconds_per_iteration']:.3g} s each), {summary['components']} parameters")
     else:
         print(f"wrote {a.out}: Ĵ {summary['j_hat']:.6g}, k {summary['components']}, "
@@ -369,7 +389,7 @@ def _cmd_gradcheck(a: argparse.Namespace) -> int:
     _limit_threads()
     from poem_ros.report.gradcheck import gradcheck
     cfg = _config(a.config)
-    n = a.policies if a.policies is not None else cfg['gradcheck']['policies']
+    n = a.policies if a.policies is not None else cfg.gradcheck.policies
     _emit(gradcheck(cfg, _read(a.data, cfg), n, a.seed), a.json)
     return 0
 
@@ -386,9 +406,9 @@ def _bench_ros(a: argparse.Namespace) -> int:
         if actor is None:
             from poem_ros.core.policies import export_actor
             from poem_ros.envs.generators import generate
-            from poem_ros.pipeline import make_actor, state_map_for
+            from poem_ros.learn.objective import make_actor, state_map_of
             data = generate(cfg, episodes=4, steps=10, seed=a.seed)
-            module, spec, _ = make_actor(cfg, state_map_for(cfg), data, a.seed)
+            module, spec, _ = make_actor(cfg, state_map_of(cfg), data, a.seed)
             actor = out / 'actor.pt2'
             export_actor(module, spec['state_dim'], actor)
         result = {'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
@@ -398,15 +418,16 @@ def _bench_ros(a: argparse.Namespace) -> int:
 
 
 def _bench_scaling(a: argparse.Namespace) -> int:
-    from poem_ros.config import packaged_config
     from poem_ros.report.scaling import plot_scaling, scaling
+    from poem_ros.settings import packaged_config
     config = a.config if a.config is not None else packaged_config('pendulum.yaml')
-    if _config(config)['system']['name'] != 'pendulum':
-        raise ValueError('bench scaling measures the pendulum; give a pendulum config')
-    sizes = [int(x) for x in a.sizes.split(',') if x.strip()]
+    _config(config)
+    sizes = _integers(a.sizes, ',')
+    if sizes is None:
+        raise UsageError(f'--sizes takes a comma list of numbers, got {a.sizes!r}')
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     if not sizes or min(sizes) < 10 or any(m not in ESTIMATORS for m in methods):
-        raise ValueError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}")
+        raise UsageError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}")
     overrides = {'poem': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
                  'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
                  'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}}}
@@ -429,22 +450,22 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     if a.target == 'scaling':
         return _bench_scaling(a)
     if a.policies < 1:
-        raise ValueError('--policies must be at least 1')
+        raise UsageError('--policies must be at least 1')
     _limit_threads()
     from poem_ros.envs.generators import generate
+    from poem_ros.envs.systems import make_system
     from poem_ros.report.bench import bench_integrals, bench_mixture
     cfg = _config(a.config)
-    lqr = cfg['system']['name'] == 'lqr'
+    grid = make_system(cfg).grid_data
     if a.quick:
-        data = generate(cfg, episodes=40, steps=10, seed=a.seed) if lqr else generate(cfg, grid=(10, 10, 3), seed=a.seed)
-        from poem_ros.config import merge
-        cfg = merge(cfg, {'mixture': {'components': [8]}, 'transition': {'samples': 200}})
+        data = generate(cfg, grid=(10, 10, 3), seed=a.seed) if grid else generate(cfg, episodes=40, steps=10, seed=a.seed)
+        cfg = cfg.override({'mixture': {'components': [8]}, 'transition': {'samples': 200}})
         out = bench_integrals(cfg, data, a.seed, policies=1, reference_samples=2000, repeats=1)
         out['mixture'] = bench_mixture(cfg, data, 8, a.seed)
     else:
-        data = generate(cfg, seed=a.seed) if lqr else generate(cfg, grid=tuple(cfg['data']['grid']), seed=a.seed)
+        data = generate(cfg, grid=tuple(cfg.data.grid), seed=a.seed) if grid else generate(cfg, seed=a.seed)
         out = bench_integrals(cfg, data, a.seed, policies=a.policies, reference_samples=a.reference_samples)
-        mix_data = generate(cfg, episodes=2000, steps=20, seed=a.seed) if lqr else data
+        mix_data = data if grid else generate(cfg, episodes=2000, steps=20, seed=a.seed)
         out['mixture'] = bench_mixture(cfg, mix_data, a.mixture_components, a.seed)
     _emit(out, a.json)
     return 0
@@ -452,13 +473,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 def _cmd_bag(a: argparse.Namespace) -> int:
     from poem_ros.bags import bag_info
-    from poem_ros.bags.reader import bag_custom_data
-    from poem_ros.config import load_config
-    cfg_path = a.config
-    if cfg_path is None:
-        cfg = _config_from_bag(a.bag, bag_custom_data, load_config)
-    else:
-        cfg = _config(cfg_path)
+    cfg = _config_from_bag(a.bag) if a.config is None else _config(a.config)
     if a.bag_command == 'info':
         _emit(bag_info(a.bag, cfg), a.json)
         return 0
@@ -468,69 +483,73 @@ def _cmd_bag(a: argparse.Namespace) -> int:
     return 0
 
 
-def _config_from_bag(bag: Path, custom_data: Any, load_config: Any) -> dict[str, Any]:
-    """The config a poem_ros bag carries, else the defaults (a stock bag of the default topics)."""
-    import tempfile
+def _config_from_bag(bag: Path) -> Setup:
+    """The config a poem_ros bag carries, else the defaults (a stock bag of the default topics, or one whose
+    custom data cannot be read: bag info then says what it can)."""
+    from poem_ros.bags.reader import bag_custom_data
+    from poem_ros.errors import BagError
+    from poem_ros.settings import load_setup, setup_from_text
     try:
-        text = custom_data(bag).get('poem_ros.config')
-    except Exception:  # noqa: BLE001 - a bag without custom data (or unreadable) falls back to defaults
+        text = bag_custom_data(bag).get('poem_ros.config')
+    except BagError:
         text = None
-    if not text:
-        return load_config(None)
-    with tempfile.NamedTemporaryFile('w', suffix='.yaml', delete=False) as fh:
-        fh.write(text)
-    try:
-        return load_config(fh.name)
-    finally:
-        Path(fh.name).unlink()
+    return setup_from_text(text, f'{bag} (custom data poem_ros.config)') if text else load_setup(None)
+
+
+def _cmd_config(a: argparse.Namespace) -> int:
+    print(annotated_yaml(_config(a.file)), end='')
+    return 0
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
     from poem_ros.report.compare import compare, merge
     if a.merge:
         if a.data:
-            raise ValueError('give either --data (fit and judge) or --merge (combine earlier results), not both')
+            raise UsageError('give either --data (fit and judge) or --merge (combine earlier results), not both')
         results = []
         for d in a.merge:
             path = d / 'compare.json' if d.is_dir() else d
             if not path.is_file():
-                raise FileNotFoundError(f'no compare.json in {d}')
+                raise UsageError(f'no compare.json in {d}')
             results.append(json.loads(path.read_text()))
         a.out.mkdir(parents=True, exist_ok=True)
         result = merge(results)
         (a.out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
         return _report_compare(result, a)
     if not a.data:
-        raise ValueError('poem compare needs --data BAG... (or --merge DIR...)')
+        raise UsageError('poem compare needs --data BAG... (or --merge DIR...)')
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
-        raise ValueError(f"unknown method(s) {', '.join(unknown)}; poem compare runs {', '.join(METHODS)}")
+        raise UsageError(f"unknown method(s) {', '.join(unknown)}; poem compare runs {', '.join(METHODS)}")
     own = {}
     for item in a.config_for:
         method, sep, file = item.partition('=')
         if not sep or method not in METHODS:
-            raise ValueError(f'--config-for takes METHOD=FILE with METHOD one of {", ".join(METHODS)}, got {item!r}')
+            raise UsageError(f'--config-for takes METHOD=FILE with METHOD one of {", ".join(METHODS)}, got {item!r}')
         own[method] = Path(file)
-    from poem_ros.config import packaged_config
+    from poem_ros.settings import packaged_config
     default = a.config if a.config is not None else packaged_config('pendulum.yaml')
     configs = {m: own.get(m, default) for m in methods}
-    system = _config(configs[methods[0]])['system']['name']
+    from poem_ros.envs.systems import make_system
+    first = _config(configs[methods[0]])
+    score = make_system(first).score(first)
     for m in methods:
-        if _config(configs[m])['system']['name'] != system:
-            raise ValueError(f'{configs[m]} configures another system than {configs[methods[0]]}')
+        setup = _config(configs[m])
+        if setup.system != first.system or make_system(setup).score(setup) != score:
+            raise UsageError(f'{configs[m]} configures another system (or score) than {configs[methods[0]]}')
     datasets: dict[str, Path] = {}
     for bag in a.data:
         if not bag.exists():
-            raise FileNotFoundError(f'bag not found: {bag}')
+            raise UsageError(f'bag not found: {bag}')
         name, i = bag.name, 2
         while name in datasets:
             name, i = f'{bag.name}-{i}', i + 1
         datasets[name] = bag
     if a.seeds < 1:
-        raise ValueError('--seeds must be at least 1')
+        raise UsageError('--seeds must be at least 1')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, system, a.iterations,
+    result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, score, a.iterations,
                      max(1, a.threads), log)
     return _report_compare(result, a)
 
@@ -557,7 +576,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     sizes = Sizes.quick() if a.quick else Sizes()
     if a.seeds is not None:
         if a.seeds < 1:
-            raise ValueError('--seeds must be at least 1')
+            raise UsageError('--seeds must be at least 1')
         sizes = replace(sizes, seeds=a.seeds)
     log = (lambda _: None) if a.json else (lambda m: print(f'reproduce: {m}', flush=True))
     summary = reproduce(a.out, sizes, log)
@@ -576,7 +595,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     cfg = demo_config(a.config, a.iterations)
     out = a.out or Path('runs') / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f'demo directory {out} exists and is not empty; choose another --out')
+        raise RunError(f'demo directory {out} exists and is not empty; choose another --out')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
     result = run_demo(cfg, out, a.data, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log)
     if a.json:
@@ -591,29 +610,11 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 
 
 COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluate, 'value': _cmd_value,
-            'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag,
+            'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag, 'config': _cmd_config,
             'demo': _cmd_demo, 'compare': _cmd_compare, 'reproduce': _cmd_reproduce}
 
-
-_USER_ERRORS = (('poem_ros.bags.errors', 'BagError'), ('poem_ros.config', 'ConfigError'),
-                ('poem_ros.core.dataset', 'DataError'), ('poem_ros.core.mixture', 'MixtureError'),
-                ('poem_ros.core.poem', 'SingularSystemError'), ('poem_ros.envs.lqr', 'UnstableGainError'),
-                ('poem_ros.pipeline', 'RunError'), ('poem_ros.report.evaluation', 'RunNotFoundError'),
-                ('poem_ros.cli.demo', 'DemoError'), ('poem_ros.baselines.offline_rl', 'BaselineError'))
-
-
-def _user_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions that mean bad input, reported as one line; only loaded modules can have raised
-    theirs, so none is imported here (a bad bag fails fast, without loading torch)."""
-    found = (getattr(sys.modules.get(mod), name, None) for mod, name in _USER_ERRORS)
-    return (*(e for e in found if e is not None), FileNotFoundError, FileExistsError, ValueError, InterruptedError)
-
-
-def _singular_errors() -> tuple[type[BaseException], ...]:
-    """numpy's (so scipy's) and, once loaded, torch's linear-algebra failures: a singular system."""
-    from numpy.linalg import LinAlgError
-    torch = sys.modules.get('torch')
-    return (LinAlgError,) if torch is None else (LinAlgError, torch.linalg.LinAlgError)
+_NOISY = r'(torch|gymnasium|d3rlpy|sklearn)(\.|$)'
+"""Third-party modules whose UserWarnings (deprecations, export notes) are not the user's to act on."""
 
 
 def _one_line(exc: BaseException) -> str:
@@ -632,7 +633,7 @@ def _silence_stdout() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `poem` console script."""
     args = build_parser().parse_args(argv)
-    warnings.filterwarnings('ignore', category=UserWarning)
+    warnings.filterwarnings('ignore', category=UserWarning, module=_NOISY)
     logging.basicConfig(level=logging.WARNING, format='poem: warning: %(message)s')
     try:
         return COMMANDS[args.command](args)
@@ -642,10 +643,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         _silence_stdout()
         return 141
-    except _singular_errors() as exc:
-        print(f'poem: error: singular or unsolvable linear system: {_one_line(exc)}', file=sys.stderr)
-        return 2
-    except _user_errors() as exc:
+    except PoemError as exc:
         print(f'poem: error: {_one_line(exc)}', file=sys.stderr)
         return 2
 

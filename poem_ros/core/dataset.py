@@ -6,11 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from poem_ros.errors import DataError
+
 __all__ = ['DataError', 'Transitions']
-
-
-class DataError(ValueError):
-    """Raised when transitions are malformed (shapes, NaN/inf, empty)."""
 
 
 @dataclass(frozen=True)

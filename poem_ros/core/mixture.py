@@ -16,14 +16,12 @@ import torch
 from sklearn.cluster import KMeans
 from sklearn.mixture import BayesianGaussianMixture
 
+from poem_ros.errors import MixtureError
+
 __all__ = ['MixtureError', 'Mixture', 'EMSettings', 'fit_mixture', 'select_components', 'log_gaussian', 'bic',
            'dirichlet_process_k']
 
 _CHUNK_ELEMENTS = 1 << 22
-
-
-class MixtureError(ValueError):
-    """The data cannot support the requested mixture (too few samples, degenerate data)."""
 
 
 @dataclass

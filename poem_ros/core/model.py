@@ -18,8 +18,9 @@ from poem_ros.core.mixture import EMSettings, Mixture, dirichlet_process_k, fit_
 from poem_ros.core.qvalues import estimate_q
 from poem_ros.core.regression import GMR
 from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.settings import MixtureSettings, QValueSettings
 
-__all__ = ['Layout', 'PoemModel', 'ModelSettings', 'build_columns', 'fit_model', 'dequantize_actions',
+__all__ = ['Layout', 'PoemModel', 'build_columns', 'fit_model', 'dequantize_actions',
            'quantisation_scale', 'REWARD_EXPERTS']
 
 REWARD_EXPERTS = ('linear', 'state', 'constant')
@@ -77,21 +78,6 @@ class Layout:
     def x_index(self) -> list[int]:
         """Input columns of the regressions: (s, a)."""
         return list(range(self.model_dim + self.action_dim))
-
-
-@dataclass(frozen=True)
-class ModelSettings:
-    """What shapes the mixture: components, covariance kind, EM, discrete-action handling, q."""
-
-    components: tuple[int, ...] = (100,)
-    select_k: str = 'bic'
-    covariance: str = 'block'
-    em: EMSettings = EMSettings()
-    dequantize: bool = True
-    action_floor: float | str = 'auto'
-    q_kind: str = 'auto'
-    q_iterations: int = 30
-    reward_experts: str = 'linear'
 
 
 def quantisation_scale(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
@@ -230,9 +216,9 @@ class PoemModel:
                          str(arrays['reward_experts']) if 'reward_experts' in arrays else 'linear')
 
 
-def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings: ModelSettings,
-                  action_low: np.ndarray, action_high: np.ndarray,
-                  rng: np.random.Generator) -> tuple[np.ndarray, Layout]:
+def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings: MixtureSettings,
+                  action_low: np.ndarray, action_high: np.ndarray, rng: np.random.Generator,
+                  qvalue: QValueSettings = QValueSettings()) -> tuple[np.ndarray, Layout]:
     """The joint matrix (n, D) in physical units, with q estimated and discrete actions handled."""
     phi = state_map.forward(torch.as_tensor(data.states)).numpy()
     phi_next = state_map.forward(torch.as_tensor(data.next_states)).numpy()
@@ -243,7 +229,7 @@ def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings
     scale = feats.std(0)
     scale[scale == 0] = 1.0
     q = estimate_q(data, phi / scale[:phi.shape[1]], phi_next / scale[:phi.shape[1]], gamma,
-                   settings.q_kind, settings.q_iterations)
+                   qvalue.kind, qvalue.iterations)
     has_cont = bool(data.terminated.any())
     cols = [phi, actions, data.rewards[:, None], q[:, None]]
     if has_cont:
@@ -252,7 +238,7 @@ def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings
     return np.concatenate(cols, axis=1), Layout(state_map.model_dim, data.action_dim, has_cont)
 
 
-def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, settings: ModelSettings,
+def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, settings: MixtureSettings,
                     low: np.ndarray, high: np.ndarray) -> tuple[float, ...] | None:
     """Per-column std floor (standardised): actions at their quantisation scale, if discrete."""
     if settings.action_floor in ('off', 0, 0.0):
@@ -269,18 +255,19 @@ def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, set
     return tuple(float(f) for f in floor)
 
 
-def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: ModelSettings,
-              action_low: np.ndarray, action_high: np.ndarray, seed: int) -> tuple[PoemModel, dict[int, float]]:
+def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: MixtureSettings,
+              action_low: np.ndarray, action_high: np.ndarray, seed: int,
+              qvalue: QValueSettings = QValueSettings()) -> tuple[PoemModel, dict[int, float]]:
     """Build columns, standardise, fit the constrained mixture (k from the list by BIC, or by a Dirichlet process
     truncated at the list's largest k)."""
     rng = np.random.default_rng(seed)
-    joint, layout = build_columns(data, state_map, gamma, settings, action_low, action_high, rng)
+    joint, layout = build_columns(data, state_map, gamma, settings, action_low, action_high, rng, qvalue)
     x = torch.as_tensor(joint)
     scaler = Standardizer.fit(x)
     z = scaler(x).numpy()
-    em = settings.em
     em = EMSettings(block_split=layout.block_split if settings.covariance == 'block' else None,
-                    ridge=em.ridge, tol=em.tol, max_iter=em.max_iter, kmeans_init=em.kmeans_init, seed=seed,
+                    ridge=settings.ridge, tol=settings.tol, max_iter=settings.max_iter,
+                    kmeans_init=settings.kmeans_init, seed=seed,
                     variance_floor=_variance_floor(data, layout, scaler, settings, action_low, action_high))
     if settings.select_k == 'dp':
         k, _ = dirichlet_process_k(z, max(settings.components), seed)

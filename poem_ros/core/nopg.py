@@ -26,26 +26,16 @@ from sklearn.neighbors import KernelDensity
 from torch import nn
 
 from poem_ros.core.dataset import DataError, Transitions
-from poem_ros.core.poem import FeatureValue, SingularSystemError, solve_value
+from poem_ros.core.bellman import solve_value
+from poem_ros.core.poem import FeatureValue
+from poem_ros.errors import SingularSystemError
 from poem_ros.core.representation import StateMap
+from poem_ros.settings import NopgSettings
 
-__all__ = ['KernelModel', 'KernelObjective', 'KernelSettings', 'cv_bandwidths', 'fit_kernel_model']
-
-
-@dataclass(frozen=True)
-class KernelSettings:
-    """Bandwidth selection and solver settings of NOPG."""
-
-    state_factor: float = 1.0
-    action_factor: float = 50.0
-    cv_bandwidths: int = 30
-    cv_folds: int = 5
-    cv_max_samples: int = 2000
-    sparse_k: int = 0
-    chunk: int = 1024
+__all__ = ['KernelModel', 'KernelObjective', 'cv_bandwidths', 'fit_kernel_model']
 
 
-def cv_bandwidths(x: np.ndarray, factor: float, settings: KernelSettings) -> np.ndarray:
+def cv_bandwidths(x: np.ndarray, factor: float, settings: NopgSettings) -> np.ndarray:
     """Per-column KDE bandwidth: the CV-best of ``cv_bandwidths`` values in (0, 1.5·Silverman], × ``factor``.
 
     Folds are contiguous, as sklearn's unshuffled K-fold makes them in the public code: on a grid
@@ -71,7 +61,7 @@ class KernelModel:
     """The logged samples with their bandwidths: NOPG's features, rewards and P rows."""
 
     def __init__(self, data: Transitions, state_map: StateMap, state_bw: np.ndarray, action_bw: np.ndarray,
-                 settings: KernelSettings) -> None:
+                 settings: NopgSettings) -> None:
         f = torch.float64
         self.state_map = state_map
         self.settings = settings
@@ -185,12 +175,12 @@ class KernelObjective(FeatureValue):
         return float(eps0.detach() @ v)
 
 
-def fit_kernel_model(data: Transitions, state_map: StateMap, settings: KernelSettings) -> KernelModel:
+def fit_kernel_model(data: Transitions, state_map: StateMap, settings: NopgSettings) -> KernelModel:
     """Bandwidths by cross-validation, then the kernel model of the data."""
     if len(data) < settings.cv_folds:
         raise DataError(f'NOPG needs at least {settings.cv_folds} transitions for its bandwidth '
                         f'cross-validation, got {len(data)}')
     mapped = state_map.forward(torch.as_tensor(data.states, dtype=torch.float64)).numpy()
-    state_bw = cv_bandwidths(mapped, settings.state_factor, settings)
-    action_bw = cv_bandwidths(np.asarray(data.actions, dtype=np.float64), settings.action_factor, settings)
+    state_bw = cv_bandwidths(mapped, settings.state_bandwidth_factor, settings)
+    action_bw = cv_bandwidths(np.asarray(data.actions, dtype=np.float64), settings.action_bandwidth_factor, settings)
     return KernelModel(data, state_map, state_bw, action_bw, settings)

@@ -21,8 +21,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from poem_ros.core.poem import EnsembleObjective, SingularSystemError
-from poem_ros.core.policies import atomic_write_bytes
+from poem_ros.core.poem import EnsembleObjective
+from poem_ros.errors import SingularSystemError
+from poem_ros.atomic import atomic_write_bytes
 
 __all__ = ['OptimiserSettings', 'OptimisationResult', 'optimise']
 

@@ -2,7 +2,8 @@
 
 P-based integrals: Λ = I − γP, v* = Λ⁻¹r, µ = Λ⁻ᵀε0, Ĵ = ε0ᵀv*, and ∇Ĵ is the gradient of the
 surrogate L(θ) = (ε0(θ) + γ µᵀP(θ)) v* with v*, µ held fixed — eq. (4.11) without differentiating
-the solve. The projected integral differentiates through its (small) solve with autograd.
+the solve (core/transition.py, behind one protocol). The projected integral differentiates through its
+(small) solve with autograd.
 An ensemble of models gives the pessimistic objective mean − β·spread of §9.
 """
 
@@ -16,24 +17,9 @@ from torch import nn
 
 from poem_ros.core.guards import DensityPenalty
 from poem_ros.core.model import PoemModel
-from poem_ros.core.transition import BlockIntegral, ProjectedIntegral, TaylorIntegral
+from poem_ros.core.transition import TransitionIntegral
 
-__all__ = ['FeatureValue', 'Objective', 'SemiGradientObjective', 'EnsembleObjective', 'SingularSystemError', 'solve_value']
-
-
-class SingularSystemError(RuntimeError):
-    """The Bellman system of the current policy cannot be solved (Λ singular or non-finite)."""
-
-
-def solve_value(p: torch.Tensor, r: torch.Tensor, eps0: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """v* = Λ⁻¹ r and µ = Λ⁻ᵀ ε0 for Λ = I − γP, with one LU factorisation."""
-    lam = torch.eye(p.shape[0], dtype=p.dtype) - gamma * p
-    lu, piv = torch.linalg.lu_factor(lam)
-    v = torch.linalg.lu_solve(lu, piv, r.unsqueeze(1)).squeeze(1)
-    mu = torch.linalg.lu_solve(lu, piv, eps0.unsqueeze(1), adjoint=True).squeeze(1)
-    if not (torch.isfinite(v).all() and torch.isfinite(mu).all()):
-        raise SingularSystemError('the Bellman system I − γP is singular for this policy')
-    return v, mu
+__all__ = ['FeatureValue', 'Objective', 'SemiGradientObjective', 'EnsembleObjective']
 
 
 class FeatureValue:
@@ -66,59 +52,25 @@ class FeatureValue:
 
 @dataclass
 class Objective(FeatureValue):
-    """Ĵ of one model, one integral and one initial-state set; gradients go into the actor."""
+    """Ĵ of one model, one integral and one initial-state set; gradients go into the actor.
+
+    How v* is solved and ∇Ĵ formed is the integral's (one protocol for every rule): P-based rules solve
+    Λv = r once and differentiate the held-v/µ surrogate, the projected rule its small solve.
+    """
 
     model: PoemModel
-    integral: BlockIntegral | TaylorIntegral | ProjectedIntegral
+    integral: TransitionIntegral
     initial_states: torch.Tensor
     gamma: float
-    projection_ridge: float = 1e-6
-
-    def _projected_value(self, actor: nn.Module) -> torch.Tensor:
-        """v of the projected Bellman equation Φᵀ(Φ − γΦ′)v = ΦᵀΦ r, differentiable."""
-        assert isinstance(self.integral, ProjectedIntegral)
-        phi, phin = self.integral.matrices(actor)
-        gram = phi.T @ phi
-        lhs = gram - self.gamma * (phi.T @ phin)
-        lhs = lhs + self.projection_ridge * phi.shape[0] * torch.eye(lhs.shape[0], dtype=lhs.dtype)
-        v = torch.linalg.solve(lhs, gram @ self.model.reward)
-        if not torch.isfinite(v).all():
-            raise SingularSystemError('the projected Bellman system is singular for this policy')
-        return v
 
     def value_vector(self, actor: nn.Module) -> torch.Tensor:
         """v* for the actor (no graph)."""
         with torch.no_grad():
-            if isinstance(self.integral, ProjectedIntegral):
-                return self._projected_value(actor)
-            p = self.integral.p_matrix(actor)
-            v, _ = solve_value(p, self.model.reward, self._eps0(actor), self.gamma)
-            return v
+            return self.integral.solve(actor, self.model.reward, lambda: self._eps0(actor), self.gamma)
 
     def backward(self, actor: nn.Module, scale: float = 1.0) -> float:
         """Ĵ, and accumulate ``scale``·∇θĴ into the actor's .grad (exact, eq. 4.11)."""
-        if isinstance(self.integral, ProjectedIntegral):
-            j = self._eps0(actor) @ self._projected_value(actor)
-            (scale * j).backward()
-            return float(j.detach())
-        integral = self.integral
-        nodes = integral.nodes() if isinstance(integral, BlockIntegral) else None
-        if nodes is None or len(integral.chunks(nodes[0])) == 1:
-            p = integral.p_matrix(actor, nodes)
-            eps0 = self._eps0(actor)
-            v, mu = solve_value(p.detach(), self.model.reward, eps0.detach(), self.gamma)
-            (scale * (eps0 @ v + self.gamma * (mu @ (p @ v)))).backward()
-            return float(eps0.detach() @ v)
-        with torch.no_grad():
-            p = integral.p_matrix(actor, nodes)
-            eps0 = self._eps0(actor)
-            v, mu = solve_value(p, self.model.reward, eps0, self.gamma)
-        (scale * (self._eps0(actor) @ v)).backward()
-        raw, w = nodes
-        for comps in integral.chunks(raw):
-            rows = integral.rows(actor, raw, w, comps)
-            (scale * self.gamma * (mu[:integral.model.k][comps] @ (rows @ v))).backward()
-        return float(eps0 @ v)
+        return self.integral.ascend(actor, self.model.reward, lambda: self._eps0(actor), self.gamma, scale)
 
 
 @dataclass

@@ -8,18 +8,18 @@ dict with the JSON hyper-parameters that rebuild it.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from poem_ros.atomic import atomic_path, atomic_write_bytes
 from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.errors import ConfigError
 
 __all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'load_exported', 'save_state',
-           'load_state', 'atomic_write_bytes']
+           'load_state']
 
 _ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU}
 
@@ -60,7 +60,7 @@ class LinearActor(nn.Module):
         if structure not in ('diagonal', 'full'):
             raise ValueError(f"policy.gain_structure must be 'diagonal' or 'full', got {structure!r}")
         if structure == 'diagonal' and state_dim != action_dim:
-            raise ValueError('a diagonal gain needs action_dim == state_dim')
+            raise ConfigError('policy.gain_structure diagonal needs action_dim == state_dim; use full')
         self.structure = structure
         init = init_gain.to(torch.float64)
         self.gain = nn.Parameter(torch.diagonal(init).clone() if structure == 'diagonal' else init.clone())
@@ -88,22 +88,6 @@ def build_actor(spec: dict[str, Any], state_map: StateMap, input_scale: Standard
     raise ValueError(f"policy.kind must be 'mlp' or 'linear', got {spec['kind']!r}")
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write via a temp file in the same directory and rename, so readers never see half a file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
-    try:
-        with os.fdopen(fd, 'wb') as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
     """torch.export the actor with a dynamic batch dimension and save it atomically."""
     actor = actor.eval()
@@ -111,16 +95,8 @@ def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
     batch = torch.export.Dim('batch', min=1, max=1 << 20)
     with torch.no_grad():
         program = torch.export.export(actor, (example,), dynamic_shapes=({0: batch},))
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.stem}.', suffix='.tmp.pt2')
-    os.close(fd)
-    try:
-        torch.export.save(program, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path, suffix='.pt2') as tmp:
+        torch.export.save(program, str(tmp))
 
 
 def load_exported(path: Path) -> nn.Module:

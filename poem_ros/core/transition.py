@@ -13,12 +13,15 @@ Rules (all behind :func:`make_integral`):
 - ``projected[-RULE]``: locally-linear dynamics experts closed by projection over support states
   (variant e), the inner expectation by RULE (default unscented).
 Block rules give the non-zero rows A (k × F) of P = [[A], [0]]; Taylor gives the whole P;
-the projected rule gives Φ and Φ′ of the projected Bellman equation.
+the projected rule gives Φ and Φ′ of the projected Bellman equation. Every rule answers the one
+:class:`TransitionIntegral` protocol: ``solve`` (v*) and ``ascend`` (Ĵ, with ∇Ĵ accumulated).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -26,13 +29,16 @@ from scipy.special import ndtri
 from scipy.stats import qmc
 from torch import nn
 
+from poem_ros.core.bellman import solve_value
 from poem_ros.core.model import PoemModel
+from poem_ros.errors import ConfigError, SingularSystemError
 
-__all__ = ['standard_nodes', 'sobol_sets', 'BlockIntegral', 'TaylorIntegral', 'ProjectedIntegral', 'make_integral',
-           'INTEGRALS']
+__all__ = ['standard_nodes', 'sobol_sets', 'TransitionIntegral', 'PMatrixIntegral', 'BlockIntegral', 'TaylorIntegral',
+           'ProjectedIntegral', 'make_integral', 'INTEGRALS']
 
 INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-32',
              'sobol-64', 'sobol-128', 'rqmc-64', 'rqmc-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
+Eps0 = Callable[[], torch.Tensor]
 _CHUNK = 1 << 22
 
 
@@ -68,7 +74,7 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
 def sobol_sets(n: int, dim: int, sets: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
     """``sets`` independently scrambled Sobol node sets (sets, n, dim) for N(0, I), each moment-matched."""
     if n < 2 * dim or n & (n - 1):
-        raise ValueError(f'sobol-N and rqmc-N need N a power of 2 and at least {2 * dim} (got {n})')
+        raise ConfigError(f'sobol-N and rqmc-N need N a power of 2 and at least {2 * dim} (got {n})')
     seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator)) if generator is not None else 0
     rng = np.random.default_rng(seed)
     xi = ndtri(np.stack([qmc.Sobol(dim, scramble=True, seed=rng).random(n) for _ in range(sets)]))
@@ -78,7 +84,41 @@ def sobol_sets(n: int, dim: int, sets: int, generator: torch.Generator | None) -
     return torch.as_tensor(xi), torch.full((n,), 1.0 / n, dtype=torch.float64)
 
 
-class BlockIntegral:
+class TransitionIntegral(Protocol):
+    """What an objective asks of a transition integral; ``eps0`` computes ε0 = mean ε_θ(µ0) (with graph)."""
+
+    def solve(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float) -> torch.Tensor:
+        """v* of the actor's Bellman equation (call without grad)."""
+
+    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float) -> float:
+        """Ĵ = ε0ᵀv*, accumulating ``scale``·∇θĴ into the actor's .grad."""
+
+
+class PMatrixIntegral:
+    """An integral that yields the whole P: v* by one LU solve, ∇Ĵ by the surrogate (ε0 + γµᵀP)v* with v*, µ
+    held fixed (eq. 4.11), in one pass over P's graph."""
+
+    def p_matrix(self, actor: nn.Module, nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """P (F × F), differentiable in the actor's parameters."""
+        raise NotImplementedError
+
+    def solve(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float) -> torch.Tensor:
+        """v* = Λ⁻¹r."""
+        p = self.p_matrix(actor)
+        v, _ = solve_value(p, reward, eps0(), gamma)
+        return v
+
+    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float,
+               nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> float:
+        """Ĵ, and scale·∇Ĵ from one graph-carrying P."""
+        p = self.p_matrix(actor, nodes)
+        e0 = eps0()
+        v, mu = solve_value(p.detach(), reward, e0.detach(), gamma)
+        (scale * (e0 @ v + gamma * (mu @ (p @ v)))).backward()
+        return float(e0.detach() @ v)
+
+
+class BlockIntegral(PMatrixIntegral):
     """Rows A_i = E_{s′~N(µ_i′, Σ_i′)}[ε_θ(s′)] under the block constraint (variants a, b, d)."""
 
     kind = 'block'
@@ -127,8 +167,25 @@ class BlockIntegral:
         f = self.model.feature_dim
         return torch.cat([a, torch.zeros(f - a.shape[0], f, dtype=a.dtype)])
 
+    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float,
+               nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> float:
+        """Ĵ and scale·∇Ĵ; when P's features outgrow one chunk, the surrogate's γµᵀPv term chunk by chunk."""
+        nodes = self.nodes() if nodes is None else nodes
+        if len(self.chunks(nodes[0])) == 1:
+            return super().ascend(actor, reward, eps0, gamma, scale, nodes)
+        with torch.no_grad():
+            p = self.p_matrix(actor, nodes)
+            e0 = eps0()
+            v, mu = solve_value(p, reward, e0, gamma)
+        (scale * (eps0() @ v)).backward()
+        raw, w = nodes
+        for comps in self.chunks(raw):
+            rows = self.rows(actor, raw, w, comps)
+            (scale * gamma * (mu[:self.model.k][comps] @ (rows @ v))).backward()
+        return float(e0 @ v)
 
-class TaylorIntegral:
+
+class TaylorIntegral(PMatrixIntegral):
     """Variant (c): row i = ε_θ(µ_i′); linear-slot rows Σ_i^{x,s′} ∇_z ε_θ(z)|µ_i′ (full covariance)."""
 
     kind = 'taylor'
@@ -170,9 +227,11 @@ class ProjectedIntegral:
     kind = 'projected'
 
     def __init__(self, model: PoemModel, support: torch.Tensor, rule: str = 'unscented',
-                 top: int = 3, seed: int = 0, samples: int = 64) -> None:
-        """``support`` holds raw states (M, ds); each uses its ``top`` most responsible experts."""
+                 top: int = 3, seed: int = 0, samples: int = 64, ridge: float = 1e-6) -> None:
+        """``support`` holds raw states (M, ds); each uses its ``top`` most responsible experts; ``ridge`` (per support
+        state) regularises the projected solve."""
         self.model = model
+        self.ridge = ridge
         self.support = support
         self.top = min(top, model.k)
         lay = model.layout
@@ -205,24 +264,65 @@ class ProjectedIntegral:
             weight = weight * cont[top]
         return phi, torch.einsum('mt,mtf->mf', weight, expect)
 
+    def _value(self, actor: nn.Module, reward: torch.Tensor, gamma: float) -> torch.Tensor:
+        """v of the projected Bellman equation Φᵀ(Φ − γΦ′)v = ΦᵀΦ r, differentiable."""
+        phi, phin = self.matrices(actor)
+        gram = phi.T @ phi
+        lhs = gram - gamma * (phi.T @ phin)
+        lhs = lhs + self.ridge * phi.shape[0] * torch.eye(lhs.shape[0], dtype=lhs.dtype)
+        v = torch.linalg.solve(lhs, gram @ reward)
+        if not torch.isfinite(v).all():
+            raise SingularSystemError('the projected Bellman system is singular for this policy')
+        return v
+
+    def solve(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float) -> torch.Tensor:
+        """v of the projected equation."""
+        return self._value(actor, reward, gamma)
+
+    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float) -> float:
+        """Ĵ = ε0ᵀv, differentiated through the (small) solve by autograd."""
+        j = eps0() @ self._value(actor, reward, gamma)
+        (scale * j).backward()
+        return float(j.detach())
+
+
+def _full_covariance(name: str, model: PoemModel) -> None:
+    """Refuse a rule that needs the cross covariance Σ^{x,s′} on a block mixture."""
+    if _is_block(model):
+        raise ConfigError(f"transition.integral {name!r} needs mixture.covariance: full")
+
+
+def _taylor(name: str, model: PoemModel, samples: int, seed: int, support: torch.Tensor | None) -> TaylorIntegral:
+    """Variant (c)."""
+    _full_covariance(name, model)
+    return TaylorIntegral(model)
+
+
+def _projected(name: str, model: PoemModel, samples: int, seed: int,
+               support: torch.Tensor | None) -> ProjectedIntegral:
+    """Variant (e), its inner rule after the dash (default unscented)."""
+    _full_covariance(name, model)
+    if support is None:
+        raise ValueError('the projected integral needs support states')
+    rule = name.partition('-')[2] or 'unscented'
+    return ProjectedIntegral(model, support, rule=rule, seed=seed, samples=samples)
+
+
+def _block(name: str, model: PoemModel, samples: int, seed: int, support: torch.Tensor | None) -> BlockIntegral:
+    """Variants (a, b, d) with the named node rule."""
+    return BlockIntegral(name, model, samples, seed)
+
+
+_RULES: dict[str, Callable[..., TransitionIntegral]] = {
+    name: _taylor if name == 'taylor' else _projected if name.startswith('projected') else _block for name in INTEGRALS}
+
 
 def make_integral(name: str, model: PoemModel, samples: int, seed: int,
-                  support: torch.Tensor | None = None) -> BlockIntegral | TaylorIntegral | ProjectedIntegral:
+                  support: torch.Tensor | None = None) -> TransitionIntegral:
     """The integral named in config (transition.integral)."""
-    if name == 'taylor':
-        if _is_block(model):
-            raise ValueError("transition.integral 'taylor' needs mixture.covariance: full")
-        return TaylorIntegral(model)
-    if name.startswith('projected'):
-        if _is_block(model):
-            raise ValueError(f"transition.integral {name!r} needs mixture.covariance: full")
-        if support is None:
-            raise ValueError('the projected integral needs support states')
-        rule = name[len('projected-'):] if name != 'projected' else 'unscented'
-        return ProjectedIntegral(model, support, rule=rule, seed=seed, samples=samples)
-    if name not in INTEGRALS:
-        raise ValueError(f'unknown transition.integral {name!r}; valid: {", ".join(INTEGRALS)}')
-    return BlockIntegral(name, model, samples, seed)
+    if name not in _RULES:
+        raise ConfigError(f'unknown transition.integral {name!r}; valid: {", ".join(INTEGRALS)}')
+    return _RULES[name](name, model, samples, seed, support)
 
 
 def _is_block(model: PoemModel) -> bool:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -11,19 +11,20 @@ from poem_ros.envs.lqr import LQRParams
 from poem_ros.envs.pendulum import PendulumParams, Policy, pendulum_step
 from poem_ros.envs.systems import (System, as_system, behaviour_policy, make_system,
                                    noisy_linear_policy, random_policy)
+from poem_ros.errors import UsageError
 
-__all__ = ['pendulum_grid', 'policy_episodes', 'random_episodes', 'noisy_linear_episodes',
-           'initial_box', 'generate']
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
+
+__all__ = ['pendulum_grid', 'policy_episodes', 'random_episodes', 'noisy_linear_episodes', 'generate']
 
 SystemLike = System | PendulumParams | LQRParams
 
 
-def pendulum_grid(params: PendulumParams, shape: Sequence[int] = (50, 50, 3),
-                  rng: np.random.Generator | None = None) -> Transitions:
+def pendulum_grid(params: PendulumParams, shape: Sequence[int] = (50, 50, 3)) -> Transitions:
     """The thesis's uniform grid: θ in linspace(-π, π), θ̇ in ±max_speed, u in ±max_torque.
 
     Every (θ, θ̇, u) is one transition and its own one-step episode (truncated, not terminated).
-    ``rng`` is accepted for a uniform signature; the grid is deterministic.
     """
     n_theta, n_omega, n_action = (int(k) for k in shape)
     theta = np.linspace(-np.pi, np.pi, n_theta)
@@ -44,14 +45,14 @@ def _initial_states(system: System, episodes: int, rng: np.random.Generator,
     if initial_states is not None:
         x0 = np.asarray(initial_states, dtype=np.float64).reshape(-1, system.state_dim)
         if x0.shape[0] != episodes:
-            raise ValueError(f'{x0.shape[0]} initial states given for {episodes} episodes')
+            raise UsageError(f'{x0.shape[0]} initial states given for {episodes} episodes')
         return x0.copy()
     if initial_low is None or initial_high is None:
-        raise ValueError('give initial_low and initial_high, or initial_states')
+        raise UsageError('give initial_low and initial_high, or initial_states')
     low = np.asarray(initial_low, dtype=np.float64).reshape(-1)
     high = np.asarray(initial_high, dtype=np.float64).reshape(-1)
     if low.shape != (system.state_dim,) or high.shape != (system.state_dim,):
-        raise ValueError(f'initial_low and initial_high need {system.state_dim} numbers each, '
+        raise UsageError(f'initial_low and initial_high need {system.state_dim} numbers each, '
                          f'got {low.size} and {high.size}')
     return rng.uniform(low, high, size=(episodes, system.state_dim))
 
@@ -66,7 +67,7 @@ def policy_episodes(system: SystemLike, policy: Policy, episodes: int, steps: in
     """
     sys_ = as_system(system)
     if episodes < 1 or steps < 1:
-        raise ValueError(f'need at least one episode and one step, got {episodes} x {steps}')
+        raise UsageError(f'need at least one episode and one step, got {episodes} x {steps}')
     x = _initial_states(sys_, episodes, rng, initial_low, initial_high, initial_states)
     ds, da = sys_.state_dim, sys_.action_dim
     states = np.empty((episodes, steps, ds))
@@ -103,44 +104,22 @@ def noisy_linear_episodes(system: SystemLike, gain: np.ndarray, noise_std: float
                            rng, initial_low, initial_high)
 
 
-def initial_box(cfg: dict[str, Any], system: System) -> tuple[np.ndarray, np.ndarray]:
-    """The start box for generated episodes: cfg['data'] initial_low/high, or for the LQR the
-    cfg['initial_state'] low/high when its kind is 'uniform'."""
-    init = cfg['initial_state']
-    if system.name == 'lqr' and init['kind'] == 'uniform':
-        low, high = init['low'], init['high']
-    else:
-        low, high = cfg['data']['initial_low'], cfg['data']['initial_high']
-    low = np.asarray(low, dtype=np.float64)
-    high = np.asarray(high, dtype=np.float64)
-    if low.size != system.state_dim or high.size != system.state_dim:
-        raise ValueError(f'the start box needs {system.state_dim} numbers per bound for system '
-                         f'{system.name!r}, got {low.size} and {high.size}: set data.initial_low/'
-                         'initial_high (or initial_state.kind uniform with low/high for lqr)')
-    return low, high
-
-
-def generate(cfg: dict[str, Any], grid: Sequence[int] | None = None, episodes: int | None = None,
+def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | None = None,
              steps: int | None = None, behavior: str | None = None,
              seed: int | None = None) -> Transitions:
-    """The one entry point of ``poem generate``: the pendulum grid, or behaviour episodes.
+    """The one entry point of ``poem generate``: the system's grid, or behaviour episodes.
 
-    With ``grid`` (nθ, nω, na) the pendulum grid; else ``episodes`` × ``steps`` (default cfg['data'])
-    of ``behavior`` (default cfg['behavior']['kind']) from uniform starts in :func:`initial_box`.
-    ``seed`` (default cfg['data']['seed']) fixes the output exactly.
+    With ``grid`` (nθ, nω, na) the pendulum grid; else ``episodes`` × ``steps`` (default setup.data)
+    of ``behavior`` (default setup.behavior.kind) from uniform starts in the system's start box.
+    ``seed`` (default setup.data.seed) fixes the output exactly.
     """
-    system = make_system(cfg)
-    rng = np.random.default_rng(int(cfg['data']['seed'] if seed is None else seed))
+    system = make_system(setup)
+    rng = np.random.default_rng(int(setup.data.seed if seed is None else seed))
     if grid is not None:
-        if system.name != 'pendulum':
-            raise ValueError(f"a grid dataset exists only for the pendulum, not system {system.name!r}; "
-                             'generate episodes instead')
-        if len(grid) != 3:
-            raise ValueError(f'grid needs three sizes (angles, velocities, actions), got {list(grid)}')
-        return pendulum_grid(system.params, tuple(grid), rng)
-    n_episodes = int(cfg['data']['episodes'] if episodes is None else episodes)
-    n_steps = int(cfg['data']['steps'] if steps is None else steps)
-    low, high = initial_box(cfg, system)
+        return system.grid(tuple(grid))
+    n_episodes = int(setup.data.episodes if episodes is None else episodes)
+    n_steps = int(setup.data.steps if steps is None else steps)
+    low, high = system.start_box(setup)
     x0 = rng.uniform(low, high, size=(n_episodes, system.state_dim))
-    policy = behaviour_policy(cfg, system, rng, kind=behavior)
+    policy = behaviour_policy(setup, system, rng, kind=behavior)
     return policy_episodes(system, policy, n_episodes, n_steps, rng, initial_states=x0)

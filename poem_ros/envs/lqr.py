@@ -7,23 +7,22 @@ For a linear policy u = Kx the value is V(x) = -xᵀPx, the expected return J(K)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import scipy.linalg
 
-from poem_ros.config import system_dims
+from poem_ros.errors import UnstableGainError
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['UnstableGainError', 'LQRParams', 'InitialStates', 'lqr_step', 'closed_loop',
            'spectral_radius', 'policy_value_matrix', 'discounted_state_covariance',
            'expected_return', 'expected_return_gradient', 'optimal_gain', 'thesis_params',
-           'THESIS_GAMMA']
+           'THESIS_GAMMA', 'linear_gain_of', 'rollout_values', 'rollout_horizon']
 
 THESIS_GAMMA = 0.5
-
-
-class UnstableGainError(ValueError):
-    """Raised when sqrt(γ)·ρ(A + BK) ≥ 1, so the discounted value of u = Kx is infinite."""
 
 
 def _matrix(values: Any, rows: int, cols: int) -> np.ndarray:
@@ -61,12 +60,12 @@ class LQRParams:
         return int(self.B.shape[1])
 
     @staticmethod
-    def from_config(cfg: dict[str, Any]) -> LQRParams:
-        """Read the row-major A, B, Q, R of ``cfg['system']`` with its state and action dims."""
-        s = cfg['system']
-        ds, da = int(s['state_dim']), int(s['action_dim'])
-        return LQRParams(_matrix(s['A'], ds, ds), _matrix(s['B'], ds, da),
-                         _matrix(s['Q'], ds, ds), _matrix(s['R'], da, da))
+    def from_config(cfg: Setup) -> LQRParams:
+        """Read the row-major A, B, Q, R of ``cfg.system`` with its state and action dims."""
+        s = cfg.system
+        ds, da = int(s.state_dim), int(s.action_dim)
+        return LQRParams(_matrix(s.A, ds, ds), _matrix(s.B, ds, da),
+                         _matrix(s.Q, ds, ds), _matrix(s.R, da, da))
 
 
 def thesis_params() -> LQRParams:
@@ -105,18 +104,6 @@ class InitialStates:
     def state_dim(self) -> int:
         """Dimension of a start state."""
         return int(self.points.shape[1] if self.kind == 'fixed' else self.low.shape[0])
-
-    @staticmethod
-    def from_config(cfg: dict[str, Any]) -> InitialStates:
-        """Build µ0 from ``cfg['initial_state']``; kind 'data' raises (the caller passes fixed points)."""
-        init = cfg['initial_state']
-        ds, _ = system_dims(cfg)
-        if init['kind'] == 'fixed':
-            return InitialStates('fixed', points=np.asarray(init['value'], np.float64).reshape(-1, ds))
-        if init['kind'] == 'uniform':
-            return InitialStates('uniform', low=init['low'], high=init['high'])
-        raise ValueError(f"initial_state.kind {init['kind']!r} has no closed form here; "
-                         "pass the data's start states as InitialStates('fixed', points=...)")
 
     def second_moment(self) -> np.ndarray:
         """Σ = E[x0 x0ᵀ] (ds, ds), all the closed-form return needs of µ0."""
@@ -199,3 +186,31 @@ def optimal_gain(params: LQRParams, gamma: float) -> tuple[np.ndarray, np.ndarra
     BtP = params.B.T @ P
     K = -np.linalg.solve(params.R + gamma * BtP @ params.B, gamma * BtP @ params.A)
     return K, P
+
+
+def linear_gain_of(policy: Callable[[np.ndarray], np.ndarray], state_dim: int) -> np.ndarray | None:
+    """K if the policy is exactly linear (checked on random states), else None."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(16, state_dim))
+    k = policy(np.eye(state_dim)).T
+    return k if np.allclose(policy(x), x @ k.T, rtol=1e-9, atol=1e-12) else None
+
+
+def rollout_horizon(gamma: float) -> int:
+    """Steps of a discounted rollout: to the step where γ^T < 1e-10."""
+    return int(np.ceil(np.log(1e-10) / np.log(max(gamma, 1e-3)))) if gamma > 0 else 1
+
+
+def rollout_values(params: LQRParams, policy: Callable[[np.ndarray], np.ndarray], states: np.ndarray,
+                   gamma: float) -> np.ndarray:
+    """Discounted return from each state under any policy over :func:`rollout_horizon` steps; all −inf once a
+    state diverges."""
+    x = np.asarray(states, dtype=np.float64)
+    total, disc = np.zeros(len(x)), 1.0
+    for _ in range(rollout_horizon(gamma)):
+        x, r = lqr_step(params, x, policy(x))
+        total += disc * r
+        disc *= gamma
+        if not np.all(np.isfinite(x)):
+            return np.full(len(total), float('-inf'))
+    return total

@@ -6,10 +6,13 @@ The state is the raw (θ, θ̇) with θ = 0 upright; like gymnasium, θ is not w
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import scipy.linalg
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['Policy', 'PendulumParams', 'wrap_angle', 'pendulum_reward', 'pendulum_step', 'rollout',
            'hanging_down_return', 'gym_mean_return', 'make_gym_env', 'balance_gain',
@@ -30,11 +33,11 @@ class PendulumParams:
     max_speed: float = 8.0
 
     @staticmethod
-    def from_config(cfg: dict[str, Any]) -> PendulumParams:
-        """Read the constants from ``cfg['system']`` so the sim and the learner agree."""
-        s = cfg['system']
-        return PendulumParams(dt=float(s['dt']), g=float(s['g']), m=float(s['m']), l=float(s['l']),
-                              max_torque=float(s['max_torque']), max_speed=float(s['max_speed']))
+    def from_config(cfg: Setup) -> PendulumParams:
+        """Read the constants from ``cfg.system`` so the sim and the learner agree."""
+        s = cfg.system
+        return PendulumParams(dt=float(s.dt), g=float(s.g), m=float(s.m), l=float(s.l),
+                              max_torque=float(s.max_torque), max_speed=float(s.max_speed))
 
 
 def _gym_angle_normalize(theta: np.ndarray) -> np.ndarray:

@@ -7,15 +7,18 @@ the transitions it computed all happen here, so tests drive it directly.
 from __future__ import annotations
 
 import itertools
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from poem_ros.atomic import atomic_path
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import System, make_system
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['Step', 'EpisodeSim', 'check_command', 'start_sampler']
 
@@ -50,17 +53,17 @@ def check_command(values: np.ndarray | list[float], system: System) -> tuple[np.
     return system.clip_actions(a)[0], ''
 
 
-def start_sampler(cfg: dict[str, Any], system: System, rng: np.random.Generator):
+def start_sampler(cfg: Setup, system: System, rng: np.random.Generator):
     """Episode-start states: 'fixed' cycles through initial_state.value, 'uniform' draws from its
     box, 'data' draws from the generators' box data.initial_low/high."""
-    init = cfg['initial_state']
+    init = cfg.initial_state
     ds = system.state_dim
-    if init['kind'] == 'fixed':
-        points = np.asarray(init['value'], np.float64).reshape(-1, ds)
+    if init.kind == 'fixed':
+        points = np.asarray(init.value, np.float64).reshape(-1, ds)
         counter = itertools.count()
         return lambda: points[next(counter) % len(points)].copy()
-    low, high = ((init['low'], init['high']) if init['kind'] == 'uniform'
-                 else (cfg['data']['initial_low'], cfg['data']['initial_high']))
+    low, high = ((init.low, init.high) if init.kind == 'uniform'
+                 else (cfg.data.initial_low, cfg.data.initial_high))
     low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
     return lambda: rng.uniform(low, high)
 
@@ -88,13 +91,13 @@ class EpisodeSim:
         log: keep every transition for :meth:`transitions` / :meth:`save_log`.
     """
 
-    def __init__(self, cfg: dict[str, Any], log: bool = False) -> None:
+    def __init__(self, cfg: Setup, log: bool = False) -> None:
         """Build the system and the seeded start sampler; no episode runs yet."""
         self.system = make_system(cfg)
-        self.steps_per_episode = int(cfg['system']['episode_steps'])
-        self.dt = float(cfg['system']['dt'])
-        self.terminate_above = float(cfg['sim']['terminate_above'])
-        self._next_start = start_sampler(cfg, self.system, np.random.default_rng(int(cfg['sim']['seed'])))
+        self.steps_per_episode = int(cfg.system.episode_steps)
+        self.dt = float(cfg.system.dt)
+        self.terminate_above = float(cfg.sim.terminate_above)
+        self._next_start = start_sampler(cfg, self.system, np.random.default_rng(int(cfg.sim.seed)))
         self.episode = -1
         self.step_in_episode = 0
         self.total_steps = 0
@@ -155,7 +158,5 @@ class EpisodeSim:
 
     def save_log(self, path: str | Path) -> None:
         """Write the log as .npz (the arrays of Transitions), atomically (temp file + rename)."""
-        path = Path(path)
-        tmp = path.with_name(f'.{path.name}.tmp')
-        self.transitions().to_npz(str(tmp))
-        os.replace(tmp, path)
+        with atomic_path(path, suffix='.npz') as tmp:
+            self.transitions().to_npz(str(tmp))

@@ -1,39 +1,69 @@
-"""One small interface over the pendulum and the LQR, so data generation serves both."""
+"""What is known of each system, in one place: the pendulum and the LQR behind one :class:`System`.
+
+A System owns its dimensions, joint names and state fields, action limits, which state entries are angles
+(and so the mixture's representation), its reward, whether ground truth exists and how to judge a policy
+with it, and the names of its scores. Nothing outside this package asks a system for its name to decide
+what to do; it asks the system.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from poem_ros.envs.lqr import LQRParams, lqr_step
+from poem_ros.envs import lqr as lqr_mod
+from poem_ros.envs import pendulum as pend
+from poem_ros.envs.lqr import InitialStates, LQRParams, UnstableGainError, lqr_step
 from poem_ros.envs.pendulum import PendulumParams, Policy, energy_swingup_policy, pendulum_step
+from poem_ros.errors import ConfigError, SingularSystemError, UsageError
 
-__all__ = ['System', 'pendulum_system', 'lqr_system', 'as_system', 'make_system', 'random_policy',
-           'noisy_linear_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels']
+if TYPE_CHECKING:
+    from poem_ros.core.dataset import Transitions
+    from poem_ros.core.representation import StateMap
+    from poem_ros.settings import Setup
+
+__all__ = ['System', 'PendulumSystem', 'LQRSystem', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
+           'random_policy', 'noisy_linear_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
 
 StepFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
 class System:
-    """A batch simulator: ``step(states (n, ds), actions (n, da)) -> (next (n, ds), reward (n,))``.
+    """A batch simulator with what is known of it: ``step(states (n, ds), actions (n, da)) -> (next, reward)``.
 
-    ``action_low``/``action_high`` are (da,) arrays, ±inf where actions are unbounded (LQR).
+    ``action_low``/``action_high`` are (da,) arrays, ±inf where actions are unbounded (LQR). The class
+    attributes: ``state_fields`` the JointState fields of a state (positions, then velocities), ``angles`` the
+    state entries that are angles, ``has_truth`` whether ground truth exists, ``model_score`` the key under which
+    `poem evaluate` shows the model's Ĵ, ``score_is_return`` whether :meth:`score` is a return a recorded
+    episode from µ0 can be compared with, ``grid_data`` whether :meth:`grid` makes a dataset.
     """
 
-    name: str
+    name: ClassVar[str] = ''
+    state_fields: ClassVar[tuple[str, ...]] = ('position',)
+    angles: ClassVar[tuple[int, ...]] = ()
+    has_truth: ClassVar[bool] = True
+    model_score: ClassVar[str] = 'j_hat'
+    score_is_return: ClassVar[bool] = False
+    grid_data: ClassVar[bool] = False
+
     state_dim: int
     action_dim: int
     action_low: np.ndarray
     action_high: np.ndarray
-    step_fn: StepFn
-    params: Any = None
+    params: Any
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance every row one step."""
-        return self.step_fn(states, actions)
+        raise NotImplementedError
+
+    def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """r(s, a) of every row, as :meth:`step` computes it."""
+        return self.step(states, actions)[1]
 
     @property
     def bounded(self) -> bool:
@@ -45,19 +75,257 @@ class System:
         a = np.asarray(actions, dtype=np.float64).reshape(-1, self.action_dim)
         return np.clip(a, self.action_low, self.action_high)
 
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """Default joint names (``topics.joints`` maps others)."""
+        per = len(self.state_fields)
+        return tuple(f'x{i + 1}' for i in range(self.state_dim // per))
 
-def pendulum_system(params: PendulumParams | None = None) -> System:
+    def state_map(self, representation: str) -> StateMap:
+        """The mixture's view of the raw state: the angles as (cos, sin) unless the representation is raw."""
+        from poem_ros.core.representation import StateMap  # torch: loaded only where a model is built
+        return StateMap(self.state_dim, self.angles if representation in ('auto', 'angle') else ())
+
+    def score(self, setup: Setup) -> str:
+        """The key of :meth:`evaluate`'s output that judges a policy (higher is better)."""
+        raise NotImplementedError
+
+    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+        """Ground-truth figures of a deterministic policy."""
+        raise NotImplementedError
+
+    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+        """The true discounted value of the policy from each state."""
+        raise NotImplementedError
+
+    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+        """∇J of the linear gradcheck policy with parameters ``gain`` (None where J is infinite)."""
+        raise NotImplementedError
+
+    def gradcheck_structure(self, setup: Setup) -> tuple[str, bool]:
+        """(gain structure, bounded) of the linear policies poem gradcheck draws."""
+        return 'full', self.bounded
+
+    def showcase(self, setup: Setup, policy: Policy) -> dict[str, Any] | None:
+        """A rollout worth plotting (states, actions, dt, title), or None."""
+        return None
+
+    def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """The start box of generated episodes: data.initial_low/high."""
+        return _box(self, setup.data.initial_low, setup.data.initial_high)
+
+    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """The whole box of states worth exploring (random data over all of it): the start box unless known."""
+        return self.start_box(setup)
+
+    def grid(self, shape: tuple[int, ...]) -> Transitions:
+        """A uniform grid dataset over states and actions, where the system has one."""
+        raise UsageError(f"a grid dataset exists only for the pendulum, not system {self.name!r}; "
+                         'generate episodes instead')
+
+    def swing_up_policy(self) -> Policy:
+        """The scripted expert behaviour ('energy'), where the system has one."""
+        raise UsageError(f"behavior 'energy' is the pendulum's swing-up; it has no meaning for system {self.name!r}")
+
+    def bag_reward(self, setup: Setup) -> RewardFn:
+        """The reward of a bag without a reward topic: topics.reward_function ('auto' is the system's own)."""
+        kind = setup.topics.reward_function
+        if kind == 'auto':
+            return self.reward
+        if kind == 'pendulum':
+            if self.state_dim != 2 or self.action_dim != 1:
+                raise ConfigError(f'the pendulum reward needs a 2-D state (θ, θ̇), the system has {self.state_dim}')
+            params = PendulumParams.from_config(setup)
+            return lambda s, a: pend.pendulum_reward(params, s, a)
+        ds, da = self.state_dim, self.action_dim
+        sysc = setup.system
+        if len(sysc.Q) != ds * ds or len(sysc.R) != da * da:
+            raise ConfigError(f'the quadratic reward needs system.Q with {ds * ds} and system.R with '
+                              f'{da * da} numbers (row-major)')
+        params = LQRParams(np.eye(ds), np.zeros((ds, da)), np.reshape(sysc.Q, (ds, ds)), np.reshape(sysc.R, (da, da)))
+        return lambda s, a: lqr_step(params, s, a)[1]
+
+
+def _box(system: System, low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
+    """A start box as float arrays, checked against the state dimension."""
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    if low.size != system.state_dim or high.size != system.state_dim:
+        raise ConfigError(f'the start box needs {system.state_dim} numbers per bound for system '
+                          f'{system.name!r}, got {low.size} and {high.size}: set data.initial_low/'
+                          'initial_high (or initial_state.kind uniform with low/high for lqr)')
+    return low, high
+
+
+@dataclass(frozen=True)
+class PendulumSystem(System):
+    """Gymnasium's Pendulum-v1: state (θ, θ̇) from one joint's position and velocity, torque within ±max_torque."""
+
+    name: ClassVar[str] = 'pendulum'
+    state_fields: ClassVar[tuple[str, ...]] = ('position', 'velocity')
+    angles: ClassVar[tuple[int, ...]] = (0,)
+    score_is_return: ClassVar[bool] = True
+    grid_data: ClassVar[bool] = True
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """The pendulum's one joint."""
+        return ('pendulum_joint',)
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One Pendulum-v1 step."""
+        return pendulum_step(self.params, states, actions)
+
+    def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Pendulum-v1's reward."""
+        return pend.pendulum_reward(self.params, states, actions)
+
+    def score(self, setup: Setup) -> str:
+        """The return from hanging down over evaluate.steps steps."""
+        return f'hanging_down_{setup.evaluate.steps}'
+
+    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+        """The return from hanging down, and gymnasium's mean over seeded episodes."""
+        ev = setup.evaluate
+        return {self.score(setup): pend.hanging_down_return(self.params, policy, ev.steps),
+                f'gym_mean_{ev.gym_steps}': pend.gym_mean_return(policy, ev.gym_episodes, ev.gym_steps, self.params)}
+
+    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+        """Discounted deterministic rollouts of evaluate.value_horizon steps."""
+        steps = setup.evaluate.value_horizon
+        rewards = pend.rollout(self.params, policy, states, steps)['rewards']
+        return rewards @ (setup.gamma ** np.arange(steps))
+
+    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray:
+        """∇J by central differences of discounted deterministic rollouts of u = limit·tanh(Ks/limit)."""
+        eps, steps = setup.gradcheck.fd_eps, setup.gradcheck.rollout_steps
+        disc = setup.gamma ** np.arange(steps)
+        limit = self.params.max_torque
+
+        def j(theta: np.ndarray) -> float:
+            def policy(s: np.ndarray) -> np.ndarray:
+                return limit * np.tanh((s @ theta.reshape(1, -1).T) / limit)
+            return float((pend.rollout(self.params, policy, s0, steps)['rewards'] @ disc).mean())
+
+        basis = np.eye(gain.size)
+        return np.array([(j(gain + eps * e) - j(gain - eps * e)) / (2 * eps) for e in basis])
+
+    def showcase(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+        """The rollout from hanging down over evaluate.steps steps, θ wrapped so 0 is upright."""
+        steps = setup.evaluate.steps
+        tr = pend.rollout(self.params, policy, np.array([[np.pi, 0.0]]), steps)
+        return {'time': np.arange(steps + 1) * self.params.dt, 'angle': pend.wrap_angle(tr['states'][0, :, 0]),
+                'action': tr['actions'][0, :, 0], 'return': float(tr['rewards'].sum()),
+                'title': f"from hanging down: return {float(tr['rewards'].sum()):.1f} over {steps} steps"}
+
+    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """Every angle, every speed up to ±max_speed."""
+        return np.array([-np.pi, -self.params.max_speed]), np.array([np.pi, self.params.max_speed])
+
+    def grid(self, shape: tuple[int, ...]) -> Transitions:
+        """The thesis's uniform grid (angles × velocities × torques), one step each."""
+        from poem_ros.envs.generators import pendulum_grid
+        if len(shape) != 3:
+            raise UsageError(f'grid needs three sizes (angles, velocities, actions), got {list(shape)}')
+        return pendulum_grid(self.params, tuple(shape))
+
+    def swing_up_policy(self) -> Policy:
+        """Energy pumping with an LQR balance near upright."""
+        return energy_swingup_policy(self.params)
+
+
+@dataclass(frozen=True)
+class LQRSystem(System):
+    """x' = Ax + Bu, r = -(xᵀQx + uᵀRu): positions only, unbounded actions, values and gradients in closed form."""
+
+    name: ClassVar[str] = 'lqr'
+    model_score: ClassVar[str] = 'J_hat'
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One unclipped linear step."""
+        return lqr_step(self.params, states, actions)
+
+    def score(self, setup: Setup) -> str:
+        """The closed-form expected return."""
+        return 'J_true'
+
+    def initial_states(self, setup: Setup) -> InitialStates:
+        """µ0 of the truth; 'data' starts fall back to the configured box."""
+        init = setup.initial_state
+        if init.kind == 'data':
+            return InitialStates('uniform', low=np.asarray(setup.data.initial_low),
+                                 high=np.asarray(setup.data.initial_high))
+        if init.kind == 'fixed':
+            return InitialStates('fixed', points=np.asarray(init.value, np.float64).reshape(-1, self.state_dim))
+        return InitialStates('uniform', low=np.asarray(init.low), high=np.asarray(init.high))
+
+    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+        """J of the policy (closed form for a linear gain, Monte Carlo otherwise) beside J*."""
+        init, gamma = self.initial_states(setup), setup.gamma
+        try:
+            k_opt, _ = lqr_mod.optimal_gain(self.params, gamma)
+        except np.linalg.LinAlgError as exc:
+            raise SingularSystemError(f'singular or unsolvable Riccati equation, so J* does not exist (is (A, B) '
+                                      f'stabilisable?): {exc}') from None
+        j_star = lqr_mod.expected_return(self.params, k_opt, gamma, init)
+        gain = lqr_mod.linear_gain_of(policy, self.state_dim)
+        out: dict[str, Any] = {'J_star': j_star}
+        if gain is not None:
+            out['gain'] = gain.reshape(-1).tolist()
+            try:
+                out['J_true'] = lqr_mod.expected_return(self.params, gain, gamma, init)
+                out['stable'] = True
+            except UnstableGainError:
+                out['J_true'] = float('-inf')
+                out['stable'] = False
+        else:
+            starts = init.sample(np.random.default_rng(0), 4000)
+            out['J_true'] = float(lqr_mod.rollout_values(self.params, policy, starts, gamma).mean())
+            out['stable'] = bool(np.isfinite(out['J_true']))
+        out['relative_gap'] = (j_star - out['J_true']) / abs(j_star) if np.isfinite(out['J_true']) else float('inf')
+        return out
+
+    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+        """−xᵀPx for a linear gain, discounted rollouts otherwise."""
+        gain = lqr_mod.linear_gain_of(policy, self.state_dim)
+        if gain is not None:
+            p = lqr_mod.policy_value_matrix(self.params, gain, setup.gamma)
+            return -np.einsum('ni,ij,nj->n', states, p, states)
+        return lqr_mod.rollout_values(self.params, policy, states, setup.gamma)
+
+    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+        """dJ/dK in closed form under µ0 (a diagonal gain when the parameters are one per state)."""
+        ds, da = self.state_dim, self.action_dim
+        diagonal = gain.size == ds == da
+        k = np.diag(gain) if diagonal else gain.reshape(da, ds)
+        try:
+            truth = lqr_mod.expected_return_gradient(self.params, k, setup.gamma, self.initial_states(setup))
+        except UnstableGainError:
+            return None
+        return np.diag(truth) if diagonal else truth.reshape(-1)
+
+    def gradcheck_structure(self, setup: Setup) -> tuple[str, bool]:
+        """Diagonal gains when gradcheck draws one parameter per state, unbounded."""
+        diagonal = len(setup.gradcheck.gain_mean) == self.state_dim == self.action_dim
+        return ('diagonal' if diagonal else 'full'), False
+
+    def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """initial_state's box when µ0 is uniform (episodes start where J is measured), else data's."""
+        init = setup.initial_state
+        if init.kind == 'uniform':
+            return _box(self, init.low, init.high)
+        return super().start_box(setup)
+
+
+def pendulum_system(params: PendulumParams | None = None) -> PendulumSystem:
     """The Pendulum-v1 system (state (θ, θ̇), torque limited to ±max_torque)."""
     p = params or PendulumParams()
-    return System('pendulum', 2, 1, np.array([-p.max_torque]), np.array([p.max_torque]),
-                  lambda s, a: pendulum_step(p, s, a), p)
+    return PendulumSystem(2, 1, np.array([-p.max_torque]), np.array([p.max_torque]), p)
 
 
-def lqr_system(params: LQRParams) -> System:
+def lqr_system(params: LQRParams) -> LQRSystem:
     """The linear-quadratic system, unbounded actions."""
     da = params.action_dim
-    return System('lqr', params.state_dim, da, np.full(da, -np.inf), np.full(da, np.inf),
-                  lambda x, u: lqr_step(params, x, u), params)
+    return LQRSystem(params.state_dim, da, np.full(da, -np.inf), np.full(da, np.inf), params)
 
 
 def as_system(obj: System | PendulumParams | LQRParams) -> System:
@@ -71,14 +339,15 @@ def as_system(obj: System | PendulumParams | LQRParams) -> System:
     raise TypeError(f'expected a System, PendulumParams or LQRParams, got {type(obj).__name__}')
 
 
-def make_system(cfg: dict[str, Any]) -> System:
-    """The system that ``cfg['system']['name']`` names ('pendulum' or 'lqr')."""
-    name = cfg['system']['name']
-    if name == 'pendulum':
-        return pendulum_system(PendulumParams.from_config(cfg))
-    if name == 'lqr':
-        return lqr_system(LQRParams.from_config(cfg))
-    raise ValueError(f"system.name must be 'pendulum' or 'lqr', got {name!r}")
+_FACTORIES: dict[str, Callable[[Setup], System]] = {
+    'pendulum': lambda s: pendulum_system(PendulumParams.from_config(s)),
+    'lqr': lambda s: lqr_system(LQRParams.from_config(s)),
+}
+
+
+def make_system(setup: Setup) -> System:
+    """The system that ``setup.system`` describes."""
+    return _FACTORIES[setup.system.name](setup)
 
 
 def random_policy(system: System, rng: np.random.Generator, std: float) -> Policy:
@@ -117,33 +386,28 @@ def sweep_levels(system: System, count: int) -> np.ndarray:
     """``count`` equally spaced actions (count, da) from the lower to the upper limit: the action
     grid the 'sweep' behaviour cycles through, one level per episode."""
     if not system.bounded:
-        raise ValueError(f"behavior 'sweep' needs bounded actions; system {system.name!r} has none")
+        raise ConfigError(f"behavior 'sweep' needs bounded actions; system {system.name!r} has none")
     return np.linspace(system.action_low, system.action_high, count)
 
 
-def behaviour_policy(cfg: dict[str, Any], system: System, rng: np.random.Generator,
-                     kind: str | None = None) -> Policy:
-    """The behaviour of ``cfg['behavior']`` (or ``kind``): random | noisy-linear | energy | zero.
+def behaviour_policy(setup: Setup, system: System, rng: np.random.Generator, kind: str | None = None) -> Policy:
+    """The behaviour of ``setup.behavior`` (or ``kind``): random | noisy-linear | energy | zero.
 
     'random' is uniform in the action limits, or N(0, noise_std²) for unbounded (LQR) actions;
     'noisy-linear' is u = Kx + N(0, noise_std²) with K the row-major 'gain' (da, ds); 'energy' is
-    the pendulum's swing-up (pendulum only).
+    the system's scripted swing-up (pendulum only).
     """
-    beh = cfg['behavior']
-    kind = kind or beh['kind']
-    std = float(beh['noise_std'])
+    beh = setup.behavior
+    kind = kind or beh.kind
     if kind == 'random':
-        return random_policy(system, rng, std)
+        return random_policy(system, rng, beh.noise_std)
     if kind == 'noisy-linear':
-        return noisy_linear_policy(system, np.asarray(beh['gain'], dtype=np.float64), std, rng)
+        return noisy_linear_policy(system, np.asarray(beh.gain, dtype=np.float64), beh.noise_std, rng)
     if kind == 'energy':
-        if not isinstance(system.params, PendulumParams):
-            raise ValueError("behavior 'energy' is the pendulum's swing-up; it has no meaning for "
-                             f'system {system.name!r}')
-        return energy_swingup_policy(system.params)
+        return system.swing_up_policy()
     if kind == 'zero':
         return zero_policy(system)
     if kind == 'sweep':
-        raise ValueError("behavior 'sweep' holds one action level per episode, which only the behaviour node "
+        raise UsageError("behavior 'sweep' holds one action level per episode, which only the behaviour node "
                          "can do (it sees episode starts); offline, poem generate --grid gives the same data")
-    raise ValueError(f"behavior.kind must be random, noisy-linear, energy or zero, got {kind!r}")
+    raise UsageError(f"behavior.kind must be random, noisy-linear, energy or zero, got {kind!r}")

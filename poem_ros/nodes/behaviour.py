@@ -35,10 +35,10 @@ class BehaviourNode(Node):
         self.system = make_system(self.cfg)
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
-        rng = np.random.default_rng(int(self.cfg['behavior']['seed']))
-        self.sweep = self.cfg['behavior']['kind'] == 'sweep'
+        rng = np.random.default_rng(int(self.cfg.behavior.seed))
+        self.sweep = self.cfg.behavior.kind == 'sweep'
         if self.sweep:
-            self.levels = sweep_levels(self.system, int(self.cfg['behavior']['levels']))
+            self.levels = sweep_levels(self.system, int(self.cfg.behavior.levels))
             self.starts = 0
         else:
             self.policy = behaviour_policy(self.cfg, self.system, rng)
@@ -46,7 +46,7 @@ class BehaviourNode(Node):
         self.ignored = 0
         self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable())
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
-        self.get_logger().info(f"behaviour '{self.cfg['behavior']['kind']}' on {self.topics.namespace}")
+        self.get_logger().info(f"behaviour '{self.cfg.behavior.kind}' on {self.topics.namespace}")
 
     def _on_state(self, msg: JointState) -> None:
         """Publish the behaviour's action for this state; unusable states are counted and skipped."""

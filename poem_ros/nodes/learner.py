@@ -2,9 +2,10 @@
 
 Bags come from ``learner.bags`` (fitted at start when ``learner.learn_on_start``) and, on a call
 of the ``~/learn`` service (std_srvs/Trigger), from every finished bag under ``learner.bag_dir``
-too (the recorder's ``recorder.out``). The fit is :func:`poem_ros.pipeline.fit_run`, exactly as
+too (the recorder's ``recorder.out``). The fit is :func:`poem_ros.learn.run.fit_bags`, exactly as
 ``poem fit`` runs it, into ``learner.out_dir/run_NNNN`` (built as ``.partial``, renamed when
-complete). Progress (iteration, Ĵ, ‖∇‖) goes to ``~/progress`` (diagnostic_msgs/DiagnosticArray);
+complete). Progress (iteration, Ĵ, ‖∇‖, or the reason a fit failed) goes to ``~/progress``
+(diagnostic_msgs/DiagnosticArray, transient-local: a late listener hears the last status);
 the finished actor's path to ``~/policy`` (std_msgs/String, transient-local). Stopping the node
 mid-fit leaves only the ``.partial`` directory: nothing half-written is ever announced.
 
@@ -23,7 +24,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, next_numbered, reliable, run_node
+from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, next_numbered, run_node
 
 __all__ = ['LearnerNode', 'find_bags', 'main']
 
@@ -44,9 +45,9 @@ class LearnerNode(Node):
         """Read the config, wire the topics and the service, and start a fit if bags are given."""
         super().__init__(kwargs.pop('node_name', 'learner'), **NODE_OPTIONS, **kwargs)
         self.cfg = config_from_node(self)
-        self.opts = self.cfg['learner']
-        self.out_dir = Path(self.opts['out_dir']).expanduser()
-        self.pub_progress = self.create_publisher(DiagnosticArray, '~/progress', reliable())
+        self.opts = self.cfg.learner
+        self.out_dir = Path(self.opts.out_dir).expanduser()
+        self.pub_progress = self.create_publisher(DiagnosticArray, '~/progress', latched())
         self.pub_policy = self.create_publisher(String, '~/policy', latched())
         self.create_service(Trigger, '~/learn', self._on_learn)
         self.runs: list[Path] = []
@@ -54,8 +55,8 @@ class LearnerNode(Node):
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._lock = threading.Lock()
-        if self.opts['bags'] and self.opts['learn_on_start']:
-            self.start_fit([Path(b) for b in self.opts['bags']])
+        if self.opts.bags and self.opts.learn_on_start:
+            self.start_fit([Path(b) for b in self.opts.bags])
 
     @property
     def busy(self) -> bool:
@@ -64,9 +65,9 @@ class LearnerNode(Node):
 
     def bags_now(self) -> list[Path]:
         """``learner.bags`` and the finished bags under ``learner.bag_dir``, without repeats."""
-        bags = [Path(b) for b in self.opts['bags']]
-        if self.opts['bag_dir']:
-            bags += find_bags(Path(self.opts['bag_dir']).expanduser())
+        bags = [Path(b) for b in self.opts.bags]
+        if self.opts.bag_dir:
+            bags += find_bags(Path(self.opts.bag_dir).expanduser())
         return list(dict.fromkeys(bags))
 
     def start_fit(self, bags: list[Path]) -> tuple[bool, str]:
@@ -97,13 +98,9 @@ class LearnerNode(Node):
         self.pub_progress.publish(msg)
 
     def _fit(self, bags: list[Path], out: Path) -> None:
-        """Worker: read, fit, announce; every failure is reported, none escapes the thread."""
-        import torch
-
-        from poem_ros.bags import read_transitions
-        from poem_ros.pipeline import fit_run, planned_steps, progress_figures
-        torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
-        total = planned_steps(self.cfg)
+        """Worker: read, fit, announce; every failure is reported on ~/progress, none escapes the thread."""
+        from poem_ros.learn.run import fit_bags, progress_figures
+        total = self.cfg.gradient_steps
         t0 = time.perf_counter()
 
         def progress(row: dict[str, Any]) -> None:
@@ -113,15 +110,12 @@ class LearnerNode(Node):
 
         try:
             self.get_logger().info(f'reading {len(bags)} bag(s): {", ".join(map(str, bags))}')
-            data = read_transitions(bags, self.cfg)
-            self.get_logger().info(f'fitting {len(data)} transitions ({data.num_episodes} episodes) into {out}')
-            summary = fit_run(self.cfg, data, out, int(self.opts['seed']), log=self.get_logger().info,
-                              on_iteration=progress, should_stop=self._stop.is_set,
-                              sources=[str(b) for b in bags])
+            summary = fit_bags(self.cfg, bags, out, self.opts.seed, log=self.get_logger().info,
+                               on_iteration=progress, should_stop=self._stop.is_set)
         except InterruptedError:
             self.get_logger().warning(f'fit stopped; the unfinished run {out}.partial is not announced')
             return
-        except Exception as exc:  # noqa: BLE001 - a worker reports any failure instead of dying silently
+        except Exception as exc:  # noqa: BLE001 - a worker reports any failure (a bug too) instead of dying silently
             self.failures += 1
             self.get_logger().error(f'fit failed: {type(exc).__name__}: {exc}')
             self._status(DiagnosticStatus.ERROR, f'fit failed: {exc}', {'run': out})
@@ -131,7 +125,7 @@ class LearnerNode(Node):
         self._status(DiagnosticStatus.OK, 'done', {'iterations': summary['iterations'],
                                                   'j_hat': summary['j_hat'], 'run': out})
         self.pub_policy.publish(String(data=str(actor.resolve())))
-        judged = f"Ĵ {summary['j_hat']:.6g}" if summary['j_hat'] is not None else self.cfg['method']
+        judged = f"Ĵ {summary['j_hat']:.6g}" if summary['j_hat'] is not None else self.cfg.method
         self.get_logger().info(f'new actor {actor} ({judged}) announced on {self.pub_policy.topic_name}')
 
     def wait(self, timeout: float | None = None) -> bool:

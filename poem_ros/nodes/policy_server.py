@@ -66,7 +66,7 @@ class PolicyServerNode(Node):
         super().__init__(kwargs.pop('node_name', 'policy_server'), **NODE_OPTIONS, **kwargs)
         torch.set_num_threads(1)
         self.cfg = config_from_node(self)
-        self.opts = self.cfg['policy_server']
+        self.opts = self.cfg.policy_server
         self.system = make_system(self.cfg)
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
@@ -86,13 +86,13 @@ class PolicyServerNode(Node):
         self.pub_latency = self.create_publisher(DiagnosticArray, '~/latency', reliable())
         self.pub_active = self.create_publisher(String, '~/active', latched())
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
-        self.create_subscription(String, self.opts['policy_topic'], self._on_policy, latched())
-        self.create_timer(min(0.1, self.opts['stale_after'] / 2), self._check_stale)
-        self.create_timer(max(0.1, float(self.opts['report_every_s'])), self._report)
-        if self.opts['actor'] and self.load(self.opts['actor']):
+        self.create_subscription(String, self.opts.policy_topic, self._on_policy, latched())
+        self.create_timer(min(0.1, self.opts.stale_after / 2), self._check_stale)
+        self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
+        if self.opts.actor and self.load(self.opts.actor):
             self._install_pending()
         else:
-            self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.opts['policy_topic']}")
+            self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.opts.policy_topic}")
 
     def load(self, path: str) -> bool:
         """Load and check an actor and queue it for installation; on failure keep the current one
@@ -155,7 +155,7 @@ class PolicyServerNode(Node):
         """Zero effort, once, when the state stream stops; install a newly loaded actor."""
         self._install_pending()
         idle = time.monotonic() - self._last_state
-        if self._stale_reported or idle < self.opts['stale_after']:
+        if self._stale_reported or idle < self.opts.stale_after:
             return
         self._stale_reported = True
         if self.pub_cmd is not None:

@@ -34,7 +34,7 @@ from poem_ros.bags.layout import (
     topic_names,
 )
 from poem_ros.bags.writer import CONFIG_KEY, LAYOUT_KEY, LAYOUT_VERSION, BagWriter
-from poem_ros.config import dump_config
+from poem_ros.settings import dump_config
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, next_numbered, reliable, run_node
 
 __all__ = ['RecorderNode', 'main']
@@ -51,9 +51,9 @@ class RecorderNode(Node):
         """Read the config, open the first bag and subscribe."""
         super().__init__(kwargs.pop('node_name', 'recorder'), **NODE_OPTIONS, **kwargs)
         self.cfg = config_from_node(self)
-        self.opts = self.cfg['recorder']
+        self.opts = self.cfg.recorder
         self.topics = topic_names(self.cfg)
-        self.out = Path(self.opts['out']).expanduser()
+        self.out = Path(self.opts.out).expanduser()
         self.out.mkdir(parents=True, exist_ok=True)
         self.bags: list[Path] = []
         self.totals = dict.fromkeys(self.topics.types(), 0)
@@ -63,23 +63,23 @@ class RecorderNode(Node):
         self._previous: BagWriter | None = None
         self._split_ns = 0
         self._previous_deadline = 0.0
-        self._stamp_key = f"{self.opts['log_time']}_timestamp"
+        self._stamp_key = f"{self.opts.log_time}_timestamp"
         self._open_bag()
         types = self.topics.types()
         for msgtype in _ORDER:
             topic = next(t for t, m in types.items() if m == msgtype)
-            self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic), reliable(self.opts['queue_depth']),
+            self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic), reliable(self.opts.queue_depth),
                                      raw=True)
         self.create_timer(0.2, self._close_late)
-        self.create_timer(max(0.1, float(self.opts['report_every_s'])), self._report)
+        self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
         self.get_logger().info(f'recording {", ".join(types)} into {self.out}')
 
     def _open_bag(self) -> None:
         """Start the next bag in ``recorder.out``."""
         meta = {CONFIG_KEY: dump_config(self.cfg), LAYOUT_KEY: LAYOUT_VERSION,
-                'poem_ros.recorder': json.dumps(self.opts)}
-        compression = None if self.opts['compression'] == 'none' else self.opts['compression']
-        self.writer = BagWriter(next_numbered(self.out, 'bag'), self.topics, storage=self.opts['storage'],
+                'poem_ros.recorder': json.dumps(self.cfg.to_tree()['recorder'])}
+        compression = None if self.opts.compression == 'none' else self.opts.compression
+        self.writer = BagWriter(next_numbered(self.out, 'bag'), self.topics, storage=self.opts.storage,
                                 compression=compression, custom_data=meta)
         self.writer.open()
         self._bytes = 0
@@ -103,7 +103,7 @@ class RecorderNode(Node):
 
     def _limit_reached(self) -> bool:
         """Whether the current bag is past its size or duration limit."""
-        size, duration = self.opts['split_size_mb'], self.opts['split_duration_s']
+        size, duration = self.opts.split_size_mb, self.opts.split_duration_s
         return bool((size > 0 and self._bytes >= size * 1e6)
                     or (duration > 0 and time.monotonic() - self._opened >= duration))
 

@@ -2,7 +2,7 @@
 
 A node is started with the same parameter file the learner and ``poem`` read
 (``--ros-args --params-file config/pendulum.yaml``); every parameter it is given is a config key
-(``system.dt``, ``sim.mode`` …), declared from the overrides and checked by :mod:`poem_ros.config`,
+(``system.dt``, ``sim.mode`` …), declared from the overrides and checked by :mod:`poem_ros.settings`,
 so a misspelt key stops the node with the list of valid ones instead of being ignored.
 """
 
@@ -17,9 +17,9 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from poem_ros.bags.errors import BagError
 from poem_ros.bags.layout import StateSpec, state_from_joint_state
-from poem_ros.config import ConfigError, resolve, unflatten
+from poem_ros.errors import BagError, PoemError
+from poem_ros.settings import Setup, setup_from_tree, unflatten
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -34,11 +34,11 @@ NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides
 _ROS_OWN = {'use_sim_time', 'start_type_description_service'}
 
 
-def config_from_node(node: Node) -> dict[str, Any]:
-    """The node's parameters (minus ROS's own) as a full, validated poem_ros config."""
+def config_from_node(node: Node) -> Setup:
+    """The node's parameters (minus ROS's own) as a full, checked Setup."""
     flat = {name: p.value for name, p in node.get_parameters_by_prefix('').items()
             if name not in _ROS_OWN and not name.startswith('qos_overrides.')}
-    return resolve(unflatten(flat))
+    return setup_from_tree(unflatten(flat))
 
 
 def reliable(depth: int = 10) -> QoSProfile:
@@ -118,7 +118,7 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
         spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ConfigError as exc:
+    except PoemError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     finally:

@@ -38,11 +38,11 @@ class SimNode(Node):
         """Read the config from parameters; publishers, the command subscription, the reset service."""
         super().__init__(kwargs.pop('node_name', 'sim'), **NODE_OPTIONS, **kwargs)
         self.cfg = config_from_node(self)
-        self.opts = self.cfg['sim']
-        self.sim = EpisodeSim(self.cfg, log=bool(self.opts['transition_log']))
+        self.opts = self.cfg.sim
+        self.sim = EpisodeSim(self.cfg, log=bool(self.opts.transition_log))
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
-        self.lockstep = self.opts['mode'] == 'lockstep'
+        self.lockstep = self.opts.mode == 'lockstep'
         self.finished = False
         self.rejected = 0
         self.timeouts = 0
@@ -56,20 +56,20 @@ class SimNode(Node):
         self.pub_state = self.create_publisher(JointState, self.topics.joint_states, reliable(100))
         self.pub_reward = self.create_publisher(Float64, self.topics.reward, reliable(100))
         self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable(100))
-        self.pub_clock = self.create_publisher(ClockMsg, '/clock', reliable()) if self.opts['publish_clock'] else None
+        self.pub_clock = self.create_publisher(ClockMsg, '/clock', reliable()) if self.opts.publish_clock else None
         self.create_subscription(Float64MultiArray, self.topics.commands, self._on_command, reliable())
         self.create_service(Trigger, '~/reset', self._on_reset)
-        dt = float(self.cfg['system']['dt'])
+        dt = float(self.cfg.system.dt)
         if self.lockstep:
-            self.create_timer(min(0.05, self.opts['lockstep_timeout'] / 4), self._lockstep_tick,
+            self.create_timer(min(0.05, self.opts.lockstep_timeout / 4), self._lockstep_tick,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         else:
-            clock = None if self.opts['clock'] == 'ros' else Clock(clock_type=ClockType.STEADY_TIME)
+            clock = None if self.opts.clock == 'ros' else Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(dt, self._realtime_tick, clock=clock)
         self.get_logger().info(
-            f"{self.sim.system.name} on {self.topics.namespace}, {self.opts['mode']}, dt {dt} s, "
+            f"{self.sim.system.name} on {self.topics.namespace}, {self.opts.mode}, dt {dt} s, "
             f"{self.sim.steps_per_episode} steps per episode, "
-            f"{self.opts['episodes'] or 'unlimited'} episode(s), seed {self.opts['seed']}")
+            f"{self.opts.episodes or 'unlimited'} episode(s), seed {self.opts.seed}")
 
     def _ready(self) -> bool:
         """Whether enough subscribers (and, in lock step, a commander) are matched to start."""
@@ -77,12 +77,12 @@ class SimNode(Node):
             return True
         subs = self.count_subscribers(self.topics.joint_states)
         commander = not self.lockstep or self.count_publishers(self.topics.commands) > 0
-        if subs >= self.opts['min_subscribers'] and commander:
+        if subs >= self.opts.min_subscribers and commander:
             self._started = True
             return True
         waited = time.monotonic() - self._wait_since
-        if self.opts['start_timeout'] > 0.0 and waited > self.opts['start_timeout']:
-            self.get_logger().error(f'gave up after {waited:.1f} s waiting for {self.opts["min_subscribers"]} '
+        if self.opts.start_timeout > 0.0 and waited > self.opts.start_timeout:
+            self.get_logger().error(f'gave up after {waited:.1f} s waiting for {self.opts.min_subscribers} '
                                     f'subscriber(s) of {self.topics.joint_states} (have {subs}) and a '
                                     f'commander on {self.topics.commands}')
             self.finished = True
@@ -130,9 +130,9 @@ class SimNode(Node):
 
     def _begin_episode(self) -> None:
         """Start an episode, or finish when the configured number has run."""
-        if self.opts['episodes'] and self.sim.episode + 1 >= self.opts['episodes']:
+        if self.opts.episodes and self.sim.episode + 1 >= self.opts.episodes:
             self.finished = True
-            self.get_logger().info(f'{self.opts["episodes"]} episode(s) done ({self.sim.total_steps} steps, '
+            self.get_logger().info(f'{self.opts.episodes} episode(s) done ({self.sim.total_steps} steps, '
                                    f'{self.rejected} command(s) refused, {self.timeouts} lock-step timeout(s))')
             return
         state = self.sim.reset()
@@ -147,8 +147,8 @@ class SimNode(Node):
         self._publish_state(step.state, step.action)
         if step.done:
             self._publish_event(EpisodeEvent.TERMINATED if step.terminated else EpisodeEvent.TRUNCATED)
-            if self.opts['transition_log']:
-                self.sim.save_log(self.opts['transition_log'])
+            if self.opts.transition_log:
+                self.sim.save_log(self.opts.transition_log)
 
     def _await(self) -> None:
         """In lock step, wait for the command answering the state just published."""
@@ -173,9 +173,9 @@ class SimNode(Node):
         if not self.sim.running and not self._ending and self._awaiting_since is None:
             self._begin_episode()
             return
-        if self._awaiting_since is not None and time.monotonic() - self._awaiting_since > self.opts['lockstep_timeout']:
+        if self._awaiting_since is not None and time.monotonic() - self._awaiting_since > self.opts.lockstep_timeout:
             self.timeouts += 1
-            self.get_logger().warning(f'no command within {self.opts["lockstep_timeout"]} s on {self.topics.commands}; '
+            self.get_logger().warning(f'no command within {self.opts.lockstep_timeout} s on {self.topics.commands}; '
                                       f'stepping with the last one ({self.timeouts} timeout(s))',
                                       throttle_duration_sec=2.0)
             self._awaiting_since = None

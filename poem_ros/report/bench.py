@@ -2,25 +2,32 @@
 
 For each rule: seconds per optimisation iteration (Ĵ and ∇Ĵ), the relative error of P
 (Frobenius) and the angle of ∇θĴ, both against a large Monte-Carlo reference integral, at a
-few fixed seeded policies. The data come from the config's own generator.
+few fixed seeded policies. The model and µ0 are those of the objective `poem fit` ascends (its first
+mixture, :func:`~poem_ros.learn.objective.build_objective`); the data come from the config's own generator.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.mixture import EMSettings, fit_mixture
-from poem_ros.core.model import build_columns, fit_model
+from poem_ros.core.model import build_columns
 from poem_ros.core.poem import Objective
 from poem_ros.core.representation import Standardizer
 from poem_ros.core.transition import BlockIntegral
-from poem_ros.pipeline import action_limits, initial_states, make_actor, model_settings, state_map_for
+from poem_ros.envs.systems import make_system
+from poem_ros.errors import UsageError
+from poem_ros.learn.objective import build_objective, make_actor
+from poem_ros.learn.seeds import Seeds
 from poem_ros.report.gradcheck import angle_deg
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['bench_integrals', 'bench_mixture', 'BENCH_RULES']
 
@@ -37,17 +44,18 @@ def _gradient(obj: Objective, actor: torch.nn.Module) -> tuple[np.ndarray, float
     return torch.cat([p.grad.reshape(-1) for p in actor.parameters()]).numpy().copy(), dt
 
 
-def bench_integrals(cfg: dict[str, Any], data: Transitions, seed: int, policies: int = 3,
+def bench_integrals(cfg: Setup, data: Transitions, seed: int, policies: int = 3,
                     reference_samples: int = 20000, repeats: int = 3,
                     rules: tuple[str, ...] = BENCH_RULES) -> dict[str, Any]:
     """Per rule: seconds per iteration, P relative error and gradient angle vs the reference."""
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, seed)
-    s0 = torch.as_tensor(initial_states(cfg, data, seed))
-    actors = [make_actor(cfg, sm, data, seed + i)[0] for i in range(policies)]
-    ref = BlockIntegral('crn', model, reference_samples, seed + 17)
-    ref_obj = Objective(model, ref, s0, cfg['gamma'])
+    problem = build_objective(cfg, data, seed)
+    if not problem.models:
+        raise UsageError(f'poem bench measures the mixture\'s transition integrals; method {cfg.method!r} has none')
+    model, sm, seeds = problem.models[0], problem.state_map, Seeds(seed)
+    s0 = torch.as_tensor(problem.initial_states)
+    actors = [make_actor(cfg, sm, data, seeds.actor(i))[0] for i in range(policies)]
+    ref = BlockIntegral('crn', model, reference_samples, seeds.reference_integral())
+    ref_obj = Objective(model, ref, s0, cfg.gamma)
     ref_p, ref_g = [], []
     for actor in actors:
         with torch.no_grad():
@@ -55,8 +63,8 @@ def bench_integrals(cfg: dict[str, Any], data: Transitions, seed: int, policies:
         ref_g.append(_gradient(ref_obj, actor)[0])
     out: dict[str, Any] = {}
     for rule in rules:
-        integral = BlockIntegral(rule, model, cfg['transition']['samples'], seed)
-        obj = Objective(model, integral, s0, cfg['gamma'])
+        integral = BlockIntegral(rule, model, cfg.transition.samples, seed)
+        obj = Objective(model, integral, s0, cfg.gamma)
         times, errs, angles = [], [], []
         for actor, p_ref, g_ref in zip(actors, ref_p, ref_g):
             with torch.no_grad():
@@ -72,15 +80,15 @@ def bench_integrals(cfg: dict[str, Any], data: Transitions, seed: int, policies:
             'components': model.k, 'policies': policies}
 
 
-def bench_mixture(cfg: dict[str, Any], data: Transitions, k: int, seed: int) -> dict[str, Any]:
+def bench_mixture(cfg: Setup, data: Transitions, k: int, seed: int) -> dict[str, Any]:
     """Seconds to fit a k-component block mixture to the data (columns built as `poem fit` does)."""
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    settings = model_settings(cfg)
-    joint, layout = build_columns(data, sm, cfg['gamma'], settings, low, high, np.random.default_rng(seed))
+    system = make_system(cfg)
+    settings = cfg.mixture
+    joint, layout = build_columns(data, system.state_map(settings.representation), cfg.gamma, settings,
+                                  system.action_low, system.action_high, np.random.default_rng(seed), cfg.qvalue)
     z = Standardizer.fit(torch.as_tensor(joint))(torch.as_tensor(joint)).numpy()
     t0 = time.perf_counter()
-    m = fit_mixture(z, k, EMSettings(block_split=layout.block_split, ridge=settings.em.ridge, tol=settings.em.tol,
-                                      max_iter=settings.em.max_iter, seed=seed))
+    m = fit_mixture(z, k, EMSettings(block_split=layout.block_split, ridge=settings.ridge, tol=settings.tol,
+                                      max_iter=settings.max_iter, seed=seed))
     return {'samples': len(data), 'components': k, 'seconds': time.perf_counter() - t0,
             'em_iterations': len(m.history), 'converged': m.converged}

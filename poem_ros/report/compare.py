@@ -16,11 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from poem_ros.errors import RunError, UsageError
 from poem_ros.report.children import last_error_line, run_module
 
 __all__ = ['compare', 'markdown_table', 'plot_compare', 'run_cell']
-
-SCORES = {'pendulum': 'hanging_down_500', 'lqr': 'J_true'}
 
 
 def _poem(args: list[str], threads: int) -> subprocess.CompletedProcess[str]:
@@ -58,7 +57,7 @@ def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
     vals = np.array([c[score] for c in ok], dtype=np.float64)
     out = {'seeds': len(ok), 'mean': float(vals.mean()), 'std': float(vals.std()), 'min': float(vals.min()),
            'max': float(vals.max()), 'values': vals.tolist(),
-           'gym_mean_200': float(np.mean([c.get('gym_mean_200', math.nan) for c in ok])),
+           **{k: float(np.mean([c.get(k, math.nan) for c in ok])) for k in ok[0] if k.startswith('gym_mean_')},
            'gradient_steps': int(np.mean([c['gradient_steps'] for c in ok])),
            'wall_s': float(np.mean([c['wall_s'] for c in ok])),
            'peak_mb': float(np.max([c['peak_mb'] for c in ok]))}
@@ -68,14 +67,14 @@ def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
 
 
 def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], configs: dict[str, Path],
-            out: Path, system: str, iterations: int | None = None, threads: int = 2,
+            out: Path, score: str, iterations: int | None = None, threads: int = 2,
             log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Every method on every dataset for every seed; writes OUT/compare.json and returns it.
+    """Every method on every dataset for every seed, judged by the system's ``score`` (the key of `poem evaluate`'s
+    output); writes OUT/compare.json and returns it.
 
     ``threads`` is each child's torch/OpenMP thread count: keep children × threads within the cores,
     or the spinning OpenMP threads of an oversubscribed machine inflate wall times tenfold.
     """
-    score = SCORES[system]
     out.mkdir(parents=True, exist_ok=True)
     table: dict[str, dict[str, Any]] = {}
     cells: list[dict[str, Any]] = []
@@ -87,7 +86,7 @@ def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], con
             for seed in seeds:
                 run = out / 'runs' / dname / method / f'seed_{seed}'
                 if run.exists():
-                    raise FileExistsError(f'{run} exists already; give compare a fresh --out')
+                    raise RunError(f'{run} exists already; give compare a fresh --out')
                 cell = run_cell(bag, configs[method], method, seed, run, iterations, threads)
                 done += 1
                 shown = cell.get(score)
@@ -106,17 +105,17 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
     """One result from several compare.json (e.g. methods run side by side on the two cores), re-aggregated from
     their cells; a (dataset, method, seed) cell measured twice is an error."""
     if not results:
-        raise ValueError('nothing to merge')
+        raise UsageError('nothing to merge')
     scores = {r['score'] for r in results}
     if len(scores) != 1:
-        raise ValueError(f"cannot merge results judged by different scores: {', '.join(sorted(scores))}")
+        raise UsageError(f"cannot merge results judged by different scores: {', '.join(sorted(scores))}")
     score = scores.pop()
     cells, seen = [], set()
     for r in results:
         for c in r['cells']:
             key = (c['dataset'], c['method'], c['seed'])
             if key in seen:
-                raise ValueError(f'{key[0]} {key[1]} seed {key[2]} appears in more than one result')
+                raise UsageError(f'{key[0]} {key[1]} seed {key[2]} appears in more than one result')
             seen.add(key)
             cells.append(c)
     methods = list(dict.fromkeys(m for r in results for m in r['methods']))
@@ -130,17 +129,23 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def markdown_table(result: dict[str, Any]) -> str:
-    """method × dataset → mean ± std of the score [min … max], steps, wall time, peak memory."""
+    """method × dataset → mean ± std of the score [min … max], the second figure (gymnasium's mean, where the system
+    has one), steps, wall time, peak memory."""
     score = result['score']
-    lines = [(f'| dataset | method | {score} mean ± std | min … max | gym_mean_200 | gradient steps | '
-              'wall s | peak MB |'), '|---|---|---|---|---|---|---|---|']
+    aggs = [agg for row in result['table'].values() for agg in row.values()]
+    extra = next((k for agg in aggs for k in agg if k.startswith('gym_mean_')), None)
+    head = f' {extra} |' if extra else ''
+    lines = [f'| dataset | method | {score} mean ± std | min … max |{head} gradient steps | wall s | peak MB |',
+             '|---|---|---|---|' + ('---|' if extra else '') + '---|---|---|']
     for dname, row in result['table'].items():
         for method, agg in row.items():
             if agg['seeds'] == 0:
-                lines.append(f"| {dname} | {method} | failed: {agg['errors'][0]} | | | | | |")
+                lines.append(f"| {dname} | {method} | failed: {agg['errors'][0]} | |" + (' |' if extra else '')
+                             + ' | | |')
                 continue
+            second = f" {agg.get(extra, math.nan):.1f} |" if extra else ''
             lines.append(f"| {dname} | {method} | {agg['mean']:.1f} ± {agg['std']:.1f} (n={agg['seeds']}) | "
-                         f"{agg['min']:.1f} … {agg['max']:.1f} | {agg['gym_mean_200']:.1f} | {agg['gradient_steps']} | "
+                         f"{agg['min']:.1f} … {agg['max']:.1f} |{second} {agg['gradient_steps']} | "
                          f"{agg['wall_s']:.0f} | {agg['peak_mb']:.0f} |")
     return '\n'.join(lines) + '\n'
 

@@ -2,29 +2,33 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.optimise import optimise
-from poem_ros.pipeline import prepare
-from poem_ros.report.evaluation import evaluate_policy, numpy_policy
+from poem_ros.learn.objective import build_objective
+from poem_ros.report.evaluation import numpy_policy
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['learning_curve']
 
 
-def learning_curve(cfg: dict[str, Any], data: Transitions, seed: int, every: int) -> dict[str, Any]:
-    """Optimise as `poem fit` does and record the true return every ``every`` iterations, Ĵ at each."""
-    problem = prepare(cfg, data, seed)
-    score = 'hanging_down_500' if cfg['system']['name'] == 'pendulum' else 'J_true'
+def learning_curve(setup: Setup, data: Transitions, seed: int, every: int) -> dict[str, Any]:
+    """Optimise as `poem fit` does and record the true score every ``every`` iterations, Ĵ at each."""
+    problem = build_objective(setup, data, seed)
+    system = problem.system
+    score = system.score(setup)
     truth: list[tuple[int, float]] = []
 
     def record(row: dict[str, Any]) -> None:
         if row['iteration'] % every == 0:
-            truth.append((row['iteration'], float(evaluate_policy(cfg, numpy_policy(problem.actor))[score])))
+            truth.append((row['iteration'], float(system.evaluate(setup, numpy_policy(problem.actor))[score])))
 
     result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout, None, record)
     problem.actor.load_state_dict(result.best_state)
-    final = float(evaluate_policy(cfg, numpy_policy(problem.actor))[score])
+    final = float(system.evaluate(setup, numpy_policy(problem.actor))[score])
     truth.append((len(result.history), final))
     return {'iterations': [i for i, _ in truth], 'true': [v for _, v in truth],
             'j_hat': [h['j_hat'] for h in result.history], 'final_true': final, 'score': score}

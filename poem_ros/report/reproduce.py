@@ -17,12 +17,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
-from poem_ros.config import load_config, merge, packaged_config
+from poem_ros.settings import load_setup, packaged_config
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.generators import generate
 from poem_ros.report import reproduce_plots as plots
@@ -30,6 +30,9 @@ from poem_ros.report.gradcheck import gradcheck
 from poem_ros.report.learning import learning_curve
 from poem_ros.report.study import components_study, plot_study
 from poem_ros.report.value import value_prediction
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['Sizes', 'datasets', 'learning_curve', 'reproduce']
 
@@ -70,26 +73,26 @@ class Sizes:
 def _configs(sizes: Sizes) -> dict[str, dict[str, Any]]:
     """The shipped pendulum and LQR configs with the report's sizes applied, both with POEM's exact gradient
     (the thesis's method; the shipped pendulum file itself learns with the semi-gradient)."""
-    pend = merge(load_config(packaged_config('pendulum.yaml')), {'method': 'poem'})
-    lqr = load_config(packaged_config('lqr.yaml'))
+    pend = load_setup(packaged_config('pendulum.yaml'), overrides={'method': 'poem'})
+    lqr = load_setup(packaged_config('lqr.yaml'))
     common = {'evaluate': {'value_grid': sizes.value_grid, 'value_horizon': sizes.value_horizon},
               'gradcheck': {'rollout_steps': sizes.rollout_steps}, 'guard': {'eval_every': sizes.eval_every}}
-    pend = merge(pend, common)
-    lqr = merge(lqr, common)
+    pend = pend.override(common)
+    lqr = lqr.override(common)
     if sizes.pendulum_components:
-        pend = merge(pend, {'mixture': {'components': [sizes.pendulum_components]}})
+        pend = pend.override({'mixture': {'components': [sizes.pendulum_components]}})
     if sizes.lqr_components:
-        lqr = merge(lqr, {'mixture': {'components': [sizes.lqr_components]}})
+        lqr = lqr.override({'mixture': {'components': [sizes.lqr_components]}})
     if sizes.pendulum_iterations:
-        pend = merge(pend, {'optimizer': {'iterations': sizes.pendulum_iterations}})
+        pend = pend.override({'optimizer': {'iterations': sizes.pendulum_iterations}})
     if sizes.lqr_iterations:
-        lqr = merge(lqr, {'optimizer': {'iterations': sizes.lqr_iterations}})
+        lqr = lqr.override({'optimizer': {'iterations': sizes.lqr_iterations}})
     if sizes.ensemble:
-        pend = merge(pend, {'guard': {'ensemble': sizes.ensemble}})
+        pend = pend.override({'guard': {'ensemble': sizes.ensemble}})
     return {'pendulum': pend, 'lqr': lqr}
 
 
-def datasets(cfgs: dict[str, dict[str, Any]], sizes: Sizes, seed: int) -> dict[str, tuple[dict[str, Any], Transitions]]:
+def datasets(cfgs: dict[str, Setup], sizes: Sizes, seed: int) -> dict[str, tuple[dict[str, Any], Transitions]]:
     """The three datasets of chapter 5, each with the config it belongs to."""
     pend, lqr = cfgs['pendulum'], cfgs['lqr']
     return {
@@ -137,7 +140,7 @@ def _gradient_section(sets: dict[str, tuple[dict[str, Any], Transitions]], sizes
     summary['figures']['gradient'] = str(plots.angle_histograms(angles, out / 'gradient_angles.png'))
 
 
-def _learning_section(cfgs: dict[str, dict[str, Any]], sizes: Sizes, out: Path, summary: dict[str, Any],
+def _learning_section(cfgs: dict[str, Setup], sizes: Sizes, out: Path, summary: dict[str, Any],
                       log: Callable[[str], None]) -> None:
     """True return along the optimisation over seeds (data regenerated per seed), Ĵ alongside."""
     summary['learning'] = {}

@@ -15,9 +15,12 @@ import resource
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from poem_ros.report.children import last_error_line, run_module
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['measure', 'nopg_bytes', 'plot_scaling', 'scaling']
 
@@ -29,13 +32,12 @@ def nopg_bytes(n: int, sparse_k: int, chunk: int) -> int:
     return 8 * (3 * n * n + 6 * chunk * n)
 
 
-def _data(cfg: dict[str, Any], n: int, seed: int) -> Any:
+def _data(cfg: Setup, n: int, seed: int) -> Any:
     """n one-step pendulum transitions from uniform states in the whole box and uniform torques."""
-    from poem_ros.config import merge
     from poem_ros.envs.generators import generate
-    p = cfg['system']
-    box = merge(cfg, {'data': {'initial_low': [-3.141592653589793, -p['max_speed']],
-                               'initial_high': [3.141592653589793, p['max_speed']]}})
+    from poem_ros.envs.systems import make_system
+    low, high = make_system(cfg).state_box(cfg)
+    box = cfg.override({'data': {'initial_low': low.tolist(), 'initial_high': high.tolist()}})
     return generate(box, episodes=n, steps=1, behavior='random', seed=seed)
 
 
@@ -44,12 +46,12 @@ def measure(config: Path | None, method: str, n: int, iterations: int, seed: int
     """Build the method's problem on n transitions and time ``iterations`` gradient steps (in this process)."""
     import torch
 
-    from poem_ros.config import load_config
-    from poem_ros.pipeline import prepare
-    cfg = load_config(config, overrides={**overrides, 'method': method})
+    from poem_ros.learn.objective import build_objective
+    from poem_ros.settings import load_setup
+    cfg = load_setup(config, overrides={**overrides, 'method': method})
     data = _data(cfg, n, seed)
     t0 = time.perf_counter()
-    problem = prepare(cfg, data, seed)
+    problem = build_objective(cfg, data, seed)
     build = time.perf_counter() - t0
     times = []
     for _ in range(iterations):

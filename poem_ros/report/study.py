@@ -10,29 +10,32 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from poem_ros.config import merge
-from poem_ros.core.mixture import MixtureError
 from poem_ros.core.model import fit_model
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import action_limits, model_settings, state_map_for
+from poem_ros.envs.systems import make_system
+from poem_ros.errors import MixtureError
 from poem_ros.report.learning import learning_curve
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
 
 __all__ = ['components_study', 'plot_study']
 
 
-def _bic_choice(cfg: dict[str, Any], data: Any, ks: list[int], seed: int) -> tuple[int, dict[int, float]]:
+def _bic_choice(setup: Setup, data: Any, ks: list[int], seed: int) -> tuple[int, dict[int, float]]:
     """The k BIC picks from the ``ks`` the data supports, with every score."""
-    settings = replace(model_settings(cfg), components=tuple(ks))
-    low, high = action_limits(cfg)
-    model, scores = fit_model(data, state_map_for(cfg), cfg['gamma'], settings, low, high, seed)
+    system = make_system(setup)
+    model, scores = fit_model(data, system.state_map(setup.mixture.representation), setup.gamma,
+                              replace(setup.mixture, components=tuple(ks)), system.action_low, system.action_high,
+                              seed, setup.qvalue)
     return model.k, scores
 
 
-def components_study(cfg: dict[str, Any], grids: list[tuple[int, int, int]], ks: list[int], seed: int,
+def components_study(cfg: Setup, grids: list[tuple[int, int, int]], ks: list[int], seed: int,
                      log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
     """Final true return for every (grid, k) (None where the data cannot support k), BIC's choice per grid."""
     returns = np.full((len(grids), len(ks)), np.nan)
@@ -45,8 +48,8 @@ def components_study(cfg: dict[str, Any], grids: list[tuple[int, int, int]], ks:
             chosen.append(None)
         for ki, k in enumerate(ks):
             try:
-                run = learning_curve(merge(cfg, {'mixture': {'components': [k]}}), data, seed,
-                                     cfg['optimizer']['iterations'])
+                run = learning_curve(cfg.override({'mixture': {'components': [k]}}), data, seed,
+                                     cfg.optimizer.iterations)
             except MixtureError as exc:
                 log(f'study: {len(data)} samples, k {k}: {exc}')
                 continue

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from poem_ros.bags.align import StateStream, Stream, align, pendulum_reward, quadratic_reward, reward_function
+from poem_ros.bags.align import StateStream, Stream, align
 from poem_ros.bags.layout import EpisodeEvent
-from poem_ros.config import ConfigError, load_config
+from poem_ros.errors import ConfigError
+from poem_ros.envs.systems import make_system
+from poem_ros.settings import load_setup
 
 DT = 50_000_000
 GAP = 1_000_000_000
@@ -57,7 +59,7 @@ def _expected(eps: list[dict]) -> dict[str, np.ndarray]:
 @pytest.fixture
 def cfg() -> dict:
     """The default (pendulum) config."""
-    return load_config()
+    return load_setup()
 
 
 def test_events_keep_terminated_and_truncated_apart(cfg: dict) -> None:
@@ -210,23 +212,29 @@ def test_commands_give_actions_when_no_effort(cfg: dict) -> None:
     assert any('actions taken from the last command' in p for p in problems)
 
 
+def _bag_reward(**over):
+    """The reward a bag without a reward topic gets under these overrides."""
+    setup = load_setup(overrides=over)
+    return make_system(setup).bag_reward(setup)
+
+
 def test_reward_functions() -> None:
     s = np.array([[3 * np.pi, 1.0], [0.5, -2.0]])
     a = np.array([[-3.0], [0.1]])
     expected = -(np.array([np.pi, 0.5]) ** 2 + 0.1 * np.array([1.0, 4.0]) + 0.001 * np.array([4.0, 0.01]))
-    np.testing.assert_allclose(pendulum_reward(s, a, 2.0), expected, rtol=1e-12)
-    q, r = np.diag([1.0, 2.0]), np.array([[3.0]])
-    np.testing.assert_allclose(quadratic_reward(s[1:], a[1:], q, r), [-(0.25 + 8.0 + 0.03)])
-    lqr = load_config(overrides={'system': {'name': 'lqr'}})
+    np.testing.assert_allclose(_bag_reward()(s, a), expected, rtol=1e-12)
+    np.testing.assert_allclose(_bag_reward(topics={'reward_function': 'pendulum'})(s, a), expected, rtol=1e-12)
+    quadratic = _bag_reward(system={'Q': [1.0, 0.0, 0.0, 2.0], 'R': [3.0]}, topics={'reward_function': 'quadratic'})
+    np.testing.assert_allclose(quadratic(s[1:], a[1:]), [-(0.25 + 8.0 + 0.03)])
     x, u = np.array([[1.0, 2.0]]), np.array([[1.0, -1.0]])
-    assert reward_function(lqr)(x, u)[0] == pytest.approx(-(0.4 + 0.8 * 4 + 2.0))
+    assert _bag_reward(system={'name': 'lqr'})(x, u)[0] == pytest.approx(-(0.4 + 0.8 * 4 + 2.0))
     with pytest.raises(ConfigError, match='reward_function'):
-        reward_function(load_config(overrides={'topics': {'reward_function': 'nope'}}))
+        _bag_reward(topics={'reward_function': 'nope'})
+    with pytest.raises(ConfigError, match='quadratic reward needs'):
+        _bag_reward(topics={'reward_function': 'quadratic'})  # the pendulum with the LQR's 2 x 2 R
     with pytest.raises(ConfigError, match='pendulum reward'):
-        reward_function(load_config(overrides={'system': {'name': 'lqr', 'state_dim': 3, 'A': [0.0] * 9,
-                                                          'B': [0.0] * 6, 'Q': [0.0] * 9},
-                                               'initial_state': {'value': [0.0, 0.0, 0.0]},
-                                               'topics': {'reward_function': 'pendulum'}}))
+        _bag_reward(system={'name': 'lqr', 'state_dim': 3, 'A': [0.0] * 9, 'B': [0.0] * 6, 'Q': [0.0] * 9},
+                    initial_state={'value': [0.0, 0.0, 0.0]}, topics={'reward_function': 'pendulum'})
 
 
 def test_too_few_states(cfg: dict) -> None:

@@ -25,7 +25,8 @@ from poem_ros.bags import (
     write_bag,
 )
 from poem_ros.bags.layout import typestore
-from poem_ros.config import ConfigError, load_config
+from poem_ros.errors import ConfigError
+from poem_ros.settings import load_setup
 from poem_ros.core.dataset import Transitions
 
 FIELDS = ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes')
@@ -61,7 +62,7 @@ def _assert_same(a: Transitions, b: Transitions) -> None:
 @pytest.fixture
 def cfg() -> dict:
     """The default (pendulum) config."""
-    return load_config()
+    return load_setup()
 
 
 def _header(t_ns: int) -> object:
@@ -90,10 +91,10 @@ def _stock_bag(path: Path, names: list[str], rows: list[tuple[int, list[float], 
 
 
 def test_topic_names_and_state_spec() -> None:
-    pend, lqr = load_config(), load_config(overrides={'system': {'name': 'lqr'}})
+    pend, lqr = load_setup(), load_setup(overrides={'system': {'name': 'lqr'}})
     assert topic_names(pend).joint_states == '/pendulum/joint_states'
     assert topic_names(lqr).commands == '/lqr/effort_controller/commands'
-    robot = load_config(overrides={'topics': {'namespace': '/', 'reward': '/rl/reward', 'joints': ['j2']}})
+    robot = load_setup(overrides={'topics': {'namespace': '/', 'reward': '/rl/reward', 'joints': ['j2']}})
     names = topic_names(robot)
     assert (names.joint_states, names.reward, names.episode) == ('/joint_states', '/rl/reward', '/episode')
     spec = state_spec(robot)
@@ -106,7 +107,7 @@ def test_topic_names_and_state_spec() -> None:
     with pytest.raises(BagError, match='lack joint'):
         state_from_joint_state(['j1'], np.array([1.0]), np.array([3.0]), spec)
     with pytest.raises(ConfigError, match='state_dim'):
-        state_spec(load_config(overrides={'topics': {'joints': ['a', 'b']}}))
+        state_spec(load_setup(overrides={'topics': {'joints': ['a', 'b']}}))
 
 
 @pytest.mark.parametrize(('storage', 'compression'), MODES)
@@ -121,7 +122,7 @@ def test_round_trip_pendulum(tmp_path: Path, cfg: dict, storage: str, compressio
 
 
 def test_round_trip_lqr_and_layout(tmp_path: Path) -> None:
-    cfg = load_config(overrides={'system': {'name': 'lqr', 'dt': 1.0}})
+    cfg = load_setup(overrides={'system': {'name': 'lqr', 'dt': 1.0}})
     rng = np.random.default_rng(1)
     data = Transitions.concatenate([_episode(rng, 0, 5, 2, 2, True), _episode(rng, 1, 3, 2, 2, False)])
     write_bag(tmp_path / 'lqr', data, cfg)
@@ -156,7 +157,7 @@ def test_bag_info_and_embedded_config(tmp_path: Path, cfg: dict) -> None:
     custom = bag_custom_data(tmp_path / 'bag')
     assert custom['note'] == 'hi'
     (tmp_path / 'cfg.yaml').write_text(custom[CONFIG_KEY])
-    assert load_config(tmp_path / 'cfg.yaml') == cfg
+    assert load_setup(tmp_path / 'cfg.yaml') == cfg
 
 
 def test_writer_refuses_existing_and_cleans_up(tmp_path: Path, cfg: dict) -> None:
@@ -167,7 +168,7 @@ def test_writer_refuses_existing_and_cleans_up(tmp_path: Path, cfg: dict) -> Non
     with pytest.raises(BagError, match='needs storage'):
         write_bag(tmp_path / 'x', data, cfg, storage='sqlite3', compression='storage')
     with pytest.raises(BagError, match='state_dim'):
-        write_bag(tmp_path / 'x', data, load_config(overrides={'system': {'name': 'lqr'}}))
+        write_bag(tmp_path / 'x', data, load_setup(overrides={'system': {'name': 'lqr'}}))
     with pytest.raises(RuntimeError), BagWriter(tmp_path / 'half', topic_names(cfg)) as bag:
         bag.write(topic_names(cfg).reward, 5, typestore().serialize_cdr(
             typestore().types['std_msgs/msg/Float64'](data=1.0), 'std_msgs/msg/Float64'))
@@ -207,7 +208,7 @@ def test_bag_writer_streams_raw_messages(tmp_path: Path, cfg: dict) -> None:
 
 
 def test_stock_bag_maps_joints_splits_episodes_and_computes_reward(tmp_path: Path) -> None:
-    cfg = load_config(overrides={'topics': {'namespace': '/'}})
+    cfg = load_setup(overrides={'topics': {'namespace': '/'}})
     rng = np.random.default_rng(2)
     x = rng.normal(size=(9, 2))
     u = rng.normal(size=9)
@@ -232,7 +233,7 @@ def test_stock_bag_maps_joints_splits_episodes_and_computes_reward(tmp_path: Pat
 
 
 def test_stock_bag_with_nan_state_is_reported(tmp_path: Path) -> None:
-    cfg = load_config(overrides={'topics': {'namespace': '/'}})
+    cfg = load_setup(overrides={'topics': {'namespace': '/'}})
     rows = [(i * 50_000_000, [0.1 * i], [np.nan if i == 3 else 0.0], [0.5] if i else []) for i in range(7)]
     _stock_bag(tmp_path / 'nan', ['pendulum_joint'], rows, commands=False)
     out, problems = read_bag(tmp_path / 'nan', cfg)
@@ -269,12 +270,12 @@ def test_missing_topic_and_wrong_joints(tmp_path: Path, cfg: dict) -> None:
     assert '\n' not in msg
     for part in ('/pendulum/joint_states', '/robot/joint_states', 'topics.joint_states', 'topics.namespace'):
         assert part in msg
-    mapped = load_config(overrides={'topics': {'namespace': '/robot'}})
+    mapped = load_setup(overrides={'topics': {'namespace': '/robot'}})
     assert len(read_bag(tmp_path / 'robot', mapped)[0]) == 2
-    renamed = load_config(overrides={'topics': {'namespace': '/robot', 'joints': ['elbow']}})
+    renamed = load_setup(overrides={'topics': {'namespace': '/robot', 'joints': ['elbow']}})
     with pytest.raises(BagError, match=r"lack joint\(s\) \['elbow'\].*topics.joints"):
         read_bag(tmp_path / 'robot', renamed)
-    wrong_type = load_config(overrides={'topics': {'joint_states': '/effort_controller/commands'}})
+    wrong_type = load_setup(overrides={'topics': {'joint_states': '/effort_controller/commands'}})
     with pytest.raises(BagError, match='expected sensor_msgs/msg/JointState'):
         read_bag(tmp_path / 'robot', wrong_type)
 

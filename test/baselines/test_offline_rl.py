@@ -12,10 +12,11 @@ import torch
 from tiny_lqr import LQR
 
 from poem_ros.baselines.offline_rl import BaselineError, require_d3rlpy
-from poem_ros.config import OFFLINE_RL, load_config
+from poem_ros.settings import OFFLINE_RL, load_setup
 from poem_ros.core.policies import load_exported
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import fit_run, state_map_for
+from poem_ros.learn.objective import state_map_of
+from poem_ros.learn.run import fit_run
 
 TINY = {'baselines': {'steps': 20, 'steps_per_epoch': 10}}
 
@@ -24,7 +25,7 @@ TINY = {'baselines': {'steps': 20, 'steps_per_epoch': 10}}
 def pendulum():
     pytest.importorskip('d3rlpy')
     torch.set_num_threads(1)
-    cfg = load_config(None, overrides=TINY)
+    cfg = load_setup(None, overrides=TINY)
     return cfg, generate(cfg, grid=[6, 6, 3], seed=0)
 
 
@@ -37,7 +38,7 @@ def _states(n: int) -> np.ndarray:
 def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method: str) -> None:
     import d3rlpy
     cfg, data = pendulum
-    cfg = {**cfg, 'method': method}
+    cfg = cfg.override({'method': method})
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
     assert sorted(p.name for p in run.iterdir()) == ['actor.pt2', 'config.yaml', 'd3rlpy.d3', 'metrics.jsonl',
@@ -49,14 +50,14 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     states = _states(64)
     ours = load_exported(run / 'actor.pt2')(torch.as_tensor(states)).detach().numpy()
     algo = d3rlpy.load_learnable(str(run / 'd3rlpy.d3'))
-    obs = state_map_for(cfg).forward(torch.as_tensor(states)).numpy().astype(np.float32)
+    obs = state_map_of(cfg).forward(torch.as_tensor(states)).numpy().astype(np.float32)
     np.testing.assert_allclose(ours, algo.predict(obs), rtol=1e-5, atol=1e-5)
     assert ours.dtype == np.float64 and np.all(np.abs(ours) <= 2.0 + 1e-6)
 
 
 def test_same_seed_same_policy_other_seed_another(tmp_path: Path, pendulum) -> None:
     cfg, data = pendulum
-    cfg = {**cfg, 'method': 'bc'}
+    cfg = cfg.override({'method': 'bc'})
     actions = []
     for i, seed in enumerate((0, 0, 1)):
         fit_run(cfg, data, tmp_path / f'run{i}', seed=seed)
@@ -67,7 +68,7 @@ def test_same_seed_same_policy_other_seed_another(tmp_path: Path, pendulum) -> N
 
 def test_unbounded_actions_are_scaled_by_the_data_range(tmp_path: Path) -> None:
     pytest.importorskip('d3rlpy')
-    cfg = load_config(None, overrides={**LQR, **TINY, 'method': 'td3bc'})
+    cfg = load_setup(None, overrides={**LQR, **TINY, 'method': 'td3bc'})
     data = generate(cfg, episodes=8, steps=6, seed=0)
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     assert summary['d3rlpy_episodes'] == 8

@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from poem_ros.config import load_config
+from poem_ros.settings import load_setup
 from poem_ros.envs.lqr import LQRParams, policy_value_matrix
-from poem_ros.report.evaluation import linear_gain_of, load_actor, numpy_policy
+from poem_ros.envs.lqr import linear_gain_of
+from poem_ros.report.evaluation import load_actor, numpy_policy
 
 ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 GRID_TRANSITIONS = 6 * 6 * 3
@@ -142,6 +143,7 @@ def rounds(work: Path) -> list[dict[str, list[object]]]:
                        '--json'],
          'value': [*POEM, 'value', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--json'],
          'bag-info': [*POEM, 'bag', 'info', 'grid', '--json'],
+         'config-show': [*POEM, 'config', 'show', 'tiny.yaml'],
          'bag-export': [*POEM, 'bag', 'export', 'grid', '--out', 'grid.npz']},
         {'evaluate': [*POEM, 'evaluate', 'run-a', '--json', '--plot'],
          'evaluate-lqr': [*POEM, 'evaluate', 'lqr-run', '--json'],
@@ -175,7 +177,7 @@ def results(work: Path) -> dict[str, subprocess.CompletedProcess[str]]:
 
 
 SUBCOMMANDS = [[], ['generate'], ['fit'], ['evaluate'], ['value'], ['gradcheck'], ['bench'], ['bag'],
-               ['bag', 'info'], ['bag', 'export']]
+               ['bag', 'info'], ['bag', 'export'], ['config'], ['config', 'show']]
 
 
 @pytest.mark.parametrize('sub', SUBCOMMANDS, ids=lambda s: ' '.join(s) or 'poem')
@@ -254,12 +256,12 @@ def test_value_json(results: dict) -> None:
 def test_value_of_a_runs_actor_is_its_closed_form_value(work: Path, results: dict) -> None:
     out = json_of(results['value-actor'])
     assert out['policy'] == 'actor of lqr-run'
-    cfg = load_config(work / 'lqr.yaml')
+    cfg = load_setup(work / 'lqr.yaml')
     params = LQRParams.from_config(cfg)
     gain = linear_gain_of(numpy_policy(load_actor(work / 'lqr-run')), params.state_dim)
     assert gain is not None
     states = np.asarray(out['states'])
-    p = policy_value_matrix(params, gain, cfg['gamma'])
+    p = policy_value_matrix(params, gain, cfg.gamma)
     np.testing.assert_allclose(out['v_true'], -np.einsum('ni,ij,nj->n', states, p, states), rtol=1e-9)
     assert out['v_true'] != json_of(results['value'])['v_true']  # the run's gain, not the behaviour's
 
@@ -289,13 +291,26 @@ def test_bag_info_json(results: dict) -> None:
 
 def test_bag_export_round_trips(work: Path, results: dict) -> None:
     from poem_ros.bags import read_transitions
-    from poem_ros.config import load_config
+    from poem_ros.settings import load_setup
     from poem_ros.core.dataset import Transitions
     from poem_ros.envs.generators import generate
     ok(results['bag-export'])
     exported = Transitions.from_npz(str(work / 'grid.npz'))
-    cfg = load_config(work / 'tiny.yaml')
+    cfg = load_setup(work / 'tiny.yaml')
     for expected in (read_transitions([work / 'grid'], cfg), generate(cfg, grid=(6, 6, 3), seed=0)):
         assert len(exported) == len(expected) == GRID_TRANSITIONS
         for key in ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes'):
             assert np.array_equal(getattr(exported, key), getattr(expected, key)), key
+
+
+def test_config_show_prints_every_key_resolved_and_commented(work: Path, results: dict) -> None:
+    text = ok(results['config-show']).stdout
+    (work / 'shown.yaml').write_text(text)
+    assert load_setup(work / 'shown.yaml') == load_setup(work / 'tiny.yaml')
+    assert 'components: [4]  # k, or a list of k' in text and '[≥ 1]' in text
+
+
+def test_config_help_describes_every_key(tmp_path: Path) -> None:
+    out = ok(poem(tmp_path, 'config', '--help')).stdout
+    assert 'guard.pessimism: objective mean − pessimism · spread over the ensemble [≥ 0]' in out
+    assert 'system.name: which system' in out

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.model import (Layout, ModelSettings, PoemModel, build_columns, dequantize_actions, fit_model,
+from poem_ros.core.model import (Layout, PoemModel, build_columns, dequantize_actions, fit_model,
                                  quantisation_scale)
 from poem_ros.core.policies import LinearActor, MLPActor
 from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.settings import MixtureSettings
 
 
 
@@ -144,7 +145,7 @@ def _pendulum_like(n: int = 300, seed: int = 0, discrete: bool = True) -> Transi
 def test_build_columns_layout_and_dequantisation() -> None:
     data = _pendulum_like()
     sm = StateMap(2, (0,))
-    joint, lay = build_columns(data, sm, 0.9, ModelSettings(), np.array([-2.0]), np.array([2.0]),
+    joint, lay = build_columns(data, sm, 0.9, MixtureSettings(tol=1e-6), np.array([-2.0]), np.array([2.0]),
                                np.random.default_rng(0))
     assert lay == Layout(3, 1, False) and joint.shape == (len(data), lay.dim)
     np.testing.assert_allclose(joint[:, lay.s], sm.forward(torch.as_tensor(data.states)).numpy())
@@ -155,14 +156,14 @@ def test_build_columns_layout_and_dequantisation() -> None:
     np.testing.assert_array_equal(np.digitize(a, [-2 / 3, 2 / 3]), np.digitize(data.actions[:, 0], [-2 / 3, 2 / 3]))
     assert np.unique(a).size == len(data)
     assert np.all(np.isfinite(joint[:, lay.q]))
-    raw, _ = build_columns(data, sm, 0.9, ModelSettings(dequantize=False), np.array([-2.0]), np.array([2.0]),
+    raw, _ = build_columns(data, sm, 0.9, MixtureSettings(tol=1e-6, dequantize=False), np.array([-2.0]), np.array([2.0]),
                            np.random.default_rng(0))
     np.testing.assert_array_equal(raw[:, lay.a.start], data.actions[:, 0])
 
 
 def test_action_floor_without_dequantisation() -> None:
     data = _pendulum_like(600)
-    model, _ = fit_model(data, StateMap(2, (0,)), 0.9, ModelSettings(components=(6,), dequantize=False),
+    model, _ = fit_model(data, StateMap(2, (0,)), 0.9, MixtureSettings(tol=1e-6, components=(6,), dequantize=False),
                          np.array([-2.0]), np.array([2.0]), 0)
     j = model.layout.a.start
     std_phys = torch.sqrt(model.mixture.covariances[:, j, j]) * model.scaler.std[j]
@@ -174,7 +175,7 @@ def test_action_floor_without_dequantisation() -> None:
 def test_to_numpy_from_numpy_round_trip(tmp_path: Path) -> None:
     data = _pendulum_like()
     sm = StateMap(2, (0,))
-    model, _ = fit_model(data, sm, 0.9, ModelSettings(components=(4,)), np.array([-2.0]), np.array([2.0]), 0)
+    model, _ = fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(4,)), np.array([-2.0]), np.array([2.0]), 0)
     np.savez(tmp_path / 'mixture.npz', **model.to_numpy())
     with np.load(tmp_path / 'mixture.npz') as z:
         back = PoemModel.from_numpy(dict(z))
@@ -193,9 +194,9 @@ def test_to_numpy_from_numpy_round_trip(tmp_path: Path) -> None:
 def test_dirichlet_process_chooses_k_below_its_truncation() -> None:
     data = _pendulum_like()
     sm = StateMap(2, (0,))
-    model, scores = fit_model(data, sm, 0.9, ModelSettings(components=(30,), select_k='dp'), np.array([-2.0]),
+    model, scores = fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(30,), select_k='dp'), np.array([-2.0]),
                               np.array([2.0]), 0)
-    again, _ = fit_model(data, sm, 0.9, ModelSettings(components=(30,), select_k='dp'), np.array([-2.0]),
+    again, _ = fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(30,), select_k='dp'), np.array([-2.0]),
                          np.array([2.0]), 0)
     assert 1 < model.k < 30 and scores == {} and again.k == model.k
 
@@ -209,7 +210,7 @@ def test_reward_vector_is_in_physical_units() -> None:
     s2 = 0.8 * s + 0.2 * a
     data = Transitions(s, a, r, s2, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
     inf = np.full(1, np.inf)
-    model, _ = fit_model(data, StateMap(2), 0.9, ModelSettings(components=(3,)), -inf, inf, 0)
+    model, _ = fit_model(data, StateMap(2), 0.9, MixtureSettings(tol=1e-6, components=(3,)), -inf, inf, 0)
     with torch.no_grad():
         pred = (model.features(torch.as_tensor(s), torch.as_tensor(a)) @ model.reward).numpy()
     # r is exactly linear in a, so every component's regression recovers it: only the ridge blurs it
@@ -230,7 +231,7 @@ def _quadratic_reward_model(experts: str) -> tuple[PoemModel, np.ndarray]:
     r = -(s ** 2 + a ** 2)[:, 0]
     data = Transitions(s, a, r, 0.5 * s + a, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
     inf = np.full(1, np.inf)
-    model, _ = fit_model(data, StateMap(1), 0.5, ModelSettings(components=(6,), reward_experts=experts), -inf, inf, 0)
+    model, _ = fit_model(data, StateMap(1), 0.5, MixtureSettings(tol=1e-6, components=(6,), reward_experts=experts), -inf, inf, 0)
     return model, r
 
 
@@ -278,7 +279,7 @@ def test_policy_features_use_the_actor() -> None:
     a = rng.uniform(-1, 1, (n, 2))
     data = Transitions(s, a, -(s ** 2).sum(1), 0.5 * s + a, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
     inf = np.full(2, np.inf)
-    model, _ = fit_model(data, StateMap(2), 0.9, ModelSettings(components=(3,)), -inf, inf, 0)
+    model, _ = fit_model(data, StateMap(2), 0.9, MixtureSettings(tol=1e-6, components=(3,)), -inf, inf, 0)
     actor = LinearActor(2, 2, 'full', torch.tensor([[0.3, -0.2], [0.1, 0.4]], dtype=torch.float64), None)
     x = torch.as_tensor(s[:10])
     with torch.no_grad():

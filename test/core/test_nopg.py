@@ -9,18 +9,18 @@ import pytest
 import torch
 from tiny_lqr import LQR
 
-from poem_ros.config import load_config
-from poem_ros.core.nopg import KernelObjective, KernelSettings, cv_bandwidths, fit_kernel_model
+from poem_ros.settings import NopgSettings, load_setup
+from poem_ros.core.nopg import KernelObjective, cv_bandwidths, fit_kernel_model
 from poem_ros.core.poem import SemiGradientObjective
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import make_actor, state_map_for
+from poem_ros.learn.objective import make_actor, state_map_of
 
 
 def _problem(sparse_k: int = 0, chunk: int = 7, gamma: float = 0.9):
-    cfg = load_config(None, overrides={**LQR, 'gamma': gamma, 'policy': {'kind': 'mlp', 'hidden': [6]}})
+    cfg = load_setup(None, overrides={**LQR, 'gamma': gamma, 'policy': {'kind': 'mlp', 'hidden': [6]}})
     data = generate(cfg, episodes=6, steps=8, seed=0)
-    sm = state_map_for(cfg)
-    model = fit_kernel_model(data, sm, KernelSettings(action_factor=1.0, sparse_k=sparse_k, chunk=chunk,
+    sm = state_map_of(cfg)
+    model = fit_kernel_model(data, sm, NopgSettings(action_bandwidth_factor=1.0, sparse_k=sparse_k, chunk=chunk,
                                                       cv_bandwidths=8))
     s0 = torch.as_tensor(np.random.default_rng(1).uniform(-1, 1, (5, 2)))
     actor = make_actor(cfg, sm, data, 0)[0]
@@ -81,8 +81,8 @@ def test_terminal_rows_are_zero() -> None:
     term = data.terminated.copy()
     term[::5] = True
     data = dataclasses.replace(data, terminated=term)
-    cfg = load_config(None, overrides=LQR)
-    model = fit_kernel_model(data, state_map_for(cfg), KernelSettings(cv_bandwidths=8))
+    cfg = load_setup(None, overrides=LQR)
+    model = fit_kernel_model(data, state_map_of(cfg), NopgSettings(cv_bandwidths=8))
     p = model.p_matrix(actor)
     assert float(p[::5].abs().max()) == 0.0
     assert torch.allclose(p[1::5].sum(1), torch.ones_like(p[1::5, 0]))
@@ -91,7 +91,7 @@ def test_terminal_rows_are_zero() -> None:
 def test_cv_bandwidths_scale_with_the_data_and_the_factor() -> None:
     rng = np.random.default_rng(0)
     x = rng.normal(size=(400, 2)) * np.array([1.0, 10.0])
-    settings = KernelSettings(cv_bandwidths=20)
+    settings = NopgSettings(cv_bandwidths=20)
     bw = cv_bandwidths(x, 1.0, settings)
     assert 0 < bw[0] < 1.5 and 5 * bw[0] < bw[1] < 20 * bw[0]
     assert np.allclose(cv_bandwidths(x, 3.0, settings), 3.0 * bw)

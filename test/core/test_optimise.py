@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from poem_ros.core.optimise import OptimiserSettings, optimise
-from poem_ros.core.poem import EnsembleObjective, SingularSystemError
+from poem_ros.core.poem import EnsembleObjective
+from poem_ros.errors import SingularSystemError
 from tiny_lqr import tiny_lqr
 
 @pytest.fixture(scope='module')

@@ -8,12 +8,14 @@ import torch
 
 from tiny_lqr import LQR, tiny_lqr
 
-from poem_ros.config import load_config
+from poem_ros.settings import load_setup
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.model import fit_model
-from poem_ros.core.poem import EnsembleObjective, Objective, solve_value
+from poem_ros.core.bellman import solve_value
+from poem_ros.core.poem import EnsembleObjective, Objective
 from poem_ros.core.transition import BlockIntegral
-from poem_ros.pipeline import action_limits, make_actor, model_settings, objective_for, state_map_for
+from poem_ros.envs.systems import make_system
+from poem_ros.learn.objective import make_actor, member_objective, state_map_of
 
 
 def _problem(integral: str, covariance: str, policy: str = 'linear', k: int = 6):
@@ -132,17 +134,17 @@ def test_pessimistic_ensemble_solves_each_member_once_and_accumulates_scaled() -
 
 
 def test_terminal_transitions_end_the_value() -> None:
-    cfg = load_config(None, overrides={**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'}})
+    cfg = load_setup(None, overrides={**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'}})
     rng = np.random.default_rng(0)
     s = rng.uniform(-1, 1, (400, 2))
     a = rng.normal(size=(400, 2))
     r = -(s ** 2).sum(1) - (a ** 2).sum(1)
     data = Transitions(s, a, r, s * 1.1, np.ones(400, bool), np.zeros(400, bool), np.arange(400))
-    sm = state_map_for(cfg)
-    low, high = action_limits(cfg)
-    model, _ = fit_model(data, sm, cfg['gamma'], model_settings(cfg), low, high, 0)
+    sm = state_map_of(cfg)
+    system = make_system(cfg)
+    model, _ = fit_model(data, sm, cfg.gamma, cfg.mixture, system.action_low, system.action_high, 0, cfg.qvalue)
     assert model.layout.cont is not None
-    obj = objective_for(cfg, model, s[:10], s[:10], 0)
+    obj = member_objective(cfg, model, s[:10], s[:10], 0)
     actor, _, _ = make_actor(cfg, sm, data, 0)
     with torch.no_grad():
         reward_model = (model.policy_features(obj.initial_states, actor) @ model.reward).mean()

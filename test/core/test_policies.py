@@ -95,7 +95,7 @@ def test_linear_actor_bound_and_refusals() -> None:
         torch.testing.assert_close(u, torch.tensor([1.0, 2.0], dtype=torch.float64)
                                    * torch.tanh(3.0 * s / torch.tensor([1.0, 2.0], dtype=torch.float64)))
     assert torch.all(u.abs() <= torch.tensor([1.0, 2.0], dtype=torch.float64))
-    with pytest.raises(ValueError, match='diagonal gain'):
+    with pytest.raises(ValueError, match='diagonal needs'):
         LinearActor(3, 2, 'diagonal', torch.zeros(2, 3, dtype=torch.float64), None)
     with pytest.raises(ValueError, match='gain_structure'):
         LinearActor(2, 2, 'banded', g, None)

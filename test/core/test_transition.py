@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.model import ModelSettings, fit_model
+from poem_ros.core.model import fit_model
 from poem_ros.core.policies import LinearActor
 from poem_ros.core.representation import StateMap
 from poem_ros.core.transition import BlockIntegral, make_integral, sobol_sets, standard_nodes
+from poem_ros.settings import MixtureSettings
 
 
 
@@ -155,7 +156,7 @@ def _data(terminal: bool = False, n: int = 400, seed: int = 0) -> Transitions:
 
 def _model(terminal: bool = False):
     inf = np.full(2, np.inf)
-    model, _ = fit_model(_data(terminal), StateMap(2), 0.5, ModelSettings(components=(K,)), -inf, inf, 0)
+    model, _ = fit_model(_data(terminal), StateMap(2), 0.5, MixtureSettings(tol=1e-6, components=(K,)), -inf, inf, 0)
     return model
 
 

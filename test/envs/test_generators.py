@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from poem_ros.config import load_config
+from poem_ros.settings import load_setup
 from poem_ros.envs.generators import (generate, noisy_linear_episodes, pendulum_grid, policy_episodes,
                                       random_episodes)
 from poem_ros.envs.lqr import LQRParams, lqr_step, thesis_params
@@ -89,16 +89,16 @@ def test_policy_episodes_clips_and_takes_fixed_starts():
 
 def test_generate_grid_and_lqr_grid_error():
     """generate builds the grid for the pendulum and refuses it for the LQR."""
-    cfg = load_config()
+    cfg = load_setup()
     data = generate(cfg, grid=(50, 50, 3))
     assert len(data) == 7500
     with pytest.raises(ValueError, match='pendulum'):
-        generate(load_config(overrides=LQR_CFG), grid=(5, 5, 3))
+        generate(load_setup(overrides=LQR_CFG), grid=(5, 5, 3))
 
 
 def test_generate_default_pendulum_episodes():
     """generate with the default config gives pendulum episodes from the data box."""
-    cfg = load_config()
+    cfg = load_setup()
     data = generate(cfg, episodes=4, steps=25)
     assert len(data) == 100 and data.num_episodes == 4
     starts = data.states[data.episode_starts]
@@ -109,7 +109,7 @@ def test_generate_default_pendulum_episodes():
                                        {'behavior': {'kind': 'noisy-linear', 'gain': [-1.0, -0.5]}}])
 def test_generate_is_deterministic(overrides):
     """Same seed, same data; another seed, other data."""
-    cfg = load_config(overrides=overrides)
+    cfg = load_setup(overrides=overrides)
     a = generate(cfg, episodes=5, steps=12, seed=7)
     b = generate(cfg, episodes=5, steps=12, seed=7)
     c = generate(cfg, episodes=5, steps=12, seed=8)
@@ -119,7 +119,7 @@ def test_generate_is_deterministic(overrides):
 
 def test_generate_lqr_uses_initial_state_box_and_noisy_linear():
     """For the LQR, generate starts in initial_state's box and logs true transitions."""
-    cfg = load_config(overrides=LQR_CFG)
+    cfg = load_setup(overrides=LQR_CFG)
     data = generate(cfg, episodes=30, steps=5, seed=3)
     starts = data.states[data.episode_starts]
     assert np.all(np.abs(starts) <= 2.0) and np.abs(starts).max() > 1.0
@@ -133,13 +133,13 @@ def test_generate_lqr_uses_initial_state_box_and_noisy_linear():
 def test_behaviour_kinds():
     """Every behaviour kind gives (n, da) actions; energy is pendulum-only."""
     rng = np.random.default_rng(0)
-    cfg = load_config(overrides=LQR_CFG)
+    cfg = load_setup(overrides=LQR_CFG)
     system = make_system(cfg)
     x = np.ones((3, 2))
     np.testing.assert_array_equal(behaviour_policy(cfg, system, rng, kind='zero')(x), np.zeros((3, 2)))
     assert behaviour_policy(cfg, system, rng, kind='random')(x).shape == (3, 2)
     with pytest.raises(ValueError, match='pendulum'):
         behaviour_policy(cfg, system, rng, kind='energy')
-    pend = load_config()
+    pend = load_setup()
     u = behaviour_policy(pend, make_system(pend), rng, kind='energy')(np.array([[np.pi, 0.0]]))
     assert u.shape == (1, 1) and abs(u[0, 0]) == 2.0

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from poem_ros.config import load_config
+from poem_ros.envs.systems import make_system
+from poem_ros.settings import load_setup
 from poem_ros.envs.lqr import (InitialStates, LQRParams, UnstableGainError, expected_return,
                                expected_return_gradient, lqr_step, optimal_gain, policy_value_matrix,
                                thesis_params)
@@ -25,7 +26,7 @@ def _full_gain(rng: np.random.Generator) -> np.ndarray:
 
 def test_from_config_reads_row_major():
     """LQRParams reshapes the config's row-major lists."""
-    cfg = load_config(overrides={'system': {'name': 'lqr', 'A': [1.0, 2.0, 3.0, 4.0]}})
+    cfg = load_setup(overrides={'system': {'name': 'lqr', 'A': [1.0, 2.0, 3.0, 4.0]}})
     p = LQRParams.from_config(cfg)
     np.testing.assert_array_equal(p.A, [[1.0, 2.0], [3.0, 4.0]])
     np.testing.assert_array_equal(p.Q, np.diag([0.4, 0.8]))
@@ -76,16 +77,18 @@ def test_second_moments():
     assert drawn.shape == (10, 2) and set(map(tuple, drawn)) <= {(1.0, 2.0), (3.0, -1.0)}
 
 
-def test_initial_states_from_config():
-    """InitialStates.from_config handles fixed, uniform and refuses data."""
-    cfg = load_config(overrides={'system': {'name': 'lqr'},
-                                 'initial_state': {'kind': 'fixed', 'value': [1.0, 2.0, 3.0, 4.0]}})
-    np.testing.assert_array_equal(InitialStates.from_config(cfg).points, [[1.0, 2.0], [3.0, 4.0]])
-    cfg = load_config(overrides={'initial_state': {'kind': 'uniform', 'low': [-2.0, -1.0]}})
-    init = InitialStates.from_config(cfg)
+def test_initial_states_of_the_lqr_system():
+    """µ0 of the truth: fixed points, the uniform box, and data's start box for kind 'data'."""
+    cfg = load_setup(overrides={'system': {'name': 'lqr'},
+                                'initial_state': {'kind': 'fixed', 'value': [1.0, 2.0, 3.0, 4.0]}})
+    np.testing.assert_array_equal(make_system(cfg).initial_states(cfg).points, [[1.0, 2.0], [3.0, 4.0]])
+    cfg = load_setup(overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'uniform', 'low': [-2.0, -1.0]}})
+    init = make_system(cfg).initial_states(cfg)
     assert init.kind == 'uniform' and list(init.low) == [-2.0, -1.0]
-    with pytest.raises(ValueError):
-        InitialStates.from_config(load_config(overrides={'initial_state': {'kind': 'data'}}))
+    cfg = load_setup(overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'data'},
+                                'data': {'initial_low': [-0.5, -0.5], 'initial_high': [0.5, 0.5]}})
+    init = make_system(cfg).initial_states(cfg)
+    assert init.kind == 'uniform' and list(init.high) == [0.5, 0.5]
 
 
 @pytest.mark.parametrize('init', [

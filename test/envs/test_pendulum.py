@@ -6,7 +6,7 @@ import gymnasium
 import numpy as np
 import pytest
 
-from poem_ros.config import load_config
+from poem_ros.settings import load_setup
 from poem_ros.envs.pendulum import (PendulumParams, energy_swingup_policy, gym_mean_return,
                                     hanging_down_return, pendulum_reward, pendulum_step, rollout,
                                     wrap_angle)
@@ -65,8 +65,8 @@ def test_wrap_angle_range():
 
 
 def test_params_from_config():
-    """PendulumParams reads cfg['system']."""
-    cfg = load_config(overrides={'system': {'g': 9.81, 'dt': 0.02}})
+    """PendulumParams reads cfg.system."""
+    cfg = load_setup(overrides={'system': {'g': 9.81, 'dt': 0.02}})
     assert PendulumParams.from_config(cfg) == PendulumParams(dt=0.02, g=9.81)
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from poem_ros.config import load_config
+from poem_ros.settings import load_setup
 from poem_ros.envs.pendulum import PendulumParams, pendulum_step
 from poem_ros.envs.simulator import EpisodeSim, check_command
 
@@ -15,7 +15,7 @@ LQR_YAML = Path(__file__).resolve().parents[2] / 'config' / 'lqr.yaml'
 
 
 def test_episodes_step_like_the_pendulum_and_truncate() -> None:
-    cfg = load_config(overrides={'system': {'episode_steps': 3}})
+    cfg = load_setup(overrides={'system': {'episode_steps': 3}})
     sim = EpisodeSim(cfg, log=True)
     s = sim.reset()
     assert np.array_equal(s, [np.pi, 0.0]) and sim.running
@@ -36,7 +36,7 @@ def test_episodes_step_like_the_pendulum_and_truncate() -> None:
 
 
 def test_uniform_starts_are_seeded_and_end_marks_truncated(tmp_path) -> None:
-    cfg = load_config(overrides={'initial_state': {'kind': 'uniform', 'low': [-1.0, -2.0], 'high': [1.0, 2.0]},
+    cfg = load_setup(overrides={'initial_state': {'kind': 'uniform', 'low': [-1.0, -2.0], 'high': [1.0, 2.0]},
                                  'sim': {'seed': 4}})
     a, b = EpisodeSim(cfg, log=True), EpisodeSim(cfg)
     starts = [a.reset() for _ in range(3)]
@@ -50,7 +50,7 @@ def test_uniform_starts_are_seeded_and_end_marks_truncated(tmp_path) -> None:
 
 
 def test_lqr_terminates_when_the_state_leaves_the_bound() -> None:
-    cfg = load_config(LQR_YAML, overrides={'sim': {'terminate_above': 1.5},
+    cfg = load_setup(LQR_YAML, overrides={'sim': {'terminate_above': 1.5},
                                                     'initial_state': {'kind': 'fixed', 'value': [1.0, 1.0]}})
     sim = EpisodeSim(cfg)
     sim.reset()
@@ -60,12 +60,12 @@ def test_lqr_terminates_when_the_state_leaves_the_bound() -> None:
 
 @pytest.mark.parametrize('values, why', [([1.0, 2.0], '2 value'), ([float('nan')], 'NaN'), ([], '0 value')])
 def test_check_command_refuses(values, why) -> None:
-    system = EpisodeSim(load_config()).system
+    system = EpisodeSim(load_setup()).system
     action, reason = check_command(values, system)
     assert action is None and why in reason
 
 
 def test_check_command_clamps() -> None:
-    system = EpisodeSim(load_config()).system
+    system = EpisodeSim(load_setup()).system
     action, reason = check_command([5.0], system)
     assert action.tolist() == [2.0] and reason == ''

@@ -15,7 +15,7 @@ import pytest
 from node_helpers import params
 from ros_helpers import spin_until
 
-from poem_ros.config import dump_parameters, load_config
+from poem_ros.settings import dump_parameters, load_setup
 
 TINY = {'gamma': 0.95, 'data': {'grid': [8, 8, 3]}, 'mixture': {'components': [4], 'max_iter': 30},
         'guard': {'holdout_fraction': 0.0}, 'policy': {'hidden': [8]}, 'optimizer': {'iterations': 3},
@@ -26,8 +26,8 @@ TINY = {'gamma': 0.95, 'data': {'grid': [8, 8, 3]}, 'mixture': {'components': [4
 def tiny_run(tmp_path_factory) -> Path:
     """A finished pendulum run fitted to an 8 x 8 x 3 grid."""
     from poem_ros.envs.generators import generate
-    from poem_ros.pipeline import fit_run
-    cfg = load_config(overrides=TINY)
+    from poem_ros.learn.run import fit_run
+    cfg = load_setup(overrides=TINY)
     out = tmp_path_factory.mktemp('run') / 'run'
     fit_run(cfg, generate(cfg, grid=[8, 8, 3]), out, seed=0)
     return out
@@ -50,7 +50,7 @@ def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor,
     assert spin_until(executor, lambda: sim.finished, timeout=60.0)
     assert spin_until(executor, lambda: rec.totals['/pendulum/episode'] >= 2, timeout=5.0)
     rec.close()
-    cfg = load_config(overrides=tree)
+    cfg = load_setup(overrides=tree)
     over_topics = closed_loop_returns([tmp_path / 'bags' / 'bag_0000'], cfg)
     offline = evaluate_run(tiny_run, cfg)['hanging_down_40']
     assert len(over_topics) == 1 and sim.timeouts == 0 and server.answered == 41
@@ -59,7 +59,7 @@ def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor,
 
 def test_demo_as_node_processes_agrees_with_offline(tmp_path):
     cfg_file = tmp_path / 'tiny.yaml'
-    cfg_file.write_text(dump_parameters(load_config(overrides=TINY)))
+    cfg_file.write_text(dump_parameters(load_setup(overrides=TINY)))
     proc = subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', 'demo', '--config', str(cfg_file),
                            '--out', str(tmp_path / 'demo'), '--json', '--timeout', '300'],
                           capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)

@@ -12,7 +12,7 @@ from ros_helpers import spin_until
 from tiny_lqr import LQR
 
 from poem_ros.bags import write_bag
-from poem_ros.config import dump_parameters, load_config
+from poem_ros.settings import dump_parameters, load_setup
 from poem_ros.envs.generators import generate
 from poem_ros.nodes.processes import ros_env, start_node
 
@@ -22,7 +22,7 @@ TREE = {**LQR, 'mixture': {'components': [3], 'max_iter': 30}, 'guard': {'holdou
 
 @pytest.fixture
 def lqr_bag(tmp_path: Path) -> Path:
-    cfg = load_config(overrides=TREE)
+    cfg = load_setup(overrides=TREE)
     write_bag(tmp_path / 'bag', generate(cfg, episodes=20, steps=10, seed=0), cfg)
     return tmp_path / 'bag'
 
@@ -65,7 +65,7 @@ def test_fits_in_a_thread_reports_progress_and_announces(ros_context, executor, 
 
 
 def test_killed_mid_fit_announces_nothing(ros_context, executor, lqr_bag, tmp_path):
-    cfg = load_config(overrides={**TREE, 'optimizer': {'iterations': 100000},
+    cfg = load_setup(overrides={**TREE, 'optimizer': {'iterations': 100000},
                                  'learner': {'bags': [str(lqr_bag)], 'out_dir': str(tmp_path / 'runs')}})
     (tmp_path / 'p.yaml').write_text(dump_parameters(cfg))
     got = _listener(ros_context, executor)

@@ -12,7 +12,7 @@ from node_helpers import params
 from ros_helpers import spin_until
 
 from poem_ros.bags import bag_info, read_bag
-from poem_ros.config import dump_parameters, load_config, resolve
+from poem_ros.settings import dump_parameters, load_setup, setup_from_tree
 from poem_ros.nodes.processes import ros_env, start_node
 
 
@@ -44,7 +44,7 @@ def _publisher(ros_context):
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_closes_the_bag_with_every_message_received(ros_context, executor, tmp_path, sig):
-    cfg = load_config(overrides={'recorder': {'out': str(tmp_path / 'bags'), 'report_every_s': 0.2}})
+    cfg = load_setup(overrides={'recorder': {'out': str(tmp_path / 'bags'), 'report_every_s': 0.2}})
     (tmp_path / 'p.yaml').write_text(dump_parameters(cfg))
     proc = start_node('recorder', tmp_path / 'p.yaml', tmp_path / 'logs', env=ros_env())
     node, pubs, episode = _publisher(ros_context)
@@ -84,7 +84,7 @@ def test_split_by_size_starts_new_bags_at_episode_starts(ros_context, executor, 
     rec.close()
     bags = sorted((tmp_path / 'bags').iterdir())
     assert len(bags) >= 2 and [b.name for b in bags][:2] == ['bag_0000', 'bag_0001']
-    cfg = resolve(tree)
+    cfg = setup_from_tree(tree)
     parts = [read_bag(b, cfg) for b in bags]
     assert all(problems == [] for _, problems in parts)
     assert sum(len(tr) for tr, _ in parts) == 60

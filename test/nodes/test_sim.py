@@ -7,7 +7,7 @@ from node_helpers import params
 from ros_helpers import spin_until
 
 from poem_ros.bags import read_bag
-from poem_ros.config import resolve
+from poem_ros.settings import setup_from_tree
 
 COMMON = {'system': {'episode_steps': 15},
           'initial_state': {'kind': 'uniform', 'low': [-3.0, -1.0], 'high': [3.0, 1.0]}}
@@ -28,7 +28,7 @@ def test_lockstep_bag_holds_exactly_the_sims_transitions(ros_context, executor, 
     assert spin_until(executor, lambda: sim.finished, timeout=30.0)
     assert spin_until(executor, lambda: rec.totals['/pendulum/episode'] >= 6, timeout=5.0)
     rec.close()
-    tr, problems = read_bag(tmp_path / 'bags' / 'bag_0000', resolve(COMMON))
+    tr, problems = read_bag(tmp_path / 'bags' / 'bag_0000', setup_from_tree(COMMON))
     expected = np.load(log)
     assert problems == [] and len(tr) == 45 and sim.timeouts == 0
     for key in expected.files:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from poem_ros.bags import write_bag
-from poem_ros.config import load_config
+from poem_ros.settings import load_setup
 from poem_ros.envs.generators import generate
 from poem_ros.report.compare import compare, markdown_table, merge, plot_compare
 
@@ -32,13 +32,13 @@ SMALL = """\
 @pytest.fixture(scope='module')
 def result(tmp_path_factory):
     root = tmp_path_factory.mktemp('compare')
-    cfg = load_config(None)
+    cfg = load_setup(None)
     bag = root / 'grid'
     write_bag(bag, generate(cfg, grid=(6, 6, 3), seed=0), cfg)
     ok, too_big = root / 'ok.yaml', root / 'big.yaml'
     ok.write_text(SMALL.format(k=4))
     too_big.write_text(SMALL.format(k=60))
-    res = compare({'grid': bag}, ['nopg', 'poem'], [0], {'nopg': ok, 'poem': too_big}, root / 'out', 'pendulum',
+    res = compare({'grid': bag}, ['nopg', 'poem'], [0], {'nopg': ok, 'poem': too_big}, root / 'out', 'hanging_down_500',
                   iterations=3)
     return root, res
 
@@ -71,12 +71,12 @@ def test_plot_renders(result, tmp_path: Path) -> None:
 
 def test_a_d3rlpy_baseline_is_a_cell_like_any_other(tmp_path: Path) -> None:
     pytest.importorskip('d3rlpy')
-    cfg = load_config(None)
+    cfg = load_setup(None)
     bag = tmp_path / 'grid'
     write_bag(bag, generate(cfg, grid=(5, 5, 3), seed=0), cfg)
     config = tmp_path / 'bc.yaml'
     config.write_text(SMALL.format(k=4) + '    baselines:\n      steps: 20\n      steps_per_epoch: 10\n')
-    res = compare({'grid': bag}, ['bc'], [0], {'bc': config}, tmp_path / 'out', 'pendulum', threads=1)
+    res = compare({'grid': bag}, ['bc'], [0], {'bc': config}, tmp_path / 'out', 'hanging_down_500', threads=1)
     agg = res['table']['grid']['bc']
     assert agg['seeds'] == 1 and agg['gradient_steps'] == 20 and res['cells'][0]['model_size'] > 0
     assert np.isfinite(agg['mean']) and '| grid | bc |' in markdown_table(res)

@@ -1,4 +1,4 @@
-"""The one pipeline `poem fit` and the learner share: guards wired in, atomic run dir, resume."""
+"""The one job `poem fit` and the learner share: guards wired in, atomic run dir, resume, every estimator."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ import pytest
 import torch
 from tiny_lqr import LQR
 
-from poem_ros.config import load_config
 from poem_ros.envs.generators import generate
-from poem_ros.pipeline import RunError, bootstrap_episodes, fit_run, prepare
+from poem_ros.errors import RunError
+from poem_ros.learn.objective import bootstrap_episodes, build_objective
+from poem_ros.learn.run import fit_run
+from poem_ros.settings import load_setup
 
 OVERRIDES = {**LQR, 'mixture': {'components': [4]},
              'transition': {'integral': 'unscented', 'support': 50},
@@ -24,7 +26,7 @@ OVERRIDES = {**LQR, 'mixture': {'components': [4]},
 @pytest.fixture(scope='module')
 def setup():
     torch.set_num_threads(1)
-    cfg = load_config(None, overrides=OVERRIDES)
+    cfg = load_setup(None, overrides=OVERRIDES)
     return cfg, generate(cfg, episodes=40, steps=6, seed=0)
 
 
@@ -47,9 +49,9 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
 
 def test_dirichlet_k_is_chosen_once_and_shared_by_the_ensemble(setup) -> None:
     cfg, data = setup
-    cfg = load_config(None, overrides={**OVERRIDES, 'mixture': {'components': [12], 'select_k': 'dp'}})
+    cfg = load_setup(None, overrides={**OVERRIDES, 'mixture': {'components': [12], 'select_k': 'dp'}})
     said: list[str] = []
-    problem = prepare(cfg, data, 0, said.append)
+    problem = build_objective(cfg, data, 0, said.append)
     ks = {m.k for m in problem.models}
     assert len(problem.models) == 2 and len(ks) == 1 and 1 < ks.pop() < 12
     assert sum('Dirichlet process' in line for line in said) == 1
@@ -79,7 +81,7 @@ def test_interrupted_fit_resumes_to_the_same_result(tmp_path: Path, setup) -> No
 def test_other_methods_write_the_same_run_and_raise_j_hat(tmp_path: Path, setup, method: str) -> None:
     """NOPG's kernels and the semi-gradient sit behind the same optimiser and write the same files."""
     cfg, data = setup
-    cfg = load_config(None, overrides={**OVERRIDES, 'method': method, 'guard': {'holdout_fraction': 0.0},
+    cfg = load_setup(None, overrides={**OVERRIDES, 'method': method, 'guard': {'holdout_fraction': 0.0},
                                        'optimizer': {'iterations': 15, 'lr': 0.02},
                                        'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0}})
     summary = fit_run(cfg, data, tmp_path / method, seed=0)
@@ -110,7 +112,7 @@ def test_bootstrap_ensemble_fits_each_member_on_its_own_resample(setup) -> None:
 
     def problem(log=lambda _: None, **guard):
         over = {**OVERRIDES, 'guard': {**OVERRIDES['guard'], 'holdout_fraction': 0.0, **guard}}
-        return prepare(load_config(None, overrides=over), data, 0, log)
+        return build_objective(load_setup(None, overrides=over), data, 0, log)
 
     said: list[str] = []
     boot, seeds = problem(said.append, ensemble_data='bootstrap'), problem()

@@ -1,0 +1,200 @@
+"""The estimators behind `poem fit` (the config's ``method``), one registry for all of them.
+
+A model estimator (poem, semi, nopg) builds a :class:`~poem_ros.learn.objective.Problem` and ascends it with
+the one optimiser; an offline-RL estimator (d3rlpy's td3bc, iql, cql, bc) trains d3rlpy's algorithm on the same
+transitions. Both fill the same ``RUN.partial`` directory (``learn/run.py`` makes it and renames it) and return
+what summary.json says of the fit.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from poem_ros.atomic import atomic_path, atomic_write_text
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.optimise import optimise
+from poem_ros.core.policies import export_actor, save_state
+from poem_ros.envs.systems import make_system
+from poem_ros.errors import DataError, UsageError
+from poem_ros.learn import objective as obj
+from poem_ros.settings import METHODS, Setup, dump_config
+
+__all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'REGISTRY']
+
+
+@dataclass(frozen=True)
+class Hooks:
+    """How a fit talks to its caller: log lines, one call per metrics row, and a stop request it polls."""
+
+    log: Callable[[str], None] = obj.no_log
+    on_iteration: Callable[[dict[str, Any]], None] | None = None
+    should_stop: Callable[[], bool] | None = None
+
+    def stopped(self) -> bool:
+        """Whether the caller asked the fit to stop."""
+        return self.should_stop is not None and self.should_stop()
+
+
+class Estimator:
+    """One value of ``method``: builds its objective (if it has one) and fills a run directory."""
+
+    name: str
+    help: str
+
+    def build(self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log) -> obj.Problem:
+        """The objective this estimator ascends."""
+        raise UsageError(f'method {self.name!r} learns without a model objective (d3rlpy trains its own critic); '
+                         'poem gradcheck, poem value and poem bench need poem, semi or nopg')
+
+    def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
+        """Fill ``partial`` with the run's files; the summary of the fit."""
+        raise NotImplementedError
+
+
+REGISTRY: dict[str, Estimator] = {}
+
+
+def register(est: Estimator) -> Estimator:
+    """Add an estimator under its name."""
+    REGISTRY[est.name] = est
+    return est
+
+
+def estimator(name: str) -> Estimator:
+    """The registered estimator of a method."""
+    if name not in REGISTRY:
+        raise UsageError(f"method must be one of {', '.join(METHODS)}, got {name!r}")
+    return REGISTRY[name]
+
+
+def _streamer(metrics: Any, hooks: Hooks) -> Callable[[dict[str, Any]], None]:
+    """A callback that appends each metrics row to the open metrics.jsonl at once, then passes it on."""
+    def record(row: dict[str, Any]) -> None:
+        metrics.write(json.dumps(row, default=float) + '\n')
+        metrics.flush()
+        if hooks.on_iteration is not None:
+            hooks.on_iteration(row)
+    return record
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process (MiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+@dataclass(frozen=True)
+class ModelEstimator(Estimator):
+    """An estimator with a model objective, ascended by :func:`~poem_ros.core.optimise.optimise`.
+
+    metrics.jsonl is streamed while optimising and rewritten whole at the end, so a resumed fit ends with every
+    iteration once.
+    """
+
+    name: str
+    help: str
+    builder: Callable[..., obj.Problem]
+
+    def build(self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log) -> obj.Problem:
+        """The estimator's Problem."""
+        return self.builder(setup, data, seed, log)
+
+    def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
+        """Build, optimise, and write config, model, metrics and the actor into ``partial``."""
+        partial.mkdir(parents=True, exist_ok=True)
+        problem = self.build(setup, data, seed, hooks.log)
+        atomic_write_text(partial / 'config.yaml', dump_config(setup))
+        for name, arrays in problem.model_files.items():
+            with atomic_path(partial / name, suffix='.npz') as tmp:
+                np.savez(tmp, **arrays)
+        t0 = time.perf_counter()
+        with open(partial / 'metrics.jsonl', 'w') as metrics:
+            result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
+                              partial / 'checkpoint.pt', _streamer(metrics, hooks), hooks.should_stop)
+        if hooks.stopped():
+            raise InterruptedError('fit stopped before it finished; the partial run can resume')
+        opt_seconds = time.perf_counter() - t0
+        atomic_write_text(partial / 'metrics.jsonl',
+                          ''.join(json.dumps(row, default=float) + '\n' for row in result.history))
+        problem.actor.load_state_dict(result.best_state)
+        j_final = problem.objective.evaluate(problem.actor)[0]
+        save_state(problem.actor, problem.spec, problem.state_map, problem.input_scale, partial / 'actor.state.pt')
+        export_actor(problem.actor, problem.spec['state_dim'], partial / 'actor.pt2')
+        summary = {
+            **problem.model_summary, 'gamma': setup.gamma,
+            'mixture_seconds': problem.fit_seconds, 'optimise_seconds': opt_seconds,
+            'seconds_per_iteration': opt_seconds / max(1, len(result.history)),
+            'iterations': len(result.history), 'rejected_steps': result.rejected_steps,
+            'selected_iteration': result.best_iteration, 'selection_score': result.best_score,
+            'selected_by': 'holdout' if problem.holdout is not None else 'last',
+            'j_hat': j_final, 'j_hat_last_iterate': result.final_j_hat, 'objective': problem.data_used,
+            'peak_rss_mb': _peak_rss_mb(),
+        }
+        if problem.spec['kind'] == 'linear':
+            summary['gain'] = problem.actor.matrix().detach().reshape(-1).tolist()
+        return summary
+
+
+@dataclass(frozen=True)
+class OfflineEstimator(Estimator):
+    """A d3rlpy algorithm with its defaults for baselines.steps gradient steps (d3rlpy.d3 in place of the model;
+    Ĵ does not exist). d3rlpy cannot resume, so an unfinished partial run starts afresh."""
+
+    name: str
+    help: str
+
+    def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
+        """Train and write config, d3rlpy.d3, metrics and the greedy actor into ``partial``."""
+        import shutil
+
+        from poem_ros.baselines import offline_rl as orl
+        d3rlpy = orl.require_d3rlpy()
+        if len(data) == 0:
+            raise DataError('no transitions to learn from')
+        system = make_system(setup)
+        sm = obj.state_map_of(setup)
+        base = setup.baselines
+        low, high = orl.action_box(data, system.action_low, system.action_high)
+        hooks.log(f'{self.name}: d3rlpy {d3rlpy.__version__} defaults, {base.steps} gradient steps on '
+                  f'{len(data)} transitions, actions scaled from {low.tolist()} … {high.tolist()} to [-1, 1]')
+        if partial.exists():
+            shutil.rmtree(partial)
+        partial.mkdir(parents=True)
+        atomic_write_text(partial / 'config.yaml', dump_config(setup))
+        d3rlpy.seed(seed)
+        dataset, rows = orl.d3rlpy_dataset(data, sm)
+        algo = orl.make_algorithm(self.name, low, high)
+        with open(partial / 'metrics.jsonl', 'w') as metrics:
+            t0 = time.perf_counter()
+            history = orl.train(algo, dataset, base.steps, base.steps_per_epoch, _streamer(metrics, hooks),
+                                hooks.should_stop)
+            seconds = time.perf_counter() - t0
+        if hooks.stopped():
+            raise InterruptedError('fit stopped before it finished')
+        orl.save_algorithm(algo, partial / 'd3rlpy.d3')
+        export_actor(orl.greedy_actor(algo, sm, low, high), data.state_dim, partial / 'actor.pt2')
+        steps = history[-1]['iteration'] if history else 0
+        return {
+            'd3rlpy_episodes': rows.episodes, 'components': orl.parameter_count(algo), 'd3rlpy': d3rlpy.__version__,
+            'algorithm_config': json.loads(algo.config.serialize()), 'gamma': algo.config.gamma,
+            'mixture_seconds': 0.0, 'optimise_seconds': seconds, 'seconds_per_iteration': seconds / max(1, steps),
+            'iterations': steps, 'selected_iteration': steps, 'selected_by': 'last', 'j_hat': None,
+            'peak_rss_mb': _peak_rss_mb(),
+        }
+
+
+register(ModelEstimator('poem', "POEM's mixture and the exact gradient of its closed-form Ĵ",
+                        obj.build_mixture_problem))
+register(ModelEstimator('semi', "POEM's mixture critic, ascended by the semi-gradient of OffPAC/DPG",
+                        lambda setup, data, seed, log: obj.build_mixture_problem(setup, data, seed, log, semi=True)))
+register(ModelEstimator('nopg', "NOPG's n × n kernel model", obj.build_kernel_problem))
+for _name, _help in (('td3bc', "d3rlpy's TD3+BC"), ('iql', "d3rlpy's IQL"), ('cql', "d3rlpy's CQL (continuous)"),
+                     ('bc', "d3rlpy's behaviour cloning")):
+    register(OfflineEstimator(_name, _help))

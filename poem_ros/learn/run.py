@@ -1,0 +1,82 @@
+"""Bags → run directory: the one job `poem fit` and the learner node both run (:func:`fit_bags`).
+
+The run directory is built under ``RUN.partial`` (where a checkpoint lets an interrupted fit resume) and
+renamed to ``RUN`` only when every file is written, so nothing half-finished ever looks like a run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from poem_ros.atomic import atomic_write_json
+from poem_ros.core.dataset import Transitions
+from poem_ros.errors import RunError
+from poem_ros.learn.estimators import Hooks, estimator
+from poem_ros.learn.objective import Log, no_log
+from poem_ros.settings import Setup
+
+__all__ = ['fit_run', 'fit_bags', 'progress_figures', 'limit_threads', 'partial_of']
+
+
+def partial_of(out: Path) -> Path:
+    """Where a run is built before it is complete: ``RUN.partial``."""
+    return out.with_name(out.name + '.partial')
+
+
+def limit_threads(threads: int = 2) -> None:
+    """Cap torch's threads (a fit shares this machine with the nodes and other fits)."""
+    import torch
+    torch.set_num_threads(max(1, min(threads, torch.get_num_threads())))
+
+
+def progress_figures(row: dict[str, Any]) -> dict[str, float]:
+    """What progress displays show of a metrics row: Ĵ and |∇| of an optimiser step, or a baseline's losses."""
+    if 'j_hat' in row:
+        return {'j_hat': row['j_hat'], 'grad_norm': row['grad_norm']}
+    return {k: v for k, v in row.items() if k.endswith('loss')}
+
+
+def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no_log,
+            on_iteration: Callable[[dict[str, Any]], None] | None = None,
+            should_stop: Callable[[], bool] | None = None, sources: list[str] | None = None) -> dict[str, Any]:
+    """The whole offline job on these transitions into a run directory; returns the summary (also summary.json)."""
+    out = Path(out)
+    if out.exists():
+        raise RunError(f'run directory {out} exists already; choose another --out or remove it')
+    partial = partial_of(out)
+    fitted = estimator(setup.method).fit(setup, data, partial, seed, Hooks(log, on_iteration, should_stop))
+    summary = {'method': setup.method, 'seed': seed, 'system': setup.system.name, 'transitions': len(data),
+               'episodes': data.num_episodes, 'sources': sources or [], **fitted}
+    _finish_run(partial, out, summary)
+    if summary['j_hat'] is not None and not math.isfinite(summary['j_hat']):
+        log('warning: final Ĵ is not finite')
+    return summary
+
+
+def fit_bags(setup: Setup, bags: list[Path], out: Path, seed: int, log: Log = no_log,
+             on_iteration: Callable[[dict[str, Any]], None] | None = None,
+             should_stop: Callable[[], bool] | None = None,
+             read: Callable[[list[Path], Setup], Transitions] | None = None) -> dict[str, Any]:
+    """Read the bags (``read``, default :func:`~poem_ros.bags.read_transitions`), cap the threads and fit them into
+    ``out``: what `poem fit` and the learner node run."""
+    if Path(out).exists():  # refused before reading the bags (fit_run checks again, for races)
+        raise RunError(f'run directory {out} exists already; choose another --out or remove it')
+    if read is None:
+        from poem_ros.bags import read_transitions as read
+    data = read(list(bags), setup)
+    log(f'fitting {len(data)} transitions ({data.num_episodes} episodes) into {out}')
+    limit_threads()
+    return fit_run(setup, data, out, seed, log, on_iteration, should_stop, sources=[str(b) for b in bags])
+
+
+def _finish_run(partial: Path, out: Path, summary: dict[str, Any]) -> None:
+    """Write summary.json, drop the checkpoint and rename RUN.partial to RUN."""
+    atomic_write_json(partial / 'summary.json', summary)
+    (partial / 'checkpoint.pt').unlink(missing_ok=True)
+    if out.exists():
+        raise RunError(f'run directory {out} appeared while fitting; the finished fit stays in {partial}')
+    os.replace(partial, out)

@@ -1,0 +1,684 @@
+"""Typed settings: one frozen dataclass per config section, resolved once from a ROS parameter file.
+
+Every key is a dataclass field with a type, a default, a one-line description and its valid range or
+choices (:func:`setting`). :func:`load_setup` merges a file's ``/**: ros__parameters:`` section (and, for a
+node, its own section) over the defaults into one :class:`Setup`; an unknown key, a wrong type, a value out of
+its range and a duplicate key are :class:`~poem_ros.errors.ConfigError` s of one line naming the key. The
+descriptions are what ``poem config show`` prints and what the nodes can declare as parameter descriptors.
+This module is the one place a key is known: everything else reads attributes of a :class:`Setup`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import types
+import typing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from poem_ros.errors import ConfigError
+
+__all__ = ['Setup', 'setting', 'load_setup', 'setup_from_tree', 'setup_from_text', 'dump_config', 'dump_parameters',
+           'annotated_yaml', 'flatten', 'unflatten', 'packaged_config', 'key_descriptions', 'ESTIMATORS', 'OFFLINE_RL',
+           'METHODS', 'SYSTEMS', 'ConfigError']
+
+PI = math.pi
+
+SYSTEMS = ('pendulum', 'lqr')
+"""Every value of ``system.name``."""
+
+ESTIMATORS = ('poem', 'nopg', 'semi')
+"""Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient."""
+
+OFFLINE_RL = ('td3bc', 'iql', 'cql', 'bc')
+"""d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra `baselines`)."""
+
+METHODS = ESTIMATORS + OFFLINE_RL
+"""Every value of the config's ``method`` (and of ``poem fit --method`` / ``poem compare --methods``)."""
+
+INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-32',
+             'sobol-64', 'sobol-128', 'rqmc-64', 'rqmc-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
+"""Every value of ``transition.integral`` (core/transition.py implements them)."""
+
+RETIRED = {'optimizer.seed': 'it was read by nothing; the fit is seeded by poem fit --seed or learner.seed'}
+"""Keys older files (and run directories' config.yaml) may hold: dropped on load with a warning."""
+
+_log = logging.getLogger(__name__)
+
+
+def setting(default: Any, help: str, *, choices: tuple[Any, ...] | None = None, minimum: float | None = None,
+            above: float | None = None, maximum: float | None = None, below: float | None = None) -> Any:
+    """A dataclass field with a default, a one-line description and its valid choices or range.
+
+    ``minimum``/``maximum`` are inclusive bounds, ``above``/``below`` exclusive ones; for a list they apply to
+    every item. Lists are stored as tuples so a Setup is immutable.
+    """
+    meta = {'help': help, 'choices': choices, 'minimum': minimum, 'above': above, 'maximum': maximum,
+            'below': below}
+    if isinstance(default, list):
+        default = tuple(default)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class SystemSettings:
+    """The system: its constants (pendulum: dt, g, m, l, max_torque, max_speed; lqr: dims and matrices)."""
+
+    name: str = setting('pendulum', 'which system: pendulum (gymnasium Pendulum-v1) or lqr', choices=SYSTEMS)
+    dt: float = setting(0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0)
+    g: float = setting(10.0, 'pendulum: gravity (m/s²)', minimum=0.0)
+    m: float = setting(1.0, 'pendulum: mass (kg)', above=0.0)
+    l: float = setting(1.0, 'pendulum: length (m)', above=0.0)
+    max_torque: float = setting(2.0, 'pendulum: torque limit (N·m), actions are clipped to ±max_torque', above=0.0)
+    max_speed: float = setting(8.0, 'pendulum: angular speed limit (rad/s)', above=0.0)
+    state_dim: int = setting(2, 'lqr: state dimension', minimum=1)
+    action_dim: int = setting(2, 'lqr: action dimension', minimum=1)
+    A: tuple[float, ...] = setting([1.2, 0.0, 0.0, 1.1], 'lqr: A (state_dim × state_dim, row-major)')
+    B: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: B (state_dim × action_dim, row-major)')
+    Q: tuple[float, ...] = setting([0.4, 0.0, 0.0, 0.8], 'lqr: state cost Q (row-major); r = -(xᵀQx + uᵀRu)')
+    R: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: action cost R (row-major)')
+    episode_steps: int = setting(200, 'steps of a sim episode before it is truncated', minimum=1)
+
+
+@dataclass(frozen=True)
+class InitialStateSettings:
+    """µ0: where J is measured from and where sim episodes start."""
+
+    kind: str = setting('fixed', 'fixed points, a uniform box, or the episode starts found in the data',
+                        choices=('fixed', 'uniform', 'data'))
+    value: tuple[float, ...] = setting([PI, 0.0], 'fixed: one or more states, concatenated')
+    low: tuple[float, ...] = setting([-1.0, -1.0], 'uniform: lower corner of the box')
+    high: tuple[float, ...] = setting([1.0, 1.0], 'uniform: upper corner of the box')
+
+
+@dataclass(frozen=True)
+class BehaviorSettings:
+    """The behaviour that generates data (poem generate, the behaviour node)."""
+
+    kind: str = setting('random', 'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | zero | '
+                        'sweep (one action level per episode, node only)',
+                        choices=('random', 'noisy-linear', 'energy', 'zero', 'sweep'))
+    gain: tuple[float, ...] = setting([-1.2, 0.0, 0.0, -1.1], 'noisy-linear: K (action_dim × state_dim, row-major)')
+    noise_std: float = setting(0.3, 'noisy-linear noise, and random actions where the limits are infinite', minimum=0.0)
+    seed: int = setting(0, "the behaviour node's random seed")
+    levels: int = setting(3, 'sweep: number of action levels from the lower to the upper limit', minimum=1)
+
+
+@dataclass(frozen=True)
+class DataSettings:
+    """What poem generate simulates when its options do not say."""
+
+    grid: tuple[int, ...] = setting([50, 50, 3], 'pendulum grid: angles × velocities × actions', minimum=1)
+    episodes: int = setting(80, 'episodes of behaviour data', minimum=1)
+    steps: int = setting(200, 'steps per episode', minimum=1)
+    initial_low: tuple[float, ...] = setting([-PI, -1.0], 'lower corner of the episode start box')
+    initial_high: tuple[float, ...] = setting([PI, 1.0], 'upper corner of the episode start box')
+    seed: int = setting(0, 'seed of generated data when poem generate --seed is not given')
+
+
+@dataclass(frozen=True)
+class MixtureSettings:
+    """The joint Gaussian mixture over (φ(s), a, r, q, φ(s′)) and its EM."""
+
+    components: tuple[int, ...] = setting([100], 'k, or a list of k to choose from by BIC (or the DP truncation)',
+                                          minimum=1)
+    select_k: str = setting('bic', "bic: the lowest BIC of the components list; dp: a Dirichlet process truncated at "
+                            "the list's largest k", choices=('bic', 'dp'))
+    covariance: str = setting('block', 'block: s′ uncorrelated with (s, a) within a component (the thesis); full',
+                              choices=('block', 'full'))
+    representation: str = setting('auto', "auto/angle: the system's angles as (cos, sin); raw: states as logged",
+                                  choices=('auto', 'raw', 'angle'))
+    ridge: float = setting(1.0e-6, "EM's covariance ridge (standardised units)", minimum=0.0)
+    tol: float = setting(1.0e-5, 'EM stops when the mean log-likelihood gains less', above=0.0)
+    max_iter: int = setting(300, 'EM iterations at most', minimum=1)
+    kmeans_init: int = setting(1, "k-means restarts of EM's initialisation", minimum=1)
+    action_floor: float | str = setting('auto', "std floor of the action columns: auto (the quantisation scale of "
+                                        "discrete actions), off, or a number", choices=('auto', 'off'), minimum=0.0)
+    dequantize: bool = setting(True, 'spread discrete logged actions uniformly over their bins before fitting')
+    reward_experts: str = setting('linear', "linear: GMR's Σ^{x,r} slopes; state: r on φ(s) only; constant: "
+                                  'component mean rewards', choices=('linear', 'state', 'constant'))
+
+
+@dataclass(frozen=True)
+class QValueSettings:
+    """The q column of the mixture (a return estimate per transition)."""
+
+    kind: str = setting('auto', 'montecarlo returns-to-go, fitted evaluation, or auto (fitted for one-step data)',
+                        choices=('auto', 'montecarlo', 'fitted'))
+    iterations: int = setting(30, 'iterations of fitted evaluation', minimum=1)
+
+
+@dataclass(frozen=True)
+class TransitionSettings:
+    """The transition integral E[ε_θ(s′)] behind P."""
+
+    integral: str = setting('unscented', 'the rule: mc, crn, gauss-hermite-N, unscented, sobol-N, rqmc-N, taylor, '
+                            'projected[-RULE]', choices=INTEGRALS)
+    samples: int = setting(2000, 'mc/crn draws per component', minimum=1)
+    support: int = setting(2000, 'support states of the projected integral (a subsample of the logged states)',
+                           minimum=1)
+
+
+@dataclass(frozen=True)
+class NopgSettings:
+    """NOPG's kernel model (method nopg)."""
+
+    state_bandwidth_factor: float = setting(1.0, 'state bandwidths × this after cross-validation', above=0.0)
+    action_bandwidth_factor: float = setting(50.0, 'action bandwidths × this after cross-validation', above=0.0)
+    cv_bandwidths: int = setting(30, 'candidate bandwidths cross-validated', minimum=2)
+    cv_folds: int = setting(5, 'cross-validation folds', minimum=2)
+    cv_max_samples: int = setting(2000, 'transitions used for cross-validation at most', minimum=2)
+    sparse_k: int = setting(0, 'keep the k largest entries of each row of P (0: dense P and LU)', minimum=0)
+    chunk: int = setting(1024, 'rows of P built at once', minimum=1)
+
+
+@dataclass(frozen=True)
+class BaselineSettings:
+    """d3rlpy's offline RL baselines (method td3bc, iql, cql, bc)."""
+
+    steps: int = setting(15000, 'gradient steps', minimum=1)
+    steps_per_epoch: int = setting(1000, 'gradient steps between two metrics rows', minimum=1)
+
+
+@dataclass(frozen=True)
+class GuardSettings:
+    """What keeps the optimiser from exploiting the model: held-out selection, ensemble, density penalty."""
+
+    holdout_fraction: float = setting(0.2, 'episodes held out to select the iterate (0: keep the last)',
+                                      minimum=0.0, below=0.9)
+    eval_every: int = setting(25, 'iterations between held-out evaluations', minimum=1)
+    ensemble: int = setting(1, 'mixtures fitted (from their own seeds or resamples)', minimum=1)
+    ensemble_data: str = setting('seeds', 'seeds: every member fits all the data from its own seed; bootstrap: its '
+                                 'own resample of the episodes', choices=('seeds', 'bootstrap'))
+    pessimism: float = setting(0.0, 'objective mean − pessimism · spread over the ensemble', minimum=0.0)
+    density_weight: float = setting(0.0, 'weight of the penalty on actions the data does not support', minimum=0.0)
+    density_quantile: float = setting(0.05, 'log-density quantile of the data below which the penalty acts',
+                                      above=0.0, below=1.0)
+
+
+@dataclass(frozen=True)
+class PolicySettings:
+    """The actor that is learned and deployed."""
+
+    kind: str = setting('mlp', 'mlp or linear', choices=('mlp', 'linear'))
+    hidden: tuple[int, ...] = setting([50], 'mlp: hidden layer widths', minimum=1)
+    activation: str = setting('relu', 'mlp: activation', choices=('relu', 'tanh'))
+    gain_structure: str = setting('diagonal', 'linear: diagonal or full gain', choices=('diagonal', 'full'))
+    init_gain: tuple[float, ...] = setting([], 'linear: initial gain (row-major); empty: behavior.gain when it fits, '
+                                           'else zeros')
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """Adam on the model's objective."""
+
+    lr: float = setting(0.003, 'Adam learning rate', above=0.0)
+    iterations: int = setting(600, 'gradient steps', minimum=1)
+    checkpoint_every: int = setting(50, 'iterations between checkpoints in RUN.partial', minimum=1)
+
+
+@dataclass(frozen=True)
+class EvaluateSettings:
+    """Ground-truth evaluation (poem evaluate, poem value)."""
+
+    steps: int = setting(500, 'pendulum: steps of the return from hanging down', minimum=1)
+    gym_episodes: int = setting(20, 'pendulum: gymnasium episodes averaged (seeds 0 … N-1)', minimum=1)
+    gym_steps: int = setting(200, 'pendulum: steps of a gymnasium episode', minimum=1)
+    value_grid: int = setting(11, 'poem value: points per axis of the state grid', minimum=2)
+    value_horizon: int = setting(300, 'pendulum: rollout steps of a true value', minimum=1)
+
+
+@dataclass(frozen=True)
+class GradcheckSettings:
+    """The policies poem gradcheck draws (lqr: diagonal gains; pendulum: a 2-parameter linear actor)."""
+
+    gain_mean: tuple[float, ...] = setting([-1.2, -1.1], 'mean of the drawn gains')
+    gain_std: tuple[float, ...] = setting([0.3, 0.3], 'standard deviation of the drawn gains', minimum=0.0)
+    policies: int = setting(40, 'policies drawn', minimum=1)
+    fd_eps: float = setting(1.0e-4, 'pendulum: finite-difference step of the true gradient', above=0.0)
+    rollout_steps: int = setting(100, 'pendulum: rollout steps of the true gradient', minimum=1)
+
+
+@dataclass(frozen=True)
+class TopicSettings:
+    """Topic names (relative to the namespace unless absolute), joint mapping, reward of bags without one."""
+
+    namespace: str = setting('', 'namespace of the topics (empty: /<system.name>)')
+    joint_states: str = setting('joint_states', 'sensor_msgs/JointState topic')
+    commands: str = setting('effort_controller/commands', 'std_msgs/Float64MultiArray command topic')
+    reward: str = setting('reward', 'std_msgs/Float64 reward topic')
+    episode: str = setting('episode', 'episode boundary topic')
+    joints: tuple[str, ...] = setting([], 'joint names in state order (empty: the system default)')
+    reward_function: str = setting('auto', "reward of a bag without a reward topic: auto (the system's), pendulum, "
+                                   'quadratic (-(xᵀQx + uᵀRu))', choices=('auto', 'pendulum', 'quadratic'))
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """The sim node."""
+
+    mode: str = setting('realtime', 'realtime: step on a 1/dt timer; lockstep: step when a command arrives',
+                        choices=('realtime', 'lockstep'))
+    clock: str = setting('wall', 'the timer clock: wall (steady) or ros (follows /clock)', choices=('wall', 'ros'))
+    publish_clock: bool = setting(False, 'publish sim time on /clock')
+    episodes: int = setting(0, 'episodes to run (0: unlimited)', minimum=0)
+    seed: int = setting(0, 'seed of the start states', minimum=0)
+    lockstep_timeout: float = setting(1.0, 'lockstep: seconds to wait for a command before stepping with zero',
+                                      above=0.0)
+    min_subscribers: int = setting(1, 'subscribers of joint_states awaited before the first episode', minimum=0)
+    start_timeout: float = setting(0.0, 'seconds to wait for them (0: forever)', minimum=0.0)
+    terminate_above: float = setting(0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0)
+    transition_log: str = setting('', 'write every transition to this .npz at the end (empty: none)')
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """The recorder node."""
+
+    out: str = setting('bags', 'directory of the bags (bag_NNNN)')
+    storage: str = setting('mcap', 'rosbag2 storage', choices=('mcap', 'sqlite3'))
+    compression: str = setting('none', 'zstd compression mode', choices=('none', 'file', 'message', 'storage'))
+    split_size_mb: float = setting(0.0, 'start a new bag at the next episode end past this size (0: never)',
+                                   minimum=0.0)
+    split_duration_s: float = setting(0.0, 'start a new bag at the next episode end past this duration (0: never)',
+                                      minimum=0.0)
+    queue_depth: int = setting(1000, 'subscription queue depth', minimum=1)
+    report_every_s: float = setting(10.0, 'seconds between status lines', above=0.0)
+    log_time: str = setting('source', "a message's bag time: source (publisher's stamp) or received",
+                            choices=('source', 'received'))
+
+
+@dataclass(frozen=True)
+class LearnerSettings:
+    """The learner node."""
+
+    bags: tuple[str, ...] = setting([], 'bags fitted at start (and on ~/learn)')
+    bag_dir: str = setting('', 'on ~/learn, also every finished bag under this directory')
+    out_dir: str = setting('runs', 'directory of the run directories (run_NNNN)')
+    seed: int = setting(0, 'seed of every fit', minimum=0)
+    learn_on_start: bool = setting(True, 'fit learner.bags as soon as the node starts')
+
+
+@dataclass(frozen=True)
+class PolicyServerSettings:
+    """The policy-server node."""
+
+    actor: str = setting('', 'actor.pt2 served from the start (empty: wait for one on policy_topic)')
+    policy_topic: str = setting('/learner/policy', 'std_msgs/String topic announcing a new actor.pt2')
+    stale_after: float = setting(0.5, 'seconds without a state before zero effort is commanded', above=0.0)
+    report_every_s: float = setting(5.0, 'seconds between status lines', above=0.0)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Every setting of one task, resolved and checked once: what `poem`, the pipeline and the nodes read."""
+
+    system: SystemSettings = field(default_factory=SystemSettings)
+    gamma: float = setting(0.98, 'discount factor', minimum=0.0, below=1.0)
+    method: str = setting('poem', 'poem: the mixture and its exact gradient; nopg: kernels; semi: the mixture critic '
+                          'with the semi-gradient; td3bc, iql, cql, bc: d3rlpy baselines', choices=METHODS)
+    initial_state: InitialStateSettings = field(default_factory=InitialStateSettings)
+    behavior: BehaviorSettings = field(default_factory=BehaviorSettings)
+    data: DataSettings = field(default_factory=DataSettings)
+    mixture: MixtureSettings = field(default_factory=MixtureSettings)
+    qvalue: QValueSettings = field(default_factory=QValueSettings)
+    transition: TransitionSettings = field(default_factory=TransitionSettings)
+    nopg: NopgSettings = field(default_factory=NopgSettings)
+    baselines: BaselineSettings = field(default_factory=BaselineSettings)
+    guard: GuardSettings = field(default_factory=GuardSettings)
+    policy: PolicySettings = field(default_factory=PolicySettings)
+    optimizer: OptimizerSettings = field(default_factory=OptimizerSettings)
+    evaluate: EvaluateSettings = field(default_factory=EvaluateSettings)
+    gradcheck: GradcheckSettings = field(default_factory=GradcheckSettings)
+    topics: TopicSettings = field(default_factory=TopicSettings)
+    sim: SimSettings = field(default_factory=SimSettings)
+    recorder: RecorderSettings = field(default_factory=RecorderSettings)
+    learner: LearnerSettings = field(default_factory=LearnerSettings)
+    policy_server: PolicyServerSettings = field(default_factory=PolicyServerSettings)
+
+    def to_tree(self) -> dict[str, Any]:
+        """The nested dict of every key (lists as lists), in section order: what config.yaml holds."""
+        return _tree_of(self)
+
+    def override(self, tree: dict[str, Any]) -> Setup:
+        """A new Setup with a (partial) nested tree of keys merged over this one, checked as a file is."""
+        return setup_from_tree(_merge_trees(self.to_tree(), tree))
+
+    @property
+    def offline_rl(self) -> bool:
+        """Whether the method is a d3rlpy baseline (no model, no Ĵ)."""
+        return self.method in OFFLINE_RL
+
+    @property
+    def gradient_steps(self) -> int:
+        """Gradient steps a fit runs: baselines.steps for a d3rlpy baseline, else optimizer.iterations."""
+        return self.baselines.steps if self.offline_rl else self.optimizer.iterations
+
+
+def _is_section(tp: Any) -> bool:
+    """Whether a field type is a settings dataclass (a section) rather than a value."""
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    """Resolved field types of a settings class (cached)."""
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _tree_of(obj: Any) -> dict[str, Any]:
+    """A settings object as a nested dict, tuples as lists."""
+    out: dict[str, Any] = {}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = _tree_of(value)
+        else:
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _merge_trees(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` merged into a copy of ``base``, key by key (sections recursively)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge_trees(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _coerce_scalar(name: str, tp: Any, value: Any) -> Any:
+    """A YAML scalar as the field's type, or a ConfigError naming the key; an integer is accepted for a number
+    (ROS parameters are stricter: write 2.0 in a file a node reads)."""
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key '{name}' must be true or false, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key '{name}' must be a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config key '{name}' must be an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{name}' must be a string, got {value!r}")
+        return value
+    raise TypeError(f'settings field {name} has an unsupported type {tp!r}')
+
+
+def _coerce(name: str, tp: Any, value: Any) -> Any:
+    """A value as the field's type: scalars, tuples of scalars, or ``float | str``."""
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        item = typing.get_args(tp)[0]
+        if name == 'mixture.components' and isinstance(value, int) and not isinstance(value, bool):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key '{name}' must be a list, got {value!r}")
+        try:
+            return tuple(_coerce_scalar(name, item, v) for v in value)
+        except ConfigError:
+            what = {float: 'numbers', int: 'integers', str: 'strings', bool: 'booleans'}[item]
+            raise ConfigError(f"config key '{name}' must be a list of {what}, got {value!r}") from None
+    if origin in (typing.Union, types.UnionType):
+        if isinstance(value, str):
+            return value
+        return _coerce_scalar(name, float, value)
+    return _coerce_scalar(name, tp, value)
+
+
+def _check_range(name: str, f: dataclasses.Field, value: Any) -> None:
+    """The field's choices and bounds, item by item for a list."""
+    meta = f.metadata
+    items = value if isinstance(value, tuple) else (value,)
+    for v in items:
+        if isinstance(v, str):
+            if meta.get('choices') is not None and v not in meta['choices']:
+                raise ConfigError(f"config key '{name}' must be one of {', '.join(map(str, meta['choices']))}, "
+                                  f'got {v!r}')
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        if not math.isfinite(v):
+            raise ConfigError(f"config key '{name}' must be finite, got {v!r}")
+        for bound, ok, word in (('minimum', lambda x, b: x >= b, 'at least'), ('above', lambda x, b: x > b, 'above'),
+                                ('maximum', lambda x, b: x <= b, 'at most'), ('below', lambda x, b: x < b, 'below')):
+            b = meta.get(bound)
+            if b is not None and not ok(v, b):
+                raise ConfigError(f"config key '{name}' must be {word} {b:g}, got {v!r}")
+
+
+def _build(cls: type, tree: dict[str, Any], path: str) -> Any:
+    """One settings object from a (partial) tree; unknown keys raise with the valid ones named."""
+    hints = _hints(cls)
+    names = {f.name: f for f in fields(cls)}
+    for key in tree:
+        if key not in names:
+            where = path.rstrip('.') or 'top level'
+            raise ConfigError(f"unknown config key '{path}{key}' ({where} takes: {', '.join(sorted(names))})")
+    values: dict[str, Any] = {}
+    for key, value in tree.items():
+        f, tp, name = names[key], hints[key], f'{path}{key}'
+        if _is_section(tp):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config key '{name}' must be a mapping")
+            values[key] = _build(tp, value, name + '.')
+        else:
+            values[key] = _coerce(name, tp, value)
+            _check_range(name, f, values[key])
+    return cls(**values)
+
+
+def _drop_retired(tree: dict[str, Any]) -> dict[str, Any]:
+    """The tree without retired keys, each one warned about once."""
+    flat = flatten(tree)
+    for key, why in RETIRED.items():
+        if key in flat:
+            _log.warning('config key %s is retired and ignored: %s', key, why)
+            del flat[key]
+    return unflatten(flat)
+
+
+def setup_from_tree(tree: dict[str, Any] | None) -> Setup:
+    """A full, checked Setup from a (partial) nested tree, e.g. a node's ROS parameters."""
+    setup = _build(Setup, _drop_retired(tree or {}), '')
+    _check(setup)
+    return setup
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe YAML loader that refuses a key given twice in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        """Build the mapping, raising on a duplicate key."""
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ConfigError(f"key '{key}' is given twice (line {key_node.start_mark.line + 1}); "
+                                  'YAML would silently keep the last')
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _parameters_of(doc: dict[str, Any], node: str | None) -> dict[str, Any]:
+    """The ``ros__parameters`` that apply to ``node`` (the ``/**`` section, then the node's own)."""
+    params: dict[str, Any] = {}
+    for section in ('/**', node):
+        if section is None or section not in doc:
+            continue
+        body = doc[section]
+        if not isinstance(body, dict) or 'ros__parameters' not in body:
+            raise ConfigError(f"section '{section}' has no ros__parameters")
+        params.update(flatten(body['ros__parameters'] or {}))
+    return unflatten(params)
+
+
+def setup_from_text(text: str, source: str = 'config', node: str | None = None,
+                    overrides: dict[str, Any] | None = None) -> Setup:
+    """A Setup from the text of a ROS parameter file (``source`` names it in errors)."""
+    try:
+        doc = yaml.load(text, Loader=_UniqueKeyLoader) or {}
+    except ConfigError as exc:
+        raise ConfigError(f'config file {source}: {exc}') from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'config file {source} is not valid YAML: {exc}') from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f'config file {source} must be a mapping of node names to ros__parameters')
+    if '/**' not in doc and (node is None or node not in doc):
+        raise ConfigError(f"config file {source} has no '/**: ros__parameters:' section")
+    tree = _parameters_of(doc, node)
+    if overrides:
+        tree = _merge_trees(tree, overrides)
+    return setup_from_tree(tree)
+
+
+def load_setup(path: str | Path | None = None, node: str | None = None,
+               overrides: dict[str, Any] | None = None) -> Setup:
+    """Read a parameter file (or none: the defaults), merge ``overrides`` over it and check it once."""
+    if path is None:
+        return setup_from_tree(overrides or {})
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f'config file not found: {p}')
+    return setup_from_text(p.read_text(), str(p), node, overrides)
+
+
+def _check(s: Setup) -> None:
+    """Cross-key checks that no single field's type or range can make."""
+    ds, da = (2, 1) if s.system.name == 'pendulum' else (s.system.state_dim, s.system.action_dim)
+    if s.system.name == 'lqr':
+        for key, size in (('A', ds * ds), ('B', ds * da), ('Q', ds * ds), ('R', da * da)):
+            if len(getattr(s.system, key)) != size:
+                raise ConfigError(f'system.{key} needs {size} numbers (row-major), got {len(getattr(s.system, key))}')
+    init = s.initial_state
+    if init.kind == 'fixed' and len(init.value) % ds:
+        raise ConfigError(f'initial_state.value needs a multiple of {ds} numbers, got {len(init.value)}')
+    if init.kind == 'uniform' and (len(init.low) != ds or len(init.high) != ds):
+        raise ConfigError(f'initial_state.low and .high need {ds} numbers each')
+    if s.behavior.kind == 'noisy-linear' and len(s.behavior.gain) != ds * da:
+        raise ConfigError(f'behavior.gain needs {ds * da} numbers (action_dim x state_dim), got {len(s.behavior.gain)}')
+    if not s.mixture.components:
+        raise ConfigError('mixture.components must be a positive integer or a list of them')
+    steps, per_epoch = s.baselines.steps, s.baselines.steps_per_epoch
+    if steps > per_epoch and steps % per_epoch:
+        raise ConfigError(f'baselines.steps ({steps}) must be a multiple of baselines.steps_per_epoch ({per_epoch})')
+    if len(s.data.grid) != 3:
+        raise ConfigError(f'data.grid needs three sizes (angles, velocities, actions), got {list(s.data.grid)}')
+    if len(s.gradcheck.gain_std) != len(s.gradcheck.gain_mean):
+        raise ConfigError('gradcheck.gain_mean and gradcheck.gain_std need the same length')
+
+
+def flatten(tree: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested dict to dotted keys, as ROS parameters name them."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
+    """Dotted keys back to a nested dict."""
+    tree: dict[str, Any] = {}
+    for name, value in flat.items():
+        node = tree
+        *parents, leaf = name.split('.')
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return tree
+
+
+def dump_config(setup: Setup) -> str:
+    """The resolved setup as a parameter file that :func:`load_setup` reads back identically."""
+    return yaml.safe_dump({'/**': {'ros__parameters': setup.to_tree()}}, sort_keys=False)
+
+
+def dump_parameters(setup: Setup) -> str:
+    """The setup as a ROS parameter file (``--params-file``): :func:`dump_config` without empty lists, which ROS
+    cannot type; each dropped key must hold its default, so nothing changes."""
+    flat, defaults = flatten(setup.to_tree()), flatten(Setup().to_tree())
+    empty = [k for k, v in flat.items() if isinstance(v, list) and not v]
+    changed = [k for k in empty if defaults.get(k) != []]
+    if changed:
+        raise ConfigError(f'config key(s) {", ".join(changed)} are empty lists: ROS parameters cannot hold '
+                          'an empty list, so they cannot be passed to a node')
+    tree = unflatten({k: v for k, v in flat.items() if k not in empty})
+    return yaml.safe_dump({'/**': {'ros__parameters': tree}}, sort_keys=False)
+
+
+def _range_text(meta: typing.Mapping[str, Any]) -> str:
+    """'choices a | b' or 'range ≥ 0, < 1' of a field, or ''."""
+    parts = []
+    if meta.get('choices'):
+        parts.append(' | '.join(map(str, meta['choices'])))
+    for bound, sign in (('minimum', '≥'), ('above', '>'), ('maximum', '≤'), ('below', '<')):
+        if meta.get(bound) is not None:
+            parts.append(f'{sign} {meta[bound]:g}')
+    return ', '.join(parts)
+
+
+def key_descriptions() -> dict[str, tuple[str, str]]:
+    """Every dotted key with its one-line description and its choices or range (for descriptors and help)."""
+    out: dict[str, tuple[str, str]] = {}
+
+    def walk(cls: type, prefix: str) -> None:
+        for f in fields(cls):
+            tp = _hints(cls)[f.name]
+            if _is_section(tp):
+                walk(tp, f'{prefix}{f.name}.')
+            else:
+                out[f'{prefix}{f.name}'] = (f.metadata['help'], _range_text(f.metadata))
+    walk(Setup, '')
+    return out
+
+
+def annotated_yaml(setup: Setup) -> str:
+    """The resolved setup as a parameter file with every key's description and range as a comment."""
+    docs = key_descriptions()
+    lines = ['/**:', '  ros__parameters:']
+
+    def walk(obj: Any, prefix: str, indent: int) -> None:
+        pad = ' ' * indent
+        for f in fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                lines.append(f'{pad}{f.name}:  # {type(value).__doc__.splitlines()[0]}')
+                walk(value, f'{prefix}{f.name}.', indent + 2)
+                continue
+            text = yaml.safe_dump(list(value) if isinstance(value, tuple) else value, default_flow_style=True,
+                                  width=10_000).strip().removesuffix('...').strip()
+            help_, rng = docs[f'{prefix}{f.name}']
+            lines.append(f"{pad}{f.name}: {text}  # {help_}{f' [{rng}]' if rng else ''}")
+    walk(setup, '', 4)
+    return '\n'.join(lines) + '\n'
+
+
+def packaged_config(name: str) -> Path:
+    """A config file shipped with the package: share/poem_ros/config (colcon) or the source tree's."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory('poem_ros')) / 'config' / name
+        if share.is_file():
+            return share
+    except (ImportError, LookupError, ValueError, OSError):
+        pass
+    return Path(__file__).resolve().parents[1] / 'config' / name

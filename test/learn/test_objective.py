@@ -1,0 +1,62 @@
+"""The one objective and the estimator registry: every method registered, each objective built as fit builds it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tiny_lqr import LQR
+
+from poem_ros.core.nopg import KernelObjective
+from poem_ros.core.poem import Objective, SemiGradientObjective
+from poem_ros.envs.generators import generate
+from poem_ros.errors import UsageError
+from poem_ros.learn.estimators import REGISTRY, estimator
+from poem_ros.learn.objective import build_objective
+from poem_ros.learn.seeds import Seeds
+from poem_ros.settings import METHODS, OFFLINE_RL, load_setup
+
+SMALL = {**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'},
+         'nopg': {'cv_bandwidths': 4, 'action_bandwidth_factor': 1.0}, 'guard': {'holdout_fraction': 0.0}}
+
+
+@pytest.fixture(scope='module')
+def data():
+    torch.set_num_threads(1)
+    return generate(load_setup(None, overrides=SMALL), episodes=12, steps=5, seed=0)
+
+
+def test_every_method_is_registered_once() -> None:
+    assert sorted(REGISTRY) == sorted(METHODS)
+    assert all(REGISTRY[m].name == m and REGISTRY[m].help for m in METHODS)
+    with pytest.raises(UsageError, match='method must be one of'):
+        estimator('sac')
+
+
+@pytest.mark.parametrize('method, member', [('poem', Objective), ('semi', SemiGradientObjective),
+                                            ('nopg', KernelObjective)])
+def test_each_model_method_builds_its_own_objective(data, method: str, member: type) -> None:
+    problem = build_objective(load_setup(None, overrides={**SMALL, 'method': method}), data, 0)
+    assert all(isinstance(m, member) for m in problem.objective.members)
+    assert problem.data_used['method'] == method and problem.initial_states.shape[1] == 2
+    assert set(problem.model_files) == {'kernels.npz' if method == 'nopg' else 'mixture.npz'}
+
+
+@pytest.mark.parametrize('method', OFFLINE_RL)
+def test_a_d3rlpy_method_has_no_model_objective(data, method: str) -> None:
+    with pytest.raises(UsageError, match='without a model objective'):
+        build_objective(load_setup(None, overrides={**SMALL, 'method': method}), data, 0)
+
+
+def test_the_same_seed_builds_the_same_objective(data) -> None:
+    setup = load_setup(None, overrides=SMALL)
+    a, b = build_objective(setup, data, 3), build_objective(setup, data, 3)
+    actor = a.actor
+    assert a.objective.evaluate(actor) == b.objective.evaluate(actor)
+    assert build_objective(setup, data, 4).objective.evaluate(actor) != a.objective.evaluate(actor)
+
+
+def test_seed_streams_are_distinct_per_purpose() -> None:
+    s = Seeds(0)
+    streams = [s.mixture(0), s.mixture(1), s.bootstrap(0), s.split(), s.support(), s.holdout_mixture(),
+               s.holdout_integral(), s.reference_integral()]
+    assert len(set(streams)) == len(streams)
