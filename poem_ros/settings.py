@@ -310,7 +310,10 @@ class PolicyServerSettings:
 
     actor: str = setting('', 'actor.pt2 served from the start (empty: wait for one on policy_topic)')
     policy_topic: str = setting('/learner/policy', 'std_msgs/String topic announcing a new actor.pt2')
-    stale_after: float = setting(0.5, 'seconds without a state before zero effort is commanded', above=0.0)
+    stale_after: float = setting(0.5, 'seconds without a usable state before zero effort is commanded', above=0.0)
+    max_saturated: float = setting(0.95, 'refuse an actor at its torque limit on more than this fraction of a grid '
+                                   'over the state box (learned pendulum actors: 0.73 ... 0.79)', minimum=0.0,
+                                   maximum=1.0)
     report_every_s: float = setting(5.0, 'seconds between status lines', above=0.0)
 
 

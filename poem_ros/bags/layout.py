@@ -121,7 +121,11 @@ def state_spec(cfg: Setup) -> StateSpec:
 
 
 def joint_index(names: Sequence[str], spec: StateSpec) -> np.ndarray:
-    """Indices of the spec's joints in a message's ``name`` list (extra joints are ignored)."""
+    """Indices of the spec's joints in a message's ``name`` list (extra joints are ignored; a joint of the spec
+    named twice makes the message ambiguous, so it is refused)."""
+    twice = sorted({j for j in spec.joints if list(names).count(j) > 1})
+    if twice:
+        raise BagError(f'joint_states names joint(s) {twice} more than once: {list(names)}')
     where = {n: i for i, n in enumerate(names)}
     missing = [j for j in spec.joints if j not in where]
     if missing:

@@ -61,6 +61,7 @@ class _Contents:
     states: StateStream | None = None
     streams: dict[str, Stream] = field(default_factory=dict)
     fatal: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
 def _storage_files(path: Path) -> list[Path]:
@@ -203,6 +204,18 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
                 decoded[msgtype] = _decode(reader, conns)
     except Exception as exc:
         raise BagError(f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}') from None
+    for topic, msgtype in wanted.items():
+        held, said = len(decoded.get(msgtype, ((), ()))[1]), contents.topics.get(topic, {}).get('count')
+        if said is not None and said != held:
+            contents.notes.append(f'metadata counts {said} message(s) on {topic}, the bag holds {held} '
+                                  '(the count shown is what the bag holds)')
+            contents.topics[topic] = {**contents.topics[topic], 'count': held}
+    if REWARD_TYPE in decoded and not decoded[REWARD_TYPE][1]:
+        del decoded[REWARD_TYPE]
+        contents.notes.append(f'reward topic {names.reward} holds no messages: rewards computed by '
+                              'topics.reward_function instead')
+    elif REWARD_TYPE not in decoded and JOINT_STATE_TYPE in decoded:
+        contents.notes.append(f'no reward topic {names.reward}: rewards computed by topics.reward_function')
     for msgtype, (times, msgs) in decoded.items():
         if msgtype == JOINT_STATE_TYPE:
             contents.states, unmapped = _state_stream(times, msgs, spec)
@@ -228,15 +241,26 @@ def _load(path: str | Path, cfg: Setup) -> _Contents:
     finally:
         reader.close()
     contents.storage, contents.compression, contents.custom_data = storage, compression, custom
+    contents.notes += _unlisted_files(Path(path))
     return contents
+
+
+def _unlisted_files(path: Path) -> list[str]:
+    """A problem line for each storage file in a bag directory that its metadata.yaml does not list (ignored)."""
+    if not (path.is_dir() and (path / 'metadata.yaml').is_file()):
+        return []
+    listed = {Path(str(f)).name for f in _metadata(path).get('relative_file_paths') or []}
+    return [f'{p.name} is not listed in metadata.yaml and was not read' for p in _storage_files(path)
+            if p.name not in listed and p.with_suffix('').name not in listed]
 
 
 def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:
     """Run the alignment on loaded contents."""
     assert contents.states is not None
     s = contents.streams
-    return align(contents.states, cfg, rewards=s.get(REWARD_TYPE), events=s.get(EPISODE_TYPE),
-                 commands=s.get(COMMAND_TYPE))
+    tr, problems = align(contents.states, cfg, rewards=s.get(REWARD_TYPE), events=s.get(EPISODE_TYPE),
+                         commands=s.get(COMMAND_TYPE))
+    return tr, contents.notes + problems
 
 
 def read_bag(path: str | Path, cfg: Setup) -> tuple[Transitions, list[str]]:

@@ -104,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                                          "(BIC over 25,50,100,200); dp (a Dirichlet-process mixture truncated at "
                                          "200 decides k)")
     f.add_argument('--iterations', type=int, help='override optimizer.iterations (a d3rlpy baseline runs baselines.steps)')
+    f.add_argument('--restart', action='store_true',
+                   help='discard the checkpoint an unfinished fit of another config, data or seed left in OUT.partial '
+                        '(without it such a fit is refused: resuming it would mix the two)')
     f.add_argument('--quiet', action='store_true', help='no progress bar')
 
     e = sub.add_parser('evaluate', help="judge a run's actor.pt2 on the true system",
@@ -348,7 +351,7 @@ def _cmd_fit(a: argparse.Namespace) -> int:
             tqdm.write(msg, file=sys.stderr)
 
     try:
-        summary = fit_bags(cfg, a.bags, a.out, a.seed, log, progress, read=_read)
+        summary = fit_bags(cfg, a.bags, a.out, a.seed, log, progress, read=_read, restart=a.restart)
     finally:
         bar.close()
     if baseline:

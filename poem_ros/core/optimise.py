@@ -4,6 +4,8 @@ Steps whose Ĵ leaves the range any policy could reach under the data's rewards
 ([min r, max r]/(1 − γ)) are rejected and the learning rate halved: such a Ĵ is the reward
 regression extrapolating, not a better policy. The returned actor is the checkpoint that scores
 best on the held-out objective when there is one, else the last iterate whose Ĵ was checked.
+A checkpoint holds tensors and numbers only (loaded with ``weights_only=True``: nothing in it can run)
+and the identity of the fit that wrote it; resuming a fit of anything else is refused.
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from poem_ros.core.poem import EnsembleObjective
-from poem_ros.errors import SingularSystemError
 from poem_ros.atomic import atomic_write_bytes
+from poem_ros.core.poem import EnsembleObjective
+from poem_ros.errors import RunError, SingularSystemError
 
 __all__ = ['OptimiserSettings', 'OptimisationResult', 'optimise']
 
@@ -60,19 +62,34 @@ def _grad_norm(actor: nn.Module) -> float:
 
 def _save_checkpoint(path: Path, actor: nn.Module, opt: torch.optim.Optimizer, it: int,
                      best: dict[str, Any], history: list[dict[str, Any]],
-                     last_good: dict[str, torch.Tensor] | None, last_j: float) -> None:
+                     last_good: dict[str, torch.Tensor] | None, last_j: float, identity: str) -> None:
     """Everything needed to resume, written atomically."""
     buf = io.BytesIO()
     torch.save({'actor': actor.state_dict(), 'optimizer': opt.state_dict(), 'iteration': it,
-                'best': best, 'history': json.dumps(history), 'last_good': last_good, 'last_j': last_j}, buf)
+                'best': best, 'history': json.dumps(history), 'last_good': last_good, 'last_j': last_j,
+                'identity': identity}, buf)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def _load_checkpoint(path: Path, identity: str) -> dict[str, Any]:
+    """A checkpoint's contents, weights only; refused when it is unreadable or of another fit."""
+    try:
+        blob = torch.load(str(path), weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - a corrupt or crafted file: say so, keep it for inspection
+        raise RunError(f'{path} cannot be resumed from ({type(exc).__name__}: {str(exc).splitlines()[0][:160]}); '
+                       'move it away or fit with --restart') from None
+    if blob.get('identity') != identity:
+        raise RunError(f'{path} is the checkpoint of another fit (config, data, seed or method changed); resuming it '
+                       'would mix the two: fit into another --out, or pass --restart to start this one afresh')
+    return blob
 
 
 def optimise(actor: nn.Module, objective: EnsembleObjective, settings: OptimiserSettings,
              holdout: EnsembleObjective | None = None, checkpoint: Path | None = None,
              on_iteration: Callable[[dict[str, Any]], None] | None = None,
-             should_stop: Callable[[], bool] | None = None) -> OptimisationResult:
-    """Maximise Ĵ; resume from ``checkpoint`` when it exists; call ``on_iteration`` with metrics."""
+             should_stop: Callable[[], bool] | None = None, identity: str = '') -> OptimisationResult:
+    """Maximise Ĵ; resume from ``checkpoint`` when it exists and was written by the fit named ``identity``; call
+    ``on_iteration`` with metrics."""
     torch.manual_seed(settings.seed)
     opt = torch.optim.Adam(actor.parameters(), lr=settings.lr)
     history: list[dict[str, Any]] = []
@@ -81,7 +98,7 @@ def optimise(actor: nn.Module, objective: EnsembleObjective, settings: Optimiser
     last_j = float('nan')
     last_good: dict[str, torch.Tensor] | None = None
     if checkpoint is not None and Path(checkpoint).is_file():
-        blob = torch.load(str(checkpoint), weights_only=False)
+        blob = _load_checkpoint(Path(checkpoint), identity)
         actor.load_state_dict(blob['actor'])
         opt.load_state_dict(blob['optimizer'])
         start, best, history = int(blob['iteration']), blob['best'], json.loads(blob['history'])
@@ -134,7 +151,7 @@ def optimise(actor: nn.Module, objective: EnsembleObjective, settings: Optimiser
         if on_iteration is not None:
             on_iteration(row)
         if checkpoint is not None and settings.checkpoint_every and (it + 1) % settings.checkpoint_every == 0:
-            _save_checkpoint(Path(checkpoint), actor, opt, it + 1, best, history, last_good, last_j)
+            _save_checkpoint(Path(checkpoint), actor, opt, it + 1, best, history, last_good, last_j, identity)
     if holdout is None:
         if last_good is not None:
             actor.load_state_dict(last_good)

@@ -8,6 +8,7 @@ what summary.json says of the fit.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import resource
 import time
@@ -27,7 +28,8 @@ from poem_ros.errors import DataError, UsageError
 from poem_ros.learn import objective as obj
 from poem_ros.settings import METHODS, Setup, dump_config
 
-__all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'REGISTRY']
+__all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'REGISTRY',
+           'fit_identity']
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,16 @@ def estimator(name: str) -> Estimator:
     return REGISTRY[name]
 
 
+def fit_identity(setup: Setup, data: Transitions, seed: int) -> str:
+    """SHA-256 of what decides a fit: the resolved config (method included), the transitions and the seed."""
+    digest = hashlib.sha256(dump_config(setup).encode())
+    for array in (data.states, data.actions, data.rewards, data.next_states, data.terminated, data.truncated,
+                  data.episodes):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    digest.update(str(seed).encode())
+    return digest.hexdigest()
+
+
 def _streamer(metrics: Any, hooks: Hooks) -> Callable[[dict[str, Any]], None]:
     """A callback that appends each metrics row to the open metrics.jsonl at once, then passes it on."""
     def record(row: dict[str, Any]) -> None:
@@ -117,7 +129,8 @@ class ModelEstimator(Estimator):
         t0 = time.perf_counter()
         with open(partial / 'metrics.jsonl', 'w') as metrics:
             result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
-                              partial / 'checkpoint.pt', _streamer(metrics, hooks), hooks.should_stop)
+                              partial / 'checkpoint.pt', _streamer(metrics, hooks), hooks.should_stop,
+                              fit_identity(setup, data, seed))
         if hooks.stopped():
             raise InterruptedError('fit stopped before it finished; the partial run can resume')
         opt_seconds = time.perf_counter() - t0
@@ -145,15 +158,13 @@ class ModelEstimator(Estimator):
 @dataclass(frozen=True)
 class OfflineEstimator(Estimator):
     """A d3rlpy algorithm with its defaults for baselines.steps gradient steps (d3rlpy.d3 in place of the model;
-    Ĵ does not exist). d3rlpy cannot resume, so an unfinished partial run starts afresh."""
+    Ĵ does not exist). d3rlpy cannot resume, so an unfinished partial run is trained afresh, its files overwritten."""
 
     name: str
     help: str
 
     def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
         """Train and write config, d3rlpy.d3, metrics and the greedy actor into ``partial``."""
-        import shutil
-
         from poem_ros.baselines import offline_rl as orl
         d3rlpy = orl.require_d3rlpy()
         if len(data) == 0:
@@ -164,9 +175,7 @@ class OfflineEstimator(Estimator):
         low, high = orl.action_box(data, system.action_low, system.action_high)
         hooks.log(f'{self.name}: d3rlpy {d3rlpy.__version__} defaults, {base.steps} gradient steps on '
                   f'{len(data)} transitions, actions scaled from {low.tolist()} … {high.tolist()} to [-1, 1]')
-        if partial.exists():
-            shutil.rmtree(partial)
-        partial.mkdir(parents=True)
+        partial.mkdir(parents=True, exist_ok=True)
         atomic_write_text(partial / 'config.yaml', dump_config(setup))
         d3rlpy.seed(seed)
         dataset, rows = orl.d3rlpy_dataset(data, sm)

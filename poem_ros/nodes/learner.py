@@ -24,7 +24,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, next_numbered, run_node
+from poem_ros.nodes.runtime import NODE_OPTIONS, claim_numbered, config_from_node, latched, run_node
 
 __all__ = ['LearnerNode', 'find_bags', 'main']
 
@@ -77,7 +77,7 @@ class LearnerNode(Node):
                 return False, 'a fit is already running'
             if not bags:
                 return False, 'no bags: set learner.bags or learner.bag_dir (recorder.out)'
-            out = next_numbered(self.out_dir, 'run')
+            out = claim_numbered(self.out_dir, 'run')
             self._worker = threading.Thread(target=self._fit, args=(bags, out), name='poem-fit', daemon=True)
             self._worker.start()
         return True, f'fitting {len(bags)} bag(s) into {out}'

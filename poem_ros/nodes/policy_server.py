@@ -2,12 +2,14 @@
 
 Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
 computed by the exported actor (``actor.pt2``, loaded with torch.export, no project code), clamped
-to the torque limits and never NaN (a non-finite output becomes zero effort, with a warning).
+to the torque limits and never NaN (a non-finite output becomes zero effort, with a warning). An actor
+is served only once it answers finite actions within the limits on a grid over the state box, and is not
+at a limit on more than ``policy_server.max_saturated`` of it.
 A path announced on ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and
 checked in a background thread and swapped in between two states, so no step is dropped; a file
 that does not load or answers badly is refused and the old actor stays, with the reason logged.
-When no state has arrived for ``policy_server.stale_after`` seconds it publishes zero effort once
-and warns. The command publisher exists only once an actor is loaded, so a lock-step sim waits
+When no usable state (finite, with the configured joints) has arrived for ``policy_server.stale_after``
+seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded, so a lock-step sim waits
 for it. Inference latency (state in to command out) is published as p50/p99/max on ``~/latency``.
 
     policy_server --ros-args --params-file config/pendulum.yaml -p policy_server.actor:=runs/r/actor.pt2
@@ -29,18 +31,32 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from poem_ros.bags.layout import state_spec, topic_names
-from poem_ros.envs.systems import make_system
+from poem_ros.envs.systems import System, make_system
+from poem_ros.errors import PoemError
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node, state_of
 
-__all__ = ['ActorError', 'load_checked_actor', 'PolicyServerNode', 'main']
+__all__ = ['ActorError', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
 
-class ActorError(RuntimeError):
+class ActorError(PoemError):
     """An actor file that cannot be served (missing, corrupt, wrong shapes, non-finite output)."""
 
 
-def load_checked_actor(path: str | Path, state_dim: int, action_dim: int) -> torch.nn.Module:
-    """Load ``actor.pt2`` (or a run directory holding one) and check it maps (2, ds) to finite (2, da)."""
+def probe_states(low: np.ndarray, high: np.ndarray, per_axis: int = 11, cap: int = 1331) -> np.ndarray:
+    """States an actor is checked on before it is served: a grid over the box (seeded uniform draws where a grid
+    would exceed ``cap`` states), its centre included."""
+    ds = low.size
+    if per_axis ** ds <= cap:
+        mesh = np.meshgrid(*[np.linspace(lo, hi, per_axis) for lo, hi in zip(low, high)], indexing='ij')
+        return np.stack([m.reshape(-1) for m in mesh], axis=1)
+    draws = np.random.default_rng(0).uniform(low, high, size=(cap - 1, ds))
+    return np.vstack([(low + high) / 2.0, draws])
+
+
+def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
+                       max_saturated: float = 1.0) -> torch.nn.Module:
+    """Load ``actor.pt2`` (or a run directory holding one) and check it on ``states``: shape (n, da), finite, within
+    the action limits, and at a limit on no more than ``max_saturated`` of them."""
     p = Path(path)
     if p.is_dir():
         p = p / 'actor.pt2'
@@ -49,12 +65,23 @@ def load_checked_actor(path: str | Path, state_dim: int, action_dim: int) -> tor
     try:
         module = torch.export.load(str(p)).module()
         with torch.no_grad():
-            out = module(torch.zeros(2, state_dim, dtype=torch.float64))
+            out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
     except Exception as exc:  # noqa: BLE001 - any failure to load or run means the file is unusable
         raise ActorError(f'cannot load actor {p}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
-    if tuple(out.shape) != (2, action_dim) or not torch.isfinite(out).all():
-        raise ActorError(f'actor {p} maps a (2, {state_dim}) batch to shape {tuple(out.shape)} '
-                         f'(need (2, {action_dim}), finite)')
+    n, da = len(states), system.action_dim
+    if out.shape != (n, da) or not np.all(np.isfinite(out)):
+        raise ActorError(f'actor {p} maps a ({n}, {system.state_dim}) batch to shape {out.shape} (need ({n}, {da}), '
+                         'finite)')
+    if system.bounded:
+        outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (1.0 + np.abs(system.action_high))
+        if outside.any():
+            worst = float(np.abs(out).max())
+            raise ActorError(f'actor {p} answers beyond the action limits ({worst:.3g} against '
+                             f'{system.action_high.tolist()}) on {int(outside.any(axis=1).sum())} of {n} probe states')
+        at_limit = (np.abs(out) >= 0.999 * np.abs(system.action_high)).any(axis=1).mean()
+        if at_limit > max_saturated:
+            raise ActorError(f'actor {p} is at its action limit on {at_limit:.0%} of {n} probe states (more than '
+                             f'policy_server.max_saturated {max_saturated:.0%})')
     return module
 
 
@@ -68,6 +95,7 @@ class PolicyServerNode(Node):
         self.cfg = config_from_node(self)
         self.opts = self.cfg.policy_server
         self.system = make_system(self.cfg)
+        self.probes = probe_states(*self.system.state_box(self.cfg))
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
         self.actor: torch.nn.Module | None = None
@@ -99,7 +127,7 @@ class PolicyServerNode(Node):
         and say why. Safe to call from any thread."""
         with self._loading:
             try:
-                module = load_checked_actor(path, self.spec.state_dim, self.spec.action_dim)
+                module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated)
             except ActorError as exc:
                 self.refused_actors += 1
                 keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'
@@ -126,18 +154,19 @@ class PolicyServerNode(Node):
             threading.Thread(target=self.load, args=(msg.data,), name='actor-load', daemon=True).start()
 
     def _on_state(self, msg: JointState) -> None:
-        """One command per state: actor output, clamped, zero when non-finite."""
+        """One command per usable state: actor output, clamped, zero when non-finite. Only a usable state counts
+        as fresh, so a stream of NaN or unknown-joint states ends in the stale zero command like silence does."""
         t0 = time.perf_counter()
-        self._last_state = time.monotonic()
-        self._stale_reported = False
         self._install_pending()
-        actor = self.actor
-        if actor is None or self.pub_cmd is None:
-            return
         state, why = state_of(msg, self.spec)
         if state is None:
             self.ignored += 1
             self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            return
+        self._last_state = time.monotonic()
+        self._stale_reported = False
+        actor = self.actor
+        if actor is None or self.pub_cmd is None:
             return
         with torch.no_grad():
             action = actor(torch.from_numpy(state.reshape(1, -1))).numpy().reshape(-1)

@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from rclpy.node import Node
 
 __all__ = ['NODE_OPTIONS', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of', 'next_numbered',
-           'run_node', 'spin_node']
+           'claim_numbered', 'run_node', 'spin_node']
 
 NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
 _ROS_OWN = {'use_sim_time', 'start_type_description_service'}
@@ -78,6 +78,19 @@ def next_numbered(out: Path, prefix: str) -> Path:
     while f'{prefix}_{i:04d}' in taken:
         i += 1
     return out / f'{prefix}_{i:04d}'
+
+
+def claim_numbered(out: Path, prefix: str) -> Path:
+    """Like :func:`next_numbered`, but the name is claimed by creating ``<name>.partial`` exclusively, so two
+    nodes writing into one directory never pick the same name."""
+    out.mkdir(parents=True, exist_ok=True)
+    while True:
+        name = next_numbered(out, prefix)
+        try:
+            name.with_name(name.name + '.partial').mkdir()
+        except FileExistsError:
+            continue
+        return name
 
 
 def spin_node(node: Node, context: Context | None = None) -> None:

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+import yaml
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from poem_ros.bags import (
     CONFIG_KEY,
@@ -28,6 +29,7 @@ from poem_ros.bags.layout import typestore
 from poem_ros.errors import ConfigError
 from poem_ros.settings import load_setup
 from poem_ros.core.dataset import Transitions
+from poem_ros.envs.generators import generate
 
 FIELDS = ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes')
 MODES = [('mcap', None), ('mcap', 'file'), ('mcap', 'message'), ('mcap', 'storage'),
@@ -218,7 +220,7 @@ def test_stock_bag_maps_joints_splits_episodes_and_computes_reward(tmp_path: Pat
     rows = [(t[i], [7.0, x[i, 0]], [8.0, x[i, 1]], [0.0, *e] if e else []) for i, e in enumerate(effort)]
     _stock_bag(tmp_path / 'stock', ['extra_joint', 'pendulum_joint'], rows)
     out, problems = read_bag(tmp_path / 'stock', cfg)
-    assert problems == []
+    assert problems == ['no reward topic /reward: rewards computed by topics.reward_function']  # said, not silent
     assert out.episodes.tolist() == [0, 0, 0, 1, 2, 2]
     assert out.truncated.tolist() == [False, False, True, True, False, True] and not out.terminated.any()
     pairs = [0, 1, 2, 4, 6, 7]
@@ -286,3 +288,47 @@ def test_read_transitions_concatenates_bags(tmp_path: Path, cfg: dict) -> None:
     write_bag(tmp_path / 'b', data, cfg, storage='sqlite3')
     both = read_transitions([tmp_path / 'a', str(tmp_path / 'b')], cfg)
     _assert_same(both, Transitions.concatenate([data, data]))
+
+
+def test_a_joint_named_twice_is_refused_not_last_wins(tmp_path: Path) -> None:
+    cfg = load_setup(overrides={'topics': {'namespace': '/'}})
+    with pytest.raises(BagError, match='more than once'):
+        state_from_joint_state(['pendulum_joint', 'pendulum_joint'], np.array([1.0, 2.0]), np.array([3.0, 4.0]),
+                               state_spec(cfg))
+    rows = [(i * 50_000_000, [0.1 * i, 0.2], [0.0, 0.0], [0.5, 0.5] if i else []) for i in range(4)]
+    _stock_bag(tmp_path / 'twice', ['pendulum_joint', 'pendulum_joint'], rows)
+    with pytest.raises(BagError, match='more than once'):
+        read_bag(tmp_path / 'twice', cfg)
+
+
+def test_an_empty_reward_topic_falls_back_to_the_reward_function_and_says_so(tmp_path: Path, cfg: dict) -> None:
+    data = generate(cfg, episodes=3, steps=6, seed=0)  # the sim's own rewards: the reward function's
+    write_bag(tmp_path / 'bag', data, cfg)
+    names = topic_names(cfg)
+    silent = tmp_path / 'silent'
+    with Reader(tmp_path / 'bag') as src, Writer(silent, version=9, storage_plugin=StoragePlugin.MCAP) as dst:
+        conns = {c.id: dst.add_connection(c.topic, c.msgtype, typestore=typestore()) for c in src.connections}
+        for c, t, raw in src.messages():
+            if c.topic != names.reward:  # the recorder subscribed, but no reward was ever published
+                dst.write(conns[c.id], t, raw)
+    out, problems = read_bag(silent, cfg)
+    assert len(out) == len(data) and np.allclose(out.rewards, data.rewards)
+    assert any('holds no messages: rewards computed by topics.reward_function' in p for p in problems)
+
+
+def test_counts_come_from_the_data_and_unlisted_files_are_named(tmp_path: Path, cfg: dict) -> None:
+    write_bag(tmp_path / 'bag', _pendulum_data(), cfg)
+    meta = tmp_path / 'bag' / 'metadata.yaml'
+    doc = yaml.safe_load(meta.read_text())
+    info = doc['rosbag2_bagfile_information']
+    topic = topic_names(cfg).joint_states
+    for entry in info['topics_with_message_count']:
+        if entry['topic_metadata']['name'] == topic:
+            true_count, entry['message_count'] = entry['message_count'], 10 ** 6
+    meta.write_text(yaml.safe_dump(doc))
+    (tmp_path / 'bag' / 'stray.mcap').write_bytes((tmp_path / 'bag' / info['relative_file_paths'][0]).read_bytes())
+    report = bag_info(tmp_path / 'bag', cfg)
+    assert report['topics'][topic]['count'] == true_count
+    assert any(f'metadata counts 1000000 message(s) on {topic}, the bag holds {true_count}' in p
+               for p in report['problems'])
+    assert any('stray.mcap is not listed in metadata.yaml and was not read' in p for p in report['problems'])

@@ -13,7 +13,7 @@ from tiny_lqr import LQR
 from poem_ros.envs.generators import generate
 from poem_ros.errors import RunError
 from poem_ros.learn.objective import bootstrap_episodes, build_objective
-from poem_ros.learn.run import fit_run
+from poem_ros.learn.run import fit_run, locked
 from poem_ros.settings import load_setup
 
 OVERRIDES = {**LQR, 'mixture': {'components': [4]},
@@ -121,3 +121,69 @@ def test_bootstrap_ensemble_fits_each_member_on_its_own_resample(setup) -> None:
         assert not torch.allclose(b.scaler.mean, s.scaler.mean)
     single, alone = problem(ensemble=1, ensemble_data='bootstrap'), problem(ensemble=1)
     assert torch.equal(single.models[0].mixture.means, alone.models[0].mixture.means)  # one member: all the data
+
+
+def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, setup) -> None:
+    cfg, data = setup
+    with locked(tmp_path / 'run.partial'):
+        with pytest.raises(RunError, match='in use by another fit'):
+            fit_run(cfg, data, tmp_path / 'run', seed=0)
+    assert not (tmp_path / 'run').exists()
+    fit_run(cfg, data, tmp_path / 'run', seed=0)
+    assert sorted(p.name for p in (tmp_path / 'run').iterdir()) == ['actor.pt2', 'actor.state.pt', 'config.yaml',
+                                                                    'metrics.jsonl', 'mixture.npz', 'summary.json']
+
+
+def _interrupted(cfg, data, out: Path) -> None:
+    """Leave a checkpoint in OUT.partial: stop the fit after a few iterations."""
+    calls = {'n': 0}
+
+    def stop() -> bool:
+        calls['n'] += 1
+        return calls['n'] > 4
+
+    with pytest.raises(InterruptedError):
+        fit_run(cfg, data, out, seed=0, should_stop=stop)
+    assert (out.with_name(out.name + '.partial') / 'checkpoint.pt').is_file()
+
+
+def test_resuming_after_the_config_changed_is_refused_unless_restarted(tmp_path: Path, setup) -> None:
+    cfg, data = setup
+    _interrupted(cfg, data, tmp_path / 'run')
+    other = cfg.override({'optimizer': {'lr': 0.5}})
+    with pytest.raises(RunError, match='checkpoint of another fit'):
+        fit_run(other, data, tmp_path / 'run', seed=0)
+    with pytest.raises(RunError, match='checkpoint of another fit'):
+        fit_run(cfg, data, tmp_path / 'run', seed=1)
+    restarted = fit_run(other, data, tmp_path / 'run', seed=0, restart=True)
+    straight = fit_run(other, data, tmp_path / 'straight', seed=0)
+    assert restarted['gain'] == straight['gain']
+    rows = [json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()]
+    assert {r['lr'] for r in rows if not r.get('rejected')} <= {0.5, 0.25, 0.125}  # the new lr, not Adam's saved one
+
+
+class _Payload:
+    """Unpickling this runs code: it writes a marker file."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.write_text, (self.marker, 'ran'))
+
+
+def test_a_planted_pickle_checkpoint_runs_nothing(tmp_path: Path, setup) -> None:
+    cfg, data = setup
+    partial, marker = tmp_path / 'run.partial', tmp_path / 'marker'
+    partial.mkdir()
+    torch.save({'actor': _Payload(marker)}, partial / 'checkpoint.pt')
+    with pytest.raises(RunError, match='cannot be resumed from'):
+        fit_run(cfg, data, tmp_path / 'run', seed=0)
+    assert not marker.exists() and (partial / 'checkpoint.pt').is_file()  # refused, nothing run, nothing deleted
+
+
+def test_two_claims_in_one_directory_get_two_names(tmp_path: Path) -> None:
+    from poem_ros.nodes.runtime import claim_numbered
+    first, second = claim_numbered(tmp_path, 'run'), claim_numbered(tmp_path, 'run')
+    assert (first.name, second.name) == ('run_0000', 'run_0001')
+    assert (tmp_path / 'run_0000.partial').is_dir() and (tmp_path / 'run_0001.partial').is_dir()

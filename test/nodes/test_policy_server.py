@@ -11,6 +11,8 @@ import torch
 from node_helpers import linear_pendulum_actor, params
 from ros_helpers import spin_until
 
+from poem_ros.settings import load_setup
+
 
 @pytest.fixture
 def rig(ros_context, executor):
@@ -120,3 +122,46 @@ def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, execut
     n = len(rig.commands)
     assert spin_until(executor, lambda: len(rig.commands) > n, timeout=5.0)
     assert rig.commands[-1] == [0.0]
+
+
+def test_a_stream_of_unusable_states_ends_in_exactly_one_zero_command(ros_context, executor, rig, actor_file):
+    """NaN states and states of unknown joints are not fresh states: the last torque does not stay applied."""
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'stale_after': 0.3}})
+    _connected(executor, rig, server)
+    assert rig.answer(0.5, 0.0) != [0.0]
+    n = len(rig.commands)
+    for i in range(30):  # 1.5 s of unusable states, five times stale_after
+        rig.send(float('nan'), 0.0) if i % 2 else rig.send(0.5, 0.0, name='other_joint')
+        spin_until(executor, lambda: False, timeout=0.05)
+    during = list(rig.commands[n:])  # before the stream stops: silence alone would also end in a zero
+    spin_until(executor, lambda: False, timeout=0.6)
+    assert during == [[0.0]] and rig.commands[n:] == [[0.0]] and server.ignored >= 30
+
+
+class _Crafted(torch.nn.Module):
+    """Exactly 0 at the zero state, 1e9·(θ + θ̇) everywhere else: full-torque positive feedback."""
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return 1e9 * (s[:, :1] + s[:, 1:2])
+
+
+class _BangBang(torch.nn.Module):
+    """Always at the torque limit: ±2 by the sign of θ + θ̇."""
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return 2.0 * torch.where(s[:, :1] + s[:, 1:2] >= 0, 1.0, -1.0).to(torch.float64)
+
+
+@pytest.mark.parametrize('actor, fragment', [(_Crafted(), 'beyond the action limits'),
+                                             (_BangBang(), 'at its action limit on 100%')])
+def test_the_load_gate_refuses_actors_a_robot_must_not_run(tmp_path, actor, fragment: str) -> None:
+    from poem_ros.core.policies import export_actor
+    from poem_ros.envs.systems import pendulum_system
+    from poem_ros.nodes.policy_server import ActorError, load_checked_actor, probe_states
+    system = pendulum_system()
+    probes = probe_states(*system.state_box(load_setup(None)))
+    export_actor(actor, 2, tmp_path / 'bad.pt2')
+    with pytest.raises(ActorError, match=fragment):
+        load_checked_actor(tmp_path / 'bad.pt2', system, probes, max_saturated=0.95)
+    good = linear_pendulum_actor(tmp_path / 'good.pt2', [-2.0, -0.5])
+    assert load_checked_actor(good, system, probes, max_saturated=0.95) is not None
