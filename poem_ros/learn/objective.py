@@ -31,7 +31,8 @@ from poem_ros.errors import DataError
 from poem_ros.learn.seeds import Seeds
 from poem_ros.settings import Setup
 
-__all__ = ['Problem', 'build_objective', 'state_map_of', 'build_mixture_problem', 'build_kernel_problem', 'fit_ensemble',
+__all__ = ['Problem', 'build_objective', 'state_map_of', 'build_mixture_problem', 'build_kernel_problem',
+           'fit_ensemble',
            'initial_states', 'make_actor', 'actor_spec', 'member_objective', 'split_episodes', 'bootstrap_episodes',
            'support_states', 'Log', 'no_log']
 
@@ -148,7 +149,8 @@ def support_states(data: Transitions, count: int, seed: int) -> np.ndarray:
     return states[idx]
 
 
-def fit_ensemble(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> tuple[list[PoemModel], dict[int, float]]:
+def fit_ensemble(setup: Setup, data: Transitions, seed: int,
+                 log: Log = no_log) -> tuple[list[PoemModel], dict[int, float]]:
     """The guard.ensemble mixtures (on bootstrap resamples if guard.ensemble_data says so), sharing the k the
     first one chose, and the first one's BIC scores."""
     system = make_system(setup)
@@ -233,8 +235,9 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
             'held_out_transitions': 0 if held is None else len(held), 'initial_states': len(s0),
             'support_states': len(support), 'ensemble': len(models), 'pessimism': guard.pessimism,
             'density_weight': guard.density_weight, 'method': setup.method}
-    return Problem(setup, system, s0, objective, holdout, actor, spec, sm, scale, _optimiser_settings(setup, data, seed),
-                   fit_seconds, {'mixture.npz': first.to_numpy()}, summary, used, models)
+    return Problem(setup, system, s0, objective, holdout, actor, spec, sm, scale,
+                   _optimiser_settings(setup, data, seed), fit_seconds, {'mixture.npz': first.to_numpy()}, summary, used,
+                   models)
 
 
 def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:
@@ -251,14 +254,15 @@ def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = 
     objective = EnsembleObjective([KernelObjective(kernels, torch.as_tensor(s0), setup.gamma)])
     fit_seconds = time.perf_counter() - t0
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
-    files = {'kernels.npz': {'state_bandwidth': kernels.state_bw.numpy(), 'action_bandwidth': kernels.action_bw.numpy()}}
+    files = {'kernels.npz': {'state_bandwidth': kernels.state_bw.numpy(),
+                             'action_bandwidth': kernels.action_bw.numpy()}}
     summary = {'components': kernels.n, 'bic': {}, 'ensemble': 1, 'integral': 'kernel (deterministic s′)',
                'mixture_converged': True, 'em_iterations': 0}
     used = {'transitions': len(data), 'train_transitions': len(data), 'held_out_transitions': 0,
             'initial_states': len(s0), 'support_states': 0, 'ensemble': 1, 'pessimism': 0.0, 'density_weight': 0.0,
             'method': setup.method}
-    return Problem(setup, system, s0, objective, None, actor, spec, sm, scale, _optimiser_settings(setup, data, seed),
-                   fit_seconds, files, summary, used)
+    return Problem(setup, system, s0, objective, None, actor, spec, sm, scale,
+                   _optimiser_settings(setup, data, seed), fit_seconds, files, summary, used)
 
 
 def build_objective(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:

@@ -9,6 +9,7 @@ once ("in use") instead of mixing its files with the first one's.
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import math
 import os
 from collections.abc import Callable, Iterator
@@ -59,7 +60,8 @@ def locked(partial: Path) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             owner = os.pread(fd, 64, 0).decode(errors='replace').strip() or 'another process'
-            raise RunError(f'{partial} is in use by another fit ({owner}); wait for it or choose another --out') from None
+            raise RunError(f'{partial} is in use by another fit ({owner}); wait for it or choose another '
+                           '--out') from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f'pid {os.getpid()}'.encode(), 0)
         yield
@@ -109,7 +111,10 @@ def fit_bags(setup: Setup, bags: list[Path], out: Path, seed: int, log: Log = no
 
 
 def _finish_run(partial: Path, out: Path, summary: dict[str, Any]) -> None:
-    """Write summary.json, drop the checkpoint and the lock file, and rename RUN.partial to RUN."""
+    """Write summary.json (with the SHA-256 of the actor files), drop the checkpoint and the lock file, and rename
+    RUN.partial to RUN."""
+    summary['files'] = {name: hashlib.sha256((partial / name).read_bytes()).hexdigest()
+                        for name in ('actor.pt2', 'actor.state.pt') if (partial / name).is_file()}
     atomic_write_json(partial / 'summary.json', summary)
     (partial / 'checkpoint.pt').unlink(missing_ok=True)
     (partial / LOCK).unlink(missing_ok=True)

@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node, state_of
+from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, config_from_node, reliable, run_node, state_of
 
 __all__ = ['BehaviourNode', 'main']
 
@@ -44,7 +44,7 @@ class BehaviourNode(Node):
             self.policy = behaviour_policy(self.cfg, self.system, rng)
         self.answered = 0
         self.ignored = 0
-        self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable())
+        self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable(PUBLISHER_DEPTH))  # logged
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
         self.get_logger().info(f"behaviour '{self.cfg.behavior.kind}' on {self.topics.namespace}")
 

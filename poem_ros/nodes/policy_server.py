@@ -6,17 +6,21 @@ to the torque limits and never NaN (a non-finite output becomes zero effort, wit
 is served only once it answers finite actions within the limits on a grid over the state box, and is not
 at a limit on more than ``policy_server.max_saturated`` of it.
 A path announced on ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and
-checked in a background thread and swapped in between two states, so no step is dropped; a file
+checked in a background thread and swapped in between two states, so no step is dropped; a path outside
+``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, a learner's run is rebuilt
+from its weights-only ``actor.state.pt`` (hash checked against summary.json; nothing unpickled), and a file
 that does not load or answers badly is refused and the old actor stays, with the reason logged.
 When no usable state (finite, with the configured joints) has arrived for ``policy_server.stale_after``
-seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded, so a lock-step sim waits
-for it. Inference latency (state in to command out) is published as p50/p99/max on ``~/latency``.
+seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded,
+so a lock-step sim waits for it. Inference latency (state in to command out) is published as p50/p99/max on ``~/latency``.
 
     policy_server --ros-args --params-file config/pendulum.yaml -p policy_server.actor:=runs/r/actor.pt2
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import threading
 import time
 from collections import deque
@@ -31,6 +35,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from poem_ros.bags.layout import state_spec, topic_names
+from poem_ros.core.policies import load_state
 from poem_ros.envs.systems import System, make_system
 from poem_ros.errors import PoemError
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node, state_of
@@ -53,17 +58,46 @@ def probe_states(low: np.ndarray, high: np.ndarray, per_axis: int = 11, cap: int
     return np.vstack([(low + high) / 2.0, draws])
 
 
+def trusted_path(path: str | Path, root: Path) -> Path:
+    """An announced actor path, resolved, if it lies inside the trusted ``root``; refused before it is opened."""
+    real, base = Path(path).resolve(), root.resolve()
+    if not real.is_relative_to(base):
+        raise ActorError(f'{path} is outside policy_server.actor_dir {base}: refused without opening it')
+    return real
+
+
+def _sha256(path: Path) -> str:
+    """SHA-256 of a file."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _rebuilt(state: Path) -> torch.nn.Module:
+    """The actor rebuilt from its weights-only ``actor.state.pt``, checked against the hash its run's summary.json
+    lists (nothing in either file is unpickled)."""
+    summary = state.parent / 'summary.json'
+    listed = json.loads(summary.read_text()).get('files', {}).get(state.name) if summary.is_file() else None
+    if listed is not None and listed != _sha256(state):
+        raise ActorError(f'{state} does not match the SHA-256 its summary.json lists: refused')
+    return load_state(state)[0].eval()
+
+
 def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
                        max_saturated: float = 1.0) -> torch.nn.Module:
-    """Load ``actor.pt2`` (or a run directory holding one) and check it on ``states``: shape (n, da), finite, within
-    the action limits, and at a limit on no more than ``max_saturated`` of them."""
+    """Load an actor and check it on ``states``: shape (n, da), finite, within the action limits, and at a limit on
+    no more than ``max_saturated`` of them.
+
+    ``path`` is ``actor.pt2`` or a run directory: where the run has ``actor.state.pt`` the actor is rebuilt from it
+    with weights only (a learner's run); a lone ``actor.pt2`` (a d3rlpy baseline, a hand export) is loaded with
+    torch.export, which unpickles parts of the archive, so callers pass only paths they trust.
+    """
     p = Path(path)
     if p.is_dir():
         p = p / 'actor.pt2'
-    if not p.is_file():
+    state = p.with_name('actor.state.pt')
+    if not p.is_file() and not state.is_file():
         raise ActorError(f'no actor file at {p}')
     try:
-        module = torch.export.load(str(p)).module()
+        module = _rebuilt(state) if state.is_file() else torch.export.load(str(p)).module()
         with torch.no_grad():
             out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
     except Exception as exc:  # noqa: BLE001 - any failure to load or run means the file is unusable
@@ -96,6 +130,7 @@ class PolicyServerNode(Node):
         self.opts = self.cfg.policy_server
         self.system = make_system(self.cfg)
         self.probes = probe_states(*self.system.state_box(self.cfg))
+        self.actor_dir = Path(self.opts.actor_dir or self.cfg.learner.out_dir).expanduser()
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
         self.actor: torch.nn.Module | None = None
@@ -122,11 +157,13 @@ class PolicyServerNode(Node):
         else:
             self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.opts.policy_topic}")
 
-    def load(self, path: str) -> bool:
+    def load(self, path: str, announced: bool = False) -> bool:
         """Load and check an actor and queue it for installation; on failure keep the current one
-        and say why. Safe to call from any thread."""
+        and say why. An announced path must lie inside the trusted directory. Safe to call from any thread."""
         with self._loading:
             try:
+                if announced:
+                    path = str(trusted_path(path, self.actor_dir))
                 module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated)
             except ActorError as exc:
                 self.refused_actors += 1
@@ -151,7 +188,7 @@ class PolicyServerNode(Node):
     def _on_policy(self, msg: String) -> None:
         """Load an announced actor in the background; states keep being answered meanwhile."""
         if msg.data and msg.data != self.actor_path:
-            threading.Thread(target=self.load, args=(msg.data,), name='actor-load', daemon=True).start()
+            threading.Thread(target=self.load, args=(msg.data, True), name='actor-load', daemon=True).start()
 
     def _on_state(self, msg: JointState) -> None:
         """One command per usable state: actor output, clamped, zero when non-finite. Only a usable state counts

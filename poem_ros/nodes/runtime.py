@@ -27,10 +27,13 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of', 'next_numbered',
-           'claim_numbered', 'run_node', 'spin_node']
+__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of',
+           'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
 
 NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
+PUBLISHER_DEPTH = 1000
+"""History of the publishers whose every message a recorder must get (sim states, rewards, episodes; the behaviour's
+commands): as deep as the recorder's queue, so a lagging recorder loses nothing."""
 _ROS_OWN = {'use_sim_time', 'start_type_description_service'}
 
 

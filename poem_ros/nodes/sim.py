@@ -26,7 +26,7 @@ from std_srvs.srv import Trigger
 
 from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, state_spec, topic_names
 from poem_ros.envs.simulator import EpisodeSim, Step, check_command
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, reliable, run_node, stamp
+from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, config_from_node, reliable, run_node, stamp
 
 __all__ = ['SimNode', 'main']
 
@@ -52,10 +52,11 @@ class SimNode(Node):
         self._ending = False
         self._started = False
         self._wait_since = time.monotonic()
-        # A deep publisher history: a subscriber that lags (a busy recorder) is sent every step.
-        self.pub_state = self.create_publisher(JointState, self.topics.joint_states, reliable(100))
-        self.pub_reward = self.create_publisher(Float64, self.topics.reward, reliable(100))
-        self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable(100))
+        # A deep publisher history: a subscriber that lags (a recorder on a loaded machine, while lock step runs
+        # hundreds of steps a second) is still sent every step; a controller's own shallow queue keeps only the newest.
+        self.pub_state = self.create_publisher(JointState, self.topics.joint_states, reliable(PUBLISHER_DEPTH))
+        self.pub_reward = self.create_publisher(Float64, self.topics.reward, reliable(PUBLISHER_DEPTH))
+        self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable(PUBLISHER_DEPTH))
         self.pub_clock = self.create_publisher(ClockMsg, '/clock', reliable()) if self.opts.publish_clock else None
         self.create_subscription(Float64MultiArray, self.topics.commands, self._on_command, reliable())
         self.create_service(Trigger, '~/reset', self._on_reset)

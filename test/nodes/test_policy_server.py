@@ -95,7 +95,7 @@ def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_pa
 def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(ros_context, executor, rig, actor_file,
                                                                        tmp_path):
     from std_msgs.msg import String
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'actor_dir': str(tmp_path)}})
     _connected(executor, rig, server)
     before = rig.answer(0.5, 0.0)
     new = linear_pendulum_actor(tmp_path / 'new.pt2', [0.5, 0.0])
@@ -112,7 +112,7 @@ def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(ros_conte
 
 def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, executor, rig, actor_file):
     from std_msgs.msg import String
-    server = _server(ros_context, executor, {'policy_server': {'stale_after': 0.3}})
+    server = _server(ros_context, executor, {'policy_server': {'stale_after': 0.3, 'actor_dir': str(actor_file.parent)}})
     rig.send(0.1, 0.0)
     assert spin_until(executor, lambda: False, timeout=0.5) is False
     assert server.pub_cmd is None and rig.commands == []
@@ -165,3 +165,61 @@ def test_the_load_gate_refuses_actors_a_robot_must_not_run(tmp_path, actor, frag
         load_checked_actor(tmp_path / 'bad.pt2', system, probes, max_saturated=0.95)
     good = linear_pendulum_actor(tmp_path / 'good.pt2', [-2.0, -0.5])
     assert load_checked_actor(good, system, probes, max_saturated=0.95) is not None
+
+
+class _Payload:
+    """Unpickling this runs code: it writes a marker file."""
+
+    def __init__(self, marker) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import pathlib
+        return (pathlib.Path.write_text, (self.marker, 'ran'))
+
+
+def test_announced_paths_outside_the_actor_dir_are_refused_unopened(ros_context, executor, rig, actor_file, tmp_path):
+    """Any node on the domain can announce a path: one outside policy_server.actor_dir is never opened."""
+    import zipfile
+
+    from std_msgs.msg import String
+    trusted = tmp_path / 'runs'
+    trusted.mkdir()
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}})
+    _connected(executor, rig, server)
+    marker = tmp_path / 'marker'
+    evil = tmp_path / 'evil.pt2'
+    with zipfile.ZipFile(evil, 'w') as z:  # a real-looking archive whose sample inputs are a pickle payload
+        z.writestr('evil/data/sample_inputs/model.pt', __import__('pickle').dumps(_Payload(marker)))
+    for announced in (str(evil), '/etc/passwd', str(trusted / '..' / 'evil.pt2')):
+        refused = server.refused_actors
+        rig.policy.publish(String(data=announced))
+        assert spin_until(executor, lambda: server.refused_actors == refused + 1, timeout=20.0)
+    assert not marker.exists() and server.actor_path == str(actor_file) and server.swaps == 1
+
+
+def test_a_learners_run_is_rebuilt_from_weights_only(tmp_path):
+    """With actor.state.pt beside it, a tampered actor.pt2 is never loaded; a tampered state file is refused."""
+    import json
+
+    from poem_ros.core.policies import LinearActor, save_state
+    from poem_ros.core.representation import StateMap, Standardizer
+    from poem_ros.envs.systems import pendulum_system
+    from poem_ros.nodes.policy_server import ActorError, load_checked_actor, probe_states
+    run = tmp_path / 'run_0000'
+    run.mkdir()
+    marker = tmp_path / 'marker'
+    (run / 'actor.pt2').write_bytes(__import__('pickle').dumps(_Payload(marker)))
+    actor = LinearActor(2, 1, 'full', torch.tensor([[-1.0, -0.3]], dtype=torch.float64), torch.tensor([2.0]))
+    spec = {'kind': 'linear', 'state_dim': 2, 'action_dim': 1, 'hidden': [], 'activation': 'relu', 'limit': [2.0],
+            'structure': 'full', 'init_gain': [-1.0, -0.3]}
+    save_state(actor, spec, StateMap(2, (0,)), Standardizer(torch.zeros(3), torch.ones(3)), run / 'actor.state.pt')
+    system = pendulum_system()
+    probes = probe_states(*system.state_box(load_setup(None)))
+    served = load_checked_actor(run / 'actor.pt2', system, probes)
+    assert not marker.exists()
+    x = torch.tensor([[0.5, 0.1]], dtype=torch.float64)
+    assert torch.allclose(served(x), actor(x))
+    (run / 'summary.json').write_text(json.dumps({'files': {'actor.state.pt': '0' * 64}}))
+    with pytest.raises(ActorError, match='does not match the SHA-256'):
+        load_checked_actor(run, system, probes)
