@@ -110,8 +110,10 @@ class EpisodeSim:
         return self.state is not None
 
     def time_ns(self) -> int:
-        """Sim time of the current state: steps taken so far times dt."""
-        return round(self.total_steps * self.dt * 1e9)
+        """Sim time of the current state: steps taken so far times dt, plus a nanosecond per episode begun after the
+        first, so an episode's first state never shares the stamp of the previous one's last (a lock-step command
+        names the state it answers by its stamp)."""
+        return round(self.total_steps * self.dt * 1e9) + max(self.episode, 0)
 
     def reset(self) -> np.ndarray:
         """Start the next episode; returns its first state."""

@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 
 from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
-from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, config_from_node, reliable, run_node, state_of
+from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, answer, config_from_node, reliable, run_node, state_of
 
 __all__ = ['BehaviourNode', 'main']
 
@@ -60,7 +60,7 @@ class BehaviourNode(Node):
             action = self.levels[(self.starts - 1) % len(self.levels)]
         else:
             action = np.asarray(self.policy(state.reshape(1, -1)), np.float64).reshape(-1)
-        self.pub.publish(Float64MultiArray(data=action.tolist()))
+        self.pub.publish(answer(msg, action))
         self.answered += 1
 
 

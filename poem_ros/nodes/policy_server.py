@@ -38,7 +38,7 @@ from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.core.policies import load_state
 from poem_ros.envs.systems import System, make_system
 from poem_ros.errors import PoemError
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, latched, reliable, run_node, state_of
+from poem_ros.nodes.runtime import NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of
 
 __all__ = ['ActorError', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
@@ -213,7 +213,7 @@ class PolicyServerNode(Node):
                                       f'({self.nonfinite} so far)', throttle_duration_sec=2.0)
             action = np.zeros(self.spec.action_dim)
         action = self.system.clip_actions(action)[0]
-        self.pub_cmd.publish(Float64MultiArray(data=action.tolist()))
+        self.pub_cmd.publish(answer(msg, action))
         self.answered += 1
         self.latencies_us.append((time.perf_counter() - t0) * 1e6)
 

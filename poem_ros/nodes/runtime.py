@@ -27,7 +27,8 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of',
+__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of', 'answer',
+           'answered',
            'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
 
 NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
@@ -53,6 +54,29 @@ def latched() -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL, depth 1: a late subscriber still gets the last message."""
     return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+ANSWERS = 'answers:'
+"""Label prefix of a command's layout dimension naming the state stamp it answers (``answers:SEC.NANOSEC``)."""
+
+
+def answer(state_msg: Any, action: np.ndarray) -> Any:
+    """The command for one state, tagged with that state's stamp so a lock-step sim pairs the two (ros2_control's
+    effort controllers ignore the layout)."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+    s = state_msg.header.stamp
+    dim = MultiArrayDimension(label=f'{ANSWERS}{s.sec}.{s.nanosec:09d}', size=len(action), stride=len(action))
+    return Float64MultiArray(layout=MultiArrayLayout(dim=[dim]), data=[float(a) for a in action])
+
+
+def answered(command: Any) -> int | None:
+    """The stamp (ns) of the state a command answers, or None for an untagged command."""
+    for dim in command.layout.dim:
+        if dim.label.startswith(ANSWERS):
+            sec, _, nsec = dim.label[len(ANSWERS):].partition('.')
+            if sec.isdigit() and nsec.isdigit():
+                return int(sec) * 1_000_000_000 + int(nsec)
+    return None
 
 
 def stamp(t_ns: int) -> Any:

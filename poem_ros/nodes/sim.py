@@ -6,7 +6,11 @@ an episode's start or end, ``<ns>/episode`` ``[id, event]``. Subscribes
 ``<ns>/effort_controller/commands``: zero-order hold, clamped to the limits, a wrong length or a
 NaN refused with a throttled warning. ``sim.mode: realtime`` steps on a timer at 1/dt (wall clock,
 or the ROS clock with ``sim.clock: ros``); ``lockstep`` steps as soon as the command answering
-the last state arrives (or after ``sim.lockstep_timeout``, holding the last command).
+the last state arrives (or after ``sim.lockstep_timeout``, holding the last command). A command
+names the state it answers by its stamp (its layout's ``answers:SEC.NANOSEC`` label, which the
+behaviour and the policy server set): late answers, second answers and, with several commanders,
+untagged commands are counted and not applied. Stamps advance a nanosecond per episode, so an
+episode's first state never shares the previous one's last stamp.
 
     sim --ros-args --params-file config/pendulum.yaml -p sim.mode:=lockstep
 """
@@ -26,7 +30,7 @@ from std_srvs.srv import Trigger
 
 from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, state_spec, topic_names
 from poem_ros.envs.simulator import EpisodeSim, Step, check_command
-from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, config_from_node, reliable, run_node, stamp
+from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, answered, config_from_node, reliable, run_node, stamp
 
 __all__ = ['SimNode', 'main']
 
@@ -46,6 +50,9 @@ class SimNode(Node):
         self.finished = False
         self.rejected = 0
         self.timeouts = 0
+        self.unpaired = 0
+        self._last_stamp: int | None = None
+        self._tagged = False
         self._command = np.zeros(self.sim.system.action_dim)
         self._answer: np.ndarray | None = None
         self._awaiting_since: float | None = None
@@ -90,17 +97,37 @@ class SimNode(Node):
         return False
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        """Keep a valid command (zero-order hold); in lock step it answers the last state."""
+        """Keep a valid command (zero-order hold). In lock step the first command tagged with the awaited state's
+        stamp is applied; one tagged with another state's (late), a second answer, and an untagged command once
+        tagged answers come or while more than one commander is matched, are not."""
         action, why = check_command(msg.data, self.sim.system)
         if action is None:
             self.rejected += 1
             self.get_logger().warning(f'{why} on {self.topics.commands} (refused; {self.rejected} so far)',
                                       throttle_duration_sec=2.0)
             return
+        if self.lockstep and not self._pairs(answered(msg)):
+            return
         self._command = action
         if self.lockstep and self._awaiting_since is not None:
             self._awaiting_since = None
             self._advance()
+
+    def _pairs(self, answers: int | None) -> bool:
+        """Whether a lock-step command answers the state awaited; counts and says why when not."""
+        if answers is None:
+            if not self._tagged and self.count_publishers(self.topics.commands) <= 1:
+                return True  # one commander that does not tag (ros2 topic pub, a foreign controller): zero-order hold
+        else:
+            self._tagged = True
+            if answers == self._last_stamp and self._awaiting_since is not None:
+                return True
+        self.unpaired += 1
+        what = ('an untagged command (another commander?) for' if answers is None else
+                'a second answer to' if answers == self._last_stamp else 'an answer to another state than')
+        self.get_logger().warning(f'{what} the last state on {self.topics.commands}: not applied ({self.unpaired} '
+                                  'so far; more than one commander?)', throttle_duration_sec=2.0)
+        return False
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """End the current episode (marked truncated) and start the next."""
@@ -121,6 +148,7 @@ class SimNode(Node):
         msg = JointState(name=names, position=position.tolist(), velocity=velocity.tolist(),
                          effort=np.asarray(effort, np.float64).tolist())
         msg.header.stamp = stamp(t)
+        self._last_stamp = t
         self.pub_state.publish(msg)
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp(t)))
@@ -134,7 +162,8 @@ class SimNode(Node):
         if self.opts.episodes and self.sim.episode + 1 >= self.opts.episodes:
             self.finished = True
             self.get_logger().info(f'{self.opts.episodes} episode(s) done ({self.sim.total_steps} steps, '
-                                   f'{self.rejected} command(s) refused, {self.timeouts} lock-step timeout(s))')
+                                   f'{self.rejected} command(s) refused, {self.timeouts} lock-step timeout(s), '
+                                   f'{self.unpaired} command(s) not answering the awaited state)')
             return
         state = self.sim.reset()
         self._command = np.zeros(self.sim.system.action_dim)

@@ -80,3 +80,37 @@ def test_realtime_steps_on_its_timer_and_reset_service_starts_a_new_episode(ros_
     n = len(got)
     assert spin_until(executor, lambda: len(got) > n + 2, timeout=5.0)
     assert any(len(m.effort) == 0 for m in got[n - 1:])
+
+
+def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, executor, tmp_path):
+    """A second commander (late or foreign answers) never gets its command applied in lock step."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from poem_ros.nodes.runtime import answer
+    from poem_ros.nodes.sim import SimNode
+    log = tmp_path / 'sim_log.npz'
+    sim = SimNode(context=ros_context, parameter_overrides=params(
+        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 2, 'min_subscribers': 1, 'lockstep_timeout': 5.0,
+                           'transition_log': str(log)}}))
+    probe = Node('commanders', context=ros_context)
+    good = probe.create_publisher(Float64MultiArray, '/pendulum/effort_controller/commands', 10)
+    rogue = probe.create_publisher(Float64MultiArray, '/pendulum/effort_controller/commands', 10)
+    seen: list[JointState] = []
+
+    def on_state(msg: JointState) -> None:
+        seen.append(msg)
+        if len(seen) > 1:
+            rogue.publish(answer(seen[-2], [-1.5]))  # the answer to the state before: late
+        rogue.publish(Float64MultiArray(data=[-2.0]))  # untagged: another commander's
+        good.publish(answer(msg, [0.1 * (len(seen) % 7)]))
+        rogue.publish(answer(msg, [-1.0]))  # a second answer to this state
+
+    probe.create_subscription(JointState, '/pendulum/joint_states', on_state, 50)
+    for node in (sim, probe):
+        executor.add_node(node)
+    assert spin_until(executor, lambda: sim.finished, timeout=30.0)
+    tr = np.load(log)
+    assert len(tr['actions']) == 30 and sim.timeouts == 0 and sim.unpaired >= 60
+    assert not np.any(tr['actions'] < 0)  # every applied action is the good commander's, none the rogue's
