@@ -154,7 +154,12 @@ class BagWriter:
         if conn is None or self._writer is None:
             raise BagError(f'topic {topic} is not registered in the open bag {self.path}')
         with self._lock:
-            self._writer.write(conn, int(t_ns), raw)
+            try:
+                self._writer.write(conn, int(t_ns), raw)
+            except OSError as exc:  # disk full, device gone: keep what is on disk, say where
+                self._writer = None
+                raise BagError(f'cannot write to bag {self.path} ({exc.strerror or exc}); what reached the disk is '
+                               f'kept in {_staging(self.path)}') from None
             self.counts[topic] += 1
 
     def write_message(self, topic: str, t_ns: int, msg: object) -> None:
@@ -173,9 +178,8 @@ class BagWriter:
             writer.close()
             (staging / self.path.name).rename(self.path)
             staging.rmdir()
-        except (OSError, WriterError) as exc:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise BagError(f'cannot finish bag {self.path}: {exc}') from None
+        except (OSError, WriterError) as exc:  # never delete recorded data to clean up after an error
+            raise BagError(f'cannot finish bag {self.path} ({exc}); what reached the disk is kept in {staging}') from None
         return self.path
 
     def abort(self) -> None:

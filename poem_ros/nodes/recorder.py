@@ -34,6 +34,7 @@ from poem_ros.bags.layout import (
     topic_names,
 )
 from poem_ros.bags.writer import CONFIG_KEY, LAYOUT_KEY, LAYOUT_VERSION, BagWriter
+from poem_ros.errors import BagError
 from poem_ros.settings import dump_config
 from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, next_numbered, reliable, run_node
 
@@ -57,6 +58,7 @@ class RecorderNode(Node):
         self.out.mkdir(parents=True, exist_ok=True)
         self.bags: list[Path] = []
         self.totals = dict.fromkeys(self.topics.types(), 0)
+        self.failed = self.finished = False
         self.writer: BagWriter | None = None
         self._split_pending = False
         self._seen_episode_topic = False
@@ -117,10 +119,16 @@ class RecorderNode(Node):
         self._split_pending = False
 
     def _callback(self, topic: str):
-        """The raw-bytes callback of one topic."""
+        """The raw-bytes callback of one topic; a bag that cannot be written stops the recorder (see :meth:`_fail`)."""
         def write(raw: bytes, info: dict[str, Any]) -> None:
             if self.writer is None:
                 return
+            try:
+                record(raw, info)
+            except BagError as exc:
+                self._fail(exc)
+
+        def record(raw: bytes, info: dict[str, Any]) -> None:
             t = info.get(self._stamp_key) or time.time_ns()
             if topic == self.topics.episode:
                 self._seen_episode_topic = True
@@ -135,6 +143,17 @@ class RecorderNode(Node):
             if self._split_pending and self._at_episode_end(topic, raw):
                 self._split(t)
         return write
+
+    def _fail(self, exc: BagError) -> None:
+        """Stop recording on a write error (a full disk): keep every file, say so in one line, exit non-zero."""
+        self.writer = None
+        try:
+            self._close_previous()
+        except BagError as again:
+            self._previous = None
+            self.get_logger().error(str(again))
+        self.failed = self.finished = True
+        self.get_logger().error(f'recording stopped: {exc}')
 
     def _at_episode_end(self, topic: str, raw: bytes) -> bool:
         """With a split pending: true at an episode's end event, or at once when the stream has

@@ -142,7 +142,8 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
 
     ``-h``/``--help`` before ``--ros-args`` prints ``doc`` (the node module's docstring) and the
     config groups it reads. SIGINT (KeyboardInterrupt) and SIGTERM (ExternalShutdownException) end
-    it cleanly with status 0; a config error ends it with one line and status 2.
+    it cleanly with status 0; a config error ends it with one line and status 2; a node that stopped
+    on a failure of its own (``node.failed``, e.g. a recorder whose disk is full) ends with status 1.
     """
     argv = sys.argv if args is None else args
     own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
@@ -168,4 +169,4 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 1 if getattr(node, 'failed', False) else 0

@@ -89,3 +89,42 @@ def test_split_by_size_starts_new_bags_at_episode_starts(ros_context, executor, 
     assert all(problems == [] for _, problems in parts)
     assert sum(len(tr) for tr, _ in parts) == 60
     assert all(np.all(tr.truncated == (np.r_[tr.episodes[1:] != tr.episodes[:-1], True])) for tr, _ in parts)
+
+
+def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_context, executor, tmp_path):
+    """ENOSPC is not a traceback that deletes the staging directory: one line, status 1, every file kept."""
+    import subprocess
+
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from poem_ros.nodes.recorder import RecorderNode
+    from poem_ros.nodes.runtime import reliable, stamp
+    disk = tmp_path / 'disk'
+    disk.mkdir()
+    if subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(disk)], capture_output=True).returncode:
+        pytest.skip('mounting a 2 MB tmpfs needs root')
+    try:
+        rec = RecorderNode(context=ros_context, parameter_overrides=params({'recorder': {'out': str(disk / 'bags')}}))
+        feeder = Node('big_feeder', context=ros_context)
+        pub = feeder.create_publisher(JointState, '/pendulum/joint_states', reliable(1000))
+        executor.add_node(rec)
+        executor.add_node(feeder)
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, timeout=10.0)
+        names = [f'joint_{i:03d}' for i in range(300)]
+        for k in range(1500):  # about 10 kB a message: 15 MB into a 2 MB disk
+            msg = JointState(name=names, position=[0.1 * k] * 300, velocity=[0.0] * 300)
+            msg.header.stamp = stamp(k * 1_000_000)
+            pub.publish(msg)
+            if k % 50 == 0:
+                spin_until(executor, lambda: rec.finished, timeout=0.05)
+            if rec.finished:
+                break
+        assert spin_until(executor, lambda: rec.finished, timeout=20.0)
+        assert rec.failed and rec.writer is None
+        kept = [p for p in (disk / 'bags').rglob('*') if p.is_file()]
+        assert kept and sum(p.stat().st_size for p in kept) > 1_000_000  # the chunks written before ENOSPC
+        assert (disk / 'bags' / 'bag_0000.partial').is_dir()
+        rec.close()
+    finally:
+        subprocess.run(['umount', '-l', str(disk)], capture_output=True)
