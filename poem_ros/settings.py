@@ -289,6 +289,8 @@ class RecorderSettings:
                                       minimum=0.0)
     queue_depth: int = setting(1000, 'subscription queue depth', minimum=1)
     report_every_s: float = setting(10.0, 'seconds between status lines', above=0.0)
+    flush_every_s: float = setting(1.0, 'seconds between flushes of whole chunks to disk (what a SIGKILL can lose; '
+                                   'poem bag recover salvages the rest)', above=0.0)
     log_time: str = setting('source', "a message's bag time: source (publisher's stamp) or received",
                             choices=('source', 'received'))
 

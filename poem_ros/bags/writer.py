@@ -6,6 +6,7 @@ reader never sees half a bag; a failed write leaves nothing behind.
 
 from __future__ import annotations
 
+import os
 import shutil
 import threading
 from dataclasses import dataclass, field
@@ -162,6 +163,24 @@ class BagWriter:
                                f'kept in {_staging(self.path)}') from None
             self.counts[topic] += 1
 
+    def flush(self) -> None:
+        """Put every message written so far on disk as whole records: MCAP closes its pending chunk (rosbags would
+        hold up to 1 MiB of messages in memory), and the file is fsynced. After a SIGKILL, `poem bag recover`
+        gets back everything written before the last flush."""
+        storage = getattr(self._writer, 'storage', None)
+        if storage is None or not hasattr(storage, 'close_chunk'):
+            return
+        with self._lock:
+            try:
+                if storage.chunk.bio.tell():
+                    storage.close_chunk()
+                storage.bio.flush()
+                os.fsync(storage.bio.fileno())
+            except OSError as exc:
+                self._writer = None
+                raise BagError(f'cannot write to bag {self.path} ({exc.strerror or exc}); what reached the disk is '
+                               f'kept in {_staging(self.path)}') from None
+
     def write_message(self, topic: str, t_ns: int, msg: object) -> None:
         """Serialise a rosbags message of the topic's type and append it."""
         if topic not in self.msgtypes:
@@ -179,7 +198,8 @@ class BagWriter:
             (staging / self.path.name).rename(self.path)
             staging.rmdir()
         except (OSError, WriterError) as exc:  # never delete recorded data to clean up after an error
-            raise BagError(f'cannot finish bag {self.path} ({exc}); what reached the disk is kept in {staging}') from None
+            raise BagError(f'cannot finish bag {self.path} ({exc}); what reached the disk is kept in '
+                           f'{staging}') from None
         return self.path
 
     def abort(self) -> None:

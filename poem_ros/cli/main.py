@@ -228,6 +228,15 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument('bag', type=Path)
     bx.add_argument('--config', type=Path)
     bx.add_argument('--out', type=Path, required=True)
+    br = bsub.add_parser('recover', help='salvage the whole chunks of an unfinished mcap bag (a killed recorder, a '
+                                         'full disk) into a new, finished bag',
+                         description='Reads the MCAP records of BAG (a bag_NNNN.partial directory or one .mcap) from '
+                                     'the start, keeps every chunk that reached the disk whole and writes them as the '
+                                     'finished bag OUT; BAG is left as it is. A recorder flushes whole chunks every '
+                                     'recorder.flush_every_s seconds, so at most that much is lost.')
+    br.add_argument('bag', type=Path)
+    br.add_argument('--out', type=Path, required=True, help='the new bag directory')
+    br.add_argument('--json', action='store_true')
 
     cfg = sub.add_parser('config', help='show a config file resolved, every key with its description and range',
                          description='Config files are ROS parameter files: every key lives under '
@@ -335,8 +344,8 @@ def _cmd_fit(a: argparse.Namespace) -> int:
 
     from poem_ros.learn.run import fit_bags, progress_figures
     baseline = cfg.offline_rl
-    bar = tqdm(total=cfg.gradient_steps, desc=f"poem fit ({cfg.method})", unit='step' if baseline else 'it', disable=a.quiet,
-               file=sys.stderr, dynamic_ncols=True)
+    bar = tqdm(total=cfg.gradient_steps, desc=f"poem fit ({cfg.method})", unit='step' if baseline else 'it',
+               disable=a.quiet, file=sys.stderr, dynamic_ncols=True)
 
     def progress(row: dict[str, Any]) -> None:
         if baseline:
@@ -461,7 +470,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     cfg = _config(a.config)
     grid = make_system(cfg).grid_data
     if a.quick:
-        data = generate(cfg, grid=(10, 10, 3), seed=a.seed) if grid else generate(cfg, episodes=40, steps=10, seed=a.seed)
+        data = (generate(cfg, grid=(10, 10, 3), seed=a.seed) if grid
+                else generate(cfg, episodes=40, steps=10, seed=a.seed))
         cfg = cfg.override({'mixture': {'components': [8]}, 'transition': {'samples': 200}})
         out = bench_integrals(cfg, data, a.seed, policies=1, reference_samples=2000, repeats=1)
         out['mixture'] = bench_mixture(cfg, data, 8, a.seed)
@@ -476,6 +486,10 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 def _cmd_bag(a: argparse.Namespace) -> int:
     from poem_ros.bags import bag_info
+    if a.bag_command == 'recover':
+        from poem_ros.bags.recover import recover_bag
+        _emit(recover_bag(a.bag, a.out), a.json)
+        return 0
     cfg = _config_from_bag(a.bag) if a.config is None else _config(a.config)
     if a.bag_command == 'info':
         _emit(bag_info(a.bag, cfg), a.json)

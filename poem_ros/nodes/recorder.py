@@ -74,6 +74,7 @@ class RecorderNode(Node):
                                      raw=True)
         self.create_timer(0.2, self._close_late)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
+        self.create_timer(self.opts.flush_every_s, self._flush)
         self.get_logger().info(f'recording {", ".join(types)} into {self.out}')
 
     def _open_bag(self) -> None:
@@ -169,6 +170,15 @@ class RecorderNode(Node):
         """Close a split-off bag once its grace second has passed."""
         if self._previous is not None and time.monotonic() > self._previous_deadline:
             self._close_previous()
+
+    def _flush(self) -> None:
+        """Whole chunks of the open bags to disk (a full disk stops the recorder as a write would)."""
+        try:
+            for writer in (self.writer, self._previous):
+                if writer is not None:
+                    writer.flush()
+        except BagError as exc:
+            self._fail(exc)
 
     def _report(self) -> None:
         """Periodic counts, so a long recording shows it is alive."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -332,3 +333,60 @@ def test_counts_come_from_the_data_and_unlisted_files_are_named(tmp_path: Path, 
     assert any(f'metadata counts 1000000 message(s) on {topic}, the bag holds {true_count}' in p
                for p in report['problems'])
     assert any('stray.mcap is not listed in metadata.yaml and was not read' in p for p in report['problems'])
+
+
+def test_what_was_flushed_survives_a_kill_and_is_recovered(tmp_path: Path, cfg: dict) -> None:
+    """The bytes on disk at a SIGKILL (no summary, a pending chunk lost) give back every flushed message."""
+    from poem_ros.bags.recover import recover_bag
+    names = topic_names(cfg)
+    writer = BagWriter(tmp_path / 'live', names)
+    writer.open()
+    js = typestore().types['sensor_msgs/msg/JointState']
+    header = typestore().types['std_msgs/msg/Header']
+    time_ = typestore().types['builtin_interfaces/msg/Time']
+
+    def state(k: int) -> object:
+        return js(header=header(stamp=time_(sec=k, nanosec=0), frame_id=''), name=['pendulum_joint'],
+                  position=np.array([0.1 * k]), velocity=np.array([0.0]), effort=np.array([]))
+
+    for k in range(3000):
+        writer.write_message(names.joint_states, k * 1000, state(k))
+    writer.flush()
+    for k in range(3000, 3500):  # still in the pending chunk when the process dies
+        writer.write_message(names.joint_states, k * 1000, state(k))
+    killed = tmp_path / 'killed'
+    shutil.copytree(tmp_path / 'live.partial', killed)  # what the disk holds at this instant
+    writer.close()
+    assert not list(killed.rglob('metadata.yaml'))
+    report = recover_bag(killed, tmp_path / 'recovered')
+    assert report['messages'] == {names.joint_states: 3000} and report['truncated'] is False
+    info = bag_info(tmp_path / 'recovered', cfg)
+    assert info['topics'][names.joint_states]['count'] == 3000
+    full = bag_info(tmp_path / 'live', cfg)  # the flushes did not harm the finished bag
+    assert full['topics'][names.joint_states]['count'] == 3500 and not full['problems'][1:]
+
+
+def test_a_truncated_mcap_gives_back_its_whole_chunks(tmp_path: Path, cfg: dict) -> None:
+    from poem_ros.bags.recover import salvage_mcap
+    names = topic_names(cfg)
+    writer = BagWriter(tmp_path / 'b', names)
+    writer.open()
+    for k in range(4):
+        writer.write(names.reward, k, typestore().serialize_cdr(typestore().types['std_msgs/msg/Float64'](data=k),
+                                                                 'std_msgs/msg/Float64'))
+        writer.flush()
+    mcap = next((tmp_path / 'b.partial').rglob('*.mcap'))
+    data = mcap.read_bytes()
+    writer.close()
+    cut = tmp_path / 'cut.mcap'
+    whole = None
+    kept = []
+    for end in range(len(data), 7, -5):  # cut at (nearly) every offset: never an error, always a prefix
+        cut.write_bytes(data[:end])
+        part = salvage_mcap(cut)
+        whole = whole or part.messages
+        assert part.messages == whole[:len(part.messages)]
+        kept.append(len(part.messages))
+    assert whole is not None and len(whole) == 4 and sorted(set(kept)) == [0, 1, 2, 3, 4]
+    with pytest.raises(BagError, match='not an MCAP file'):
+        salvage_mcap(tmp_path / 'b' / 'metadata.yaml')

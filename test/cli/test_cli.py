@@ -177,7 +177,7 @@ def results(work: Path) -> dict[str, subprocess.CompletedProcess[str]]:
 
 
 SUBCOMMANDS = [[], ['generate'], ['fit'], ['evaluate'], ['value'], ['gradcheck'], ['bench'], ['bag'],
-               ['bag', 'info'], ['bag', 'export'], ['config'], ['config', 'show']]
+               ['bag', 'info'], ['bag', 'export'], ['bag', 'recover'], ['config'], ['config', 'show']]
 
 
 @pytest.mark.parametrize('sub', SUBCOMMANDS, ids=lambda s: ' '.join(s) or 'poem')

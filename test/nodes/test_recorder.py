@@ -42,13 +42,19 @@ def _publisher(ros_context):
     return node, pubs, episode
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_signal_closes_the_bag_with_every_message_received(ros_context, executor, tmp_path, sig):
-    cfg = load_setup(overrides={'recorder': {'out': str(tmp_path / 'bags'), 'report_every_s': 0.2}})
+def _recorder_process(ros_context, executor, tmp_path, **recorder):
+    """A recorder process into tmp_path/bags and an in-process feeder whose publishers it has matched."""
+    cfg = load_setup(overrides={'recorder': {'out': str(tmp_path / 'bags'), **recorder}})
     (tmp_path / 'p.yaml').write_text(dump_parameters(cfg))
     proc = start_node('recorder', tmp_path / 'p.yaml', tmp_path / 'logs', env=ros_env())
     node, pubs, episode = _publisher(ros_context)
     executor.add_node(node)
+    return cfg, proc, pubs, episode
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_closes_the_bag_with_every_message_received(ros_context, executor, tmp_path, sig):
+    cfg, proc, pubs, episode = _recorder_process(ros_context, executor, tmp_path, report_every_s=0.2)
     try:
         assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0)
         for ep in range(5):
@@ -128,3 +134,24 @@ def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_cont
         rec.close()
     finally:
         subprocess.run(['umount', '-l', str(disk)], capture_output=True)
+
+
+def test_sigkill_loses_at_most_what_came_after_the_last_flush(ros_context, executor, tmp_path):
+    """A recorder killed with SIGKILL leaves whole chunks; `poem bag recover` gets every message flushed."""
+    from poem_ros.bags.recover import recover_bag
+    cfg, proc, pubs, episode = _recorder_process(ros_context, executor, tmp_path, flush_every_s=0.2)
+    try:
+        assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0)
+        for ep in range(120):  # 120 x 43 = 5160 messages
+            episode(ep, 20)
+            spin_until(executor, lambda: False, timeout=0.01)
+        spin_until(executor, lambda: False, timeout=1.5)  # several flush periods
+    finally:
+        rc = proc.stop(signal.SIGKILL)
+    assert rc != 0
+    staging = tmp_path / 'bags' / 'bag_0000.partial'
+    assert staging.is_dir() and not (tmp_path / 'bags' / 'bag_0000').exists()
+    report = recover_bag(staging, tmp_path / 'recovered')
+    assert sum(report['messages'].values()) == 120 * 43, report
+    tr, _ = read_bag(tmp_path / 'recovered', cfg)
+    assert len(tr) == 120 * 20
