@@ -285,8 +285,8 @@ class RecorderSettings:
     compression: str = setting('none', 'zstd compression mode', choices=('none', 'file', 'message', 'storage'))
     split_size_mb: float = setting(0.0, 'start a new bag at the next episode end past this size (0: never)',
                                    minimum=0.0)
-    split_duration_s: float = setting(0.0, 'start a new bag at the next episode end past this duration (0: never)',
-                                      minimum=0.0)
+    split_duration_s: float = setting(600.0, 'start a new bag at the next episode end past this duration (0: never); '
+                                      'bounds what one damaged file holds', minimum=0.0)
     queue_depth: int = setting(1000, 'subscription queue depth', minimum=1)
     report_every_s: float = setting(10.0, 'seconds between status lines', above=0.0)
     flush_every_s: float = setting(1.0, 'seconds between flushes of whole chunks to disk (what a SIGKILL can lose; '

@@ -165,7 +165,11 @@ def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: 
     finally:
         time.sleep(0.5)
         stop_all(procs)
-    bag = out / 'bags' / 'bag_0000'
+    from poem_ros.nodes.learner import find_bags
+    bags = find_bags(out / 'bags')  # more than one if the recorder split the collection (recorder.split_*)
+    if not bags:
+        raise DemoError(f'collect: the recorder wrote no finished bag under {out / "bags"}; see {logs_of(procs)}')
+    bag = bags[0]
     collect_s = time.monotonic() - t0
 
     ev_steps = int(cfg.evaluate.steps)
@@ -173,10 +177,10 @@ def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: 
                            'sim': {'mode': mode, 'episodes': 1, 'seed': seed, 'min_subscribers': 2,
                                    'start_timeout': timeout},
                            'recorder': {'out': str(out / 'deploy')},
-                           'learner': {'bags': [str(bag)], 'out_dir': str(out / 'runs'), 'seed': seed},
+                           'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'), 'seed': seed},
                            'policy_server': {'policy_topic': '/learner/policy'}}, out / 'deploy.yaml')
-    log(f'demo: learner fits {bag}; the policy server serves its actor; sim runs {ev_steps} steps from '
-        f'{cfg.initial_state.value}')
+    log(f"demo: learner fits {', '.join(map(str, bags))}; the policy server serves its actor; sim runs "
+        f'{ev_steps} steps from {cfg.initial_state.value}')
     t1 = time.monotonic()
     watch = ProgressWatch(env)
     try:
