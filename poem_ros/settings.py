@@ -314,6 +314,8 @@ class PolicyServerSettings:
     policy_topic: str = setting('/learner/policy', 'std_msgs/String topic announcing a new actor.pt2')
     actor_dir: str = setting('', 'announced actors are loaded only from inside this directory (empty: learner.out_dir)')
     stale_after: float = setting(0.5, 'seconds without a usable state before zero effort is commanded', above=0.0)
+    max_age: float = setting(1.0, 'do not answer a state sent longer ago than this by its DDS source timestamp (a '
+                             'backlog; one host\'s clock: 0 turns it off across unsynchronised hosts)', minimum=0.0)
     max_saturated: float = setting(0.95, 'refuse an actor at its torque limit on more than this fraction of a grid '
                                    'over the state box (learned pendulum actors: 0.73 ... 0.79)', minimum=0.0,
                                    maximum=1.0)

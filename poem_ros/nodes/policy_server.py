@@ -12,7 +12,9 @@ from its weights-only ``actor.state.pt`` (hash checked against summary.json; not
 that does not load or answers badly is refused and the old actor stays, with the reason logged.
 When no usable state (finite, with the configured joints) has arrived for ``policy_server.stale_after``
 seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded,
-so a lock-step sim waits for it. Inference latency (state in to command out) is published as p50/p99/max on ``~/latency``.
+so a lock-step sim waits for it. Latency is published as p50/p99/max on ``~/latency``: the callback's own (state in to command out) and
+from the state's publication to the command (the DDS source timestamp: queueing included), with the
+states the queue dropped (sequence gaps) and those skipped as older than ``policy_server.max_age``.
 
     policy_server --ros-args --params-file config/pendulum.yaml -p policy_server.actor:=runs/r/actor.pt2
 """
@@ -141,6 +143,10 @@ class PolicyServerNode(Node):
         self.ignored = 0
         self.nonfinite = 0
         self.latencies_us: deque[float] = deque(maxlen=20000)
+        self.delays_us: deque[float] = deque(maxlen=20000)
+        self.dropped = 0
+        self.too_old = 0
+        self._last_seq: int | None = None
         self.pub_cmd = None
         self._last_state = time.monotonic()
         self._stale_reported = True
@@ -190,11 +196,30 @@ class PolicyServerNode(Node):
         if msg.data and msg.data != self.actor_path:
             threading.Thread(target=self.load, args=(msg.data, True), name='actor-load', daemon=True).start()
 
-    def _on_state(self, msg: JointState) -> None:
-        """One command per usable state: actor output, clamped, zero when non-finite. Only a usable state counts
-        as fresh, so a stream of NaN or unknown-joint states ends in the stale zero command like silence does."""
+    def _count_drops(self, info: dict[str, Any]) -> None:
+        """States the DDS queue dropped before this one (gaps in the publisher's sequence numbers; one state
+        publisher assumed, as the sim or a robot driver is)."""
+        seq = info.get('publication_sequence_number')
+        if seq is None:
+            return
+        if self._last_seq is not None and seq > self._last_seq + 1:
+            self.dropped += seq - self._last_seq - 1
+        self._last_seq = seq if self._last_seq is None else max(seq, self._last_seq)
+
+    def _on_state(self, msg: JointState, info: dict[str, Any]) -> None:
+        """One command per usable, recent state: actor output, clamped, zero when non-finite. Only a usable state
+        counts as fresh, so a stream of NaN or unknown-joint states ends in the stale zero command like silence
+        does; a state sent more than ``max_age`` ago (a backlog) is skipped, not answered late."""
         t0 = time.perf_counter()
         self._install_pending()
+        self._count_drops(info)
+        sent = info.get('source_timestamp')
+        age = (time.time_ns() - sent) / 1e9 if sent else 0.0
+        if self.opts.max_age > 0 and age > self.opts.max_age:
+            self.too_old += 1
+            self.get_logger().warning(f'state sent {age:.2f} s ago (more than policy_server.max_age): not answered '
+                                      f'({self.too_old} so far)', throttle_duration_sec=2.0)
+            return
         state, why = state_of(msg, self.spec)
         if state is None:
             self.ignored += 1
@@ -216,6 +241,8 @@ class PolicyServerNode(Node):
         self.pub_cmd.publish(answer(msg, action))
         self.answered += 1
         self.latencies_us.append((time.perf_counter() - t0) * 1e6)
+        if sent:
+            self.delays_us.append((time.time_ns() - sent) / 1e3)
 
     def _check_stale(self) -> None:
         """Zero effort, once, when the state stream stops; install a newly loaded actor."""
@@ -229,16 +256,24 @@ class PolicyServerNode(Node):
         self.get_logger().warning(f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent')
 
     def latency_summary(self) -> dict[str, float]:
-        """p50, p99 and max of state-to-command latency in microseconds, and the count."""
+        """p50, p99 and max in microseconds of the callback's own time (state in to command out) and of the delay
+        from the state's publication to the command (queueing included), and the count."""
         lat = np.asarray(self.latencies_us)
         if not lat.size:
             return {'count': 0}
         p50, p99 = np.percentile(lat, [50, 99])
-        return {'count': int(lat.size), 'p50_us': float(p50), 'p99_us': float(p99), 'max_us': float(lat.max())}
+        out = {'count': int(lat.size), 'p50_us': float(p50), 'p99_us': float(p99), 'max_us': float(lat.max())}
+        delay = np.asarray(self.delays_us)
+        if delay.size:
+            d50, d99 = np.percentile(delay, [50, 99])
+            out.update(sent_to_command_p50_us=float(d50), sent_to_command_p99_us=float(d99),
+                       sent_to_command_max_us=float(delay.max()))
+        return out
 
     def _report(self) -> None:
         """Latency and counts on ~/latency."""
         values = {**self.latency_summary(), 'answered': self.answered, 'ignored': self.ignored,
+                  'dropped': self.dropped, 'too_old': self.too_old,
                   'nonfinite': self.nonfinite, 'swaps': self.swaps, 'refused_actors': self.refused_actors,
                   'actor': self.actor_path}
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: latency',
@@ -252,7 +287,9 @@ class PolicyServerNode(Node):
         """Log the final counts and latency."""
         s = self.latency_summary()
         lat = f", latency p50 {s['p50_us']:.0f} µs, p99 {s['p99_us']:.0f} µs" if s['count'] else ''
-        self.get_logger().info(f'answered {self.answered} state(s), ignored {self.ignored}{lat}')
+        sent = f", sent to command p99 {s['sent_to_command_p99_us']:.0f} µs" if 'sent_to_command_p99_us' in s else ''
+        self.get_logger().info(f'answered {self.answered} state(s), ignored {self.ignored}, dropped by the queue '
+                               f'{self.dropped}, too old {self.too_old}{lat}{sent}')
 
 
 def main(args: list[str] | None = None) -> int:

@@ -223,3 +223,21 @@ def test_a_learners_run_is_rebuilt_from_weights_only(tmp_path):
     (run / 'summary.json').write_text(json.dumps({'files': {'actor.state.pt': '0' * 64}}))
     with pytest.raises(ActorError, match='does not match the SHA-256'):
         load_checked_actor(run, system, probes)
+
+
+def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(ros_context, executor, rig, actor_file):
+    """States the queue dropped are counted, the delay from publication is reported, and states that waited longer
+    than policy_server.max_age are skipped instead of answered late."""
+    import time
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'max_age': 0.3}})
+    _connected(executor, rig, server)
+    rig.answer(0.5, 0.0)
+    for _ in range(2000):  # far faster than anything is taken off the queue (depth 10)
+        rig.send(0.5, 0.0)
+    time.sleep(0.6)  # every queued state is now older than max_age
+    spin_until(executor, lambda: False, timeout=1.0)
+    assert server.too_old >= 1 and server.dropped >= 1000
+    n = len(rig.commands)
+    assert rig.answer(0.5, 0.0) != [0.0] and len(rig.commands) == n + 1  # a fresh state is answered at once
+    summary = server.latency_summary()
+    assert summary['sent_to_command_max_us'] >= summary['p50_us'] and summary['sent_to_command_p50_us'] > 0
