@@ -28,7 +28,6 @@ if TYPE_CHECKING:
 __all__ = ['System', 'PendulumSystem', 'LQRSystem', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
            'random_policy', 'noisy_linear_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
 
-StepFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -107,7 +106,7 @@ class System:
         return 'full', self.bounded
 
     def showcase(self, setup: Setup, policy: Policy) -> dict[str, Any] | None:
-        """A rollout worth plotting (states, actions, dt, title), or None."""
+        """A rollout worth plotting (time, angle, action, return, title), or None."""
         return None
 
     def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
