@@ -81,8 +81,9 @@ def _metadata(path: Path) -> dict[str, Any]:
     return info
 
 
-def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, str]]:
-    """What AnyReader should open for a bag path, with storage, compression and custom_data."""
+def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, str], list[str]]:
+    """What AnyReader should open for a bag path, with storage, compression, custom_data and a problem line for each
+    storage file its metadata.yaml does not list (which is not read)."""
     p = Path(path)
     if not p.exists():
         raise BagError(f'bag not found: {p}')
@@ -91,19 +92,22 @@ def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, s
     if p.is_file():
         if p.suffix not in _STORAGE_SUFFIXES:
             raise BagError(f'{p} is not a bag: expected a rosbag2 directory or a .mcap/.db3 file')
-        return [p], _STORAGE_SUFFIXES[p.suffix], None, {}
+        return [p], _STORAGE_SUFFIXES[p.suffix], None, {}, []
     if (p / 'metadata.yaml').is_file():
         info = _metadata(p)
         custom = {str(k): str(v) for k, v in (info.get('custom_data') or {}).items()}
         storage = str(info.get('storage_identifier', 'unknown'))
-        return [p], storage, (info.get('compression_mode') or '').lower() or None, custom
+        listed = {Path(str(f)).name for f in info.get('relative_file_paths') or []}
+        unlisted = [f'{f.name} is not listed in metadata.yaml and was not read' for f in _storage_files(p)
+                    if f.name not in listed and f.with_suffix('').name not in listed]
+        return [p], storage, (info.get('compression_mode') or '').lower() or None, custom, unlisted
     files = _storage_files(p)
     if not files:
         raise BagError(f'{p} is not a bag: no metadata.yaml and no .mcap or .db3 file in it')
     kinds = {_STORAGE_SUFFIXES[f.suffix] for f in files}
     if len(kinds) > 1:
         raise BagError(f'{p} has no metadata.yaml and mixes .mcap and .db3 files; open one of them')
-    return files, kinds.pop(), None, {}
+    return files, kinds.pop(), None, {}, []
 
 
 def _topic_summary(reader: AnyReader) -> dict[str, dict[str, Any]]:
@@ -228,7 +232,7 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
 
 def _load(path: str | Path, cfg: Setup) -> _Contents:
     """Open a bag once and pull out its summary and the layout topics."""
-    paths, storage, compression, custom = _resolve(path)
+    paths, storage, compression, custom, unlisted = _resolve(path)
     spec, names = state_spec(cfg), topic_names(cfg)
     try:
         reader = AnyReader(paths, default_typestore=typestore())
@@ -241,17 +245,8 @@ def _load(path: str | Path, cfg: Setup) -> _Contents:
     finally:
         reader.close()
     contents.storage, contents.compression, contents.custom_data = storage, compression, custom
-    contents.notes += _unlisted_files(Path(path))
+    contents.notes += unlisted
     return contents
-
-
-def _unlisted_files(path: Path) -> list[str]:
-    """A problem line for each storage file in a bag directory that its metadata.yaml does not list (ignored)."""
-    if not (path.is_dir() and (path / 'metadata.yaml').is_file()):
-        return []
-    listed = {Path(str(f)).name for f in _metadata(path).get('relative_file_paths') or []}
-    return [f'{p.name} is not listed in metadata.yaml and was not read' for p in _storage_files(path)
-            if p.name not in listed and p.with_suffix('').name not in listed]
 
 
 def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:

@@ -157,10 +157,8 @@ class BagWriter:
         with self._lock:
             try:
                 self._writer.write(conn, int(t_ns), raw)
-            except OSError as exc:  # disk full, device gone: keep what is on disk, say where
-                self._writer = None
-                raise BagError(f'cannot write to bag {self.path} ({exc.strerror or exc}); what reached the disk is '
-                               f'kept in {_staging(self.path)}') from None
+            except OSError as exc:
+                raise self._write_failed(exc) from None
             self.counts[topic] += 1
 
     def flush(self) -> None:
@@ -177,9 +175,13 @@ class BagWriter:
                 storage.bio.flush()
                 os.fsync(storage.bio.fileno())
             except OSError as exc:
-                self._writer = None
-                raise BagError(f'cannot write to bag {self.path} ({exc.strerror or exc}); what reached the disk is '
-                               f'kept in {_staging(self.path)}') from None
+                raise self._write_failed(exc) from None
+
+    def _write_failed(self, exc: OSError) -> BagError:
+        """Give the bag up after a failed write (disk full, device gone), keeping what reached the disk."""
+        self._writer = None
+        return BagError(f'cannot write to bag {self.path} ({exc.strerror or exc}); what reached the disk is kept in '
+                        f'{_staging(self.path)}')
 
     def write_message(self, topic: str, t_ns: int, msg: object) -> None:
         """Serialise a rosbags message of the topic's type and append it."""

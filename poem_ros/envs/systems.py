@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from poem_ros.core.representation import StateMap
     from poem_ros.settings import Setup
 
-__all__ = ['System', 'PendulumSystem', 'LQRSystem', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
+__all__ = ['System', 'PendulumSystem', 'LQRSystem', 'box_grid', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
            'random_policy', 'noisy_linear_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -37,7 +37,7 @@ class System:
 
     ``action_low``/``action_high`` are (da,) arrays, ±inf where actions are unbounded (LQR). The class
     attributes: ``state_fields`` the JointState fields of a state (positions, then velocities), ``angles`` the
-    state entries that are angles, ``has_truth`` whether ground truth exists, ``model_score`` the key under which
+    state entries that are angles, ``model_score`` the key under which
     `poem evaluate` shows the model's Ĵ, ``score_is_return`` whether :meth:`score` is a return a recorded
     episode from µ0 can be compared with, ``grid_data`` whether :meth:`grid` makes a dataset.
     """
@@ -45,7 +45,6 @@ class System:
     name: ClassVar[str] = ''
     state_fields: ClassVar[tuple[str, ...]] = ('position',)
     angles: ClassVar[tuple[int, ...]] = ()
-    has_truth: ClassVar[bool] = True
     model_score: ClassVar[str] = 'j_hat'
     score_is_return: ClassVar[bool] = False
     grid_data: ClassVar[bool] = False
@@ -313,6 +312,12 @@ class LQRSystem(System):
         if init.kind == 'uniform':
             return _box(self, init.low, init.high)
         return super().start_box(setup)
+
+
+def box_grid(low: np.ndarray, high: np.ndarray, per_axis: int) -> np.ndarray:
+    """Every point of a ``per_axis``-point grid over the box [low, high], (per_axis ** ds, ds)."""
+    mesh = np.meshgrid(*[np.linspace(lo, hi, per_axis) for lo, hi in zip(low, high)], indexing='ij')
+    return np.stack([m.reshape(-1) for m in mesh], axis=1)
 
 
 def pendulum_system(params: PendulumParams | None = None) -> PendulumSystem:

@@ -38,7 +38,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.core.policies import load_state
-from poem_ros.envs.systems import System, make_system
+from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
 from poem_ros.nodes.runtime import NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of
 
@@ -54,8 +54,7 @@ def probe_states(low: np.ndarray, high: np.ndarray, per_axis: int = 11, cap: int
     would exceed ``cap`` states), its centre included."""
     ds = low.size
     if per_axis ** ds <= cap:
-        mesh = np.meshgrid(*[np.linspace(lo, hi, per_axis) for lo, hi in zip(low, high)], indexing='ij')
-        return np.stack([m.reshape(-1) for m in mesh], axis=1)
+        return box_grid(low, high, per_axis)
     draws = np.random.default_rng(0).uniform(low, high, size=(cap - 1, ds))
     return np.vstack([(low + high) / 2.0, draws])
 

@@ -22,7 +22,7 @@ from poem_ros.errors import RunNotFoundError
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run', 'evaluate_policy']
+__all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run']
 
 
 def load_actor(run: Path) -> torch.nn.Module:
@@ -41,14 +41,10 @@ def numpy_policy(module: torch.nn.Module) -> Policy:
     return policy
 
 
-def evaluate_policy(setup: Setup, policy: Policy) -> dict[str, Any]:
-    """The ground-truth figures of a policy for the configured system."""
-    return make_system(setup).evaluate(setup, policy)
-
-
 def evaluate_run(run: Path, setup: Setup) -> dict[str, Any]:
-    """Evaluate a finished run's exported actor, with the model's own Ĵ beside the truth."""
-    out = evaluate_policy(setup, numpy_policy(load_actor(run)))
+    """Evaluate a finished run's exported actor by the system's truth, with the model's own Ĵ beside it."""
+    system = make_system(setup)
+    out = system.evaluate(setup, numpy_policy(load_actor(run)))
     summary = json.loads((Path(run) / 'summary.json').read_text())
-    out[make_system(setup).model_score] = summary.get('j_hat')
+    out[system.model_score] = summary.get('j_hat')
     return out

@@ -16,7 +16,7 @@ from torch import nn
 
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.policies import LinearActor
-from poem_ros.envs.systems import make_system
+from poem_ros.envs.systems import box_grid, make_system
 from poem_ros.learn.objective import build_objective
 from poem_ros.report.evaluation import numpy_policy
 
@@ -32,9 +32,7 @@ def state_grid(setup: Setup, points: int) -> np.ndarray:
     low, high = np.asarray(init.low), np.asarray(init.high)
     if init.kind != 'uniform':
         low, high = np.asarray(setup.data.initial_low), np.asarray(setup.data.initial_high)
-    axes = [np.linspace(lo, hi, points) for lo, hi in zip(low, high)]
-    mesh = np.meshgrid(*axes, indexing='ij')
-    return np.stack([m.reshape(-1) for m in mesh], axis=1)
+    return box_grid(low, high, points)
 
 
 def behaviour_actor(setup: Setup) -> LinearActor:
