@@ -25,12 +25,25 @@ if TYPE_CHECKING:
 
     from poem_ros.settings import Setup
 
-__all__ = ['StateStream', 'Stream', 'align']
+__all__ = ['Rows', 'StateStream', 'Stream', 'align']
 
 _GAP_FACTOR = 3.0
 
 # Segment end kinds: bit 1 = terminated, bit 2 = truncated, 0 = no end event seen.
 _TERM, _TRUNC = 1, 2
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Ragged 1-D payloads already stacked as they were read: an (n, width) matrix, NaN where a payload has another
+    length, and each payload's length (what a bag reader fills without keeping a message object)."""
+
+    values: np.ndarray
+    lengths: np.ndarray
+
+    def __len__(self) -> int:
+        """The number of payloads."""
+        return int(self.lengths.size)
 
 
 @dataclass(frozen=True)
@@ -44,20 +57,25 @@ class StateStream:
     stamps: np.ndarray
     times: np.ndarray
     states: np.ndarray
-    efforts: Sequence[np.ndarray]
+    efforts: Sequence[np.ndarray] | Rows
     defects: Sequence[str] = ()
 
 
 @dataclass(frozen=True)
 class Stream:
-    """Another topic as bag times (n,) and one 1-D value array per message."""
+    """Another topic as bag times (n,) and one 1-D value array per message (or those already stacked)."""
 
     times: np.ndarray
-    values: Sequence[np.ndarray]
+    values: Sequence[np.ndarray] | Rows
 
 
-def _stack(values: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Ragged 1-D arrays -> (n, width) matrix (NaN where a row has another length) and lengths."""
+def _stack(payloads: Sequence[np.ndarray] | Rows, order: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ragged 1-D arrays, taken in ``order`` -> (n, width) matrix (NaN where a row has another length) and lengths."""
+    if isinstance(payloads, Rows):
+        if payloads.values.shape[1] != width:
+            raise ValueError(f'payloads stacked {payloads.values.shape[1]} wide, {width} expected')
+        return payloads.values[order], payloads.lengths[order]
+    values = [payloads[i] for i in order]
     n = len(values)
     lengths = np.fromiter((np.size(v) for v in values), dtype=np.int64, count=n)
     out = np.full((n, width), np.nan)
@@ -76,7 +94,7 @@ def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarr
     """Per state i, the last command logged before it (zero-order hold), and whether one was."""
     order = _time_order(commands.times)
     ct = np.asarray(commands.times, np.int64)[order]
-    cv, lengths = _stack([commands.values[i] for i in order], da)
+    cv, lengths = _stack(commands.values, order, da)
     good = (lengths == da) & np.isfinite(cv).all(axis=1)
     ct, cv = ct[good], cv[good]
     j = np.searchsorted(ct, times, side='left') - 1
@@ -133,7 +151,7 @@ def _event_segments(times: np.ndarray, events: Stream, problems: _Problems) -> t
     seg = np.full(m, -1, dtype=np.int64)
     order = _time_order(events.times)
     et = np.asarray(events.times, np.int64)[order]
-    ev, lengths = _stack([events.values[i] for i in order], 2)
+    ev, lengths = _stack(events.values, order, 2)
     at = np.searchsorted(times, et, side='right') - 1
     bounds: list[list[int]] = []
     open_ep: list[int] | None = None
@@ -193,7 +211,7 @@ def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
     """
     order = _time_order(rewards.times)
     rt = np.asarray(rewards.times, np.int64)[order]
-    rv, lengths = _stack([rewards.values[i] for i in order], 1)
+    rv, lengths = _stack(rewards.values, order, 1)
     good = (lengths == 1) & np.isfinite(rv[:, 0])
     problems.add('reward message(s) empty, non-finite or not scalar (ignored)',
                  int(np.count_nonzero(~good)))
@@ -299,7 +317,7 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
         return _empty(ds, da), problems.lines()
     defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
     state_ok = _state_ok(x, defects, problems)
-    efforts, lengths = _stack([states.efforts[i] for i in order], da)
+    efforts, lengths = _stack(states.efforts, order, da)
     actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, da, problems)
 
     with_events = events is not None and len(events.times) > 0

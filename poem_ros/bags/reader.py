@@ -16,7 +16,7 @@ import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader
 
-from poem_ros.bags.align import StateStream, Stream, align
+from poem_ros.bags.align import Rows, StateStream, Stream, align
 from poem_ros.errors import BagError
 from poem_ros.bags.layout import (
     COMMAND_TYPE,
@@ -138,28 +138,52 @@ def _connections(reader: AnyReader, topic: str, msgtype: str, contents: _Content
     return conns
 
 
-def _decode(reader: AnyReader, conns: list[Connection]) -> tuple[np.ndarray, list[Any]]:
-    """Bag times and decoded messages of some connections, in time order."""
-    times: list[int] = []
-    msgs: list[Any] = []
-    for conn, t_ns, raw in reader.messages(connections=conns):
-        times.append(t_ns)
-        msgs.append(reader.deserialize(raw, conn.msgtype))
-    return np.asarray(times, dtype=np.int64), msgs
+class _Columns:
+    """Fixed-width rows appended one message at a time into arrays preallocated from the bag's index counts (doubled
+    if the counts lie), so reading holds the data's numbers, never a list of decoded messages."""
+
+    def __init__(self, capacity: int, **columns: tuple[int, Any, float]) -> None:
+        """``columns``: name -> (width, dtype, fill); width 0 is a scalar column."""
+        self.n = 0
+        self._spec = columns
+        self._data = {name: np.full((max(capacity, 1),) + ((w,) if w else ()), fill, dtype)
+                      for name, (w, dtype, fill) in columns.items()}
+
+    def next_row(self) -> int:
+        """The index of a new row (the arrays grow when full)."""
+        if self.n == len(next(iter(self._data.values()))):
+            for name, (w, dtype, fill) in self._spec.items():
+                more = np.full((self.n,) + ((w,) if w else ()), fill, dtype)
+                self._data[name] = np.concatenate([self._data[name], more])
+        self.n += 1
+        return self.n - 1
+
+    def put(self, name: str, row: int, payload: Any) -> int:
+        """Store a 1-D payload in a row of a width-w column when it has w values; returns its length."""
+        vec = np.asarray(payload, np.float64).reshape(-1)
+        if vec.size == self._data[name].shape[1]:
+            self._data[name][row] = vec
+        return int(vec.size)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """A column's filled rows."""
+        return self._data[name][:self.n]
 
 
-def _state_stream(times: np.ndarray, msgs: list[Any], spec: StateSpec) -> tuple[StateStream, list[str]]:
-    """JointState messages -> raw states by joint name, efforts -> actions, defects labelled;
-    also the labels of the messages that lack configured joints."""
-    m = len(msgs)
-    states = np.full((m, spec.state_dim), np.nan)
-    stamps = np.empty(m, dtype=np.int64)
-    efforts: list[np.ndarray] = []
+def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec) -> tuple[StateStream, int, str]:
+    """JointState messages -> raw states by joint name, efforts -> actions, defects labelled; also how many
+    messages lack configured joints, and why the first did."""
+    cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0), stamp=(0, np.int64, 0),
+                    state=(spec.state_dim, np.float64, np.nan), effort=(spec.action_dim, np.float64, np.nan),
+                    effort_len=(0, np.int64, 0))
     defects: list[str] = []
     index: dict[tuple[str, ...], np.ndarray | str] = {}
-    unmapped: list[str] = []
-    for i, msg in enumerate(msgs):
-        stamps[i] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    unmapped, first_unmapped = 0, ''
+    for conn, t_ns, raw in reader.messages(connections=conns):
+        msg = reader.deserialize(raw, conn.msgtype)
+        i = cols.next_row()
+        cols['time'][i] = t_ns
+        cols['stamp'][i] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         names = tuple(msg.name)
         if names not in index:
             try:
@@ -169,23 +193,29 @@ def _state_stream(times: np.ndarray, msgs: list[Any], spec: StateSpec) -> tuple[
         idx = index[names]
         if isinstance(idx, str):
             defects.append(idx)
-            unmapped.append(idx)
-            efforts.append(np.asarray(msg.effort, np.float64))
+            unmapped, first_unmapped = unmapped + 1, first_unmapped or idx
+            cols['effort_len'][i] = cols.put('effort', i, msg.effort)
             continue
         try:
-            states[i] = state_from_joint_state(names, msg.position, msg.velocity, spec, idx)
+            cols['state'][i] = state_from_joint_state(names, msg.position, msg.velocity, spec, idx)
             defects.append('')
         except BagError as exc:
             defects.append(str(exc))
-        efforts.append(action_from_effort(names, msg.effort, spec, idx))
-    return StateStream(stamps=stamps, times=times, states=states, efforts=efforts, defects=defects), unmapped
+        cols['effort_len'][i] = cols.put('effort', i, action_from_effort(names, msg.effort, spec, idx))
+    stream = StateStream(stamps=cols['stamp'], times=cols['time'], states=cols['state'],
+                         efforts=Rows(cols['effort'], cols['effort_len']), defects=defects)
+    return stream, unmapped, first_unmapped
 
 
-def _values(msgs: list[Any], scalar: bool) -> list[np.ndarray]:
-    """Message payloads as 1-D float arrays (``data`` of Float64 or of a MultiArray)."""
-    if scalar:
-        return [np.array([m.data], np.float64) for m in msgs]
-    return [np.asarray(m.data, np.float64) for m in msgs]
+def _stream(reader: AnyReader, conns: list[Connection], width: int) -> Stream:
+    """Float64 (``data``) or MultiArray messages -> times and payloads stacked ``width`` wide."""
+    cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0),
+                    value=(width, np.float64, np.nan), length=(0, np.int64, 0))
+    for conn, t_ns, raw in reader.messages(connections=conns):
+        i = cols.next_row()
+        cols['time'][i] = t_ns
+        cols['length'][i] = cols.put('value', i, reader.deserialize(raw, conn.msgtype).data)
+    return Stream(cols['time'], Rows(cols['value'], cols['length']))
 
 
 def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames) -> _Contents:
@@ -201,32 +231,34 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
         contents.fatal.append(_missing_topic(contents, names))
     wanted = {names.joint_states: JOINT_STATE_TYPE, names.reward: REWARD_TYPE,
               names.episode: EPISODE_TYPE, names.commands: COMMAND_TYPE}
-    decoded: dict[str, tuple[np.ndarray, list[Any]]] = {}
+    widths = {REWARD_TYPE: 1, EPISODE_TYPE: 2, COMMAND_TYPE: spec.action_dim}
+    held: dict[str, int] = {}
     try:
         for topic, msgtype in wanted.items():
-            if conns := _connections(reader, topic, msgtype, contents):
-                decoded[msgtype] = _decode(reader, conns)
+            if not (conns := _connections(reader, topic, msgtype, contents)):
+                continue
+            if msgtype == JOINT_STATE_TYPE:
+                contents.states, unmapped, why = _state_stream(reader, conns, spec)
+                held[topic] = len(contents.states.times)
+                if unmapped and unmapped == held[topic]:
+                    contents.fatal.append(f'bag {path}: {why}')
+            else:
+                contents.streams[msgtype] = _stream(reader, conns, widths[msgtype])
+                held[topic] = len(contents.streams[msgtype].times)
     except Exception as exc:
         raise BagError(f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}') from None
-    for topic, msgtype in wanted.items():
-        held, said = len(decoded.get(msgtype, ((), ()))[1]), contents.topics.get(topic, {}).get('count')
-        if said is not None and said != held:
-            contents.notes.append(f'metadata counts {said} message(s) on {topic}, the bag holds {held} '
+    for topic, n in held.items():
+        said = contents.topics.get(topic, {}).get('count')
+        if said is not None and said != n:
+            contents.notes.append(f'metadata counts {said} message(s) on {topic}, the bag holds {n} '
                                   '(the count shown is what the bag holds)')
-            contents.topics[topic] = {**contents.topics[topic], 'count': held}
-    if REWARD_TYPE in decoded and not decoded[REWARD_TYPE][1]:
-        del decoded[REWARD_TYPE]
+            contents.topics[topic] = {**contents.topics[topic], 'count': n}
+    if REWARD_TYPE in contents.streams and not len(contents.streams[REWARD_TYPE].times):
+        del contents.streams[REWARD_TYPE]
         contents.notes.append(f'reward topic {names.reward} holds no messages: rewards computed by '
                               'topics.reward_function instead')
-    elif REWARD_TYPE not in decoded and JOINT_STATE_TYPE in decoded:
+    elif REWARD_TYPE not in contents.streams and contents.states is not None:
         contents.notes.append(f'no reward topic {names.reward}: rewards computed by topics.reward_function')
-    for msgtype, (times, msgs) in decoded.items():
-        if msgtype == JOINT_STATE_TYPE:
-            contents.states, unmapped = _state_stream(times, msgs, spec)
-            if unmapped and len(unmapped) == len(msgs):
-                contents.fatal.append(f'bag {path}: {unmapped[0]}')
-        else:
-            contents.streams[msgtype] = Stream(times, _values(msgs, scalar=msgtype == REWARD_TYPE))
     return contents
 
 
