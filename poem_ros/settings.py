@@ -274,6 +274,14 @@ class SimSettings:
     start_timeout: float = setting(0.0, 'seconds to wait for them (0: forever)', minimum=0.0)
     terminate_above: float = setting(0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0)
     transition_log: str = setting('', 'write every transition to this .npz at the end (empty: none)')
+    pace_by: str = setting('', "lockstep: a recorder's status topic (/recorder/status); the sim keeps within "
+                           'max_unrecorded messages of what it has written and finishes only once it holds every '
+                           'message (empty: run free)')
+    max_unrecorded: int = setting(500, "pace_by: messages a topic may run ahead of the recorder (below the sim's "
+                                  "publisher depth, 1000, and the recorder's recorder.queue_depth)", minimum=1,
+                                  maximum=999)
+    pace_timeout: float = setting(60.0, 'pace_by: seconds without the recorder writing more before the sim stops '
+                                  'with status 1', above=0.0)
 
 
 @dataclass(frozen=True)
@@ -289,6 +297,8 @@ class RecorderSettings:
                                       'bounds what one damaged file holds', minimum=0.0)
     queue_depth: int = setting(1000, 'subscription queue depth', minimum=1)
     report_every_s: float = setting(10.0, 'seconds between status lines', above=0.0)
+    status_every_s: float = setting(0.1, 'seconds between ~/status messages (written counts per topic, bags closed)',
+                                    above=0.0)
     flush_every_s: float = setting(1.0, 'seconds between flushes of whole chunks to disk (what a SIGKILL can lose; '
                                    'poem bag recover salvages the rest)', above=0.0)
     log_time: str = setting('source', "a message's bag time: source (publisher's stamp) or received",
@@ -587,6 +597,9 @@ def _check(s: Setup) -> None:
         raise ConfigError(f'baselines.steps ({steps}) must be a multiple of baselines.steps_per_epoch ({per_epoch})')
     if len(s.data.grid) != 3:
         raise ConfigError(f'data.grid needs three sizes (angles, velocities, actions), got {list(s.data.grid)}')
+    if s.sim.pace_by and s.sim.max_unrecorded >= s.recorder.queue_depth:
+        raise ConfigError(f'sim.max_unrecorded ({s.sim.max_unrecorded}) must be below recorder.queue_depth '
+                          f'({s.recorder.queue_depth}): a paced sim must never overrun the recorder\'s queue')
     if len(s.gradcheck.gain_std) != len(s.gradcheck.gain_mean):
         raise ConfigError('gradcheck.gain_mean and gradcheck.gain_std need the same length')
 

@@ -1,4 +1,5 @@
-"""Helpers for node tests (importable as `node_helpers`): parameters from a config tree, actor files."""
+"""Helpers for node tests (importable as `node_helpers`): parameters from a config tree, actor files, the counts a
+node's ``~/status`` reports."""
 
 from __future__ import annotations
 
@@ -22,3 +23,17 @@ def linear_pendulum_actor(path: Path, gain: list[float], limit: float = 2.0) -> 
     actor = LinearActor(2, 1, 'full', torch.tensor([gain], dtype=torch.float64), torch.tensor([limit]))
     export_actor(actor, 2, path)
     return path
+
+
+def status_counts(node: Any, topic: str) -> dict[str, int]:
+    """A dict kept up to date with the per-topic counts of the latched ``~/status`` on ``topic`` (a recorder's
+    written counts, a sim's published ones), for waiting on evidence instead of on a timer."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from poem_ros.nodes.runtime import latched, status_values
+    counts: dict[str, int] = {}
+
+    def keep(msg: Any) -> None:
+        counts.update({k: int(v) for k, v in status_values(msg)[1].items() if v.isdigit()})
+    node.create_subscription(DiagnosticArray, topic, keep, latched())
+    return counts

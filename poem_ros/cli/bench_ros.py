@@ -1,7 +1,8 @@
 """`poem bench ros`: the recorder under load and the policy server's latency, over real DDS.
 
 Recorder: this process publishes state + command + reward at ``rate`` Hz for ``duration`` s to a
-recorder process, then counts what its bag holds (loss must be 0) and the write throughput.
+recorder process, waits until the recorder's ``~/status`` stops growing (or shows everything), stops it (waited
+for while it writes), then counts what its bag holds (loss must be 0) and the write throughput.
 Policy server: a policy-server process answers ``latency_states`` states sent one at a time; the
 round trip (state out → command in) is timed here, and the server's own inference latency (state
 in → command out) is read from its ``~/latency`` report.
@@ -60,20 +61,34 @@ def _close(ctx: Any, node: Any, executor: Any) -> None:
     rclpy.try_shutdown(context=ctx)
 
 
+def _await_written(executor: Any, written: dict[str, int], want: dict[str, int], stall: float = 30.0) -> None:
+    """Spin until the recorder's status shows every message sent, or shows no progress for ``stall`` seconds (what
+    is missing then counts as lost)."""
+    last, since = dict(written), time.monotonic()
+    while any(written.get(t, 0) < n for t, n in want.items()) and time.monotonic() - since < stall:
+        executor.spin_once(timeout_sec=0.05)
+        if written != last:
+            last, since = dict(written), time.monotonic()
+
+
 def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[str, Any]:
     """Publish the layout topics at ``rate`` Hz to a recorder process; report loss and throughput."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
 
     from poem_ros.bags.layout import topic_names
-    from poem_ros.nodes.runtime import reliable, stamp
+    from poem_ros.nodes.runtime import latched, reliable, stamp, status_values
     names = topic_names(cfg)
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'recorder.yaml'
     params.write_text(dump_parameters(cfg.override({'recorder': {'out': str(out / 'bags')}})))
-    proc = start_node('recorder', params, out / 'logs', env=ros_env())
+    proc = start_node('recorder', params, out / 'logs', env=ros_env(), writes=(out / 'bags',))
     ctx, node, executor = _context()
+    written: dict[str, int] = {}
     try:
+        node.create_subscription(DiagnosticArray, '/recorder/status', lambda m: written.update(
+            {t: int(v) for t, v in status_values(m)[1].items() if v.isdigit()}), latched())
         pubs = {'js': node.create_publisher(JointState, names.joint_states, reliable(1000)),
                 'cmd': node.create_publisher(Float64MultiArray, names.commands, reliable(1000)),
                 'r': node.create_publisher(Float64, names.reward, reliable(1000))}
@@ -96,7 +111,7 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
             pubs['r'].publish(Float64(data=-1.0))
             sent += 1
         send_s = time.perf_counter() - t0
-        _spin_until(executor, lambda: False, 2.0)
+        _await_written(executor, written, {names.joint_states: sent, names.commands: sent, names.reward: sent})
     finally:
         try:
             _close(ctx, node, executor)

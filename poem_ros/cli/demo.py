@@ -9,7 +9,10 @@
 3. judge: the closed-loop return computed from the deployed run's recorded joint_states, beside
    the offline ``poem evaluate`` of the same actor.pt2.
 The sim runs in lock step by default (each step waits for the answer: deterministic, faster than
-real time); ``--realtime`` runs it on its 1/dt timer instead.
+real time); ``--realtime`` runs it on its 1/dt timer instead. A phase ends on evidence, not on a timer: the sim keeps
+pace with the recorder (``sim.pace_by``) and reports what it published; the phase ends once the recorder has written
+all of it, every node has stopped with status 0 and the closed bags hold every message; a recorder that writes nothing
+new for ``stall`` seconds fails the phase by name.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import os
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,17 +32,23 @@ from poem_ros.errors import DemoError
 from poem_ros.nodes.processes import NodeProcess, ros_env, start_node, stop_all
 from poem_ros.settings import Setup, dump_parameters, load_setup, packaged_config
 
-__all__ = ['DemoError', 'run_demo', 'closed_loop_returns', 'ProgressWatch', 'collect_settings', 'demo_config']
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+__all__ = ['DemoError', 'run_demo', 'closed_loop_returns', 'Watch', 'collect_settings', 'demo_config']
 
 
-class ProgressWatch:
-    """The learner's ``~/progress`` heard in this process: how the demo learns that a fit failed.
+class Watch:
+    """The children's status topics heard in this process: how the demo learns what a node has done.
 
-    A node of its own (own rclpy Context, spun in a thread) on the children's domain; the learner publishes its
-    progress transient-local, so the last status reaches it however late it joins.
+    A node of its own (own rclpy Context, spun in a thread) on the children's domain, subscribed to ``/sim/status``
+    (the messages the sim published), ``/recorder/status`` (the messages the recorder wrote) and
+    ``/learner/progress`` (a failed fit); all three are latched, so the last status reaches it however late it joins.
     """
 
-    def __init__(self, env: dict[str, str], topic: str = '/learner/progress') -> None:
+    SIM, RECORDER, LEARNER = '/sim/status', '/recorder/status', '/learner/progress'
+
+    def __init__(self, env: dict[str, str]) -> None:
         """Join the children's ROS domain and subscribe."""
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
@@ -50,21 +59,37 @@ class ProgressWatch:
         for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
             os.environ[key] = env[key]
         self.failure: str | None = None
+        self.latest: dict[str, tuple[str, dict[str, str]]] = {}
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('poem_demo', context=self.context)
-        self.node.create_subscription(DiagnosticArray, topic, self._on_progress, latched())
+        for topic in (self.SIM, self.RECORDER, self.LEARNER):
+            self.node.create_subscription(DiagnosticArray, topic, self._callback(topic), latched())
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, name='poem-demo-progress', daemon=True)
+        self.thread = threading.Thread(target=self._spin, name='poem-demo-watch', daemon=True)
         self.thread.start()
 
-    def _on_progress(self, msg: Any) -> None:
-        """Keep the message of an ERROR status."""
-        from diagnostic_msgs.msg import DiagnosticStatus
-        for status in msg.status:
-            if status.level == DiagnosticStatus.ERROR:
-                self.failure = status.message
+    def _callback(self, topic: str):
+        """Keep a topic's last status; an ERROR from the learner is a failed fit."""
+        def keep(msg: Any) -> None:
+            from diagnostic_msgs.msg import DiagnosticStatus
+
+            from poem_ros.nodes.runtime import status_values
+            self.latest[topic] = status_values(msg)
+            if topic == self.LEARNER and any(s.level == DiagnosticStatus.ERROR for s in msg.status):
+                self.failure = next(s.message for s in msg.status if s.level == DiagnosticStatus.ERROR)
+        return keep
+
+    def counts(self, topic: str) -> dict[str, int]:
+        """The per-topic message counts of a node's last status (keys that are topic names)."""
+        _, values = self.latest.get(topic, ('', {}))
+        return {k: int(v) for k, v in values.items() if k.startswith('/') and v.isdigit()}
+
+    def forget(self) -> None:
+        """Drop what the last phase's nodes said."""
+        self.latest.clear()
+        self.failure = None
 
     def _spin(self) -> None:
         """Spin until closed."""
@@ -92,8 +117,7 @@ def _params(cfg: Setup, over: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: str,
-          watch: ProgressWatch | None = None) -> None:
+def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: str, watch: Watch) -> None:
     """Wait for ``proc`` to exit 0 while the others keep running and the learner reports no failed fit; raise
     naming the culprit's log."""
     deadline = time.monotonic() + timeout
@@ -103,13 +127,80 @@ def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: st
             if rc != 0:
                 raise DemoError(f'{what}: {proc.name} exited with status {rc}; see {proc.log}:\n{proc.tail()}')
             return
-        if watch is not None and watch.failure is not None:
+        if watch.failure is not None:
             raise DemoError(f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(others)})')
         dead = [p for p in others if not p.running()]
         if dead:
             raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
                             f'see {dead[0].log}:\n{dead[0].tail()}')
     raise DemoError(f'{what}: {proc.name} did not finish within {timeout:.0f} s; see {proc.log}:\n{proc.tail()}')
+
+
+def _await_recorded(watch: Watch, want: dict[str, int], recorder: NodeProcess, what: str, stall: float) -> None:
+    """Wait until the recorder's status shows every message the sim published; fail once it has written nothing new
+    for ``stall`` seconds or has exited."""
+    last: dict[str, int] = {}
+    since = time.monotonic()
+    while True:
+        got = watch.counts(Watch.RECORDER)
+        missing = {t: f'{got.get(t, 0)} of {n}' for t, n in want.items() if got.get(t, 0) < n}
+        if not missing:
+            return
+        if got != last:
+            last, since = got, time.monotonic()
+        gone = not recorder.running()
+        if gone or time.monotonic() - since > stall:
+            why = f'exited (status {recorder.popen.returncode})' if gone else f'wrote nothing new for {stall:.0f} s'
+            raise DemoError(f'{what}: the recorder {why} before it held what the sim published '
+                            f'({", ".join(f"{t} {m}" for t, m in missing.items())}); see {recorder.log}:\n'
+                            f'{recorder.tail()}')
+        time.sleep(0.1)
+
+
+def _stop(procs: list[NodeProcess], what: str) -> dict[str, int]:
+    """Stop the phase's nodes (each waited for while it writes) and fail on the first non-zero exit status."""
+    statuses = stop_all(procs)
+    for proc in procs:
+        if statuses[proc.name] != 0:
+            raise DemoError(f'{what}: {proc.name} exited with status {statuses[proc.name]} when stopped; see '
+                            f'{proc.log}:\n{proc.tail()}')
+    return statuses
+
+
+def _check_bags(bags: list[Path], want: dict[str, int], cfg: Setup, what: str, where: Path) -> None:
+    """The finished bags hold, topic by topic, every message the sim published (and every command it heard)."""
+    from poem_ros.bags import bag_info
+    if not bags:
+        raise DemoError(f'{what}: the recorder wrote no finished bag under {where}')
+    held: dict[str, int] = {}
+    for bag in bags:
+        for topic, row in bag_info(bag, cfg)['topics'].items():
+            held[topic] = held.get(topic, 0) + int(row['count'])
+    short = {t: f'{held.get(t, 0)} of {n}' for t, n in want.items() if held.get(t, 0) < n}
+    if short:
+        raise DemoError(f'{what}: the bags under {where} lack messages the sim published '
+                        f'({", ".join(f"{t} {m}" for t, m in short.items())})')
+
+
+def _phase(what: str, sim: NodeProcess, procs: list[NodeProcess], recorder: NodeProcess, watch: Watch,
+           timeout: float, stall: float) -> tuple[dict[str, int], dict[str, int]]:
+    """Run a phase to its evidence: the sim exits 0 with its counts on ``~/status``, the recorder has written them,
+    every other node stops with status 0. Returns the sim's counts and the exit statuses; after a failure every
+    node is still stopped (and its files kept)."""
+    try:
+        _wait(sim, procs, timeout, what, watch)
+        published = watch.counts(Watch.SIM)
+        if not published:
+            raise DemoError(f'{what}: the sim exited without its counts on {Watch.SIM}; see {sim.log}:\n{sim.tail()}')
+        _await_recorded(watch, published, recorder, what, stall)
+        return published, _stop(procs, what)
+    finally:
+        stop_all([p for p in procs + [sim] if p.running()])
+
+
+def _counted(counts: dict[str, int]) -> str:
+    """Per-topic counts in a line."""
+    return ', '.join(f'{t.rsplit("/", 1)[-1]} {n}' for t, n in counts.items())
 
 
 def logs_of(procs: list[NodeProcess]) -> str:
@@ -144,58 +235,55 @@ def collect_settings(cfg: Setup, data: str, episodes: int, steps: int, seed: int
 
 
 def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: int,
-             realtime: bool = False, timeout: float = 1800.0, log=print) -> dict[str, Any]:
-    """Run the three phases in ``out`` and return the closed-loop and offline figures."""
+             realtime: bool = False, timeout: float = 1800.0, log=print, start: Callable[..., NodeProcess] = start_node,
+             stall: float = 60.0) -> dict[str, Any]:
+    """Run the three phases in ``out`` and return the closed-loop and offline figures. ``start`` starts a node
+    process (:func:`start_node`); ``stall`` is how long a recorder may write nothing new before the phase fails."""
+    from poem_ros.nodes.learner import find_bags
     from poem_ros.report.evaluation import evaluate_run
     out.mkdir(parents=True, exist_ok=True)
     env, logs = ros_env(), out / 'logs'
     mode = 'realtime' if realtime else 'lockstep'
+    pace = {'mode': mode, 'seed': seed, 'min_subscribers': 2, 'pace_by': Watch.RECORDER, 'pace_timeout': stall}
     over = collect_settings(cfg, data, episodes, steps, seed)
-    collect = _params(cfg, {**over,
-                            'sim': {**over['sim'], 'mode': mode, 'seed': seed, 'min_subscribers': 2,
-                                    'start_timeout': 120.0},
+    collect = _params(cfg, {**over, 'sim': {**over['sim'], **pace, 'start_timeout': 120.0},
                             'recorder': {'out': str(out / 'bags')}}, out / 'collect.yaml')
-    t0 = time.monotonic()
     log(f"demo: collecting {over['sim']['episodes']} episode(s) of {over['system']['episode_steps']} step(s) "
         f"({over['behavior']['kind']} behaviour, {mode}) into {out / 'bags'}")
-    procs = [start_node(n, collect, logs / 'collect', env=env) for n in ('recorder', 'behaviour')]
-    sim = start_node('sim', collect, logs / 'collect', env=env)
+    t0 = time.monotonic()
+    watch = Watch(env)
     try:
-        _wait(sim, procs, timeout, 'collect')
-    finally:
-        time.sleep(0.5)
-        stop_all(procs)
-    from poem_ros.nodes.learner import find_bags
-    bags = find_bags(out / 'bags')  # more than one if the recorder split the collection (recorder.split_*)
-    if not bags:
-        raise DemoError(f'collect: the recorder wrote no finished bag under {out / "bags"}; see {logs_of(procs)}')
-    bag = bags[0]
-    collect_s = time.monotonic() - t0
+        recorder = start('recorder', collect, logs / 'collect', env=env, writes=(out / 'bags',))
+        procs = [recorder, start('behaviour', collect, logs / 'collect', env=env)]
+        sim = start('sim', collect, logs / 'collect', env=env)
+        collected, _ = _phase('collect', sim, procs, recorder, watch, timeout, stall)
+        bags = find_bags(out / 'bags')  # more than one if the recorder split the collection (recorder.split_*)
+        _check_bags(bags, collected, cfg, 'collect', out / 'bags')
+        collect_s = time.monotonic() - t0
+        log(f'demo: the bag holds every message the sim published ({_counted(collected)}) in {collect_s:.1f} s')
 
-    ev_steps = int(cfg.evaluate.steps)
-    deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
-                           'sim': {'mode': mode, 'episodes': 1, 'seed': seed, 'min_subscribers': 2,
-                                   'start_timeout': timeout},
-                           'recorder': {'out': str(out / 'deploy')},
-                           'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'), 'seed': seed},
-                           'policy_server': {'policy_topic': '/learner/policy'}}, out / 'deploy.yaml')
-    log(f"demo: learner fits {', '.join(map(str, bags))}; the policy server serves its actor; sim runs "
-        f'{ev_steps} steps from {cfg.initial_state.value}')
-    t1 = time.monotonic()
-    watch = ProgressWatch(env)
-    try:
-        procs = [start_node(n, deploy, logs / 'deploy', env=env) for n in ('recorder', 'policy_server', 'learner')]
-        sim = start_node('sim', deploy, logs / 'deploy', env=env)
-        try:
-            _wait(sim, procs, timeout, 'deploy', watch)
-        finally:
-            time.sleep(0.5)
-            statuses = stop_all(procs)
+        ev_steps = int(cfg.evaluate.steps)
+        deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
+                               'sim': {**pace, 'episodes': 1, 'start_timeout': timeout},
+                               'recorder': {'out': str(out / 'deploy')},
+                               'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'),
+                                           'seed': seed},
+                               'policy_server': {'policy_topic': '/learner/policy'}}, out / 'deploy.yaml')
+        log(f"demo: learner fits {', '.join(map(str, bags))}; the policy server serves its actor; sim runs "
+            f'{ev_steps} steps from {cfg.initial_state.value}')
+        t1 = time.monotonic()
+        watch.forget()
+        recorder = start('recorder', deploy, logs / 'deploy', env=env, writes=(out / 'deploy',))
+        procs = [recorder] + [start(n, deploy, logs / 'deploy', env=env) for n in ('policy_server', 'learner')]
+        sim = start('sim', deploy, logs / 'deploy', env=env)
+        deployed, statuses = _phase('deploy', sim, procs, recorder, watch, timeout, stall)
+        _check_bags(find_bags(out / 'deploy'), deployed, cfg, 'deploy', out / 'deploy')
     finally:
         watch.close()
     deploy_s = time.monotonic() - t1
     run = out / 'runs' / 'run_0000'
-    returns = closed_loop_returns([out / 'deploy' / 'bag_0000'], cfg)
+    deployed_bags = find_bags(out / 'deploy')
+    returns = closed_loop_returns(deployed_bags, cfg)
     offline = evaluate_run(run, cfg)
     system = make_system(cfg)
     key = system.score(cfg) if system.score_is_return else 'return'
@@ -203,7 +291,8 @@ def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: 
     result = {'closed_loop': {key: returns[0], 'episodes': len(returns)},
               'offline': offline,
               'agreement': abs(returns[0] - offline[key]) if key in offline else None,
-              'mode': mode, 'data': data, 'collected_bag': str(bag), 'deployed_bag': str(out / 'deploy' / 'bag_0000'),
+              'mode': mode, 'data': data, 'collected_bags': [str(b) for b in bags],
+              'collected_messages': collected, 'deployed_bag': str(deployed_bags[0]),
               'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
               'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': round(deploy_s, 1)},
               'exit_status': statuses}

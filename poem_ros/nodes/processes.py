@@ -3,7 +3,8 @@ instead of ros2 launch (which PyPI does not have).
 
 Each node runs as ``python -m poem_ros.nodes.<name> --ros-args --params-file F [-r __node:=N]``
 with this interpreter, so it works from a venv and from a colcon install alike; discovery stays on
-this host. Output goes to ``<log_dir>/<name>.log``.
+this host. Output goes to ``<log_dir>/<name>.log``. Stopping a node is never a kill while it still writes: after
+the signal it is waited for as long as its log or the files it writes (``writes``) keep growing.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class NodeProcess:
     name: str
     popen: subprocess.Popen
     log: Path
+    writes: tuple[Path, ...] = ()
     started: float = field(default_factory=time.monotonic)
 
     def running(self) -> bool:
@@ -54,13 +56,30 @@ class NodeProcess:
         except subprocess.TimeoutExpired:
             return None
 
+    def written(self) -> int:
+        """Bytes in its log and under the paths it writes: what grows while it works."""
+        files = [self.log] + [f for p in self.writes for f in (p.rglob('*') if p.is_dir() else [p])]
+        total = 0
+        for f in files:
+            try:
+                total += f.stat().st_size
+            except OSError:
+                continue
+        return total
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
-        """Send a signal and wait; kill it if it does not exit in time. Returns the exit status."""
+        """Send a signal and wait; kill it only once it has written nothing for ``timeout`` seconds. Returns the exit
+        status."""
         if self.running():
             self.popen.send_signal(sig)
-            if self.wait(timeout) is None:
-                self.popen.kill()
-                self.popen.wait()
+            seen = self.written()
+            while self.wait(timeout) is None:
+                now = self.written()
+                if now == seen:
+                    self.popen.kill()
+                    self.popen.wait()
+                    break
+                seen = now
         return int(self.popen.returncode)
 
     def tail(self, lines: int = 20) -> str:
@@ -72,8 +91,10 @@ class NodeProcess:
 
 
 def start_node(executable: str, params_file: Path, log_dir: Path, name: str | None = None,
-               extra_args: list[str] | None = None, env: dict[str, str] | None = None) -> NodeProcess:
-    """Start one node executable with a parameter file (and ``-r __node:=name`` when given)."""
+               extra_args: list[str] | None = None, env: dict[str, str] | None = None,
+               writes: tuple[Path, ...] = ()) -> NodeProcess:
+    """Start one node executable with a parameter file (and ``-r __node:=name`` when given); ``writes`` are the
+    paths whose growth shows it is still working when it is stopped."""
     if executable not in NODES:
         raise ValueError(f'unknown node {executable!r}; nodes are {", ".join(NODES)}')
     name = name or executable
@@ -86,7 +107,7 @@ def start_node(executable: str, params_file: Path, log_dir: Path, name: str | No
     with open(log, 'wb') as fh:
         popen = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  env=env or ros_env())
-    return NodeProcess(name, popen, log)
+    return NodeProcess(name, popen, log, tuple(writes))
 
 
 def stop_all(procs: list[NodeProcess], sig: int = signal.SIGINT, timeout: float = 20.0) -> dict[str, int]:

@@ -10,6 +10,11 @@ closed; SIGINT or SIGTERM closes it. With
 episode end after the limit, so no episode is cut. Each bag stores the resolved config as
 custom data ``poem_ros.config``, so ``poem fit BAG`` needs no config file.
 
+It publishes ``~/status`` (DiagnosticArray, latched, every ``recorder.status_every_s`` while counts change): the
+messages written per topic and the bags closed, so a lock-step sim can keep pace (``sim.pace_by``) and ``poem demo``
+can end a phase once the bag holds what the sim published. The first SIGINT or SIGTERM writes every message received
+before it (the queue a busy recorder still holds), then closes; a second one closes at once.
+
     recorder --ros-args --params-file config/pendulum.yaml -p recorder.out:=bags/pendulum
 """
 
@@ -20,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -36,13 +42,23 @@ from poem_ros.bags.layout import (
 from poem_ros.bags.writer import CONFIG_KEY, LAYOUT_KEY, LAYOUT_VERSION, BagWriter
 from poem_ros.errors import BagError
 from poem_ros.settings import dump_config
-from poem_ros.nodes.runtime import NODE_OPTIONS, config_from_node, next_numbered, reliable, run_node
+from poem_ros.nodes.runtime import (
+    NODE_OPTIONS,
+    config_from_node,
+    latched,
+    next_numbered,
+    reliable,
+    run_node,
+    status_array,
+)
 
 __all__ = ['RecorderNode', 'main']
 
 _CLASSES = {JOINT_STATE_TYPE: JointState, COMMAND_TYPE: Float64MultiArray, REWARD_TYPE: Float64,
             EPISODE_TYPE: Int64MultiArray}
 _ORDER = (REWARD_TYPE, JOINT_STATE_TYPE, EPISODE_TYPE, COMMAND_TYPE)
+_QUIET_S = 0.3
+"""Stopping: seconds without a message received before the stop after which the queue counts as drained."""
 
 
 class RecorderNode(Node):
@@ -66,15 +82,23 @@ class RecorderNode(Node):
         self._split_ns = 0
         self._previous_deadline = 0.0
         self._stamp_key = f"{self.opts.log_time}_timestamp"
+        self._stop_ns: int | None = None
+        self._drained: set[str] = set()
+        self._last_write = time.monotonic()
+        self._reported: dict[str, int] | None = None
+        self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
         self._open_bag()
         types = self.topics.types()
+        self._subs: dict[str, Any] = {}
         for msgtype in _ORDER:
             topic = next(t for t, m in types.items() if m == msgtype)
-            self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic), reliable(self.opts.queue_depth),
-                                     raw=True)
+            self._subs[topic] = self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic),
+                                                         reliable(self.opts.queue_depth), raw=True)
         self.create_timer(0.2, self._close_late)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
         self.create_timer(self.opts.flush_every_s, self._flush)
+        self.create_timer(self.opts.status_every_s, self._publish_status)
+        self.create_timer(0.1, self._finish_when_drained)
         self.get_logger().info(f'recording {", ".join(types)} into {self.out}')
 
     def _open_bag(self) -> None:
@@ -86,7 +110,7 @@ class RecorderNode(Node):
                                 compression=compression, custom_data=meta)
         self.writer.open()
         self._bytes = 0
-        self._opened = time.monotonic()
+        self._first_ns: int | None = None
 
     @staticmethod
     def _close(writer: BagWriter | None, log: Any) -> Path | None:
@@ -104,11 +128,12 @@ class RecorderNode(Node):
         if previous is not None:
             self.bags.append(self._close(previous, self.get_logger()))
 
-    def _limit_reached(self) -> bool:
-        """Whether the current bag is past its size or duration limit."""
+    def _limit_reached(self, t_ns: int) -> bool:
+        """Whether the current bag is past its size limit, or its messages span its duration limit (by bag time:
+        a bag opened long before its first message is not split at that message)."""
         size, duration = self.opts.split_size_mb, self.opts.split_duration_s
-        return bool((size > 0 and self._bytes >= size * 1e6)
-                    or (duration > 0 and time.monotonic() - self._opened >= duration))
+        span = t_ns - self._first_ns if self._first_ns is not None else 0
+        return bool((size > 0 and self._bytes >= size * 1e6) or (duration > 0 and span >= duration * 1e9))
 
     def _split(self, t_ns: int) -> None:
         """Start the next bag; messages logged up to ``t_ns`` still go to the previous one, which
@@ -130,6 +155,9 @@ class RecorderNode(Node):
                 self._fail(exc)
 
         def record(raw: bytes, info: dict[str, Any]) -> None:
+            if self._stop_ns is not None and info.get('received_timestamp', 0) > self._stop_ns:
+                self._drained.add(topic)  # this topic's queue is drained: what follows came after the stop
+                return
             t = info.get(self._stamp_key) or time.time_ns()
             if topic == self.topics.episode:
                 self._seen_episode_topic = True
@@ -138,8 +166,10 @@ class RecorderNode(Node):
             else:
                 self.writer.write(topic, t, raw)
                 self._bytes += len(raw)
+                self._first_ns = t if self._first_ns is None else min(self._first_ns, t)
             self.totals[topic] += 1
-            if not self._split_pending and self._limit_reached():
+            self._last_write = time.monotonic()
+            if not self._split_pending and self._limit_reached(t):
                 self._split_pending = True
             if self._split_pending and self._at_episode_end(topic, raw):
                 self._split(t)
@@ -155,6 +185,7 @@ class RecorderNode(Node):
             self.get_logger().error(str(again))
         self.failed = self.finished = True
         self.get_logger().error(f'recording stopped: {exc}')
+        self._publish_status(f'failed: {exc}')
 
     def _at_episode_end(self, topic: str, raw: bytes) -> bool:
         """With a split pending: true at an episode's end event, or at once when the stream has
@@ -179,6 +210,30 @@ class RecorderNode(Node):
                     writer.flush()
         except BagError as exc:
             self._fail(exc)
+
+    def _publish_status(self, failure: str = '') -> None:
+        """``~/status``, when it changed (latched): the messages written per topic, the publishers each subscription
+        has matched (``matched:<topic>``: a paced sim starts once they include its own) and the bags closed."""
+        matched = {f'matched:{t}': sub.get_publisher_count() for t, sub in self._subs.items()}
+        counts = {**self.totals, **matched, 'bags_closed': len(self.bags)}
+        if counts == self._reported and not failure:
+            return
+        self._reported = counts
+        state = failure or ('stopping' if self._stop_ns is not None else 'recording')
+        self.pub_status.publish(status_array(self, state, counts, error=bool(failure)))
+
+    def request_stop(self, why: str) -> None:
+        """Finish (on the first SIGINT/SIGTERM): write what was received before now, then close."""
+        self._stop_ns = time.time_ns()
+        self._last_write = time.monotonic()
+        self.get_logger().info(f'{why}: writing the messages received before it, then closing')
+
+    def _finish_when_drained(self) -> None:
+        """Stopping: finished once every topic has shown a message from after the stop, or none came for a while."""
+        if self._stop_ns is None or self.finished:
+            return
+        if self._drained >= set(self.totals) or time.monotonic() - self._last_write > _QUIET_S:
+            self.finished = True
 
     def _report(self) -> None:
         """Periodic counts, so a long recording shows it is alive."""

@@ -8,6 +8,7 @@ so a misspelt key stops the node with the list of valid ones instead of being ig
 
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,6 +17,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from poem_ros.bags.layout import StateSpec, state_from_joint_state
 from poem_ros.errors import BagError, PoemError
@@ -28,7 +30,7 @@ if TYPE_CHECKING:
     from rclpy.node import Node
 
 __all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of', 'answer',
-           'answered',
+           'answered', 'status_array', 'status_values',
            'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
 
 NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
@@ -77,6 +79,24 @@ def answered(command: Any) -> int | None:
             if sec.isdigit() and nsec.isdigit():
                 return int(sec) * 1_000_000_000 + int(nsec)
     return None
+
+
+def status_array(node: Node, message: str, values: dict[str, Any], error: bool = False) -> Any:
+    """A DiagnosticArray with one status named after the node: what it is doing and its counts (the ``~/status``
+    of the sim and the recorder, by which ``poem demo`` ends a phase on evidence rather than on a timer)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    status = DiagnosticStatus(level=DiagnosticStatus.ERROR if error else DiagnosticStatus.OK, name=node.get_name(),
+                              message=message, values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = node.get_clock().now().to_msg()
+    return msg
+
+
+def status_values(msg: Any) -> tuple[str, dict[str, str]]:
+    """The message and the key/value pairs of a :func:`status_array`."""
+    if not msg.status:
+        return '', {}
+    return msg.status[0].message, {kv.key: kv.value for kv in msg.status[0].values}
 
 
 def stamp(t_ns: int) -> Any:
@@ -144,6 +164,8 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
     config groups it reads. SIGINT (KeyboardInterrupt) and SIGTERM (ExternalShutdownException) end
     it cleanly with status 0; a config error ends it with one line and status 2; a node that stopped
     on a failure of its own (``node.failed``, e.g. a recorder whose disk is full) ends with status 1.
+    A node with ``request_stop(why)`` (the recorder) is asked to finish instead: it spins on until it says it is
+    finished (a second signal ends it at once).
     """
     argv = sys.argv if args is None else args
     own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
@@ -152,8 +174,21 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
         print('\nParameters are poem_ros config keys (see config/*.yaml); pass them with\n'
               '  --ros-args --params-file config/pendulum.yaml -p group.key:=value')
         return 0
-    rclpy.init(args=argv)
+    finishes = hasattr(make, 'request_stop')
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO if finishes else SignalHandlerOptions.ALL)
     node = None
+    asked: list[int] = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        """The first SIGINT/SIGTERM asks the node to finish; the next one interrupts."""
+        if node is None or asked:
+            raise KeyboardInterrupt
+        asked.append(signum)
+        node.request_stop(signal.Signals(signum).name)
+
+    if finishes:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, on_signal)
     try:
         node = make()
         spin_node(node)

@@ -12,6 +12,11 @@ behaviour and the policy server set): late answers, second answers and, with sev
 untagged commands are counted and not applied. Stamps advance a nanosecond per episode, so an
 episode's first state never shares the previous one's last stamp.
 
+With ``sim.pace_by`` (a recorder's ``~/status``) a lock-step sim never runs more than ``sim.max_unrecorded`` messages
+ahead of what the recorder has written, and any sim finishes only once the recorder holds every message it published
+(``sim.pace_timeout`` without progress stops it with status 1). It publishes ``~/status`` (latched): the messages
+published per topic and the commands heard, 'finished' at the end, which ``poem demo`` checks the bag against.
+
     sim --ros-args --params-file config/pendulum.yaml -p sim.mode:=lockstep
 """
 
@@ -21,7 +26,9 @@ import time
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -30,7 +37,18 @@ from std_srvs.srv import Trigger
 
 from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, state_spec, topic_names
 from poem_ros.envs.simulator import EpisodeSim, Step, check_command
-from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, answered, config_from_node, reliable, run_node, stamp
+from poem_ros.nodes.runtime import (
+    NODE_OPTIONS,
+    PUBLISHER_DEPTH,
+    answered,
+    config_from_node,
+    latched,
+    reliable,
+    run_node,
+    stamp,
+    status_array,
+    status_values,
+)
 
 __all__ = ['SimNode', 'main']
 
@@ -47,7 +65,7 @@ class SimNode(Node):
         self.spec = state_spec(self.cfg)
         self.topics = topic_names(self.cfg)
         self.lockstep = self.opts.mode == 'lockstep'
-        self.finished = False
+        self.finished = self.failed = False
         self.rejected = 0
         self.timeouts = 0
         self.unpaired = 0
@@ -59,6 +77,12 @@ class SimNode(Node):
         self._ending = False
         self._started = False
         self._wait_since = time.monotonic()
+        self.published = dict.fromkeys((self.topics.joint_states, self.topics.reward, self.topics.episode), 0)
+        self.heard = 0
+        self.recorded: dict[str, int] | None = None
+        self.matched: dict[str, int] = {}
+        self._held = self._closing = False
+        self._progress_at = time.monotonic()
         # A deep publisher history: a subscriber that lags (a recorder on a loaded machine, while lock step runs
         # hundreds of steps a second) is still sent every step; a controller's own shallow queue keeps only the newest.
         self.pub_state = self.create_publisher(JointState, self.topics.joint_states, reliable(PUBLISHER_DEPTH))
@@ -66,6 +90,9 @@ class SimNode(Node):
         self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable(PUBLISHER_DEPTH))
         self.pub_clock = self.create_publisher(ClockMsg, '/clock', reliable()) if self.opts.publish_clock else None
         self.create_subscription(Float64MultiArray, self.topics.commands, self._on_command, reliable())
+        self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
+        if self.opts.pace_by:
+            self.create_subscription(DiagnosticArray, self.opts.pace_by, self._on_recorder, latched())
         self.create_service(Trigger, '~/reset', self._on_reset)
         dt = float(self.cfg.system.dt)
         if self.lockstep:
@@ -85,21 +112,25 @@ class SimNode(Node):
             return True
         subs = self.count_subscribers(self.topics.joint_states)
         commander = not self.lockstep or self.count_publishers(self.topics.commands) > 0
-        if subs >= self.opts.min_subscribers and commander:
+        if subs >= self.opts.min_subscribers and commander and self._recorder_matched():
             self._started = True
             return True
         waited = time.monotonic() - self._wait_since
         if self.opts.start_timeout > 0.0 and waited > self.opts.start_timeout:
+            self.failed = True
+            self._finish(f'failed: nothing to run with after {waited:.1f} s')
             self.get_logger().error(f'gave up after {waited:.1f} s waiting for {self.opts.min_subscribers} '
-                                    f'subscriber(s) of {self.topics.joint_states} (have {subs}) and a '
-                                    f'commander on {self.topics.commands}')
-            self.finished = True
+                                    f'subscriber(s) of {self.topics.joint_states} (have {subs}), a '
+                                    f'commander on {self.topics.commands}'
+                                    + (f' and the recorder on {self.opts.pace_by} matched to every publisher'
+                                       if self.opts.pace_by else ''))
         return False
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         """Keep a valid command (zero-order hold). In lock step the first command tagged with the awaited state's
         stamp is applied; one tagged with another state's (late), a second answer, and an untagged command once
         tagged answers come or while more than one commander is matched, are not."""
+        self.heard += 1
         action, why = check_command(msg.data, self.sim.system)
         if action is None:
             self.rejected += 1
@@ -111,7 +142,7 @@ class SimNode(Node):
         self._command = action
         if self.lockstep and self._awaiting_since is not None:
             self._awaiting_since = None
-            self._advance()
+            self._advance_when_recorded()
 
     def _pairs(self, answers: int | None) -> bool:
         """Whether a lock-step command answers the state awaited; counts and says why when not."""
@@ -128,6 +159,82 @@ class SimNode(Node):
         self.get_logger().warning(f'{what} the last state on {self.topics.commands}: not applied ({self.unpaired} '
                                   'so far; more than one commander?)', throttle_duration_sec=2.0)
         return False
+
+    def _on_recorder(self, msg: DiagnosticArray) -> None:
+        """The recorder's written counts: progress noted, a held step or the finish released once it caught up."""
+        _, values = status_values(msg)
+        counts = {t: int(v) for t, v in values.items() if t.startswith('/') and v.isdigit()}
+        self.matched = {t.removeprefix('matched:'): int(v) for t, v in values.items()
+                        if t.startswith('matched:') and v.isdigit()}
+        if counts != self.recorded:
+            self._progress_at = time.monotonic()
+        self.recorded = counts
+        self._release()
+
+    def _recorder_matched(self) -> bool:
+        """Paced: whether the recorder has matched as many publishers of each topic it records as this sim sees (the
+        sim's own, the commander's), so that no first message is lost to it; always true when not paced."""
+        if not self.opts.pace_by:
+            return True
+        if self.recorded is None:
+            return False
+        topics = (*self.published, self.topics.commands)
+        return all(self.matched.get(t, 1 << 30) >= self.count_publishers(t) for t in topics)
+
+    def unrecorded(self) -> int:
+        """The most messages on one topic (published, or heard for commands) the paced recorder has not written;
+        0 when the sim is not paced."""
+        if not self.opts.pace_by:
+            return 0
+        counts = {**self.published, self.topics.commands: self.heard}
+        if self.recorded is None:  # no word from the recorder yet: more than allowed, so nothing runs ahead
+            return self.opts.max_unrecorded + max(counts.values()) + 1
+        return max(n - self.recorded.get(t, n) for t, n in counts.items())
+
+    def _advance_when_recorded(self) -> None:
+        """Step now, or hold the step until the recorder is within ``sim.max_unrecorded`` (lock step with pacing)."""
+        if self.unrecorded() > self.opts.max_unrecorded:
+            if not self._held:
+                self._held, self._progress_at = True, time.monotonic()
+            return
+        self._held = False
+        self._advance()
+
+    def _release(self) -> None:
+        """A held step or a pending finish goes ahead once the recorder allows it; a recorder that stopped
+        writing for ``sim.pace_timeout`` stops the sim with status 1."""
+        if self.finished:
+            return
+        if self._closing and self.unrecorded() <= 0:
+            self._finish('finished')
+        elif self._held:
+            self._advance_when_recorded()
+        if (self._held or self._closing) and time.monotonic() - self._progress_at > self.opts.pace_timeout:
+            have = ', '.join(f'{t} {self.recorded.get(t, 0) if self.recorded else 0} of {n}'
+                             for t, n in {**self.published, self.topics.commands: self.heard}.items())
+            self.get_logger().error(f'the recorder on {self.opts.pace_by} wrote nothing new for '
+                                    f'{self.opts.pace_timeout:g} s ({have}); stopping')
+            self.failed = True
+            self._finish(f'failed: the recorder stopped writing ({have})')
+
+    def _finish(self, state: str) -> None:
+        """Publish the final counts on ``~/status`` and end the node."""
+        self._closing = False
+        self.pub_status.publish(status_array(self, state, self.counts(), error=self.failed))
+        self.finished = True
+
+    def counts(self) -> dict[str, int]:
+        """Messages published per topic, commands heard, steps and episodes run."""
+        return {**self.published, self.topics.commands: self.heard, 'steps': self.sim.total_steps,
+                'episodes': self.sim.episode + 1, 'refused': self.rejected, 'lockstep_timeouts': self.timeouts,
+                'unpaired': self.unpaired}
+
+    def close(self) -> None:
+        """Before the process exits: give the last ``~/status`` (and the layout topics' history) up to a few seconds
+        to reach their subscribers."""
+        deadline = time.monotonic() + 5.0
+        for pub in (self.pub_status, self.pub_state, self.pub_reward, self.pub_episode):
+            pub.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """End the current episode (marked truncated) and start the next."""
@@ -150,20 +257,25 @@ class SimNode(Node):
         msg.header.stamp = stamp(t)
         self._last_stamp = t
         self.pub_state.publish(msg)
+        self.published[self.topics.joint_states] += 1
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp(t)))
 
     def _publish_event(self, event: EpisodeEvent) -> None:
         """``[episode id, event]`` on the episode topic."""
         self.pub_episode.publish(Int64MultiArray(data=[self.sim.episode, int(event)]))
+        self.published[self.topics.episode] += 1
 
     def _begin_episode(self) -> None:
         """Start an episode, or finish when the configured number has run."""
         if self.opts.episodes and self.sim.episode + 1 >= self.opts.episodes:
-            self.finished = True
             self.get_logger().info(f'{self.opts.episodes} episode(s) done ({self.sim.total_steps} steps, '
                                    f'{self.rejected} command(s) refused, {self.timeouts} lock-step timeout(s), '
-                                   f'{self.unpaired} command(s) not answering the awaited state)')
+                                   f'{self.unpaired} command(s) not answering the awaited state)'
+                                   + (f'; waiting for the recorder on {self.opts.pace_by}' if self.opts.pace_by else ''))
+            self._closing = True
+            self._progress_at = time.monotonic()
+            self._release()
             return
         state = self.sim.reset()
         self._command = np.zeros(self.sim.system.action_dim)
@@ -174,6 +286,7 @@ class SimNode(Node):
     def _publish_step(self, step: Step) -> None:
         """Reward, then the reached state, then the end event if the episode ended."""
         self.pub_reward.publish(Float64(data=step.reward))
+        self.published[self.topics.reward] += 1
         self._publish_state(step.state, step.action)
         if step.done:
             self._publish_event(EpisodeEvent.TERMINATED if step.terminated else EpisodeEvent.TRUNCATED)
@@ -200,6 +313,9 @@ class SimNode(Node):
         """Start when ready; step with the held command when the answer is late."""
         if self.finished or not self._ready():
             return
+        if self._held or self._closing:
+            self._release()
+            return
         if not self.sim.running and not self._ending and self._awaiting_since is None:
             self._begin_episode()
             return
@@ -209,11 +325,14 @@ class SimNode(Node):
                                       f'stepping with the last one ({self.timeouts} timeout(s))',
                                       throttle_duration_sec=2.0)
             self._awaiting_since = None
-            self._advance()
+            self._advance_when_recorded()
 
     def _realtime_tick(self) -> None:
         """One step per period with the latest command; a new episode after one ends."""
         if self.finished or not self._ready():
+            return
+        if self._closing:
+            self._release()
             return
         if not self.sim.running:
             self._ending = False

@@ -8,8 +8,10 @@ import time
 
 import numpy as np
 import pytest
-from node_helpers import params
+from node_helpers import params, status_counts
 from ros_helpers import spin_until
+
+from rclpy.executors import SingleThreadedExecutor
 
 from poem_ros.bags import bag_info, read_bag
 from poem_ros.settings import dump_parameters, load_setup, setup_from_tree
@@ -23,6 +25,7 @@ def _publisher(ros_context):
 
     from poem_ros.nodes.runtime import reliable, stamp
     node = Node('feeder', context=ros_context)
+    written = status_counts(node, '/recorder/status')
     pubs = {'js': node.create_publisher(JointState, '/pendulum/joint_states', reliable(1000)),
             'r': node.create_publisher(Float64, '/pendulum/reward', reliable(1000)),
             'e': node.create_publisher(Int64MultiArray, '/pendulum/episode', reliable(1000))}
@@ -39,7 +42,7 @@ def _publisher(ros_context):
             pubs['r'].publish(Float64(data=-float(k)))
             pubs['js'].publish(state(ep, k + 1, [0.5]))
         pubs['e'].publish(Int64MultiArray(data=[ep, 2]))
-    return node, pubs, episode
+    return node, pubs, episode, written
 
 
 def _recorder_process(ros_context, executor, tmp_path, **recorder):
@@ -47,19 +50,20 @@ def _recorder_process(ros_context, executor, tmp_path, **recorder):
     cfg = load_setup(overrides={'recorder': {'out': str(tmp_path / 'bags'), **recorder}})
     (tmp_path / 'p.yaml').write_text(dump_parameters(cfg))
     proc = start_node('recorder', tmp_path / 'p.yaml', tmp_path / 'logs', env=ros_env())
-    node, pubs, episode = _publisher(ros_context)
+    node, pubs, episode, written = _publisher(ros_context)
     executor.add_node(node)
-    return cfg, proc, pubs, episode
+    return cfg, proc, pubs, episode, written
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_closes_the_bag_with_every_message_received(ros_context, executor, tmp_path, sig):
-    cfg, proc, pubs, episode = _recorder_process(ros_context, executor, tmp_path, report_every_s=0.2)
+    cfg, proc, pubs, episode, written = _recorder_process(ros_context, executor, tmp_path, report_every_s=0.2)
     try:
         assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0)
         for ep in range(5):
             episode(ep, 20)
-        spin_until(executor, lambda: False, timeout=1.5)
+        assert spin_until(executor, lambda: sum(written.get(f'/pendulum/{t}', 0)
+                                                for t in ('joint_states', 'reward', 'episode')) == 215, timeout=30.0)
     finally:
         rc = proc.stop(sig)
     assert rc == 0, proc.tail()
@@ -78,7 +82,7 @@ def test_split_by_size_starts_new_bags_at_episode_starts(ros_context, executor, 
     from poem_ros.nodes.recorder import RecorderNode
     tree = {'recorder': {'out': str(tmp_path / 'bags'), 'split_size_mb': 0.002, 'compression': 'file'}}
     rec = RecorderNode(context=ros_context, parameter_overrides=params(tree))
-    node, pubs, episode = _publisher(ros_context)
+    node, pubs, episode, _ = _publisher(ros_context)
     executor.add_node(rec)
     executor.add_node(node)
     assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=10.0)
@@ -139,13 +143,14 @@ def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_cont
 def test_sigkill_loses_at_most_what_came_after_the_last_flush(ros_context, executor, tmp_path):
     """A recorder killed with SIGKILL leaves whole chunks; `poem bag recover` gets every message flushed."""
     from poem_ros.bags.recover import recover_bag
-    cfg, proc, pubs, episode = _recorder_process(ros_context, executor, tmp_path, flush_every_s=0.2)
+    cfg, proc, pubs, episode, written = _recorder_process(ros_context, executor, tmp_path, flush_every_s=0.2)
     try:
         assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0)
         for ep in range(120):  # 120 x 43 = 5160 messages
             episode(ep, 20)
             spin_until(executor, lambda: False, timeout=0.01)
-        spin_until(executor, lambda: False, timeout=1.5)  # several flush periods
+        assert spin_until(executor, lambda: written.get('/pendulum/episode') == 240, timeout=30.0)
+        spin_until(executor, lambda: False, timeout=1.0)  # several flush periods after the last write
     finally:
         rc = proc.stop(signal.SIGKILL)
     assert rc != 0
@@ -155,3 +160,47 @@ def test_sigkill_loses_at_most_what_came_after_the_last_flush(ros_context, execu
     assert sum(report['messages'].values()) == 120 * 43, report
     tr, _ = read_bag(tmp_path / 'recovered', cfg)
     assert len(tr) == 120 * 20
+
+
+def test_a_stop_writes_what_was_received_before_it_and_nothing_after(ros_context, executor, tmp_path):
+    """The first stop request drains the queue a busy recorder holds: every message received before it is written,
+    the ones received after it are not, and then the recorder finishes."""
+    from poem_ros.nodes.recorder import RecorderNode
+    rec = RecorderNode(context=ros_context, parameter_overrides=params({'recorder': {'out': str(tmp_path / 'bags')}}))
+    node, pubs, episode, _ = _publisher(ros_context)
+    executor.add_node(node)
+    probe = SingleThreadedExecutor(context=ros_context)
+    probe.add_node(rec)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=10.0)
+    for ep in range(3):
+        episode(ep, 20)  # queued: the recorder's executor has not spun yet
+    time.sleep(0.2)
+    rec.request_stop('test')
+    time.sleep(0.01)
+    episode(3, 20)  # received after the stop
+    assert spin_until(probe, lambda: rec.finished, timeout=10.0)
+    assert rec.totals == {'/pendulum/joint_states': 63, '/pendulum/effort_controller/commands': 0,
+                          '/pendulum/reward': 60, '/pendulum/episode': 6}
+    probe.remove_node(rec)
+    probe.shutdown(timeout_sec=1.0)
+    rec.close()
+    rec.destroy_node()
+
+
+def test_the_split_duration_counts_from_a_bags_first_message_not_from_its_opening(ros_context, executor, tmp_path):
+    """A recorder that waited longer than split_duration_s for its first message (a deploy phase whose learner is
+    slow) does not split its first episode off after one message."""
+    from poem_ros.nodes.recorder import RecorderNode
+    rec = RecorderNode(context=ros_context, parameter_overrides=params(
+        {'recorder': {'out': str(tmp_path / 'bags'), 'split_duration_s': 0.5}}))
+    node, pubs, episode, _ = _publisher(ros_context)
+    executor.add_node(rec)
+    executor.add_node(node)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=10.0)
+    spin_until(executor, lambda: False, timeout=1.0)  # longer than the split duration
+    episode(0, 20)
+    episode(1, 20)
+    assert spin_until(executor, lambda: sum(rec.totals.values()) == 86, timeout=5.0)
+    rec.close()
+    assert [b.name for b in sorted((tmp_path / 'bags').iterdir())] == ['bag_0000']
+    assert bag_info(tmp_path / 'bags' / 'bag_0000', setup_from_tree({}))['transitions'] == 40

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from node_helpers import params
+from node_helpers import params, status_counts
 from ros_helpers import spin_until
 
 from poem_ros.bags import read_bag
@@ -114,3 +114,100 @@ def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, exec
     tr = np.load(log)
     assert len(tr['actions']) == 30 and sim.timeouts == 0 and sim.unpaired >= 60
     assert not np.any(tr['actions'] < 0)  # every applied action is the good commander's, none the rogue's
+
+
+def _fake_recorder(ros_context, name: str = 'fake_recorder'):
+    """A node whose latched ~/status the test fills with written counts, as a recorder's would be."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.node import Node
+
+    from poem_ros.nodes.runtime import latched, status_array
+    node = Node(name, context=ros_context)
+    pub = node.create_publisher(DiagnosticArray, '~/status', latched())
+    return node, lambda counts: pub.publish(status_array(node, 'recording', counts))
+
+
+def _paced(ros_context, executor, max_unrecorded: int):
+    """A lock-step sim paced by a fake recorder, a behaviour, the fake recorder's report function and the sim's
+    published counts as its ~/status tells them."""
+    from poem_ros.nodes.behaviour import BehaviourNode
+    from poem_ros.nodes.sim import SimNode
+    sim = SimNode(context=ros_context, parameter_overrides=params(
+        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 3, 'min_subscribers': 1, 'pace_by': '/fake_recorder/status',
+                           'max_unrecorded': max_unrecorded}}))
+    beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
+    rec, report = _fake_recorder(ros_context)
+    heard = status_counts(rec, '/sim/status')
+    for node in (sim, beh, rec):
+        executor.add_node(node)
+    return sim, report, heard
+
+
+def test_a_paced_sim_holds_its_step_while_the_recorder_is_max_unrecorded_behind(ros_context, executor):
+    sim, report, heard = _paced(ros_context, executor, max_unrecorded=10)
+    report({'/pendulum/joint_states': 0})
+    assert spin_until(executor, lambda: sim._held, timeout=10.0)
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert sim.published['/pendulum/joint_states'] == 11 and sim.sim.total_steps == 10  # 11 unwritten: held
+    report({'/pendulum/joint_states': 5})
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert sim.published['/pendulum/joint_states'] == 16 and sim.sim.total_steps == 15
+    report({t: 10 ** 6 for t in (*sim.published, '/pendulum/effort_controller/commands')})
+    assert spin_until(executor, lambda: sim.finished and heard, timeout=10.0)
+    assert not sim.failed and sim.sim.total_steps == 45 and sim.timeouts == 0
+
+
+def test_a_paced_sim_finishes_only_once_the_recorder_holds_everything(ros_context, executor):
+    sim, report, heard = _paced(ros_context, executor, max_unrecorded=999)
+    report({'/pendulum/joint_states': 0})
+    assert spin_until(executor, lambda: sim._closing, timeout=10.0)
+    report({**sim.published, '/pendulum/effort_controller/commands': 0})  # every message published, no command
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert not sim.finished and not heard
+    report({**sim.published, '/pendulum/effort_controller/commands': sim.heard})
+    assert spin_until(executor, lambda: sim.finished and heard, timeout=10.0)
+    assert not sim.failed and sim.sim.total_steps == 45
+    assert heard['/pendulum/joint_states'] == 48 and heard['/pendulum/reward'] == 45 and heard['/pendulum/episode'] == 6
+    assert heard['/pendulum/effort_controller/commands'] == sim.heard >= 45
+
+
+def test_a_recorder_that_stops_writing_stops_a_paced_sim_with_a_failure(ros_context, executor):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from poem_ros.nodes.behaviour import BehaviourNode
+    from poem_ros.nodes.runtime import latched
+    from poem_ros.nodes.sim import SimNode
+    sim = SimNode(context=ros_context, parameter_overrides=params(
+        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 3, 'min_subscribers': 1, 'pace_by': '/fake_recorder/status',
+                           'pace_timeout': 0.5}}))
+    beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
+    rec, report = _fake_recorder(ros_context)
+    final: list[DiagnosticArray] = []
+    rec.create_subscription(DiagnosticArray, '/sim/status', final.append, latched())
+    for node in (sim, beh, rec):
+        executor.add_node(node)
+    report(dict.fromkeys(('/pendulum/joint_states', '/pendulum/reward', '/pendulum/episode',
+                          '/pendulum/effort_controller/commands'), 0))  # and never more
+    assert spin_until(executor, lambda: sim.finished and final, timeout=10.0)
+    assert sim.failed and sim.sim.total_steps == 45  # all 45 steps within the 500 allowed, then no finish
+    assert final[-1].status[0].message.startswith('failed: the recorder stopped writing')
+
+
+def test_a_paced_sim_waits_for_the_recorder_to_match_its_publishers(ros_context, executor):
+    """The first messages go to a recorder that has matched the sim and the commander, or the sim does not start."""
+    from poem_ros.nodes.sim import SimNode
+    sim, report, heard = _paced(ros_context, executor, max_unrecorded=999)
+    report({'/pendulum/joint_states': 0, 'matched:/pendulum/joint_states': 1,
+            'matched:/pendulum/effort_controller/commands': 0})  # the commander not matched yet
+    spin_until(executor, lambda: False, timeout=0.5)
+    assert sim.published['/pendulum/joint_states'] == 0 and not sim.finished
+    report({'/pendulum/joint_states': 0, 'matched:/pendulum/joint_states': 1,
+            'matched:/pendulum/effort_controller/commands': 1})
+    assert spin_until(executor, lambda: sim.published['/pendulum/joint_states'] > 0, timeout=5.0)
+    lone = SimNode(context=ros_context, node_name='lone_sim', parameter_overrides=params(
+        {**COMMON, 'topics': {'namespace': '/other'},
+         'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 0, 'pace_by': '/nobody/status',
+                 'start_timeout': 0.3}}))
+    executor.add_node(lone)
+    assert spin_until(executor, lambda: lone.finished, timeout=5.0)
+    assert lone.failed and lone.published['/other/joint_states'] == 0

@@ -1,0 +1,55 @@
+"""`poem demo`'s phases end on evidence: under real CPU contention the recorder lags, the sim keeps pace, and the
+collected bag holds every transition the sim logged."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from poem_ros.bags import read_transitions
+from poem_ros.cli.demo import run_demo
+from poem_ros.nodes.processes import start_node
+from poem_ros.settings import load_setup
+
+GRID = [25, 25, 3]
+SMALL = {'gamma': 0.95, 'data': {'grid': GRID}, 'mixture': {'components': [4], 'max_iter': 30},
+         'guard': {'holdout_fraction': 0.0}, 'policy': {'hidden': [8]}, 'optimizer': {'iterations': 2},
+         'evaluate': {'steps': 40, 'gym_episodes': 2, 'gym_steps': 20},
+         'recorder': {'queue_depth': 200}, 'sim': {'max_unrecorded': 100}}
+"""Queues shallower than the default 1000, so that contention overruns them at a small size."""
+
+
+@pytest.fixture
+def busy_core():
+    """Three processes spinning on core 0, where the test also pins the recorder: it gets a quarter of a core."""
+    procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(3)]
+    for p in procs:
+        os.sched_setaffinity(p.pid, {0})
+    try:
+        yield {0}
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def test_the_collected_bag_holds_every_transition_with_the_recorder_starved(tmp_path, busy_core):
+    def start(executable, *args, **kwargs):
+        proc = start_node(executable, *args, **kwargs)
+        if executable == 'recorder':
+            os.sched_setaffinity(proc.popen.pid, busy_core)
+        return proc
+
+    cfg = load_setup(overrides=SMALL)
+    result = run_demo(cfg, tmp_path / 'demo', 'grid', 0, 0, seed=0, timeout=600.0, log=lambda _: None, start=start)
+    episodes = GRID[0] * GRID[1] * GRID[2]
+    sent = result['collected_messages']
+    assert sent['/pendulum/joint_states'] == 2 * episodes and sent['/pendulum/reward'] == episodes
+    assert sent['/pendulum/episode'] == 2 * episodes and sent['/pendulum/effort_controller/commands'] >= episodes
+    data = read_transitions([tmp_path / 'demo' / 'bags' / 'bag_0000'], cfg)
+    assert len(data) == episodes and result['transitions'] == episodes
+    assert result['exit_status'] == {'recorder': 0, 'policy_server': 0, 'learner': 0}
+    assert result['closed_loop']['hanging_down_40'] == pytest.approx(result['offline']['hanging_down_40'], abs=1e-6)
