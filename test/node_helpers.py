@@ -17,6 +17,20 @@ def params(tree: dict[str, Any]) -> list[Any]:
     return [Parameter(k, value=v) for k, v in flatten(tree).items()]
 
 
+def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0) -> Path:
+    """A run directory with u = limit·tanh(K s / limit) as actor.pt2 and its weights-only actor.state.pt (what a
+    policy server accepts when the path is announced)."""
+    from poem_ros.core.policies import LinearActor, export_actor, save_state
+    from poem_ros.core.representation import StateMap, Standardizer
+    run.mkdir(parents=True)
+    actor = LinearActor(2, 1, 'full', torch.tensor([gain], dtype=torch.float64), torch.tensor([limit]))
+    spec = {'kind': 'linear', 'state_dim': 2, 'action_dim': 1, 'hidden': [], 'activation': 'relu', 'limit': [limit],
+            'structure': 'full', 'init_gain': list(gain)}
+    save_state(actor, spec, StateMap(2, (0,)), Standardizer(torch.zeros(3), torch.ones(3)), run / 'actor.state.pt')
+    export_actor(actor, 2, run / 'actor.pt2')
+    return run
+
+
 def linear_pendulum_actor(path: Path, gain: list[float], limit: float = 2.0) -> Path:
     """Export u = limit·tanh(K s / limit) for the pendulum as actor.pt2."""
     from poem_ros.core.policies import LinearActor, export_actor

@@ -3,24 +3,36 @@
 An MCAP file is a magic, then records one after another (opcode, length, content); the summary at its end
 is what a killed writer never wrote, and without it rosbags reads nothing. This module walks the records
 from the start, keeps every chunk that arrived whole (schemas, channels and messages inside it) and stops at
-the first truncated record, then writes what it found as a new, finished bag. A sqlite3 bag keeps its
-committed rows without help; only MCAP needs this.
+the first truncated record, then writes what it found as a new, finished bag. A sqlite3 bag keeps the
+rows committed before the kill (the recorder commits every ``recorder.flush_every_s``): they are read from a copy of
+the database and its journal (sqlite rolls the unfinished transaction back there, never in the source) and written
+as a new bag the same way.
 """
 
 from __future__ import annotations
 
+import shutil
+import sqlite3
 import struct
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from rosbags.rosbag2.storage_mcap import decompress
 
+try:
+    from compression import zstd  # Python 3.14
+except ImportError:
+    from backports import zstd  # what rosbags itself decompresses with before 3.14
+
 from poem_ros.bags.writer import BagWriter
 from poem_ros.errors import BagError
 
-__all__ = ['Salvaged', 'salvage_mcap', 'recover_bag']
+__all__ = ['Salvaged', 'salvage_mcap', 'salvage_sqlite3', 'recover_bag']
 
 _MAGIC = b'\x89MCAP0\r\n'
+_ZSTD = b'\x28\xb5\x2f\xfd'
+"""A zstd frame's magic: a payload of a message-compressed bag (a CDR payload starts with its encapsulation)."""
 _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x03, 0x04, 0x05, 0x06
 
 
@@ -96,14 +108,33 @@ def salvage_mcap(path: Path) -> Salvaged:
     return out
 
 
+def salvage_sqlite3(path: Path) -> Salvaged:
+    """The committed rows of a sqlite3 bag whose writer died, read from a copy (with its hot journal, rolled back
+    there) so that the source stays as it was."""
+    with tempfile.TemporaryDirectory(prefix='poem-recover-') as tmp:
+        copy = Path(tmp) / path.name
+        for suffix in ('', '-journal', '-wal'):
+            if Path(f'{path}{suffix}').is_file():
+                shutil.copyfile(f'{path}{suffix}', f'{copy}{suffix}')
+        try:
+            with sqlite3.connect(copy) as db:
+                topics = {int(i): (str(n), str(t)) for i, n, t in db.execute('SELECT id, name, type FROM topics')}
+                rows = db.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id').fetchall()
+        except sqlite3.Error as exc:
+            raise BagError(f'{path}: not a readable rosbag2 sqlite3 database ({exc})') from None
+    messages = [(int(c), int(t), zstd.decompress(bytes(d)) if bytes(d[:4]) == _ZSTD else bytes(d))
+                for c, t, d in rows]
+    return Salvaged(topics=topics, messages=messages, chunks=0, truncated=False)
+
+
 def recover_bag(source: Path, out: Path) -> dict[str, object]:
-    """Write what the MCAP files of ``source`` (an unfinished bag directory, or one .mcap) still hold as a finished
-    bag at ``out``; the source is left as it is."""
+    """Write what the MCAP or sqlite3 files of ``source`` (an unfinished bag directory, or one file) still hold as a
+    finished bag at ``out``; the source is left as it is."""
     source = Path(source)
-    files = sorted(source.rglob('*.mcap')) if source.is_dir() else [source]
+    files = sorted([*source.rglob('*.mcap'), *source.rglob('*.db3')]) if source.is_dir() else [source]
     if not files:
-        raise BagError(f'no .mcap file in {source}: nothing to recover (a sqlite3 bag keeps its committed rows)')
-    found = [salvage_mcap(f) for f in files]
+        raise BagError(f'no .mcap or .db3 file in {source}: nothing to recover')
+    found = [salvage_sqlite3(f) if f.suffix == '.db3' else salvage_mcap(f) for f in files]
     writer = BagWriter(out)
     counts: dict[str, int] = {}
     with writer:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sqlite3
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,30 +158,35 @@ class BagWriter:
         with self._lock:
             try:
                 self._writer.write(conn, int(t_ns), raw)
-            except OSError as exc:
+            except (OSError, sqlite3.Error) as exc:
                 raise self._write_failed(exc) from None
             self.counts[topic] += 1
 
     def flush(self) -> None:
         """Put every message written so far on disk as whole records: MCAP closes its pending chunk (rosbags would
-        hold up to 1 MiB of messages in memory), and the file is fsynced. After a SIGKILL, `poem bag recover`
-        gets back everything written before the last flush."""
+        hold up to 1 MiB of messages in memory) and the file is fsynced; sqlite3 commits its open transaction
+        (rosbags commits only on close). After a SIGKILL, `poem bag recover` gets back everything written before the
+        last flush."""
         storage = getattr(self._writer, 'storage', None)
-        if storage is None or not hasattr(storage, 'close_chunk'):
+        if storage is None:
             return
         with self._lock:
             try:
-                if storage.chunk.bio.tell():
-                    storage.close_chunk()
-                storage.bio.flush()
-                os.fsync(storage.bio.fileno())
-            except OSError as exc:
+                if hasattr(storage, 'close_chunk'):
+                    if storage.chunk.bio.tell():
+                        storage.close_chunk()
+                    storage.bio.flush()
+                    os.fsync(storage.bio.fileno())
+                elif hasattr(storage, 'conn'):
+                    storage.conn.commit()
+            except (OSError, sqlite3.Error) as exc:
                 raise self._write_failed(exc) from None
 
-    def _write_failed(self, exc: OSError) -> BagError:
+    def _write_failed(self, exc: OSError | sqlite3.Error) -> BagError:
         """Give the bag up after a failed write (disk full, device gone), keeping what reached the disk."""
         self._writer = None
-        return BagError(f'cannot write to bag {self.path} ({exc.strerror or exc}); what reached the disk is kept in '
+        why = getattr(exc, 'strerror', None) or exc
+        return BagError(f'cannot write to bag {self.path} ({why}); what reached the disk is kept in '
                         f'{_staging(self.path)}')
 
     def write_message(self, topic: str, t_ns: int, msg: object) -> None:
@@ -199,7 +205,7 @@ class BagWriter:
             writer.close()
             (staging / self.path.name).rename(self.path)
             staging.rmdir()
-        except (OSError, WriterError) as exc:  # never delete recorded data to clean up after an error
+        except (OSError, WriterError, sqlite3.Error) as exc:  # never delete recorded data to clean up after an error
             raise BagError(f'cannot finish bag {self.path} ({exc}); what reached the disk is kept in '
                            f'{staging}') from None
         return self.path

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import logging
 import sys
 import time
@@ -23,13 +24,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from poem_ros.atomic import atomic_write_bytes
 from poem_ros.baselines.episodes import EpisodeRows, episode_rows
 from poem_ros.errors import BaselineError
 from poem_ros.settings import OFFLINE_RL
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.representation import StateMap
 
-__all__ = ['BaselineError', 'GreedyActor', 'action_box', 'd3rlpy_dataset', 'greedy_actor', 'make_algorithm',
+__all__ = ['BaselineError', 'GreedyActor', 'action_box', 'd3rlpy_dataset', 'greedy_actor', 'greedy_from_blob',
+           'make_algorithm', 'save_greedy_state',
            'parameter_count', 'require_d3rlpy', 'save_algorithm', 'train']
 
 _CONFIG_CLASS = {'td3bc': 'TD3PlusBCConfig', 'iql': 'IQLConfig', 'cql': 'CQLConfig', 'bc': 'BCConfig'}
@@ -104,6 +107,27 @@ def greedy_actor(algo: Any, state_map: StateMap, low: np.ndarray, high: np.ndarr
     modules = algo.impl.modules
     head = modules.imitator if hasattr(modules, 'imitator') else modules.policy
     return GreedyActor(head, state_map, low, high).eval()
+
+
+def save_greedy_state(actor: GreedyActor, method: str, observation_dim: int, path: Path) -> None:
+    """The greedy actor as tensors and JSON only (``actor.state.pt``): d3rlpy rebuilds the network from the method
+    and the sizes, so a policy server loads it without unpickling anything."""
+    buf = io.BytesIO()
+    torch.save({'kind': 'd3rlpy', 'method': method, 'observation_dim': int(observation_dim),
+                'action_dim': int(actor.low.numel()), 'state_map': json.dumps(actor.state_map.to_dict()),
+                'low': actor.low, 'high': actor.high, 'head': actor.head.state_dict()}, buf)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def greedy_from_blob(blob: dict[str, Any]) -> GreedyActor:
+    """Rebuild a greedy actor from what :func:`save_greedy_state` wrote (loaded weights-only)."""
+    low, high = blob['low'].double().numpy(), blob['high'].double().numpy()
+    algo = make_algorithm(str(blob['method']), low, high)
+    algo.create_impl((int(blob['observation_dim']),), int(blob['action_dim']))
+    sm = json.loads(blob['state_map'])
+    actor = greedy_actor(algo, StateMap(sm['state_dim'], tuple(sm['angles'])), low, high)
+    actor.head.load_state_dict(blob['head'])
+    return actor.eval()
 
 
 def train(algo: Any, dataset: Any, steps: int, steps_per_epoch: int,

@@ -89,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser('fit', help='fit POEM to bags and write a run directory with a deployable actor',
                        description='Read the bags, fit the mixture, optimise the policy on the model only and write '
                        'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json} '
-                       '(NOPG: kernels.npz for mixture.npz; a d3rlpy baseline: d3rlpy.d3, no actor.state.pt). '
+                       '(NOPG: kernels.npz for mixture.npz; a d3rlpy baseline: d3rlpy.d3, and an actor.state.pt that d3rlpy '
+                       'rebuilds its greedy policy from). '
                        'An interrupted POEM or NOPG fit resumes from RUN.partial.')
     f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
     f.add_argument('--config', type=Path)
@@ -228,11 +229,13 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument('bag', type=Path)
     bx.add_argument('--config', type=Path)
     bx.add_argument('--out', type=Path, required=True)
-    br = bsub.add_parser('recover', help='salvage the whole chunks of an unfinished mcap bag (a killed recorder, a '
-                                         'full disk) into a new, finished bag',
-                         description='Reads the MCAP records of BAG (a bag_NNNN.partial directory or one .mcap) from '
-                                     'the start, keeps every chunk that reached the disk whole and writes them as the '
-                                     'finished bag OUT; BAG is left as it is. A recorder flushes whole chunks every '
+    br = bsub.add_parser('recover', help='salvage what an unfinished mcap or sqlite3 bag holds (a killed recorder, '
+                                         'a full disk) into a new, finished bag',
+                         description='Reads the MCAP records of BAG (a bag_NNNN.partial directory, one .mcap or one '
+                                     '.db3) from the start and keeps every chunk that reached the disk whole, or reads '
+                                     "a sqlite3 bag's committed rows (from a copy: the source's journal is never "
+                                     'rolled back in place), and writes them as the finished bag OUT; BAG is left as '
+                                     'it is. A recorder flushes whole chunks (commits, with sqlite3) every '
                                      'recorder.flush_every_s seconds, so at most that much is lost.')
     br.add_argument('bag', type=Path)
     br.add_argument('--out', type=Path, required=True, help='the new bag directory')

@@ -117,7 +117,11 @@ def save_state(actor: nn.Module, spec: dict[str, Any], state_map: StateMap, inpu
 
 def load_state(path: Path) -> tuple[nn.Module, dict[str, Any]]:
     """Rebuild an actor saved by :func:`save_state`."""
-    blob = torch.load(str(path), weights_only=True)
+    return actor_from_blob(torch.load(str(path), weights_only=True))
+
+
+def actor_from_blob(blob: dict[str, Any]) -> tuple[nn.Module, dict[str, Any]]:
+    """Rebuild an actor from the tensors and JSON strings :func:`save_state` wrote (loaded weights-only)."""
     spec = json.loads(blob['spec'])
     sm = json.loads(blob['state_map'])
     actor = build_actor(spec, StateMap(sm['state_dim'], tuple(sm['angles'])),

@@ -18,18 +18,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from poem_ros.atomic import atomic_path, atomic_write_text
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.optimise import optimise
-from poem_ros.core.policies import export_actor, save_state
+from poem_ros.core.policies import actor_from_blob, export_actor, save_state
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError, UsageError
 from poem_ros.learn import objective as obj
 from poem_ros.settings import METHODS, Setup, dump_config
 
-__all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'REGISTRY',
-           'fit_identity']
+__all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'rebuild_actor',
+           'REGISTRY', 'fit_identity']
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,9 @@ class OfflineEstimator(Estimator):
         if hooks.stopped():
             raise InterruptedError('fit stopped before it finished')
         orl.save_algorithm(algo, partial / 'd3rlpy.d3')
-        export_actor(orl.greedy_actor(algo, sm, low, high), data.state_dim, partial / 'actor.pt2')
+        actor = orl.greedy_actor(algo, sm, low, high)
+        orl.save_greedy_state(actor, self.name, sm.model_dim, partial / 'actor.state.pt')
+        export_actor(actor, data.state_dim, partial / 'actor.pt2')
         steps = history[-1]['iteration'] if history else 0
         return {
             'd3rlpy_episodes': rows.episodes, 'components': orl.parameter_count(algo), 'd3rlpy': d3rlpy.__version__,
@@ -207,3 +210,14 @@ register(ModelEstimator('nopg', "NOPG's n × n kernel model", obj.build_kernel_p
 for _name, _help in (('td3bc', "d3rlpy's TD3+BC"), ('iql', "d3rlpy's IQL"), ('cql', "d3rlpy's CQL (continuous)"),
                      ('bc', "d3rlpy's behaviour cloning")):
     register(OfflineEstimator(_name, _help))
+
+
+def rebuild_actor(path: Path) -> torch.nn.Module:
+    """The actor a run's ``actor.state.pt`` describes, loaded weights-only (tensors and JSON: nothing in the file can
+    run): POEM's and NOPG's actors by :func:`~poem_ros.core.policies.actor_from_blob`, a d3rlpy baseline's greedy
+    policy rebuilt by d3rlpy from its method and sizes."""
+    blob = torch.load(str(path), weights_only=True)
+    if blob.get('kind') == 'd3rlpy':
+        from poem_ros.baselines.offline_rl import greedy_from_blob
+        return greedy_from_blob(blob)
+    return actor_from_blob(blob)[0].eval()

@@ -7,9 +7,10 @@ is served only once it answers finite actions within the limits on a grid over t
 at a limit on more than ``policy_server.max_saturated`` of it.
 A path announced on ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and
 checked in a background thread and swapped in between two states, so no step is dropped; a path outside
-``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, a learner's run is rebuilt
-from its weights-only ``actor.state.pt`` (hash checked against summary.json; nothing unpickled), and a file
-that does not load or answers badly is refused and the old actor stays, with the reason logged.
+``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, an announced run is rebuilt
+from its weights-only ``actor.state.pt`` (hash checked against summary.json; nothing unpickled) and one without it
+is refused (a lone export loads only from ``policy_server.actor``), and a file that does not load or answers badly
+is refused and the old actor stays, with the reason logged.
 When no usable state (finite, with the configured joints) has arrived for ``policy_server.stale_after``
 seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded,
 so a lock-step sim waits for it. Latency is published as p50/p99/max on ``~/latency``: the callback's own (state in to command out) and
@@ -37,7 +38,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from poem_ros.bags.layout import state_spec, topic_names
-from poem_ros.core.policies import load_state
+from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
 from poem_ros.nodes.runtime import NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of
@@ -79,17 +80,18 @@ def _rebuilt(state: Path) -> torch.nn.Module:
     listed = json.loads(summary.read_text()).get('files', {}).get(state.name) if summary.is_file() else None
     if listed is not None and listed != _sha256(state):
         raise ActorError(f'{state} does not match the SHA-256 its summary.json lists: refused')
-    return load_state(state)[0].eval()
+    return rebuild_actor(state)
 
 
 def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
-                       max_saturated: float = 1.0) -> torch.nn.Module:
+                       max_saturated: float = 1.0, weights_only: bool = True) -> torch.nn.Module:
     """Load an actor and check it on ``states``: shape (n, da), finite, within the action limits, and at a limit on
     no more than ``max_saturated`` of them.
 
-    ``path`` is ``actor.pt2`` or a run directory: where the run has ``actor.state.pt`` the actor is rebuilt from it
-    with weights only (a learner's run); a lone ``actor.pt2`` (a d3rlpy baseline, a hand export) is loaded with
-    torch.export, which unpickles parts of the archive, so callers pass only paths they trust.
+    ``path`` is ``actor.pt2`` or a run directory: where the run has ``actor.state.pt`` (every run ``poem fit`` and
+    the learner write, d3rlpy baselines included) the actor is rebuilt from it with weights only. A lone
+    ``actor.pt2`` (a hand export) is loaded with torch.export, which unpickles parts of the archive: only with
+    ``weights_only=False``, which callers pass for a path the operator configured, never for an announced one.
     """
     p = Path(path)
     if p.is_dir():
@@ -97,6 +99,9 @@ def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
     state = p.with_name('actor.state.pt')
     if not p.is_file() and not state.is_file():
         raise ActorError(f'no actor file at {p}')
+    if not state.is_file() and weights_only:
+        raise ActorError(f'{p} has no weights-only actor.state.pt beside it: an export is loaded only from '
+                         'policy_server.actor (a path the operator configured), never from an announcement')
     try:
         module = _rebuilt(state) if state.is_file() else torch.export.load(str(p)).module()
         with torch.no_grad():
@@ -169,7 +174,8 @@ class PolicyServerNode(Node):
             try:
                 if announced:
                     path = str(trusted_path(path, self.actor_dir))
-                module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated)
+                module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated,
+                                            weights_only=announced)
             except ActorError as exc:
                 self.refused_actors += 1
                 keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'

@@ -15,6 +15,7 @@ from poem_ros.baselines.offline_rl import BaselineError, require_d3rlpy
 from poem_ros.settings import OFFLINE_RL, load_setup
 from poem_ros.core.policies import load_exported
 from poem_ros.envs.generators import generate
+from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.learn.objective import state_map_of
 from poem_ros.learn.run import fit_run
 
@@ -41,8 +42,8 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     cfg = cfg.override({'method': method})
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
-    assert sorted(p.name for p in run.iterdir()) == ['actor.pt2', 'config.yaml', 'd3rlpy.d3', 'metrics.jsonl',
-                                                      'summary.json']
+    assert sorted(p.name for p in run.iterdir()) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'd3rlpy.d3',
+                                                      'metrics.jsonl', 'summary.json']
     assert not (tmp_path / 'run.partial').exists()
     assert summary['method'] == method and summary['iterations'] == 20 and summary['j_hat'] is None
     assert summary['transitions'] == len(data) and summary['d3rlpy_episodes'] == len(data)
@@ -53,6 +54,8 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     obs = state_map_of(cfg).forward(torch.as_tensor(states)).numpy().astype(np.float32)
     np.testing.assert_allclose(ours, algo.predict(obs), rtol=1e-5, atol=1e-5)
     assert ours.dtype == np.float64 and np.all(np.abs(ours) <= 2.0 + 1e-6)
+    rebuilt = rebuild_actor(run / 'actor.state.pt')  # weights only: what a policy server serves
+    np.testing.assert_array_equal(rebuilt(torch.as_tensor(states)).detach().numpy(), ours)
 
 
 def test_same_seed_same_policy_other_seed_another(tmp_path: Path, pendulum) -> None:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from node_helpers import linear_pendulum_actor, params
+from node_helpers import linear_pendulum_actor, linear_pendulum_run, params
 from ros_helpers import spin_until
 
 from poem_ros.settings import load_setup
@@ -98,25 +98,26 @@ def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(ros_conte
     server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'actor_dir': str(tmp_path)}})
     _connected(executor, rig, server)
     before = rig.answer(0.5, 0.0)
-    new = linear_pendulum_actor(tmp_path / 'new.pt2', [0.5, 0.0])
+    new = linear_pendulum_run(tmp_path / 'run_new', [0.5, 0.0])
     rig.policy.publish(String(data=str(new)))
     assert spin_until(executor, lambda: server.swaps == 2, timeout=20.0)
     after = rig.answer(0.5, 0.0)
     assert after == pytest.approx([2.0 * math.tanh(0.25 / 2.0)]) and after != before
-    corrupt = tmp_path / 'corrupt.pt2'
-    corrupt.write_bytes(new.read_bytes()[:200])
+    corrupt = linear_pendulum_run(tmp_path / 'run_corrupt', [0.1, 0.0])
+    (corrupt / 'actor.state.pt').write_bytes((new / 'actor.state.pt').read_bytes()[:200])
     rig.policy.publish(String(data=str(corrupt)))
     assert spin_until(executor, lambda: server.refused_actors == 1, timeout=20.0)
     assert server.actor_path == str(new) and rig.answer(0.5, 0.0) == after
 
 
-def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, executor, rig, actor_file):
+def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, executor, rig, tmp_path):
     from std_msgs.msg import String
-    server = _server(ros_context, executor, {'policy_server': {'stale_after': 0.3, 'actor_dir': str(actor_file.parent)}})
+    run = linear_pendulum_run(tmp_path / 'run_0000', [-1.0, -0.5])
+    server = _server(ros_context, executor, {'policy_server': {'stale_after': 0.3, 'actor_dir': str(tmp_path)}})
     rig.send(0.1, 0.0)
     assert spin_until(executor, lambda: False, timeout=0.5) is False
     assert server.pub_cmd is None and rig.commands == []
-    rig.policy.publish(String(data=str(actor_file.parent)))
+    rig.policy.publish(String(data=str(run)))
     _connected(executor, rig, server)
     rig.answer(0.1, 0.0)
     n = len(rig.commands)
@@ -162,9 +163,9 @@ def test_the_load_gate_refuses_actors_a_robot_must_not_run(tmp_path, actor, frag
     probes = probe_states(*system.state_box(load_setup(None)))
     export_actor(actor, 2, tmp_path / 'bad.pt2')
     with pytest.raises(ActorError, match=fragment):
-        load_checked_actor(tmp_path / 'bad.pt2', system, probes, max_saturated=0.95)
+        load_checked_actor(tmp_path / 'bad.pt2', system, probes, max_saturated=0.95, weights_only=False)
     good = linear_pendulum_actor(tmp_path / 'good.pt2', [-2.0, -0.5])
-    assert load_checked_actor(good, system, probes, max_saturated=0.95) is not None
+    assert load_checked_actor(good, system, probes, max_saturated=0.95, weights_only=False) is not None
 
 
 class _Payload:
@@ -191,7 +192,8 @@ def test_announced_paths_outside_the_actor_dir_are_refused_unopened(ros_context,
     evil = tmp_path / 'evil.pt2'
     with zipfile.ZipFile(evil, 'w') as z:  # a real-looking archive whose sample inputs are a pickle payload
         z.writestr('evil/data/sample_inputs/model.pt', __import__('pickle').dumps(_Payload(marker)))
-    for announced in (str(evil), '/etc/passwd', str(trusted / '..' / 'evil.pt2')):
+    lone = linear_pendulum_actor(trusted / 'lone.pt2', [-1.0, -0.5])  # a valid export, but no weights-only state
+    for announced in (str(evil), '/etc/passwd', str(trusted / '..' / 'evil.pt2'), str(lone)):
         refused = server.refused_actors
         rig.policy.publish(String(data=announced))
         assert spin_until(executor, lambda: server.refused_actors == refused + 1, timeout=20.0)

@@ -101,8 +101,11 @@ def test_split_by_size_starts_new_bags_at_episode_starts(ros_context, executor, 
     assert all(np.all(tr.truncated == (np.r_[tr.episodes[1:] != tr.episodes[:-1], True])) for tr, _ in parts)
 
 
-def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_context, executor, tmp_path):
-    """ENOSPC is not a traceback that deletes the staging directory: one line, status 1, every file kept."""
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_context, executor, tmp_path, storage):
+    """ENOSPC (sqlite3: 'database or disk is full') is not a traceback that deletes the staging directory: one
+    line, status 1, every file kept, and what was committed before it recoverable."""
+    from poem_ros.bags.recover import recover_bag
     import subprocess
 
     from rclpy.node import Node
@@ -115,7 +118,8 @@ def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_cont
     if subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(disk)], capture_output=True).returncode:
         pytest.skip('mounting a 2 MB tmpfs needs root')
     try:
-        rec = RecorderNode(context=ros_context, parameter_overrides=params({'recorder': {'out': str(disk / 'bags')}}))
+        rec = RecorderNode(context=ros_context, parameter_overrides=params(
+            {'recorder': {'out': str(disk / 'bags'), 'storage': storage, 'flush_every_s': 0.05}}))
         feeder = Node('big_feeder', context=ros_context)
         pub = feeder.create_publisher(JointState, '/pendulum/joint_states', reliable(1000))
         executor.add_node(rec)
@@ -136,14 +140,19 @@ def test_a_full_disk_stops_the_recorder_cleanly_and_keeps_what_it_wrote(ros_cont
         assert kept and sum(p.stat().st_size for p in kept) > 1_000_000  # the chunks written before ENOSPC
         assert (disk / 'bags' / 'bag_0000.partial').is_dir()
         rec.close()
+        report = recover_bag(disk / 'bags' / 'bag_0000.partial', tmp_path / 'recovered')
+        assert report['messages']['/pendulum/joint_states'] >= 50
     finally:
         subprocess.run(['umount', '-l', str(disk)], capture_output=True)
 
 
-def test_sigkill_loses_at_most_what_came_after_the_last_flush(ros_context, executor, tmp_path):
-    """A recorder killed with SIGKILL leaves whole chunks; `poem bag recover` gets every message flushed."""
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_sigkill_loses_at_most_what_came_after_the_last_flush(ros_context, executor, tmp_path, storage):
+    """A recorder killed with SIGKILL leaves whole chunks (mcap) or committed rows (sqlite3); `poem bag recover`
+    gets every message flushed, and leaves the killed bag as it was."""
     from poem_ros.bags.recover import recover_bag
-    cfg, proc, pubs, episode, written = _recorder_process(ros_context, executor, tmp_path, flush_every_s=0.2)
+    cfg, proc, pubs, episode, written = _recorder_process(ros_context, executor, tmp_path, flush_every_s=0.2,
+                                                          storage=storage)
     try:
         assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0)
         for ep in range(120):  # 120 x 43 = 5160 messages
@@ -156,8 +165,10 @@ def test_sigkill_loses_at_most_what_came_after_the_last_flush(ros_context, execu
     assert rc != 0
     staging = tmp_path / 'bags' / 'bag_0000.partial'
     assert staging.is_dir() and not (tmp_path / 'bags' / 'bag_0000').exists()
+    before = {p: p.read_bytes() for p in staging.rglob('*') if p.is_file()}
     report = recover_bag(staging, tmp_path / 'recovered')
     assert sum(report['messages'].values()) == 120 * 43, report
+    assert {p: p.read_bytes() for p in staging.rglob('*') if p.is_file()} == before
     tr, _ = read_bag(tmp_path / 'recovered', cfg)
     assert len(tr) == 120 * 20
 
