@@ -89,8 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser('fit', help='fit POEM to bags and write a run directory with a deployable actor',
                        description='Read the bags, fit the mixture, optimise the policy on the model only and write '
                        'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json} '
-                       '(NOPG: kernels.npz for mixture.npz; a d3rlpy baseline: d3rlpy.d3, and an actor.state.pt that d3rlpy '
-                       'rebuilds its greedy policy from). '
+                       '(NOPG: kernels.npz for mixture.npz; a d3rlpy baseline: d3rlpy.d3, and an actor.state.pt '
+                       'that d3rlpy rebuilds its greedy policy from). '
                        'An interrupted POEM or NOPG fit resumes from RUN.partial.')
     f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
     f.add_argument('--config', type=Path)

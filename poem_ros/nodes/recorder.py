@@ -57,8 +57,10 @@ __all__ = ['RecorderNode', 'main']
 _CLASSES = {JOINT_STATE_TYPE: JointState, COMMAND_TYPE: Float64MultiArray, REWARD_TYPE: Float64,
             EPISODE_TYPE: Int64MultiArray}
 _ORDER = (REWARD_TYPE, JOINT_STATE_TYPE, EPISODE_TYPE, COMMAND_TYPE)
-_QUIET_S = 0.3
-"""Stopping: seconds without a message received before the stop after which the queue counts as drained."""
+_IDLE_TICKS = 3
+"""Stopping: drain checks in a row (0.1 s apart, with the executor free to take messages between two) that saw no
+message written, after which the queue counts as drained; counted in executor turns, so a starved process cannot
+take its own stall for an empty queue."""
 
 
 class RecorderNode(Node):
@@ -84,7 +86,7 @@ class RecorderNode(Node):
         self._stamp_key = f"{self.opts.log_time}_timestamp"
         self._stop_ns: int | None = None
         self._drained: set[str] = set()
-        self._last_write = time.monotonic()
+        self._idle_ticks, self._written_at_tick = 0, 0
         self._reported: dict[str, int] | None = None
         self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
         self._open_bag()
@@ -168,7 +170,6 @@ class RecorderNode(Node):
                 self._bytes += len(raw)
                 self._first_ns = t if self._first_ns is None else min(self._first_ns, t)
             self.totals[topic] += 1
-            self._last_write = time.monotonic()
             if not self._split_pending and self._limit_reached(t):
                 self._split_pending = True
             if self._split_pending and self._at_episode_end(topic, raw):
@@ -224,15 +225,17 @@ class RecorderNode(Node):
 
     def request_stop(self, why: str) -> None:
         """Finish (on the first SIGINT/SIGTERM): write what was received before now, then close."""
-        self._stop_ns = time.time_ns()
-        self._last_write = time.monotonic()
+        self._stop_ns, self._idle_ticks = time.time_ns(), 0
         self.get_logger().info(f'{why}: writing the messages received before it, then closing')
 
     def _finish_when_drained(self) -> None:
-        """Stopping: finished once every topic has shown a message from after the stop, or none came for a while."""
-        if self._stop_ns is None or self.finished:
-            return
-        if self._drained >= set(self.totals) or time.monotonic() - self._last_write > _QUIET_S:
+        """Stopping: finished once every topic has shown a message from after the stop, or several checks in a row
+        saw nothing more written."""
+        written = sum(self.totals.values())
+        self._idle_ticks = self._idle_ticks + 1 if written == self._written_at_tick else 0
+        self._written_at_tick = written
+        if self._stop_ns is not None and not self.finished and (
+                self._drained >= set(self.totals) or self._idle_ticks >= _IDLE_TICKS):
             self.finished = True
 
     def _report(self) -> None:

@@ -272,7 +272,8 @@ class SimNode(Node):
             self.get_logger().info(f'{self.opts.episodes} episode(s) done ({self.sim.total_steps} steps, '
                                    f'{self.rejected} command(s) refused, {self.timeouts} lock-step timeout(s), '
                                    f'{self.unpaired} command(s) not answering the awaited state)'
-                                   + (f'; waiting for the recorder on {self.opts.pace_by}' if self.opts.pace_by else ''))
+                                   + (f'; waiting for the recorder on {self.opts.pace_by}'
+                                      if self.opts.pace_by else ''))
             self._closing = True
             self._progress_at = time.monotonic()
             self._release()
