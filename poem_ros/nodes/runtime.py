@@ -161,11 +161,12 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
     """The Jazzy-safe main of a console script: init, build, spin, always close and shut down.
 
     ``-h``/``--help`` before ``--ros-args`` prints ``doc`` (the node module's docstring) and the
-    config groups it reads. SIGINT (KeyboardInterrupt) and SIGTERM (ExternalShutdownException) end
-    it cleanly with status 0; a config error ends it with one line and status 2; a node that stopped
-    on a failure of its own (``node.failed``, e.g. a recorder whose disk is full) ends with status 1.
-    A node with ``request_stop(why)`` (the recorder) is asked to finish instead: it spins on until it says it is
-    finished (a second signal ends it at once).
+    config groups it reads. The first SIGINT or SIGTERM asks the node to finish: one with ``request_stop(why)`` (the
+    recorder, which first writes what it has received) spins on until it says it is finished, any other leaves its
+    spin loop at once; either way it is closed, destroyed and shut down in order, never interrupted inside an rclpy
+    call (where a KeyboardInterrupt once crashed a node's teardown with SIGSEGV). A second signal interrupts. A
+    finished node ends with status 0; a config error with one line and status 2; a node that stopped on a failure
+    of its own (``node.failed``, e.g. a recorder whose disk is full) with status 1.
     """
     argv = sys.argv if args is None else args
     own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
@@ -174,8 +175,7 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
         print('\nParameters are poem_ros config keys (see config/*.yaml); pass them with\n'
               '  --ros-args --params-file config/pendulum.yaml -p group.key:=value')
         return 0
-    finishes = hasattr(make, 'request_stop')
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO if finishes else SignalHandlerOptions.ALL)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     asked: list[int] = []
 
@@ -184,11 +184,13 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
         if node is None or asked:
             raise KeyboardInterrupt
         asked.append(signum)
-        node.request_stop(signal.Signals(signum).name)
+        if hasattr(node, 'request_stop'):
+            node.request_stop(signal.Signals(signum).name)
+        else:
+            node.finished = True
 
-    if finishes:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, on_signal)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     try:
         node = make()
         spin_node(node)
