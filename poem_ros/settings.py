@@ -320,7 +320,8 @@ class LearnerSettings:
 class PolicyServerSettings:
     """The policy-server node."""
 
-    actor: str = setting('', 'actor.pt2 served from the start (empty: wait for one on policy_topic)')
+    actor: str = setting('', "a run (or its actor.pt2) served from the start, rebuilt from the run's actor.state.pt "
+                         '(empty: wait for one on policy_topic)')
     policy_topic: str = setting('/learner/policy', 'std_msgs/String topic announcing a new actor.pt2')
     actor_dir: str = setting('', 'announced actors are loaded only from inside this directory (empty: learner.out_dir)')
     stale_after: float = setting(0.5, 'seconds without a usable state before zero effort is commanded', above=0.0)

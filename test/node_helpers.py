@@ -51,3 +51,8 @@ def status_counts(node: Any, topic: str) -> dict[str, int]:
         counts.update({k: int(v) for k, v in status_values(msg)[1].items() if v.isdigit()})
     node.create_subscription(DiagnosticArray, topic, keep, latched())
     return counts
+
+
+def exported(path: Path) -> torch.nn.Module:
+    """An actor.pt2 loaded as any tool loads it (torch.export, no project code): the portable export under test."""
+    return torch.export.load(str(path)).module()

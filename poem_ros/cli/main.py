@@ -148,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--rate', type=float, default=1000.0, help='ros: state+command+reward messages per second')
     b.add_argument('--duration', type=float, default=60.0, help='ros: seconds of publishing')
     b.add_argument('--latency-states', type=int, default=2000, help='ros: states sent to the policy server')
-    b.add_argument('--actor', type=Path, help='ros: actor.pt2 (or run) served; default a fresh actor of the config')
+    b.add_argument('--actor', type=Path, help='ros: the run (with its actor.state.pt) served; default a fresh actor '
+                   'of the config')
     b.add_argument('--out', type=Path, help='ros: where bags and logs go (default a temporary directory); '
                                             'scaling: where scaling.json/.png go (default .)')
     b.add_argument('--sizes', default='1000,4000,16000,64000,256000',
@@ -419,13 +420,16 @@ def _bench_ros(a: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         actor = a.actor
         if actor is None:
-            from poem_ros.core.policies import export_actor
+            from poem_ros.core.policies import export_actor, save_state
             from poem_ros.envs.generators import generate
             from poem_ros.learn.objective import make_actor, state_map_of
             data = generate(cfg, episodes=4, steps=10, seed=a.seed)
-            module, spec, _ = make_actor(cfg, state_map_of(cfg), data, a.seed)
-            actor = out / 'actor.pt2'
-            export_actor(module, spec['state_dim'], actor)
+            sm = state_map_of(cfg)
+            module, spec, scale = make_actor(cfg, sm, data, a.seed)
+            actor = out / 'actor'
+            actor.mkdir(exist_ok=True)
+            save_state(module, spec, sm, scale, actor / 'actor.state.pt')
+            export_actor(module, spec['state_dim'], actor / 'actor.pt2')
         result = {'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
                   'policy_server': bench_policy_server(cfg, actor, out / 'policy_server', a.latency_states)}
     _emit(result, a.json)

@@ -18,7 +18,7 @@ from poem_ros.atomic import atomic_path, atomic_write_bytes
 from poem_ros.core.representation import StateMap, Standardizer
 from poem_ros.errors import ConfigError
 
-__all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'load_exported', 'save_state',
+__all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'save_state',
            'load_state']
 
 _ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU}
@@ -97,11 +97,6 @@ def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
         program = torch.export.export(actor, (example,), dynamic_shapes=({0: batch},))
     with atomic_path(path, suffix='.pt2') as tmp:
         torch.export.save(program, str(tmp))
-
-
-def load_exported(path: Path) -> nn.Module:
-    """Load an exported actor as a callable module (no project code involved)."""
-    return torch.export.load(str(path)).module()
 
 
 def save_state(actor: nn.Module, spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer,

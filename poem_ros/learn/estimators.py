@@ -25,7 +25,7 @@ from poem_ros.core.dataset import Transitions
 from poem_ros.core.optimise import optimise
 from poem_ros.core.policies import actor_from_blob, export_actor, save_state
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import DataError, UsageError
+from poem_ros.errors import DataError, RunError, UsageError
 from poem_ros.learn import objective as obj
 from poem_ros.settings import METHODS, Setup, dump_config
 
@@ -214,8 +214,14 @@ for _name, _help in (('td3bc', "d3rlpy's TD3+BC"), ('iql', "d3rlpy's IQL"), ('cq
 
 def rebuild_actor(path: Path) -> torch.nn.Module:
     """The actor a run's ``actor.state.pt`` describes, loaded weights-only (tensors and JSON: nothing in the file can
-    run): POEM's and NOPG's actors by :func:`~poem_ros.core.policies.actor_from_blob`, a d3rlpy baseline's greedy
-    policy rebuilt by d3rlpy from its method and sizes."""
+    run) after checking it against the SHA-256 its run's summary.json lists: POEM's and NOPG's actors by
+    :func:`~poem_ros.core.policies.actor_from_blob`, a d3rlpy baseline's greedy policy rebuilt by d3rlpy from its
+    method and sizes. No actor is ever loaded from ``actor.pt2`` (torch.export unpickles parts of it)."""
+    path = Path(path)
+    summary = path.parent / 'summary.json'
+    listed = json.loads(summary.read_text()).get('files', {}).get(path.name) if summary.is_file() else None
+    if listed is not None and listed != hashlib.sha256(path.read_bytes()).hexdigest():
+        raise RunError(f'{path} does not match the SHA-256 its summary.json lists: refused')
     blob = torch.load(str(path), weights_only=True)
     if blob.get('kind') == 'd3rlpy':
         from poem_ros.baselines.offline_rl import greedy_from_blob

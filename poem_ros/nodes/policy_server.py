@@ -1,15 +1,15 @@
 """The `policy_server` node: a learned actor in closed loop, hot-swapped without a restart.
 
 Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
-computed by the exported actor (``actor.pt2``, loaded with torch.export, no project code), clamped
+computed by a run's actor (rebuilt from its weights-only ``actor.state.pt``), clamped
 to the torque limits and never NaN (a non-finite output becomes zero effort, with a warning). An actor
 is served only once it answers finite actions within the limits on a grid over the state box, and is not
 at a limit on more than ``policy_server.max_saturated`` of it.
 A path announced on ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and
 checked in a background thread and swapped in between two states, so no step is dropped; a path outside
-``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, an announced run is rebuilt
-from its weights-only ``actor.state.pt`` (hash checked against summary.json; nothing unpickled) and one without it
-is refused (a lone export loads only from ``policy_server.actor``), and a file that does not load or answers badly
+``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, every actor (configured or
+announced) is rebuilt from its run's weights-only ``actor.state.pt`` (hash checked against summary.json; nothing
+unpickled, ``actor.pt2`` never opened) and one without it is refused, and a file that does not load or answers badly
 is refused and the old actor stays, with the reason logged.
 When no usable state (finite, with the configured joints) has arrived for ``policy_server.stale_after``
 seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded,
@@ -22,8 +22,6 @@ states the queue dropped (sequence gaps) and those skipped as older than ``polic
 
 from __future__ import annotations
 
-import hashlib
-import json
 import threading
 import time
 from collections import deque
@@ -43,7 +41,7 @@ from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
 from poem_ros.nodes.runtime import NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of
 
-__all__ = ['ActorError', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
+__all__ = ['ActorError', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
 
 class ActorError(PoemError):
@@ -68,46 +66,36 @@ def trusted_path(path: str | Path, root: Path) -> Path:
     return real
 
 
-def _sha256(path: Path) -> str:
-    """SHA-256 of a file."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _rebuilt(state: Path) -> torch.nn.Module:
-    """The actor rebuilt from its weights-only ``actor.state.pt``, checked against the hash its run's summary.json
-    lists (nothing in either file is unpickled)."""
-    summary = state.parent / 'summary.json'
-    listed = json.loads(summary.read_text()).get('files', {}).get(state.name) if summary.is_file() else None
-    if listed is not None and listed != _sha256(state):
-        raise ActorError(f'{state} does not match the SHA-256 its summary.json lists: refused')
-    return rebuild_actor(state)
-
-
 def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
-                       max_saturated: float = 1.0, weights_only: bool = True) -> torch.nn.Module:
-    """Load an actor and check it on ``states``: shape (n, da), finite, within the action limits, and at a limit on
-    no more than ``max_saturated`` of them.
+                       max_saturated: float = 1.0) -> torch.nn.Module:
+    """Load an actor from its weights and check it on ``states`` (:func:`check_actor`).
 
-    ``path`` is ``actor.pt2`` or a run directory: where the run has ``actor.state.pt`` (every run ``poem fit`` and
-    the learner write, d3rlpy baselines included) the actor is rebuilt from it with weights only. A lone
-    ``actor.pt2`` (a hand export) is loaded with torch.export, which unpickles parts of the archive: only with
-    ``weights_only=False``, which callers pass for a path the operator configured, never for an announced one.
+    ``path`` is a run directory, its ``actor.pt2`` or its ``actor.state.pt``: the actor is rebuilt from the
+    weights-only ``actor.state.pt`` (every run ``poem fit`` and the learner write, d3rlpy baselines included), hash
+    checked against summary.json; ``actor.pt2`` is never opened, since torch.export unpickles parts of it.
     """
     p = Path(path)
-    if p.is_dir():
-        p = p / 'actor.pt2'
-    state = p.with_name('actor.state.pt')
-    if not p.is_file() and not state.is_file():
-        raise ActorError(f'no actor file at {p}')
-    if not state.is_file() and weights_only:
-        raise ActorError(f'{p} has no weights-only actor.state.pt beside it: an export is loaded only from '
-                         'policy_server.actor (a path the operator configured), never from an announcement')
+    state = p / 'actor.state.pt' if p.is_dir() else p.with_name('actor.state.pt')
+    if not state.is_file():
+        raise ActorError(f'no weights-only actor.state.pt at {state.parent}: the policy server rebuilds actors from '
+                         'their weights (actor.pt2 is the portable export for other tools, never loaded here)')
     try:
-        module = _rebuilt(state) if state.is_file() else torch.export.load(str(p)).module()
+        module = rebuild_actor(state)
+    except Exception as exc:  # noqa: BLE001 - any failure to load means the file is unusable
+        raise ActorError(f'cannot load actor {state}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
+    return check_actor(module, state, system, states, max_saturated)
+
+
+def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.ndarray,
+                max_saturated: float = 1.0) -> torch.nn.Module:
+    """The load gate: on ``states`` the actor answers shape (n, da), finite, within the action limits, and is at a
+    limit on no more than ``max_saturated`` of them; ``p`` names it in the refusal."""
+    try:
         with torch.no_grad():
             out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
-    except Exception as exc:  # noqa: BLE001 - any failure to load or run means the file is unusable
-        raise ActorError(f'cannot load actor {p}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
+    except Exception as exc:  # noqa: BLE001 - an actor that cannot answer is unusable
+        raise ActorError(f'actor {p} fails on the probe states: {type(exc).__name__}: '
+                         f'{str(exc).splitlines()[0][:200]}') from None
     n, da = len(states), system.action_dim
     if out.shape != (n, da) or not np.all(np.isfinite(out)):
         raise ActorError(f'actor {p} maps a ({n}, {system.state_dim}) batch to shape {out.shape} (need ({n}, {da}), '
@@ -174,8 +162,7 @@ class PolicyServerNode(Node):
             try:
                 if announced:
                     path = str(trusted_path(path, self.actor_dir))
-                module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated,
-                                            weights_only=announced)
+                module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated)
             except ActorError as exc:
                 self.refused_actors += 1
                 keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'

@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from poem_ros.core.policies import load_exported
 from poem_ros.envs.pendulum import Policy
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import RunNotFoundError
@@ -26,11 +25,13 @@ __all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run']
 
 
 def load_actor(run: Path) -> torch.nn.Module:
-    """The exported actor of a finished run."""
+    """The actor of a finished run, rebuilt from its weights-only ``actor.state.pt`` (a run directory is untrusted
+    input: its ``actor.pt2`` is never opened, since torch.export unpickles parts of it)."""
+    from poem_ros.learn.estimators import rebuild_actor
     run = Path(run)
-    if not (run / 'actor.pt2').is_file() or not (run / 'summary.json').is_file():
-        raise RunNotFoundError(f'{run} is not a finished run directory (no actor.pt2/summary.json)')
-    return load_exported(run / 'actor.pt2')
+    if not (run / 'actor.state.pt').is_file() or not (run / 'summary.json').is_file():
+        raise RunNotFoundError(f'{run} is not a finished run directory (no actor.state.pt/summary.json)')
+    return rebuild_actor(run / 'actor.state.pt')
 
 
 def numpy_policy(module: torch.nn.Module) -> Policy:

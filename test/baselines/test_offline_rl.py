@@ -9,15 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from node_helpers import exported
 from tiny_lqr import LQR
 
 from poem_ros.baselines.offline_rl import BaselineError, require_d3rlpy
 from poem_ros.settings import OFFLINE_RL, load_setup
-from poem_ros.core.policies import load_exported
 from poem_ros.envs.generators import generate
 from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.learn.objective import state_map_of
 from poem_ros.learn.run import fit_run
+
 
 TINY = {'baselines': {'steps': 20, 'steps_per_epoch': 10}}
 
@@ -49,7 +50,7 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     assert summary['transitions'] == len(data) and summary['d3rlpy_episodes'] == len(data)
     assert [json.loads(r)['iteration'] for r in (run / 'metrics.jsonl').read_text().splitlines()] == [10, 20]
     states = _states(64)
-    ours = load_exported(run / 'actor.pt2')(torch.as_tensor(states)).detach().numpy()
+    ours = exported(run / 'actor.pt2')(torch.as_tensor(states)).detach().numpy()
     algo = d3rlpy.load_learnable(str(run / 'd3rlpy.d3'))
     obs = state_map_of(cfg).forward(torch.as_tensor(states)).numpy().astype(np.float32)
     np.testing.assert_allclose(ours, algo.predict(obs), rtol=1e-5, atol=1e-5)
@@ -64,7 +65,7 @@ def test_same_seed_same_policy_other_seed_another(tmp_path: Path, pendulum) -> N
     actions = []
     for i, seed in enumerate((0, 0, 1)):
         fit_run(cfg, data, tmp_path / f'run{i}', seed=seed)
-        actions.append(load_exported(tmp_path / f'run{i}' / 'actor.pt2')(torch.as_tensor(_states(16))).detach())
+        actions.append(exported(tmp_path / f'run{i}' / 'actor.pt2')(torch.as_tensor(_states(16))).detach())
     torch.testing.assert_close(actions[0], actions[1], rtol=0, atol=0)
     assert not torch.allclose(actions[0], actions[2])
 
@@ -75,7 +76,7 @@ def test_unbounded_actions_are_scaled_by_the_data_range(tmp_path: Path) -> None:
     data = generate(cfg, episodes=8, steps=6, seed=0)
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     assert summary['d3rlpy_episodes'] == 8
-    actions = load_exported(tmp_path / 'run' / 'actor.pt2')(torch.zeros(5, 2, dtype=torch.float64))
+    actions = exported(tmp_path / 'run' / 'actor.pt2')(torch.zeros(5, 2, dtype=torch.float64))
     lo, hi = data.actions.min(axis=0), data.actions.max(axis=0)
     assert actions.shape == (5, 2) and np.all(actions.detach().numpy() >= lo - 1e-5)
     assert np.all(actions.detach().numpy() <= hi + 1e-5)

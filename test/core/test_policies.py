@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from node_helpers import exported
 from poem_ros.core.policies import (LinearActor, MLPActor, atomic_write_bytes, build_actor, export_actor,
-                                    load_exported, load_state, save_state)
+                                    load_state, save_state)
 from poem_ros.core.representation import StateMap, Standardizer
-
 
 
 PENDULUM = StateMap(2, (0,))
@@ -107,7 +107,7 @@ def test_export_round_trip_with_dynamic_batch(tmp_path: Path) -> None:
     export_actor(actor, 2, path)
     assert path.is_file()
     assert [p.name for p in tmp_path.iterdir()] == ['actor.pt2']
-    loaded = load_exported(path)
+    loaded = exported(path)
     for n in (1, 3, 257):
         s = _states(n, seed=n)
         with torch.no_grad():
@@ -121,7 +121,7 @@ def test_export_of_a_linear_actor(tmp_path: Path) -> None:
     actor = LinearActor(2, 2, 'full', torch.tensor([[-1.0, 0.5], [0.2, -0.3]], dtype=torch.float64),
                         torch.tensor([2.0, 2.0], dtype=torch.float64))
     export_actor(actor, 2, tmp_path / 'lin.pt2')
-    loaded = load_exported(tmp_path / 'lin.pt2')
+    loaded = exported(tmp_path / 'lin.pt2')
     s = _states(4)
     with torch.no_grad():
         assert torch.equal(loaded(s), actor(s))

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from node_helpers import linear_pendulum_actor
+from node_helpers import linear_pendulum_run
 
 
 @pytest.fixture
 def actor_file(tmp_path: Path) -> Path:
     """A valid pendulum actor.pt2 (gain [-1, -0.5])."""
-    return linear_pendulum_actor(tmp_path / 'actor.pt2', [-1.0, -0.5])
+    return linear_pendulum_run(tmp_path / 'run_actor', [-1.0, -0.5]) / 'actor.pt2'

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
-from node_helpers import params
+from node_helpers import exported, params
 from ros_helpers import spin_until
 from tiny_lqr import LQR
 
@@ -44,7 +44,6 @@ def _listener(ros_context, executor):
 def test_fits_in_a_thread_reports_progress_and_announces(ros_context, executor, lqr_bag, tmp_path):
     from std_srvs.srv import Trigger
 
-    from poem_ros.core.policies import load_exported
     from poem_ros.nodes.learner import LearnerNode
     got = _listener(ros_context, executor)
     learner = LearnerNode(context=ros_context, parameter_overrides=params(
@@ -57,7 +56,7 @@ def test_fits_in_a_thread_reports_progress_and_announces(ros_context, executor, 
     assert spin_until(executor, lambda: got['policy'], timeout=120.0), 'no actor announced'
     actor = Path(got['policy'][0])
     assert actor == (tmp_path / 'runs' / 'run_0000' / 'actor.pt2').resolve() and actor.is_file()
-    load_exported(actor)
+    exported(actor)
     iterations = [s.values for m in got['progress'] for s in m.status if s.message.startswith('iteration')]
     assert len(iterations) == 4 and {kv.key for kv in iterations[0]} >= {'iteration', 'j_hat', 'grad_norm'}
     again = client.call_async(Trigger.Request())

@@ -77,7 +77,7 @@ def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, 
 
 
 def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_path):
-    from poem_ros.core.policies import export_actor
+    from poem_ros.nodes.policy_server import check_actor
 
     class Half(torch.nn.Module):
         """Finite on the load check (zeros), NaN for large states."""
@@ -85,8 +85,10 @@ def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_pa
         def forward(self, s: torch.Tensor) -> torch.Tensor:
             return torch.where(s[:, :1] > 10.0, torch.full_like(s[:, :1], float('nan')), s[:, :1] * 0.0)
 
-    export_actor(Half(), 2, tmp_path / 'nan.pt2')
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(tmp_path / 'nan.pt2')}})
+    run = linear_pendulum_run(tmp_path / 'run', [-1.0, -0.5])
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(run)}})
+    server._pending = (check_actor(Half(), tmp_path / 'half', server.system, server.probes), 'half')
+    server._install_pending()  # an actor that passes the gate and still answers NaN somewhere
     _connected(executor, rig, server)
     assert rig.answer(20.0, 0.0) == [0.0]
     assert server.nonfinite == 1
@@ -156,16 +158,14 @@ class _BangBang(torch.nn.Module):
 @pytest.mark.parametrize('actor, fragment', [(_Crafted(), 'beyond the action limits'),
                                              (_BangBang(), 'at its action limit on 100%')])
 def test_the_load_gate_refuses_actors_a_robot_must_not_run(tmp_path, actor, fragment: str) -> None:
-    from poem_ros.core.policies import export_actor
     from poem_ros.envs.systems import pendulum_system
-    from poem_ros.nodes.policy_server import ActorError, load_checked_actor, probe_states
+    from poem_ros.nodes.policy_server import ActorError, check_actor, load_checked_actor, probe_states
     system = pendulum_system()
     probes = probe_states(*system.state_box(load_setup(None)))
-    export_actor(actor, 2, tmp_path / 'bad.pt2')
     with pytest.raises(ActorError, match=fragment):
-        load_checked_actor(tmp_path / 'bad.pt2', system, probes, max_saturated=0.95, weights_only=False)
-    good = linear_pendulum_actor(tmp_path / 'good.pt2', [-2.0, -0.5])
-    assert load_checked_actor(good, system, probes, max_saturated=0.95, weights_only=False) is not None
+        check_actor(actor, tmp_path / 'bad', system, probes, max_saturated=0.95)
+    good = linear_pendulum_run(tmp_path / 'good', [-2.0, -0.5])
+    assert load_checked_actor(good, system, probes, max_saturated=0.95) is not None
 
 
 class _Payload:
