@@ -41,6 +41,8 @@
     policy:
       kind: linear
       gain_structure: diagonal
+    averager:
+      input_guard: never
     optimizer:
       lr: 0.01
       iterations: 300

@@ -1,8 +1,10 @@
-# Swing-up pendulum learned from the thesis's 50 x 50 x 3 grid: the setting that learns (semi-gradient of
-# POEM's critic, k 70 over (cos, sin, th_dot), sobol-64, 3 mixtures). Measurements: docs/results.md.
+# Swing-up pendulum: averager POEM (method averager; its k_g, K, h, tau and H are rules from the data) learns from
+# the thesis's 50 x 50 x 3 grid, random-policy episodes, NOPG's 800 grid and mixed logs. The mixture, transition and
+# guard keys are those of --method semi / poem (k 70 over (cos, sin, th_dot), sobol-64, 3 mixtures).
+# Measurements: docs/results.md.
 /**:
   ros__parameters:
-    method: semi
+    method: averager
     system:
       name: pendulum
       dt: 0.05
@@ -45,6 +47,9 @@
       kind: mlp
       hidden: [50]
       activation: relu
+    averager:
+      centres: 800
+      neighbours: 8
     optimizer:
       lr: 0.01
-      iterations: 400
+      iterations: 200

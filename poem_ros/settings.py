@@ -32,8 +32,9 @@ PI = math.pi
 SYSTEMS = ('pendulum', 'lqr')
 """Every value of ``system.name``."""
 
-ESTIMATORS = ('poem', 'nopg', 'semi')
-"""Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient."""
+ESTIMATORS = ('poem', 'nopg', 'semi', 'averager')
+"""Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient, and
+averager POEM (a state-centre value basis over the mixture's local linear dynamics, POEM.md §11)."""
 
 OFFLINE_RL = ('td3bc', 'iql', 'cql', 'bc')
 """d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra `baselines`)."""
@@ -100,11 +101,16 @@ class InitialStateSettings:
 class BehaviorSettings:
     """The behaviour that generates data (poem generate, the behaviour node)."""
 
-    kind: str = setting('random', 'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | zero | '
-                        'sweep (one action level per episode, node only)',
-                        choices=('random', 'noisy-linear', 'energy', 'zero', 'sweep'))
+    kind: str = setting('random', 'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | noisy-energy '
+                        '(swing-up demonstrations: + noise_std noise, slip of the steps random) | mixed (half the '
+                        'episodes random, half noisy-energy; poem generate only) | zero | sweep (one action level per '
+                        'episode, node only)',
+                        choices=('random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero', 'sweep'))
     gain: tuple[float, ...] = setting([-1.2, 0.0, 0.0, -1.1], 'noisy-linear: K (action_dim × state_dim, row-major)')
-    noise_std: float = setting(0.3, 'noisy-linear noise, and random actions where the limits are infinite', minimum=0.0)
+    noise_std: float = setting(0.3, 'noisy-linear and noisy-energy noise, and random actions where the limits are '
+                               'infinite', minimum=0.0)
+    slip: float = setting(0.15, 'noisy-energy: fraction of steps whose action is uniform random instead', minimum=0.0,
+                          maximum=1.0)
     seed: int = setting(0, "the behaviour node's random seed")
     levels: int = setting(3, 'sweep: number of action levels from the lower to the upper limit', minimum=1)
 
@@ -175,6 +181,43 @@ class NopgSettings:
     cv_max_samples: int = setting(2000, 'transitions used for cross-validation at most', minimum=2)
     sparse_k: int = setting(0, 'keep the k largest entries of each row of P (0: dense P and LU)', minimum=0)
     chunk: int = setting(1024, 'rows of P built at once', minimum=1)
+
+
+@dataclass(frozen=True)
+class AveragerSettings:
+    """Averager POEM (method averager, POEM.md §11): every 'auto' is a rule from the data, printed by poem fit."""
+
+    components: tuple[int, ...] = setting([10, 20, 40, 80], 'k_g candidates of the full-covariance dynamics mixture, '
+                                          'chosen by held-out one-step prediction error of f̂', minimum=1)
+    holdout_fraction: float = setting(0.2, 'episodes (grid: transitions) held out to choose k_g', above=0.0, below=1.0)
+    centres: int = setting(800, 'K: k-means centres of the logged states at most (and n/2 at most)', minimum=2)
+    neighbours: int = setting(8, 'm: nearest centres a state is averaged over', minimum=1)
+    bandwidth: float = setting(0.5, 'h = this × the median distance from a centre to its nearest other centre',
+                               above=0.0)
+    tau: float | str = setting('auto', "the unknown state's threshold in units of h: auto (the median logged state "
+                               'leaks unknown_leak of its weight to the unknown state) or a number',
+                               choices=('auto',), minimum=0.0)
+    unknown_leak: float = setting(0.01, "tau auto: the median logged state's weight on the unknown state",
+                                  above=0.0, below=0.5)
+    steps: int | str = setting('auto', 'H, model steps per backup: auto (reach_spacings × centre spacing / how far '
+                               'the action moves one step) or a number', choices=('auto',), minimum=1)
+    reach_spacings: float = setting(1.0, 'H auto: centre spacings the extreme actions of one backup move apart',
+                                    above=0.0)
+    max_steps: int = setting(8, 'H auto: at most this many steps', minimum=1)
+    input_guard: str = setting('auto', 'a model step from an (s, a) far from every logged (s, a) ends in the unknown '
+                               "state too (its own centres and h; τ by input_leak): always, never, or auto (where "
+                               "the data's action variety is below variety_floor: demonstrations)",
+                               choices=('auto', 'always', 'never'))
+    input_leak: float = setting(0.001, "input guard: the median logged (s, a)'s weight on the unknown state", above=0.0,
+                                below=0.5)
+    variety_floor: float = setting(0.7, "input_guard auto: action variety (median std of the logged actions of a "
+                                   "state's 16 nearest logged states, over a uniform action's std) below which the "
+                                   'guard is on', minimum=0.0)
+    action_levels: int = setting(17, 'value iteration: candidate actions per centre (one action: evenly spaced '
+                                 'levels; more: a Sobol set plus nearby logged actions)', minimum=2)
+    distil_steps: int = setting(6000, "regression steps distilling value iteration's greedy actions into the actor "
+                                '(0: no initialisation)', minimum=0)
+    distil_lr: float = setting(0.003, 'Adam learning rate of the distillation', above=0.0)
 
 
 @dataclass(frozen=True)
@@ -331,6 +374,9 @@ class PolicyServerSettings:
                                    'over the state box (learned pendulum actors: 0.73 ... 0.79)', minimum=0.0,
                                    maximum=1.0)
     report_every_s: float = setting(5.0, 'seconds between status lines', above=0.0)
+    explore_std: float = setting(0.0, 'exploration: N(0, explore_std²) added to every action before the limits '
+                                 '(0: the actor as learned; poem demo --rounds explores with it)', minimum=0.0)
+    seed: int = setting(0, "seed of the exploration noise", minimum=0)
 
 
 @dataclass(frozen=True)
@@ -340,7 +386,8 @@ class Setup:
     system: SystemSettings = field(default_factory=SystemSettings)
     gamma: float = setting(0.98, 'discount factor', minimum=0.0, below=1.0)
     method: str = setting('poem', 'poem: the mixture and its exact gradient; nopg: kernels; semi: the mixture critic '
-                          'with the semi-gradient; td3bc, iql, cql, bc: d3rlpy baselines', choices=METHODS)
+                          'with the semi-gradient; averager: averager POEM (§11); td3bc, iql, cql, bc: d3rlpy '
+                          'baselines', choices=METHODS)
     initial_state: InitialStateSettings = field(default_factory=InitialStateSettings)
     behavior: BehaviorSettings = field(default_factory=BehaviorSettings)
     data: DataSettings = field(default_factory=DataSettings)
@@ -348,6 +395,7 @@ class Setup:
     qvalue: QValueSettings = field(default_factory=QValueSettings)
     transition: TransitionSettings = field(default_factory=TransitionSettings)
     nopg: NopgSettings = field(default_factory=NopgSettings)
+    averager: AveragerSettings = field(default_factory=AveragerSettings)
     baselines: BaselineSettings = field(default_factory=BaselineSettings)
     guard: GuardSettings = field(default_factory=GuardSettings)
     policy: PolicySettings = field(default_factory=PolicySettings)

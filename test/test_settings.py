@@ -25,7 +25,7 @@ def test_every_method_is_accepted(method: str) -> None:
 
 
 @pytest.mark.parametrize('over, fragment', [
-    ({'method': 'sac'}, "'method' must be one of poem, nopg, semi, td3bc, iql, cql, bc, got 'sac'"),
+    ({'method': 'sac'}, "'method' must be one of poem, nopg, semi, averager, td3bc, iql, cql, bc, got 'sac'"),
     ({'baselines': {'steps': 1500, 'steps_per_epoch': 1000}}, 'must be a multiple of baselines.steps_per_epoch'),
     ({'baselines': {'steps': 0}}, 'at least 1'),
     ({'mixture': {'select_k': 'aic'}}, "'mixture.select_k' must be one of bic, dp"),

@@ -236,13 +236,16 @@ def collect_settings(cfg: Setup, data: str, episodes: int, steps: int, seed: int
 
 def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: int,
              realtime: bool = False, timeout: float = 1800.0, log=print, start: Callable[..., NodeProcess] = start_node,
-             stall: float = 60.0) -> dict[str, Any]:
+             stall: float = 60.0, rounds: int = 0, explore_episodes: int = 20,
+             explore_std: float = 0.5) -> dict[str, Any]:
     """Run the three phases in ``out`` and return the closed-loop and offline figures. ``start`` starts a node
-    process (:func:`start_node`); ``stall`` is how long a recorder may write nothing new before the phase fails."""
+    process (:func:`start_node`); ``stall`` is how long a recorder may write nothing new before the phase fails.
+    With ``rounds``, iterated learning follows: each round the current actor explores (``explore_episodes`` episodes
+    with N(0, ``explore_std``²) on its actions, recorded), the learner refits every bag so far and the new actor is
+    deployed and judged as in phase 2."""
     from poem_ros.nodes.learner import find_bags
-    from poem_ros.report.evaluation import evaluate_run
     out.mkdir(parents=True, exist_ok=True)
-    env, logs = ros_env(), out / 'logs'
+    env = ros_env()
     mode = 'realtime' if realtime else 'lockstep'
     pace = {'mode': mode, 'seed': seed, 'min_subscribers': 2, 'pace_by': Watch.RECORDER, 'pace_timeout': stall}
     over = collect_settings(cfg, data, episodes, steps, seed)
@@ -252,52 +255,107 @@ def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: 
         f"({over['behavior']['kind']} behaviour, {mode}) into {out / 'bags'}")
     t0 = time.monotonic()
     watch = Watch(env)
+    phases = _Phases(cfg, out, env, start, watch, pace, timeout, stall)
     try:
-        recorder = start('recorder', collect, logs / 'collect', env=env, writes=(out / 'bags',))
-        procs = [recorder, start('behaviour', collect, logs / 'collect', env=env)]
-        sim = start('sim', collect, logs / 'collect', env=env)
-        collected, _ = _phase('collect', sim, procs, recorder, watch, timeout, stall)
-        bags = find_bags(out / 'bags')  # more than one if the recorder split the collection (recorder.split_*)
-        _check_bags(bags, collected, cfg, 'collect', out / 'bags')
+        bags, collected = phases.record('collect', collect, out / 'bags', ('behaviour',))
         collect_s = time.monotonic() - t0
         log(f'demo: the bag holds every message the sim published ({_counted(collected)}) in {collect_s:.1f} s')
-
-        ev_steps = int(cfg.evaluate.steps)
-        deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
-                               'sim': {**pace, 'episodes': 1, 'start_timeout': timeout},
-                               'recorder': {'out': str(out / 'deploy')},
-                               'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'),
-                                           'seed': seed},
-                               'policy_server': {'policy_topic': '/learner/policy'}}, out / 'deploy.yaml')
-        log(f"demo: learner fits {', '.join(map(str, bags))}; the policy server serves its actor; sim runs "
-            f'{ev_steps} steps from {cfg.initial_state.value}')
-        t1 = time.monotonic()
-        watch.forget()
-        recorder = start('recorder', deploy, logs / 'deploy', env=env, writes=(out / 'deploy',))
-        procs = [recorder] + [start(n, deploy, logs / 'deploy', env=env) for n in ('policy_server', 'learner')]
-        sim = start('sim', deploy, logs / 'deploy', env=env)
-        deployed, statuses = _phase('deploy', sim, procs, recorder, watch, timeout, stall)
-        _check_bags(find_bags(out / 'deploy'), deployed, cfg, 'deploy', out / 'deploy')
+        first = phases.learn_and_deploy(bags, seed, 'deploy', log)
+        history = [first]
+        for r in range(1, rounds + 1):
+            t_r = time.monotonic()
+            explore = _params(cfg, {'system': {'episode_steps': steps},
+                                    'sim': {**pace, 'episodes': explore_episodes, 'seed': seed + r,
+                                            'start_timeout': 120.0},
+                                    'recorder': {'out': str(out / 'explore' / f'round_{r}')},
+                                    'policy_server': {'actor': history[-1]['run'], 'explore_std': explore_std,
+                                                      'seed': seed + r}}, out / f'explore_{r}.yaml')
+            log(f"round {r}: {history[-1]['run']} explores {explore_episodes} episode(s) of {steps} steps from "
+                f'{cfg.initial_state.kind} starts with N(0, {explore_std}²) on its actions')
+            new, _ = phases.record(f'round {r} explore', explore, out / 'explore' / f'round_{r}', ('policy_server',))
+            bags = bags + new
+            row = phases.learn_and_deploy(bags, seed, f'deploy_{r}', log)
+            row.update(round=r, seconds_round=round(time.monotonic() - t_r, 1))
+            log(f"round {r}: {row['transitions']} transitions; closed-loop {row['key']} {row['closed_loop']:.1f} "
+                f"(offline {row['offline'].get(row['key'], float('nan')):.1f})")
+            history.append(row)
     finally:
         watch.close()
-    deploy_s = time.monotonic() - t1
-    run = out / 'runs' / 'run_0000'
-    deployed_bags = find_bags(out / 'deploy')
-    returns = closed_loop_returns(deployed_bags, cfg)
-    offline = evaluate_run(run, cfg)
-    system = make_system(cfg)
-    key = system.score(cfg) if system.score_is_return else 'return'
-    summary = json.loads((run / 'summary.json').read_text())
-    result = {'closed_loop': {key: returns[0], 'episodes': len(returns)},
-              'offline': offline,
-              'agreement': abs(returns[0] - offline[key]) if key in offline else None,
-              'mode': mode, 'data': data, 'collected_bags': [str(b) for b in bags],
-              'collected_messages': collected, 'deployed_bag': str(deployed_bags[0]),
-              'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
-              'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': round(deploy_s, 1)},
-              'exit_status': statuses}
+    key = first['key']
+    result = {'closed_loop': {key: first['closed_loop'], 'episodes': first['episodes']},
+              'offline': first['offline'],
+              'agreement': abs(first['closed_loop'] - first['offline'][key]) if key in first['offline'] else None,
+              'mode': mode, 'data': data, 'collected_bags': [str(b) for b in find_bags(out / 'bags')],
+              'collected_messages': collected, 'deployed_bag': first['deployed_bag'],
+              'run': first['run'], 'transitions': first['transitions'], 'j_hat': first['j_hat'],
+              'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': first['seconds']},
+              'exit_status': first['exit_status']}
+    if rounds:
+        result['rounds'] = [{k: row[k] for k in ('run', 'transitions', 'closed_loop', 'offline', 'j_hat',
+                                                 'deployed_bag', 'seconds')} | {'round': i}
+                            for i, row in enumerate(history)]
     (out / 'demo.json').write_text(json.dumps(result, indent=2, default=float))
     return result
+
+
+class _Phases:
+    """The demo's phases as node processes on one domain: a recording phase, and learn-and-deploy."""
+
+    def __init__(self, cfg: Setup, out: Path, env: dict[str, str], start: Callable[..., NodeProcess], watch: Watch,
+                 pace: dict[str, Any], timeout: float, stall: float) -> None:
+        """Bind what every phase shares."""
+        self.cfg, self.out, self.env, self.start, self.watch = cfg, out, env, start, watch
+        self.pace, self.timeout, self.stall = pace, timeout, stall
+        self.deployed = 0
+
+    def record(self, what: str, params: Path, where: Path, drivers: tuple[str, ...]) -> tuple[list[Path],
+                                                                                              dict[str, int]]:
+        """Sim + ``drivers`` + recorder into ``where`` until the bags hold everything: (bags, the sim's counts)."""
+        from poem_ros.nodes.learner import find_bags
+        logs = self.out / 'logs' / what.replace(' ', '_')
+        self.watch.forget()
+        recorder = self.start('recorder', params, logs, env=self.env, writes=(where,))
+        procs = [recorder] + [self.start(n, params, logs, env=self.env) for n in drivers]
+        sim = self.start('sim', params, logs, env=self.env)
+        published, _ = _phase(what, sim, procs, recorder, self.watch, self.timeout, self.stall)
+        bags = find_bags(where)  # more than one if the recorder split the collection (recorder.split_*)
+        _check_bags(bags, published, self.cfg, what, where)
+        return bags, published
+
+    def learn_and_deploy(self, bags: list[Path], seed: int, name: str, log: Callable[[str], None]) -> dict[str, Any]:
+        """Learner (fits ``bags``, announces) + policy server + recorder + sim for evaluate.steps from µ0 into
+        OUT/``name``: the run, its closed-loop and offline figures."""
+        from poem_ros.nodes.learner import find_bags
+        from poem_ros.report.evaluation import evaluate_run
+        cfg, out = self.cfg, self.out
+        ev_steps = int(cfg.evaluate.steps)
+        deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
+                               'sim': {**self.pace, 'episodes': 1, 'start_timeout': self.timeout},
+                               'recorder': {'out': str(out / name)},
+                               'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'),
+                                           'seed': seed},
+                               'policy_server': {'policy_topic': '/learner/policy'}}, out / f'{name}.yaml')
+        log(f"demo: learner fits {len(bags)} bag(s) ({', '.join(map(str, bags[:3]))}{' …' if len(bags) > 3 else ''}); "
+            f'the policy server serves its actor; sim runs {ev_steps} steps from {cfg.initial_state.value}')
+        t1 = time.monotonic()
+        logs = out / 'logs' / name
+        self.watch.forget()
+        recorder = self.start('recorder', deploy, logs, env=self.env, writes=(out / name,))
+        procs = [recorder] + [self.start(n, deploy, logs, env=self.env) for n in ('policy_server', 'learner')]
+        sim = self.start('sim', deploy, logs, env=self.env)
+        deployed, statuses = _phase(name, sim, procs, recorder, self.watch, self.timeout, self.stall)
+        deployed_bags = find_bags(out / name)
+        _check_bags(deployed_bags, deployed, cfg, name, out / name)
+        run = out / 'runs' / f'run_{self.deployed:04d}'
+        self.deployed += 1
+        returns = closed_loop_returns(deployed_bags, cfg)
+        system = make_system(cfg)
+        key = system.score(cfg) if system.score_is_return else 'return'
+        summary = json.loads((run / 'summary.json').read_text())
+        return {'key': key, 'closed_loop': returns[0], 'episodes': len(returns), 'offline': evaluate_run(run, cfg),
+                'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
+                'deployed_bag': str(deployed_bags[0]), 'seconds': round(time.monotonic() - t1, 1),
+                'exit_status': statuses}
 
 
 def demo_config(path: Path | None, iterations: int | None) -> Setup:

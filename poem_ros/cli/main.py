@@ -76,12 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
                        'topic layout the sim node publishes (joint_states, commands, reward, episode).')
     g.add_argument('system', choices=list(SYSTEMS))
     g.add_argument('--config', type=Path, help='parameter file (defaults: the built-in settings)')
-    g.add_argument('--out', type=Path, required=True, help='bag directory to create')
+    g.add_argument('--out', type=Path, required=True, help='bag directory to create (with --suite: the directory of '
+                                                           'the suite\'s bags)')
+    g.add_argument('--suite', action='store_true',
+                   help='write the pendulum datasets that stand for real logs, one bag each under OUT: grid-7500 (the '
+                        'thesis 50x50x3), grid-800 (NOPG 20x20x2), random-16000 (80 random episodes of 200 steps), '
+                        'demos-8000 (40 noisy-energy demonstrations from near hanging rest), mixed-16000 (40 random '
+                        '+ 40 noisy-energy); then poem compare --suite OUT')
     g.add_argument('--grid', type=_grid, help='uniform grid angles x velocities x actions (pendulum), e.g. 50x50x3')
     g.add_argument('--episodes', type=int, help='number of episodes (default data.episodes)')
     g.add_argument('--steps', type=int, help='steps per episode (default data.steps)')
-    g.add_argument('--behavior', choices=['random', 'noisy-linear', 'energy', 'zero'],
-                   help='behaviour policy (default behavior.kind)')
+    g.add_argument('--behavior', choices=['random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero'],
+                   help='behaviour policy (default behavior.kind): random actions; noisy-linear u = Kx + noise; energy '
+                        'the scripted swing-up; noisy-energy its demonstrations (from near hanging rest) with '
+                        'behavior.noise_std noise and behavior.slip random steps (a person with a joystick); mixed: '
+                        'half the episodes random, half noisy-energy (a log of several behaviours)')
     g.add_argument('--seed', type=int, default=0)
     g.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     g.add_argument('--compression', choices=['file', 'message', 'storage'], help='zstd compression mode')
@@ -89,14 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser('fit', help='fit POEM to bags and write a run directory with a deployable actor',
                        description='Read the bags, fit the mixture, optimise the policy on the model only and write '
                        'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json} '
-                       '(NOPG: kernels.npz for mixture.npz; a d3rlpy baseline: d3rlpy.d3, and an actor.state.pt '
-                       'that d3rlpy rebuilds its greedy policy from). '
+                       '(NOPG: kernels.npz for mixture.npz; averager: averager.npz; a d3rlpy baseline: d3rlpy.d3, '
+                       'and an actor.state.pt that d3rlpy rebuilds its greedy policy from). '
                        'An interrupted POEM or NOPG fit resumes from RUN.partial.')
     f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
     f.add_argument('--config', type=Path)
     f.add_argument('--out', type=Path, required=True, help='run directory to create')
     f.add_argument('--method', choices=list(METHODS),
-                   help='poem: the mixture and its exact gradient (default: the config\'s method); '
+                   help='poem: the mixture and its exact gradient (default: the config\'s method); averager: averager '
+                        'POEM (local linear dynamics, a value basis on logged-state centres with an unknown state, '
+                        'value iteration, then the exact gradient; every choice from the data, printed); '
                         'nopg: NOPG\'s n x n kernel model; semi: the mixture critic with the semi-gradient; '
                         'td3bc, iql, cql, bc: d3rlpy\'s algorithms with their defaults for baselines.steps '
                         'gradient steps (needs pip install "poem_ros[baselines]")')
@@ -154,7 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
                                             'scaling: where scaling.json/.png go (default .)')
     b.add_argument('--sizes', default='1000,4000,16000,64000,256000',
                    help='scaling: numbers of transitions n (comma list)')
-    b.add_argument('--methods', default='poem,nopg', help=f"scaling: methods measured, from {', '.join(ESTIMATORS)}")
+    b.add_argument('--methods', default='averager,poem,nopg',
+                   help=f"scaling: methods measured, from {', '.join(ESTIMATORS)} (the averager at k_g 40, without "
+                        'its value-iteration start: the step is what is timed)')
     b.add_argument('--steps', type=int, default=3, help='scaling: gradient steps timed per size (the fastest counts)')
     b.add_argument('--cap', type=float, default=120.0,
                    help='scaling: stop growing n for a method once one step takes longer (seconds)')
@@ -185,6 +198,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument('--episodes', type=int, default=750, help='random data: episodes collected (default 750)')
     d.add_argument('--steps', type=int, default=10, help='random data: steps per episode (default 10)')
     d.add_argument('--iterations', type=int, help='override optimizer.iterations')
+    d.add_argument('--rounds', type=int, default=0,
+                   help='iterated learning after the deploy: each round the current actor explores over topics '
+                        '(--explore-episodes episodes of --steps steps from initial_state, N(0, --explore-std²) on '
+                        'its actions, recorded), the learner refits every bag so far, and the new actor is deployed '
+                        'and judged from hanging down; demo.json lists the return per round (default 0)')
+    d.add_argument('--explore-episodes', type=int, default=20, help='rounds: episodes explored per round (default 20)')
+    d.add_argument('--explore-std', type=float, default=0.5,
+                   help='rounds: std of the exploration noise on the actor\'s actions (default 0.5)')
     d.add_argument('--seed', type=int, default=0, help='seeds the sim, the behaviour and the fit')
     d.add_argument('--realtime', action='store_true', help='step the sim on its 1/dt timer instead of lock step')
     d.add_argument('--timeout', type=float, default=1800.0, help='seconds allowed per phase (default 1800)')
@@ -199,10 +220,12 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument('--config-for', action='append', default=[], metavar='METHOD=FILE',
                       help='a method\'s own parameter file, e.g. nopg=config/pendulum_nopg.yaml (repeatable)')
     cmp_.add_argument('--data', type=Path, nargs='+', help='one bag per dataset')
+    cmp_.add_argument('--suite', type=Path, metavar='DIR', help='every bag in DIR as a dataset (what poem generate '
+                                                                '--suite wrote), besides --data')
     cmp_.add_argument('--merge', type=Path, nargs='+', metavar='DIR',
                       help='instead of fitting: merge the compare.json of earlier compares (e.g. methods run side '
                            'by side) into one table and plot in --out')
-    cmp_.add_argument('--methods', default='poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
+    cmp_.add_argument('--methods', default='averager,poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
     cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
     cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations of poem, nopg and semi (the d3rlpy '
                                                        'baselines run baselines.steps)')
@@ -319,12 +342,29 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     from poem_ros.bags import write_bag
     from poem_ros.envs.generators import generate
     cfg = _config(a.config, a.system)
+    if a.suite:
+        return _generate_suite(cfg, a)
     data = generate(cfg, grid=a.grid, episodes=a.episodes, steps=a.steps, behavior=a.behavior, seed=a.seed)
     stats = write_bag(a.out, data, cfg, storage=a.storage, compression=a.compression,
                       custom_data={'poem_ros.generator': json.dumps({'grid': a.grid, 'episodes': a.episodes,
                                                                       'steps': a.steps, 'behavior': a.behavior,
                                                                       'seed': a.seed})})
     print(f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}')
+    return 0
+
+
+def _generate_suite(cfg: Any, a: argparse.Namespace) -> int:
+    """poem generate --suite: every dataset of the suite as its own bag under OUT."""
+    from poem_ros.bags import write_bag
+    from poem_ros.envs.generators import SUITE, suite
+    if a.grid or a.episodes or a.steps or a.behavior:
+        raise UsageError('--suite makes its own datasets; leave out --grid, --episodes, --steps and --behavior')
+    if a.out.exists():
+        raise UsageError(f'{a.out} exists already; give --suite a new directory')
+    for name, data in suite(cfg, a.seed).items():
+        stats = write_bag(a.out / name, data, cfg, storage=a.storage, compression=a.compression,
+                          custom_data={'poem_ros.generator': json.dumps({**SUITE[name], 'seed': a.seed})})
+        print(f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}')
     return 0
 
 
@@ -346,8 +386,10 @@ def _cmd_fit(a: argparse.Namespace) -> int:
         cfg = cfg.override(over)
     from tqdm import tqdm
 
+    from poem_ros.learn.estimators import j_hat_label
     from poem_ros.learn.run import fit_bags, progress_figures
     baseline = cfg.offline_rl
+    j_name = j_hat_label(cfg.method)
     bar = tqdm(total=cfg.gradient_steps, desc=f"poem fit ({cfg.method})", unit='step' if baseline else 'it',
                disable=a.quiet, file=sys.stderr, dynamic_ncols=True)
 
@@ -357,7 +399,7 @@ def _cmd_fit(a: argparse.Namespace) -> int:
             bar.set_postfix_str(' '.join(f'{k} {v:.3g}' for k, v in progress_figures(row).items()))
         else:
             bar.update(1)
-            bar.set_postfix_str(f"Ĵ {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
+            bar.set_postfix_str(f"{j_name} {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
 
     def log(msg: str) -> None:
         if not a.quiet:
@@ -371,7 +413,7 @@ def _cmd_fit(a: argparse.Namespace) -> int:
         print(f"wrote {a.out}: {cfg.method} (d3rlpy {summary['d3rlpy']}), {summary['iterations']} gradient steps "
               f"({summary['seconds_per_iteration']:.3g} s each), {summary['components']} parameters")
     else:
-        print(f"wrote {a.out}: Ĵ {summary['j_hat']:.6g}, k {summary['components']}, "
+        print(f"wrote {a.out}: {j_name} {summary['j_hat']:.6g}, k {summary['components']}, "
               f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
               f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})")
     return 0
@@ -449,7 +491,8 @@ def _bench_scaling(a: argparse.Namespace) -> int:
         raise UsageError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}")
     overrides = {'poem': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
                  'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
-                 'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}}}
+                 'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}},
+                 'averager': {'averager': {'components': [40], 'distil_steps': 0}}}  # the step, not its start
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
     result = scaling(config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, max(1, a.threads), log)
     out = a.out or Path('.')
@@ -540,8 +583,15 @@ def _cmd_compare(a: argparse.Namespace) -> int:
         result = merge(results)
         (a.out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
         return _report_compare(result, a)
+    if a.suite is not None:
+        if not a.suite.is_dir():
+            raise UsageError(f'--suite {a.suite} is not a directory')
+        found = sorted(p for p in a.suite.iterdir() if (p / 'metadata.yaml').is_file())
+        if not found:
+            raise UsageError(f'no bags (directories with metadata.yaml) in {a.suite}')
+        a.data = list(a.data or []) + found
     if not a.data:
-        raise UsageError('poem compare needs --data BAG... (or --merge DIR...)')
+        raise UsageError('poem compare needs --data BAG... or --suite DIR (or --merge DIR...)')
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -621,7 +671,10 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise RunError(f'demo directory {out} exists and is not empty; choose another --out')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = run_demo(cfg, out, a.data, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log)
+    if a.rounds < 0 or a.explore_episodes < 1 or a.explore_std < 0:
+        raise UsageError('--rounds must be ≥ 0, --explore-episodes ≥ 1 and --explore-std ≥ 0')
+    result = run_demo(cfg, out, a.data, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log,
+                      rounds=a.rounds, explore_episodes=a.explore_episodes, explore_std=a.explore_std)
     if a.json:
         print(json.dumps(result, default=float))
         return 0
@@ -629,6 +682,9 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     print(f"demo: closed-loop {key} over topics: {result['closed_loop'][key]:.2f} "
           f"(offline poem evaluate of the same actor: {result['offline'].get(key, float('nan')):.2f}, "
           f"difference {result['agreement']:.2g})")
+    for row in result.get('rounds', []):
+        print(f"demo: round {row['round']}: {row['transitions']} transitions, closed-loop {key} "
+              f"{row['closed_loop']:.2f} (offline {row['offline'].get(key, float('nan')):.2f}), {row['run']}")
     print(f"demo: run {result['run']}, deployed bag {result['deployed_bag']}, summary {out / 'demo.json'}")
     return 0
 

@@ -16,7 +16,8 @@ from poem_ros.errors import UsageError
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['pendulum_grid', 'policy_episodes', 'random_episodes', 'noisy_linear_episodes', 'generate']
+__all__ = ['pendulum_grid', 'policy_episodes', 'random_episodes', 'noisy_linear_episodes', 'generate', 'mixed_episodes',
+           'MIXED', 'SUITE', 'suite']
 
 SystemLike = System | PendulumParams | LQRParams
 
@@ -119,7 +120,44 @@ def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | No
         return system.grid(tuple(grid))
     n_episodes = int(setup.data.episodes if episodes is None else episodes)
     n_steps = int(setup.data.steps if steps is None else steps)
-    low, high = system.start_box(setup)
+    kind = behavior or setup.behavior.kind
+    low, high = system.demo_box(setup) if kind == 'noisy-energy' else system.start_box(setup)
     x0 = rng.uniform(low, high, size=(n_episodes, system.state_dim))
+    if kind == 'mixed':
+        return mixed_episodes(setup, system, x0, n_steps, rng)
     policy = behaviour_policy(setup, system, rng, kind=behavior)
     return policy_episodes(system, policy, n_episodes, n_steps, rng, initial_states=x0)
+
+
+MIXED = ('random', 'noisy-energy')
+"""The behaviours of a 'mixed' dataset, in episode order: what a log of several people and programs holds."""
+
+
+def mixed_episodes(setup: Setup, system: System, x0: np.ndarray, steps: int, rng: np.random.Generator) -> Transitions:
+    """Episodes split between the :data:`MIXED` behaviours (the first takes the odd one out), numbered on as one
+    log: random ones from ``x0``, demonstrations from as many draws in the system's demonstration box."""
+    parts = np.array_split(np.arange(x0.shape[0]), len(MIXED))
+    low, high = system.demo_box(setup)
+    starts = {'random': x0, 'noisy-energy': rng.uniform(low, high, size=x0.shape)}
+    pieces = [policy_episodes(system, behaviour_policy(setup, system, rng, kind=kind), rows.size, steps, rng,
+                              initial_states=starts[kind][rows]) for kind, rows in zip(MIXED, parts) if rows.size]
+    return Transitions.concatenate(pieces)
+
+
+SUITE: dict[str, dict[str, Any]] = {
+    'grid-7500': {'grid': (50, 50, 3)},
+    'grid-800': {'grid': (20, 20, 2)},
+    'random-16000': {'episodes': 80, 'steps': 200, 'behavior': 'random'},
+    'demos-8000': {'episodes': 40, 'steps': 200, 'behavior': 'noisy-energy'},
+    'mixed-16000': {'episodes': 80, 'steps': 200, 'behavior': 'mixed'},
+}
+"""The pendulum datasets that stand for real logs (poem generate --suite): the thesis's grid, NOPG's grid, random
+exploration, a person's noisy swing-up demonstrations, and a log of both behaviours."""
+
+
+def suite(setup: Setup, seed: int) -> dict[str, Transitions]:
+    """Every dataset of :data:`SUITE` for the pendulum of ``setup`` (each from ``seed``)."""
+    if not make_system(setup).grid_data:
+        raise UsageError(f'the dataset suite is the pendulum\'s; system {setup.system.name!r} has no grid or swing-up '
+                         '(generate its episodes with --episodes/--steps/--behavior)')
+    return {name: generate(setup, seed=seed, **spec) for name, spec in SUITE.items()}

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
 __all__ = ['System', 'PendulumSystem', 'LQRSystem', 'box_grid', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
-           'random_policy', 'noisy_linear_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
+           'random_policy', 'noisy_linear_policy', 'noisy_expert_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -114,6 +114,10 @@ class System:
 
     def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
         """The whole box of states worth exploring (random data over all of it): the start box unless known."""
+        return self.start_box(setup)
+
+    def demo_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """Where demonstrations of the task start (noisy-energy episodes): the start box unless the task says."""
         return self.start_box(setup)
 
     def grid(self, shape: tuple[int, ...]) -> Transitions:
@@ -218,6 +222,10 @@ class PendulumSystem(System):
     def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
         """Every angle, every speed up to ±max_speed."""
         return np.array([-np.pi, -self.params.max_speed]), np.array([np.pi, self.params.max_speed])
+
+    def demo_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """A swing-up starts near hanging rest: θ within π ± 0.3, θ̇ within ± 0.3."""
+        return np.array([np.pi - 0.3, -0.3]), np.array([np.pi + 0.3, 0.3])
 
     def grid(self, shape: tuple[int, ...]) -> Transitions:
         """The thesis's uniform grid (angles × velocities × torques), one step each."""
@@ -377,6 +385,21 @@ def noisy_linear_policy(system: System, gain: np.ndarray, noise_std: float,
     return policy
 
 
+def noisy_expert_policy(system: System, expert: Policy, noise_std: float, slip: float,
+                        rng: np.random.Generator) -> Policy:
+    """A person's demonstrations: the expert's action plus N(0, noise_std²), and on a ``slip`` fraction of rows a
+    uniform random action instead."""
+    explore = random_policy(system, rng, noise_std)
+
+    def policy(states: np.ndarray) -> np.ndarray:
+        """Noisy expert actions, some rows replaced by random ones."""
+        u = expert(states)
+        u = u + rng.normal(0.0, noise_std, size=u.shape)
+        slipped = rng.random(u.shape[0]) < slip
+        return np.where(slipped[:, None], explore(states), u)
+    return policy
+
+
 def zero_policy(system: System) -> Policy:
     """Always u = 0."""
     def policy(states: np.ndarray) -> np.ndarray:
@@ -395,7 +418,7 @@ def sweep_levels(system: System, count: int) -> np.ndarray:
 
 
 def behaviour_policy(setup: Setup, system: System, rng: np.random.Generator, kind: str | None = None) -> Policy:
-    """The behaviour of ``setup.behavior`` (or ``kind``): random | noisy-linear | energy | zero.
+    """The behaviour of ``setup.behavior`` (or ``kind``): random | noisy-linear | energy | noisy-energy | zero.
 
     'random' is uniform in the action limits, or N(0, noise_std²) for unbounded (LQR) actions;
     'noisy-linear' is u = Kx + N(0, noise_std²) with K the row-major 'gain' (da, ds); 'energy' is
@@ -409,9 +432,14 @@ def behaviour_policy(setup: Setup, system: System, rng: np.random.Generator, kin
         return noisy_linear_policy(system, np.asarray(beh.gain, dtype=np.float64), beh.noise_std, rng)
     if kind == 'energy':
         return system.swing_up_policy()
+    if kind == 'noisy-energy':
+        return noisy_expert_policy(system, system.swing_up_policy(), beh.noise_std, beh.slip, rng)
+    if kind == 'mixed':
+        raise UsageError("behavior 'mixed' is a dataset of several behaviours' episodes, which poem generate makes; "
+                         'a behaviour node runs one behaviour (run one node per behaviour and record them all)')
     if kind == 'zero':
         return zero_policy(system)
     if kind == 'sweep':
         raise UsageError("behavior 'sweep' holds one action level per episode, which only the behaviour node "
                          "can do (it sees episode starts); offline, poem generate --grid gives the same data")
-    raise UsageError(f"behavior.kind must be random, noisy-linear, energy or zero, got {kind!r}")
+    raise UsageError(f"behavior.kind must be random, noisy-linear, energy, noisy-energy or zero, got {kind!r}")

@@ -27,10 +27,11 @@ from poem_ros.core.policies import actor_from_blob, export_actor, save_state
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError, RunError, UsageError
 from poem_ros.learn import objective as obj
+from poem_ros.learn.averager import build_averager_problem
 from poem_ros.settings import METHODS, Setup, dump_config
 
 __all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'rebuild_actor',
-           'REGISTRY', 'fit_identity']
+           'REGISTRY', 'fit_identity', 'j_hat_label']
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,7 @@ class ModelEstimator(Estimator):
     name: str
     help: str
     builder: Callable[..., obj.Problem]
+    pessimistic: bool = False
 
     def build(self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log) -> obj.Problem:
         """The estimator's Problem."""
@@ -206,10 +208,18 @@ register(ModelEstimator('poem', "POEM's mixture and the exact gradient of its cl
                         obj.build_mixture_problem))
 register(ModelEstimator('semi', "POEM's mixture critic, ascended by the semi-gradient of OffPAC/DPG",
                         lambda setup, data, seed, log: obj.build_mixture_problem(setup, data, seed, log, semi=True)))
+register(ModelEstimator('averager', 'averager POEM: local linear dynamics, a state-centre value basis with the '
+                        'unknown state, value iteration then the exact gradient (POEM.md §11)',
+                        build_averager_problem, pessimistic=True))
 register(ModelEstimator('nopg', "NOPG's n × n kernel model", obj.build_kernel_problem))
 for _name, _help in (('td3bc', "d3rlpy's TD3+BC"), ('iql', "d3rlpy's IQL"), ('cql', "d3rlpy's CQL (continuous)"),
                      ('bc', "d3rlpy's behaviour cloning")):
     register(OfflineEstimator(_name, _help))
+
+
+def j_hat_label(method: str) -> str:
+    """How progress bars, logs and topics name a method's Ĵ: averager POEM's is a pessimistic score, not a value."""
+    return 'Ĵ (pessimistic score)' if getattr(estimator(method), 'pessimistic', False) else 'Ĵ'
 
 
 def rebuild_actor(path: Path) -> torch.nn.Module:

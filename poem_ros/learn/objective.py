@@ -34,7 +34,7 @@ from poem_ros.settings import Setup
 __all__ = ['Problem', 'build_objective', 'state_map_of', 'build_mixture_problem', 'build_kernel_problem',
            'fit_ensemble',
            'initial_states', 'make_actor', 'actor_spec', 'member_objective', 'split_episodes', 'bootstrap_episodes',
-           'support_states', 'Log', 'no_log']
+           'support_states', 'Log', 'no_log', 'check_dims', 'optimiser_settings']
 
 Log = Callable[[str], None]
 
@@ -175,7 +175,7 @@ def fit_ensemble(setup: Setup, data: Transitions, seed: int,
     return models, bic
 
 
-def _check_dims(system: System, data: Transitions) -> None:
+def check_dims(system: System, data: Transitions) -> None:
     """Refuse empty data and data of other dimensions than the system's."""
     if len(data) == 0:
         raise DataError('no transitions to learn from')
@@ -184,7 +184,7 @@ def _check_dims(system: System, data: Transitions) -> None:
                         f'config {system.name} expects {system.state_dim}/{system.action_dim}')
 
 
-def _optimiser_settings(setup: Setup, data: Transitions, seed: int) -> OptimiserSettings:
+def optimiser_settings(setup: Setup, data: Transitions, seed: int) -> OptimiserSettings:
     """Adam settings, with the Ĵ range any policy could reach under the data's rewards."""
     rmin, rmax = float(data.rewards.min()), float(data.rewards.max())
     g = setup.gamma
@@ -199,7 +199,7 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
     """POEM's mixture(s) on the training split, the pessimistic ensemble objective with its density penalty,
     the held-out objective; ``semi`` ascends each member by the semi-gradient of its critic instead."""
     system = make_system(setup)
-    _check_dims(system, data)
+    check_dims(system, data)
     guard, seeds = setup.guard, Seeds(seed)
     train, held = split_episodes(data, guard.holdout_fraction, seed)
     sm = state_map_of(setup)
@@ -236,14 +236,14 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
             'support_states': len(support), 'ensemble': len(models), 'pessimism': guard.pessimism,
             'density_weight': guard.density_weight, 'method': setup.method}
     return Problem(setup, system, s0, objective, holdout, actor, spec, sm, scale,
-                   _optimiser_settings(setup, data, seed), fit_seconds, {'mixture.npz': first.to_numpy()}, summary, used,
+                   optimiser_settings(setup, data, seed), fit_seconds, {'mixture.npz': first.to_numpy()}, summary, used,
                    models)
 
 
 def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:
     """NOPG's kernel model over every transition, behind the same optimiser (no ensemble, guard or held-out split)."""
     system = make_system(setup)
-    _check_dims(system, data)
+    check_dims(system, data)
     sm = state_map_of(setup)
     s0 = initial_states(setup, data, seed)
     t0 = time.perf_counter()
@@ -262,7 +262,7 @@ def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = 
             'initial_states': len(s0), 'support_states': 0, 'ensemble': 1, 'pessimism': 0.0, 'density_weight': 0.0,
             'method': setup.method}
     return Problem(setup, system, s0, objective, None, actor, spec, sm, scale,
-                   _optimiser_settings(setup, data, seed), fit_seconds, files, summary, used)
+                   optimiser_settings(setup, data, seed), fit_seconds, files, summary, used)
 
 
 def build_objective(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:

@@ -99,13 +99,15 @@ class LearnerNode(Node):
 
     def _fit(self, bags: list[Path], out: Path) -> None:
         """Worker: read, fit, announce; every failure is reported on ~/progress, none escapes the thread."""
+        from poem_ros.learn.estimators import j_hat_label
         from poem_ros.learn.run import fit_bags, progress_figures
         total = self.cfg.gradient_steps
+        j_name = j_hat_label(self.cfg.method)
         t0 = time.perf_counter()
 
         def progress(row: dict[str, Any]) -> None:
             self._status(DiagnosticStatus.OK, f"iteration {row['iteration']}/{total}",
-                         {'iteration': row['iteration'], **progress_figures(row),
+                         {'iteration': row['iteration'], **progress_figures(row), 'j_hat_is': j_name,
                           'seconds': round(time.perf_counter() - t0, 3), 'run': out})
 
         try:
@@ -125,7 +127,7 @@ class LearnerNode(Node):
         self._status(DiagnosticStatus.OK, 'done', {'iterations': summary['iterations'],
                                                   'j_hat': summary['j_hat'], 'run': out})
         self.pub_policy.publish(String(data=str(actor.resolve())))
-        judged = f"Ĵ {summary['j_hat']:.6g}" if summary['j_hat'] is not None else self.cfg.method
+        judged = f"{j_name} {summary['j_hat']:.6g}" if summary['j_hat'] is not None else self.cfg.method
         self.get_logger().info(f'new actor {actor} ({judged}) announced on {self.pub_policy.topic_name}')
 
     def wait(self, timeout: float | None = None) -> bool:

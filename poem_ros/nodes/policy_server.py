@@ -134,6 +134,7 @@ class PolicyServerNode(Node):
         self.answered = 0
         self.ignored = 0
         self.nonfinite = 0
+        self.noise = np.random.default_rng(self.opts.seed)
         self.latencies_us: deque[float] = deque(maxlen=20000)
         self.delays_us: deque[float] = deque(maxlen=20000)
         self.dropped = 0
@@ -229,6 +230,8 @@ class PolicyServerNode(Node):
             self.get_logger().warning(f'actor output {action.tolist()} is not finite: zero effort sent '
                                       f'({self.nonfinite} so far)', throttle_duration_sec=2.0)
             action = np.zeros(self.spec.action_dim)
+        elif self.opts.explore_std > 0:
+            action = action + self.noise.normal(0.0, self.opts.explore_std, size=action.shape)
         action = self.system.clip_actions(action)[0]
         self.pub_cmd.publish(answer(msg, action))
         self.answered += 1

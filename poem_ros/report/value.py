@@ -62,4 +62,4 @@ def value_prediction(setup: Setup, data: Transitions, seed: int, actor: nn.Modul
     return {'relative_rmse': err, 'states': states.tolist(), 'v_hat': v_hat.tolist(), 'v_true': v_true.tolist(),
             'policy': policy, 'components': problem.model_summary['components'],
             'mixtures': problem.model_summary['ensemble'], 'integral': problem.model_summary['integral'],
-            'objective': problem.data_used}
+            'objective': problem.data_used, 'v_hat_is': problem.model_summary.get('j_hat_is', 'a value estimate')}

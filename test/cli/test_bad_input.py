@@ -298,7 +298,7 @@ def test_closed_stdout_is_no_traceback(work: Path, grid_bag: Path) -> None:
 
 def test_compare_refuses_an_unknown_method_and_a_bad_config_for(work: Path, grid_bag: Path) -> None:
     one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,sac', '--out', 'cmp'),
-                   'unknown method(s) sac', 'poem, nopg, semi, td3bc, iql, cql, bc')
+                   'unknown method(s) sac', 'poem, nopg, semi, averager, td3bc, iql, cql, bc')
     one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--config-for', 'nopg', '--out', 'cmp'),
                    '--config-for takes METHOD=FILE')
     one_error_line(poem(work, 'compare', '--data', 'missing-bag', '--out', 'cmp'), 'bag not found: missing-bag')
@@ -309,7 +309,7 @@ def test_compare_refuses_an_unknown_method_and_a_bad_config_for(work: Path, grid
 
 def test_unknown_method_in_config_is_one_line(work: Path, grid_bag: Path) -> None:
     (work / 'method.yaml').write_text('/**:\n  ros__parameters:\n    method: sac\n')
-    fit_fails(work, grid_bag.name, 'run-method', "'method' must be one of poem, nopg, semi, td3bc", extra=('--config', 'method.yaml'))
+    fit_fails(work, grid_bag.name, 'run-method', "'method' must be one of poem, nopg, semi, averager, td3bc", extra=('--config', 'method.yaml'))
 
 
 def test_a_baseline_without_d3rlpy_names_the_extra(work: Path, grid_bag: Path) -> None:

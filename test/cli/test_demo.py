@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from poem_ros.bags import read_transitions
@@ -53,3 +54,20 @@ def test_the_collected_bag_holds_every_transition_with_the_recorder_starved(tmp_
     assert len(data) == episodes and result['transitions'] == episodes
     assert result['exit_status'] == {'recorder': 0, 'policy_server': 0, 'learner': 0}
     assert result['closed_loop']['hanging_down_40'] == pytest.approx(result['offline']['hanging_down_40'], abs=1e-6)
+
+
+def test_rounds_explore_refit_every_bag_and_deploy_each_new_actor(tmp_path):
+    cfg = load_setup(overrides={**SMALL, 'evaluate': {'steps': 30, 'gym_episodes': 2, 'gym_steps': 20}})
+    result = run_demo(cfg, tmp_path / 'demo', 'random', 4, 20, seed=0, timeout=600.0, log=lambda _: None,
+                      rounds=2, explore_episodes=2, explore_std=0.5)
+    rounds = result['rounds']
+    assert [r['round'] for r in rounds] == [0, 1, 2]
+    assert [r['transitions'] for r in rounds] == [80, 120, 160]
+    assert [r['run'] for r in rounds] == [str(tmp_path / 'demo' / 'runs' / f'run_{i:04d}') for i in range(3)]
+    for r in rounds:
+        assert r['closed_loop'] == pytest.approx(r['offline']['hanging_down_30'], abs=1e-6)
+    explored = read_transitions([tmp_path / 'demo' / 'explore' / 'round_2' / 'bag_0000'], cfg)
+    assert len(explored) == 40 and explored.num_episodes == 2
+    assert abs(explored.actions).max() <= cfg.system.max_torque
+    first, second = (explored.actions[explored.episodes == e] for e in np.unique(explored.episodes))
+    assert not np.allclose(first, second)  # both start hanging down: only the exploration noise tells them apart

@@ -143,3 +143,31 @@ def test_behaviour_kinds():
     pend = load_setup()
     u = behaviour_policy(pend, make_system(pend), rng, kind='energy')(np.array([[np.pi, 0.0]]))
     assert u.shape == (1, 1) and abs(u[0, 0]) == 2.0
+
+
+def test_demonstrations_start_near_hanging_rest_with_noise_and_slips():
+    cfg = load_setup(overrides={'behavior': {'noise_std': 0.3, 'slip': 0.2}})
+    data = generate(cfg, episodes=10, steps=50, behavior='noisy-energy', seed=0)
+    starts = data.states[data.episode_starts]
+    assert np.all(np.abs(starts[:, 0] - np.pi) <= 0.3) and np.all(np.abs(starts[:, 1]) <= 0.3)
+    expert = behaviour_policy(cfg, make_system(cfg), np.random.default_rng(0), kind='energy')(data.states)
+    off = np.abs(data.actions - expert)[:, 0]
+    assert 0.1 < float(np.median(off)) < 0.4  # the noise
+    assert 0.1 < float(np.mean(off > 1.2)) < 0.3  # and the slips to random torques
+    with pytest.raises(ValueError, match='poem generate'):
+        behaviour_policy(cfg, make_system(cfg), np.random.default_rng(0), kind='mixed')
+
+
+def test_the_suite_stands_for_real_logs():
+    from poem_ros.envs.generators import SUITE, suite
+    sets = suite(load_setup(), seed=0)
+    assert list(sets) == list(SUITE)
+    assert [len(d) for d in sets.values()] == [7500, 800, 16000, 8000, 16000]
+    assert [d.num_episodes for d in sets.values()] == [7500, 800, 80, 40, 80]
+    mixed, demos = sets['mixed-16000'], sets['demos-8000']
+    starts = mixed.states[mixed.episode_starts]
+    assert np.all(np.abs(starts[40:, 0] - np.pi) <= 0.3)  # the second half: demonstrations
+    assert np.abs(starts[:40, 1]).max() > 0.5  # the first: random episodes from the whole start box
+    _assert_same(suite(load_setup(), seed=0)['demos-8000'], demos)
+    with pytest.raises(ValueError, match='pendulum'):
+        suite(load_setup(overrides=LQR_CFG), seed=0)

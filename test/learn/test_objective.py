@@ -6,6 +6,7 @@ import pytest
 import torch
 from tiny_lqr import LQR
 
+from poem_ros.core.averager import AveragerObjective
 from poem_ros.core.nopg import KernelObjective
 from poem_ros.core.poem import Objective, SemiGradientObjective
 from poem_ros.envs.generators import generate
@@ -16,7 +17,8 @@ from poem_ros.learn.seeds import Seeds
 from poem_ros.settings import METHODS, OFFLINE_RL, load_setup
 
 SMALL = {**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'},
-         'nopg': {'cv_bandwidths': 4, 'action_bandwidth_factor': 1.0}, 'guard': {'holdout_fraction': 0.0}}
+         'nopg': {'cv_bandwidths': 4, 'action_bandwidth_factor': 1.0}, 'guard': {'holdout_fraction': 0.0},
+         'averager': {'components': [2, 3], 'centres': 10, 'distil_steps': 50}}
 
 
 @pytest.fixture(scope='module')
@@ -33,12 +35,13 @@ def test_every_method_is_registered_once() -> None:
 
 
 @pytest.mark.parametrize('method, member', [('poem', Objective), ('semi', SemiGradientObjective),
-                                            ('nopg', KernelObjective)])
+                                            ('nopg', KernelObjective), ('averager', AveragerObjective)])
 def test_each_model_method_builds_its_own_objective(data, method: str, member: type) -> None:
     problem = build_objective(load_setup(None, overrides={**SMALL, 'method': method}), data, 0)
     assert all(isinstance(m, member) for m in problem.objective.members)
     assert problem.data_used['method'] == method and problem.initial_states.shape[1] == 2
-    assert set(problem.model_files) == {'kernels.npz' if method == 'nopg' else 'mixture.npz'}
+    files = {'nopg': 'kernels.npz', 'averager': 'averager.npz'}
+    assert set(problem.model_files) == {files.get(method, 'mixture.npz')}
 
 
 @pytest.mark.parametrize('method', OFFLINE_RL)
@@ -60,3 +63,27 @@ def test_seed_streams_are_distinct_per_purpose() -> None:
     streams = [s.mixture(0), s.mixture(1), s.bootstrap(0), s.split(), s.support(), s.holdout_mixture(),
                s.holdout_integral(), s.reference_integral()]
     assert len(set(streams)) == len(streams)
+
+
+def test_the_averager_says_what_it_chose_and_why(data) -> None:
+    lines: list[str] = []
+    setup = load_setup(None, overrides={**SMALL, 'method': 'averager'})
+    problem = build_objective(setup, data, 0, lines.append)
+    chosen = problem.model_summary['averager']
+    assert {'k_g', 'K', 'h', 'tau', 'H'} <= set(chosen)
+    assert all(chosen[key]['why'] for key in ('k_g', 'K', 'h', 'tau', 'H'))
+    assert chosen['k_g']['value'] in (2, 3) and set(chosen['k_g']['heldout_error']) == {'2', '3'}
+    assert 1 <= chosen['H']['value'] <= setup.averager.max_steps and chosen['K']['value'] == 10
+    for key in ('k_g', 'K', 'τ', 'H'):
+        assert sum(line.startswith(f'averager: {key} ') for line in lines) == 1
+    assert 'pessimistic' in problem.model_summary['j_hat_is']
+    guard = chosen['input_guard']
+    assert guard['value'] == (guard['action_variety'] < setup.averager.variety_floor) and guard['why']
+    off = build_objective(setup.override({'averager': {'input_guard': 'never'}}), data, 0).objective.members[0]
+    on = build_objective(setup.override({'averager': {'input_guard': 'always'}}), data, 0).objective.members[0]
+    assert off.inputs is None and on.inputs is not None
+    again = build_objective(setup, data, 0)
+    assert again.objective.evaluate(again.actor) == problem.objective.evaluate(problem.actor)
+    fixed = build_objective(setup.override({'averager': {'tau': 2.5, 'steps': 3, 'components': [3]}}), data, 0)
+    assert fixed.model_summary['averager']['tau'] == {'value': 2.5, 'why': 'averager.tau'}
+    assert fixed.model_summary['averager']['H']['value'] == 3 and fixed.model_summary['components'] == 3

@@ -77,17 +77,19 @@ def test_interrupted_fit_resumes_to_the_same_result(tmp_path: Path, setup) -> No
     assert [r['iteration'] for r in rows] == list(range(6))
 
 
-@pytest.mark.parametrize('method', ['nopg', 'semi'])
+@pytest.mark.parametrize('method', ['nopg', 'semi', 'averager'])
 def test_other_methods_write_the_same_run_and_raise_j_hat(tmp_path: Path, setup, method: str) -> None:
-    """NOPG's kernels and the semi-gradient sit behind the same optimiser and write the same files."""
+    """NOPG's kernels, the semi-gradient and the averager sit behind the same optimiser and write the same files."""
     cfg, data = setup
     cfg = load_setup(None, overrides={**OVERRIDES, 'method': method, 'guard': {'holdout_fraction': 0.0},
                                        'optimizer': {'iterations': 15, 'lr': 0.02},
-                                       'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0}})
+                                       'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0},
+                                       'averager': {'components': [4], 'centres': 40, 'distil_steps': 0}})
     summary = fit_run(cfg, data, tmp_path / method, seed=0)
     names = {p.name for p in (tmp_path / method).iterdir()}
     assert {'actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl', 'summary.json'} <= names
     assert ('kernels.npz' in names) == (method == 'nopg') and ('mixture.npz' in names) == (method == 'semi')
+    assert ('averager.npz' in names) == (method == 'averager')
     assert summary['method'] == method
     assert summary['components'] == (len(data) if method == 'nopg' else 4)
     rows = [json.loads(line) for line in (tmp_path / method / 'metrics.jsonl').read_text().splitlines()]

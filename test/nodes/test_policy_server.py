@@ -66,6 +66,17 @@ def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig
     assert server.answered == 2 and server.latency_summary()['count'] == 2
 
 
+def test_exploration_noise_is_seeded_and_stays_within_the_limits(ros_context, executor, rig, actor_file):
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'explore_std': 0.5,
+                                                               'seed': 3}})
+    _connected(executor, rig, server)
+    clean = 2.0 * math.tanh((-0.3 + 0.1) / 2.0)
+    noisy = [rig.answer(0.3, -0.2)[0] for _ in range(40)]
+    expected = np.clip(clean + np.random.default_rng(3).normal(0.0, 0.5, size=40), -2.0, 2.0)
+    assert noisy == pytest.approx(expected.tolist(), rel=1e-12)
+    assert 0.3 < float(np.std(noisy)) < 0.7
+
+
 def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, rig, actor_file):
     server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     _connected(executor, rig, server)

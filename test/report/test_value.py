@@ -102,3 +102,20 @@ def test_gradcheck_judges_the_j_hat_and_gradient_fit_ascends() -> None:
         actor.zero_grad()
         fit.objective.backward(actor)
         np.testing.assert_allclose(row['grad_hat'], actor.gain.grad.numpy(), rtol=1e-10)
+
+
+def test_the_averager_is_valued_and_gradchecked_as_it_is_fitted() -> None:
+    """poem value and poem gradcheck work for averager POEM, and say that its V̂ is a pessimistic score."""
+    torch.set_num_threads(1)
+    cfg = _config(1).override({'method': 'averager',
+                               'averager': {'components': [4], 'centres': 40, 'distil_steps': 0}})
+    data = generate(cfg, episodes=60, steps=6, seed=0)
+    out = value_prediction(cfg, data, 0)
+    assert 'pessimistic' in out['v_hat_is'] and np.isfinite(out['relative_rmse'])
+    assert out['integral'].startswith('averager')
+    checked = gradcheck(cfg, data, 3, 0)
+    fit = build_objective(cfg, data, 0)
+    for row in checked['policies']:
+        actor = LinearActor(2, 2, 'diagonal', torch.as_tensor(np.diag(row['params'])), None)
+        assert row['j_hat'] == pytest.approx(fit.objective.evaluate(actor)[0], rel=1e-12)
+        assert np.isfinite(row['angle_deg'])

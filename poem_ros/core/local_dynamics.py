@@ -1,0 +1,116 @@
+"""Dynamics and reward from a full-covariance mixture by GMR's local linear experts (POEM.md §5 e, §11).
+
+One joint mixture over (φ(s), a, r, φ(s′)), standardised, with full covariances: inside a component s′ depends
+linearly on (s, a), so ∂s′/∂a survives (the block constraint drops it).
+f̂(s, a) = Σ_i ε_i(x)[µ_i^{s′} + G_i(x − µ_i^x)] and r̂ likewise are GMR's conditional means. k_g is chosen by held-out one-step prediction error of f̂.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.mixture import EMSettings, fit_mixture
+from poem_ros.core.model import dequantize_actions, quantisation_scale
+from poem_ros.core.regression import GMR
+from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.errors import MixtureError
+
+__all__ = ['LocalDynamics', 'fit_local_dynamics', 'choose_components', 'joint_columns']
+
+
+@dataclass
+class LocalDynamics:
+    """f̂, r̂ on raw states and physical actions; ``state_scale`` standardises φ(s) and φ(s′) alike."""
+
+    gmr: GMR
+    state_map: StateMap
+    state_scale: Standardizer
+    action_scale: Standardizer
+    reward_mean: float
+    reward_std: float
+    action_low: torch.Tensor
+    action_high: torch.Tensor
+
+    def __post_init__(self) -> None:
+        """The χ columns of φ(s′) and r, stacked once: one matrix product predicts both."""
+        dm, da = self.state_map.model_dim, int(self.action_scale.mean.shape[0])
+        targets = [dm + da + 1 + j for j in range(dm)] + [dm + da]
+        self.chi = torch.stack([self.gmr.chi(t) for t in targets], dim=1)
+
+    @property
+    def k(self) -> int:
+        """Components of the mixture."""
+        return self.gmr.k
+
+    def z(self, raw_states: torch.Tensor) -> torch.Tensor:
+        """Standardised φ(s): the coordinates of the value basis."""
+        return self.state_scale(self.state_map.forward(raw_states))
+
+    def raw(self, z: torch.Tensor) -> torch.Tensor:
+        """Standardised φ coordinates (possibly off the angles' circles) back to raw states."""
+        return self.state_map.inverse(self.state_scale.inverse(z))
+
+    def clip(self, actions: torch.Tensor) -> torch.Tensor:
+        """Actions clipped to the limits, as the robot applies them."""
+        return torch.maximum(torch.minimum(actions, self.action_high), self.action_low)
+
+    def step(self, raw_states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(f̂(s, a) as raw states, r̂(s, a)) for rows; actions are clipped to the limits first."""
+        x = torch.cat([self.z(raw_states), self.action_scale(self.clip(actions))], dim=-1)
+        y = self.gmr.features(x) @ self.chi
+        return self.raw(y[:, :-1]), self.reward_mean + self.reward_std * y[:, -1]
+
+    def one_step_error(self, data: Transitions) -> float:
+        """Mean squared error of f̂'s standardised φ(s′) on transitions (what k_g is chosen by)."""
+        with torch.no_grad():
+            pred, _ = self.step(torch.as_tensor(data.states), torch.as_tensor(data.actions))
+            err = self.z(pred) - self.z(torch.as_tensor(data.next_states))
+        return float((err ** 2).sum(1).mean())
+
+
+def joint_columns(data: Transitions, state_map: StateMap, low: np.ndarray, high: np.ndarray,
+                  seed: int) -> np.ndarray:
+    """(φ(s), a, r, φ(s′)) in physical units, discrete logged actions spread over their bins."""
+    actions = data.actions
+    if quantisation_scale(actions, low, high) is not None:
+        actions = dequantize_actions(actions, low, high, np.random.default_rng(seed))
+    phi = state_map.forward(torch.as_tensor(data.states)).numpy()
+    phi_next = state_map.forward(torch.as_tensor(data.next_states)).numpy()
+    return np.concatenate([phi, actions, data.rewards[:, None], phi_next], axis=1)
+
+
+def fit_local_dynamics(data: Transitions, state_map: StateMap, k: int, low: np.ndarray, high: np.ndarray,
+                       em: EMSettings, scales: tuple[Standardizer, Standardizer] | None = None) -> LocalDynamics:
+    """EM with full covariances on the standardised joint; ``scales`` (φ(s), a) default to the data's own."""
+    joint = torch.as_tensor(joint_columns(data, state_map, low, high, em.seed))
+    dm, da = state_map.model_dim, data.action_dim
+    if scales is None:
+        both = Standardizer.fit(torch.cat([joint[:, :dm], joint[:, dm + da + 1:]], dim=0))
+        scales = (both, Standardizer.fit(joint[:, dm:dm + da]))
+    s_scale, a_scale = scales
+    r = joint[:, dm + da]
+    r_mean, r_std = float(r.mean()), float(r.std())
+    r_std = r_std if r_std > 1e-12 else 1.0
+    z = torch.cat([s_scale(joint[:, :dm]), a_scale(joint[:, dm:dm + da]), ((r - r_mean) / r_std)[:, None],
+                   s_scale(joint[:, dm + da + 1:])], dim=1)
+    mixture = fit_mixture(z.numpy(), k, EMSettings(None, em.ridge, em.tol, em.max_iter, em.kmeans_init, em.seed))
+    gmr = GMR(mixture, list(range(dm + da)))
+    return LocalDynamics(gmr, state_map, s_scale, a_scale, r_mean, r_std,
+                         torch.as_tensor(low, dtype=torch.float64), torch.as_tensor(high, dtype=torch.float64))
+
+
+def choose_components(train: Transitions, held: Transitions, state_map: StateMap, candidates: list[int],
+                      low: np.ndarray, high: np.ndarray, em: EMSettings) -> tuple[int, dict[int, float]]:
+    """The k_g of ``candidates`` whose f̂, fitted on ``train``, predicts ``held``'s next states best (standardised
+    squared error), and every candidate's error; candidates the training split cannot support are skipped."""
+    dim = 2 * state_map.model_dim + train.action_dim + 1
+    usable = [k for k in candidates if len(train) >= k * (dim + 1)]
+    if not usable:
+        raise MixtureError(f'{len(train)} training transitions cannot support any of k_g {candidates} in {dim} '
+                           f'dimensions (need {min(candidates) * (dim + 1)}); give averager.components a smaller k')
+    errors = {k: fit_local_dynamics(train, state_map, k, low, high, em).one_step_error(held) for k in usable}
+    return min(errors, key=errors.__getitem__), errors
