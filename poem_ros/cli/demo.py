@@ -43,10 +43,11 @@ class Watch:
 
     A node of its own (own rclpy Context, spun in a thread) on the children's domain, subscribed to ``/sim/status``
     (the messages the sim published), ``/recorder/status`` (the messages the recorder wrote) and
-    ``/learner/progress`` (a failed fit); all three are latched, so the last status reaches it however late it joins.
+    ``/learner/progress`` (a failed fit) and ``/policy_server/status`` (the actor served, the subscribers its command
+    publisher matched); all are latched, so the last status reaches it however late it joins.
     """
 
-    SIM, RECORDER, LEARNER = '/sim/status', '/recorder/status', '/learner/progress'
+    SIM, RECORDER, LEARNER, SERVER = '/sim/status', '/recorder/status', '/learner/progress', '/policy_server/status'
 
     def __init__(self, env: dict[str, str]) -> None:
         """Join the children's ROS domain and subscribe."""
@@ -63,7 +64,7 @@ class Watch:
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('poem_demo', context=self.context)
-        for topic in (self.SIM, self.RECORDER, self.LEARNER):
+        for topic in (self.SIM, self.RECORDER, self.LEARNER, self.SERVER):
             self.node.create_subscription(DiagnosticArray, topic, self._callback(topic), latched())
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -134,6 +135,26 @@ def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: st
             raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
                             f'see {dead[0].log}:\n{dead[0].tail()}')
     raise DemoError(f'{what}: {proc.name} did not finish within {timeout:.0f} s; see {proc.log}:\n{proc.tail()}')
+
+
+def _await_server(watch: Watch, procs: list[NodeProcess], what: str, timeout: float) -> None:
+    """Wait until the policy server serves an actor and its command publisher has matched the recorder (from the
+    writer's side: a reader can match a writer before the writer matches it, and the commands sent in between never
+    reach it), while the others keep running and no fit fails."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        _, values = watch.latest.get(Watch.SERVER, ('', {}))
+        if values.get('actor') and int(values.get('listeners', '0')) >= 1:
+            return
+        if watch.failure is not None:
+            raise DemoError(f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(procs)})')
+        dead = [p for p in procs if not p.running()]
+        if dead:
+            raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
+                            f'see {dead[0].log}:\n{dead[0].tail()}')
+        time.sleep(0.05)
+    raise DemoError(f'{what}: the policy server served no actor to the recorder within {timeout:.0f} s (log: '
+                    f'{logs_of(procs)})')
 
 
 def _await_recorded(watch: Watch, want: dict[str, int], recorder: NodeProcess, what: str, stall: float) -> None:
@@ -261,6 +282,8 @@ def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: 
         collect_s = time.monotonic() - t0
         log(f'demo: the bag holds every message the sim published ({_counted(collected)}) in {collect_s:.1f} s')
         first = phases.learn_and_deploy(bags, seed, 'deploy', log)
+        log(f"demo: {first['transitions']} transitions; closed-loop {first['key']} {first['closed_loop']:.1f} "
+            f"(offline {first['offline'].get(first['key'], float('nan')):.1f})")
         history = [first]
         for r in range(1, rounds + 1):
             t_r = time.monotonic()
@@ -316,11 +339,21 @@ class _Phases:
         self.watch.forget()
         recorder = self.start('recorder', params, logs, env=self.env, writes=(where,))
         procs = [recorder] + [self.start(n, params, logs, env=self.env) for n in drivers]
+        if 'policy_server' in drivers:
+            self._await_server(procs, what)
         sim = self.start('sim', params, logs, env=self.env)
         published, _ = _phase(what, sim, procs, recorder, self.watch, self.timeout, self.stall)
         bags = find_bags(where)  # more than one if the recorder split the collection (recorder.split_*)
         _check_bags(bags, published, self.cfg, what, where)
         return bags, published
+
+    def _await_server(self, procs: list[NodeProcess], what: str) -> None:
+        """The policy server serves an actor to the recorder before the sim starts; every node stopped on failure."""
+        try:
+            _await_server(self.watch, procs, what, self.timeout)
+        except DemoError:
+            stop_all([p for p in procs if p.running()])
+            raise
 
     def learn_and_deploy(self, bags: list[Path], seed: int, name: str, log: Callable[[str], None]) -> dict[str, Any]:
         """Learner (fits ``bags``, announces) + policy server + recorder + sim for evaluate.steps from µ0 into
@@ -342,6 +375,7 @@ class _Phases:
         self.watch.forget()
         recorder = self.start('recorder', deploy, logs, env=self.env, writes=(out / name,))
         procs = [recorder] + [self.start(n, deploy, logs, env=self.env) for n in ('policy_server', 'learner')]
+        self._await_server(procs, name)
         sim = self.start('sim', deploy, logs, env=self.env)
         deployed, statuses = _phase(name, sim, procs, recorder, self.watch, self.timeout, self.stall)
         deployed_bags = find_bags(out / name)

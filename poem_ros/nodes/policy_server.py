@@ -39,7 +39,8 @@ from poem_ros.bags.layout import state_spec, topic_names
 from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
-from poem_ros.nodes.runtime import NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of
+from poem_ros.nodes.runtime import (NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of,
+                                   status_array)
 
 __all__ = ['ActorError', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
@@ -147,10 +148,13 @@ class PolicyServerNode(Node):
         self._pending: tuple[torch.nn.Module, str] | None = None
         self.pub_latency = self.create_publisher(DiagnosticArray, '~/latency', reliable())
         self.pub_active = self.create_publisher(String, '~/active', latched())
+        self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
+        self._status_sent: dict[str, Any] | None = None
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
         self.create_subscription(String, self.opts.policy_topic, self._on_policy, latched())
         self.create_timer(min(0.1, self.opts.stale_after / 2), self._check_stale)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
+        self.create_timer(0.1, self._publish_status)
         if self.opts.actor and self.load(self.opts.actor):
             self._install_pending()
         else:
@@ -264,6 +268,17 @@ class PolicyServerNode(Node):
             out.update(sent_to_command_p50_us=float(d50), sent_to_command_p99_us=float(d99),
                        sent_to_command_max_us=float(delay.max()))
         return out
+
+    def _publish_status(self) -> None:
+        """``~/status`` (latched) when it changes: the actor served and how many subscribers its command publisher
+        has matched (``listeners``: from the writer's side, so a recorder counted there receives the first command —
+        what ``poem demo`` waits for before it starts the sim)."""
+        values = {'actor': self.actor_path, 'answered': self.answered,
+                  'listeners': self.pub_cmd.get_subscription_count() if self.pub_cmd is not None else 0}
+        if values == self._status_sent:
+            return
+        self._status_sent = values
+        self.pub_status.publish(status_array(self, 'serving' if self.actor is not None else 'waiting', values))
 
     def _report(self) -> None:
         """Latency and counts on ~/latency."""

@@ -77,6 +77,22 @@ def test_exploration_noise_is_seeded_and_stays_within_the_limits(ros_context, ex
     assert 0.3 < float(np.std(noisy)) < 0.7
 
 
+def test_status_says_the_actor_and_the_listeners_its_commands_reach(ros_context, executor, rig, actor_file):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from poem_ros.nodes.runtime import latched, status_values
+    seen = []
+    rig.node.create_subscription(DiagnosticArray, '/policy_server/status', lambda m: seen.append(status_values(m)),
+                                 latched())
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    _connected(executor, rig, server)
+    assert spin_until(executor, lambda: bool(seen) and seen[-1][1]['listeners'] == '1', timeout=10.0)
+    message, values = seen[-1]
+    assert message == 'serving' and values['actor'] == str(actor_file) and values['answered'] == '0'
+    rig.answer(0.3, -0.2)
+    assert spin_until(executor, lambda: seen[-1][1]['answered'] == '1', timeout=10.0)
+
+
 def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, rig, actor_file):
     server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     _connected(executor, rig, server)
