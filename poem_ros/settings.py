@@ -213,6 +213,9 @@ class AveragerSettings:
     variety_floor: float = setting(0.7, "input_guard auto: action variety (median std of the logged actions of a "
                                    "state's 16 nearest logged states, over a uniform action's std) below which the "
                                    'guard is on', minimum=0.0)
+    finish: str = setting('auto', 'optimizer.iterations of the exact gradient after the distillation: always, never, '
+                          'or auto (not where the input guard is on: on narrow data the gradient exploits the model '
+                          'more than it refines the actor)', choices=('auto', 'always', 'never'))
     action_levels: int = setting(17, 'value iteration: candidate actions per centre (one action: evenly spaced '
                                  'levels; more: a Sobol set plus nearby logged actions)', minimum=2)
     distil_steps: int = setting(6000, "regression steps distilling value iteration's greedy actions into the actor "

@@ -231,6 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                        'baselines run baselines.steps)')
     cmp_.add_argument('--threads', type=int, default=2, help='torch threads of each fit (default 2; use 1 while '
                                                               'other jobs share the cores)')
+    cmp_.add_argument('--reference', action='append', default=[], metavar='LABEL=SCORE',
+                      help="a known score drawn as a dashed line and listed under the table, e.g. 'DP oracle=-301' "
+                           '(repeatable; given, not measured)')
     cmp_.add_argument('--out', type=Path, required=True, help='directory for runs, compare.json/.md/.png')
     cmp_.add_argument('--json', action='store_true')
 
@@ -570,6 +573,7 @@ def _cmd_config(a: argparse.Namespace) -> int:
 
 def _cmd_compare(a: argparse.Namespace) -> int:
     from poem_ros.report.compare import compare, merge
+    _references(a.reference)  # refused before anything runs
     if a.merge:
         if a.data:
             raise UsageError('give either --data (fit and judge) or --merge (combine earlier results), not both')
@@ -628,12 +632,27 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     return _report_compare(result, a)
 
 
+def _references(items: list[str]) -> dict[str, float]:
+    """--reference LABEL=SCORE items as a dict; a malformed one is a usage error."""
+    out = {}
+    for item in items:
+        label, sep, value = item.rpartition('=')
+        try:
+            out[label.strip()] = float(value)
+        except ValueError:
+            label = ''
+        if not sep or not label.strip():
+            raise UsageError(f'--reference takes LABEL=SCORE, e.g. "DP oracle=-301", got {item!r}')
+    return out
+
+
 def _report_compare(result: dict[str, Any], a: argparse.Namespace) -> int:
     """Write OUT/compare.md and compare.png and print the table (or its JSON)."""
     from poem_ros.report.compare import markdown_table, plot_compare
-    table = markdown_table(result)
+    references = _references(a.reference)
+    table = markdown_table(result, references)
     (a.out / 'compare.md').write_text(table)
-    plot = plot_compare(result, a.out / 'compare.png')
+    plot = plot_compare(result, a.out / 'compare.png', references)
     if a.json:
         print(json.dumps(result['table'], default=float))
     else:

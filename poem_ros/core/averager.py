@@ -4,8 +4,9 @@ A state s (z = standardised φ(s)) is the softmax over its m nearest centres' lo
 unknown logit −τ²/2; the unknown state is absorbing at v_⊥ = r_min/(1 − γ). For a policy, each centre is moved
 H model steps (f̂ of :mod:`~poem_ros.core.local_dynamics`): P (K × K, m non-zeros a row, row sum ≤ 1) and r
 give v = (I − γ^H P)⁻¹ r, always solvable. The exact gradient is that of the surrogate
-Σ_j µ_j [r_j + γ^H (P v)_j] with v and µ = Λ⁻ᵀe0 held fixed (e0 is θ-free: the basis is on states only). Value iteration at the centres
-over candidate actions initialises the actor. Neighbours come from a k-d tree, never all pairs.
+Σ_j µ_j [r_j + γ^H (P v)_j] with v and µ = Λ⁻ᵀe0 held fixed (e0 is θ-free: the basis is on states only). Value
+iteration at the centres over candidate actions initialises the actor. Neighbours come from a k-d tree, never all
+pairs. An optional input guard sends a model step from an (s, a) unlike the logged ones to the unknown state too.
 """
 
 from __future__ import annotations
@@ -23,8 +24,7 @@ from poem_ros.core.dataset import Transitions
 from poem_ros.core.local_dynamics import LocalDynamics
 
 __all__ = ['CentreBasis', 'AveragerObjective', 'fit_centres', 'choose_tau', 'action_reach', 'choose_steps',
-           'action_variety', 'action_box', 'candidate_actions',
-           'value_iteration', 'distil']
+           'action_variety', 'action_box', 'candidate_actions', 'value_iteration', 'distil']
 
 
 @dataclass
@@ -121,8 +121,7 @@ def candidate_actions(centres: np.ndarray, states: np.ndarray, actions: np.ndarr
     """(K, A, da) actions value iteration tries at each centre, in the box [low, high]: one action dimension,
     ``levels`` evenly spaced levels; more, a Sobol set of ``levels`` points (rounded up to a power of 2) plus the
     actions of the 8 logged states nearest the centre. ``centres`` and the logged ``states`` are in the basis's
-    standardised coordinates. (The nearby logged actions with one action dimension too, on the demonstrations:
-    −381, −3096, −398 against −388, −384, −398 without.)"""
+    standardised coordinates."""
     k, da = centres.shape[0], actions.shape[1]
     if da == 1:
         return np.broadcast_to(np.linspace(low, high, levels).reshape(1, levels, 1), (k, levels, 1)).copy()

@@ -10,7 +10,7 @@ iteration at the centres, distilled by regression; the one optimiser finishes it
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -21,6 +21,7 @@ from poem_ros.core.averager import (AveragerObjective, CentreBasis, action_box, 
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.local_dynamics import LocalDynamics, choose_components, fit_local_dynamics, joint_columns
 from poem_ros.core.mixture import EMSettings
+from poem_ros.core.optimise import OptimiserSettings
 from poem_ros.core.poem import EnsembleObjective
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError
@@ -159,6 +160,20 @@ def _initialise(setup: Setup, member: AveragerObjective, actor: torch.nn.Module,
             'value_iteration_j': float(member.e0.numpy() @ v_star) + member.e0_unknown * member.v_unknown}
 
 
+def _finish(setup: Setup, data: Transitions, seed: int, guarded: bool, log: Log) -> tuple[OptimiserSettings,
+                                                                                         dict[str, Any]]:
+    """The optimiser's settings: optimizer.iterations of the exact gradient, or none where averager.finish says
+    (auto: none where the input guard is on)."""
+    settings, mode = optimiser_settings(setup, data, seed), setup.averager.finish
+    skip = mode == 'never' or (mode == 'auto' and guarded)
+    why = f'averager.finish {mode}' + (' and the input guard is on' if mode == 'auto' and guarded else '')
+    if skip:
+        settings = replace(settings, iterations=0)
+    log(f"averager: {'no exact-gradient finish' if skip else f'{settings.iterations} exact-gradient iterations'} — "
+        f'{why}')
+    return settings, {'iterations': settings.iterations, 'why': why}
+
+
 def _files(dynamics: LocalDynamics, state: _Basis, centres_raw: torch.Tensor) -> dict[str, dict[str, np.ndarray]]:
     """averager.npz: the dynamics mixture, its scales and the centres."""
     return {'averager.npz': {**dynamics.gmr.mixture.to_numpy(), 'centres': state.centres,
@@ -191,14 +206,14 @@ def build_averager_problem(setup: Setup, data: Transitions, seed: int, log: Log 
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
     init = _initialise(setup, member, actor, data, box, seed, log)
     fit_seconds = time.perf_counter() - t0
+    settings, finish_choice = _finish(setup, data, seed, inputs is not None, log)
     chosen = {'k_g': k_choice, **state.chosen, 'H': steps_choice, 'v_unknown': v_unknown, 'input_guard': guard_choice,
-              'initialisation': init}
+              'initialisation': init, 'finish': finish_choice}
     summary = {'components': dynamics.k, 'bic': {}, 'ensemble': 1, 'integral': f'averager (H {steps})',
                'mixture_converged': bool(dynamics.gmr.mixture.converged),
                'em_iterations': len(dynamics.gmr.mixture.history), 'averager': chosen, 'j_hat_is': J_HAT_PESSIMISTIC}
     used = {'transitions': len(data), 'train_transitions': len(data), 'held_out_transitions': 0,
             'initial_states': len(s0), 'support_states': state.basis.k, 'ensemble': 1, 'pessimism': 0.0,
             'density_weight': 0.0, 'method': setup.method}
-    return Problem(setup, system, s0, EnsembleObjective([member]), None, actor, spec, sm, scale,
-                   optimiser_settings(setup, data, seed), fit_seconds, _files(dynamics, state, centres_raw), summary,
-                   used)
+    return Problem(setup, system, s0, EnsembleObjective([member]), None, actor, spec, sm, scale, settings, fit_seconds,
+                   _files(dynamics, state, centres_raw), summary, used)

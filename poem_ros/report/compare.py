@@ -128,9 +128,9 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
             'configs': {k: v for r in results for k, v in r.get('configs', {}).items()}, 'table': table, 'cells': cells}
 
 
-def markdown_table(result: dict[str, Any]) -> str:
+def markdown_table(result: dict[str, Any], references: dict[str, float] | None = None) -> str:
     """method × dataset → mean ± std of the score [min … max], the second figure (gymnasium's mean, where the system
-    has one), steps, wall time, peak memory."""
+    has one), steps, wall time, peak memory; then the given reference scores (e.g. a known optimum)."""
     score = result['score']
     aggs = [agg for row in result['table'].values() for agg in row.values()]
     extra = next((k for agg in aggs for k in agg if k.startswith('gym_mean_')), None)
@@ -147,11 +147,13 @@ def markdown_table(result: dict[str, Any]) -> str:
             lines.append(f"| {dname} | {method} | {agg['mean']:.1f} ± {agg['std']:.1f} (n={agg['seeds']}) | "
                          f"{agg['min']:.1f} … {agg['max']:.1f} |{second} {agg['gradient_steps']} | "
                          f"{agg['wall_s']:.0f} | {agg['peak_mb']:.0f} |")
+    lines += [f'\n{label}: {score} {value:.1f} (given, not measured here)' for label, value in (references or {}).items()]
     return '\n'.join(lines) + '\n'
 
 
-def plot_compare(result: dict[str, Any], path: Path) -> Path:
-    """Grouped bars of the mean score per dataset and method, every seed as a dot."""
+def plot_compare(result: dict[str, Any], path: Path, references: dict[str, float] | None = None) -> Path:
+    """Grouped bars of the mean score per dataset and method, every seed as a dot, the given references as dashed
+    lines."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -172,6 +174,8 @@ def plot_compare(result: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel(result['score'] + ' (higher is better)')
     ax.set_title('same data, judged on the true system', fontsize=10)
     ax.axhline(0.0, color='0.5', lw=0.5)
+    for label, value in (references or {}).items():
+        ax.axhline(value, color='k', ls='--', lw=0.8, label=f'{label} {value:g}')
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

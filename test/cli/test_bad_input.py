@@ -209,6 +209,8 @@ def test_value_of_an_actor_that_is_not_a_run(work: Path, grid_bag: Path) -> None
 
 
 def test_empty_directory_is_not_a_bag(work: Path) -> None:
+    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--reference', 'oracle', '--out', 'cmp'),
+                   '--reference takes LABEL=SCORE')
     (work / 'empty').mkdir()
     fit_fails(work, 'empty', 'run-empty', 'empty', 'is not a bag')
 
@@ -304,7 +306,18 @@ def test_compare_refuses_an_unknown_method_and_a_bad_config_for(work: Path, grid
     one_error_line(poem(work, 'compare', '--data', 'missing-bag', '--out', 'cmp'), 'bag not found: missing-bag')
     one_error_line(poem(work, 'compare', '--out', 'cmp'), 'needs --data BAG')
     one_error_line(poem(work, 'compare', '--merge', 'nowhere', '--out', 'cmp'), 'no compare.json in nowhere')
+    (work / 'no-bags-here').mkdir(exist_ok=True)
+    one_error_line(poem(work, 'compare', '--suite', 'no-bags-here', '--out', 'cmp'),
+                   'no bags (directories with metadata.yaml)')
+    one_error_line(poem(work, 'compare', '--suite', 'nothing', '--out', 'cmp'), '--suite nothing is not a directory')
     assert not (work / 'cmp').exists()
+
+
+def test_generate_suite_refuses_other_options_and_other_systems(work: Path) -> None:
+    one_error_line(poem(work, 'generate', 'pendulum', '--suite', '--grid', '10x10x3', '--out', 'suite'),
+                   '--suite makes its own datasets')
+    one_error_line(poem(work, 'generate', 'lqr', '--suite', '--out', 'suite'), "the dataset suite is the pendulum's")
+    assert not (work / 'suite').exists()
 
 
 def test_unknown_method_in_config_is_one_line(work: Path, grid_bag: Path) -> None:

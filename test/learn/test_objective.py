@@ -79,9 +79,14 @@ def test_the_averager_says_what_it_chose_and_why(data) -> None:
     assert 'pessimistic' in problem.model_summary['j_hat_is']
     guard = chosen['input_guard']
     assert guard['value'] == (guard['action_variety'] < setup.averager.variety_floor) and guard['why']
-    off = build_objective(setup.override({'averager': {'input_guard': 'never'}}), data, 0).objective.members[0]
-    on = build_objective(setup.override({'averager': {'input_guard': 'always'}}), data, 0).objective.members[0]
-    assert off.inputs is None and on.inputs is not None
+    off = build_objective(setup.override({'averager': {'input_guard': 'never'}}), data, 0)
+    on = build_objective(setup.override({'averager': {'input_guard': 'always'}}), data, 0)
+    assert off.objective.members[0].inputs is None and on.objective.members[0].inputs is not None
+    assert (off.settings.iterations, on.settings.iterations) == (setup.optimizer.iterations, 0)  # finish: auto
+    kept = build_objective(setup.override({'averager': {'input_guard': 'always', 'finish': 'always'}}), data, 0)
+    assert kept.settings.iterations == setup.optimizer.iterations
+    assert kept.model_summary['averager']['finish'] == {'iterations': setup.optimizer.iterations,
+                                                        'why': 'averager.finish always'}
     again = build_objective(setup, data, 0)
     assert again.objective.evaluate(again.actor) == problem.objective.evaluate(problem.actor)
     fixed = build_objective(setup.override({'averager': {'tau': 2.5, 'steps': 3, 'components': [3]}}), data, 0)

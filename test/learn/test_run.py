@@ -84,7 +84,8 @@ def test_other_methods_write_the_same_run_and_raise_j_hat(tmp_path: Path, setup,
     cfg = load_setup(None, overrides={**OVERRIDES, 'method': method, 'guard': {'holdout_fraction': 0.0},
                                        'optimizer': {'iterations': 15, 'lr': 0.02},
                                        'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0},
-                                       'averager': {'components': [4], 'centres': 40, 'distil_steps': 0}})
+                                       'averager': {'components': [4], 'centres': 40, 'distil_steps': 0,
+                                                    'input_guard': 'never'}})
     summary = fit_run(cfg, data, tmp_path / method, seed=0)
     names = {p.name for p in (tmp_path / method).iterdir()}
     assert {'actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl', 'summary.json'} <= names

@@ -67,6 +67,15 @@ def test_plot_renders(result, tmp_path: Path) -> None:
     _, res = result
     path = plot_compare(res, tmp_path / 'c.png')
     assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    with_line = plot_compare(res, tmp_path / 'r.png', {'DP oracle': -301.0})
+    assert with_line.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_references_are_listed_as_given(result) -> None:
+    _, res = result
+    table = markdown_table(res, {'DP oracle': -301.0})
+    assert table.rstrip().endswith(f"DP oracle: {res['score']} -301.0 (given, not measured here)")
+    assert 'DP oracle' not in markdown_table(res)
 
 
 def test_a_d3rlpy_baseline_is_a_cell_like_any_other(tmp_path: Path) -> None:
