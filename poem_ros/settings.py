@@ -102,7 +102,7 @@ class BehaviorSettings:
     """The behaviour that generates data (poem generate, the behaviour node)."""
 
     kind: str = setting('random', 'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | noisy-energy '
-                        '(swing-up demonstrations: + noise_std noise, slip of the steps random) | mixed (half the '
+                        '(swing-up demonstrations: + noise_std noise, a slip fraction of random steps) | mixed (half the '
                         'episodes random, half noisy-energy; poem generate only) | zero | sweep (one action level per '
                         'episode, node only)',
                         choices=('random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero', 'sweep'))

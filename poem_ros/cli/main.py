@@ -521,6 +521,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     from poem_ros.envs.systems import make_system
     from poem_ros.report.bench import bench_integrals, bench_mixture
     cfg = _config(a.config)
+    if cfg.method not in ('poem', 'semi'):  # the integrals are those of POEM's mixture, whatever the file fits with
+        cfg = cfg.override({'method': 'poem'})
     grid = make_system(cfg).grid_data
     if a.quick:
         data = (generate(cfg, grid=(10, 10, 3), seed=a.seed) if grid

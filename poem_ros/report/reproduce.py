@@ -72,8 +72,9 @@ class Sizes:
 
 def _configs(sizes: Sizes) -> dict[str, dict[str, Any]]:
     """The shipped pendulum and LQR configs with the report's sizes applied, both with POEM's exact gradient
-    (the thesis's method; the shipped pendulum file itself learns with the semi-gradient)."""
-    pend = load_setup(packaged_config('pendulum.yaml'), overrides={'method': 'poem'})
+    (the thesis's method; the shipped pendulum file itself learns with averager POEM, whose 200 iterations finish a
+    value-iteration start: the report keeps the 400 it always ran from scratch)."""
+    pend = load_setup(packaged_config('pendulum.yaml'), overrides={'method': 'poem', 'optimizer': {'iterations': 400}})
     lqr = load_setup(packaged_config('lqr.yaml'))
     common = {'evaluate': {'value_grid': sizes.value_grid, 'value_horizon': sizes.value_horizon},
               'gradcheck': {'rollout_steps': sizes.rollout_steps}, 'guard': {'eval_every': sizes.eval_every}}
