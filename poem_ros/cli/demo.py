@@ -118,6 +118,16 @@ def _params(cfg: Setup, over: dict[str, Any], path: Path) -> Path:
     return path
 
 
+def _check_others(watch: Watch, others: list[NodeProcess], what: str) -> None:
+    """Raise if the learner reported a failed fit or one of ``others`` has exited, naming its log."""
+    if watch.failure is not None:
+        raise DemoError(f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(others)})')
+    dead = [p for p in others if not p.running()]
+    if dead:
+        raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
+                        f'see {dead[0].log}:\n{dead[0].tail()}')
+
+
 def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: str, watch: Watch) -> None:
     """Wait for ``proc`` to exit 0 while the others keep running and the learner reports no failed fit; raise
     naming the culprit's log."""
@@ -128,12 +138,7 @@ def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: st
             if rc != 0:
                 raise DemoError(f'{what}: {proc.name} exited with status {rc}; see {proc.log}:\n{proc.tail()}')
             return
-        if watch.failure is not None:
-            raise DemoError(f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(others)})')
-        dead = [p for p in others if not p.running()]
-        if dead:
-            raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
-                            f'see {dead[0].log}:\n{dead[0].tail()}')
+        _check_others(watch, others, what)
     raise DemoError(f'{what}: {proc.name} did not finish within {timeout:.0f} s; see {proc.log}:\n{proc.tail()}')
 
 
@@ -146,12 +151,7 @@ def _await_server(watch: Watch, procs: list[NodeProcess], what: str, timeout: fl
         _, values = watch.latest.get(Watch.SERVER, ('', {}))
         if values.get('actor') and int(values.get('listeners', '0')) >= 1:
             return
-        if watch.failure is not None:
-            raise DemoError(f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(procs)})')
-        dead = [p for p in procs if not p.running()]
-        if dead:
-            raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
-                            f'see {dead[0].log}:\n{dead[0].tail()}')
+        _check_others(watch, procs, what)
         time.sleep(0.05)
     raise DemoError(f'{what}: the policy server served no actor to the recorder within {timeout:.0f} s (log: '
                     f'{logs_of(procs)})')

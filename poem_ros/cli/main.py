@@ -636,15 +636,16 @@ def _cmd_compare(a: argparse.Namespace) -> int:
 
 def _references(items: list[str]) -> dict[str, float]:
     """--reference LABEL=SCORE items as a dict; a malformed one is a usage error."""
-    out = {}
+    out: dict[str, float] = {}
     for item in items:
-        label, sep, value = item.rpartition('=')
+        label, _, value = item.rpartition('=')
         try:
-            out[label.strip()] = float(value)
+            score = float(value)
         except ValueError:
             label = ''
-        if not sep or not label.strip():
+        if not label.strip():
             raise UsageError(f'--reference takes LABEL=SCORE, e.g. "DP oracle=-301", got {item!r}')
+        out[label.strip()] = score
     return out
 
 

@@ -227,12 +227,6 @@ class AveragerObjective:
         (scale * surrogate).backward()
         return self._j(v)
 
-    def autograd_j(self, actor: nn.Module) -> torch.Tensor:
-        """Ĵ with autograd through a dense solve: the reference the surrogate's gradient is tested against."""
-        r, idx, w, _ = self.backup(actor)
-        lam = torch.eye(self.basis.k, dtype=torch.float64) - self.discount * self.basis.matrix(idx, w)
-        return self.e0 @ torch.linalg.solve(lam, r) + self.e0_unknown * self.v_unknown
-
 
 def value_iteration(objective: AveragerObjective, candidates: np.ndarray, tol: float = 1e-6,
                     max_iter: int = 5000) -> tuple[np.ndarray, np.ndarray, int]:

@@ -7,7 +7,7 @@ f̂(s, a) = Σ_i ε_i(x)[µ_i^{s′} + G_i(x − µ_i^x)] and r̂ likewise are G
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -19,7 +19,7 @@ from poem_ros.core.regression import GMR
 from poem_ros.core.representation import StateMap, Standardizer
 from poem_ros.errors import MixtureError
 
-__all__ = ['LocalDynamics', 'fit_local_dynamics', 'choose_components', 'joint_columns']
+__all__ = ['LocalDynamics', 'fit_local_dynamics', 'choose_components', 'joint_columns', 'spread_actions']
 
 
 @dataclass
@@ -72,32 +72,36 @@ class LocalDynamics:
         return float((err ** 2).sum(1).mean())
 
 
+def spread_actions(data: Transitions, low: np.ndarray, high: np.ndarray, seed: int) -> np.ndarray:
+    """The logged actions, discrete ones spread uniformly over their bins (seeded): what the mixture models."""
+    if quantisation_scale(data.actions, low, high) is None:
+        return data.actions
+    return dequantize_actions(data.actions, low, high, np.random.default_rng(seed))
+
+
 def joint_columns(data: Transitions, state_map: StateMap, low: np.ndarray, high: np.ndarray,
                   seed: int) -> np.ndarray:
     """(φ(s), a, r, φ(s′)) in physical units, discrete logged actions spread over their bins."""
-    actions = data.actions
-    if quantisation_scale(actions, low, high) is not None:
-        actions = dequantize_actions(actions, low, high, np.random.default_rng(seed))
+    actions = spread_actions(data, low, high, seed)
     phi = state_map.forward(torch.as_tensor(data.states)).numpy()
     phi_next = state_map.forward(torch.as_tensor(data.next_states)).numpy()
     return np.concatenate([phi, actions, data.rewards[:, None], phi_next], axis=1)
 
 
 def fit_local_dynamics(data: Transitions, state_map: StateMap, k: int, low: np.ndarray, high: np.ndarray,
-                       em: EMSettings, scales: tuple[Standardizer, Standardizer] | None = None) -> LocalDynamics:
-    """EM with full covariances on the standardised joint; ``scales`` (φ(s), a) default to the data's own."""
+                       em: EMSettings) -> LocalDynamics:
+    """EM with full covariances on the standardised joint (φ(s) and φ(s′) share one scale, so f̂ maps the basis's
+    coordinates into themselves)."""
     joint = torch.as_tensor(joint_columns(data, state_map, low, high, em.seed))
     dm, da = state_map.model_dim, data.action_dim
-    if scales is None:
-        both = Standardizer.fit(torch.cat([joint[:, :dm], joint[:, dm + da + 1:]], dim=0))
-        scales = (both, Standardizer.fit(joint[:, dm:dm + da]))
-    s_scale, a_scale = scales
+    s_scale = Standardizer.fit(torch.cat([joint[:, :dm], joint[:, dm + da + 1:]], dim=0))
+    a_scale = Standardizer.fit(joint[:, dm:dm + da])
     r = joint[:, dm + da]
     r_mean, r_std = float(r.mean()), float(r.std())
     r_std = r_std if r_std > 1e-12 else 1.0
     z = torch.cat([s_scale(joint[:, :dm]), a_scale(joint[:, dm:dm + da]), ((r - r_mean) / r_std)[:, None],
                    s_scale(joint[:, dm + da + 1:])], dim=1)
-    mixture = fit_mixture(z.numpy(), k, EMSettings(None, em.ridge, em.tol, em.max_iter, em.kmeans_init, em.seed))
+    mixture = fit_mixture(z.numpy(), k, replace(em, block_split=None))
     gmr = GMR(mixture, list(range(dm + da)))
     return LocalDynamics(gmr, state_map, s_scale, a_scale, r_mean, r_std,
                          torch.as_tensor(low, dtype=torch.float64), torch.as_tensor(high, dtype=torch.float64))

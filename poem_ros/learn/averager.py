@@ -19,7 +19,7 @@ import torch
 from poem_ros.core.averager import (AveragerObjective, CentreBasis, action_box, action_reach, action_variety,
                                     candidate_actions, choose_steps, choose_tau, distil, fit_centres, value_iteration)
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.local_dynamics import LocalDynamics, choose_components, fit_local_dynamics, joint_columns
+from poem_ros.core.local_dynamics import LocalDynamics, choose_components, fit_local_dynamics, spread_actions
 from poem_ros.core.mixture import EMSettings
 from poem_ros.core.optimise import OptimiserSettings
 from poem_ros.core.poem import EnsembleObjective
@@ -126,9 +126,7 @@ def _input_guard(setup: Setup, data: Transitions, dynamics: LocalDynamics, z: np
         log(f'averager: input guard off — {why}')
         return None, {'value': False, 'why': why, 'action_variety': variety}
     system = make_system(setup)
-    joint = joint_columns(data, state_map_of(setup), system.action_low, system.action_high, Seeds(seed).mixture())
-    dm = dynamics.state_map.model_dim
-    actions = torch.as_tensor(joint[:, dm:dm + data.action_dim])
+    actions = torch.as_tensor(spread_actions(data, system.action_low, system.action_high, Seeds(seed).mixture()))
     with torch.no_grad():
         x = torch.cat([torch.as_tensor(z), dynamics.action_scale(actions)], dim=1).numpy()
     centres, h, spacing = fit_centres(x, count, Seeds(seed).support() + 1, av.bandwidth)
@@ -140,14 +138,13 @@ def _input_guard(setup: Setup, data: Transitions, dynamics: LocalDynamics, z: np
     return basis, {'value': True, 'why': why, 'action_variety': variety, 'h': h, 'tau': basis.tau}
 
 
-def _initialise(setup: Setup, member: AveragerObjective, actor: torch.nn.Module, data: Transitions,
+def _initialise(setup: Setup, member: AveragerObjective, actor: torch.nn.Module, data: Transitions, z: np.ndarray,
                 box: tuple[np.ndarray, np.ndarray], seed: int, log: Log) -> dict[str, Any]:
-    """Value iteration at the centres over candidate actions, its greedy actions distilled into the actor."""
+    """Value iteration at the centres over candidate actions (``z``: the logged states in the basis's coordinates),
+    its greedy actions distilled into the actor."""
     av = setup.averager
     if av.distil_steps == 0:
         return {'distil_steps': 0}
-    with torch.no_grad():
-        z = member.dynamics.z(torch.as_tensor(data.states)).numpy()
     cands = candidate_actions(member.basis.centres.numpy(), z, data.actions, *box, av.action_levels,
                               Seeds(seed).policies())
     greedy, v_star, sweeps = value_iteration(member, cands)
@@ -204,7 +201,7 @@ def build_averager_problem(setup: Setup, data: Transitions, seed: int, log: Log 
     member = AveragerObjective(dynamics, state.basis, centres_raw, torch.as_tensor(s0), setup.gamma, steps,
                                v_unknown, inputs)
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
-    init = _initialise(setup, member, actor, data, box, seed, log)
+    init = _initialise(setup, member, actor, data, z, box, seed, log)
     fit_seconds = time.perf_counter() - t0
     settings, finish_choice = _finish(setup, data, seed, inputs is not None, log)
     chosen = {'k_g': k_choice, **state.chosen, 'H': steps_choice, 'v_unknown': v_unknown, 'input_guard': guard_choice,

@@ -52,6 +52,8 @@ class Estimator:
 
     name: str
     help: str
+    pessimistic: bool = False
+    """Whether its Ĵ is a pessimistic score rather than a value estimate."""
 
     def build(self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log) -> obj.Problem:
         """The objective this estimator ascends."""
@@ -219,7 +221,7 @@ for _name, _help in (('td3bc', "d3rlpy's TD3+BC"), ('iql', "d3rlpy's IQL"), ('cq
 
 def j_hat_label(method: str) -> str:
     """How progress bars, logs and topics name a method's Ĵ: averager POEM's is a pessimistic score, not a value."""
-    return 'Ĵ (pessimistic score)' if getattr(estimator(method), 'pessimistic', False) else 'Ĵ'
+    return 'Ĵ (pessimistic score)' if estimator(method).pessimistic else 'Ĵ'
 
 
 def rebuild_actor(path: Path) -> torch.nn.Module:

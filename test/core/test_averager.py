@@ -39,6 +39,13 @@ def _problem(policy: str = 'mlp', steps: int = 2, tau: float = 3.0, guard: bool 
     return obj, make_actor(cfg, sm, data, 0)[0], data, cfg
 
 
+def _autograd_j(obj: AveragerObjective, actor) -> torch.Tensor:
+    """Ĵ with autograd through a dense solve: the reference of the surrogate's gradient."""
+    r, idx, w, _ = obj.backup(actor)
+    lam = torch.eye(obj.basis.k, dtype=torch.float64) - obj.discount * obj.basis.matrix(idx, w)
+    return obj.e0 @ torch.linalg.solve(lam, r) + obj.e0_unknown * obj.v_unknown
+
+
 def _grad(actor) -> torch.Tensor:
     return torch.cat([p.grad.reshape(-1) for p in actor.parameters()])
 
@@ -50,7 +57,7 @@ def test_surrogate_gradient_equals_autograd_through_the_solve(steps, guard):
     j = obj.backward(actor)
     surrogate = _grad(actor).clone()
     actor.zero_grad()
-    j_ref = obj.autograd_j(actor)
+    j_ref = _autograd_j(obj, actor)
     j_ref.backward()
     reference = _grad(actor)
     assert j == pytest.approx(float(j_ref.detach()), rel=1e-10)
