@@ -17,6 +17,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         (os.path.join('share', package_name, 'config'), sorted(glob('config/*.yaml'))),
+        (os.path.join('share', package_name, 'launch'), sorted(glob('launch/*.launch.py'))),
     ],
     python_requires='>=3.10',
     # Ranges, not pins: requirements.txt holds the exact versions CI installs.
@@ -36,6 +37,7 @@ setup(
     extras_require={
         'test': ['pytest'],
         'baselines': ['d3rlpy==2.8.1'],
+        'mujoco': ['mujoco>=3.2'],
     },
     zip_safe=True,
     entry_points={

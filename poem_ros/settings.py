@@ -24,13 +24,16 @@ import yaml
 from poem_ros.errors import ConfigError
 
 __all__ = ['Setup', 'setting', 'load_setup', 'setup_from_tree', 'setup_from_text', 'dump_config', 'dump_parameters',
-           'annotated_yaml', 'flatten', 'unflatten', 'packaged_config', 'key_descriptions', 'ESTIMATORS', 'OFFLINE_RL',
+           'annotated_yaml', 'key_types', 'flatten', 'unflatten', 'packaged_config', 'key_descriptions', 'ESTIMATORS', 'OFFLINE_RL',
            'METHODS', 'SYSTEMS', 'ConfigError']
 
 PI = math.pi
 
-SYSTEMS = ('pendulum', 'lqr')
+SYSTEMS = ('pendulum', 'lqr', 'robot', 'mujoco')
 """Every value of ``system.name``."""
+
+STATE_FIELDS = ('position', 'velocity', 'effort')
+"""The JointState fields a robot's state may be made of (``system.state_fields``)."""
 
 ESTIMATORS = ('poem', 'nopg', 'semi', 'averager')
 """Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient, and
@@ -68,9 +71,19 @@ def setting(default: Any, help: str, *, choices: tuple[Any, ...] | None = None, 
 
 @dataclass(frozen=True)
 class SystemSettings:
-    """The system: its constants (pendulum: dt, g, m, l, max_torque, max_speed; lqr: dims and matrices)."""
+    """The system: its constants (pendulum: dt, g, m, l, max_torque, max_speed; lqr: dims and matrices; robot: joints,
+    state fields, command limits, reward)."""
 
-    name: str = setting('pendulum', 'which system: pendulum (gymnasium Pendulum-v1) or lqr', choices=SYSTEMS)
+    name: str = setting('pendulum', 'which system: pendulum (gymnasium Pendulum-v1), lqr, robot (any robot described '
+                        'by its joints; no ground truth) or mujoco (a MuJoCo model; ground truth by rollouts in it)',
+                        choices=SYSTEMS)
+    model: str = setting('', 'mujoco: the MJCF file (or a URDF MuJoCo reads); empty with task inverted-double-pendulum: '
+                         "gymnasium's own file")
+    task: str = setting('inverted-double-pendulum', "mujoco: reward, termination and starts: inverted-double-pendulum "
+                        "(gymnasium's InvertedDoublePendulum-v5) or quadratic (the reward_* keys, never terminates)",
+                        choices=('inverted-double-pendulum', 'quadratic'))
+    frame_skip: int = setting(5, 'mujoco: physics steps per control step (the control period is frame_skip × the '
+                              "model's timestep; set system.dt to it)", minimum=1)
     dt: float = setting(0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0)
     g: float = setting(10.0, 'pendulum: gravity (m/s²)', minimum=0.0)
     m: float = setting(1.0, 'pendulum: mass (kg)', above=0.0)
@@ -84,6 +97,23 @@ class SystemSettings:
     Q: tuple[float, ...] = setting([0.4, 0.0, 0.0, 0.8], 'lqr: state cost Q (row-major); r = -(xᵀQx + uᵀRu)')
     R: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: action cost R (row-major)')
     episode_steps: int = setting(200, 'steps of a sim episode before it is truncated', minimum=1)
+    joints: tuple[str, ...] = setting([], 'robot: joint names, in state order (the JointState names)')
+    state_fields: tuple[str, ...] = setting(['position', 'velocity'], 'robot: JointState fields of the state, in '
+                                            'order (each over every joint)', choices=STATE_FIELDS)
+    angle_joints: tuple[str, ...] = setting([], 'robot: joints whose position is an unbounded angle (continuous): '
+                                            '(cos, sin) in the model, wrapped in the reward')
+    action_low: tuple[float, ...] = setting([], 'robot: lower command limit per actuator (the actions, in command '
+                                            'order)')
+    action_high: tuple[float, ...] = setting([], 'robot: upper command limit per actuator')
+    state_low: tuple[float, ...] = setting([], 'robot: lower corner of the state box an actor is checked on before it '
+                                           'is served (one per state entry)')
+    state_high: tuple[float, ...] = setting([], 'robot: upper corner of that box')
+    reward_target: tuple[float, ...] = setting([], 'robot: target state of the quadratic reward (empty: zeros)')
+    reward_state_weights: tuple[float, ...] = setting([], 'robot: weight per state entry of the quadratic reward, '
+                                                      'r = -Σ w (x - target)² - Σ c u² (empty: 1 on positions, 0.1 on '
+                                                      'the rest)', minimum=0.0)
+    reward_action_weights: tuple[float, ...] = setting([], 'robot: weight c per action of the quadratic reward (empty: '
+                                                       '0.001)', minimum=0.0)
 
 
 @dataclass(frozen=True)
@@ -299,9 +329,18 @@ class TopicSettings:
     commands: str = setting('effort_controller/commands', 'std_msgs/Float64MultiArray command topic')
     reward: str = setting('reward', 'std_msgs/Float64 reward topic')
     episode: str = setting('episode', 'episode boundary topic')
-    joints: tuple[str, ...] = setting([], 'joint names in state order (empty: the system default)')
-    reward_function: str = setting('auto', "reward of a bag without a reward topic: auto (the system's), pendulum, "
-                                   'quadratic (-(xᵀQx + uᵀRu))', choices=('auto', 'pendulum', 'quadratic'))
+    joints: tuple[str, ...] = setting([], 'joint names in state order (empty: the system default; robot: '
+                                      'system.joints)')
+    reward_function: str = setting('auto', "reward of a bag without a reward topic: auto (the system's; robot: its "
+                                   'quadratic to system.reward_target), pendulum, quadratic (-(xᵀQx + uᵀRu))',
+                                   choices=('auto', 'pendulum', 'quadratic'))
+    action_source: str = setting('auto', "the logged actions: commands (the commands topic, held until the next), "
+                                 'effort (joint_states effort: a sim that reports what it applied), or auto (effort '
+                                 'where it equals the clipped commands, else the commands: measured effort is not '
+                                 'an action)', choices=('auto', 'commands', 'effort'))
+    joint_max_age: float = setting(0.1, 'a state is made of the latest value of every joint (drivers publish '
+                                   'joints on several messages); each must be at most this old (s, header stamps)',
+                                   above=0.0)
 
 
 @dataclass(frozen=True)
@@ -380,6 +419,9 @@ class PolicyServerSettings:
     explore_std: float = setting(0.0, 'exploration: N(0, explore_std²) added to every action before the limits '
                                  '(0: the actor as learned; poem demo --rounds explores with it)', minimum=0.0)
     seed: int = setting(0, "seed of the exploration noise", minimum=0)
+    rate_hz: float = setting(0.0, 'commands per second, each on the latest fresh state (a driver may publish states '
+                             'faster than the policy should act); 0: one command per state (what a lock-step sim '
+                             'needs)', minimum=0.0)
 
 
 @dataclass(frozen=True)
@@ -628,20 +670,71 @@ def load_setup(path: str | Path | None = None, node: str | None = None,
     return setup_from_text(p.read_text(), str(p), node, overrides)
 
 
-def _check(s: Setup) -> None:
-    """Cross-key checks that no single field's type or range can make."""
-    ds, da = (2, 1) if s.system.name == 'pendulum' else (s.system.state_dim, s.system.action_dim)
+def _dims(sysc: SystemSettings) -> tuple[int, int]:
+    """(state_dim, action_dim) a system's settings imply."""
+    if sysc.name == 'pendulum':
+        return 2, 1
+    if sysc.name == 'robot':
+        return len(sysc.joints) * len(sysc.state_fields), len(sysc.action_low)
+    return sysc.state_dim, sysc.action_dim
+
+
+def _check_robot(s: Setup) -> None:
+    """A robot's joints, fields, limits and reward vectors agree with each other."""
+    r = s.system
+    if not r.joints:
+        raise ConfigError('system robot needs system.joints: the joint names of the state, as JointState names them')
+    for key in ('joints', 'state_fields', 'angle_joints'):
+        values = getattr(r, key)
+        if len(set(values)) != len(values):
+            raise ConfigError(f'system.{key} names an entry twice: {list(values)}')
+    if 'position' not in r.state_fields:
+        raise ConfigError(f'system.state_fields must include position, got {list(r.state_fields)}')
+    stray = sorted(set(r.angle_joints) - set(r.joints))
+    if stray:
+        raise ConfigError(f'system.angle_joints {stray} are not in system.joints {list(r.joints)}')
+    if not r.action_low or len(r.action_low) != len(r.action_high):
+        raise ConfigError(f'system robot needs system.action_low and system.action_high, one number per actuator and '
+                          f'as many of each (got {len(r.action_low)} and {len(r.action_high)})')
+    bad = [i for i, (lo, hi) in enumerate(zip(r.action_low, r.action_high)) if not lo < hi]
+    if bad:
+        raise ConfigError(f'system.action_low must be below system.action_high for every actuator; not for {bad}')
+    ds, da = _dims(r)
+    for key, size in (('state_low', ds), ('state_high', ds), ('reward_target', ds), ('reward_state_weights', ds),
+                      ('reward_action_weights', da)):
+        n = len(getattr(r, key))
+        if n not in (0, size):
+            raise ConfigError(f'system.{key} needs {size} numbers (or none), got {n}')
+    if len(r.state_low) != len(r.state_high):
+        raise ConfigError('system.state_low and system.state_high need the same length')
+    if s.topics.joints and tuple(s.topics.joints) != tuple(r.joints):
+        raise ConfigError('system robot takes its joints from system.joints; leave topics.joints empty')
+
+
+def _check_sizes(s: Setup) -> None:
+    """The keys whose sizes follow the state and action dimensions (a MuJoCo model's are checked when it loads)."""
+    if s.system.name == 'mujoco':
+        return
+    ds, da = _dims(s.system)
     if s.system.name == 'lqr':
         for key, size in (('A', ds * ds), ('B', ds * da), ('Q', ds * ds), ('R', da * da)):
             if len(getattr(s.system, key)) != size:
                 raise ConfigError(f'system.{key} needs {size} numbers (row-major), got {len(getattr(s.system, key))}')
     init = s.initial_state
     if init.kind == 'fixed' and len(init.value) % ds:
-        raise ConfigError(f'initial_state.value needs a multiple of {ds} numbers, got {len(init.value)}')
+        raise ConfigError(f'initial_state.value needs a multiple of {ds} numbers, got {len(init.value)} (or '
+                          'initial_state.kind data: the episode starts of the logged data)')
     if init.kind == 'uniform' and (len(init.low) != ds or len(init.high) != ds):
         raise ConfigError(f'initial_state.low and .high need {ds} numbers each')
     if s.behavior.kind == 'noisy-linear' and len(s.behavior.gain) != ds * da:
         raise ConfigError(f'behavior.gain needs {ds * da} numbers (action_dim x state_dim), got {len(s.behavior.gain)}')
+
+
+def _check(s: Setup) -> None:
+    """Cross-key checks that no single field's type or range can make."""
+    if s.system.name == 'robot':
+        _check_robot(s)
+    _check_sizes(s)
     if not s.mixture.components:
         raise ConfigError('mixture.components must be a positive integer or a list of them')
     steps, per_epoch = s.baselines.steps, s.baselines.steps_per_epoch
@@ -709,9 +802,9 @@ def _range_text(meta: typing.Mapping[str, Any]) -> str:
     return ', '.join(parts)
 
 
-def key_descriptions() -> dict[str, tuple[str, str]]:
-    """Every dotted key with its one-line description and its choices or range (for descriptors and help)."""
-    out: dict[str, tuple[str, str]] = {}
+def _leaves() -> list[tuple[str, Any, dataclasses.Field]]:
+    """Every (dotted key, resolved type hint, field) of the settings, in section order."""
+    out: list[tuple[str, Any, dataclasses.Field]] = []
 
     def walk(cls: type, prefix: str) -> None:
         for f in fields(cls):
@@ -719,9 +812,20 @@ def key_descriptions() -> dict[str, tuple[str, str]]:
             if _is_section(tp):
                 walk(tp, f'{prefix}{f.name}.')
             else:
-                out[f'{prefix}{f.name}'] = (f.metadata['help'], _range_text(f.metadata))
+                out.append((f'{prefix}{f.name}', tp, f))
     walk(Setup, '')
     return out
+
+
+def key_descriptions() -> dict[str, tuple[str, str]]:
+    """Every dotted key with its one-line description and its choices or range (for descriptors and help)."""
+    return {key: (f.metadata['help'], _range_text(f.metadata)) for key, _, f in _leaves()}
+
+
+def key_types() -> dict[str, Any]:
+    """Every dotted key with its resolved type hint (``bool``, ``int``, ``float``, ``str``, ``tuple[X, ...]`` or
+    ``float | str``): what a node declares each parameter as."""
+    return {key: tp for key, tp, _ in _leaves()}
 
 
 def annotated_yaml(setup: Setup) -> str:

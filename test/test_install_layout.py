@@ -59,6 +59,12 @@ def test_config_files_installed(install_prefix):
     assert installed == src
 
 
+def test_launch_files_installed(install_prefix):
+    src = sorted(p.name for p in (ROOT / 'launch').glob('*.launch.py'))
+    assert src, 'launch/ has no *.launch.py files'
+    assert sorted(p.name for p in (install_prefix / 'share' / PKG / 'launch').glob('*.launch.py')) == src
+
+
 @pytest.mark.parametrize('name', ['pendulum.yaml', 'lqr.yaml'])
 def test_task_config_present(install_prefix, name):
     if not (ROOT / 'config' / name).exists():

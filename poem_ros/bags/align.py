@@ -28,6 +28,8 @@ if TYPE_CHECKING:
 __all__ = ['Rows', 'StateStream', 'Stream', 'align']
 
 _GAP_FACTOR = 3.0
+_AGREE = 0.9
+"""action_source auto: the share of states whose effort equals the clipped command for the effort to be the action."""
 
 # Segment end kinds: bit 1 = terminated, bit 2 = truncated, 0 = no end event seen.
 _TERM, _TRUNC = 1, 2
@@ -257,17 +259,49 @@ def _state_ok(x: np.ndarray, defects: np.ndarray, problems: _Problems) -> np.nda
 
 
 def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, commands: Stream | None,
-             da: int, problems: _Problems) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Per state, the action that led to it and whether it is usable; True when from commands."""
-    if not (lengths > 0).any() and commands is not None and len(commands.times):
+             cfg: Setup, problems: _Problems) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Per state, the action that led to it and whether it is usable; True when from commands.
+
+    topics.action_source picks the joint_states effort or the last command before each state; 'auto' takes
+    the effort where it equals the clipped commands on most states (a sim reporting what it applied, exactly
+    stamped; the command as sent or as clipped to the limits), else the commands (measured effort is gravity and
+    friction too, not the action), and says which source it ignored where that held anything else.
+    """
+    system = make_system(cfg)
+    da, source = system.action_dim, cfg.topics.action_source
+    have_effort = bool((lengths > 0).any())
+    have_commands = commands is not None and len(commands.times) > 0
+    effort_ok = (lengths == da) & np.isfinite(efforts).all(axis=1)
+    if source == 'auto':
+        source = 'commands' if have_commands and not have_effort else 'effort'
+        if have_effort and have_commands:
+            zoh, ok = _zoh_actions(times, commands, da)
+            both = ok & effort_ok
+            sent = np.where(both[:, None], zoh, 0.0)
+            tol = 1e-6 * (1.0 + np.abs(efforts))
+            agree = both & np.all((np.abs(efforts - sent) <= tol) | (np.abs(efforts - system.clip_actions(sent)) <= tol),
+                                  axis=1)
+            share = float(agree.sum() / max(int(both.sum()), 1))
+            if share < _AGREE:
+                source = 'commands'
+                problems.add(f'joint_states effort ignored: it differs from the commands on {1 - share:.0%} of '
+                             'the states (measured effort); actions from the commands topic')
+    elif source == 'commands' and have_effort:
+        problems.add('joint_states effort ignored (topics.action_source commands)')
+    elif source == 'effort' and have_commands:
+        problems.add('commands topic ignored (topics.action_source effort)')
+    if source == 'commands':
+        if not have_commands:
+            problems.add('no commands topic messages: no actions (topics.action_source needs them)')
+            return np.full((times.size, da), np.nan), np.zeros(times.size, dtype=bool), True
         actions, ok = _zoh_actions(times, commands, da)
-        problems.add('joint_states carry no effort: actions taken from the last command before each state')
+        if not have_effort:
+            problems.add('joint_states carry no effort: actions taken from the last command before each state')
         return actions, ok, True
-    ok = (lengths == da) & np.isfinite(efforts).all(axis=1)
     problems.add(f'effort(s) of wrong length (expected {da})',
                  int(np.count_nonzero((lengths > 0) & (lengths != da))))
-    problems.add('effort(s) with NaN/inf', int(np.count_nonzero((lengths == da) & ~ok)))
-    return efforts, ok, False
+    problems.add('effort(s) with NaN/inf', int(np.count_nonzero((lengths == da) & ~effort_ok)))
+    return efforts, effort_ok, False
 
 
 def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
@@ -298,7 +332,8 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
         rewards: the reward topic, or None to compute rewards with topics.reward_function (the system's
             :meth:`~poem_ros.envs.systems.System.bag_reward`).
         events: the episode topic, or None to split episodes on empty efforts and stamp jumps.
-        commands: the commands topic; used for actions only when no joint_states carries an effort.
+        commands: the commands topic; the actions where topics.action_source says (auto: where the effort is not
+            the clipped command).
 
     Returns:
         (transitions with episodes numbered 0..E-1, problems as one line per kind).
@@ -318,7 +353,7 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
     defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
     state_ok = _state_ok(x, defects, problems)
     efforts, lengths = _stack(states.efforts, order, da)
-    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, da, problems)
+    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, cfg, problems)
 
     with_events = events is not None and len(events.times) > 0
     if with_events:

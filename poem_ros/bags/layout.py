@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
@@ -24,13 +24,15 @@ if TYPE_CHECKING:
 
     from poem_ros.settings import Setup
 
-__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent',
+__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'TRAJECTORY_TYPE', 'trajectory_action', 'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent',
            'TopicNames', 'StateSpec', 'typestore', 'namespace', 'topic_names', 'default_joints',
            'state_spec', 'joint_index', 'state_from_joint_state', 'action_from_effort',
-           'joint_state_fields']
+           'joint_state_fields', 'JointMerger', 'OTHER_JOINTS']
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 COMMAND_TYPE = 'std_msgs/msg/Float64MultiArray'
+TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
+"""Commands of a joint_trajectory_controller: the action is its first point's effort (or, without one, positions)."""
 REWARD_TYPE = 'std_msgs/msg/Float64'
 EPISODE_TYPE = 'std_msgs/msg/Int64MultiArray'
 
@@ -61,16 +63,22 @@ class TopicNames:
 
 @dataclass(frozen=True)
 class StateSpec:
-    """Which JointState joints make the raw state (positions, then velocities) and the action size."""
+    """Which JointState joints and fields make the raw state (each field over every joint: positions, then
+    velocities, then efforts where configured) and the action size."""
 
     joints: tuple[str, ...]
-    use_velocity: bool
+    fields: tuple[str, ...]
     action_dim: int
+
+    @property
+    def use_velocity(self) -> bool:
+        """Whether the state holds velocities."""
+        return 'velocity' in self.fields
 
     @property
     def state_dim(self) -> int:
         """Length of the raw state vector."""
-        return len(self.joints) * (2 if self.use_velocity else 1)
+        return len(self.joints) * len(self.fields)
 
 
 @functools.cache
@@ -110,11 +118,11 @@ def state_spec(cfg: Setup) -> StateSpec:
     system = make_system(cfg)
     ds, da = system.state_dim, system.action_dim
     joints = tuple(cfg.topics.joints) or system.joints
-    spec = StateSpec(joints=joints, use_velocity='velocity' in system.state_fields, action_dim=da)
+    spec = StateSpec(joints=joints, fields=tuple(system.state_fields), action_dim=da)
     if len(set(joints)) != len(joints):
         raise ConfigError(f'topics.joints names a joint twice: {list(joints)}')
     if spec.state_dim != ds:
-        per = 'position and velocity' if spec.use_velocity else 'position'
+        per = ' and '.join(spec.fields)
         raise ConfigError(f"topics.joints names {len(joints)} joint(s) ({per} each) but system "
                           f"'{cfg.system.name}' has state_dim {ds}")
     return spec
@@ -135,17 +143,18 @@ def joint_index(names: Sequence[str], spec: StateSpec) -> np.ndarray:
 
 
 def state_from_joint_state(names: Sequence[str], position: np.ndarray, velocity: np.ndarray,
-                           spec: StateSpec, index: np.ndarray | None = None) -> np.ndarray:
-    """Raw state = positions ++ (velocities) of the spec's joints, looked up by name."""
+                           spec: StateSpec, index: np.ndarray | None = None,
+                           effort: np.ndarray | None = None) -> np.ndarray:
+    """Raw state = each of the spec's fields (positions, velocities, efforts) of its joints, looked up by name."""
     idx = joint_index(names, spec) if index is None else index
-    position, velocity = np.asarray(position, np.float64), np.asarray(velocity, np.float64)
-    if position.shape != (len(names),):
-        raise BagError(f'joint_states has {position.size} position(s) for {len(names)} joint name(s)')
-    if not spec.use_velocity:
-        return position[idx]
-    if velocity.shape != (len(names),):
-        raise BagError(f'joint_states has {velocity.size} velocity(ies) for {len(names)} joint name(s)')
-    return np.concatenate([position[idx], velocity[idx]])
+    given = {'position': position, 'velocity': velocity, 'effort': np.empty(0) if effort is None else effort}
+    parts = []
+    for f in spec.fields:
+        values = np.asarray(given[f], np.float64).reshape(-1)
+        if values.shape != (len(names),):
+            raise BagError(f'joint_states has {values.size} {f} value(s) for {len(names)} joint name(s)')
+        parts.append(values[idx])
+    return np.concatenate(parts)
 
 
 def action_from_effort(names: Sequence[str], effort: np.ndarray, spec: StateSpec,
@@ -158,11 +167,107 @@ def action_from_effort(names: Sequence[str], effort: np.ndarray, spec: StateSpec
     return effort
 
 
+def trajectory_action(msg: Any, spec: StateSpec) -> np.ndarray:
+    """The action a JointTrajectory command carries: its first point's effort, else its positions, in the spec's
+    joint order where the message names the joints (an empty array where it has no point or misses a joint)."""
+    if not msg.points:
+        return np.empty(0)
+    point = msg.points[0]
+    values = np.asarray(point.effort if len(point.effort) else point.positions, np.float64)
+    names = list(msg.joint_names)
+    if names and spec.action_dim == len(spec.joints) and values.size == len(names):
+        where = {n: i for i, n in enumerate(names)}
+        if not all(j in where for j in spec.joints):
+            return np.empty(0)
+        return values[[where[j] for j in spec.joints]]
+    return values
+
+
+OTHER_JOINTS = 'names none of the configured joints'
+"""Why a JointState message is no state at all: another driver's joints (a gripper beside an arm)."""
+
+
+class JointMerger:
+    """The latest value of every configured joint, from JointState messages that each carry some of them.
+
+    Drivers split a robot's joints over several publishers on one topic (an arm and its gripper), and some
+    publish a joint only when it changes. Every message that names a configured joint updates those joints;
+    it makes a state when every joint's fields are at most ``max_age_ns`` older than it (header stamps). A
+    message naming none of them is :data:`OTHER_JOINTS`; each message's own values win, so one driver that
+    publishes every joint makes exactly the states it published. Effort rides along per joint, but only on messages
+    that carry effort (the sim's first state of an episode carries none, which marks the episode start).
+    """
+
+    def __init__(self, spec: StateSpec, max_age_ns: int) -> None:
+        """No joint heard yet."""
+        n = len(spec.joints)
+        self.spec, self.max_age_ns = spec, int(max_age_ns)
+        self.values = {f: np.full(n, np.nan) for f in (*spec.fields, 'effort')}
+        self.stamps = {f: np.full(n, np.iinfo(np.int64).min) for f in self.values}
+        self._where: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray] | str] = {}
+        self._per_joint = spec.action_dim == n
+
+    def _index(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray] | str:
+        """(indices in the message, indices among the configured joints) of the configured joints a message names,
+        or why it cannot be used (cached per name list)."""
+        if names not in self._where:
+            twice = sorted({j for j in self.spec.joints if names.count(j) > 1})
+            ours = {j: k for k, j in enumerate(self.spec.joints)}
+            hits = [(i, ours[n]) for i, n in enumerate(names) if n in ours]
+            if twice:
+                self._where[names] = f'joint_states names joint(s) {twice} more than once: {list(names)}'
+            elif not hits:
+                self._where[names] = OTHER_JOINTS
+            else:
+                self._where[names] = (np.array([h[0] for h in hits], np.intp), np.array([h[1] for h in hits], np.intp))
+        return self._where[names]
+
+    def update(self, names: Sequence[str], position: Any, velocity: Any, effort: Any,
+               stamp_ns: int) -> tuple[np.ndarray | None, np.ndarray, str]:
+        """Take one message: (the state it completes or None, the action its effort carries, '' or why no state)."""
+        names = tuple(names)
+        where = self._index(names)
+        raw_effort = np.asarray(effort, np.float64).reshape(-1)
+        if isinstance(where, str):
+            return None, raw_effort, where
+        at, joint = where
+        given = {'position': position, 'velocity': velocity, 'effort': effort}
+        arrays = {f: np.asarray(given[f], np.float64).reshape(-1) for f in self.values}
+        for f in self.spec.fields:
+            if arrays[f].size not in (0, len(names)):
+                return None, raw_effort, f'joint_states has {arrays[f].size} {f} value(s) for {len(names)} joint name(s)'
+        for f, values in arrays.items():
+            if values.size == len(names):
+                self.values[f][joint] = values[at]
+                self.stamps[f][joint] = stamp_ns
+        action = raw_effort
+        if self._per_joint and raw_effort.size:
+            action = self._fresh('effort', stamp_ns)
+            action = np.empty(0) if action is None else action
+        parts = [self._fresh(f, stamp_ns) for f in self.spec.fields]
+        stale = [f for f, part in zip(self.spec.fields, parts) if part is None]
+        if stale:
+            old = [self.spec.joints[k] for k in np.flatnonzero(~self._is_fresh(stale[0], stamp_ns))]
+            return None, action, (f'joint(s) {old} without a {stale[0]} within topics.joint_max_age of the message '
+                                  '(the state waits for them)')
+        return np.concatenate(parts), action, ''
+
+    def _fresh(self, f: str, stamp_ns: int) -> np.ndarray | None:
+        """Field ``f`` of every joint when none is older than the age limit, else None."""
+        return self.values[f].copy() if self._is_fresh(f, stamp_ns).all() else None
+
+    def _is_fresh(self, f: str, stamp_ns: int) -> np.ndarray:
+        """Per joint, whether field ``f`` was heard within the age limit of ``stamp_ns`` (either side: stamps of
+        another publisher may lead, and a value from before a clock reset is not fresh)."""
+        heard = self.stamps[f] > np.iinfo(np.int64).min
+        return heard & (np.abs(self.stamps[f].astype(np.float64) - stamp_ns) <= self.max_age_ns)
+
+
 def joint_state_fields(state: np.ndarray, spec: StateSpec) -> tuple[list[str], np.ndarray, np.ndarray]:
     """(name, position, velocity) of the JointState that carries a raw state."""
     state = np.asarray(state, np.float64).reshape(-1)
     if state.size != spec.state_dim:
         raise BagError(f'state has {state.size} values, the joint mapping needs {spec.state_dim}')
     n = len(spec.joints)
-    velocity = state[n:].copy() if spec.use_velocity else np.empty(0)
-    return list(spec.joints), state[:n].copy(), velocity
+    part = {f: state[i * n:(i + 1) * n].copy() for i, f in enumerate(spec.fields)}
+    return list(spec.joints), part['position'], part.get('velocity', np.empty(0))

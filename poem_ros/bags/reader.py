@@ -23,12 +23,13 @@ from poem_ros.bags.layout import (
     EPISODE_TYPE,
     JOINT_STATE_TYPE,
     REWARD_TYPE,
+    OTHER_JOINTS,
+    JointMerger,
+    TRAJECTORY_TYPE,
     StateSpec,
     TopicNames,
-    action_from_effort,
-    joint_index,
-    state_from_joint_state,
     state_spec,
+    trajectory_action,
     topic_names,
     typestore,
 )
@@ -128,12 +129,15 @@ def _missing_topic(contents: _Contents, names: TopicNames) -> str:
 
 
 def _connections(reader: AnyReader, topic: str, msgtype: str, contents: _Contents) -> list[Connection]:
-    """The reader's connections of a layout topic; a wrong type is fatal for reading."""
+    """The reader's connections of a layout topic; a wrong type is fatal for reading (commands may also be a
+    JointTrajectory)."""
+    allowed = {msgtype, TRAJECTORY_TYPE} if msgtype == COMMAND_TYPE else {msgtype}
     conns = [c for c in reader.connections if c.topic == topic]
-    wrong = sorted({c.msgtype for c in conns if c.msgtype != msgtype})
-    if wrong:
-        contents.fatal.append(f'bag {contents.path}: topic {topic} has type {", ".join(wrong)}, '
-                              f'expected {msgtype}; point topics.* at a topic of that type')
+    wrong = sorted({c.msgtype for c in conns if c.msgtype not in allowed})
+    found = sorted({c.msgtype for c in conns})
+    if wrong or len(found) > 1:
+        contents.fatal.append(f'bag {contents.path}: topic {topic} has type {", ".join(found)}, '
+                              f'expected {" or ".join(sorted(allowed))}; point topics.* at a topic of that type')
         return []
     return conns
 
@@ -170,55 +174,54 @@ class _Columns:
         return self._data[name][:self.n]
 
 
-def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec) -> tuple[StateStream, int, str]:
-    """JointState messages -> raw states by joint name, efforts -> actions, defects labelled; also how many
-    messages lack configured joints, and why the first did."""
+def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec,
+                  max_age_ns: int) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
+    """JointState messages -> raw states merged by joint name (:class:`JointMerger`), efforts -> actions, defects
+    labelled; also how many messages lack configured joints and why the first did, and the joint names of every
+    message that named none of them (another driver's, not a state at all)."""
     cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0), stamp=(0, np.int64, 0),
                     state=(spec.state_dim, np.float64, np.nan), effort=(spec.action_dim, np.float64, np.nan),
                     effort_len=(0, np.int64, 0))
+    merger = JointMerger(spec, max_age_ns)
     defects: list[str] = []
-    index: dict[tuple[str, ...], np.ndarray | str] = {}
-    unmapped, first_unmapped = 0, ''
+    unmapped, first_unmapped, others = 0, '', 0
+    other_names: set[str] = set()
     for conn, t_ns, raw in reader.messages(connections=conns):
         msg = reader.deserialize(raw, conn.msgtype)
-        i = cols.next_row()
-        cols['time'][i] = t_ns
-        cols['stamp'][i] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        names = tuple(msg.name)
-        if names not in index:
-            try:
-                index[names] = joint_index(names, spec)
-            except BagError as exc:
-                index[names] = str(exc)
-        idx = index[names]
-        if isinstance(idx, str):
-            defects.append(idx)
-            unmapped, first_unmapped = unmapped + 1, first_unmapped or idx
-            cols['effort_len'][i] = cols.put('effort', i, msg.effort)
+        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        state, action, why = merger.update(msg.name, msg.position, msg.velocity, msg.effort, stamp_ns)
+        if why == OTHER_JOINTS:
+            others += 1
+            other_names.update(msg.name)
             continue
-        try:
-            cols['state'][i] = state_from_joint_state(names, msg.position, msg.velocity, spec, idx)
-            defects.append('')
-        except BagError as exc:
-            defects.append(str(exc))
-        cols['effort_len'][i] = cols.put('effort', i, action_from_effort(names, msg.effort, spec, idx))
+        i = cols.next_row()
+        cols['time'][i], cols['stamp'][i] = t_ns, stamp_ns
+        cols['effort_len'][i] = cols.put('effort', i, action)
+        if state is None:
+            defects.append(why)
+            unmapped, first_unmapped = unmapped + 1, first_unmapped or why
+            continue
+        cols['state'][i] = state
+        defects.append('')
     stream = StateStream(stamps=cols['stamp'], times=cols['time'], states=cols['state'],
                          efforts=Rows(cols['effort'], cols['effort_len']), defects=defects)
-    return stream, unmapped, first_unmapped
+    return stream, unmapped, first_unmapped, (others, sorted(other_names))
 
 
-def _stream(reader: AnyReader, conns: list[Connection], width: int) -> Stream:
-    """Float64 (``data``) or MultiArray messages -> times and payloads stacked ``width`` wide."""
+def _stream(reader: AnyReader, conns: list[Connection], width: int, spec: StateSpec) -> Stream:
+    """Float64 (``data``), MultiArray or JointTrajectory messages -> times and payloads stacked ``width`` wide."""
     cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0),
                     value=(width, np.float64, np.nan), length=(0, np.int64, 0))
     for conn, t_ns, raw in reader.messages(connections=conns):
         i = cols.next_row()
         cols['time'][i] = t_ns
-        cols['length'][i] = cols.put('value', i, reader.deserialize(raw, conn.msgtype).data)
+        msg = reader.deserialize(raw, conn.msgtype)
+        payload = trajectory_action(msg, spec) if conn.msgtype == TRAJECTORY_TYPE else msg.data
+        cols['length'][i] = cols.put('value', i, payload)
     return Stream(cols['time'], Rows(cols['value'], cols['length']))
 
 
-def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames) -> _Contents:
+def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames, max_age_ns: int) -> _Contents:
     """Summary and layout-topic data of an open reader; decoding failures mean a corrupt bag."""
     count = int(reader.message_count)
     duration = round(max(0, reader.end_time - reader.start_time) / 1e9, 6) if count else 0.0
@@ -238,12 +241,19 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
             if not (conns := _connections(reader, topic, msgtype, contents)):
                 continue
             if msgtype == JOINT_STATE_TYPE:
-                contents.states, unmapped, why = _state_stream(reader, conns, spec)
-                held[topic] = len(contents.states.times)
-                if unmapped and unmapped == held[topic]:
+                contents.states, unmapped, why, (others, named) = _state_stream(reader, conns, spec, max_age_ns)
+                held[topic] = len(contents.states.times) + others
+                if others and len(contents.states.times):
+                    contents.notes.append(f'{others} x joint_states message(s) naming none of the joints '
+                                          f'{list(spec.joints)}, only {named} (another driver\'s; ignored)')
+                elif others:
+                    contents.fatal.append(f'bag {path}: no joint_states message names any of the joints '
+                                          f'{list(spec.joints)}, they name {named} (map them with topics.joints; '
+                                          'robot: system.joints)')
+                elif unmapped and unmapped == len(contents.states.times):
                     contents.fatal.append(f'bag {path}: {why}')
             else:
-                contents.streams[msgtype] = _stream(reader, conns, widths[msgtype])
+                contents.streams[msgtype] = _stream(reader, conns, widths[msgtype], spec)
                 held[topic] = len(contents.streams[msgtype].times)
     except Exception as exc:
         raise BagError(f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}') from None
@@ -273,7 +283,7 @@ def _load(path: str | Path, cfg: Setup) -> _Contents:
         raise BagError(f'cannot open bag {path} (corrupt, truncated or not rosbag2?): '
                        f'{type(exc).__name__}: {exc}') from None
     try:
-        contents = _read_open(reader, Path(path), spec, names)
+        contents = _read_open(reader, Path(path), spec, names, int(cfg.topics.joint_max_age * 1e9))
     finally:
         reader.close()
     contents.storage, contents.compression, contents.custom_data = storage, compression, custom

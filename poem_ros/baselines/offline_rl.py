@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from poem_ros.atomic import atomic_write_bytes
+from poem_ros.atomic import atomic_path, atomic_write_bytes
 from poem_ros.baselines.episodes import EpisodeRows, episode_rows
 from poem_ros.errors import BaselineError
 from poem_ros.settings import OFFLINE_RL
@@ -50,6 +50,13 @@ def require_d3rlpy() -> Any:
     structlog.configure(logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
                         wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
     return d3rlpy
+
+
+def export_d3rlpy(data: Transitions, path: Path) -> None:
+    """Our transitions as d3rlpy's MDPDataset file (raw states, episodes as logged), written atomically."""
+    dataset, _ = d3rlpy_dataset(data, StateMap(data.states.shape[1], ()))
+    with atomic_path(Path(path), suffix='.h5') as tmp, open(tmp, 'w+b') as fh:  # h5py reads what it writes
+        dataset.dump(fh)
 
 
 def d3rlpy_dataset(data: Transitions, state_map: StateMap) -> tuple[Any, EpisodeRows]:

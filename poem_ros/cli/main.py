@@ -252,10 +252,16 @@ def build_parser() -> argparse.ArgumentParser:
     bi.add_argument('bag', type=Path)
     bi.add_argument('--config', type=Path)
     bi.add_argument('--json', action='store_true')
-    bx = bsub.add_parser('export', help='write the extracted transitions to an .npz file')
+    bx = bsub.add_parser('export', help="write the extracted transitions for other tools: an .npz of arrays, or "
+                                       "d3rlpy's MDPDataset (.h5, raw states)",
+                         description='The transitions BAG holds (as poem fit reads them) written to OUT: --format npz '
+                                     '(default) holds states, actions, rewards, next_states, terminated, truncated, '
+                                     "episodes; --format d3rlpy is d3rlpy's MDPDataset (ReplayBuffer.load reads it; "
+                                     'the optional extra poem_ros[baselines]).')
     bx.add_argument('bag', type=Path)
     bx.add_argument('--config', type=Path)
     bx.add_argument('--out', type=Path, required=True)
+    bx.add_argument('--format', choices=('npz', 'd3rlpy'), default='npz')
     br = bsub.add_parser('recover', help='salvage what an unfinished mcap or sqlite3 bag holds (a killed recorder, '
                                          'a full disk) into a new, finished bag',
                          description='Reads the MCAP records of BAG (a bag_NNNN.partial directory, one .mcap or one '
@@ -550,8 +556,12 @@ def _cmd_bag(a: argparse.Namespace) -> int:
         _emit(bag_info(a.bag, cfg), a.json)
         return 0
     data = _read([a.bag], cfg)
-    data.to_npz(str(a.out))
-    print(f'wrote {len(data)} transitions in {data.num_episodes} episodes to {a.out}')
+    if a.format == 'd3rlpy':
+        from poem_ros.baselines.offline_rl import export_d3rlpy
+        export_d3rlpy(data, a.out)
+    else:
+        data.to_npz(str(a.out))
+    print(f'wrote {len(data)} transitions in {data.num_episodes} episodes to {a.out} ({a.format})')
     return 0
 
 

@@ -24,12 +24,23 @@ __all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'save_state
 _ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU}
 
 
+def _register_bound(module: nn.Module, action_dim: int, limit: torch.Tensor | None,
+                    centre: torch.Tensor | None) -> None:
+    """The actuator box as buffers: half-width ``limit`` (saved with the weights) and ``centre`` (from the spec)."""
+    module.bounded = limit is not None
+    module.register_buffer('limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64))
+    mid = centre if centre is not None else torch.zeros(action_dim)
+    module.register_buffer('centre', mid.to(torch.float64), persistent=False)
+
+
 class MLPActor(nn.Module):
-    """u = limit · tanh(MLP(standardise(φ(s)))) (plain MLP output when unbounded), from raw states."""
+    """u = centre + limit · tanh(MLP(standardise(φ(s)))) (plain MLP output when unbounded), from raw states."""
 
     def __init__(self, state_map: StateMap, input_scale: Standardizer, action_dim: int,
-                 hidden: list[int], activation: str, limit: torch.Tensor | None) -> None:
-        """Build the layers; ``limit`` (da,) is the actuator bound in physical units, None if none."""
+                 hidden: list[int], activation: str, limit: torch.Tensor | None,
+                 centre: torch.Tensor | None = None) -> None:
+        """Build the layers; the actuator box is ``centre`` ± ``limit`` (da,) in physical units (centre 0 where
+        None), no box where ``limit`` is None."""
         super().__init__()
         if activation not in _ACTIVATIONS:
             raise ValueError(f'policy.activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}')
@@ -41,20 +52,19 @@ class MLPActor(nn.Module):
             layers += [nn.Linear(a, b, dtype=torch.float64), _ACTIVATIONS[activation]()]
         layers.append(nn.Linear(sizes[-1], action_dim, dtype=torch.float64))
         self.net = nn.Sequential(*layers)
-        self.bounded = limit is not None
-        self.register_buffer('limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64))
+        _register_bound(self, action_dim, limit, centre)
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
         """Actions for a batch of raw states (n, ds)."""
         out = self.net(self.input_scale(self.state_map.forward(states)))
-        return self.limit * torch.tanh(out) if self.bounded else out
+        return self.centre + self.limit * torch.tanh(out) if self.bounded else out
 
 
 class LinearActor(nn.Module):
-    """u = K s (diagonal or full gain), optionally clipped smoothly to a bound."""
+    """u = K s (diagonal or full gain), optionally clipped smoothly to a box centre ± limit."""
 
     def __init__(self, state_dim: int, action_dim: int, structure: str, init_gain: torch.Tensor,
-                 limit: torch.Tensor | None) -> None:
+                 limit: torch.Tensor | None, centre: torch.Tensor | None = None) -> None:
         """``init_gain`` is (da, ds); 'diagonal' learns only its diagonal."""
         super().__init__()
         if structure not in ('diagonal', 'full'):
@@ -64,8 +74,7 @@ class LinearActor(nn.Module):
         self.structure = structure
         init = init_gain.to(torch.float64)
         self.gain = nn.Parameter(torch.diagonal(init).clone() if structure == 'diagonal' else init.clone())
-        self.bounded = limit is not None
-        self.register_buffer('limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64))
+        _register_bound(self, action_dim, limit, centre)
 
     def matrix(self) -> torch.Tensor:
         """The gain K (da, ds)."""
@@ -74,17 +83,21 @@ class LinearActor(nn.Module):
     def forward(self, states: torch.Tensor) -> torch.Tensor:
         """Actions for a batch of raw states (n, ds)."""
         u = states @ self.matrix().T
-        return self.limit * torch.tanh(u / self.limit) if self.bounded else u
+        if not self.bounded:
+            return u
+        return self.centre + self.limit * torch.tanh((u - self.centre) / self.limit)
 
 
 def build_actor(spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer) -> nn.Module:
     """Rebuild an actor from its JSON spec (what :func:`save_state` stores)."""
     limit = torch.as_tensor(spec['limit'], dtype=torch.float64) if spec.get('limit') is not None else None
+    centre = torch.as_tensor(spec['centre'], dtype=torch.float64) if spec.get('centre') is not None else None
     if spec['kind'] == 'mlp':
-        return MLPActor(state_map, input_scale, spec['action_dim'], list(spec['hidden']), spec['activation'], limit)
+        return MLPActor(state_map, input_scale, spec['action_dim'], list(spec['hidden']), spec['activation'], limit,
+                        centre)
     if spec['kind'] == 'linear':
         init = torch.as_tensor(spec['init_gain'], dtype=torch.float64).reshape(spec['action_dim'], spec['state_dim'])
-        return LinearActor(spec['state_dim'], spec['action_dim'], spec['structure'], init, limit)
+        return LinearActor(spec['state_dim'], spec['action_dim'], spec['structure'], init, limit, centre)
     raise ValueError(f"policy.kind must be 'mlp' or 'linear', got {spec['kind']!r}")
 
 

@@ -61,7 +61,8 @@ def _initial_states(system: System, episodes: int, rng: np.random.Generator,
 def policy_episodes(system: SystemLike, policy: Policy, episodes: int, steps: int,
                     rng: np.random.Generator, initial_low: Any = None, initial_high: Any = None,
                     initial_states: Any = None) -> Transitions:
-    """Run ``episodes`` parallel episodes of ``steps`` steps of ``policy``; the last step is truncated.
+    """Run ``episodes`` parallel episodes of ``steps`` steps of ``policy``; the last step is truncated unless the
+    system ended the episode earlier (terminated; nothing after it is stepped or kept).
 
     Actions are clipped to the system's limits before they are applied and logged, so the data
     record what the system really received.
@@ -75,17 +76,23 @@ def policy_episodes(system: SystemLike, policy: Policy, episodes: int, steps: in
     actions = np.empty((episodes, steps, da))
     rewards = np.empty((episodes, steps))
     next_states = np.empty((episodes, steps, ds))
+    terminated = np.zeros((episodes, steps), dtype=bool)
+    length = np.full(episodes, steps)
     for t in range(steps):
-        u = sys_.clip_actions(policy(x))
-        nxt, r = sys_.step(x, u)
-        states[:, t], actions[:, t], rewards[:, t], next_states[:, t] = x, u, r, nxt
-        x = nxt
+        rows = np.flatnonzero(length > t)
+        if not rows.size:
+            break
+        u = sys_.clip_actions(policy(x[rows]))
+        nxt, r, ended = sys_.advance(x[rows], u)
+        states[rows, t], actions[rows, t], rewards[rows, t], next_states[rows, t] = x[rows], u, r, nxt
+        terminated[rows, t] = ended
+        length[rows[ended]] = t + 1
+        x[rows] = nxt
+    keep = np.arange(steps)[None, :] < length[:, None]
     truncated = np.zeros((episodes, steps), dtype=bool)
-    truncated[:, -1] = True
-    n = episodes * steps
-    return Transitions(states.reshape(n, ds), actions.reshape(n, da), rewards.reshape(n),
-                       next_states.reshape(n, ds), np.zeros(n, dtype=bool), truncated.reshape(n),
-                       np.repeat(np.arange(episodes), steps))
+    truncated[:, -1] = ~terminated[:, -1]
+    return Transitions(states[keep], actions[keep], rewards[keep], next_states[keep], terminated[keep],
+                       truncated[keep], np.repeat(np.arange(episodes), length))
 
 
 def random_episodes(params_or_system: SystemLike, episodes: int, steps: int, rng: np.random.Generator,

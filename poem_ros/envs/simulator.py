@@ -135,11 +135,11 @@ class EpisodeSim:
         if self.state is None:
             raise RuntimeError('no episode is running; call reset() first')
         s = self.state
-        nxt, reward = self.system.step(s.reshape(1, -1), np.asarray(action, np.float64).reshape(1, -1))
+        nxt, reward, ended = self.system.advance(s.reshape(1, -1), np.asarray(action, np.float64).reshape(1, -1))
         nxt = nxt[0]
         self.step_in_episode += 1
         self.total_steps += 1
-        terminated = bool(self.terminate_above > 0.0 and np.linalg.norm(nxt) > self.terminate_above)
+        terminated = bool(ended[0] or (self.terminate_above > 0.0 and np.linalg.norm(nxt) > self.terminate_above))
         truncated = not terminated and self.step_in_episode >= self.steps_per_episode
         out = Step(nxt.copy(), self.system.clip_actions(action)[0], float(reward[0]), terminated, truncated)
         if self._log is not None:

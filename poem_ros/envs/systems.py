@@ -18,15 +18,15 @@ from poem_ros.envs import lqr as lqr_mod
 from poem_ros.envs import pendulum as pend
 from poem_ros.envs.lqr import InitialStates, LQRParams, UnstableGainError, lqr_step
 from poem_ros.envs.pendulum import PendulumParams, Policy, energy_swingup_policy, pendulum_step
-from poem_ros.errors import ConfigError, SingularSystemError, UsageError
+from poem_ros.errors import ConfigError, PoemError, SingularSystemError, UsageError
 
 if TYPE_CHECKING:
     from poem_ros.core.dataset import Transitions
     from poem_ros.core.representation import StateMap
     from poem_ros.settings import Setup
 
-__all__ = ['System', 'PendulumSystem', 'LQRSystem', 'box_grid', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
-           'random_policy', 'noisy_linear_policy', 'noisy_expert_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
+__all__ = ['System', 'PendulumSystem', 'LQRSystem', 'RobotSystem', 'RobotParams', 'NoGroundTruthError', 'box_grid', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
+           'robot_system', 'robot_reward', 'random_policy', 'noisy_linear_policy', 'noisy_expert_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -62,6 +62,11 @@ class System:
     def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """r(s, a) of every row, as :meth:`step` computes it."""
         return self.step(states, actions)[1]
+
+    def advance(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` and whether each step ended its episode (a pole that fell); never, unless the task says."""
+        nxt, reward = self.step(states, actions)
+        return nxt, reward, np.zeros(reward.shape[0], dtype=bool)
 
     @property
     def bounded(self) -> bool:
@@ -322,6 +327,130 @@ class LQRSystem(System):
         return super().start_box(setup)
 
 
+class NoGroundTruthError(PoemError):
+    """A system known only from its logs: nothing to judge a policy with offline."""
+
+
+_NO_TRUTH = ("system 'robot' has no ground truth: a learned actor is judged on the robot (poem demo, the policy "
+             'server) or in a simulator of it')
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """A robot described by its joints: state = each of ``fields`` over every joint, in joint order."""
+
+    joints: tuple[str, ...]
+    fields: tuple[str, ...]
+    angle_joints: tuple[str, ...]
+    dt: float
+    state_low: np.ndarray
+    state_high: np.ndarray
+    target: np.ndarray
+    state_weights: np.ndarray
+    action_weights: np.ndarray
+
+    @classmethod
+    def from_config(cls, setup: Setup) -> RobotParams:
+        """The robot of ``setup.system`` (checked by the settings), with the reward's defaults filled in."""
+        r = setup.system
+        return cls.for_joints(setup, tuple(r.joints), tuple(r.angle_joints), tuple(r.state_fields), len(r.action_low))
+
+    @classmethod
+    def for_joints(cls, setup: Setup, joints: tuple[str, ...], angle_joints: tuple[str, ...],
+                   fields: tuple[str, ...] = ('position', 'velocity'), action_dim: int | None = None) -> RobotParams:
+        """These joints with the reward of ``setup.system`` (target 0, weight 1 on positions and 0.1 on the rest,
+        0.001 on actions where not given), checked against the sizes."""
+        r = setup.system
+        n = len(joints)
+        ds, da = n * len(fields), len(r.action_low) if action_dim is None else action_dim
+        weights = np.concatenate([np.full(n, 1.0 if f == 'position' else 0.1) for f in fields])
+        for key, size in (('reward_target', ds), ('reward_state_weights', ds), ('reward_action_weights', da)):
+            if len(getattr(r, key)) not in (0, size):
+                raise ConfigError(f'system.{key} needs {size} numbers (or none), got {len(getattr(r, key))}')
+        return cls(joints, fields, angle_joints, r.dt, np.asarray(r.state_low, np.float64),
+                   np.asarray(r.state_high, np.float64),
+                   np.asarray(r.reward_target or np.zeros(ds), np.float64),
+                   np.asarray(r.reward_state_weights, np.float64) if r.reward_state_weights else weights,
+                   np.asarray(r.reward_action_weights or np.full(da, 1e-3), np.float64))
+
+    @property
+    def angles(self) -> tuple[int, ...]:
+        """State entries that are unbounded angles: the positions of the angle joints."""
+        at = self.fields.index('position') * len(self.joints)
+        return tuple(at + self.joints.index(j) for j in self.angle_joints)
+
+
+def robot_reward(params: RobotParams, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """r = -Σ w (x - target)² - Σ c u², angle entries differenced on the circle."""
+    x = np.asarray(states, np.float64).reshape(-1, params.target.size)
+    u = np.asarray(actions, np.float64).reshape(-1, params.action_weights.size)
+    d = x - params.target
+    if params.angles:
+        idx = list(params.angles)
+        d[:, idx] = pend.wrap_angle(d[:, idx])
+    return -(d ** 2 @ params.state_weights) - (u ** 2 @ params.action_weights)
+
+
+@dataclass(frozen=True)
+class RobotSystem(System):
+    """Any robot, from its joints, state fields, command limits and a quadratic reward to a target state.
+
+    Known only from its logs: there is no simulator to step and no ground truth, so :meth:`step` and
+    :meth:`evaluate` refuse with one line saying so.
+    """
+
+    name: ClassVar[str] = 'robot'
+    score_is_return: ClassVar[bool] = True
+
+    @property
+    def state_fields(self) -> tuple[str, ...]:  # type: ignore[override]
+        """The configured JointState fields of the state."""
+        return self.params.fields
+
+    @property
+    def angles(self) -> tuple[int, ...]:  # type: ignore[override]
+        """The angle joints' position entries."""
+        return self.params.angles
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """system.joints."""
+        return self.params.joints
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """No simulator: a robot is known from its bags only."""
+        raise UsageError("system 'robot' has no simulator to step: learn from its bags (poem fit BAG), and judge "
+                         'actors on the robot (poem demo, the policy server)')
+
+    def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The quadratic reward to system.reward_target."""
+        return robot_reward(self.params, states, actions)
+
+    def score(self, setup: Setup) -> str:
+        """The closed-loop return a recorded episode measures."""
+        return 'return'
+
+    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+        """No ground truth offline."""
+        raise NoGroundTruthError(_NO_TRUTH)
+
+    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+        """No ground truth offline."""
+        raise NoGroundTruthError(_NO_TRUTH)
+
+    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+        """No ground truth offline."""
+        raise NoGroundTruthError(_NO_TRUTH)
+
+    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """system.state_low/high: where an actor is checked before it is served."""
+        p = self.params
+        if not p.state_low.size:
+            raise ConfigError('system robot needs system.state_low and system.state_high (one number per state entry): '
+                              'the box of states an actor is checked on before the policy server serves it')
+        return p.state_low, p.state_high
+
+
 def box_grid(low: np.ndarray, high: np.ndarray, per_axis: int) -> np.ndarray:
     """Every point of a ``per_axis``-point grid over the box [low, high], (per_axis ** ds, ds)."""
     mesh = np.meshgrid(*[np.linspace(lo, hi, per_axis) for lo, hi in zip(low, high)], indexing='ij')
@@ -351,10 +480,24 @@ def as_system(obj: System | PendulumParams | LQRParams) -> System:
     raise TypeError(f'expected a System, PendulumParams or LQRParams, got {type(obj).__name__}')
 
 
+def robot_system(params: RobotParams, action_low: np.ndarray, action_high: np.ndarray) -> RobotSystem:
+    """A robot with its command limits."""
+    low, high = np.asarray(action_low, np.float64), np.asarray(action_high, np.float64)
+    return RobotSystem(len(params.joints) * len(params.fields), low.size, low, high, params)
+
+
 _FACTORIES: dict[str, Callable[[Setup], System]] = {
     'pendulum': lambda s: pendulum_system(PendulumParams.from_config(s)),
     'lqr': lambda s: lqr_system(LQRParams.from_config(s)),
+    'robot': lambda s: robot_system(RobotParams.from_config(s), s.system.action_low, s.system.action_high),
+    'mujoco': lambda s: _mujoco(s),
 }
+
+
+def _mujoco(setup: Setup) -> System:
+    """The MuJoCo system (mujoco is imported only where a model is used)."""
+    from poem_ros.envs.mujoco_system import mujoco_system
+    return mujoco_system(setup)
 
 
 def make_system(setup: Setup) -> System:

@@ -96,11 +96,13 @@ def actor_spec(setup: Setup) -> dict[str, Any]:
     system = make_system(setup)
     ds, da = system.state_dim, system.action_dim
     pol = setup.policy
-    limit = system.action_high.tolist() if system.bounded else None
+    limit = ((system.action_high - system.action_low) / 2).tolist() if system.bounded else None
+    mid = (system.action_high + system.action_low) / 2 if system.bounded else np.zeros(da)
     gain = setup.behavior.gain
     init = pol.init_gain or (gain if len(gain) == ds * da else (0.0,) * ds * da)
     return {'kind': pol.kind, 'state_dim': ds, 'action_dim': da, 'hidden': list(pol.hidden),
-            'activation': pol.activation, 'limit': limit, 'structure': pol.gain_structure, 'init_gain': list(init)}
+            'activation': pol.activation, 'limit': limit, 'centre': mid.tolist() if np.any(mid) else None,
+            'structure': pol.gain_structure, 'init_gain': list(init)}
 
 
 def make_actor(setup: Setup, state_map: StateMap, data: Transitions,

@@ -18,9 +18,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from poem_ros.bags.layout import state_spec, topic_names
+from poem_ros.bags.layout import OTHER_JOINTS, state_spec, topic_names
 from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
-from poem_ros.nodes.runtime import NODE_OPTIONS, PUBLISHER_DEPTH, answer, config_from_node, reliable, run_node, state_of
+from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, answer, config_from_node, joint_merger, reliable,
+                                   run_node, state_of)
 
 __all__ = ['BehaviourNode', 'main']
 
@@ -34,6 +35,7 @@ class BehaviourNode(Node):
         self.cfg = config_from_node(self)
         self.system = make_system(self.cfg)
         self.spec = state_spec(self.cfg)
+        self.merger = joint_merger(self.cfg)
         self.topics = topic_names(self.cfg)
         rng = np.random.default_rng(int(self.cfg.behavior.seed))
         self.sweep = self.cfg.behavior.kind == 'sweep'
@@ -50,7 +52,9 @@ class BehaviourNode(Node):
 
     def _on_state(self, msg: JointState) -> None:
         """Publish the behaviour's action for this state; unusable states are counted and skipped."""
-        state, why = state_of(msg, self.spec)
+        state, why = state_of(msg, self.merger)
+        if state is None and why == OTHER_JOINTS:
+            return
         if state is None:
             self.ignored += 1
             self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)

@@ -35,14 +35,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from poem_ros.bags.layout import state_spec, topic_names
+from poem_ros.bags.layout import OTHER_JOINTS, state_spec, topic_names
 from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
-from poem_ros.nodes.runtime import (NODE_OPTIONS, answer, config_from_node, latched, reliable, run_node, state_of,
-                                   status_array)
+from poem_ros.settings import Setup
+from poem_ros.nodes.runtime import (NODE_OPTIONS, answer, config_from_node, joint_merger, latched, reliable, run_node,
+                                   state_of, status_array)
 
-__all__ = ['ActorError', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
+__all__ = ['ActorError', 'LIVE', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
 
 class ActorError(PoemError):
@@ -102,16 +103,24 @@ def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.nda
         raise ActorError(f'actor {p} maps a ({n}, {system.state_dim}) batch to shape {out.shape} (need ({n}, {da}), '
                          'finite)')
     if system.bounded:
-        outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (1.0 + np.abs(system.action_high))
+        low, high = system.action_low, system.action_high
+        outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (1.0 + np.maximum(np.abs(low), np.abs(high)))
         if outside.any():
-            worst = float(np.abs(out).max())
-            raise ActorError(f'actor {p} answers beyond the action limits ({worst:.3g} against '
-                             f'{system.action_high.tolist()}) on {int(outside.any(axis=1).sum())} of {n} probe states')
-        at_limit = (np.abs(out) >= 0.999 * np.abs(system.action_high)).any(axis=1).mean()
+            raise ActorError(f'actor {p} answers beyond the action limits ({out.min():.3g} … {out.max():.3g} against '
+                             f'{low.tolist()} … {high.tolist()}) on {int(outside.any(axis=1).sum())} of {n} probe '
+                             'states')
+        margin = 0.0005 * (high - low)
+        at_limit = ((out >= high - margin) | (out <= low + margin)).any(axis=1).mean()
         if at_limit > max_saturated:
             raise ActorError(f'actor {p} is at its action limit on {at_limit:.0%} of {n} probe states (more than '
                              f'policy_server.max_saturated {max_saturated:.0%})')
     return module
+
+
+LIVE = frozenset({'policy_server.actor', 'policy_server.stale_after', 'policy_server.max_age',
+                  'policy_server.max_saturated', 'policy_server.explore_std'})
+"""Keys a ``ros2 param set`` changes while the server runs (an actor must pass the load gate first); every other key
+is read once at start (policy_server.actor_dir above all: it is what announced paths are trusted by)."""
 
 
 class PolicyServerNode(Node):
@@ -121,12 +130,13 @@ class PolicyServerNode(Node):
         """Read the config, load the initial actor if one is named, subscribe."""
         super().__init__(kwargs.pop('node_name', 'policy_server'), **NODE_OPTIONS, **kwargs)
         torch.set_num_threads(1)
-        self.cfg = config_from_node(self)
+        self.cfg = config_from_node(self, LIVE, self._apply)
         self.opts = self.cfg.policy_server
         self.system = make_system(self.cfg)
         self.probes = probe_states(*self.system.state_box(self.cfg))
         self.actor_dir = Path(self.opts.actor_dir or self.cfg.learner.out_dir).expanduser()
         self.spec = state_spec(self.cfg)
+        self.merger = joint_merger(self.cfg)
         self.topics = topic_names(self.cfg)
         self.actor: torch.nn.Module | None = None
         self.actor_path: str = ''
@@ -134,6 +144,7 @@ class PolicyServerNode(Node):
         self.refused_actors = 0
         self.answered = 0
         self.ignored = 0
+        self.other_joints = 0
         self.nonfinite = 0
         self.noise = np.random.default_rng(self.opts.seed)
         self.latencies_us: deque[float] = deque(maxlen=20000)
@@ -155,10 +166,27 @@ class PolicyServerNode(Node):
         self.create_timer(min(0.1, self.opts.stale_after / 2), self._check_stale)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
         self.create_timer(0.1, self._publish_status)
+        self.latest: tuple[JointState, np.ndarray, int | None, float] | None = None
+        if self.opts.rate_hz > 0:
+            self.create_timer(1.0 / self.opts.rate_hz, self._on_tick)
         if self.opts.actor and self.load(self.opts.actor):
             self._install_pending()
         else:
             self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.opts.policy_topic}")
+
+    def _apply(self, new: Setup) -> None:
+        """A live parameter change (``ros2 param set``): timing and the saturation gate at once, a new actor only from
+        inside policy_server.actor_dir and once it passed the load gate (else the change is refused with the reason
+        and the current actor stays)."""
+        actor = new.policy_server.actor
+        if actor and actor != self.opts.actor:
+            actor = str(trusted_path(actor, self.actor_dir))  # the graph can reach a parameter as it can a topic
+            module = load_checked_actor(actor, self.system, self.probes, new.policy_server.max_saturated)
+            with self._loading:
+                self._pending = (module, actor)
+        self.cfg, self.opts = new, new.policy_server
+        self.get_logger().info('live parameters applied: ' + ', '.join(
+            f'{k} {getattr(self.opts, k)}' for k in ('actor', 'stale_after', 'max_age', 'max_saturated', 'explore_std')))
 
     def load(self, path: str, announced: bool = False) -> bool:
         """Load and check an actor and queue it for installation; on failure keep the current one
@@ -204,9 +232,10 @@ class PolicyServerNode(Node):
         self._last_seq = seq if self._last_seq is None else max(seq, self._last_seq)
 
     def _on_state(self, msg: JointState, info: dict[str, Any]) -> None:
-        """One command per usable, recent state: actor output, clamped, zero when non-finite. Only a usable state
-        counts as fresh, so a stream of NaN or unknown-joint states ends in the stale zero command like silence
-        does; a state sent more than ``max_age`` ago (a backlog) is skipped, not answered late."""
+        """One command per usable, recent state (or, at policy_server.rate_hz, on the latest one): actor output,
+        clamped, zero when non-finite. Only a usable state counts as fresh, so a stream of NaN or unknown-joint states
+        ends in the stale zero command like silence does; a state sent more than ``max_age`` ago (a backlog) is
+        skipped, not answered late."""
         t0 = time.perf_counter()
         self._install_pending()
         self._count_drops(info)
@@ -217,13 +246,31 @@ class PolicyServerNode(Node):
             self.get_logger().warning(f'state sent {age:.2f} s ago (more than policy_server.max_age): not answered '
                                       f'({self.too_old} so far)', throttle_duration_sec=2.0)
             return
-        state, why = state_of(msg, self.spec)
+        state, why = state_of(msg, self.merger)
+        if state is None and why == OTHER_JOINTS:
+            self.other_joints += 1  # another driver's message (a gripper): not a state, not a fault
+            return
         if state is None:
             self.ignored += 1
             self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
             return
         self._last_state = time.monotonic()
         self._stale_reported = False
+        if self.opts.rate_hz > 0:
+            self.latest = (msg, state, sent, t0)  # the rate timer answers the latest one
+            return
+        self._command(msg, state, sent, t0)
+
+    def _on_tick(self) -> None:
+        """policy_server.rate_hz: one command on the latest state, while states are fresh."""
+        self._install_pending()
+        if self.latest is None or time.monotonic() - self._last_state >= self.opts.stale_after:
+            return
+        msg, state, sent, _ = self.latest
+        self._command(msg, state, sent, time.perf_counter())
+
+    def _command(self, msg: JointState, state: np.ndarray, sent: int | None, t0: float) -> None:
+        """The actor's command for one state: clamped, zero when non-finite, exploration noise where asked."""
         actor = self.actor
         if actor is None or self.pub_cmd is None:
             return

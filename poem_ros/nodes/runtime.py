@@ -19,9 +19,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from poem_ros.bags.layout import StateSpec, state_from_joint_state
-from poem_ros.errors import BagError, PoemError
-from poem_ros.settings import Setup, setup_from_tree, unflatten
+from poem_ros.bags.layout import JointMerger, state_spec
+from poem_ros.errors import PoemError
+from poem_ros.settings import Setup
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -29,22 +29,24 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'state_of', 'answer',
+__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'joint_merger', 'state_of', 'answer',
            'answered', 'status_array', 'status_values',
            'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
 
-NODE_OPTIONS: dict[str, Any] = {'automatically_declare_parameters_from_overrides': True}
+NODE_OPTIONS: dict[str, Any] = {}
 PUBLISHER_DEPTH = 1000
 """History of the publishers whose every message a recorder must get (sim states, rewards, episodes; the behaviour's
 commands): as deep as the recorder's queue, so a lagging recorder loses nothing."""
-_ROS_OWN = {'use_sim_time', 'start_type_description_service'}
 
 
-def config_from_node(node: Node) -> Setup:
-    """The node's parameters (minus ROS's own) as a full, checked Setup."""
-    flat = {name: p.value for name, p in node.get_parameters_by_prefix('').items()
-            if name not in _ROS_OWN and not name.startswith('qos_overrides.')}
-    return setup_from_tree(unflatten(flat))
+def config_from_node(node: Node, live: frozenset[str] = frozenset(),
+                     apply: Callable[[Setup], None] | None = None) -> Setup:
+    """The node's parameter overrides as a full, checked Setup, every key then declared with its descriptor
+    (:func:`~poem_ros.nodes.parameters.declare_settings`: ``live`` keys are handed to ``apply``, others refused)."""
+    from poem_ros.nodes.parameters import declare_settings, resolve_overrides
+    setup = resolve_overrides(node)
+    declare_settings(node, setup, live, apply)
+    return setup
 
 
 def reliable(depth: int = 10) -> QoSProfile:
@@ -105,13 +107,18 @@ def stamp(t_ns: int) -> Any:
     return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
 
 
-def state_of(msg: Any, spec: StateSpec) -> tuple[np.ndarray | None, str]:
-    """The raw state a JointState message carries, or None and why it is unusable (joints missing,
-    lengths wrong, NaN/inf)."""
-    try:
-        state = state_from_joint_state(list(msg.name), np.asarray(msg.position), np.asarray(msg.velocity), spec)
-    except BagError as exc:
-        return None, str(exc)
+def joint_merger(cfg: Setup) -> JointMerger:
+    """The merger of partial JointState messages a node that reads states keeps (topics.joint_max_age)."""
+    return JointMerger(state_spec(cfg), int(cfg.topics.joint_max_age * 1e9))
+
+
+def state_of(msg: Any, merger: JointMerger) -> tuple[np.ndarray | None, str]:
+    """The raw state a JointState message completes, or None and why not (joints missing or stale, lengths wrong,
+    NaN/inf; :data:`OTHER_JOINTS` for another driver's message)."""
+    t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    state, _, why = merger.update(list(msg.name), msg.position, msg.velocity, msg.effort, t_ns)
+    if state is None:
+        return None, why
     if not np.all(np.isfinite(state)):
         return None, 'state holds NaN/inf'
     return state, ''

@@ -83,13 +83,14 @@ def _stock_bag(path: Path, names: list[str], rows: list[tuple[int, list[float], 
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c_js = w.add_connection(topic, js_type, typestore=ts)
         c_cmd = w.add_connection('/effort_controller/commands', cmd_type, typestore=ts) if commands else None
-        for t_ns, pos, vel, eff in rows:
+        for k, (t_ns, pos, vel, eff) in enumerate(rows):
             msg = ts.types[js_type](header=_header(t_ns), name=names, position=np.array(pos),
                                     velocity=np.array(vel), effort=np.array(eff))
             w.write(c_js, t_ns + 1000, ts.serialize_cdr(msg, js_type))
-            if c_cmd is not None:
+            if c_cmd is not None:  # the command the next state's effort reports as applied
+                applied = rows[k + 1][3][-1:] if k + 1 < len(rows) and rows[k + 1][3] else [0.0]
                 layout = ts.types['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0)
-                cmd = ts.types[cmd_type](layout=layout, data=np.array([0.0]))
+                cmd = ts.types[cmd_type](layout=layout, data=np.array(applied))
                 w.write(c_cmd, t_ns + 2000, ts.serialize_cdr(cmd, cmd_type))
 
 
@@ -276,7 +277,7 @@ def test_missing_topic_and_wrong_joints(tmp_path: Path, cfg: dict) -> None:
     mapped = load_setup(overrides={'topics': {'namespace': '/robot'}})
     assert len(read_bag(tmp_path / 'robot', mapped)[0]) == 2
     renamed = load_setup(overrides={'topics': {'namespace': '/robot', 'joints': ['elbow']}})
-    with pytest.raises(BagError, match=r"lack joint\(s\) \['elbow'\].*topics.joints"):
+    with pytest.raises(BagError, match=r"names any of the joints \['elbow'\], they name \['pendulum_joint'\].*topics.joints"):
         read_bag(tmp_path / 'robot', renamed)
     wrong_type = load_setup(overrides={'topics': {'joint_states': '/effort_controller/commands'}})
     with pytest.raises(BagError, match='expected sensor_msgs/msg/JointState'):

@@ -98,7 +98,7 @@ def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, 
     _connected(executor, rig, server)
     rig.send(float('nan'), 0.0)
     rig.send(0.1, 0.0, name='elbow')
-    assert spin_until(executor, lambda: server.ignored == 2, timeout=5.0)
+    assert spin_until(executor, lambda: server.ignored == 1 and server.other_joints == 1, timeout=5.0)
     assert rig.commands == []
     assert np.isfinite(rig.answer(0.1, 0.0)).all()
 
@@ -165,7 +165,7 @@ def test_a_stream_of_unusable_states_ends_in_exactly_one_zero_command(ros_contex
         spin_until(executor, lambda: False, timeout=0.05)
     during = list(rig.commands[n:])  # before the stream stops: silence alone would also end in a zero
     spin_until(executor, lambda: False, timeout=0.6)
-    assert during == [[0.0]] and rig.commands[n:] == [[0.0]] and server.ignored >= 30
+    assert during == [[0.0]] and rig.commands[n:] == [[0.0]] and server.ignored + server.other_joints >= 30
 
 
 class _Crafted(torch.nn.Module):
@@ -270,3 +270,19 @@ def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(ros_con
     assert rig.answer(0.5, 0.0) != [0.0] and len(rig.commands) == n + 1  # a fresh state is answered at once
     summary = server.latency_summary()
     assert summary['sent_to_command_max_us'] >= summary['p50_us'] and summary['sent_to_command_p50_us'] > 0
+
+
+def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(ros_context, executor, rig, actor_file):
+    """States at 5 × rate_hz: one command per tick on the newest state, not one per state."""
+    import time
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'rate_hz': 20.0}})
+    _connected(executor, rig, server)
+    sent, t_end = 0, time.monotonic() + 1.0
+    while time.monotonic() < t_end:  # states as fast as the executor takes them, for 1 s
+        rig.send(0.5, 0.0)
+        sent += 1
+        executor.spin_once(timeout_sec=0.002)
+    spin_until(executor, lambda: False, timeout=0.2)
+    got = len(rig.commands)
+    assert 0 < got < sent / 2, (got, sent)
+    assert rig.commands[-1] == pytest.approx([2.0 * math.tanh(-0.5 / 2.0)], abs=1e-9)

@@ -1,0 +1,274 @@
+"""A MuJoCo model as a System: the state is the qpos and qvel of its joints by name, the action its actuators' ctrl.
+
+``system.model`` names an MJCF file (or a URDF MuJoCo reads); ``system.task`` gives the reward and the ground
+truth. The task ``inverted-double-pendulum`` is gymnasium's InvertedDoublePendulum-v5 (its model when
+``system.model`` is empty, five physics steps a control step, its reward and termination, its seeded starts),
+so a policy judged here scores what it scores in gymnasium's own env; ``quadratic`` takes the robot reward
+(``system.reward_*``) on any model. One control step is ``frame_skip`` calls of ``mj_step`` in MuJoCo's C code;
+``mj_step`` holds one MjData per row, which a batch steps in turn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from poem_ros.envs.systems import RobotParams, System
+from poem_ros.errors import ConfigError
+
+if TYPE_CHECKING:
+    from poem_ros.envs.pendulum import Policy
+    from poem_ros.settings import Setup
+
+__all__ = ['MujocoParams', 'MujocoSystem', 'mujoco_system', 'TASKS']
+
+TASKS = ('inverted-double-pendulum', 'quadratic')
+"""Every value of ``system.task``."""
+
+_IDP_MODEL = 'inverted_double_pendulum.xml'
+_IDP_NOISE = 0.1
+_IDP_ALIVE = 10.0
+_SCALAR_JOINTS = (2, 3)  # mjJNT_SLIDE, mjJNT_HINGE: one qpos and one qvel each
+
+
+@dataclass(frozen=True, eq=False)
+class MujocoParams:
+    """The compiled model, its joints' addresses and the task."""
+
+    path: str
+    task: str
+    frame_skip: int
+    model: Any
+    joints: tuple[str, ...]
+    qpos_at: np.ndarray
+    qvel_at: np.ndarray
+    hinge_free: tuple[int, ...]
+    quadratic: RobotParams | None
+    tip_site: int = -1
+    data: Any = field(default=None, repr=False)
+
+    @property
+    def dt(self) -> float:
+        """Seconds per control step."""
+        return float(self.model.opt.timestep) * self.frame_skip
+
+
+def _model_path(setup: Setup) -> Path:
+    """system.model, or gymnasium's own file of the task when empty."""
+    name = setup.system.model
+    if name:
+        p = Path(name).expanduser()
+        if not p.is_file():
+            raise ConfigError(f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads)')
+        return p
+    if setup.system.task != 'inverted-double-pendulum':
+        raise ConfigError('system mujoco needs system.model: an MJCF file (or a URDF MuJoCo reads)')
+    import gymnasium  # its mujoco package imports a renderer; the model file is all that is needed
+    return Path(gymnasium.__file__).parent / 'envs' / 'mujoco' / 'assets' / _IDP_MODEL
+
+
+def _load(path: Path) -> Any:
+    """The compiled MjModel, or a ConfigError saying why not."""
+    import mujoco
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        raise ConfigError(f'MuJoCo cannot load system.model {path}: {str(exc).splitlines()[0]}') from None
+
+
+def mujoco_params(setup: Setup) -> MujocoParams:
+    """Load the model and find its joints (slide and hinge joints, in model order)."""
+    import mujoco
+    path = _model_path(setup)
+    model = _load(path)
+    scalar = [j for j in range(model.njnt) if int(model.jnt_type[j]) in _SCALAR_JOINTS]
+    if len(scalar) != model.njnt:
+        raise ConfigError(f'system.model {path} has ball or free joints; the state holds slide and hinge joints only')
+    if model.nu < 1:
+        raise ConfigError(f'system.model {path} has no actuator to command')
+    names = tuple(model.joint(j).name for j in scalar)
+    free = tuple(k for k, j in enumerate(scalar) if int(model.jnt_type[j]) == 3 and not model.jnt_limited[j])
+    quadratic = None
+    if setup.system.task == 'quadratic':
+        quadratic = RobotParams.for_joints(setup, names, tuple(names[k] for k in free), action_dim=int(model.nu))
+    tip = -1
+    if setup.system.task == 'inverted-double-pendulum':
+        tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, 'tip')
+        if tip < 0 or names != ('slider', 'hinge', 'hinge2'):
+            raise ConfigError(f'task inverted-double-pendulum needs its model (joints slider, hinge, hinge2 and a site '
+                              f'tip); {path} has joints {list(names)}')
+    return MujocoParams(str(path), setup.system.task, int(setup.system.frame_skip), model, names,
+                        model.jnt_qposadr[scalar].astype(np.intp), model.jnt_dofadr[scalar].astype(np.intp), free,
+                        quadratic, tip, mujoco.MjData(model))
+
+
+@dataclass(frozen=True, eq=False)
+class MujocoSystem(System):
+    """A MuJoCo model stepped ``frame_skip`` physics steps per action; ground truth by rollouts in the model."""
+
+    name: ClassVar[str] = 'mujoco'
+    state_fields: ClassVar[tuple[str, ...]] = ('position', 'velocity')
+    score_is_return: ClassVar[bool] = True
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        """The model's joint names, in model order."""
+        return self.params.joints
+
+    @property
+    def angles(self) -> tuple[int, ...]:  # type: ignore[override]
+        """Hinge joints without limits: angles in the model's representation."""
+        return self.params.hinge_free
+
+    def _set(self, data: Any, state: np.ndarray) -> None:
+        """Put a raw state (positions then velocities) into an MjData."""
+        n = len(self.params.joints)
+        data.qpos[self.params.qpos_at] = state[:n]
+        data.qvel[self.params.qvel_at] = state[n:]
+
+    def _get(self, data: Any) -> np.ndarray:
+        """The raw state an MjData holds."""
+        return np.concatenate([data.qpos[self.params.qpos_at], data.qvel[self.params.qvel_at]])
+
+    def _advance(self, data: Any, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """One control step of one MjData: (state reached, reward, terminated)."""
+        import mujoco
+        p = self.params
+        data.ctrl[:] = action
+        mujoco.mj_step(p.model, data, nstep=p.frame_skip)
+        state = self._get(data)
+        if p.task == 'inverted-double-pendulum':
+            x, _, y = data.site_xpos[p.tip_site]
+            terminated = bool(y <= 1)
+            v1, v2 = data.qvel[1:3]
+            reward = (_IDP_ALIVE * (not terminated) - (0.01 * x ** 2 + (y - 2) ** 2)
+                      - (1e-3 * v1 ** 2 + 5e-3 * v2 ** 2))
+            return state, float(reward), terminated
+        return state, float(self._quadratic(state[None], action[None])[0]), False
+
+    def _quadratic(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The robot reward of the quadratic task."""
+        from poem_ros.envs.systems import robot_reward
+        return robot_reward(self.params.quadratic, states, actions)
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each row from its own fresh MjData: the state set, the clipped action applied for frame_skip steps."""
+        return self.advance(states, actions)[:2]
+
+    def advance(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` and, for inverted-double-pendulum, whether the pole fell (the tip at or below 1 m)."""
+        import mujoco
+        p = self.params
+        x = np.asarray(states, np.float64).reshape(-1, self.state_dim)
+        u = self.clip_actions(actions)
+        nxt, rewards, ended = np.empty_like(x), np.empty(x.shape[0]), np.zeros(x.shape[0], dtype=bool)
+        for i in range(x.shape[0]):
+            mujoco.mj_resetData(p.model, p.data)
+            self._set(p.data, x[i])
+            nxt[i], rewards[i], ended[i] = self._advance(p.data, u[i])
+        return nxt, rewards, ended
+
+    def score(self, setup: Setup) -> str:
+        """The mean return of gymnasium-seeded episodes of evaluate.gym_steps steps."""
+        return f'gym_mean_{setup.evaluate.gym_steps}'
+
+    def starts(self, setup: Setup, count: int) -> np.ndarray:
+        """Episode starts: gymnasium's reset of the task seeded 0 … count-1 (the qpos0 of the model ± 0.1 uniform,
+        qvel N(0, 0.1²)), or draws from initial_state's box for other tasks."""
+        p = self.params
+        if p.task == 'inverted-double-pendulum':
+            from gymnasium.utils import seeding
+            out = np.empty((count, self.state_dim))
+            nq, nv = p.model.nq, p.model.nv
+            for i in range(count):
+                rng, _ = seeding.np_random(i)
+                qpos = p.model.qpos0 + rng.uniform(low=-_IDP_NOISE, high=_IDP_NOISE, size=nq)
+                qvel = np.zeros(nv) + rng.standard_normal(nv) * _IDP_NOISE
+                out[i] = np.concatenate([qpos[p.qpos_at], qvel[p.qvel_at]])
+            return out
+        low, high = self.start_box(setup)
+        return np.random.default_rng(0).uniform(low, high, size=(count, self.state_dim))
+
+    def rollouts(self, policy: Policy, starts: np.ndarray, steps: int) -> dict[str, np.ndarray]:
+        """Closed-loop episodes, one MjData each kept across steps (as gymnasium keeps its own): rewards (n, steps),
+        zero after an episode terminated, and the step count of each episode."""
+        import mujoco
+        p = self.params
+        datas = [mujoco.MjData(p.model) for _ in range(len(starts))]
+        for d, s in zip(datas, starts):
+            self._set(d, s)
+            mujoco.mj_forward(p.model, d)
+        x = np.array(starts, np.float64)
+        alive = np.ones(len(starts), dtype=bool)
+        rewards = np.zeros((len(starts), steps))
+        lengths = np.zeros(len(starts), dtype=np.int64)
+        for t in range(steps):
+            live = np.flatnonzero(alive)
+            if not live.size:
+                break
+            u = self.clip_actions(policy(x[live]))
+            for j, i in enumerate(live):
+                x[i], rewards[i, t], terminated = self._advance(datas[i], u[j])
+                lengths[i] += 1
+                alive[i] = not terminated
+        return {'rewards': rewards, 'lengths': lengths}
+
+    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+        """Mean return (and steps survived) of evaluate.gym_episodes episodes of at most evaluate.gym_steps."""
+        ev = setup.evaluate
+        out = self.rollouts(policy, self.starts(setup, ev.gym_episodes), ev.gym_steps)
+        returns = out['rewards'].sum(axis=1)
+        return {self.score(setup): float(returns.mean()), 'returns': returns.tolist(),
+                'mean_length': float(out['lengths'].mean())}
+
+    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+        """Discounted returns of closed-loop rollouts of evaluate.value_horizon steps."""
+        rewards = self.rollouts(policy, states, setup.evaluate.value_horizon)['rewards']
+        return rewards @ (setup.gamma ** np.arange(rewards.shape[1]))
+
+    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+        """Not built for MuJoCo models (poem gradcheck runs on the pendulum and the LQR)."""
+        raise ConfigError('poem gradcheck needs a closed-form or finite-difference truth; it runs on the pendulum '
+                          'and the LQR, not on MuJoCo models')
+
+    def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """data.initial_low/high where they fit the model, else qpos0 ± 0.1 and qvel ± 0.1 (gymnasium's reset)."""
+        n = len(self.params.joints)
+        if len(setup.data.initial_low) == self.state_dim:
+            return super().start_box(setup)
+        centre = np.concatenate([self.params.model.qpos0[self.params.qpos_at], np.zeros(n)])
+        return centre - _IDP_NOISE, centre + _IDP_NOISE
+
+    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """Joint ranges where limited (hinges ±π, slides ±1 where not), velocities ±10."""
+        p = self.params
+        joint = np.searchsorted(p.model.jnt_qposadr, p.qpos_at)
+        rng = p.model.jnt_range[joint]
+        limited = p.model.jnt_limited[joint].astype(bool)
+        default = np.where(p.model.jnt_type[joint] == 3, np.pi, 1.0)
+        low = np.where(limited, rng[:, 0], -default)
+        high = np.where(limited, rng[:, 1], default)
+        n = len(p.joints)
+        return np.concatenate([low, np.full(n, -10.0)]), np.concatenate([high, np.full(n, 10.0)])
+
+    def swing_up_policy(self) -> Policy:
+        """The scripted expert: an LQR balance about the model's qpos0 (MuJoCo's finite-difference linearisation)."""
+        from poem_ros.envs.mujoco_expert import lqr_balance
+        return lqr_balance(self)
+
+
+def mujoco_system(setup: Setup) -> MujocoSystem:
+    """The MuJoCo system of ``setup``: actions within the actuators' ctrlrange (unbounded where not limited)."""
+    p = mujoco_params(setup)
+    if abs(setup.system.dt - p.dt) > 1e-9:
+        raise ConfigError(f'system.dt is {setup.system.dt:g} s but the model steps {p.dt:g} s a control step '
+                          f'(system.frame_skip {p.frame_skip} × timestep {p.model.opt.timestep:g}): set system.dt '
+                          f'{p.dt:g}')
+    limited = p.model.actuator_ctrllimited.astype(bool)
+    rng = p.model.actuator_ctrlrange
+    low = np.where(limited, rng[:, 0], -np.inf)
+    high = np.where(limited, rng[:, 1], np.inf)
+    return MujocoSystem(2 * len(p.joints), int(p.model.nu), low, high, p)
