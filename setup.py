@@ -48,6 +48,7 @@ setup(
             'recorder = poem_ros.nodes.recorder:main',
             'learner = poem_ros.nodes.learner:main',
             'policy_server = poem_ros.nodes.policy_server:main',
+            'teleop = poem_ros.nodes.teleop:main',
         ],
     },
 )

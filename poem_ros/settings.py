@@ -324,7 +324,8 @@ class GradcheckSettings:
 class TopicSettings:
     """Topic names (relative to the namespace unless absolute), joint mapping, reward of bags without one."""
 
-    namespace: str = setting('', 'namespace of the topics (empty: /<system.name>)')
+    namespace: str = setting('', "namespace of the topics, relative to a node's own unless absolute (empty: "
+                             '<system.name>; offline, for bags: /<system.name>)')
     joint_states: str = setting('joint_states', 'sensor_msgs/JointState topic')
     commands: str = setting('effort_controller/commands', 'std_msgs/Float64MultiArray command topic')
     reward: str = setting('reward', 'std_msgs/Float64 reward topic')
@@ -338,6 +339,10 @@ class TopicSettings:
                                  'effort (joint_states effort: a sim that reports what it applied), or auto (effort '
                                  'where it equals the clipped commands, else the commands: measured effort is not '
                                  'an action)', choices=('auto', 'commands', 'effort'))
+    state_qos: str = setting('reliable', "what every subscriber of joint_states asks for: reliable (lossless from a "
+                             "reliable publisher such as the sim; gets nothing from a best-effort one) or best_effort "
+                             "(sensor data: gets both, the driver's usual choice, may drop under load)",
+                             choices=('reliable', 'best_effort'))
     joint_max_age: float = setting(0.1, 'a state is made of the latest value of every joint (drivers publish '
                                    'joints on several messages); each must be at most this old (s, header stamps)',
                                    above=0.0)
@@ -407,7 +412,8 @@ class PolicyServerSettings:
 
     actor: str = setting('', "a run (or its actor.pt2) served from the start, rebuilt from the run's actor.state.pt "
                          '(empty: wait for one on policy_topic)')
-    policy_topic: str = setting('/learner/policy', 'std_msgs/String topic announcing a new actor.pt2')
+    policy_topic: str = setting('learner/policy', 'std_msgs/String topic announcing a new actor.pt2 (relative: under '
+                                "the node's namespace, where a learner named learner announces)")
     actor_dir: str = setting('', 'announced actors are loaded only from inside this directory (empty: learner.out_dir)')
     stale_after: float = setting(0.5, 'seconds without a usable state before zero effort is commanded', above=0.0)
     max_age: float = setting(1.0, 'do not answer a state sent longer ago than this by its DDS source timestamp (a '
@@ -419,9 +425,29 @@ class PolicyServerSettings:
     explore_std: float = setting(0.0, 'exploration: N(0, explore_std²) added to every action before the limits '
                                  '(0: the actor as learned; poem demo --rounds explores with it)', minimum=0.0)
     seed: int = setting(0, "seed of the exploration noise", minimum=0)
+    autostart: bool = setting(True, 'configure and activate at start (ros2 run without a lifecycle manager); false: '
+                              'wait for the lifecycle transitions (configure loads and checks the actor, activate '
+                              'starts commands, deactivate sends safe_command once, then nothing)')
+    safe_command: str = setting('zero', 'what deactivate commands once: zero (effort off) or hold (the latest measured '
+                                'positions: for position-commanded joints, one action per joint)',
+                                choices=('zero', 'hold'))
     rate_hz: float = setting(0.0, 'commands per second, each on the latest fresh state (a driver may publish states '
                              'faster than the policy should act); 0: one command per state (what a lock-step sim '
                              'needs)', minimum=0.0)
+
+
+@dataclass(frozen=True)
+class TeleopSettings:
+    """The teleop node: a person's gamepad (sensor_msgs/Joy) as commands, for demonstrations the recorder logs."""
+
+    joy_topic: str = setting('joy', 'sensor_msgs/Joy topic (relative: under the node\'s namespace)')
+    axes: tuple[int, ...] = setting([1], 'the Joy axis of each action, in command order', minimum=0)
+    scale: tuple[float, ...] = setting([1.0], "each axis's reach: the fraction of the action's half-range at a full "
+                                       'deflection (one per action, or one for all)', minimum=0.0, maximum=1.0)
+    deadman_button: int = setting(4, 'the button that must be held for any command other than zero (-1: none)',
+                                  minimum=-1)
+    joy_timeout: float = setting(0.5, 'seconds without a Joy message before the command is zero (a dropped pad)',
+                                 above=0.0)
 
 
 @dataclass(frozen=True)
@@ -452,6 +478,7 @@ class Setup:
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     learner: LearnerSettings = field(default_factory=LearnerSettings)
     policy_server: PolicyServerSettings = field(default_factory=PolicyServerSettings)
+    teleop: TeleopSettings = field(default_factory=TeleopSettings)
 
     def to_tree(self) -> dict[str, Any]:
         """The nested dict of every key (lists as lists), in section order: what config.yaml holds."""

@@ -18,14 +18,14 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import BagError, ConfigError
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Callable, Sequence
 
     from rosbags.typesys.store import Typestore
 
     from poem_ros.settings import Setup
 
 __all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'TRAJECTORY_TYPE', 'trajectory_action', 'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent',
-           'TopicNames', 'StateSpec', 'typestore', 'namespace', 'topic_names', 'default_joints',
+           'TopicNames', 'StateSpec', 'typestore', 'namespace', 'topic_names', 'node_topics', 'default_joints',
            'state_spec', 'joint_index', 'state_from_joint_state', 'action_from_effort',
            'joint_state_fields', 'JointMerger', 'OTHER_JOINTS']
 
@@ -106,6 +106,20 @@ def topic_names(cfg: Setup) -> TopicNames:
     return TopicNames(namespace=ns, joint_states=_join(ns, t.joint_states),
                       commands=_join(ns, t.commands), reward=_join(ns, t.reward),
                       episode=_join(ns, t.episode))
+
+
+def node_topics(cfg: Setup, resolve: Callable[[str], str]) -> TopicNames:
+    """A node's layout topics: names relative to ``topics.namespace`` (empty: ``<system.name>``), which is itself
+    relative unless given absolute, resolved under the node's namespace by ``resolve`` (``Node.resolve_topic_name``),
+    so ``-r __ns:=/robot1`` moves them all; an absolute name is kept. In the root namespace these are
+    :func:`topic_names`."""
+    t = cfg.topics
+    ns = (t.namespace or cfg.system.name).rstrip('/')
+
+    def name(topic: str) -> str:
+        return resolve(topic if topic.startswith('/') else f"{ns}/{topic.strip('/')}")
+    return TopicNames(namespace=resolve(ns or '/'), joint_states=name(t.joint_states), commands=name(t.commands),
+                      reward=name(t.reward), episode=name(t.episode))
 
 
 def default_joints(cfg: Setup) -> tuple[str, ...]:

@@ -55,16 +55,18 @@ def check_command(values: np.ndarray | list[float], system: System) -> tuple[np.
 
 def start_sampler(cfg: Setup, system: System, rng: np.random.Generator):
     """Episode-start states: 'fixed' cycles through initial_state.value, 'uniform' draws from its
-    box, 'data' draws from the generators' box data.initial_low/high."""
+    box, 'data' draws from the generators' start box (data.initial_low/high; a MuJoCo task's own where those do not
+    fit the model)."""
     init = cfg.initial_state
     ds = system.state_dim
     if init.kind == 'fixed':
         points = np.asarray(init.value, np.float64).reshape(-1, ds)
         counter = itertools.count()
         return lambda: points[next(counter) % len(points)].copy()
-    low, high = ((init.low, init.high) if init.kind == 'uniform'
-                 else (cfg.data.initial_low, cfg.data.initial_high))
-    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+    if init.kind == 'uniform':
+        low, high = np.asarray(init.low, np.float64), np.asarray(init.high, np.float64)
+    else:
+        low, high = system.start_box(cfg)
     return lambda: rng.uniform(low, high)
 
 

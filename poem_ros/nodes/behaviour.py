@@ -18,10 +18,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from poem_ros.bags.layout import OTHER_JOINTS, state_spec, topic_names
+from poem_ros.bags.layout import OTHER_JOINTS, node_topics, state_spec
 from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
 from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, answer, config_from_node, joint_merger, reliable,
-                                   run_node, state_of)
+                                   run_node, state_of, state_qos)
 
 __all__ = ['BehaviourNode', 'main']
 
@@ -36,7 +36,7 @@ class BehaviourNode(Node):
         self.system = make_system(self.cfg)
         self.spec = state_spec(self.cfg)
         self.merger = joint_merger(self.cfg)
-        self.topics = topic_names(self.cfg)
+        self.topics = node_topics(self.cfg, self.resolve_topic_name)
         rng = np.random.default_rng(int(self.cfg.behavior.seed))
         self.sweep = self.cfg.behavior.kind == 'sweep'
         if self.sweep:
@@ -47,7 +47,7 @@ class BehaviourNode(Node):
         self.answered = 0
         self.ignored = 0
         self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable(PUBLISHER_DEPTH))  # logged
-        self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
+        self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
         self.get_logger().info(f"behaviour '{self.cfg.behavior.kind}' on {self.topics.namespace}")
 
     def _on_state(self, msg: JointState) -> None:

@@ -31,17 +31,18 @@ from typing import Any
 import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.node import Node
+from rclpy.lifecycle import Node as LifecycleNode
+from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from poem_ros.bags.layout import OTHER_JOINTS, state_spec, topic_names
+from poem_ros.bags.layout import OTHER_JOINTS, node_topics, state_spec
 from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
 from poem_ros.settings import Setup
 from poem_ros.nodes.runtime import (NODE_OPTIONS, answer, config_from_node, joint_merger, latched, reliable, run_node,
-                                   state_of, status_array)
+                                   state_of, state_qos, status_array)
 
 __all__ = ['ActorError', 'LIVE', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
@@ -123,12 +124,18 @@ LIVE = frozenset({'policy_server.actor', 'policy_server.stale_after', 'policy_se
 is read once at start (policy_server.actor_dir above all: it is what announced paths are trusted by)."""
 
 
-class PolicyServerNode(Node):
-    """States in, actor commands out; actors swapped in when announced."""
+class PolicyServerNode(LifecycleNode):
+    """States in, actor commands out while active; actors swapped in when announced or set.
+
+    A lifecycle node: configure loads and checks policy_server.actor, activate starts the commands, deactivate sends
+    policy_server.safe_command once and then nothing, cleanup drops the actor. policy_server.autostart (default)
+    runs configure and activate at start, so ``ros2 run`` needs no lifecycle manager.
+    """
 
     def __init__(self, **kwargs: Any) -> None:
-        """Read the config, load the initial actor if one is named, subscribe."""
+        """Read the config, subscribe, and (autostart) configure and activate."""
         super().__init__(kwargs.pop('node_name', 'policy_server'), **NODE_OPTIONS, **kwargs)
+        self.active = False
         torch.set_num_threads(1)
         self.cfg = config_from_node(self, LIVE, self._apply)
         self.opts = self.cfg.policy_server
@@ -137,7 +144,7 @@ class PolicyServerNode(Node):
         self.actor_dir = Path(self.opts.actor_dir or self.cfg.learner.out_dir).expanduser()
         self.spec = state_spec(self.cfg)
         self.merger = joint_merger(self.cfg)
-        self.topics = topic_names(self.cfg)
+        self.topics = node_topics(self.cfg, self.resolve_topic_name)
         self.actor: torch.nn.Module | None = None
         self.actor_path: str = ''
         self.swaps = 0
@@ -161,18 +168,55 @@ class PolicyServerNode(Node):
         self.pub_active = self.create_publisher(String, '~/active', latched())
         self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
         self._status_sent: dict[str, Any] | None = None
-        self.create_subscription(JointState, self.topics.joint_states, self._on_state, reliable())
-        self.create_subscription(String, self.opts.policy_topic, self._on_policy, latched())
+        self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
+        self.policy_topic = self.resolve_topic_name(self.opts.policy_topic)
+        self.create_subscription(String, self.policy_topic, self._on_policy, latched())
         self.create_timer(min(0.1, self.opts.stale_after / 2), self._check_stale)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
         self.create_timer(0.1, self._publish_status)
         self.latest: tuple[JointState, np.ndarray, int | None, float] | None = None
+        self._last_usable: np.ndarray | None = None
         if self.opts.rate_hz > 0:
             self.create_timer(1.0 / self.opts.rate_hz, self._on_tick)
-        if self.opts.actor and self.load(self.opts.actor):
-            self._install_pending()
-        else:
-            self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.opts.policy_topic}")
+        if self.opts.autostart and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            self.trigger_activate()
+
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        """Load and check policy_server.actor (a failure fails the transition: nothing unchecked is ever served)."""
+        if not self.opts.actor:
+            self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.policy_topic}")
+            return TransitionCallbackReturn.SUCCESS
+        if not self.load(self.opts.actor):
+            return TransitionCallbackReturn.FAILURE
+        self._install_pending()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        """Start commanding."""
+        self.active = True
+        self.get_logger().info(f'active: commanding on {self.topics.commands}')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        """policy_server.safe_command once, then no more commands."""
+        self.active = False
+        if self.pub_cmd is not None:
+            self.pub_cmd.publish(Float64MultiArray(data=self._safe_action().tolist()))
+        self.get_logger().info(f'inactive: {self.opts.safe_command} command sent once, then silence')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        """Drop the actor (configure loads it again)."""
+        self.actor, self.actor_path, self._pending = None, '', None
+        return TransitionCallbackReturn.SUCCESS
+
+    def _safe_action(self) -> np.ndarray:
+        """Zero, or the latest measured positions where asked (and each joint has one action)."""
+        n = len(self.spec.joints)
+        state = self._last_usable
+        if self.opts.safe_command == 'hold' and state is not None and self.spec.action_dim == n:
+            return self.system.clip_actions(state[:n])[0]
+        return np.zeros(self.spec.action_dim)
 
     def _apply(self, new: Setup) -> None:
         """A live parameter change (``ros2 param set``): timing and the saturation gate at once, a new actor only from
@@ -256,6 +300,7 @@ class PolicyServerNode(Node):
             return
         self._last_state = time.monotonic()
         self._stale_reported = False
+        self._last_usable = state
         if self.opts.rate_hz > 0:
             self.latest = (msg, state, sent, t0)  # the rate timer answers the latest one
             return
@@ -270,9 +315,10 @@ class PolicyServerNode(Node):
         self._command(msg, state, sent, time.perf_counter())
 
     def _command(self, msg: JointState, state: np.ndarray, sent: int | None, t0: float) -> None:
-        """The actor's command for one state: clamped, zero when non-finite, exploration noise where asked."""
+        """The actor's command for one state: clamped, zero when non-finite, exploration noise where asked; nothing
+        while inactive."""
         actor = self.actor
-        if actor is None or self.pub_cmd is None:
+        if actor is None or self.pub_cmd is None or not self.active:
             return
         with torch.no_grad():
             action = actor(torch.from_numpy(state.reshape(1, -1))).numpy().reshape(-1)
@@ -297,8 +343,9 @@ class PolicyServerNode(Node):
         if self._stale_reported or idle < self.opts.stale_after:
             return
         self._stale_reported = True
-        if self.pub_cmd is not None:
-            self.pub_cmd.publish(Float64MultiArray(data=[0.0] * self.spec.action_dim))
+        if self.pub_cmd is None or not self.active:
+            return
+        self.pub_cmd.publish(Float64MultiArray(data=[0.0] * self.spec.action_dim))
         self.get_logger().warning(f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent')
 
     def latency_summary(self) -> dict[str, float]:

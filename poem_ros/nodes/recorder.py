@@ -37,7 +37,7 @@ from poem_ros.bags.layout import (
     JOINT_STATE_TYPE,
     REWARD_TYPE,
     EpisodeEvent,
-    topic_names,
+    node_topics,
 )
 from poem_ros.bags.writer import CONFIG_KEY, LAYOUT_KEY, LAYOUT_VERSION, BagWriter
 from poem_ros.errors import BagError
@@ -48,6 +48,7 @@ from poem_ros.nodes.runtime import (
     latched,
     next_numbered,
     reliable,
+    state_qos,
     run_node,
     status_array,
 )
@@ -71,7 +72,7 @@ class RecorderNode(Node):
         super().__init__(kwargs.pop('node_name', 'recorder'), **NODE_OPTIONS, **kwargs)
         self.cfg = config_from_node(self)
         self.opts = self.cfg.recorder
-        self.topics = topic_names(self.cfg)
+        self.topics = node_topics(self.cfg, self.resolve_topic_name)
         self.out = Path(self.opts.out).expanduser()
         self.out.mkdir(parents=True, exist_ok=True)
         self.bags: list[Path] = []
@@ -94,8 +95,9 @@ class RecorderNode(Node):
         self._subs: dict[str, Any] = {}
         for msgtype in _ORDER:
             topic = next(t for t, m in types.items() if m == msgtype)
-            self._subs[topic] = self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic),
-                                                         reliable(self.opts.queue_depth), raw=True)
+            qos = (state_qos(self.cfg, self.opts.queue_depth) if topic == self.topics.joint_states
+                   else reliable(self.opts.queue_depth))
+            self._subs[topic] = self.create_subscription(_CLASSES[msgtype], topic, self._callback(topic), qos, raw=True)
         self.create_timer(0.2, self._close_late)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
         self.create_timer(self.opts.flush_every_s, self._flush)
@@ -105,7 +107,8 @@ class RecorderNode(Node):
 
     def _open_bag(self) -> None:
         """Start the next bag in ``recorder.out``."""
-        meta = {CONFIG_KEY: dump_config(self.cfg), LAYOUT_KEY: LAYOUT_VERSION,
+        recorded = self.cfg.override({'topics': {'namespace': self.topics.namespace}})  # the names as resolved here
+        meta = {CONFIG_KEY: dump_config(recorded), LAYOUT_KEY: LAYOUT_VERSION,
                 'poem_ros.recorder': json.dumps(self.cfg.to_tree()['recorder'])}
         compression = None if self.opts.compression == 'none' else self.opts.compression
         self.writer = BagWriter(next_numbered(self.out, 'bag'), self.topics, storage=self.opts.storage,

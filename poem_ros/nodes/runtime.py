@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'latched', 'stamp', 'joint_merger', 'state_of', 'answer',
+__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'state_qos', 'latched', 'stamp', 'joint_merger', 'state_of', 'answer',
            'answered', 'status_array', 'status_values',
            'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
 
@@ -52,6 +52,14 @@ def config_from_node(node: Node, live: frozenset[str] = frozenset(),
 def reliable(depth: int = 10) -> QoSProfile:
     """RELIABLE, KEEP_LAST, volatile: the layout topics' QoS (ros2_control's default is compatible)."""
     return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth)
+
+
+def state_qos(cfg: Setup, depth: int = 10) -> QoSProfile:
+    """The QoS of a joint_states subscription (topics.state_qos): reliable, or best effort, which also matches the
+    best-effort publishers many drivers use."""
+    if cfg.topics.state_qos == 'best_effort':
+        return QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=depth)
+    return reliable(depth)
 
 
 def latched() -> QoSProfile:

@@ -35,7 +35,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
 
-from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, state_spec, topic_names
+from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, node_topics, state_spec
 from poem_ros.envs.simulator import EpisodeSim, Step, check_command
 from poem_ros.nodes.runtime import (
     NODE_OPTIONS,
@@ -63,7 +63,7 @@ class SimNode(Node):
         self.opts = self.cfg.sim
         self.sim = EpisodeSim(self.cfg, log=bool(self.opts.transition_log))
         self.spec = state_spec(self.cfg)
-        self.topics = topic_names(self.cfg)
+        self.topics = node_topics(self.cfg, self.resolve_topic_name)
         self.lockstep = self.opts.mode == 'lockstep'
         self.finished = self.failed = False
         self.rejected = 0

@@ -122,3 +122,17 @@ def test_any_mjcf_with_the_quadratic_task(tmp_path: Path) -> None:
     (tmp_path / 'bad.xml').write_text('<mujoco><worldbody><body><joint/></body></worldbody>')
     with pytest.raises(ConfigError, match='MuJoCo cannot load'):
         make_system(load_setup(overrides={**over, 'system': {**over['system'], 'model': str(tmp_path / 'bad.xml')}}))
+
+
+def test_the_sim_runs_mujoco_episodes_that_end_when_the_pole_falls(idp) -> None:
+    from poem_ros.envs.simulator import EpisodeSim
+    cfg, system = idp
+    sim = EpisodeSim(cfg, log=True)
+    for _ in range(2):
+        state = sim.reset()
+        assert state.shape == (6,) and np.all(np.abs(state) <= 0.1 + 1e-12)
+        steps = [sim.step(np.array([1.0])) for _ in range(100) if sim.running]
+        assert steps[-1].terminated and all(not s.done for s in steps[:-1])
+    log = sim.transitions()
+    assert log.num_episodes == 2 and log.terminated.sum() == 2
+    np.testing.assert_allclose(system.step(log.states, log.actions)[0], log.next_states, rtol=0, atol=1e-12)

@@ -286,3 +286,66 @@ def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(ros_conte
     got = len(rig.commands)
     assert 0 < got < sent / 2, (got, sent)
     assert rig.commands[-1] == pytest.approx([2.0 * math.tanh(-0.5 / 2.0)], abs=1e-9)
+
+
+def _transition(executor, node, service: str, transition_id: int) -> bool:
+    """One lifecycle transition through the node's change_state service, as a lifecycle manager asks for it."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    client = node.create_client(ChangeState, service)
+    assert spin_until(executor, client.service_is_ready, timeout=10.0)
+    future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
+    assert spin_until(executor, future.done, timeout=10.0)
+    return future.result().success
+
+
+def test_a_lifecycle_manager_configures_activates_and_deactivates_it(ros_context, executor, rig, actor_file):
+    """No command before activate; commands while active; the safe command once on deactivate, then silence."""
+    from lifecycle_msgs.msg import Transition
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'autostart': False}})
+    assert server.actor is None
+    for _ in range(5):
+        rig.send(0.5, 0.0)
+        spin_until(executor, lambda: False, timeout=0.05)
+    assert rig.commands == []
+    assert _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_CONFIGURE)
+    assert server.actor is not None
+    rig.send(0.5, 0.0)
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert rig.commands == []  # configured, not active
+    assert _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_ACTIVATE)
+    _connected(executor, rig, server)
+    assert rig.answer(0.5, 0.0) == pytest.approx([2.0 * math.tanh(-0.25)], abs=1e-9)
+    n = len(rig.commands)
+    assert _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_DEACTIVATE)
+    for _ in range(5):
+        rig.send(0.5, 0.0)
+        spin_until(executor, lambda: False, timeout=0.05)
+    spin_until(executor, lambda: False, timeout=0.8)  # past stale_after: no stale command either
+    assert rig.commands[n:] == [[0.0]]
+
+
+def test_a_bad_actor_fails_configure(ros_context, executor, rig, tmp_path):
+    from lifecycle_msgs.msg import Transition
+    missing = tmp_path / 'no_run'
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(missing), 'autostart': False}})
+    assert not _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_CONFIGURE)
+    assert server.actor is None and server.refused_actors == 1
+
+
+def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(ros_context, executor, rig, actor_file):
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    driver = rig.node.create_publisher(JointState, '/pendulum/joint_states', qos_profile_sensor_data)
+    strict = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    spin_until(executor, lambda: False, timeout=0.5)
+    assert driver.get_subscription_count() == 0  # a reliable subscription does not match a best-effort publisher
+    strict.destroy_node()
+    executor.remove_node(strict)
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)},
+                                             'topics': {'state_qos': 'best_effort'}})
+    assert spin_until(executor, lambda: driver.get_subscription_count() == 1 and server.pub_cmd is not None
+                      and server.pub_cmd.get_subscription_count() > 0, timeout=10.0)
+    n = len(rig.commands)
+    driver.publish(JointState(name=['pendulum_joint'], position=[0.5], velocity=[0.0]))
+    assert spin_until(executor, lambda: len(rig.commands) > n, timeout=5.0)
