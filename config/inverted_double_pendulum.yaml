@@ -17,10 +17,10 @@
       kind: data
     behavior:
       kind: noisy-energy
-      noise_std: 0.3
-      slip: 0.15
+      noise_std: 0.1
+      slip: 0.02
     data:
-      episodes: 80
+      episodes: 40
       steps: 200
     evaluate:
       gym_episodes: 20

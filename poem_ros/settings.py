@@ -155,6 +155,9 @@ class DataSettings:
     initial_low: tuple[float, ...] = setting([-PI, -1.0], 'lower corner of the episode start box')
     initial_high: tuple[float, ...] = setting([PI, 1.0], 'upper corner of the episode start box')
     seed: int = setting(0, 'seed of generated data when poem generate --seed is not given')
+    rate_hz: float = setting(0.0, 'resample logged states to this many per second (the rate the policy acts at: the '
+                             'latest state at each tick, the command in force, rewards summed over the tick); 0: the '
+                             'states as logged', minimum=0.0)
 
 
 @dataclass(frozen=True)
@@ -431,6 +434,8 @@ class PolicyServerSettings:
     safe_command: str = setting('zero', 'what deactivate commands once: zero (effort off) or hold (the latest measured '
                                 'positions: for position-commanded joints, one action per joint)',
                                 choices=('zero', 'hold'))
+    slow_ms: float = setting(5.0, '/diagnostics says WARN when the p99 time from a state to its command exceeds this '
+                             '(ms)', above=0.0)
     rate_hz: float = setting(0.0, 'commands per second, each on the latest fresh state (a driver may publish states '
                              'faster than the policy should act); 0: one command per state (what a lock-step sim '
                              'needs)', minimum=0.0)

@@ -11,18 +11,17 @@ counted, reported in ``problems`` and the episode is split where it was.
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from poem_ros.bags.layout import EpisodeEvent
+from poem_ros.bags.resample import resample
+from poem_ros.bags.streams import Rows, StateStream, Stream, stack_rows
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import make_system
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
-
     from poem_ros.settings import Setup
 
 __all__ = ['Rows', 'StateStream', 'Stream', 'align']
@@ -35,58 +34,6 @@ _AGREE = 0.9
 _TERM, _TRUNC = 1, 2
 
 
-@dataclass(frozen=True)
-class Rows:
-    """Ragged 1-D payloads already stacked as they were read: an (n, width) matrix, NaN where a payload has another
-    length, and each payload's length (what a bag reader fills without keeping a message object)."""
-
-    values: np.ndarray
-    lengths: np.ndarray
-
-    def __len__(self) -> int:
-        """The number of payloads."""
-        return int(self.lengths.size)
-
-
-@dataclass(frozen=True)
-class StateStream:
-    """The joint_states topic as arrays, in bag-time order.
-
-    ``defects[i]`` is '' or why message i could not be mapped to a state (found while
-    extracting, e.g. unknown joint names); its ``states`` row is then ignored.
-    """
-
-    stamps: np.ndarray
-    times: np.ndarray
-    states: np.ndarray
-    efforts: Sequence[np.ndarray] | Rows
-    defects: Sequence[str] = ()
-
-
-@dataclass(frozen=True)
-class Stream:
-    """Another topic as bag times (n,) and one 1-D value array per message (or those already stacked)."""
-
-    times: np.ndarray
-    values: Sequence[np.ndarray] | Rows
-
-
-def _stack(payloads: Sequence[np.ndarray] | Rows, order: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Ragged 1-D arrays, taken in ``order`` -> (n, width) matrix (NaN where a row has another length) and lengths."""
-    if isinstance(payloads, Rows):
-        if payloads.values.shape[1] != width:
-            raise ValueError(f'payloads stacked {payloads.values.shape[1]} wide, {width} expected')
-        return payloads.values[order], payloads.lengths[order]
-    values = [payloads[i] for i in order]
-    n = len(values)
-    lengths = np.fromiter((np.size(v) for v in values), dtype=np.int64, count=n)
-    out = np.full((n, width), np.nan)
-    rows = np.flatnonzero(lengths == width)
-    if rows.size and width:
-        out[rows] = np.stack([np.asarray(values[i], np.float64).reshape(-1) for i in rows])
-    return out, lengths
-
-
 def _time_order(times: np.ndarray) -> np.ndarray:
     """Stable permutation that puts a topic in bag-time order."""
     return np.argsort(np.asarray(times, np.int64), kind='stable')
@@ -96,7 +43,7 @@ def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarr
     """Per state i, the last command logged before it (zero-order hold), and whether one was."""
     order = _time_order(commands.times)
     ct = np.asarray(commands.times, np.int64)[order]
-    cv, lengths = _stack(commands.values, order, da)
+    cv, lengths = stack_rows(commands.values, order, da)
     good = (lengths == da) & np.isfinite(cv).all(axis=1)
     ct, cv = ct[good], cv[good]
     j = np.searchsorted(ct, times, side='left') - 1
@@ -153,7 +100,7 @@ def _event_segments(times: np.ndarray, events: Stream, problems: _Problems) -> t
     seg = np.full(m, -1, dtype=np.int64)
     order = _time_order(events.times)
     et = np.asarray(events.times, np.int64)[order]
-    ev, lengths = _stack(events.values, order, 2)
+    ev, lengths = stack_rows(events.values, order, 2)
     at = np.searchsorted(times, et, side='right') - 1
     bounds: list[list[int]] = []
     open_ep: list[int] | None = None
@@ -213,7 +160,7 @@ def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
     """
     order = _time_order(rewards.times)
     rt = np.asarray(rewards.times, np.int64)[order]
-    rv, lengths = _stack(rewards.values, order, 1)
+    rv, lengths = stack_rows(rewards.values, order, 1)
     good = (lengths == 1) & np.isfinite(rv[:, 0])
     problems.add('reward message(s) empty, non-finite or not scalar (ignored)',
                  int(np.count_nonzero(~good)))
@@ -279,8 +226,8 @@ def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, comman
             both = ok & effort_ok
             sent = np.where(both[:, None], zoh, 0.0)
             tol = 1e-6 * (1.0 + np.abs(efforts))
-            agree = both & np.all((np.abs(efforts - sent) <= tol) | (np.abs(efforts - system.clip_actions(sent)) <= tol),
-                                  axis=1)
+            applied = system.clip_actions(sent)
+            agree = both & np.all((np.abs(efforts - sent) <= tol) | (np.abs(efforts - applied) <= tol), axis=1)
             share = float(agree.sum() / max(int(both.sum()), 1))
             if share < _AGREE:
                 source = 'commands'
@@ -342,6 +289,10 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
     ds, da = system.state_dim, system.action_dim
     reward_of = system.bag_reward(cfg) if rewards is None else None
     problems = _Problems()
+    if cfg.data.rate_hz > 0:
+        states, rewards, stale = resample(states, rewards, cfg.data.rate_hz, int(cfg.topics.joint_max_age * 1e9), da)
+        problems.add(f'data.rate_hz {cfg.data.rate_hz:g} tick(s) without a state within topics.joint_max_age '
+                     '(unusable)', stale)
     order = _time_order(states.times)
     times = np.asarray(states.times, np.int64)[order]
     stamps = np.asarray(states.stamps, np.int64)[order]
@@ -352,7 +303,7 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
         return _empty(ds, da), problems.lines()
     defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
     state_ok = _state_ok(x, defects, problems)
-    efforts, lengths = _stack(states.efforts, order, da)
+    efforts, lengths = stack_rows(states.efforts, order, da)
     actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, cfg, problems)
 
     with_events = events is not None and len(events.times) > 0

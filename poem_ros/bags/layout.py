@@ -24,7 +24,8 @@ if TYPE_CHECKING:
 
     from poem_ros.settings import Setup
 
-__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'TRAJECTORY_TYPE', 'trajectory_action', 'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent',
+__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'TRAJECTORY_TYPE', 'trajectory_action', 'REWARD_TYPE', 'EPISODE_TYPE',
+           'EpisodeEvent',
            'TopicNames', 'StateSpec', 'typestore', 'namespace', 'topic_names', 'node_topics', 'default_joints',
            'state_spec', 'joint_index', 'state_from_joint_state', 'action_from_effort',
            'joint_state_fields', 'JointMerger', 'OTHER_JOINTS']
@@ -249,7 +250,8 @@ class JointMerger:
         arrays = {f: np.asarray(given[f], np.float64).reshape(-1) for f in self.values}
         for f in self.spec.fields:
             if arrays[f].size not in (0, len(names)):
-                return None, raw_effort, f'joint_states has {arrays[f].size} {f} value(s) for {len(names)} joint name(s)'
+                return None, raw_effort, (f'joint_states has {arrays[f].size} {f} value(s) for {len(names)} joint '
+                                          'name(s)')
         for f, values in arrays.items():
             if values.size == len(names):
                 self.values[f][joint] = values[at]

@@ -241,7 +241,8 @@ def collect_settings(cfg: Setup, data: str, episodes: int, steps: int, seed: int
     """Config overrides of the collection phase: 'grid' cycles the sim through the data.grid
     lattice of start states, one step each, while the behaviour sweeps the action levels (the
     thesis's grid, logged over topics); 'random' runs random actions from uniform starts over the
-    whole state box (the pendulum's: every angle, ±max_speed); a system without a grid always logs random data."""
+    system's collection box (the pendulum's: every angle, ±max_speed; a MuJoCo task's start box); 'behavior' runs
+    behavior.kind from there (a system without a grid logs random data for 'grid')."""
     system = make_system(cfg)
     if data == 'grid' and system.grid_data:
         grid = [int(g) for g in cfg.data.grid]
@@ -249,8 +250,9 @@ def collect_settings(cfg: Setup, data: str, episodes: int, steps: int, seed: int
         return {'system': {'episode_steps': 1}, 'behavior': {'kind': 'sweep', 'levels': grid[2]},
                 'initial_state': {'kind': 'fixed', 'value': states.reshape(-1).tolist()},
                 'sim': {'episodes': len(states)}}
-    low, high = system.state_box(cfg)
-    return {'system': {'episode_steps': steps}, 'behavior': {'kind': 'random', 'seed': seed},
+    low, high = system.collect_box(cfg)
+    kind = cfg.behavior.kind if data == 'behavior' else 'random'
+    return {'system': {'episode_steps': steps}, 'behavior': {'kind': kind, 'seed': seed},
             'initial_state': {'kind': 'uniform', 'low': low.tolist(), 'high': high.tolist()},
             'sim': {'episodes': episodes}}
 
@@ -305,7 +307,7 @@ def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: 
     finally:
         watch.close()
     key = first['key']
-    result = {'closed_loop': {key: first['closed_loop'], 'episodes': first['episodes']},
+    result = {'closed_loop': {key: first['closed_loop'], 'episodes': first['episodes'], 'returns': first['returns']},
               'offline': first['offline'],
               'agreement': abs(first['closed_loop'] - first['offline'][key]) if key in first['offline'] else None,
               'mode': mode, 'data': data, 'collected_bags': [str(b) for b in find_bags(out / 'bags')],
@@ -361,15 +363,17 @@ class _Phases:
         from poem_ros.nodes.learner import find_bags
         from poem_ros.report.evaluation import evaluate_run
         cfg, out = self.cfg, self.out
-        ev_steps = int(cfg.evaluate.steps)
+        starts, ev_steps = make_system(cfg).judged_episodes(cfg)
         deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
-                               'sim': {**self.pace, 'episodes': 1, 'start_timeout': self.timeout},
+                               'initial_state': {'kind': 'fixed', 'value': starts.reshape(-1).tolist()},
+                               'sim': {**self.pace, 'episodes': len(starts), 'start_timeout': self.timeout},
                                'recorder': {'out': str(out / name)},
                                'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'),
                                            'seed': seed},
                                'policy_server': {'policy_topic': '/learner/policy'}}, out / f'{name}.yaml')
         log(f"demo: learner fits {len(bags)} bag(s) ({', '.join(map(str, bags[:3]))}{' …' if len(bags) > 3 else ''}); "
-            f'the policy server serves its actor; sim runs {ev_steps} steps from {cfg.initial_state.value}')
+            f'the policy server serves its actor; sim runs {len(starts)} episode(s) of at most {ev_steps} steps from '
+            f'the evaluation starts')
         t1 = time.monotonic()
         logs = out / 'logs' / name
         self.watch.forget()
@@ -386,7 +390,8 @@ class _Phases:
         system = make_system(cfg)
         key = system.score(cfg) if system.score_is_return else 'return'
         summary = json.loads((run / 'summary.json').read_text())
-        return {'key': key, 'closed_loop': returns[0], 'episodes': len(returns), 'offline': evaluate_run(run, cfg),
+        return {'key': key, 'closed_loop': float(np.mean(returns)), 'returns': returns, 'episodes': len(returns),
+                'offline': evaluate_run(run, cfg),
                 'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
                 'deployed_bag': str(deployed_bags[0]), 'seconds': round(time.monotonic() - t1, 1),
                 'exit_status': statuses}

@@ -191,10 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
                        'actor.pt2.')
     d.add_argument('--config', type=Path, help='parameter file (default: the shipped config/pendulum.yaml)')
     d.add_argument('--out', type=Path, help='demo directory (default runs/demo-<time>); bags, runs, logs go here')
-    d.add_argument('--data', choices=['grid', 'random'], default='grid',
+    d.add_argument('--data', choices=['grid', 'random', 'behavior'], default='grid',
                    help='what the collection logs: grid = the data.grid lattice of start states, one step each '
-                   'with the sweep behaviour (the thesis grid, over topics); random = random torques from uniform '
-                   'starts (default grid)')
+                   'with the sweep behaviour (the thesis grid, over topics); random = random actions from uniform '
+                   "starts; behavior = the config's behavior.kind from there (e.g. noisy-energy demonstrations) "
+                   '(default grid)')
     d.add_argument('--episodes', type=int, default=750, help='random data: episodes collected (default 750)')
     d.add_argument('--steps', type=int, default=10, help='random data: steps per episode (default 10)')
     d.add_argument('--iterations', type=int, help='override optimizer.iterations')

@@ -216,6 +216,14 @@ class MujocoSystem(System):
                 alive[i] = not terminated
         return {'rewards': rewards, 'lengths': lengths}
 
+    def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
+        """The gymnasium-seeded starts of :meth:`evaluate`, evaluate.gym_steps each."""
+        return self.starts(setup, setup.evaluate.gym_episodes), setup.evaluate.gym_steps
+
+    def collect_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """The start box: a pole started anywhere in the state box has fallen already."""
+        return self.start_box(setup)
+
     def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
         """Mean return (and steps survived) of evaluate.gym_episodes episodes of at most evaluate.gym_steps."""
         ev = setup.evaluate

@@ -125,6 +125,16 @@ class System:
         """Where demonstrations of the task start (noisy-energy episodes): the start box unless the task says."""
         return self.start_box(setup)
 
+    def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
+        """(start states, steps) of the episodes :meth:`evaluate` judges by, which a deployment over topics runs
+        too: µ0's fixed points for evaluate.steps unless the task says."""
+        return np.asarray(setup.initial_state.value, np.float64).reshape(-1, self.state_dim), setup.evaluate.steps
+
+    def collect_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+        """Where `poem demo --data random|behavior` starts its episodes: the whole state box unless the task ends
+        outside a smaller one."""
+        return self.state_box(setup)
+
     def grid(self, shape: tuple[int, ...]) -> Transitions:
         """A uniform grid dataset over states and actions, where the system has one."""
         raise UsageError(f"a grid dataset exists only for the pendulum, not system {self.name!r}; "

@@ -44,7 +44,7 @@ from poem_ros.settings import Setup
 from poem_ros.nodes.runtime import (NODE_OPTIONS, answer, config_from_node, joint_merger, latched, reliable, run_node,
                                    state_of, state_qos, status_array)
 
-__all__ = ['ActorError', 'LIVE', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
+__all__ = ['ActorError', 'LIVE', 'health', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
 
 
 class ActorError(PoemError):
@@ -118,6 +118,24 @@ def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.nda
     return module
 
 
+def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: bool,
+           slow_ms: float) -> tuple[bytes, str]:
+    """The /diagnostics level and message of the policy server from its counts now and at the last report: WARN for
+    a stale state stream, commands clamped to the limits, a slow p99, states dropped or too old, a refused actor, or
+    no actor while active; OK otherwise."""
+    new = {k: now[k] - before.get(k, 0) for k in ('clamped', 'dropped', 'too_old', 'refused_actors', 'nonfinite')}
+    said = [f'{n} {k.replace("_", " ")}' for k, n in new.items() if n > 0]
+    if active and stale:
+        said.insert(0, 'no fresh state (zero effort sent)')
+    if active and not now['actor']:
+        said.insert(0, 'active without an actor')
+    if now.get('p99_us', 0.0) > slow_ms * 1e3:
+        said.append(f"slow: p99 {now['p99_us'] / 1e3:.2f} ms > {slow_ms:g} ms")
+    if said:
+        return DiagnosticStatus.WARN, '; '.join(said)
+    return DiagnosticStatus.OK, f"{now['answered']} command(s)" if active else 'inactive'
+
+
 LIVE = frozenset({'policy_server.actor', 'policy_server.stale_after', 'policy_server.max_age',
                   'policy_server.max_saturated', 'policy_server.explore_std'})
 """Keys a ``ros2 param set`` changes while the server runs (an actor must pass the load gate first); every other key
@@ -152,6 +170,7 @@ class PolicyServerNode(LifecycleNode):
         self.answered = 0
         self.ignored = 0
         self.other_joints = 0
+        self.clamped = 0
         self.nonfinite = 0
         self.noise = np.random.default_rng(self.opts.seed)
         self.latencies_us: deque[float] = deque(maxlen=20000)
@@ -167,6 +186,8 @@ class PolicyServerNode(LifecycleNode):
         self.pub_latency = self.create_publisher(DiagnosticArray, '~/latency', reliable())
         self.pub_active = self.create_publisher(String, '~/active', latched())
         self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', reliable())
+        self._reported: dict[str, Any] = {}
         self._status_sent: dict[str, Any] | None = None
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
         self.policy_topic = self.resolve_topic_name(self.opts.policy_topic)
@@ -329,7 +350,9 @@ class PolicyServerNode(LifecycleNode):
             action = np.zeros(self.spec.action_dim)
         elif self.opts.explore_std > 0:
             action = action + self.noise.normal(0.0, self.opts.explore_std, size=action.shape)
-        action = self.system.clip_actions(action)[0]
+        clipped = self.system.clip_actions(action)[0]
+        self.clamped += bool(np.any(np.abs(clipped - action) > 1e-9))
+        action = clipped
         self.pub_cmd.publish(answer(msg, action))
         self.answered += 1
         self.latencies_us.append((time.perf_counter() - t0) * 1e6)
@@ -375,7 +398,7 @@ class PolicyServerNode(LifecycleNode):
         self.pub_status.publish(status_array(self, 'serving' if self.actor is not None else 'waiting', values))
 
     def _report(self) -> None:
-        """Latency and counts on ~/latency."""
+        """Latency and counts on ~/latency; the same with a level that means something on /diagnostics."""
         values = {**self.latency_summary(), 'answered': self.answered, 'ignored': self.ignored,
                   'dropped': self.dropped, 'too_old': self.too_old,
                   'nonfinite': self.nonfinite, 'swaps': self.swaps, 'refused_actors': self.refused_actors,
@@ -386,6 +409,16 @@ class PolicyServerNode(LifecycleNode):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_latency.publish(msg)
+        values['clamped'] = self.clamped
+        stale = time.monotonic() - self._last_state >= self.opts.stale_after
+        level, message = health(values, self._reported, self.active, stale, self.opts.slow_ms)
+        self._reported = values
+        me = self.get_fully_qualified_name()
+        health_msg = DiagnosticArray(status=[DiagnosticStatus(
+            level=level, name=f'{me}: policy', message=message, hardware_id=me,
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
+        health_msg.header.stamp = msg.header.stamp
+        self.pub_diagnostics.publish(health_msg)
 
     def close(self) -> None:
         """Log the final counts and latency."""

@@ -71,3 +71,17 @@ def test_rounds_explore_refit_every_bag_and_deploy_each_new_actor(tmp_path):
     assert abs(explored.actions).max() <= cfg.system.max_torque
     first, second = (explored.actions[explored.episodes == e] for e in np.unique(explored.episodes))
     assert not np.allclose(first, second)  # both start hanging down: only the exploration noise tells them apart
+
+
+def test_a_mujoco_task_end_to_end_over_topics_equals_its_offline_evaluation(tmp_path):
+    """sim (MuJoCo) → recorder → learner → lifecycle policy server, judged on gymnasium-seeded episodes over topics."""
+    from poem_ros.settings import packaged_config
+    cfg = load_setup(packaged_config('inverted_double_pendulum.yaml'), overrides={
+        'averager': {'components': [2, 3], 'centres': 40, 'distil_steps': 100}, 'optimizer': {'iterations': 2},
+        'policy': {'hidden': [8]}, 'evaluate': {'gym_episodes': 2, 'gym_steps': 40}})
+    result = run_demo(cfg, tmp_path / 'demo', 'behavior', 4, 30, seed=0, timeout=600.0, log=lambda _: None)
+    assert result['closed_loop']['episodes'] == 2 and result['exit_status'] == {'recorder': 0, 'policy_server': 0,
+                                                                                 'learner': 0}
+    np.testing.assert_allclose(result['closed_loop']['returns'], result['offline']['returns'], rtol=0, atol=1e-6)
+    data = read_transitions(result['collected_bags'], cfg)
+    assert data.states.shape[1] == 6 and data.num_episodes == 4 and result['transitions'] == len(data)

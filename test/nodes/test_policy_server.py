@@ -293,7 +293,7 @@ def _transition(executor, node, service: str, transition_id: int) -> bool:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
     client = node.create_client(ChangeState, service)
-    assert spin_until(executor, client.service_is_ready, timeout=10.0)
+    assert spin_until(executor, client.service_is_ready, timeout=30.0)  # discovery is slow on a loaded machine
     future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
     assert spin_until(executor, future.done, timeout=10.0)
     return future.result().success
@@ -349,3 +349,30 @@ def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(ros_context, e
     n = len(rig.commands)
     driver.publish(JointState(name=['pendulum_joint'], position=[0.5], velocity=[0.0]))
     assert spin_until(executor, lambda: len(rig.commands) > n, timeout=5.0)
+
+
+def test_diagnostics_levels_mean_something() -> None:
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from poem_ros.nodes.policy_server import health
+    now = {'answered': 10, 'clamped': 0, 'dropped': 0, 'too_old': 0, 'refused_actors': 0, 'nonfinite': 0,
+           'actor': 'runs/run_0000', 'p99_us': 800.0}
+    assert health(now, {}, True, False, 5.0) == (DiagnosticStatus.OK, '10 command(s)')
+    assert health(now, {}, False, True, 5.0) == (DiagnosticStatus.OK, 'inactive')
+    level, message = health({**now, 'clamped': 3, 'p99_us': 9000.0}, {'clamped': 1}, True, True, 5.0)
+    assert level == DiagnosticStatus.WARN
+    assert message == 'no fresh state (zero effort sent); 2 clamped; slow: p99 9.00 ms > 5 ms'
+    assert health({**now, 'actor': ''}, {}, True, False, 5.0)[1] == 'active without an actor'
+
+
+def test_diagnostics_go_to_slash_diagnostics_and_warn_when_states_stop(ros_context, executor, rig, actor_file):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    got: list = []
+    rig.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: got.append(m.status[0]), 10)
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'report_every_s': 0.2,
+                                                              'stale_after': 0.3}})
+    _connected(executor, rig, server)
+    rig.answer(0.5, 0.0)
+    assert spin_until(executor, lambda: any(s.level == DiagnosticStatus.WARN and 'no fresh state' in s.message
+                                            for s in got), timeout=5.0)
+    assert got[-1].name == '/policy_server: policy'
