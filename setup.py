@@ -33,6 +33,7 @@ setup(
         'matplotlib>=3.7',
         'tqdm>=4.60',
         'PyYAML>=6',
+        'tensorboard>=2.14',
     ],
     extras_require={
         'test': ['pytest'],

@@ -27,6 +27,8 @@
       gym_steps: 1000
     mixture:
       representation: auto
+    averager:
+      centres: 3000
     policy:
       kind: mlp
       hidden: [50]

@@ -4,8 +4,9 @@
 truth. The task ``inverted-double-pendulum`` is gymnasium's InvertedDoublePendulum-v5 (its model when
 ``system.model`` is empty, five physics steps a control step, its reward and termination, its seeded starts),
 so a policy judged here scores what it scores in gymnasium's own env; ``quadratic`` takes the robot reward
-(``system.reward_*``) on any model. One control step is ``frame_skip`` calls of ``mj_step`` in MuJoCo's C code;
-``mj_step`` holds one MjData per row, which a batch steps in turn.
+(``system.reward_*``) on any model. One control step is ``mj_step`` over ``frame_skip`` physics steps in MuJoCo's C
+code; a batch steps its rows in turn on one MjData, each from a fresh reset (closed-loop rollouts keep one MjData per
+episode, as gymnasium does).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from poem_ros.envs.systems import RobotParams, System
+from poem_ros.envs.systems import RobotParams, System, robot_reward
 from poem_ros.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -151,7 +152,6 @@ class MujocoSystem(System):
 
     def _quadratic(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The robot reward of the quadratic task."""
-        from poem_ros.envs.systems import robot_reward
         return robot_reward(self.params.quadratic, states, actions)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

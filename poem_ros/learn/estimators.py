@@ -27,6 +27,7 @@ from poem_ros.core.policies import actor_from_blob, export_actor, save_state
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError, RunError, UsageError
 from poem_ros.learn import objective as obj
+from poem_ros.learn.events import EventLog
 from poem_ros.learn.averager import build_averager_problem
 from poem_ros.settings import METHODS, Setup, dump_config
 
@@ -91,11 +92,13 @@ def fit_identity(setup: Setup, data: Transitions, seed: int) -> str:
     return digest.hexdigest()
 
 
-def _streamer(metrics: Any, hooks: Hooks) -> Callable[[dict[str, Any]], None]:
-    """A callback that appends each metrics row to the open metrics.jsonl at once, then passes it on."""
+def _streamer(metrics: Any, hooks: Hooks, events: EventLog) -> Callable[[dict[str, Any]], None]:
+    """A callback that appends each metrics row to the open metrics.jsonl and the event files at once, then passes it
+    on."""
     def record(row: dict[str, Any]) -> None:
         metrics.write(json.dumps(row, default=float) + '\n')
         metrics.flush()
+        events.row(row)
         if hooks.on_iteration is not None:
             hooks.on_iteration(row)
     return record
@@ -132,10 +135,17 @@ class ModelEstimator(Estimator):
             with atomic_path(partial / name, suffix='.npz') as tmp:
                 np.savez(tmp, **arrays)
         t0 = time.perf_counter()
+        events = EventLog(partial)
+        for arrays in problem.model_files.values():
+            if 'log_likelihood_history' in arrays:
+                events.series('em/log_likelihood', arrays['log_likelihood_history'])
         with open(partial / 'metrics.jsonl', 'w') as metrics:
-            result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
-                              partial / 'checkpoint.pt', _streamer(metrics, hooks), hooks.should_stop,
-                              fit_identity(setup, data, seed))
+            try:
+                result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
+                                  partial / 'checkpoint.pt', _streamer(metrics, hooks, events), hooks.should_stop,
+                                  fit_identity(setup, data, seed))
+            finally:
+                events.close()
         if hooks.stopped():
             raise InterruptedError('fit stopped before it finished; the partial run can resume')
         opt_seconds = time.perf_counter() - t0
@@ -185,10 +195,14 @@ class OfflineEstimator(Estimator):
         d3rlpy.seed(seed)
         dataset, rows = orl.d3rlpy_dataset(data, sm)
         algo = orl.make_algorithm(self.name, low, high)
+        events = EventLog(partial)
         with open(partial / 'metrics.jsonl', 'w') as metrics:
             t0 = time.perf_counter()
-            history = orl.train(algo, dataset, base.steps, base.steps_per_epoch, _streamer(metrics, hooks),
-                                hooks.should_stop)
+            try:
+                history = orl.train(algo, dataset, base.steps, base.steps_per_epoch, _streamer(metrics, hooks, events),
+                                    hooks.should_stop)
+            finally:
+                events.close()
             seconds = time.perf_counter() - t0
         if hooks.stopped():
             raise InterruptedError('fit stopped before it finished')

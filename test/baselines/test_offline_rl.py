@@ -43,7 +43,7 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     cfg = cfg.override({'method': method})
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
-    assert sorted(p.name for p in run.iterdir()) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'd3rlpy.d3',
+    assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'd3rlpy.d3',
                                                       'metrics.jsonl', 'summary.json']
     assert not (tmp_path / 'run.partial').exists()
     assert summary['method'] == method and summary['iterations'] == 20 and summary['j_hat'] is None

@@ -34,7 +34,7 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
     cfg, data = setup
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
-    assert sorted(p.name for p in run.iterdir()) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl',
+    assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl',
                                                       'mixture.npz', 'summary.json']
     assert not (tmp_path / 'run.partial').exists()
     assert summary['ensemble'] == 2 and summary['selected_by'] == 'holdout'
@@ -133,7 +133,7 @@ def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, set
             fit_run(cfg, data, tmp_path / 'run', seed=0)
     assert not (tmp_path / 'run').exists()
     fit_run(cfg, data, tmp_path / 'run', seed=0)
-    assert sorted(p.name for p in (tmp_path / 'run').iterdir()) == ['actor.pt2', 'actor.state.pt', 'config.yaml',
+    assert sorted(p.name for p in (tmp_path / 'run').iterdir() if 'tfevents' not in p.name) == ['actor.pt2', 'actor.state.pt', 'config.yaml',
                                                                     'metrics.jsonl', 'mixture.npz', 'summary.json']
 
 
