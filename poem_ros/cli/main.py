@@ -119,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument('--restart', action='store_true',
                    help='discard the checkpoint an unfinished fit of another config, data or seed left in OUT.partial '
                         '(without it such a fit is refused: resuming it would mix the two)')
-    f.add_argument('--quiet', action='store_true', help='no progress bar')
+    f.add_argument('--quiet', action='store_true', help='no progress bar and no choice lines (a bar on a terminal, a '
+                   'progress line every 10 s otherwise)')
 
     e = sub.add_parser('evaluate', help="judge a run's actor.pt2 on the true system",
                        description='pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...}.')
@@ -394,29 +395,21 @@ def _cmd_fit(a: argparse.Namespace) -> int:
         over['method'] = a.method
     if over:
         cfg = cfg.override(over)
-    from tqdm import tqdm
-
+    from poem_ros.cli.progress import Progress
     from poem_ros.learn.estimators import j_hat_label
     from poem_ros.learn.run import fit_bags, progress_figures
     baseline = cfg.offline_rl
     j_name = j_hat_label(cfg.method)
-    bar = tqdm(total=cfg.gradient_steps, desc=f"poem fit ({cfg.method})", unit='step' if baseline else 'it',
-               disable=a.quiet, file=sys.stderr, dynamic_ncols=True)
+    bar = Progress(cfg.gradient_steps, f'poem fit ({cfg.method})', 'step' if baseline else 'it', quiet=a.quiet)
 
     def progress(row: dict[str, Any]) -> None:
         if baseline:
-            bar.update(row['iteration'] - bar.n)
-            bar.set_postfix_str(' '.join(f'{k} {v:.3g}' for k, v in progress_figures(row).items()))
+            bar.update(row['iteration'], ' '.join(f'{k} {v:.3g}' for k, v in progress_figures(row).items()))
         else:
-            bar.update(1)
-            bar.set_postfix_str(f"{j_name} {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
-
-    def log(msg: str) -> None:
-        if not a.quiet:
-            tqdm.write(msg, file=sys.stderr)
+            bar.update(row['iteration'] + 1, f"{j_name} {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
 
     try:
-        summary = fit_bags(cfg, a.bags, a.out, a.seed, log, progress, read=_read, restart=a.restart)
+        summary = fit_bags(cfg, a.bags, a.out, a.seed, bar.write, progress, read=_read, restart=a.restart)
     finally:
         bar.close()
     if baseline:
