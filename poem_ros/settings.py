@@ -32,6 +32,9 @@ PI = math.pi
 SYSTEMS = ('pendulum', 'lqr', 'robot', 'mujoco')
 """Every value of ``system.name``."""
 
+MUJOCO_TASKS = ('inverted-double-pendulum', 'quadratic')
+"""Every value of ``system.task`` (envs/mujoco_system.py implements them)."""
+
 STATE_FIELDS = ('position', 'velocity', 'effort')
 """The JointState fields a robot's state may be made of (``system.state_fields``)."""
 
@@ -81,7 +84,7 @@ class SystemSettings:
                          "gymnasium's own file")
     task: str = setting('inverted-double-pendulum', "mujoco: reward, termination and starts: inverted-double-pendulum "
                         "(gymnasium's InvertedDoublePendulum-v5) or quadratic (the reward_* keys, never terminates)",
-                        choices=('inverted-double-pendulum', 'quadratic'))
+                        choices=MUJOCO_TASKS)
     frame_skip: int = setting(5, 'mujoco: physics steps per control step (the control period is frame_skip × the '
                               "model's timestep; set system.dt to it)", minimum=1)
     dt: float = setting(0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0)

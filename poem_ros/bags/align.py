@@ -22,6 +22,7 @@ from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import make_system
 
 if TYPE_CHECKING:
+    from poem_ros.envs.systems import System
     from poem_ros.settings import Setup
 
 __all__ = ['Rows', 'StateStream', 'Stream', 'align']
@@ -206,7 +207,7 @@ def _state_ok(x: np.ndarray, defects: np.ndarray, problems: _Problems) -> np.nda
 
 
 def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, commands: Stream | None,
-             cfg: Setup, problems: _Problems) -> tuple[np.ndarray, np.ndarray, bool]:
+             system: System, source: str, problems: _Problems) -> tuple[np.ndarray, np.ndarray, bool]:
     """Per state, the action that led to it and whether it is usable; True when from commands.
 
     topics.action_source picks the joint_states effort or the last command before each state; 'auto' takes
@@ -214,8 +215,7 @@ def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, comman
     stamped; the command as sent or as clipped to the limits), else the commands (measured effort is gravity and
     friction too, not the action), and says which source it ignored where that held anything else.
     """
-    system = make_system(cfg)
-    da, source = system.action_dim, cfg.topics.action_source
+    da = system.action_dim
     have_effort = bool((lengths > 0).any())
     have_commands = commands is not None and len(commands.times) > 0
     effort_ok = (lengths == da) & np.isfinite(efforts).all(axis=1)
@@ -304,7 +304,8 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
     defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
     state_ok = _state_ok(x, defects, problems)
     efforts, lengths = stack_rows(states.efforts, order, da)
-    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, cfg, problems)
+    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, system, cfg.topics.action_source,
+                                                 problems)
 
     with_events = events is not None and len(events.times) > 0
     if with_events:

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 __all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'TRAJECTORY_TYPE', 'trajectory_action', 'REWARD_TYPE', 'EPISODE_TYPE',
            'EpisodeEvent',
-           'TopicNames', 'StateSpec', 'typestore', 'namespace', 'topic_names', 'node_topics', 'default_joints',
+           'TopicNames', 'StateSpec', 'typestore', 'topic_names', 'node_topics', 'default_joints',
            'state_spec', 'joint_index', 'state_from_joint_state', 'action_from_effort',
            'joint_state_fields', 'JointMerger', 'OTHER_JOINTS']
 
@@ -88,32 +88,20 @@ def typestore() -> Typestore:
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def namespace(cfg: Setup) -> str:
-    """``topics.namespace`` or ``/<system.name>``, as an absolute name without a trailing slash."""
-    ns = cfg.topics.namespace or cfg.system.name
-    return '/' + ns.strip('/')
-
-
-def _join(ns: str, name: str) -> str:
-    """A topic name under a namespace; an absolute name (leading '/') is kept as it is."""
-    if name.startswith('/'):
-        return name
-    return ns.rstrip('/') + '/' + name.strip('/')
+def _in_root(name: str) -> str:
+    """A name resolved in the root namespace (what offline tools and bags see)."""
+    return name if name.startswith('/') else '/' + name
 
 
 def topic_names(cfg: Setup) -> TopicNames:
-    """The four layout topics for a config."""
-    ns, t = namespace(cfg), cfg.topics
-    return TopicNames(namespace=ns, joint_states=_join(ns, t.joint_states),
-                      commands=_join(ns, t.commands), reward=_join(ns, t.reward),
-                      episode=_join(ns, t.episode))
+    """The four layout topics for a config, as absolute names: :func:`node_topics` of a node in the root namespace."""
+    return node_topics(cfg, _in_root)
 
 
 def node_topics(cfg: Setup, resolve: Callable[[str], str]) -> TopicNames:
     """A node's layout topics: names relative to ``topics.namespace`` (empty: ``<system.name>``), which is itself
     relative unless given absolute, resolved under the node's namespace by ``resolve`` (``Node.resolve_topic_name``),
-    so ``-r __ns:=/robot1`` moves them all; an absolute name is kept. In the root namespace these are
-    :func:`topic_names`."""
+    so ``-r __ns:=/robot1`` moves them all; an absolute name is kept."""
     t = cfg.topics
     ns = (t.namespace or cfg.system.name).rstrip('/')
 

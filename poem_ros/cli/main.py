@@ -704,7 +704,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(result, default=float))
         return 0
-    key = next(k for k in result['closed_loop'] if k != 'episodes')
+    key = next(k for k in result['closed_loop'] if k not in ('episodes', 'returns'))
     print(f"demo: closed-loop {key} over topics: {result['closed_loop'][key]:.2f} "
           f"(offline poem evaluate of the same actor: {result['offline'].get(key, float('nan')):.2f}, "
           f"difference {result['agreement']:.2g})")

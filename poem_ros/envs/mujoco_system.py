@@ -24,10 +24,7 @@ if TYPE_CHECKING:
     from poem_ros.envs.pendulum import Policy
     from poem_ros.settings import Setup
 
-__all__ = ['MujocoParams', 'MujocoSystem', 'mujoco_system', 'TASKS']
-
-TASKS = ('inverted-double-pendulum', 'quadratic')
-"""Every value of ``system.task``."""
+__all__ = ['MujocoParams', 'MujocoSystem', 'mujoco_system']
 
 _IDP_MODEL = 'inverted_double_pendulum.xml'
 _IDP_NOISE = 0.1

@@ -195,8 +195,7 @@ class PolicyServerNode(LifecycleNode):
         self.create_timer(min(0.1, self.opts.stale_after / 2), self._check_stale)
         self.create_timer(max(0.1, float(self.opts.report_every_s)), self._report)
         self.create_timer(0.1, self._publish_status)
-        self.latest: tuple[JointState, np.ndarray, int | None, float] | None = None
-        self._last_usable: np.ndarray | None = None
+        self.latest: tuple[JointState, np.ndarray, int | None] | None = None
         if self.opts.rate_hz > 0:
             self.create_timer(1.0 / self.opts.rate_hz, self._on_tick)
         if self.opts.autostart and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
@@ -234,9 +233,8 @@ class PolicyServerNode(LifecycleNode):
     def _safe_action(self) -> np.ndarray:
         """Zero, or the latest measured positions where asked (and each joint has one action)."""
         n = len(self.spec.joints)
-        state = self._last_usable
-        if self.opts.safe_command == 'hold' and state is not None and self.spec.action_dim == n:
-            return self.system.clip_actions(state[:n])[0]
+        if self.opts.safe_command == 'hold' and self.latest is not None and self.spec.action_dim == n:
+            return self.system.clip_actions(self.latest[1][:n])[0]
         return np.zeros(self.spec.action_dim)
 
     def _apply(self, new: Setup) -> None:
@@ -244,11 +242,8 @@ class PolicyServerNode(LifecycleNode):
         inside policy_server.actor_dir and once it passed the load gate (else the change is refused with the reason
         and the current actor stays)."""
         actor = new.policy_server.actor
-        if actor and actor != self.opts.actor:
-            actor = str(trusted_path(actor, self.actor_dir))  # the graph can reach a parameter as it can a topic
-            module = load_checked_actor(actor, self.system, self.probes, new.policy_server.max_saturated)
-            with self._loading:
-                self._pending = (module, actor)
+        if actor and actor != self.opts.actor:  # the graph reaches a parameter as it reaches a topic: trusted dir only
+            self._queue(actor, True, new.policy_server.max_saturated)
         self.cfg, self.opts = new, new.policy_server
         self.get_logger().info('live parameters applied: ' + ', '.join(
             f'{k} {getattr(self.opts, k)}' for k in ('actor', 'stale_after', 'max_age', 'max_saturated', 'explore_std')))
@@ -256,18 +251,22 @@ class PolicyServerNode(LifecycleNode):
     def load(self, path: str, announced: bool = False) -> bool:
         """Load and check an actor and queue it for installation; on failure keep the current one
         and say why. An announced path must lie inside the trusted directory. Safe to call from any thread."""
+        try:
+            self._queue(path, announced, self.opts.max_saturated)
+        except ActorError as exc:
+            self.refused_actors += 1
+            keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'
+            self.get_logger().error(f'{exc}; {keep}')
+            return False
+        return True
+
+    def _queue(self, path: str, trusted_only: bool, max_saturated: float) -> None:
+        """Load and check an actor (from inside actor_dir only, where asked) and queue it; ActorError says why not."""
         with self._loading:
-            try:
-                if announced:
-                    path = str(trusted_path(path, self.actor_dir))
-                module = load_checked_actor(path, self.system, self.probes, self.opts.max_saturated)
-            except ActorError as exc:
-                self.refused_actors += 1
-                keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'
-                self.get_logger().error(f'{exc}; {keep}')
-                return False
+            if trusted_only:
+                path = str(trusted_path(path, self.actor_dir))
+            module = load_checked_actor(path, self.system, self.probes, max_saturated)
             self._pending = (module, str(path))
-            return True
 
     def _install_pending(self) -> None:
         """Swap in a loaded actor (executor thread, between two states)."""
@@ -321,19 +320,16 @@ class PolicyServerNode(LifecycleNode):
             return
         self._last_state = time.monotonic()
         self._stale_reported = False
-        self._last_usable = state
-        if self.opts.rate_hz > 0:
-            self.latest = (msg, state, sent, t0)  # the rate timer answers the latest one
-            return
-        self._command(msg, state, sent, t0)
+        self.latest = (msg, state, sent)  # the rate timer answers it, a safe 'hold' holds it
+        if self.opts.rate_hz <= 0:
+            self._command(msg, state, sent, t0)
 
     def _on_tick(self) -> None:
         """policy_server.rate_hz: one command on the latest state, while states are fresh."""
         self._install_pending()
         if self.latest is None or time.monotonic() - self._last_state >= self.opts.stale_after:
             return
-        msg, state, sent, _ = self.latest
-        self._command(msg, state, sent, time.perf_counter())
+        self._command(*self.latest, time.perf_counter())
 
     def _command(self, msg: JointState, state: np.ndarray, sent: int | None, t0: float) -> None:
         """The actor's command for one state: clamped, zero when non-finite, exploration noise where asked; nothing
