@@ -39,6 +39,8 @@ setup(
         'test': ['pytest'],
         'baselines': ['d3rlpy==2.8.1'],
         'mujoco': ['mujoco>=3.2'],
+        'scale': ['ray[tune]>=2.40'],
+        'minari': ['minari[hdf5]>=0.5'],
     },
     zip_safe=True,
     entry_points={

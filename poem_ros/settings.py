@@ -184,6 +184,11 @@ class MixtureSettings:
     dequantize: bool = setting(True, 'spread discrete logged actions uniformly over their bins before fitting')
     reward_experts: str = setting('linear', "linear: GMR's Σ^{x,r} slopes; state: r on φ(s) only; constant: "
                                   'component mean rewards', choices=('linear', 'state', 'constant'))
+    shard_rows: int = setting(0, "EM's E-step in shards of this many rows (the M-step on their summed statistics, "
+                              'the same mixture); 0: all rows at once, fastest while they fit in memory', minimum=0)
+    engine: str = setting('local', "where EM's shards run: local (this process) or ray (Ray workers, "
+                          'poem_ros[scale]; a running cluster from RAY_ADDRESS)', choices=('local', 'ray'))
+    workers: int = setting(0, 'ray: CPUs for the shards when Ray starts here (0: every core)', minimum=0)
 
 
 @dataclass(frozen=True)

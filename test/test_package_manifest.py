@@ -15,7 +15,7 @@ ROSDEP = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-y
           'backports': 'python3-rosbags-pip'}
 """Python module -> rosdep key (backports.zstd is what rosbags decompresses with; it comes with rosbags)."""
 
-EXTRAS = {'d3rlpy': 'baselines', 'structlog': 'baselines', 'mujoco': 'mujoco'}
+EXTRAS = {'d3rlpy': 'baselines', 'structlog': 'baselines', 'mujoco': 'mujoco', 'ray': 'scale', 'minari': 'minari'}
 """Modules of an optional extra of setup.py (imported only where that extra is used; structlog comes with d3rlpy)."""
 
 

@@ -11,6 +11,7 @@ counted, reported in ``problems`` and the episode is split where it was.
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
     from poem_ros.envs.systems import System
     from poem_ros.settings import Setup
 
-__all__ = ['Rows', 'StateStream', 'Stream', 'align']
+__all__ = ['Rows', 'StateStream', 'Stream', 'align', 'episode_sync']
 
 _GAP_FACTOR = 3.0
 _AGREE = 0.9
@@ -269,6 +270,52 @@ def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
     return terminated, truncated, np.cumsum(new_run) - 1
 
 
+@dataclass
+class _Timeline:
+    """One bag's states in bag-time order with what alignment decided about each: usable, its action, its episode
+    segment (−1: none)."""
+
+    times: np.ndarray
+    stamps: np.ndarray
+    x: np.ndarray
+    state_ok: np.ndarray
+    actions: np.ndarray
+    action_ok: np.ndarray
+    seg: np.ndarray
+    end_kind: np.ndarray
+    with_events: bool
+    rewards: Stream | None
+
+
+def _timeline(states: StateStream, cfg: Setup, system: System, rewards: Stream | None, events: Stream | None,
+              commands: Stream | None, problems: _Problems) -> _Timeline | None:
+    """States resampled (data.rate_hz), ordered, checked, with actions and episode segments; None below 2 states."""
+    ds, da = system.state_dim, system.action_dim
+    if cfg.data.rate_hz > 0:
+        states, rewards, stale = resample(states, rewards, cfg.data.rate_hz, int(cfg.topics.joint_max_age * 1e9), da)
+        problems.add(f'data.rate_hz {cfg.data.rate_hz:g} tick(s) without a state within topics.joint_max_age '
+                     '(unusable)', stale)
+    order = _time_order(states.times)
+    times = np.asarray(states.times, np.int64)[order]
+    stamps = np.asarray(states.stamps, np.int64)[order]
+    x = np.asarray(states.states, np.float64).reshape(-1, ds)[order]
+    m = times.size
+    if m < 2:
+        problems.add('joint_states topic with fewer than 2 messages')
+        return None
+    defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
+    state_ok = _state_ok(x, defects, problems)
+    efforts, lengths = stack_rows(states.efforts, order, da)
+    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, system, cfg.topics.action_source,
+                                                 problems)
+    with_events = events is not None and len(events.times) > 0
+    if with_events:
+        seg, end_kind = _event_segments(times, events, problems)
+    else:
+        seg, end_kind = _heuristic_segments(stamps, lengths > 0, state_ok, not from_commands, problems)
+    return _Timeline(times, stamps, x, state_ok, actions, action_ok, seg, end_kind, with_events, rewards)
+
+
 def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
           events: Stream | None = None, commands: Stream | None = None) -> tuple[Transitions, list[str]]:
     """Turn one bag's topics into transitions and a list of problems found on the way.
@@ -289,41 +336,22 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
     ds, da = system.state_dim, system.action_dim
     reward_of = system.bag_reward(cfg) if rewards is None else None
     problems = _Problems()
-    if cfg.data.rate_hz > 0:
-        states, rewards, stale = resample(states, rewards, cfg.data.rate_hz, int(cfg.topics.joint_max_age * 1e9), da)
-        problems.add(f'data.rate_hz {cfg.data.rate_hz:g} tick(s) without a state within topics.joint_max_age '
-                     '(unusable)', stale)
-    order = _time_order(states.times)
-    times = np.asarray(states.times, np.int64)[order]
-    stamps = np.asarray(states.stamps, np.int64)[order]
-    x = np.asarray(states.states, np.float64).reshape(-1, ds)[order]
-    m = times.size
-    if m < 2:
-        problems.add('joint_states topic with fewer than 2 messages')
+    line = _timeline(states, cfg, system, rewards, events, commands, problems)
+    if line is None:
         return _empty(ds, da), problems.lines()
-    defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
-    state_ok = _state_ok(x, defects, problems)
-    efforts, lengths = stack_rows(states.efforts, order, da)
-    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, system, cfg.topics.action_source,
-                                                 problems)
-
-    with_events = events is not None and len(events.times) > 0
-    if with_events:
-        seg, end_kind = _event_segments(times, events, problems)
-    else:
-        seg, end_kind = _heuristic_segments(stamps, lengths > 0, state_ok, not from_commands, problems)
-
-    pair_ok = (seg[:-1] == seg[1:]) & (seg[:-1] >= 0) & state_ok[:-1] & state_ok[1:]
+    times, stamps, x, seg, rewards = line.times, line.stamps, line.x, line.seg, line.rewards
+    m = times.size
+    pair_ok = (seg[:-1] == seg[1:]) & (seg[:-1] >= 0) & line.state_ok[:-1] & line.state_ok[1:]
     later = stamps[1:] > stamps[:-1]
-    if with_events:
+    if line.with_events:
         problems.add('joint_states stamp(s) not after the previous one (transition dropped)',
                      int(np.count_nonzero(pair_ok & ~later)))
     pair_ok &= later
     problems.add('transition(s) without a usable action (dropped)',
-                 int(np.count_nonzero(pair_ok & ~action_ok[1:])))
-    pair_ok &= action_ok[1:]
+                 int(np.count_nonzero(pair_ok & ~line.action_ok[1:])))
+    pair_ok &= line.action_ok[1:]
 
-    a = actions[1:]
+    a = line.actions[1:]
     if rewards is not None:
         r, one = _match_rewards(times, seg, rewards, problems)
         problems.add('transition(s) without exactly one reward message (dropped)',
@@ -337,6 +365,45 @@ def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
     k = np.flatnonzero(pair_ok)
     if not k.size:
         return _empty(ds, da), problems.lines()
-    terminated, truncated, episodes = _flags(k, seg, end_kind, problems)
+    terminated, truncated, episodes = _flags(k, seg, line.end_kind, problems)
     tr = Transitions(x[:-1][k], a[k], r[k], x[1:][k], terminated, truncated, episodes)
     return tr, problems.lines()
+
+
+def _in_window(t: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """How many of the sorted times ``t`` fall in each [start, end]."""
+    return np.searchsorted(t, end, side='right') - np.searchsorted(t, start, side='left')
+
+
+def episode_sync(states: StateStream, cfg: Setup, *, rewards: Stream | None = None, events: Stream | None = None,
+                 commands: Stream | None = None) -> list[dict[str, float | int]]:
+    """Per episode (as alignment cuts them): when it starts and how long it lasts, the state rate and its largest gap,
+    the commands and rewards recorded in it and their rates, and the median time from a state to the next command
+    (how far behind the controller answers). Bag receive times; an empty list below two states."""
+    line = _timeline(states, cfg, make_system(cfg), rewards, events, commands, _Problems())
+    if line is None or not (line.seg >= 0).any():
+        return []
+    keep = line.seg >= 0
+    t, seg = line.times[keep], line.seg[keep]
+    first = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    last = np.r_[first[1:], t.size] - 1
+    start, end, counts = t[first], t[last], last - first + 1
+    span = np.maximum(end - start, 1) / 1e9
+    gap = np.zeros(t.size)
+    gap[1:] = np.where(seg[1:] == seg[:-1], np.diff(t) / 1e6, 0.0)
+    out: dict[str, np.ndarray] = {'start_s': (start - t[0]) / 1e9, 'duration_s': (end - start) / 1e9,
+                                  'states': counts, 'state_hz': (counts - 1) / span,
+                                  'max_state_gap_ms': np.maximum.reduceat(gap, first)}
+    for name, stream in (('commands', commands), ('rewards', line.rewards)):
+        st = np.sort(np.asarray(stream.times, np.int64)) if stream is not None else np.zeros(0, np.int64)
+        out[name] = _in_window(st, start, end)
+        out[f'{name[:-1]}_hz'] = out[name] / span
+    if commands is not None and len(commands.times):
+        ct = np.sort(np.asarray(commands.times, np.int64))
+        nxt = np.searchsorted(ct, t, side='left')
+        lag = np.where(nxt < ct.size, (ct[np.minimum(nxt, ct.size - 1)] - t) / 1e6, np.nan)
+        out['command_lag_ms'] = np.array([np.nanmedian(lag[a:b + 1]) if np.isfinite(lag[a:b + 1]).any() else np.nan
+                                          for a, b in zip(first, last)])
+    counted = ('states', 'commands', 'rewards')
+    return [{'episode': i, **{k: int(v[i]) if k in counted else float(v[i]) for k, v in out.items()}}
+            for i in range(first.size)]

@@ -16,7 +16,7 @@ import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader
 
-from poem_ros.bags.align import Rows, StateStream, Stream, align
+from poem_ros.bags.align import Rows, StateStream, Stream, align, episode_sync
 from poem_ros.errors import BagError
 from poem_ros.bags.layout import (
     COMMAND_TYPE,
@@ -348,15 +348,36 @@ def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:
     contents = _load(path, cfg)
     problems = list(contents.fatal)
     episodes = transitions = 0
+    sync: list[dict[str, Any]] = []
     if not problems and contents.states is not None:
         tr, found = _align(contents, cfg)
         episodes, transitions = tr.num_episodes, len(tr)
         problems += found
+        st = contents.streams
+        sync = episode_sync(contents.states, cfg, rewards=st.get(REWARD_TYPE), events=st.get(EPISODE_TYPE),
+                            commands=st.get(COMMAND_TYPE))
     return {'path': str(contents.path), 'storage': contents.storage, 'compression': contents.compression,
             'topics': contents.topics, 'messages': contents.message_count,
             'duration_s': contents.duration_s, 'episodes': episodes, 'transitions': transitions,
             'expected_topics': topic_names(cfg).types(), 'custom_data_keys': sorted(contents.custom_data),
-            'problems': problems}
+            'sync_summary': sync_summary(sync), 'sync': sync, 'problems': problems}
+
+
+def sync_summary(sync: list[dict[str, Any]]) -> dict[str, Any]:
+    """The per-episode sync figures in a few numbers: the slowest and the median state rate, the largest state gap,
+    the median command rate and lag, and the episodes where no command was recorded."""
+    if not sync:
+        return {'episodes': 0}
+    rate = np.array([e['state_hz'] for e in sync])
+    out: dict[str, Any] = {'episodes': len(sync), 'state_hz_min': float(rate.min()),
+                           'state_hz_median': float(np.median(rate)),
+                           'max_state_gap_ms': float(max(e['max_state_gap_ms'] for e in sync)),
+                           'command_hz_median': float(np.median([e['command_hz'] for e in sync])),
+                           'episodes_without_commands': sum(1 for e in sync if not e['commands'])}
+    lags = np.array([e.get('command_lag_ms', np.nan) for e in sync], dtype=np.float64)
+    if np.isfinite(lags).any():
+        out['command_lag_ms_median'] = float(np.nanmedian(lags))
+    return out
 
 
 def bag_custom_data(path: str | Path) -> dict[str, str]:

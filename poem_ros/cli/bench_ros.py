@@ -5,12 +5,16 @@ recorder process, waits until the recorder's ``~/status`` stops growing (or show
 for while it writes), then counts what its bag holds (loss must be 0) and the write throughput.
 Policy server: a policy-server process answers ``latency_states`` states sent one at a time; the
 round trip (state out → command in) is timed here, and the server's own inference latency (state
-in → command out) is read from its ``~/latency`` report.
+in → command out) is read from its ``~/latency`` report. Streaming (``--stream-hz``): states at a fixed rate to a
+server with ``policy_server.rate_hz``, counting the commands per second that come back.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,7 +27,7 @@ from poem_ros.nodes.processes import ros_env, start_node
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['bench_recorder', 'bench_policy_server']
+__all__ = ['bench_recorder', 'bench_policy_server', 'bench_policy_stream']
 
 
 def _spin_until(executor: Any, predicate: Any, timeout: float) -> bool:
@@ -131,8 +135,26 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
             'recorder_exit': rc, 'close_s_after_last_message': round(close_s, 2), 'bag': str(bag)}
 
 
-def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict[str, Any]:
-    """Send states one at a time to a policy-server process; time round trips and read its report."""
+@dataclass
+class _Served:
+    """A policy-server process with this process's state publisher, and what came back: command arrival times and
+    its ``~/latency`` reports."""
+
+    executor: Any
+    pub: Any
+    got: list[float] = field(default_factory=list)
+    reports: list[dict[str, str]] = field(default_factory=list)
+
+    def await_report(self) -> None:
+        """Spin until one more latency report arrives (or 3 s)."""
+        n = len(self.reports)
+        _spin_until(self.executor, lambda: len(self.reports) > n, 3.0)
+
+
+@contextmanager
+def _serving(cfg: Setup, actor: Path, out: Path, depth: int, **policy_server: Any) -> Iterator[_Served]:
+    """Start a policy server on ``actor`` (with the given policy_server keys), wait until it is matched both ways,
+    and stop it after the block."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -142,41 +164,80 @@ def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict
     names = topic_names(cfg)
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'policy_server.yaml'
-    params.write_text(dump_parameters(cfg.override({'policy_server': {'actor': str(actor), 'report_every_s': 0.5}})))
+    keys = {'actor': str(actor), 'report_every_s': 0.5, **policy_server}
+    params.write_text(dump_parameters(cfg.override({'policy_server': keys})))
     proc = start_node('policy_server', params, out / 'logs', env=ros_env())
     ctx, node, executor = _context()
-    got: list[float] = []
-    reports: list[dict[str, str]] = []
     try:
-        pub = node.create_publisher(JointState, names.joint_states, reliable(10))
-        node.create_subscription(Float64MultiArray, names.commands, lambda m: got.append(time.perf_counter()), 10)
+        served = _Served(executor, node.create_publisher(JointState, names.joint_states, reliable(depth)))
+        node.create_subscription(Float64MultiArray, names.commands, lambda m: served.got.append(time.perf_counter()),
+                                 depth)
         node.create_subscription(DiagnosticArray, '/policy_server/latency',
-                                 lambda m: reports.append({kv.key: kv.value for kv in m.status[0].values}), 10)
-        if not _spin_until(executor, lambda: pub.get_subscription_count() > 0 and node.count_publishers(names.commands),
-                           120.0):
+                                 lambda m: served.reports.append({kv.key: kv.value for kv in m.status[0].values}), 10)
+        if not _spin_until(executor, lambda: served.pub.get_subscription_count() > 0
+                           and node.count_publishers(names.commands), 120.0):
             raise RuntimeError(f'the policy server did not come up within 120 s; see {proc.log}')
-        rng = np.random.default_rng(0)
-        rtt = []
-        for _ in range(states):
-            n = len(got)
-            msg = JointState(name=['pendulum_joint'], position=[float(rng.uniform(-np.pi, np.pi))],
-                             velocity=[float(rng.uniform(-8, 8))], effort=[])
-            t = time.perf_counter()
-            pub.publish(msg)
-            if not _spin_until(executor, lambda n=n: len(got) > n, 1.0):
-                continue
-            rtt.append((got[-1] - t) * 1e6)
-        n_reports = len(reports)
-        _spin_until(executor, lambda: len(reports) > n_reports, 3.0)
+        yield served
     finally:
         try:
             _close(ctx, node, executor)
         finally:
             proc.stop()
+
+
+def _state(rng: np.random.Generator) -> Any:
+    """A random pendulum state message."""
+    from sensor_msgs.msg import JointState
+    return JointState(name=['pendulum_joint'], position=[float(rng.uniform(-np.pi, np.pi))],
+                      velocity=[float(rng.uniform(-8, 8))], effort=[])
+
+
+def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict[str, Any]:
+    """Send states one at a time to a policy-server process; time round trips and read its report."""
+    rng = np.random.default_rng(0)
+    rtt = []
+    with _serving(cfg, actor, out, 10) as served:
+        for _ in range(states):
+            n = len(served.got)
+            t = time.perf_counter()
+            served.pub.publish(_state(rng))
+            if not _spin_until(served.executor, lambda n=n: len(served.got) > n, 1.0):
+                continue
+            rtt.append((served.got[-1] - t) * 1e6)
+        served.await_report()
     rtt_a = np.asarray(rtt)
-    server = reports[-1] if reports else {}
+    server = served.reports[-1] if served.reports else {}
     return {'states': states, 'answered': int(rtt_a.size),
             'round_trip_us': {'p50': float(np.percentile(rtt_a, 50)), 'p99': float(np.percentile(rtt_a, 99)),
                               'max': float(rtt_a.max())} if rtt_a.size else {},
             'server_inference_us': {k: float(server[k]) for k in ('p50_us', 'p99_us', 'max_us') if k in server},
             'actor': str(actor)}
+
+
+def bench_policy_stream(cfg: Setup, actor: Path, out: Path, input_hz: float, serve_hz: float,
+                        duration: float) -> dict[str, Any]:
+    """Stream states at ``input_hz`` for ``duration`` s to a policy-server process serving at ``serve_hz``
+    (policy_server.rate_hz; 0: one command per state); count the commands per second that come back (after the first
+    second) and read the server's latency percentiles (state in → command out) from its ``~/latency`` report."""
+    rng = np.random.default_rng(0)
+    with _serving(cfg, actor, out, 100, rate_hz=serve_hz) as served:
+        period, sent, late, t0 = 1.0 / input_hz, 0, 0, time.perf_counter()
+        total = int(input_hz * duration)
+        while sent < total:
+            target = t0 + sent * period
+            while time.perf_counter() < target:
+                served.executor.spin_once(timeout_sec=max(0.0, target - time.perf_counter()))
+            if time.perf_counter() - target > period:
+                late += 1
+            served.pub.publish(_state(rng))
+            sent += 1
+        end = time.perf_counter()
+        served.await_report()
+    got = served.got
+    window = [t for t in got if t0 + 1.0 <= t <= end]
+    span = max(end - t0 - 1.0, 1e-9)
+    server = served.reports[-1] if served.reports else {}
+    return {'input_hz': round(sent / (end - t0), 1), 'serve_rate_hz': serve_hz, 'states_sent': sent,
+            'publisher_late_periods': late, 'commands': len(got), 'commands_per_s': round(len(window) / span, 2),
+            'server_us': {k: float(server[k]) for k in ('count', 'p50_us', 'p99_us', 'max_us', 'sent_to_command_p50_us',
+                                                        'sent_to_command_p99_us') if k in server}}

@@ -31,8 +31,10 @@ EXAMPLES = """examples:
   poem bag info data/grid --json
   poem demo --out runs/demo --json        # sim, recorder, learner, policy server as node processes
   poem bench ros --rate 1000 --duration 60  # recorder loss and throughput, policy-server latency
+  poem bench ros --stream-hz 250 --serve-rate-hz 50   # + states streamed at 250 Hz: commands/s, latency p99
   poem fit data/nopg800 --config config/pendulum_nopg.yaml --method nopg --out runs/nopg   # the kernel baseline
   poem compare --data data/grid --methods poem,semi --seeds 4 --out runs/compare   # table + plot on the same bags
+  poem sweep sweep.yaml --out runs/sweep      # a grid as Ray Tune trials (--address: a cluster; --resume)
   poem bench scaling --sizes 1000,4000,16000 --out runs/scaling   # s/iteration and memory vs n, POEM and NOPG
   poem reproduce --quick --out runs/report   # thesis chapter 5 as PNGs + summary.md (drop --quick: full sizes)
   poem config show config/pendulum.yaml       # every key, resolved, with its description and range
@@ -56,12 +58,32 @@ def _grid(text: str) -> tuple[int, ...]:
     return shape
 
 
+def _sweep_doc() -> str:
+    """The spec format, from the module that reads it."""
+    from poem_ros.scale import sweep
+    return 'spec:' + (sweep.__doc__ or '').split('A spec (paths relative to the spec file)::', 1)[-1].rstrip() + '\n'
+
+
 class _Parser(argparse.ArgumentParser):
     """An ArgumentParser (also of every subcommand) whose usage errors are one line on stderr."""
 
     def error(self, message: str) -> NoReturn:
         """Print `<prog>: error: <message> (see <prog> --help)` and exit 2."""
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+def _engine_options(p: argparse.ArgumentParser, threads_help: str) -> None:
+    """--engine, --address, --cpus-per-trial, --threads and --quiet of the commands that run many fits."""
+    p.add_argument('--engine', choices=('auto', 'local', 'ray'), default='auto',
+                   help='where the fits run: ray (Ray Tune trials on every core here, or on the cluster of --address '
+                        "/ RAY_ADDRESS), local (one after another in this process tree; needs no Ray), auto (ray "
+                        'when it is installed; default)')
+    p.add_argument('--address', help="a running Ray cluster, e.g. 127.0.0.1:6379 from `ray start --head` (default "
+                                     'RAY_ADDRESS; none: Ray starts on this machine and stops at the end)')
+    p.add_argument('--cpus-per-trial', type=int, default=1, help='ray: CPUs (and torch threads) of each fit (default 1)')
+    p.add_argument('--threads', type=int, default=2, help=threads_help)
+    p.add_argument('--quiet', action='store_true', help='no progress bar and no per-trial lines (a bar on a terminal, '
+                                                        'a line every 10 s in a log)')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -152,20 +174,33 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--json', action='store_true')
 
     b = sub.add_parser('bench', help='time and accuracy of each transition integral; mixture fit speed')
-    b.add_argument('target', nargs='?', choices=['integrals', 'ros', 'scaling'], default='integrals',
+    b.add_argument('target', nargs='?', choices=['integrals', 'ros', 'scaling', 'em'], default='integrals',
                    help='integrals (default): the transition integrals and the mixture fit; ros: recorder loss '
-                   'and throughput at --rate Hz, policy-server latency (node processes over DDS)')
+                   'and throughput at --rate Hz, policy-server latency (node processes over DDS); scaling: seconds '
+                   'per gradient step against n; em: EM on millions of transitions, whole vs sharded vs Ray')
     b.add_argument('--config', type=Path)
     b.add_argument('--seed', type=int, default=0)
     b.add_argument('--rate', type=float, default=1000.0, help='ros: state+command+reward messages per second')
     b.add_argument('--duration', type=float, default=60.0, help='ros: seconds of publishing')
+    b.add_argument('--stream-hz', type=float, default=0.0,
+                   help='ros: also stream states at this rate to a policy server for --stream-seconds and count the '
+                        'commands per second and its latency percentiles (default 0: not run)')
+    b.add_argument('--serve-rate-hz', type=float, default=0.0,
+                   help='ros: policy_server.rate_hz of the streamed server (0: one command per state)')
+    b.add_argument('--stream-seconds', type=float, default=10.0, help='ros: seconds of streaming (default 10)')
     b.add_argument('--latency-states', type=int, default=2000, help='ros: states sent to the policy server')
     b.add_argument('--actor', type=Path, help='ros: the run (with its actor.state.pt) served; default a fresh actor '
                    'of the config')
     b.add_argument('--out', type=Path, help='ros: where bags and logs go (default a temporary directory); '
-                                            'scaling: where scaling.json/.png go (default .)')
-    b.add_argument('--sizes', default='1000,4000,16000,64000,256000',
-                   help='scaling: numbers of transitions n (comma list)')
+                                            'scaling: where scaling.json/.png go (default .); em: em.json and '
+                                            'the mixtures (default em-bench)')
+    b.add_argument('--sizes', help='scaling, em: numbers of transitions n (comma list; default scaling '
+                                   '1000,4000,16000,64000,256000, em 1000000,4000000)')
+    b.add_argument('--em-modes', default='whole,sharded,ray', help='em: whole (in memory), sharded (a memory map, '
+                                                                  'shard by shard), ray (shards on Ray workers)')
+    b.add_argument('--shard-rows', type=int, default=250000, help='em: rows per shard (default 250000)')
+    b.add_argument('--em-iterations', type=int, default=10, help='em: EM steps timed (no early stop; default 10)')
+    b.add_argument('--workers', type=int, default=2, help='em: Ray workers (CPUs) of the ray mode (default 2)')
     b.add_argument('--methods', default='averager,poem,nopg',
                    help=f"scaling: methods measured, from {', '.join(ESTIMATORS)} (the averager at k_g 40, without "
                         'its value-iteration start: the step is what is timed)')
@@ -231,8 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
     cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations of poem, nopg and semi (the d3rlpy '
                                                        'baselines run baselines.steps)')
-    cmp_.add_argument('--threads', type=int, default=2, help='torch threads of each fit (default 2; use 1 while '
-                                                              'other jobs share the cores)')
+    _engine_options(cmp_, 'local: torch threads of each fit (default 2; use 1 while other jobs share the cores)')
     cmp_.add_argument('--reference', action='append', default=[], metavar='LABEL=SCORE',
                       help="a known score drawn as a dashed line and listed under the table, e.g. 'DP oracle=-301' "
                            '(repeatable; given, not measured)')
@@ -246,7 +280,27 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument('--out', type=Path, required=True, help='report directory (summary.md, summary.json, *.png)')
     rep.add_argument('--quick', action='store_true', help='small sizes: a few minutes (what the tests run)')
     rep.add_argument('--seeds', type=int, help='seeds of the learning curves (default 6; quick 2)')
+    _engine_options(rep, 'local: torch threads of the report (default 2)')
     rep.add_argument('--json', action='store_true')
+
+    sw = sub.add_parser('sweep', help='a grid of fits from a YAML spec (datasets x methods x config variants x seeds) '
+                                      'as Ray Tune trials; compare\'s table, plot and JSON',
+                        description='Run every trial of SPEC (one `poem fit` + `poem evaluate` in its own process '
+                                    'with one torch thread each) as a Ray Tune trial: on every core here by '
+                                    'default, on a cluster with --address. A failed trial is reported with its '
+                                    'error and the sweep goes on; --resume continues an interrupted sweep without '
+                                    'redoing a finished trial (an unfinished fit resumes from its checkpoint, a '
+                                    'failed one runs again). Results: OUT/compare.json, .md, .png; every trial\'s '
+                                    'run under OUT/runs with its TensorBoard event files (tensorboard --logdir '
+                                    'OUT/runs shows them side by side).',
+                        epilog=_sweep_doc(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument('spec', type=Path, help='the sweep spec (YAML; see below)')
+    sw.add_argument('--out', type=Path, required=True, help='directory for runs and results')
+    sw.add_argument('--resume', action='store_true', help='continue the sweep in OUT (same spec)')
+    sw.add_argument('--reference', action='append', default=[], metavar='LABEL=SCORE',
+                    help='a known score drawn as a dashed line (repeatable; given, not measured)')
+    _engine_options(sw, 'local engine: torch threads of each fit (default 2)')
+    sw.add_argument('--json', action='store_true')
 
     bag = sub.add_parser('bag', help='inspect or convert bags')
     bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION', parser_class=_Parser)
@@ -254,16 +308,20 @@ def build_parser() -> argparse.ArgumentParser:
     bi.add_argument('bag', type=Path)
     bi.add_argument('--config', type=Path)
     bi.add_argument('--json', action='store_true')
-    bx = bsub.add_parser('export', help="write the extracted transitions for other tools: an .npz of arrays, or "
-                                       "d3rlpy's MDPDataset (.h5, raw states)",
+    bx = bsub.add_parser('export', help="write the extracted transitions for other tools: an .npz of arrays, "
+                                       "d3rlpy's MDPDataset (.h5) or a Minari dataset (raw states)",
                          description='The transitions BAG holds (as poem fit reads them) written to OUT: --format npz '
                                      '(default) holds states, actions, rewards, next_states, terminated, truncated, '
                                      "episodes; --format d3rlpy is d3rlpy's MDPDataset (ReplayBuffer.load reads it; "
-                                     'the optional extra poem_ros[baselines]).')
+                                     'the optional extra poem_ros[baselines]); --format minari makes OUT a Minari '
+                                     'datasets directory holding the dataset --dataset-id (default '
+                                     "poem_ros/<bag name>-v0; MINARI_DATASETS_PATH=OUT minari.load_dataset(id) reads "
+                                     "it; pip install 'minari[hdf5]').")
     bx.add_argument('bag', type=Path)
     bx.add_argument('--config', type=Path)
     bx.add_argument('--out', type=Path, required=True)
-    bx.add_argument('--format', choices=('npz', 'd3rlpy'), default='npz')
+    bx.add_argument('--format', choices=('npz', 'd3rlpy', 'minari'), default='npz')
+    bx.add_argument('--dataset-id', help='minari: the dataset id (default poem_ros/<bag name>-v0)')
     br = bsub.add_parser('recover', help='salvage what an unfinished mcap or sqlite3 bag holds (a killed recorder, '
                                          'a full disk) into a new, finished bag',
                          description='Reads the MCAP records of BAG (a bag_NNNN.partial directory, one .mcap or one '
@@ -458,7 +516,9 @@ def _cmd_gradcheck(a: argparse.Namespace) -> int:
 def _bench_ros(a: argparse.Namespace) -> int:
     import tempfile
 
-    from poem_ros.cli.bench_ros import bench_policy_server, bench_recorder
+    from poem_ros.cli.bench_ros import bench_policy_server, bench_policy_stream, bench_recorder
+    if a.stream_hz < 0 or a.serve_rate_hz < 0 or a.stream_seconds <= 1.0:
+        raise UsageError('--stream-hz and --serve-rate-hz must be >= 0 and --stream-seconds above 1')
     cfg = _config(a.config)
     with tempfile.TemporaryDirectory(prefix='poem-bench-ros-') as tmp:
         out = a.out or Path(tmp)
@@ -477,7 +537,39 @@ def _bench_ros(a: argparse.Namespace) -> int:
             export_actor(module, spec['state_dim'], actor / 'actor.pt2')
         result = {'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
                   'policy_server': bench_policy_server(cfg, actor, out / 'policy_server', a.latency_states)}
+        if a.stream_hz > 0:
+            result['policy_stream'] = bench_policy_stream(cfg, actor, out / 'policy_stream', a.stream_hz,
+                                                          a.serve_rate_hz, a.stream_seconds)
     _emit(result, a.json)
+    return 0
+
+
+def _sizes(text: str) -> list[int]:
+    """--sizes as numbers."""
+    sizes = _integers(text, ',')
+    if sizes is None:
+        raise UsageError(f'--sizes takes a comma list of numbers, got {text!r}')
+    return sizes
+
+
+def _bench_em(a: argparse.Namespace) -> int:
+    from poem_ros.report.em_scale import EM_MODES, em_scale
+    sizes = _sizes(a.sizes or '1000000,4000000')
+    modes = [m.strip() for m in a.em_modes.split(',') if m.strip()]
+    if any(m not in EM_MODES for m in modes) or not modes:
+        raise UsageError(f"--em-modes takes a comma list of {', '.join(EM_MODES)}, got {a.em_modes!r}")
+    if min(sizes) < 10 * a.mixture_components or a.shard_rows < 1 or a.em_iterations < 1 or a.workers < 1:
+        raise UsageError('bench em needs sizes of at least 10 rows per component and positive --shard-rows, '
+                         '--em-iterations and --workers')
+    out = a.out or Path('em-bench')
+    log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
+    result = em_scale(sizes, modes, a.mixture_components, a.shard_rows, a.em_iterations, a.workers, a.seed, out,
+                      max(1, a.threads), log)
+    (out / 'em.json').write_text(json.dumps(result, indent=2, default=float))
+    if a.json:
+        print(json.dumps(result, default=float))
+    else:
+        print(f"wrote {out / 'em.json'}")
     return 0
 
 
@@ -486,9 +578,7 @@ def _bench_scaling(a: argparse.Namespace) -> int:
     from poem_ros.settings import packaged_config
     config = a.config if a.config is not None else packaged_config('pendulum.yaml')
     _config(config)
-    sizes = _integers(a.sizes, ',')
-    if sizes is None:
-        raise UsageError(f'--sizes takes a comma list of numbers, got {a.sizes!r}')
+    sizes = _sizes(a.sizes or '1000,4000,16000,64000,256000')
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     if not sizes or min(sizes) < 10 or any(m not in ESTIMATORS for m in methods):
         raise UsageError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}")
@@ -514,6 +604,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         return _bench_ros(a)
     if a.target == 'scaling':
         return _bench_scaling(a)
+    if a.target == 'em':
+        return _bench_em(a)
     if a.policies < 1:
         raise UsageError('--policies must be at least 1')
     _limit_threads()
@@ -553,6 +645,15 @@ def _cmd_bag(a: argparse.Namespace) -> int:
     if a.format == 'd3rlpy':
         from poem_ros.baselines.offline_rl import export_d3rlpy
         export_d3rlpy(data, a.out)
+    elif a.format == 'minari':
+        from poem_ros.baselines.minari_export import export_minari, minari_id
+        from poem_ros.envs.systems import make_system
+        system = make_system(cfg)
+        dataset_id = a.dataset_id or minari_id(a.bag.resolve().name)
+        where = export_minari(data, a.out, dataset_id, system.state_box(cfg), (system.action_low, system.action_high))
+        print(f'wrote {len(data)} transitions to the Minari dataset {dataset_id} in {where} '
+              f'(MINARI_DATASETS_PATH={a.out} minari.load_dataset({dataset_id!r}))')
+        return 0
     else:
         data.to_npz(str(a.out))
     print(f'wrote {len(data)} transitions in {data.num_episodes} episodes to {a.out} ({a.format})')
@@ -578,7 +679,7 @@ def _cmd_config(a: argparse.Namespace) -> int:
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
-    from poem_ros.report.compare import compare, merge
+    from poem_ros.report.compare import merge
     _references(a.reference)  # refused before anything runs
     if a.merge:
         if a.data:
@@ -615,13 +716,10 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     from poem_ros.settings import packaged_config
     default = a.config if a.config is not None else packaged_config('pendulum.yaml')
     configs = {m: own.get(m, default) for m in methods}
-    from poem_ros.envs.systems import make_system
-    first = _config(configs[methods[0]])
-    score = make_system(first).score(first)
+    from poem_ros.scale.sweep import common_score
     for m in methods:
-        setup = _config(configs[m])
-        if setup.system != first.system or make_system(setup).score(setup) != score:
-            raise UsageError(f'{configs[m]} configures another system (or score) than {configs[methods[0]]}')
+        _config(configs[m])
+    score = common_score(methods, configs)
     datasets: dict[str, Path] = {}
     for bag in a.data:
         if not bag.exists():
@@ -632,9 +730,53 @@ def _cmd_compare(a: argparse.Namespace) -> int:
         datasets[name] = bag
     if a.seeds < 1:
         raise UsageError('--seeds must be at least 1')
-    log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = compare(datasets, methods, list(range(a.seeds)), configs, a.out, score, a.iterations,
-                     max(1, a.threads), log)
+    result = _run_compare(a, datasets, methods, list(range(a.seeds)), configs, score, a.iterations, None, False)
+    return _report_compare(result, a)
+
+
+def _engine(a: argparse.Namespace, log: Any) -> Any:
+    """The engine the command's options name (Ray joined or started here)."""
+    from poem_ros.scale.engine import make_engine
+    if a.cpus_per_trial < 1 or a.threads < 1:
+        raise UsageError('--cpus-per-trial and --threads must be at least 1')
+    return make_engine(a.engine, a.address, a.cpus_per_trial, a.threads, log)
+
+
+def _run_compare(a: argparse.Namespace, datasets: dict[str, Path], methods: list[str], seeds: list[int],
+                 configs: dict[str, Path], score: str, iterations: int | None,
+                 variants: dict[str, dict[str, Any]] | None, resume: bool) -> dict[str, Any]:
+    """compare() on the command's engine, with a progress bar over its trials."""
+    from poem_ros.cli.progress import Progress
+    from poem_ros.report.compare import compare
+    total = len(datasets) * len(methods) * len(seeds) * len(variants or {'': {}})
+    bar = Progress(total, f'poem {a.command}', 'trial', quiet=a.quiet or a.json)
+    try:
+        engine = _engine(a, bar.write)
+        return compare(datasets, methods, seeds, configs, a.out, score, iterations, a.threads, bar.write, engine,
+                       variants, resume, lambda done, _, figures: bar.update(done, figures))
+    finally:
+        bar.close()
+
+
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    from poem_ros.scale.sweep import common_score, load_spec
+    _references(a.reference)
+    spec = load_spec(a.spec)
+    stored = a.out / 'sweep.yaml'
+    text = a.spec.read_text()
+    if a.resume:
+        if not stored.is_file():
+            raise UsageError(f'{a.out} holds no sweep to resume (no sweep.yaml); run it without --resume')
+        if stored.read_text() != text:
+            raise UsageError(f'{a.spec} differs from the spec {a.out} was started with ({stored}); resume with that '
+                             'one or give a fresh --out')
+    elif stored.exists():
+        raise UsageError(f'{a.out} holds a sweep already; add --resume to continue it, or give a fresh --out')
+    a.out.mkdir(parents=True, exist_ok=True)
+    stored.write_text(text)
+    score = common_score(spec.methods, spec.configs)
+    result = _run_compare(a, spec.datasets, spec.methods, spec.seeds, spec.configs, score, spec.iterations,
+                          spec.variants, a.resume)
     return _report_compare(result, a)
 
 
@@ -672,14 +814,23 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     _limit_threads()
     from dataclasses import replace
 
-    from poem_ros.report.reproduce import Sizes, reproduce
+    from poem_ros.cli.progress import Progress
+    from poem_ros.report.reproduce import Sizes, report_steps, reproduce
     sizes = Sizes.quick() if a.quick else Sizes()
     if a.seeds is not None:
         if a.seeds < 1:
             raise UsageError('--seeds must be at least 1')
         sizes = replace(sizes, seeds=a.seeds)
-    log = (lambda _: None) if a.json else (lambda m: print(f'reproduce: {m}', flush=True))
-    summary = reproduce(a.out, sizes, log)
+    bar = Progress(report_steps(sizes), 'poem reproduce', 'step', quiet=a.quiet or a.json)
+
+    def log(message: str) -> None:
+        bar.write(f'reproduce: {message}')
+        bar.update(bar.done + 1)
+
+    try:
+        summary = reproduce(a.out, sizes, log, _engine(a, bar.write))
+    finally:
+        bar.close()
     if a.json:
         print(json.dumps(summary, default=float))
     else:
@@ -717,7 +868,7 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 
 COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluate, 'value': _cmd_value,
             'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag, 'config': _cmd_config,
-            'demo': _cmd_demo, 'compare': _cmd_compare, 'reproduce': _cmd_reproduce}
+            'demo': _cmd_demo, 'compare': _cmd_compare, 'reproduce': _cmd_reproduce, 'sweep': _cmd_sweep}
 
 _NOISY = r'(torch|gymnasium|d3rlpy|sklearn)(\.|$)'
 """Third-party modules whose UserWarnings (deprecations, export notes) are not the user's to act on."""

@@ -18,7 +18,7 @@ class Progress:
         """Start at step 0."""
         self.total, self.desc, self.unit, self.quiet, self.every = total, desc, unit, quiet, every
         self.stream = stream if stream is not None else sys.stderr
-        self.done, self.figures, self._said = 0, '', float('-inf')
+        self.done, self.figures, self._said, self._said_done = 0, '', float('-inf'), -1
         self._bar = None
         if not quiet and self.stream.isatty():
             from tqdm import tqdm
@@ -46,11 +46,11 @@ class Progress:
         """Close the bar, or say where it ended."""
         if self._bar is not None:
             self._bar.close()
-        elif not self.quiet and self.done:
+        elif not self.quiet and self.done and self.done != self._said_done:
             self._line()
 
     def _line(self) -> None:
         """One progress line."""
-        self._said = time.monotonic()
+        self._said, self._said_done = time.monotonic(), self.done
         tail = f' ({self.figures})' if self.figures else ''
         print(f'{self.desc}: {self.done}/{self.total} {self.unit}{tail}', file=self.stream, flush=True)

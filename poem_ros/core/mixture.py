@@ -9,7 +9,9 @@ Everything is float64 torch, vectorised over samples and components (chunked ove
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -18,8 +20,8 @@ from sklearn.mixture import BayesianGaussianMixture
 
 from poem_ros.errors import MixtureError
 
-__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'fit_mixture', 'select_components', 'log_gaussian', 'bic',
-           'dirichlet_process_k']
+__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'Statistics', 'Shards', 'LocalShards', 'fit_mixture',
+           'select_components', 'log_gaussian', 'bic', 'dirichlet_process_k']
 
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -72,7 +74,8 @@ class Mixture:
 
 @dataclass(frozen=True)
 class EMSettings:
-    """How EM runs: covariance structure, ridge, tolerance, iterations, variance floors, seed."""
+    """How EM runs: covariance structure, ridge, tolerance, iterations, variance floors, seed, and where: rows per
+    shard (None: all at once), engine (local or ray, with ``workers`` shards at a time), k-means subsample size."""
 
     block_split: int | None = None
     ridge: float = 1e-6
@@ -81,6 +84,10 @@ class EMSettings:
     kmeans_init: int = 1
     seed: int = 0
     variance_floor: tuple[float, ...] | None = None
+    shard_rows: int | None = None
+    engine: str = 'local'
+    workers: int = 0
+    init_rows: int = 200_000
 
 
 def log_gaussian(x: torch.Tensor, means: torch.Tensor, covariances: torch.Tensor) -> torch.Tensor:
@@ -102,40 +109,78 @@ def log_gaussian(x: torch.Tensor, means: torch.Tensor, covariances: torch.Tensor
     return torch.cat(out, dim=0)
 
 
-def _outer(x: torch.Tensor) -> torch.Tensor:
-    """Row-wise x xᵀ flattened (n, D²): computed once per fit, shared by both EM steps."""
+def outer_rows(x: torch.Tensor) -> torch.Tensor:
+    """Row-wise x xᵀ flattened (n, D²): computed once per shard and EM step (once per fit for a cached shard)."""
     return (x.unsqueeze(2) * x.unsqueeze(1)).reshape(x.shape[0], -1)
 
 
-def _m_step(x: torch.Tensor, outer: torch.Tensor, resp: torch.Tensor,
+@dataclass
+class Statistics:
+    """EM's sufficient statistics of a set of rows: Σ r, Σ r x, Σ r x xᵀ per component, Σ log p(x), rows."""
+
+    nk: torch.Tensor
+    sx: torch.Tensor
+    sxx: torch.Tensor
+    log_likelihood: float
+    rows: int
+
+    def __add__(self, other: Statistics) -> Statistics:
+        """The statistics of both sets of rows."""
+        return Statistics(self.nk + other.nk, self.sx + other.sx, self.sxx + other.sxx,
+                          self.log_likelihood + other.log_likelihood, self.rows + other.rows)
+
+
+def _statistics(x: torch.Tensor, outer: torch.Tensor, resp: torch.Tensor, log_likelihood: float) -> Statistics:
+    """The statistics of rows ``x`` with responsibilities ``resp`` (n, k)."""
+    return Statistics(resp.sum(0), resp.T @ x, resp.T @ outer, log_likelihood, x.shape[0])
+
+
+def hard_statistics(x: torch.Tensor, outer: torch.Tensor, labels: np.ndarray | None,
+                    centres: np.ndarray) -> Statistics:
+    """Statistics of a hard assignment: the given k-means labels, or each row's nearest centre."""
+    if labels is None:
+        labels = torch.cdist(x, torch.as_tensor(centres, dtype=x.dtype)).argmin(1).numpy()
+    resp = torch.zeros(x.shape[0], centres.shape[0], dtype=x.dtype)
+    resp[torch.arange(x.shape[0]), torch.as_tensor(np.asarray(labels), dtype=torch.long)] = 1.0
+    return _statistics(x, outer, resp, 0.0)
+
+
+def moment_statistics(x: torch.Tensor, outer: torch.Tensor) -> Statistics:
+    """Statistics of one component holding every row: the data's own moments (for components that die)."""
+    return _statistics(x, outer, torch.ones(x.shape[0], 1, dtype=x.dtype), 0.0)
+
+
+def _m_step(stats: Statistics, moments: Statistics, dim: int,
             s: EMSettings) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Weighted means and constrained covariances; dead components get the global moments."""
-    n, dim = x.shape
-    nk = resp.sum(0)
+    """Weighted means and constrained covariances from summed statistics; dead components get the global moments."""
+    n, nk = stats.rows, stats.nk
     alive = nk > 1e-8 * n
     safe = torch.where(alive, nk, torch.ones_like(nk))
-    means = (resp.T @ x) / safe.unsqueeze(1)
-    second = (resp.T @ outer).reshape(-1, dim, dim) / safe.view(-1, 1, 1)
+    means = stats.sx / safe.unsqueeze(1)
+    second = stats.sxx.reshape(-1, dim, dim) / safe.view(-1, 1, 1)
     cov = second - means.unsqueeze(2) * means.unsqueeze(1)
     cov = 0.5 * (cov + cov.transpose(1, 2))
     if s.block_split is not None:
         cov[:, :s.block_split, s.block_split:] = 0.0
         cov[:, s.block_split:, :s.block_split] = 0.0
     if not bool(alive.all()):
-        cov[~alive] = torch.cov(x.T).expand(int((~alive).sum()), dim, dim) if n > 1 else torch.eye(dim, dtype=x.dtype)
-        means[~alive] = x.mean(0)
+        mean = moments.sx[0] / n
+        spread = ((moments.sxx[0].reshape(dim, dim) - n * torch.outer(mean, mean)) / (n - 1) if n > 1
+                  else torch.eye(dim, dtype=means.dtype))
+        cov[~alive] = spread.expand(int((~alive).sum()), dim, dim)
+        means[~alive] = mean
     if s.variance_floor is not None:
-        floor = torch.as_tensor(s.variance_floor, dtype=x.dtype) ** 2
+        floor = torch.as_tensor(s.variance_floor, dtype=means.dtype) ** 2
         diag = torch.diagonal(cov, dim1=1, dim2=2)
         cov = cov + torch.diag_embed(torch.clamp(floor - diag, min=0.0))
-    cov = cov + s.ridge * torch.eye(dim, dtype=x.dtype)
+    cov = cov + s.ridge * torch.eye(dim, dtype=means.dtype)
     weights = torch.clamp(nk / n, min=1e-12)
     return weights / weights.sum(), means, cov
 
 
-def _e_step(x: torch.Tensor, outer: torch.Tensor, weights: torch.Tensor, means: torch.Tensor,
-            cov: torch.Tensor) -> tuple[torch.Tensor, float]:
-    """Responsibilities (n, k) and the mean log-likelihood.
+def e_statistics(x: torch.Tensor, outer: torch.Tensor, weights: torch.Tensor, means: torch.Tensor,
+                 cov: torch.Tensor) -> Statistics:
+    """The E-step on one shard: responsibilities summed into statistics, with the shard's total log-likelihood.
 
     The Mahalanobis forms are expanded, xᵀPx − 2xᵀPµ + µᵀPµ, so two matrix products over the
     precomputed x xᵀ replace an (n, k, D) intermediate (standardised data keeps this accurate).
@@ -148,7 +193,76 @@ def _e_step(x: torch.Tensor, outer: torch.Tensor, weights: torch.Tensor, means: 
     log_n = -0.5 * x.shape[1] * math.log(2.0 * math.pi) - half_logdet - 0.5 * maha
     logp = torch.log(weights) + log_n
     norm = torch.logsumexp(logp, dim=1, keepdim=True)
-    return torch.exp(logp - norm), float(norm.mean())
+    return _statistics(x, outer, torch.exp(logp - norm), float(norm.sum()))
+
+
+class Shards(Protocol):
+    """Rows in shards, and a way to run a statistics function on every shard (here, or on workers)."""
+
+    rows: int
+    slices: list[slice]
+
+    def map(self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None) -> list[Statistics]:
+        """``fn(x, x xᵀ, [per_shard[i],] *args)`` on every shard i, in shard order."""
+
+
+class LocalShards:
+    """Row slices of an array (a memory map streams from disk), visited in this process.
+
+    One shard (``shard_rows`` None) keeps x and x xᵀ in memory for the whole fit; smaller shards
+    are read and expanded again at every EM step, so memory stays that of one shard.
+    """
+
+    def __init__(self, x: np.ndarray, shard_rows: int | None) -> None:
+        """Shards of ``shard_rows`` rows (all rows at once when None)."""
+        self.x, self.rows = x, int(x.shape[0])
+        step = self.rows if not shard_rows else int(shard_rows)
+        self.slices = [slice(i, min(i + step, self.rows)) for i in range(0, self.rows, max(1, step))]
+        self._cache: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def _shard(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Shard i as float64 with its outer products."""
+        if len(self.slices) == 1 and self._cache is not None:
+            return self._cache
+        xt = torch.as_tensor(np.asarray(self.x[self.slices[i]]), dtype=torch.float64)
+        pair = (xt, outer_rows(xt))
+        if len(self.slices) == 1:
+            self._cache = pair
+        return pair
+
+    def map(self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None) -> list[Statistics]:
+        """Run ``fn`` shard by shard."""
+        return [fn(*self._shard(i), *(() if per_shard is None else (per_shard[i],)), *args)
+                for i in range(len(self.slices))]
+
+
+def open_shards(x: np.ndarray, settings: EMSettings) -> Shards:
+    """The shards EM visits: in this process, or spread over Ray workers (``engine`` 'ray', poem_ros[scale])."""
+    if settings.engine == 'ray':
+        from poem_ros.scale.ray_shards import RayShards
+        return RayShards(x, settings.shard_rows, settings.workers)
+    return LocalShards(x, settings.shard_rows)
+
+
+def _initial_statistics(x: np.ndarray, shards: Shards, k: int, settings: EMSettings) -> Statistics:
+    """k-means on the data (on a seeded subsample of ``init_rows`` rows when larger), as hard statistics."""
+    n = shards.rows
+    if n <= settings.init_rows:
+        km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(np.asarray(x))
+        labels: list[Any] | None = [km.labels_[sl] for sl in shards.slices]
+    else:
+        pick = np.sort(np.random.default_rng(settings.seed).choice(n, settings.init_rows, replace=False))
+        km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(np.asarray(x[pick]))
+        labels = [None] * len(shards.slices)
+    return _sum(shards.map(hard_statistics, km.cluster_centers_, per_shard=labels))
+
+
+def _sum(parts: list[Statistics]) -> Statistics:
+    """The statistics of every shard together."""
+    total = parts[0]
+    for part in parts[1:]:
+        total = total + part
+    return total
 
 
 def check_supported(n: int, dim: int, k: int) -> None:
@@ -158,25 +272,31 @@ def check_supported(n: int, dim: int, k: int) -> None:
                            f'(need at least {k * (dim + 1)}; lower mixture.components)')
 
 
-def fit_mixture(x: np.ndarray | torch.Tensor, k: int, settings: EMSettings) -> Mixture:
-    """Fit a k-component (block-)constrained mixture to standardised data by EM from k-means."""
-    xt = torch.as_tensor(np.asarray(x), dtype=torch.float64)
-    n, dim = xt.shape
+def fit_mixture(x: np.ndarray | torch.Tensor, k: int, settings: EMSettings,
+                progress: Callable[[int, float], None] | None = None) -> Mixture:
+    """Fit a k-component (block-)constrained mixture to standardised data by EM from k-means.
+
+    The E-step runs shard by shard (``settings.shard_rows``; on Ray workers with ``engine`` 'ray')
+    and the M-step on the summed statistics, so every sharding gives the same mixture up to the
+    order of floating-point sums. ``progress(iteration, mean log-likelihood)`` is told every step.
+    """
+    data = x.numpy() if isinstance(x, torch.Tensor) else x
+    n, dim = data.shape
     check_supported(n, dim, k)
-    km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(xt.numpy())
-    resp = torch.zeros(n, k, dtype=torch.float64)
-    resp[torch.arange(n), torch.as_tensor(km.labels_, dtype=torch.long)] = 1.0
-    outer = _outer(xt)
-    weights, means, cov = _m_step(xt, outer, resp, settings)
+    shards = open_shards(data, settings)
+    moments = _sum(shards.map(moment_statistics))
+    weights, means, cov = _m_step(_initial_statistics(data, shards, k, settings), moments, dim, settings)
     history: list[float] = []
     converged = False
     for _ in range(settings.max_iter):
-        resp, ll = _e_step(xt, outer, weights, means, cov)
-        history.append(ll)
+        stats = _sum(shards.map(e_statistics, weights, means, cov))
+        history.append(stats.log_likelihood / n)
+        if progress is not None:
+            progress(len(history), history[-1])
         if len(history) > 1 and abs(history[-1] - history[-2]) < settings.tol * max(1.0, abs(history[-1])):
             converged = True
             break
-        weights, means, cov = _m_step(xt, outer, resp, settings)
+        weights, means, cov = _m_step(stats, moments, dim, settings)
     return Mixture(weights, means, cov, history[-1], history, converged)
 
 
@@ -192,18 +312,19 @@ def bic(mixture: Mixture, n: int, block_split: int | None) -> float:
     return -2.0 * mixture.log_likelihood * n + params * math.log(n)
 
 
-def select_components(x: np.ndarray, candidates: list[int], settings: EMSettings) -> tuple[Mixture, dict[int, float]]:
+def select_components(x: np.ndarray, candidates: list[int], settings: EMSettings,
+                      progress: Callable[[int, float], None] | None = None) -> tuple[Mixture, dict[int, float]]:
     """Fit every candidate k (that the data supports) and keep the lowest BIC."""
     n, dim = np.asarray(x).shape
     usable = [k for k in candidates if n >= k * (dim + 1)]
     if not usable:
         check_supported(n, dim, min(candidates))
     if len(usable) == 1:
-        return fit_mixture(x, usable[0], settings), {}
+        return fit_mixture(x, usable[0], settings, progress), {}
     scores: dict[int, float] = {}
     best: Mixture | None = None
     for k in usable:
-        m = fit_mixture(x, k, settings)
+        m = fit_mixture(x, k, settings, progress)
         scores[k] = bic(m, n, settings.block_split)
         if best is None or scores[k] <= min(scores.values()):
             best = m

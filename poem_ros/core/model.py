@@ -7,6 +7,7 @@ terminal transitions; it scales the next-state value by the probability of going
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -257,9 +258,10 @@ def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, set
 
 def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: MixtureSettings,
               action_low: np.ndarray, action_high: np.ndarray, seed: int,
-              qvalue: QValueSettings = QValueSettings()) -> tuple[PoemModel, dict[int, float]]:
+              qvalue: QValueSettings = QValueSettings(),
+              progress: Callable[[int, float], None] | None = None) -> tuple[PoemModel, dict[int, float]]:
     """Build columns, standardise, fit the constrained mixture (k from the list by BIC, or by a Dirichlet process
-    truncated at the list's largest k)."""
+    truncated at the list's largest k); ``progress(EM iteration, mean log-likelihood)`` as EM goes."""
     rng = np.random.default_rng(seed)
     joint, layout = build_columns(data, state_map, gamma, settings, action_low, action_high, rng, qvalue)
     x = torch.as_tensor(joint)
@@ -268,12 +270,13 @@ def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: Mi
     em = EMSettings(block_split=layout.block_split if settings.covariance == 'block' else None,
                     ridge=settings.ridge, tol=settings.tol, max_iter=settings.max_iter,
                     kmeans_init=settings.kmeans_init, seed=seed,
-                    variance_floor=_variance_floor(data, layout, scaler, settings, action_low, action_high))
+                    variance_floor=_variance_floor(data, layout, scaler, settings, action_low, action_high),
+                    shard_rows=settings.shard_rows or None, engine=settings.engine, workers=settings.workers)
     if settings.select_k == 'dp':
         k, _ = dirichlet_process_k(z, max(settings.components), seed)
-        mixture, scores = fit_mixture(z, k, em), {}
+        mixture, scores = fit_mixture(z, k, em, progress), {}
     elif len(settings.components) == 1:
-        mixture, scores = fit_mixture(z, settings.components[0], em), {}
+        mixture, scores = fit_mixture(z, settings.components[0], em, progress), {}
     else:
-        mixture, scores = select_components(z, list(settings.components), em)
+        mixture, scores = select_components(z, list(settings.components), em, progress)
     return PoemModel(mixture, scaler, layout, state_map, settings.reward_experts), scores

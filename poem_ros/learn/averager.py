@@ -50,7 +50,8 @@ def averager_dynamics(setup: Setup, data: Transitions, seed: int, log: Log = no_
                                                                                              dict[str, Any]]:
     """f̂ of averager POEM, k_g chosen from averager.components by held-out one-step error; what was chosen, why."""
     system, sm, ms, av = make_system(setup), state_map_of(setup), setup.mixture, setup.averager
-    em = EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, Seeds(seed).mixture())
+    em = EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, Seeds(seed).mixture(),
+                    shard_rows=ms.shard_rows or None, engine=ms.engine, workers=ms.workers)
     low, high = system.action_low, system.action_high
     candidates = sorted(set(av.components))
     errors: dict[int, float] = {}

@@ -168,13 +168,21 @@ def fit_ensemble(setup: Setup, data: Transitions, seed: int,
         log(f'fitting mixture {member + 1}/{members_n} on {len(fit_data)} transitions'
             + (' (a bootstrap resample of the episodes)' if resample else ''))
         model, scores = fit_model(fit_data, sm, setup.gamma, settings, system.action_low, system.action_high,
-                                  seeds.mixture(member), setup.qvalue)
+                                  seeds.mixture(member), setup.qvalue, em_lines(log))
         models.append(model)
         if member == 0 and settings.select_k == 'dp':
             log(f'Dirichlet process (truncated at {max(settings.components)}) chose k {model.k}')
         bic = bic or scores
         settings = replace(settings, components=(model.k,), select_k='bic')  # members share k
     return models, bic
+
+
+def em_lines(log: Log, every: int = 50) -> Callable[[int, float], None]:
+    """EM's progress as a log line every ``every`` iterations (a fit of many components takes minutes there)."""
+    def said(iteration: int, log_likelihood: float) -> None:
+        if iteration % every == 0:
+            log(f'EM iteration {iteration}: mean log-likelihood {log_likelihood:.5g}')
+    return said
 
 
 def check_dims(system: System, data: Transitions) -> None:

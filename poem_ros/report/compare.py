@@ -1,52 +1,28 @@
-"""`poem compare`: methods × datasets × seeds on the same bags, judged by the same evaluation.
+"""`poem compare` and `poem sweep`: methods × datasets × config variants × seeds on the same bags, judged by the same
+evaluation.
 
-Each cell is one `poem fit` and one `poem evaluate` in a child process, so its wall time and peak
-memory are its own; the runs stay under OUT/runs/<dataset>/<method>/seed_<s> for inspection.
+Each cell is a trial (:mod:`poem_ros.scale.trial`): one `poem fit` and one `poem evaluate` in child
+processes, so its wall time and peak memory are its own, run by an engine (serially here, or on
+Ray); the runs stay under OUT/runs/<dataset>/<method>[/<variant>]/seed_<s> for inspection.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from poem_ros.atomic import atomic_write_json
 from poem_ros.errors import RunError, UsageError
-from poem_ros.report.children import last_error_line, run_module
+from poem_ros.learn.run import partial_of
+from poem_ros.scale.engine import Engine, LocalEngine
+from poem_ros.scale.trial import Trial, read_result, result_path
+from poem_ros.settings import dump_config, load_setup
 
-__all__ = ['compare', 'markdown_table', 'plot_compare', 'run_cell']
-
-
-def _poem(args: list[str], threads: int) -> subprocess.CompletedProcess[str]:
-    """Run the poem CLI in a child process with ``threads`` torch threads."""
-    return run_module('poem_ros.cli.main', args, threads)
-
-
-def run_cell(bag: Path, config: Path, method: str, seed: int, run: Path, iterations: int | None,
-             threads: int = 2) -> dict[str, Any]:
-    """One fit + evaluation; returns the figures of the cell (or the reason it failed)."""
-    fit = ['fit', str(bag), '--config', str(config), '--method', method, '--seed', str(seed),
-           '--out', str(run), '--quiet']
-    if iterations is not None:
-        fit += ['--iterations', str(iterations)]
-    t0 = time.perf_counter()
-    proc = _poem(fit, threads)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        return {'error': last_error_line(proc), 'wall_s': wall}
-    summary = json.loads((run / 'summary.json').read_text())
-    ev = _poem(['evaluate', str(run), '--json'], threads)
-    if ev.returncode != 0:
-        return {'error': last_error_line(ev), 'wall_s': wall}
-    figures = json.loads(ev.stdout.strip().splitlines()[-1])
-    return {**figures, 'wall_s': wall, 'gradient_steps': summary['iterations'],
-            'seconds_per_iteration': summary['seconds_per_iteration'], 'peak_mb': summary['peak_rss_mb'],
-            'model_size': summary['components'], 'transitions': summary['transitions']}
+__all__ = ['compare', 'markdown_table', 'merge', 'plan', 'plot_compare']
 
 
 def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
@@ -66,38 +42,103 @@ def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
     return out
 
 
+def _config_files(methods: list[str], configs: dict[str, Path], variants: dict[str, dict[str, Any]],
+                  out: Path) -> dict[tuple[str, str], Path]:
+    """The parameter file of every (method, variant): the method's own, or it with the variant's overrides written
+    to OUT/configs/ (a key that does not exist, or a value out of range, is refused before anything runs)."""
+    files: dict[tuple[str, str], Path] = {}
+    for method in methods:
+        for variant, tree in variants.items():
+            if not variant:
+                files[method, variant] = configs[method].resolve()
+                continue
+            setup = load_setup(configs[method]).override(tree)
+            path = out / 'configs' / f'{method}-{variant}.yaml'
+            path.parent.mkdir(parents=True, exist_ok=True)
+            text = dump_config(setup)
+            if path.is_file() and path.read_text() != text:
+                raise RunError(f'{path} holds another config than this sweep gives {method}/{variant}; '
+                               'resume with the spec it was started with, or give a fresh --out')
+            path.write_text(text)
+            files[method, variant] = path.resolve()
+    return files
+
+
+def plan(datasets: dict[str, Path], methods: list[str], seeds: list[int], configs: dict[str, Path], out: Path,
+         iterations: int | None = None, variants: dict[str, dict[str, Any]] | None = None) -> list[Trial]:
+    """Every trial: datasets × methods × config variants × seeds, each with its run directory under OUT/runs."""
+    variants = variants or {'': {}}
+    files = _config_files(methods, configs, variants, out)
+    trials = []
+    for dname, bag in datasets.items():
+        for method in methods:
+            for variant in variants:
+                for seed in seeds:
+                    label = f'{method}/{variant}' if variant else method
+                    trials.append(Trial(dname, str(Path(bag).resolve()), method, variant, seed,
+                                        str(files[method, variant]),
+                                        str((out / 'runs' / dname / label / f'seed_{seed}').resolve()), iterations))
+    return trials
+
+
+def _pending(trials: list[Trial], resume: bool) -> list[Trial]:
+    """The trials still to run: all of them in a fresh OUT; with ``resume``, those without a successful record (an
+    interrupted fit resumes from its checkpoint, a failed one runs again)."""
+    if not resume:
+        for t in trials:
+            if Path(t.run).exists() or partial_of(Path(t.run)).exists() or result_path(t).exists():
+                raise RunError(f'{t.run} exists already; give a fresh --out (or resume the sweep it belongs to)')
+        return list(trials)
+    return [t for t in trials if (read_result(t) or {'error': ''}).get('error') is not None]
+
+
 def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], configs: dict[str, Path],
             out: Path, score: str, iterations: int | None = None, threads: int = 2,
-            log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Every method on every dataset for every seed, judged by the system's ``score`` (the key of `poem evaluate`'s
-    output); writes OUT/compare.json and returns it.
+            log: Callable[[str], None] = lambda _: None, engine: Engine | None = None,
+            variants: dict[str, dict[str, Any]] | None = None, resume: bool = False,
+            progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
+    """Every method (and config variant) on every dataset for every seed, judged by the system's ``score`` (the key
+    of `poem evaluate`'s output); writes OUT/compare.json and returns it.
 
-    ``threads`` is each child's torch/OpenMP thread count: keep children × threads within the cores,
-    or the spinning OpenMP threads of an oversubscribed machine inflate wall times tenfold.
+    The trials run on ``engine`` (default: serially here, each child with ``threads`` torch/OpenMP
+    threads; keep children × threads within the cores, or spinning OpenMP threads inflate wall times
+    tenfold). ``progress(done, total, figures)`` is told as trials end and while they fit.
     """
     out.mkdir(parents=True, exist_ok=True)
-    table: dict[str, dict[str, Any]] = {}
-    cells: list[dict[str, Any]] = []
-    total, done = len(datasets) * len(methods) * len(seeds), 0
-    for dname, bag in datasets.items():
-        table[dname] = {}
-        for method in methods:
-            group = []
-            for seed in seeds:
-                run = out / 'runs' / dname / method / f'seed_{seed}'
-                if run.exists():
-                    raise RunError(f'{run} exists already; give compare a fresh --out')
-                cell = run_cell(bag, configs[method], method, seed, run, iterations, threads)
-                done += 1
-                shown = cell.get(score)
-                log(f'[{done}/{total}] {dname} {method} seed {seed}: '
-                    + (f"{score} {shown:.1f} ({cell['wall_s']:.0f} s)" if shown is not None else cell['error']))
-                group.append(cell)
-                cells.append({'dataset': dname, 'method': method, 'seed': seed, **cell})
-            table[dname][method] = _aggregate(group, score)
-    result = {'score': score, 'datasets': {k: str(v) for k, v in datasets.items()}, 'methods': methods,
-              'seeds': seeds, 'threads': threads, 'configs': {k: str(v) for k, v in configs.items()}, 'table': table, 'cells': cells}
-    (out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
+    engine = engine or LocalEngine(threads)
+    trials = plan(datasets, methods, seeds, configs, out, iterations, variants)
+    todo = _pending(trials, resume)
+    total, count = len(trials), {'done': len(trials) - len(todo)}
+    if resume and count['done']:
+        log(f"resuming: {count['done']} of {total} trials finished already, {len(todo)} to run")
+    lost: dict[tuple[str, str, int], dict[str, Any]] = {}
+
+    def done(record: dict[str, Any]) -> None:
+        count['done'] += 1
+        lost[record['dataset'], record['method'], record['seed']] = record
+        shown = record.get(score)
+        log(f"[{count['done']}/{total}] {record['dataset']} {record['method']} seed {record['seed']}: "
+            + (f"{score} {shown:.1f} ({record['wall_s']:.0f} s)" if shown is not None else record['error']))
+        if progress is not None:
+            progress(count['done'], total, '')
+
+    def fitting(trial: Trial, row: dict[str, Any]) -> None:
+        if progress is not None:
+            j = f" Ĵ {row['j_hat']:.4g}" if 'j_hat' in row else ''
+            progress(count['done'], total, f"{trial.dataset} {trial.label} s{trial.seed} it {row.get('iteration')}{j}")
+
+    engine.run_trials(todo, out / 'ray', done, fitting)
+    cells = [read_result(t) or lost.get((t.dataset, t.label, t.seed))
+             or {'dataset': t.dataset, 'method': t.label, 'seed': t.seed, 'error': 'the trial never ran'}
+             for t in trials]
+    labels = list(dict.fromkeys(t.label for t in trials))
+    table = {d: {m: _aggregate([c for c in cells if c['dataset'] == d and c['method'] == m], score) for m in labels}
+             for d in datasets}
+    result = {'score': score, 'datasets': {k: str(v) for k, v in datasets.items()}, 'methods': labels,
+              'seeds': seeds, 'threads': threads, 'engine': engine.name,
+              'configs': {k: str(v) for k, v in configs.items()}, 'variants': variants or {}, 'table': table,
+              'cells': cells}
+    atomic_write_json(out / 'compare.json', result)
     return result
 
 

@@ -30,11 +30,12 @@ from poem_ros.report.gradcheck import gradcheck
 from poem_ros.report.learning import learning_curve
 from poem_ros.report.study import components_study, plot_study
 from poem_ros.report.value import value_prediction
+from poem_ros.scale.engine import Engine, LocalEngine
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['Sizes', 'datasets', 'learning_curve', 'reproduce']
+__all__ = ['Sizes', 'datasets', 'learning_curve', 'report_steps', 'reproduce']
 
 
 @dataclass(frozen=True)
@@ -141,17 +142,24 @@ def _gradient_section(sets: dict[str, tuple[dict[str, Any], Transitions]], sizes
     summary['figures']['gradient'] = str(plots.angle_histograms(angles, out / 'gradient_angles.png'))
 
 
+def _curve(cfgs: dict[str, Setup], sizes: Sizes, name: str, seed: int) -> dict[str, Any]:
+    """One learning curve: the dataset regenerated for the seed, optimised and judged (a task for any engine)."""
+    cfg, data = datasets(cfgs, sizes, seed)[name]
+    return learning_curve(cfg, data, seed, sizes.eval_every)
+
+
 def _learning_section(cfgs: dict[str, Setup], sizes: Sizes, out: Path, summary: dict[str, Any],
-                      log: Callable[[str], None]) -> None:
+                      log: Callable[[str], None], engine: Engine) -> None:
     """True return along the optimisation over seeds (data regenerated per seed), Ĵ alongside."""
     summary['learning'] = {}
     curves_plot = {}
-    for name in ('lqr_noisy_linear', 'pendulum_grid'):
-        runs = []
-        for seed in range(sizes.seeds):
-            cfg, data = datasets(cfgs, sizes, seed)[name]
-            log(f'learning curve: {name}, seed {seed + 1}/{sizes.seeds}')
-            runs.append(learning_curve(cfg, data, seed, sizes.eval_every))
+    names = ('lqr_noisy_linear', 'pendulum_grid')
+    items = [(cfgs, sizes, name, seed) for name in names for seed in range(sizes.seeds)]
+    log(f'learning curves: {len(items)} ({", ".join(names)} × {sizes.seeds} seeds) on the {engine.name} engine')
+    curves = engine.map(_curve, items, lambda i, r: log(f'learning curve: {items[i][2]}, seed {items[i][3]}: '
+                                                        f"{r['score']} {r['final_true']:.4g}"))
+    for name in names:
+        runs = [c for c, item in zip(curves, items) if item[2] == name]
         mean, half = _band([r['true'] for r in runs])
         jmean, jhalf = _band([r['j_hat'] for r in runs])
         finals = [r['final_true'] for r in runs]
@@ -163,22 +171,31 @@ def _learning_section(cfgs: dict[str, Setup], sizes: Sizes, out: Path, summary: 
     summary['figures']['learning'] = str(plots.learning_curves(curves_plot, out / 'learning_curves.png'))
 
 
-def reproduce(out: Path, sizes: Sizes, log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Write every figure of the report under ``out``; returns (and writes) the summary."""
+def report_steps(sizes: Sizes) -> int:
+    """How many messages :func:`reproduce` logs at these sizes (one per piece of work: a progress bar's total)."""
+    return 8 + 2 * sizes.seeds + len(sizes.study_grids) * len(sizes.study_components)
+
+
+def reproduce(out: Path, sizes: Sizes, log: Callable[[str], None] = lambda _: None,
+              engine: Engine | None = None) -> dict[str, Any]:
+    """Write every figure of the report under ``out``; returns (and writes) the summary. The learning curves and the
+    study's fits run on ``engine`` (default serially here); the rest is quick and runs here."""
+    engine = engine or LocalEngine()
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
     cfgs = _configs(sizes)
     t_start = time.perf_counter()
-    summary: dict[str, Any] = {'quick': sizes == Sizes.quick(), 'sizes': sizes.__dict__, 'figures': {}}
+    summary: dict[str, Any] = {'quick': sizes == Sizes.quick(), 'sizes': sizes.__dict__, 'figures': {},
+                               'engine': engine.name}
     sets = datasets(cfgs, sizes, 0)
     log('data distributions')
     summary['figures']['data'] = str(plots.data_distributions({k: d for k, (_, d) in sets.items()},
                                                               out / 'data_distributions.png'))
     _value_section(sets, out, summary, log)
     _gradient_section(sets, sizes, out, summary, log)
-    _learning_section(cfgs, sizes, out, summary, log)
+    _learning_section(cfgs, sizes, out, summary, log, engine)
     log('samples x components study')
-    study = components_study(cfgs['pendulum'], list(sizes.study_grids), list(sizes.study_components), 0, log)
+    study = components_study(cfgs['pendulum'], list(sizes.study_grids), list(sizes.study_components), 0, log, engine)
     summary['study'] = study
     summary['figures']['study'] = str(plot_study(study, out / 'components_study.png'))
     summary['seconds'] = time.perf_counter() - t_start

@@ -19,6 +19,7 @@ from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import MixtureError
 from poem_ros.report.learning import learning_curve
+from poem_ros.scale.engine import Engine, LocalEngine
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -35,26 +36,38 @@ def _bic_choice(setup: Setup, data: Any, ks: list[int], seed: int) -> tuple[int,
     return model.k, scores
 
 
+def _study_cell(cfg: Setup, grid: tuple[int, int, int], k: int, seed: int) -> float | str:
+    """The final true return of k components on the grid's data, or why the data cannot support k (a task for any
+    engine)."""
+    data = generate(cfg, grid=grid, seed=seed)
+    try:
+        run = learning_curve(cfg.override({'mixture': {'components': [k]}}), data, seed, cfg.optimizer.iterations)
+    except MixtureError as exc:
+        return str(exc)
+    return float(run['final_true'])
+
+
 def components_study(cfg: Setup, grids: list[tuple[int, int, int]], ks: list[int], seed: int,
-                     log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Final true return for every (grid, k) (None where the data cannot support k), BIC's choice per grid."""
-    returns = np.full((len(grids), len(ks)), np.nan)
+                     log: Callable[[str], None] = lambda _: None, engine: Engine | None = None) -> dict[str, Any]:
+    """Final true return for every (grid, k) (None where the data cannot support k), BIC's choice per grid; the fits
+    run on ``engine`` (default serially here)."""
+    engine = engine or LocalEngine()
     chosen: list[int | None] = []
-    for gi, grid in enumerate(grids):
-        data = generate(cfg, grid=grid, seed=seed)
+    for grid in grids:
         try:
-            chosen.append(_bic_choice(cfg, data, ks, seed)[0])
+            chosen.append(_bic_choice(cfg, generate(cfg, grid=grid, seed=seed), ks, seed)[0])
         except MixtureError:
             chosen.append(None)
-        for ki, k in enumerate(ks):
-            try:
-                run = learning_curve(cfg.override({'mixture': {'components': [k]}}), data, seed,
-                                     cfg.optimizer.iterations)
-            except MixtureError as exc:
-                log(f'study: {len(data)} samples, k {k}: {exc}')
-                continue
-            returns[gi, ki] = run['final_true']
-            log(f"study: {len(data)} samples, k {k}: {run['score']} {run['final_true']:.1f}")
+    items = [(cfg, grid, k, seed) for grid in grids for k in ks]
+    score = make_system(cfg).score(cfg)
+
+    def said(i: int, value: float | str) -> None:
+        n, k = int(np.prod(items[i][1])), items[i][2]
+        log(f'study: {n} samples, k {k}: ' + (value if isinstance(value, str) else f'{score} {value:.1f}'))
+
+    values = engine.map(_study_cell, items, said)
+    returns = np.array([np.nan if isinstance(v, str) else v for v in values], dtype=np.float64).reshape(len(grids),
+                                                                                                         len(ks))
     return {'samples': [int(np.prod(g)) for g in grids], 'grids': [list(g) for g in grids], 'components': ks,
             'returns': [[None if np.isnan(v) else float(v) for v in row] for row in returns],
             'bic_choice': chosen, 'seed': seed}

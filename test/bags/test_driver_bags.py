@@ -45,6 +45,23 @@ def test_every_transition_of_an_arm_bag_with_a_gripper_and_measured_effort(arm) 
     assert info['transitions'] == e * t and info['episodes'] == e
 
 
+def test_bag_info_gives_each_episodes_rates_gaps_and_command_lag(arm) -> None:
+    bag, truth = arm
+    info = bag_info(bag, load_setup(overrides=arm_config()))
+    e, steps = truth['states'].shape[:2]
+    sync = info['sync']
+    assert [s['episode'] for s in sync] == list(range(e)) and all(s['states'] == steps for s in sync)
+    for s in sync:
+        assert s['state_hz'] == pytest.approx(50.0) and s['max_state_gap_ms'] == pytest.approx(20.0)
+        assert s['commands'] == steps - 1 and s['command_hz'] == pytest.approx((steps - 1) / ((steps - 1) * 0.02))
+        assert s['command_lag_ms'] == pytest.approx(0.9) and s['rewards'] == 0  # state logged at +0.1 ms, command +1 ms
+        assert s['duration_s'] == pytest.approx((steps - 1) * 0.02)
+    assert sync[1]['start_s'] == pytest.approx((steps + 50) * 0.02)
+    summary = info['sync_summary']
+    assert summary['episodes'] == e and summary['episodes_without_commands'] == 0
+    assert summary['state_hz_min'] == pytest.approx(50.0) and summary['command_lag_ms_median'] == pytest.approx(0.9)
+
+
 def test_effort_is_the_action_only_when_asked_or_when_it_is_the_command(arm) -> None:
     bag, truth = arm
     cfg = load_setup(overrides=arm_config(topics={'action_source': 'effort'}))

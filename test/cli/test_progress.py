@@ -21,7 +21,7 @@ def test_a_log_gets_lines_a_terminal_a_bar_and_quiet_nothing() -> None:
     p.close()
     lines = log.getvalue().splitlines()
     assert lines == ['averager: K 800', 'poem fit (averager): 1/100 it (J 1)', 'poem fit (averager): 2/100 it (J 2)',
-                     'poem fit (averager): 3/100 it (J 3)', 'poem fit (averager): 3/100 it (J 3)']
+                     'poem fit (averager): 3/100 it (J 3)']  # the end already said: not again
     slow = io.StringIO()
     q = Progress(100, 'fit', stream=slow, every=3600.0)
     for i in range(1, 50):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -74,3 +76,34 @@ def test_variance_floor_holds() -> None:
     x[:, 1] = np.round(x[:, 1])
     m = fit_mixture(x, 6, EMSettings(variance_floor=(0.0, 0.3, 0.0, 0.0), seed=0))
     assert torch.all(m.covariances[:, 1, 1] >= 0.09 - 1e-12)
+
+
+def _same_mixture(a, b, tol: float = 1e-9) -> None:
+    assert len(a.history) == len(b.history)
+    for x, y in ((a.weights, b.weights), (a.means, b.means), (a.covariances, b.covariances)):
+        assert float((x - y).abs().max()) <= tol
+    assert abs(a.log_likelihood - b.log_likelihood) <= tol
+
+
+@pytest.mark.parametrize('shard_rows', [1, 97, 599, 600])
+def test_sharded_em_gives_the_whole_data_mixture(shard_rows: int) -> None:
+    x = _blobs(n=600)
+    settings = EMSettings(block_split=2, tol=0.0, max_iter=40, seed=3)
+    _same_mixture(fit_mixture(x, 5, settings), fit_mixture(x, 5, replace(settings, shard_rows=shard_rows)))
+
+
+def test_sharded_em_streams_a_memory_map_and_subsamples_k_means(tmp_path) -> None:
+    x = _blobs(n=3000, seed=2)
+    path = tmp_path / 'x.npy'
+    np.save(path, x)
+    mapped = np.load(path, mmap_mode='r')
+    settings = EMSettings(block_split=2, tol=0.0, max_iter=30, seed=0, init_rows=1000)
+    whole = fit_mixture(x, 4, settings)
+    _same_mixture(whole, fit_mixture(mapped, 4, replace(settings, shard_rows=256)))
+    assert np.isfinite(whole.log_likelihood) and whole.k == 4
+
+
+def test_progress_is_told_every_em_iteration() -> None:
+    seen: list[tuple[int, float]] = []
+    m = fit_mixture(_blobs(), 3, EMSettings(tol=0.0, max_iter=7, seed=0), progress=lambda i, ll: seen.append((i, ll)))
+    assert [i for i, _ in seen] == list(range(1, 8)) and [ll for _, ll in seen] == m.history

@@ -287,3 +287,13 @@ def test_policy_features_use_the_actor() -> None:
         # inputs are the z-scored (s, a) columns of the joint
         z = model.inputs(x, actor(x))
         torch.testing.assert_close(z * model.scaler.std[:4] + model.scaler.mean[:4], torch.cat([x, actor(x)], 1))
+
+
+def test_mixture_shard_rows_fits_the_same_model() -> None:
+    data = _pendulum_like(600)
+    sm = StateMap(2, (0,))
+    fits = [fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(4,), shard_rows=rows), np.array([-2.0]),
+                      np.array([2.0]), 0)[0].mixture for rows in (0, 128)]
+    assert fits[0].history == pytest.approx(fits[1].history, abs=1e-12)
+    assert float((fits[0].means - fits[1].means).abs().max()) <= 1e-9
+    assert float((fits[0].covariances - fits[1].covariances).abs().max()) <= 1e-9

@@ -7,13 +7,20 @@ import math
 
 import pytest
 
-from poem_ros.report.reproduce import Sizes, reproduce
+from poem_ros.report.reproduce import Sizes, report_steps, reproduce
+
+LOGGED: list[str] = []
 
 
 @pytest.fixture(scope='module')
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp('reproduce')
-    return out, reproduce(out, Sizes.quick())
+    return out, reproduce(out, Sizes.quick(), LOGGED.append)
+
+
+def test_the_progress_total_counts_every_logged_step(report) -> None:
+    assert len(LOGGED) == report_steps(Sizes.quick())
+    assert report[1]['engine'] == 'local'
 
 
 def test_every_figure_is_a_png_and_named_in_the_markdown(report) -> None:

@@ -1,0 +1,162 @@
+"""Where many independent fits run: one after another here (``local``), or as Ray Tune trials and Ray tasks (``ray``:
+every core of this machine, or a cluster given by address).
+
+Both engines run the same :func:`~poem_ros.scale.trial.run_trial` and the same task functions, so a
+result does not depend on the engine; only the wall time does.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from poem_ros.errors import UsageError
+from poem_ros.scale.cluster import connect
+from poem_ros.scale.trial import Trial, read_result, run_trial
+
+__all__ = ['ENGINES', 'Engine', 'LocalEngine', 'RayEngine', 'make_engine']
+
+ENGINES = ('auto', 'local', 'ray')
+
+Log = Callable[[str], None]
+
+
+def _no_log(_: str) -> None:
+    """Say nothing."""
+
+
+class Engine:
+    """Runs trials (fit + evaluate in child processes) and plain task functions, reporting as each ends."""
+
+    name = 'engine'
+
+    def run_trials(self, trials: Sequence[Trial], storage: Path, done: Callable[[dict[str, Any]], None],
+                   progress: Callable[[Trial, dict[str, Any]], None] | None = None) -> None:
+        """Run every trial; ``done(record)`` as each ends, ``progress(trial, figures)`` while it fits."""
+        raise NotImplementedError
+
+    def map(self, fn: Callable[..., Any], items: Sequence[tuple[Any, ...]],
+            done: Callable[[int, Any], None] | None = None) -> list[Any]:
+        """``fn(*item)`` for every item, results in item order; ``done(index, result)`` as each ends."""
+        raise NotImplementedError
+
+
+class LocalEngine(Engine):
+    """One trial, one task at a time, in this process (each trial's fit is a child process with ``threads``)."""
+
+    name = 'local'
+
+    def __init__(self, threads: int = 2) -> None:
+        """Children run with ``threads`` torch threads."""
+        self.threads = threads
+
+    def run_trials(self, trials: Sequence[Trial], storage: Path, done: Callable[[dict[str, Any]], None],
+                   progress: Callable[[Trial, dict[str, Any]], None] | None = None) -> None:
+        """Serially."""
+        for trial in trials:
+            report = None if progress is None else (lambda row, t=trial: progress(t, row))
+            done(run_trial(trial, self.threads, report))
+
+    def map(self, fn: Callable[..., Any], items: Sequence[tuple[Any, ...]],
+            done: Callable[[int, Any], None] | None = None) -> list[Any]:
+        """Serially, in this process."""
+        out = []
+        for i, item in enumerate(items):
+            out.append(fn(*item))
+            if done is not None:
+                done(i, out[-1])
+        return out
+
+
+def _tune_trial(config: dict[str, Any]) -> None:
+    """A Ray Tune function trainable: one trial, its fit's progress reported to Tune as it goes."""
+    from ray import tune
+    trial = Trial(**config['trial'])
+    record = run_trial(trial, int(config['threads']), lambda row: tune.report(row))
+    tune.report({'finished': 1, **{k: v for k, v in record.items() if isinstance(v, (int, float))}})
+
+
+class RayEngine(Engine):
+    """Trials as Ray Tune trials and tasks as Ray tasks, ``cpus`` CPUs (and torch threads) each."""
+
+    name = 'ray'
+
+    def __init__(self, address: str | None = None, cpus: int = 1, log: Log = _no_log) -> None:
+        """Join the cluster at ``address`` (or RAY_ADDRESS), else start Ray on this machine with every core."""
+        self.ray = connect(address)
+        self.cpus = max(1, cpus)
+        resources = self.ray.cluster_resources()
+        log(f"ray: {int(resources.get('CPU', 0))} CPUs on {len(self.ray.nodes())} node(s), {self.cpus} per trial")
+
+    def run_trials(self, trials: Sequence[Trial], storage: Path, done: Callable[[dict[str, Any]], None],
+                   progress: Callable[[Trial, dict[str, Any]], None] | None = None) -> None:
+        """One Tune experiment under ``storage`` with a grid over the trials; a trial Tune itself lost is reported with
+        Tune's error."""
+        if not trials:
+            return
+        from ray import tune
+        by_id: dict[str, Trial] = {}
+
+        class Relay(tune.Callback):  # type: ignore[misc]
+            """Passes Tune's events of each trial on as they happen (in this process)."""
+
+            def on_trial_result(self, iteration: int, trials: list[Any], trial: Any, result: dict[str, Any],
+                                **info: Any) -> None:
+                ours = Trial(**trial.config['trial'])
+                if 'finished' not in result and progress is not None:
+                    progress(ours, {k: result[k] for k in ('iteration', 'j_hat', 'grad_norm', 'loss') if k in result})
+
+            def on_trial_complete(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
+                ours = Trial(**trial.config['trial'])
+                by_id[trial.trial_id] = ours
+                done(read_result(ours) or {'dataset': ours.dataset, 'method': ours.label, 'seed': ours.seed,
+                                           'error': 'the trial ended without a result'})
+
+            def on_trial_error(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
+                ours = Trial(**trial.config['trial'])
+                by_id[trial.trial_id] = ours
+                reason = str(getattr(trial, 'error_msg', '') or 'failed in Ray').strip().splitlines()
+                done({'dataset': ours.dataset, 'method': ours.label, 'seed': ours.seed,
+                      'error': f'ray: {reason[-1] if reason else "failed"}'})
+
+        storage.mkdir(parents=True, exist_ok=True)
+        tuner = tune.Tuner(
+            tune.with_resources(_tune_trial, {'cpu': self.cpus}),
+            param_space={'trial': tune.grid_search([t.as_dict() for t in trials]), 'threads': self.cpus},
+            tune_config=tune.TuneConfig(trial_dirname_creator=lambda t: f'trial_{t.trial_id}'),
+            run_config=tune.RunConfig(name=f"tune-{time.strftime('%Y%m%d-%H%M%S')}",
+                                      storage_path=str(storage.resolve()), verbose=0, callbacks=[Relay()],
+                                      failure_config=tune.FailureConfig(max_failures=0, fail_fast=False)))
+        tuner.fit()
+
+    def map(self, fn: Callable[..., Any], items: Sequence[tuple[Any, ...]],
+            done: Callable[[int, Any], None] | None = None) -> list[Any]:
+        """Ray tasks, gathered as they end."""
+        task = self.ray.remote(num_cpus=self.cpus)(fn)
+        futures = [task.remote(*item) for item in items]
+        index = {f: i for i, f in enumerate(futures)}
+        results: list[Any] = [None] * len(items)
+        pending = list(futures)
+        while pending:
+            ready, pending = self.ray.wait(pending, num_returns=1)
+            i = index[ready[0]]
+            results[i] = self.ray.get(ready[0])
+            if done is not None:
+                done(i, results[i])
+        return results
+
+
+def make_engine(name: str, address: str | None = None, cpus: int = 1, threads: int = 2, log: Log = _no_log) -> Engine:
+    """``local``, ``ray``, or ``auto`` (Ray when it is installed or an address is given, else local)."""
+    if name not in ENGINES:
+        raise UsageError(f"engine must be one of {', '.join(ENGINES)}, got {name!r}")
+    if name == 'auto':
+        name = 'ray' if address or importlib.util.find_spec('ray') is not None else 'local'
+    if name == 'local':
+        if address:
+            raise UsageError('--address names a Ray cluster; it needs --engine ray (or auto)')
+        return LocalEngine(threads)
+    return RayEngine(address, cpus, log)

@@ -1,0 +1,41 @@
+"""EM's shards on Ray workers: each shard put in the object store once, every E-step a task per shard."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from poem_ros.core.mixture import Statistics, outer_rows
+from poem_ros.scale.cluster import connect
+
+__all__ = ['RayShards']
+
+
+def _on_shard(fn: Callable[..., Statistics], x: np.ndarray, extra: tuple[Any, ...],
+              args: tuple[Any, ...]) -> Statistics:
+    """``fn`` on one shard, in a worker."""
+    xt = torch.as_tensor(x, dtype=torch.float64)
+    return fn(xt, outer_rows(xt), *extra, *args)
+
+
+class RayShards:
+    """Row slices of an array held by Ray; :meth:`map` runs one task per shard on the cluster's workers."""
+
+    def __init__(self, x: np.ndarray, shard_rows: int | None, workers: int = 0) -> None:
+        """Put every shard (``shard_rows`` rows; the whole array as one when None) in the object store."""
+        self._ray = connect(cpus=workers)
+        self.rows = int(x.shape[0])
+        step = self.rows if not shard_rows else int(shard_rows)
+        self.slices = [slice(i, min(i + step, self.rows)) for i in range(0, self.rows, max(1, step))]
+        self._refs = [self._ray.put(np.ascontiguousarray(x[sl], dtype=np.float64)) for sl in self.slices]
+        self._task = self._ray.remote(num_cpus=1)(_on_shard)
+
+    def map(self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None) -> list[Statistics]:
+        """``fn`` on every shard as Ray tasks, results in shard order."""
+        params = self._ray.put(args)
+        futures = [self._task.remote(fn, ref, () if per_shard is None else (per_shard[i],), params)
+                   for i, ref in enumerate(self._refs)]
+        return self._ray.get(futures)
