@@ -20,6 +20,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- third-party Python (rosdep keys; the -pip ones install from PyPI: pin torch to the CPU build on a robot,
        requirements.txt holds the versions CI tests) -->

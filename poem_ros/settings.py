@@ -338,7 +338,12 @@ class TopicSettings:
     namespace: str = setting('', "namespace of the topics, relative to a node's own unless absolute (empty: "
                              '<system.name>; offline, for bags: /<system.name>)')
     joint_states: str = setting('joint_states', 'sensor_msgs/JointState topic')
-    commands: str = setting('effort_controller/commands', 'std_msgs/Float64MultiArray command topic')
+    commands: str = setting('effort_controller/commands', 'the command topic (its type: command_type)')
+    command_type: str = setting('multiarray', 'commands as std_msgs/Float64MultiArray (ros2_control\'s '
+                                'forward_command_controller) or trajectory_msgs/JointTrajectory (a '
+                                'joint_trajectory_controller: one point, the effort per joint, time_from_start '
+                                'system.dt); bags of either type are read whatever this says',
+                                choices=('multiarray', 'trajectory'))
     reward: str = setting('reward', 'std_msgs/Float64 reward topic')
     episode: str = setting('episode', 'episode boundary topic')
     joints: tuple[str, ...] = setting([], 'joint names in state order (empty: the system default; robot: '

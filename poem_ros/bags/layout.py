@@ -24,9 +24,8 @@ if TYPE_CHECKING:
 
     from poem_ros.settings import Setup
 
-__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'TRAJECTORY_TYPE', 'trajectory_action', 'REWARD_TYPE', 'EPISODE_TYPE',
-           'EpisodeEvent',
-           'TopicNames', 'StateSpec', 'typestore', 'topic_names', 'node_topics', 'default_joints',
+__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'COMMAND_TYPES', 'TRAJECTORY_TYPE', 'command_joints', 'trajectory_action',
+           'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent', 'TopicNames', 'StateSpec', 'typestore', 'topic_names', 'node_topics', 'default_joints',
            'state_spec', 'joint_index', 'state_from_joint_state', 'action_from_effort',
            'joint_state_fields', 'JointMerger', 'OTHER_JOINTS']
 
@@ -34,6 +33,8 @@ JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 COMMAND_TYPE = 'std_msgs/msg/Float64MultiArray'
 TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
 """Commands of a joint_trajectory_controller: the action is its first point's effort (or, without one, positions)."""
+COMMAND_TYPES = {'multiarray': COMMAND_TYPE, 'trajectory': TRAJECTORY_TYPE}
+"""topics.command_type -> the message type of the commands topic."""
 REWARD_TYPE = 'std_msgs/msg/Float64'
 EPISODE_TYPE = 'std_msgs/msg/Int64MultiArray'
 
@@ -55,10 +56,11 @@ class TopicNames:
     commands: str
     reward: str
     episode: str
+    command_type: str = COMMAND_TYPE
 
     def types(self) -> dict[str, str]:
         """Topic name -> message type name, in publishing order."""
-        return {self.joint_states: JOINT_STATE_TYPE, self.commands: COMMAND_TYPE,
+        return {self.joint_states: JOINT_STATE_TYPE, self.commands: self.command_type,
                 self.reward: REWARD_TYPE, self.episode: EPISODE_TYPE}
 
 
@@ -108,7 +110,7 @@ def node_topics(cfg: Setup, resolve: Callable[[str], str]) -> TopicNames:
     def name(topic: str) -> str:
         return resolve(topic if topic.startswith('/') else f"{ns}/{topic.strip('/')}")
     return TopicNames(namespace=resolve(ns or '/'), joint_states=name(t.joint_states), commands=name(t.commands),
-                      reward=name(t.reward), episode=name(t.episode))
+                      reward=name(t.reward), episode=name(t.episode), command_type=COMMAND_TYPES[t.command_type])
 
 
 def default_joints(cfg: Setup) -> tuple[str, ...]:
@@ -168,6 +170,12 @@ def action_from_effort(names: Sequence[str], effort: np.ndarray, spec: StateSpec
     if effort.size and spec.action_dim == len(spec.joints) and effort.size == len(names):
         return effort[joint_index(names, spec) if index is None else index]
     return effort
+
+
+def command_joints(spec: StateSpec) -> list[str]:
+    """The joint names a JointTrajectory command carries: the spec's joints when there is one actuator per joint,
+    else none (the effort then comes in actuator order, as :func:`trajectory_action` reads it)."""
+    return list(spec.joints) if spec.action_dim == len(spec.joints) else []
 
 
 def trajectory_action(msg: Any, spec: StateSpec) -> np.ndarray:

@@ -8,6 +8,7 @@ the definitions embedded in the bag, or with the ROS 2 Jazzy types when it has n
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -174,8 +175,31 @@ class _Columns:
         return self._data[name][:self.n]
 
 
-def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec,
-                  max_age_ns: int) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
+Progress = Callable[[Path, int, int], None]
+"""Told (bag, messages read, messages to read) while a bag is read: every few thousand messages and at its end."""
+
+
+class _Count:
+    """Messages read of one bag, passed on to a :data:`Progress` every ``every`` messages."""
+
+    def __init__(self, path: Path, total: int, progress: Progress | None, every: int = 8192) -> None:
+        """Nothing read yet."""
+        self.path, self.total, self.progress, self.every, self.done = path, total, progress, every, 0
+
+    def step(self) -> None:
+        """One more message."""
+        self.done += 1
+        if self.progress is not None and self.done % self.every == 0:
+            self.progress(self.path, self.done, self.total)
+
+    def end(self) -> None:
+        """The bag is read."""
+        if self.progress is not None:
+            self.progress(self.path, self.total, self.total)
+
+
+def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, max_age_ns: int,
+                  count: _Count) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
     """JointState messages -> raw states merged by joint name (:class:`JointMerger`), efforts -> actions, defects
     labelled; also how many messages lack configured joints and why the first did, and the joint names of every
     message that named none of them (another driver's, not a state at all)."""
@@ -187,6 +211,7 @@ def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec,
     unmapped, first_unmapped, others = 0, '', 0
     other_names: set[str] = set()
     for conn, t_ns, raw in reader.messages(connections=conns):
+        count.step()
         msg = reader.deserialize(raw, conn.msgtype)
         stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         state, action, why = merger.update(msg.name, msg.position, msg.velocity, msg.effort, stamp_ns)
@@ -208,11 +233,12 @@ def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec,
     return stream, unmapped, first_unmapped, (others, sorted(other_names))
 
 
-def _stream(reader: AnyReader, conns: list[Connection], width: int, spec: StateSpec) -> Stream:
+def _stream(reader: AnyReader, conns: list[Connection], width: int, spec: StateSpec, count: _Count) -> Stream:
     """Float64 (``data``), MultiArray or JointTrajectory messages -> times and payloads stacked ``width`` wide."""
     cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0),
                     value=(width, np.float64, np.nan), length=(0, np.int64, 0))
     for conn, t_ns, raw in reader.messages(connections=conns):
+        count.step()
         i = cols.next_row()
         cols['time'][i] = t_ns
         msg = reader.deserialize(raw, conn.msgtype)
@@ -221,7 +247,8 @@ def _stream(reader: AnyReader, conns: list[Connection], width: int, spec: StateS
     return Stream(cols['time'], Rows(cols['value'], cols['length']))
 
 
-def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames, max_age_ns: int) -> _Contents:
+def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames, max_age_ns: int,
+               progress: Progress | None = None) -> _Contents:
     """Summary and layout-topic data of an open reader; decoding failures mean a corrupt bag."""
     count = int(reader.message_count)
     duration = round(max(0, reader.end_time - reader.start_time) / 1e9, 6) if count else 0.0
@@ -236,12 +263,14 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
               names.episode: EPISODE_TYPE, names.commands: COMMAND_TYPE}
     widths = {REWARD_TYPE: 1, EPISODE_TYPE: 2, COMMAND_TYPE: spec.action_dim}
     held: dict[str, int] = {}
+    counter = _Count(path, sum(int(c.msgcount) for c in reader.connections if c.topic in wanted), progress)
     try:
         for topic, msgtype in wanted.items():
             if not (conns := _connections(reader, topic, msgtype, contents)):
                 continue
             if msgtype == JOINT_STATE_TYPE:
-                contents.states, unmapped, why, (others, named) = _state_stream(reader, conns, spec, max_age_ns)
+                contents.states, unmapped, why, (others, named) = _state_stream(reader, conns, spec, max_age_ns,
+                                                                                counter)
                 held[topic] = len(contents.states.times) + others
                 if others and len(contents.states.times):
                     contents.notes.append(f'{others} x joint_states message(s) naming none of the joints '
@@ -253,10 +282,11 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
                 elif unmapped and unmapped == len(contents.states.times):
                     contents.fatal.append(f'bag {path}: {why}')
             else:
-                contents.streams[msgtype] = _stream(reader, conns, widths[msgtype], spec)
+                contents.streams[msgtype] = _stream(reader, conns, widths[msgtype], spec, counter)
                 held[topic] = len(contents.streams[msgtype].times)
     except Exception as exc:
         raise BagError(f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}') from None
+    counter.end()
     for topic, n in held.items():
         said = contents.topics.get(topic, {}).get('count')
         if said is not None and said != n:
@@ -272,7 +302,7 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
     return contents
 
 
-def _load(path: str | Path, cfg: Setup) -> _Contents:
+def _load(path: str | Path, cfg: Setup, progress: Progress | None = None) -> _Contents:
     """Open a bag once and pull out its summary and the layout topics."""
     paths, storage, compression, custom, unlisted = _resolve(path)
     spec, names = state_spec(cfg), topic_names(cfg)
@@ -283,7 +313,7 @@ def _load(path: str | Path, cfg: Setup) -> _Contents:
         raise BagError(f'cannot open bag {path} (corrupt, truncated or not rosbag2?): '
                        f'{type(exc).__name__}: {exc}') from None
     try:
-        contents = _read_open(reader, Path(path), spec, names, int(cfg.topics.joint_max_age * 1e9))
+        contents = _read_open(reader, Path(path), spec, names, int(cfg.topics.joint_max_age * 1e9), progress)
     finally:
         reader.close()
     contents.storage, contents.compression, contents.custom_data = storage, compression, custom
@@ -300,19 +330,20 @@ def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:
     return tr, contents.notes + problems
 
 
-def read_bag(path: str | Path, cfg: Setup) -> tuple[Transitions, list[str]]:
+def read_bag(path: str | Path, cfg: Setup, progress: Progress | None = None) -> tuple[Transitions, list[str]]:
     """Transitions of one bag and the problems met (dropped data, each kind counted once).
 
     Raises:
         BagError: missing path, not a bag, corrupt, empty, no joint_states topic, wrong joints.
     """
-    contents = _load(path, cfg)
+    contents = _load(path, cfg, progress)
     if contents.fatal:
         raise BagError(contents.fatal[0])
     return _align(contents, cfg)
 
 
-def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup) -> Transitions:
+def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
+                     progress: Progress | None = None) -> Transitions:
     """Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
 
     Problems in the data are logged as warnings; a set of bags that yields no transition at all
@@ -327,7 +358,7 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup) -> Tr
         raise BagError('no bag paths given')
     parts, all_problems = [], []
     for p in paths:
-        tr, problems = read_bag(p, cfg)
+        tr, problems = read_bag(p, cfg, progress)
         for line in problems:
             log.warning('bag %s: %s', p, line)
         parts.append(tr)

@@ -23,9 +23,11 @@ from poem_ros.bags.layout import (
     EPISODE_TYPE,
     JOINT_STATE_TYPE,
     REWARD_TYPE,
+    TRAJECTORY_TYPE,
     EpisodeEvent,
     StateSpec,
     TopicNames,
+    command_joints,
     joint_state_fields,
     state_spec,
     topic_names,
@@ -275,6 +277,19 @@ def _array(msgtype: str, data: np.ndarray) -> object:
     return types[msgtype](layout=types['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0), data=data)
 
 
+def _command(msgtype: str, action: np.ndarray, spec: StateSpec, t_ns: int, dt_ns: int) -> object:
+    """A command of the topic's type: a Float64MultiArray, or a JointTrajectory of one point (the effort per joint,
+    time_from_start one step)."""
+    if msgtype != TRAJECTORY_TYPE:
+        return _array(COMMAND_TYPE, action)
+    types = typestore().types
+    duration = types['builtin_interfaces/msg/Duration'](sec=dt_ns // 1_000_000_000, nanosec=dt_ns % 1_000_000_000)
+    point = types['trajectory_msgs/msg/JointTrajectoryPoint'](
+        positions=np.empty(0), velocities=np.empty(0), accelerations=np.empty(0),
+        effort=np.asarray(action, np.float64), time_from_start=duration)
+    return types[TRAJECTORY_TYPE](header=_stamp(t_ns), joint_names=command_joints(spec), points=[point])
+
+
 def _check_dims(tr: Transitions, spec: StateSpec) -> None:
     """Refuse transitions whose dimensions do not fit the configured joint mapping."""
     if tr.state_dim != spec.state_dim or tr.action_dim != spec.action_dim:
@@ -290,7 +305,7 @@ def _write_episode(bag: BagWriter, topics: TopicNames, spec: StateSpec, tr: Tran
     bag.write_message(topics.episode, t0, _array(EPISODE_TYPE, np.array([ep, EpisodeEvent.START], np.int64)))
     t = t0
     for i in range(lo, hi):
-        bag.write_message(topics.commands, t + 1, _array(COMMAND_TYPE, tr.actions[i]))
+        bag.write_message(topics.commands, t + 1, _command(topics.command_type, tr.actions[i], spec, t, dt_ns))
         t += dt_ns
         bag.write_message(topics.joint_states, t, _joint_state(t, tr.next_states[i], tr.actions[i], spec))
         bag.write_message(topics.reward, t, types[REWARD_TYPE](data=float(tr.rewards[i])))

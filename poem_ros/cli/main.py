@@ -391,14 +391,31 @@ class _Held(logging.Handler):
         self.records.append(record)
 
 
-def _read(paths: list[Path], cfg: Setup) -> Any:
-    """read_transitions whose warnings are printed only when it succeeds (its error already repeats them)."""
+BIG_BAG = 100_000
+"""Messages from which reading a bag gets a progress bar of its own."""
+
+
+def _read(paths: list[Path], cfg: Setup, quiet: bool = False) -> Any:
+    """read_transitions whose warnings are printed only when it succeeds (its error already repeats them), with a
+    progress bar for each big bag."""
     from poem_ros.bags import read_transitions
+    from poem_ros.cli.progress import Progress
+    bars: dict[Path, Progress] = {}
+
+    def progress(bag: Path, done: int, total: int) -> None:
+        if quiet or total < BIG_BAG:
+            return
+        if bag not in bars:
+            bars[bag] = Progress(total, f'reading {bag.name}', 'msg')
+        bars[bag].update(done)
+        if done >= total:
+            bars[bag].close()
+
     logger, held = logging.getLogger('poem_ros.bags'), _Held()
     propagate, logger.propagate = logger.propagate, False
     logger.addHandler(held)
     try:
-        data = read_transitions(paths, cfg)
+        data = read_transitions(paths, cfg, progress)
     finally:
         logger.removeHandler(held)
         logger.propagate = propagate
@@ -467,7 +484,8 @@ def _cmd_fit(a: argparse.Namespace) -> int:
             bar.update(row['iteration'] + 1, f"{j_name} {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
 
     try:
-        summary = fit_bags(cfg, a.bags, a.out, a.seed, bar.write, progress, read=_read, restart=a.restart)
+        summary = fit_bags(cfg, a.bags, a.out, a.seed, bar.write, progress,
+                           read=lambda paths, setup: _read(paths, setup, a.quiet), restart=a.restart)
     finally:
         bar.close()
     if baseline:

@@ -16,11 +16,10 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from poem_ros.bags.layout import OTHER_JOINTS, node_topics, state_spec
 from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
-from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, answer, config_from_node, joint_merger, reliable,
+from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, Commands, config_from_node, joint_merger, reliable,
                                    run_node, state_of, state_qos)
 
 __all__ = ['BehaviourNode', 'main']
@@ -46,7 +45,8 @@ class BehaviourNode(Node):
             self.policy = behaviour_policy(self.cfg, self.system, rng)
         self.answered = 0
         self.ignored = 0
-        self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable(PUBLISHER_DEPTH))  # logged
+        self.commands = Commands(self.cfg)
+        self.pub = self.create_publisher(self.commands.msg_class, self.topics.commands, reliable(PUBLISHER_DEPTH))  # logged
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
         self.get_logger().info(f"behaviour '{self.cfg.behavior.kind}' on {self.topics.namespace}")
 
@@ -64,7 +64,7 @@ class BehaviourNode(Node):
             action = self.levels[(self.starts - 1) % len(self.levels)]
         else:
             action = np.asarray(self.policy(state.reshape(1, -1)), np.float64).reshape(-1)
-        self.pub.publish(answer(msg, action))
+        self.pub.publish(self.commands.answer(msg, action))
         self.answered += 1
 
 

@@ -34,14 +34,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 
 from poem_ros.bags.layout import OTHER_JOINTS, node_topics, state_spec
 from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.envs.systems import System, box_grid, make_system
 from poem_ros.errors import PoemError
 from poem_ros.settings import Setup
-from poem_ros.nodes.runtime import (NODE_OPTIONS, answer, config_from_node, joint_merger, latched, reliable, run_node,
+from poem_ros.nodes.runtime import (NODE_OPTIONS, Commands, config_from_node, joint_merger, latched, reliable, run_node,
                                    state_of, state_qos, status_array)
 
 __all__ = ['ActorError', 'LIVE', 'health', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
@@ -163,6 +163,7 @@ class PolicyServerNode(LifecycleNode):
         self.spec = state_spec(self.cfg)
         self.merger = joint_merger(self.cfg)
         self.topics = node_topics(self.cfg, self.resolve_topic_name)
+        self.commands = Commands(self.cfg)
         self.actor: torch.nn.Module | None = None
         self.actor_path: str = ''
         self.swaps = 0
@@ -221,7 +222,7 @@ class PolicyServerNode(LifecycleNode):
         """policy_server.safe_command once, then no more commands."""
         self.active = False
         if self.pub_cmd is not None:
-            self.pub_cmd.publish(Float64MultiArray(data=self._safe_action().tolist()))
+            self.pub_cmd.publish(self.commands.plain(self._safe_action()))
         self.get_logger().info(f'inactive: {self.opts.safe_command} command sent once, then silence')
         return super().on_deactivate(state)
 
@@ -276,7 +277,7 @@ class PolicyServerNode(LifecycleNode):
         self.actor, self.actor_path = pending
         self.swaps += 1
         if self.pub_cmd is None:
-            self.pub_cmd = self.create_publisher(Float64MultiArray, self.topics.commands, reliable())
+            self.pub_cmd = self.create_publisher(self.commands.msg_class, self.topics.commands, reliable())
         self.pub_active.publish(String(data=self.actor_path))
         self.get_logger().info(f'serving actor {self.actor_path} (actor #{self.swaps})')
 
@@ -349,7 +350,7 @@ class PolicyServerNode(LifecycleNode):
         clipped = self.system.clip_actions(action)[0]
         self.clamped += bool(np.any(np.abs(clipped - action) > 1e-9))
         action = clipped
-        self.pub_cmd.publish(answer(msg, action))
+        self.pub_cmd.publish(self.commands.answer(msg, action))
         self.answered += 1
         self.latencies_us.append((time.perf_counter() - t0) * 1e6)
         if sent:
@@ -364,7 +365,7 @@ class PolicyServerNode(LifecycleNode):
         self._stale_reported = True
         if self.pub_cmd is None or not self.active:
             return
-        self.pub_cmd.publish(Float64MultiArray(data=[0.0] * self.spec.action_dim))
+        self.pub_cmd.publish(self.commands.plain(np.zeros(self.spec.action_dim)))
         self.get_logger().warning(f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent')
 
     def latency_summary(self) -> dict[str, float]:

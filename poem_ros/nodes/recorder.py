@@ -30,9 +30,11 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, Int64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
 from poem_ros.bags.layout import (
     COMMAND_TYPE,
+    TRAJECTORY_TYPE,
     EPISODE_TYPE,
     JOINT_STATE_TYPE,
     REWARD_TYPE,
@@ -55,9 +57,9 @@ from poem_ros.nodes.runtime import (
 
 __all__ = ['RecorderNode', 'main']
 
-_CLASSES = {JOINT_STATE_TYPE: JointState, COMMAND_TYPE: Float64MultiArray, REWARD_TYPE: Float64,
-            EPISODE_TYPE: Int64MultiArray}
-_ORDER = (REWARD_TYPE, JOINT_STATE_TYPE, EPISODE_TYPE, COMMAND_TYPE)
+_CLASSES = {JOINT_STATE_TYPE: JointState, COMMAND_TYPE: Float64MultiArray, TRAJECTORY_TYPE: JointTrajectory,
+            REWARD_TYPE: Float64, EPISODE_TYPE: Int64MultiArray}
+"""The message class of each layout type (subscriptions are raw: the class only names the type)."""
 _IDLE_TICKS = 3
 """Stopping: drain checks in a row (0.1 s apart, with the executor free to take messages between two) that saw no
 message written, after which the queue counts as drained; counted in executor turns, so a starved process cannot
@@ -93,7 +95,7 @@ class RecorderNode(Node):
         self._open_bag()
         types = self.topics.types()
         self._subs: dict[str, Any] = {}
-        for msgtype in _ORDER:
+        for msgtype in (REWARD_TYPE, JOINT_STATE_TYPE, EPISODE_TYPE, self.topics.command_type):
             topic = next(t for t, m in types.items() if m == msgtype)
             qos = (state_qos(self.cfg, self.opts.queue_depth) if topic == self.topics.joint_states
                    else reliable(self.opts.queue_depth))

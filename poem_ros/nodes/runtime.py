@@ -29,8 +29,8 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'state_qos', 'latched', 'stamp', 'joint_merger', 'state_of', 'answer',
-           'answered', 'status_array', 'status_values',
+__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'state_qos', 'latched', 'stamp', 'joint_merger', 'state_of', 'Commands',
+           'status_array', 'status_values',
            'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
 
 NODE_OPTIONS: dict[str, Any] = {}
@@ -69,26 +69,77 @@ def latched() -> QoSProfile:
 
 
 ANSWERS = 'answers:'
-"""Label prefix of a command's layout dimension naming the state stamp it answers (``answers:SEC.NANOSEC``)."""
+"""Label prefix of a Float64MultiArray command's layout dimension naming the state stamp it answers
+(``answers:SEC.NANOSEC``); a JointTrajectory command carries that stamp in its header, with this as frame_id."""
 
 
-def answer(state_msg: Any, action: np.ndarray) -> Any:
-    """The command for one state, tagged with that state's stamp so a lock-step sim pairs the two (ros2_control's
-    effort controllers ignore the layout)."""
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
-    s = state_msg.header.stamp
-    dim = MultiArrayDimension(label=f'{ANSWERS}{s.sec}.{s.nanosec:09d}', size=len(action), stride=len(action))
-    return Float64MultiArray(layout=MultiArrayLayout(dim=[dim]), data=[float(a) for a in action])
+class Commands:
+    """Commands on the configured type (topics.command_type): Float64MultiArray for ros2_control's
+    forward_command_controller, or JointTrajectory of one point for a joint_trajectory_controller (the effort per
+    joint, time_from_start one system.dt). Both carry the stamp of the state they answer, so a lock-step sim pairs
+    the two (the controllers ignore the layout and take the header as the start time)."""
 
+    def __init__(self, cfg: Setup) -> None:
+        """The type and joints of ``cfg``'s command topic."""
+        from std_msgs.msg import Float64MultiArray
+        from poem_ros.bags.layout import command_joints
+        self.trajectory = cfg.topics.command_type == 'trajectory'
+        self.spec = state_spec(cfg)
+        self.joints = command_joints(self.spec)
+        self.dt_ns = int(round(float(cfg.system.dt) * 1e9))
+        if self.trajectory:
+            from trajectory_msgs.msg import JointTrajectory
+            self.msg_class: type = JointTrajectory
+        else:
+            self.msg_class = Float64MultiArray
 
-def answered(command: Any) -> int | None:
-    """The stamp (ns) of the state a command answers, or None for an untagged command."""
-    for dim in command.layout.dim:
-        if dim.label.startswith(ANSWERS):
-            sec, _, nsec = dim.label[len(ANSWERS):].partition('.')
-            if sec.isdigit() and nsec.isdigit():
-                return int(sec) * 1_000_000_000 + int(nsec)
-    return None
+    def answer(self, state_msg: Any, action: np.ndarray) -> Any:
+        """The command for one state, tagged with that state's stamp."""
+        return self._message(action, state_msg.header.stamp)
+
+    def plain(self, action: np.ndarray) -> Any:
+        """An untagged command (a safe or a stale-state command: it answers no state)."""
+        return self._message(action, None)
+
+    def _message(self, action: np.ndarray, stamp: Any) -> Any:
+        """The message holding ``action``."""
+        values = [float(a) for a in action]
+        if self.trajectory:
+            from builtin_interfaces.msg import Duration
+            from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+            msg = JointTrajectory(joint_names=self.joints, points=[JointTrajectoryPoint(
+                effort=values, time_from_start=Duration(sec=self.dt_ns // 1_000_000_000,
+                                                        nanosec=self.dt_ns % 1_000_000_000))])
+            if stamp is not None:
+                msg.header.stamp, msg.header.frame_id = stamp, ANSWERS
+            return msg
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+        if stamp is None:
+            return Float64MultiArray(data=values)
+        dim = MultiArrayDimension(label=f'{ANSWERS}{stamp.sec}.{stamp.nanosec:09d}', size=len(values),
+                                  stride=len(values))
+        return Float64MultiArray(layout=MultiArrayLayout(dim=[dim]), data=values)
+
+    def values(self, command: Any) -> Any:
+        """The action a command holds (a JointTrajectory's in the configured joint order; empty where it names
+        another set of joints or has no point)."""
+        if self.trajectory:
+            from poem_ros.bags.layout import trajectory_action
+            return trajectory_action(command, self.spec)
+        return command.data
+
+    def answered(self, command: Any) -> int | None:
+        """The stamp (ns) of the state a command answers, or None for an untagged command."""
+        if self.trajectory:
+            if command.header.frame_id != ANSWERS:
+                return None
+            return int(command.header.stamp.sec) * 1_000_000_000 + int(command.header.stamp.nanosec)
+        for dim in command.layout.dim:
+            if dim.label.startswith(ANSWERS):
+                sec, _, nsec = dim.label[len(ANSWERS):].partition('.')
+                if sec.isdigit() and nsec.isdigit():
+                    return int(sec) * 1_000_000_000 + int(nsec)
+        return None
 
 
 def status_array(node: Node, message: str, values: dict[str, Any], error: bool = False) -> Any:

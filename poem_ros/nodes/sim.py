@@ -32,7 +32,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray, Int64MultiArray
+from std_msgs.msg import Float64, Int64MultiArray
 from std_srvs.srv import Trigger
 
 from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, node_topics, state_spec
@@ -40,7 +40,7 @@ from poem_ros.envs.simulator import EpisodeSim, Step, check_command
 from poem_ros.nodes.runtime import (
     NODE_OPTIONS,
     PUBLISHER_DEPTH,
-    answered,
+    Commands,
     config_from_node,
     latched,
     reliable,
@@ -89,7 +89,8 @@ class SimNode(Node):
         self.pub_reward = self.create_publisher(Float64, self.topics.reward, reliable(PUBLISHER_DEPTH))
         self.pub_episode = self.create_publisher(Int64MultiArray, self.topics.episode, reliable(PUBLISHER_DEPTH))
         self.pub_clock = self.create_publisher(ClockMsg, '/clock', reliable()) if self.opts.publish_clock else None
-        self.create_subscription(Float64MultiArray, self.topics.commands, self._on_command, reliable())
+        self.commands = Commands(self.cfg)
+        self.create_subscription(self.commands.msg_class, self.topics.commands, self._on_command, reliable())
         self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
         if self.opts.pace_by:
             self.create_subscription(DiagnosticArray, self.opts.pace_by, self._on_recorder, latched())
@@ -126,18 +127,18 @@ class SimNode(Node):
                                        if self.opts.pace_by else ''))
         return False
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, msg: Any) -> None:
         """Keep a valid command (zero-order hold). In lock step the first command tagged with the awaited state's
         stamp is applied; one tagged with another state's (late), a second answer, and an untagged command once
         tagged answers come or while more than one commander is matched, are not."""
         self.heard += 1
-        action, why = check_command(msg.data, self.sim.system)
+        action, why = check_command(self.commands.values(msg), self.sim.system)
         if action is None:
             self.rejected += 1
             self.get_logger().warning(f'{why} on {self.topics.commands} (refused; {self.rejected} so far)',
                                       throttle_duration_sec=2.0)
             return
-        if self.lockstep and not self._pairs(answered(msg)):
+        if self.lockstep and not self._pairs(self.commands.answered(msg)):
             return
         self._command = action
         if self.lockstep and self._awaiting_since is not None:

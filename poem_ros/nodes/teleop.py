@@ -16,12 +16,11 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, Joy
-from std_msgs.msg import Float64MultiArray
 
 from poem_ros.bags.layout import OTHER_JOINTS, node_topics
 from poem_ros.envs.systems import System, make_system
 from poem_ros.errors import ConfigError
-from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, answer, config_from_node, joint_merger, reliable,
+from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, Commands, config_from_node, joint_merger, reliable,
                                    run_node, state_of, state_qos)
 from poem_ros.settings import TeleopSettings
 
@@ -61,7 +60,8 @@ class TeleopNode(Node):
         self.command = np.zeros(self.system.action_dim)
         self.heard = float('-inf')
         self.answered = 0
-        self.pub = self.create_publisher(Float64MultiArray, self.topics.commands, reliable(PUBLISHER_DEPTH))
+        self.commands = Commands(self.cfg)
+        self.pub = self.create_publisher(self.commands.msg_class, self.topics.commands, reliable(PUBLISHER_DEPTH))
         self.create_subscription(Joy, self.opts.joy_topic, self._on_joy, reliable())
         self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
         self.get_logger().info(f'teleop: axes {list(self.opts.axes)} → {self.topics.commands}, dead-man button '
@@ -80,7 +80,7 @@ class TeleopNode(Node):
                 self.get_logger().warning(f'{why} (state ignored)', throttle_duration_sec=2.0)
             return
         fresh = time.monotonic() - self.heard <= self.opts.joy_timeout
-        self.pub.publish(answer(msg, self.command if fresh else np.zeros(self.system.action_dim)))
+        self.pub.publish(self.commands.answer(msg, self.command if fresh else np.zeros(self.system.action_dim)))
         self.answered += 1
 
 

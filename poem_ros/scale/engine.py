@@ -98,7 +98,6 @@ class RayEngine(Engine):
         if not trials:
             return
         from ray import tune
-        by_id: dict[str, Trial] = {}
 
         class Relay(tune.Callback):  # type: ignore[misc]
             """Passes Tune's events of each trial on as they happen (in this process)."""
@@ -111,13 +110,11 @@ class RayEngine(Engine):
 
             def on_trial_complete(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
                 ours = Trial(**trial.config['trial'])
-                by_id[trial.trial_id] = ours
                 done(read_result(ours) or {'dataset': ours.dataset, 'method': ours.label, 'seed': ours.seed,
                                            'error': 'the trial ended without a result'})
 
             def on_trial_error(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
                 ours = Trial(**trial.config['trial'])
-                by_id[trial.trial_id] = ours
                 reason = str(getattr(trial, 'error_msg', '') or 'failed in Ray').strip().splitlines()
                 done({'dataset': ours.dataset, 'method': ours.label, 'seed': ours.seed,
                       'error': f'ray: {reason[-1] if reason else "failed"}'})

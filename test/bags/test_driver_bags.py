@@ -11,7 +11,7 @@ import torch
 from driver_bags import ARM, HIGH, LOW, arm_config, write_arm_bag
 
 from poem_ros.bags.layout import JointMerger, StateSpec
-from poem_ros.bags.reader import bag_info, read_bag
+from poem_ros.bags.reader import bag_info, read_bag, read_transitions
 from poem_ros.cli import main as cli
 from poem_ros.core.policies import load_state
 from poem_ros.envs.systems import NoGroundTruthError, make_system
@@ -143,3 +143,12 @@ def test_bag_export_writes_npz_and_d3rlpys_dataset(arm, tmp_path, capsys) -> Non
         buffer = d3rlpy.dataset.ReplayBuffer.load(fh, d3rlpy.dataset.InfiniteBuffer())
     assert buffer.transition_count == truth['commands'].size // 3 and len(buffer.episodes) == 6
     np.testing.assert_allclose(buffer.episodes[0].observations[:-1], truth['states'][0, :-1], rtol=1e-6)  # float32
+
+
+def test_reading_tells_its_progress_and_ends_at_every_message_read(arm) -> None:
+    bag, truth = arm
+    e, steps = truth['states'].shape[:2]
+    seen: list[tuple[int, int]] = []
+    read_transitions([bag], load_setup(overrides=arm_config()), lambda path, done, total: seen.append((done, total)))
+    total = e * steps * 3 + e * (steps - 1)  # the arm's and the gripper's joint_states, the commands
+    assert seen[-1] == (total, total) and all(t == total for _, t in seen)

@@ -33,7 +33,8 @@ def tiny_run(tmp_path_factory) -> Path:
     return out
 
 
-def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor, tiny_run, tmp_path):
+@pytest.mark.parametrize('command_type', ['multiarray', 'trajectory'])
+def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor, tiny_run, tmp_path, command_type):
     from poem_ros.cli.demo import closed_loop_returns
     from poem_ros.nodes.policy_server import PolicyServerNode
     from poem_ros.nodes.recorder import RecorderNode
@@ -41,7 +42,7 @@ def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor,
     from poem_ros.report.evaluation import evaluate_run
     tree = {**TINY, 'system': {'episode_steps': 40}, 'recorder': {'out': str(tmp_path / 'bags')},
             'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 2},
-            'policy_server': {'actor': str(tiny_run / 'actor.pt2')}}
+            'policy_server': {'actor': str(tiny_run / 'actor.pt2')}, 'topics': {'command_type': command_type}}
     sim = SimNode(context=ros_context, parameter_overrides=params(tree))
     server = PolicyServerNode(context=ros_context, parameter_overrides=params(tree))
     rec = RecorderNode(context=ros_context, parameter_overrides=params(tree))
@@ -55,6 +56,10 @@ def test_in_process_closed_loop_equals_offline_evaluation(ros_context, executor,
     offline = evaluate_run(tiny_run, cfg)['hanging_down_40']
     assert len(over_topics) == 1 and sim.timeouts == 0 and server.answered == 41
     assert over_topics[0] == pytest.approx(offline, abs=1e-6)
+    from poem_ros.bags.reader import bag_info
+    commands = bag_info(tmp_path / 'bags' / 'bag_0000', cfg)['topics']['/pendulum/effort_controller/commands']
+    assert commands['type'] == {'multiarray': 'std_msgs/msg/Float64MultiArray',
+                                'trajectory': 'trajectory_msgs/msg/JointTrajectory'}[command_type]
 
 
 def test_demo_as_node_processes_agrees_with_offline(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from node_helpers import params, status_counts
 from ros_helpers import spin_until
 
@@ -82,30 +83,32 @@ def test_realtime_steps_on_its_timer_and_reset_service_starts_a_new_episode(ros_
     assert any(len(m.effort) == 0 for m in got[n - 1:])
 
 
-def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, executor, tmp_path):
-    """A second commander (late or foreign answers) never gets its command applied in lock step."""
+@pytest.mark.parametrize('command_type', ['multiarray', 'trajectory'])
+def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, executor, tmp_path, command_type):
+    """A second commander (late or foreign answers) never gets its command applied in lock step, whichever type the
+    commands have."""
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
-    from poem_ros.nodes.runtime import answer
+    from poem_ros.nodes.runtime import Commands
     from poem_ros.nodes.sim import SimNode
     log = tmp_path / 'sim_log.npz'
     sim = SimNode(context=ros_context, parameter_overrides=params(
         {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 2, 'min_subscribers': 1, 'lockstep_timeout': 5.0,
-                           'transition_log': str(log)}}))
+                           'transition_log': str(log)}, 'topics': {'command_type': command_type}}))
+    commands = Commands(sim.cfg)
     probe = Node('commanders', context=ros_context)
-    good = probe.create_publisher(Float64MultiArray, '/pendulum/effort_controller/commands', 10)
-    rogue = probe.create_publisher(Float64MultiArray, '/pendulum/effort_controller/commands', 10)
+    good = probe.create_publisher(commands.msg_class, '/pendulum/effort_controller/commands', 10)
+    rogue = probe.create_publisher(commands.msg_class, '/pendulum/effort_controller/commands', 10)
     seen: list[JointState] = []
 
     def on_state(msg: JointState) -> None:
         seen.append(msg)
         if len(seen) > 1:
-            rogue.publish(answer(seen[-2], [-1.5]))  # the answer to the state before: late
-        rogue.publish(Float64MultiArray(data=[-2.0]))  # untagged: another commander's
-        good.publish(answer(msg, [0.1 * (len(seen) % 7)]))
-        rogue.publish(answer(msg, [-1.0]))  # a second answer to this state
+            rogue.publish(commands.answer(seen[-2], [-1.5]))  # the answer to the state before: late
+        rogue.publish(commands.plain(np.array([-2.0])))  # untagged: another commander's
+        good.publish(commands.answer(msg, [0.1 * (len(seen) % 7)]))
+        rogue.publish(commands.answer(msg, [-1.0]))  # a second answer to this state
 
     probe.create_subscription(JointState, '/pendulum/joint_states', on_state, 50)
     for node in (sim, probe):
