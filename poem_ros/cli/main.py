@@ -752,11 +752,18 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     return _report_compare(result, a)
 
 
+def _check_engine_options(a: argparse.Namespace) -> None:
+    """Refuse engine options that cannot work, before anything is written."""
+    if a.cpus_per_trial < 1 or a.threads < 1:
+        raise UsageError('--cpus-per-trial and --threads must be at least 1')
+    if a.engine == 'local' and a.address:
+        raise UsageError('--address names a Ray cluster; it needs --engine ray (or auto)')
+
+
 def _engine(a: argparse.Namespace, log: Any) -> Any:
     """The engine the command's options name (Ray joined or started here)."""
     from poem_ros.scale.engine import make_engine
-    if a.cpus_per_trial < 1 or a.threads < 1:
-        raise UsageError('--cpus-per-trial and --threads must be at least 1')
+    _check_engine_options(a)
     return make_engine(a.engine, a.address, a.cpus_per_trial, a.threads, log)
 
 
@@ -779,7 +786,9 @@ def _run_compare(a: argparse.Namespace, datasets: dict[str, Path], methods: list
 def _cmd_sweep(a: argparse.Namespace) -> int:
     from poem_ros.scale.sweep import common_score, load_spec
     _references(a.reference)
+    _check_engine_options(a)
     spec = load_spec(a.spec)
+    score = common_score(spec.methods, spec.configs)
     stored = a.out / 'sweep.yaml'
     text = a.spec.read_text()
     if a.resume:
@@ -792,7 +801,6 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
         raise UsageError(f'{a.out} holds a sweep already; add --resume to continue it, or give a fresh --out')
     a.out.mkdir(parents=True, exist_ok=True)
     stored.write_text(text)
-    score = common_score(spec.methods, spec.configs)
     result = _run_compare(a, spec.datasets, spec.methods, spec.seeds, spec.configs, score, spec.iterations,
                           spec.variants, a.resume)
     return _report_compare(result, a)

@@ -174,7 +174,7 @@ def markdown_table(result: dict[str, Any], references: dict[str, float] | None =
     has one), steps, wall time, peak memory; then the given reference scores (e.g. a known optimum)."""
     score = result['score']
     aggs = [agg for row in result['table'].values() for agg in row.values()]
-    extra = next((k for agg in aggs for k in agg if k.startswith('gym_mean_')), None)
+    extra = next((k for agg in aggs for k in agg if k.startswith('gym_mean_') and k != score), None)
     head = f' {extra} |' if extra else ''
     lines = [f'| dataset | method | {score} mean ± std | min … max |{head} gradient steps | wall s | peak MB |',
              '|---|---|---|---|' + ('---|' if extra else '') + '---|---|---|']

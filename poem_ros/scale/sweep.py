@@ -2,7 +2,7 @@
 
 A spec (paths relative to the spec file)::
 
-    datasets: {grid: data/grid, random: data/random}   # name: bag (or a list of bags, named by folder)
+    datasets: {grid: data/grid, random: data/random}   # name: bag; or a list of bags, each named by its folder
     methods: [averager, poem]
     seeds: 4                                            # 0 … 3, or a list
     config: config/pendulum.yaml                        # every method's file (default: the shipped pendulum)

@@ -104,3 +104,11 @@ def test_merge_re_aggregates_cells_and_refuses_a_cell_twice(result, tmp_path: Pa
     assert plot_compare(merged, tmp_path / 'm.png').is_file()
     with pytest.raises(ValueError, match='appears in more than one result'):
         merge([res, res])
+
+
+def test_a_gymnasium_score_is_not_shown_twice() -> None:
+    agg = {'seeds': 1, 'mean': 9000.0, 'std': 0.0, 'min': 9000.0, 'max': 9000.0, 'values': [9000.0],
+           'gym_mean_1000': 9000.0, 'gradient_steps': 0, 'wall_s': 20.0, 'peak_mb': 700.0}
+    table = markdown_table({'score': 'gym_mean_1000', 'table': {'idp': {'averager': agg}}})
+    assert table.splitlines()[0].count('gym_mean_1000') == 1
+    assert '| idp | averager | 9000.0 ± 0.0 (n=1) | 9000.0 … 9000.0 | 0 | 20 | 700 |' in table

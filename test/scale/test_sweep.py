@@ -62,6 +62,8 @@ def test_an_existing_sweep_needs_resume_and_the_same_spec(local) -> None:
     other.write_text((root / 'spec.yaml').read_text().replace('seeds: [0, 1]', 'seeds: [0, 2]'))
     changed = poem(root, 'sweep', other, '--out', 'out', '--engine', 'local', '--resume')
     assert changed.returncode == 2 and 'differs from the spec' in changed.stderr
+    refused = poem(root, 'sweep', 'spec.yaml', '--out', 'fresh', '--engine', 'local', '--cpus-per-trial', '0')
+    assert refused.returncode == 2 and not (root / 'fresh').exists()  # refused before anything is written
 
 
 def test_a_killed_sweep_resumes_without_redoing_a_finished_trial(tmp_path: Path) -> None:
