@@ -758,6 +758,9 @@ def _check_engine_options(a: argparse.Namespace) -> None:
         raise UsageError('--cpus-per-trial and --threads must be at least 1')
     if a.engine == 'local' and a.address:
         raise UsageError('--address names a Ray cluster; it needs --engine ray (or auto)')
+    if a.engine == 'ray':
+        from poem_ros.scale.cluster import import_ray
+        import_ray()
 
 
 def _engine(a: argparse.Namespace, log: Any) -> Any:

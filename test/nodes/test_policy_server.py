@@ -293,7 +293,7 @@ def _transition(executor, node, service: str, transition_id: int) -> bool:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
     client = node.create_client(ChangeState, service)
-    assert spin_until(executor, client.service_is_ready, timeout=30.0)  # discovery is slow on a loaded machine
+    assert spin_until(executor, client.service_is_ready, timeout=60.0)  # discovery is slow on a loaded machine
     future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
     assert spin_until(executor, future.done, timeout=10.0)
     return future.result().success

@@ -103,3 +103,20 @@ def test_a_bad_spec_is_refused_before_anything_runs(tmp_path: Path, text: str, f
     with pytest.raises(UsageError) as err:
         load_spec(spec)
     assert fragment in str(err.value)
+
+
+def test_without_ray_auto_runs_serially_and_ray_names_the_extra(tmp_path: Path) -> None:
+    spec = make_sweep(tmp_path, variants='  k4: {mixture.components: [4]}\n', seeds='[0]')
+    without = "import sys; sys.modules['ray'] = None; from poem_ros.cli.main import main; sys.exit(main())"
+
+    def sweep(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, '-c', without, 'sweep', str(spec), *args], cwd=tmp_path, env=ENV,
+                              capture_output=True, text=True, timeout=300, check=False)
+
+    refused = sweep('--out', 'ray', '--engine', 'ray')
+    assert refused.returncode == 2 and "pip install 'poem_ros[scale]'" in refused.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / 'ray').exists()
+    serial = sweep('--out', 'auto')
+    assert serial.returncode == 0, serial.stderr
+    assert json.loads((tmp_path / 'auto' / 'compare.json').read_text())['engine'] == 'local'
+    assert isinstance(scores(tmp_path / 'auto')['grid', 'poem/k4', 0], float)
