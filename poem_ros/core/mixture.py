@@ -224,7 +224,8 @@ class LocalShards:
         """Shard i as float64 with its outer products."""
         if len(self.slices) == 1 and self._cache is not None:
             return self._cache
-        xt = torch.as_tensor(np.asarray(self.x[self.slices[i]]), dtype=torch.float64)
+        part = np.asarray(self.x[self.slices[i]])
+        xt = torch.as_tensor(part if part.flags.writeable else np.array(part), dtype=torch.float64)  # a memory map
         pair = (xt, outer_rows(xt))
         if len(self.slices) == 1:
             self._cache = pair

@@ -289,10 +289,14 @@ def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(ros_conte
 
 
 def _transition(executor, node, service: str, transition_id: int) -> bool:
-    """One lifecycle transition through the node's change_state service, as a lifecycle manager asks for it."""
+    """One lifecycle transition through the node's change_state service, as a lifecycle manager asks for it (one
+    client per service, kept on the node across transitions as a manager keeps it)."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
-    client = node.create_client(ChangeState, service)
+    clients = node.__dict__.setdefault('lifecycle_clients', {})
+    if service not in clients:
+        clients[service] = node.create_client(ChangeState, service)
+    client = clients[service]
     assert spin_until(executor, client.service_is_ready, timeout=60.0)  # discovery is slow on a loaded machine
     future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
     assert spin_until(executor, future.done, timeout=10.0)
