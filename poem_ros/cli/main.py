@@ -754,19 +754,13 @@ def _cmd_compare(a: argparse.Namespace) -> int:
 
 def _check_engine_options(a: argparse.Namespace) -> None:
     """Refuse engine options that cannot work, before anything is written."""
-    if a.cpus_per_trial < 1 or a.threads < 1:
-        raise UsageError('--cpus-per-trial and --threads must be at least 1')
-    if a.engine == 'local' and a.address:
-        raise UsageError('--address names a Ray cluster; it needs --engine ray (or auto)')
-    if a.engine == 'ray':
-        from poem_ros.scale.cluster import import_ray
-        import_ray()
+    from poem_ros.scale.engine import resolve_engine
+    resolve_engine(a.engine, a.address, a.cpus_per_trial, a.threads)
 
 
 def _engine(a: argparse.Namespace, log: Any) -> Any:
     """The engine the command's options name (Ray joined or started here)."""
     from poem_ros.scale.engine import make_engine
-    _check_engine_options(a)
     return make_engine(a.engine, a.address, a.cpus_per_trial, a.threads, log)
 
 

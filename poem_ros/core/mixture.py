@@ -20,7 +20,7 @@ from sklearn.mixture import BayesianGaussianMixture
 
 from poem_ros.errors import MixtureError
 
-__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'Statistics', 'Shards', 'LocalShards', 'fit_mixture',
+__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'Statistics', 'Shards', 'LocalShards', 'shard_slices', 'fit_mixture',
            'select_components', 'log_gaussian', 'bic', 'dirichlet_process_k']
 
 _CHUNK_ELEMENTS = 1 << 22
@@ -206,6 +206,12 @@ class Shards(Protocol):
         """``fn(x, x xᵀ, [per_shard[i],] *args)`` on every shard i, in shard order."""
 
 
+def shard_slices(rows: int, shard_rows: int | None) -> list[slice]:
+    """Consecutive row slices of ``shard_rows`` rows (one slice of every row when None)."""
+    step = max(1, rows if not shard_rows else int(shard_rows))
+    return [slice(i, min(i + step, rows)) for i in range(0, rows, step)]
+
+
 class LocalShards:
     """Row slices of an array (a memory map streams from disk), visited in this process.
 
@@ -216,8 +222,7 @@ class LocalShards:
     def __init__(self, x: np.ndarray, shard_rows: int | None) -> None:
         """Shards of ``shard_rows`` rows (all rows at once when None)."""
         self.x, self.rows = x, int(x.shape[0])
-        step = self.rows if not shard_rows else int(shard_rows)
-        self.slices = [slice(i, min(i + step, self.rows)) for i in range(0, self.rows, max(1, step))]
+        self.slices = shard_slices(self.rows, shard_rows)
         self._cache: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def _shard(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:

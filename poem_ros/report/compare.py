@@ -111,11 +111,11 @@ def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], con
     total, count = len(trials), {'done': len(trials) - len(todo)}
     if resume and count['done']:
         log(f"resuming: {count['done']} of {total} trials finished already, {len(todo)} to run")
-    lost: dict[tuple[str, str, int], dict[str, Any]] = {}
+    reported: dict[tuple[str, str, int], dict[str, Any]] = {}
 
     def done(record: dict[str, Any]) -> None:
         count['done'] += 1
-        lost[record['dataset'], record['method'], record['seed']] = record
+        reported[record['dataset'], record['method'], record['seed']] = record
         shown = record.get(score)
         log(f"[{count['done']}/{total}] {record['dataset']} {record['method']} seed {record['seed']}: "
             + (f"{score} {shown:.1f} ({record['wall_s']:.0f} s)" if shown is not None else record['error']))
@@ -128,7 +128,7 @@ def compare(datasets: dict[str, Path], methods: list[str], seeds: list[int], con
             progress(count['done'], total, f"{trial.dataset} {trial.label} s{trial.seed} it {row.get('iteration')}{j}")
 
     engine.run_trials(todo, out / 'ray', done, fitting)
-    cells = [read_result(t) or lost.get((t.dataset, t.label, t.seed))
+    cells = [read_result(t) or reported.get((t.dataset, t.label, t.seed))
              or {'dataset': t.dataset, 'method': t.label, 'seed': t.seed, 'error': 'the trial never ran'}
              for t in trials]
     labels = list(dict.fromkeys(t.label for t in trials))

@@ -35,7 +35,7 @@ from poem_ros.scale.engine import Engine, LocalEngine
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['Sizes', 'datasets', 'learning_curve', 'report_steps', 'reproduce']
+__all__ = ['DATASETS', 'Sizes', 'dataset', 'datasets', 'learning_curve', 'report_steps', 'reproduce']
 
 
 @dataclass(frozen=True)
@@ -94,15 +94,23 @@ def _configs(sizes: Sizes) -> dict[str, dict[str, Any]]:
     return {'pendulum': pend, 'lqr': lqr}
 
 
-def datasets(cfgs: dict[str, Setup], sizes: Sizes, seed: int) -> dict[str, tuple[dict[str, Any], Transitions]]:
-    """The three datasets of chapter 5, each with the config it belongs to."""
+DATASETS = ('lqr_noisy_linear', 'pendulum_grid', 'pendulum_random')
+"""The three datasets of chapter 5."""
+
+
+def dataset(cfgs: dict[str, Setup], sizes: Sizes, seed: int, name: str) -> tuple[Setup, Transitions]:
+    """One dataset of chapter 5 (a name of :data:`DATASETS`) with the config it belongs to."""
     pend, lqr = cfgs['pendulum'], cfgs['lqr']
-    return {
-        'lqr_noisy_linear': (lqr, generate(lqr, episodes=sizes.lqr_episodes, steps=sizes.lqr_steps, seed=seed)),
-        'pendulum_grid': (pend, generate(pend, grid=sizes.grid, seed=seed)),
-        'pendulum_random': (pend, generate(pend, episodes=sizes.random_episodes, steps=sizes.random_steps,
-                                           behavior='random', seed=seed)),
-    }
+    if name == 'lqr_noisy_linear':
+        return lqr, generate(lqr, episodes=sizes.lqr_episodes, steps=sizes.lqr_steps, seed=seed)
+    if name == 'pendulum_grid':
+        return pend, generate(pend, grid=sizes.grid, seed=seed)
+    return pend, generate(pend, episodes=sizes.random_episodes, steps=sizes.random_steps, behavior='random', seed=seed)
+
+
+def datasets(cfgs: dict[str, Setup], sizes: Sizes, seed: int) -> dict[str, tuple[Setup, Transitions]]:
+    """The three datasets of chapter 5, each with the config it belongs to."""
+    return {name: dataset(cfgs, sizes, seed, name) for name in DATASETS}
 
 
 def _band(curves: list[list[float]]) -> tuple[np.ndarray, np.ndarray]:
@@ -144,7 +152,7 @@ def _gradient_section(sets: dict[str, tuple[dict[str, Any], Transitions]], sizes
 
 def _curve(cfgs: dict[str, Setup], sizes: Sizes, name: str, seed: int) -> dict[str, Any]:
     """One learning curve: the dataset regenerated for the seed, optimised and judged (a task for any engine)."""
-    cfg, data = datasets(cfgs, sizes, seed)[name]
+    cfg, data = dataset(cfgs, sizes, seed, name)
     return learning_curve(cfg, data, seed, sizes.eval_every)
 
 

@@ -22,6 +22,7 @@ from poem_ros.report.learning import learning_curve
 from poem_ros.scale.engine import Engine, LocalEngine
 
 if TYPE_CHECKING:
+    from poem_ros.core.dataset import Transitions
     from poem_ros.settings import Setup
 
 __all__ = ['components_study', 'plot_study']
@@ -36,10 +37,9 @@ def _bic_choice(setup: Setup, data: Any, ks: list[int], seed: int) -> tuple[int,
     return model.k, scores
 
 
-def _study_cell(cfg: Setup, grid: tuple[int, int, int], k: int, seed: int) -> float | str:
-    """The final true return of k components on the grid's data, or why the data cannot support k (a task for any
+def _study_cell(cfg: Setup, data: Transitions, k: int, seed: int) -> float | str:
+    """The final true return of k components on a grid's data, or why the data cannot support k (a task for any
     engine)."""
-    data = generate(cfg, grid=grid, seed=seed)
     try:
         run = learning_curve(cfg.override({'mixture': {'components': [k]}}), data, seed, cfg.optimizer.iterations)
     except MixtureError as exc:
@@ -53,16 +53,17 @@ def components_study(cfg: Setup, grids: list[tuple[int, int, int]], ks: list[int
     run on ``engine`` (default serially here)."""
     engine = engine or LocalEngine()
     chosen: list[int | None] = []
-    for grid in grids:
+    sets = [generate(cfg, grid=grid, seed=seed) for grid in grids]
+    for data in sets:
         try:
-            chosen.append(_bic_choice(cfg, generate(cfg, grid=grid, seed=seed), ks, seed)[0])
+            chosen.append(_bic_choice(cfg, data, ks, seed)[0])
         except MixtureError:
             chosen.append(None)
-    items = [(cfg, grid, k, seed) for grid in grids for k in ks]
+    items = [(cfg, data, k, seed) for data in sets for k in ks]
     score = make_system(cfg).score(cfg)
 
     def said(i: int, value: float | str) -> None:
-        n, k = int(np.prod(items[i][1])), items[i][2]
+        n, k = len(items[i][1]), items[i][2]
         log(f'study: {n} samples, k {k}: ' + (value if isinstance(value, str) else f'{score} {value:.1f}'))
 
     values = engine.map(_study_cell, items, said)

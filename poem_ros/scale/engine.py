@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from poem_ros.errors import UsageError
-from poem_ros.scale.cluster import connect
+from poem_ros.scale.cluster import connect, import_ray
 from poem_ros.scale.trial import Trial, read_result, run_trial
 
-__all__ = ['ENGINES', 'Engine', 'LocalEngine', 'RayEngine', 'make_engine']
+__all__ = ['ENGINES', 'Engine', 'LocalEngine', 'RayEngine', 'make_engine', 'resolve_engine']
 
 ENGINES = ('auto', 'local', 'ray')
 
@@ -146,14 +146,24 @@ class RayEngine(Engine):
         return results
 
 
-def make_engine(name: str, address: str | None = None, cpus: int = 1, threads: int = 2, log: Log = _no_log) -> Engine:
-    """``local``, ``ray``, or ``auto`` (Ray when it is installed or an address is given, else local)."""
+def resolve_engine(name: str, address: str | None = None, cpus: int = 1, threads: int = 2) -> str:
+    """``local`` or ``ray`` for ``name`` (``auto``: Ray when it is installed or an address is given), the options
+    checked without starting anything (a usage error says what is wrong)."""
     if name not in ENGINES:
         raise UsageError(f"engine must be one of {', '.join(ENGINES)}, got {name!r}")
+    if cpus < 1 or threads < 1:
+        raise UsageError('--cpus-per-trial and --threads must be at least 1')
     if name == 'auto':
         name = 'ray' if address or importlib.util.find_spec('ray') is not None else 'local'
-    if name == 'local':
-        if address:
-            raise UsageError('--address names a Ray cluster; it needs --engine ray (or auto)')
+    if name == 'local' and address:
+        raise UsageError('--address names a Ray cluster; it needs --engine ray (or auto)')
+    if name == 'ray':
+        import_ray()
+    return name
+
+
+def make_engine(name: str, address: str | None = None, cpus: int = 1, threads: int = 2, log: Log = _no_log) -> Engine:
+    """The engine :func:`resolve_engine` names: local, or Ray joined or started here."""
+    if resolve_engine(name, address, cpus, threads) == 'local':
         return LocalEngine(threads)
     return RayEngine(address, cpus, log)

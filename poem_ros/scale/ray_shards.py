@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from poem_ros.core.mixture import Statistics, outer_rows
+from poem_ros.core.mixture import Statistics, outer_rows, shard_slices
 from poem_ros.scale.cluster import connect
 
 __all__ = ['RayShards']
@@ -28,8 +28,7 @@ class RayShards:
         """Put every shard (``shard_rows`` rows; the whole array as one when None) in the object store."""
         self._ray = connect(cpus=workers)
         self.rows = int(x.shape[0])
-        step = self.rows if not shard_rows else int(shard_rows)
-        self.slices = [slice(i, min(i + step, self.rows)) for i in range(0, self.rows, max(1, step))]
+        self.slices = shard_slices(self.rows, shard_rows)
         self._refs = [self._ray.put(np.ascontiguousarray(x[sl], dtype=np.float64)) for sl in self.slices]
         self._task = self._ray.remote(num_cpus=1)(_on_shard)
 

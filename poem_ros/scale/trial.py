@@ -62,25 +62,30 @@ def read_result(trial: Trial) -> dict[str, Any] | None:
 
 
 def _progress_reader(metrics: Path, report: Report) -> Callable[[], None]:
-    """A poll that reports the newest complete row of a growing metrics.jsonl as {iteration, j_hat}."""
-    seen = {'size': 0}
+    """A poll that reports the newest complete row of a growing metrics.jsonl as {iteration, j_hat, …}, reading only
+    what was appended since the last poll."""
+    seen = {'offset': 0}
 
     def poll() -> None:
         try:
-            text = metrics.read_text()
+            with open(metrics, 'rb') as fh:
+                fh.seek(seen['offset'])
+                new = fh.read()
         except OSError:
             return
-        if len(text) == seen['size']:
+        end = new.rfind(b'\n')
+        if end < 0:
             return
-        seen['size'] = len(text)
-        lines = [ln for ln in text.split('\n')[:-1] if ln.strip()]
-        if lines:
-            row = json.loads(lines[-1])
-            figures = {'iteration': int(row.get('iteration', 0))}
-            for key in ('j_hat', 'grad_norm', 'loss'):
-                if isinstance(row.get(key), (int, float)):
-                    figures[key] = float(row[key])
-            report(figures)
+        seen['offset'] += end + 1
+        lines = [line for line in new[:end].splitlines() if line.strip()]
+        if not lines:
+            return
+        row = json.loads(lines[-1])
+        figures = {'iteration': int(row.get('iteration', 0))}
+        for key in ('j_hat', 'grad_norm', 'loss'):
+            if isinstance(row.get(key), (int, float)):
+                figures[key] = float(row[key])
+        report(figures)
     return poll
 
 
