@@ -425,6 +425,12 @@ class PolicyServerNode(LifecycleNode):
         self.get_logger().info(f'answered {self.answered} state(s), ignored {self.ignored}, dropped by the queue '
                                f'{self.dropped}, too old {self.too_old}{lat}{sent}')
 
+    def destroy_node(self) -> None:
+        """Destroy the node and its lifecycle state machine: rclpy's LifecycleNode leaves the machine's services (and
+        with them the node and its DDS participant) alive, so a destroyed server would still answer discovery."""
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``policy_server``."""

@@ -297,7 +297,7 @@ def _transition(executor, node, service: str, transition_id: int) -> bool:
     if service not in clients:
         clients[service] = node.create_client(ChangeState, service)
     client = clients[service]
-    assert spin_until(executor, client.service_is_ready, timeout=60.0)  # discovery is slow on a loaded machine
+    assert spin_until(executor, client.service_is_ready, timeout=30.0)
     future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
     assert spin_until(executor, future.done, timeout=10.0)
     return future.result().success
@@ -380,3 +380,13 @@ def test_diagnostics_go_to_slash_diagnostics_and_warn_when_states_stop(ros_conte
     assert spin_until(executor, lambda: any(s.level == DiagnosticStatus.WARN and 'no fresh state' in s.message
                                             for s in got), timeout=5.0)
     assert got[-1].name == '/policy_server: policy'
+
+
+def test_a_destroyed_server_leaves_the_graph(ros_context, executor, rig, actor_file):
+    """Its lifecycle services go with it: a stale change_state left behind blocks every later lifecycle manager."""
+    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    assert spin_until(executor, lambda: 'policy_server' in rig.node.get_node_names(), timeout=10.0)
+    executor.remove_node(server)
+    server.destroy_node()
+    assert spin_until(executor, lambda: 'policy_server' not in rig.node.get_node_names()
+                      and rig.node.count_services('/policy_server/change_state') == 0, timeout=10.0)
