@@ -1,13 +1,18 @@
-"""The Python API for offline scripts: load a setup, read bags into transitions, fit, evaluate, load an actor, export.
+"""
+The Python API for offline scripts.
 
-Everything the ``poem`` command does to bags and runs, as plain functions (no ROS graph is needed)::
+Load a setup, read bags into transitions, fit, evaluate, load an actor, export.
+
+Everything the ``poem`` command does to bags and runs, as plain functions (no ROS graph is
+needed)::
 
     from poem_ros import api
     setup = api.load_setup('config/pendulum.yaml')
-    data = api.read_bags(['bags/bag_0000'], setup)       # Transitions (states, actions, rewards, next_states, ...)
-    api.fit(setup, data, 'runs/s0', seed=0)               # the run directory `poem fit` writes
-    api.evaluate('runs/s0', setup)                        # ground truth, where the system has it
-    policy = api.load_actor('runs/s0')                    # numpy (n, state_dim) -> (n, action_dim)
+    # Transitions (states, actions, rewards, next_states, ...)
+    data = api.read_bags(['bags/bag_0000'], setup)
+    api.fit(setup, data, 'runs/s0', seed=0)  # the run directory `poem fit` writes
+    api.evaluate('runs/s0', setup)           # ground truth, where the system has it
+    policy = api.load_actor('runs/s0')       # numpy (n, state_dim) -> (n, action_dim)
 
 The README's "Python API" section is a complete example, run by the test suite.
 """
@@ -15,68 +20,105 @@ The README's "Python API" section is a complete example, run by the test suite.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 from poem_ros.core.dataset import Transitions
-from poem_ros.settings import Setup, load_setup
+from poem_ros.settings import load_setup, Setup
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
     from poem_ros.envs.pendulum import Policy
 
-__all__ = ['Setup', 'Transitions', 'load_setup', 'generate', 'write_bag', 'read_bags', 'bag_info', 'fit', 'evaluate',
-           'load_actor', 'export_npz']
+__all__ = [
+    'Setup',
+    'Transitions',
+    'load_setup',
+    'generate',
+    'write_bag',
+    'read_bags',
+    'bag_info',
+    'fit',
+    'evaluate',
+    'load_actor',
+    'export_npz',
+]
 
 
 def generate(setup: Setup, **options: Any) -> Transitions:
-    """Simulated data of the setup's system (``grid=(nθ, nω, na)`` or ``episodes``, ``steps``, ``behavior``,
-    ``seed``), as ``poem generate`` makes it."""
+    """
+    Simulate data of the setup's system, as ``poem generate`` makes it.
+
+    ``grid=(nθ, nω, na)`` or ``episodes``, ``steps``, ``behavior``, ``seed``.
+    """
     from poem_ros.envs.generators import generate as run
     return run(setup, **options)
 
 
 def write_bag(path: str | Path, data: Transitions, setup: Setup) -> Path:
-    """Write transitions as a rosbag2 bag (mcap) on the setup's topics, as the sim would have published them."""
+    """
+    Write transitions as a rosbag2 bag (mcap) on the setup's topics.
+
+    As the sim would have published them.
+    """
     from poem_ros.bags.writer import write_bag as write
     write(path, data, setup)
     return Path(path)
 
 
 def read_bags(paths: Sequence[str | Path] | str | Path, setup: Setup) -> Transitions:
-    """The transitions of one or more bags (ours, or any ``ros2 bag record`` bag with the setup's topics); what the
-    data lacked or held that was dropped is logged as warnings (:func:`bag_info` lists it)."""
+    """
+    Return the transitions of one or more bags.
+
+    Ours, or any ``ros2 bag record`` bag with the setup's topics; what the data lacked or held that
+    was dropped is logged as warnings (:func:`bag_info` lists it).
+    """
     from poem_ros.bags.reader import read_transitions
     return read_transitions(paths, setup)
 
 
 def bag_info(path: str | Path, setup: Setup) -> dict[str, Any]:
-    """What ``poem bag info --json`` prints: topics, counts, episodes, transitions and every problem found."""
+    """
+    Return what ``poem bag info --json`` prints.
+
+    topics, counts, episodes, transitions and every problem found.
+    """
     from poem_ros.bags.reader import bag_info as info
     return info(path, setup)
 
 
 def fit(setup: Setup, data: Transitions, out: str | Path, seed: int = 0) -> dict[str, Any]:
-    """Fit the setup's method on the transitions into the run directory ``out``; returns its summary.json."""
+    """
+    Fit the setup's method on the transitions into the run directory ``out``.
+
+    Returns its summary.json.
+    """
     from poem_ros.learn.run import fit_run
     return fit_run(setup, data, Path(out), seed=seed)
 
 
 def evaluate(run: str | Path, setup: Setup) -> dict[str, Any]:
-    """Ground-truth figures of a run's actor (what ``poem evaluate --json`` prints); a robot without a simulator
-    raises :class:`~poem_ros.envs.systems.NoGroundTruthError`."""
+    """
+    Ground-truth figures of a run's actor (what ``poem evaluate --json`` prints).
+
+    A robot without a simulator raises :class:`~poem_ros.envs.systems.NoGroundTruthError`.
+    """
     from poem_ros.report.evaluation import evaluate_run
     return evaluate_run(Path(run), setup)
 
 
 def load_actor(run: str | Path) -> Policy:
-    """A run's actor as a numpy policy (n, state_dim) -> (n, action_dim), rebuilt from its weights only."""
+    """
+    Return a run's actor as a numpy policy (n, state_dim) -> (n, action_dim).
+
+    Rebuilt from its weights only.
+    """
     from poem_ros.report.evaluation import load_actor as load
     from poem_ros.report.evaluation import numpy_policy
     return numpy_policy(load(Path(run)))
 
 
 def export_npz(data: Transitions, path: str | Path) -> Path:
-    """The transitions as an .npz of numpy arrays (what ``poem bag export`` writes)."""
+    """Return the transitions as an .npz of numpy arrays (what ``poem bag export`` writes)."""
     data.to_npz(str(path))
     return Path(path)

@@ -1,17 +1,18 @@
-"""Atomic file writes: a temporary file beside the target, renamed onto it only once complete.
+"""
+Atomic file writes: a temporary file beside the target, renamed onto it only once complete.
 
-A reader (a policy server, `poem evaluate`, a resumed fit) therefore sees the old file or the whole new
-one, never half of one. The one helper every writer of the package uses.
+A reader (a policy server, `poem evaluate`, a resumed fit) therefore sees the old file or the whole
+new one, never half of one. The one helper every writer of the package uses.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+import json
+import os
 from pathlib import Path
+import tempfile
 from typing import Any
 
 __all__ = ['atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'atomic_write_json']
@@ -19,8 +20,12 @@ __all__ = ['atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'atomic_wri
 
 @contextmanager
 def atomic_path(path: str | Path, suffix: str = '') -> Iterator[Path]:
-    """A temporary path beside ``path`` (ending in ``suffix``, for writers that insist on one) to write to; renamed
-    onto ``path`` after an fsync when the block ends, removed when it raises."""
+    """
+    Yield a temporary path beside ``path`` to write to.
+
+    It ends in ``suffix`` (for writers that insist on one); it is renamed onto ``path`` after an
+    fsync when the block ends, removed when it raises.
+    """
     path = Path(path)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix=f'.tmp{suffix}')
     os.close(fd)

@@ -1,4 +1,7 @@
-"""Every error a user can cause, under one base: the CLI and the nodes catch :class:`PoemError` alone.
+"""
+Every error a user can cause, under one base.
+
+The CLI and the nodes catch :class:`PoemError` alone.
 
 Anything else that escapes is a bug and keeps its traceback. Kinds that callers commonly catch by a
 builtin type keep it as a second base (a bad config is also a ``ValueError``), so library users who
@@ -7,12 +10,28 @@ catch the builtin still do.
 
 from __future__ import annotations
 
-__all__ = ['PoemError', 'ConfigError', 'UsageError', 'BagError', 'DataError', 'MixtureError',
-           'SingularSystemError', 'UnstableGainError', 'RunError', 'RunNotFoundError', 'DemoError', 'BaselineError']
+__all__ = [
+    'PoemError',
+    'ConfigError',
+    'UsageError',
+    'BagError',
+    'DataError',
+    'MixtureError',
+    'SingularSystemError',
+    'UnstableGainError',
+    'RunError',
+    'RunNotFoundError',
+    'DemoError',
+    'BaselineError',
+]
 
 
 class PoemError(Exception):
-    """An error caused by input (config, bag, run directory, command line), reported in one line."""
+    """
+    An error caused by input (config, bag, run directory, command line).
+
+    Reported in one line.
+    """
 
 
 class ConfigError(PoemError, ValueError):
@@ -32,7 +51,11 @@ class DataError(PoemError, ValueError):
 
 
 class MixtureError(PoemError, ValueError):
-    """A mixture that cannot be fitted to these data (too few samples for k, degenerate columns)."""
+    """
+    A mixture that cannot be fitted to these data.
+
+    Too few samples for k, degenerate columns.
+    """
 
 
 class SingularSystemError(PoemError, RuntimeError):
@@ -52,8 +75,16 @@ class RunNotFoundError(PoemError, FileNotFoundError):
 
 
 class DemoError(PoemError, RuntimeError):
-    """A phase of `poem demo` failed (a node died, timed out, or the learner reported a failed fit)."""
+    """
+    A phase of `poem demo` failed.
+
+    A node died, timed out, or the learner reported a failed fit.
+    """
 
 
 class BaselineError(PoemError, RuntimeError):
-    """A d3rlpy baseline cannot run (the optional extra is missing, or d3rlpy disagrees with our data)."""
+    """
+    A d3rlpy baseline cannot run.
+
+    The optional extra is missing, or d3rlpy disagrees with our data.
+    """

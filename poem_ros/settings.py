@@ -1,31 +1,51 @@
-"""Typed settings: one frozen dataclass per config section, resolved once from a ROS parameter file.
+"""
+Typed settings: one frozen dataclass per config section.
 
-Every key is a dataclass field with a type, a default, a one-line description and its valid range or
-choices (:func:`setting`). :func:`load_setup` merges a file's ``/**: ros__parameters:`` section (and, for a
-node, its own section) over the defaults into one :class:`Setup`; an unknown key, a wrong type, a value out of
-its range and a duplicate key are :class:`~poem_ros.errors.ConfigError` s of one line naming the key. The
-descriptions are what ``poem config show`` prints and what the nodes can declare as parameter descriptors.
-This module is the one place a key is known: everything else reads attributes of a :class:`Setup`.
+Resolved once from a ROS parameter file.
+
+Every key is a dataclass field with a type, a default, a one-line description and its valid range
+or choices (:func:`setting`). :func:`load_setup` merges a file's ``/**: ros__parameters:`` section
+(and, for a node, its own section) over the defaults into one :class:`Setup`; an unknown key, a
+wrong type, a value out of its range and a duplicate key are :class:`~poem_ros.errors.ConfigError`
+s of one line naming the key. The descriptions are what ``poem config show`` prints and what the
+nodes can declare as parameter descriptors. This module is the one place a key is known: everything
+else reads attributes of a :class:`Setup`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass, field, fields
 import logging
 import math
+from pathlib import Path
 import types
 import typing
-from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any
 
+from poem_ros.errors import ConfigError
 import yaml
 
-from poem_ros.errors import ConfigError
-
-__all__ = ['Setup', 'setting', 'load_setup', 'setup_from_tree', 'setup_from_text', 'dump_config', 'dump_parameters',
-           'annotated_yaml', 'key_types', 'flatten', 'unflatten', 'packaged_config', 'key_descriptions', 'ESTIMATORS', 'OFFLINE_RL',
-           'METHODS', 'SYSTEMS', 'ConfigError']
+__all__ = [
+    'Setup',
+    'setting',
+    'load_setup',
+    'setup_from_tree',
+    'setup_from_text',
+    'dump_config',
+    'dump_parameters',
+    'annotated_yaml',
+    'key_types',
+    'flatten',
+    'unflatten',
+    'packaged_config',
+    'key_descriptions',
+    'ESTIMATORS',
+    'OFFLINE_RL',
+    'METHODS',
+    'SYSTEMS',
+    'ConfigError',
+]
 
 PI = math.pi
 
@@ -39,34 +59,72 @@ STATE_FIELDS = ('position', 'velocity', 'effort')
 """The JointState fields a robot's state may be made of (``system.state_fields``)."""
 
 ESTIMATORS = ('poem', 'nopg', 'semi', 'averager')
-"""Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a semi-gradient, and
-averager POEM (a state-centre value basis over the mixture's local linear dynamics, POEM.md §11)."""
+"""Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a
+semi-gradient, and averager POEM (a state-centre value basis over the mixture's local linear
+dynamics, POEM.md §11)."""
 
 OFFLINE_RL = ('td3bc', 'iql', 'cql', 'bc')
-"""d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra `baselines`)."""
+"""d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra
+`baselines`)."""
 
 METHODS = ESTIMATORS + OFFLINE_RL
-"""Every value of the config's ``method`` (and of ``poem fit --method`` / ``poem compare --methods``)."""
+"""Every value of the config's ``method`` (and of ``poem fit --method`` / ``poem compare
+--methods``)."""
 
-INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-32',
-             'sobol-64', 'sobol-128', 'rqmc-64', 'rqmc-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
+INTEGRALS = (
+    'mc',
+    'crn',
+    'gauss-hermite-2',
+    'gauss-hermite-3',
+    'gauss-hermite-5',
+    'unscented',
+    'sobol-32',
+    'sobol-64',
+    'sobol-128',
+    'rqmc-64',
+    'rqmc-128',
+    'taylor',
+    'projected',
+    'projected-gauss-hermite-3',
+)
 """Every value of ``transition.integral`` (core/transition.py implements them)."""
 
-RETIRED = {'optimizer.seed': 'it was read by nothing; the fit is seeded by poem fit --seed or learner.seed'}
+RETIRED = {
+    'optimizer.seed': (
+        'it was read by nothing; the fit is seeded by poem fit --seed or learner.seed'
+    )
+}
 """Keys older files (and run directories' config.yaml) may hold: dropped on load with a warning."""
 
 _log = logging.getLogger(__name__)
 
 
-def setting(default: Any, help: str, *, choices: tuple[Any, ...] | None = None, minimum: float | None = None,
-            above: float | None = None, maximum: float | None = None, below: float | None = None) -> Any:
-    """A dataclass field with a default, a one-line description and its valid choices or range.
-
-    ``minimum``/``maximum`` are inclusive bounds, ``above``/``below`` exclusive ones; for a list they apply to
-    every item. Lists are stored as tuples so a Setup is immutable.
+def setting(
+    default: Any,
+    doc: str,
+    *,
+    choices: tuple[Any, ...] | None = None,
+    minimum: float | None = None,
+    above: float | None = None,
+    maximum: float | None = None,
+    below: float | None = None,
+) -> Any:
     """
-    meta = {'help': help, 'choices': choices, 'minimum': minimum, 'above': above, 'maximum': maximum,
-            'below': below}
+    Return a dataclass field with a default.
+
+    A one-line description and its valid choices or range.
+
+    ``minimum``/``maximum`` are inclusive bounds, ``above``/``below`` exclusive ones; for a list
+    they apply to every item. Lists are stored as tuples so a Setup is immutable.
+    """
+    meta = {
+        'help': doc,
+        'choices': choices,
+        'minimum': minimum,
+        'above': above,
+        'maximum': maximum,
+        'below': below,
+    }
     if isinstance(default, list):
         default = tuple(default)
     return field(default=default, metadata=meta)
@@ -74,57 +132,106 @@ def setting(default: Any, help: str, *, choices: tuple[Any, ...] | None = None, 
 
 @dataclass(frozen=True)
 class SystemSettings:
-    """The system: its constants (pendulum: dt, g, m, l, max_torque, max_speed; lqr: dims and matrices; robot: joints,
-    state fields, command limits, reward)."""
+    """
+    The system: its constants.
 
-    name: str = setting('pendulum', 'which system: pendulum (gymnasium Pendulum-v1), lqr, robot (any robot described '
-                        'by its joints; no ground truth) or mujoco (a MuJoCo model; ground truth by rollouts in it)',
-                        choices=SYSTEMS)
-    model: str = setting('', 'mujoco: the MJCF file (or a URDF MuJoCo reads); empty with task inverted-double-pendulum: '
-                         "gymnasium's own file")
-    task: str = setting('inverted-double-pendulum', "mujoco: reward, termination and starts: inverted-double-pendulum "
-                        "(gymnasium's InvertedDoublePendulum-v5) or quadratic (the reward_* keys, never terminates)",
-                        choices=MUJOCO_TASKS)
-    frame_skip: int = setting(5, 'mujoco: physics steps per control step (the control period is frame_skip × the '
-                              "model's timestep; set system.dt to it)", minimum=1)
-    dt: float = setting(0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0)
+    pendulum: dt, g, m, l, max_torque, max_speed; lqr: dims and matrices; robot: joints, state
+    fields, command limits, reward.
+    """
+
+    name: str = setting(
+        'pendulum',
+        'which system: pendulum (gymnasium Pendulum-v1), lqr, robot (any robot described by its'
+        ' joints; no ground truth) or mujoco (a MuJoCo model; ground truth by rollouts in it)',
+        choices=SYSTEMS,
+    )
+    model: str = setting(
+        '',
+        'mujoco: the MJCF file (or a URDF MuJoCo reads); empty with task inverted-double-pendulum:'
+        " gymnasium's own file",
+    )
+    task: str = setting(
+        'inverted-double-pendulum',
+        "mujoco: reward, termination and starts: inverted-double-pendulum (gymnasium's"
+        ' InvertedDoublePendulum-v5) or quadratic (the reward_* keys, never terminates)',
+        choices=MUJOCO_TASKS,
+    )
+    frame_skip: int = setting(
+        5,
+        'mujoco: physics steps per control step (the control period is frame_skip × the '
+        "model's timestep; set system.dt to it)",
+        minimum=1,
+    )
+    dt: float = setting(
+        0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0
+    )
     g: float = setting(10.0, 'pendulum: gravity (m/s²)', minimum=0.0)
     m: float = setting(1.0, 'pendulum: mass (kg)', above=0.0)
     l: float = setting(1.0, 'pendulum: length (m)', above=0.0)
-    max_torque: float = setting(2.0, 'pendulum: torque limit (N·m), actions are clipped to ±max_torque', above=0.0)
+    max_torque: float = setting(
+        2.0, 'pendulum: torque limit (N·m), actions are clipped to ±max_torque', above=0.0
+    )
     max_speed: float = setting(8.0, 'pendulum: angular speed limit (rad/s)', above=0.0)
     state_dim: int = setting(2, 'lqr: state dimension', minimum=1)
     action_dim: int = setting(2, 'lqr: action dimension', minimum=1)
-    A: tuple[float, ...] = setting([1.2, 0.0, 0.0, 1.1], 'lqr: A (state_dim × state_dim, row-major)')
-    B: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: B (state_dim × action_dim, row-major)')
-    Q: tuple[float, ...] = setting([0.4, 0.0, 0.0, 0.8], 'lqr: state cost Q (row-major); r = -(xᵀQx + uᵀRu)')
+    A: tuple[float, ...] = setting(
+        [1.2, 0.0, 0.0, 1.1], 'lqr: A (state_dim × state_dim, row-major)'
+    )
+    B: tuple[float, ...] = setting(
+        [1.0, 0.0, 0.0, 1.0], 'lqr: B (state_dim × action_dim, row-major)'
+    )
+    Q: tuple[float, ...] = setting(
+        [0.4, 0.0, 0.0, 0.8], 'lqr: state cost Q (row-major); r = -(xᵀQx + uᵀRu)'
+    )
     R: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: action cost R (row-major)')
     episode_steps: int = setting(200, 'steps of a sim episode before it is truncated', minimum=1)
-    joints: tuple[str, ...] = setting([], 'robot: joint names, in state order (the JointState names)')
-    state_fields: tuple[str, ...] = setting(['position', 'velocity'], 'robot: JointState fields of the state, in '
-                                            'order (each over every joint)', choices=STATE_FIELDS)
-    angle_joints: tuple[str, ...] = setting([], 'robot: joints whose position is an unbounded angle (continuous): '
-                                            '(cos, sin) in the model, wrapped in the reward')
-    action_low: tuple[float, ...] = setting([], 'robot: lower command limit per actuator (the actions, in command '
-                                            'order)')
+    joints: tuple[str, ...] = setting(
+        [], 'robot: joint names, in state order (the JointState names)'
+    )
+    state_fields: tuple[str, ...] = setting(
+        ['position', 'velocity'],
+        'robot: JointState fields of the state, in order (each over every joint)',
+        choices=STATE_FIELDS,
+    )
+    angle_joints: tuple[str, ...] = setting(
+        [],
+        'robot: joints whose position is an unbounded angle (continuous): '
+        '(cos, sin) in the model, wrapped in the reward',
+    )
+    action_low: tuple[float, ...] = setting(
+        [], 'robot: lower command limit per actuator (the actions, in command order)'
+    )
     action_high: tuple[float, ...] = setting([], 'robot: upper command limit per actuator')
-    state_low: tuple[float, ...] = setting([], 'robot: lower corner of the state box an actor is checked on before it '
-                                           'is served (one per state entry)')
+    state_low: tuple[float, ...] = setting(
+        [],
+        'robot: lower corner of the state box an actor is checked on before it '
+        'is served (one per state entry)',
+    )
     state_high: tuple[float, ...] = setting([], 'robot: upper corner of that box')
-    reward_target: tuple[float, ...] = setting([], 'robot: target state of the quadratic reward (empty: zeros)')
-    reward_state_weights: tuple[float, ...] = setting([], 'robot: weight per state entry of the quadratic reward, '
-                                                      'r = -Σ w (x - target)² - Σ c u² (empty: 1 on positions, 0.1 on '
-                                                      'the rest)', minimum=0.0)
-    reward_action_weights: tuple[float, ...] = setting([], 'robot: weight c per action of the quadratic reward (empty: '
-                                                       '0.001)', minimum=0.0)
+    reward_target: tuple[float, ...] = setting(
+        [], 'robot: target state of the quadratic reward (empty: zeros)'
+    )
+    reward_state_weights: tuple[float, ...] = setting(
+        [],
+        'robot: weight per state entry of the quadratic reward, '
+        'r = -Σ w (x - target)² - Σ c u² (empty: 1 on positions, 0.1 on '
+        'the rest)',
+        minimum=0.0,
+    )
+    reward_action_weights: tuple[float, ...] = setting(
+        [], 'robot: weight c per action of the quadratic reward (empty: 0.001)', minimum=0.0
+    )
 
 
 @dataclass(frozen=True)
 class InitialStateSettings:
     """µ0: where J is measured from and where sim episodes start."""
 
-    kind: str = setting('fixed', 'fixed points, a uniform box, or the episode starts found in the data',
-                        choices=('fixed', 'uniform', 'data'))
+    kind: str = setting(
+        'fixed',
+        'fixed points, a uniform box, or the episode starts found in the data',
+        choices=('fixed', 'uniform', 'data'),
+    )
     value: tuple[float, ...] = setting([PI, 0.0], 'fixed: one or more states, concatenated')
     low: tuple[float, ...] = setting([-1.0, -1.0], 'uniform: lower corner of the box')
     high: tuple[float, ...] = setting([1.0, 1.0], 'uniform: upper corner of the box')
@@ -134,69 +241,123 @@ class InitialStateSettings:
 class BehaviorSettings:
     """The behaviour that generates data (poem generate, the behaviour node)."""
 
-    kind: str = setting('random', 'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | noisy-energy '
-                        '(swing-up demonstrations: + noise_std noise, a slip fraction of random steps) | mixed (half the '
-                        'episodes random, half noisy-energy; poem generate only) | zero | sweep (one action level per '
-                        'episode, node only)',
-                        choices=('random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero', 'sweep'))
-    gain: tuple[float, ...] = setting([-1.2, 0.0, 0.0, -1.1], 'noisy-linear: K (action_dim × state_dim, row-major)')
-    noise_std: float = setting(0.3, 'noisy-linear and noisy-energy noise, and random actions where the limits are '
-                               'infinite', minimum=0.0)
-    slip: float = setting(0.15, 'noisy-energy: fraction of steps whose action is uniform random instead', minimum=0.0,
-                          maximum=1.0)
+    kind: str = setting(
+        'random',
+        'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | noisy-energy'
+        ' (swing-up demonstrations: + noise_std noise, a slip fraction of random steps) | mixed'
+        ' (half the episodes random, half noisy-energy; poem generate only) | zero | sweep (one'
+        ' action level per episode, node only)',
+        choices=('random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero', 'sweep'),
+    )
+    gain: tuple[float, ...] = setting(
+        [-1.2, 0.0, 0.0, -1.1], 'noisy-linear: K (action_dim × state_dim, row-major)'
+    )
+    noise_std: float = setting(
+        0.3,
+        'noisy-linear and noisy-energy noise, and random actions where the limits are infinite',
+        minimum=0.0,
+    )
+    slip: float = setting(
+        0.15,
+        'noisy-energy: fraction of steps whose action is uniform random instead',
+        minimum=0.0,
+        maximum=1.0,
+    )
     seed: int = setting(0, "the behaviour node's random seed")
-    levels: int = setting(3, 'sweep: number of action levels from the lower to the upper limit', minimum=1)
+    levels: int = setting(
+        3, 'sweep: number of action levels from the lower to the upper limit', minimum=1
+    )
 
 
 @dataclass(frozen=True)
 class DataSettings:
     """What poem generate simulates when its options do not say."""
 
-    grid: tuple[int, ...] = setting([50, 50, 3], 'pendulum grid: angles × velocities × actions', minimum=1)
+    grid: tuple[int, ...] = setting(
+        [50, 50, 3], 'pendulum grid: angles × velocities × actions', minimum=1
+    )
     episodes: int = setting(80, 'episodes of behaviour data', minimum=1)
     steps: int = setting(200, 'steps per episode', minimum=1)
     initial_low: tuple[float, ...] = setting([-PI, -1.0], 'lower corner of the episode start box')
     initial_high: tuple[float, ...] = setting([PI, 1.0], 'upper corner of the episode start box')
     seed: int = setting(0, 'seed of generated data when poem generate --seed is not given')
-    rate_hz: float = setting(0.0, 'resample logged states to this many per second (the rate the policy acts at: the '
-                             'latest state at each tick, the command in force, rewards summed over the tick); 0: the '
-                             'states as logged', minimum=0.0)
+    rate_hz: float = setting(
+        0.0,
+        'resample logged states to this many per second (the rate the policy acts at: the '
+        'latest state at each tick, the command in force, rewards summed over the tick); 0: the '
+        'states as logged',
+        minimum=0.0,
+    )
 
 
 @dataclass(frozen=True)
 class MixtureSettings:
     """The joint Gaussian mixture over (φ(s), a, r, q, φ(s′)) and its EM."""
 
-    components: tuple[int, ...] = setting([100], 'k, or a list of k to choose from by BIC (or the DP truncation)',
-                                          minimum=1)
-    select_k: str = setting('bic', "bic: the lowest BIC of the components list; dp: a Dirichlet process truncated at "
-                            "the list's largest k", choices=('bic', 'dp'))
-    covariance: str = setting('block', 'block: s′ uncorrelated with (s, a) within a component (the thesis); full',
-                              choices=('block', 'full'))
-    representation: str = setting('auto', "auto/angle: the system's angles as (cos, sin); raw: states as logged",
-                                  choices=('auto', 'raw', 'angle'))
+    components: tuple[int, ...] = setting(
+        [100], 'k, or a list of k to choose from by BIC (or the DP truncation)', minimum=1
+    )
+    select_k: str = setting(
+        'bic',
+        'bic: the lowest BIC of the components list; dp: a Dirichlet process truncated at '
+        "the list's largest k",
+        choices=('bic', 'dp'),
+    )
+    covariance: str = setting(
+        'block',
+        'block: s′ uncorrelated with (s, a) within a component (the thesis); full',
+        choices=('block', 'full'),
+    )
+    representation: str = setting(
+        'auto',
+        "auto/angle: the system's angles as (cos, sin); raw: states as logged",
+        choices=('auto', 'raw', 'angle'),
+    )
     ridge: float = setting(1.0e-6, "EM's covariance ridge (standardised units)", minimum=0.0)
     tol: float = setting(1.0e-5, 'EM stops when the mean log-likelihood gains less', above=0.0)
     max_iter: int = setting(300, 'EM iterations at most', minimum=1)
     kmeans_init: int = setting(1, "k-means restarts of EM's initialisation", minimum=1)
-    action_floor: float | str = setting('auto', "std floor of the action columns: auto (the quantisation scale of "
-                                        "discrete actions), off, or a number", choices=('auto', 'off'), minimum=0.0)
-    dequantize: bool = setting(True, 'spread discrete logged actions uniformly over their bins before fitting')
-    reward_experts: str = setting('linear', "linear: GMR's Σ^{x,r} slopes; state: r on φ(s) only; constant: "
-                                  'component mean rewards', choices=('linear', 'state', 'constant'))
-    shard_rows: int = setting(0, "EM's E-step in shards of this many rows (the M-step on their summed statistics, "
-                              'the same mixture); 0: all rows at once, fastest while they fit in memory', minimum=0)
-    engine: str = setting('local', "where EM's shards run: local (this process) or ray (Ray workers, "
-                          'poem_ros[scale]; a running cluster from RAY_ADDRESS)', choices=('local', 'ray'))
-    workers: int = setting(0, 'ray: CPUs for the shards when Ray starts here (0: every core)', minimum=0)
+    action_floor: float | str = setting(
+        'auto',
+        'std floor of the action columns: auto (the quantisation scale of '
+        'discrete actions), off, or a number',
+        choices=('auto', 'off'),
+        minimum=0.0,
+    )
+    dequantize: bool = setting(
+        True, 'spread discrete logged actions uniformly over their bins before fitting'
+    )
+    reward_experts: str = setting(
+        'linear',
+        "linear: GMR's Σ^{x,r} slopes; state: r on φ(s) only; constant: component mean rewards",
+        choices=('linear', 'state', 'constant'),
+    )
+    shard_rows: int = setting(
+        0,
+        "EM's E-step in shards of this many rows (the M-step on their summed statistics, "
+        'the same mixture); 0: all rows at once, fastest while they fit in memory',
+        minimum=0,
+    )
+    engine: str = setting(
+        'local',
+        "where EM's shards run: local (this process) or ray (Ray workers, "
+        'poem_ros[scale]; a running cluster from RAY_ADDRESS)',
+        choices=('local', 'ray'),
+    )
+    workers: int = setting(
+        0, 'ray: CPUs for the shards when Ray starts here (0: every core)', minimum=0
+    )
 
 
 @dataclass(frozen=True)
 class QValueSettings:
     """The q column of the mixture (a return estimate per transition)."""
 
-    kind: str = setting('auto', 'montecarlo returns-to-go, fitted evaluation, or auto (fitted for one-step data)',
-                        choices=('auto', 'montecarlo', 'fitted'))
+    kind: str = setting(
+        'auto',
+        'montecarlo returns-to-go, fitted evaluation, or auto (fitted for one-step data)',
+        choices=('auto', 'montecarlo', 'fitted'),
+    )
     iterations: int = setting(30, 'iterations of fitted evaluation', minimum=1)
 
 
@@ -204,63 +365,125 @@ class QValueSettings:
 class TransitionSettings:
     """The transition integral E[ε_θ(s′)] behind P."""
 
-    integral: str = setting('unscented', 'the rule: mc, crn, gauss-hermite-N, unscented, sobol-N, rqmc-N, taylor, '
-                            'projected[-RULE]', choices=INTEGRALS)
+    integral: str = setting(
+        'unscented',
+        'the rule: mc, crn, gauss-hermite-N, unscented, sobol-N, rqmc-N, taylor, projected[-RULE]',
+        choices=INTEGRALS,
+    )
     samples: int = setting(2000, 'mc/crn draws per component', minimum=1)
-    support: int = setting(2000, 'support states of the projected integral (a subsample of the logged states)',
-                           minimum=1)
+    support: int = setting(
+        2000,
+        'support states of the projected integral (a subsample of the logged states)',
+        minimum=1,
+    )
 
 
 @dataclass(frozen=True)
 class NopgSettings:
     """NOPG's kernel model (method nopg)."""
 
-    state_bandwidth_factor: float = setting(1.0, 'state bandwidths × this after cross-validation', above=0.0)
-    action_bandwidth_factor: float = setting(50.0, 'action bandwidths × this after cross-validation', above=0.0)
+    state_bandwidth_factor: float = setting(
+        1.0, 'state bandwidths × this after cross-validation', above=0.0
+    )
+    action_bandwidth_factor: float = setting(
+        50.0, 'action bandwidths × this after cross-validation', above=0.0
+    )
     cv_bandwidths: int = setting(30, 'candidate bandwidths cross-validated', minimum=2)
     cv_folds: int = setting(5, 'cross-validation folds', minimum=2)
     cv_max_samples: int = setting(2000, 'transitions used for cross-validation at most', minimum=2)
-    sparse_k: int = setting(0, 'keep the k largest entries of each row of P (0: dense P and LU)', minimum=0)
+    sparse_k: int = setting(
+        0, 'keep the k largest entries of each row of P (0: dense P and LU)', minimum=0
+    )
     chunk: int = setting(1024, 'rows of P built at once', minimum=1)
 
 
 @dataclass(frozen=True)
 class AveragerSettings:
-    """Averager POEM (method averager, POEM.md §11): every 'auto' is a rule from the data, printed by poem fit."""
+    """
+    Averager POEM (method averager, POEM.md §11).
 
-    components: tuple[int, ...] = setting([10, 20, 40, 80], 'k_g candidates of the full-covariance dynamics mixture, '
-                                          'chosen by held-out one-step prediction error of f̂', minimum=1)
-    holdout_fraction: float = setting(0.2, 'episodes (grid: transitions) held out to choose k_g', above=0.0, below=1.0)
-    centres: int = setting(800, 'K: k-means centres of the logged states at most (and n/2 at most)', minimum=2)
+    Every 'auto' is a rule from the data, printed by poem fit.
+    """
+
+    components: tuple[int, ...] = setting(
+        [10, 20, 40, 80],
+        'k_g candidates of the full-covariance dynamics mixture, '
+        'chosen by held-out one-step prediction error of f̂',
+        minimum=1,
+    )
+    holdout_fraction: float = setting(
+        0.2, 'episodes (grid: transitions) held out to choose k_g', above=0.0, below=1.0
+    )
+    centres: int = setting(
+        800, 'K: k-means centres of the logged states at most (and n/2 at most)', minimum=2
+    )
     neighbours: int = setting(8, 'm: nearest centres a state is averaged over', minimum=1)
-    bandwidth: float = setting(0.5, 'h = this × the median distance from a centre to its nearest other centre',
-                               above=0.0)
-    tau: float | str = setting('auto', "the unknown state's threshold in units of h: auto (the median logged state "
-                               'leaks unknown_leak of its weight to the unknown state) or a number',
-                               choices=('auto',), minimum=0.0)
-    unknown_leak: float = setting(0.01, "tau auto: the median logged state's weight on the unknown state",
-                                  above=0.0, below=0.5)
-    steps: int | str = setting('auto', 'H, model steps per backup: auto (reach_spacings × centre spacing / how far '
-                               'the action moves one step) or a number', choices=('auto',), minimum=1)
-    reach_spacings: float = setting(1.0, 'H auto: centre spacings the extreme actions of one backup move apart',
-                                    above=0.0)
+    bandwidth: float = setting(
+        0.5, 'h = this × the median distance from a centre to its nearest other centre', above=0.0
+    )
+    tau: float | str = setting(
+        'auto',
+        "the unknown state's threshold in units of h: auto (the median logged state "
+        'leaks unknown_leak of its weight to the unknown state) or a number',
+        choices=('auto',),
+        minimum=0.0,
+    )
+    unknown_leak: float = setting(
+        0.01,
+        "tau auto: the median logged state's weight on the unknown state",
+        above=0.0,
+        below=0.5,
+    )
+    steps: int | str = setting(
+        'auto',
+        'H, model steps per backup: auto (reach_spacings × centre spacing / how far '
+        'the action moves one step) or a number',
+        choices=('auto',),
+        minimum=1,
+    )
+    reach_spacings: float = setting(
+        1.0, 'H auto: centre spacings the extreme actions of one backup move apart', above=0.0
+    )
     max_steps: int = setting(8, 'H auto: at most this many steps', minimum=1)
-    input_guard: str = setting('auto', 'a model step from an (s, a) far from every logged (s, a) ends in the unknown '
-                               "state too (its own centres and h; τ by input_leak): always, never, or auto (where "
-                               "the data's action variety is below variety_floor: demonstrations)",
-                               choices=('auto', 'always', 'never'))
-    input_leak: float = setting(0.001, "input guard: the median logged (s, a)'s weight on the unknown state", above=0.0,
-                                below=0.5)
-    variety_floor: float = setting(0.7, "input_guard auto: action variety (median std of the logged actions of a "
-                                   "state's 16 nearest logged states, over a uniform action's std) below which the "
-                                   'guard is on', minimum=0.0)
-    finish: str = setting('auto', 'optimizer.iterations of the exact gradient after the distillation: always, never, '
-                          'or auto (not where the input guard is on: on narrow data the gradient exploits the model '
-                          'more than it refines the actor)', choices=('auto', 'always', 'never'))
-    action_levels: int = setting(17, 'value iteration: candidate actions per centre (one action: evenly spaced '
-                                 'levels; more: a Sobol set plus nearby logged actions)', minimum=2)
-    distil_steps: int = setting(6000, "regression steps distilling value iteration's greedy actions into the actor "
-                                '(0: no initialisation)', minimum=0)
+    input_guard: str = setting(
+        'auto',
+        'a model step from an (s, a) far from every logged (s, a) ends in the unknown '
+        'state too (its own centres and h; τ by input_leak): always, never, or auto (where '
+        "the data's action variety is below variety_floor: demonstrations)",
+        choices=('auto', 'always', 'never'),
+    )
+    input_leak: float = setting(
+        0.001,
+        "input guard: the median logged (s, a)'s weight on the unknown state",
+        above=0.0,
+        below=0.5,
+    )
+    variety_floor: float = setting(
+        0.7,
+        'input_guard auto: action variety (median std of the logged actions of a '
+        "state's 16 nearest logged states, over a uniform action's std) below which the "
+        'guard is on',
+        minimum=0.0,
+    )
+    finish: str = setting(
+        'auto',
+        'optimizer.iterations of the exact gradient after the distillation: always, never, '
+        'or auto (not where the input guard is on: on narrow data the gradient exploits the model '
+        'more than it refines the actor)',
+        choices=('auto', 'always', 'never'),
+    )
+    action_levels: int = setting(
+        17,
+        'value iteration: candidate actions per centre (one action: evenly spaced '
+        'levels; more: a Sobol set plus nearby logged actions)',
+        minimum=2,
+    )
+    distil_steps: int = setting(
+        6000,
+        "regression steps distilling value iteration's greedy actions into the actor "
+        '(0: no initialisation)',
+        minimum=0,
+    )
     distil_lr: float = setting(0.003, 'Adam learning rate of the distillation', above=0.0)
 
 
@@ -274,18 +497,32 @@ class BaselineSettings:
 
 @dataclass(frozen=True)
 class GuardSettings:
-    """What keeps the optimiser from exploiting the model: held-out selection, ensemble, density penalty."""
+    """
+    What keeps the optimiser from exploiting the model.
 
-    holdout_fraction: float = setting(0.2, 'episodes held out to select the iterate (0: keep the last)',
-                                      minimum=0.0, below=0.9)
+    held-out selection, ensemble, density penalty.
+    """
+
+    holdout_fraction: float = setting(
+        0.2, 'episodes held out to select the iterate (0: keep the last)', minimum=0.0, below=0.9
+    )
     eval_every: int = setting(25, 'iterations between held-out evaluations', minimum=1)
     ensemble: int = setting(1, 'mixtures fitted (from their own seeds or resamples)', minimum=1)
-    ensemble_data: str = setting('seeds', 'seeds: every member fits all the data from its own seed; bootstrap: its '
-                                 'own resample of the episodes', choices=('seeds', 'bootstrap'))
-    pessimism: float = setting(0.0, 'objective mean − pessimism · spread over the ensemble', minimum=0.0)
-    density_weight: float = setting(0.0, 'weight of the penalty on actions the data does not support', minimum=0.0)
-    density_quantile: float = setting(0.05, 'log-density quantile of the data below which the penalty acts',
-                                      above=0.0, below=1.0)
+    ensemble_data: str = setting(
+        'seeds',
+        'seeds: every member fits all the data from its own seed; bootstrap: its '
+        'own resample of the episodes',
+        choices=('seeds', 'bootstrap'),
+    )
+    pessimism: float = setting(
+        0.0, 'objective mean − pessimism · spread over the ensemble', minimum=0.0
+    )
+    density_weight: float = setting(
+        0.0, 'weight of the penalty on actions the data does not support', minimum=0.0
+    )
+    density_quantile: float = setting(
+        0.05, 'log-density quantile of the data below which the penalty acts', above=0.0, below=1.0
+    )
 
 
 @dataclass(frozen=True)
@@ -295,9 +532,12 @@ class PolicySettings:
     kind: str = setting('mlp', 'mlp or linear', choices=('mlp', 'linear'))
     hidden: tuple[int, ...] = setting([50], 'mlp: hidden layer widths', minimum=1)
     activation: str = setting('relu', 'mlp: activation', choices=('relu', 'tanh'))
-    gain_structure: str = setting('diagonal', 'linear: diagonal or full gain', choices=('diagonal', 'full'))
-    init_gain: tuple[float, ...] = setting([], 'linear: initial gain (row-major); empty: behavior.gain when it fits, '
-                                           'else zeros')
+    gain_structure: str = setting(
+        'diagonal', 'linear: diagonal or full gain', choices=('diagonal', 'full')
+    )
+    init_gain: tuple[float, ...] = setting(
+        [], 'linear: initial gain (row-major); empty: behavior.gain when it fits, else zeros'
+    )
 
 
 @dataclass(frozen=True)
@@ -314,7 +554,9 @@ class EvaluateSettings:
     """Ground-truth evaluation (poem evaluate, poem value)."""
 
     steps: int = setting(500, 'pendulum: steps of the return from hanging down', minimum=1)
-    gym_episodes: int = setting(20, 'pendulum: gymnasium episodes averaged (seeds 0 … N-1)', minimum=1)
+    gym_episodes: int = setting(
+        20, 'pendulum: gymnasium episodes averaged (seeds 0 … N-1)', minimum=1
+    )
     gym_steps: int = setting(200, 'pendulum: steps of a gymnasium episode', minimum=1)
     value_grid: int = setting(11, 'poem value: points per axis of the state grid', minimum=2)
     value_horizon: int = setting(300, 'pendulum: rollout steps of a true value', minimum=1)
@@ -322,72 +564,128 @@ class EvaluateSettings:
 
 @dataclass(frozen=True)
 class GradcheckSettings:
-    """The policies poem gradcheck draws (lqr: diagonal gains; pendulum: a 2-parameter linear actor)."""
+    """
+    The policies poem gradcheck draws.
+
+    lqr: diagonal gains; pendulum: a 2-parameter linear actor.
+    """
 
     gain_mean: tuple[float, ...] = setting([-1.2, -1.1], 'mean of the drawn gains')
-    gain_std: tuple[float, ...] = setting([0.3, 0.3], 'standard deviation of the drawn gains', minimum=0.0)
+    gain_std: tuple[float, ...] = setting(
+        [0.3, 0.3], 'standard deviation of the drawn gains', minimum=0.0
+    )
     policies: int = setting(40, 'policies drawn', minimum=1)
-    fd_eps: float = setting(1.0e-4, 'pendulum: finite-difference step of the true gradient', above=0.0)
+    fd_eps: float = setting(
+        1.0e-4, 'pendulum: finite-difference step of the true gradient', above=0.0
+    )
     rollout_steps: int = setting(100, 'pendulum: rollout steps of the true gradient', minimum=1)
 
 
 @dataclass(frozen=True)
 class TopicSettings:
-    """Topic names (relative to the namespace unless absolute), joint mapping, reward of bags without one."""
+    """
+    Topic names (relative to the namespace unless absolute), joint mapping.
 
-    namespace: str = setting('', "namespace of the topics, relative to a node's own unless absolute (empty: "
-                             '<system.name>; offline, for bags: /<system.name>)')
+    Reward of bags without one.
+    """
+
+    namespace: str = setting(
+        '',
+        "namespace of the topics, relative to a node's own unless absolute (empty: "
+        '<system.name>; offline, for bags: /<system.name>)',
+    )
     joint_states: str = setting('joint_states', 'sensor_msgs/JointState topic')
-    commands: str = setting('effort_controller/commands', 'the command topic (its type: command_type)')
-    command_type: str = setting('multiarray', 'commands as std_msgs/Float64MultiArray (ros2_control\'s '
-                                'forward_command_controller) or trajectory_msgs/JointTrajectory (a '
-                                'joint_trajectory_controller: one point, the effort per joint, time_from_start '
-                                'system.dt); bags of either type are read whatever this says',
-                                choices=('multiarray', 'trajectory'))
+    commands: str = setting(
+        'effort_controller/commands', 'the command topic (its type: command_type)'
+    )
+    command_type: str = setting(
+        'multiarray',
+        "commands as std_msgs/Float64MultiArray (ros2_control's "
+        'forward_command_controller) or trajectory_msgs/JointTrajectory (a '
+        'joint_trajectory_controller: one point, the effort per joint, time_from_start '
+        'system.dt); bags of either type are read whatever this says',
+        choices=('multiarray', 'trajectory'),
+    )
     reward: str = setting('reward', 'std_msgs/Float64 reward topic')
     episode: str = setting('episode', 'episode boundary topic')
-    joints: tuple[str, ...] = setting([], 'joint names in state order (empty: the system default; robot: '
-                                      'system.joints)')
-    reward_function: str = setting('auto', "reward of a bag without a reward topic: auto (the system's; robot: its "
-                                   'quadratic to system.reward_target), pendulum, quadratic (-(xᵀQx + uᵀRu))',
-                                   choices=('auto', 'pendulum', 'quadratic'))
-    action_source: str = setting('auto', "the logged actions: commands (the commands topic, held until the next), "
-                                 'effort (joint_states effort: a sim that reports what it applied), or auto (effort '
-                                 'where it equals the clipped commands, else the commands: measured effort is not '
-                                 'an action)', choices=('auto', 'commands', 'effort'))
-    state_qos: str = setting('reliable', "what every subscriber of joint_states asks for: reliable (lossless from a "
-                             "reliable publisher such as the sim; gets nothing from a best-effort one) or best_effort "
-                             "(sensor data: gets both, the driver's usual choice, may drop under load)",
-                             choices=('reliable', 'best_effort'))
-    joint_max_age: float = setting(0.1, 'a state is made of the latest value of every joint (drivers publish '
-                                   'joints on several messages); each must be at most this old (s, header stamps)',
-                                   above=0.0)
+    joints: tuple[str, ...] = setting(
+        [], 'joint names in state order (empty: the system default; robot: system.joints)'
+    )
+    reward_function: str = setting(
+        'auto',
+        "reward of a bag without a reward topic: auto (the system's; robot: its "
+        'quadratic to system.reward_target), pendulum, quadratic (-(xᵀQx + uᵀRu))',
+        choices=('auto', 'pendulum', 'quadratic'),
+    )
+    action_source: str = setting(
+        'auto',
+        'the logged actions: commands (the commands topic, held until the next), '
+        'effort (joint_states effort: a sim that reports what it applied), or auto (effort '
+        'where it equals the clipped commands, else the commands: measured effort is not '
+        'an action)',
+        choices=('auto', 'commands', 'effort'),
+    )
+    state_qos: str = setting(
+        'reliable',
+        'what every subscriber of joint_states asks for: reliable (lossless from a '
+        'reliable publisher such as the sim; gets nothing from a best-effort one) or best_effort '
+        "(sensor data: gets both, the driver's usual choice, may drop under load)",
+        choices=('reliable', 'best_effort'),
+    )
+    joint_max_age: float = setting(
+        0.1,
+        'a state is made of the latest value of every joint (drivers publish '
+        'joints on several messages); each must be at most this old (s, header stamps)',
+        above=0.0,
+    )
 
 
 @dataclass(frozen=True)
 class SimSettings:
     """The sim node."""
 
-    mode: str = setting('realtime', 'realtime: step on a 1/dt timer; lockstep: step when a command arrives',
-                        choices=('realtime', 'lockstep'))
-    clock: str = setting('wall', 'the timer clock: wall (steady) or ros (follows /clock)', choices=('wall', 'ros'))
+    mode: str = setting(
+        'realtime',
+        'realtime: step on a 1/dt timer; lockstep: step when a command arrives',
+        choices=('realtime', 'lockstep'),
+    )
+    clock: str = setting(
+        'wall', 'the timer clock: wall (steady) or ros (follows /clock)', choices=('wall', 'ros')
+    )
     publish_clock: bool = setting(False, 'publish sim time on /clock')
     episodes: int = setting(0, 'episodes to run (0: unlimited)', minimum=0)
     seed: int = setting(0, 'seed of the start states', minimum=0)
-    lockstep_timeout: float = setting(1.0, 'lockstep: seconds to wait for a command before stepping with zero',
-                                      above=0.0)
-    min_subscribers: int = setting(1, 'subscribers of joint_states awaited before the first episode', minimum=0)
+    lockstep_timeout: float = setting(
+        1.0, 'lockstep: seconds to wait for a command before stepping with zero', above=0.0
+    )
+    min_subscribers: int = setting(
+        1, 'subscribers of joint_states awaited before the first episode', minimum=0
+    )
     start_timeout: float = setting(0.0, 'seconds to wait for them (0: forever)', minimum=0.0)
-    terminate_above: float = setting(0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0)
-    transition_log: str = setting('', 'write every transition to this .npz at the end (empty: none)')
-    pace_by: str = setting('', "lockstep: a recorder's status topic (/recorder/status); the sim keeps within "
-                           'max_unrecorded messages of what it has written and finishes only once it holds every '
-                           'message (empty: run free)')
-    max_unrecorded: int = setting(500, "pace_by: messages a topic may run ahead of the recorder (below the sim's "
-                                  "publisher depth, 1000, and the recorder's recorder.queue_depth)", minimum=1,
-                                  maximum=999)
-    pace_timeout: float = setting(60.0, 'pace_by: seconds without the recorder writing more before the sim stops '
-                                  'with status 1', above=0.0)
+    terminate_above: float = setting(
+        0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0
+    )
+    transition_log: str = setting(
+        '', 'write every transition to this .npz at the end (empty: none)'
+    )
+    pace_by: str = setting(
+        '',
+        "lockstep: a recorder's status topic (/recorder/status); the sim keeps within "
+        'max_unrecorded messages of what it has written and finishes only once it holds every '
+        'message (empty: run free)',
+    )
+    max_unrecorded: int = setting(
+        500,
+        "pace_by: messages a topic may run ahead of the recorder (below the sim's "
+        "publisher depth, 1000, and the recorder's recorder.queue_depth)",
+        minimum=1,
+        maximum=999,
+    )
+    pace_timeout: float = setting(
+        60.0,
+        'pace_by: seconds without the recorder writing more before the sim stops with status 1',
+        above=0.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -396,19 +694,34 @@ class RecorderSettings:
 
     out: str = setting('bags', 'directory of the bags (bag_NNNN)')
     storage: str = setting('mcap', 'rosbag2 storage', choices=('mcap', 'sqlite3'))
-    compression: str = setting('none', 'zstd compression mode', choices=('none', 'file', 'message', 'storage'))
-    split_size_mb: float = setting(0.0, 'start a new bag at the next episode end past this size (0: never)',
-                                   minimum=0.0)
-    split_duration_s: float = setting(600.0, 'start a new bag at the next episode end past this duration (0: never); '
-                                      'bounds what one damaged file holds', minimum=0.0)
+    compression: str = setting(
+        'none', 'zstd compression mode', choices=('none', 'file', 'message', 'storage')
+    )
+    split_size_mb: float = setting(
+        0.0, 'start a new bag at the next episode end past this size (0: never)', minimum=0.0
+    )
+    split_duration_s: float = setting(
+        600.0,
+        'start a new bag at the next episode end past this duration (0: never); '
+        'bounds what one damaged file holds',
+        minimum=0.0,
+    )
     queue_depth: int = setting(1000, 'subscription queue depth', minimum=1)
     report_every_s: float = setting(10.0, 'seconds between status lines', above=0.0)
-    status_every_s: float = setting(0.1, 'seconds between ~/status messages (written counts per topic, bags closed)',
-                                    above=0.0)
-    flush_every_s: float = setting(1.0, 'seconds between flushes of whole chunks to disk (what a SIGKILL can lose; '
-                                   'poem bag recover salvages the rest)', above=0.0)
-    log_time: str = setting('source', "a message's bag time: source (publisher's stamp) or received",
-                            choices=('source', 'received'))
+    status_every_s: float = setting(
+        0.1, 'seconds between ~/status messages (written counts per topic, bags closed)', above=0.0
+    )
+    flush_every_s: float = setting(
+        1.0,
+        'seconds between flushes of whole chunks to disk (what a SIGKILL can lose; '
+        'poem bag recover salvages the rest)',
+        above=0.0,
+    )
+    log_time: str = setting(
+        'source',
+        "a message's bag time: source (publisher's stamp) or received",
+        choices=('source', 'received'),
+    )
 
 
 @dataclass(frozen=True)
@@ -426,57 +739,115 @@ class LearnerSettings:
 class PolicyServerSettings:
     """The policy-server node."""
 
-    actor: str = setting('', "a run (or its actor.pt2) served from the start, rebuilt from the run's actor.state.pt "
-                         '(empty: wait for one on policy_topic)')
-    policy_topic: str = setting('learner/policy', 'std_msgs/String topic announcing a new actor.pt2 (relative: under '
-                                "the node's namespace, where a learner named learner announces)")
-    actor_dir: str = setting('', 'announced actors are loaded only from inside this directory (empty: learner.out_dir)')
-    stale_after: float = setting(0.5, 'seconds without a usable state before zero effort is commanded', above=0.0)
-    max_age: float = setting(1.0, 'do not answer a state sent longer ago than this by its DDS source timestamp (a '
-                             'backlog; one host\'s clock: 0 turns it off across unsynchronised hosts)', minimum=0.0)
-    max_saturated: float = setting(0.95, 'refuse an actor at its torque limit on more than this fraction of a grid '
-                                   'over the state box (learned pendulum actors: 0.73 ... 0.79)', minimum=0.0,
-                                   maximum=1.0)
+    actor: str = setting(
+        '',
+        "a run (or its actor.pt2) served from the start, rebuilt from the run's actor.state.pt "
+        '(empty: wait for one on policy_topic)',
+    )
+    policy_topic: str = setting(
+        'learner/policy',
+        'std_msgs/String topic announcing a new actor.pt2 (relative: under '
+        "the node's namespace, where a learner named learner announces)",
+    )
+    actor_dir: str = setting(
+        '', 'announced actors are loaded only from inside this directory (empty: learner.out_dir)'
+    )
+    stale_after: float = setting(
+        0.5, 'seconds without a usable state before zero effort is commanded', above=0.0
+    )
+    max_age: float = setting(
+        1.0,
+        'do not answer a state sent longer ago than this by its DDS source timestamp (a '
+        "backlog; one host's clock: 0 turns it off across unsynchronised hosts)",
+        minimum=0.0,
+    )
+    max_saturated: float = setting(
+        0.95,
+        'refuse an actor at its torque limit on more than this fraction of a grid '
+        'over the state box (learned pendulum actors: 0.73 ... 0.79)',
+        minimum=0.0,
+        maximum=1.0,
+    )
     report_every_s: float = setting(5.0, 'seconds between status lines', above=0.0)
-    explore_std: float = setting(0.0, 'exploration: N(0, explore_std²) added to every action before the limits '
-                                 '(0: the actor as learned; poem demo --rounds explores with it)', minimum=0.0)
-    seed: int = setting(0, "seed of the exploration noise", minimum=0)
-    autostart: bool = setting(True, 'configure and activate at start (ros2 run without a lifecycle manager); false: '
-                              'wait for the lifecycle transitions (configure loads and checks the actor, activate '
-                              'starts commands, deactivate sends safe_command once, then nothing)')
-    safe_command: str = setting('zero', 'what deactivate commands once: zero (effort off) or hold (the latest measured '
-                                'positions: for position-commanded joints, one action per joint)',
-                                choices=('zero', 'hold'))
-    slow_ms: float = setting(5.0, '/diagnostics says WARN when the p99 time from a state to its command exceeds this '
-                             '(ms)', above=0.0)
-    rate_hz: float = setting(0.0, 'commands per second, each on the latest fresh state (a driver may publish states '
-                             'faster than the policy should act); 0: one command per state (what a lock-step sim '
-                             'needs)', minimum=0.0)
+    explore_std: float = setting(
+        0.0,
+        'exploration: N(0, explore_std²) added to every action before the limits '
+        '(0: the actor as learned; poem demo --rounds explores with it)',
+        minimum=0.0,
+    )
+    seed: int = setting(0, 'seed of the exploration noise', minimum=0)
+    autostart: bool = setting(
+        True,
+        'configure and activate at start (ros2 run without a lifecycle manager); false: '
+        'wait for the lifecycle transitions (configure loads and checks the actor, activate '
+        'starts commands, deactivate sends safe_command once, then nothing)',
+    )
+    safe_command: str = setting(
+        'zero',
+        'what deactivate commands once: zero (effort off) or hold (the latest measured '
+        'positions: for position-commanded joints, one action per joint)',
+        choices=('zero', 'hold'),
+    )
+    slow_ms: float = setting(
+        5.0,
+        '/diagnostics says WARN when the p99 time from a state to its command exceeds this (ms)',
+        above=0.0,
+    )
+    rate_hz: float = setting(
+        0.0,
+        'commands per second, each on the latest fresh state (a driver may publish states '
+        'faster than the policy should act); 0: one command per state (what a lock-step sim '
+        'needs)',
+        minimum=0.0,
+    )
 
 
 @dataclass(frozen=True)
 class TeleopSettings:
-    """The teleop node: a person's gamepad (sensor_msgs/Joy) as commands, for demonstrations the recorder logs."""
+    """
+    The teleop node: a person's gamepad (sensor_msgs/Joy) as commands.
 
-    joy_topic: str = setting('joy', 'sensor_msgs/Joy topic (relative: under the node\'s namespace)')
-    axes: tuple[int, ...] = setting([1], 'the Joy axis of each action, in command order', minimum=0)
-    scale: tuple[float, ...] = setting([1.0], "each axis's reach: the fraction of the action's half-range at a full "
-                                       'deflection (one per action, or one for all)', minimum=0.0, maximum=1.0)
-    deadman_button: int = setting(4, 'the button that must be held for any command other than zero (-1: none)',
-                                  minimum=-1)
-    joy_timeout: float = setting(0.5, 'seconds without a Joy message before the command is zero (a dropped pad)',
-                                 above=0.0)
+    For demonstrations the recorder logs.
+    """
+
+    joy_topic: str = setting(
+        'joy', "sensor_msgs/Joy topic (relative: under the node's namespace)"
+    )
+    axes: tuple[int, ...] = setting(
+        [1], 'the Joy axis of each action, in command order', minimum=0
+    )
+    scale: tuple[float, ...] = setting(
+        [1.0],
+        "each axis's reach: the fraction of the action's half-range at a full "
+        'deflection (one per action, or one for all)',
+        minimum=0.0,
+        maximum=1.0,
+    )
+    deadman_button: int = setting(
+        4, 'the button that must be held for any command other than zero (-1: none)', minimum=-1
+    )
+    joy_timeout: float = setting(
+        0.5, 'seconds without a Joy message before the command is zero (a dropped pad)', above=0.0
+    )
 
 
 @dataclass(frozen=True)
 class Setup:
-    """Every setting of one task, resolved and checked once: what `poem`, the pipeline and the nodes read."""
+    """
+    Every setting of one task, resolved and checked once.
+
+    What `poem`, the pipeline and the nodes read.
+    """
 
     system: SystemSettings = field(default_factory=SystemSettings)
     gamma: float = setting(0.98, 'discount factor', minimum=0.0, below=1.0)
-    method: str = setting('poem', 'poem: the mixture and its exact gradient; nopg: kernels; semi: the mixture critic '
-                          'with the semi-gradient; averager: averager POEM (§11); td3bc, iql, cql, bc: d3rlpy '
-                          'baselines', choices=METHODS)
+    method: str = setting(
+        'poem',
+        'poem: the mixture and its exact gradient; nopg: kernels; semi: the mixture critic '
+        'with the semi-gradient; averager: averager POEM (§11); td3bc, iql, cql, bc: d3rlpy '
+        'baselines',
+        choices=METHODS,
+    )
     initial_state: InitialStateSettings = field(default_factory=InitialStateSettings)
     behavior: BehaviorSettings = field(default_factory=BehaviorSettings)
     data: DataSettings = field(default_factory=DataSettings)
@@ -499,11 +870,19 @@ class Setup:
     teleop: TeleopSettings = field(default_factory=TeleopSettings)
 
     def to_tree(self) -> dict[str, Any]:
-        """The nested dict of every key (lists as lists), in section order: what config.yaml holds."""
+        """
+        Return the nested dict of every key (lists as lists), in section order.
+
+        What config.yaml holds.
+        """
         return _tree_of(self)
 
     def override(self, tree: dict[str, Any]) -> Setup:
-        """A new Setup with a (partial) nested tree of keys merged over this one, checked as a file is."""
+        """
+        Return a new Setup with a (partial) nested tree of keys merged over this one.
+
+        Checked as a file is.
+        """
         return setup_from_tree(_merge_trees(self.to_tree(), tree))
 
     @property
@@ -513,7 +892,11 @@ class Setup:
 
     @property
     def gradient_steps(self) -> int:
-        """Gradient steps a fit runs: baselines.steps for a d3rlpy baseline, else optimizer.iterations."""
+        """
+        Gradient steps a fit runs.
+
+        baselines.steps for a d3rlpy baseline, else optimizer.iterations.
+        """
         return self.baselines.steps if self.offline_rl else self.optimizer.iterations
 
 
@@ -526,14 +909,14 @@ _HINTS: dict[type, dict[str, Any]] = {}
 
 
 def _hints(cls: type) -> dict[str, Any]:
-    """Resolved field types of a settings class (cached)."""
+    """Return the resolved field types of a settings class (cached)."""
     if cls not in _HINTS:
         _HINTS[cls] = typing.get_type_hints(cls)
     return _HINTS[cls]
 
 
 def _tree_of(obj: Any) -> dict[str, Any]:
-    """A settings object as a nested dict, tuples as lists."""
+    """Return a settings object as a nested dict, tuples as lists."""
     out: dict[str, Any] = {}
     for f in fields(obj):
         value = getattr(obj, f.name)
@@ -556,8 +939,12 @@ def _merge_trees(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def _coerce_scalar(name: str, tp: Any, value: Any) -> Any:
-    """A YAML scalar as the field's type, or a ConfigError naming the key; an integer is accepted for a number
-    (ROS parameters are stricter: write 2.0 in a file a node reads)."""
+    """
+    Return a YAML scalar as the field's type, or a ConfigError naming the key.
+
+    An integer is accepted for a number (ROS parameters are stricter: write 2.0 in a file a node
+    reads).
+    """
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"config key '{name}' must be true or false, got {value!r}")
@@ -578,7 +965,7 @@ def _coerce_scalar(name: str, tp: Any, value: Any) -> Any:
 
 
 def _coerce(name: str, tp: Any, value: Any) -> Any:
-    """A value as the field's type: scalars, tuples of scalars, or ``float | str``."""
+    """Return a value as the field's type: scalars, tuples of scalars, or ``float | str``."""
     origin = typing.get_origin(tp)
     if origin is tuple:
         item = typing.get_args(tp)[0]
@@ -590,7 +977,9 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
             return tuple(_coerce_scalar(name, item, v) for v in value)
         except ConfigError:
             what = {float: 'numbers', int: 'integers', str: 'strings', bool: 'booleans'}[item]
-            raise ConfigError(f"config key '{name}' must be a list of {what}, got {value!r}") from None
+            raise ConfigError(
+                f"config key '{name}' must be a list of {what}, got {value!r}"
+            ) from None
     if origin in (typing.Union, types.UnionType):
         if isinstance(value, str):
             return value
@@ -599,21 +988,27 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
 
 
 def _check_range(name: str, f: dataclasses.Field, value: Any) -> None:
-    """The field's choices and bounds, item by item for a list."""
+    """Return the field's choices and bounds, item by item for a list."""
     meta = f.metadata
     items = value if isinstance(value, tuple) else (value,)
     for v in items:
         if isinstance(v, str):
             if meta.get('choices') is not None and v not in meta['choices']:
-                raise ConfigError(f"config key '{name}' must be one of {', '.join(map(str, meta['choices']))}, "
-                                  f'got {v!r}')
+                raise ConfigError(
+                    f"config key '{name}' must be one of {', '.join(map(str, meta['choices']))}, "
+                    f'got {v!r}'
+                )
             continue
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
         if not math.isfinite(v):
             raise ConfigError(f"config key '{name}' must be finite, got {v!r}")
-        for bound, ok, word in (('minimum', lambda x, b: x >= b, 'at least'), ('above', lambda x, b: x > b, 'above'),
-                                ('maximum', lambda x, b: x <= b, 'at most'), ('below', lambda x, b: x < b, 'below')):
+        for bound, ok, word in (
+            ('minimum', lambda x, b: x >= b, 'at least'),
+            ('above', lambda x, b: x > b, 'above'),
+            ('maximum', lambda x, b: x <= b, 'at most'),
+            ('below', lambda x, b: x < b, 'below'),
+        ):
             b = meta.get(bound)
             if b is not None and not ok(v, b):
                 raise ConfigError(f"config key '{name}' must be {word} {b:g}, got {v!r}")
@@ -626,7 +1021,9 @@ def _build(cls: type, tree: dict[str, Any], path: str) -> Any:
     for key in tree:
         if key not in names:
             where = path.rstrip('.') or 'top level'
-            raise ConfigError(f"unknown config key '{path}{key}' ({where} takes: {', '.join(sorted(names))})")
+            raise ConfigError(
+                f"unknown config key '{path}{key}' ({where} takes: {', '.join(sorted(names))})"
+            )
     values: dict[str, Any] = {}
     for key, value in tree.items():
         f, tp, name = names[key], hints[key], f'{path}{key}'
@@ -641,7 +1038,7 @@ def _build(cls: type, tree: dict[str, Any], path: str) -> Any:
 
 
 def _drop_retired(tree: dict[str, Any]) -> dict[str, Any]:
-    """The tree without retired keys, each one warned about once."""
+    """Return the tree without retired keys, each one warned about once."""
     flat = flatten(tree)
     for key, why in RETIRED.items():
         if key in flat:
@@ -651,14 +1048,18 @@ def _drop_retired(tree: dict[str, Any]) -> dict[str, Any]:
 
 
 def setup_from_tree(tree: dict[str, Any] | None) -> Setup:
-    """A full, checked Setup from a (partial) nested tree, e.g. a node's ROS parameters."""
+    """Return a full, checked Setup from a (partial) nested tree, e.g. a node's ROS parameters."""
     setup = _build(Setup, _drop_retired(tree or {}), '')
     _check(setup)
     return setup
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """A safe YAML loader that refuses a key given twice in one mapping (YAML would keep the last)."""
+    """
+    A safe YAML loader that refuses a key given twice in one mapping.
+
+    YAML would keep the last.
+    """
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         """Build the mapping, raising on a duplicate key."""
@@ -666,14 +1067,20 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
             if key in seen:
-                raise ConfigError(f"key '{key}' is given twice (line {key_node.start_mark.line + 1}); "
-                                  'YAML would silently keep the last')
+                raise ConfigError(
+                    f"key '{key}' is given twice (line {key_node.start_mark.line + 1}); "
+                    'YAML would silently keep the last'
+                )
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
 
 def _parameters_of(doc: dict[str, Any], node: str | None) -> dict[str, Any]:
-    """The ``ros__parameters`` that apply to ``node`` (the ``/**`` section, then the node's own)."""
+    """
+    Return the ``ros__parameters`` that apply to ``node``.
+
+    The ``/**`` section, then the node's own.
+    """
     params: dict[str, Any] = {}
     for section in ('/**', node):
         if section is None or section not in doc:
@@ -687,7 +1094,7 @@ def _parameters_of(doc: dict[str, Any], node: str | None) -> dict[str, Any]:
 
 def setup_from_text(text: str, source: str = 'config', node: str | None = None,
                     overrides: dict[str, Any] | None = None) -> Setup:
-    """A Setup from the text of a ROS parameter file (``source`` names it in errors)."""
+    """Return a Setup from the text of a ROS parameter file (``source`` names it in errors)."""
     try:
         doc = yaml.load(text, Loader=_UniqueKeyLoader) or {}
     except ConfigError as exc:
@@ -695,7 +1102,9 @@ def setup_from_text(text: str, source: str = 'config', node: str | None = None,
     except yaml.YAMLError as exc:
         raise ConfigError(f'config file {source} is not valid YAML: {exc}') from None
     if not isinstance(doc, dict):
-        raise ConfigError(f'config file {source} must be a mapping of node names to ros__parameters')
+        raise ConfigError(
+            f'config file {source} must be a mapping of node names to ros__parameters'
+        )
     if '/**' not in doc and (node is None or node not in doc):
         raise ConfigError(f"config file {source} has no '/**: ros__parameters:' section")
     tree = _parameters_of(doc, node)
@@ -706,7 +1115,11 @@ def setup_from_text(text: str, source: str = 'config', node: str | None = None,
 
 def load_setup(path: str | Path | None = None, node: str | None = None,
                overrides: dict[str, Any] | None = None) -> Setup:
-    """Read a parameter file (or none: the defaults), merge ``overrides`` over it and check it once."""
+    """
+    Read a parameter file (or none: the defaults).
+
+    Merge ``overrides`` over it and check it once.
+    """
     if path is None:
         return setup_from_tree(overrides or {})
     p = Path(path)
@@ -725,10 +1138,13 @@ def _dims(sysc: SystemSettings) -> tuple[int, int]:
 
 
 def _check_robot(s: Setup) -> None:
-    """A robot's joints, fields, limits and reward vectors agree with each other."""
+    """Check that a robot's joints, fields, limits and reward vectors agree."""
     r = s.system
     if not r.joints:
-        raise ConfigError('system robot needs system.joints: the joint names of the state, as JointState names them')
+        raise ConfigError(
+            'system robot needs system.joints: the joint names of the state, as JointState names'
+            ' them'
+        )
     for key in ('joints', 'state_fields', 'angle_joints'):
         values = getattr(r, key)
         if len(set(values)) != len(values):
@@ -739,40 +1155,63 @@ def _check_robot(s: Setup) -> None:
     if stray:
         raise ConfigError(f'system.angle_joints {stray} are not in system.joints {list(r.joints)}')
     if not r.action_low or len(r.action_low) != len(r.action_high):
-        raise ConfigError(f'system robot needs system.action_low and system.action_high, one number per actuator and '
-                          f'as many of each (got {len(r.action_low)} and {len(r.action_high)})')
+        raise ConfigError(
+            'system robot needs system.action_low and system.action_high, one number per actuator'
+            f' and as many of each (got {len(r.action_low)} and {len(r.action_high)})'
+        )
     bad = [i for i, (lo, hi) in enumerate(zip(r.action_low, r.action_high)) if not lo < hi]
     if bad:
-        raise ConfigError(f'system.action_low must be below system.action_high for every actuator; not for {bad}')
+        raise ConfigError(
+            f'system.action_low must be below system.action_high for every actuator; not for {bad}'
+        )
     ds, da = _dims(r)
-    for key, size in (('state_low', ds), ('state_high', ds), ('reward_target', ds), ('reward_state_weights', ds),
-                      ('reward_action_weights', da)):
+    for key, size in (
+        ('state_low', ds),
+        ('state_high', ds),
+        ('reward_target', ds),
+        ('reward_state_weights', ds),
+        ('reward_action_weights', da),
+    ):
         n = len(getattr(r, key))
         if n not in (0, size):
             raise ConfigError(f'system.{key} needs {size} numbers (or none), got {n}')
     if len(r.state_low) != len(r.state_high):
         raise ConfigError('system.state_low and system.state_high need the same length')
     if s.topics.joints and tuple(s.topics.joints) != tuple(r.joints):
-        raise ConfigError('system robot takes its joints from system.joints; leave topics.joints empty')
+        raise ConfigError(
+            'system robot takes its joints from system.joints; leave topics.joints empty'
+        )
 
 
 def _check_sizes(s: Setup) -> None:
-    """The keys whose sizes follow the state and action dimensions (a MuJoCo model's are checked when it loads)."""
+    """
+    Return the keys whose sizes follow the state and action dimensions.
+
+    A MuJoCo model's are checked when it loads.
+    """
     if s.system.name == 'mujoco':
         return
     ds, da = _dims(s.system)
     if s.system.name == 'lqr':
         for key, size in (('A', ds * ds), ('B', ds * da), ('Q', ds * ds), ('R', da * da)):
             if len(getattr(s.system, key)) != size:
-                raise ConfigError(f'system.{key} needs {size} numbers (row-major), got {len(getattr(s.system, key))}')
+                raise ConfigError(
+                    f'system.{key} needs {size} numbers (row-major), got'
+                    f' {len(getattr(s.system, key))}'
+                )
     init = s.initial_state
     if init.kind == 'fixed' and len(init.value) % ds:
-        raise ConfigError(f'initial_state.value needs a multiple of {ds} numbers, got {len(init.value)} (or '
-                          'initial_state.kind data: the episode starts of the logged data)')
+        raise ConfigError(
+            f'initial_state.value needs a multiple of {ds} numbers, got {len(init.value)} (or '
+            'initial_state.kind data: the episode starts of the logged data)'
+        )
     if init.kind == 'uniform' and (len(init.low) != ds or len(init.high) != ds):
         raise ConfigError(f'initial_state.low and .high need {ds} numbers each')
     if s.behavior.kind == 'noisy-linear' and len(s.behavior.gain) != ds * da:
-        raise ConfigError(f'behavior.gain needs {ds * da} numbers (action_dim x state_dim), got {len(s.behavior.gain)}')
+        raise ConfigError(
+            f'behavior.gain needs {ds * da} numbers (action_dim x state_dim), got'
+            f' {len(s.behavior.gain)}'
+        )
 
 
 def _check(s: Setup) -> None:
@@ -784,12 +1223,19 @@ def _check(s: Setup) -> None:
         raise ConfigError('mixture.components must be a positive integer or a list of them')
     steps, per_epoch = s.baselines.steps, s.baselines.steps_per_epoch
     if steps > per_epoch and steps % per_epoch:
-        raise ConfigError(f'baselines.steps ({steps}) must be a multiple of baselines.steps_per_epoch ({per_epoch})')
+        raise ConfigError(
+            f'baselines.steps ({steps}) must be a multiple of baselines.steps_per_epoch'
+            f' ({per_epoch})'
+        )
     if len(s.data.grid) != 3:
-        raise ConfigError(f'data.grid needs three sizes (angles, velocities, actions), got {list(s.data.grid)}')
+        raise ConfigError(
+            f'data.grid needs three sizes (angles, velocities, actions), got {list(s.data.grid)}'
+        )
     if s.sim.pace_by and s.sim.max_unrecorded >= s.recorder.queue_depth:
-        raise ConfigError(f'sim.max_unrecorded ({s.sim.max_unrecorded}) must be below recorder.queue_depth '
-                          f'({s.recorder.queue_depth}): a paced sim must never overrun the recorder\'s queue')
+        raise ConfigError(
+            f'sim.max_unrecorded ({s.sim.max_unrecorded}) must be below recorder.queue_depth '
+            f"({s.recorder.queue_depth}): a paced sim must never overrun the recorder's queue"
+        )
     if len(s.gradcheck.gain_std) != len(s.gradcheck.gain_mean):
         raise ConfigError('gradcheck.gain_mean and gradcheck.gain_std need the same length')
 
@@ -819,19 +1265,29 @@ def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
 
 
 def dump_config(setup: Setup) -> str:
-    """The resolved setup as a parameter file that :func:`load_setup` reads back identically."""
+    """
+    Return the resolved setup as a parameter file.
+
+    :func:`load_setup` reads it back identically.
+    """
     return yaml.safe_dump({'/**': {'ros__parameters': setup.to_tree()}}, sort_keys=False)
 
 
 def dump_parameters(setup: Setup) -> str:
-    """The setup as a ROS parameter file (``--params-file``): :func:`dump_config` without empty lists, which ROS
-    cannot type; each dropped key must hold its default, so nothing changes."""
+    """
+    Return the setup as a ROS parameter file (``--params-file``).
+
+    :func:`dump_config` without empty lists, which ROS cannot type; each dropped key must hold its
+    default, so nothing changes.
+    """
     flat, defaults = flatten(setup.to_tree()), flatten(Setup().to_tree())
     empty = [k for k, v in flat.items() if isinstance(v, list) and not v]
     changed = [k for k in empty if defaults.get(k) != []]
     if changed:
-        raise ConfigError(f'config key(s) {", ".join(changed)} are empty lists: ROS parameters cannot hold '
-                          'an empty list, so they cannot be passed to a node')
+        raise ConfigError(
+            f'config key(s) {", ".join(changed)} are empty lists: ROS parameters cannot hold '
+            'an empty list, so they cannot be passed to a node'
+        )
     tree = unflatten({k: v for k, v in flat.items() if k not in empty})
     return yaml.safe_dump({'/**': {'ros__parameters': tree}}, sort_keys=False)
 
@@ -863,18 +1319,30 @@ def _leaves() -> list[tuple[str, Any, dataclasses.Field]]:
 
 
 def key_descriptions() -> dict[str, tuple[str, str]]:
-    """Every dotted key with its one-line description and its choices or range (for descriptors and help)."""
+    """
+    Every dotted key with its one-line description and its choices or range.
+
+    For descriptors and help.
+    """
     return {key: (f.metadata['help'], _range_text(f.metadata)) for key, _, f in _leaves()}
 
 
 def key_types() -> dict[str, Any]:
-    """Every dotted key with its resolved type hint (``bool``, ``int``, ``float``, ``str``, ``tuple[X, ...]`` or
-    ``float | str``): what a node declares each parameter as."""
+    """
+    Return every dotted key with its resolved type hint.
+
+    ``bool``, ``int``, ``float``, ``str``, ``tuple[X, ...]`` or ``float | str``: what a node
+    declares each parameter as.
+    """
     return {key: tp for key, tp, _ in _leaves()}
 
 
 def annotated_yaml(setup: Setup) -> str:
-    """The resolved setup as a parameter file with every key's description and range as a comment."""
+    """
+    Return the resolved setup as a parameter file with descriptions.
+
+    Every key's description and range as a comment.
+    """
     docs = key_descriptions()
     lines = ['/**:', '  ros__parameters:']
 
@@ -886,8 +1354,16 @@ def annotated_yaml(setup: Setup) -> str:
                 lines.append(f'{pad}{f.name}:  # {type(value).__doc__.splitlines()[0]}')
                 walk(value, f'{prefix}{f.name}.', indent + 2)
                 continue
-            text = yaml.safe_dump(list(value) if isinstance(value, tuple) else value, default_flow_style=True,
-                                  width=10_000).strip().removesuffix('...').strip()
+            text = (
+                yaml.safe_dump(
+                    list(value) if isinstance(value, tuple) else value,
+                    default_flow_style=True,
+                    width=10_000,
+                )
+                .strip()
+                .removesuffix('...')
+                .strip()
+            )
             help_, rng = docs[f'{prefix}{f.name}']
             lines.append(f"{pad}{f.name}: {text}  # {help_}{f' [{rng}]' if rng else ''}")
     walk(setup, '', 4)
@@ -895,7 +1371,11 @@ def annotated_yaml(setup: Setup) -> str:
 
 
 def packaged_config(name: str) -> Path:
-    """A config file shipped with the package: share/poem_ros/config (colcon) or the source tree's."""
+    """
+    Return a config file shipped with the package.
+
+    share/poem_ros/config (colcon) or the source tree's.
+    """
     try:
         from ament_index_python.packages import get_package_share_directory
         share = Path(get_package_share_directory('poem_ros')) / 'config' / name

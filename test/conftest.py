@@ -1,4 +1,5 @@
-"""Shared fixtures. ROS discovery stays on this host, on a per-run domain.
+"""
+Shared fixtures. ROS discovery stays on this host, on a per-run domain.
 
 The environment is set at import time, before any test module imports rclpy; rclpy itself is
 imported lazily inside the fixtures, so tests that do not use ROS never load it.
@@ -18,7 +19,7 @@ from ros_helpers import spin_until  # noqa: E402,F401  (re-exported for convenie
 
 @pytest.fixture
 def ros_context():
-    """A fresh, initialised rclpy Context per test; shut down afterwards."""
+    """Yield a fresh, initialised rclpy Context per test; shut down afterwards."""
     import rclpy
     from rclpy.context import Context
 
@@ -32,7 +33,11 @@ def ros_context():
 
 @pytest.fixture
 def executor(ros_context):
-    """A SingleThreadedExecutor bound to `ros_context`; its nodes are closed and destroyed afterwards."""
+    """
+    Yield a SingleThreadedExecutor bound to `ros_context`.
+
+    Its nodes are closed and destroyed afterwards.
+    """
     from rclpy.executors import SingleThreadedExecutor
 
     ex = SingleThreadedExecutor(context=ros_context)

@@ -1,14 +1,16 @@
-"""Helpers for node tests (importable as `node_helpers`): parameters from a config tree, actor files, the counts a
-node's ``~/status`` reports."""
+"""
+Helpers for node tests (importable as `node_helpers`).
+
+Parameters from a config tree, actor files, the counts a node's ``~/status`` reports.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from poem_ros.settings import flatten
+import torch
 
 
 def params(tree: dict[str, Any]) -> list[Any]:
@@ -18,32 +20,58 @@ def params(tree: dict[str, Any]) -> list[Any]:
 
 
 def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0) -> Path:
-    """A run directory with u = limit·tanh(K s / limit) as actor.pt2 and its weights-only actor.state.pt (what a
-    policy server accepts when the path is announced)."""
-    from poem_ros.core.policies import LinearActor, export_actor, save_state
-    from poem_ros.core.representation import StateMap, Standardizer
+    """
+    Return a run directory with u = limit·tanh(K s / limit) as its actor.
+
+    actor.pt2 and its weights-only actor.state.pt: what a policy server accepts when the path is
+    announced.
+    """
+    from poem_ros.core.policies import export_actor, LinearActor, save_state
+    from poem_ros.core.representation import Standardizer, StateMap
     run.mkdir(parents=True)
-    actor = LinearActor(2, 1, 'full', torch.tensor([gain], dtype=torch.float64), torch.tensor([limit]))
-    spec = {'kind': 'linear', 'state_dim': 2, 'action_dim': 1, 'hidden': [], 'activation': 'relu', 'limit': [limit],
-            'structure': 'full', 'init_gain': list(gain)}
-    save_state(actor, spec, StateMap(2, (0,)), Standardizer(torch.zeros(3), torch.ones(3)), run / 'actor.state.pt')
+    actor = LinearActor(
+        2, 1, 'full', torch.tensor([gain], dtype=torch.float64), torch.tensor([limit])
+    )
+    spec = {
+        'kind': 'linear',
+        'state_dim': 2,
+        'action_dim': 1,
+        'hidden': [],
+        'activation': 'relu',
+        'limit': [limit],
+        'structure': 'full',
+        'init_gain': list(gain),
+    }
+    save_state(
+        actor,
+        spec,
+        StateMap(2, (0,)),
+        Standardizer(torch.zeros(3), torch.ones(3)),
+        run / 'actor.state.pt',
+    )
     export_actor(actor, 2, run / 'actor.pt2')
     return run
 
 
 def linear_pendulum_actor(path: Path, gain: list[float], limit: float = 2.0) -> Path:
     """Export u = limit·tanh(K s / limit) for the pendulum as actor.pt2."""
-    from poem_ros.core.policies import LinearActor, export_actor
-    actor = LinearActor(2, 1, 'full', torch.tensor([gain], dtype=torch.float64), torch.tensor([limit]))
+    from poem_ros.core.policies import export_actor, LinearActor
+
+    actor = LinearActor(
+        2, 1, 'full', torch.tensor([gain], dtype=torch.float64), torch.tensor([limit])
+    )
     export_actor(actor, 2, path)
     return path
 
 
 def status_counts(node: Any, topic: str) -> dict[str, int]:
-    """A dict kept up to date with the per-topic counts of the latched ``~/status`` on ``topic`` (a recorder's
-    written counts, a sim's published ones), for waiting on evidence instead of on a timer."""
-    from diagnostic_msgs.msg import DiagnosticArray
+    """
+    Return a dict kept up to date with the per-topic counts of a latched ``~/status``.
 
+    The counts on ``topic`` (a recorder's written counts, a sim's published ones), for waiting on
+    evidence instead of on a timer.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
     from poem_ros.nodes.runtime import latched, status_values
     counts: dict[str, int] = {}
 
@@ -54,5 +82,9 @@ def status_counts(node: Any, topic: str) -> dict[str, int]:
 
 
 def exported(path: Path) -> torch.nn.Module:
-    """An actor.pt2 loaded as any tool loads it (torch.export, no project code): the portable export under test."""
+    """
+    Return an actor.pt2 loaded as any tool loads it (torch.export, no project code).
+
+    The portable export under test.
+    """
     return torch.export.load(str(path)).module()

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 from typing import Any
 
 from poem_ros.bags import write_bag
@@ -30,23 +30,39 @@ SMALL = """\
 ENV = {**os.environ, 'RAY_USAGE_STATS_ENABLED': '0', 'PYTHONUNBUFFERED': '1'}
 
 
-def make_sweep(root: Path, variants: str = '  k3: {mixture.components: [3]}\n  k4: {mixture.components: [4]}\n',
-               seeds: str = '[0, 1]') -> Path:
-    """A grid bag, a config and a spec (two variants × two seeds unless told) in ``root``; returns the spec."""
+def make_sweep(
+    root: Path,
+    variants: str = '  k3: {mixture.components: [3]}\n  k4: {mixture.components: [4]}\n',
+    seeds: str = '[0, 1]',
+) -> Path:
+    """
+    Return a grid bag, a config and a spec (two variants × two seeds unless told) in ``root``.
+
+    Returns the spec.
+    """
     root.mkdir(parents=True, exist_ok=True)
     (root / 'small.yaml').write_text(SMALL)
     cfg = load_setup(root / 'small.yaml')
     write_bag(root / 'grid', generate(cfg, grid=(8, 8, 3), seed=0), cfg)
     spec = root / 'spec.yaml'
-    spec.write_text(f'datasets: {{grid: grid}}\nmethods: [poem]\nseeds: {seeds}\nconfig: small.yaml\n'
-                    f'iterations: 3\nvariants:\n{variants}')
+    spec.write_text(
+        f'datasets: {{grid: grid}}\nmethods: [poem]\nseeds: {seeds}\nconfig: small.yaml\n'
+        f'iterations: 3\nvariants:\n{variants}'
+    )
     return spec
 
 
 def poem(cwd: Path, *args: object, timeout: float = 400) -> subprocess.CompletedProcess[str]:
     """`python -m poem_ros.cli.main ARGS` in cwd, output captured."""
-    return subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)], cwd=cwd, env=ENV,
-                          capture_output=True, text=True, timeout=timeout, check=False)
+    return subprocess.run(
+        [sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)],
+        cwd=cwd,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
 def scores(out: Path) -> dict[tuple[str, str, int], Any]:

@@ -1,9 +1,13 @@
-"""The README's Python API example runs as written (from a directory holding the shipped config/)."""
+"""
+The README's Python API example runs as written.
+
+From a directory holding the shipped config/.
+"""
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
+import re
 
 import numpy as np
 
@@ -11,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _example() -> str:
-    """The python block of the README's 'Python API' section."""
+    """Return the python block of the README's 'Python API' section."""
     section = (ROOT / 'README.md').read_text().split('## Python API', 1)[1]
     return re.search(r'```python\n(.*?)```', section, re.S).group(1)
 

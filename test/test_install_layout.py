@@ -1,14 +1,18 @@
-"""`colcon build` gives the layout `ros2 run poem_ros <exe>` needs (ros2cli has no PyPI wheel, so
-its lookup is repeated here: ament index marker -> prefix -> executable in lib/poem_ros)."""
+"""
+`colcon build` gives the layout `ros2 run poem_ros <exe>` needs.
+
+ros2cli has no PyPI wheel, so its lookup is repeated here: ament index marker -> prefix ->
+executable in lib/poem_ros.
+"""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import re
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -62,7 +66,10 @@ def test_config_files_installed(install_prefix):
 def test_launch_files_installed(install_prefix):
     src = sorted(p.name for p in (ROOT / 'launch').glob('*.launch.py'))
     assert src, 'launch/ has no *.launch.py files'
-    assert sorted(p.name for p in (install_prefix / 'share' / PKG / 'launch').glob('*.launch.py')) == src
+    assert (
+        sorted(p.name for p in (install_prefix / 'share' / PKG / 'launch').glob('*.launch.py'))
+        == src
+    )
 
 
 @pytest.mark.parametrize('name', ['pendulum.yaml', 'lqr.yaml'])
@@ -92,12 +99,25 @@ def test_poem_help_runs_from_install(install_prefix):
     site = next((install_prefix / 'lib').glob('python3*/site-packages'))
     assert (site / PKG / '__init__.py').is_file()
     env = dict(os.environ, AMENT_PREFIX_PATH=str(install_prefix), PYTHONPATH=str(site))
-    probe = subprocess.run([sys.executable, '-c', 'import poem_ros; print(poem_ros.__file__)'],
-                           env=env, cwd=install_prefix, capture_output=True, text=True, timeout=120)
+    probe = subprocess.run(
+        [sys.executable, '-c', 'import poem_ros; print(poem_ros.__file__)'],
+        env=env,
+        cwd=install_prefix,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert probe.returncode == 0, probe.stderr
     assert Path(probe.stdout.strip()).is_relative_to(site), probe.stdout  # the installed copy
-    proc = subprocess.run([str(install_prefix / 'lib' / PKG / 'poem'), '--help'], env=env, cwd=install_prefix,
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(install_prefix / 'lib' / PKG / 'poem'), '--help'],
+        env=env,
+        cwd=install_prefix,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert 'usage: poem' in proc.stdout
 
@@ -107,14 +127,32 @@ NODES = [e for e in EXES if e != 'poem']
 
 @pytest.mark.parametrize('exe', NODES)
 def test_node_executables_start_from_install(install_prefix, exe):
-    """Each node answers --help, and with a misspelt parameter stops with the valid keys (status 2)."""
+    """
+    Each node answers --help, and with a misspelt parameter stops with the valid keys.
+
+    Status 2.
+    """
     site = next((install_prefix / 'lib').glob('python3*/site-packages'))
     env = dict(os.environ, AMENT_PREFIX_PATH=str(install_prefix), PYTHONPATH=str(site))
     path = str(install_prefix / 'lib' / PKG / exe)
-    helped = subprocess.run([path, '--help'], env=env, cwd=install_prefix, stdin=subprocess.DEVNULL,
-                            capture_output=True, text=True, timeout=120)
+    helped = subprocess.run(
+        [path, '--help'],
+        env=env,
+        cwd=install_prefix,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert helped.returncode == 0 and '--params-file' in helped.stdout, helped.stderr
-    bad = subprocess.run([path, '--ros-args', '-p', 'sim.modee:=lockstep'], env=env, cwd=install_prefix,
-                         stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [path, '--ros-args', '-p', 'sim.modee:=lockstep'],
+        env=env,
+        cwd=install_prefix,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2, bad.stderr
     assert "unknown config key 'sim.modee'" in bad.stderr and 'lockstep_timeout' in bad.stderr

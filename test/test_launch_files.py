@@ -1,18 +1,21 @@
-"""Every launch file, imported against a minimal stand-in of launch/launch_ros (no wheel exists for them): each node
-is a poem_ros executable, reads a parameter file that exists and loads, and takes only config keys."""
+"""
+Every launch file, imported against a minimal stand-in of launch/launch_ros.
+
+No wheel exists for them. Each node is a poem_ros executable, reads a parameter file that exists
+and loads, and takes only config keys.
+"""
 
 from __future__ import annotations
 
 import importlib.util
+from pathlib import Path
 import re
 import sys
 import types
-from pathlib import Path
 from typing import Any
 
-import pytest
-
 from poem_ros.settings import key_descriptions, load_setup
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH_FILES = sorted((ROOT / 'launch').glob('*.launch.py'))
@@ -43,11 +46,19 @@ class PathJoinSubstitution(_Recorded):
 
 
 class FindPackageShare(_Recorded):
-    """launch_ros.substitutions.FindPackageShare(package): share/<package>, the source tree here."""
+    """
+    Stand-in for launch_ros.substitutions.FindPackageShare(package).
+
+    It gives share/<package>: the source tree here.
+    """
 
 
 class Node(_Recorded):
-    """launch_ros.actions.Node(package=, executable=, name=, namespace=, parameters=, remappings=, ...)."""
+    """
+    Stand-in for launch_ros.actions.Node.
+
+    It records package=, executable=, name=, namespace=, parameters=, remappings= and the rest.
+    """
 
 
 def _stand_in(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -65,7 +76,11 @@ def _stand_in(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _resolve(value: Any, arguments: dict[str, Any]) -> Any:
-    """A substitution as the text it stands for: arguments by their defaults, the package share as the source."""
+    """
+    Return a substitution as the text it stands for.
+
+    Arguments by their defaults, the package share as the source.
+    """
     if isinstance(value, LaunchConfiguration):
         return _resolve(arguments[value.args[0]], arguments)
     if isinstance(value, PathJoinSubstitution):
@@ -77,7 +92,7 @@ def _resolve(value: Any, arguments: dict[str, Any]) -> Any:
 
 
 def _description(path: Path, monkeypatch: pytest.MonkeyPatch) -> LaunchDescription:
-    """Import one launch file and call its generate_launch_description()."""
+    """Import one launch file and call its launch description function."""
     _stand_in(monkeypatch)
     spec = importlib.util.spec_from_file_location(path.stem.replace('.', '_'), path)
     module = importlib.util.module_from_spec(spec)
@@ -86,15 +101,25 @@ def _description(path: Path, monkeypatch: pytest.MonkeyPatch) -> LaunchDescripti
 
 
 def test_there_are_launch_files_for_record_learn_serve_and_the_closed_loop() -> None:
-    assert {p.name for p in LAUNCH_FILES} >= {'record.launch.py', 'learn.launch.py', 'serve.launch.py',
-                                              'closed_loop.launch.py'}
+    assert (
+        {p.name for p in LAUNCH_FILES}
+        >= {'record.launch.py', 'learn.launch.py', 'serve.launch.py', 'closed_loop.launch.py'}
+    )
 
 
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
-def test_every_node_of_a_launch_file_exists_and_reads_a_real_parameter_file(path: Path, monkeypatch) -> None:
+def test_every_node_of_a_launch_file_exists_and_reads_a_real_parameter_file(
+    path: Path, monkeypatch
+) -> None:
     entities = _description(path, monkeypatch).args[0]
-    arguments = {e.args[0]: e.kwargs.get('default_value', '') for e in entities if isinstance(e, DeclareLaunchArgument)}
-    assert all(e.kwargs.get('description') for e in entities if isinstance(e, DeclareLaunchArgument))
+    arguments = {
+        e.args[0]: e.kwargs.get('default_value', '')
+        for e in entities
+        if isinstance(e, DeclareLaunchArgument)
+    }
+    assert all(
+        e.kwargs.get('description') for e in entities if isinstance(e, DeclareLaunchArgument)
+    )
     nodes = [e for e in entities if isinstance(e, Node)]
     assert nodes
     keys = set(key_descriptions())
@@ -103,7 +128,12 @@ def test_every_node_of_a_launch_file_exists_and_reads_a_real_parameter_file(path
         assert kw['package'] == 'poem_ros' and kw['executable'] in EXES, kw
         files = [_resolve(p, arguments) for p in kw['parameters'] if not isinstance(p, dict)]
         assert files and all(Path(f).is_file() for f in files), files
-        overrides = {k: _resolve(v, arguments) for p in kw['parameters'] if isinstance(p, dict) for k, v in p.items()}
+        overrides = {
+            k: _resolve(v, arguments)
+            for p in kw['parameters']
+            if isinstance(p, dict)
+            for k, v in p.items()
+        }
         assert set(overrides) <= keys, set(overrides) - keys
         load_setup(files[0], node=kw['name'])
         for source, _ in kw.get('remappings', []):

@@ -1,22 +1,42 @@
-"""package.xml names what the package imports: every third-party import under poem_ros/ maps to an exec_depend."""
+"""
+package.xml names what the package imports.
+
+Every third-party import under poem_ros/ maps to an exec_depend.
+"""
 
 from __future__ import annotations
 
 import ast
+from pathlib import Path
 import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-ROSDEP = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
-          'matplotlib': 'python3-matplotlib', 'sklearn': 'python3-sklearn', 'tqdm': 'python3-tqdm',
-          'torch': 'python3-pytorch-pip', 'rosbags': 'python3-rosbags-pip', 'gymnasium': 'python3-gymnasium-pip',
-          'backports': 'python3-rosbags-pip'}
-"""Python module -> rosdep key (backports.zstd is what rosbags decompresses with; it comes with rosbags)."""
+ROSDEP = {
+    'numpy': 'python3-numpy',
+    'scipy': 'python3-scipy',
+    'yaml': 'python3-yaml',
+    'matplotlib': 'python3-matplotlib',
+    'sklearn': 'python3-sklearn',
+    'tqdm': 'python3-tqdm',
+    'torch': 'python3-pytorch-pip',
+    'rosbags': 'python3-rosbags-pip',
+    'gymnasium': 'python3-gymnasium-pip',
+    'backports': 'python3-rosbags-pip',
+}
+"""Python module -> rosdep key (backports.zstd is what rosbags decompresses with; it comes with
+rosbags)."""
 
-EXTRAS = {'d3rlpy': 'baselines', 'structlog': 'baselines', 'mujoco': 'mujoco', 'ray': 'scale', 'minari': 'minari'}
-"""Modules of an optional extra of setup.py (imported only where that extra is used; structlog comes with d3rlpy)."""
+EXTRAS = {
+    'd3rlpy': 'baselines',
+    'structlog': 'baselines',
+    'mujoco': 'mujoco',
+    'ray': 'scale',
+    'minari': 'minari',
+}
+"""Modules of an optional extra of setup.py (imported only where that extra is used; structlog
+comes with d3rlpy)."""
 
 
 def _imports() -> set[str]:
@@ -33,9 +53,13 @@ def _imports() -> set[str]:
 
 def test_every_third_party_import_is_an_exec_depend() -> None:
     depends = {e.text for e in ET.parse(ROOT / 'package.xml').getroot().iter('exec_depend')}
-    third_party = _imports() - set(sys.stdlib_module_names) - {'poem_ros', 'compression'}  # compression: 3.14's zstd
+    third_party = (
+        _imports() - set(sys.stdlib_module_names) - {'poem_ros', 'compression'}
+    )  # compression: 3.14's zstd
     ros = {m for m in third_party if m not in ROSDEP and m not in EXTRAS}
-    missing = sorted({ROSDEP[m] for m in third_party if m in ROSDEP} - depends) + sorted(ros - depends)
+    missing = sorted({ROSDEP[m] for m in third_party if m in ROSDEP} - depends) + sorted(
+        ros - depends
+    )
     assert not missing, f'package.xml lacks exec_depend(s) {missing}'
     setup = (ROOT / 'setup.py').read_text()
     assert all(f"'{extra}'" in setup for extra in {EXTRAS[m] for m in third_party if m in EXTRAS})

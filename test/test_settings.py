@@ -1,15 +1,17 @@
-"""The typed settings: types, ranges, choices, cross-key checks, duplicates, the commented dump; every shipped file
-loads."""
+"""
+The typed settings: types, ranges, choices, cross-key checks, duplicates, the commented dump.
+
+Every shipped file loads.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
 from poem_ros.errors import ConfigError
-from poem_ros.settings import (METHODS, SYSTEMS, BaselineSettings, Setup, annotated_yaml, key_descriptions, load_setup,
-                               setup_from_text)
+from poem_ros.settings import (annotated_yaml, BaselineSettings, key_descriptions, load_setup,
+                               METHODS, Setup, setup_from_text, SYSTEMS)
+import pytest
 
 SHIPPED = sorted((Path(__file__).resolve().parents[1] / 'config').glob('*.yaml'))
 
@@ -24,14 +26,29 @@ def test_every_method_is_accepted(method: str) -> None:
     assert load_setup(None, overrides={'method': method}).method == method
 
 
-@pytest.mark.parametrize('over, fragment', [
-    ({'method': 'sac'}, "'method' must be one of poem, nopg, semi, averager, td3bc, iql, cql, bc, got 'sac'"),
-    ({'baselines': {'steps': 1500, 'steps_per_epoch': 1000}}, 'must be a multiple of baselines.steps_per_epoch'),
-    ({'baselines': {'steps': 0}}, 'at least 1'),
-    ({'mixture': {'select_k': 'aic'}}, "'mixture.select_k' must be one of bic, dp"),
-    ({'mixture': {'reward_experts': 'quadratic'}}, "'mixture.reward_experts' must be one of linear, state, constant"),
-    ({'guard': {'ensemble_data': 'jackknife'}}, "'guard.ensemble_data' must be one of seeds, bootstrap"),
-])
+@pytest.mark.parametrize(
+    'over, fragment',
+    [
+        (
+            {'method': 'sac'},
+            "'method' must be one of poem, nopg, semi, averager, td3bc, iql, cql, bc, got 'sac'",
+        ),
+        (
+            {'baselines': {'steps': 1500, 'steps_per_epoch': 1000}},
+            'must be a multiple of baselines.steps_per_epoch',
+        ),
+        ({'baselines': {'steps': 0}}, 'at least 1'),
+        ({'mixture': {'select_k': 'aic'}}, "'mixture.select_k' must be one of bic, dp"),
+        (
+            {'mixture': {'reward_experts': 'quadratic'}},
+            "'mixture.reward_experts' must be one of linear, state, constant",
+        ),
+        (
+            {'guard': {'ensemble_data': 'jackknife'}},
+            "'guard.ensemble_data' must be one of seeds, bootstrap",
+        ),
+    ],
+)
 def test_inconsistent_settings_are_refused(over: dict, fragment: str) -> None:
     with pytest.raises(ConfigError) as err:
         load_setup(None, overrides=over)
@@ -39,22 +56,33 @@ def test_inconsistent_settings_are_refused(over: dict, fragment: str) -> None:
 
 
 def test_fewer_baseline_steps_than_an_epoch_is_one_short_epoch() -> None:
-    assert load_setup(None, overrides={'baselines': {'steps': 20}}).baselines == BaselineSettings(20, 1000)
+    assert load_setup(None, overrides={'baselines': {'steps': 20}}).baselines == BaselineSettings(
+        20, 1000
+    )
 
 
-@pytest.mark.parametrize('over, fragment', [
-    ({'system': {'max_torque': -2.0}}, "'system.max_torque' must be above 0"),
-    ({'system': {'dt': 0.0}}, "'system.dt' must be above 0"),
-    ({'optimizer': {'iterations': -5}}, "'optimizer.iterations' must be at least 1"),
-    ({'policy': {'hidden': [-5]}}, "'policy.hidden' must be at least 1"),
-    ({'transition': {'samples': 0}}, "'transition.samples' must be at least 1"),
-    ({'guard': {'ensemble': -3}}, "'guard.ensemble' must be at least 1"),
-    ({'gamma': 1.0}, "'gamma' must be below 1"),
-    ({'transition': {'integral': 'simpson'}}, "'transition.integral' must be one of mc, crn"),
-    ({'system': {'dt': 'fast'}}, "'system.dt' must be a number"),
-    ({'mixture': {'components': [10, 'k']}}, "'mixture.components' must be a list of integers"),
-    ({'guard': {'ensembel': 2}}, "unknown config key 'guard.ensembel' (guard takes: density_quantile"),
-])
+@pytest.mark.parametrize(
+    'over, fragment',
+    [
+        ({'system': {'max_torque': -2.0}}, "'system.max_torque' must be above 0"),
+        ({'system': {'dt': 0.0}}, "'system.dt' must be above 0"),
+        ({'optimizer': {'iterations': -5}}, "'optimizer.iterations' must be at least 1"),
+        ({'policy': {'hidden': [-5]}}, "'policy.hidden' must be at least 1"),
+        ({'transition': {'samples': 0}}, "'transition.samples' must be at least 1"),
+        ({'guard': {'ensemble': -3}}, "'guard.ensemble' must be at least 1"),
+        ({'gamma': 1.0}, "'gamma' must be below 1"),
+        ({'transition': {'integral': 'simpson'}}, "'transition.integral' must be one of mc, crn"),
+        ({'system': {'dt': 'fast'}}, "'system.dt' must be a number"),
+        (
+            {'mixture': {'components': [10, 'k']}},
+            "'mixture.components' must be a list of integers",
+        ),
+        (
+            {'guard': {'ensembel': 2}},
+            "unknown config key 'guard.ensembel' (guard takes: density_quantile",
+        ),
+    ],
+)
 def test_out_of_range_and_ill_typed_values_are_one_line_errors(over: dict, fragment: str) -> None:
     with pytest.raises(ConfigError) as err:
         load_setup(None, overrides=over)
@@ -65,7 +93,10 @@ def test_a_key_given_twice_is_refused_not_silently_the_last() -> None:
     text = '/**:\n  ros__parameters:\n    gamma: 0.9\n    gamma: 0.5\n'
     with pytest.raises(ConfigError, match="key 'gamma' is given twice"):
         setup_from_text(text, 'twice.yaml')
-    sections = '/**:\n  ros__parameters:\n    guard:\n      ensemble: 2\n    guard:\n      pessimism: 1.0\n'
+    sections = (
+        '/**:\n  ros__parameters:\n    guard:\n      ensemble: 2\n    guard:\n      pessimism:'
+        ' 1.0\n'
+    )
     with pytest.raises(ConfigError, match="key 'guard' is given twice"):
         setup_from_text(sections, 'twice.yaml')
 
@@ -79,7 +110,10 @@ def test_a_setup_is_immutable_and_override_checks_again() -> None:
     setup = load_setup(None)
     with pytest.raises(AttributeError):
         setup.gamma = 0.5  # type: ignore[misc]
-    assert setup.override({'guard': {'ensemble': 3}}).guard.ensemble == 3 and setup.guard.ensemble == 1
+    assert (
+        setup.override({'guard': {'ensemble': 3}}).guard.ensemble == 3
+        and setup.guard.ensemble == 1
+    )
     with pytest.raises(ConfigError, match='guard.ensemble'):
         setup.override({'guard': {'ensemble': 0}})
 
@@ -90,8 +124,14 @@ def test_the_commented_dump_reads_back_to_the_same_setup(path: Path) -> None:
     text = annotated_yaml(setup)
     assert setup_from_text(text) == setup
     described = key_descriptions()
-    assert len(described) == sum(1 for line in text.splitlines() if ': ' in line and '#' in line
-                                 and not line.rstrip().endswith(':') and not line.split('#')[0].rstrip().endswith(':'))
+    assert len(described) == sum(
+        1
+        for line in text.splitlines()
+        if ': ' in line
+        and '#' in line
+        and not line.rstrip().endswith(':')
+        and not line.split('#')[0].rstrip().endswith(':')
+    )
     assert all(help_ for help_, _ in described.values())
 
 

@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-from poem_ros.bags.align import StateStream, Stream, align
-from poem_ros.errors import BagError
-from poem_ros.bags.layout import (
-    COMMAND_TYPE,
-    EPISODE_TYPE,
-    JOINT_STATE_TYPE,
-    REWARD_TYPE,
-    EpisodeEvent,
-    StateSpec,
-    TopicNames,
-    joint_state_fields,
-    state_from_joint_state,
-    state_spec,
-    topic_names,
-)
+from poem_ros.bags.align import align, StateStream, Stream
+from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, EpisodeEvent, joint_state_fields,
+                                  JOINT_STATE_TYPE, REWARD_TYPE, state_from_joint_state,
+                                  state_spec, StateSpec, topic_names, TopicNames)
 from poem_ros.bags.reader import bag_custom_data, bag_info, read_bag, read_transitions
-from poem_ros.bags.writer import CONFIG_KEY, BagStats, BagWriter, write_bag
+from poem_ros.bags.writer import BagStats, BagWriter, CONFIG_KEY, write_bag
+from poem_ros.errors import BagError
 
 __all__ = [
     'COMMAND_TYPE',

@@ -1,4 +1,5 @@
-"""Topics -> transitions: episodes, actions and rewards from time-ordered per-topic arrays.
+"""
+Topics -> transitions: episodes, actions and rewards from time-ordered per-topic arrays.
 
 Transition k of an episode is (s_k, a_k, r_k, s_{k+1}) with a_k = the effort carried by state
 k+1 (the action applied over the step that led there) and r_k = its step's reward message
@@ -15,10 +16,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.bags.layout import EpisodeEvent
 from poem_ros.bags.resample import resample
-from poem_ros.bags.streams import Rows, StateStream, Stream, stack_rows
+from poem_ros.bags.streams import Rows, stack_rows, StateStream, Stream
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import make_system
 
@@ -30,7 +30,8 @@ __all__ = ['Rows', 'StateStream', 'Stream', 'align', 'episode_sync']
 
 _GAP_FACTOR = 3.0
 _AGREE = 0.9
-"""action_source auto: the share of states whose effort equals the clipped command for the effort to be the action."""
+"""action_source auto: the share of states whose effort equals the clipped command for the effort
+to be the action."""
 
 # Segment end kinds: bit 1 = terminated, bit 2 = truncated, 0 = no end event seen.
 _TERM, _TRUNC = 1, 2
@@ -72,8 +73,13 @@ class _Problems:
         return [f'{n} x {kind}' for kind, n in self.counts.items()]
 
 
-def _heuristic_segments(stamps: np.ndarray, has_effort: np.ndarray, state_ok: np.ndarray,
-                        split_on_effort: bool, problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
+def _heuristic_segments(
+    stamps: np.ndarray,
+    has_effort: np.ndarray,
+    state_ok: np.ndarray,
+    split_on_effort: bool,
+    problems: _Problems,
+) -> tuple[np.ndarray, np.ndarray]:
     """Episodes without an episode topic: a new one at an empty effort or a stamp jump/reversal."""
     m = stamps.size
     diff = np.diff(stamps)
@@ -95,9 +101,15 @@ def _heuristic_segments(stamps: np.ndarray, has_effort: np.ndarray, state_ok: np
     return seg, end_kind
 
 
-def _event_segments(times: np.ndarray, events: Stream, problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
-    """Episodes from START / TERMINATED / TRUNCATED events, each matched to the last state logged
-    at or before it; states outside every episode get segment -1."""
+def _event_segments(
+    times: np.ndarray, events: Stream, problems: _Problems
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Episodes from START / TERMINATED / TRUNCATED events.
+
+    Each matched to the last state logged at or before it; states outside every episode get segment
+    -1.
+    """
     m = times.size
     seg = np.full(m, -1, dtype=np.int64)
     order = _time_order(events.times)
@@ -107,7 +119,11 @@ def _event_segments(times: np.ndarray, events: Stream, problems: _Problems) -> t
     bounds: list[list[int]] = []
     open_ep: list[int] | None = None
     for k in range(et.size):
-        if lengths[k] != 2 or not np.isfinite(ev[k]).all() or int(ev[k, 1]) not in set(EpisodeEvent):
+        if (
+            lengths[k] != 2
+            or not np.isfinite(ev[k]).all()
+            or int(ev[k, 1]) not in set(EpisodeEvent)
+        ):
             problems.add('malformed episode message(s) (ignored)')
             continue
         ep_id, event, j = int(ev[k, 0]), EpisodeEvent(int(ev[k, 1])), int(at[k])
@@ -151,7 +167,8 @@ def _nearest_state(times: np.ndarray, rt: np.ndarray) -> np.ndarray:
 
 def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
                    problems: _Problems) -> tuple[np.ndarray, np.ndarray]:
-    """Per consecutive state pair (k, k+1), its reward and whether exactly one was found.
+    """
+    Per consecutive state pair (k, k+1), its reward and whether exactly one was found.
 
     Each step publishes one reward with the state it reached, and one publisher's messages keep
     their order, but topics are logged in arrival order, which varies: a reward may be logged
@@ -178,8 +195,10 @@ def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
         target = reached
     else:
         if rt.size:
-            problems.add('reward(s) not matched in order to the reached states (matched by nearest time)',
-                         int(rt.size))
+            problems.add(
+                'reward(s) not matched in order to the reached states (matched by nearest time)',
+                int(rt.size),
+            )
         target = _nearest_state(times, rt)
     pair = target - 1
     use = pair >= 0
@@ -191,7 +210,7 @@ def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
 
 
 def _empty(ds: int, da: int) -> Transitions:
-    """A batch with no transitions of the given dimensions."""
+    """Return a batch with no transitions of the given dimensions."""
     z = np.zeros(0)
     return Transitions(np.zeros((0, ds)), np.zeros((0, da)), z, np.zeros((0, ds)),
                        z.astype(bool), z.astype(bool), z.astype(np.int64))
@@ -207,14 +226,23 @@ def _state_ok(x: np.ndarray, defects: np.ndarray, problems: _Problems) -> np.nda
     return (defects == '') & finite
 
 
-def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, commands: Stream | None,
-             system: System, source: str, problems: _Problems) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Per state, the action that led to it and whether it is usable; True when from commands.
+def _actions(
+    times: np.ndarray,
+    efforts: np.ndarray,
+    lengths: np.ndarray,
+    commands: Stream | None,
+    system: System,
+    source: str,
+    problems: _Problems,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """
+    Per state, the action that led to it and whether it is usable; True when from commands.
 
-    topics.action_source picks the joint_states effort or the last command before each state; 'auto' takes
-    the effort where it equals the clipped commands on most states (a sim reporting what it applied, exactly
-    stamped; the command as sent or as clipped to the limits), else the commands (measured effort is gravity and
-    friction too, not the action), and says which source it ignored where that held anything else.
+    topics.action_source picks the joint_states effort or the last command before each state;
+    'auto' takes the effort where it equals the clipped commands on most states (a sim reporting
+    what it applied, exactly stamped; the command as sent or as clipped to the limits), else the
+    commands (measured effort is gravity and friction too, not the action), and says which source
+    it ignored where that held anything else.
     """
     da = system.action_dim
     have_effort = bool((lengths > 0).any())
@@ -228,23 +256,32 @@ def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, comman
             sent = np.where(both[:, None], zoh, 0.0)
             tol = 1e-6 * (1.0 + np.abs(efforts))
             applied = system.clip_actions(sent)
-            agree = both & np.all((np.abs(efforts - sent) <= tol) | (np.abs(efforts - applied) <= tol), axis=1)
+            agree = both & np.all(
+                (np.abs(efforts - sent) <= tol) | (np.abs(efforts - applied) <= tol), axis=1
+            )
             share = float(agree.sum() / max(int(both.sum()), 1))
             if share < _AGREE:
                 source = 'commands'
-                problems.add(f'joint_states effort ignored: it differs from the commands on {1 - share:.0%} of '
-                             'the states (measured effort); actions from the commands topic')
+                problems.add(
+                    f'joint_states effort ignored: it differs from the commands on {1 - share:.0%}'
+                    ' of the states (measured effort); actions from the commands topic'
+                )
     elif source == 'commands' and have_effort:
         problems.add('joint_states effort ignored (topics.action_source commands)')
     elif source == 'effort' and have_commands:
         problems.add('commands topic ignored (topics.action_source effort)')
     if source == 'commands':
         if not have_commands:
-            problems.add('no commands topic messages: no actions (topics.action_source needs them)')
+            problems.add(
+                'no commands topic messages: no actions (topics.action_source needs them)'
+            )
             return np.full((times.size, da), np.nan), np.zeros(times.size, dtype=bool), True
         actions, ok = _zoh_actions(times, commands, da)
         if not have_effort:
-            problems.add('joint_states carry no effort: actions taken from the last command before each state')
+            problems.add(
+                'joint_states carry no effort: actions taken from the last command before each'
+                ' state'
+            )
         return actions, ok, True
     problems.add(f'effort(s) of wrong length (expected {da})',
                  int(np.count_nonzero((lengths > 0) & (lengths != da))))
@@ -254,8 +291,12 @@ def _actions(times: np.ndarray, efforts: np.ndarray, lengths: np.ndarray, comman
 
 def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
            problems: _Problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(terminated, truncated, episode) of the kept pairs k: an episode is a run of consecutive
-    pairs; its end takes the segment's end event, or truncated where bad data cut it short."""
+    """
+    (terminated, truncated, episode) of the kept pairs k.
+
+    An episode is a run of consecutive pairs; its end takes the segment's end event, or truncated
+    where bad data cut it short.
+    """
     new_run = np.ones(k.size, dtype=bool)
     new_run[1:] = k[1:] != k[:-1] + 1
     last = np.ones(k.size, dtype=bool)
@@ -272,8 +313,11 @@ def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
 
 @dataclass
 class _Timeline:
-    """One bag's states in bag-time order with what alignment decided about each: usable, its action, its episode
-    segment (−1: none)."""
+    """
+    One bag's states in bag-time order with what alignment decided about each.
+
+    usable, its action, its episode segment (−1: none).
+    """
 
     times: np.ndarray
     stamps: np.ndarray
@@ -287,14 +331,30 @@ class _Timeline:
     rewards: Stream | None
 
 
-def _timeline(states: StateStream, cfg: Setup, system: System, rewards: Stream | None, events: Stream | None,
-              commands: Stream | None, problems: _Problems) -> _Timeline | None:
-    """States resampled (data.rate_hz), ordered, checked, with actions and episode segments; None below 2 states."""
+def _timeline(
+    states: StateStream,
+    cfg: Setup,
+    system: System,
+    rewards: Stream | None,
+    events: Stream | None,
+    commands: Stream | None,
+    problems: _Problems,
+) -> _Timeline | None:
+    """
+    States resampled (data.rate_hz), ordered, checked, with actions and episode segments.
+
+    None below 2 states.
+    """
     ds, da = system.state_dim, system.action_dim
     if cfg.data.rate_hz > 0:
-        states, rewards, stale = resample(states, rewards, cfg.data.rate_hz, int(cfg.topics.joint_max_age * 1e9), da)
-        problems.add(f'data.rate_hz {cfg.data.rate_hz:g} tick(s) without a state within topics.joint_max_age '
-                     '(unusable)', stale)
+        states, rewards, stale = resample(
+            states, rewards, cfg.data.rate_hz, int(cfg.topics.joint_max_age * 1e9), da
+        )
+        problems.add(
+            f'data.rate_hz {cfg.data.rate_hz:g} tick(s) without a state within'
+            ' topics.joint_max_age (unusable)',
+            stale,
+        )
     order = _time_order(states.times)
     times = np.asarray(states.times, np.int64)[order]
     stamps = np.asarray(states.stamps, np.int64)[order]
@@ -306,31 +366,42 @@ def _timeline(states: StateStream, cfg: Setup, system: System, rewards: Stream |
     defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
     state_ok = _state_ok(x, defects, problems)
     efforts, lengths = stack_rows(states.efforts, order, da)
-    actions, action_ok, from_commands = _actions(times, efforts, lengths, commands, system, cfg.topics.action_source,
-                                                 problems)
+    actions, action_ok, from_commands = _actions(
+        times, efforts, lengths, commands, system, cfg.topics.action_source, problems
+    )
     with_events = events is not None and len(events.times) > 0
     if with_events:
         seg, end_kind = _event_segments(times, events, problems)
     else:
-        seg, end_kind = _heuristic_segments(stamps, lengths > 0, state_ok, not from_commands, problems)
-    return _Timeline(times, stamps, x, state_ok, actions, action_ok, seg, end_kind, with_events, rewards)
+        seg, end_kind = _heuristic_segments(
+            stamps, lengths > 0, state_ok, not from_commands, problems
+        )
+    return _Timeline(
+        times, stamps, x, state_ok, actions, action_ok, seg, end_kind, with_events, rewards
+    )
 
 
-def align(states: StateStream, cfg: Setup, *, rewards: Stream | None = None,
-          events: Stream | None = None, commands: Stream | None = None) -> tuple[Transitions, list[str]]:
-    """Turn one bag's topics into transitions and a list of problems found on the way.
+def align(
+    states: StateStream,
+    cfg: Setup,
+    *,
+    rewards: Stream | None = None,
+    events: Stream | None = None,
+    commands: Stream | None = None,
+) -> tuple[Transitions, list[str]]:
+    """
+    Turn one bag's topics into transitions and a list of problems found on the way.
 
-    Args:
-        states: the joint_states topic; ``states.states`` rows are raw states (positions ++ velocities).
-        cfg: the config (system dims, reward function when ``rewards`` is None).
-        rewards: the reward topic, or None to compute rewards with topics.reward_function (the system's
-            :meth:`~poem_ros.envs.systems.System.bag_reward`).
-        events: the episode topic, or None to split episodes on empty efforts and stamp jumps.
-        commands: the commands topic; the actions where topics.action_source says (auto: where the effort is not
-            the clipped command).
+    :param states: the joint_states topic; ``states.states`` rows are raw states (positions ++
+        velocities).
+    :param cfg: the config (system dims, reward function when ``rewards`` is None).
+    :param rewards: the reward topic, or None to compute rewards with topics.reward_function (the
+        system's :meth:`~poem_ros.envs.systems.System.bag_reward`).
+    :param events: the episode topic, or None to split episodes on empty efforts and stamp jumps.
+    :param commands: the commands topic; the actions where topics.action_source says (auto: where
+        the effort is not the clipped command).
 
-    Returns:
-        (transitions with episodes numbered 0..E-1, problems as one line per kind).
+    :return: (transitions with episodes numbered 0..E-1, problems as one line per kind).
     """
     system = make_system(cfg)
     ds, da = system.state_dim, system.action_dim
@@ -375,11 +446,21 @@ def _in_window(t: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     return np.searchsorted(t, end, side='right') - np.searchsorted(t, start, side='left')
 
 
-def episode_sync(states: StateStream, cfg: Setup, *, rewards: Stream | None = None, events: Stream | None = None,
-                 commands: Stream | None = None) -> list[dict[str, float | int]]:
-    """Per episode (as alignment cuts them): when it starts and how long it lasts, the state rate and its largest gap,
-    the commands and rewards recorded in it and their rates, and the median time from a state to the next command
-    (how far behind the controller answers). Bag receive times; an empty list below two states."""
+def episode_sync(
+    states: StateStream,
+    cfg: Setup,
+    *,
+    rewards: Stream | None = None,
+    events: Stream | None = None,
+    commands: Stream | None = None,
+) -> list[dict[str, float | int]]:
+    """
+    Per episode (as alignment cuts them).
+
+    When it starts and how long it lasts, the state rate and its largest gap, the commands and
+    rewards recorded in it and their rates, and the median time from a state to the next command
+    (how far behind the controller answers). Bag receive times; an empty list below two states.
+    """
     line = _timeline(states, cfg, make_system(cfg), rewards, events, commands, _Problems())
     if line is None or not (line.seg >= 0).any():
         return []
@@ -391,19 +472,31 @@ def episode_sync(states: StateStream, cfg: Setup, *, rewards: Stream | None = No
     span = np.maximum(end - start, 1) / 1e9
     gap = np.zeros(t.size)
     gap[1:] = np.where(seg[1:] == seg[:-1], np.diff(t) / 1e6, 0.0)
-    out: dict[str, np.ndarray] = {'start_s': (start - t[0]) / 1e9, 'duration_s': (end - start) / 1e9,
-                                  'states': counts, 'state_hz': (counts - 1) / span,
-                                  'max_state_gap_ms': np.maximum.reduceat(gap, first)}
+    out: dict[str, np.ndarray] = {
+        'start_s': (start - t[0]) / 1e9,
+        'duration_s': (end - start) / 1e9,
+        'states': counts,
+        'state_hz': (counts - 1) / span,
+        'max_state_gap_ms': np.maximum.reduceat(gap, first),
+    }
     for name, stream in (('commands', commands), ('rewards', line.rewards)):
-        st = np.sort(np.asarray(stream.times, np.int64)) if stream is not None else np.zeros(0, np.int64)
+        st = (
+            np.sort(np.asarray(stream.times, np.int64))
+            if stream is not None
+            else np.zeros(0, np.int64)
+        )
         out[name] = _in_window(st, start, end)
         out[f'{name[:-1]}_hz'] = out[name] / span
     if commands is not None and len(commands.times):
         ct = np.sort(np.asarray(commands.times, np.int64))
         nxt = np.searchsorted(ct, t, side='left')
         lag = np.where(nxt < ct.size, (ct[np.minimum(nxt, ct.size - 1)] - t) / 1e6, np.nan)
-        out['command_lag_ms'] = np.array([np.nanmedian(lag[a:b + 1]) if np.isfinite(lag[a:b + 1]).any() else np.nan
-                                          for a, b in zip(first, last)])
+        out['command_lag_ms'] = np.array([
+            np.nanmedian(lag[a:b + 1]) if np.isfinite(lag[a:b + 1]).any() else np.nan
+            for a, b in zip(first, last)
+        ])
     counted = ('states', 'commands', 'rewards')
-    return [{'episode': i, **{k: int(v[i]) if k in counted else float(v[i]) for k, v in out.items()}}
-            for i in range(first.size)]
+    return [
+        {'episode': i, **{k: int(v[i]) if k in counted else float(v[i]) for k, v in out.items()}}
+        for i in range(first.size)
+    ]

@@ -1,4 +1,5 @@
-"""The topic layout of poem_ros in one place: names, message types, and state <-> JointState.
+"""
+The topic layout of poem_ros in one place: names, message types, and state <-> JointState.
 
 The sim node, the recorder, the bag writer and the reader all take topic names and the mapping
 between a raw state vector and a ``sensor_msgs/JointState`` from here, so they cannot disagree.
@@ -6,33 +7,52 @@ between a raw state vector and a ``sensor_msgs/JointState`` from here, so they c
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING, Any
+import functools
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
-
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import BagError, ConfigError
+from rosbags.typesys import get_typestore, Stores
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
+    from poem_ros.settings import Setup
     from rosbags.typesys.store import Typestore
 
-    from poem_ros.settings import Setup
-
-__all__ = ['JOINT_STATE_TYPE', 'COMMAND_TYPE', 'COMMAND_TYPES', 'TRAJECTORY_TYPE', 'command_joints', 'trajectory_action',
-           'REWARD_TYPE', 'EPISODE_TYPE', 'EpisodeEvent', 'TopicNames', 'StateSpec', 'typestore', 'topic_names', 'node_topics', 'default_joints',
-           'state_spec', 'joint_index', 'state_from_joint_state', 'action_from_effort',
-           'joint_state_fields', 'JointMerger', 'OTHER_JOINTS']
+__all__ = [
+    'JOINT_STATE_TYPE',
+    'COMMAND_TYPE',
+    'COMMAND_TYPES',
+    'TRAJECTORY_TYPE',
+    'command_joints',
+    'trajectory_action',
+    'REWARD_TYPE',
+    'EPISODE_TYPE',
+    'EpisodeEvent',
+    'TopicNames',
+    'StateSpec',
+    'typestore',
+    'topic_names',
+    'node_topics',
+    'default_joints',
+    'state_spec',
+    'joint_index',
+    'state_from_joint_state',
+    'action_from_effort',
+    'joint_state_fields',
+    'JointMerger',
+    'OTHER_JOINTS',
+]
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 COMMAND_TYPE = 'std_msgs/msg/Float64MultiArray'
 TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
-"""Commands of a joint_trajectory_controller: the action is its first point's effort (or, without one, positions)."""
+"""Commands of a joint_trajectory_controller: the action is its first point's effort (or, without
+one, positions)."""
 COMMAND_TYPES = {'multiarray': COMMAND_TYPE, 'trajectory': TRAJECTORY_TYPE}
 """topics.command_type -> the message type of the commands topic."""
 REWARD_TYPE = 'std_msgs/msg/Float64'
@@ -66,8 +86,11 @@ class TopicNames:
 
 @dataclass(frozen=True)
 class StateSpec:
-    """Which JointState joints and fields make the raw state (each field over every joint: positions, then
-    velocities, then efforts where configured) and the action size."""
+    """
+    Which JointState joints and fields make the raw state, and the action size.
+
+    Each field over every joint: positions, then velocities, then efforts where configured.
+    """
 
     joints: tuple[str, ...]
     fields: tuple[str, ...]
@@ -86,40 +109,59 @@ class StateSpec:
 
 @functools.cache
 def typestore() -> Typestore:
-    """The ROS 2 Jazzy message types (built once; rosbags needs them to serialise)."""
+    """Return the ROS 2 Jazzy message types (built once; rosbags needs them to serialise)."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _in_root(name: str) -> str:
-    """A name resolved in the root namespace (what offline tools and bags see)."""
+    """Return a name resolved in the root namespace (what offline tools and bags see)."""
     return name if name.startswith('/') else '/' + name
 
 
 def topic_names(cfg: Setup) -> TopicNames:
-    """The four layout topics for a config, as absolute names: :func:`node_topics` of a node in the root namespace."""
+    """
+    Return the four layout topics for a config, as absolute names.
+
+    :func:`node_topics` of a node in the root namespace.
+    """
     return node_topics(cfg, _in_root)
 
 
 def node_topics(cfg: Setup, resolve: Callable[[str], str]) -> TopicNames:
-    """A node's layout topics: names relative to ``topics.namespace`` (empty: ``<system.name>``), which is itself
-    relative unless given absolute, resolved under the node's namespace by ``resolve`` (``Node.resolve_topic_name``),
-    so ``-r __ns:=/robot1`` moves them all; an absolute name is kept."""
+    """
+    Return a node's layout topics.
+
+    Names relative to ``topics.namespace`` (empty: ``<system.name>``), which is itself relative
+    unless given absolute, resolved under the node's namespace by ``resolve``
+    (``Node.resolve_topic_name``), so ``-r __ns:=/robot1`` moves them all; an absolute name is
+    kept.
+    """
     t = cfg.topics
     ns = (t.namespace or cfg.system.name).rstrip('/')
 
     def name(topic: str) -> str:
         return resolve(topic if topic.startswith('/') else f"{ns}/{topic.strip('/')}")
-    return TopicNames(namespace=resolve(ns or '/'), joint_states=name(t.joint_states), commands=name(t.commands),
-                      reward=name(t.reward), episode=name(t.episode), command_type=COMMAND_TYPES[t.command_type])
+    return TopicNames(
+        namespace=resolve(ns or '/'),
+        joint_states=name(t.joint_states),
+        commands=name(t.commands),
+        reward=name(t.reward),
+        episode=name(t.episode),
+        command_type=COMMAND_TYPES[t.command_type],
+    )
 
 
 def default_joints(cfg: Setup) -> tuple[str, ...]:
-    """Joint names when ``topics.joints`` is empty: the system's own (the pendulum's joint, x1..xn for the LQR)."""
+    """
+    Joint names when ``topics.joints`` is empty: the system's own.
+
+    The pendulum's joint, x1..xn for the LQR.
+    """
     return make_system(cfg).joints
 
 
 def state_spec(cfg: Setup) -> StateSpec:
-    """The state mapping of a config, checked against the system's state dimension."""
+    """Return the state mapping of a config, checked against the system's state dimension."""
     system = make_system(cfg)
     ds, da = system.state_dim, system.action_dim
     joints = tuple(cfg.topics.joints) or system.joints
@@ -128,14 +170,18 @@ def state_spec(cfg: Setup) -> StateSpec:
         raise ConfigError(f'topics.joints names a joint twice: {list(joints)}')
     if spec.state_dim != ds:
         per = ' and '.join(spec.fields)
-        raise ConfigError(f"topics.joints names {len(joints)} joint(s) ({per} each) but system "
+        raise ConfigError(f'topics.joints names {len(joints)} joint(s) ({per} each) but system '
                           f"'{cfg.system.name}' has state_dim {ds}")
     return spec
 
 
 def joint_index(names: Sequence[str], spec: StateSpec) -> np.ndarray:
-    """Indices of the spec's joints in a message's ``name`` list (extra joints are ignored; a joint of the spec
-    named twice makes the message ambiguous, so it is refused)."""
+    """
+    Return the indices of the spec's joints in a message's ``name`` list.
+
+    Extra joints are ignored; a joint of the spec named twice makes the message ambiguous, so it is
+    refused.
+    """
     twice = sorted({j for j in spec.joints if list(names).count(j) > 1})
     if twice:
         raise BagError(f'joint_states names joint(s) {twice} more than once: {list(names)}')
@@ -150,22 +196,36 @@ def joint_index(names: Sequence[str], spec: StateSpec) -> np.ndarray:
 def state_from_joint_state(names: Sequence[str], position: np.ndarray, velocity: np.ndarray,
                            spec: StateSpec, index: np.ndarray | None = None,
                            effort: np.ndarray | None = None) -> np.ndarray:
-    """Raw state = each of the spec's fields (positions, velocities, efforts) of its joints, looked up by name."""
+    """
+    Raw state = each of the spec's fields (positions, velocities, efforts) of its joints.
+
+    Looked up by name.
+    """
     idx = joint_index(names, spec) if index is None else index
-    given = {'position': position, 'velocity': velocity, 'effort': np.empty(0) if effort is None else effort}
+    given = {
+        'position': position,
+        'velocity': velocity,
+        'effort': np.empty(0) if effort is None else effort,
+    }
     parts = []
     for f in spec.fields:
         values = np.asarray(given[f], np.float64).reshape(-1)
         if values.shape != (len(names),):
-            raise BagError(f'joint_states has {values.size} {f} value(s) for {len(names)} joint name(s)')
+            raise BagError(
+                f'joint_states has {values.size} {f} value(s) for {len(names)} joint name(s)'
+            )
         parts.append(values[idx])
     return np.concatenate(parts)
 
 
 def action_from_effort(names: Sequence[str], effort: np.ndarray, spec: StateSpec,
                        index: np.ndarray | None = None) -> np.ndarray:
-    """The action a JointState's effort carries: per-joint efforts picked by name when one
-    actuator per spec joint, else the effort as it is (the caller checks its length)."""
+    """
+    Return the action a JointState's effort carries.
+
+    per-joint efforts picked by name when one actuator per spec joint, else the effort as it is
+    (the caller checks its length).
+    """
     effort = np.asarray(effort, np.float64)
     if effort.size and spec.action_dim == len(spec.joints) and effort.size == len(names):
         return effort[joint_index(names, spec) if index is None else index]
@@ -173,14 +233,22 @@ def action_from_effort(names: Sequence[str], effort: np.ndarray, spec: StateSpec
 
 
 def command_joints(spec: StateSpec) -> list[str]:
-    """The joint names a JointTrajectory command carries: the spec's joints when there is one actuator per joint,
-    else none (the effort then comes in actuator order, as :func:`trajectory_action` reads it)."""
+    """
+    Return the joint names a JointTrajectory command carries.
+
+    The spec's joints when there is one actuator per joint, else none (the effort then comes in
+    actuator order, as :func:`trajectory_action` reads it).
+    """
     return list(spec.joints) if spec.action_dim == len(spec.joints) else []
 
 
 def trajectory_action(msg: Any, spec: StateSpec) -> np.ndarray:
-    """The action a JointTrajectory command carries: its first point's effort, else its positions, in the spec's
-    joint order where the message names the joints (an empty array where it has no point or misses a joint)."""
+    """
+    Return the action a JointTrajectory command carries.
+
+    Its first point's effort, else its positions, in the spec's joint order where the message names
+    the joints (an empty array where it has no point or misses a joint).
+    """
     if not msg.points:
         return np.empty(0)
     point = msg.points[0]
@@ -195,18 +263,23 @@ def trajectory_action(msg: Any, spec: StateSpec) -> np.ndarray:
 
 
 OTHER_JOINTS = 'names none of the configured joints'
-"""Why a JointState message is no state at all: another driver's joints (a gripper beside an arm)."""
+"""Why a JointState message is no state at all: another driver's joints (a gripper beside an arm).
+"""
 
 
 class JointMerger:
-    """The latest value of every configured joint, from JointState messages that each carry some of them.
+    """
+    The latest value of every configured joint.
 
-    Drivers split a robot's joints over several publishers on one topic (an arm and its gripper), and some
-    publish a joint only when it changes. Every message that names a configured joint updates those joints;
-    it makes a state when every joint's fields are at most ``max_age_ns`` older than it (header stamps). A
-    message naming none of them is :data:`OTHER_JOINTS`; each message's own values win, so one driver that
-    publishes every joint makes exactly the states it published. Effort rides along per joint, but only on messages
-    that carry effort (the sim's first state of an episode carries none, which marks the episode start).
+    From JointState messages that each carry some of them.
+
+    Drivers split a robot's joints over several publishers on one topic (an arm and its gripper),
+    and some publish a joint only when it changes. Every message that names a configured joint
+    updates those joints; it makes a state when every joint's fields are at most ``max_age_ns``
+    older than it (header stamps). A message naming none of them is :data:`OTHER_JOINTS`; each
+    message's own values win, so one driver that publishes every joint makes exactly the states it
+    published. Effort rides along per joint, but only on messages that carry effort (the sim's
+    first state of an episode carries none, which marks the episode start).
     """
 
     def __init__(self, spec: StateSpec, max_age_ns: int) -> None:
@@ -219,23 +292,35 @@ class JointMerger:
         self._per_joint = spec.action_dim == n
 
     def _index(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray] | str:
-        """(indices in the message, indices among the configured joints) of the configured joints a message names,
-        or why it cannot be used (cached per name list)."""
+        """
+        Return where a message names the configured joints, or why it cannot be used.
+
+        (indices in the message, indices among the configured joints); cached per name list.
+        """
         if names not in self._where:
             twice = sorted({j for j in self.spec.joints if names.count(j) > 1})
             ours = {j: k for k, j in enumerate(self.spec.joints)}
             hits = [(i, ours[n]) for i, n in enumerate(names) if n in ours]
             if twice:
-                self._where[names] = f'joint_states names joint(s) {twice} more than once: {list(names)}'
+                self._where[names] = (
+                    f'joint_states names joint(s) {twice} more than once: {list(names)}'
+                )
             elif not hits:
                 self._where[names] = OTHER_JOINTS
             else:
-                self._where[names] = (np.array([h[0] for h in hits], np.intp), np.array([h[1] for h in hits], np.intp))
+                self._where[names] = (
+                    np.array([h[0] for h in hits], np.intp),
+                    np.array([h[1] for h in hits], np.intp),
+                )
         return self._where[names]
 
     def update(self, names: Sequence[str], position: Any, velocity: Any, effort: Any,
                stamp_ns: int) -> tuple[np.ndarray | None, np.ndarray, str]:
-        """Take one message: (the state it completes or None, the action its effort carries, '' or why no state)."""
+        """
+        Take one message: the state it completes, its action, and why no state.
+
+        Returns (the state or None, the action its effort carries, '' or the reason).
+        """
         names = tuple(names)
         where = self._index(names)
         raw_effort = np.asarray(effort, np.float64).reshape(-1)
@@ -246,8 +331,14 @@ class JointMerger:
         arrays = {f: np.asarray(given[f], np.float64).reshape(-1) for f in self.values}
         for f in self.spec.fields:
             if arrays[f].size not in (0, len(names)):
-                return None, raw_effort, (f'joint_states has {arrays[f].size} {f} value(s) for {len(names)} joint '
-                                          'name(s)')
+                return (
+                    None,
+                    raw_effort,
+                    (
+                        f'joint_states has {arrays[f].size} {f} value(s) for {len(names)} joint '
+                        'name(s)'
+                    ),
+                )
         for f, values in arrays.items():
             if values.size == len(names):
                 self.values[f][joint] = values[at]
@@ -259,9 +350,17 @@ class JointMerger:
         parts = [self._fresh(f, stamp_ns) for f in self.spec.fields]
         stale = [f for f, part in zip(self.spec.fields, parts) if part is None]
         if stale:
-            old = [self.spec.joints[k] for k in np.flatnonzero(~self._is_fresh(stale[0], stamp_ns))]
-            return None, action, (f'joint(s) {old} without a {stale[0]} within topics.joint_max_age of the message '
-                                  '(the state waits for them)')
+            old = [
+                self.spec.joints[k] for k in np.flatnonzero(~self._is_fresh(stale[0], stamp_ns))
+            ]
+            return (
+                None,
+                action,
+                (
+                    f'joint(s) {old} without a {stale[0]} within topics.joint_max_age of the'
+                    ' message (the state waits for them)'
+                ),
+            )
         return np.concatenate(parts), action, ''
 
     def _fresh(self, f: str, stamp_ns: int) -> np.ndarray | None:
@@ -269,13 +368,19 @@ class JointMerger:
         return self.values[f].copy() if self._is_fresh(f, stamp_ns).all() else None
 
     def _is_fresh(self, f: str, stamp_ns: int) -> np.ndarray:
-        """Per joint, whether field ``f`` was heard within the age limit of ``stamp_ns`` (either side: stamps of
-        another publisher may lead, and a value from before a clock reset is not fresh)."""
+        """
+        Per joint, whether field ``f`` was heard within the age limit of ``stamp_ns``.
+
+        Either side: stamps of another publisher may lead, and a value from before a clock reset is
+        not fresh.
+        """
         heard = self.stamps[f] > np.iinfo(np.int64).min
         return heard & (np.abs(self.stamps[f].astype(np.float64) - stamp_ns) <= self.max_age_ns)
 
 
-def joint_state_fields(state: np.ndarray, spec: StateSpec) -> tuple[list[str], np.ndarray, np.ndarray]:
+def joint_state_fields(
+    state: np.ndarray, spec: StateSpec
+) -> tuple[list[str], np.ndarray, np.ndarray]:
     """(name, position, velocity) of the JointState that carries a raw state."""
     state = np.asarray(state, np.float64).reshape(-1)
     if state.size != spec.state_dim:

@@ -1,4 +1,5 @@
-"""Read rosbag2 bags (mcap or sqlite3, zstd or not, ours or foreign) into Transitions.
+"""
+Read rosbag2 bags (mcap or sqlite3, zstd or not, ours or foreign) into Transitions.
 
 A bag is a rosbag2 directory (metadata.yaml + storage files), a directory that lost its
 metadata.yaml but holds .mcap/.db3 files, or a single .mcap/.db3 file. Messages are decoded with
@@ -7,39 +8,26 @@ the definitions embedded in the bag, or with the ROS 2 Jazzy types when it has n
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+import logging
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-import yaml
-from rosbags.highlevel import AnyReader
-
-from poem_ros.bags.align import Rows, StateStream, Stream, align, episode_sync
-from poem_ros.errors import BagError
-from poem_ros.bags.layout import (
-    COMMAND_TYPE,
-    EPISODE_TYPE,
-    JOINT_STATE_TYPE,
-    REWARD_TYPE,
-    OTHER_JOINTS,
-    JointMerger,
-    TRAJECTORY_TYPE,
-    StateSpec,
-    TopicNames,
-    state_spec,
-    trajectory_action,
-    topic_names,
-    typestore,
-)
+from poem_ros.bags.align import align, episode_sync, Rows, StateStream, Stream
+from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, JointMerger,
+                                  OTHER_JOINTS, REWARD_TYPE, state_spec, StateSpec, topic_names,
+                                  TopicNames, trajectory_action, TRAJECTORY_TYPE, typestore)
 from poem_ros.core.dataset import Transitions
+from poem_ros.errors import BagError
+from rosbags.highlevel import AnyReader
+import yaml
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
     from collections.abc import Sequence
 
+    from poem_ros.settings import Setup
     from rosbags.interfaces import Connection
 
 __all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data']
@@ -72,20 +60,26 @@ def _storage_files(path: Path) -> list[Path]:
 
 
 def _metadata(path: Path) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml."""
+    """Return the ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml."""
     try:
         doc = yaml.safe_load((path / 'metadata.yaml').read_text())
         info = doc['rosbag2_bagfile_information']
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise BagError(f'bag {path}: unreadable metadata.yaml ({type(exc).__name__}: {exc})') from None
+        raise BagError(
+            f'bag {path}: unreadable metadata.yaml ({type(exc).__name__}: {exc})'
+        ) from None
     if not isinstance(info, dict):
         raise BagError(f'bag {path}: metadata.yaml holds no rosbag2_bagfile_information mapping')
     return info
 
 
 def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, str], list[str]]:
-    """What AnyReader should open for a bag path, with storage, compression, custom_data and a problem line for each
-    storage file its metadata.yaml does not list (which is not read)."""
+    """
+    Return what AnyReader should open for a bag path, and what it found.
+
+    The storage, the compression, custom_data and a problem line for each storage file its
+    metadata.yaml does not list (which is not read).
+    """
     p = Path(path)
     if not p.exists():
         raise BagError(f'bag not found: {p}')
@@ -100,15 +94,20 @@ def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, s
         custom = {str(k): str(v) for k, v in (info.get('custom_data') or {}).items()}
         storage = str(info.get('storage_identifier', 'unknown'))
         listed = {Path(str(f)).name for f in info.get('relative_file_paths') or []}
-        unlisted = [f'{f.name} is not listed in metadata.yaml and was not read' for f in _storage_files(p)
-                    if f.name not in listed and f.with_suffix('').name not in listed]
+        unlisted = [
+            f'{f.name} is not listed in metadata.yaml and was not read'
+            for f in _storage_files(p)
+            if f.name not in listed and f.with_suffix('').name not in listed
+        ]
         return [p], storage, (info.get('compression_mode') or '').lower() or None, custom, unlisted
     files = _storage_files(p)
     if not files:
         raise BagError(f'{p} is not a bag: no metadata.yaml and no .mcap or .db3 file in it')
     kinds = {_STORAGE_SUFFIXES[f.suffix] for f in files}
     if len(kinds) > 1:
-        raise BagError(f'{p} has no metadata.yaml and mixes .mcap and .db3 files; open one of them')
+        raise BagError(
+            f'{p} has no metadata.yaml and mixes .mcap and .db3 files; open one of them'
+        )
     return files, kinds.pop(), None, {}, []
 
 
@@ -123,29 +122,42 @@ def _missing_topic(contents: _Contents, names: TopicNames) -> str:
     found = ', '.join(f"{t} ({v['type']})" for t, v in contents.topics.items()) or 'none'
     js = [t for t, v in contents.topics.items() if v['type'] == JOINT_STATE_TYPE]
     hint = f'JointState topics in the bag: {", ".join(js)}; ' if js else ''
-    return (f'bag {contents.path} has no topic {names.joint_states} ({JOINT_STATE_TYPE}); '
-            f'expected {", ".join(names.types())}; found: {found}; {hint}map them in the config with '
-            f"topics.joint_states (an absolute name like '/joint_states' is used as is) or "
-            f"topics.namespace (now '{names.namespace}')")
+    return (
+        f'bag {contents.path} has no topic {names.joint_states} ({JOINT_STATE_TYPE}); '
+        f'expected {", ".join(names.types())}; found: {found}; {hint}map them in the config with '
+        f"topics.joint_states (an absolute name like '/joint_states' is used as is) or "
+        f"topics.namespace (now '{names.namespace}')"
+    )
 
 
-def _connections(reader: AnyReader, topic: str, msgtype: str, contents: _Contents) -> list[Connection]:
-    """The reader's connections of a layout topic; a wrong type is fatal for reading (commands may also be a
-    JointTrajectory)."""
+def _connections(
+    reader: AnyReader, topic: str, msgtype: str, contents: _Contents
+) -> list[Connection]:
+    """
+    Return the reader's connections of a layout topic; a wrong type is fatal for reading.
+
+    Commands may also be a JointTrajectory.
+    """
     allowed = {msgtype, TRAJECTORY_TYPE} if msgtype == COMMAND_TYPE else {msgtype}
     conns = [c for c in reader.connections if c.topic == topic]
     wrong = sorted({c.msgtype for c in conns if c.msgtype not in allowed})
     found = sorted({c.msgtype for c in conns})
     if wrong or len(found) > 1:
-        contents.fatal.append(f'bag {contents.path}: topic {topic} has type {", ".join(found)}, '
-                              f'expected {" or ".join(sorted(allowed))}; point topics.* at a topic of that type')
+        contents.fatal.append(
+            f'bag {contents.path}: topic {topic} has type {", ".join(found)}, '
+            f'expected {" or ".join(sorted(allowed))}; point topics.* at a topic of that type'
+        )
         return []
     return conns
 
 
 class _Columns:
-    """Fixed-width rows appended one message at a time into arrays preallocated from the bag's index counts (doubled
-    if the counts lie), so reading holds the data's numbers, never a list of decoded messages."""
+    """
+    Fixed-width rows appended one message at a time into preallocated arrays.
+
+    The arrays are sized from the bag's index counts (doubled if the counts lie), so reading holds
+    the data's numbers, never a list of decoded messages.
+    """
 
     def __init__(self, capacity: int, **columns: tuple[int, Any, float]) -> None:
         """``columns``: name -> (width, dtype, fill); width 0 is a scalar column."""
@@ -155,7 +167,7 @@ class _Columns:
                       for name, (w, dtype, fill) in columns.items()}
 
     def next_row(self) -> int:
-        """The index of a new row (the arrays grow when full)."""
+        """Return the index of a new row (the arrays grow when full)."""
         if self.n == len(next(iter(self._data.values()))):
             for name, (w, dtype, fill) in self._spec.items():
                 more = np.full((self.n,) + ((w,) if w else ()), fill, dtype)
@@ -164,27 +176,40 @@ class _Columns:
         return self.n - 1
 
     def put(self, name: str, row: int, payload: Any) -> int:
-        """Store a 1-D payload in a row of a width-w column when it has w values; returns its length."""
+        """
+        Store a 1-D payload in a row of a width-w column when it has w values.
+
+        Returns its length.
+        """
         vec = np.asarray(payload, np.float64).reshape(-1)
         if vec.size == self._data[name].shape[1]:
             self._data[name][row] = vec
         return int(vec.size)
 
     def __getitem__(self, name: str) -> np.ndarray:
-        """A column's filled rows."""
+        """Return a column's filled rows."""
         return self._data[name][:self.n]
 
 
 Progress = Callable[[Path, int, int], None]
-"""Told (bag, messages read, messages to read) while a bag is read: every few thousand messages and at its end."""
+"""Told (bag, messages read, messages to read) while a bag is read: every few thousand messages and
+at its end."""
 
 
 class _Count:
     """Messages read of one bag, passed on to a :data:`Progress` every ``every`` messages."""
 
-    def __init__(self, path: Path, total: int, progress: Progress | None, every: int = 8192) -> None:
+    def __init__(
+        self, path: Path, total: int, progress: Progress | None, every: int = 8192
+    ) -> None:
         """Nothing read yet."""
-        self.path, self.total, self.progress, self.every, self.done = path, total, progress, every, 0
+        self.path, self.total, self.progress, self.every, self.done = (
+            path,
+            total,
+            progress,
+            every,
+            0,
+        )
 
     def step(self) -> None:
         """One more message."""
@@ -193,19 +218,28 @@ class _Count:
             self.progress(self.path, self.done, self.total)
 
     def end(self) -> None:
-        """The bag is read."""
+        """Note that the bag is read."""
         if self.progress is not None:
             self.progress(self.path, self.total, self.total)
 
 
 def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, max_age_ns: int,
                   count: _Count) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
-    """JointState messages -> raw states merged by joint name (:class:`JointMerger`), efforts -> actions, defects
-    labelled; also how many messages lack configured joints and why the first did, and the joint names of every
-    message that named none of them (another driver's, not a state at all)."""
-    cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0), stamp=(0, np.int64, 0),
-                    state=(spec.state_dim, np.float64, np.nan), effort=(spec.action_dim, np.float64, np.nan),
-                    effort_len=(0, np.int64, 0))
+    """
+    Turn JointState messages into raw states and their efforts into actions.
+
+    States are merged by joint name (:class:`JointMerger`), defects labelled; also how many
+    messages lack configured joints and why the first did, and the joint names of every message
+    that named none of them (another driver's, not a state at all).
+    """
+    cols = _Columns(
+        sum(int(c.msgcount) for c in conns),
+        time=(0, np.int64, 0),
+        stamp=(0, np.int64, 0),
+        state=(spec.state_dim, np.float64, np.nan),
+        effort=(spec.action_dim, np.float64, np.nan),
+        effort_len=(0, np.int64, 0),
+    )
     merger = JointMerger(spec, max_age_ns)
     defects: list[str] = []
     unmapped, first_unmapped, others = 0, '', 0
@@ -214,7 +248,9 @@ def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, m
         count.step()
         msg = reader.deserialize(raw, conn.msgtype)
         stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        state, action, why = merger.update(msg.name, msg.position, msg.velocity, msg.effort, stamp_ns)
+        state, action, why = merger.update(
+            msg.name, msg.position, msg.velocity, msg.effort, stamp_ns
+        )
         if why == OTHER_JOINTS:
             others += 1
             other_names.update(msg.name)
@@ -233,8 +269,14 @@ def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, m
     return stream, unmapped, first_unmapped, (others, sorted(other_names))
 
 
-def _stream(reader: AnyReader, conns: list[Connection], width: int, spec: StateSpec, count: _Count) -> Stream:
-    """Float64 (``data``), MultiArray or JointTrajectory messages -> times and payloads stacked ``width`` wide."""
+def _stream(
+    reader: AnyReader, conns: list[Connection], width: int, spec: StateSpec, count: _Count
+) -> Stream:
+    """
+    Stack Float64, MultiArray or JointTrajectory messages ``width`` wide.
+
+    Returns times and payloads (``data`` for Float64).
+    """
     cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0),
                     value=(width, np.float64, np.nan), length=(0, np.int64, 0))
     for conn, t_ns, raw in reader.messages(connections=conns):
@@ -263,42 +305,57 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
               names.episode: EPISODE_TYPE, names.commands: COMMAND_TYPE}
     widths = {REWARD_TYPE: 1, EPISODE_TYPE: 2, COMMAND_TYPE: spec.action_dim}
     held: dict[str, int] = {}
-    counter = _Count(path, sum(int(c.msgcount) for c in reader.connections if c.topic in wanted), progress)
+    counter = _Count(
+        path, sum(int(c.msgcount) for c in reader.connections if c.topic in wanted), progress
+    )
     try:
         for topic, msgtype in wanted.items():
             if not (conns := _connections(reader, topic, msgtype, contents)):
                 continue
             if msgtype == JOINT_STATE_TYPE:
-                contents.states, unmapped, why, (others, named) = _state_stream(reader, conns, spec, max_age_ns,
-                                                                                counter)
+                contents.states, unmapped, why, (others, named) = _state_stream(
+                    reader, conns, spec, max_age_ns, counter
+                )
                 held[topic] = len(contents.states.times) + others
                 if others and len(contents.states.times):
-                    contents.notes.append(f'{others} x joint_states message(s) naming none of the joints '
-                                          f'{list(spec.joints)}, only {named} (another driver\'s; ignored)')
+                    contents.notes.append(
+                        f'{others} x joint_states message(s) naming none of the joints '
+                        f"{list(spec.joints)}, only {named} (another driver's; ignored)"
+                    )
                 elif others:
-                    contents.fatal.append(f'bag {path}: no joint_states message names any of the joints '
-                                          f'{list(spec.joints)}, they name {named} (map them with topics.joints; '
-                                          'robot: system.joints)')
+                    contents.fatal.append(
+                        f'bag {path}: no joint_states message names any of the joints '
+                        f'{list(spec.joints)}, they name {named} (map them with topics.joints; '
+                        'robot: system.joints)'
+                    )
                 elif unmapped and unmapped == len(contents.states.times):
                     contents.fatal.append(f'bag {path}: {why}')
             else:
                 contents.streams[msgtype] = _stream(reader, conns, widths[msgtype], spec, counter)
                 held[topic] = len(contents.streams[msgtype].times)
     except Exception as exc:
-        raise BagError(f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}') from None
+        raise BagError(
+            f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}'
+        ) from None
     counter.end()
     for topic, n in held.items():
         said = contents.topics.get(topic, {}).get('count')
         if said is not None and said != n:
-            contents.notes.append(f'metadata counts {said} message(s) on {topic}, the bag holds {n} '
-                                  '(the count shown is what the bag holds)')
+            contents.notes.append(
+                f'metadata counts {said} message(s) on {topic}, the bag holds {n} '
+                '(the count shown is what the bag holds)'
+            )
             contents.topics[topic] = {**contents.topics[topic], 'count': n}
     if REWARD_TYPE in contents.streams and not len(contents.streams[REWARD_TYPE].times):
         del contents.streams[REWARD_TYPE]
-        contents.notes.append(f'reward topic {names.reward} holds no messages: rewards computed by '
-                              'topics.reward_function instead')
+        contents.notes.append(
+            f'reward topic {names.reward} holds no messages: rewards computed by '
+            'topics.reward_function instead'
+        )
     elif REWARD_TYPE not in contents.streams and contents.states is not None:
-        contents.notes.append(f'no reward topic {names.reward}: rewards computed by topics.reward_function')
+        contents.notes.append(
+            f'no reward topic {names.reward}: rewards computed by topics.reward_function'
+        )
     return contents
 
 
@@ -313,7 +370,9 @@ def _load(path: str | Path, cfg: Setup, progress: Progress | None = None) -> _Co
         raise BagError(f'cannot open bag {path} (corrupt, truncated or not rosbag2?): '
                        f'{type(exc).__name__}: {exc}') from None
     try:
-        contents = _read_open(reader, Path(path), spec, names, int(cfg.topics.joint_max_age * 1e9), progress)
+        contents = _read_open(
+            reader, Path(path), spec, names, int(cfg.topics.joint_max_age * 1e9), progress
+        )
     finally:
         reader.close()
     contents.storage, contents.compression, contents.custom_data = storage, compression, custom
@@ -325,16 +384,23 @@ def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:
     """Run the alignment on loaded contents."""
     assert contents.states is not None
     s = contents.streams
-    tr, problems = align(contents.states, cfg, rewards=s.get(REWARD_TYPE), events=s.get(EPISODE_TYPE),
-                         commands=s.get(COMMAND_TYPE))
+    tr, problems = align(
+        contents.states,
+        cfg,
+        rewards=s.get(REWARD_TYPE),
+        events=s.get(EPISODE_TYPE),
+        commands=s.get(COMMAND_TYPE),
+    )
     return tr, contents.notes + problems
 
 
-def read_bag(path: str | Path, cfg: Setup, progress: Progress | None = None) -> tuple[Transitions, list[str]]:
-    """Transitions of one bag and the problems met (dropped data, each kind counted once).
+def read_bag(
+    path: str | Path, cfg: Setup, progress: Progress | None = None
+) -> tuple[Transitions, list[str]]:
+    """
+    Transitions of one bag and the problems met (dropped data, each kind counted once).
 
-    Raises:
-        BagError: missing path, not a bag, corrupt, empty, no joint_states topic, wrong joints.
+    :raises BagError: missing path, not a bag, corrupt, empty, no joint_states topic, wrong joints.
     """
     contents = _load(path, cfg, progress)
     if contents.fatal:
@@ -344,13 +410,13 @@ def read_bag(path: str | Path, cfg: Setup, progress: Progress | None = None) -> 
 
 def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
                      progress: Progress | None = None) -> Transitions:
-    """Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
+    """
+    Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
 
     Problems in the data are logged as warnings; a set of bags that yields no transition at all
     raises.
 
-    Raises:
-        BagError: as :func:`read_bag`, or when no transition could be extracted.
+    :raises BagError: as :func:`read_bag`, or when no transition could be extracted.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -366,12 +432,17 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
     out = Transitions.concatenate(parts)
     if not len(out):
         detail = '; '.join(all_problems) or 'no consecutive joint_states pairs'
-        raise BagError(f'no transitions could be extracted from {", ".join(map(str, paths))}: {detail}')
+        raise BagError(
+            f'no transitions could be extracted from {", ".join(map(str, paths))}: {detail}'
+        )
     return out
 
 
 def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:
-    """A JSON-able summary: storage, topics (type, count), duration, episodes, transitions, problems.
+    """
+    Return a JSON-able summary.
+
+    storage, topics (type, count), duration, episodes, transitions, problems.
 
     Only a bag that cannot be opened raises; anything that stops transitions being read is
     listed under ``problems``.
@@ -385,18 +456,37 @@ def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:
         episodes, transitions = tr.num_episodes, len(tr)
         problems += found
         st = contents.streams
-        sync = episode_sync(contents.states, cfg, rewards=st.get(REWARD_TYPE), events=st.get(EPISODE_TYPE),
-                            commands=st.get(COMMAND_TYPE))
-    return {'path': str(contents.path), 'storage': contents.storage, 'compression': contents.compression,
-            'topics': contents.topics, 'messages': contents.message_count,
-            'duration_s': contents.duration_s, 'episodes': episodes, 'transitions': transitions,
-            'expected_topics': topic_names(cfg).types(), 'custom_data_keys': sorted(contents.custom_data),
-            'sync_summary': sync_summary(sync), 'sync': sync, 'problems': problems}
+        sync = episode_sync(
+            contents.states,
+            cfg,
+            rewards=st.get(REWARD_TYPE),
+            events=st.get(EPISODE_TYPE),
+            commands=st.get(COMMAND_TYPE),
+        )
+    return {
+        'path': str(contents.path),
+        'storage': contents.storage,
+        'compression': contents.compression,
+        'topics': contents.topics,
+        'messages': contents.message_count,
+        'duration_s': contents.duration_s,
+        'episodes': episodes,
+        'transitions': transitions,
+        'expected_topics': topic_names(cfg).types(),
+        'custom_data_keys': sorted(contents.custom_data),
+        'sync_summary': sync_summary(sync),
+        'sync': sync,
+        'problems': problems,
+    }
 
 
 def sync_summary(sync: list[dict[str, Any]]) -> dict[str, Any]:
-    """The per-episode sync figures in a few numbers: the slowest and the median state rate, the largest state gap,
-    the median command rate and lag, and the episodes where no command was recorded."""
+    """
+    Return the per-episode sync figures in a few numbers.
+
+    The slowest and the median state rate, the largest state gap, the median command rate and lag,
+    and the episodes where no command was recorded.
+    """
     if not sync:
         return {'episodes': 0}
     rate = np.array([e['state_hz'] for e in sync])
@@ -412,5 +502,9 @@ def sync_summary(sync: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def bag_custom_data(path: str | Path) -> dict[str, str]:
-    """The bag's custom_data (e.g. ``poem_ros.config``, the config that wrote it); {} if none."""
+    """
+    Return the bag's custom_data (e.g. ``poem_ros.config``, the config that wrote it).
+
+    {} if none.
+    """
     return _resolve(path)[3]

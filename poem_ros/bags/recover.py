@@ -1,23 +1,27 @@
-"""Salvage a bag whose writer died (SIGKILL, power loss, a full disk): `poem bag recover`.
+"""
+Salvage a bag whose writer died (SIGKILL, power loss, a full disk): `poem bag recover`.
 
-An MCAP file is a magic, then records one after another (opcode, length, content); the summary at its end
-is what a killed writer never wrote, and without it rosbags reads nothing. This module walks the records
-from the start, keeps every chunk that arrived whole (schemas, channels and messages inside it) and stops at
-the first truncated record, then writes what it found as a new, finished bag. A sqlite3 bag keeps the
-rows committed before the kill (the recorder commits every ``recorder.flush_every_s``): they are read from a copy of
-the database and its journal (sqlite rolls the unfinished transaction back there, never in the source) and written
-as a new bag the same way.
+An MCAP file is a magic, then records one after another (opcode, length, content); the summary at
+its end is what a killed writer never wrote, and without it rosbags reads nothing. This module
+walks the records from the start, keeps every chunk that arrived whole (schemas, channels and
+messages inside it) and stops at the first truncated record, then writes what it found as a new,
+finished bag. A sqlite3 bag keeps the rows committed before the kill (the recorder commits every
+``recorder.flush_every_s``): they are read from a copy of the database and its journal (sqlite
+rolls the unfinished transaction back there, never in the source) and written as a new bag the same
+way.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 import shutil
 import sqlite3
 import struct
 import tempfile
-from dataclasses import dataclass
-from pathlib import Path
 
+from poem_ros.bags.writer import BagWriter
+from poem_ros.errors import BagError
 from rosbags.rosbag2.storage_mcap import decompress
 
 try:
@@ -25,20 +29,22 @@ try:
 except ImportError:
     from backports import zstd  # what rosbags itself decompresses with before 3.14
 
-from poem_ros.bags.writer import BagWriter
-from poem_ros.errors import BagError
-
 __all__ = ['Salvaged', 'salvage_mcap', 'salvage_sqlite3', 'recover_bag']
 
 _MAGIC = b'\x89MCAP0\r\n'
 _ZSTD = b'\x28\xb5\x2f\xfd'
-"""A zstd frame's magic: a payload of a message-compressed bag (a CDR payload starts with its encapsulation)."""
+"""A zstd frame's magic: a payload of a message-compressed bag (a CDR payload starts with its
+encapsulation)."""
 _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x03, 0x04, 0x05, 0x06
 
 
 @dataclass
 class Salvaged:
-    """What a truncated MCAP still holds: message types by channel, messages in file order, whole chunks read."""
+    """
+    What a truncated MCAP still holds.
+
+    Message types by channel, messages in file order, whole chunks read.
+    """
 
     topics: dict[int, tuple[str, str]]
     messages: list[tuple[int, int, bytes]]
@@ -47,13 +53,17 @@ class Salvaged:
 
 
 def _string(buf: memoryview, at: int) -> tuple[str, int]:
-    """A u32-length-prefixed UTF-8 string and the offset after it."""
+    """Return a u32-length-prefixed UTF-8 string and the offset after it."""
     (n,) = struct.unpack_from('<I', buf, at)
     return bytes(buf[at + 4:at + 4 + n]).decode(), at + 4 + n
 
 
 def _records(buf: memoryview, at: int, end: int):
-    """(opcode, content) of the whole records in buf[at:end], and finally the offset where they stopped."""
+    """
+    (opcode, content) of the whole records in buf[at:end].
+
+    And finally the offset where they stopped.
+    """
     while at + 9 <= end:
         op, length = struct.unpack_from('<BQ', buf, at)
         if at + 9 + length > end:
@@ -93,8 +103,12 @@ def salvage_mcap(path: Path) -> Salvaged:
             compression, at = _string(content, 28)
             (n,) = struct.unpack_from('<Q', content, at)
             try:
-                inner = memoryview(decompress(bytes(content[at + 8:at + 8 + n]), compression, size, crc))
-            except Exception:  # noqa: BLE001 - a damaged chunk ends the salvage like a truncated one
+                inner = memoryview(
+                    decompress(bytes(content[at + 8:at + 8 + n]), compression, size, crc)
+                )
+            except (
+                Exception
+            ):  # noqa: BLE001 - a damaged chunk ends the salvage like a truncated one
                 out.truncated = True
                 return out
             for iop, icontent in _records(inner, 0, len(inner)):
@@ -109,8 +123,11 @@ def salvage_mcap(path: Path) -> Salvaged:
 
 
 def salvage_sqlite3(path: Path) -> Salvaged:
-    """The committed rows of a sqlite3 bag whose writer died, read from a copy (with its hot journal, rolled back
-    there) so that the source stays as it was."""
+    """
+    Return the committed rows of a sqlite3 bag whose writer died.
+
+    Read from a copy (with its hot journal, rolled back there) so that the source stays as it was.
+    """
     with tempfile.TemporaryDirectory(prefix='poem-recover-') as tmp:
         copy = Path(tmp) / path.name
         for suffix in ('', '-journal', '-wal'):
@@ -118,8 +135,13 @@ def salvage_sqlite3(path: Path) -> Salvaged:
                 shutil.copyfile(f'{path}{suffix}', f'{copy}{suffix}')
         try:
             with sqlite3.connect(copy) as db:
-                topics = {int(i): (str(n), str(t)) for i, n, t in db.execute('SELECT id, name, type FROM topics')}
-                rows = db.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id').fetchall()
+                topics = {
+                    int(i): (str(n), str(t))
+                    for i, n, t in db.execute('SELECT id, name, type FROM topics')
+                }
+                rows = db.execute(
+                    'SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id'
+                ).fetchall()
         except sqlite3.Error as exc:
             raise BagError(f'{path}: not a readable rosbag2 sqlite3 database ({exc})') from None
     messages = [(int(c), int(t), zstd.decompress(bytes(d)) if bytes(d[:4]) == _ZSTD else bytes(d))
@@ -128,10 +150,15 @@ def salvage_sqlite3(path: Path) -> Salvaged:
 
 
 def recover_bag(source: Path, out: Path) -> dict[str, object]:
-    """Write what the MCAP or sqlite3 files of ``source`` (an unfinished bag directory, or one file) still hold as a
-    finished bag at ``out``; the source is left as it is."""
+    """
+    Write what the files of ``source`` still hold as a finished bag at ``out``.
+
+    ``source`` is an unfinished bag directory or one MCAP or sqlite3 file; it is left as it is.
+    """
     source = Path(source)
-    files = sorted([*source.rglob('*.mcap'), *source.rglob('*.db3')]) if source.is_dir() else [source]
+    files = (
+        sorted([*source.rglob('*.mcap'), *source.rglob('*.db3')]) if source.is_dir() else [source]
+    )
     if not files:
         raise BagError(f'no .mcap or .db3 file in {source}: nothing to recover')
     found = [salvage_sqlite3(f) if f.suffix == '.db3' else salvage_mcap(f) for f in files]

@@ -12,20 +12,25 @@ __all__ = ['Rows', 'StateStream', 'Stream', 'stack_rows']
 
 @dataclass(frozen=True)
 class Rows:
-    """Ragged 1-D payloads already stacked as they were read: an (n, width) matrix, NaN where a payload has another
-    length, and each payload's length (what a bag reader fills without keeping a message object)."""
+    """
+    Ragged 1-D payloads already stacked as they were read.
+
+    An (n, width) matrix, NaN where a payload has another length, and each payload's length (what a
+    bag reader fills without keeping a message object).
+    """
 
     values: np.ndarray
     lengths: np.ndarray
 
     def __len__(self) -> int:
-        """The number of payloads."""
+        """Return the number of payloads."""
         return int(self.lengths.size)
 
 
 @dataclass(frozen=True)
 class StateStream:
-    """The joint_states topic as arrays, in bag-time order.
+    """
+    The joint_states topic as arrays, in bag-time order.
 
     ``defects[i]`` is '' or why message i could not be mapped to a state (found while
     extracting, e.g. unknown joint names); its ``states`` row is then ignored.
@@ -40,14 +45,24 @@ class StateStream:
 
 @dataclass(frozen=True)
 class Stream:
-    """Another topic as bag times (n,) and one 1-D value array per message (or those already stacked)."""
+    """
+    Another topic as bag times (n,) and one 1-D value array per message.
+
+    Or those already stacked.
+    """
 
     times: np.ndarray
     values: Sequence[np.ndarray] | Rows
 
 
-def stack_rows(payloads: Sequence[np.ndarray] | Rows, order: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Ragged 1-D arrays, taken in ``order`` -> (n, width) matrix (NaN where a row has another length) and lengths."""
+def stack_rows(
+    payloads: Sequence[np.ndarray] | Rows, order: np.ndarray, width: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Stack ragged 1-D arrays, taken in ``order``, into an (n, width) matrix and lengths.
+
+    NaN where a row has another length.
+    """
     if isinstance(payloads, Rows):
         if payloads.values.shape[1] != width:
             raise ValueError(f'payloads stacked {payloads.values.shape[1]} wide, {width} expected')

@@ -1,1 +1,5 @@
-"""Offline-RL baselines from d3rlpy (the optional extra ``poem_ros[baselines]``), fitted to our bags."""
+"""
+Offline-RL baselines from d3rlpy (the optional extra ``poem_ros[baselines]``).
+
+Fitted to our bags.
+"""

@@ -1,4 +1,5 @@
-"""Transitions → episode rows in the layout of d3rlpy's MDPDataset, without losing a transition.
+"""
+Transitions → episode rows in the layout of d3rlpy's MDPDataset, without losing a transition.
 
 d3rlpy reads transition t of an episode as (o_t, a_t, r_t, o_{t+1}); an episode that ends by a
 timeout therefore yields one transition fewer than its rows, and a one-step grid sample stored
@@ -12,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from poem_ros.core.dataset import Transitions
 
 __all__ = ['EpisodeRows', 'episode_rows', 'segment_ends']
@@ -31,23 +31,35 @@ class EpisodeRows:
 
     @property
     def episodes(self) -> int:
-        """Number of episodes d3rlpy will cut the rows into."""
+        """Return the number of episodes d3rlpy will cut the rows into."""
         return int(np.count_nonzero(self.terminals) + np.count_nonzero(self.timeouts))
 
 
 def segment_ends(data: Transitions) -> np.ndarray:
-    """Mask of transitions after which the stream of states breaks (episode end, cut, or s′_i ≠ s_{i+1})."""
+    """
+    Mask of transitions after which the stream of states breaks.
+
+    Episode end, cut, or s′_i ≠ s_{i+1}.
+    """
     n = len(data)
     end = data.terminated | data.truncated
     end[-1] = True
     if n > 1:
-        jump = np.any(data.next_states[:-1] != data.states[1:], axis=1) | (data.episodes[:-1] != data.episodes[1:])
+        jump = np.any(data.next_states[:-1] != data.states[1:], axis=1) | (
+            data.episodes[:-1] != data.episodes[1:]
+        )
         end[:-1] |= jump
     return end
 
 
-def episode_rows(data: Transitions, observations: np.ndarray, next_observations: np.ndarray) -> EpisodeRows:
-    """Rows for d3rlpy from transitions and their observations (the model representation of s and s′)."""
+def episode_rows(
+    data: Transitions, observations: np.ndarray, next_observations: np.ndarray
+) -> EpisodeRows:
+    """
+    Rows for d3rlpy from transitions and their observations.
+
+    The model representation of s and s′.
+    """
     n = len(data)
     if observations.shape[0] != n or next_observations.shape[0] != n:
         raise ValueError('observations and next_observations need one row per transition')

@@ -1,4 +1,7 @@
-"""Our transitions as a Minari dataset (Farama's offline-RL format), built with ``minari.create_dataset_from_buffers``.
+"""
+Our transitions as a Minari dataset (Farama's offline-RL format).
+
+Built with ``minari.create_dataset_from_buffers``.
 
 Each unbroken stretch of states (an episode, or the part of one between dropped transitions) is one
 Minari episode: observations s_0 … s_T (raw states in physical units), actions and rewards per
@@ -9,13 +12,12 @@ transition appears exactly once. Minari is installed with ``pip install 'minari[
 from __future__ import annotations
 
 import os
-import re
-import warnings
 from pathlib import Path
+import re
 from typing import Any
+import warnings
 
 import numpy as np
-
 from poem_ros.baselines.episodes import segment_ends
 from poem_ros.core.dataset import Transitions
 from poem_ros.errors import UsageError
@@ -24,13 +26,13 @@ __all__ = ['export_minari', 'minari_id']
 
 
 def minari_id(name: str) -> str:
-    """A Minari dataset id (``namespace/name-v0``) from a bag's name."""
+    """Return a Minari dataset id (``namespace/name-v0``) from a bag's name."""
     clean = re.sub(r'[^A-Za-z0-9_]+', '_', name).strip('_') or 'bag'
     return f'poem_ros/{clean}-v0'
 
 
 def _require_minari() -> Any:
-    """The minari module, or a one-line error that says how to install it."""
+    """Return the minari module, or a one-line error that says how to install it."""
     try:
         import minari
     except ImportError as exc:
@@ -38,11 +40,19 @@ def _require_minari() -> Any:
     return minari
 
 
-def export_minari(data: Transitions, root: Path, dataset_id: str, state_box: tuple[np.ndarray, np.ndarray],
-                  action_box: tuple[np.ndarray, np.ndarray]) -> Path:
-    """Write the dataset under ``root`` (Minari's datasets path) and return its directory; an existing dataset of that
-    id is refused, never replaced. The observation space is the system's state box, widened to hold every logged
-    state; the action space is the actuator box."""
+def export_minari(
+    data: Transitions,
+    root: Path,
+    dataset_id: str,
+    state_box: tuple[np.ndarray, np.ndarray],
+    action_box: tuple[np.ndarray, np.ndarray],
+) -> Path:
+    """
+    Write the dataset under ``root`` (Minari's datasets path) and return its directory.
+
+    An existing dataset of that id is refused, never replaced. The observation space is the
+    system's state box, widened to hold every logged state; the action space is the actuator box.
+    """
     minari = _require_minari()
     import gymnasium as gym
     from minari.data_collector import EpisodeBuffer
@@ -67,12 +77,19 @@ def export_minari(data: Transitions, root: Path, dataset_id: str, state_box: tup
     os.environ['MINARI_DATASETS_PATH'] = str(Path(root).resolve())
     try:
         with warnings.catch_warnings():
-            warnings.filterwarnings('ignore', category=UserWarning, module='minari')  # its advice on unset metadata
+            warnings.filterwarnings(
+                'ignore', category=UserWarning, module='minari'
+            )  # its advice on unset metadata
             minari.create_dataset_from_buffers(
-                dataset_id, buffers, observation_space=gym.spaces.Box(low, high, dtype=np.float64),
-                action_space=gym.spaces.Box(a_low, a_high, dtype=np.float64), algorithm_name='logged behaviour',
-                author='poem_ros', description=f'{len(data)} transitions exported by poem bag export',
-                data_format='hdf5')
+                dataset_id,
+                buffers,
+                observation_space=gym.spaces.Box(low, high, dtype=np.float64),
+                action_space=gym.spaces.Box(a_low, a_high, dtype=np.float64),
+                algorithm_name='logged behaviour',
+                author='poem_ros',
+                description=f'{len(data)} transitions exported by poem bag export',
+                data_format='hdf5',
+            )
     finally:
         if saved is None:
             os.environ.pop('MINARI_DATASETS_PATH', None)

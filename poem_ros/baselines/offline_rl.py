@@ -1,4 +1,7 @@
-"""d3rlpy's offline-RL baselines (TD3+BC, IQL, CQL, BC) on our transitions, as `poem fit` run directories.
+"""
+d3rlpy's offline-RL baselines (TD3+BC, IQL, CQL, BC) on our transitions.
+
+As `poem fit` run directories.
 
 Each algorithm runs with d3rlpy's defaults; the only setting we add is the action scaler that maps
 the actuator box (or, for an unbounded LQR, the data's range) onto the [-1, 1] of its tanh
@@ -10,72 +13,116 @@ d3rlpy is the optional extra ``poem_ros[baselines]``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import contextlib
 import io
 import json
 import logging
+from pathlib import Path
 import sys
 import time
-from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+from poem_ros.atomic import atomic_path, atomic_write_bytes
+from poem_ros.baselines.episodes import episode_rows, EpisodeRows
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.representation import StateMap
+from poem_ros.errors import BaselineError
+from poem_ros.settings import OFFLINE_RL
 import torch
 from torch import nn
 
-from poem_ros.atomic import atomic_path, atomic_write_bytes
-from poem_ros.baselines.episodes import EpisodeRows, episode_rows
-from poem_ros.errors import BaselineError
-from poem_ros.settings import OFFLINE_RL
-from poem_ros.core.dataset import Transitions
-from poem_ros.core.representation import StateMap
+__all__ = [
+    'BaselineError',
+    'GreedyActor',
+    'action_box',
+    'd3rlpy_dataset',
+    'greedy_actor',
+    'greedy_from_blob',
+    'make_algorithm',
+    'save_greedy_state',
+    'parameter_count',
+    'require_d3rlpy',
+    'save_algorithm',
+    'train',
+]
 
-__all__ = ['BaselineError', 'GreedyActor', 'action_box', 'd3rlpy_dataset', 'greedy_actor', 'greedy_from_blob',
-           'make_algorithm', 'save_greedy_state',
-           'parameter_count', 'require_d3rlpy', 'save_algorithm', 'train']
-
-_CONFIG_CLASS = {'td3bc': 'TD3PlusBCConfig', 'iql': 'IQLConfig', 'cql': 'CQLConfig', 'bc': 'BCConfig'}
+_CONFIG_CLASS = {
+    'td3bc': 'TD3PlusBCConfig',
+    'iql': 'IQLConfig',
+    'cql': 'CQLConfig',
+    'bc': 'BCConfig',
+}
 
 
 def require_d3rlpy() -> Any:
-    """Import d3rlpy with its log lines sent to stderr (our stdout carries results); explain how to get it."""
+    """
+    Import d3rlpy with its log lines sent to stderr (our stdout carries results).
+
+    Explain how to get it.
+    """
     try:
-        with contextlib.redirect_stderr(io.StringIO()):  # gym 0.26 (d3rlpy imports it, we never use it) prints a notice
+        with contextlib.redirect_stderr(
+            io.StringIO()
+        ):  # gym 0.26 (d3rlpy imports it, we never use it) prints a notice
             import d3rlpy
         import structlog
     except ImportError as exc:
-        raise BaselineError(f'the d3rlpy baselines need the optional extra: pip install "poem_ros[baselines]" '
-                            f'(d3rlpy==2.8.1); import failed: {exc}') from None
+        raise BaselineError(
+            'the d3rlpy baselines need the optional extra: pip install "poem_ros[baselines]" '
+            f'(d3rlpy==2.8.1); import failed: {exc}'
+        ) from None
     structlog.configure(logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
                         wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
     return d3rlpy
 
 
 def export_d3rlpy(data: Transitions, path: Path) -> None:
-    """Our transitions as d3rlpy's MDPDataset file (raw states, episodes as logged), written atomically."""
+    """
+    Our transitions as d3rlpy's MDPDataset file (raw states, episodes as logged).
+
+    Written atomically.
+    """
     dataset, _ = d3rlpy_dataset(data, StateMap(data.states.shape[1], ()))
-    with atomic_path(Path(path), suffix='.h5') as tmp, open(tmp, 'w+b') as fh:  # h5py reads what it writes
+    with (
+        atomic_path(Path(path), suffix='.h5') as tmp,
+        open(tmp, 'w+b') as fh,
+    ):  # h5py reads what it writes
         dataset.dump(fh)
 
 
 def d3rlpy_dataset(data: Transitions, state_map: StateMap) -> tuple[Any, EpisodeRows]:
-    """An MDPDataset holding exactly our transitions; raises if d3rlpy would see a different count."""
+    """
+    Return an MDPDataset holding exactly our transitions.
+
+    Raises if d3rlpy would see a different count.
+    """
     d3rlpy = require_d3rlpy()
     with torch.no_grad():
         obs = state_map.forward(torch.as_tensor(data.states)).numpy()
         nxt = state_map.forward(torch.as_tensor(data.next_states)).numpy()
     rows = episode_rows(data, obs, nxt)
-    dataset = d3rlpy.dataset.MDPDataset(rows.observations, rows.actions, rows.rewards, rows.terminals,
-                                        rows.timeouts, action_space=d3rlpy.constants.ActionSpace.CONTINUOUS)
+    dataset = d3rlpy.dataset.MDPDataset(
+        rows.observations,
+        rows.actions,
+        rows.rewards,
+        rows.terminals,
+        rows.timeouts,
+        action_space=d3rlpy.constants.ActionSpace.CONTINUOUS,
+    )
     if dataset.transition_count != len(data):
-        raise BaselineError(f'd3rlpy sees {dataset.transition_count} transitions in the dataset, we gave it '
-                            f'{len(data)}')
+        raise BaselineError(
+            f'd3rlpy sees {dataset.transition_count} transitions in the dataset, we gave it '
+            f'{len(data)}'
+        )
     return dataset, rows
 
 
-def action_box(data: Transitions, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The actuator box where it is finite, the data's action range where it is not."""
+def action_box(
+    data: Transitions, low: np.ndarray, high: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the actuator box where it is finite, the data's action range where it is not."""
     lo = np.where(np.isfinite(low), low, data.actions.min(axis=0))
     hi = np.where(np.isfinite(high), high, data.actions.max(axis=0))
     if np.any(hi <= lo):
@@ -89,13 +136,21 @@ def make_algorithm(method: str, low: np.ndarray, high: np.ndarray) -> Any:
     if method not in _CONFIG_CLASS:
         raise BaselineError(f"unknown baseline {method!r}; one of {', '.join(OFFLINE_RL)}")
     scaler = d3rlpy.preprocessing.MinMaxActionScaler(minimum=low, maximum=high)
-    return getattr(d3rlpy.algos, _CONFIG_CLASS[method])(action_scaler=scaler).create(device='cpu:0')
+    return getattr(d3rlpy.algos, _CONFIG_CLASS[method])(action_scaler=scaler).create(
+        device='cpu:0'
+    )
 
 
 class GreedyActor(nn.Module):
-    """Raw float64 states → d3rlpy's greedy (tanh-squashed) action → actuator units, for torch.export."""
+    """
+    Raw float64 states → d3rlpy's greedy (tanh-squashed) action → actuator units.
 
-    def __init__(self, head: nn.Module, state_map: StateMap, low: np.ndarray, high: np.ndarray) -> None:
+    For torch.export.
+    """
+
+    def __init__(
+        self, head: nn.Module, state_map: StateMap, low: np.ndarray, high: np.ndarray
+    ) -> None:
         super().__init__()
         self.head = head
         self.state_map = state_map
@@ -117,12 +172,26 @@ def greedy_actor(algo: Any, state_map: StateMap, low: np.ndarray, high: np.ndarr
 
 
 def save_greedy_state(actor: GreedyActor, method: str, observation_dim: int, path: Path) -> None:
-    """The greedy actor as tensors and JSON only (``actor.state.pt``): d3rlpy rebuilds the network from the method
-    and the sizes, so a policy server loads it without unpickling anything."""
+    """
+    Save the greedy actor as tensors and JSON only (``actor.state.pt``).
+
+    d3rlpy rebuilds the network from the method and the sizes, so a policy server loads it without
+    unpickling anything.
+    """
     buf = io.BytesIO()
-    torch.save({'kind': 'd3rlpy', 'method': method, 'observation_dim': int(observation_dim),
-                'action_dim': int(actor.low.numel()), 'state_map': json.dumps(actor.state_map.to_dict()),
-                'low': actor.low, 'high': actor.high, 'head': actor.head.state_dict()}, buf)
+    torch.save(
+        {
+            'kind': 'd3rlpy',
+            'method': method,
+            'observation_dim': int(observation_dim),
+            'action_dim': int(actor.low.numel()),
+            'state_map': json.dumps(actor.state_map.to_dict()),
+            'low': actor.low,
+            'high': actor.high,
+            'head': actor.head.state_dict(),
+        },
+        buf,
+    )
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
@@ -144,7 +213,9 @@ def train(algo: Any, dataset: Any, steps: int, steps_per_epoch: int,
     d3rlpy = require_d3rlpy()
     per_epoch = min(steps_per_epoch, steps)
     if steps % per_epoch:
-        raise BaselineError(f'{steps} gradient steps are not a whole number of {per_epoch}-step epochs')
+        raise BaselineError(
+            f'{steps} gradient steps are not a whole number of {per_epoch}-step epochs'
+        )
     history: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     fitter = algo.fitter(dataset, n_steps=steps, n_steps_per_epoch=per_epoch,
@@ -173,5 +244,9 @@ def parameter_count(algo: Any) -> int:
 
 
 def save_algorithm(algo: Any, path: Path) -> None:
-    """d3rlpy's own save (config + weights), so the trained algorithm can be reloaded with d3rlpy."""
+    """
+    d3rlpy's own save (config + weights).
+
+    So the trained algorithm can be reloaded with d3rlpy.
+    """
     algo.save(str(path))

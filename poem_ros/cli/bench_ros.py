@@ -1,28 +1,29 @@
-"""`poem bench ros`: the recorder under load and the policy server's latency, over real DDS.
+"""
+`poem bench ros`: the recorder under load and the policy server's latency, over real DDS.
 
 Recorder: this process publishes state + command + reward at ``rate`` Hz for ``duration`` s to a
-recorder process, waits until the recorder's ``~/status`` stops growing (or shows everything), stops it (waited
-for while it writes), then counts what its bag holds (loss must be 0) and the write throughput.
-Policy server: a policy-server process answers ``latency_states`` states sent one at a time; the
-round trip (state out → command in) is timed here, and the server's own inference latency (state
-in → command out) is read from its ``~/latency`` report. Streaming (``--stream-hz``): states at a fixed rate to a
-server with ``policy_server.rate_hz``, counting the commands per second that come back.
+recorder process, waits until the recorder's ``~/status`` stops growing (or shows everything),
+stops it (waited for while it writes), then counts what its bag holds (loss must be 0) and the
+write throughput. Policy server: a policy-server process answers ``latency_states`` states sent one
+at a time; the round trip (state out → command in) is timed here, and the server's own inference
+latency (state in → command out) is read from its ``~/latency`` report. Streaming
+(``--stream-hz``): states at a fixed rate to a server with ``policy_server.rate_hz``, counting the
+commands per second that come back.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+import time
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.bags import bag_info
-from poem_ros.settings import dump_parameters
 from poem_ros.nodes.processes import ros_env, start_node
+from poem_ros.settings import dump_parameters
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -39,7 +40,7 @@ def _spin_until(executor: Any, predicate: Any, timeout: float) -> bool:
 
 
 def _context() -> tuple[Any, Any, Any]:
-    """A fresh rclpy context, a node in it and an executor."""
+    """Return a fresh rclpy context, a node in it and an executor."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -53,10 +54,14 @@ def _context() -> tuple[Any, Any, Any]:
 
 
 def _close(ctx: Any, node: Any, executor: Any) -> None:
-    """Tear the bench node down: out of the executor and destroyed first, then the executor and the context.
+    """
+    Tear the bench node down.
+
+    Out of the executor and destroyed first, then the executor and the context.
 
     Call it while the other process still runs: once a CI run crashed (SIGSEGV in the rcl node's
-    destruction) when this participant was deleted just as the stopped process's one left the graph.
+    destruction) when this participant was deleted just as the stopped process's one left the
+    graph.
     """
     import rclpy
     executor.remove_node(node)
@@ -65,9 +70,14 @@ def _close(ctx: Any, node: Any, executor: Any) -> None:
     rclpy.try_shutdown(context=ctx)
 
 
-def _await_written(executor: Any, written: dict[str, int], want: dict[str, int], stall: float = 30.0) -> None:
-    """Spin until the recorder's status shows every message sent, or shows no progress for ``stall`` seconds (what
-    is missing then counts as lost)."""
+def _await_written(
+    executor: Any, written: dict[str, int], want: dict[str, int], stall: float = 30.0
+) -> None:
+    """
+    Spin until the recorder's status shows every message sent.
+
+    Or shows no progress for ``stall`` seconds (what is missing then counts as lost).
+    """
     last, since = dict(written), time.monotonic()
     while any(written.get(t, 0) < n for t, n in want.items()) and time.monotonic() - since < stall:
         executor.spin_once(timeout_sec=0.05)
@@ -76,13 +86,16 @@ def _await_written(executor: Any, written: dict[str, int], want: dict[str, int],
 
 
 def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[str, Any]:
-    """Publish the layout topics at ``rate`` Hz to a recorder process; report loss and throughput."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, Float64MultiArray
+    """
+    Publish the layout topics at ``rate`` Hz to a recorder process.
 
+    Report loss and throughput.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
     from poem_ros.bags.layout import topic_names
     from poem_ros.nodes.runtime import latched, reliable, stamp, status_values
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
     names = topic_names(cfg)
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'recorder.yaml'
@@ -96,7 +109,9 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
         pubs = {'js': node.create_publisher(JointState, names.joint_states, reliable(1000)),
                 'cmd': node.create_publisher(Float64MultiArray, names.commands, reliable(1000)),
                 'r': node.create_publisher(Float64, names.reward, reliable(1000))}
-        if not _spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 60.0):
+        if not _spin_until(
+            executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 60.0
+        ):
             raise RuntimeError(f'the recorder did not subscribe within 60 s; see {proc.log}')
         period, sent, t0 = 1.0 / rate, 0, time.perf_counter()
         total = int(rate * duration)
@@ -108,14 +123,18 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
                 time.sleep(target - now)
             elif now - target > period:
                 late += 1
-            msg = JointState(name=['pendulum_joint'], position=[0.001 * sent], velocity=[0.0], effort=[0.1])
+            msg = JointState(
+                name=['pendulum_joint'], position=[0.001 * sent], velocity=[0.0], effort=[0.1]
+            )
             msg.header.stamp = stamp(sent * 1_000_000)
             pubs['js'].publish(msg)
             pubs['cmd'].publish(Float64MultiArray(data=[0.1]))
             pubs['r'].publish(Float64(data=-1.0))
             sent += 1
         send_s = time.perf_counter() - t0
-        _await_written(executor, written, {names.joint_states: sent, names.commands: sent, names.reward: sent})
+        _await_written(
+            executor, written, {names.joint_states: sent, names.commands: sent, names.reward: sent}
+        )
     finally:
         try:
             _close(ctx, node, executor)
@@ -128,17 +147,30 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
     want = {names.joint_states: sent, names.commands: sent, names.reward: sent}
     lost = {t: n - counts.get(t, 0) for t, n in want.items()}
     size = sum(f.stat().st_size for f in bag.iterdir())
-    return {'rate_hz': rate, 'duration_s': round(send_s, 2), 'published': 3 * sent,
-            'recorded': sum(counts.get(t, 0) for t in want), 'lost': lost, 'lost_total': sum(lost.values()),
-            'publisher_late_periods': late, 'messages_per_s': round(3 * sent / send_s, 1),
-            'bag_mb': round(size / 1e6, 3), 'bag_mb_per_s': round(size / 1e6 / send_s, 3),
-            'recorder_exit': rc, 'close_s_after_last_message': round(close_s, 2), 'bag': str(bag)}
+    return {
+        'rate_hz': rate,
+        'duration_s': round(send_s, 2),
+        'published': 3 * sent,
+        'recorded': sum(counts.get(t, 0) for t in want),
+        'lost': lost,
+        'lost_total': sum(lost.values()),
+        'publisher_late_periods': late,
+        'messages_per_s': round(3 * sent / send_s, 1),
+        'bag_mb': round(size / 1e6, 3),
+        'bag_mb_per_s': round(size / 1e6 / send_s, 3),
+        'recorder_exit': rc,
+        'close_s_after_last_message': round(close_s, 2),
+        'bag': str(bag),
+    }
 
 
 @dataclass
 class _Served:
-    """A policy-server process with this process's state publisher, and what came back: command arrival times and
-    its ``~/latency`` reports."""
+    """
+    A policy-server process with this process's state publisher, and what came back.
+
+    Command arrival times and its ``~/latency`` reports.
+    """
 
     executor: Any
     pub: Any
@@ -152,15 +184,19 @@ class _Served:
 
 
 @contextmanager
-def _serving(cfg: Setup, actor: Path, out: Path, depth: int, **policy_server: Any) -> Iterator[_Served]:
-    """Start a policy server on ``actor`` (with the given policy_server keys), wait until it is matched both ways,
-    and stop it after the block."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
+def _serving(
+    cfg: Setup, actor: Path, out: Path, depth: int, **policy_server: Any
+) -> Iterator[_Served]:
+    """
+    Start a policy server on ``actor`` (with the given policy_server keys).
 
+    Wait until it is matched both ways, and stop it after the block.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
     from poem_ros.bags.layout import topic_names
     from poem_ros.nodes.runtime import reliable
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
     names = topic_names(cfg)
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'policy_server.yaml'
@@ -169,11 +205,21 @@ def _serving(cfg: Setup, actor: Path, out: Path, depth: int, **policy_server: An
     proc = start_node('policy_server', params, out / 'logs', env=ros_env())
     ctx, node, executor = _context()
     try:
-        served = _Served(executor, node.create_publisher(JointState, names.joint_states, reliable(depth)))
-        node.create_subscription(Float64MultiArray, names.commands, lambda m: served.got.append(time.perf_counter()),
-                                 depth)
-        node.create_subscription(DiagnosticArray, '/policy_server/latency',
-                                 lambda m: served.reports.append({kv.key: kv.value for kv in m.status[0].values}), 10)
+        served = _Served(
+            executor, node.create_publisher(JointState, names.joint_states, reliable(depth))
+        )
+        node.create_subscription(
+            Float64MultiArray,
+            names.commands,
+            lambda m: served.got.append(time.perf_counter()),
+            depth,
+        )
+        node.create_subscription(
+            DiagnosticArray,
+            '/policy_server/latency',
+            lambda m: served.reports.append({kv.key: kv.value for kv in m.status[0].values}),
+            10,
+        )
         if not _spin_until(executor, lambda: served.pub.get_subscription_count() > 0
                            and node.count_publishers(names.commands), 120.0):
             raise RuntimeError(f'the policy server did not come up within 120 s; see {proc.log}')
@@ -186,14 +232,18 @@ def _serving(cfg: Setup, actor: Path, out: Path, depth: int, **policy_server: An
 
 
 def _state(rng: np.random.Generator) -> Any:
-    """A random pendulum state message."""
+    """Return a random pendulum state message."""
     from sensor_msgs.msg import JointState
     return JointState(name=['pendulum_joint'], position=[float(rng.uniform(-np.pi, np.pi))],
                       velocity=[float(rng.uniform(-8, 8))], effort=[])
 
 
 def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict[str, Any]:
-    """Send states one at a time to a policy-server process; time round trips and read its report."""
+    """
+    Send states one at a time to a policy-server process.
+
+    Time round trips and read its report.
+    """
     rng = np.random.default_rng(0)
     rtt = []
     with _serving(cfg, actor, out, 10) as served:
@@ -207,18 +257,34 @@ def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict
         served.await_report()
     rtt_a = np.asarray(rtt)
     server = served.reports[-1] if served.reports else {}
-    return {'states': states, 'answered': int(rtt_a.size),
-            'round_trip_us': {'p50': float(np.percentile(rtt_a, 50)), 'p99': float(np.percentile(rtt_a, 99)),
-                              'max': float(rtt_a.max())} if rtt_a.size else {},
-            'server_inference_us': {k: float(server[k]) for k in ('p50_us', 'p99_us', 'max_us') if k in server},
-            'actor': str(actor)}
+    return {
+        'states': states,
+        'answered': int(rtt_a.size),
+        'round_trip_us': (
+            {
+                'p50': float(np.percentile(rtt_a, 50)),
+                'p99': float(np.percentile(rtt_a, 99)),
+                'max': float(rtt_a.max()),
+            }
+            if rtt_a.size
+            else {}
+        ),
+        'server_inference_us': {
+            k: float(server[k]) for k in ('p50_us', 'p99_us', 'max_us') if k in server
+        },
+        'actor': str(actor),
+    }
 
 
 def bench_policy_stream(cfg: Setup, actor: Path, out: Path, input_hz: float, serve_hz: float,
                         duration: float) -> dict[str, Any]:
-    """Stream states at ``input_hz`` for ``duration`` s to a policy-server process serving at ``serve_hz``
-    (policy_server.rate_hz; 0: one command per state); count the commands per second that come back (after the first
-    second) and read the server's latency percentiles (state in → command out) from its ``~/latency`` report."""
+    """
+    Stream states to a policy-server process; count the commands that come back.
+
+    States at ``input_hz`` for ``duration`` s to a server at ``serve_hz`` (policy_server.rate_hz;
+    0: one command per state); the commands per second are counted after the first second, and the
+    server's latency percentiles (state in → command out) read from its ``~/latency`` report.
+    """
     rng = np.random.default_rng(0)
     with _serving(cfg, actor, out, 100, rate_hz=serve_hz) as served:
         period, sent, late, t0 = 1.0 / input_hz, 0, 0, time.perf_counter()
@@ -237,7 +303,23 @@ def bench_policy_stream(cfg: Setup, actor: Path, out: Path, input_hz: float, ser
     window = [t for t in got if t0 + 1.0 <= t <= end]
     span = max(end - t0 - 1.0, 1e-9)
     server = served.reports[-1] if served.reports else {}
-    return {'input_hz': round(sent / (end - t0), 1), 'serve_rate_hz': serve_hz, 'states_sent': sent,
-            'publisher_late_periods': late, 'commands': len(got), 'commands_per_s': round(len(window) / span, 2),
-            'server_us': {k: float(server[k]) for k in ('count', 'p50_us', 'p99_us', 'max_us', 'sent_to_command_p50_us',
-                                                        'sent_to_command_p99_us') if k in server}}
+    return {
+        'input_hz': round(sent / (end - t0), 1),
+        'serve_rate_hz': serve_hz,
+        'states_sent': sent,
+        'publisher_late_periods': late,
+        'commands': len(got),
+        'commands_per_s': round(len(window) / span, 2),
+        'server_us': {
+            k: float(server[k])
+            for k in (
+                'count',
+                'p50_us',
+                'p99_us',
+                'max_us',
+                'sent_to_command_p50_us',
+                'sent_to_command_p99_us',
+            )
+            if k in server
+        },
+    }

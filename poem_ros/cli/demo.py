@@ -1,4 +1,5 @@
-"""`poem demo`: the whole product as separate node processes, judged on what the robot did.
+"""
+`poem demo`: the whole product as separate node processes, judged on what the robot did.
 
 1. collect: sim + behaviour + recorder → ``OUT/bags/bag_0000``: ``--data grid`` (default) cycles
    the sim through the thesis's 50 × 50 lattice of start states for one step each while the
@@ -9,54 +10,69 @@
 3. judge: the closed-loop return computed from the deployed run's recorded joint_states, beside
    the offline ``poem evaluate`` of the same actor.pt2.
 The sim runs in lock step by default (each step waits for the answer: deterministic, faster than
-real time); ``--realtime`` runs it on its 1/dt timer instead. A phase ends on evidence, not on a timer: the sim keeps
-pace with the recorder (``sim.pace_by``) and reports what it published; the phase ends once the recorder has written
-all of it, every node has stopped with status 0 and the closed bags hold every message; a recorder that writes nothing
-new for ``stall`` seconds fails the phase by name.
+real time); ``--realtime`` runs it on its 1/dt timer instead. A phase ends on evidence, not on a
+timer: the sim keeps pace with the recorder (``sim.pace_by``) and reports what it published; the
+phase ends once the recorder has written all of it, every node has stopped with status 0 and the
+closed bags hold every message; a recorder that writes nothing new for ``stall`` seconds fails the
+phase by name.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 import threading
 import time
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.bags import read_transitions
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DemoError
 from poem_ros.nodes.processes import NodeProcess, ros_env, start_node, stop_all
-from poem_ros.settings import Setup, dump_parameters, load_setup, packaged_config
+from poem_ros.settings import dump_parameters, load_setup, packaged_config, Setup
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-__all__ = ['DemoError', 'run_demo', 'closed_loop_returns', 'Watch', 'collect_settings', 'demo_config']
+__all__ = [
+    'DemoError',
+    'run_demo',
+    'closed_loop_returns',
+    'Watch',
+    'collect_settings',
+    'demo_config',
+]
 
 
 class Watch:
-    """The children's status topics heard in this process: how the demo learns what a node has done.
+    """
+    The children's status topics heard in this process.
 
-    A node of its own (own rclpy Context, spun in a thread) on the children's domain, subscribed to ``/sim/status``
-    (the messages the sim published), ``/recorder/status`` (the messages the recorder wrote) and
-    ``/learner/progress`` (a failed fit) and ``/policy_server/status`` (the actor served, the subscribers its command
-    publisher matched); all are latched, so the last status reaches it however late it joins.
+    How the demo learns what a node has done.
+
+    A node of its own (own rclpy Context, spun in a thread) on the children's domain, subscribed to
+    ``/sim/status`` (the messages the sim published), ``/recorder/status`` (the messages the
+    recorder wrote) and ``/learner/progress`` (a failed fit) and ``/policy_server/status`` (the
+    actor served, the subscribers its command publisher matched); all are latched, so the last
+    status reaches it however late it joins.
     """
 
-    SIM, RECORDER, LEARNER, SERVER = '/sim/status', '/recorder/status', '/learner/progress', '/policy_server/status'
+    SIM, RECORDER, LEARNER, SERVER = (
+        '/sim/status',
+        '/recorder/status',
+        '/learner/progress',
+        '/policy_server/status',
+    )
 
     def __init__(self, env: dict[str, str]) -> None:
         """Join the children's ROS domain and subscribe."""
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
+        from poem_ros.nodes.runtime import latched
+        import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-
-        from poem_ros.nodes.runtime import latched
         for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
             os.environ[key] = env[key]
         self.failure: str | None = None
@@ -75,15 +91,22 @@ class Watch:
         """Keep a topic's last status; an ERROR from the learner is a failed fit."""
         def keep(msg: Any) -> None:
             from diagnostic_msgs.msg import DiagnosticStatus
-
             from poem_ros.nodes.runtime import status_values
             self.latest[topic] = status_values(msg)
-            if topic == self.LEARNER and any(s.level == DiagnosticStatus.ERROR for s in msg.status):
-                self.failure = next(s.message for s in msg.status if s.level == DiagnosticStatus.ERROR)
+            if topic == self.LEARNER and any(
+                s.level == DiagnosticStatus.ERROR for s in msg.status
+            ):
+                self.failure = next(
+                    s.message for s in msg.status if s.level == DiagnosticStatus.ERROR
+                )
         return keep
 
     def counts(self, topic: str) -> dict[str, int]:
-        """The per-topic message counts of a node's last status (keys that are topic names)."""
+        """
+        Return the per-topic message counts of a node's last status.
+
+        Keys that are topic names.
+        """
         _, values = self.latest.get(topic, ('', {}))
         return {k: int(v) for k, v in values.items() if k.startswith('/') and v.isdigit()}
 
@@ -119,33 +142,55 @@ def _params(cfg: Setup, over: dict[str, Any], path: Path) -> Path:
 
 
 def _check_others(watch: Watch, others: list[NodeProcess], what: str) -> None:
-    """Raise if the learner reported a failed fit or one of ``others`` has exited, naming its log."""
+    """
+    Raise if the learner reported a failed fit or one of ``others`` has exited.
+
+    Naming its log.
+    """
     if watch.failure is not None:
-        raise DemoError(f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(others)})')
+        raise DemoError(
+            f'{what}: the learner reported on ~/progress: {watch.failure} (log: {logs_of(others)})'
+        )
     dead = [p for p in others if not p.running()]
     if dead:
-        raise DemoError(f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
-                        f'see {dead[0].log}:\n{dead[0].tail()}')
+        raise DemoError(
+            f'{what}: {dead[0].name} exited early (status {dead[0].popen.returncode}); '
+            f'see {dead[0].log}:\n{dead[0].tail()}'
+        )
 
 
-def _wait(proc: NodeProcess, others: list[NodeProcess], timeout: float, what: str, watch: Watch) -> None:
-    """Wait for ``proc`` to exit 0 while the others keep running and the learner reports no failed fit; raise
-    naming the culprit's log."""
+def _wait(
+    proc: NodeProcess, others: list[NodeProcess], timeout: float, what: str, watch: Watch
+) -> None:
+    """
+    Wait for ``proc`` to exit 0 while the others keep running.
+
+    Also while the learner reports no failed fit; raise naming the culprit's log.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         rc = proc.wait(0.2)
         if rc is not None:
             if rc != 0:
-                raise DemoError(f'{what}: {proc.name} exited with status {rc}; see {proc.log}:\n{proc.tail()}')
+                raise DemoError(
+                    f'{what}: {proc.name} exited with status {rc}; see {proc.log}:\n{proc.tail()}'
+                )
             return
         _check_others(watch, others, what)
-    raise DemoError(f'{what}: {proc.name} did not finish within {timeout:.0f} s; see {proc.log}:\n{proc.tail()}')
+    raise DemoError(
+        f'{what}: {proc.name} did not finish within {timeout:.0f} s; see'
+        f' {proc.log}:\n{proc.tail()}'
+    )
 
 
 def _await_server(watch: Watch, procs: list[NodeProcess], what: str, timeout: float) -> None:
-    """Wait until the policy server serves an actor and its command publisher has matched the recorder (from the
-    writer's side: a reader can match a writer before the writer matches it, and the commands sent in between never
-    reach it), while the others keep running and no fit fails."""
+    """
+    Wait until the policy server serves an actor to the recorder.
+
+    Its command publisher must have matched the recorder from the writer's side: a reader can match
+    a writer before the writer matches it, and the commands sent in between never reach it. The
+    others must keep running and no fit fail.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         _, values = watch.latest.get(Watch.SERVER, ('', {}))
@@ -153,13 +198,20 @@ def _await_server(watch: Watch, procs: list[NodeProcess], what: str, timeout: fl
             return
         _check_others(watch, procs, what)
         time.sleep(0.05)
-    raise DemoError(f'{what}: the policy server served no actor to the recorder within {timeout:.0f} s (log: '
-                    f'{logs_of(procs)})')
+    raise DemoError(
+        f'{what}: the policy server served no actor to the recorder within {timeout:.0f} s (log: '
+        f'{logs_of(procs)})'
+    )
 
 
-def _await_recorded(watch: Watch, want: dict[str, int], recorder: NodeProcess, what: str, stall: float) -> None:
-    """Wait until the recorder's status shows every message the sim published; fail once it has written nothing new
-    for ``stall`` seconds or has exited."""
+def _await_recorded(
+    watch: Watch, want: dict[str, int], recorder: NodeProcess, what: str, stall: float
+) -> None:
+    """
+    Wait until the recorder's status shows every message the sim published.
+
+    Fail once it has written nothing new for ``stall`` seconds or has exited.
+    """
     last: dict[str, int] = {}
     since = time.monotonic()
     while True:
@@ -171,25 +223,43 @@ def _await_recorded(watch: Watch, want: dict[str, int], recorder: NodeProcess, w
             last, since = got, time.monotonic()
         gone = not recorder.running()
         if gone or time.monotonic() - since > stall:
-            why = f'exited (status {recorder.popen.returncode})' if gone else f'wrote nothing new for {stall:.0f} s'
-            raise DemoError(f'{what}: the recorder {why} before it held what the sim published '
-                            f'({", ".join(f"{t} {m}" for t, m in missing.items())}); see {recorder.log}:\n'
-                            f'{recorder.tail()}')
+            why = (
+                f'exited (status {recorder.popen.returncode})'
+                if gone
+                else f'wrote nothing new for {stall:.0f} s'
+            )
+            raise DemoError(
+                f'{what}: the recorder {why} before it held what the sim published '
+                f'({", ".join(f"{t} {m}" for t, m in missing.items())}); see {recorder.log}:\n'
+                f'{recorder.tail()}'
+            )
         time.sleep(0.1)
 
 
 def _stop(procs: list[NodeProcess], what: str) -> dict[str, int]:
-    """Stop the phase's nodes (each waited for while it writes) and fail on the first non-zero exit status."""
+    """
+    Stop the phase's nodes and fail on the first non-zero exit status.
+
+    Each is waited for while it writes.
+    """
     statuses = stop_all(procs)
     for proc in procs:
         if statuses[proc.name] != 0:
-            raise DemoError(f'{what}: {proc.name} exited with status {statuses[proc.name]} when stopped; see '
-                            f'{proc.log}:\n{proc.tail()}')
+            raise DemoError(
+                f'{what}: {proc.name} exited with status {statuses[proc.name]} when stopped; see '
+                f'{proc.log}:\n{proc.tail()}'
+            )
     return statuses
 
 
-def _check_bags(bags: list[Path], want: dict[str, int], cfg: Setup, what: str, where: Path) -> None:
-    """The finished bags hold, topic by topic, every message the sim published (and every command it heard)."""
+def _check_bags(
+    bags: list[Path], want: dict[str, int], cfg: Setup, what: str, where: Path
+) -> None:
+    """
+    Check that the finished bags hold every message the sim published.
+
+    Topic by topic, and every command it heard.
+    """
     from poem_ros.bags import bag_info
     if not bags:
         raise DemoError(f'{what}: the recorder wrote no finished bag under {where}')
@@ -203,16 +273,30 @@ def _check_bags(bags: list[Path], want: dict[str, int], cfg: Setup, what: str, w
                         f'({", ".join(f"{t} {m}" for t, m in short.items())})')
 
 
-def _phase(what: str, sim: NodeProcess, procs: list[NodeProcess], recorder: NodeProcess, watch: Watch,
-           timeout: float, stall: float) -> tuple[dict[str, int], dict[str, int]]:
-    """Run a phase to its evidence: the sim exits 0 with its counts on ``~/status``, the recorder has written them,
-    every other node stops with status 0. Returns the sim's counts and the exit statuses; after a failure every
-    node is still stopped (and its files kept)."""
+def _phase(
+    what: str,
+    sim: NodeProcess,
+    procs: list[NodeProcess],
+    recorder: NodeProcess,
+    watch: Watch,
+    timeout: float,
+    stall: float,
+) -> tuple[dict[str, int], dict[str, int]]:
+    """
+    Run a phase to its evidence.
+
+    The sim exits 0 with its counts on ``~/status``, the recorder has written them, every other
+    node stops with status 0. Returns the sim's counts and the exit statuses; after a failure every
+    node is still stopped (and its files kept).
+    """
     try:
         _wait(sim, procs, timeout, what, watch)
         published = watch.counts(Watch.SIM)
         if not published:
-            raise DemoError(f'{what}: the sim exited without its counts on {Watch.SIM}; see {sim.log}:\n{sim.tail()}')
+            raise DemoError(
+                f'{what}: the sim exited without its counts on {Watch.SIM}; see'
+                f' {sim.log}:\n{sim.tail()}'
+            )
         _await_recorded(watch, published, recorder, what, stall)
         return published, _stop(procs, what)
     finally:
@@ -225,24 +309,34 @@ def _counted(counts: dict[str, int]) -> str:
 
 
 def logs_of(procs: list[NodeProcess]) -> str:
-    """The directory holding these processes' logs."""
+    """Return the directory holding these processes' logs."""
     return str(procs[0].log.parent) if procs else ''
 
 
 def closed_loop_returns(bags: list[Path], cfg: Setup) -> list[float]:
-    """Undiscounted return of each recorded episode, with rewards recomputed from the recorded
-    joint_states (state and applied effort) by the configured reward function."""
+    """
+    Undiscounted return of each recorded episode.
+
+    With rewards recomputed from the recorded joint_states (state and applied effort) by the
+    configured reward function.
+    """
     data = read_transitions(bags, cfg)
     rewards = make_system(cfg).bag_reward(cfg)(data.states, data.actions)
     return [float(rewards[data.episodes == e].sum()) for e in np.unique(data.episodes)]
 
 
-def collect_settings(cfg: Setup, data: str, episodes: int, steps: int, seed: int) -> dict[str, Any]:
-    """Config overrides of the collection phase: 'grid' cycles the sim through the data.grid
-    lattice of start states, one step each, while the behaviour sweeps the action levels (the
-    thesis's grid, logged over topics); 'random' runs random actions from uniform starts over the
-    system's collection box (the pendulum's: every angle, ±max_speed; a MuJoCo task's start box); 'behavior' runs
-    behavior.kind from there (a system without a grid logs random data for 'grid')."""
+def collect_settings(
+    cfg: Setup, data: str, episodes: int, steps: int, seed: int
+) -> dict[str, Any]:
+    """
+    Config overrides of the collection phase.
+
+    'grid' cycles the sim through the data.grid lattice of start states, one step each, while the
+    behaviour sweeps the action levels (the thesis's grid, logged over topics); 'random' runs
+    random actions from uniform starts over the system's collection box (the pendulum's: every
+    angle, ±max_speed; a MuJoCo task's start box); 'behavior' runs behavior.kind from there (a
+    system without a grid logs random data for 'grid').
+    """
     system = make_system(cfg)
     if data == 'grid' and system.grid_data:
         grid = [int(g) for g in cfg.data.grid]
@@ -257,85 +351,181 @@ def collect_settings(cfg: Setup, data: str, episodes: int, steps: int, seed: int
             'sim': {'episodes': episodes}}
 
 
-def run_demo(cfg: Setup, out: Path, data: str, episodes: int, steps: int, seed: int,
-             realtime: bool = False, timeout: float = 1800.0, log=print, start: Callable[..., NodeProcess] = start_node,
-             stall: float = 60.0, rounds: int = 0, explore_episodes: int = 20,
-             explore_std: float = 0.5) -> dict[str, Any]:
-    """Run the three phases in ``out`` and return the closed-loop and offline figures. ``start`` starts a node
-    process (:func:`start_node`); ``stall`` is how long a recorder may write nothing new before the phase fails.
-    With ``rounds``, iterated learning follows: each round the current actor explores (``explore_episodes`` episodes
-    with N(0, ``explore_std``²) on its actions, recorded), the learner refits every bag so far and the new actor is
-    deployed and judged as in phase 2."""
+def run_demo(
+    cfg: Setup,
+    out: Path,
+    data: str,
+    episodes: int,
+    steps: int,
+    seed: int,
+    realtime: bool = False,
+    timeout: float = 1800.0,
+    log=print,
+    start: Callable[..., NodeProcess] = start_node,
+    stall: float = 60.0,
+    rounds: int = 0,
+    explore_episodes: int = 20,
+    explore_std: float = 0.5,
+) -> dict[str, Any]:
+    """
+    Run the three phases in ``out`` and return the closed-loop and offline figures.
+
+    ``start`` starts a node process (:func:`start_node`); ``stall`` is how long a recorder may
+    write nothing new before the phase fails. With ``rounds``, iterated learning follows: each
+    round the current actor explores (``explore_episodes`` episodes with N(0, ``explore_std``²) on
+    its actions, recorded), the learner refits every bag so far and the new actor is deployed and
+    judged as in phase 2.
+    """
     from poem_ros.nodes.learner import find_bags
     out.mkdir(parents=True, exist_ok=True)
     env = ros_env()
     mode = 'realtime' if realtime else 'lockstep'
-    pace = {'mode': mode, 'seed': seed, 'min_subscribers': 2, 'pace_by': Watch.RECORDER, 'pace_timeout': stall}
+    pace = {
+        'mode': mode,
+        'seed': seed,
+        'min_subscribers': 2,
+        'pace_by': Watch.RECORDER,
+        'pace_timeout': stall,
+    }
     over = collect_settings(cfg, data, episodes, steps, seed)
     collect = _params(cfg, {**over, 'sim': {**over['sim'], **pace, 'start_timeout': 120.0},
                             'recorder': {'out': str(out / 'bags')}}, out / 'collect.yaml')
-    log(f"demo: collecting {over['sim']['episodes']} episode(s) of {over['system']['episode_steps']} step(s) "
-        f"({over['behavior']['kind']} behaviour, {mode}) into {out / 'bags'}")
+    log(
+        f"demo: collecting {over['sim']['episodes']} episode(s) of"
+        f" {over['system']['episode_steps']} step(s) ({over['behavior']['kind']} behaviour,"
+        f" {mode}) into {out / 'bags'}"
+    )
     t0 = time.monotonic()
     watch = Watch(env)
     phases = _Phases(cfg, out, env, start, watch, pace, timeout, stall)
     try:
         bags, collected = phases.record('collect', collect, out / 'bags', ('behaviour',))
         collect_s = time.monotonic() - t0
-        log(f'demo: the bag holds every message the sim published ({_counted(collected)}) in {collect_s:.1f} s')
+        log(
+            f'demo: the bag holds every message the sim published ({_counted(collected)}) in'
+            f' {collect_s:.1f} s'
+        )
         first = phases.learn_and_deploy(bags, seed, 'deploy', log)
-        log(f"demo: {first['transitions']} transitions; closed-loop {first['key']} {first['closed_loop']:.1f} "
-            f"(offline {first['offline'].get(first['key'], float('nan')):.1f})")
+        log(
+            f"demo: {first['transitions']} transitions; closed-loop {first['key']}"
+            f" {first['closed_loop']:.1f} (offline"
+            f" {first['offline'].get(first['key'], float('nan')):.1f})"
+        )
         history = [first]
         for r in range(1, rounds + 1):
             t_r = time.monotonic()
-            explore = _params(cfg, {'system': {'episode_steps': steps},
-                                    'sim': {**pace, 'episodes': explore_episodes, 'seed': seed + r,
-                                            'start_timeout': 120.0},
-                                    'recorder': {'out': str(out / 'explore' / f'round_{r}')},
-                                    'policy_server': {'actor': history[-1]['run'], 'explore_std': explore_std,
-                                                      'seed': seed + r}}, out / f'explore_{r}.yaml')
-            log(f"round {r}: {history[-1]['run']} explores {explore_episodes} episode(s) of {steps} steps from "
-                f'{cfg.initial_state.kind} starts with N(0, {explore_std}²) on its actions')
-            new, _ = phases.record(f'round {r} explore', explore, out / 'explore' / f'round_{r}', ('policy_server',))
+            explore = _params(
+                cfg,
+                {
+                    'system': {'episode_steps': steps},
+                    'sim': {
+                        **pace,
+                        'episodes': explore_episodes,
+                        'seed': seed + r,
+                        'start_timeout': 120.0,
+                    },
+                    'recorder': {'out': str(out / 'explore' / f'round_{r}')},
+                    'policy_server': {
+                        'actor': history[-1]['run'],
+                        'explore_std': explore_std,
+                        'seed': seed + r,
+                    },
+                },
+                out / f'explore_{r}.yaml',
+            )
+            log(
+                f"round {r}: {history[-1]['run']} explores {explore_episodes} episode(s) of"
+                f' {steps} steps from {cfg.initial_state.kind} starts with N(0, {explore_std}²) on'
+                ' its actions'
+            )
+            new, _ = phases.record(
+                f'round {r} explore', explore, out / 'explore' / f'round_{r}', ('policy_server',)
+            )
             bags = bags + new
             row = phases.learn_and_deploy(bags, seed, f'deploy_{r}', log)
             row.update(round=r, seconds_round=round(time.monotonic() - t_r, 1))
-            log(f"round {r}: {row['transitions']} transitions; closed-loop {row['key']} {row['closed_loop']:.1f} "
-                f"(offline {row['offline'].get(row['key'], float('nan')):.1f})")
+            log(
+                f"round {r}: {row['transitions']} transitions; closed-loop {row['key']}"
+                f" {row['closed_loop']:.1f} (offline"
+                f" {row['offline'].get(row['key'], float('nan')):.1f})"
+            )
             history.append(row)
     finally:
         watch.close()
     key = first['key']
-    result = {'closed_loop': {key: first['closed_loop'], 'episodes': first['episodes'], 'returns': first['returns']},
-              'offline': first['offline'],
-              'agreement': abs(first['closed_loop'] - first['offline'][key]) if key in first['offline'] else None,
-              'mode': mode, 'data': data, 'collected_bags': [str(b) for b in find_bags(out / 'bags')],
-              'collected_messages': collected, 'deployed_bag': first['deployed_bag'],
-              'run': first['run'], 'transitions': first['transitions'], 'j_hat': first['j_hat'],
-              'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': first['seconds']},
-              'exit_status': first['exit_status']}
+    result = {
+        'closed_loop': {
+            key: first['closed_loop'],
+            'episodes': first['episodes'],
+            'returns': first['returns'],
+        },
+        'offline': first['offline'],
+        'agreement': (
+            abs(first['closed_loop'] - first['offline'][key]) if key in first['offline'] else None
+        ),
+        'mode': mode,
+        'data': data,
+        'collected_bags': [str(b) for b in find_bags(out / 'bags')],
+        'collected_messages': collected,
+        'deployed_bag': first['deployed_bag'],
+        'run': first['run'],
+        'transitions': first['transitions'],
+        'j_hat': first['j_hat'],
+        'seconds': {'collect': round(collect_s, 1), 'learn_and_deploy': first['seconds']},
+        'exit_status': first['exit_status'],
+    }
     if rounds:
-        result['rounds'] = [{k: row[k] for k in ('run', 'transitions', 'closed_loop', 'offline', 'j_hat',
-                                                 'deployed_bag', 'seconds')} | {'round': i}
-                            for i, row in enumerate(history)]
+        result['rounds'] = [
+            {
+                k: row[k]
+                for k in (
+                    'run',
+                    'transitions',
+                    'closed_loop',
+                    'offline',
+                    'j_hat',
+                    'deployed_bag',
+                    'seconds',
+                )
+            }
+            | {'round': i}
+            for i, row in enumerate(history)
+        ]
     (out / 'demo.json').write_text(json.dumps(result, indent=2, default=float))
     return result
 
 
 class _Phases:
-    """The demo's phases as node processes on one domain: a recording phase, and learn-and-deploy."""
+    """
+    The demo's phases as node processes on one domain.
 
-    def __init__(self, cfg: Setup, out: Path, env: dict[str, str], start: Callable[..., NodeProcess], watch: Watch,
-                 pace: dict[str, Any], timeout: float, stall: float) -> None:
+    A recording phase, and learn-and-deploy.
+    """
+
+    def __init__(
+        self,
+        cfg: Setup,
+        out: Path,
+        env: dict[str, str],
+        start: Callable[..., NodeProcess],
+        watch: Watch,
+        pace: dict[str, Any],
+        timeout: float,
+        stall: float,
+    ) -> None:
         """Bind what every phase shares."""
         self.cfg, self.out, self.env, self.start, self.watch = cfg, out, env, start, watch
         self.pace, self.timeout, self.stall = pace, timeout, stall
         self.deployed = 0
 
-    def record(self, what: str, params: Path, where: Path, drivers: tuple[str, ...]) -> tuple[list[Path],
-                                                                                              dict[str, int]]:
-        """Sim + ``drivers`` + recorder into ``where`` until the bags hold everything: (bags, the sim's counts)."""
+    def record(
+        self, what: str, params: Path, where: Path, drivers: tuple[str, ...]
+    ) -> tuple[list[Path], dict[str, int]]:
+        """
+        Sim + ``drivers`` + recorder into ``where`` until the bags hold everything.
+
+        bags, the sim's counts.
+        """
         from poem_ros.nodes.learner import find_bags
         logs = self.out / 'logs' / what.replace(' ', '_')
         self.watch.forget()
@@ -345,43 +535,72 @@ class _Phases:
             self._await_server(procs, what)
         sim = self.start('sim', params, logs, env=self.env)
         published, _ = _phase(what, sim, procs, recorder, self.watch, self.timeout, self.stall)
-        bags = find_bags(where)  # more than one if the recorder split the collection (recorder.split_*)
+        bags = find_bags(
+            where
+        )  # more than one if the recorder split the collection (recorder.split_*)
         _check_bags(bags, published, self.cfg, what, where)
         return bags, published
 
     def _await_server(self, procs: list[NodeProcess], what: str) -> None:
-        """The policy server serves an actor to the recorder before the sim starts; every node stopped on failure."""
+        """
+        Make the policy server serve an actor to the recorder before the sim starts.
+
+        Every node is stopped on failure.
+        """
         try:
             _await_server(self.watch, procs, what, self.timeout)
         except DemoError:
             stop_all([p for p in procs if p.running()])
             raise
 
-    def learn_and_deploy(self, bags: list[Path], seed: int, name: str, log: Callable[[str], None]) -> dict[str, Any]:
-        """Learner (fits ``bags``, announces) + policy server + recorder + sim for evaluate.steps from µ0 into
-        OUT/``name``: the run, its closed-loop and offline figures."""
+    def learn_and_deploy(
+        self, bags: list[Path], seed: int, name: str, log: Callable[[str], None]
+    ) -> dict[str, Any]:
+        """
+        Deploy into OUT/``name``: the run, its closed-loop and offline figures.
+
+        Learner (fits ``bags``, announces) + policy server + recorder + sim for evaluate.steps from
+        µ0.
+        """
         from poem_ros.nodes.learner import find_bags
         from poem_ros.report.evaluation import evaluate_run
         cfg, out = self.cfg, self.out
         starts, ev_steps = make_system(cfg).judged_episodes(cfg)
-        deploy = _params(cfg, {'system': {'episode_steps': ev_steps},
-                               'initial_state': {'kind': 'fixed', 'value': starts.reshape(-1).tolist()},
-                               'sim': {**self.pace, 'episodes': len(starts), 'start_timeout': self.timeout},
-                               'recorder': {'out': str(out / name)},
-                               'learner': {'bags': [str(b) for b in bags], 'out_dir': str(out / 'runs'),
-                                           'seed': seed},
-                               'policy_server': {'policy_topic': '/learner/policy'}}, out / f'{name}.yaml')
-        log(f"demo: learner fits {len(bags)} bag(s) ({', '.join(map(str, bags[:3]))}{' …' if len(bags) > 3 else ''}); "
-            f'the policy server serves its actor; sim runs {len(starts)} episode(s) of at most {ev_steps} steps from '
-            f'the evaluation starts')
+        deploy = _params(
+            cfg,
+            {
+                'system': {'episode_steps': ev_steps},
+                'initial_state': {'kind': 'fixed', 'value': starts.reshape(-1).tolist()},
+                'sim': {**self.pace, 'episodes': len(starts), 'start_timeout': self.timeout},
+                'recorder': {'out': str(out / name)},
+                'learner': {
+                    'bags': [str(b) for b in bags],
+                    'out_dir': str(out / 'runs'),
+                    'seed': seed,
+                },
+                'policy_server': {'policy_topic': '/learner/policy'},
+            },
+            out / f'{name}.yaml',
+        )
+        log(
+            f'demo: learner fits {len(bags)} bag(s)'
+            f" ({', '.join(map(str, bags[:3]))}{' …' if len(bags) > 3 else ''}); the policy server"
+            f' serves its actor; sim runs {len(starts)} episode(s) of at most {ev_steps} steps'
+            ' from the evaluation starts'
+        )
         t1 = time.monotonic()
         logs = out / 'logs' / name
         self.watch.forget()
         recorder = self.start('recorder', deploy, logs, env=self.env, writes=(out / name,))
-        procs = [recorder] + [self.start(n, deploy, logs, env=self.env) for n in ('policy_server', 'learner')]
+        procs = (
+            [recorder]
+            + [self.start(n, deploy, logs, env=self.env) for n in ('policy_server', 'learner')]
+        )
         self._await_server(procs, name)
         sim = self.start('sim', deploy, logs, env=self.env)
-        deployed, statuses = _phase(name, sim, procs, recorder, self.watch, self.timeout, self.stall)
+        deployed, statuses = _phase(
+            name, sim, procs, recorder, self.watch, self.timeout, self.stall
+        )
         deployed_bags = find_bags(out / name)
         _check_bags(deployed_bags, deployed, cfg, name, out / name)
         run = out / 'runs' / f'run_{self.deployed:04d}'
@@ -390,17 +609,24 @@ class _Phases:
         system = make_system(cfg)
         key = system.score(cfg) if system.score_is_return else 'return'
         summary = json.loads((run / 'summary.json').read_text())
-        return {'key': key, 'closed_loop': float(np.mean(returns)), 'returns': returns, 'episodes': len(returns),
-                'offline': evaluate_run(run, cfg),
-                'run': str(run), 'transitions': summary['transitions'], 'j_hat': summary['j_hat'],
-                'deployed_bag': str(deployed_bags[0]), 'seconds': round(time.monotonic() - t1, 1),
-                'exit_status': statuses}
+        return {
+            'key': key,
+            'closed_loop': float(np.mean(returns)),
+            'returns': returns,
+            'episodes': len(returns),
+            'offline': evaluate_run(run, cfg),
+            'run': str(run),
+            'transitions': summary['transitions'],
+            'j_hat': summary['j_hat'],
+            'deployed_bag': str(deployed_bags[0]),
+            'seconds': round(time.monotonic() - t1, 1),
+            'exit_status': statuses,
+        }
 
 
 def demo_config(path: Path | None, iterations: int | None) -> Setup:
-    """The demo's config: the given file, else the shipped config/pendulum.yaml."""
+    """Return the demo's config: the given file, else the shipped config/pendulum.yaml."""
     cfg = load_setup(path if path is not None else packaged_config('pendulum.yaml'))
     if iterations is not None:
         cfg = cfg.override({'optimizer': {'iterations': iterations}})
     return cfg
-

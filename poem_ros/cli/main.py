@@ -1,7 +1,9 @@
-"""The `poem` command: generate bags, fit POEM, evaluate, check values and gradients, benchmark.
+"""
+The `poem` command: generate bags, fit POEM, evaluate, check values and gradients, benchmark.
 
-Every failure the user can cause (a bad bag, config, run or argument: a :class:`~poem_ros.errors.PoemError`) is
-one line on stderr and exit 2; anything else is a bug and keeps its traceback.
+Every failure the user can cause (a bad bag, config, run or argument: a
+:class:`~poem_ros.errors.PoemError`) is one line on stderr and exit 2; anything else is a bug and
+keeps its traceback.
 """
 
 from __future__ import annotations
@@ -9,13 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
-import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NoReturn
+import sys
+from typing import Any, NoReturn, TYPE_CHECKING
+import warnings
 
 from poem_ros.errors import ConfigError, PoemError, RunError, UsageError
-from poem_ros.settings import ESTIMATORS, METHODS, SYSTEMS, annotated_yaml, key_descriptions
+from poem_ros.settings import annotated_yaml, ESTIMATORS, key_descriptions, METHODS, SYSTEMS
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -26,18 +28,28 @@ EXAMPLES = """examples:
   poem generate pendulum --config config/pendulum.yaml --out data/grid --grid 50x50x3
   poem fit data/grid --config config/pendulum.yaml --out runs/grid-s0 --seed 0
   poem evaluate runs/grid-s0 --config config/pendulum.yaml --json
-  poem generate lqr --config config/lqr.yaml --out data/lqr --episodes 2000 --steps 20 --behavior noisy-linear
+  poem generate lqr --config config/lqr.yaml --out data/lqr --episodes 2000 --steps 20 \\
+      --behavior noisy-linear
   poem gradcheck --config config/lqr.yaml --data data/lqr --policies 40 --seed 0 --json
   poem bag info data/grid --json
-  poem demo --out runs/demo --json        # sim, recorder, learner, policy server as node processes
-  poem bench ros --rate 1000 --duration 60  # recorder loss and throughput, policy-server latency
-  poem bench ros --stream-hz 250 --serve-rate-hz 50   # + states streamed at 250 Hz: commands/s, latency p99
-  poem fit data/nopg800 --config config/pendulum_nopg.yaml --method nopg --out runs/nopg   # the kernel baseline
-  poem compare --data data/grid --methods poem,semi --seeds 4 --out runs/compare   # table + plot on the same bags
-  poem sweep sweep.yaml --out runs/sweep      # a grid as Ray Tune trials (--address: a cluster; --resume)
-  poem bench scaling --sizes 1000,4000,16000 --out runs/scaling   # s/iteration and memory vs n, POEM and NOPG
-  poem reproduce --quick --out runs/report   # thesis chapter 5 as PNGs + summary.md (drop --quick: full sizes)
-  poem config show config/pendulum.yaml       # every key, resolved, with its description and range
+  # sim, recorder, learner, policy server as node processes
+  poem demo --out runs/demo --json
+  # recorder loss and throughput, policy-server latency
+  poem bench ros --rate 1000 --duration 60
+  # + states streamed at 250 Hz: commands/s, latency p99
+  poem bench ros --stream-hz 250 --serve-rate-hz 50
+  # the kernel baseline
+  poem fit data/nopg800 --config config/pendulum_nopg.yaml --method nopg --out runs/nopg
+  # table + plot on the same bags
+  poem compare --data data/grid --methods poem,semi --seeds 4 --out runs/compare
+  # a grid as Ray Tune trials (--address: a cluster; --resume)
+  poem sweep sweep.yaml --out runs/sweep
+  # s/iteration and memory vs n, POEM and NOPG
+  poem bench scaling --sizes 1000,4000,16000 --out runs/scaling
+  # thesis chapter 5 as PNGs + summary.md (drop --quick: full sizes)
+  poem reproduce --quick --out runs/report
+  # every key, resolved, with its description and range
+  poem config show config/pendulum.yaml
 """
 
 
@@ -54,14 +66,21 @@ def _grid(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f'grid must look like 50x50x3, got {text!r}')
     shape = tuple(values)
     if len(shape) != 3 or min(shape) < 1:
-        raise argparse.ArgumentTypeError(f'grid needs three positive sizes (angles x velocities x actions), got {text!r}')
+        raise argparse.ArgumentTypeError(
+            f'grid needs three positive sizes (angles x velocities x actions), got {text!r}'
+        )
     return shape
 
 
 def _sweep_doc() -> str:
-    """The spec format, from the module that reads it."""
+    """Return the spec format, from the module that reads it."""
     from poem_ros.scale import sweep
-    return 'spec:' + (sweep.__doc__ or '').split('A spec (paths relative to the spec file)::', 1)[-1].rstrip() + '\n'
+
+    return (
+        'spec:'
+        + (sweep.__doc__ or '').split('A spec (paths relative to the spec file)::', 1)[-1].rstrip()
+        + '\n'
+    )
 
 
 class _Parser(argparse.ArgumentParser):
@@ -73,227 +92,535 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _engine_options(p: argparse.ArgumentParser, threads_help: str) -> None:
-    """--engine, --address, --cpus-per-trial, --threads and --quiet of the commands that run many fits."""
-    p.add_argument('--engine', choices=('auto', 'local', 'ray'), default='auto',
-                   help='where the fits run: ray (Ray Tune trials on every core here, or on the cluster of --address '
-                        "/ RAY_ADDRESS), local (one after another in this process tree; needs no Ray), auto (ray "
-                        'when it is installed; default)')
-    p.add_argument('--address', help="a running Ray cluster, e.g. 127.0.0.1:6379 from `ray start --head` (default "
-                                     'RAY_ADDRESS; none: Ray starts on this machine and stops at the end)')
-    p.add_argument('--cpus-per-trial', type=int, default=1, help='ray: CPUs (and torch threads) of each fit (default 1)')
+    """
+    Add the options of the commands that run many fits.
+
+    --engine, --address, --cpus-per-trial, --threads and --quiet.
+    """
+    p.add_argument(
+        '--engine',
+        choices=('auto', 'local', 'ray'),
+        default='auto',
+        help=(
+            'where the fits run: ray (Ray Tune trials on every core here, or on the cluster of'
+            ' --address / RAY_ADDRESS), local (one after another in this process tree; needs no'
+            ' Ray), auto (ray when it is installed; default)'
+        ),
+    )
+    p.add_argument(
+        '--address',
+        help=(
+            'a running Ray cluster, e.g. 127.0.0.1:6379 from `ray start --head` (default '
+            'RAY_ADDRESS; none: Ray starts on this machine and stops at the end)'
+        ),
+    )
+    p.add_argument(
+        '--cpus-per-trial',
+        type=int,
+        default=1,
+        help='ray: CPUs (and torch threads) of each fit (default 1)',
+    )
     p.add_argument('--threads', type=int, default=2, help=threads_help)
-    p.add_argument('--quiet', action='store_true', help='no progress bar and no per-trial lines (a bar on a terminal, '
-                                                        'a line every 10 s in a log)')
+    p.add_argument(
+        '--quiet',
+        action='store_true',
+        help=(
+            'no progress bar and no per-trial lines (a bar on a terminal, '
+            'a line every 10 s in a log)'
+        ),
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand."""
-    p = _Parser(prog='poem', description='Learn robot control policies from rosbag2 bags with POEM '
-                '(off-policy policy gradients on a Gaussian mixture model of the logged transitions).',
-                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    """Return the argument parser with every subcommand."""
+    p = _Parser(
+        prog='poem',
+        description=(
+            'Learn robot control policies from rosbag2 bags with POEM '
+            '(off-policy policy gradients on a Gaussian mixture model of the logged transitions).'
+        ),
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND', parser_class=_Parser)
 
-    g = sub.add_parser('generate', help='simulate a dataset and write it as a rosbag2 bag',
-                       description='Simulate the pendulum or the LQR and write the transitions as a bag in the '
-                       'topic layout the sim node publishes (joint_states, commands, reward, episode).')
+    g = sub.add_parser(
+        'generate',
+        help='simulate a dataset and write it as a rosbag2 bag',
+        description=(
+            'Simulate the pendulum or the LQR and write the transitions as a bag in the '
+            'topic layout the sim node publishes (joint_states, commands, reward, episode).'
+        ),
+    )
     g.add_argument('system', choices=list(SYSTEMS))
     g.add_argument('--config', type=Path, help='parameter file (defaults: the built-in settings)')
-    g.add_argument('--out', type=Path, required=True, help='bag directory to create (with --suite: the directory of '
-                                                           'the suite\'s bags)')
-    g.add_argument('--suite', action='store_true',
-                   help='write the pendulum datasets that stand for real logs, one bag each under OUT: grid-7500 (the '
-                        'thesis 50x50x3), grid-800 (NOPG 20x20x2), random-16000 (80 random episodes of 200 steps), '
-                        'demos-8000 (40 noisy-energy demonstrations from near hanging rest), mixed-16000 (40 random '
-                        '+ 40 noisy-energy); then poem compare --suite OUT')
-    g.add_argument('--grid', type=_grid, help='uniform grid angles x velocities x actions (pendulum), e.g. 50x50x3')
+    g.add_argument(
+        '--out',
+        type=Path,
+        required=True,
+        help="bag directory to create (with --suite: the directory of the suite's bags)",
+    )
+    g.add_argument(
+        '--suite',
+        action='store_true',
+        help=(
+            'write the pendulum datasets that stand for real logs, one bag each under OUT:'
+            ' grid-7500 (the thesis 50x50x3), grid-800 (NOPG 20x20x2), random-16000 (80 random'
+            ' episodes of 200 steps), demos-8000 (40 noisy-energy demonstrations from near hanging'
+            ' rest), mixed-16000 (40 random + 40 noisy-energy); then poem compare --suite OUT'
+        ),
+    )
+    g.add_argument(
+        '--grid',
+        type=_grid,
+        help='uniform grid angles x velocities x actions (pendulum), e.g. 50x50x3',
+    )
     g.add_argument('--episodes', type=int, help='number of episodes (default data.episodes)')
     g.add_argument('--steps', type=int, help='steps per episode (default data.steps)')
-    g.add_argument('--behavior', choices=['random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero'],
-                   help='behaviour policy (default behavior.kind): random actions; noisy-linear u = Kx + noise; energy '
-                        'the scripted swing-up; noisy-energy its demonstrations (from near hanging rest) with '
-                        'behavior.noise_std noise and behavior.slip random steps (a person with a joystick); mixed: '
-                        'half the episodes random, half noisy-energy (a log of several behaviours)')
+    g.add_argument(
+        '--behavior',
+        choices=['random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero'],
+        help=(
+            'behaviour policy (default behavior.kind): random actions; noisy-linear u = Kx +'
+            ' noise; energy the scripted swing-up; noisy-energy its demonstrations (from near'
+            ' hanging rest) with behavior.noise_std noise and behavior.slip random steps (a person'
+            ' with a joystick); mixed: half the episodes random, half noisy-energy (a log of'
+            ' several behaviours)'
+        ),
+    )
     g.add_argument('--seed', type=int, default=0)
     g.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
-    g.add_argument('--compression', choices=['file', 'message', 'storage'], help='zstd compression mode')
+    g.add_argument(
+        '--compression', choices=['file', 'message', 'storage'], help='zstd compression mode'
+    )
 
-    f = sub.add_parser('fit', help='fit POEM to bags and write a run directory with a deployable actor',
-                       description='Read the bags, fit the mixture, optimise the policy on the model only and write '
-                       'RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl, summary.json} '
-                       '(NOPG: kernels.npz for mixture.npz; averager: averager.npz; a d3rlpy baseline: d3rlpy.d3, '
-                       'and an actor.state.pt that d3rlpy rebuilds its greedy policy from). '
-                       'An interrupted POEM or NOPG fit resumes from RUN.partial.')
-    f.add_argument('bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)')
+    f = sub.add_parser(
+        'fit',
+        help='fit POEM to bags and write a run directory with a deployable actor',
+        description=(
+            'Read the bags, fit the mixture, optimise the policy on the model only and write'
+            ' RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl,'
+            ' summary.json} (NOPG: kernels.npz for mixture.npz; averager: averager.npz; a d3rlpy'
+            ' baseline: d3rlpy.d3, and an actor.state.pt that d3rlpy rebuilds its greedy policy'
+            ' from). An interrupted POEM or NOPG fit resumes from RUN.partial.'
+        ),
+    )
+    f.add_argument(
+        'bags', nargs='+', type=Path, help='rosbag2 bag directories (or .mcap/.db3 files)'
+    )
     f.add_argument('--config', type=Path)
     f.add_argument('--out', type=Path, required=True, help='run directory to create')
-    f.add_argument('--method', choices=list(METHODS),
-                   help='poem: the mixture and its exact gradient (default: the config\'s method); averager: averager '
-                        'POEM (local linear dynamics, a value basis on logged-state centres with an unknown state, '
-                        'value iteration, then the exact gradient; every choice from the data, printed); '
-                        'nopg: NOPG\'s n x n kernel model; semi: the mixture critic with the semi-gradient; '
-                        'td3bc, iql, cql, bc: d3rlpy\'s algorithms with their defaults for baselines.steps '
-                        'gradient steps (needs pip install "poem_ros[baselines]")')
-    f.add_argument('--seed', type=int, default=0, help='drives mixture init, policy init and resampling')
-    f.add_argument('--components', help="override mixture.components: N; a comma list to choose from by BIC; auto "
-                                         "(BIC over 25,50,100,200); dp (a Dirichlet-process mixture truncated at "
-                                         "200 decides k)")
-    f.add_argument('--iterations', type=int, help='override optimizer.iterations (a d3rlpy baseline runs baselines.steps)')
-    f.add_argument('--restart', action='store_true',
-                   help='discard the checkpoint an unfinished fit of another config, data or seed left in OUT.partial '
-                        '(without it such a fit is refused: resuming it would mix the two)')
-    f.add_argument('--quiet', action='store_true', help='no progress bar and no choice lines (a bar on a terminal, a '
-                   'progress line every 10 s otherwise)')
+    f.add_argument(
+        '--method',
+        choices=list(METHODS),
+        help=(
+            "poem: the mixture and its exact gradient (default: the config's method); averager:"
+            ' averager POEM (local linear dynamics, a value basis on logged-state centres with an'
+            ' unknown state, value iteration, then the exact gradient; every choice from the data,'
+            " printed); nopg: NOPG's n x n kernel model; semi: the mixture critic with the"
+            " semi-gradient; td3bc, iql, cql, bc: d3rlpy's algorithms with their defaults for"
+            ' baselines.steps gradient steps (needs pip install "poem_ros[baselines]")'
+        ),
+    )
+    f.add_argument(
+        '--seed', type=int, default=0, help='drives mixture init, policy init and resampling'
+    )
+    f.add_argument(
+        '--components',
+        help=(
+            'override mixture.components: N; a comma list to choose from by BIC; auto '
+            '(BIC over 25,50,100,200); dp (a Dirichlet-process mixture truncated at '
+            '200 decides k)'
+        ),
+    )
+    f.add_argument(
+        '--iterations',
+        type=int,
+        help='override optimizer.iterations (a d3rlpy baseline runs baselines.steps)',
+    )
+    f.add_argument(
+        '--restart',
+        action='store_true',
+        help=(
+            'discard the checkpoint an unfinished fit of another config, data or seed left in'
+            ' OUT.partial (without it such a fit is refused: resuming it would mix the two)'
+        ),
+    )
+    f.add_argument(
+        '--quiet',
+        action='store_true',
+        help=(
+            'no progress bar and no choice lines (a bar on a terminal, a '
+            'progress line every 10 s otherwise)'
+        ),
+    )
 
-    e = sub.add_parser('evaluate', help="judge a run's actor.pt2 on the true system",
-                       description='pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...}.')
+    e = sub.add_parser(
+        'evaluate',
+        help="judge a run's actor.pt2 on the true system",
+        description=(
+            'pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...}.'
+        ),
+    )
     e.add_argument('run', type=Path)
     e.add_argument('--config', type=Path, help='default: RUN/config.yaml')
     e.add_argument('--json', action='store_true')
-    e.add_argument('--plot', action='store_true', help='also write RUN/evaluation.png (Ĵ curve, rollout from hanging down)')
+    e.add_argument(
+        '--plot',
+        action='store_true',
+        help='also write RUN/evaluation.png (Ĵ curve, rollout from hanging down)',
+    )
 
-    v = sub.add_parser('value', help="POEM's value of the behaviour gain against the truth on a state grid",
-                       description="POEM's value of the behaviour gain (or of a run's actor, --actor) against the "
-                                   'truth on a state grid; V̂ is the mean over the guard.ensemble mixtures that poem '
-                                   'fit would learn from. With --actor it shows how far the model behind Ĵ is from '
-                                   'the true value of what poem fit learned.')
+    v = sub.add_parser(
+        'value',
+        help="POEM's value of the behaviour gain against the truth on a state grid",
+        description=(
+            "POEM's value of the behaviour gain (or of a run's actor, --actor) against the "
+            'truth on a state grid; V̂ is the mean over the guard.ensemble mixtures that poem '
+            'fit would learn from. With --actor it shows how far the model behind Ĵ is from '
+            'the true value of what poem fit learned.'
+        ),
+    )
     v.add_argument('--config', type=Path)
     v.add_argument('--data', type=Path, nargs='+', required=True)
-    v.add_argument('--actor', type=Path, metavar='RUN',
-                   help="a finished run directory: value its actor.pt2 instead of the config's behaviour gain")
+    v.add_argument(
+        '--actor',
+        type=Path,
+        metavar='RUN',
+        help=(
+            "a finished run directory: value its actor.pt2 instead of the config's behaviour gain"
+        ),
+    )
     v.add_argument('--seed', type=int, default=0)
     v.add_argument('--json', action='store_true')
 
-    c = sub.add_parser('gradcheck', help="angles between POEM's gradient and the true one over many policies",
-                       description="Angles between POEM's gradient and the true one over many policies. The "
-                                   'gradient is that of the objective poem fit ascends: the guard.ensemble mixtures '
-                                   'combined by guard.pessimism.')
+    c = sub.add_parser(
+        'gradcheck',
+        help="angles between POEM's gradient and the true one over many policies",
+        description=(
+            "Angles between POEM's gradient and the true one over many policies. The "
+            'gradient is that of the objective poem fit ascends: the guard.ensemble mixtures '
+            'combined by guard.pessimism.'
+        ),
+    )
     c.add_argument('--config', type=Path)
     c.add_argument('--data', type=Path, nargs='+', required=True)
     c.add_argument('--policies', type=int, help='default gradcheck.policies')
     c.add_argument('--seed', type=int, default=0)
     c.add_argument('--json', action='store_true')
 
-    b = sub.add_parser('bench', help='time and accuracy of each transition integral; mixture fit speed')
-    b.add_argument('target', nargs='?', choices=['integrals', 'ros', 'scaling', 'em'], default='integrals',
-                   help='integrals (default): the transition integrals and the mixture fit; ros: recorder loss '
-                   'and throughput at --rate Hz, policy-server latency (node processes over DDS); scaling: seconds '
-                   'per gradient step against n; em: EM on millions of transitions, whole vs sharded vs Ray')
+    b = sub.add_parser(
+        'bench', help='time and accuracy of each transition integral; mixture fit speed'
+    )
+    b.add_argument(
+        'target',
+        nargs='?',
+        choices=['integrals', 'ros', 'scaling', 'em'],
+        default='integrals',
+        help=(
+            'integrals (default): the transition integrals and the mixture fit; ros: recorder loss'
+            ' and throughput at --rate Hz, policy-server latency (node processes over DDS);'
+            ' scaling: seconds per gradient step against n; em: EM on millions of transitions,'
+            ' whole vs sharded vs Ray'
+        ),
+    )
     b.add_argument('--config', type=Path)
     b.add_argument('--seed', type=int, default=0)
-    b.add_argument('--rate', type=float, default=1000.0, help='ros: state+command+reward messages per second')
+    b.add_argument(
+        '--rate', type=float, default=1000.0, help='ros: state+command+reward messages per second'
+    )
     b.add_argument('--duration', type=float, default=60.0, help='ros: seconds of publishing')
-    b.add_argument('--stream-hz', type=float, default=0.0,
-                   help='ros: also stream states at this rate to a policy server for --stream-seconds and count the '
-                        'commands per second and its latency percentiles (default 0: not run)')
-    b.add_argument('--serve-rate-hz', type=float, default=0.0,
-                   help='ros: policy_server.rate_hz of the streamed server (0: one command per state)')
-    b.add_argument('--stream-seconds', type=float, default=10.0, help='ros: seconds of streaming (default 10)')
-    b.add_argument('--latency-states', type=int, default=2000, help='ros: states sent to the policy server')
-    b.add_argument('--actor', type=Path, help='ros: the run (with its actor.state.pt) served; default a fresh actor '
-                   'of the config')
-    b.add_argument('--out', type=Path, help='ros: where bags and logs go (default a temporary directory); '
-                                            'scaling: where scaling.json/.png go (default .); em: em.json and '
-                                            'the mixtures (default em-bench)')
-    b.add_argument('--sizes', help='scaling, em: numbers of transitions n (comma list; default scaling '
-                                   '1000,4000,16000,64000,256000, em 1000000,4000000)')
-    b.add_argument('--em-modes', default='whole,sharded,ray', help='em: whole (in memory), sharded (a memory map, '
-                                                                  'shard by shard), ray (shards on Ray workers)')
-    b.add_argument('--shard-rows', type=int, default=250000, help='em: rows per shard (default 250000)')
-    b.add_argument('--em-iterations', type=int, default=10, help='em: EM steps timed (no early stop; default 10)')
-    b.add_argument('--workers', type=int, default=2, help='em: Ray workers (CPUs) of the ray mode (default 2)')
-    b.add_argument('--methods', default='averager,poem,nopg',
-                   help=f"scaling: methods measured, from {', '.join(ESTIMATORS)} (the averager at k_g 40, without "
-                        'its value-iteration start: the step is what is timed)')
-    b.add_argument('--steps', type=int, default=3, help='scaling: gradient steps timed per size (the fastest counts)')
-    b.add_argument('--cap', type=float, default=120.0,
-                   help='scaling: stop growing n for a method once one step takes longer (seconds)')
-    b.add_argument('--threads', type=int, default=2, help='scaling: torch threads of each measurement')
-    b.add_argument('--nopg-sparse-k', type=int, default=50,
-                   help="scaling: NOPG keeps the k largest entries of each row of P (0: dense P and LU)")
-    b.add_argument('--policies', type=int, default=3,
-                   help='integrals: fresh seeded policies the angle and P error are averaged over (--quick: 1)')
+    b.add_argument(
+        '--stream-hz',
+        type=float,
+        default=0.0,
+        help=(
+            'ros: also stream states at this rate to a policy server for --stream-seconds and'
+            ' count the commands per second and its latency percentiles (default 0: not run)'
+        ),
+    )
+    b.add_argument(
+        '--serve-rate-hz',
+        type=float,
+        default=0.0,
+        help='ros: policy_server.rate_hz of the streamed server (0: one command per state)',
+    )
+    b.add_argument(
+        '--stream-seconds', type=float, default=10.0, help='ros: seconds of streaming (default 10)'
+    )
+    b.add_argument(
+        '--latency-states', type=int, default=2000, help='ros: states sent to the policy server'
+    )
+    b.add_argument(
+        '--actor',
+        type=Path,
+        help='ros: the run (with its actor.state.pt) served; default a fresh actor of the config',
+    )
+    b.add_argument(
+        '--out',
+        type=Path,
+        help=(
+            'ros: where bags and logs go (default a temporary directory); '
+            'scaling: where scaling.json/.png go (default .); em: em.json and '
+            'the mixtures (default em-bench)'
+        ),
+    )
+    b.add_argument(
+        '--sizes',
+        help=(
+            'scaling, em: numbers of transitions n (comma list; default scaling '
+            '1000,4000,16000,64000,256000, em 1000000,4000000)'
+        ),
+    )
+    b.add_argument(
+        '--em-modes',
+        default='whole,sharded,ray',
+        help=(
+            'em: whole (in memory), sharded (a memory map, '
+            'shard by shard), ray (shards on Ray workers)'
+        ),
+    )
+    b.add_argument(
+        '--shard-rows', type=int, default=250000, help='em: rows per shard (default 250000)'
+    )
+    b.add_argument(
+        '--em-iterations',
+        type=int,
+        default=10,
+        help='em: EM steps timed (no early stop; default 10)',
+    )
+    b.add_argument(
+        '--workers', type=int, default=2, help='em: Ray workers (CPUs) of the ray mode (default 2)'
+    )
+    b.add_argument(
+        '--methods',
+        default='averager,poem,nopg',
+        help=(
+            f"scaling: methods measured, from {', '.join(ESTIMATORS)} (the averager at k_g 40,"
+            ' without its value-iteration start: the step is what is timed)'
+        ),
+    )
+    b.add_argument(
+        '--steps',
+        type=int,
+        default=3,
+        help='scaling: gradient steps timed per size (the fastest counts)',
+    )
+    b.add_argument(
+        '--cap',
+        type=float,
+        default=120.0,
+        help='scaling: stop growing n for a method once one step takes longer (seconds)',
+    )
+    b.add_argument(
+        '--threads', type=int, default=2, help='scaling: torch threads of each measurement'
+    )
+    b.add_argument(
+        '--nopg-sparse-k',
+        type=int,
+        default=50,
+        help='scaling: NOPG keeps the k largest entries of each row of P (0: dense P and LU)',
+    )
+    b.add_argument(
+        '--policies',
+        type=int,
+        default=3,
+        help=(
+            'integrals: fresh seeded policies the angle and P error are averaged over (--quick: 1)'
+        ),
+    )
     b.add_argument('--reference-samples', type=int, default=20000,
                    help='common random draws per component of the reference integral')
     b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
-    b.add_argument('--quick', action='store_true', help='small data and reference (seconds, for smoke tests)')
+    b.add_argument(
+        '--quick', action='store_true', help='small data and reference (seconds, for smoke tests)'
+    )
     b.add_argument('--json', action='store_true')
 
-    d = sub.add_parser('demo', help='closed loop over topics: sim + behaviour -> recorder -> learner -> '
-                       'policy server, judged from the recorded run',
-                       description='Run the nodes as separate processes: collect episodes '
-                       'with the sim and the recorder, fit them with the learner node, deploy the announced '
-                       'actor with the policy server from hanging down, and print the closed-loop return '
-                       'computed from the recorded joint_states next to the offline evaluation of the same '
-                       'actor.pt2.')
-    d.add_argument('--config', type=Path, help='parameter file (default: the shipped config/pendulum.yaml)')
-    d.add_argument('--out', type=Path, help='demo directory (default runs/demo-<time>); bags, runs, logs go here')
-    d.add_argument('--data', choices=['grid', 'random', 'behavior'], default='grid',
-                   help='what the collection logs: grid = the data.grid lattice of start states, one step each '
-                   'with the sweep behaviour (the thesis grid, over topics); random = random actions from uniform '
-                   "starts; behavior = the config's behavior.kind from there (e.g. noisy-energy demonstrations) "
-                   '(default grid)')
-    d.add_argument('--episodes', type=int, default=750, help='random data: episodes collected (default 750)')
-    d.add_argument('--steps', type=int, default=10, help='random data: steps per episode (default 10)')
+    d = sub.add_parser(
+        'demo',
+        help=(
+            'closed loop over topics: sim + behaviour -> recorder -> learner -> '
+            'policy server, judged from the recorded run'
+        ),
+        description=(
+            'Run the nodes as separate processes: collect episodes '
+            'with the sim and the recorder, fit them with the learner node, deploy the announced '
+            'actor with the policy server from hanging down, and print the closed-loop return '
+            'computed from the recorded joint_states next to the offline evaluation of the same '
+            'actor.pt2.'
+        ),
+    )
+    d.add_argument(
+        '--config', type=Path, help='parameter file (default: the shipped config/pendulum.yaml)'
+    )
+    d.add_argument(
+        '--out',
+        type=Path,
+        help='demo directory (default runs/demo-<time>); bags, runs, logs go here',
+    )
+    d.add_argument(
+        '--data',
+        choices=['grid', 'random', 'behavior'],
+        default='grid',
+        help=(
+            'what the collection logs: grid = the data.grid lattice of start states, one step each'
+            ' with the sweep behaviour (the thesis grid, over topics); random = random actions'
+            " from uniform starts; behavior = the config's behavior.kind from there (e.g."
+            ' noisy-energy demonstrations) (default grid)'
+        ),
+    )
+    d.add_argument(
+        '--episodes', type=int, default=750, help='random data: episodes collected (default 750)'
+    )
+    d.add_argument(
+        '--steps', type=int, default=10, help='random data: steps per episode (default 10)'
+    )
     d.add_argument('--iterations', type=int, help='override optimizer.iterations')
-    d.add_argument('--rounds', type=int, default=0,
-                   help='iterated learning after the deploy: each round the current actor explores over topics '
-                        '(--explore-episodes episodes of --steps steps from initial_state, N(0, --explore-std²) on '
-                        'its actions, recorded), the learner refits every bag so far, and the new actor is deployed '
-                        'and judged from hanging down; demo.json lists the return per round (default 0)')
-    d.add_argument('--explore-episodes', type=int, default=20, help='rounds: episodes explored per round (default 20)')
-    d.add_argument('--explore-std', type=float, default=0.5,
-                   help='rounds: std of the exploration noise on the actor\'s actions (default 0.5)')
+    d.add_argument(
+        '--rounds',
+        type=int,
+        default=0,
+        help=(
+            'iterated learning after the deploy: each round the current actor explores over topics'
+            ' (--explore-episodes episodes of --steps steps from initial_state, N(0,'
+            ' --explore-std²) on its actions, recorded), the learner refits every bag so far, and'
+            ' the new actor is deployed and judged from hanging down; demo.json lists the return'
+            ' per round (default 0)'
+        ),
+    )
+    d.add_argument(
+        '--explore-episodes',
+        type=int,
+        default=20,
+        help='rounds: episodes explored per round (default 20)',
+    )
+    d.add_argument(
+        '--explore-std',
+        type=float,
+        default=0.5,
+        help="rounds: std of the exploration noise on the actor's actions (default 0.5)",
+    )
     d.add_argument('--seed', type=int, default=0, help='seeds the sim, the behaviour and the fit')
-    d.add_argument('--realtime', action='store_true', help='step the sim on its 1/dt timer instead of lock step')
-    d.add_argument('--timeout', type=float, default=1800.0, help='seconds allowed per phase (default 1800)')
+    d.add_argument(
+        '--realtime',
+        action='store_true',
+        help='step the sim on its 1/dt timer instead of lock step',
+    )
+    d.add_argument(
+        '--timeout', type=float, default=1800.0, help='seconds allowed per phase (default 1800)'
+    )
     d.add_argument('--json', action='store_true')
 
-    cmp_ = sub.add_parser('compare', help='methods x datasets x seeds on the same bags, judged on the true system',
-                          description='Fit every method to every dataset for every seed (each a `poem fit` + '
-                                      '`poem evaluate` in a child process) and print, write and plot the table: '
-                                      'return (pendulum hanging_down_500, mean over seeds), gradient steps, wall '
-                                      'time, peak memory. Runs stay under OUT/runs for inspection.')
-    cmp_.add_argument('--config', type=Path, help='parameter file for every method without its own')
-    cmp_.add_argument('--config-for', action='append', default=[], metavar='METHOD=FILE',
-                      help='a method\'s own parameter file, e.g. nopg=config/pendulum_nopg.yaml (repeatable)')
+    cmp_ = sub.add_parser(
+        'compare',
+        help='methods x datasets x seeds on the same bags, judged on the true system',
+        description=(
+            'Fit every method to every dataset for every seed (each a `poem fit` + '
+            '`poem evaluate` in a child process) and print, write and plot the table: '
+            'return (pendulum hanging_down_500, mean over seeds), gradient steps, wall '
+            'time, peak memory. Runs stay under OUT/runs for inspection.'
+        ),
+    )
+    cmp_.add_argument(
+        '--config', type=Path, help='parameter file for every method without its own'
+    )
+    cmp_.add_argument(
+        '--config-for',
+        action='append',
+        default=[],
+        metavar='METHOD=FILE',
+        help="a method's own parameter file, e.g. nopg=config/pendulum_nopg.yaml (repeatable)",
+    )
     cmp_.add_argument('--data', type=Path, nargs='+', help='one bag per dataset')
-    cmp_.add_argument('--suite', type=Path, metavar='DIR', help='every bag in DIR as a dataset (what poem generate '
-                                                                '--suite wrote), besides --data')
-    cmp_.add_argument('--merge', type=Path, nargs='+', metavar='DIR',
-                      help='instead of fitting: merge the compare.json of earlier compares (e.g. methods run side '
-                           'by side) into one table and plot in --out')
-    cmp_.add_argument('--methods', default='averager,poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}")
+    cmp_.add_argument(
+        '--suite',
+        type=Path,
+        metavar='DIR',
+        help='every bag in DIR as a dataset (what poem generate --suite wrote), besides --data',
+    )
+    cmp_.add_argument(
+        '--merge',
+        type=Path,
+        nargs='+',
+        metavar='DIR',
+        help=(
+            'instead of fitting: merge the compare.json of earlier compares (e.g. methods run side'
+            ' by side) into one table and plot in --out'
+        ),
+    )
+    cmp_.add_argument(
+        '--methods', default='averager,poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}"
+    )
     cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
-    cmp_.add_argument('--iterations', type=int, help='override optimizer.iterations of poem, nopg and semi (the d3rlpy '
-                                                       'baselines run baselines.steps)')
-    _engine_options(cmp_, 'local: torch threads of each fit (default 2; use 1 while other jobs share the cores)')
-    cmp_.add_argument('--reference', action='append', default=[], metavar='LABEL=SCORE',
-                      help="a known score drawn as a dashed line and listed under the table, e.g. 'DP oracle=-301' "
-                           '(repeatable; given, not measured)')
-    cmp_.add_argument('--out', type=Path, required=True, help='directory for runs, compare.json/.md/.png')
+    cmp_.add_argument(
+        '--iterations',
+        type=int,
+        help=(
+            'override optimizer.iterations of poem, nopg and semi (the d3rlpy '
+            'baselines run baselines.steps)'
+        ),
+    )
+    _engine_options(
+        cmp_,
+        'local: torch threads of each fit (default 2; use 1 while other jobs share the cores)',
+    )
+    cmp_.add_argument(
+        '--reference',
+        action='append',
+        default=[],
+        metavar='LABEL=SCORE',
+        help=(
+            "a known score drawn as a dashed line and listed under the table, e.g. 'DP"
+            " oracle=-301' (repeatable; given, not measured)"
+        ),
+    )
+    cmp_.add_argument(
+        '--out', type=Path, required=True, help='directory for runs, compare.json/.md/.png'
+    )
     cmp_.add_argument('--json', action='store_true')
 
-    rep = sub.add_parser('reproduce', help="regenerate the thesis's chapter 5 as PNG figures + JSON + Markdown",
-                         description='Data distributions, value prediction against the truth (LQR closed form, '
-                                     'pendulum rollouts), gradient angles against the truth, learning curves '
-                                     'of the true return over seeds with Ĵ alongside — from the shipped configs.')
-    rep.add_argument('--out', type=Path, required=True, help='report directory (summary.md, summary.json, *.png)')
-    rep.add_argument('--quick', action='store_true', help='small sizes: a few minutes (what the tests run)')
+    rep = sub.add_parser(
+        'reproduce',
+        help="regenerate the thesis's chapter 5 as PNG figures + JSON + Markdown",
+        description=(
+            'Data distributions, value prediction against the truth (LQR closed form, '
+            'pendulum rollouts), gradient angles against the truth, learning curves '
+            'of the true return over seeds with Ĵ alongside — from the shipped configs.'
+        ),
+    )
+    rep.add_argument(
+        '--out',
+        type=Path,
+        required=True,
+        help='report directory (summary.md, summary.json, *.png)',
+    )
+    rep.add_argument(
+        '--quick', action='store_true', help='small sizes: a few minutes (what the tests run)'
+    )
     rep.add_argument('--seeds', type=int, help='seeds of the learning curves (default 6; quick 2)')
     _engine_options(rep, 'local: torch threads of the report (default 2)')
     rep.add_argument('--json', action='store_true')
 
-    sw = sub.add_parser('sweep', help='a grid of fits from a YAML spec (datasets x methods x config variants x seeds) '
-                                      'as Ray Tune trials; compare\'s table, plot and JSON',
-                        description='Run every trial of SPEC (one `poem fit` + `poem evaluate` in its own process '
-                                    'with one torch thread each) as a Ray Tune trial: on every core here by '
-                                    'default, on a cluster with --address. A failed trial is reported with its '
-                                    'error and the sweep goes on; --resume continues an interrupted sweep without '
-                                    'redoing a finished trial (an unfinished fit resumes from its checkpoint, a '
-                                    'failed one runs again). Results: OUT/compare.json, .md, .png; every trial\'s '
-                                    'run under OUT/runs with its TensorBoard event files (tensorboard --logdir '
-                                    'OUT/runs shows them side by side).',
-                        epilog=_sweep_doc(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw = sub.add_parser(
+        'sweep',
+        help=(
+            'a grid of fits from a YAML spec (datasets x methods x config variants x seeds) '
+            "as Ray Tune trials; compare's table, plot and JSON"
+        ),
+        description=(
+            'Run every trial of SPEC (one `poem fit` + `poem evaluate` in its own process '
+            'with one torch thread each) as a Ray Tune trial: on every core here by '
+            'default, on a cluster with --address. A failed trial is reported with its '
+            'error and the sweep goes on; --resume continues an interrupted sweep without '
+            'redoing a finished trial (an unfinished fit resumes from its checkpoint, a '
+            "failed one runs again). Results: OUT/compare.json, .md, .png; every trial's "
+            'run under OUT/runs with its TensorBoard event files (tensorboard --logdir '
+            'OUT/runs shows them side by side).'
+        ),
+        epilog=_sweep_doc(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sw.add_argument('spec', type=Path, help='the sweep spec (YAML; see below)')
     sw.add_argument('--out', type=Path, required=True, help='directory for runs and results')
     sw.add_argument('--resume', action='store_true', help='continue the sweep in OUT (same spec)')
@@ -303,47 +630,76 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument('--json', action='store_true')
 
     bag = sub.add_parser('bag', help='inspect or convert bags')
-    bsub = bag.add_subparsers(dest='bag_command', required=True, metavar='ACTION', parser_class=_Parser)
-    bi = bsub.add_parser('info', help='topics, counts, duration, episodes, extractable transitions, problems')
+    bsub = bag.add_subparsers(
+        dest='bag_command', required=True, metavar='ACTION', parser_class=_Parser
+    )
+    bi = bsub.add_parser(
+        'info', help='topics, counts, duration, episodes, extractable transitions, problems'
+    )
     bi.add_argument('bag', type=Path)
     bi.add_argument('--config', type=Path)
     bi.add_argument('--json', action='store_true')
-    bx = bsub.add_parser('export', help="write the extracted transitions for other tools: an .npz of arrays, "
-                                       "d3rlpy's MDPDataset (.h5) or a Minari dataset (raw states)",
-                         description='The transitions BAG holds (as poem fit reads them) written to OUT: --format npz '
-                                     '(default) holds states, actions, rewards, next_states, terminated, truncated, '
-                                     "episodes; --format d3rlpy is d3rlpy's MDPDataset (ReplayBuffer.load reads it; "
-                                     'the optional extra poem_ros[baselines]); --format minari makes OUT a Minari '
-                                     'datasets directory holding the dataset --dataset-id (default '
-                                     "poem_ros/<bag name>-v0; MINARI_DATASETS_PATH=OUT minari.load_dataset(id) reads "
-                                     "it; pip install 'minari[hdf5]').")
+    bx = bsub.add_parser(
+        'export',
+        help=(
+            'write the extracted transitions for other tools: an .npz of arrays, '
+            "d3rlpy's MDPDataset (.h5) or a Minari dataset (raw states)"
+        ),
+        description=(
+            'The transitions BAG holds (as poem fit reads them) written to OUT: --format npz '
+            '(default) holds states, actions, rewards, next_states, terminated, truncated, '
+            "episodes; --format d3rlpy is d3rlpy's MDPDataset (ReplayBuffer.load reads it; "
+            'the optional extra poem_ros[baselines]); --format minari makes OUT a Minari '
+            'datasets directory holding the dataset --dataset-id (default '
+            'poem_ros/<bag name>-v0; MINARI_DATASETS_PATH=OUT minari.load_dataset(id) reads '
+            "it; pip install 'minari[hdf5]')."
+        ),
+    )
     bx.add_argument('bag', type=Path)
     bx.add_argument('--config', type=Path)
     bx.add_argument('--out', type=Path, required=True)
     bx.add_argument('--format', choices=('npz', 'd3rlpy', 'minari'), default='npz')
     bx.add_argument('--dataset-id', help='minari: the dataset id (default poem_ros/<bag name>-v0)')
-    br = bsub.add_parser('recover', help='salvage what an unfinished mcap or sqlite3 bag holds (a killed recorder, '
-                                         'a full disk) into a new, finished bag',
-                         description='Reads the MCAP records of BAG (a bag_NNNN.partial directory, one .mcap or one '
-                                     '.db3) from the start and keeps every chunk that reached the disk whole, or reads '
-                                     "a sqlite3 bag's committed rows (from a copy: the source's journal is never "
-                                     'rolled back in place), and writes them as the finished bag OUT; BAG is left as '
-                                     'it is. A recorder flushes whole chunks (commits, with sqlite3) every '
-                                     'recorder.flush_every_s seconds, so at most that much is lost.')
+    br = bsub.add_parser(
+        'recover',
+        help=(
+            'salvage what an unfinished mcap or sqlite3 bag holds (a killed recorder, '
+            'a full disk) into a new, finished bag'
+        ),
+        description=(
+            'Reads the MCAP records of BAG (a bag_NNNN.partial directory, one .mcap or one '
+            '.db3) from the start and keeps every chunk that reached the disk whole, or reads '
+            "a sqlite3 bag's committed rows (from a copy: the source's journal is never "
+            'rolled back in place), and writes them as the finished bag OUT; BAG is left as '
+            'it is. A recorder flushes whole chunks (commits, with sqlite3) every '
+            'recorder.flush_every_s seconds, so at most that much is lost.'
+        ),
+    )
     br.add_argument('bag', type=Path)
     br.add_argument('--out', type=Path, required=True, help='the new bag directory')
     br.add_argument('--json', action='store_true')
 
-    cfg = sub.add_parser('config', help='show a config file resolved, every key with its description and range',
-                         description='Config files are ROS parameter files: every key lives under '
-                                     '/**: ros__parameters:, has a default, a type and a valid range. '
-                                     '`poem config show FILE` prints FILE resolved over the defaults.',
-                         epilog='keys:\n' + '\n'.join(f'  {k}: {h}' + (f' [{r}]' if r else '')
-                                                      for k, (h, r) in key_descriptions().items()),
-                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    csub = cfg.add_subparsers(dest='config_command', required=True, metavar='ACTION', parser_class=_Parser)
+    cfg = sub.add_parser(
+        'config',
+        help='show a config file resolved, every key with its description and range',
+        description=(
+            'Config files are ROS parameter files: every key lives under '
+            '/**: ros__parameters:, has a default, a type and a valid range. '
+            '`poem config show FILE` prints FILE resolved over the defaults.'
+        ),
+        epilog='keys:\n'
+        + '\n'.join(
+            f'  {k}: {h}' + (f' [{r}]' if r else '') for k, (h, r) in key_descriptions().items()
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    csub = cfg.add_subparsers(
+        dest='config_command', required=True, metavar='ACTION', parser_class=_Parser
+    )
     cs = csub.add_parser('show', help='print the resolved config as a commented parameter file')
-    cs.add_argument('file', type=Path, nargs='?', help='parameter file (default: the built-in settings)')
+    cs.add_argument(
+        'file', type=Path, nargs='?', help='parameter file (default: the built-in settings)'
+    )
     return p
 
 
@@ -373,7 +729,11 @@ def _emit(obj: dict[str, Any], as_json: bool) -> None:
 
 
 def _limit_threads() -> None:
-    """Import torch and cap its threads at two (called by commands that compute, once their input is read)."""
+    """
+    Import torch and cap its threads at two.
+
+    Called by commands that compute, once their input is read.
+    """
     from poem_ros.learn.run import limit_threads
     limit_threads()
 
@@ -382,7 +742,7 @@ class _Held(logging.Handler):
     """Keeps log records instead of printing them."""
 
     def __init__(self) -> None:
-        """An empty store of records."""
+        """Return an empty store of records."""
         super().__init__()
         self.records: list[logging.LogRecord] = []
 
@@ -396,8 +756,11 @@ BIG_BAG = 100_000
 
 
 def _read(paths: list[Path], cfg: Setup, quiet: bool = False) -> Any:
-    """read_transitions whose warnings are printed only when it succeeds (its error already repeats them), with a
-    progress bar for each big bag."""
+    """
+    Read transitions, printing the warnings only when it succeeds.
+
+    Its error already repeats them; a progress bar for each big bag.
+    """
     from poem_ros.bags import read_transitions
     from poem_ros.cli.progress import Progress
     bars: dict[Path, Progress] = {}
@@ -430,27 +793,51 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     cfg = _config(a.config, a.system)
     if a.suite:
         return _generate_suite(cfg, a)
-    data = generate(cfg, grid=a.grid, episodes=a.episodes, steps=a.steps, behavior=a.behavior, seed=a.seed)
-    stats = write_bag(a.out, data, cfg, storage=a.storage, compression=a.compression,
-                      custom_data={'poem_ros.generator': json.dumps({'grid': a.grid, 'episodes': a.episodes,
-                                                                      'steps': a.steps, 'behavior': a.behavior,
-                                                                      'seed': a.seed})})
+    data = generate(
+        cfg, grid=a.grid, episodes=a.episodes, steps=a.steps, behavior=a.behavior, seed=a.seed
+    )
+    stats = write_bag(
+        a.out,
+        data,
+        cfg,
+        storage=a.storage,
+        compression=a.compression,
+        custom_data={
+            'poem_ros.generator': json.dumps({
+                'grid': a.grid,
+                'episodes': a.episodes,
+                'steps': a.steps,
+                'behavior': a.behavior,
+                'seed': a.seed,
+            })
+        },
+    )
     print(f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}')
     return 0
 
 
 def _generate_suite(cfg: Any, a: argparse.Namespace) -> int:
-    """poem generate --suite: every dataset of the suite as its own bag under OUT."""
+    """Run poem generate --suite: every dataset of the suite as its own bag under OUT."""
     from poem_ros.bags import write_bag
     from poem_ros.envs.generators import SUITE, suite
     if a.grid or a.episodes or a.steps or a.behavior:
-        raise UsageError('--suite makes its own datasets; leave out --grid, --episodes, --steps and --behavior')
+        raise UsageError(
+            '--suite makes its own datasets; leave out --grid, --episodes, --steps and --behavior'
+        )
     if a.out.exists():
         raise UsageError(f'{a.out} exists already; give --suite a new directory')
     for name, data in suite(cfg, a.seed).items():
-        stats = write_bag(a.out / name, data, cfg, storage=a.storage, compression=a.compression,
-                          custom_data={'poem_ros.generator': json.dumps({**SUITE[name], 'seed': a.seed})})
-        print(f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}')
+        stats = write_bag(
+            a.out / name,
+            data,
+            cfg,
+            storage=a.storage,
+            compression=a.compression,
+            custom_data={'poem_ros.generator': json.dumps({**SUITE[name], 'seed': a.seed})},
+        )
+        print(
+            f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}'
+        )
     return 0
 
 
@@ -462,7 +849,9 @@ def _cmd_fit(a: argparse.Namespace) -> int:
     elif a.components:
         comps = _integers(a.components.replace('auto', '25,50,100,200'), ',')
         if comps is None:
-            raise UsageError(f'--components takes N, a comma list, auto or dp, got {a.components!r}')
+            raise UsageError(
+                f'--components takes N, a comma list, auto or dp, got {a.components!r}'
+            )
         over['mixture'] = {'components': comps, 'select_k': 'bic'}
     if a.iterations is not None:
         over['optimizer'] = {'iterations': a.iterations}
@@ -475,26 +864,46 @@ def _cmd_fit(a: argparse.Namespace) -> int:
     from poem_ros.learn.run import fit_bags, progress_figures
     baseline = cfg.offline_rl
     j_name = j_hat_label(cfg.method)
-    bar = Progress(cfg.gradient_steps, f'poem fit ({cfg.method})', 'step' if baseline else 'it', quiet=a.quiet)
+    bar = Progress(
+        cfg.gradient_steps, f'poem fit ({cfg.method})', 'step' if baseline else 'it', quiet=a.quiet
+    )
 
     def progress(row: dict[str, Any]) -> None:
         if baseline:
-            bar.update(row['iteration'], ' '.join(f'{k} {v:.3g}' for k, v in progress_figures(row).items()))
+            bar.update(
+                row['iteration'],
+                ' '.join(f'{k} {v:.3g}' for k, v in progress_figures(row).items()),
+            )
         else:
-            bar.update(row['iteration'] + 1, f"{j_name} {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}")
+            bar.update(
+                row['iteration'] + 1, f"{j_name} {row['j_hat']:.4g} |∇| {row['grad_norm']:.3g}"
+            )
 
     try:
-        summary = fit_bags(cfg, a.bags, a.out, a.seed, bar.write, progress,
-                           read=lambda paths, setup: _read(paths, setup, a.quiet), restart=a.restart)
+        summary = fit_bags(
+            cfg,
+            a.bags,
+            a.out,
+            a.seed,
+            bar.write,
+            progress,
+            read=lambda paths, setup: _read(paths, setup, a.quiet),
+            restart=a.restart,
+        )
     finally:
         bar.close()
     if baseline:
-        print(f"wrote {a.out}: {cfg.method} (d3rlpy {summary['d3rlpy']}), {summary['iterations']} gradient steps "
-              f"({summary['seconds_per_iteration']:.3g} s each), {summary['components']} parameters")
+        print(
+            f"wrote {a.out}: {cfg.method} (d3rlpy {summary['d3rlpy']}), {summary['iterations']}"
+            f" gradient steps ({summary['seconds_per_iteration']:.3g} s each),"
+            f" {summary['components']} parameters"
+        )
     else:
-        print(f"wrote {a.out}: {j_name} {summary['j_hat']:.6g}, k {summary['components']}, "
-              f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
-              f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})")
+        print(
+            f"wrote {a.out}: {j_name} {summary['j_hat']:.6g}, k {summary['components']}, "
+            f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
+            f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})"
+        )
     return 0
 
 
@@ -536,7 +945,9 @@ def _bench_ros(a: argparse.Namespace) -> int:
 
     from poem_ros.cli.bench_ros import bench_policy_server, bench_policy_stream, bench_recorder
     if a.stream_hz < 0 or a.serve_rate_hz < 0 or a.stream_seconds <= 1.0:
-        raise UsageError('--stream-hz and --serve-rate-hz must be >= 0 and --stream-seconds above 1')
+        raise UsageError(
+            '--stream-hz and --serve-rate-hz must be >= 0 and --stream-seconds above 1'
+        )
     cfg = _config(a.config)
     with tempfile.TemporaryDirectory(prefix='poem-bench-ros-') as tmp:
         out = a.out or Path(tmp)
@@ -553,11 +964,16 @@ def _bench_ros(a: argparse.Namespace) -> int:
             actor.mkdir(exist_ok=True)
             save_state(module, spec, sm, scale, actor / 'actor.state.pt')
             export_actor(module, spec['state_dim'], actor / 'actor.pt2')
-        result = {'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
-                  'policy_server': bench_policy_server(cfg, actor, out / 'policy_server', a.latency_states)}
+        result = {
+            'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
+            'policy_server': bench_policy_server(
+                cfg, actor, out / 'policy_server', a.latency_states
+            ),
+        }
         if a.stream_hz > 0:
-            result['policy_stream'] = bench_policy_stream(cfg, actor, out / 'policy_stream', a.stream_hz,
-                                                          a.serve_rate_hz, a.stream_seconds)
+            result['policy_stream'] = bench_policy_stream(
+                cfg, actor, out / 'policy_stream', a.stream_hz, a.serve_rate_hz, a.stream_seconds
+            )
     _emit(result, a.json)
     return 0
 
@@ -575,14 +991,33 @@ def _bench_em(a: argparse.Namespace) -> int:
     sizes = _sizes(a.sizes or '1000000,4000000')
     modes = [m.strip() for m in a.em_modes.split(',') if m.strip()]
     if any(m not in EM_MODES for m in modes) or not modes:
-        raise UsageError(f"--em-modes takes a comma list of {', '.join(EM_MODES)}, got {a.em_modes!r}")
-    if min(sizes) < 10 * a.mixture_components or a.shard_rows < 1 or a.em_iterations < 1 or a.workers < 1:
-        raise UsageError('bench em needs sizes of at least 10 rows per component and positive --shard-rows, '
-                         '--em-iterations and --workers')
+        raise UsageError(
+            f"--em-modes takes a comma list of {', '.join(EM_MODES)}, got {a.em_modes!r}"
+        )
+    if (
+        min(sizes) < 10 * a.mixture_components
+        or a.shard_rows < 1
+        or a.em_iterations < 1
+        or a.workers < 1
+    ):
+        raise UsageError(
+            'bench em needs sizes of at least 10 rows per component and positive --shard-rows, '
+            '--em-iterations and --workers'
+        )
     out = a.out or Path('em-bench')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = em_scale(sizes, modes, a.mixture_components, a.shard_rows, a.em_iterations, a.workers, a.seed, out,
-                      max(1, a.threads), log)
+    result = em_scale(
+        sizes,
+        modes,
+        a.mixture_components,
+        a.shard_rows,
+        a.em_iterations,
+        a.workers,
+        a.seed,
+        out,
+        max(1, a.threads),
+        log,
+    )
     (out / 'em.json').write_text(json.dumps(result, indent=2, default=float))
     if a.json:
         print(json.dumps(result, default=float))
@@ -599,13 +1034,19 @@ def _bench_scaling(a: argparse.Namespace) -> int:
     sizes = _sizes(a.sizes or '1000,4000,16000,64000,256000')
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     if not sizes or min(sizes) < 10 or any(m not in ESTIMATORS for m in methods):
-        raise UsageError(f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}")
-    overrides = {'poem': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
-                 'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
-                 'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}},
-                 'averager': {'averager': {'components': [40], 'distil_steps': 0}}}  # the step, not its start
+        raise UsageError(
+            f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}"
+        )
+    overrides = {
+        'poem': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
+        'semi': {'guard': {'ensemble': 1, 'pessimism': 0.0}},
+        'nopg': {'nopg': {'sparse_k': a.nopg_sparse_k}},
+        'averager': {'averager': {'components': [40], 'distil_steps': 0}},
+    }  # the step, not its start
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    result = scaling(config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, max(1, a.threads), log)
+    result = scaling(
+        config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, max(1, a.threads), log
+    )
     out = a.out or Path('.')
     out.mkdir(parents=True, exist_ok=True)
     (out / 'scaling.json').write_text(json.dumps(result, indent=2, default=float))
@@ -631,7 +1072,10 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     from poem_ros.envs.systems import make_system
     from poem_ros.report.bench import bench_integrals, bench_mixture
     cfg = _config(a.config)
-    if cfg.method not in ('poem', 'semi'):  # the integrals are those of POEM's mixture, whatever the file fits with
+    if cfg.method not in (
+        'poem',
+        'semi',
+    ):  # the integrals are those of POEM's mixture, whatever the file fits with
         cfg = cfg.override({'method': 'poem'})
     grid = make_system(cfg).grid_data
     if a.quick:
@@ -641,8 +1085,14 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         out = bench_integrals(cfg, data, a.seed, policies=1, reference_samples=2000, repeats=1)
         out['mixture'] = bench_mixture(cfg, data, 8, a.seed)
     else:
-        data = generate(cfg, grid=tuple(cfg.data.grid), seed=a.seed) if grid else generate(cfg, seed=a.seed)
-        out = bench_integrals(cfg, data, a.seed, policies=a.policies, reference_samples=a.reference_samples)
+        data = (
+            generate(cfg, grid=tuple(cfg.data.grid), seed=a.seed)
+            if grid
+            else generate(cfg, seed=a.seed)
+        )
+        out = bench_integrals(
+            cfg, data, a.seed, policies=a.policies, reference_samples=a.reference_samples
+        )
         mix_data = data if grid else generate(cfg, episodes=2000, steps=20, seed=a.seed)
         out['mixture'] = bench_mixture(cfg, mix_data, a.mixture_components, a.seed)
     _emit(out, a.json)
@@ -668,7 +1118,9 @@ def _cmd_bag(a: argparse.Namespace) -> int:
         from poem_ros.envs.systems import make_system
         system = make_system(cfg)
         dataset_id = a.dataset_id or minari_id(a.bag.resolve().name)
-        where = export_minari(data, a.out, dataset_id, system.state_box(cfg), (system.action_low, system.action_high))
+        where = export_minari(
+            data, a.out, dataset_id, system.state_box(cfg), (system.action_low, system.action_high)
+        )
         print(f'wrote {len(data)} transitions to the Minari dataset {dataset_id} in {where} '
               f'(MINARI_DATASETS_PATH={a.out} minari.load_dataset({dataset_id!r}))')
         return 0
@@ -679,8 +1131,12 @@ def _cmd_bag(a: argparse.Namespace) -> int:
 
 
 def _config_from_bag(bag: Path) -> Setup:
-    """The config a poem_ros bag carries, else the defaults (a stock bag of the default topics, or one whose
-    custom data cannot be read: bag info then says what it can)."""
+    """
+    Return the config a poem_ros bag carries, else the defaults.
+
+    A stock bag of the default topics, or one whose custom data cannot be read: bag info then says
+    what it can.
+    """
     from poem_ros.bags.reader import bag_custom_data
     from poem_ros.errors import BagError
     from poem_ros.settings import load_setup, setup_from_text
@@ -688,7 +1144,9 @@ def _config_from_bag(bag: Path) -> Setup:
         text = bag_custom_data(bag).get('poem_ros.config')
     except BagError:
         text = None
-    return setup_from_text(text, f'{bag} (custom data poem_ros.config)') if text else load_setup(None)
+    return (
+        setup_from_text(text, f'{bag} (custom data poem_ros.config)') if text else load_setup(None)
+    )
 
 
 def _cmd_config(a: argparse.Namespace) -> int:
@@ -701,7 +1159,9 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     _references(a.reference)  # refused before anything runs
     if a.merge:
         if a.data:
-            raise UsageError('give either --data (fit and judge) or --merge (combine earlier results), not both')
+            raise UsageError(
+                'give either --data (fit and judge) or --merge (combine earlier results), not both'
+            )
         results = []
         for d in a.merge:
             path = d / 'compare.json' if d.is_dir() else d
@@ -724,12 +1184,17 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     methods = [m.strip() for m in a.methods.split(',') if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
-        raise UsageError(f"unknown method(s) {', '.join(unknown)}; poem compare runs {', '.join(METHODS)}")
+        raise UsageError(
+            f"unknown method(s) {', '.join(unknown)}; poem compare runs {', '.join(METHODS)}"
+        )
     own = {}
     for item in a.config_for:
         method, sep, file = item.partition('=')
         if not sep or method not in METHODS:
-            raise UsageError(f'--config-for takes METHOD=FILE with METHOD one of {", ".join(METHODS)}, got {item!r}')
+            raise UsageError(
+                f'--config-for takes METHOD=FILE with METHOD one of {", ".join(METHODS)}, got'
+                f' {item!r}'
+            )
         own[method] = Path(file)
     from poem_ros.settings import packaged_config
     default = a.config if a.config is not None else packaged_config('pendulum.yaml')
@@ -748,7 +1213,9 @@ def _cmd_compare(a: argparse.Namespace) -> int:
         datasets[name] = bag
     if a.seeds < 1:
         raise UsageError('--seeds must be at least 1')
-    result = _run_compare(a, datasets, methods, list(range(a.seeds)), configs, score, a.iterations, None, False)
+    result = _run_compare(
+        a, datasets, methods, list(range(a.seeds)), configs, score, a.iterations, None, False
+    )
     return _report_compare(result, a)
 
 
@@ -759,14 +1226,22 @@ def _check_engine_options(a: argparse.Namespace) -> None:
 
 
 def _engine(a: argparse.Namespace, log: Any) -> Any:
-    """The engine the command's options name (Ray joined or started here)."""
+    """Return the engine the command's options name (Ray joined or started here)."""
     from poem_ros.scale.engine import make_engine
     return make_engine(a.engine, a.address, a.cpus_per_trial, a.threads, log)
 
 
-def _run_compare(a: argparse.Namespace, datasets: dict[str, Path], methods: list[str], seeds: list[int],
-                 configs: dict[str, Path], score: str, iterations: int | None,
-                 variants: dict[str, dict[str, Any]] | None, resume: bool) -> dict[str, Any]:
+def _run_compare(
+    a: argparse.Namespace,
+    datasets: dict[str, Path],
+    methods: list[str],
+    seeds: list[int],
+    configs: dict[str, Path],
+    score: str,
+    iterations: int | None,
+    variants: dict[str, dict[str, Any]] | None,
+    resume: bool,
+) -> dict[str, Any]:
     """compare() on the command's engine, with a progress bar over its trials."""
     from poem_ros.cli.progress import Progress
     from poem_ros.report.compare import compare
@@ -774,8 +1249,21 @@ def _run_compare(a: argparse.Namespace, datasets: dict[str, Path], methods: list
     bar = Progress(total, f'poem {a.command}', 'trial', quiet=a.quiet or a.json)
     try:
         engine = _engine(a, bar.write)
-        return compare(datasets, methods, seeds, configs, a.out, score, iterations, a.threads, bar.write, engine,
-                       variants, resume, lambda done, _, figures: bar.update(done, figures))
+        return compare(
+            datasets,
+            methods,
+            seeds,
+            configs,
+            a.out,
+            score,
+            iterations,
+            a.threads,
+            bar.write,
+            engine,
+            variants,
+            resume,
+            lambda done, _, figures: bar.update(done, figures),
+        )
     finally:
         bar.close()
 
@@ -790,21 +1278,36 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     text = a.spec.read_text()
     if a.resume:
         if not stored.is_file():
-            raise UsageError(f'{a.out} holds no sweep to resume (no sweep.yaml); run it without --resume')
+            raise UsageError(
+                f'{a.out} holds no sweep to resume (no sweep.yaml); run it without --resume'
+            )
         if stored.read_text() != text:
-            raise UsageError(f'{a.spec} differs from the spec {a.out} was started with ({stored}); resume with that '
-                             'one or give a fresh --out')
+            raise UsageError(
+                f'{a.spec} differs from the spec {a.out} was started with ({stored}); resume with'
+                ' that one or give a fresh --out'
+            )
     elif stored.exists():
-        raise UsageError(f'{a.out} holds a sweep already; add --resume to continue it, or give a fresh --out')
+        raise UsageError(
+            f'{a.out} holds a sweep already; add --resume to continue it, or give a fresh --out'
+        )
     a.out.mkdir(parents=True, exist_ok=True)
     stored.write_text(text)
-    result = _run_compare(a, spec.datasets, spec.methods, spec.seeds, spec.configs, score, spec.iterations,
-                          spec.variants, a.resume)
+    result = _run_compare(
+        a,
+        spec.datasets,
+        spec.methods,
+        spec.seeds,
+        spec.configs,
+        score,
+        spec.iterations,
+        spec.variants,
+        a.resume,
+    )
     return _report_compare(result, a)
 
 
 def _references(items: list[str]) -> dict[str, float]:
-    """--reference LABEL=SCORE items as a dict; a malformed one is a usage error."""
+    """Return --reference LABEL=SCORE items as a dict; a malformed one is a usage error."""
     out: dict[str, float] = {}
     for item in items:
         label, _, value = item.rpartition('=')
@@ -838,7 +1341,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from poem_ros.cli.progress import Progress
-    from poem_ros.report.reproduce import Sizes, report_steps, reproduce
+    from poem_ros.report.reproduce import report_steps, reproduce, Sizes
     sizes = Sizes.quick() if a.quick else Sizes()
     if a.seeds is not None:
         if a.seeds < 1:
@@ -857,8 +1360,10 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(summary, default=float))
     else:
-        print(f"wrote {a.out / 'summary.md'}, {a.out / 'summary.json'} and {len(summary['figures'])} figures "
-              f"in {summary['seconds']:.0f} s")
+        print(
+            f"wrote {a.out / 'summary.md'}, {a.out / 'summary.json'} and {len(summary['figures'])}"
+            f" figures in {summary['seconds']:.0f} s"
+        )
     return 0
 
 
@@ -873,38 +1378,74 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
     if a.rounds < 0 or a.explore_episodes < 1 or a.explore_std < 0:
         raise UsageError('--rounds must be ≥ 0, --explore-episodes ≥ 1 and --explore-std ≥ 0')
-    result = run_demo(cfg, out, a.data, a.episodes, a.steps, a.seed, a.realtime, a.timeout, log,
-                      rounds=a.rounds, explore_episodes=a.explore_episodes, explore_std=a.explore_std)
+    result = run_demo(
+        cfg,
+        out,
+        a.data,
+        a.episodes,
+        a.steps,
+        a.seed,
+        a.realtime,
+        a.timeout,
+        log,
+        rounds=a.rounds,
+        explore_episodes=a.explore_episodes,
+        explore_std=a.explore_std,
+    )
     if a.json:
         print(json.dumps(result, default=float))
         return 0
     key = next(k for k in result['closed_loop'] if k not in ('episodes', 'returns'))
-    print(f"demo: closed-loop {key} over topics: {result['closed_loop'][key]:.2f} "
-          f"(offline poem evaluate of the same actor: {result['offline'].get(key, float('nan')):.2f}, "
-          f"difference {result['agreement']:.2g})")
+    print(
+        f"demo: closed-loop {key} over topics: {result['closed_loop'][key]:.2f} (offline poem"
+        f" evaluate of the same actor: {result['offline'].get(key, float('nan')):.2f}, difference"
+        f" {result['agreement']:.2g})"
+    )
     for row in result.get('rounds', []):
-        print(f"demo: round {row['round']}: {row['transitions']} transitions, closed-loop {key} "
-              f"{row['closed_loop']:.2f} (offline {row['offline'].get(key, float('nan')):.2f}), {row['run']}")
-    print(f"demo: run {result['run']}, deployed bag {result['deployed_bag']}, summary {out / 'demo.json'}")
+        print(
+            f"demo: round {row['round']}: {row['transitions']} transitions, closed-loop {key}"
+            f" {row['closed_loop']:.2f} (offline {row['offline'].get(key, float('nan')):.2f}),"
+            f" {row['run']}"
+        )
+    print(
+        f"demo: run {result['run']}, deployed bag {result['deployed_bag']}, summary"
+        f" {out / 'demo.json'}"
+    )
     return 0
 
 
-COMMANDS = {'generate': _cmd_generate, 'fit': _cmd_fit, 'evaluate': _cmd_evaluate, 'value': _cmd_value,
-            'gradcheck': _cmd_gradcheck, 'bench': _cmd_bench, 'bag': _cmd_bag, 'config': _cmd_config,
-            'demo': _cmd_demo, 'compare': _cmd_compare, 'reproduce': _cmd_reproduce, 'sweep': _cmd_sweep}
+COMMANDS = {
+    'generate': _cmd_generate,
+    'fit': _cmd_fit,
+    'evaluate': _cmd_evaluate,
+    'value': _cmd_value,
+    'gradcheck': _cmd_gradcheck,
+    'bench': _cmd_bench,
+    'bag': _cmd_bag,
+    'config': _cmd_config,
+    'demo': _cmd_demo,
+    'compare': _cmd_compare,
+    'reproduce': _cmd_reproduce,
+    'sweep': _cmd_sweep,
+}
 
 _NOISY = r'(torch|gymnasium|d3rlpy|sklearn)(\.|$)'
-"""Third-party modules whose UserWarnings (deprecations, export notes) are not the user's to act on."""
+"""Third-party modules whose UserWarnings (deprecations, export notes) are not the user's to act
+on."""
 
 
 def _one_line(exc: BaseException) -> str:
-    """The first line of an exception's message, or its type name."""
+    """Return the first line of an exception's message, or its type name."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _silence_stdout() -> None:
-    """Point stdout at /dev/null so the interpreter's last flush cannot hit the closed pipe again."""
+    """
+    Point stdout at /dev/null.
+
+    The interpreter's last flush then cannot hit the closed pipe again.
+    """
     import os
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, sys.stdout.fileno())

@@ -1,4 +1,8 @@
-"""Progress of a long command: a bar on a terminal, a line every few seconds in a log, nothing with --quiet."""
+"""
+Progress of a long command.
+
+A bar on a terminal, a line every few seconds in a log, nothing with --quiet.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +14,22 @@ __all__ = ['Progress']
 
 
 class Progress:
-    """``total`` steps of ``desc``: a tqdm bar when ``stream`` is a terminal, else a plain line at most every ``every``
-    seconds and one at the end (a CI log or a file stays readable), nothing at all when ``quiet``."""
+    """
+    ``total`` steps of ``desc``.
 
-    def __init__(self, total: int, desc: str, unit: str = 'it', quiet: bool = False, stream: TextIO | None = None,
-                 every: float = 10.0) -> None:
+    A tqdm bar when ``stream`` is a terminal, else a plain line at most every ``every`` seconds and
+    one at the end (a CI log or a file stays readable), nothing at all when ``quiet``.
+    """
+
+    def __init__(
+        self,
+        total: int,
+        desc: str,
+        unit: str = 'it',
+        quiet: bool = False,
+        stream: TextIO | None = None,
+        every: float = 10.0,
+    ) -> None:
         """Start at step 0."""
         self.total, self.desc, self.unit, self.quiet, self.every = total, desc, unit, quiet, every
         self.stream = stream if stream is not None else sys.stderr
@@ -22,10 +37,13 @@ class Progress:
         self._bar = None
         if not quiet and self.stream.isatty():
             from tqdm import tqdm
-            self._bar = tqdm(total=total, desc=desc, unit=unit, file=self.stream, dynamic_ncols=True)
+
+            self._bar = tqdm(
+                total=total, desc=desc, unit=unit, file=self.stream, dynamic_ncols=True
+            )
 
     def update(self, done: int, figures: str = '') -> None:
-        """Steps done so far, and the figures worth showing beside them."""
+        """Return the steps done so far, and the figures worth showing beside them."""
         self.done, self.figures = done, figures
         if self._bar is not None:
             self._bar.update(done - self._bar.n)
@@ -34,7 +52,7 @@ class Progress:
             self._line()
 
     def write(self, message: str) -> None:
-        """A message between bar updates (nothing when quiet)."""
+        """Show a message between bar updates (nothing when quiet)."""
         if self.quiet:
             return
         if self._bar is not None:
@@ -53,4 +71,8 @@ class Progress:
         """One progress line."""
         self._said, self._said_done = time.monotonic(), self.done
         tail = f' ({self.figures})' if self.figures else ''
-        print(f'{self.desc}: {self.done}/{self.total} {self.unit}{tail}', file=self.stream, flush=True)
+        print(
+            f'{self.desc}: {self.done}/{self.total} {self.unit}{tail}',
+            file=self.stream,
+            flush=True,
+        )

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import torch
-
 from poem_ros.errors import SingularSystemError
+import torch
 
 __all__ = ['solve_value']
 
 
-def solve_value(p: torch.Tensor, r: torch.Tensor, eps0: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+def solve_value(
+    p: torch.Tensor, r: torch.Tensor, eps0: torch.Tensor, gamma: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """v* = Λ⁻¹ r and µ = Λ⁻ᵀ ε0 for Λ = I − γP, with one LU factorisation."""
     lam = torch.eye(p.shape[0], dtype=p.dtype) - gamma * p
     lu, piv = torch.linalg.lu_factor(lam)

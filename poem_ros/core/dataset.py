@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from poem_ros.errors import DataError
 
 __all__ = ['DataError', 'Transitions']
@@ -13,7 +12,8 @@ __all__ = ['DataError', 'Transitions']
 
 @dataclass(frozen=True)
 class Transitions:
-    """A batch of transitions in physical units, ordered by episode then time.
+    """
+    A batch of transitions in physical units, ordered by episode then time.
 
     ``terminated[i]`` means s'_i is absorbing (no value after it); ``truncated[i]`` means the
     episode was cut after step i (time limit, one-step grid sample) and s'_i still has a value.
@@ -54,12 +54,14 @@ class Transitions:
             bad = ~np.isfinite(f[key])
             if bad.any():
                 rows = np.unique(np.nonzero(bad)[0])
-                raise DataError(f'{key} holds NaN or inf in {rows.size} transition(s), first at {rows[0]}')
+                raise DataError(
+                    f'{key} holds NaN or inf in {rows.size} transition(s), first at {rows[0]}'
+                )
         for key, value in f.items():
             object.__setattr__(self, key, value)
 
     def __len__(self) -> int:
-        """Number of transitions."""
+        """Return number of transitions."""
         return int(self.states.shape[0])
 
     @property
@@ -81,7 +83,7 @@ class Transitions:
 
     @property
     def num_episodes(self) -> int:
-        """Number of distinct episodes."""
+        """Return the number of distinct episodes."""
         return int(self.episode_starts.sum())
 
     def subset(self, index: np.ndarray) -> Transitions:
@@ -104,10 +106,14 @@ class Transitions:
             else:
                 episodes.append(p.episodes)
         return Transitions(
-            np.concatenate([p.states for p in parts]), np.concatenate([p.actions for p in parts]),
-            np.concatenate([p.rewards for p in parts]), np.concatenate([p.next_states for p in parts]),
-            np.concatenate([p.terminated for p in parts]), np.concatenate([p.truncated for p in parts]),
-            np.concatenate(episodes))
+            np.concatenate([p.states for p in parts]),
+            np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.rewards for p in parts]),
+            np.concatenate([p.next_states for p in parts]),
+            np.concatenate([p.terminated for p in parts]),
+            np.concatenate([p.truncated for p in parts]),
+            np.concatenate(episodes),
+        )
 
     def to_npz(self, path: str) -> None:
         """Save as a numpy archive with one array per field."""

@@ -1,8 +1,12 @@
-"""Dynamics and reward from a full-covariance mixture by GMR's local linear experts (POEM.md §5 e, §11).
+"""
+Dynamics and reward from a full-covariance mixture by GMR's local linear experts.
 
-One joint mixture over (φ(s), a, r, φ(s′)), standardised, with full covariances: inside a component s′ depends
-linearly on (s, a), so ∂s′/∂a survives (the block constraint drops it).
-f̂(s, a) = Σ_i ε_i(x)[µ_i^{s′} + G_i(x − µ_i^x)] and r̂ likewise are GMR's conditional means. k_g is chosen by held-out one-step prediction error of f̂.
+POEM.md §5 e, §11.
+
+One joint mixture over (φ(s), a, r, φ(s′)), standardised, with full covariances: inside a component
+s′ depends linearly on (s, a), so ∂s′/∂a survives (the block constraint drops it). f̂(s, a) = Σ_i
+ε_i(x)[µ_i^{s′} + G_i(x − µ_i^x)] and r̂ likewise are GMR's conditional means. k_g is chosen by
+held-out one-step prediction error of f̂.
 """
 
 from __future__ import annotations
@@ -10,21 +14,30 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import torch
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.mixture import EMSettings, fit_mixture
 from poem_ros.core.model import dequantize_actions, quantisation_scale
 from poem_ros.core.regression import GMR
-from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.core.representation import Standardizer, StateMap
 from poem_ros.errors import MixtureError
+import torch
 
-__all__ = ['LocalDynamics', 'fit_local_dynamics', 'choose_components', 'joint_columns', 'spread_actions']
+__all__ = [
+    'LocalDynamics',
+    'fit_local_dynamics',
+    'choose_components',
+    'joint_columns',
+    'spread_actions',
+]
 
 
 @dataclass
 class LocalDynamics:
-    """f̂, r̂ on raw states and physical actions; ``state_scale`` standardises φ(s) and φ(s′) alike."""
+    """
+    f̂, r̂ on raw states and physical actions.
+
+    ``state_scale`` standardises φ(s) and φ(s′) alike.
+    """
 
     gmr: GMR
     state_map: StateMap
@@ -36,7 +49,11 @@ class LocalDynamics:
     action_high: torch.Tensor
 
     def __post_init__(self) -> None:
-        """The χ columns of φ(s′) and r, stacked once: one matrix product predicts both."""
+        """
+        Return the χ columns of φ(s′) and r, stacked once.
+
+        One matrix product predicts both.
+        """
         dm, da = self.state_map.model_dim, int(self.action_scale.mean.shape[0])
         targets = [dm + da + 1 + j for j in range(dm)] + [dm + da]
         self.chi = torch.stack([self.gmr.chi(t) for t in targets], dim=1)
@@ -58,7 +75,9 @@ class LocalDynamics:
         """Actions clipped to the limits, as the robot applies them."""
         return torch.maximum(torch.minimum(actions, self.action_high), self.action_low)
 
-    def step(self, raw_states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(
+        self, raw_states: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(f̂(s, a) as raw states, r̂(s, a)) for rows; actions are clipped to the limits first."""
         x = torch.cat([self.z(raw_states), self.action_scale(self.clip(actions))], dim=-1)
         y = self.gmr.features(x) @ self.chi
@@ -73,7 +92,11 @@ class LocalDynamics:
 
 
 def spread_actions(data: Transitions, low: np.ndarray, high: np.ndarray, seed: int) -> np.ndarray:
-    """The logged actions, discrete ones spread uniformly over their bins (seeded): what the mixture models."""
+    """
+    Return the logged actions, discrete ones spread uniformly over their bins (seeded).
+
+    What the mixture models.
+    """
     if quantisation_scale(data.actions, low, high) is None:
         return data.actions
     return dequantize_actions(data.actions, low, high, np.random.default_rng(seed))
@@ -88,10 +111,19 @@ def joint_columns(data: Transitions, state_map: StateMap, low: np.ndarray, high:
     return np.concatenate([phi, actions, data.rewards[:, None], phi_next], axis=1)
 
 
-def fit_local_dynamics(data: Transitions, state_map: StateMap, k: int, low: np.ndarray, high: np.ndarray,
-                       em: EMSettings) -> LocalDynamics:
-    """EM with full covariances on the standardised joint (φ(s) and φ(s′) share one scale, so f̂ maps the basis's
-    coordinates into themselves)."""
+def fit_local_dynamics(
+    data: Transitions,
+    state_map: StateMap,
+    k: int,
+    low: np.ndarray,
+    high: np.ndarray,
+    em: EMSettings,
+) -> LocalDynamics:
+    """
+    EM with full covariances on the standardised joint.
+
+    φ(s) and φ(s′) share one scale, so f̂ maps the basis's coordinates into themselves.
+    """
     joint = torch.as_tensor(joint_columns(data, state_map, low, high, em.seed))
     dm, da = state_map.model_dim, data.action_dim
     s_scale = Standardizer.fit(torch.cat([joint[:, :dm], joint[:, dm + da + 1:]], dim=0))
@@ -99,22 +131,54 @@ def fit_local_dynamics(data: Transitions, state_map: StateMap, k: int, low: np.n
     r = joint[:, dm + da]
     r_mean, r_std = float(r.mean()), float(r.std())
     r_std = r_std if r_std > 1e-12 else 1.0
-    z = torch.cat([s_scale(joint[:, :dm]), a_scale(joint[:, dm:dm + da]), ((r - r_mean) / r_std)[:, None],
-                   s_scale(joint[:, dm + da + 1:])], dim=1)
+    z = torch.cat(
+        [
+            s_scale(joint[:, :dm]),
+            a_scale(joint[:, dm:dm + da]),
+            ((r - r_mean) / r_std)[:, None],
+            s_scale(joint[:, dm + da + 1:]),
+        ],
+        dim=1,
+    )
     mixture = fit_mixture(z.numpy(), k, replace(em, block_split=None))
     gmr = GMR(mixture, list(range(dm + da)))
-    return LocalDynamics(gmr, state_map, s_scale, a_scale, r_mean, r_std,
-                         torch.as_tensor(low, dtype=torch.float64), torch.as_tensor(high, dtype=torch.float64))
+    return LocalDynamics(
+        gmr,
+        state_map,
+        s_scale,
+        a_scale,
+        r_mean,
+        r_std,
+        torch.as_tensor(low, dtype=torch.float64),
+        torch.as_tensor(high, dtype=torch.float64),
+    )
 
 
-def choose_components(train: Transitions, held: Transitions, state_map: StateMap, candidates: list[int],
-                      low: np.ndarray, high: np.ndarray, em: EMSettings) -> tuple[int, dict[int, float]]:
-    """The k_g of ``candidates`` whose f̂, fitted on ``train``, predicts ``held``'s next states best (standardised
-    squared error), and every candidate's error; candidates the training split cannot support are skipped."""
+def choose_components(
+    train: Transitions,
+    held: Transitions,
+    state_map: StateMap,
+    candidates: list[int],
+    low: np.ndarray,
+    high: np.ndarray,
+    em: EMSettings,
+) -> tuple[int, dict[int, float]]:
+    """
+    Return the k_g of ``candidates`` whose f̂ predicts held-out next states best.
+
+    f̂ is fitted on ``train`` and judged on ``held`` (standardised squared error); also every
+    candidate's error. Candidates the training split cannot support are skipped.
+    """
     dim = 2 * state_map.model_dim + train.action_dim + 1
     usable = [k for k in candidates if len(train) >= k * (dim + 1)]
     if not usable:
-        raise MixtureError(f'{len(train)} training transitions cannot support any of k_g {candidates} in {dim} '
-                           f'dimensions (need {min(candidates) * (dim + 1)}); give averager.components a smaller k')
-    errors = {k: fit_local_dynamics(train, state_map, k, low, high, em).one_step_error(held) for k in usable}
+        raise MixtureError(
+            f'{len(train)} training transitions cannot support any of k_g {candidates} in {dim}'
+            f' dimensions (need {min(candidates) * (dim + 1)}); give averager.components a'
+            ' smaller k'
+        )
+    errors = {
+        k: fit_local_dynamics(train, state_map, k, low, high, em).one_step_error(held)
+        for k in usable
+    }
     return min(errors, key=errors.__getitem__), errors

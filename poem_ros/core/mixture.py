@@ -1,4 +1,5 @@
-"""Constrained Gaussian mixture over the joint transition vector, fitted by EM (POEM.md §3).
+"""
+Constrained Gaussian mixture over the joint transition vector, fitted by EM (POEM.md §3).
 
 Block-diagonal covariances keep s' independent of (s, a, r, q) inside a component; the
 constrained M-step is the full weighted covariance with the cross block zeroed, which is the
@@ -8,20 +9,31 @@ Everything is float64 torch, vectorised over samples and components (chunked ove
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+import math
 from typing import Any, Protocol
 
 import numpy as np
-import torch
+from poem_ros.errors import MixtureError
 from sklearn.cluster import KMeans
 from sklearn.mixture import BayesianGaussianMixture
+import torch
 
-from poem_ros.errors import MixtureError
-
-__all__ = ['MixtureError', 'Mixture', 'EMSettings', 'Statistics', 'Shards', 'LocalShards', 'shard_slices', 'fit_mixture',
-           'select_components', 'log_gaussian', 'bic', 'dirichlet_process_k']
+__all__ = [
+    'MixtureError',
+    'Mixture',
+    'EMSettings',
+    'Statistics',
+    'Shards',
+    'LocalShards',
+    'shard_slices',
+    'fit_mixture',
+    'select_components',
+    'log_gaussian',
+    'bic',
+    'dirichlet_process_k',
+]
 
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -39,7 +51,7 @@ class Mixture:
 
     @property
     def k(self) -> int:
-        """Number of components."""
+        """Return the number of components."""
         return int(self.weights.shape[0])
 
     @property
@@ -48,13 +60,15 @@ class Mixture:
         return int(self.means.shape[1])
 
     def marginal(self, index: list[int] | np.ndarray) -> Mixture:
-        """The mixture of the selected coordinates (exact for Gaussians)."""
+        """Return the mixture of the selected coordinates (exact for Gaussians)."""
         idx = torch.as_tensor(np.asarray(index), dtype=torch.long)
         return Mixture(self.weights, self.means[:, idx], self.covariances[:, idx][:, :, idx])
 
     def log_density(self, x: torch.Tensor) -> torch.Tensor:
-        """log p(x) of rows of x (n, D)."""
-        return torch.logsumexp(torch.log(self.weights) + log_gaussian(x, self.means, self.covariances), dim=1)
+        """Return log p(x) of rows of x (n, D)."""
+        return torch.logsumexp(
+            torch.log(self.weights) + log_gaussian(x, self.means, self.covariances), dim=1
+        )
 
     def to_numpy(self) -> dict[str, np.ndarray]:
         """Arrays for ``np.savez``."""
@@ -74,8 +88,12 @@ class Mixture:
 
 @dataclass(frozen=True)
 class EMSettings:
-    """How EM runs: covariance structure, ridge, tolerance, iterations, variance floors, seed, and where: rows per
-    shard (None: all at once), engine (local or ray, with ``workers`` shards at a time), k-means subsample size."""
+    """
+    How EM runs: covariance structure, ridge, tolerance, iterations, variance floors, seed.
+
+    And where: rows per shard (None: all at once), engine (local or ray, with ``workers`` shards at
+    a time), k-means subsample size.
+    """
 
     block_split: int | None = None
     ridge: float = 1e-6
@@ -91,7 +109,11 @@ class EMSettings:
 
 
 def log_gaussian(x: torch.Tensor, means: torch.Tensor, covariances: torch.Tensor) -> torch.Tensor:
-    """log N(x_n | µ_i, Σ_i) for all pairs: (n, k), via inverse Cholesky factors, chunked over n."""
+    """
+    Return log N(x_n | µ_i, Σ_i) for all pairs.
+
+    (n, k), via inverse Cholesky factors, chunked over n.
+    """
     chol = torch.linalg.cholesky(covariances)
     eye = torch.eye(x.shape[1], dtype=x.dtype).expand_as(chol)
     inv_t = torch.linalg.solve_triangular(chol, eye, upper=False).transpose(1, 2)
@@ -110,13 +132,21 @@ def log_gaussian(x: torch.Tensor, means: torch.Tensor, covariances: torch.Tensor
 
 
 def outer_rows(x: torch.Tensor) -> torch.Tensor:
-    """Row-wise x xᵀ flattened (n, D²): computed once per shard and EM step (once per fit for a cached shard)."""
+    """
+    Row-wise x xᵀ flattened (n, D²): computed once per shard and EM step.
+
+    Once per fit for a cached shard.
+    """
     return (x.unsqueeze(2) * x.unsqueeze(1)).reshape(x.shape[0], -1)
 
 
 @dataclass
 class Statistics:
-    """EM's sufficient statistics of a set of rows: Σ r, Σ r x, Σ r x xᵀ per component, Σ log p(x), rows."""
+    """
+    EM's sufficient statistics of a set of rows.
+
+    Σ r, Σ r x, Σ r x xᵀ per component, Σ log p(x), rows.
+    """
 
     nk: torch.Tensor
     sx: torch.Tensor
@@ -125,13 +155,15 @@ class Statistics:
     rows: int
 
     def __add__(self, other: Statistics) -> Statistics:
-        """The statistics of both sets of rows."""
+        """Return the statistics of both sets of rows."""
         return Statistics(self.nk + other.nk, self.sx + other.sx, self.sxx + other.sxx,
                           self.log_likelihood + other.log_likelihood, self.rows + other.rows)
 
 
-def _statistics(x: torch.Tensor, outer: torch.Tensor, resp: torch.Tensor, log_likelihood: float) -> Statistics:
-    """The statistics of rows ``x`` with responsibilities ``resp`` (n, k)."""
+def _statistics(
+    x: torch.Tensor, outer: torch.Tensor, resp: torch.Tensor, log_likelihood: float
+) -> Statistics:
+    """Return the statistics of rows ``x`` with responsibilities ``resp`` (n, k)."""
     return Statistics(resp.sum(0), resp.T @ x, resp.T @ outer, log_likelihood, x.shape[0])
 
 
@@ -146,13 +178,21 @@ def hard_statistics(x: torch.Tensor, outer: torch.Tensor, labels: np.ndarray | N
 
 
 def moment_statistics(x: torch.Tensor, outer: torch.Tensor) -> Statistics:
-    """Statistics of one component holding every row: the data's own moments (for components that die)."""
+    """
+    Statistics of one component holding every row: the data's own moments.
+
+    For components that die.
+    """
     return _statistics(x, outer, torch.ones(x.shape[0], 1, dtype=x.dtype), 0.0)
 
 
 def _m_step(stats: Statistics, moments: Statistics, dim: int,
             s: EMSettings) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Weighted means and constrained covariances from summed statistics; dead components get the global moments."""
+    """
+    Weighted means and constrained covariances from summed statistics.
+
+    Dead components get the global moments.
+    """
     n, nk = stats.rows, stats.nk
     alive = nk > 1e-8 * n
     safe = torch.where(alive, nk, torch.ones_like(nk))
@@ -165,8 +205,11 @@ def _m_step(stats: Statistics, moments: Statistics, dim: int,
         cov[:, s.block_split:, :s.block_split] = 0.0
     if not bool(alive.all()):
         mean = moments.sx[0] / n
-        spread = ((moments.sxx[0].reshape(dim, dim) - n * torch.outer(mean, mean)) / (n - 1) if n > 1
-                  else torch.eye(dim, dtype=means.dtype))
+        spread = (
+            (moments.sxx[0].reshape(dim, dim) - n * torch.outer(mean, mean)) / (n - 1)
+            if n > 1
+            else torch.eye(dim, dtype=means.dtype)
+        )
         cov[~alive] = spread.expand(int((~alive).sum()), dim, dim)
         means[~alive] = mean
     if s.variance_floor is not None:
@@ -180,7 +223,10 @@ def _m_step(stats: Statistics, moments: Statistics, dim: int,
 
 def e_statistics(x: torch.Tensor, outer: torch.Tensor, weights: torch.Tensor, means: torch.Tensor,
                  cov: torch.Tensor) -> Statistics:
-    """The E-step on one shard: responsibilities summed into statistics, with the shard's total log-likelihood.
+    """
+    Return the E-step on one shard.
+
+    Responsibilities summed into statistics, with the shard's total log-likelihood.
 
     The Mahalanobis forms are expanded, xᵀPx − 2xᵀPµ + µᵀPµ, so two matrix products over the
     precomputed x xᵀ replace an (n, k, D) intermediate (standardised data keeps this accurate).
@@ -197,12 +243,18 @@ def e_statistics(x: torch.Tensor, outer: torch.Tensor, weights: torch.Tensor, me
 
 
 class Shards(Protocol):
-    """Rows in shards, and a way to run a statistics function on every shard (here, or on workers)."""
+    """
+    Rows in shards, and a way to run a statistics function on every shard.
+
+    here, or on workers.
+    """
 
     rows: int
     slices: list[slice]
 
-    def map(self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None) -> list[Statistics]:
+    def apply(
+        self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None
+    ) -> list[Statistics]:
         """``fn(x, x xᵀ, [per_shard[i],] *args)`` on every shard i, in shard order."""
 
 
@@ -213,7 +265,8 @@ def shard_slices(rows: int, shard_rows: int | None) -> list[slice]:
 
 
 class LocalShards:
-    """Row slices of an array (a memory map streams from disk), visited in this process.
+    """
+    Row slices of an array (a memory map streams from disk), visited in this process.
 
     One shard (``shard_rows`` None) keeps x and x xᵀ in memory for the whole fit; smaller shards
     are read and expanded again at every EM step, so memory stays that of one shard.
@@ -230,20 +283,28 @@ class LocalShards:
         if len(self.slices) == 1 and self._cache is not None:
             return self._cache
         part = np.asarray(self.x[self.slices[i]])
-        xt = torch.as_tensor(part if part.flags.writeable else np.array(part), dtype=torch.float64)  # a memory map
+        xt = torch.as_tensor(
+            part if part.flags.writeable else np.array(part), dtype=torch.float64
+        )  # a memory map
         pair = (xt, outer_rows(xt))
         if len(self.slices) == 1:
             self._cache = pair
         return pair
 
-    def map(self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None) -> list[Statistics]:
+    def apply(
+        self, fn: Callable[..., Statistics], *args: Any, per_shard: list[Any] | None = None
+    ) -> list[Statistics]:
         """Run ``fn`` shard by shard."""
         return [fn(*self._shard(i), *(() if per_shard is None else (per_shard[i],)), *args)
                 for i in range(len(self.slices))]
 
 
 def open_shards(x: np.ndarray, settings: EMSettings) -> Shards:
-    """The shards EM visits: in this process, or spread over Ray workers (``engine`` 'ray', poem_ros[scale])."""
+    """
+    Return the shards EM visits: in this process, or spread over Ray workers.
+
+    ``engine`` 'ray', poem_ros[scale].
+    """
     if settings.engine == 'ray':
         from poem_ros.scale.ray_shards import RayShards
         return RayShards(x, settings.shard_rows, settings.workers)
@@ -251,20 +312,30 @@ def open_shards(x: np.ndarray, settings: EMSettings) -> Shards:
 
 
 def _initial_statistics(x: np.ndarray, shards: Shards, k: int, settings: EMSettings) -> Statistics:
-    """k-means on the data (on a seeded subsample of ``init_rows`` rows when larger), as hard statistics."""
+    """
+    k-means on the data (on a seeded subsample of ``init_rows`` rows when larger).
+
+    As hard statistics.
+    """
     n = shards.rows
     if n <= settings.init_rows:
-        km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(np.asarray(x))
+        km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(
+            np.asarray(x)
+        )
         labels: list[Any] | None = [km.labels_[sl] for sl in shards.slices]
     else:
-        pick = np.sort(np.random.default_rng(settings.seed).choice(n, settings.init_rows, replace=False))
-        km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(np.asarray(x[pick]))
+        pick = np.sort(
+            np.random.default_rng(settings.seed).choice(n, settings.init_rows, replace=False)
+        )
+        km = KMeans(n_clusters=k, n_init=settings.kmeans_init, random_state=settings.seed).fit(
+            np.asarray(x[pick])
+        )
         labels = [None] * len(shards.slices)
-    return _sum(shards.map(hard_statistics, km.cluster_centers_, per_shard=labels))
+    return _sum(shards.apply(hard_statistics, km.cluster_centers_, per_shard=labels))
 
 
 def _sum(parts: list[Statistics]) -> Statistics:
-    """The statistics of every shard together."""
+    """Return the statistics of every shard together."""
     total = parts[0]
     for part in parts[1:]:
         total = total + part
@@ -280,7 +351,8 @@ def check_supported(n: int, dim: int, k: int) -> None:
 
 def fit_mixture(x: np.ndarray | torch.Tensor, k: int, settings: EMSettings,
                 progress: Callable[[int, float], None] | None = None) -> Mixture:
-    """Fit a k-component (block-)constrained mixture to standardised data by EM from k-means.
+    """
+    Fit a k-component (block-)constrained mixture to standardised data by EM from k-means.
 
     The E-step runs shard by shard (``settings.shard_rows``; on Ray workers with ``engine`` 'ray')
     and the M-step on the summed statistics, so every sharding gives the same mixture up to the
@@ -290,16 +362,20 @@ def fit_mixture(x: np.ndarray | torch.Tensor, k: int, settings: EMSettings,
     n, dim = data.shape
     check_supported(n, dim, k)
     shards = open_shards(data, settings)
-    moments = _sum(shards.map(moment_statistics))
-    weights, means, cov = _m_step(_initial_statistics(data, shards, k, settings), moments, dim, settings)
+    moments = _sum(shards.apply(moment_statistics))
+    weights, means, cov = _m_step(
+        _initial_statistics(data, shards, k, settings), moments, dim, settings
+    )
     history: list[float] = []
     converged = False
     for _ in range(settings.max_iter):
-        stats = _sum(shards.map(e_statistics, weights, means, cov))
+        stats = _sum(shards.apply(e_statistics, weights, means, cov))
         history.append(stats.log_likelihood / n)
         if progress is not None:
             progress(len(history), history[-1])
-        if len(history) > 1 and abs(history[-1] - history[-2]) < settings.tol * max(1.0, abs(history[-1])):
+        if len(history) > 1 and abs(history[-1] - history[-2]) < settings.tol * max(
+            1.0, abs(history[-1])
+        ):
             converged = True
             break
         weights, means, cov = _m_step(stats, moments, dim, settings)
@@ -318,8 +394,12 @@ def bic(mixture: Mixture, n: int, block_split: int | None) -> float:
     return -2.0 * mixture.log_likelihood * n + params * math.log(n)
 
 
-def select_components(x: np.ndarray, candidates: list[int], settings: EMSettings,
-                      progress: Callable[[int, float], None] | None = None) -> tuple[Mixture, dict[int, float]]:
+def select_components(
+    x: np.ndarray,
+    candidates: list[int],
+    settings: EMSettings,
+    progress: Callable[[int, float], None] | None = None,
+) -> tuple[Mixture, dict[int, float]]:
     """Fit every candidate k (that the data supports) and keep the lowest BIC."""
     n, dim = np.asarray(x).shape
     usable = [k for k in candidates if n >= k * (dim + 1)]
@@ -338,8 +418,13 @@ def select_components(x: np.ndarray, candidates: list[int], settings: EMSettings
     return best, scores
 
 
-def dirichlet_process_k(x: np.ndarray, max_k: int, seed: int, min_samples: int | None = None) -> tuple[int, np.ndarray]:
-    """k from a truncated Dirichlet-process mixture (scikit-learn's variational fit, full covariances).
+def dirichlet_process_k(
+    x: np.ndarray, max_k: int, seed: int, min_samples: int | None = None
+) -> tuple[int, np.ndarray]:
+    """
+    Return k from a truncated Dirichlet-process mixture.
+
+    scikit-learn's variational fit, full covariances.
 
     The components that keep at least ``min_samples`` (default dim + 1) of the data's weight are
     counted; returns (k, sorted weights of every component of the truncation).

@@ -1,4 +1,5 @@
-"""The fitted POEM model: columns, standardisation, the joint mixture and its regressions.
+"""
+The fitted POEM model: columns, standardisation, the joint mixture and its regressions.
 
 Column layout of the joint vector (all standardised): φ(s) (dm), a (da), r, q, [continue],
 φ(s′) (dm). The optional continue column (1 − terminated) exists only when the data has
@@ -11,15 +12,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-from torch import nn
-
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.mixture import EMSettings, Mixture, dirichlet_process_k, fit_mixture, select_components
+from poem_ros.core.mixture import (dirichlet_process_k, EMSettings, fit_mixture, Mixture,
+                                   select_components)
 from poem_ros.core.qvalues import estimate_q
 from poem_ros.core.regression import GMR
-from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.core.representation import Standardizer, StateMap
 from poem_ros.settings import MixtureSettings, QValueSettings
+import torch
+from torch import nn
 
 __all__ = ['Layout', 'PoemModel', 'build_columns', 'fit_model', 'dequantize_actions',
            'quantisation_scale', 'REWARD_EXPERTS']
@@ -42,7 +43,7 @@ class Layout:
 
     @property
     def a(self) -> slice:
-        """Action columns."""
+        """Return the action columns."""
         return slice(self.model_dim, self.model_dim + self.action_dim)
 
     @property
@@ -52,7 +53,7 @@ class Layout:
 
     @property
     def q(self) -> int:
-        """q column."""
+        """Return the q column."""
         return self.r + 1
 
     @property
@@ -81,7 +82,9 @@ class Layout:
         return list(range(self.model_dim + self.action_dim))
 
 
-def quantisation_scale(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
+def quantisation_scale(
+    actions: np.ndarray, low: np.ndarray, high: np.ndarray
+) -> np.ndarray | None:
     """Bin width per action column when it holds only a few distinct values, else None."""
     widths = []
     for j in range(actions.shape[1]):
@@ -96,7 +99,11 @@ def quantisation_scale(actions: np.ndarray, low: np.ndarray, high: np.ndarray) -
 
 def dequantize_actions(actions: np.ndarray, low: np.ndarray, high: np.ndarray,
                        rng: np.random.Generator) -> np.ndarray:
-    """Replace each of m discrete action values by a uniform draw inside its m-th of [low, high]."""
+    """
+    Replace each of m discrete action values by a uniform draw in its bin.
+
+    The m-th of [low, high].
+    """
     out = actions.copy()
     for j in range(actions.shape[1]):
         values, inverse = np.unique(actions[:, j], return_inverse=True)
@@ -112,9 +119,16 @@ class PoemModel:
 
     def __init__(self, mixture: Mixture, scaler: Standardizer, layout: Layout, state_map: StateMap,
                  reward_experts: str = 'linear') -> None:
-        """Bind a fitted mixture to its column layout and maps; ``reward_experts`` is one of REWARD_EXPERTS."""
+        """
+        Bind a fitted mixture to its column layout and maps.
+
+        ``reward_experts`` is one of REWARD_EXPERTS.
+        """
         if reward_experts not in REWARD_EXPERTS:
-            raise ValueError(f"reward_experts must be one of {', '.join(REWARD_EXPERTS)}, got {reward_experts!r}")
+            raise ValueError(
+                f"reward_experts must be one of {', '.join(REWARD_EXPERTS)}, got"
+                f' {reward_experts!r}'
+            )
         self.reward_experts = reward_experts
         self.mixture = mixture
         self.scaler = scaler
@@ -128,7 +142,7 @@ class PoemModel:
 
     @property
     def k(self) -> int:
-        """Number of components."""
+        """Return the number of components."""
         return self.mixture.k
 
     @property
@@ -137,11 +151,13 @@ class PoemModel:
         return self.gmr.feature_dim
 
     def _reward_vector(self) -> torch.Tensor:
-        """χ_r in physical reward units (the standardisation's affine map carried through).
+        """
+        χ_r in physical reward units (the standardisation's affine map carried through).
 
-        'linear' keeps GMR's slopes Σ^{x,r}. 'state' regresses r on φ(s) alone within each component (the action
-        marginalised), so R̂ is flat in the action and cannot extend a tangent plane in a past the logged action
-        band. 'constant' zeroes every slope: R̂ is a convex combination of the component mean rewards.
+        'linear' keeps GMR's slopes Σ^{x,r}. 'state' regresses r on φ(s) alone within each
+        component (the action marginalised), so R̂ is flat in the action and cannot extend a
+        tangent plane in a past the logged action band. 'constant' zeroes every slope: R̂ is a
+        convex combination of the component mean rewards.
         """
         chi = self.gmr.chi(self.layout.r)
         mean, std = self.scaler.mean[self.layout.r], self.scaler.std[self.layout.r]
@@ -154,7 +170,11 @@ class PoemModel:
         return torch.cat([mean + std * chi[:self.k], std * slopes])
 
     def _state_slopes(self) -> torch.Tensor:
-        """Σ^{xx} w, w = (Σ^{ss}⁻¹ Σ^{s,r}, 0): the slots of χ_r whose expert is r on φ(s) only, per component."""
+        """
+        Σ^{xx} w, w = (Σ^{ss}⁻¹ Σ^{s,r}, 0).
+
+        The slots of χ_r whose expert is r on φ(s) only, per component.
+        """
         cov = self.mixture.covariances
         xi = torch.as_tensor(self.layout.x_index, dtype=torch.long)
         ds = self.layout.model_dim
@@ -194,33 +214,47 @@ class PoemModel:
         return self.mixture.means[:, sl], torch.linalg.cholesky(cov)
 
     def log_density(self, raw_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """log p(s, a) under the mixture's input marginal (standardised coordinates)."""
+        """Return log p(s, a) under the mixture's input marginal (standardised coordinates)."""
         return self.gmr.log_marginal(self.inputs(raw_states, actions))
 
     def to_numpy(self) -> dict[str, np.ndarray]:
         """Everything needed to rebuild the model, for mixture.npz."""
         out = self.mixture.to_numpy()
-        out.update(scaler_mean=self.scaler.mean.numpy(), scaler_std=self.scaler.std.numpy(),
-                   layout=np.asarray([self.layout.model_dim, self.layout.action_dim, int(self.layout.has_continue)]),
-                   state_dim=np.asarray(self.state_map.state_dim), angles=np.asarray(self.state_map.angles, dtype=np.int64),
-                   reward_experts=np.asarray(self.reward_experts))
+        out.update(
+            scaler_mean=self.scaler.mean.numpy(),
+            scaler_std=self.scaler.std.numpy(),
+            layout=np.asarray(
+                [self.layout.model_dim, self.layout.action_dim, int(self.layout.has_continue)]
+            ),
+            state_dim=np.asarray(self.state_map.state_dim),
+            angles=np.asarray(self.state_map.angles, dtype=np.int64),
+            reward_experts=np.asarray(self.reward_experts),
+        )
         return out
 
     @staticmethod
     def from_numpy(arrays: dict[str, np.ndarray]) -> PoemModel:
         """Inverse of :meth:`to_numpy`."""
         dm, da, cont = (int(v) for v in arrays['layout'])
-        return PoemModel(Mixture.from_numpy(arrays),
-                         Standardizer(torch.as_tensor(arrays['scaler_mean']), torch.as_tensor(arrays['scaler_std'])),
-                         Layout(dm, da, bool(cont)),
-                         StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles'])),
-                         str(arrays['reward_experts']) if 'reward_experts' in arrays else 'linear')
+        return PoemModel(
+            Mixture.from_numpy(arrays),
+            Standardizer(
+                torch.as_tensor(arrays['scaler_mean']), torch.as_tensor(arrays['scaler_std'])
+            ),
+            Layout(dm, da, bool(cont)),
+            StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles'])),
+            str(arrays['reward_experts']) if 'reward_experts' in arrays else 'linear',
+        )
 
 
 def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings: MixtureSettings,
                   action_low: np.ndarray, action_high: np.ndarray, rng: np.random.Generator,
                   qvalue: QValueSettings = QValueSettings()) -> tuple[np.ndarray, Layout]:
-    """The joint matrix (n, D) in physical units, with q estimated and discrete actions handled."""
+    """
+    Return the joint matrix (n, D) in physical units.
+
+    With q estimated and discrete actions handled.
+    """
     phi = state_map.forward(torch.as_tensor(data.states)).numpy()
     phi_next = state_map.forward(torch.as_tensor(data.next_states)).numpy()
     actions = data.actions
@@ -239,8 +273,14 @@ def build_columns(data: Transitions, state_map: StateMap, gamma: float, settings
     return np.concatenate(cols, axis=1), Layout(state_map.model_dim, data.action_dim, has_cont)
 
 
-def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, settings: MixtureSettings,
-                    low: np.ndarray, high: np.ndarray) -> tuple[float, ...] | None:
+def _variance_floor(
+    data: Transitions,
+    layout: Layout,
+    scaler: Standardizer,
+    settings: MixtureSettings,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> tuple[float, ...] | None:
     """Per-column std floor (standardised): actions at their quantisation scale, if discrete."""
     if settings.action_floor in ('off', 0, 0.0):
         return None
@@ -256,22 +296,42 @@ def _variance_floor(data: Transitions, layout: Layout, scaler: Standardizer, set
     return tuple(float(f) for f in floor)
 
 
-def fit_model(data: Transitions, state_map: StateMap, gamma: float, settings: MixtureSettings,
-              action_low: np.ndarray, action_high: np.ndarray, seed: int,
-              qvalue: QValueSettings = QValueSettings(),
-              progress: Callable[[int, float], None] | None = None) -> tuple[PoemModel, dict[int, float]]:
-    """Build columns, standardise, fit the constrained mixture (k from the list by BIC, or by a Dirichlet process
-    truncated at the list's largest k); ``progress(EM iteration, mean log-likelihood)`` as EM goes."""
+def fit_model(
+    data: Transitions,
+    state_map: StateMap,
+    gamma: float,
+    settings: MixtureSettings,
+    action_low: np.ndarray,
+    action_high: np.ndarray,
+    seed: int,
+    qvalue: QValueSettings = QValueSettings(),
+    progress: Callable[[int, float], None] | None = None,
+) -> tuple[PoemModel, dict[int, float]]:
+    """
+    Build columns, standardise and fit the constrained mixture.
+
+    k from the list by BIC, or by a Dirichlet process truncated at the list's largest k;
+    ``progress(EM iteration, mean log-likelihood)`` as EM goes.
+    """
     rng = np.random.default_rng(seed)
-    joint, layout = build_columns(data, state_map, gamma, settings, action_low, action_high, rng, qvalue)
+    joint, layout = build_columns(
+        data, state_map, gamma, settings, action_low, action_high, rng, qvalue
+    )
     x = torch.as_tensor(joint)
     scaler = Standardizer.fit(x)
     z = scaler(x).numpy()
-    em = EMSettings(block_split=layout.block_split if settings.covariance == 'block' else None,
-                    ridge=settings.ridge, tol=settings.tol, max_iter=settings.max_iter,
-                    kmeans_init=settings.kmeans_init, seed=seed,
-                    variance_floor=_variance_floor(data, layout, scaler, settings, action_low, action_high),
-                    shard_rows=settings.shard_rows or None, engine=settings.engine, workers=settings.workers)
+    em = EMSettings(
+        block_split=layout.block_split if settings.covariance == 'block' else None,
+        ridge=settings.ridge,
+        tol=settings.tol,
+        max_iter=settings.max_iter,
+        kmeans_init=settings.kmeans_init,
+        seed=seed,
+        variance_floor=_variance_floor(data, layout, scaler, settings, action_low, action_high),
+        shard_rows=settings.shard_rows or None,
+        engine=settings.engine,
+        workers=settings.workers,
+    )
     if settings.select_k == 'dp':
         k, _ = dirichlet_process_k(z, max(settings.components), seed)
         mixture, scores = fit_mixture(z, k, em, progress), {}

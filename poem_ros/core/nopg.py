@@ -1,42 +1,44 @@
-"""NOPG (Tosatto et al. 2020): the kernel-based predecessor of POEM, as a second estimator.
+"""
+NOPG (Tosatto et al. 2020): the kernel-based predecessor of POEM, as a second estimator.
 
 One Gaussian kernel per logged transition replaces the mixture: the features of a state are the
-normalised kernel weights ε_j(s) ∝ ψ(s − s_j) φ(π(s) − a_j) over all n samples, the reward vector is
-the logged rewards, and P[i, j] = ε_j(s′_i) (rows of terminal transitions zero). Everything after
-that — Λ = I − γP, v* = Λ⁻¹r, Ĵ = ε0ᵀv*, the surrogate gradient of eq. (4.11) — is POEM's, so
+normalised kernel weights ε_j(s) ∝ ψ(s − s_j) φ(π(s) − a_j) over all n samples, the reward vector
+is the logged rewards, and P[i, j] = ε_j(s′_i) (rows of terminal transitions zero). Everything
+after that — Λ = I − γP, v* = Λ⁻¹r, Ĵ = ε0ᵀv*, the surrogate gradient of eq. (4.11) — is POEM's, so
 :class:`KernelObjective` plugs into the same optimiser. P is n × n: cost and memory grow as n²
 (with ``sparse_k`` P keeps its k largest entries per row and the solve is iterative, as in the
-public code), which is the point
-of comparison. Bandwidths follow the public code: per dimension, 5-fold cross-validated KDE
-likelihood over (0, 1.5] × Silverman's rule, times a factor.
+public code), which is the point of comparison. Bandwidths follow the public code: per dimension,
+5-fold cross-validated KDE likelihood over (0, 1.5] × Silverman's rule, times a factor.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
+from poem_ros.core.bellman import solve_value
+from poem_ros.core.dataset import DataError, Transitions
+from poem_ros.core.poem import FeatureValue
+from poem_ros.core.representation import StateMap
+from poem_ros.errors import SingularSystemError
+from poem_ros.settings import NopgSettings
 import scipy.sparse
 import scipy.sparse.linalg
-import torch
 from scipy.stats import gaussian_kde
 from sklearn.model_selection import GridSearchCV
 from sklearn.neighbors import KernelDensity
+import torch
 from torch import nn
-
-from poem_ros.core.dataset import DataError, Transitions
-from poem_ros.core.bellman import solve_value
-from poem_ros.core.poem import FeatureValue
-from poem_ros.errors import SingularSystemError
-from poem_ros.core.representation import StateMap
-from poem_ros.settings import NopgSettings
 
 __all__ = ['KernelModel', 'KernelObjective', 'cv_bandwidths', 'fit_kernel_model']
 
 
 def cv_bandwidths(x: np.ndarray, factor: float, settings: NopgSettings) -> np.ndarray:
-    """Per-column KDE bandwidth: the CV-best of ``cv_bandwidths`` values in (0, 1.5·Silverman], × ``factor``.
+    """
+    Per-column KDE bandwidth.
+
+    The CV-best of ``cv_bandwidths`` values in (0, 1.5·Silverman], × ``factor``.
 
     Folds are contiguous, as sklearn's unshuffled K-fold makes them in the public code: on a grid
     logged in order this holds out whole blocks and so prefers bandwidths that bridge the gaps.
@@ -51,7 +53,9 @@ def cv_bandwidths(x: np.ndarray, factor: float, settings: NopgSettings) -> np.nd
             continue
         silverman = math.sqrt(float(gaussian_kde(col, bw_method='silverman').covariance.item()))
         grid = np.linspace(0.0, 1.5 * silverman, settings.cv_bandwidths)[1:]
-        search = GridSearchCV(KernelDensity(kernel='gaussian'), {'bandwidth': grid}, cv=settings.cv_folds)
+        search = GridSearchCV(
+            KernelDensity(kernel='gaussian'), {'bandwidth': grid}, cv=settings.cv_folds
+        )
         search.fit(col.reshape(-1, 1))
         out[j] = float(search.best_params_['bandwidth']) * factor
     return out
@@ -60,8 +64,14 @@ def cv_bandwidths(x: np.ndarray, factor: float, settings: NopgSettings) -> np.nd
 class KernelModel:
     """The logged samples with their bandwidths: NOPG's features, rewards and P rows."""
 
-    def __init__(self, data: Transitions, state_map: StateMap, state_bw: np.ndarray, action_bw: np.ndarray,
-                 settings: NopgSettings) -> None:
+    def __init__(
+        self,
+        data: Transitions,
+        state_map: StateMap,
+        state_bw: np.ndarray,
+        action_bw: np.ndarray,
+        settings: NopgSettings,
+    ) -> None:
         f = torch.float64
         self.state_map = state_map
         self.settings = settings
@@ -77,7 +87,7 @@ class KernelModel:
 
     @property
     def n(self) -> int:
-        """Number of kernels (logged transitions)."""
+        """Return the number of kernels (logged transitions)."""
         return int(self.reward.shape[0])
 
     def features(self, raw_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -102,13 +112,17 @@ class KernelModel:
         return self.policy_features(self.next_raw[rows], actor) * self.cont[rows].unsqueeze(1)
 
     def p_matrix(self, actor: nn.Module) -> torch.Tensor:
-        """The dense P (no graph)."""
+        """Return the dense P (no graph)."""
         with torch.no_grad():
             return torch.cat([self.p_rows(actor, rows) for rows in self.chunks()])
 
 
 def _top_k(p: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Column indices of the k largest entries per row and those entries renormalised to the row's mass."""
+    """
+    Return the column indices of the k largest entries per row, renormalised.
+
+    The entries are renormalised to the row's mass.
+    """
     vals, idx = torch.topk(p, min(k, p.shape[1]), dim=1)
     mass = p.sum(1, keepdim=True)
     vals = vals * mass / vals.sum(1, keepdim=True).clamp_min(1e-300)
@@ -117,17 +131,27 @@ def _top_k(p: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _sparse_solve(idx: torch.Tensor, vals: torch.Tensor, r: torch.Tensor, eps0: torch.Tensor,
                   gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """v* and µ of Λ = I − γP for a top-k P, by restarted GMRES (Λ's eigenvalues lie within γ of 1;
-    BiCGSTAB, the public code's solver, breaks down on the near one-hot ε0 of a fixed start)."""
+    """
+    v* and µ of Λ = I − γP for a top-k P, by restarted GMRES.
+
+    Λ's eigenvalues lie within γ of 1; BiCGSTAB, the public code's solver, breaks down on the near
+    one-hot ε0 of a fixed start.
+    """
     n = r.shape[0]
     rows = np.repeat(np.arange(n), idx.shape[1])
-    p = scipy.sparse.csr_matrix((vals.reshape(-1).numpy(), (rows, idx.reshape(-1).numpy())), shape=(n, n))
+    p = scipy.sparse.csr_matrix(
+        (vals.reshape(-1).numpy(), (rows, idx.reshape(-1).numpy())), shape=(n, n)
+    )
     lam = (scipy.sparse.identity(n, format='csr') - gamma * p).tocsr()
     out = []
     for mat, rhs in ((lam, r.numpy()), (lam.T.tocsr(), eps0.numpy())):
-        x, info = scipy.sparse.linalg.gmres(mat, rhs, rtol=1e-12, atol=0.0, restart=min(n, 60), maxiter=20 * n)
+        x, info = scipy.sparse.linalg.gmres(
+            mat, rhs, rtol=1e-12, atol=0.0, restart=min(n, 60), maxiter=20 * n
+        )
         if info != 0 or not np.all(np.isfinite(x)):
-            raise SingularSystemError('the sparse Bellman system I − γP did not solve for this policy')
+            raise SingularSystemError(
+                'the sparse Bellman system I − γP did not solve for this policy'
+            )
         out.append(torch.as_tensor(x))
     return out[0], out[1]
 
@@ -158,7 +182,11 @@ class KernelObjective(FeatureValue):
         return self._solve(actor)[0]
 
     def backward(self, actor: nn.Module, scale: float = 1.0) -> float:
-        """Ĵ, and accumulate ``scale``·∇θĴ via the surrogate (ε0 + γµᵀP)v*, P built in row chunks."""
+        """
+        Ĵ, and accumulate ``scale``·∇θĴ via the surrogate (ε0 + γµᵀP)v*.
+
+        P built in row chunks.
+        """
         v, mu, idx = self._solve(actor)
         eps0 = self._eps0(actor)
         (scale * (eps0 @ v)).backward()
@@ -175,12 +203,16 @@ class KernelObjective(FeatureValue):
         return float(eps0.detach() @ v)
 
 
-def fit_kernel_model(data: Transitions, state_map: StateMap, settings: NopgSettings) -> KernelModel:
+def fit_kernel_model(
+    data: Transitions, state_map: StateMap, settings: NopgSettings
+) -> KernelModel:
     """Bandwidths by cross-validation, then the kernel model of the data."""
     if len(data) < settings.cv_folds:
         raise DataError(f'NOPG needs at least {settings.cv_folds} transitions for its bandwidth '
                         f'cross-validation, got {len(data)}')
     mapped = state_map.forward(torch.as_tensor(data.states, dtype=torch.float64)).numpy()
     state_bw = cv_bandwidths(mapped, settings.state_bandwidth_factor, settings)
-    action_bw = cv_bandwidths(np.asarray(data.actions, dtype=np.float64), settings.action_bandwidth_factor, settings)
+    action_bw = cv_bandwidths(
+        np.asarray(data.actions, dtype=np.float64), settings.action_bandwidth_factor, settings
+    )
     return KernelModel(data, state_map, state_bw, action_bw, settings)

@@ -1,4 +1,5 @@
-"""Deterministic actors: raw physical states in, physical actions out, every transform inside.
+"""
+Deterministic actors: raw physical states in, physical actions out, every transform inside.
 
 An actor is exported with torch.export to ``actor.pt2`` (dynamic batch, float64), loadable with
 ``torch.export.load(path).module()`` and no project code; ``actor.state.pt`` keeps the state
@@ -11,12 +12,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+from poem_ros.atomic import atomic_path, atomic_write_bytes
+from poem_ros.core.representation import Standardizer, StateMap
+from poem_ros.errors import ConfigError
 import torch
 from torch import nn
-
-from poem_ros.atomic import atomic_path, atomic_write_bytes
-from poem_ros.core.representation import StateMap, Standardizer
-from poem_ros.errors import ConfigError
 
 __all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'save_state',
            'load_state']
@@ -26,24 +26,39 @@ _ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU
 
 def _register_bound(module: nn.Module, action_dim: int, limit: torch.Tensor | None,
                     centre: torch.Tensor | None) -> None:
-    """The actuator box as buffers: half-width ``limit`` (saved with the weights) and ``centre`` (from the spec)."""
+    """
+    Register the actuator box as buffers.
+
+    Half-width ``limit`` (saved with the weights) and ``centre`` (from the spec).
+    """
     module.bounded = limit is not None
-    module.register_buffer('limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64))
+    module.register_buffer(
+        'limit', (limit if limit is not None else torch.ones(action_dim)).to(torch.float64)
+    )
     mid = centre if centre is not None else torch.zeros(action_dim)
     module.register_buffer('centre', mid.to(torch.float64), persistent=False)
 
 
 class MLPActor(nn.Module):
-    """u = centre + limit · tanh(MLP(standardise(φ(s)))) (plain MLP output when unbounded), from raw states."""
+    """
+    u = centre + limit · tanh(MLP(standardise(φ(s)))) (plain MLP output when unbounded).
+
+    From raw states.
+    """
 
     def __init__(self, state_map: StateMap, input_scale: Standardizer, action_dim: int,
                  hidden: list[int], activation: str, limit: torch.Tensor | None,
                  centre: torch.Tensor | None = None) -> None:
-        """Build the layers; the actuator box is ``centre`` ± ``limit`` (da,) in physical units (centre 0 where
-        None), no box where ``limit`` is None."""
+        """
+        Build the layers; the actuator box is ``centre`` ± ``limit`` (da,).
+
+        In physical units (centre 0 where None); no box where ``limit`` is None.
+        """
         super().__init__()
         if activation not in _ACTIVATIONS:
-            raise ValueError(f'policy.activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}')
+            raise ValueError(
+                f'policy.activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}'
+            )
         self.state_map = state_map
         self.input_scale = input_scale
         sizes = [state_map.model_dim, *hidden]
@@ -68,16 +83,22 @@ class LinearActor(nn.Module):
         """``init_gain`` is (da, ds); 'diagonal' learns only its diagonal."""
         super().__init__()
         if structure not in ('diagonal', 'full'):
-            raise ValueError(f"policy.gain_structure must be 'diagonal' or 'full', got {structure!r}")
+            raise ValueError(
+                f"policy.gain_structure must be 'diagonal' or 'full', got {structure!r}"
+            )
         if structure == 'diagonal' and state_dim != action_dim:
-            raise ConfigError('policy.gain_structure diagonal needs action_dim == state_dim; use full')
+            raise ConfigError(
+                'policy.gain_structure diagonal needs action_dim == state_dim; use full'
+            )
         self.structure = structure
         init = init_gain.to(torch.float64)
-        self.gain = nn.Parameter(torch.diagonal(init).clone() if structure == 'diagonal' else init.clone())
+        self.gain = nn.Parameter(
+            torch.diagonal(init).clone() if structure == 'diagonal' else init.clone()
+        )
         _register_bound(self, action_dim, limit, centre)
 
     def matrix(self) -> torch.Tensor:
-        """The gain K (da, ds)."""
+        """Return the gain K (da, ds)."""
         return torch.diag(self.gain) if self.structure == 'diagonal' else self.gain
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
@@ -90,14 +111,33 @@ class LinearActor(nn.Module):
 
 def build_actor(spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer) -> nn.Module:
     """Rebuild an actor from its JSON spec (what :func:`save_state` stores)."""
-    limit = torch.as_tensor(spec['limit'], dtype=torch.float64) if spec.get('limit') is not None else None
-    centre = torch.as_tensor(spec['centre'], dtype=torch.float64) if spec.get('centre') is not None else None
+    limit = (
+        torch.as_tensor(spec['limit'], dtype=torch.float64)
+        if spec.get('limit') is not None
+        else None
+    )
+    centre = (
+        torch.as_tensor(spec['centre'], dtype=torch.float64)
+        if spec.get('centre') is not None
+        else None
+    )
     if spec['kind'] == 'mlp':
-        return MLPActor(state_map, input_scale, spec['action_dim'], list(spec['hidden']), spec['activation'], limit,
-                        centre)
+        return MLPActor(
+            state_map,
+            input_scale,
+            spec['action_dim'],
+            list(spec['hidden']),
+            spec['activation'],
+            limit,
+            centre,
+        )
     if spec['kind'] == 'linear':
-        init = torch.as_tensor(spec['init_gain'], dtype=torch.float64).reshape(spec['action_dim'], spec['state_dim'])
-        return LinearActor(spec['state_dim'], spec['action_dim'], spec['structure'], init, limit, centre)
+        init = torch.as_tensor(spec['init_gain'], dtype=torch.float64).reshape(
+            spec['action_dim'], spec['state_dim']
+        )
+        return LinearActor(
+            spec['state_dim'], spec['action_dim'], spec['structure'], init, limit, centre
+        )
     raise ValueError(f"policy.kind must be 'mlp' or 'linear', got {spec['kind']!r}")
 
 
@@ -112,8 +152,13 @@ def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
         torch.export.save(program, str(tmp))
 
 
-def save_state(actor: nn.Module, spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer,
-               path: Path) -> None:
+def save_state(
+    actor: nn.Module,
+    spec: dict[str, Any],
+    state_map: StateMap,
+    input_scale: Standardizer,
+    path: Path,
+) -> None:
     """State dict plus the JSON hyper-parameters that rebuild the actor."""
     import io
     buf = io.BytesIO()
@@ -129,7 +174,11 @@ def load_state(path: Path) -> tuple[nn.Module, dict[str, Any]]:
 
 
 def actor_from_blob(blob: dict[str, Any]) -> tuple[nn.Module, dict[str, Any]]:
-    """Rebuild an actor from the tensors and JSON strings :func:`save_state` wrote (loaded weights-only)."""
+    """
+    Rebuild an actor from the tensors and JSON strings :func:`save_state` wrote.
+
+    Loaded weights-only.
+    """
     spec = json.loads(blob['spec'])
     sm = json.loads(blob['state_map'])
     actor = build_actor(spec, StateMap(sm['state_dim'], tuple(sm['angles'])),

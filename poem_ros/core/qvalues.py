@@ -1,4 +1,5 @@
-"""The q column of POEM's dataset: a behaviour action-value estimate that only shapes the mixture.
+"""
+The q column of POEM's dataset: a behaviour action-value estimate that only shapes the mixture.
 
 Episodes give Monte-Carlo discounted returns-to-go; a truncated tail is bootstrapped with a fitted
 value, a terminated one is not. One-step data (a grid) gets fitted evaluation: a few sweeps of
@@ -9,10 +10,9 @@ action average).
 from __future__ import annotations
 
 import numpy as np
+from poem_ros.core.dataset import Transitions
 from scipy.signal import lfilter
 from sklearn.neighbors import NearestNeighbors
-
-from poem_ros.core.dataset import Transitions
 
 __all__ = ['returns_to_go', 'fitted_evaluation', 'estimate_q']
 
@@ -46,9 +46,13 @@ def fitted_evaluation(features: np.ndarray, next_features: np.ndarray, rewards: 
 
 def estimate_q(data: Transitions, state_features: np.ndarray, next_state_features: np.ndarray,
                gamma: float, kind: str = 'auto', iterations: int = 30) -> np.ndarray:
-    """q for every transition: 'montecarlo', 'fitted', or 'auto' (fitted for one-step data)."""
+    """
+    Return q for every transition: 'montecarlo', 'fitted', or 'auto'.
+
+    Fitted for one-step data.
+    """
     if kind not in ('auto', 'montecarlo', 'fitted'):
-        raise ValueError(f"qvalue.kind must be auto, montecarlo or fitted, got {kind!r}")
+        raise ValueError(f'qvalue.kind must be auto, montecarlo or fitted, got {kind!r}')
     mean_length = len(data) / max(1, data.num_episodes)
     fitted = fitted_evaluation(state_features, next_state_features, data.rewards, data.terminated,
                                gamma, iterations)

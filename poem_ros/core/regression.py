@@ -1,4 +1,5 @@
-"""Gaussian mixture regression: the feature vector ε(x) and the χ vectors of POEM.md §4.
+"""
+Gaussian mixture regression: the feature vector ε(x) and the χ vectors of POEM.md §4.
 
 ε(x) = [resp_1 … resp_k, resp_1 (x−µ_1)ᵀΣ_1⁻¹, …, resp_k (x−µ_k)ᵀΣ_k⁻¹], so E[y | x] = ε(x)ᵀ χ_y
 with χ_y = [µ_1^y … µ_k^y, Σ_1^{x,y} … Σ_k^{x,y}]. Responsibilities are computed in log space.
@@ -8,9 +9,8 @@ from __future__ import annotations
 
 import math
 
-import torch
-
 from poem_ros.core.mixture import Mixture
+import torch
 
 __all__ = ['GMR']
 
@@ -29,8 +29,11 @@ class GMR:
         chol = torch.linalg.cholesky(sxx)
         eye = torch.eye(self.d, dtype=torch.float64).expand(self.k, self.d, self.d)
         self.precision = torch.cholesky_solve(eye, chol)
-        self.log_norm = (torch.log(mixture.weights) - torch.log(torch.diagonal(chol, dim1=1, dim2=2)).sum(1)
-                         - 0.5 * self.d * math.log(2 * math.pi))
+        self.log_norm = (
+            torch.log(mixture.weights)
+            - torch.log(torch.diagonal(chol, dim1=1, dim2=2)).sum(1)
+            - 0.5 * self.d * math.log(2 * math.pi)
+        )
 
     @property
     def feature_dim(self) -> int:
@@ -38,14 +41,18 @@ class GMR:
         return (1 + self.d) * self.k
 
     def log_responsibilities(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """log resp (n, k) and the whitened offsets (x−µ_i)ᵀΣ_i⁻¹ (n, k, d)."""
+        """Return log resp (n, k) and the whitened offsets (x−µ_i)ᵀΣ_i⁻¹ (n, k, d)."""
         diff = x.unsqueeze(1) - self.mu_x
         prec_diff = torch.einsum('nkd,kde->nke', diff, self.precision)
         logp = self.log_norm - 0.5 * (prec_diff * diff).sum(-1)
         return logp - torch.logsumexp(logp, dim=1, keepdim=True), prec_diff
 
     def log_marginal(self, x: torch.Tensor) -> torch.Tensor:
-        """log p(x) under the input marginal: the mixture's density where the policy goes."""
+        """
+        Return log p(x) under the input marginal.
+
+        The mixture's density where the policy goes.
+        """
         diff = x.unsqueeze(1) - self.mu_x
         maha = torch.einsum('nkd,kde,nke->nk', diff, self.precision, diff)
         return torch.logsumexp(self.log_norm - 0.5 * maha, dim=1)
@@ -67,8 +74,14 @@ class GMR:
         """E[y | x] for rows of x."""
         return self.features(x) @ self.chi(y_index)
 
-    def linear_experts(self, y_index: list[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Per-component linear dynamics y | x, i ~ N(µ_i^y + G_i (x − µ_i^x), C_i): (µ^y, G, C)."""
+    def linear_experts(
+        self, y_index: list[int]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """
+        Per-component linear dynamics y | x, i ~ N(µ_i^y + G_i (x − µ_i^x), C_i).
+
+        µ^y, G, C.
+        """
         yi = torch.as_tensor(y_index, dtype=torch.long)
         cov = self.mixture.covariances
         syx = cov[:, yi][:, :, self.x_index]

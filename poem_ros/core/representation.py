@@ -1,4 +1,5 @@
-"""State representations for the mixture: raw physical states to a space without seams.
+"""
+State representations for the mixture: raw physical states to a space without seams.
 
 The pendulum hangs down at θ = ±π, exactly where atan2 wraps; the mixture therefore models
 (cos θ, sin θ, θ̇) while the actor and every file keep raw (θ, θ̇). The inverse map is what turns
@@ -81,5 +82,5 @@ class Standardizer(torch.nn.Module):
         return z * self.std + self.mean
 
     def select(self, index: slice) -> Standardizer:
-        """The standardiser of a range of columns."""
+        """Return the standardiser of a range of columns."""
         return Standardizer(self.mean[index], self.std[index])

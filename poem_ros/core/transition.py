@@ -1,14 +1,15 @@
-"""The transition integrals of POEM.md §5: E[ε_θ(s′)] under each component's next-state law.
+"""
+The transition integrals of POEM.md §5: E[ε_θ(s′)] under each component's next-state law.
 
 Rules (all behind :func:`make_integral`):
 - ``mc``: Monte Carlo, Np fresh draws per component each call (the thesis);
 - ``crn``: the same draws kept for every call (common random numbers);
 - ``gauss-hermite-N``: tensor-product Gauss–Hermite with N nodes per axis (N^dm nodes);
 - ``unscented``: 2·dm + 1 sigma points;
-- ``sobol-N``: N scrambled Sobol points (N a power of 2) mapped to N(0, I), then shifted and whitened
-  so their mean and covariance are exact, as the unscented rule's are (quasi-Monte Carlo);
-- ``rqmc-N``: the same, with an independent scramble for every component (randomised QMC), so the rows'
-  errors are independent instead of repeating one point set's error in every component;
+- ``sobol-N``: N scrambled Sobol points (N a power of 2) mapped to N(0, I), then shifted and
+  whitened so their mean and covariance are exact, as the unscented rule's are (quasi-Monte Carlo);
+- ``rqmc-N``: the same, with an independent scramble for every component (randomised QMC), so the
+  rows' errors are independent instead of repeating one point set's error in every component;
 - ``taylor``: linearise V̂ at each component's s′ mean, full covariances (thesis variant c);
 - ``projected[-RULE]``: locally-linear dynamics experts closed by projection over support states
   (variant e), the inner expectation by RULE (default unscented).
@@ -19,25 +20,32 @@ the projected rule gives Φ and Φ′ of the projected Bellman equation. Every r
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
+import math
 from typing import Protocol
 
 import numpy as np
-import torch
-from scipy.special import ndtri
-from scipy.stats import qmc
-from torch import nn
-
 from poem_ros.core.bellman import solve_value
 from poem_ros.core.model import PoemModel
 from poem_ros.errors import ConfigError, SingularSystemError
+from poem_ros.settings import INTEGRALS
+from scipy.special import ndtri
+from scipy.stats import qmc
+import torch
+from torch import nn
 
-__all__ = ['standard_nodes', 'sobol_sets', 'TransitionIntegral', 'PMatrixIntegral', 'BlockIntegral', 'TaylorIntegral',
-           'ProjectedIntegral', 'make_integral', 'INTEGRALS']
+__all__ = [
+    'standard_nodes',
+    'sobol_sets',
+    'TransitionIntegral',
+    'PMatrixIntegral',
+    'BlockIntegral',
+    'TaylorIntegral',
+    'ProjectedIntegral',
+    'make_integral',
+    'INTEGRALS',
+]
 
-INTEGRALS = ('mc', 'crn', 'gauss-hermite-2', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-32',
-             'sobol-64', 'sobol-128', 'rqmc-64', 'rqmc-128', 'taylor', 'projected', 'projected-gauss-hermite-3')
 Eps0 = Callable[[], torch.Tensor]
 _CHUNK = 1 << 22
 
@@ -71,11 +79,21 @@ def standard_nodes(rule: str, dim: int, samples: int = 2000,
     raise ValueError(f'unknown transition integral {rule!r}; valid: {", ".join(INTEGRALS)}')
 
 
-def sobol_sets(n: int, dim: int, sets: int, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """``sets`` independently scrambled Sobol node sets (sets, n, dim) for N(0, I), each moment-matched."""
+def sobol_sets(
+    n: int, dim: int, sets: int, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """
+    Return ``sets`` independently scrambled Sobol node sets (sets, n, dim).
+
+    For N(0, I), each moment-matched.
+    """
     if n < 2 * dim or n & (n - 1):
-        raise ConfigError(f'sobol-N and rqmc-N need N a power of 2 and at least {2 * dim} (got {n})')
-    seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator)) if generator is not None else 0
+        raise ConfigError(
+            f'sobol-N and rqmc-N need N a power of 2 and at least {2 * dim} (got {n})'
+        )
+    seed = (
+        int(torch.randint(0, 2**31 - 1, (1,), generator=generator)) if generator is not None else 0
+    )
     rng = np.random.default_rng(seed)
     xi = ndtri(np.stack([qmc.Sobol(dim, scramble=True, seed=rng).random(n) for _ in range(sets)]))
     xi = xi - xi.mean(1, keepdims=True)
@@ -85,31 +103,54 @@ def sobol_sets(n: int, dim: int, sets: int, generator: torch.Generator | None) -
 
 
 class TransitionIntegral(Protocol):
-    """What an objective asks of a transition integral; ``eps0`` computes ε0 = mean ε_θ(µ0) (with graph)."""
+    """
+    What an objective asks of a transition integral; ``eps0`` computes ε0 = mean ε_θ(µ0).
 
-    def solve(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float) -> torch.Tensor:
+    With graph.
+    """
+
+    def solve(
+        self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float
+    ) -> torch.Tensor:
         """v* of the actor's Bellman equation (call without grad)."""
 
-    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float) -> float:
+    def ascend(
+        self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float
+    ) -> float:
         """Ĵ = ε0ᵀv*, accumulating ``scale``·∇θĴ into the actor's .grad."""
 
 
 class PMatrixIntegral:
-    """An integral that yields the whole P: v* by one LU solve, ∇Ĵ by the surrogate (ε0 + γµᵀP)v* with v*, µ
-    held fixed (eq. 4.11), in one pass over P's graph."""
+    """
+    An integral that yields the whole P.
 
-    def p_matrix(self, actor: nn.Module, nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    v* by one LU solve, ∇Ĵ by the surrogate (ε0 + γµᵀP)v* with v*, µ held fixed (eq. 4.11), in one
+    pass over P's graph.
+    """
+
+    def p_matrix(
+        self, actor: nn.Module, nodes: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> torch.Tensor:
         """P (F × F), differentiable in the actor's parameters."""
         raise NotImplementedError
 
-    def solve(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float) -> torch.Tensor:
+    def solve(
+        self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float
+    ) -> torch.Tensor:
         """v* = Λ⁻¹r."""
         p = self.p_matrix(actor)
         v, _ = solve_value(p, reward, eps0(), gamma)
         return v
 
-    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float,
-               nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> float:
+    def ascend(
+        self,
+        actor: nn.Module,
+        reward: torch.Tensor,
+        eps0: Eps0,
+        gamma: float,
+        scale: float,
+        nodes: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> float:
         """Ĵ, and scale·∇Ĵ from one graph-carrying P."""
         p = self.p_matrix(actor, nodes)
         e0 = eps0()
@@ -144,7 +185,7 @@ class BlockIntegral(PMatrixIntegral):
         return self.model.next_to_raw(z), w
 
     def nodes(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """This call's nodes: fresh for Monte Carlo, the fixed set otherwise."""
+        """Return this call's nodes: fresh for Monte Carlo, the fixed set otherwise."""
         return self._draw() if self._fixed is None else self._fixed
 
     def chunks(self, raw: torch.Tensor) -> list[slice]:
@@ -152,24 +193,39 @@ class BlockIntegral(PMatrixIntegral):
         per = max(1, _CHUNK // max(1, raw.shape[1] * self.model.feature_dim))
         return [slice(i, i + per) for i in range(0, raw.shape[0], per)]
 
-    def rows(self, actor: nn.Module, raw: torch.Tensor, w: torch.Tensor, comps: slice) -> torch.Tensor:
-        """A rows of the components in ``comps`` (with autograd graph if enabled)."""
+    def rows(
+        self, actor: nn.Module, raw: torch.Tensor, w: torch.Tensor, comps: slice
+    ) -> torch.Tensor:
+        """Return a rows of the components in ``comps`` (with autograd graph if enabled)."""
         pts = raw[comps]
         feats = self.model.policy_features(pts.reshape(-1, pts.shape[-1]), actor)
         rows = torch.einsum('j,kjf->kf', w, feats.reshape(pts.shape[0], pts.shape[1], -1))
         cont = self.model.continuation()
         return rows if cont is None else rows * cont[comps].unsqueeze(1)
 
-    def p_matrix(self, actor: nn.Module, nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
-        """The full P (F × F), lower rows zero; differentiable in the actor's parameters."""
+    def p_matrix(
+        self, actor: nn.Module, nodes: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """Return the full P (F × F), lower rows zero; differentiable in the actor's parameters."""
         raw, w = nodes if nodes is not None else self.nodes()
         a = torch.cat([self.rows(actor, raw, w, c) for c in self.chunks(raw)])
         f = self.model.feature_dim
         return torch.cat([a, torch.zeros(f - a.shape[0], f, dtype=a.dtype)])
 
-    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float,
-               nodes: tuple[torch.Tensor, torch.Tensor] | None = None) -> float:
-        """Ĵ and scale·∇Ĵ; when P's features outgrow one chunk, the surrogate's γµᵀPv term chunk by chunk."""
+    def ascend(
+        self,
+        actor: nn.Module,
+        reward: torch.Tensor,
+        eps0: Eps0,
+        gamma: float,
+        scale: float,
+        nodes: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> float:
+        """
+        Return Ĵ and accumulate scale·∇Ĵ.
+
+        When P's features outgrow one chunk, the surrogate's γµᵀPv term goes chunk by chunk.
+        """
         nodes = self.nodes() if nodes is None else nodes
         if len(self.chunks(nodes[0])) == 1:
             return super().ascend(actor, reward, eps0, gamma, scale, nodes)
@@ -186,7 +242,11 @@ class BlockIntegral(PMatrixIntegral):
 
 
 class TaylorIntegral(PMatrixIntegral):
-    """Variant (c): row i = ε_θ(µ_i′); linear-slot rows Σ_i^{x,s′} ∇_z ε_θ(z)|µ_i′ (full covariance)."""
+    """
+    Variant (c): row i = ε_θ(µ_i′); linear-slot rows Σ_i^{x,s′} ∇_z ε_θ(z)|µ_i′.
+
+    Full covariance.
+    """
 
     kind = 'taylor'
 
@@ -199,7 +259,11 @@ class TaylorIntegral(PMatrixIntegral):
         self.mean = model.mixture.means[:, lay.s_next]
 
     def p_matrix(self, actor: nn.Module, nodes: object = None) -> torch.Tensor:
-        """The full P (F × F) with its Jacobian rows, by forward-mode derivatives along each axis."""
+        """
+        Return the full P (F × F) with its Jacobian rows.
+
+        By forward-mode derivatives along each axis.
+        """
         model = self.model
         k, dm = self.mean.shape
 
@@ -222,20 +286,29 @@ class TaylorIntegral(PMatrixIntegral):
 
 
 class ProjectedIntegral:
-    """Variant (e): mixture of linear dynamics experts, closed by projection over support states."""
+    """
+    Variant (e): mixture of linear dynamics experts.
+
+    Closed by projection over support states.
+    """
 
     kind = 'projected'
 
     def __init__(self, model: PoemModel, support: torch.Tensor, rule: str = 'unscented',
                  top: int = 3, seed: int = 0, samples: int = 64, ridge: float = 1e-6) -> None:
-        """``support`` holds raw states (M, ds); each uses its ``top`` most responsible experts; ``ridge`` (per support
-        state) regularises the projected solve."""
+        """
+        ``support`` holds raw states (M, ds); each uses its ``top`` most responsible experts.
+
+        ``ridge`` (per support state) regularises the projected solve.
+        """
         self.model = model
         self.ridge = ridge
         self.support = support
         self.top = min(top, model.k)
         lay = model.layout
-        self.mu_next, self.gain, cond = model.gmr.linear_experts(list(range(lay.s_next.start, lay.s_next.stop)))
+        self.mu_next, self.gain, cond = model.gmr.linear_experts(
+            list(range(lay.s_next.start, lay.s_next.stop))
+        )
         eye = torch.eye(cond.shape[-1], dtype=torch.float64)
         self.chol = torch.linalg.cholesky(cond + 1e-9 * eye)
         gen = torch.Generator().manual_seed(seed)
@@ -257,7 +330,9 @@ class ProjectedIntegral:
         mean = self.mu_next[top] + torch.einsum('mtab,mtb->mta', self.gain[top], diff)
         z = mean.unsqueeze(2) + torch.einsum('mtab,jb->mtja', self.chol[top], self.xi)
         raw = model.next_to_raw(z)
-        feats = model.policy_features(raw.reshape(-1, raw.shape[-1]), actor).reshape(*raw.shape[:3], -1)
+        feats = model.policy_features(raw.reshape(-1, raw.shape[-1]), actor).reshape(
+            *raw.shape[:3], -1
+        )
         expect = torch.einsum('j,mtjf->mtf', self.w, feats)
         cont = model.continuation()
         if cont is not None:
@@ -265,7 +340,7 @@ class ProjectedIntegral:
         return phi, torch.einsum('mt,mtf->mf', weight, expect)
 
     def _value(self, actor: nn.Module, reward: torch.Tensor, gamma: float) -> torch.Tensor:
-        """v of the projected Bellman equation Φᵀ(Φ − γΦ′)v = ΦᵀΦ r, differentiable."""
+        """Return v of the projected Bellman equation Φᵀ(Φ − γΦ′)v = ΦᵀΦ r, differentiable."""
         phi, phin = self.matrices(actor)
         gram = phi.T @ phi
         lhs = gram - gamma * (phi.T @ phin)
@@ -275,11 +350,15 @@ class ProjectedIntegral:
             raise SingularSystemError('the projected Bellman system is singular for this policy')
         return v
 
-    def solve(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float) -> torch.Tensor:
-        """v of the projected equation."""
+    def solve(
+        self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float
+    ) -> torch.Tensor:
+        """Return v of the projected equation."""
         return self._value(actor, reward, gamma)
 
-    def ascend(self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float) -> float:
+    def ascend(
+        self, actor: nn.Module, reward: torch.Tensor, eps0: Eps0, gamma: float, scale: float
+    ) -> float:
         """Ĵ = ε0ᵀv, differentiated through the (small) solve by autograd."""
         j = eps0() @ self._value(actor, reward, gamma)
         (scale * j).backward()
@@ -289,10 +368,12 @@ class ProjectedIntegral:
 def _full_covariance(name: str, model: PoemModel) -> None:
     """Refuse a rule that needs the cross covariance Σ^{x,s′} on a block mixture."""
     if _is_block(model):
-        raise ConfigError(f"transition.integral {name!r} needs mixture.covariance: full")
+        raise ConfigError(f'transition.integral {name!r} needs mixture.covariance: full')
 
 
-def _taylor(name: str, model: PoemModel, samples: int, seed: int, support: torch.Tensor | None) -> TaylorIntegral:
+def _taylor(
+    name: str, model: PoemModel, samples: int, seed: int, support: torch.Tensor | None
+) -> TaylorIntegral:
     """Variant (c)."""
     _full_covariance(name, model)
     return TaylorIntegral(model)
@@ -308,18 +389,22 @@ def _projected(name: str, model: PoemModel, samples: int, seed: int,
     return ProjectedIntegral(model, support, rule=rule, seed=seed, samples=samples)
 
 
-def _block(name: str, model: PoemModel, samples: int, seed: int, support: torch.Tensor | None) -> BlockIntegral:
+def _block(
+    name: str, model: PoemModel, samples: int, seed: int, support: torch.Tensor | None
+) -> BlockIntegral:
     """Variants (a, b, d) with the named node rule."""
     return BlockIntegral(name, model, samples, seed)
 
 
 _RULES: dict[str, Callable[..., TransitionIntegral]] = {
-    name: _taylor if name == 'taylor' else _projected if name.startswith('projected') else _block for name in INTEGRALS}
+    name: _taylor if name == 'taylor' else _projected if name.startswith('projected') else _block
+    for name in INTEGRALS
+}
 
 
 def make_integral(name: str, model: PoemModel, samples: int, seed: int,
                   support: torch.Tensor | None = None) -> TransitionIntegral:
-    """The integral named in config (transition.integral)."""
+    """Return the integral named in config (transition.integral)."""
     if name not in _RULES:
         raise ConfigError(f'unknown transition.integral {name!r}; valid: {", ".join(INTEGRALS)}')
     return _RULES[name](name, model, samples, seed, support)

@@ -2,28 +2,37 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import Any, Sequence, TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.lqr import LQRParams
-from poem_ros.envs.pendulum import PendulumParams, Policy, pendulum_step
-from poem_ros.envs.systems import (System, as_system, behaviour_policy, make_system,
-                                   noisy_linear_policy, random_policy)
+from poem_ros.envs.pendulum import pendulum_step, PendulumParams, Policy
+from poem_ros.envs.systems import (as_system, behaviour_policy, make_system, noisy_linear_policy,
+                                   random_policy, System)
 from poem_ros.errors import UsageError
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['pendulum_grid', 'policy_episodes', 'random_episodes', 'noisy_linear_episodes', 'generate', 'mixed_episodes',
-           'MIXED', 'SUITE', 'suite']
+__all__ = [
+    'pendulum_grid',
+    'policy_episodes',
+    'random_episodes',
+    'noisy_linear_episodes',
+    'generate',
+    'mixed_episodes',
+    'MIXED',
+    'SUITE',
+    'suite',
+]
 
 SystemLike = System | PendulumParams | LQRParams
 
 
 def pendulum_grid(params: PendulumParams, shape: Sequence[int] = (50, 50, 3)) -> Transitions:
-    """The thesis's uniform grid: θ in linspace(-π, π), θ̇ in ±max_speed, u in ±max_torque.
+    """
+    Return the thesis's uniform grid: θ in linspace(-π, π), θ̇ in ±max_speed, u in ±max_torque.
 
     Every (θ, θ̇, u) is one transition and its own one-step episode (truncated, not terminated).
     """
@@ -61,8 +70,11 @@ def _initial_states(system: System, episodes: int, rng: np.random.Generator,
 def policy_episodes(system: SystemLike, policy: Policy, episodes: int, steps: int,
                     rng: np.random.Generator, initial_low: Any = None, initial_high: Any = None,
                     initial_states: Any = None) -> Transitions:
-    """Run ``episodes`` parallel episodes of ``steps`` steps of ``policy``; the last step is truncated unless the
-    system ended the episode earlier (terminated; nothing after it is stepped or kept).
+    """
+    Run ``episodes`` parallel episodes of ``steps`` steps of ``policy``.
+
+    The last step is truncated unless the system ended the episode earlier (terminated; nothing
+    after it is stepped or kept).
 
     Actions are clipped to the system's limits before they are applied and logged, so the data
     record what the system really received.
@@ -84,19 +96,38 @@ def policy_episodes(system: SystemLike, policy: Policy, episodes: int, steps: in
             break
         u = sys_.clip_actions(policy(x[rows]))
         nxt, r, ended = sys_.advance(x[rows], u)
-        states[rows, t], actions[rows, t], rewards[rows, t], next_states[rows, t] = x[rows], u, r, nxt
+        states[rows, t], actions[rows, t], rewards[rows, t], next_states[rows, t] = (
+            x[rows],
+            u,
+            r,
+            nxt,
+        )
         terminated[rows, t] = ended
         length[rows[ended]] = t + 1
         x[rows] = nxt
     keep = np.arange(steps)[None, :] < length[:, None]
     truncated = np.zeros((episodes, steps), dtype=bool)
     truncated[:, -1] = ~terminated[:, -1]
-    return Transitions(states[keep], actions[keep], rewards[keep], next_states[keep], terminated[keep],
-                       truncated[keep], np.repeat(np.arange(episodes), length))
+    return Transitions(
+        states[keep],
+        actions[keep],
+        rewards[keep],
+        next_states[keep],
+        terminated[keep],
+        truncated[keep],
+        np.repeat(np.arange(episodes), length),
+    )
 
 
-def random_episodes(params_or_system: SystemLike, episodes: int, steps: int, rng: np.random.Generator,
-                    initial_low: Any, initial_high: Any, action_std: float = 1.0) -> Transitions:
+def random_episodes(
+    params_or_system: SystemLike,
+    episodes: int,
+    steps: int,
+    rng: np.random.Generator,
+    initial_low: Any,
+    initial_high: Any,
+    action_std: float = 1.0,
+) -> Transitions:
     """Episodes of uniform random actions in the limits (N(0, action_std²) where unbounded)."""
     sys_ = as_system(params_or_system)
     return policy_episodes(sys_, random_policy(sys_, rng, action_std), episodes, steps, rng,
@@ -115,11 +146,12 @@ def noisy_linear_episodes(system: SystemLike, gain: np.ndarray, noise_std: float
 def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | None = None,
              steps: int | None = None, behavior: str | None = None,
              seed: int | None = None) -> Transitions:
-    """The one entry point of ``poem generate``: the system's grid, or behaviour episodes.
+    """
+    Return the one entry point of ``poem generate``: the system's grid, or behaviour episodes.
 
-    With ``grid`` (nθ, nω, na) the pendulum grid; else ``episodes`` × ``steps`` (default setup.data)
-    of ``behavior`` (default setup.behavior.kind) from uniform starts in the system's start box.
-    ``seed`` (default setup.data.seed) fixes the output exactly.
+    With ``grid`` (nθ, nω, na) the pendulum grid; else ``episodes`` × ``steps`` (default
+    setup.data) of ``behavior`` (default setup.behavior.kind) from uniform starts in the system's
+    start box. ``seed`` (default setup.data.seed) fixes the output exactly.
     """
     system = make_system(setup)
     rng = np.random.default_rng(int(setup.data.seed if seed is None else seed))
@@ -137,17 +169,34 @@ def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | No
 
 
 MIXED = ('random', 'noisy-energy')
-"""The behaviours of a 'mixed' dataset, in episode order: what a log of several people and programs holds."""
+"""The behaviours of a 'mixed' dataset, in episode order: what a log of several people and programs
+holds."""
 
 
-def mixed_episodes(setup: Setup, system: System, x0: np.ndarray, steps: int, rng: np.random.Generator) -> Transitions:
-    """Episodes split between the :data:`MIXED` behaviours (the first takes the odd one out), numbered on as one
-    log: random ones from ``x0``, demonstrations from as many draws in the system's demonstration box."""
+def mixed_episodes(
+    setup: Setup, system: System, x0: np.ndarray, steps: int, rng: np.random.Generator
+) -> Transitions:
+    """
+    Episodes split between the :data:`MIXED` behaviours (the first takes the odd one out).
+
+    Numbered on as one log: random ones from ``x0``, demonstrations from as many draws in the
+    system's demonstration box.
+    """
     parts = np.array_split(np.arange(x0.shape[0]), len(MIXED))
     low, high = system.demo_box(setup)
     starts = {'random': x0, 'noisy-energy': rng.uniform(low, high, size=x0.shape)}
-    pieces = [policy_episodes(system, behaviour_policy(setup, system, rng, kind=kind), rows.size, steps, rng,
-                              initial_states=starts[kind][rows]) for kind, rows in zip(MIXED, parts) if rows.size]
+    pieces = [
+        policy_episodes(
+            system,
+            behaviour_policy(setup, system, rng, kind=kind),
+            rows.size,
+            steps,
+            rng,
+            initial_states=starts[kind][rows],
+        )
+        for kind, rows in zip(MIXED, parts)
+        if rows.size
+    ]
     return Transitions.concatenate(pieces)
 
 
@@ -158,13 +207,16 @@ SUITE: dict[str, dict[str, Any]] = {
     'demos-8000': {'episodes': 40, 'steps': 200, 'behavior': 'noisy-energy'},
     'mixed-16000': {'episodes': 80, 'steps': 200, 'behavior': 'mixed'},
 }
-"""The pendulum datasets that stand for real logs (poem generate --suite): the thesis's grid, NOPG's grid, random
-exploration, a person's noisy swing-up demonstrations, and a log of both behaviours."""
+"""The pendulum datasets that stand for real logs (poem generate --suite): the thesis's grid,
+NOPG's grid, random exploration, a person's noisy swing-up demonstrations, and a log of both
+behaviours."""
 
 
 def suite(setup: Setup, seed: int) -> dict[str, Transitions]:
     """Every dataset of :data:`SUITE` for the pendulum of ``setup`` (each from ``seed``)."""
     if not make_system(setup).grid_data:
-        raise UsageError(f'the dataset suite is the pendulum\'s; system {setup.system.name!r} has no grid or swing-up '
-                         '(generate its episodes with --episodes/--steps/--behavior)')
+        raise UsageError(
+            f"the dataset suite is the pendulum's; system {setup.system.name!r} has no grid or"
+            ' swing-up (generate its episodes with --episodes/--steps/--behavior)'
+        )
     return {name: generate(setup, seed=seed, **spec) for name, spec in SUITE.items()}

@@ -1,4 +1,5 @@
-"""Discrete-time LQR x' = Ax + Bu, r = -(xᵀQx + uᵀRu), with closed-form values and gradients.
+"""
+Discrete-time LQR x' = Ax + Bu, r = -(xᵀQx + uᵀRu), with closed-form values and gradients.
 
 For a linear policy u = Kx the value is V(x) = -xᵀPx, the expected return J(K) = -tr(P Σ) with
 Σ = E[x0 x0ᵀ], and its gradient is exact — the ground truth POEM's estimates are judged against.
@@ -7,12 +8,11 @@ For a linear policy u = Kx the value is V(x) = -xᵀPx, the expected return J(K)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable, TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg
-
 from poem_ros.errors import UnstableGainError
+import scipy.linalg
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -26,7 +26,7 @@ THESIS_GAMMA = 0.5
 
 
 def _matrix(values: Any, rows: int, cols: int) -> np.ndarray:
-    """A row-major list (or array) as a (rows, cols) float64 matrix."""
+    """Return a row-major list (or array) as a (rows, cols) float64 matrix."""
     return np.asarray(values, dtype=np.float64).reshape(rows, cols)
 
 
@@ -41,11 +41,22 @@ class LQRParams:
 
     def __post_init__(self) -> None:
         """Coerce to float64 and check the shapes agree, so later algebra can trust them."""
-        A, B = np.atleast_2d(np.asarray(self.A, np.float64)), np.atleast_2d(np.asarray(self.B, np.float64))
-        Q, R = np.atleast_2d(np.asarray(self.Q, np.float64)), np.atleast_2d(np.asarray(self.R, np.float64))
+        A, B = np.atleast_2d(np.asarray(self.A, np.float64)), np.atleast_2d(
+            np.asarray(self.B, np.float64)
+        )
+        Q, R = np.atleast_2d(np.asarray(self.Q, np.float64)), np.atleast_2d(
+            np.asarray(self.R, np.float64)
+        )
         ds, da = A.shape[0], B.shape[1]
-        if A.shape != (ds, ds) or B.shape != (ds, da) or Q.shape != (ds, ds) or R.shape != (da, da):
-            raise ValueError(f'inconsistent LQR shapes A{A.shape} B{B.shape} Q{Q.shape} R{R.shape}')
+        if (
+            A.shape != (ds, ds)
+            or B.shape != (ds, da)
+            or Q.shape != (ds, ds)
+            or R.shape != (da, da)
+        ):
+            raise ValueError(
+                f'inconsistent LQR shapes A{A.shape} B{B.shape} Q{Q.shape} R{R.shape}'
+            )
         for name, value in (('A', A), ('B', B), ('Q', Q), ('R', R)):
             object.__setattr__(self, name, value)
 
@@ -69,13 +80,21 @@ class LQRParams:
 
 
 def thesis_params() -> LQRParams:
-    """The thesis's system: A = diag(1.2, 1.1), B = I, Q = diag(0.4, 0.8), R = I (γ = 0.5)."""
+    """
+    Return the thesis's system: A = diag(1.2, 1.1), B = I, Q = diag(0.4, 0.8), R = I.
+
+    With γ = 0.5.
+    """
     return LQRParams(np.diag([1.2, 1.1]), np.eye(2), np.diag([0.4, 0.8]), np.eye(2))
 
 
 @dataclass(frozen=True)
 class InitialStates:
-    """The start distribution µ0: ``kind`` 'fixed' (uniform over ``points`` (m, ds)) or 'uniform' box."""
+    """
+    The start distribution µ0.
+
+    ``kind`` 'fixed' (uniform over ``points`` (m, ds)) or 'uniform' box.
+    """
 
     kind: str
     points: np.ndarray | None = None
@@ -113,7 +132,11 @@ class InitialStates:
         return np.diag((self.high - self.low) ** 2 / 12.0) + np.outer(mean, mean)
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """Draw n start states (n, ds) from µ0 (fixed: points chosen uniformly with replacement)."""
+        """
+        Draw n start states (n, ds) from µ0.
+
+        fixed: points chosen uniformly with replacement.
+        """
         if self.kind == 'fixed':
             return self.points[rng.integers(self.points.shape[0], size=n)].copy()
         return rng.uniform(self.low, self.high, size=(n, self.low.shape[0]))
@@ -123,13 +146,17 @@ def lqr_step(params: LQRParams, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarra
     """One unclipped step for a batch: (x' = Ax + Bu (n, ds), r = -(xᵀQx + uᵀRu) (n,))."""
     xs = np.asarray(x, dtype=np.float64).reshape(-1, params.state_dim)
     us = np.asarray(u, dtype=np.float64).reshape(xs.shape[0], params.action_dim)
-    reward = -(np.einsum('ni,ij,nj->n', xs, params.Q, xs) + np.einsum('ni,ij,nj->n', us, params.R, us))
+    reward = -(
+        np.einsum('ni,ij,nj->n', xs, params.Q, xs) + np.einsum('ni,ij,nj->n', us, params.R, us)
+    )
     return xs @ params.A.T + us @ params.B.T, reward
 
 
 def closed_loop(params: LQRParams, K: np.ndarray) -> np.ndarray:
-    """A + BK for the policy u = Kx."""
-    return params.A + params.B @ np.asarray(K, dtype=np.float64).reshape(params.action_dim, params.state_dim)
+    """Return a + BK for the policy u = Kx."""
+    return params.A + params.B @ np.asarray(K, dtype=np.float64).reshape(
+        params.action_dim, params.state_dim
+    )
 
 
 def spectral_radius(M: np.ndarray) -> float:
@@ -142,7 +169,9 @@ def _stable_closed_loop(params: LQRParams, K: np.ndarray, gamma: float) -> np.nd
     scaled = np.sqrt(gamma) * closed_loop(params, K)
     rho = spectral_radius(scaled)
     if rho >= 1.0:
-        raise UnstableGainError(f'sqrt(gamma)*rho(A+BK) = {rho:.6g} >= 1: the discounted value is infinite')
+        raise UnstableGainError(
+            f'sqrt(gamma)*rho(A+BK) = {rho:.6g} >= 1: the discounted value is infinite'
+        )
     return scaled
 
 
@@ -156,7 +185,11 @@ def policy_value_matrix(params: LQRParams, K: np.ndarray, gamma: float) -> np.nd
 
 def discounted_state_covariance(params: LQRParams, K: np.ndarray, gamma: float,
                                 sigma: np.ndarray) -> np.ndarray:
-    """X = Σ_t γ^t E[x_t x_tᵀ] = Σ + γ(A+BK) X (A+BK)ᵀ, the weight of each state in the gradient."""
+    """
+    X = Σ_t γ^t E[x_t x_tᵀ] = Σ + γ(A+BK) X (A+BK)ᵀ.
+
+    The weight of each state in the gradient.
+    """
     scaled = _stable_closed_loop(params, K, gamma)
     X = scipy.linalg.solve_discrete_lyapunov(scaled, np.asarray(sigma, dtype=np.float64))
     return (X + X.T) / 2.0
@@ -170,7 +203,11 @@ def expected_return(params: LQRParams, K: np.ndarray, gamma: float, init: Initia
 
 def expected_return_gradient(params: LQRParams, K: np.ndarray, gamma: float,
                              init: InitialStates) -> np.ndarray:
-    """dJ/dK = -2 (RK + γBᵀP(A+BK)) X, same shape (da, ds) as K, with X the discounted covariance."""
+    """
+    dJ/dK = -2 (RK + γBᵀP(A+BK)) X, same shape (da, ds) as K.
+
+    With X the discounted covariance.
+    """
     Kx = np.asarray(K, dtype=np.float64).reshape(params.action_dim, params.state_dim)
     P = policy_value_matrix(params, Kx, gamma)
     X = discounted_state_covariance(params, Kx, gamma, init.second_moment())
@@ -188,7 +225,9 @@ def optimal_gain(params: LQRParams, gamma: float) -> tuple[np.ndarray, np.ndarra
     return K, P
 
 
-def linear_gain_of(policy: Callable[[np.ndarray], np.ndarray], state_dim: int) -> np.ndarray | None:
+def linear_gain_of(
+    policy: Callable[[np.ndarray], np.ndarray], state_dim: int
+) -> np.ndarray | None:
     """K if the policy is exactly linear (checked on random states), else None."""
     rng = np.random.default_rng(0)
     x = rng.normal(size=(16, state_dim))
@@ -197,14 +236,18 @@ def linear_gain_of(policy: Callable[[np.ndarray], np.ndarray], state_dim: int) -
 
 
 def rollout_horizon(gamma: float) -> int:
-    """Steps of a discounted rollout: to the step where γ^T < 1e-10."""
+    """Return the steps of a discounted rollout: to the step where γ^T < 1e-10."""
     return int(np.ceil(np.log(1e-10) / np.log(max(gamma, 1e-3)))) if gamma > 0 else 1
 
 
-def rollout_values(params: LQRParams, policy: Callable[[np.ndarray], np.ndarray], states: np.ndarray,
-                   gamma: float) -> np.ndarray:
-    """Discounted return from each state under any policy over :func:`rollout_horizon` steps; all −inf once a
-    state diverges."""
+def rollout_values(
+    params: LQRParams, policy: Callable[[np.ndarray], np.ndarray], states: np.ndarray, gamma: float
+) -> np.ndarray:
+    """
+    Discounted return from each state under any policy over :func:`rollout_horizon` steps.
+
+    All −inf once a state diverges.
+    """
     x = np.asarray(states, dtype=np.float64)
     total, disc = np.zeros(len(x)), 1.0
     for _ in range(rollout_horizon(gamma)):

@@ -1,23 +1,26 @@
-"""A MuJoCo model as a System: the state is the qpos and qvel of its joints by name, the action its actuators' ctrl.
+"""
+A MuJoCo model as a System.
 
-``system.model`` names an MJCF file (or a URDF MuJoCo reads); ``system.task`` gives the reward and the ground
-truth. The task ``inverted-double-pendulum`` is gymnasium's InvertedDoublePendulum-v5 (its model when
-``system.model`` is empty, five physics steps a control step, its reward and termination, its seeded starts),
-so a policy judged here scores what it scores in gymnasium's own env; ``quadratic`` takes the robot reward
-(``system.reward_*``) on any model. One control step is ``mj_step`` over ``frame_skip`` physics steps in MuJoCo's C
-code; a batch steps its rows in turn on one MjData, each from a fresh reset (closed-loop rollouts keep one MjData per
-episode, as gymnasium does).
+The state is the qpos and qvel of its joints by name, the action its actuators' ctrl.
+
+``system.model`` names an MJCF file (or a URDF MuJoCo reads); ``system.task`` gives the reward and
+the ground truth. The task ``inverted-double-pendulum`` is gymnasium's InvertedDoublePendulum-v5
+(its model when ``system.model`` is empty, five physics steps a control step, its reward and
+termination, its seeded starts), so a policy judged here scores what it scores in gymnasium's own
+env; ``quadratic`` takes the robot reward (``system.reward_*``) on any model. One control step is
+``mj_step`` over ``frame_skip`` physics steps in MuJoCo's C code; a batch steps its rows in turn on
+one MjData, each from a fresh reset (closed-loop rollouts keep one MjData per episode, as gymnasium
+does).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar, TYPE_CHECKING
 
 import numpy as np
-
-from poem_ros.envs.systems import RobotParams, System, robot_reward
+from poem_ros.envs.systems import robot_reward, RobotParams, System
 from poem_ros.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -60,21 +63,27 @@ def _model_path(setup: Setup) -> Path:
     if name:
         p = Path(name).expanduser()
         if not p.is_file():
-            raise ConfigError(f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads)')
+            raise ConfigError(
+                f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads)'
+            )
         return p
     if setup.system.task != 'inverted-double-pendulum':
-        raise ConfigError('system mujoco needs system.model: an MJCF file (or a URDF MuJoCo reads)')
+        raise ConfigError(
+            'system mujoco needs system.model: an MJCF file (or a URDF MuJoCo reads)'
+        )
     import gymnasium  # its mujoco package imports a renderer; the model file is all that is needed
     return Path(gymnasium.__file__).parent / 'envs' / 'mujoco' / 'assets' / _IDP_MODEL
 
 
 def _load(path: Path) -> Any:
-    """The compiled MjModel, or a ConfigError saying why not."""
+    """Return the compiled MjModel, or a ConfigError saying why not."""
     import mujoco
     try:
         return mujoco.MjModel.from_xml_path(str(path))
     except ValueError as exc:
-        raise ConfigError(f'MuJoCo cannot load system.model {path}: {str(exc).splitlines()[0]}') from None
+        raise ConfigError(
+            f'MuJoCo cannot load system.model {path}: {str(exc).splitlines()[0]}'
+        ) from None
 
 
 def mujoco_params(setup: Setup) -> MujocoParams:
@@ -84,28 +93,51 @@ def mujoco_params(setup: Setup) -> MujocoParams:
     model = _load(path)
     scalar = [j for j in range(model.njnt) if int(model.jnt_type[j]) in _SCALAR_JOINTS]
     if len(scalar) != model.njnt:
-        raise ConfigError(f'system.model {path} has ball or free joints; the state holds slide and hinge joints only')
+        raise ConfigError(
+            f'system.model {path} has ball or free joints; the state holds slide and hinge joints'
+            ' only'
+        )
     if model.nu < 1:
         raise ConfigError(f'system.model {path} has no actuator to command')
     names = tuple(model.joint(j).name for j in scalar)
-    free = tuple(k for k, j in enumerate(scalar) if int(model.jnt_type[j]) == 3 and not model.jnt_limited[j])
+    free = tuple(
+        k for k, j in enumerate(scalar) if int(model.jnt_type[j]) == 3 and not model.jnt_limited[j]
+    )
     quadratic = None
     if setup.system.task == 'quadratic':
-        quadratic = RobotParams.for_joints(setup, names, tuple(names[k] for k in free), action_dim=int(model.nu))
+        quadratic = RobotParams.for_joints(
+            setup, names, tuple(names[k] for k in free), action_dim=int(model.nu)
+        )
     tip = -1
     if setup.system.task == 'inverted-double-pendulum':
         tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, 'tip')
         if tip < 0 or names != ('slider', 'hinge', 'hinge2'):
-            raise ConfigError(f'task inverted-double-pendulum needs its model (joints slider, hinge, hinge2 and a site '
-                              f'tip); {path} has joints {list(names)}')
-    return MujocoParams(str(path), setup.system.task, int(setup.system.frame_skip), model, names,
-                        model.jnt_qposadr[scalar].astype(np.intp), model.jnt_dofadr[scalar].astype(np.intp), free,
-                        quadratic, tip, mujoco.MjData(model))
+            raise ConfigError(
+                'task inverted-double-pendulum needs its model (joints slider, hinge, hinge2 and'
+                f' a site tip); {path} has joints {list(names)}'
+            )
+    return MujocoParams(
+        str(path),
+        setup.system.task,
+        int(setup.system.frame_skip),
+        model,
+        names,
+        model.jnt_qposadr[scalar].astype(np.intp),
+        model.jnt_dofadr[scalar].astype(np.intp),
+        free,
+        quadratic,
+        tip,
+        mujoco.MjData(model),
+    )
 
 
 @dataclass(frozen=True, eq=False)
 class MujocoSystem(System):
-    """A MuJoCo model stepped ``frame_skip`` physics steps per action; ground truth by rollouts in the model."""
+    """
+    A MuJoCo model stepped ``frame_skip`` physics steps per action.
+
+    Ground truth by rollouts in the model.
+    """
 
     name: ClassVar[str] = 'mujoco'
     state_fields: ClassVar[tuple[str, ...]] = ('position', 'velocity')
@@ -113,7 +145,7 @@ class MujocoSystem(System):
 
     @property
     def joints(self) -> tuple[str, ...]:
-        """The model's joint names, in model order."""
+        """Return the model's joint names, in model order."""
         return self.params.joints
 
     @property
@@ -128,7 +160,7 @@ class MujocoSystem(System):
         data.qvel[self.params.qvel_at] = state[n:]
 
     def _get(self, data: Any) -> np.ndarray:
-        """The raw state an MjData holds."""
+        """Return the raw state an MjData holds."""
         return np.concatenate([data.qpos[self.params.qpos_at], data.qvel[self.params.qvel_at]])
 
     def _advance(self, data: Any, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
@@ -148,20 +180,34 @@ class MujocoSystem(System):
         return state, float(self._quadratic(state[None], action[None])[0]), False
 
     def _quadratic(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """The robot reward of the quadratic task."""
+        """Return the robot reward of the quadratic task."""
         return robot_reward(self.params.quadratic, states, actions)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each row from its own fresh MjData: the state set, the clipped action applied for frame_skip steps."""
+        """
+        Each row from its own fresh MjData.
+
+        The state set, the clipped action applied for frame_skip steps.
+        """
         return self.advance(states, actions)[:2]
 
-    def advance(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`step` and, for inverted-double-pendulum, whether the pole fell (the tip at or below 1 m)."""
+    def advance(
+        self, states: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        :meth:`step` and, for inverted-double-pendulum, whether the pole fell.
+
+        The tip at or below 1 m.
+        """
         import mujoco
         p = self.params
         x = np.asarray(states, np.float64).reshape(-1, self.state_dim)
         u = self.clip_actions(actions)
-        nxt, rewards, ended = np.empty_like(x), np.empty(x.shape[0]), np.zeros(x.shape[0], dtype=bool)
+        nxt, rewards, ended = (
+            np.empty_like(x),
+            np.empty(x.shape[0]),
+            np.zeros(x.shape[0], dtype=bool),
+        )
         for i in range(x.shape[0]):
             mujoco.mj_resetData(p.model, p.data)
             self._set(p.data, x[i])
@@ -169,12 +215,16 @@ class MujocoSystem(System):
         return nxt, rewards, ended
 
     def score(self, setup: Setup) -> str:
-        """The mean return of gymnasium-seeded episodes of evaluate.gym_steps steps."""
+        """Return the mean return of gymnasium-seeded episodes of evaluate.gym_steps steps."""
         return f'gym_mean_{setup.evaluate.gym_steps}'
 
     def starts(self, setup: Setup, count: int) -> np.ndarray:
-        """Episode starts: gymnasium's reset of the task seeded 0 … count-1 (the qpos0 of the model ± 0.1 uniform,
-        qvel N(0, 0.1²)), or draws from initial_state's box for other tasks."""
+        """
+        Return the episode starts.
+
+        Gymnasium's reset of the task seeded 0 … count-1 (the qpos0 of the model ± 0.1 uniform,
+        qvel N(0, 0.1²)), or draws from initial_state's box for other tasks.
+        """
         p = self.params
         if p.task == 'inverted-double-pendulum':
             from gymnasium.utils import seeding
@@ -190,8 +240,11 @@ class MujocoSystem(System):
         return np.random.default_rng(0).uniform(low, high, size=(count, self.state_dim))
 
     def rollouts(self, policy: Policy, starts: np.ndarray, steps: int) -> dict[str, np.ndarray]:
-        """Closed-loop episodes, one MjData each kept across steps (as gymnasium keeps its own): rewards (n, steps),
-        zero after an episode terminated, and the step count of each episode."""
+        """
+        Closed-loop episodes, one MjData each kept across steps (as gymnasium keeps its own).
+
+        Rewards (n, steps), zero after an episode terminated, and the step count of each episode.
+        """
         import mujoco
         p = self.params
         datas = [mujoco.MjData(p.model) for _ in range(len(starts))]
@@ -214,15 +267,19 @@ class MujocoSystem(System):
         return {'rewards': rewards, 'lengths': lengths}
 
     def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
-        """The gymnasium-seeded starts of :meth:`evaluate`, evaluate.gym_steps each."""
+        """Return the gymnasium-seeded starts of :meth:`evaluate`, evaluate.gym_steps each."""
         return self.starts(setup, setup.evaluate.gym_episodes), setup.evaluate.gym_steps
 
     def collect_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """The start box: a pole started anywhere in the state box has fallen already."""
+        """Return the start box: a pole started anywhere in the state box has fallen already."""
         return self.start_box(setup)
 
     def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
-        """Mean return (and steps survived) of evaluate.gym_episodes episodes of at most evaluate.gym_steps."""
+        """
+        Return the mean return and steps survived of gymnasium episodes.
+
+        evaluate.gym_episodes episodes of at most evaluate.gym_steps steps.
+        """
         ev = setup.evaluate
         out = self.rollouts(policy, self.starts(setup, ev.gym_episodes), ev.gym_steps)
         returns = out['rewards'].sum(axis=1)
@@ -236,11 +293,17 @@ class MujocoSystem(System):
 
     def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
         """Not built for MuJoCo models (poem gradcheck runs on the pendulum and the LQR)."""
-        raise ConfigError('poem gradcheck needs a closed-form or finite-difference truth; it runs on the pendulum '
-                          'and the LQR, not on MuJoCo models')
+        raise ConfigError(
+            'poem gradcheck needs a closed-form or finite-difference truth; it runs on the'
+            ' pendulum and the LQR, not on MuJoCo models'
+        )
 
     def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """data.initial_low/high where they fit the model, else qpos0 ± 0.1 and qvel ± 0.1 (gymnasium's reset)."""
+        """
+        data.initial_low/high where they fit the model, else qpos0 ± 0.1 and qvel ± 0.1.
+
+        gymnasium's reset.
+        """
         n = len(self.params.joints)
         if len(setup.data.initial_low) == self.state_dim:
             return super().start_box(setup)
@@ -260,18 +323,28 @@ class MujocoSystem(System):
         return np.concatenate([low, np.full(n, -10.0)]), np.concatenate([high, np.full(n, 10.0)])
 
     def swing_up_policy(self) -> Policy:
-        """The scripted expert: an LQR balance about the model's qpos0 (MuJoCo's finite-difference linearisation)."""
+        """
+        Return the scripted expert: an LQR balance about the model's qpos0.
+
+        MuJoCo's finite-difference linearisation.
+        """
         from poem_ros.envs.mujoco_expert import lqr_balance
         return lqr_balance(self)
 
 
 def mujoco_system(setup: Setup) -> MujocoSystem:
-    """The MuJoCo system of ``setup``: actions within the actuators' ctrlrange (unbounded where not limited)."""
+    """
+    Return the MuJoCo system of ``setup``: actions within the actuators' ctrlrange.
+
+    Unbounded where not limited.
+    """
     p = mujoco_params(setup)
     if abs(setup.system.dt - p.dt) > 1e-9:
-        raise ConfigError(f'system.dt is {setup.system.dt:g} s but the model steps {p.dt:g} s a control step '
-                          f'(system.frame_skip {p.frame_skip} × timestep {p.model.opt.timestep:g}): set system.dt '
-                          f'{p.dt:g}')
+        raise ConfigError(
+            f'system.dt is {setup.system.dt:g} s but the model steps {p.dt:g} s a control step'
+            f' (system.frame_skip {p.frame_skip} × timestep {p.model.opt.timestep:g}): set'
+            f' system.dt {p.dt:g}'
+        )
     limited = p.model.actuator_ctrllimited.astype(bool)
     rng = p.model.actuator_ctrlrange
     low = np.where(limited, rng[:, 0], -np.inf)

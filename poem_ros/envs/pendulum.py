@@ -1,4 +1,5 @@
-"""Gymnasium Pendulum-v1 dynamics, vectorised in numpy, with the thesis's evaluation protocol.
+"""
+Gymnasium Pendulum-v1 dynamics, vectorised in numpy, with the thesis's evaluation protocol.
 
 The state is the raw (θ, θ̇) with θ = 0 upright; like gymnasium, θ is not wrapped by the step.
 """
@@ -6,7 +7,7 @@ The state is the raw (θ, θ̇) with θ = 0 upright; like gymnasium, θ is not w
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable, TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
@@ -58,7 +59,11 @@ def _as_batch(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def pendulum_reward(params: PendulumParams, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """Pendulum-v1 reward -(θ² + 0.1 θ̇² + 0.001 u²) with θ normalised and u clipped, shape (n,)."""
+    """
+    Pendulum-v1 reward -(θ² + 0.1 θ̇² + 0.001 u²), shape (n,).
+
+    θ is normalised and u clipped first.
+    """
     s, a = _as_batch(states, actions)
     u = np.clip(a, -params.max_torque, params.max_torque)
     th, thdot = s[:, 0], s[:, 1]
@@ -67,7 +72,11 @@ def pendulum_reward(params: PendulumParams, states: np.ndarray, actions: np.ndar
 
 def pendulum_step(params: PendulumParams, states: np.ndarray,
                   actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One Pendulum-v1 step for a batch: (next_states (n, 2), rewards (n,)), exactly as gymnasium."""
+    """
+    One Pendulum-v1 step for a batch.
+
+    (next_states (n, 2), rewards (n,)), exactly as gymnasium.
+    """
     s, a = _as_batch(states, actions)
     u = np.clip(a, -params.max_torque, params.max_torque)
     th, thdot = s[:, 0], s[:, 1]
@@ -96,27 +105,37 @@ def rollout(params: PendulumParams, policy: Policy, initial_states: np.ndarray,
 
 
 def hanging_down_return(params: PendulumParams, policy: Policy, steps: int = 500) -> float:
-    """Undiscounted return from θ = π, θ̇ = 0 over ``steps`` steps: the thesis's learning measure."""
+    """
+    Undiscounted return from θ = π, θ̇ = 0 over ``steps`` steps.
+
+    The thesis's learning measure.
+    """
     out = rollout(params, policy, np.array([[np.pi, 0.0]]), steps)
     return float(out['rewards'].sum())
 
 
 def make_gym_env(params: PendulumParams | None = None, max_episode_steps: int = 200) -> Any:
-    """A gymnasium Pendulum-v1 with its constants set from ``params`` (gymnasium's when None)."""
+    """
+    Return a gymnasium Pendulum-v1 with its constants set from ``params``.
+
+    gymnasium's when None.
+    """
     import gymnasium
 
     p = params or PendulumParams()
     env = gymnasium.make('Pendulum-v1', g=p.g, max_episode_steps=max_episode_steps,
                          disable_env_checker=True)
     raw = env.unwrapped
-    raw.dt, raw.m, raw.l = p.dt, p.m, p.l
+    raw.dt, raw.m = p.dt, p.m
+    setattr(raw, 'l', p.l)  # gymnasium's name for the length
     raw.max_speed, raw.max_torque = p.max_speed, p.max_torque
     return env
 
 
 def gym_mean_return(policy: Policy, episodes: int = 20, steps: int = 200,
                     params: PendulumParams | None = None) -> float:
-    """Mean undiscounted return over gymnasium episodes reset with seeds 0..episodes-1.
+    """
+    Mean undiscounted return over gymnasium episodes reset with seeds 0..episodes-1.
 
     Actions come from ``policy`` on the raw state (θ, θ̇), not on the (cos, sin, θ̇) observation.
     """
@@ -153,7 +172,8 @@ def balance_gain(params: PendulumParams, q: tuple[float, float] = (1.0, 0.1),
 
 def energy_swingup_policy(params: PendulumParams, gain: float = 1.0,
                           balance_angle: float = 0.6) -> Policy:
-    """Energy-pumping swing-up with an LQR balance within ``balance_angle`` rad of upright.
+    """
+    Energy-pumping swing-up with an LQR balance within ``balance_angle`` rad of upright.
 
     Far from upright the torque is ``gain·(E* − E)·sign(θ̇)`` (sign(0) = +1, so it leaves the
     hanging rest), which raises the energy to the upright value; near upright the linear gain takes

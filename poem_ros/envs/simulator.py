@@ -1,4 +1,5 @@
-"""Episodes of one system, one step at a time: what the sim node runs, without ROS.
+"""
+Episodes of one system, one step at a time: what the sim node runs, without ROS.
 
 The node only moves messages; starting, stepping, checking commands, ending episodes and logging
 the transitions it computed all happen here, so tests drive it directly.
@@ -6,16 +7,15 @@ the transitions it computed all happen here, so tests drive it directly.
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
+import itertools
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.atomic import atomic_path
 from poem_ros.core.dataset import Transitions
-from poem_ros.envs.systems import System, make_system
+from poem_ros.envs.systems import make_system, System
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -39,8 +39,13 @@ class Step:
         return self.terminated or self.truncated
 
 
-def check_command(values: np.ndarray | list[float], system: System) -> tuple[np.ndarray | None, str]:
-    """A command as the applied action (clamped to the limits), or None and why it was refused.
+def check_command(
+    values: np.ndarray | list[float], system: System
+) -> tuple[np.ndarray | None, str]:
+    """
+    Return a command as the applied action (clamped to the limits).
+
+    Or None and why it was refused.
 
     Like ros2_control's forward command controller, a command of the wrong length is refused; so is
     one holding NaN or inf.
@@ -54,9 +59,12 @@ def check_command(values: np.ndarray | list[float], system: System) -> tuple[np.
 
 
 def start_sampler(cfg: Setup, system: System, rng: np.random.Generator):
-    """Episode-start states: 'fixed' cycles through initial_state.value, 'uniform' draws from its
-    box, 'data' draws from the generators' start box (data.initial_low/high; a MuJoCo task's own where those do not
-    fit the model)."""
+    """
+    Episode-start states: 'fixed' cycles through initial_state.value.
+
+    'uniform' draws from its box, 'data' draws from the generators' start box
+    (data.initial_low/high; a MuJoCo task's own where those do not fit the model).
+    """
     init = cfg.initial_state
     ds = system.state_dim
     if init.kind == 'fixed':
@@ -86,11 +94,11 @@ class _Log:
 
 
 class EpisodeSim:
-    """The configured system run as episodes of ``system.episode_steps`` steps.
+    """
+    The configured system run as episodes of ``system.episode_steps`` steps.
 
-    Args:
-        cfg: the resolved config (system, initial_state, sim.seed, sim.terminate_above).
-        log: keep every transition for :meth:`transitions` / :meth:`save_log`.
+    :param cfg: the resolved config (system, initial_state, sim.seed, sim.terminate_above).
+    :param log: keep every transition for :meth:`transitions` / :meth:`save_log`.
     """
 
     def __init__(self, cfg: Setup, log: bool = False) -> None:
@@ -99,7 +107,9 @@ class EpisodeSim:
         self.steps_per_episode = int(cfg.system.episode_steps)
         self.dt = float(cfg.system.dt)
         self.terminate_above = float(cfg.sim.terminate_above)
-        self._next_start = start_sampler(cfg, self.system, np.random.default_rng(int(cfg.sim.seed)))
+        self._next_start = start_sampler(
+            cfg, self.system, np.random.default_rng(int(cfg.sim.seed))
+        )
         self.episode = -1
         self.step_in_episode = 0
         self.total_steps = 0
@@ -112,9 +122,13 @@ class EpisodeSim:
         return self.state is not None
 
     def time_ns(self) -> int:
-        """Sim time of the current state: steps taken so far times dt, plus a nanosecond per episode begun after the
-        first, so an episode's first state never shares the stamp of the previous one's last (a lock-step command
-        names the state it answers by its stamp)."""
+        """
+        Sim time of the current state.
+
+        Steps taken so far times dt, plus a nanosecond per episode begun after the first, so an
+        episode's first state never shares the stamp of the previous one's last (a lock-step
+        command names the state it answers by its stamp).
+        """
         return round(self.total_steps * self.dt * 1e9) + max(self.episode, 0)
 
     def reset(self) -> np.ndarray:
@@ -125,8 +139,11 @@ class EpisodeSim:
         return self.state.copy()
 
     def end(self) -> None:
-        """Stop the current episode without a step (e.g. a reset request); the log marks its last
-        transition truncated."""
+        """
+        Stop the current episode without a step (e.g. a reset request).
+
+        The log marks its last transition truncated.
+        """
         if self._log is not None and self.step_in_episode and self._log.rows['episodes']:
             if not self._log.rows['terminated'][-1]:
                 self._log.rows['truncated'][-1] = True
@@ -137,13 +154,23 @@ class EpisodeSim:
         if self.state is None:
             raise RuntimeError('no episode is running; call reset() first')
         s = self.state
-        nxt, reward, ended = self.system.advance(s.reshape(1, -1), np.asarray(action, np.float64).reshape(1, -1))
+        nxt, reward, ended = self.system.advance(
+            s.reshape(1, -1), np.asarray(action, np.float64).reshape(1, -1)
+        )
         nxt = nxt[0]
         self.step_in_episode += 1
         self.total_steps += 1
-        terminated = bool(ended[0] or (self.terminate_above > 0.0 and np.linalg.norm(nxt) > self.terminate_above))
+        terminated = bool(
+            ended[0] or (self.terminate_above > 0.0 and np.linalg.norm(nxt) > self.terminate_above)
+        )
         truncated = not terminated and self.step_in_episode >= self.steps_per_episode
-        out = Step(nxt.copy(), self.system.clip_actions(action)[0], float(reward[0]), terminated, truncated)
+        out = Step(
+            nxt.copy(),
+            self.system.clip_actions(action)[0],
+            float(reward[0]),
+            terminated,
+            truncated,
+        )
         if self._log is not None:
             self._log.add(s.copy(), out, self.episode)
         self.state = None if out.done else nxt
@@ -155,10 +182,15 @@ class EpisodeSim:
             raise RuntimeError('this EpisodeSim keeps no log (log=False)')
         r = self._log.rows
         ds, da = self.system.state_dim, self.system.action_dim
-        return Transitions(np.reshape(r['states'], (-1, ds)), np.reshape(r['actions'], (-1, da)),
-                           np.asarray(r['rewards'], np.float64), np.reshape(r['next_states'], (-1, ds)),
-                           np.asarray(r['terminated'], bool), np.asarray(r['truncated'], bool),
-                           np.asarray(r['episodes'], np.int64))
+        return Transitions(
+            np.reshape(r['states'], (-1, ds)),
+            np.reshape(r['actions'], (-1, da)),
+            np.asarray(r['rewards'], np.float64),
+            np.reshape(r['next_states'], (-1, ds)),
+            np.asarray(r['terminated'], bool),
+            np.asarray(r['truncated'], bool),
+            np.asarray(r['episodes'], np.int64),
+        )
 
     def save_log(self, path: str | Path) -> None:
         """Write the log as .npz (the arrays of Transitions), atomically (temp file + rename)."""

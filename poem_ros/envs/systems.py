@@ -1,23 +1,23 @@
-"""What is known of each system, in one place: the pendulum and the LQR behind one :class:`System`.
+"""
+What is known of each system, in one place: the pendulum and the LQR behind one :class:`System`.
 
-A System owns its dimensions, joint names and state fields, action limits, which state entries are angles
-(and so the mixture's representation), its reward, whether ground truth exists and how to judge a policy
-with it, and the names of its scores. Nothing outside this package asks a system for its name to decide
-what to do; it asks the system.
+A System owns its dimensions, joint names and state fields, action limits, which state entries are
+angles (and so the mixture's representation), its reward, whether ground truth exists and how to
+judge a policy with it, and the names of its scores. Nothing outside this package asks a system for
+its name to decide what to do; it asks the system.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar, TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.envs import lqr as lqr_mod
 from poem_ros.envs import pendulum as pend
-from poem_ros.envs.lqr import InitialStates, LQRParams, UnstableGainError, lqr_step
-from poem_ros.envs.pendulum import PendulumParams, Policy, energy_swingup_policy, pendulum_step
+from poem_ros.envs.lqr import InitialStates, lqr_step, LQRParams, UnstableGainError
+from poem_ros.envs.pendulum import energy_swingup_policy, pendulum_step, PendulumParams, Policy
 from poem_ros.errors import ConfigError, PoemError, SingularSystemError, UsageError
 
 if TYPE_CHECKING:
@@ -25,21 +25,45 @@ if TYPE_CHECKING:
     from poem_ros.core.representation import StateMap
     from poem_ros.settings import Setup
 
-__all__ = ['System', 'PendulumSystem', 'LQRSystem', 'RobotSystem', 'RobotParams', 'NoGroundTruthError', 'box_grid', 'pendulum_system', 'lqr_system', 'as_system', 'make_system',
-           'robot_system', 'robot_reward', 'random_policy', 'noisy_linear_policy', 'noisy_expert_policy', 'zero_policy', 'behaviour_policy', 'sweep_levels', 'RewardFn']
+__all__ = [
+    'System',
+    'PendulumSystem',
+    'LQRSystem',
+    'RobotSystem',
+    'RobotParams',
+    'NoGroundTruthError',
+    'box_grid',
+    'pendulum_system',
+    'lqr_system',
+    'as_system',
+    'make_system',
+    'robot_system',
+    'robot_reward',
+    'random_policy',
+    'noisy_linear_policy',
+    'noisy_expert_policy',
+    'zero_policy',
+    'behaviour_policy',
+    'sweep_levels',
+    'RewardFn',
+]
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
 class System:
-    """A batch simulator with what is known of it: ``step(states (n, ds), actions (n, da)) -> (next, reward)``.
+    """
+    A batch simulator with what is known of it.
 
-    ``action_low``/``action_high`` are (da,) arrays, ±inf where actions are unbounded (LQR). The class
-    attributes: ``state_fields`` the JointState fields of a state (positions, then velocities), ``angles`` the
-    state entries that are angles, ``model_score`` the key under which
-    `poem evaluate` shows the model's Ĵ, ``score_is_return`` whether :meth:`score` is a return a recorded
-    episode from µ0 can be compared with, ``grid_data`` whether :meth:`grid` makes a dataset.
+    ``step(states (n, ds), actions (n, da)) -> (next, reward)``.
+
+    ``action_low``/``action_high`` are (da,) arrays, ±inf where actions are unbounded (LQR). The
+    class attributes: ``state_fields`` the JointState fields of a state (positions, then
+    velocities), ``angles`` the state entries that are angles, ``model_score`` the key under which
+    `poem evaluate` shows the model's Ĵ, ``score_is_return`` whether :meth:`score` is a return a
+    recorded episode from µ0 can be compared with, ``grid_data`` whether :meth:`grid` makes a
+    dataset.
     """
 
     name: ClassVar[str] = ''
@@ -63,8 +87,14 @@ class System:
         """r(s, a) of every row, as :meth:`step` computes it."""
         return self.step(states, actions)[1]
 
-    def advance(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`step` and whether each step ended its episode (a pole that fell); never, unless the task says."""
+    def advance(
+        self, states: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return :meth:`step` and whether each step ended its episode (a pole that fell).
+
+        Never, unless the task says.
+        """
         nxt, reward = self.step(states, actions)
         return nxt, reward, np.zeros(reward.shape[0], dtype=bool)
 
@@ -80,17 +110,22 @@ class System:
 
     @property
     def joints(self) -> tuple[str, ...]:
-        """Default joint names (``topics.joints`` maps others)."""
+        """Return the default joint names (``topics.joints`` maps others)."""
         per = len(self.state_fields)
         return tuple(f'x{i + 1}' for i in range(self.state_dim // per))
 
     def state_map(self, representation: str) -> StateMap:
-        """The mixture's view of the raw state: the angles as (cos, sin) unless the representation is raw."""
-        from poem_ros.core.representation import StateMap  # torch: loaded only where a model is built
+        """
+        Return the mixture's view of the raw state.
+
+        The angles as (cos, sin) unless the representation is raw.
+        """
+        from poem_ros.core.representation import \
+            StateMap  # torch: loaded only where a model is built
         return StateMap(self.state_dim, self.angles if representation in ('auto', 'angle') else ())
 
     def score(self, setup: Setup) -> str:
-        """The key of :meth:`evaluate`'s output that judges a policy (higher is better)."""
+        """Return the key of :meth:`evaluate`'s output that judges a policy (higher is better)."""
         raise NotImplementedError
 
     def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
@@ -98,11 +133,15 @@ class System:
         raise NotImplementedError
 
     def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
-        """The true discounted value of the policy from each state."""
+        """Return the true discounted value of the policy from each state."""
         raise NotImplementedError
 
     def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
-        """∇J of the linear gradcheck policy with parameters ``gain`` (None where J is infinite)."""
+        """
+        ∇J of the linear gradcheck policy with parameters ``gain``.
+
+        None where J is infinite.
+        """
         raise NotImplementedError
 
     def gradcheck_structure(self, setup: Setup) -> tuple[str, bool]:
@@ -110,61 +149,96 @@ class System:
         return 'full', self.bounded
 
     def showcase(self, setup: Setup, policy: Policy) -> dict[str, Any] | None:
-        """A rollout worth plotting (time, angle, action, return, title), or None."""
+        """Return a rollout worth plotting (time, angle, action, return, title), or None."""
         return None
 
     def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """The start box of generated episodes: data.initial_low/high."""
+        """Return the start box of generated episodes: data.initial_low/high."""
         return _box(self, setup.data.initial_low, setup.data.initial_high)
 
     def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """The whole box of states worth exploring (random data over all of it): the start box unless known."""
+        """
+        Return the whole box of states worth exploring (random data over all of it).
+
+        The start box unless known.
+        """
         return self.start_box(setup)
 
     def demo_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """Where demonstrations of the task start (noisy-energy episodes): the start box unless the task says."""
+        """
+        Where demonstrations of the task start (noisy-energy episodes).
+
+        The start box unless the task says.
+        """
         return self.start_box(setup)
 
     def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
-        """(start states, steps) of the episodes :meth:`evaluate` judges by, which a deployment over topics runs
-        too: µ0's fixed points for evaluate.steps unless the task says."""
-        return np.asarray(setup.initial_state.value, np.float64).reshape(-1, self.state_dim), setup.evaluate.steps
+        """
+        (start states, steps) of the episodes :meth:`evaluate` judges by.
+
+        Which a deployment over topics runs too: µ0's fixed points for evaluate.steps unless the
+        task says.
+        """
+        return (
+            np.asarray(setup.initial_state.value, np.float64).reshape(-1, self.state_dim),
+            setup.evaluate.steps,
+        )
 
     def collect_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """Where `poem demo --data random|behavior` starts its episodes: the whole state box unless the task ends
-        outside a smaller one."""
+        """
+        Where `poem demo --data random|behavior` starts its episodes.
+
+        The whole state box unless the task ends outside a smaller one.
+        """
         return self.state_box(setup)
 
     def grid(self, shape: tuple[int, ...]) -> Transitions:
-        """A uniform grid dataset over states and actions, where the system has one."""
-        raise UsageError(f"a grid dataset exists only for the pendulum, not system {self.name!r}; "
+        """Return a uniform grid dataset over states and actions, where the system has one."""
+        raise UsageError(f'a grid dataset exists only for the pendulum, not system {self.name!r}; '
                          'generate episodes instead')
 
     def swing_up_policy(self) -> Policy:
-        """The scripted expert behaviour ('energy'), where the system has one."""
-        raise UsageError(f"behavior 'energy' is the pendulum's swing-up; it has no meaning for system {self.name!r}")
+        """Return the scripted expert behaviour ('energy'), where the system has one."""
+        raise UsageError(
+            "behavior 'energy' is the pendulum's swing-up; it has no meaning for system"
+            f' {self.name!r}'
+        )
 
     def bag_reward(self, setup: Setup) -> RewardFn:
-        """The reward of a bag without a reward topic: topics.reward_function ('auto' is the system's own)."""
+        """
+        Return the reward of a bag without a reward topic: topics.reward_function.
+
+        'auto' is the system's own.
+        """
         kind = setup.topics.reward_function
         if kind == 'auto':
             return self.reward
         if kind == 'pendulum':
             if self.state_dim != 2 or self.action_dim != 1:
-                raise ConfigError(f'the pendulum reward needs a 2-D state (θ, θ̇), the system has {self.state_dim}')
+                raise ConfigError(
+                    'the pendulum reward needs a 2-D state (θ, θ̇), the system has'
+                    f' {self.state_dim}'
+                )
             params = PendulumParams.from_config(setup)
             return lambda s, a: pend.pendulum_reward(params, s, a)
         ds, da = self.state_dim, self.action_dim
         sysc = setup.system
         if len(sysc.Q) != ds * ds or len(sysc.R) != da * da:
-            raise ConfigError(f'the quadratic reward needs system.Q with {ds * ds} and system.R with '
-                              f'{da * da} numbers (row-major)')
-        params = LQRParams(np.eye(ds), np.zeros((ds, da)), np.reshape(sysc.Q, (ds, ds)), np.reshape(sysc.R, (da, da)))
+            raise ConfigError(
+                f'the quadratic reward needs system.Q with {ds * ds} and system.R with '
+                f'{da * da} numbers (row-major)'
+            )
+        params = LQRParams(
+            np.eye(ds),
+            np.zeros((ds, da)),
+            np.reshape(sysc.Q, (ds, ds)),
+            np.reshape(sysc.R, (da, da)),
+        )
         return lambda s, a: lqr_step(params, s, a)[1]
 
 
 def _box(system: System, low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
-    """A start box as float arrays, checked against the state dimension."""
+    """Return a start box as float arrays, checked against the state dimension."""
     low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
     if low.size != system.state_dim or high.size != system.state_dim:
         raise ConfigError(f'the start box needs {system.state_dim} numbers per bound for system '
@@ -175,7 +249,11 @@ def _box(system: System, low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class PendulumSystem(System):
-    """Gymnasium's Pendulum-v1: state (θ, θ̇) from one joint's position and velocity, torque within ±max_torque."""
+    """
+    Gymnasium's Pendulum-v1.
+
+    State (θ, θ̇) from one joint's position and velocity, torque within ±max_torque.
+    """
 
     name: ClassVar[str] = 'pendulum'
     state_fields: ClassVar[tuple[str, ...]] = ('position', 'velocity')
@@ -185,7 +263,7 @@ class PendulumSystem(System):
 
     @property
     def joints(self) -> tuple[str, ...]:
-        """The pendulum's one joint."""
+        """Return the pendulum's one joint."""
         return ('pendulum_joint',)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,14 +275,18 @@ class PendulumSystem(System):
         return pend.pendulum_reward(self.params, states, actions)
 
     def score(self, setup: Setup) -> str:
-        """The return from hanging down over evaluate.steps steps."""
+        """Return the return from hanging down over evaluate.steps steps."""
         return f'hanging_down_{setup.evaluate.steps}'
 
     def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
-        """The return from hanging down, and gymnasium's mean over seeded episodes."""
+        """Return the return from hanging down, and gymnasium's mean over seeded episodes."""
         ev = setup.evaluate
-        return {self.score(setup): pend.hanging_down_return(self.params, policy, ev.steps),
-                f'gym_mean_{ev.gym_steps}': pend.gym_mean_return(policy, ev.gym_episodes, ev.gym_steps, self.params)}
+        return {
+            self.score(setup): pend.hanging_down_return(self.params, policy, ev.steps),
+            f'gym_mean_{ev.gym_steps}': pend.gym_mean_return(
+                policy, ev.gym_episodes, ev.gym_steps, self.params
+            ),
+        }
 
     def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
         """Discounted deterministic rollouts of evaluate.value_horizon steps."""
@@ -213,7 +295,11 @@ class PendulumSystem(System):
         return rewards @ (setup.gamma ** np.arange(steps))
 
     def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray:
-        """∇J by central differences of discounted deterministic rollouts of u = limit·tanh(Ks/limit)."""
+        """
+        ∇J by central differences of discounted deterministic rollouts.
+
+        Rollouts of u = limit·tanh(Ks/limit).
+        """
         eps, steps = setup.gradcheck.fd_eps, setup.gradcheck.rollout_steps
         disc = setup.gamma ** np.arange(steps)
         limit = self.params.max_torque
@@ -227,26 +313,42 @@ class PendulumSystem(System):
         return np.array([(j(gain + eps * e) - j(gain - eps * e)) / (2 * eps) for e in basis])
 
     def showcase(self, setup: Setup, policy: Policy) -> dict[str, Any]:
-        """The rollout from hanging down over evaluate.steps steps, θ wrapped so 0 is upright."""
+        """
+        Return the rollout from hanging down over evaluate.steps steps.
+
+        θ wrapped so 0 is upright.
+        """
         steps = setup.evaluate.steps
         tr = pend.rollout(self.params, policy, np.array([[np.pi, 0.0]]), steps)
-        return {'time': np.arange(steps + 1) * self.params.dt, 'angle': pend.wrap_angle(tr['states'][0, :, 0]),
-                'action': tr['actions'][0, :, 0], 'return': float(tr['rewards'].sum()),
-                'title': f"from hanging down: return {float(tr['rewards'].sum()):.1f} over {steps} steps"}
+        return {
+            'time': np.arange(steps + 1) * self.params.dt,
+            'angle': pend.wrap_angle(tr['states'][0, :, 0]),
+            'action': tr['actions'][0, :, 0],
+            'return': float(tr['rewards'].sum()),
+            'title': (
+                f"from hanging down: return {float(tr['rewards'].sum()):.1f} over {steps} steps"
+            ),
+        }
 
     def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
         """Every angle, every speed up to ±max_speed."""
         return np.array([-np.pi, -self.params.max_speed]), np.array([np.pi, self.params.max_speed])
 
     def demo_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """A swing-up starts near hanging rest: θ within π ± 0.3, θ̇ within ± 0.3."""
+        """Return a swing-up starts near hanging rest: θ within π ± 0.3, θ̇ within ± 0.3."""
         return np.array([np.pi - 0.3, -0.3]), np.array([np.pi + 0.3, 0.3])
 
     def grid(self, shape: tuple[int, ...]) -> Transitions:
-        """The thesis's uniform grid (angles × velocities × torques), one step each."""
+        """
+        Return the thesis's uniform grid, one step each.
+
+        Angles × velocities × torques.
+        """
         from poem_ros.envs.generators import pendulum_grid
         if len(shape) != 3:
-            raise UsageError(f'grid needs three sizes (angles, velocities, actions), got {list(shape)}')
+            raise UsageError(
+                f'grid needs three sizes (angles, velocities, actions), got {list(shape)}'
+            )
         return pendulum_grid(self.params, tuple(shape))
 
     def swing_up_policy(self) -> Policy:
@@ -256,7 +358,11 @@ class PendulumSystem(System):
 
 @dataclass(frozen=True)
 class LQRSystem(System):
-    """x' = Ax + Bu, r = -(xᵀQx + uᵀRu): positions only, unbounded actions, values and gradients in closed form."""
+    """
+    x' = Ax + Bu, r = -(xᵀQx + uᵀRu).
+
+    Positions only, unbounded actions, values and gradients in closed form.
+    """
 
     name: ClassVar[str] = 'lqr'
     model_score: ClassVar[str] = 'J_hat'
@@ -266,7 +372,7 @@ class LQRSystem(System):
         return lqr_step(self.params, states, actions)
 
     def score(self, setup: Setup) -> str:
-        """The closed-form expected return."""
+        """Return the closed-form expected return."""
         return 'J_true'
 
     def initial_states(self, setup: Setup) -> InitialStates:
@@ -276,7 +382,9 @@ class LQRSystem(System):
             return InitialStates('uniform', low=np.asarray(setup.data.initial_low),
                                  high=np.asarray(setup.data.initial_high))
         if init.kind == 'fixed':
-            return InitialStates('fixed', points=np.asarray(init.value, np.float64).reshape(-1, self.state_dim))
+            return InitialStates(
+                'fixed', points=np.asarray(init.value, np.float64).reshape(-1, self.state_dim)
+            )
         return InitialStates('uniform', low=np.asarray(init.low), high=np.asarray(init.high))
 
     def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
@@ -285,8 +393,10 @@ class LQRSystem(System):
         try:
             k_opt, _ = lqr_mod.optimal_gain(self.params, gamma)
         except np.linalg.LinAlgError as exc:
-            raise SingularSystemError(f'singular or unsolvable Riccati equation, so J* does not exist (is (A, B) '
-                                      f'stabilisable?): {exc}') from None
+            raise SingularSystemError(
+                'singular or unsolvable Riccati equation, so J* does not exist (is (A, B) '
+                f'stabilisable?): {exc}'
+            ) from None
         j_star = lqr_mod.expected_return(self.params, k_opt, gamma, init)
         gain = lqr_mod.linear_gain_of(policy, self.state_dim)
         out: dict[str, Any] = {'J_star': j_star}
@@ -300,9 +410,13 @@ class LQRSystem(System):
                 out['stable'] = False
         else:
             starts = init.sample(np.random.default_rng(0), 4000)
-            out['J_true'] = float(lqr_mod.rollout_values(self.params, policy, starts, gamma).mean())
+            out['J_true'] = float(
+                lqr_mod.rollout_values(self.params, policy, starts, gamma).mean()
+            )
             out['stable'] = bool(np.isfinite(out['J_true']))
-        out['relative_gap'] = (j_star - out['J_true']) / abs(j_star) if np.isfinite(out['J_true']) else float('inf')
+        out['relative_gap'] = (
+            (j_star - out['J_true']) / abs(j_star) if np.isfinite(out['J_true']) else float('inf')
+        )
         return out
 
     def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
@@ -314,12 +428,18 @@ class LQRSystem(System):
         return lqr_mod.rollout_values(self.params, policy, states, setup.gamma)
 
     def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
-        """dJ/dK in closed form under µ0 (a diagonal gain when the parameters are one per state)."""
+        """
+        dJ/dK in closed form under µ0.
+
+        A diagonal gain when the parameters are one per state.
+        """
         ds, da = self.state_dim, self.action_dim
         diagonal = gain.size == ds == da
         k = np.diag(gain) if diagonal else gain.reshape(da, ds)
         try:
-            truth = lqr_mod.expected_return_gradient(self.params, k, setup.gamma, self.initial_states(setup))
+            truth = lqr_mod.expected_return_gradient(
+                self.params, k, setup.gamma, self.initial_states(setup)
+            )
         except UnstableGainError:
             return None
         return np.diag(truth) if diagonal else truth.reshape(-1)
@@ -330,7 +450,11 @@ class LQRSystem(System):
         return ('diagonal' if diagonal else 'full'), False
 
     def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
-        """initial_state's box when µ0 is uniform (episodes start where J is measured), else data's."""
+        """
+        initial_state's box when µ0 is uniform (episodes start where J is measured).
+
+        Else data's.
+        """
         init = setup.initial_state
         if init.kind == 'uniform':
             return _box(self, init.low, init.high)
@@ -341,13 +465,19 @@ class NoGroundTruthError(PoemError):
     """A system known only from its logs: nothing to judge a policy with offline."""
 
 
-_NO_TRUTH = ("system 'robot' has no ground truth: a learned actor is judged on the robot (poem demo, the policy "
-             'server) or in a simulator of it')
+_NO_TRUTH = (
+    "system 'robot' has no ground truth: a learned actor is judged on the robot (poem demo, the"
+    ' policy server) or in a simulator of it'
+)
 
 
 @dataclass(frozen=True)
 class RobotParams:
-    """A robot described by its joints: state = each of ``fields`` over every joint, in joint order."""
+    """
+    A robot described by its joints.
+
+    State = each of ``fields`` over every joint, in joint order.
+    """
 
     joints: tuple[str, ...]
     fields: tuple[str, ...]
@@ -361,27 +491,54 @@ class RobotParams:
 
     @classmethod
     def from_config(cls, setup: Setup) -> RobotParams:
-        """The robot of ``setup.system`` (checked by the settings), with the reward's defaults filled in."""
+        """
+        Return the robot of ``setup.system`` (checked by the settings).
+
+        With the reward's defaults filled in.
+        """
         r = setup.system
-        return cls.for_joints(setup, tuple(r.joints), tuple(r.angle_joints), tuple(r.state_fields), len(r.action_low))
+        return cls.for_joints(
+            setup, tuple(r.joints), tuple(r.angle_joints), tuple(r.state_fields), len(r.action_low)
+        )
 
     @classmethod
-    def for_joints(cls, setup: Setup, joints: tuple[str, ...], angle_joints: tuple[str, ...],
-                   fields: tuple[str, ...] = ('position', 'velocity'), action_dim: int | None = None) -> RobotParams:
-        """These joints with the reward of ``setup.system`` (target 0, weight 1 on positions and 0.1 on the rest,
-        0.001 on actions where not given), checked against the sizes."""
+    def for_joints(
+        cls,
+        setup: Setup,
+        joints: tuple[str, ...],
+        angle_joints: tuple[str, ...],
+        fields: tuple[str, ...] = ('position', 'velocity'),
+        action_dim: int | None = None,
+    ) -> RobotParams:
+        """
+        Return these joints with the reward of ``setup.system``, checked against the sizes.
+
+        Target 0, weight 1 on positions and 0.1 on the rest, 0.001 on actions where not given.
+        """
         r = setup.system
         n = len(joints)
         ds, da = n * len(fields), len(r.action_low) if action_dim is None else action_dim
         weights = np.concatenate([np.full(n, 1.0 if f == 'position' else 0.1) for f in fields])
-        for key, size in (('reward_target', ds), ('reward_state_weights', ds), ('reward_action_weights', da)):
+        for key, size in (
+            ('reward_target', ds),
+            ('reward_state_weights', ds),
+            ('reward_action_weights', da),
+        ):
             if len(getattr(r, key)) not in (0, size):
-                raise ConfigError(f'system.{key} needs {size} numbers (or none), got {len(getattr(r, key))}')
-        return cls(joints, fields, angle_joints, r.dt, np.asarray(r.state_low, np.float64),
-                   np.asarray(r.state_high, np.float64),
-                   np.asarray(r.reward_target or np.zeros(ds), np.float64),
-                   np.asarray(r.reward_state_weights, np.float64) if r.reward_state_weights else weights,
-                   np.asarray(r.reward_action_weights or np.full(da, 1e-3), np.float64))
+                raise ConfigError(
+                    f'system.{key} needs {size} numbers (or none), got {len(getattr(r, key))}'
+                )
+        return cls(
+            joints,
+            fields,
+            angle_joints,
+            r.dt,
+            np.asarray(r.state_low, np.float64),
+            np.asarray(r.state_high, np.float64),
+            np.asarray(r.reward_target or np.zeros(ds), np.float64),
+            np.asarray(r.reward_state_weights, np.float64) if r.reward_state_weights else weights,
+            np.asarray(r.reward_action_weights or np.full(da, 1e-3), np.float64),
+        )
 
     @property
     def angles(self) -> tuple[int, ...]:
@@ -391,7 +548,7 @@ class RobotParams:
 
 
 def robot_reward(params: RobotParams, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """r = -Σ w (x - target)² - Σ c u², angle entries differenced on the circle."""
+    """Return r = -Σ w (x - target)² - Σ c u², angle entries differenced on the circle."""
     x = np.asarray(states, np.float64).reshape(-1, params.target.size)
     u = np.asarray(actions, np.float64).reshape(-1, params.action_weights.size)
     d = x - params.target
@@ -403,23 +560,19 @@ def robot_reward(params: RobotParams, states: np.ndarray, actions: np.ndarray) -
 
 @dataclass(frozen=True)
 class RobotSystem(System):
-    """Any robot, from its joints, state fields, command limits and a quadratic reward to a target state.
-
-    Known only from its logs: there is no simulator to step and no ground truth, so :meth:`step` and
-    :meth:`evaluate` refuse with one line saying so.
-    """
+    """Any robot: joints, state fields, command limits, a quadratic reward to a target state."""
 
     name: ClassVar[str] = 'robot'
     score_is_return: ClassVar[bool] = True
 
     @property
     def state_fields(self) -> tuple[str, ...]:  # type: ignore[override]
-        """The configured JointState fields of the state."""
+        """Return the configured JointState fields of the state."""
         return self.params.fields
 
     @property
     def angles(self) -> tuple[int, ...]:  # type: ignore[override]
-        """The angle joints' position entries."""
+        """Return the angle joints' position entries."""
         return self.params.angles
 
     @property
@@ -429,15 +582,17 @@ class RobotSystem(System):
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """No simulator: a robot is known from its bags only."""
-        raise UsageError("system 'robot' has no simulator to step: learn from its bags (poem fit BAG), and judge "
-                         'actors on the robot (poem demo, the policy server)')
+        raise UsageError(
+            "system 'robot' has no simulator to step: learn from its bags (poem fit BAG), and"
+            ' judge actors on the robot (poem demo, the policy server)'
+        )
 
     def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """The quadratic reward to system.reward_target."""
+        """Return the quadratic reward to system.reward_target."""
         return robot_reward(self.params, states, actions)
 
     def score(self, setup: Setup) -> str:
-        """The closed-loop return a recorded episode measures."""
+        """Return the closed-loop return a recorded episode measures."""
         return 'return'
 
     def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
@@ -456,25 +611,30 @@ class RobotSystem(System):
         """system.state_low/high: where an actor is checked before it is served."""
         p = self.params
         if not p.state_low.size:
-            raise ConfigError('system robot needs system.state_low and system.state_high (one number per state entry): '
-                              'the box of states an actor is checked on before the policy server serves it')
+            raise ConfigError(
+                'system robot needs system.state_low and system.state_high (one number per state'
+                ' entry): the box of states an actor is checked on before the policy server'
+                ' serves it'
+            )
         return p.state_low, p.state_high
 
 
 def box_grid(low: np.ndarray, high: np.ndarray, per_axis: int) -> np.ndarray:
     """Every point of a ``per_axis``-point grid over the box [low, high], (per_axis ** ds, ds)."""
-    mesh = np.meshgrid(*[np.linspace(lo, hi, per_axis) for lo, hi in zip(low, high)], indexing='ij')
+    mesh = np.meshgrid(
+        *[np.linspace(lo, hi, per_axis) for lo, hi in zip(low, high)], indexing='ij'
+    )
     return np.stack([m.reshape(-1) for m in mesh], axis=1)
 
 
 def pendulum_system(params: PendulumParams | None = None) -> PendulumSystem:
-    """The Pendulum-v1 system (state (θ, θ̇), torque limited to ±max_torque)."""
+    """Return the Pendulum-v1 system (state (θ, θ̇), torque limited to ±max_torque)."""
     p = params or PendulumParams()
     return PendulumSystem(2, 1, np.array([-p.max_torque]), np.array([p.max_torque]), p)
 
 
 def lqr_system(params: LQRParams) -> LQRSystem:
-    """The linear-quadratic system, unbounded actions."""
+    """Return the linear-quadratic system, unbounded actions."""
     da = params.action_dim
     return LQRSystem(params.state_dim, da, np.full(da, -np.inf), np.full(da, np.inf), params)
 
@@ -490,8 +650,10 @@ def as_system(obj: System | PendulumParams | LQRParams) -> System:
     raise TypeError(f'expected a System, PendulumParams or LQRParams, got {type(obj).__name__}')
 
 
-def robot_system(params: RobotParams, action_low: np.ndarray, action_high: np.ndarray) -> RobotSystem:
-    """A robot with its command limits."""
+def robot_system(
+    params: RobotParams, action_low: np.ndarray, action_high: np.ndarray
+) -> RobotSystem:
+    """Return a robot with its command limits."""
     low, high = np.asarray(action_low, np.float64), np.asarray(action_high, np.float64)
     return RobotSystem(len(params.joints) * len(params.fields), low.size, low, high, params)
 
@@ -499,19 +661,21 @@ def robot_system(params: RobotParams, action_low: np.ndarray, action_high: np.nd
 _FACTORIES: dict[str, Callable[[Setup], System]] = {
     'pendulum': lambda s: pendulum_system(PendulumParams.from_config(s)),
     'lqr': lambda s: lqr_system(LQRParams.from_config(s)),
-    'robot': lambda s: robot_system(RobotParams.from_config(s), s.system.action_low, s.system.action_high),
+    'robot': lambda s: robot_system(
+        RobotParams.from_config(s), s.system.action_low, s.system.action_high
+    ),
     'mujoco': lambda s: _mujoco(s),
 }
 
 
 def _mujoco(setup: Setup) -> System:
-    """The MuJoCo system (mujoco is imported only where a model is used)."""
+    """Return the MuJoCo system (mujoco is imported only where a model is used)."""
     from poem_ros.envs.mujoco_system import mujoco_system
     return mujoco_system(setup)
 
 
 def make_system(setup: Setup) -> System:
-    """The system that ``setup.system`` describes."""
+    """Return the system that ``setup.system`` describes."""
     return _FACTORIES[setup.system.name](setup)
 
 
@@ -526,9 +690,10 @@ def random_policy(system: System, rng: np.random.Generator, std: float) -> Polic
     return policy
 
 
-def noisy_linear_policy(system: System, gain: np.ndarray, noise_std: float,
-                         rng: np.random.Generator) -> Policy:
-    """u = Kx + N(0, noise_std²): a linear behaviour with the exploration the data needs."""
+def noisy_linear_policy(
+    system: System, gain: np.ndarray, noise_std: float, rng: np.random.Generator
+) -> Policy:
+    """Return u = Kx + N(0, noise_std²): a linear behaviour with the exploration the data needs."""
     K = np.asarray(gain, dtype=np.float64).reshape(system.action_dim, system.state_dim)
 
     def policy(states: np.ndarray) -> np.ndarray:
@@ -540,8 +705,12 @@ def noisy_linear_policy(system: System, gain: np.ndarray, noise_std: float,
 
 def noisy_expert_policy(system: System, expert: Policy, noise_std: float, slip: float,
                         rng: np.random.Generator) -> Policy:
-    """A person's demonstrations: the expert's action plus N(0, noise_std²), and on a ``slip`` fraction of rows a
-    uniform random action instead."""
+    """
+    Return a person's demonstrations.
+
+    The expert's action plus N(0, noise_std²), and on a ``slip`` fraction of rows a uniform random
+    action instead.
+    """
     explore = random_policy(system, rng, noise_std)
 
     def policy(states: np.ndarray) -> np.ndarray:
@@ -554,7 +723,7 @@ def noisy_expert_policy(system: System, expert: Policy, noise_std: float, slip: 
 
 
 def zero_policy(system: System) -> Policy:
-    """Always u = 0."""
+    """Return always u = 0."""
     def policy(states: np.ndarray) -> np.ndarray:
         """Zeros (n, da)."""
         n = np.asarray(states).reshape(-1, system.state_dim).shape[0]
@@ -563,15 +732,25 @@ def zero_policy(system: System) -> Policy:
 
 
 def sweep_levels(system: System, count: int) -> np.ndarray:
-    """``count`` equally spaced actions (count, da) from the lower to the upper limit: the action
-    grid the 'sweep' behaviour cycles through, one level per episode."""
+    """
+    ``count`` equally spaced actions (count, da) from the lower to the upper limit.
+
+    The action grid the 'sweep' behaviour cycles through, one level per episode.
+    """
     if not system.bounded:
-        raise ConfigError(f"behavior 'sweep' needs bounded actions; system {system.name!r} has none")
+        raise ConfigError(
+            f"behavior 'sweep' needs bounded actions; system {system.name!r} has none"
+        )
     return np.linspace(system.action_low, system.action_high, count)
 
 
-def behaviour_policy(setup: Setup, system: System, rng: np.random.Generator, kind: str | None = None) -> Policy:
-    """The behaviour of ``setup.behavior`` (or ``kind``): random | noisy-linear | energy | noisy-energy | zero.
+def behaviour_policy(
+    setup: Setup, system: System, rng: np.random.Generator, kind: str | None = None
+) -> Policy:
+    """
+    Return the behaviour of ``setup.behavior`` (or ``kind``).
+
+    Random | noisy-linear | energy | noisy-energy | zero.
 
     'random' is uniform in the action limits, or N(0, noise_std²) for unbounded (LQR) actions;
     'noisy-linear' is u = Kx + N(0, noise_std²) with K the row-major 'gain' (da, ds); 'energy' is
@@ -582,17 +761,26 @@ def behaviour_policy(setup: Setup, system: System, rng: np.random.Generator, kin
     if kind == 'random':
         return random_policy(system, rng, beh.noise_std)
     if kind == 'noisy-linear':
-        return noisy_linear_policy(system, np.asarray(beh.gain, dtype=np.float64), beh.noise_std, rng)
+        return noisy_linear_policy(
+            system, np.asarray(beh.gain, dtype=np.float64), beh.noise_std, rng
+        )
     if kind == 'energy':
         return system.swing_up_policy()
     if kind == 'noisy-energy':
         return noisy_expert_policy(system, system.swing_up_policy(), beh.noise_std, beh.slip, rng)
     if kind == 'mixed':
-        raise UsageError("behavior 'mixed' is a dataset of several behaviours' episodes, which poem generate makes; "
-                         'a behaviour node runs one behaviour (run one node per behaviour and record them all)')
+        raise UsageError(
+            "behavior 'mixed' is a dataset of several behaviours' episodes, which poem generate"
+            ' makes; a behaviour node runs one behaviour (run one node per behaviour and record'
+            ' them all)'
+        )
     if kind == 'zero':
         return zero_policy(system)
     if kind == 'sweep':
-        raise UsageError("behavior 'sweep' holds one action level per episode, which only the behaviour node "
-                         "can do (it sees episode starts); offline, poem generate --grid gives the same data")
-    raise UsageError(f"behavior.kind must be random, noisy-linear, energy, noisy-energy or zero, got {kind!r}")
+        raise UsageError(
+            "behavior 'sweep' holds one action level per episode, which only the behaviour node "
+            'can do (it sees episode starts); offline, poem generate --grid gives the same data'
+        )
+    raise UsageError(
+        f'behavior.kind must be random, noisy-linear, energy, noisy-energy or zero, got {kind!r}'
+    )

@@ -1,44 +1,57 @@
-"""Averager POEM's :class:`~poem_ros.learn.objective.Problem` (POEM.md §11): every choice a rule from the data.
+"""
+Averager POEM's :class:`~poem_ros.learn.objective.Problem` (POEM.md §11).
 
-k_g by held-out one-step error of f̂; K = min(averager.centres, distinct states / 2); h = averager.bandwidth × the
-median centre spacing; τ so that the median logged state leaks averager.unknown_leak to the unknown state; H so that
-one backup's extreme actions land about a centre spacing apart; the input guard where the data's action variety is
-low. Each choice is logged in one line with its reason and kept in summary.json. The actor starts from value
-iteration at the centres, distilled by regression; the one optimiser finishes it with the exact gradient.
+Every choice a rule from the data.
+
+k_g by held-out one-step error of f̂; K = min(averager.centres, distinct states / 2); h =
+averager.bandwidth × the median centre spacing; τ so that the median logged state leaks
+averager.unknown_leak to the unknown state; H so that one backup's extreme actions land about a
+centre spacing apart; the input guard where the data's action variety is low. Each choice is logged
+in one line with its reason and kept in summary.json. The actor starts from value iteration at the
+centres, distilled by regression; the one optimiser finishes it with the exact gradient.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, replace
+import time
 from typing import Any
 
 import numpy as np
-import torch
-
-from poem_ros.core.averager import (AveragerObjective, CentreBasis, action_box, action_reach, action_variety,
-                                    candidate_actions, choose_steps, choose_tau, distil, fit_centres, value_iteration)
+from poem_ros.core.averager import (action_box, action_reach, action_variety, AveragerObjective,
+                                    candidate_actions, CentreBasis, choose_steps, choose_tau,
+                                    distil, fit_centres, value_iteration)
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.local_dynamics import LocalDynamics, choose_components, fit_local_dynamics, spread_actions
+from poem_ros.core.local_dynamics import (choose_components, fit_local_dynamics, LocalDynamics,
+                                          spread_actions)
 from poem_ros.core.mixture import EMSettings
 from poem_ros.core.optimise import OptimiserSettings
 from poem_ros.core.poem import EnsembleObjective
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError
-from poem_ros.learn.objective import (Log, Problem, check_dims, initial_states, make_actor, no_log,
-                                      optimiser_settings, split_episodes, state_map_of)
+from poem_ros.learn.objective import (check_dims, initial_states, Log, make_actor, no_log,
+                                      optimiser_settings, Problem, split_episodes, state_map_of)
 from poem_ros.learn.seeds import Seeds
 from poem_ros.settings import Setup
+import torch
 
 __all__ = ['build_averager_problem', 'averager_dynamics', 'J_HAT_PESSIMISTIC']
 
-J_HAT_PESSIMISTIC = ('a pessimistic score, not a value: states far from every logged state count as the unknown '
-                     'state, which pays the worst logged reward forever')
+J_HAT_PESSIMISTIC = (
+    'a pessimistic score, not a value: states far from every logged state count as the unknown '
+    'state, which pays the worst logged reward forever'
+)
 """What averager POEM's Ĵ is, wherever it is shown (POEM.md §11, failure 4)."""
 
 
-def _choice_split(data: Transitions, fraction: float, seed: int) -> tuple[Transitions, Transitions]:
-    """Train/held-out split for choosing k_g: by whole episodes, or by transitions when there is one episode."""
+def _choice_split(
+    data: Transitions, fraction: float, seed: int
+) -> tuple[Transitions, Transitions]:
+    """
+    Train/held-out split for choosing k_g.
+
+    By whole episodes, or by transitions when there is one episode.
+    """
     train, held = split_episodes(data, fraction, seed)
     if held is not None:
         return train, held
@@ -46,9 +59,14 @@ def _choice_split(data: Transitions, fraction: float, seed: int) -> tuple[Transi
     return data.subset(~held_rows), data.subset(held_rows)
 
 
-def averager_dynamics(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> tuple[LocalDynamics,
-                                                                                             dict[str, Any]]:
-    """f̂ of averager POEM, k_g chosen from averager.components by held-out one-step error; what was chosen, why."""
+def averager_dynamics(
+    setup: Setup, data: Transitions, seed: int, log: Log = no_log
+) -> tuple[LocalDynamics, dict[str, Any]]:
+    """
+    f̂ of averager POEM, k_g chosen from averager.components by held-out one-step error.
+
+    What was chosen, why.
+    """
     system, sm, ms, av = make_system(setup), state_map_of(setup), setup.mixture, setup.averager
     em = EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, Seeds(seed).mixture(),
                     shard_rows=ms.shard_rows or None, engine=ms.engine, workers=ms.workers)
@@ -64,7 +82,11 @@ def averager_dynamics(setup: Setup, data: Transitions, seed: int, log: Log = no_
         k_g, why = candidates[0], 'averager.components names one k'
     log(f'averager: k_g {k_g} — {why}')
     dynamics = fit_local_dynamics(data, sm, k_g, low, high, em)
-    return dynamics, {'value': k_g, 'why': why, 'heldout_error': {str(k): e for k, e in errors.items()}}
+    return dynamics, {
+        'value': k_g,
+        'why': why,
+        'heldout_error': {str(k): e for k, e in errors.items()},
+    }
 
 
 @dataclass
@@ -82,20 +104,27 @@ def _state_basis(setup: Setup, z: np.ndarray, seed: int, log: Log) -> _Basis:
     av = setup.averager
     count = min(av.centres, len(np.unique(z, axis=0)) // 2)
     if count < 2:
-        raise DataError(f'{len(z)} transitions hold too few distinct states for a centre basis (need 4)')
+        raise DataError(
+            f'{len(z)} transitions hold too few distinct states for a centre basis (need 4)'
+        )
     centres, h, spacing = fit_centres(z, count, Seeds(seed).support(), av.bandwidth)
     log(f'averager: K {count} centres (min(averager.centres {av.centres}, distinct states / 2)), '
         f'h {h:.4g} ({av.bandwidth} × median centre spacing {spacing:.4g})')
     basis = CentreBasis(torch.as_tensor(centres), h, av.neighbours, 0.0)
     if av.tau == 'auto':
         basis.tau = choose_tau(z, basis, av.unknown_leak)
-        tau_why = f'the median logged state leaks {av.unknown_leak:g} of its weight to the unknown state'
+        tau_why = (
+            f'the median logged state leaks {av.unknown_leak:g} of its weight to the unknown state'
+        )
     else:
         basis.tau, tau_why = float(av.tau), 'averager.tau'
     log(f'averager: τ {basis.tau:.3g} — {tau_why}')
-    chosen = {'K': {'value': count, 'why': f'min(averager.centres {av.centres}, distinct states / 2)'},
-              'h': {'value': h, 'why': f'{av.bandwidth} × median centre spacing {spacing:.6g}'},
-              'tau': {'value': basis.tau, 'why': tau_why}, 'neighbours': basis.neighbours}
+    chosen = {
+        'K': {'value': count, 'why': f'min(averager.centres {av.centres}, distinct states / 2)'},
+        'h': {'value': h, 'why': f'{av.bandwidth} × median centre spacing {spacing:.6g}'},
+        'tau': {'value': basis.tau, 'why': tau_why},
+        'neighbours': basis.neighbours,
+    }
     return _Basis(basis, centres, spacing, chosen)
 
 
@@ -106,18 +135,32 @@ def _backup_steps(setup: Setup, dynamics: LocalDynamics, states: np.ndarray, spa
     if av.steps == 'auto':
         reach = action_reach(dynamics, states, *box)
         steps = choose_steps(spacing, reach, av.max_steps, av.reach_spacings)
-        why = (f'⌈{av.reach_spacings:g} × centre spacing {spacing:.4g} / one-step action reach {reach:.4g}⌉, '
-               f'in 1 … {av.max_steps}')
+        why = (
+            f'⌈{av.reach_spacings:g} × centre spacing {spacing:.4g} / one-step action reach'
+            f' {reach:.4g}⌉, in 1 … {av.max_steps}'
+        )
     else:
         steps, why = int(av.steps), 'averager.steps'
     log(f'averager: H {steps} — {why}')
     return steps, {'value': steps, 'why': why}
 
 
-def _input_guard(setup: Setup, data: Transitions, dynamics: LocalDynamics, z: np.ndarray, count: int,
-                 box: tuple[np.ndarray, np.ndarray], seed: int, log: Log) -> tuple[CentreBasis | None, dict[str, Any]]:
-    """The input guard's basis over logged (z(φ(s)), z(a)) where averager.input_guard (auto: low action variety) asks
-    for one (discrete actions spread over their bins; h and τ by the state basis's rules, τ with input_leak)."""
+def _input_guard(
+    setup: Setup,
+    data: Transitions,
+    dynamics: LocalDynamics,
+    z: np.ndarray,
+    count: int,
+    box: tuple[np.ndarray, np.ndarray],
+    seed: int,
+    log: Log,
+) -> tuple[CentreBasis | None, dict[str, Any]]:
+    """
+    Return the input guard's basis over logged (z(φ(s)), z(a)), or None.
+
+    There is one where averager.input_guard (auto: low action variety) asks for one: discrete
+    actions spread over their bins; h and τ by the state basis's rules, τ with input_leak.
+    """
     av = setup.averager
     variety = action_variety(z, data.actions, *box, Seeds(seed).support())
     on = av.input_guard == 'always' or (av.input_guard == 'auto' and variety < av.variety_floor)
@@ -127,64 +170,116 @@ def _input_guard(setup: Setup, data: Transitions, dynamics: LocalDynamics, z: np
         log(f'averager: input guard off — {why}')
         return None, {'value': False, 'why': why, 'action_variety': variety}
     system = make_system(setup)
-    actions = torch.as_tensor(spread_actions(data, system.action_low, system.action_high, Seeds(seed).mixture()))
+    actions = torch.as_tensor(
+        spread_actions(data, system.action_low, system.action_high, Seeds(seed).mixture())
+    )
     with torch.no_grad():
         x = torch.cat([torch.as_tensor(z), dynamics.action_scale(actions)], dim=1).numpy()
     centres, h, spacing = fit_centres(x, count, Seeds(seed).support() + 1, av.bandwidth)
     basis = CentreBasis(torch.as_tensor(centres), h, av.neighbours, 0.0)
     basis.tau = choose_tau(x, basis, av.input_leak)
-    why += (f'; {count} centres of the logged (s, a), h {h:.4g} ({av.bandwidth} × spacing {spacing:.4g}), '
-            f'τ {basis.tau:.3g} (the median logged input leaks {av.input_leak:g})')
+    why += (
+        f'; {count} centres of the logged (s, a), h {h:.4g} ({av.bandwidth} × spacing'
+        f' {spacing:.4g}), τ {basis.tau:.3g} (the median logged input leaks {av.input_leak:g})'
+    )
     log(f'averager: input guard on — {why}')
     return basis, {'value': True, 'why': why, 'action_variety': variety, 'h': h, 'tau': basis.tau}
 
 
-def _initialise(setup: Setup, member: AveragerObjective, actor: torch.nn.Module, data: Transitions, z: np.ndarray,
-                box: tuple[np.ndarray, np.ndarray], seed: int, log: Log) -> dict[str, Any]:
-    """Value iteration at the centres over candidate actions (``z``: the logged states in the basis's coordinates),
-    its greedy actions distilled into the actor."""
+def _initialise(
+    setup: Setup,
+    member: AveragerObjective,
+    actor: torch.nn.Module,
+    data: Transitions,
+    z: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray],
+    seed: int,
+    log: Log,
+) -> dict[str, Any]:
+    """
+    Run value iteration at the centres and distil its greedy actions into the actor.
+
+    Over candidate actions; ``z`` are the logged states in the basis's coordinates.
+    """
     av = setup.averager
     if av.distil_steps == 0:
         return {'distil_steps': 0}
-    cands = candidate_actions(member.basis.centres.numpy(), z, data.actions, *box, av.action_levels,
-                              Seeds(seed).policies())
+    cands = candidate_actions(
+        member.basis.centres.numpy(),
+        z,
+        data.actions,
+        *box,
+        av.action_levels,
+        Seeds(seed).policies(),
+    )
     greedy, v_star, sweeps = value_iteration(member, cands)
     mse = distil(actor, member.centres_raw, torch.as_tensor(greedy), av.distil_steps, av.distil_lr,
                  Seeds(seed).actor())
-    log(f'averager: value iteration at the centres over {cands.shape[1]} candidate actions ({sweeps} sweeps), '
-        f'distilled into the actor in {av.distil_steps} steps (mse {mse:.4g})')
-    return {'distil_steps': av.distil_steps, 'value_iteration_sweeps': sweeps, 'candidate_actions': int(cands.shape[1]),
-            'distil_mse': mse,
-            'value_iteration_j': float(member.e0.numpy() @ v_star) + member.e0_unknown * member.v_unknown}
+    log(
+        f'averager: value iteration at the centres over {cands.shape[1]} candidate actions'
+        f' ({sweeps} sweeps), distilled into the actor in {av.distil_steps} steps (mse {mse:.4g})'
+    )
+    return {
+        'distil_steps': av.distil_steps,
+        'value_iteration_sweeps': sweeps,
+        'candidate_actions': int(cands.shape[1]),
+        'distil_mse': mse,
+        'value_iteration_j': (
+            float(member.e0.numpy() @ v_star) + member.e0_unknown * member.v_unknown
+        ),
+    }
 
 
-def _finish(setup: Setup, data: Transitions, seed: int, guarded: bool, log: Log) -> tuple[OptimiserSettings,
-                                                                                         dict[str, Any]]:
-    """The optimiser's settings: optimizer.iterations of the exact gradient, or none where averager.finish says
-    (auto: none where the input guard is on)."""
+def _finish(
+    setup: Setup, data: Transitions, seed: int, guarded: bool, log: Log
+) -> tuple[OptimiserSettings, dict[str, Any]]:
+    """
+    Return the optimiser's settings.
+
+    optimizer.iterations of the exact gradient, or none where averager.finish says (auto: none
+    where the input guard is on).
+    """
     settings, mode = optimiser_settings(setup, data, seed), setup.averager.finish
     skip = mode == 'never' or (mode == 'auto' and guarded)
-    why = f'averager.finish {mode}' + (' and the input guard is on' if mode == 'auto' and guarded else '')
+    why = f'averager.finish {mode}' + (
+        ' and the input guard is on' if mode == 'auto' and guarded else ''
+    )
     if skip:
         settings = replace(settings, iterations=0)
-    log(f"averager: {'no exact-gradient finish' if skip else f'{settings.iterations} exact-gradient iterations'} — "
-        f'{why}')
+    finish = f'{settings.iterations} exact-gradient iterations'
+    if skip:
+        finish = 'no exact-gradient finish'
+    log(f'averager: {finish} — {why}')
     return settings, {'iterations': settings.iterations, 'why': why}
 
 
-def _files(dynamics: LocalDynamics, state: _Basis, centres_raw: torch.Tensor) -> dict[str, dict[str, np.ndarray]]:
+def _files(
+    dynamics: LocalDynamics, state: _Basis, centres_raw: torch.Tensor
+) -> dict[str, dict[str, np.ndarray]]:
     """averager.npz: the dynamics mixture, its scales and the centres."""
-    return {'averager.npz': {**dynamics.gmr.mixture.to_numpy(), 'centres': state.centres,
-                             'centres_raw': centres_raw.numpy(), 'state_mean': dynamics.state_scale.mean.numpy(),
-                             'state_std': dynamics.state_scale.std.numpy(),
-                             'action_mean': dynamics.action_scale.mean.numpy(),
-                             'action_std': dynamics.action_scale.std.numpy(),
-                             'reward_scale': np.asarray([dynamics.reward_mean, dynamics.reward_std])}}
+    return {
+        'averager.npz': {
+            **dynamics.gmr.mixture.to_numpy(),
+            'centres': state.centres,
+            'centres_raw': centres_raw.numpy(),
+            'state_mean': dynamics.state_scale.mean.numpy(),
+            'state_std': dynamics.state_scale.std.numpy(),
+            'action_mean': dynamics.action_scale.mean.numpy(),
+            'action_std': dynamics.action_scale.std.numpy(),
+            'reward_scale': np.asarray([dynamics.reward_mean, dynamics.reward_std]),
+        }
+    }
 
 
-def build_averager_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:
-    """Averager POEM (POEM.md §11): f̂ by local linear experts, a k-means centre basis with the unknown state, H
-    steps a backup; the actor starts from value iteration at the centres distilled by regression."""
+def build_averager_problem(
+    setup: Setup, data: Transitions, seed: int, log: Log = no_log
+) -> Problem:
+    """
+    Averager POEM (POEM.md §11).
+
+    f̂ by local linear experts, a k-means centre basis with the unknown state, H steps a backup;
+    the actor starts from value iteration at the centres distilled by regression.
+    """
     system = make_system(setup)
     check_dims(system, data)
     sm = state_map_of(setup)
@@ -199,19 +294,63 @@ def build_averager_problem(setup: Setup, data: Transitions, seed: int, log: Log 
     inputs, guard_choice = _input_guard(setup, data, dynamics, z, state.basis.k, box, seed, log)
     centres_raw = dynamics.raw(torch.as_tensor(state.centres))
     v_unknown = float(data.rewards.min()) / (1.0 - setup.gamma)
-    member = AveragerObjective(dynamics, state.basis, centres_raw, torch.as_tensor(s0), setup.gamma, steps,
-                               v_unknown, inputs)
+    member = AveragerObjective(
+        dynamics,
+        state.basis,
+        centres_raw,
+        torch.as_tensor(s0),
+        setup.gamma,
+        steps,
+        v_unknown,
+        inputs,
+    )
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
     init = _initialise(setup, member, actor, data, z, box, seed, log)
     fit_seconds = time.perf_counter() - t0
     settings, finish_choice = _finish(setup, data, seed, inputs is not None, log)
-    chosen = {'k_g': k_choice, **state.chosen, 'H': steps_choice, 'v_unknown': v_unknown, 'input_guard': guard_choice,
-              'initialisation': init, 'finish': finish_choice}
-    summary = {'components': dynamics.k, 'bic': {}, 'ensemble': 1, 'integral': f'averager (H {steps})',
-               'mixture_converged': bool(dynamics.gmr.mixture.converged),
-               'em_iterations': len(dynamics.gmr.mixture.history), 'averager': chosen, 'j_hat_is': J_HAT_PESSIMISTIC}
-    used = {'transitions': len(data), 'train_transitions': len(data), 'held_out_transitions': 0,
-            'initial_states': len(s0), 'support_states': state.basis.k, 'ensemble': 1, 'pessimism': 0.0,
-            'density_weight': 0.0, 'method': setup.method}
-    return Problem(setup, system, s0, EnsembleObjective([member]), None, actor, spec, sm, scale, settings, fit_seconds,
-                   _files(dynamics, state, centres_raw), summary, used)
+    chosen = {
+        'k_g': k_choice,
+        **state.chosen,
+        'H': steps_choice,
+        'v_unknown': v_unknown,
+        'input_guard': guard_choice,
+        'initialisation': init,
+        'finish': finish_choice,
+    }
+    summary = {
+        'components': dynamics.k,
+        'bic': {},
+        'ensemble': 1,
+        'integral': f'averager (H {steps})',
+        'mixture_converged': bool(dynamics.gmr.mixture.converged),
+        'em_iterations': len(dynamics.gmr.mixture.history),
+        'averager': chosen,
+        'j_hat_is': J_HAT_PESSIMISTIC,
+    }
+    used = {
+        'transitions': len(data),
+        'train_transitions': len(data),
+        'held_out_transitions': 0,
+        'initial_states': len(s0),
+        'support_states': state.basis.k,
+        'ensemble': 1,
+        'pessimism': 0.0,
+        'density_weight': 0.0,
+        'method': setup.method,
+    }
+    return Problem(
+        setup,
+        system,
+        s0,
+        EnsembleObjective([member]),
+        None,
+        actor,
+        spec,
+        sm,
+        scale,
+        settings,
+        fit_seconds,
+        _files(dynamics, state, centres_raw),
+        summary,
+        used,
+    )

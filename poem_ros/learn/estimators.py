@@ -1,25 +1,24 @@
-"""The estimators behind `poem fit` (the config's ``method``), one registry for all of them.
+"""
+The estimators behind `poem fit` (the config's ``method``), one registry for all of them.
 
-A model estimator (poem, semi, nopg) builds a :class:`~poem_ros.learn.objective.Problem` and ascends it with
-the one optimiser; an offline-RL estimator (d3rlpy's td3bc, iql, cql, bc) trains d3rlpy's algorithm on the same
-transitions. Both fill the same ``RUN.partial`` directory (``learn/run.py`` makes it and renames it) and return
-what summary.json says of the fit.
+A model estimator (poem, semi, nopg) builds a :class:`~poem_ros.learn.objective.Problem` and
+ascends it with the one optimiser; an offline-RL estimator (d3rlpy's td3bc, iql, cql, bc) trains
+d3rlpy's algorithm on the same transitions. Both fill the same ``RUN.partial`` directory
+(``learn/run.py`` makes it and renames it) and return what summary.json says of the fit.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import resource
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
+import hashlib
+import json
 from pathlib import Path
+import resource
+import time
 from typing import Any
 
 import numpy as np
-import torch
-
 from poem_ros.atomic import atomic_path, atomic_write_text
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.optimise import optimise
@@ -27,17 +26,32 @@ from poem_ros.core.policies import actor_from_blob, export_actor, save_state
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError, RunError, UsageError
 from poem_ros.learn import objective as obj
-from poem_ros.learn.events import EventLog
 from poem_ros.learn.averager import build_averager_problem
-from poem_ros.settings import METHODS, Setup, dump_config
+from poem_ros.learn.events import EventLog
+from poem_ros.settings import dump_config, METHODS, Setup
+import torch
 
-__all__ = ['Estimator', 'ModelEstimator', 'OfflineEstimator', 'Hooks', 'register', 'estimator', 'rebuild_actor',
-           'REGISTRY', 'fit_identity', 'j_hat_label']
+__all__ = [
+    'Estimator',
+    'ModelEstimator',
+    'OfflineEstimator',
+    'Hooks',
+    'register',
+    'estimator',
+    'rebuild_actor',
+    'REGISTRY',
+    'fit_identity',
+    'j_hat_label',
+]
 
 
 @dataclass(frozen=True)
 class Hooks:
-    """How a fit talks to its caller: log lines, one call per metrics row, and a stop request it polls."""
+    """
+    How a fit talks to its caller.
+
+    Log lines, one call per metrics row, and a stop request it polls.
+    """
 
     log: Callable[[str], None] = obj.no_log
     on_iteration: Callable[[dict[str, Any]], None] | None = None
@@ -52,16 +66,22 @@ class Estimator:
     """One value of ``method``: builds its objective (if it has one) and fills a run directory."""
 
     name: str
-    help: str
+    summary: str
     pessimistic: bool = False
     """Whether its Ĵ is a pessimistic score rather than a value estimate."""
 
-    def build(self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log) -> obj.Problem:
-        """The objective this estimator ascends."""
-        raise UsageError(f'method {self.name!r} learns without a model objective (d3rlpy trains its own critic); '
-                         'poem gradcheck, poem value and poem bench need poem, semi or nopg')
+    def build(
+        self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log
+    ) -> obj.Problem:
+        """Return the objective this estimator ascends."""
+        raise UsageError(
+            f'method {self.name!r} learns without a model objective (d3rlpy trains its own'
+            ' critic); poem gradcheck, poem value and poem bench need poem, semi or nopg'
+        )
 
-    def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
+    def fit(
+        self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks
+    ) -> dict[str, Any]:
         """Fill ``partial`` with the run's files; the summary of the fit."""
         raise NotImplementedError
 
@@ -76,25 +96,39 @@ def register(est: Estimator) -> Estimator:
 
 
 def estimator(name: str) -> Estimator:
-    """The registered estimator of a method."""
+    """Return the registered estimator of a method."""
     if name not in REGISTRY:
         raise UsageError(f"method must be one of {', '.join(METHODS)}, got {name!r}")
     return REGISTRY[name]
 
 
 def fit_identity(setup: Setup, data: Transitions, seed: int) -> str:
-    """SHA-256 of what decides a fit: the resolved config (method included), the transitions and the seed."""
+    """
+    SHA-256 of what decides a fit.
+
+    The resolved config (method included), the transitions and the seed.
+    """
     digest = hashlib.sha256(dump_config(setup).encode())
-    for array in (data.states, data.actions, data.rewards, data.next_states, data.terminated, data.truncated,
-                  data.episodes):
+    for array in (
+        data.states,
+        data.actions,
+        data.rewards,
+        data.next_states,
+        data.terminated,
+        data.truncated,
+        data.episodes,
+    ):
         digest.update(np.ascontiguousarray(array).tobytes())
     digest.update(str(seed).encode())
     return digest.hexdigest()
 
 
 def _streamer(metrics: Any, hooks: Hooks, events: EventLog) -> Callable[[dict[str, Any]], None]:
-    """A callback that appends each metrics row to the open metrics.jsonl and the event files at once, then passes it
-    on."""
+    """
+    Return a callback that writes each metrics row, then passes it on.
+
+    It appends the row to the open metrics.jsonl and the event files at once.
+    """
     def record(row: dict[str, Any]) -> None:
         metrics.write(json.dumps(row, default=float) + '\n')
         metrics.flush()
@@ -111,22 +145,27 @@ def _peak_rss_mb() -> float:
 
 @dataclass(frozen=True)
 class ModelEstimator(Estimator):
-    """An estimator with a model objective, ascended by :func:`~poem_ros.core.optimise.optimise`.
+    """
+    An estimator with a model objective, ascended by :func:`~poem_ros.core.optimise.optimise`.
 
-    metrics.jsonl is streamed while optimising and rewritten whole at the end, so a resumed fit ends with every
-    iteration once.
+    metrics.jsonl is streamed while optimising and rewritten whole at the end, so a resumed fit
+    ends with every iteration once.
     """
 
     name: str
-    help: str
+    summary: str
     builder: Callable[..., obj.Problem]
     pessimistic: bool = False
 
-    def build(self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log) -> obj.Problem:
-        """The estimator's Problem."""
+    def build(
+        self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log
+    ) -> obj.Problem:
+        """Return the estimator's Problem."""
         return self.builder(setup, data, seed, log)
 
-    def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
+    def fit(
+        self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks
+    ) -> dict[str, Any]:
         """Build, optimise, and write config, model, metrics and the actor into ``partial``."""
         partial.mkdir(parents=True, exist_ok=True)
         problem = self.build(setup, data, seed, hooks.log)
@@ -141,9 +180,16 @@ class ModelEstimator(Estimator):
                 events.series('em/log_likelihood', arrays['log_likelihood_history'])
         with open(partial / 'metrics.jsonl', 'w') as metrics:
             try:
-                result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout,
-                                  partial / 'checkpoint.pt', _streamer(metrics, hooks, events), hooks.should_stop,
-                                  fit_identity(setup, data, seed))
+                result = optimise(
+                    problem.actor,
+                    problem.objective,
+                    problem.settings,
+                    problem.holdout,
+                    partial / 'checkpoint.pt',
+                    _streamer(metrics, hooks, events),
+                    hooks.should_stop,
+                    fit_identity(setup, data, seed),
+                )
             finally:
                 events.close()
         if hooks.stopped():
@@ -153,16 +199,28 @@ class ModelEstimator(Estimator):
                           ''.join(json.dumps(row, default=float) + '\n' for row in result.history))
         problem.actor.load_state_dict(result.best_state)
         j_final = problem.objective.evaluate(problem.actor)[0]
-        save_state(problem.actor, problem.spec, problem.state_map, problem.input_scale, partial / 'actor.state.pt')
+        save_state(
+            problem.actor,
+            problem.spec,
+            problem.state_map,
+            problem.input_scale,
+            partial / 'actor.state.pt',
+        )
         export_actor(problem.actor, problem.spec['state_dim'], partial / 'actor.pt2')
         summary = {
-            **problem.model_summary, 'gamma': setup.gamma,
-            'mixture_seconds': problem.fit_seconds, 'optimise_seconds': opt_seconds,
+            **problem.model_summary,
+            'gamma': setup.gamma,
+            'mixture_seconds': problem.fit_seconds,
+            'optimise_seconds': opt_seconds,
             'seconds_per_iteration': opt_seconds / max(1, len(result.history)),
-            'iterations': len(result.history), 'rejected_steps': result.rejected_steps,
-            'selected_iteration': result.best_iteration, 'selection_score': result.best_score,
+            'iterations': len(result.history),
+            'rejected_steps': result.rejected_steps,
+            'selected_iteration': result.best_iteration,
+            'selection_score': result.best_score,
             'selected_by': 'holdout' if problem.holdout is not None else 'last',
-            'j_hat': j_final, 'j_hat_last_iterate': result.final_j_hat, 'objective': problem.data_used,
+            'j_hat': j_final,
+            'j_hat_last_iterate': result.final_j_hat,
+            'objective': problem.data_used,
             'peak_rss_mb': _peak_rss_mb(),
         }
         if problem.spec['kind'] == 'linear':
@@ -172,13 +230,19 @@ class ModelEstimator(Estimator):
 
 @dataclass(frozen=True)
 class OfflineEstimator(Estimator):
-    """A d3rlpy algorithm with its defaults for baselines.steps gradient steps (d3rlpy.d3 in place of the model;
-    Ĵ does not exist). d3rlpy cannot resume, so an unfinished partial run is trained afresh, its files overwritten."""
+    """
+    Train a d3rlpy algorithm with its defaults for baselines.steps gradient steps.
+
+    d3rlpy.d3 in place of the model; Ĵ does not exist. d3rlpy cannot resume, so an unfinished
+    partial run is trained afresh, its files overwritten.
+    """
 
     name: str
-    help: str
+    summary: str
 
-    def fit(self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks) -> dict[str, Any]:
+    def fit(
+        self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks
+    ) -> dict[str, Any]:
         """Train and write config, d3rlpy.d3, metrics and the greedy actor into ``partial``."""
         from poem_ros.baselines import offline_rl as orl
         d3rlpy = orl.require_d3rlpy()
@@ -188,8 +252,11 @@ class OfflineEstimator(Estimator):
         sm = obj.state_map_of(setup)
         base = setup.baselines
         low, high = orl.action_box(data, system.action_low, system.action_high)
-        hooks.log(f'{self.name}: d3rlpy {d3rlpy.__version__} defaults, {base.steps} gradient steps on '
-                  f'{len(data)} transitions, actions scaled from {low.tolist()} … {high.tolist()} to [-1, 1]')
+        hooks.log(
+            f'{self.name}: d3rlpy {d3rlpy.__version__} defaults, {base.steps} gradient steps on'
+            f' {len(data)} transitions, actions scaled from {low.tolist()} … {high.tolist()} to'
+            ' [-1, 1]'
+        )
         partial.mkdir(parents=True, exist_ok=True)
         atomic_write_text(partial / 'config.yaml', dump_config(setup))
         d3rlpy.seed(seed)
@@ -199,8 +266,14 @@ class OfflineEstimator(Estimator):
         with open(partial / 'metrics.jsonl', 'w') as metrics:
             t0 = time.perf_counter()
             try:
-                history = orl.train(algo, dataset, base.steps, base.steps_per_epoch, _streamer(metrics, hooks, events),
-                                    hooks.should_stop)
+                history = orl.train(
+                    algo,
+                    dataset,
+                    base.steps,
+                    base.steps_per_epoch,
+                    _streamer(metrics, hooks, events),
+                    hooks.should_stop,
+                )
             finally:
                 events.close()
             seconds = time.perf_counter() - t0
@@ -212,40 +285,78 @@ class OfflineEstimator(Estimator):
         export_actor(actor, data.state_dim, partial / 'actor.pt2')
         steps = history[-1]['iteration'] if history else 0
         return {
-            'd3rlpy_episodes': rows.episodes, 'components': orl.parameter_count(algo), 'd3rlpy': d3rlpy.__version__,
-            'algorithm_config': json.loads(algo.config.serialize()), 'gamma': algo.config.gamma,
-            'mixture_seconds': 0.0, 'optimise_seconds': seconds, 'seconds_per_iteration': seconds / max(1, steps),
-            'iterations': steps, 'selected_iteration': steps, 'selected_by': 'last', 'j_hat': None,
+            'd3rlpy_episodes': rows.episodes,
+            'components': orl.parameter_count(algo),
+            'd3rlpy': d3rlpy.__version__,
+            'algorithm_config': json.loads(algo.config.serialize()),
+            'gamma': algo.config.gamma,
+            'mixture_seconds': 0.0,
+            'optimise_seconds': seconds,
+            'seconds_per_iteration': seconds / max(1, steps),
+            'iterations': steps,
+            'selected_iteration': steps,
+            'selected_by': 'last',
+            'j_hat': None,
             'peak_rss_mb': _peak_rss_mb(),
         }
 
 
 register(ModelEstimator('poem', "POEM's mixture and the exact gradient of its closed-form Ĵ",
                         obj.build_mixture_problem))
-register(ModelEstimator('semi', "POEM's mixture critic, ascended by the semi-gradient of OffPAC/DPG",
-                        lambda setup, data, seed, log: obj.build_mixture_problem(setup, data, seed, log, semi=True)))
-register(ModelEstimator('averager', 'averager POEM: local linear dynamics, a state-centre value basis with the '
-                        'unknown state, value iteration then the exact gradient (POEM.md §11)',
-                        build_averager_problem, pessimistic=True))
+register(
+    ModelEstimator(
+        'semi',
+        "POEM's mixture critic, ascended by the semi-gradient of OffPAC/DPG",
+        lambda setup, data, seed, log: obj.build_mixture_problem(
+            setup, data, seed, log, semi=True
+        ),
+    )
+)
+register(
+    ModelEstimator(
+        'averager',
+        'averager POEM: local linear dynamics, a state-centre value basis with the '
+        'unknown state, value iteration then the exact gradient (POEM.md §11)',
+        build_averager_problem,
+        pessimistic=True,
+    )
+)
 register(ModelEstimator('nopg', "NOPG's n × n kernel model", obj.build_kernel_problem))
-for _name, _help in (('td3bc', "d3rlpy's TD3+BC"), ('iql', "d3rlpy's IQL"), ('cql', "d3rlpy's CQL (continuous)"),
-                     ('bc', "d3rlpy's behaviour cloning")):
+for _name, _help in (
+    ('td3bc', "d3rlpy's TD3+BC"),
+    ('iql', "d3rlpy's IQL"),
+    ('cql', "d3rlpy's CQL (continuous)"),
+    ('bc', "d3rlpy's behaviour cloning"),
+):
     register(OfflineEstimator(_name, _help))
 
 
 def j_hat_label(method: str) -> str:
-    """How progress bars, logs and topics name a method's Ĵ: averager POEM's is a pessimistic score, not a value."""
+    """
+    How progress bars, logs and topics name a method's Ĵ.
+
+    Averager POEM's is a pessimistic score, not a value.
+    """
     return 'Ĵ (pessimistic score)' if estimator(method).pessimistic else 'Ĵ'
 
 
 def rebuild_actor(path: Path) -> torch.nn.Module:
-    """The actor a run's ``actor.state.pt`` describes, loaded weights-only (tensors and JSON: nothing in the file can
-    run) after checking it against the SHA-256 its run's summary.json lists: POEM's and NOPG's actors by
-    :func:`~poem_ros.core.policies.actor_from_blob`, a d3rlpy baseline's greedy policy rebuilt by d3rlpy from its
-    method and sizes. No actor is ever loaded from ``actor.pt2`` (torch.export unpickles parts of it)."""
+    """
+    Return the actor a run's ``actor.state.pt`` describes.
+
+    Loaded weights-only (tensors and JSON: nothing in the file can run) after checking it against
+    the SHA-256 its run's summary.json lists: POEM's and NOPG's actors by
+    :func:`~poem_ros.core.policies.actor_from_blob`, a d3rlpy baseline's greedy policy rebuilt by
+    d3rlpy from its method and sizes. No actor is ever loaded from ``actor.pt2`` (torch.export
+    unpickles parts of it).
+    """
     path = Path(path)
     summary = path.parent / 'summary.json'
-    listed = json.loads(summary.read_text()).get('files', {}).get(path.name) if summary.is_file() else None
+    listed = (
+        json.loads(summary.read_text()).get('files', {}).get(path.name)
+        if summary.is_file()
+        else None
+    )
     if listed is not None and listed != hashlib.sha256(path.read_bytes()).hexdigest():
         raise RunError(f'{path} does not match the SHA-256 its summary.json lists: refused')
     blob = torch.load(str(path), weights_only=True)

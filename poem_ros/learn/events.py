@@ -1,8 +1,12 @@
-"""TensorBoard event files of a fit, beside metrics.jsonl: ``tensorboard --logdir runs/`` shows every run.
+"""
+TensorBoard event files of a fit, beside metrics.jsonl.
 
-Each metrics row becomes scalars at its iteration (``fit/j_hat``, ``fit/grad_norm``, ``fit/j_holdout``, ``fit/lr``,
-``fit/seconds_per_iteration``; a baseline's rows likewise), written as the fit goes so learning can be watched, and
-the mixture's EM log-likelihood per EM iteration (``em/log_likelihood``) once it is fitted.
+``tensorboard --logdir runs/`` shows every run.
+
+Each metrics row becomes scalars at its iteration (``fit/j_hat``, ``fit/grad_norm``,
+``fit/j_holdout``, ``fit/lr``, ``fit/seconds_per_iteration``; a baseline's rows likewise), written
+as the fit goes so learning can be watched, and the mixture's EM log-likelihood per EM iteration
+(``em/log_likelihood``) once it is fitted.
 """
 
 from __future__ import annotations
@@ -24,11 +28,19 @@ class EventLog:
         self._last: tuple[int, float] | None = None
 
     def row(self, row: dict[str, Any]) -> None:
-        """A metrics row as scalars at its iteration; the seconds between rows as seconds per iteration."""
+        """
+        Write a metrics row as scalars at its iteration.
+
+        The seconds between rows become seconds per iteration.
+        """
         step = int(row['iteration'])
         for key, value in row.items():
-            if key != 'iteration' and isinstance(value, (int, float)) and not isinstance(value, bool) \
-                    and math.isfinite(value):
+            if (
+                key != 'iteration'
+                and isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+            ):
                 self._writer.add_scalar(f'fit/{key}', float(value), step)
         if 'seconds' in row:
             if self._last is not None and step > self._last[0]:
@@ -37,7 +49,11 @@ class EventLog:
             self._last = (step, float(row['seconds']))
 
     def series(self, tag: str, values: Any) -> None:
-        """A sequence as scalars at steps 0, 1, … (EM's log-likelihood per EM iteration)."""
+        """
+        Write a sequence as scalars at steps 0, 1, ….
+
+        EM's log-likelihood per EM iteration.
+        """
         for step, value in enumerate(values):
             self._writer.add_scalar(tag, float(value), step)
 

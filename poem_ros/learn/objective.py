@@ -1,55 +1,72 @@
-"""The one objective `poem fit` ascends, built once for fit, gradcheck, value and bench alike.
+"""
+The one objective `poem fit` ascends, built once for fit, gradcheck, value and bench alike.
 
 :func:`build_objective` turns a :class:`~poem_ros.settings.Setup`, transitions and a seed into a
-:class:`Problem`: the model(s) fitted on the training split, the pessimistic ensemble objective with its
-density penalty, the held-out objective, µ0, the support states and an initial actor. The checks judge this
-very object, so they measure what the fit optimises. The true system is never consulted here.
+:class:`Problem`: the model(s) fitted on the training split, the pessimistic ensemble objective
+with its density penalty, the held-out objective, µ0, the support states and an initial actor. The
+checks judge this very object, so they measure what the fit optimises. The true system is never
+consulted here.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+import time
 from typing import Any
 
 import numpy as np
-import torch
-from torch import nn
-
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.guards import DensityPenalty, density_floor
-from poem_ros.core.model import PoemModel, fit_model
-from poem_ros.core.nopg import KernelObjective, fit_kernel_model
+from poem_ros.core.guards import density_floor, DensityPenalty
+from poem_ros.core.model import fit_model, PoemModel
+from poem_ros.core.nopg import fit_kernel_model, KernelObjective
 from poem_ros.core.optimise import OptimiserSettings
 from poem_ros.core.poem import EnsembleObjective, Objective, SemiGradientObjective
 from poem_ros.core.policies import build_actor
-from poem_ros.core.representation import StateMap, Standardizer
+from poem_ros.core.representation import Standardizer, StateMap
 from poem_ros.core.transition import make_integral
-from poem_ros.envs.systems import System, make_system
+from poem_ros.envs.systems import make_system, System
 from poem_ros.errors import DataError
 from poem_ros.learn.seeds import Seeds
 from poem_ros.settings import Setup
+import torch
+from torch import nn
 
-__all__ = ['Problem', 'build_objective', 'state_map_of', 'build_mixture_problem', 'build_kernel_problem',
-           'fit_ensemble',
-           'initial_states', 'make_actor', 'actor_spec', 'member_objective', 'split_episodes', 'bootstrap_episodes',
-           'support_states', 'Log', 'no_log', 'check_dims', 'optimiser_settings']
+__all__ = [
+    'Problem',
+    'build_objective',
+    'state_map_of',
+    'build_mixture_problem',
+    'build_kernel_problem',
+    'fit_ensemble',
+    'initial_states',
+    'make_actor',
+    'actor_spec',
+    'member_objective',
+    'split_episodes',
+    'bootstrap_episodes',
+    'support_states',
+    'Log',
+    'no_log',
+    'check_dims',
+    'optimiser_settings',
+]
 
 Log = Callable[[str], None]
 
 
 def no_log(_: str) -> None:
-    """A log that drops every line."""
+    """Return a log that drops every line."""
 
 
 @dataclass
 class Problem:
-    """Everything an optimisation needs, built from setup, data and seed alone.
+    """
+    Everything an optimisation needs, built from setup, data and seed alone.
 
-    ``initial_states`` are µ0's states; ``model_files`` the arrays the run directory keeps of the model (file
-    name → arrays); ``model_summary`` what summary.json says of it; ``data_used`` which data and guard the
-    objective has.
+    ``initial_states`` are µ0's states; ``model_files`` the arrays the run directory keeps of the
+    model (file name → arrays); ``model_summary`` what summary.json says of it; ``data_used`` which
+    data and guard the objective has.
     """
 
     setup: Setup
@@ -70,12 +87,22 @@ class Problem:
 
 
 def state_map_of(setup: Setup) -> StateMap:
-    """The mixture's (and the actor's input) view of the system's raw state under mixture.representation."""
+    """
+    Return the mixture's and the actor's view of the system's raw state.
+
+    Under mixture.representation.
+    """
     return make_system(setup).state_map(setup.mixture.representation)
 
 
-def initial_states(setup: Setup, data: Transitions | None, seed: int, count: int = 256) -> np.ndarray:
-    """The states µ0 averages over: fixed points, a seeded sample of the box, or data episode starts."""
+def initial_states(
+    setup: Setup, data: Transitions | None, seed: int, count: int = 256
+) -> np.ndarray:
+    """
+    Return the states µ0 averages over.
+
+    Fixed points, a seeded sample of the box, or data episode starts.
+    """
     ds = make_system(setup).state_dim
     init = setup.initial_state
     rng = np.random.default_rng(Seeds(seed).initial_states())
@@ -92,7 +119,7 @@ def initial_states(setup: Setup, data: Transitions | None, seed: int, count: int
 
 
 def actor_spec(setup: Setup) -> dict[str, Any]:
-    """The JSON hyper-parameters of the configured actor."""
+    """Return the JSON hyper-parameters of the configured actor."""
     system = make_system(setup)
     ds, da = system.state_dim, system.action_dim
     pol = setup.policy
@@ -100,29 +127,49 @@ def actor_spec(setup: Setup) -> dict[str, Any]:
     mid = (system.action_high + system.action_low) / 2 if system.bounded else np.zeros(da)
     gain = setup.behavior.gain
     init = pol.init_gain or (gain if len(gain) == ds * da else (0.0,) * ds * da)
-    return {'kind': pol.kind, 'state_dim': ds, 'action_dim': da, 'hidden': list(pol.hidden),
-            'activation': pol.activation, 'limit': limit, 'centre': mid.tolist() if np.any(mid) else None,
-            'structure': pol.gain_structure, 'init_gain': list(init)}
+    return {
+        'kind': pol.kind,
+        'state_dim': ds,
+        'action_dim': da,
+        'hidden': list(pol.hidden),
+        'activation': pol.activation,
+        'limit': limit,
+        'centre': mid.tolist() if np.any(mid) else None,
+        'structure': pol.gain_structure,
+        'init_gain': list(init),
+    }
 
 
 def make_actor(setup: Setup, state_map: StateMap, data: Transitions,
                seed: int) -> tuple[nn.Module, dict[str, Any], Standardizer]:
-    """A freshly initialised actor (torch seeded with ``seed``) whose input scaling comes from the data."""
+    """
+    Return a freshly initialised actor whose input scaling comes from the data.
+
+    Torch is seeded with ``seed``.
+    """
     torch.manual_seed(seed)
     scale = Standardizer.fit(state_map.forward(torch.as_tensor(data.states)))
     spec = actor_spec(setup)
     return build_actor(spec, state_map, scale), spec, scale
 
 
-def member_objective(setup: Setup, model: PoemModel, s0: np.ndarray, support: np.ndarray, seed: int) -> Objective:
+def member_objective(
+    setup: Setup, model: PoemModel, s0: np.ndarray, support: np.ndarray, seed: int
+) -> Objective:
     """One model's Ĵ with the configured transition integral (its nodes drawn from ``seed``)."""
     tr = setup.transition
     integral = make_integral(tr.integral, model, tr.samples, seed, torch.as_tensor(support))
     return Objective(model, integral, torch.as_tensor(s0), setup.gamma)
 
 
-def split_episodes(data: Transitions, fraction: float, seed: int) -> tuple[Transitions, Transitions | None]:
-    """Train/held-out split by whole episodes (none held out when the fraction is 0 or takes all or none)."""
+def split_episodes(
+    data: Transitions, fraction: float, seed: int
+) -> tuple[Transitions, Transitions | None]:
+    """
+    Train/held-out split by whole episodes.
+
+    None held out when the fraction is 0 or takes all or none.
+    """
     if fraction <= 0:
         return data, None
     episodes = np.unique(data.episodes)
@@ -134,8 +181,12 @@ def split_episodes(data: Transitions, fraction: float, seed: int) -> tuple[Trans
 
 
 def bootstrap_episodes(data: Transitions, seed: int) -> Transitions:
-    """A resample of whole episodes with replacement, as many as there are, renumbered so each copy is its own
-    episode (q is estimated within episodes); ``seed`` is the member's bootstrap stream."""
+    """
+    Return a resample of whole episodes with replacement, as many as there are.
+
+    Renumbered so each copy is its own episode (q is estimated within episodes); ``seed`` is the
+    member's bootstrap stream.
+    """
     _, first, counts = np.unique(data.episodes, return_index=True, return_counts=True)
     draws = np.random.default_rng(seed).integers(0, first.size, first.size)
     lengths = counts[draws]
@@ -145,16 +196,25 @@ def bootstrap_episodes(data: Transitions, seed: int) -> Transitions:
 
 
 def support_states(data: Transitions, count: int, seed: int) -> np.ndarray:
-    """Support states of the projected integral: a seeded subsample of the logged states and next states."""
+    """
+    Support states of the projected integral.
+
+    A seeded subsample of the logged states and next states.
+    """
     states = np.concatenate([data.states, data.next_states])
-    idx = np.random.default_rng(Seeds(seed).support()).choice(len(states), min(count, len(states)), replace=False)
+    idx = np.random.default_rng(Seeds(seed).support()).choice(
+        len(states), min(count, len(states)), replace=False
+    )
     return states[idx]
 
 
 def fit_ensemble(setup: Setup, data: Transitions, seed: int,
                  log: Log = no_log) -> tuple[list[PoemModel], dict[int, float]]:
-    """The guard.ensemble mixtures (on bootstrap resamples if guard.ensemble_data says so), sharing the k the
-    first one chose, and the first one's BIC scores."""
+    """
+    Return the guard.ensemble mixtures (on bootstrap resamples if guard.ensemble_data says so).
+
+    Sharing the k the first one chose, and the first one's BIC scores.
+    """
     system = make_system(setup)
     sm = state_map_of(setup)
     seeds = Seeds(seed)
@@ -167,8 +227,17 @@ def fit_ensemble(setup: Setup, data: Transitions, seed: int,
         fit_data = bootstrap_episodes(data, seeds.bootstrap(member)) if resample else data
         log(f'fitting mixture {member + 1}/{members_n} on {len(fit_data)} transitions'
             + (' (a bootstrap resample of the episodes)' if resample else ''))
-        model, scores = fit_model(fit_data, sm, setup.gamma, settings, system.action_low, system.action_high,
-                                  seeds.mixture(member), setup.qvalue, em_lines(log))
+        model, scores = fit_model(
+            fit_data,
+            sm,
+            setup.gamma,
+            settings,
+            system.action_low,
+            system.action_high,
+            seeds.mixture(member),
+            setup.qvalue,
+            em_lines(log),
+        )
         models.append(model)
         if member == 0 and settings.select_k == 'dp':
             log(f'Dirichlet process (truncated at {max(settings.components)}) chose k {model.k}')
@@ -178,7 +247,11 @@ def fit_ensemble(setup: Setup, data: Transitions, seed: int,
 
 
 def em_lines(log: Log, every: int = 50) -> Callable[[int, float], None]:
-    """EM's progress as a log line every ``every`` iterations (a fit of many components takes minutes there)."""
+    """
+    Return EM's progress as a log line every ``every`` iterations.
+
+    A fit of many components takes minutes there.
+    """
     def said(iteration: int, log_likelihood: float) -> None:
         if iteration % every == 0:
             log(f'EM iteration {iteration}: mean log-likelihood {log_likelihood:.5g}')
@@ -199,15 +272,24 @@ def optimiser_settings(setup: Setup, data: Transitions, seed: int) -> OptimiserS
     rmin, rmax = float(data.rewards.min()), float(data.rewards.max())
     g = setup.gamma
     opt = setup.optimizer
-    return OptimiserSettings(lr=opt.lr, iterations=opt.iterations, seed=Seeds(seed).optimiser(),
-                             eval_every=setup.guard.eval_every, checkpoint_every=opt.checkpoint_every,
-                             j_bounds=(rmin / (1 - g), rmax / (1 - g)))
+    return OptimiserSettings(
+        lr=opt.lr,
+        iterations=opt.iterations,
+        seed=Seeds(seed).optimiser(),
+        eval_every=setup.guard.eval_every,
+        checkpoint_every=opt.checkpoint_every,
+        j_bounds=(rmin / (1 - g), rmax / (1 - g)),
+    )
 
 
 def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log,
                           semi: bool = False) -> Problem:
-    """POEM's mixture(s) on the training split, the pessimistic ensemble objective with its density penalty,
-    the held-out objective; ``semi`` ascends each member by the semi-gradient of its critic instead."""
+    """
+    Build POEM's objective: mixture(s) on the training split, ensemble, held-out.
+
+    The pessimistic ensemble objective with its density penalty, and the held-out objective;
+    ``semi`` ascends each member by the semi-gradient of its critic instead.
+    """
     system = make_system(setup)
     check_dims(system, data)
     guard, seeds = setup.guard, Seeds(seed)
@@ -217,41 +299,84 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
     t0 = time.perf_counter()
     models, bic = fit_ensemble(setup, train, seed, log)
     support = support_states(train, setup.transition.support, seed)
-    members: list[Any] = [member_objective(setup, m, s0, support, seeds.integral(i)) for i, m in enumerate(models)]
+    members: list[Any] = [
+        member_objective(setup, m, s0, support, seeds.integral(i)) for i, m in enumerate(models)
+    ]
     if semi:
         members = [SemiGradientObjective(m, torch.as_tensor(train.states)) for m in members]
     penalty = None
     if guard.density_weight > 0:
         judged = torch.as_tensor(np.concatenate([s0, support]))
-        penalty = DensityPenalty(models[0], judged, density_floor(models[0], train, guard.density_quantile),
-                                 guard.density_weight)
+        penalty = DensityPenalty(
+            models[0],
+            judged,
+            density_floor(models[0], train, guard.density_quantile),
+            guard.density_weight,
+        )
     objective = EnsembleObjective(members, guard.pessimism, penalty)
     holdout = None
     if held is not None:
         k_h = max(2, min(models[0].k, len(held) // (4 * (models[0].layout.dim + 1))))
         log(f'fitting held-out mixture (k {k_h}) on {len(held)} transitions')
-        hmodel, _ = fit_model(held, sm, setup.gamma, replace(setup.mixture, components=(k_h,), select_k='bic'),
-                              system.action_low, system.action_high, seeds.holdout_mixture(), setup.qvalue)
-        holdout = EnsembleObjective([member_objective(setup, hmodel, s0, support_states(held, setup.transition.support,
-                                                                                        seed),
-                                                      seeds.holdout_integral())])
+        hmodel, _ = fit_model(
+            held,
+            sm,
+            setup.gamma,
+            replace(setup.mixture, components=(k_h,), select_k='bic'),
+            system.action_low,
+            system.action_high,
+            seeds.holdout_mixture(),
+            setup.qvalue,
+        )
+        holdout = EnsembleObjective([
+            member_objective(
+                setup,
+                hmodel,
+                s0,
+                support_states(held, setup.transition.support, seed),
+                seeds.holdout_integral(),
+            )
+        ])
     fit_seconds = time.perf_counter() - t0
     actor, spec, scale = make_actor(setup, sm, data, seeds.actor())
     first = models[0]
-    summary = {'components': first.k, 'bic': {str(k): v for k, v in bic.items()}, 'ensemble': len(models),
-               'integral': setup.transition.integral, 'mixture_converged': bool(first.mixture.converged),
-               'em_iterations': len(first.mixture.history)}
+    summary = {
+        'components': first.k,
+        'bic': {str(k): v for k, v in bic.items()},
+        'ensemble': len(models),
+        'integral': setup.transition.integral,
+        'mixture_converged': bool(first.mixture.converged),
+        'em_iterations': len(first.mixture.history),
+    }
     used = {'transitions': len(data), 'train_transitions': len(train),
             'held_out_transitions': 0 if held is None else len(held), 'initial_states': len(s0),
             'support_states': len(support), 'ensemble': len(models), 'pessimism': guard.pessimism,
             'density_weight': guard.density_weight, 'method': setup.method}
-    return Problem(setup, system, s0, objective, holdout, actor, spec, sm, scale,
-                   optimiser_settings(setup, data, seed), fit_seconds, {'mixture.npz': first.to_numpy()}, summary, used,
-                   models)
+    return Problem(
+        setup,
+        system,
+        s0,
+        objective,
+        holdout,
+        actor,
+        spec,
+        sm,
+        scale,
+        optimiser_settings(setup, data, seed),
+        fit_seconds,
+        {'mixture.npz': first.to_numpy()},
+        summary,
+        used,
+        models,
+    )
 
 
 def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:
-    """NOPG's kernel model over every transition, behind the same optimiser (no ensemble, guard or held-out split)."""
+    """
+    Build NOPG's kernel model over every transition, behind the same optimiser.
+
+    No ensemble, guard or held-out split.
+    """
     system = make_system(setup)
     check_dims(system, data)
     sm = state_map_of(setup)
@@ -259,23 +384,43 @@ def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = 
     t0 = time.perf_counter()
     log(f'NOPG: cross-validating kernel bandwidths on {len(data)} transitions')
     kernels = fit_kernel_model(data, sm, setup.nopg)
-    log(f'NOPG: state bandwidths {np.round(kernels.state_bw.numpy(), 4).tolist()}, '
-        f'action {np.round(kernels.action_bw.numpy(), 4).tolist()}; P is {kernels.n} x {kernels.n}')
+    log(
+        f'NOPG: state bandwidths {np.round(kernels.state_bw.numpy(), 4).tolist()}, '
+        f'action {np.round(kernels.action_bw.numpy(), 4).tolist()}; P is {kernels.n} x {kernels.n}'
+    )
     objective = EnsembleObjective([KernelObjective(kernels, torch.as_tensor(s0), setup.gamma)])
     fit_seconds = time.perf_counter() - t0
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
     files = {'kernels.npz': {'state_bandwidth': kernels.state_bw.numpy(),
                              'action_bandwidth': kernels.action_bw.numpy()}}
-    summary = {'components': kernels.n, 'bic': {}, 'ensemble': 1, 'integral': 'kernel (deterministic s′)',
-               'mixture_converged': True, 'em_iterations': 0}
-    used = {'transitions': len(data), 'train_transitions': len(data), 'held_out_transitions': 0,
-            'initial_states': len(s0), 'support_states': 0, 'ensemble': 1, 'pessimism': 0.0, 'density_weight': 0.0,
-            'method': setup.method}
+    summary = {
+        'components': kernels.n,
+        'bic': {},
+        'ensemble': 1,
+        'integral': 'kernel (deterministic s′)',
+        'mixture_converged': True,
+        'em_iterations': 0,
+    }
+    used = {
+        'transitions': len(data),
+        'train_transitions': len(data),
+        'held_out_transitions': 0,
+        'initial_states': len(s0),
+        'support_states': 0,
+        'ensemble': 1,
+        'pessimism': 0.0,
+        'density_weight': 0.0,
+        'method': setup.method,
+    }
     return Problem(setup, system, s0, objective, None, actor, spec, sm, scale,
                    optimiser_settings(setup, data, seed), fit_seconds, files, summary, used)
 
 
 def build_objective(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:
-    """The objective of ``setup.method`` on these data: what `poem fit` ascends, and what the checks judge."""
+    """
+    Return the objective of ``setup.method`` on these data.
+
+    What `poem fit` ascends, and what the checks judge.
+    """
     from poem_ros.learn.estimators import estimator
     return estimator(setup.method).build(setup, data, seed, log)

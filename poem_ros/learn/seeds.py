@@ -1,9 +1,10 @@
-"""The named seed streams of one fit, every one derived from its single seed in this one place.
+"""
+The named seed streams of one fit, every one derived from its single seed in this one place.
 
-Each purpose draws from its own stream so that changing one (say, the ensemble size) leaves the others'
-draws as they were. The derivations are the ones every published figure was measured with; a switch to
-``numpy.random.SeedSequence(seed).spawn`` would be the tidier derivation, and would change every learned
-result, so it waits for a release that may move them.
+Each purpose draws from its own stream so that changing one (say, the ensemble size) leaves the
+others' draws as they were. The derivations are the ones every published figure was measured with;
+a switch to ``numpy.random.SeedSequence(seed).spawn`` would be the tidier derivation, and would
+change every learned result, so it waits for a release that may move them.
 """
 
 from __future__ import annotations
@@ -20,11 +21,19 @@ class Seeds:
     seed: int
 
     def mixture(self, member: int = 0) -> int:
-        """EM's initialisation (k-means) and the dequantisation draws of ensemble member ``member``."""
+        """
+        Return the seed of EM's initialisation and dequantisation draws of a member.
+
+        The k-means initialisation and the dequantisation draws of ensemble member ``member``.
+        """
         return self.seed + 1000 * member
 
     def bootstrap(self, member: int = 0) -> int:
-        """The episode resample of ensemble member ``member`` (guard.ensemble_data: bootstrap)."""
+        """
+        Return the episode resample of ensemble member ``member``.
+
+        guard.ensemble_data: bootstrap.
+        """
         return self.mixture(member) + 15485863
 
     def split(self) -> int:
@@ -32,11 +41,19 @@ class Seeds:
         return self.seed + 7919
 
     def support(self) -> int:
-        """The support states of the projected integral, a subsample of the logged states."""
+        """
+        Return the support states of the projected integral.
+
+        A subsample of the logged states.
+        """
         return self.seed + 104729
 
     def integral(self, member: int = 0) -> int:
-        """The nodes of member ``member``'s transition integral (mc, crn, sobol, rqmc scrambles)."""
+        """
+        Return the nodes of member ``member``'s transition integral.
+
+        mc, crn, sobol, rqmc scrambles.
+        """
         return self.seed + member
 
     def holdout_mixture(self) -> int:
@@ -44,25 +61,29 @@ class Seeds:
         return self.seed + 555
 
     def holdout_integral(self) -> int:
-        """The nodes of the held-out objective's integral."""
+        """Return the nodes of the held-out objective's integral."""
         return self.seed + 99
 
     def initial_states(self) -> int:
-        """The draw of µ0's states (initial_state.kind uniform or data)."""
+        """Return the draw of µ0's states (initial_state.kind uniform or data)."""
         return self.seed
 
     def actor(self, index: int = 0) -> int:
-        """torch's generator when actor ``index`` is initialised (0: the fitted actor; poem bench draws more)."""
+        """
+        Return torch's generator seed when actor ``index`` is initialised.
+
+        0: the fitted actor; poem bench draws more.
+        """
         return self.seed + index
 
     def optimiser(self) -> int:
-        """The optimiser loop's seed."""
+        """Return the optimiser loop's seed."""
         return self.seed
 
     def reference_integral(self) -> int:
-        """The nodes of poem bench's reference integral."""
+        """Return the nodes of poem bench's reference integral."""
         return self.seed + 17
 
     def policies(self) -> int:
-        """The gains poem gradcheck draws."""
+        """Return the gains poem gradcheck draws."""
         return self.seed

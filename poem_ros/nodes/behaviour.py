@@ -1,4 +1,5 @@
-"""The `behaviour` node: answers every state with a command from a behaviour policy.
+"""
+The `behaviour` node: answers every state with a command from a behaviour policy.
 
 ``behavior.kind``: random (uniform in the torque limits; N(0, noise_std²) for the LQR),
 noisy-linear (u = K x + noise), energy (the pendulum's energy-pumping swing-up), zero, and sweep
@@ -14,13 +15,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from poem_ros.bags.layout import node_topics, OTHER_JOINTS, state_spec
+from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
+from poem_ros.nodes.runtime import (Commands, config_from_node, joint_merger, NODE_OPTIONS,
+                                    PUBLISHER_DEPTH, reliable, run_node, state_of, state_qos)
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-
-from poem_ros.bags.layout import OTHER_JOINTS, node_topics, state_spec
-from poem_ros.envs.systems import behaviour_policy, make_system, sweep_levels
-from poem_ros.nodes.runtime import (NODE_OPTIONS, PUBLISHER_DEPTH, Commands, config_from_node, joint_merger, reliable,
-                                   run_node, state_of, state_qos)
 
 __all__ = ['BehaviourNode', 'main']
 
@@ -46,18 +46,28 @@ class BehaviourNode(Node):
         self.answered = 0
         self.ignored = 0
         self.commands = Commands(self.cfg)
-        self.pub = self.create_publisher(self.commands.msg_class, self.topics.commands, reliable(PUBLISHER_DEPTH))  # logged
-        self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
+        self.pub = self.create_publisher(
+            self.commands.msg_class, self.topics.commands, reliable(PUBLISHER_DEPTH)
+        )  # logged
+        self.create_subscription(
+            JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg)
+        )
         self.get_logger().info(f"behaviour '{self.cfg.behavior.kind}' on {self.topics.namespace}")
 
     def _on_state(self, msg: JointState) -> None:
-        """Publish the behaviour's action for this state; unusable states are counted and skipped."""
+        """
+        Publish the behaviour's action for this state.
+
+        Unusable states are counted and skipped.
+        """
         state, why = state_of(msg, self.merger)
         if state is None and why == OTHER_JOINTS:
             return
         if state is None:
             self.ignored += 1
-            self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            self.get_logger().warning(
+                f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0
+            )
             return
         if self.sweep:
             self.starts += len(msg.effort) == 0

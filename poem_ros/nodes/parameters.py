@@ -1,22 +1,26 @@
-"""Every config key as a declared ROS parameter: its description, type and range from the typed settings.
+"""
+Every config key as a declared ROS parameter.
 
-A node resolves its parameter overrides (``--params-file``, ``-p``) into one checked Setup, then declares every
-key with that value, so ``ros2 param list/describe/get`` show the whole configuration. Keys are read once at
-start unless the node names them live: a ``ros2 param set`` of any other key is refused with the reason, and a
-live key is checked as a config file is (type, range) and handed to the node, which applies it or refuses it.
+Its description, type and range from the typed settings.
+
+A node resolves its parameter overrides (``--params-file``, ``-p``) into one checked Setup, then
+declares every key with that value, so ``ros2 param list/describe/get`` show the whole
+configuration. Keys are read once at start unless the node names them live: a ``ros2 param set`` of
+any other key is refused with the reason, and a live key is checked as a config file is (type,
+range) and handed to the node, which applies it or refuses it.
 """
 
 from __future__ import annotations
 
-import typing
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
-
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.parameter import Parameter
+import typing
+from typing import Any, TYPE_CHECKING
 
 from poem_ros.errors import PoemError
-from poem_ros.settings import Setup, flatten, key_descriptions, key_types, setup_from_tree, unflatten
+from poem_ros.settings import (flatten, key_descriptions, key_types, Setup, setup_from_tree,
+                               unflatten)
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.parameter import Parameter
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -30,8 +34,12 @@ _ARRAYS = {float: ParameterType.PARAMETER_DOUBLE_ARRAY, int: ParameterType.PARAM
            str: ParameterType.PARAMETER_STRING_ARRAY, bool: ParameterType.PARAMETER_BOOL_ARRAY}
 _SCALARS = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
             str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
-_UNSET = {float: Parameter.Type.DOUBLE_ARRAY, int: Parameter.Type.INTEGER_ARRAY, str: Parameter.Type.STRING_ARRAY,
-          bool: Parameter.Type.BOOL_ARRAY}
+_UNSET = {
+    float: Parameter.Type.DOUBLE_ARRAY,
+    int: Parameter.Type.INTEGER_ARRAY,
+    str: Parameter.Type.STRING_ARRAY,
+    bool: Parameter.Type.BOOL_ARRAY,
+}
 
 
 def _ours(name: str) -> bool:
@@ -40,14 +48,23 @@ def _ours(name: str) -> bool:
 
 
 def resolve_overrides(node: Node) -> Setup:
-    """The node's parameter overrides as one full, checked Setup (a misspelt key is a ConfigError naming the valid
-    ones)."""
-    overrides = node._parameter_overrides  # rclpy's parsed --params-file / -p values and parameter_overrides
+    """
+    Return the node's parameter overrides as one full, checked Setup.
+
+    A misspelt key is a ConfigError naming the valid ones.
+    """
+    overrides = (
+        node._parameter_overrides
+    )  # rclpy's parsed --params-file / -p values and parameter_overrides
     return setup_from_tree(unflatten({n: p.value for n, p in overrides.items() if _ours(n)}))
 
 
 def descriptor_of(key: str, tp: Any, live: bool) -> ParameterDescriptor:
-    """The descriptor of one key: its one-line description, type, range or choices, and whether it is live."""
+    """
+    Return the descriptor of one key.
+
+    Its one-line description, type, range or choices, and whether it is live.
+    """
     help_, rng = key_descriptions()[key]
     origin = typing.get_origin(tp)
     constraints = [rng] if rng else []
@@ -58,19 +75,30 @@ def descriptor_of(key: str, tp: Any, live: bool) -> ParameterDescriptor:
         kind = _SCALARS[tp]
     else:  # float | str ('auto' or a number)
         kind = ParameterType.PARAMETER_NOT_SET
-    return ParameterDescriptor(name=key, type=kind, description=help_, additional_constraints='; '.join(constraints),
-                               dynamic_typing=kind == ParameterType.PARAMETER_NOT_SET)
+    return ParameterDescriptor(
+        name=key,
+        type=kind,
+        description=help_,
+        additional_constraints='; '.join(constraints),
+        dynamic_typing=kind == ParameterType.PARAMETER_NOT_SET,
+    )
 
 
 def declare_settings(node: Node, setup: Setup, live: frozenset[str] = frozenset(),
                      apply: Callable[[Setup], None] | None = None) -> None:
-    """Declare every key of ``setup`` on ``node`` and guard later sets: keys outside ``live`` are refused with the
-    reason; a live change is checked into a new Setup and passed to ``apply`` (which raises a PoemError to refuse)."""
+    """
+    Declare every key of ``setup`` on ``node`` and guard later sets.
+
+    Keys outside ``live`` are refused with the reason; a live change is checked into a new Setup
+    and passed to ``apply`` (which raises a PoemError to refuse).
+    """
     types = key_types()
     for key, value in flatten(setup.to_tree()).items():
         descriptor = descriptor_of(key, types[key], key in live)
         if isinstance(value, list) and not value:
-            node.declare_parameter(key, _UNSET[typing.get_args(types[key])[0]], descriptor, ignore_override=True)
+            node.declare_parameter(
+                key, _UNSET[typing.get_args(types[key])[0]], descriptor, ignore_override=True
+            )
         else:
             node.declare_parameter(key, value, descriptor, ignore_override=True)
     current = {'setup': setup}
@@ -81,9 +109,14 @@ def declare_settings(node: Node, setup: Setup, live: frozenset[str] = frozenset(
             return SetParametersResult(successful=True)
         frozen = [p.name for p in ours if p.name not in live]
         if frozen:
-            return SetParametersResult(successful=False, reason=(
-                f"{frozen[0]} is read once at start (it shapes topics, models or files): restart the node with the "
-                f"new value; live on this node: {', '.join(sorted(live)) or 'none'}"))
+            return SetParametersResult(
+                successful=False,
+                reason=(
+                    f'{frozen[0]} is read once at start (it shapes topics, models or files):'
+                    ' restart the node with the new value; live on this node:'
+                    f" {', '.join(sorted(live)) or 'none'}"
+                ),
+            )
         try:
             new = current['setup'].override(unflatten({p.name: p.value for p in ours}))
             if apply is not None:

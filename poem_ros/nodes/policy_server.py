@@ -1,59 +1,77 @@
-"""The `policy_server` node: a learned actor in closed loop, hot-swapped without a restart.
+r"""
+The `policy_server` node: a learned actor in closed loop, hot-swapped without a restart.
 
 Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
-computed by a run's actor (rebuilt from its weights-only ``actor.state.pt``), clamped
-to the torque limits and never NaN (a non-finite output becomes zero effort, with a warning). An actor
-is served only once it answers finite actions within the limits on a grid over the state box, and is not
-at a limit on more than ``policy_server.max_saturated`` of it.
-A path announced on ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and
-checked in a background thread and swapped in between two states, so no step is dropped; a path outside
-``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, every actor (configured or
-announced) is rebuilt from its run's weights-only ``actor.state.pt`` (hash checked against summary.json; nothing
-unpickled, ``actor.pt2`` never opened) and one without it is refused, and a file that does not load or answers badly
-is refused and the old actor stays, with the reason logged.
-When no usable state (finite, with the configured joints) has arrived for ``policy_server.stale_after``
-seconds it publishes zero effort once and warns. The command publisher exists only once an actor is loaded,
-so a lock-step sim waits for it. Latency is published as p50/p99/max on ``~/latency``: the callback's own (state in to command out) and
-from the state's publication to the command (the DDS source timestamp: queueing included), with the
+computed by a run's actor (rebuilt from its weights-only ``actor.state.pt``), clamped to the torque
+limits and never NaN (a non-finite output becomes zero effort, with a warning). An actor is served
+only once it answers finite actions within the limits on a grid over the state box, and is not at a
+limit on more than ``policy_server.max_saturated`` of it. A path announced on
+``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and checked in a background
+thread and swapped in between two states, so no step is dropped; a path outside
+``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, every actor
+(configured or announced) is rebuilt from its run's weights-only ``actor.state.pt`` (hash checked
+against summary.json; nothing unpickled, ``actor.pt2`` never opened) and one without it is refused,
+and a file that does not load or answers badly is refused and the old actor stays, with the reason
+logged. When no usable state (finite, with the configured joints) has arrived for
+``policy_server.stale_after`` seconds it publishes zero effort once and warns. The command
+publisher exists only once an actor is loaded, so a lock-step sim waits for it. Latency is
+published as p50/p99/max on ``~/latency``: the callback's own (state in to command out) and from
+the state's publication to the command (the DDS source timestamp: queueing included), with the
 states the queue dropped (sequence gaps) and those skipped as older than ``policy_server.max_age``.
 
-    policy_server --ros-args --params-file config/pendulum.yaml -p policy_server.actor:=runs/r/actor.pt2
+    policy_server --ros-args --params-file config/pendulum.yaml \
+        -p policy_server.actor:=runs/r/actor.pt2
 """
 
 from __future__ import annotations
 
-import threading
-import time
 from collections import deque
 from pathlib import Path
+import threading
+import time
 from typing import Any
 
-import numpy as np
-import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
+from poem_ros.bags.layout import node_topics, OTHER_JOINTS, state_spec
+from poem_ros.envs.systems import box_grid, make_system, System
+from poem_ros.errors import PoemError
+from poem_ros.learn.estimators import rebuild_actor
+from poem_ros.nodes.runtime import (Commands, config_from_node, joint_merger, latched,
+                                    NODE_OPTIONS, reliable, run_node, state_of, state_qos,
+                                    status_array)
+from poem_ros.settings import Setup
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+import torch
 
-from poem_ros.bags.layout import OTHER_JOINTS, node_topics, state_spec
-from poem_ros.learn.estimators import rebuild_actor
-from poem_ros.envs.systems import System, box_grid, make_system
-from poem_ros.errors import PoemError
-from poem_ros.settings import Setup
-from poem_ros.nodes.runtime import (NODE_OPTIONS, Commands, config_from_node, joint_merger, latched, reliable, run_node,
-                                   state_of, state_qos, status_array)
-
-__all__ = ['ActorError', 'LIVE', 'health', 'check_actor', 'load_checked_actor', 'probe_states', 'PolicyServerNode', 'main']
+__all__ = [
+    'ActorError',
+    'LIVE',
+    'health',
+    'check_actor',
+    'load_checked_actor',
+    'probe_states',
+    'PolicyServerNode',
+    'main',
+]
 
 
 class ActorError(PoemError):
     """An actor file that cannot be served (missing, corrupt, wrong shapes, non-finite output)."""
 
 
-def probe_states(low: np.ndarray, high: np.ndarray, per_axis: int = 11, cap: int = 1331) -> np.ndarray:
-    """States an actor is checked on before it is served: a grid over the box (seeded uniform draws where a grid
-    would exceed ``cap`` states), its centre included."""
+def probe_states(
+    low: np.ndarray, high: np.ndarray, per_axis: int = 11, cap: int = 1331
+) -> np.ndarray:
+    """
+    States an actor is checked on before it is served.
+
+    A grid over the box (seeded uniform draws where a grid would exceed ``cap`` states), its centre
+    included.
+    """
     ds = low.size
     if per_axis ** ds <= cap:
         return box_grid(low, high, per_axis)
@@ -62,37 +80,54 @@ def probe_states(low: np.ndarray, high: np.ndarray, per_axis: int = 11, cap: int
 
 
 def trusted_path(path: str | Path, root: Path) -> Path:
-    """An announced actor path, resolved, if it lies inside the trusted ``root``; refused before it is opened."""
+    """
+    Return an announced actor path, resolved, if it lies inside the trusted ``root``.
+
+    Refused before it is opened.
+    """
     real, base = Path(path).resolve(), root.resolve()
     if not real.is_relative_to(base):
-        raise ActorError(f'{path} is outside policy_server.actor_dir {base}: refused without opening it')
+        raise ActorError(
+            f'{path} is outside policy_server.actor_dir {base}: refused without opening it'
+        )
     return real
 
 
 def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
                        max_saturated: float = 1.0) -> torch.nn.Module:
-    """Load an actor from its weights and check it on ``states`` (:func:`check_actor`).
+    """
+    Load an actor from its weights and check it on ``states`` (:func:`check_actor`).
 
-    ``path`` is a run directory, its ``actor.pt2`` or its ``actor.state.pt``: the actor is rebuilt from the
-    weights-only ``actor.state.pt`` (every run ``poem fit`` and the learner write, d3rlpy baselines included), hash
-    checked against summary.json; ``actor.pt2`` is never opened, since torch.export unpickles parts of it.
+    ``path`` is a run directory, its ``actor.pt2`` or its ``actor.state.pt``: the actor is rebuilt
+    from the weights-only ``actor.state.pt`` (every run ``poem fit`` and the learner write, d3rlpy
+    baselines included), hash checked against summary.json; ``actor.pt2`` is never opened, since
+    torch.export unpickles parts of it.
     """
     p = Path(path)
     state = p / 'actor.state.pt' if p.is_dir() else p.with_name('actor.state.pt')
     if not state.is_file():
-        raise ActorError(f'no weights-only actor.state.pt at {state.parent}: the policy server rebuilds actors from '
-                         'their weights (actor.pt2 is the portable export for other tools, never loaded here)')
+        raise ActorError(
+            f'no weights-only actor.state.pt at {state.parent}: the policy server rebuilds actors'
+            ' from their weights (actor.pt2 is the portable export for other tools, never loaded'
+            ' here)'
+        )
     try:
         module = rebuild_actor(state)
     except Exception as exc:  # noqa: BLE001 - any failure to load means the file is unusable
-        raise ActorError(f'cannot load actor {state}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}') from None
+        raise ActorError(
+            f'cannot load actor {state}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}'
+        ) from None
     return check_actor(module, state, system, states, max_saturated)
 
 
 def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.ndarray,
                 max_saturated: float = 1.0) -> torch.nn.Module:
-    """The load gate: on ``states`` the actor answers shape (n, da), finite, within the action limits, and is at a
-    limit on no more than ``max_saturated`` of them; ``p`` names it in the refusal."""
+    """
+    Return ``module`` if it passes the load gate on ``states``; ``p`` names it if not.
+
+    The actor must answer shape (n, da), finite, within the action limits, and be at a limit on no
+    more than ``max_saturated`` of the states.
+    """
     try:
         with torch.no_grad():
             out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
@@ -101,29 +136,44 @@ def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.nda
                          f'{str(exc).splitlines()[0][:200]}') from None
     n, da = len(states), system.action_dim
     if out.shape != (n, da) or not np.all(np.isfinite(out)):
-        raise ActorError(f'actor {p} maps a ({n}, {system.state_dim}) batch to shape {out.shape} (need ({n}, {da}), '
-                         'finite)')
+        raise ActorError(
+            f'actor {p} maps a ({n}, {system.state_dim}) batch to shape {out.shape} (need ({n},'
+            f' {da}), finite)'
+        )
     if system.bounded:
         low, high = system.action_low, system.action_high
-        outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (1.0 + np.maximum(np.abs(low), np.abs(high)))
+        outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (
+            1.0 + np.maximum(np.abs(low), np.abs(high))
+        )
         if outside.any():
-            raise ActorError(f'actor {p} answers beyond the action limits ({out.min():.3g} … {out.max():.3g} against '
-                             f'{low.tolist()} … {high.tolist()}) on {int(outside.any(axis=1).sum())} of {n} probe '
-                             'states')
+            raise ActorError(
+                f'actor {p} answers beyond the action limits ({out.min():.3g} … {out.max():.3g}'
+                f' against {low.tolist()} … {high.tolist()}) on {int(outside.any(axis=1).sum())}'
+                f' of {n} probe states'
+            )
         margin = 0.0005 * (high - low)
         at_limit = ((out >= high - margin) | (out <= low + margin)).any(axis=1).mean()
         if at_limit > max_saturated:
-            raise ActorError(f'actor {p} is at its action limit on {at_limit:.0%} of {n} probe states (more than '
-                             f'policy_server.max_saturated {max_saturated:.0%})')
+            raise ActorError(
+                f'actor {p} is at its action limit on {at_limit:.0%} of {n} probe states (more'
+                f' than policy_server.max_saturated {max_saturated:.0%})'
+            )
     return module
 
 
 def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: bool,
            slow_ms: float) -> tuple[bytes, str]:
-    """The /diagnostics level and message of the policy server from its counts now and at the last report: WARN for
-    a stale state stream, commands clamped to the limits, a slow p99, states dropped or too old, a refused actor, or
-    no actor while active; OK otherwise."""
-    new = {k: now[k] - before.get(k, 0) for k in ('clamped', 'dropped', 'too_old', 'refused_actors', 'nonfinite')}
+    """
+    Return the /diagnostics level and message of the policy server.
+
+    From its counts now and at the last report: WARN for a stale state stream, commands clamped to
+    the limits, a slow p99, states dropped or too old, a refused actor, or no actor while active;
+    OK otherwise.
+    """
+    new = {
+        k: now[k] - before.get(k, 0)
+        for k in ('clamped', 'dropped', 'too_old', 'refused_actors', 'nonfinite')
+    }
     said = [f'{n} {k.replace("_", " ")}' for k, n in new.items() if n > 0]
     if active and stale:
         said.insert(0, 'no fresh state (zero effort sent)')
@@ -138,16 +188,19 @@ def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: boo
 
 LIVE = frozenset({'policy_server.actor', 'policy_server.stale_after', 'policy_server.max_age',
                   'policy_server.max_saturated', 'policy_server.explore_std'})
-"""Keys a ``ros2 param set`` changes while the server runs (an actor must pass the load gate first); every other key
-is read once at start (policy_server.actor_dir above all: it is what announced paths are trusted by)."""
+"""Keys a ``ros2 param set`` changes while the server runs (an actor must pass the load gate
+first); every other key is read once at start (policy_server.actor_dir above all: it is what
+announced paths are trusted by)."""
 
 
 class PolicyServerNode(LifecycleNode):
-    """States in, actor commands out while active; actors swapped in when announced or set.
+    """
+    States in, actor commands out while active; actors swapped in when announced or set.
 
-    A lifecycle node: configure loads and checks policy_server.actor, activate starts the commands, deactivate sends
-    policy_server.safe_command once and then nothing, cleanup drops the actor. policy_server.autostart (default)
-    runs configure and activate at start, so ``ros2 run`` needs no lifecycle manager.
+    A lifecycle node: configure loads and checks policy_server.actor, activate starts the commands,
+    deactivate sends policy_server.safe_command once and then nothing, cleanup drops the actor.
+    policy_server.autostart (default) runs configure and activate at start, so ``ros2 run`` needs
+    no lifecycle manager.
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -190,7 +243,9 @@ class PolicyServerNode(LifecycleNode):
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', reliable())
         self._reported: dict[str, Any] = {}
         self._status_sent: dict[str, Any] | None = None
-        self.create_subscription(JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg))
+        self.create_subscription(
+            JointState, self.topics.joint_states, self._on_state, state_qos(self.cfg)
+        )
         self.policy_topic = self.resolve_topic_name(self.opts.policy_topic)
         self.create_subscription(String, self.policy_topic, self._on_policy, latched())
         self.create_timer(min(0.1, self.opts.stale_after / 2), self._check_stale)
@@ -203,9 +258,15 @@ class PolicyServerNode(LifecycleNode):
             self.trigger_activate()
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
-        """Load and check policy_server.actor (a failure fails the transition: nothing unchecked is ever served)."""
+        """
+        Load and check policy_server.actor.
+
+        A failure fails the transition: nothing unchecked is ever served.
+        """
         if not self.opts.actor:
-            self.get_logger().info(f"no policy_server.actor given: waiting for one on {self.policy_topic}")
+            self.get_logger().info(
+                f'no policy_server.actor given: waiting for one on {self.policy_topic}'
+            )
             return TransitionCallbackReturn.SUCCESS
         if not self.load(self.opts.actor):
             return TransitionCallbackReturn.FAILURE
@@ -223,7 +284,9 @@ class PolicyServerNode(LifecycleNode):
         self.active = False
         if self.pub_cmd is not None:
             self.pub_cmd.publish(self.commands.plain(self._safe_action()))
-        self.get_logger().info(f'inactive: {self.opts.safe_command} command sent once, then silence')
+        self.get_logger().info(
+            f'inactive: {self.opts.safe_command} command sent once, then silence'
+        )
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
@@ -234,24 +297,43 @@ class PolicyServerNode(LifecycleNode):
     def _safe_action(self) -> np.ndarray:
         """Zero, or the latest measured positions where asked (and each joint has one action)."""
         n = len(self.spec.joints)
-        if self.opts.safe_command == 'hold' and self.latest is not None and self.spec.action_dim == n:
+        if (
+            self.opts.safe_command == 'hold'
+            and self.latest is not None
+            and self.spec.action_dim == n
+        ):
             return self.system.clip_actions(self.latest[1][:n])[0]
         return np.zeros(self.spec.action_dim)
 
     def _apply(self, new: Setup) -> None:
-        """A live parameter change (``ros2 param set``): timing and the saturation gate at once, a new actor only from
-        inside policy_server.actor_dir and once it passed the load gate (else the change is refused with the reason
-        and the current actor stays)."""
+        """
+        Apply a live parameter change (``ros2 param set``).
+
+        Timing and the saturation gate at once, a new actor only from inside
+        policy_server.actor_dir and once it passed the load gate (else the change is refused with
+        the reason and the current actor stays).
+        """
         actor = new.policy_server.actor
-        if actor and actor != self.opts.actor:  # the graph reaches a parameter as it reaches a topic: trusted dir only
+        if (
+            actor and actor != self.opts.actor
+        ):  # the graph reaches a parameter as it reaches a topic: trusted dir only
             self._queue(actor, True, new.policy_server.max_saturated)
         self.cfg, self.opts = new, new.policy_server
-        self.get_logger().info('live parameters applied: ' + ', '.join(
-            f'{k} {getattr(self.opts, k)}' for k in ('actor', 'stale_after', 'max_age', 'max_saturated', 'explore_std')))
+        self.get_logger().info(
+            'live parameters applied: '
+            + ', '.join(
+                f'{k} {getattr(self.opts, k)}'
+                for k in ('actor', 'stale_after', 'max_age', 'max_saturated', 'explore_std')
+            )
+        )
 
     def load(self, path: str, announced: bool = False) -> bool:
-        """Load and check an actor and queue it for installation; on failure keep the current one
-        and say why. An announced path must lie inside the trusted directory. Safe to call from any thread."""
+        """
+        Load and check an actor and queue it for installation.
+
+        On failure keep the current one and say why. An announced path must lie inside the trusted
+        directory. Safe to call from any thread.
+        """
         try:
             self._queue(path, announced, self.opts.max_saturated)
         except ActorError as exc:
@@ -262,7 +344,11 @@ class PolicyServerNode(LifecycleNode):
         return True
 
     def _queue(self, path: str, trusted_only: bool, max_saturated: float) -> None:
-        """Load and check an actor (from inside actor_dir only, where asked) and queue it; ActorError says why not."""
+        """
+        Load and check an actor (from inside actor_dir only, where asked) and queue it.
+
+        ActorError says why not.
+        """
         with self._loading:
             if trusted_only:
                 path = str(trusted_path(path, self.actor_dir))
@@ -277,18 +363,26 @@ class PolicyServerNode(LifecycleNode):
         self.actor, self.actor_path = pending
         self.swaps += 1
         if self.pub_cmd is None:
-            self.pub_cmd = self.create_publisher(self.commands.msg_class, self.topics.commands, reliable())
+            self.pub_cmd = self.create_publisher(
+                self.commands.msg_class, self.topics.commands, reliable()
+            )
         self.pub_active.publish(String(data=self.actor_path))
         self.get_logger().info(f'serving actor {self.actor_path} (actor #{self.swaps})')
 
     def _on_policy(self, msg: String) -> None:
         """Load an announced actor in the background; states keep being answered meanwhile."""
         if msg.data and msg.data != self.actor_path:
-            threading.Thread(target=self.load, args=(msg.data, True), name='actor-load', daemon=True).start()
+            threading.Thread(
+                target=self.load, args=(msg.data, True), name='actor-load', daemon=True
+            ).start()
 
     def _count_drops(self, info: dict[str, Any]) -> None:
-        """States the DDS queue dropped before this one (gaps in the publisher's sequence numbers; one state
-        publisher assumed, as the sim or a robot driver is)."""
+        """
+        States the DDS queue dropped before this one.
+
+        Gaps in the publisher's sequence numbers; one state publisher assumed, as the sim or a
+        robot driver is.
+        """
         seq = info.get('publication_sequence_number')
         if seq is None:
             return
@@ -297,10 +391,13 @@ class PolicyServerNode(LifecycleNode):
         self._last_seq = seq if self._last_seq is None else max(seq, self._last_seq)
 
     def _on_state(self, msg: JointState, info: dict[str, Any]) -> None:
-        """One command per usable, recent state (or, at policy_server.rate_hz, on the latest one): actor output,
-        clamped, zero when non-finite. Only a usable state counts as fresh, so a stream of NaN or unknown-joint states
-        ends in the stale zero command like silence does; a state sent more than ``max_age`` ago (a backlog) is
-        skipped, not answered late."""
+        """
+        One command per usable, recent state (or, at policy_server.rate_hz, on the latest one).
+
+        Actor output, clamped, zero when non-finite. Only a usable state counts as fresh, so a
+        stream of NaN or unknown-joint states ends in the stale zero command like silence does; a
+        state sent more than ``max_age`` ago (a backlog) is skipped, not answered late.
+        """
         t0 = time.perf_counter()
         self._install_pending()
         self._count_drops(info)
@@ -308,16 +405,23 @@ class PolicyServerNode(LifecycleNode):
         age = (time.time_ns() - sent) / 1e9 if sent else 0.0
         if self.opts.max_age > 0 and age > self.opts.max_age:
             self.too_old += 1
-            self.get_logger().warning(f'state sent {age:.2f} s ago (more than policy_server.max_age): not answered '
-                                      f'({self.too_old} so far)', throttle_duration_sec=2.0)
+            self.get_logger().warning(
+                f'state sent {age:.2f} s ago (more than policy_server.max_age): not answered '
+                f'({self.too_old} so far)',
+                throttle_duration_sec=2.0,
+            )
             return
         state, why = state_of(msg, self.merger)
         if state is None and why == OTHER_JOINTS:
-            self.other_joints += 1  # another driver's message (a gripper): not a state, not a fault
+            self.other_joints += (
+                1  # another driver's message (a gripper): not a state, not a fault
+            )
             return
         if state is None:
             self.ignored += 1
-            self.get_logger().warning(f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0)
+            self.get_logger().warning(
+                f'{why} (state ignored; {self.ignored} so far)', throttle_duration_sec=2.0
+            )
             return
         self._last_state = time.monotonic()
         self._stale_reported = False
@@ -333,8 +437,11 @@ class PolicyServerNode(LifecycleNode):
         self._command(*self.latest, time.perf_counter())
 
     def _command(self, msg: JointState, state: np.ndarray, sent: int | None, t0: float) -> None:
-        """The actor's command for one state: clamped, zero when non-finite, exploration noise where asked; nothing
-        while inactive."""
+        """
+        Answer one state with the actor's command.
+
+        Clamped, zero when non-finite, exploration noise where asked; nothing while inactive.
+        """
         actor = self.actor
         if actor is None or self.pub_cmd is None or not self.active:
             return
@@ -342,8 +449,11 @@ class PolicyServerNode(LifecycleNode):
             action = actor(torch.from_numpy(state.reshape(1, -1))).numpy().reshape(-1)
         if not np.all(np.isfinite(action)):
             self.nonfinite += 1
-            self.get_logger().warning(f'actor output {action.tolist()} is not finite: zero effort sent '
-                                      f'({self.nonfinite} so far)', throttle_duration_sec=2.0)
+            self.get_logger().warning(
+                f'actor output {action.tolist()} is not finite: zero effort sent '
+                f'({self.nonfinite} so far)',
+                throttle_duration_sec=2.0,
+            )
             action = np.zeros(self.spec.action_dim)
         elif self.opts.explore_std > 0:
             action = action + self.noise.normal(0.0, self.opts.explore_std, size=action.shape)
@@ -366,16 +476,27 @@ class PolicyServerNode(LifecycleNode):
         if self.pub_cmd is None or not self.active:
             return
         self.pub_cmd.publish(self.commands.plain(np.zeros(self.spec.action_dim)))
-        self.get_logger().warning(f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent')
+        self.get_logger().warning(
+            f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent'
+        )
 
     def latency_summary(self) -> dict[str, float]:
-        """p50, p99 and max in microseconds of the callback's own time (state in to command out) and of the delay
-        from the state's publication to the command (queueing included), and the count."""
+        """
+        Return the latency percentiles in microseconds, and the count.
+
+        p50, p99 and max of the callback's own time (state in to command out) and of the delay from
+        the state's publication to the command (queueing included).
+        """
         lat = np.asarray(self.latencies_us)
         if not lat.size:
             return {'count': 0}
         p50, p99 = np.percentile(lat, [50, 99])
-        out = {'count': int(lat.size), 'p50_us': float(p50), 'p99_us': float(p99), 'max_us': float(lat.max())}
+        out = {
+            'count': int(lat.size),
+            'p50_us': float(p50),
+            'p99_us': float(p99),
+            'max_us': float(lat.max()),
+        }
         delay = np.asarray(self.delays_us)
         if delay.size:
             d50, d99 = np.percentile(delay, [50, 99])
@@ -384,25 +505,49 @@ class PolicyServerNode(LifecycleNode):
         return out
 
     def _publish_status(self) -> None:
-        """``~/status`` (latched) when it changes: the actor served and how many subscribers its command publisher
-        has matched (``listeners``: from the writer's side, so a recorder counted there receives the first command —
-        what ``poem demo`` waits for before it starts the sim)."""
-        values = {'actor': self.actor_path, 'answered': self.answered,
-                  'listeners': self.pub_cmd.get_subscription_count() if self.pub_cmd is not None else 0}
+        """
+        ``~/status`` (latched) when it changes.
+
+        The actor served and how many subscribers its command publisher has matched (``listeners``:
+        from the writer's side, so a recorder counted there receives the first command — what
+        ``poem demo`` waits for before it starts the sim).
+        """
+        values = {
+            'actor': self.actor_path,
+            'answered': self.answered,
+            'listeners': self.pub_cmd.get_subscription_count() if self.pub_cmd is not None else 0,
+        }
         if values == self._status_sent:
             return
         self._status_sent = values
-        self.pub_status.publish(status_array(self, 'serving' if self.actor is not None else 'waiting', values))
+        self.pub_status.publish(
+            status_array(self, 'serving' if self.actor is not None else 'waiting', values)
+        )
 
     def _report(self) -> None:
-        """Latency and counts on ~/latency; the same with a level that means something on /diagnostics."""
-        values = {**self.latency_summary(), 'answered': self.answered, 'ignored': self.ignored,
-                  'dropped': self.dropped, 'too_old': self.too_old,
-                  'nonfinite': self.nonfinite, 'swaps': self.swaps, 'refused_actors': self.refused_actors,
-                  'actor': self.actor_path}
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self.get_name()}: latency',
-                                  message=f"{values['answered']} command(s)", hardware_id=self.get_fully_qualified_name(),
-                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        """
+        Latency and counts on ~/latency.
+
+        The same with a level that means something on /diagnostics.
+        """
+        values = {
+            **self.latency_summary(),
+            'answered': self.answered,
+            'ignored': self.ignored,
+            'dropped': self.dropped,
+            'too_old': self.too_old,
+            'nonfinite': self.nonfinite,
+            'swaps': self.swaps,
+            'refused_actors': self.refused_actors,
+            'actor': self.actor_path,
+        }
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name=f'{self.get_name()}: latency',
+            message=f"{values['answered']} command(s)",
+            hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+        )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_latency.publish(msg)
@@ -421,13 +566,23 @@ class PolicyServerNode(LifecycleNode):
         """Log the final counts and latency."""
         s = self.latency_summary()
         lat = f", latency p50 {s['p50_us']:.0f} µs, p99 {s['p99_us']:.0f} µs" if s['count'] else ''
-        sent = f", sent to command p99 {s['sent_to_command_p99_us']:.0f} µs" if 'sent_to_command_p99_us' in s else ''
-        self.get_logger().info(f'answered {self.answered} state(s), ignored {self.ignored}, dropped by the queue '
-                               f'{self.dropped}, too old {self.too_old}{lat}{sent}')
+        sent = (
+            f", sent to command p99 {s['sent_to_command_p99_us']:.0f} µs"
+            if 'sent_to_command_p99_us' in s
+            else ''
+        )
+        self.get_logger().info(
+            f'answered {self.answered} state(s), ignored {self.ignored}, dropped by the queue '
+            f'{self.dropped}, too old {self.too_old}{lat}{sent}'
+        )
 
     def destroy_node(self) -> None:
-        """Destroy the node and its lifecycle state machine: rclpy's LifecycleNode leaves the machine's services (and
-        with them the node and its DDS participant) alive, so a destroyed server would still answer discovery."""
+        """
+        Destroy the node and its lifecycle state machine.
+
+        rclpy's LifecycleNode leaves the machine's services (and with them the node and its DDS
+        participant) alive, so a destroyed server would still answer discovery.
+        """
         super().destroy_node()
         self._state_machine.destroy_when_not_in_use()
 

@@ -1,21 +1,25 @@
-"""Node executables as child processes: what ``poem demo``, ``poem bench ros`` and the tests run
-instead of ros2 launch (which PyPI does not have).
+"""
+Node executables as child processes.
+
+What ``poem demo``, ``poem bench ros`` and the tests run instead of ros2 launch (which PyPI does
+not have).
 
 Each node runs as ``python -m poem_ros.nodes.<name> --ros-args --params-file F [-r __node:=N]``
 with this interpreter, so it works from a venv and from a colcon install alike; discovery stays on
-this host. Output goes to ``<log_dir>/<name>.log``. Stopping a node is never a kill while it still writes: after
-the signal it is waited for as long as its log or the files it writes (``writes``) keep growing.
+this host. Output goes to ``<log_dir>/<name>.log``. Stopping a node is never a kill while it still
+writes: after the signal it is waited for as long as its log or the files it writes (``writes``)
+keep growing.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 __all__ = ['NODES', 'NodeProcess', 'ros_env', 'start_node', 'stop_all']
 
@@ -23,8 +27,11 @@ NODES = ('sim', 'behaviour', 'recorder', 'learner', 'policy_server')
 
 
 def ros_env(domain_id: int | None = None) -> dict[str, str]:
-    """This environment with ROS discovery kept on localhost and a domain id (given, inherited or
-    derived from the pid)."""
+    """
+    Return this environment with ROS discovery kept on localhost and a domain id.
+
+    given, inherited or derived from the pid.
+    """
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if domain_id is not None:
@@ -58,7 +65,10 @@ class NodeProcess:
 
     def written(self) -> int:
         """Bytes in its log and under the paths it writes: what grows while it works."""
-        files = [self.log] + [f for p in self.writes for f in (p.rglob('*') if p.is_dir() else [p])]
+        files = (
+            [self.log]
+            + [f for p in self.writes for f in (p.rglob('*') if p.is_dir() else [p])]
+        )
         total = 0
         for f in files:
             try:
@@ -68,8 +78,11 @@ class NodeProcess:
         return total
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
-        """Send a signal and wait; kill it only once it has written nothing for ``timeout`` seconds. Returns the exit
-        status."""
+        """
+        Send a signal and wait.
+
+        Kill it only once it has written nothing for ``timeout`` seconds. Returns the exit status.
+        """
         if self.running():
             self.popen.send_signal(sig)
             seen = self.written()
@@ -83,7 +96,7 @@ class NodeProcess:
         return int(self.popen.returncode)
 
     def tail(self, lines: int = 20) -> str:
-        """The last lines of its log."""
+        """Return the last lines of its log."""
         try:
             return '\n'.join(self.log.read_text(errors='replace').splitlines()[-lines:])
         except OSError:
@@ -93,23 +106,40 @@ class NodeProcess:
 def start_node(executable: str, params_file: Path, log_dir: Path, name: str | None = None,
                extra_args: list[str] | None = None, env: dict[str, str] | None = None,
                writes: tuple[Path, ...] = ()) -> NodeProcess:
-    """Start one node executable with a parameter file (and ``-r __node:=name`` when given); ``writes`` are the
-    paths whose growth shows it is still working when it is stopped."""
+    """
+    Start one node executable with a parameter file (and ``-r __node:=name`` when given).
+
+    ``writes`` are the paths whose growth shows it is still working when it is stopped.
+    """
     if executable not in NODES:
         raise ValueError(f'unknown node {executable!r}; nodes are {", ".join(NODES)}')
     name = name or executable
     log_dir.mkdir(parents=True, exist_ok=True)
     log = log_dir / f'{name}.log'
-    args = [sys.executable, '-m', f'poem_ros.nodes.{executable}', '--ros-args', '--params-file', str(params_file)]
+    args = [
+        sys.executable,
+        '-m',
+        f'poem_ros.nodes.{executable}',
+        '--ros-args',
+        '--params-file',
+        str(params_file),
+    ]
     if name != executable:
         args += ['-r', f'__node:={name}']
     args += extra_args or []
     with open(log, 'wb') as fh:
-        popen = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env=env or ros_env())
+        popen = subprocess.Popen(
+            args,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env or ros_env(),
+        )
     return NodeProcess(name, popen, log, tuple(writes))
 
 
-def stop_all(procs: list[NodeProcess], sig: int = signal.SIGINT, timeout: float = 20.0) -> dict[str, int]:
+def stop_all(
+    procs: list[NodeProcess], sig: int = signal.SIGINT, timeout: float = 20.0
+) -> dict[str, int]:
     """Stop every process (in order) and return their exit statuses by name."""
     return {p.name: p.stop(sig, timeout) for p in procs}

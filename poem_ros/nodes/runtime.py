@@ -1,27 +1,27 @@
-"""What every poem_ros node shares: its config from ROS parameters, QoS, and the main loop.
+"""
+What every poem_ros node shares: its config from ROS parameters, QoS, and the main loop.
 
-A node is started with the same parameter file the learner and ``poem`` read
-(``--ros-args --params-file config/pendulum.yaml``); every parameter it is given is a config key
-(``system.dt``, ``sim.mode`` …), declared from the overrides and checked by :mod:`poem_ros.settings`,
-so a misspelt key stops the node with the list of valid ones instead of being ignored.
+A node is started with the same parameter file the learner and ``poem`` read (``--ros-args
+--params-file config/pendulum.yaml``); every parameter it is given is a config key (``system.dt``,
+``sim.mode`` …), declared from the overrides and checked by :mod:`poem_ros.settings`, so a misspelt
+key stops the node with the list of valid ones instead of being ignored.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 import signal
 import sys
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
+from poem_ros.bags.layout import JointMerger, state_spec
+from poem_ros.errors import PoemError
+from poem_ros.settings import Setup
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-
-from poem_ros.bags.layout import JointMerger, state_spec
-from poem_ros.errors import PoemError
-from poem_ros.settings import Setup
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -29,20 +29,41 @@ if TYPE_CHECKING:
     from rclpy.context import Context
     from rclpy.node import Node
 
-__all__ = ['NODE_OPTIONS', 'PUBLISHER_DEPTH', 'config_from_node', 'reliable', 'state_qos', 'latched', 'stamp', 'joint_merger', 'state_of', 'Commands',
-           'status_array', 'status_values',
-           'next_numbered', 'claim_numbered', 'run_node', 'spin_node']
+__all__ = [
+    'NODE_OPTIONS',
+    'PUBLISHER_DEPTH',
+    'config_from_node',
+    'reliable',
+    'state_qos',
+    'latched',
+    'stamp',
+    'joint_merger',
+    'state_of',
+    'Commands',
+    'status_array',
+    'status_values',
+    'next_numbered',
+    'claim_numbered',
+    'run_node',
+    'spin_node',
+]
 
 NODE_OPTIONS: dict[str, Any] = {}
 PUBLISHER_DEPTH = 1000
-"""History of the publishers whose every message a recorder must get (sim states, rewards, episodes; the behaviour's
-commands): as deep as the recorder's queue, so a lagging recorder loses nothing."""
+"""History of the publishers whose every message a recorder must get (sim states, rewards,
+episodes; the behaviour's commands): as deep as the recorder's queue, so a lagging recorder loses
+nothing."""
 
 
 def config_from_node(node: Node, live: frozenset[str] = frozenset(),
                      apply: Callable[[Setup], None] | None = None) -> Setup:
-    """The node's parameter overrides as a full, checked Setup, every key then declared with its descriptor
-    (:func:`~poem_ros.nodes.parameters.declare_settings`: ``live`` keys are handed to ``apply``, others refused)."""
+    """
+    Return the node's parameter overrides as a full, checked Setup.
+
+    Every key then declared with its descriptor
+    (:func:`~poem_ros.nodes.parameters.declare_settings`: ``live`` keys are handed to ``apply``,
+    others refused).
+    """
     from poem_ros.nodes.parameters import declare_settings, resolve_overrides
     setup = resolve_overrides(node)
     declare_settings(node, setup, live, apply)
@@ -50,39 +71,59 @@ def config_from_node(node: Node, live: frozenset[str] = frozenset(),
 
 
 def reliable(depth: int = 10) -> QoSProfile:
-    """RELIABLE, KEEP_LAST, volatile: the layout topics' QoS (ros2_control's default is compatible)."""
-    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth)
+    """
+    RELIABLE, KEEP_LAST, volatile: the layout topics' QoS.
+
+    ros2_control's default is compatible.
+    """
+    return QoSProfile(
+        reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth
+    )
 
 
 def state_qos(cfg: Setup, depth: int = 10) -> QoSProfile:
-    """The QoS of a joint_states subscription (topics.state_qos): reliable, or best effort, which also matches the
-    best-effort publishers many drivers use."""
+    """
+    Return the QoS of a joint_states subscription (topics.state_qos).
+
+    reliable, or best effort, which also matches the best-effort publishers many drivers use.
+    """
     if cfg.topics.state_qos == 'best_effort':
-        return QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=depth)
+        return QoSProfile(
+            reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=depth
+        )
     return reliable(depth)
 
 
 def latched() -> QoSProfile:
     """RELIABLE, TRANSIENT_LOCAL, depth 1: a late subscriber still gets the last message."""
-    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        reliability=ReliabilityPolicy.RELIABLE,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 ANSWERS = 'answers:'
 """Label prefix of a Float64MultiArray command's layout dimension naming the state stamp it answers
-(``answers:SEC.NANOSEC``); a JointTrajectory command carries that stamp in its header, with this as frame_id."""
+(``answers:SEC.NANOSEC``); a JointTrajectory command carries that stamp in its header, with this as
+frame_id."""
 
 
 class Commands:
-    """Commands on the configured type (topics.command_type): Float64MultiArray for ros2_control's
-    forward_command_controller, or JointTrajectory of one point for a joint_trajectory_controller (the effort per
-    joint, time_from_start one system.dt). Both carry the stamp of the state they answer, so a lock-step sim pairs
-    the two (the controllers ignore the layout and take the header as the start time)."""
+    """
+    Commands on the configured type (topics.command_type).
+
+    Float64MultiArray for ros2_control's forward_command_controller, or JointTrajectory of one
+    point for a joint_trajectory_controller (the effort per joint, time_from_start one system.dt).
+    Both carry the stamp of the state they answer, so a lock-step sim pairs the two (the
+    controllers ignore the layout and take the header as the start time).
+    """
 
     def __init__(self, cfg: Setup) -> None:
-        """The type and joints of ``cfg``'s command topic."""
-        from std_msgs.msg import Float64MultiArray
+        """Return the type and joints of ``cfg``'s command topic."""
         from poem_ros.bags.layout import command_joints
+        from std_msgs.msg import Float64MultiArray
         self.trajectory = cfg.topics.command_type == 'trajectory'
         self.spec = state_spec(cfg)
         self.joints = command_joints(self.spec)
@@ -94,15 +135,15 @@ class Commands:
             self.msg_class = Float64MultiArray
 
     def answer(self, state_msg: Any, action: np.ndarray) -> Any:
-        """The command for one state, tagged with that state's stamp."""
+        """Return the command for one state, tagged with that state's stamp."""
         return self._message(action, state_msg.header.stamp)
 
     def plain(self, action: np.ndarray) -> Any:
-        """An untagged command (a safe or a stale-state command: it answers no state)."""
+        """Return an untagged command (a safe or a stale-state command: it answers no state)."""
         return self._message(action, None)
 
     def _message(self, action: np.ndarray, stamp: Any) -> Any:
-        """The message holding ``action``."""
+        """Return the message holding ``action``."""
         values = [float(a) for a in action]
         if self.trajectory:
             from builtin_interfaces.msg import Duration
@@ -116,24 +157,35 @@ class Commands:
         from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
         if stamp is None:
             return Float64MultiArray(data=values)
-        dim = MultiArrayDimension(label=f'{ANSWERS}{stamp.sec}.{stamp.nanosec:09d}', size=len(values),
-                                  stride=len(values))
+        dim = MultiArrayDimension(
+            label=f'{ANSWERS}{stamp.sec}.{stamp.nanosec:09d}', size=len(values), stride=len(values)
+        )
         return Float64MultiArray(layout=MultiArrayLayout(dim=[dim]), data=values)
 
     def values(self, command: Any) -> Any:
-        """The action a command holds (a JointTrajectory's in the configured joint order; empty where it names
-        another set of joints or has no point)."""
+        """
+        Return the action a command holds.
+
+        A JointTrajectory's in the configured joint order; empty where it names another set of
+        joints or has no point.
+        """
         if self.trajectory:
             from poem_ros.bags.layout import trajectory_action
             return trajectory_action(command, self.spec)
         return command.data
 
     def answered(self, command: Any) -> int | None:
-        """The stamp (ns) of the state a command answers, or None for an untagged command."""
+        """
+        Return the stamp (ns) of the state a command answers.
+
+        Or None for an untagged command.
+        """
         if self.trajectory:
             if command.header.frame_id != ANSWERS:
                 return None
-            return int(command.header.stamp.sec) * 1_000_000_000 + int(command.header.stamp.nanosec)
+            return int(command.header.stamp.sec) * 1_000_000_000 + int(
+                command.header.stamp.nanosec
+            )
         for dim in command.layout.dim:
             if dim.label.startswith(ANSWERS):
                 sec, _, nsec = dim.label[len(ANSWERS):].partition('.')
@@ -143,18 +195,27 @@ class Commands:
 
 
 def status_array(node: Node, message: str, values: dict[str, Any], error: bool = False) -> Any:
-    """A DiagnosticArray with one status named after the node: what it is doing and its counts (the ``~/status``
-    of the sim and the recorder, by which ``poem demo`` ends a phase on evidence rather than on a timer)."""
+    """
+    Return a DiagnosticArray with one status named after the node.
+
+    What it is doing and its counts (the ``~/status`` of the sim and the recorder, by which ``poem
+    demo`` ends a phase on evidence rather than on a timer).
+    """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    status = DiagnosticStatus(level=DiagnosticStatus.ERROR if error else DiagnosticStatus.OK, name=node.get_name(),
-                              message=message, values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.ERROR if error else DiagnosticStatus.OK,
+        name=node.get_name(),
+        message=message,
+        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+    )
     msg = DiagnosticArray(status=[status])
     msg.header.stamp = node.get_clock().now().to_msg()
     return msg
 
 
 def status_values(msg: Any) -> tuple[str, dict[str, str]]:
-    """The message and the key/value pairs of a :func:`status_array`."""
+    """Return the message and the key/value pairs of a :func:`status_array`."""
     if not msg.status:
         return '', {}
     return msg.status[0].message, {kv.key: kv.value for kv in msg.status[0].values}
@@ -167,13 +228,21 @@ def stamp(t_ns: int) -> Any:
 
 
 def joint_merger(cfg: Setup) -> JointMerger:
-    """The merger of partial JointState messages a node that reads states keeps (topics.joint_max_age)."""
+    """
+    Return the merger of partial JointState messages a node that reads states keeps.
+
+    topics.joint_max_age.
+    """
     return JointMerger(state_spec(cfg), int(cfg.topics.joint_max_age * 1e9))
 
 
 def state_of(msg: Any, merger: JointMerger) -> tuple[np.ndarray | None, str]:
-    """The raw state a JointState message completes, or None and why not (joints missing or stale, lengths wrong,
-    NaN/inf; :data:`OTHER_JOINTS` for another driver's message)."""
+    """
+    Return the raw state a JointState message completes, or None and why not.
+
+    Joints missing or stale, lengths wrong, NaN/inf; :data:`OTHER_JOINTS` for another driver's
+    message.
+    """
     t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
     state, _, why = merger.update(list(msg.name), msg.position, msg.velocity, msg.effort, t_ns)
     if state is None:
@@ -184,9 +253,16 @@ def state_of(msg: Any, merger: JointMerger) -> tuple[np.ndarray | None, str]:
 
 
 def next_numbered(out: Path, prefix: str) -> Path:
-    """``out/<prefix>_NNNN`` with the first index taken neither by a finished nor an unfinished
-    (``.partial``) entry."""
-    taken = {p.name.removesuffix('.partial') for p in out.glob(f'{prefix}_*')} if out.is_dir() else set()
+    """
+    Return ``out/<prefix>_NNNN`` with the first free index.
+
+    Free: taken neither by a finished nor an unfinished (``.partial``) entry.
+    """
+    taken = (
+        {p.name.removesuffix('.partial') for p in out.glob(f'{prefix}_*')}
+        if out.is_dir()
+        else set()
+    )
     i = 0
     while f'{prefix}_{i:04d}' in taken:
         i += 1
@@ -194,8 +270,12 @@ def next_numbered(out: Path, prefix: str) -> Path:
 
 
 def claim_numbered(out: Path, prefix: str) -> Path:
-    """Like :func:`next_numbered`, but the name is claimed by creating ``<name>.partial`` exclusively, so two
-    nodes writing into one directory never pick the same name."""
+    """
+    Like :func:`next_numbered`.
+
+    But the name is claimed by creating ``<name>.partial`` exclusively, so two nodes writing into
+    one directory never pick the same name.
+    """
     out.mkdir(parents=True, exist_ok=True)
     while True:
         name = next_numbered(out, prefix)
@@ -223,16 +303,22 @@ def spin_node(node: Node, context: Context | None = None) -> None:
         executor.shutdown(timeout_sec=1.0)
 
 
-def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str | None = None) -> int:
-    """The Jazzy-safe main of a console script: init, build, spin, always close and shut down.
+def run_node(
+    make: Callable[[], Node], args: list[str] | None = None, doc: str | None = None
+) -> int:
+    """
+    Return the Jazzy-safe main of a console script.
+
+    init, build, spin, always close and shut down.
 
     ``-h``/``--help`` before ``--ros-args`` prints ``doc`` (the node module's docstring) and the
-    config groups it reads. The first SIGINT or SIGTERM asks the node to finish: one with ``request_stop(why)`` (the
-    recorder, which first writes what it has received) spins on until it says it is finished, any other leaves its
-    spin loop at once; either way it is closed, destroyed and shut down in order, never interrupted inside an rclpy
-    call (where a KeyboardInterrupt once crashed a node's teardown with SIGSEGV). A second signal interrupts. A
-    finished node ends with status 0; a config error with one line and status 2; a node that stopped on a failure
-    of its own (``node.failed``, e.g. a recorder whose disk is full) with status 1.
+    config groups it reads. The first SIGINT or SIGTERM asks the node to finish: one with
+    ``request_stop(why)`` (the recorder, which first writes what it has received) spins on until it
+    says it is finished, any other leaves its spin loop at once; either way it is closed, destroyed
+    and shut down in order, never interrupted inside an rclpy call (where a KeyboardInterrupt once
+    crashed a node's teardown with SIGSEGV). A second signal interrupts. A finished node ends with
+    status 0; a config error with one line and status 2; a node that stopped on a failure of its
+    own (``node.failed``, e.g. a recorder whose disk is full) with status 1.
     """
     argv = sys.argv if args is None else args
     own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
@@ -246,7 +332,7 @@ def run_node(make: Callable[[], Node], args: list[str] | None = None, doc: str |
     asked: list[int] = []
 
     def on_signal(signum: int, _frame: Any) -> None:
-        """The first SIGINT/SIGTERM asks the node to finish; the next one interrupts."""
+        """Make the first SIGINT/SIGTERM ask the node to finish; the next one interrupts."""
         if node is None or asked:
             raise KeyboardInterrupt
         asked.append(signum)

@@ -1,19 +1,18 @@
-"""Speed and accuracy of the transition integrals (`poem bench`), and the mixture fit's speed.
+"""
+Speed and accuracy of the transition integrals (`poem bench`), and the mixture fit's speed.
 
-For each rule: seconds per optimisation iteration (Ĵ and ∇Ĵ), the relative error of P
-(Frobenius) and the angle of ∇θĴ, both against a large Monte-Carlo reference integral, at a
-few fixed seeded policies. The model and µ0 are those of the objective `poem fit` ascends (its first
-mixture, :func:`~poem_ros.learn.objective.build_objective`); the data come from the config's own generator.
+For each rule: seconds per optimisation iteration (Ĵ and ∇Ĵ), the relative error of P (Frobenius)
+and the angle of ∇θĴ, both against a large Monte-Carlo reference integral, at a few fixed seeded
+policies. The model and µ0 are those of the objective `poem fit` ascends (its first mixture,
+:func:`~poem_ros.learn.objective.build_objective`); the data come from the config's own generator.
 """
 
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-import torch
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.mixture import EMSettings, fit_mixture
 from poem_ros.core.model import build_columns
@@ -25,14 +24,24 @@ from poem_ros.errors import UsageError
 from poem_ros.learn.objective import build_objective, make_actor
 from poem_ros.learn.seeds import Seeds
 from poem_ros.report.gradcheck import angle_deg
+import torch
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
 __all__ = ['bench_integrals', 'bench_mixture', 'BENCH_RULES']
 
-BENCH_RULES = ('mc', 'crn', 'gauss-hermite-3', 'gauss-hermite-5', 'unscented', 'sobol-64', 'sobol-128', 'rqmc-64',
-               'rqmc-128')
+BENCH_RULES = (
+    'mc',
+    'crn',
+    'gauss-hermite-3',
+    'gauss-hermite-5',
+    'unscented',
+    'sobol-64',
+    'sobol-128',
+    'rqmc-64',
+    'rqmc-128',
+)
 
 
 def _gradient(obj: Objective, actor: torch.nn.Module) -> tuple[np.ndarray, float]:
@@ -50,7 +59,10 @@ def bench_integrals(cfg: Setup, data: Transitions, seed: int, policies: int = 3,
     """Per rule: seconds per iteration, P relative error and gradient angle vs the reference."""
     problem = build_objective(cfg, data, seed)
     if not problem.models:
-        raise UsageError(f'poem bench measures the mixture\'s transition integrals; method {cfg.method!r} has none')
+        raise UsageError(
+            f"poem bench measures the mixture's transition integrals; method {cfg.method!r} has"
+            ' none'
+        )
     model, sm, seeds = problem.models[0], problem.state_map, Seeds(seed)
     s0 = torch.as_tensor(problem.initial_states)
     actors = [make_actor(cfg, sm, data, seeds.actor(i))[0] for i in range(policies)]
@@ -73,22 +85,46 @@ def bench_integrals(cfg: Setup, data: Transitions, seed: int, policies: int = 3,
             g, _ = _gradient(obj, actor)
             angles.append(angle_deg(g, g_ref))
             times += [_gradient(obj, actor)[1] for _ in range(repeats)]
-        out[rule] = {'seconds_per_iteration': float(np.median(times)), 'P_relative_error': float(np.mean(errs)),
-                     'grad_angle_deg': float(np.mean(angles)),
-                     'nodes_per_component': int(integral.nodes()[1].numel())}
+        out[rule] = {
+            'seconds_per_iteration': float(np.median(times)),
+            'P_relative_error': float(np.mean(errs)),
+            'grad_angle_deg': float(np.mean(angles)),
+            'nodes_per_component': int(integral.nodes()[1].numel()),
+        }
     return {'integrals': out, 'reference': {'rule': 'crn', 'samples': reference_samples},
             'components': model.k, 'policies': policies}
 
 
 def bench_mixture(cfg: Setup, data: Transitions, k: int, seed: int) -> dict[str, Any]:
-    """Seconds to fit a k-component block mixture to the data (columns built as `poem fit` does)."""
+    """
+    Seconds to fit a k-component block mixture to the data.
+
+    Columns built as `poem fit` does.
+    """
     system = make_system(cfg)
     settings = cfg.mixture
-    joint, layout = build_columns(data, system.state_map(settings.representation), cfg.gamma, settings,
-                                  system.action_low, system.action_high, np.random.default_rng(seed), cfg.qvalue)
+    joint, layout = build_columns(
+        data,
+        system.state_map(settings.representation),
+        cfg.gamma,
+        settings,
+        system.action_low,
+        system.action_high,
+        np.random.default_rng(seed),
+        cfg.qvalue,
+    )
     z = Standardizer.fit(torch.as_tensor(joint))(torch.as_tensor(joint)).numpy()
     t0 = time.perf_counter()
-    m = fit_mixture(z, k, EMSettings(block_split=layout.block_split, ridge=settings.ridge, tol=settings.tol,
-                                      max_iter=settings.max_iter, seed=seed))
+    m = fit_mixture(
+        z,
+        k,
+        EMSettings(
+            block_split=layout.block_split,
+            ridge=settings.ridge,
+            tol=settings.tol,
+            max_iter=settings.max_iter,
+            seed=seed,
+        ),
+    )
     return {'samples': len(data), 'components': k, 'seconds': time.perf_counter() - t0,
             'em_iterations': len(m.history), 'converged': m.converged}

@@ -2,23 +2,31 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import ctypes
 import os
 import signal
 import subprocess
 import sys
-from collections.abc import Callable
 
 __all__ = ['child_env', 'last_error_line', 'run_module', 'watch_module']
 
 
 def child_env(threads: int) -> dict[str, str]:
-    """This environment with torch/OpenMP capped at ``threads`` (keep children × threads within the cores)."""
+    """
+    Return this environment with torch/OpenMP capped at ``threads``.
+
+    Keep children × threads within the cores.
+    """
     return {**os.environ, 'OMP_NUM_THREADS': str(threads), 'MKL_NUM_THREADS': str(threads)}
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: be killed when the parent dies (a killed sweep leaves no fit running; Linux)."""
+    """
+    In the child before exec: be killed when the parent dies.
+
+    A killed sweep leaves no fit running; Linux.
+    """
     try:
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except OSError:
@@ -32,11 +40,21 @@ def run_module(module: str, args: list[str], threads: int) -> subprocess.Complet
 
 def watch_module(module: str, args: list[str], threads: int, poll: Callable[[], None] | None,
                  every: float = 2.0) -> subprocess.CompletedProcess[str]:
-    """``python -m module args`` with ``threads`` torch threads, calling ``poll`` every ``every`` seconds while it
-    runs (to pass its progress on); the child dies with this process."""
+    """
+    ``python -m module args`` with ``threads`` torch threads.
+
+    Calling ``poll`` every ``every`` seconds while it runs (to pass its progress on); the child
+    dies with this process.
+    """
     cmd = [sys.executable, '-m', module, *args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env(threads),
-                            preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(threads),
+        preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None,
+    )
     while True:
         try:
             out, err = proc.communicate(timeout=every if poll is not None else None)
@@ -48,6 +66,6 @@ def watch_module(module: str, args: list[str], threads: int, poll: Callable[[], 
 
 
 def last_error_line(proc: subprocess.CompletedProcess[str]) -> str:
-    """The child's last non-empty stderr line (its one-line error), or its exit status."""
+    """Return the child's last non-empty stderr line (its one-line error), or its exit status."""
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     return lines[-1] if lines else f'exit status {proc.returncode}'

@@ -1,4 +1,7 @@
-"""EM on millions of transitions: time and peak memory of whole-data, sharded and Ray EM, and their agreement.
+"""
+EM on millions of transitions.
+
+Time and peak memory of whole-data, sharded and Ray EM, and their agreement.
 
 The data are pendulum episodes of the random behaviour, as columns `poem fit` builds, written once
 to an .npy file. Each (n, mode) runs in a child process (``python -m poem_ros.report.em_scale``):
@@ -10,16 +13,15 @@ how far each is from the whole-data one.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import json
 import os
+from pathlib import Path
 import resource
 import time
-from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from poem_ros.report.children import last_error_line, run_module
 
 __all__ = ['EM_MODES', 'em_scale', 'write_columns']
@@ -28,29 +30,63 @@ EM_MODES = ('whole', 'sharded', 'ray')
 
 
 def write_columns(n: int, seed: int, path: Path) -> dict[str, Any]:
-    """n pendulum transitions (200-step random episodes) as `poem fit`'s standardised columns, saved to ``path``."""
-    import torch
+    """
+    Return n pendulum transitions (200-step random episodes) as `poem fit`'s standardised columns.
 
+    Saved to ``path``.
+    """
     from poem_ros.core.model import build_columns
     from poem_ros.core.representation import Standardizer
     from poem_ros.envs.generators import generate
     from poem_ros.envs.systems import make_system
     from poem_ros.settings import load_setup, packaged_config
-    cfg = load_setup(packaged_config('pendulum.yaml'), overrides={'qvalue': {'kind': 'montecarlo'}})
+    import torch
+
+    cfg = load_setup(
+        packaged_config('pendulum.yaml'), overrides={'qvalue': {'kind': 'montecarlo'}}
+    )
     steps = 200
-    data = generate(cfg, episodes=-(-n // steps), steps=steps, behavior='random', seed=seed).subset(np.arange(n))
+    data = generate(
+        cfg, episodes=-(-n // steps), steps=steps, behavior='random', seed=seed
+    ).subset(np.arange(n))
     system = make_system(cfg)
-    joint, layout = build_columns(data, system.state_map(cfg.mixture.representation), cfg.gamma, cfg.mixture,
-                                  system.action_low, system.action_high, np.random.default_rng(seed), cfg.qvalue)
+    joint, layout = build_columns(
+        data,
+        system.state_map(cfg.mixture.representation),
+        cfg.gamma,
+        cfg.mixture,
+        system.action_low,
+        system.action_high,
+        np.random.default_rng(seed),
+        cfg.qvalue,
+    )
     x = torch.as_tensor(joint)
     z = Standardizer.fit(x)(x).numpy()
     np.save(path, z)
-    return {'n': n, 'dim': int(z.shape[1]), 'block_split': layout.block_split, 'megabytes': z.nbytes / 2**20}
+    return {
+        'n': n,
+        'dim': int(z.shape[1]),
+        'block_split': layout.block_split,
+        'megabytes': z.nbytes / 2**20,
+    }
 
 
-def measure(path: Path, mode: str, k: int, block_split: int, shard_rows: int, iterations: int, workers: int,
-            seed: int, save: Path) -> dict[str, Any]:
-    """One EM fit of ``iterations`` steps (no early stop) in this process; the mixture saved to ``save``."""
+def measure(
+    path: Path,
+    mode: str,
+    k: int,
+    block_split: int,
+    shard_rows: int,
+    iterations: int,
+    workers: int,
+    seed: int,
+    save: Path,
+) -> dict[str, Any]:
+    """
+    One EM fit of ``iterations`` steps (no early stop) in this process.
+
+    The mixture saved to ``save``.
+    """
     from poem_ros.core.mixture import EMSettings, fit_mixture
     x = np.load(path) if mode == 'whole' else np.load(path, mmap_mode='r')
     settings = EMSettings(block_split=block_split, tol=0.0, max_iter=iterations, seed=seed,
@@ -60,9 +96,14 @@ def measure(path: Path, mode: str, k: int, block_split: int, shard_rows: int, it
     mixture = fit_mixture(x, k, settings)
     seconds = time.perf_counter() - t0
     np.savez(save, **mixture.to_numpy())
-    return {'mode': mode, 'n': int(x.shape[0]), 'seconds': seconds, 'seconds_per_iteration': seconds / iterations,
-            'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            'log_likelihood': mixture.log_likelihood}
+    return {
+        'mode': mode,
+        'n': int(x.shape[0]),
+        'seconds': seconds,
+        'seconds_per_iteration': seconds / iterations,
+        'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        'log_likelihood': mixture.log_likelihood,
+    }
 
 
 def _difference(a: Path, b: Path) -> float:
@@ -71,10 +112,23 @@ def _difference(a: Path, b: Path) -> float:
     return max(float(np.abs(x[key] - y[key]).max()) for key in ('weights', 'means', 'covariances'))
 
 
-def em_scale(sizes: list[int], modes: list[str], k: int, shard_rows: int, iterations: int, workers: int, seed: int,
-             out: Path, threads: int = 2, log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Every mode at every size, each in its own process; rows with seconds, peak memory and the distance of the
-    mixture to the whole-data one."""
+def em_scale(
+    sizes: list[int],
+    modes: list[str],
+    k: int,
+    shard_rows: int,
+    iterations: int,
+    workers: int,
+    seed: int,
+    out: Path,
+    threads: int = 2,
+    log: Callable[[str], None] = lambda _: None,
+) -> dict[str, Any]:
+    """
+    Every mode at every size, each in its own process.
+
+    Rows with seconds, peak memory and the distance of the mixture to the whole-data one.
+    """
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     for n in sizes:
@@ -84,9 +138,26 @@ def em_scale(sizes: list[int], modes: list[str], k: int, shard_rows: int, iterat
         saved: dict[str, Path] = {}
         for mode in modes:
             save = out / f'mixture_{n}_{mode}.npz'
-            args = ['--data', str(data), '--mode', mode, '--k', str(k), '--block-split', str(info['block_split']),
-                    '--shard-rows', str(shard_rows), '--iterations', str(iterations), '--workers', str(workers),
-                    '--seed', str(seed), '--save', str(save)]
+            args = [
+                '--data',
+                str(data),
+                '--mode',
+                mode,
+                '--k',
+                str(k),
+                '--block-split',
+                str(info['block_split']),
+                '--shard-rows',
+                str(shard_rows),
+                '--iterations',
+                str(iterations),
+                '--workers',
+                str(workers),
+                '--seed',
+                str(seed),
+                '--save',
+                str(save),
+            ]
             proc = run_module('poem_ros.report.em_scale', args, threads)
             if proc.returncode != 0:
                 rows.append({'mode': mode, 'n': n, 'error': last_error_line(proc)})
@@ -97,12 +168,25 @@ def em_scale(sizes: list[int], modes: list[str], k: int, shard_rows: int, iterat
             if mode != 'whole' and 'whole' in saved:
                 row['max_difference_to_whole'] = _difference(saved['whole'], save)
             rows.append(row)
-            log(f"n={n} {mode}: {row['seconds']:.1f} s ({row['seconds_per_iteration']:.2f} s/iteration), peak "
-                f"{row['peak_mb']:.0f} MB" + (f", {row['max_difference_to_whole']:.2e} from whole"
-                                             if 'max_difference_to_whole' in row else ''))
+            log(
+                f"n={n} {mode}: {row['seconds']:.1f} s ({row['seconds_per_iteration']:.2f}"
+                f" s/iteration), peak {row['peak_mb']:.0f} MB"
+                + (
+                    f", {row['max_difference_to_whole']:.2e} from whole"
+                    if 'max_difference_to_whole' in row
+                    else ''
+                )
+            )
         data.unlink()
-    return {'sizes': sizes, 'modes': modes, 'components': k, 'shard_rows': shard_rows, 'iterations': iterations,
-            'workers': workers, 'rows': rows}
+    return {
+        'sizes': sizes,
+        'modes': modes,
+        'components': k,
+        'shard_rows': shard_rows,
+        'iterations': iterations,
+        'workers': workers,
+        'rows': rows,
+    }
 
 
 def _main() -> int:
@@ -120,8 +204,22 @@ def _main() -> int:
     a = p.parse_args()
     import torch
     torch.set_num_threads(max(1, int(os.environ.get('OMP_NUM_THREADS', '2'))))
-    print(json.dumps(measure(a.data, a.mode, a.k, a.block_split, a.shard_rows, a.iterations, a.workers, a.seed,
-                             a.save), default=float))
+    print(
+        json.dumps(
+            measure(
+                a.data,
+                a.mode,
+                a.k,
+                a.block_split,
+                a.shard_rows,
+                a.iterations,
+                a.workers,
+                a.seed,
+                a.save,
+            ),
+            default=float,
+        )
+    )
     return 0
 
 

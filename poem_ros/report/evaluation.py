@@ -1,22 +1,23 @@
-"""Ground-truth evaluation of a run's deployable actor (`poem evaluate`).
+"""
+Ground-truth evaluation of a run's deployable actor (`poem evaluate`).
 
 The exported ``actor.pt2`` is what gets judged, loaded as the policy server would load it, by the
-system's own truth (:meth:`~poem_ros.envs.systems.System.evaluate`): the pendulum's return from hanging
-down and gymnasium's mean, the LQR's closed-form J. The model's own Ĵ from summary.json is put beside it.
+system's own truth (:meth:`~poem_ros.envs.systems.System.evaluate`): the pendulum's return from
+hanging down and gymnasium's mean, the LQR's closed-form J. The model's own Ĵ from summary.json is
+put beside it.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-import torch
-
 from poem_ros.envs.pendulum import Policy
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import RunNotFoundError
+import torch
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -25,12 +26,18 @@ __all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run']
 
 
 def load_actor(run: Path) -> torch.nn.Module:
-    """The actor of a finished run, rebuilt from its weights-only ``actor.state.pt`` (a run directory is untrusted
-    input: its ``actor.pt2`` is never opened, since torch.export unpickles parts of it)."""
+    """
+    Return the actor of a finished run, rebuilt from its weights-only ``actor.state.pt``.
+
+    A run directory is untrusted input: its ``actor.pt2`` is never opened, since torch.export
+    unpickles parts of it.
+    """
     from poem_ros.learn.estimators import rebuild_actor
     run = Path(run)
     if not (run / 'actor.state.pt').is_file() or not (run / 'summary.json').is_file():
-        raise RunNotFoundError(f'{run} is not a finished run directory (no actor.state.pt/summary.json)')
+        raise RunNotFoundError(
+            f'{run} is not a finished run directory (no actor.state.pt/summary.json)'
+        )
     return rebuild_actor(run / 'actor.state.pt')
 
 
@@ -43,7 +50,11 @@ def numpy_policy(module: torch.nn.Module) -> Policy:
 
 
 def evaluate_run(run: Path, setup: Setup) -> dict[str, Any]:
-    """Evaluate a finished run's exported actor by the system's truth, with the model's own Ĵ beside it."""
+    """
+    Evaluate a finished run's exported actor by the system's truth.
+
+    With the model's own Ĵ beside it.
+    """
     system = make_system(setup)
     out = system.evaluate(setup, numpy_policy(load_actor(run)))
     summary = json.loads((Path(run) / 'summary.json').read_text())

@@ -1,25 +1,26 @@
-"""Gradient direction against the truth (`poem gradcheck`, thesis Figures 5.8, 5.9).
+"""
+Gradient direction against the truth (`poem gradcheck`, thesis Figures 5.8, 5.9).
 
-The gradient judged is that of the objective `poem fit` ascends (:func:`~poem_ros.learn.objective.build_objective`:
-the same training split, guard.ensemble mixtures combined by guard.pessimism, density penalty, support states and
-µ0) at linear policies drawn from N(gradcheck.gain_mean, gradcheck.gain_std): the LQR's diagonal gains with their
-closed-form gradient, the pendulum's two-parameter bounded actor with central finite differences of exact
-rollouts. The best constant direction (the normalised mean of the true gradients, an oracle) is printed beside
-POEM as the bar to beat.
+The gradient judged is that of the objective `poem fit` ascends
+(:func:`~poem_ros.learn.objective.build_objective`: the same training split, guard.ensemble
+mixtures combined by guard.pessimism, density penalty, support states and µ0) at linear policies
+drawn from N(gradcheck.gain_mean, gradcheck.gain_std): the LQR's diagonal gains with their
+closed-form gradient, the pendulum's two-parameter bounded actor with central finite differences of
+exact rollouts. The best constant direction (the normalised mean of the true gradients, an oracle)
+is printed beside POEM as the bar to beat.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-import torch
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.policies import LinearActor
 from poem_ros.errors import UsageError
 from poem_ros.learn.objective import build_objective
 from poem_ros.learn.seeds import Seeds
+import torch
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -36,11 +37,17 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 def _draw_gains(setup: Setup, count: int, rng: np.random.Generator) -> np.ndarray:
     """Parameter vectors of the test policies."""
     g = setup.gradcheck
-    return rng.normal(np.asarray(g.gain_mean), np.asarray(g.gain_std), size=(count, len(g.gain_mean)))
+    return rng.normal(
+        np.asarray(g.gain_mean), np.asarray(g.gain_std), size=(count, len(g.gain_mean))
+    )
 
 
 def gradcheck(setup: Setup, data: Transitions, policies: int, seed: int) -> dict[str, Any]:
-    """POEM's gradient and the true one for each drawn policy, their angles, Ĵ, and summary figures."""
+    """
+    Compare POEM's gradient with the true one for each drawn policy.
+
+    Their angles, Ĵ, and summary figures.
+    """
     problem = build_objective(setup, data, seed)
     system, obj = problem.system, problem.objective
     ds, da = system.state_dim, system.action_dim
@@ -55,22 +62,37 @@ def gradcheck(setup: Setup, data: Transitions, policies: int, seed: int) -> dict
         truth = system.true_gradient(setup, theta, s0)
         if truth is None:
             continue
-        gain = torch.as_tensor(np.diag(theta) if structure == 'diagonal' else theta.reshape(da, ds))
+        gain = torch.as_tensor(
+            np.diag(theta) if structure == 'diagonal' else theta.reshape(da, ds)
+        )
         actor = LinearActor(ds, da, structure, gain, limit)
         actor.zero_grad()
         j_hat, _ = obj.backward(actor)
         est = actor.gain.grad.detach().reshape(-1).numpy()
-        rows.append({'params': theta.tolist(), 'grad_hat': est.tolist(), 'grad_true': truth.tolist(),
-                     'angle_deg': angle_deg(est, truth), 'j_hat': j_hat})
+        rows.append({
+            'params': theta.tolist(),
+            'grad_hat': est.tolist(),
+            'grad_true': truth.tolist(),
+            'angle_deg': angle_deg(est, truth),
+            'j_hat': j_hat,
+        })
     if not rows:
-        raise UsageError(f'none of {len(draws)} drawn gains is stable; change gradcheck.gain_mean/gain_std')
+        raise UsageError(
+            f'none of {len(draws)} drawn gains is stable; change gradcheck.gain_mean/gain_std'
+        )
     angles = np.array([r['angle_deg'] for r in rows])
     truths = np.array([r['grad_true'] for r in rows])
     unit = truths / np.linalg.norm(truths, axis=1, keepdims=True)
     const = unit.mean(0)
     const_angles = np.array([angle_deg(const, t) for t in truths])
-    return {'policies': rows, 'median_angle_deg': float(np.median(angles)),
-            'fraction_below_90': float(np.mean(angles < 90.0)),
-            'constant_direction': const.tolist(), 'constant_median_angle_deg': float(np.median(const_angles)),
-            'components': problem.model_summary['components'], 'mixtures': problem.model_summary['ensemble'],
-            'integral': problem.model_summary['integral'], 'objective': problem.data_used}
+    return {
+        'policies': rows,
+        'median_angle_deg': float(np.median(angles)),
+        'fraction_below_90': float(np.mean(angles < 90.0)),
+        'constant_direction': const.tolist(),
+        'constant_median_angle_deg': float(np.median(const_angles)),
+        'components': problem.model_summary['components'],
+        'mixtures': problem.model_summary['ensemble'],
+        'integral': problem.model_summary['integral'],
+        'objective': problem.data_used,
+    }

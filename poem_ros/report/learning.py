@@ -1,8 +1,12 @@
-"""The true return of the policy along a `poem fit`-style optimisation, with Ĵ at every iteration."""
+"""
+The true return of the policy along a `poem fit`-style optimisation.
+
+With Ĵ at every iteration.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.optimise import optimise
@@ -16,7 +20,11 @@ __all__ = ['learning_curve']
 
 
 def learning_curve(setup: Setup, data: Transitions, seed: int, every: int) -> dict[str, Any]:
-    """Optimise as `poem fit` does and record the true score every ``every`` iterations, Ĵ at each."""
+    """
+    Optimise as `poem fit` does and record the true score every ``every`` iterations.
+
+    Ĵ at each.
+    """
     problem = build_objective(setup, data, seed)
     system = problem.system
     score = system.score(setup)
@@ -24,9 +32,14 @@ def learning_curve(setup: Setup, data: Transitions, seed: int, every: int) -> di
 
     def record(row: dict[str, Any]) -> None:
         if row['iteration'] % every == 0:
-            truth.append((row['iteration'], float(system.evaluate(setup, numpy_policy(problem.actor))[score])))
+            truth.append((
+                row['iteration'],
+                float(system.evaluate(setup, numpy_policy(problem.actor))[score]),
+            ))
 
-    result = optimise(problem.actor, problem.objective, problem.settings, problem.holdout, None, record)
+    result = optimise(
+        problem.actor, problem.objective, problem.settings, problem.holdout, None, record
+    )
     problem.actor.load_state_dict(result.best_state)
     final = float(system.evaluate(setup, numpy_policy(problem.actor))[score])
     truth.append((len(result.history), final))

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
-
 from poem_ros.envs.systems import make_system  # noqa: E402
 from poem_ros.report.evaluation import load_actor, numpy_policy  # noqa: E402
 
@@ -23,12 +22,20 @@ __all__ = ['plot_run', 'read_metrics']
 def read_metrics(run: Path) -> list[dict[str, Any]]:
     """Rows of RUN/metrics.jsonl."""
     path = Path(run) / 'metrics.jsonl'
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    return (
+        [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        if path.is_file()
+        else []
+    )
 
 
 def plot_run(run: Path, setup: Setup, figures: dict[str, Any] | None = None) -> Path:
-    """RUN/evaluation.png: Ĵ per iteration, and where the system has a showcase rollout (the pendulum from hanging
-    down) its angle and action over time."""
+    """
+    RUN/evaluation.png: Ĵ per iteration.
+
+    And where the system has a showcase rollout (the pendulum from hanging down) its angle and
+    action over time.
+    """
     run = Path(run)
     rows = read_metrics(run)
     show = make_system(setup).showcase(setup, numpy_policy(load_actor(run)))
@@ -53,7 +60,10 @@ def plot_run(run: Path, setup: Setup, figures: dict[str, Any] | None = None) -> 
         for a in axes[0, 1:]:
             a.grid(alpha=0.3)
     if figures:
-        fig.suptitle(', '.join(f'{k} {v:.4g}' for k, v in figures.items() if isinstance(v, float)), fontsize=9)
+        fig.suptitle(
+            ', '.join(f'{k} {v:.4g}' for k, v in figures.items() if isinstance(v, float)),
+            fontsize=9,
+        )
     fig.tight_layout()
     out = run / 'evaluation.png'
     fig.savefig(out, dpi=110)

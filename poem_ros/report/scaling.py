@@ -1,4 +1,5 @@
-"""Seconds per optimisation iteration and peak memory against the number of transitions n.
+"""
+Seconds per optimisation iteration and peak memory against the number of transitions n.
 
 POEM's iteration works on k components whatever n is; NOPG's on an n × n matrix. Each (method, n)
 is measured in a child process (``python -m poem_ros.report.scaling``) so its peak resident
@@ -9,13 +10,13 @@ or its n × n matrices would not fit in memory.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import json
 import os
+from pathlib import Path
 import resource
 import time
-from collections.abc import Callable
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 from poem_ros.report.children import last_error_line, run_module
 
@@ -26,14 +27,18 @@ __all__ = ['measure', 'nopg_bytes', 'plot_scaling', 'scaling']
 
 
 def nopg_bytes(n: int, sparse_k: int, chunk: int) -> int:
-    """Rough peak bytes of one NOPG iteration: dense P and its LU, or row chunks with their graph."""
+    """
+    Rough peak bytes of one NOPG iteration.
+
+    Dense P and its LU, or row chunks with their graph.
+    """
     if sparse_k and sparse_k < n:
         return 8 * (6 * chunk * n + 3 * n * sparse_k)
     return 8 * (3 * n * n + 6 * chunk * n)
 
 
 def _data(cfg: Setup, n: int, seed: int) -> Any:
-    """n one-step pendulum transitions from uniform states in the whole box and uniform torques."""
+    """Return n one-step pendulum transitions: uniform states in the whole box, uniform torques."""
     from poem_ros.envs.generators import generate
     from poem_ros.envs.systems import make_system
     low, high = make_system(cfg).state_box(cfg)
@@ -43,11 +48,14 @@ def _data(cfg: Setup, n: int, seed: int) -> Any:
 
 def measure(config: Path | None, method: str, n: int, iterations: int, seed: int,
             overrides: dict[str, Any]) -> dict[str, Any]:
-    """Build the method's problem on n transitions and time ``iterations`` gradient steps (in this process)."""
-    import torch
+    """
+    Build the method's problem on n transitions and time ``iterations`` gradient steps.
 
+    In this process.
+    """
     from poem_ros.learn.objective import build_objective
     from poem_ros.settings import load_setup
+    import torch
     cfg = load_setup(config, overrides={**overrides, 'method': method})
     data = _data(cfg, n, seed)
     t0 = time.perf_counter()
@@ -59,16 +67,39 @@ def measure(config: Path | None, method: str, n: int, iterations: int, seed: int
         problem.actor.zero_grad(set_to_none=True)
         problem.objective.backward(problem.actor)
         times.append(time.perf_counter() - t1)
-    return {'method': method, 'n': n, 'build_s': build, 'seconds_per_iteration': min(times),
-            'iteration_times': times, 'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            'threads': torch.get_num_threads()}
+    return {
+        'method': method,
+        'n': n,
+        'build_s': build,
+        'seconds_per_iteration': min(times),
+        'iteration_times': times,
+        'peak_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        'threads': torch.get_num_threads(),
+    }
 
 
-def _child(config: Path | None, method: str, n: int, iterations: int, seed: int, overrides: dict[str, Any],
-           threads: int) -> dict[str, Any]:
+def _child(
+    config: Path | None,
+    method: str,
+    n: int,
+    iterations: int,
+    seed: int,
+    overrides: dict[str, Any],
+    threads: int,
+) -> dict[str, Any]:
     """:func:`measure` in a fresh interpreter; an error comes back as its last line."""
-    args = ['--method', method, '--n', str(n), '--iterations', str(iterations), '--seed', str(seed),
-            '--overrides', json.dumps(overrides)]
+    args = [
+        '--method',
+        method,
+        '--n',
+        str(n),
+        '--iterations',
+        str(iterations),
+        '--seed',
+        str(seed),
+        '--overrides',
+        json.dumps(overrides),
+    ]
     if config is not None:
         args += ['--config', str(config)]
     proc = run_module('poem_ros.report.scaling', args, threads)
@@ -101,7 +132,9 @@ def scaling(config: Path | None, methods: list[str], sizes: list[int], iteration
                 nopg = over.get('nopg', {})
                 need = nopg_bytes(n, int(nopg.get('sparse_k', 0)), int(nopg.get('chunk', 1024)))
                 if need > 0.8 * _available_bytes():
-                    stopped = f'needs about {need / 2**30:.1f} GiB, more than this machine has free'
+                    stopped = (
+                        f'needs about {need / 2**30:.1f} GiB, more than this machine has free'
+                    )
                     rows.append({'method': method, 'n': n, 'skipped': stopped})
                     log(f'{method} n={n}: skipped ({stopped})')
                     continue
@@ -111,10 +144,15 @@ def scaling(config: Path | None, methods: list[str], sizes: list[int], iteration
                 log(f"{method} n={n}: {row['error']}")
                 stopped = 'a smaller size failed'
                 continue
-            log(f"{method} n={n}: {row['seconds_per_iteration']:.4g} s/iteration, peak {row['peak_mb']:.0f} MB, "
-                f"build {row['build_s']:.1f} s")
+            log(
+                f"{method} n={n}: {row['seconds_per_iteration']:.4g} s/iteration, peak"
+                f" {row['peak_mb']:.0f} MB, build {row['build_s']:.1f} s"
+            )
             if row['seconds_per_iteration'] > cap_s:
-                stopped = f'n={n} took {row["seconds_per_iteration"]:.0f} s per iteration (cap {cap_s:.0f} s)'
+                stopped = (
+                    f'n={n} took {row["seconds_per_iteration"]:.0f} s per iteration (cap'
+                    f' {cap_s:.0f} s)'
+                )
     return {'sizes': sorted(sizes), 'methods': methods, 'iterations': iterations, 'rows': rows}
 
 
@@ -137,7 +175,9 @@ def plot_scaling(result: dict[str, Any], path: Path) -> Path:
         n0, t0 = nopg[0]['n'], nopg[0]['seconds_per_iteration']
         grid = np.array(result['sizes'], dtype=float)
         axes[0].loglog(grid, t0 * (grid / n0) ** 2, 'k:', lw=0.8, label='∝ n²')
-    axes[0].set(xlabel='transitions n', ylabel='seconds per iteration', title='cost of one gradient step')
+    axes[0].set(
+        xlabel='transitions n', ylabel='seconds per iteration', title='cost of one gradient step'
+    )
     axes[1].set(xlabel='transitions n', ylabel='peak resident memory (MB)', title='memory')
     for ax in axes:
         ax.grid(True, which='both', alpha=0.3)
@@ -160,7 +200,12 @@ def _main() -> int:
     a = p.parse_args()
     import torch
     torch.set_num_threads(max(1, int(os.environ.get('OMP_NUM_THREADS', '2'))))
-    print(json.dumps(measure(a.config, a.method, a.n, a.iterations, a.seed, json.loads(a.overrides)), default=float))
+    print(
+        json.dumps(
+            measure(a.config, a.method, a.n, a.iterations, a.seed, json.loads(a.overrides)),
+            default=float,
+        )
+    )
     return 0
 
 

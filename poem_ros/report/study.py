@@ -1,4 +1,5 @@
-"""Return against (samples, components): does the k that BIC picks learn the best policy?
+"""
+Return against (samples, components): does the k that BIC picks learn the best policy?.
 
 For each grid size and each k the pendulum is learned as `poem fit` would (the true system only
 judges the result), and BIC over the same list of k is computed on the same data, so the heat map
@@ -10,10 +11,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-
 from poem_ros.core.model import fit_model
 from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
@@ -29,28 +29,49 @@ __all__ = ['components_study', 'plot_study']
 
 
 def _bic_choice(setup: Setup, data: Any, ks: list[int], seed: int) -> tuple[int, dict[int, float]]:
-    """The k BIC picks from the ``ks`` the data supports, with every score."""
+    """Return the k BIC picks from the ``ks`` the data supports, with every score."""
     system = make_system(setup)
-    model, scores = fit_model(data, system.state_map(setup.mixture.representation), setup.gamma,
-                              replace(setup.mixture, components=tuple(ks)), system.action_low, system.action_high,
-                              seed, setup.qvalue)
+    model, scores = fit_model(
+        data,
+        system.state_map(setup.mixture.representation),
+        setup.gamma,
+        replace(setup.mixture, components=tuple(ks)),
+        system.action_low,
+        system.action_high,
+        seed,
+        setup.qvalue,
+    )
     return model.k, scores
 
 
 def _study_cell(cfg: Setup, data: Transitions, k: int, seed: int) -> float | str:
-    """The final true return of k components on a grid's data, or why the data cannot support k (a task for any
-    engine)."""
+    """
+    Return the final true return of k components on a grid's data.
+
+    Or why the data cannot support k (a task for any engine).
+    """
     try:
-        run = learning_curve(cfg.override({'mixture': {'components': [k]}}), data, seed, cfg.optimizer.iterations)
+        run = learning_curve(
+            cfg.override({'mixture': {'components': [k]}}), data, seed, cfg.optimizer.iterations
+        )
     except MixtureError as exc:
         return str(exc)
     return float(run['final_true'])
 
 
-def components_study(cfg: Setup, grids: list[tuple[int, int, int]], ks: list[int], seed: int,
-                     log: Callable[[str], None] = lambda _: None, engine: Engine | None = None) -> dict[str, Any]:
-    """Final true return for every (grid, k) (None where the data cannot support k), BIC's choice per grid; the fits
-    run on ``engine`` (default serially here)."""
+def components_study(
+    cfg: Setup,
+    grids: list[tuple[int, int, int]],
+    ks: list[int],
+    seed: int,
+    log: Callable[[str], None] = lambda _: None,
+    engine: Engine | None = None,
+) -> dict[str, Any]:
+    """
+    Return final true return for every (grid, k) (None where the data cannot support k).
+
+    BIC's choice per grid; the fits run on ``engine`` (default serially here).
+    """
     engine = engine or LocalEngine()
     chosen: list[int | None] = []
     sets = [generate(cfg, grid=grid, seed=seed) for grid in grids]
@@ -64,14 +85,23 @@ def components_study(cfg: Setup, grids: list[tuple[int, int, int]], ks: list[int
 
     def said(i: int, value: float | str) -> None:
         n, k = len(items[i][1]), items[i][2]
-        log(f'study: {n} samples, k {k}: ' + (value if isinstance(value, str) else f'{score} {value:.1f}'))
+        log(
+            f'study: {n} samples, k {k}: '
+            + (value if isinstance(value, str) else f'{score} {value:.1f}')
+        )
 
-    values = engine.map(_study_cell, items, said)
-    returns = np.array([np.nan if isinstance(v, str) else v for v in values], dtype=np.float64).reshape(len(grids),
-                                                                                                         len(ks))
-    return {'samples': [int(np.prod(g)) for g in grids], 'grids': [list(g) for g in grids], 'components': ks,
-            'returns': [[None if np.isnan(v) else float(v) for v in row] for row in returns],
-            'bic_choice': chosen, 'seed': seed}
+    values = engine.run_all(_study_cell, items, said)
+    returns = np.array(
+        [np.nan if isinstance(v, str) else v for v in values], dtype=np.float64
+    ).reshape(len(grids), len(ks))
+    return {
+        'samples': [int(np.prod(g)) for g in grids],
+        'grids': [list(g) for g in grids],
+        'components': ks,
+        'returns': [[None if np.isnan(v) else float(v) for v in row] for row in returns],
+        'bic_choice': chosen,
+        'seed': seed,
+    }
 
 
 def plot_study(study: dict[str, Any], path: Path) -> Path:
@@ -79,8 +109,13 @@ def plot_study(study: dict[str, Any], path: Path) -> Path:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    vals = np.array([[np.nan if v is None else v for v in row] for row in study['returns']], dtype=float)
-    fig, ax = plt.subplots(figsize=(1.4 + 1.1 * len(study['components']), 1.4 + 0.8 * len(study['samples'])))
+
+    vals = np.array(
+        [[np.nan if v is None else v for v in row] for row in study['returns']], dtype=float
+    )
+    fig, ax = plt.subplots(
+        figsize=(1.4 + 1.1 * len(study['components']), 1.4 + 0.8 * len(study['samples']))
+    )
     im = ax.imshow(vals, cmap='viridis', aspect='auto', origin='lower')
     for (i, j), v in np.ndenumerate(vals):
         ax.text(j, i, 'n/a' if np.isnan(v) else f'{v:.0f}', ha='center', va='center', fontsize=8,
@@ -92,7 +127,7 @@ def plot_study(study: dict[str, Any], path: Path) -> Path:
     ax.set_xticks(range(len(study['components'])), [str(k) for k in study['components']])
     ax.set_yticks(range(len(study['samples'])), [str(n) for n in study['samples']])
     ax.set(xlabel='mixture components k', ylabel='grid transitions',
-           title='hanging-down return (red: BIC\'s k)')
+           title="hanging-down return (red: BIC's k)")
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

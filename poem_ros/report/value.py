@@ -1,24 +1,25 @@
-"""Value prediction against the truth (`poem value`, thesis Figures 5.3, 5.5, 5.7).
+"""
+Value prediction against the truth (`poem value`, thesis Figures 5.3, 5.5, 5.7).
 
-The configured behaviour gain, or the actor of a finished run, is valued by the objective `poem fit` ascends
-(:func:`~poem_ros.learn.objective.build_objective`: V̂ is the mean over its members, the guard.ensemble mixtures
-fitted on the training split) and by the system's truth on a grid over the initial-state box: the LQR in closed
-form (rollouts for a nonlinear actor), the pendulum by deterministic rollouts.
+The configured behaviour gain, or the actor of a finished run, is valued by the objective `poem
+fit` ascends (:func:`~poem_ros.learn.objective.build_objective`: V̂ is the mean over its members,
+the guard.ensemble mixtures fitted on the training split) and by the system's truth on a grid over
+the initial-state box: the LQR in closed form (rollouts for a nonlinear actor), the pendulum by
+deterministic rollouts.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import nn
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.policies import LinearActor
 from poem_ros.envs.systems import box_grid, make_system
 from poem_ros.learn.objective import build_objective
 from poem_ros.report.evaluation import numpy_policy
+import torch
+from torch import nn
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -27,7 +28,11 @@ __all__ = ['state_grid', 'behaviour_actor', 'true_values', 'value_prediction']
 
 
 def state_grid(setup: Setup, points: int) -> np.ndarray:
-    """A points × points grid over the initial-state box (data's start box unless µ0 is uniform)."""
+    """
+    Return a points × points grid over the initial-state box.
+
+    data's start box unless µ0 is uniform.
+    """
     init = setup.initial_state
     low, high = np.asarray(init.low), np.asarray(init.high)
     if init.kind != 'uniform':
@@ -36,7 +41,7 @@ def state_grid(setup: Setup, points: int) -> np.ndarray:
 
 
 def behaviour_actor(setup: Setup) -> LinearActor:
-    """The deterministic behaviour gain u = K s (smoothly bounded where torque is)."""
+    """Return the deterministic behaviour gain u = K s (smoothly bounded where torque is)."""
     system = make_system(setup)
     ds, da = system.state_dim, system.action_dim
     gain = torch.as_tensor(setup.behavior.gain, dtype=torch.float64).reshape(da, ds)
@@ -51,15 +56,30 @@ def true_values(setup: Setup, actor: nn.Module, states: np.ndarray) -> np.ndarra
 
 def value_prediction(setup: Setup, data: Transitions, seed: int, actor: nn.Module | None = None,
                      policy: str = 'behaviour gain') -> dict[str, Any]:
-    """V̂ and V of ``actor`` (default the behaviour gain) on the grid, and the relative RMSE ‖V̂ − V‖ / ‖V‖."""
+    """
+    V̂ and V of ``actor`` (default the behaviour gain) on the grid.
+
+    And the relative RMSE ‖V̂ − V‖ / ‖V‖.
+    """
     problem = build_objective(setup, data, seed)
     states = state_grid(setup, setup.evaluate.value_grid)
     actor = behaviour_actor(setup) if actor is None else actor
     with torch.no_grad():
-        v_hat = np.mean([m.values(actor, torch.as_tensor(states)).numpy() for m in problem.objective.members], axis=0)
+        v_hat = np.mean(
+            [m.values(actor, torch.as_tensor(states)).numpy() for m in problem.objective.members],
+            axis=0,
+        )
     v_true = true_values(setup, actor, states)
     err = float(np.sqrt(np.mean((v_hat - v_true) ** 2)) / np.sqrt(np.mean(v_true ** 2)))
-    return {'relative_rmse': err, 'states': states.tolist(), 'v_hat': v_hat.tolist(), 'v_true': v_true.tolist(),
-            'policy': policy, 'components': problem.model_summary['components'],
-            'mixtures': problem.model_summary['ensemble'], 'integral': problem.model_summary['integral'],
-            'objective': problem.data_used, 'v_hat_is': problem.model_summary.get('j_hat_is', 'a value estimate')}
+    return {
+        'relative_rmse': err,
+        'states': states.tolist(),
+        'v_hat': v_hat.tolist(),
+        'v_true': v_true.tolist(),
+        'policy': policy,
+        'components': problem.model_summary['components'],
+        'mixtures': problem.model_summary['ensemble'],
+        'integral': problem.model_summary['integral'],
+        'objective': problem.data_used,
+        'v_hat_is': problem.model_summary.get('j_hat_is', 'a value estimate'),
+    }

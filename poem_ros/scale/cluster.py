@@ -1,4 +1,8 @@
-"""Connecting to Ray: a running cluster from an address (or RAY_ADDRESS), else an instance started on this machine."""
+"""
+Connecting to Ray: a running cluster from an address (or RAY_ADDRESS).
+
+Else an instance started on this machine.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ __all__ = ['connect', 'import_ray']
 
 
 def import_ray() -> Any:
-    """The ray module, or a one-line error that says how to install it."""
+    """Return the ray module, or a one-line error that says how to install it."""
     try:
         import ray
     except ImportError as exc:
@@ -22,13 +26,18 @@ def import_ray() -> Any:
 
 
 def connect(address: str | None = None, cpus: int = 0) -> Any:
-    """Join the cluster at ``address`` (or RAY_ADDRESS), else start Ray here with ``cpus`` CPUs (0: every core).
+    """
+    Join the cluster at ``address`` (or RAY_ADDRESS), else start Ray here with ``cpus`` CPUs.
+
+    0: every core.
 
     Ray started here listens on loopback only and without its dashboard; an instance this process
     already joined is reused as it is.
     """
     os.environ.setdefault('RAY_USAGE_STATS_ENABLED', '0')
-    os.environ.setdefault('RAY_AIR_NEW_OUTPUT', '0')  # Tune's own tables off: poem prints its progress itself
+    os.environ.setdefault(
+        'RAY_AIR_NEW_OUTPUT', '0'
+    )  # Tune's own tables off: poem prints its progress itself
     ray = import_ray()
     if ray.is_initialized():
         return ray
@@ -36,6 +45,11 @@ def connect(address: str | None = None, cpus: int = 0) -> Any:
     if address:
         ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     else:
-        ray.init(num_cpus=cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
-                 logging_level=logging.WARNING, _node_ip_address='127.0.0.1')
+        ray.init(
+            num_cpus=cpus or os.cpu_count() or 1,
+            include_dashboard=False,
+            log_to_driver=False,
+            logging_level=logging.WARNING,
+            _node_ip_address='127.0.0.1',
+        )
     return ray

@@ -1,16 +1,20 @@
-"""`poem sweep SPEC.yaml`: a grid over datasets × methods × config variants × seeds, read from a YAML spec.
+"""
+`poem sweep SPEC.yaml`.
+
+A grid over datasets × methods × config variants × seeds, read from a YAML spec.
 
 A spec (paths relative to the spec file)::
 
-    datasets: {grid: data/grid, random: data/random}   # name: bag; or a list of bags, each named by its folder
+    # name: bag; or a list of bags, each named by its folder
+    datasets: {grid: data/grid, random: data/random}
     methods: [averager, poem]
-    seeds: 4                                            # 0 … 3, or a list
-    config: config/pendulum.yaml                        # every method's file (default: the shipped pendulum)
-    configs: {iql: config/iql.yaml}                     # a method's own file
-    variants:                                           # config overrides, each a column of its own
+    seeds: 4                          # 0 … 3, or a list
+    config: config/pendulum.yaml      # every method's file (default: the shipped pendulum)
+    configs: {iql: config/iql.yaml}   # a method's own file
+    variants:                         # config overrides, each a column of its own
       k100: {mixture.components: [100]}
       k300: {mixture.components: [300]}
-    iterations: 200                                     # optional: optimizer.iterations of every fit
+    iterations: 200                   # optional: optimizer.iterations of every fit
 """
 
 from __future__ import annotations
@@ -19,10 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from poem_ros.errors import ConfigError, UsageError
-from poem_ros.settings import METHODS, flatten, load_setup, packaged_config, unflatten
+from poem_ros.settings import flatten, load_setup, METHODS, packaged_config, unflatten
+import yaml
 
 __all__ = ['SweepSpec', 'load_spec', 'common_score', 'SPEC_KEYS']
 
@@ -42,7 +45,7 @@ class SweepSpec:
 
 
 def _datasets(value: Any, base: Path) -> dict[str, Path]:
-    """name → bag from a mapping or a list (named by folder); every bag must exist."""
+    """Return name → bag from a mapping or a list (named by folder); every bag must exist."""
     items = value.items() if isinstance(value, dict) else ((None, v) for v in (value or []))
     out: dict[str, Path] = {}
     for name, raw in items:
@@ -63,14 +66,24 @@ def _seeds(value: Any) -> list[int]:
     if isinstance(value, bool) or value is None:
         raise UsageError('sweep spec: seeds must be a count or a list of integers')
     seeds = list(range(value)) if isinstance(value, int) else list(value)
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds) \
-            or len(set(seeds)) != len(seeds):
-        raise UsageError(f'sweep spec: seeds must be a positive count or distinct non-negative integers, got {value!r}')
+    if (
+        not seeds
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
+        or len(set(seeds)) != len(seeds)
+    ):
+        raise UsageError(
+            'sweep spec: seeds must be a positive count or distinct non-negative integers, got'
+            f' {value!r}'
+        )
     return seeds
 
 
 def _variants(value: Any) -> dict[str, dict[str, Any]]:
-    """name → nested override tree (dotted keys or nested maps); none: the configs as they are."""
+    """
+    Return name → nested override tree (dotted keys or nested maps).
+
+    none: the configs as they are.
+    """
     if not value:
         return {'': {}}
     if not isinstance(value, dict):
@@ -79,13 +92,19 @@ def _variants(value: Any) -> dict[str, dict[str, Any]]:
     for name, over in value.items():
         label = str(name)
         if not label or '/' in label or label.startswith('.') or not isinstance(over, dict):
-            raise UsageError(f'sweep spec: variant {name!r} needs a plain name and a mapping of config keys')
+            raise UsageError(
+                f'sweep spec: variant {name!r} needs a plain name and a mapping of config keys'
+            )
         out[label] = unflatten(flatten(over))
     return out
 
 
 def load_spec(path: Path) -> SweepSpec:
-    """Read and check a sweep spec: unknown keys, missing bags, unknown methods and bad overrides are refused."""
+    """
+    Read and check a sweep spec.
+
+    Unknown keys, missing bags, unknown methods and bad overrides are refused.
+    """
     try:
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
@@ -96,18 +115,24 @@ def load_spec(path: Path) -> SweepSpec:
         raise UsageError(f'sweep spec {path} must be a mapping with {", ".join(SPEC_KEYS)}')
     unknown = sorted(set(doc) - set(SPEC_KEYS))
     if unknown:
-        raise UsageError(f"sweep spec: unknown key(s) {', '.join(unknown)}; a spec has {', '.join(SPEC_KEYS)}")
+        raise UsageError(
+            f"sweep spec: unknown key(s) {', '.join(unknown)}; a spec has {', '.join(SPEC_KEYS)}"
+        )
     base = path.resolve().parent
     methods = [str(m) for m in (doc.get('methods') or [])]
     bad = [m for m in methods if m not in METHODS]
     if not methods or bad:
         raise UsageError(f"sweep spec: methods must list some of {', '.join(METHODS)}"
                          + (f" (unknown: {', '.join(bad)})" if bad else ''))
-    default = (base / doc['config']).resolve() if doc.get('config') else packaged_config('pendulum.yaml')
+    default = (
+        (base / doc['config']).resolve() if doc.get('config') else packaged_config('pendulum.yaml')
+    )
     own = {str(m): (base / str(f)).resolve() for m, f in (doc.get('configs') or {}).items()}
     stray = sorted(set(own) - set(methods))
     if stray:
-        raise UsageError(f"sweep spec: configs names method(s) the sweep does not run: {', '.join(stray)}")
+        raise UsageError(
+            f"sweep spec: configs names method(s) the sweep does not run: {', '.join(stray)}"
+        )
     configs = {m: own.get(m, default) for m in methods}
     variants = _variants(doc.get('variants'))
     for m in methods:
@@ -117,19 +142,33 @@ def load_spec(path: Path) -> SweepSpec:
             except ConfigError as exc:
                 raise UsageError(f'sweep spec: variant {name!r} for {m}: {exc}') from exc
     iterations = doc.get('iterations')
-    if iterations is not None and (not isinstance(iterations, int) or isinstance(iterations, bool) or iterations < 1):
+    if iterations is not None and (
+        not isinstance(iterations, int) or isinstance(iterations, bool) or iterations < 1
+    ):
         raise UsageError(f'sweep spec: iterations must be a positive integer, got {iterations!r}')
-    return SweepSpec(_datasets(doc.get('datasets'), base), methods, _seeds(doc.get('seeds', 1)), configs, variants,
-                     iterations)
+    return SweepSpec(
+        _datasets(doc.get('datasets'), base),
+        methods,
+        _seeds(doc.get('seeds', 1)),
+        configs,
+        variants,
+        iterations,
+    )
 
 
 def common_score(methods: list[str], configs: dict[str, Path]) -> str:
-    """The score every method's config judges by (the key of `poem evaluate`'s output); they must share a system."""
+    """
+    Return the score every method's config judges by (the key of `poem evaluate`'s output).
+
+    They must share a system.
+    """
     from poem_ros.envs.systems import make_system
     first = load_setup(configs[methods[0]])
     score = make_system(first).score(first)
     for m in methods:
         setup = load_setup(configs[m])
         if setup.system != first.system or make_system(setup).score(setup) != score:
-            raise UsageError(f'{configs[m]} configures another system (or score) than {configs[methods[0]]}')
+            raise UsageError(
+                f'{configs[m]} configures another system (or score) than {configs[methods[0]]}'
+            )
     return score

@@ -1,4 +1,7 @@
-"""One trial of a sweep or a compare: `poem fit` and `poem evaluate` in child processes, its figures in a JSON file.
+"""
+One trial of a sweep or a compare.
+
+`poem fit` and `poem evaluate` in child processes, its figures in a JSON file.
 
 The trial writes its own result (``RUN.json`` beside the run directory) when it ends, so whoever
 ran it — this process, a Ray worker, a cluster node sharing the directory — leaves the same
@@ -8,11 +11,11 @@ fit's metrics.jsonl while it grows.
 
 from __future__ import annotations
 
-import json
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+import json
 from pathlib import Path
+import time
 from typing import Any
 
 from poem_ros.atomic import atomic_write_json
@@ -26,7 +29,11 @@ Report = Callable[[dict[str, Any]], None]
 
 @dataclass(frozen=True)
 class Trial:
-    """What one trial fits and where: absolute paths, so it runs the same from any working directory."""
+    """
+    What one trial fits and where.
+
+    Absolute paths, so it runs the same from any working directory.
+    """
 
     dataset: str
     bag: str
@@ -39,7 +46,11 @@ class Trial:
 
     @property
     def label(self) -> str:
-        """The method as the results table names it: with its config variant, when the sweep has variants."""
+        """
+        Return the method as the results table names it.
+
+        With its config variant, when the sweep has variants.
+        """
         return f'{self.method}/{self.variant}' if self.variant else self.method
 
     def as_dict(self) -> dict[str, Any]:
@@ -54,7 +65,11 @@ def result_path(trial: Trial) -> Path:
 
 
 def read_result(trial: Trial) -> dict[str, Any] | None:
-    """The finished trial's record, or None when it has not finished (a half-written file is never seen)."""
+    """
+    Return the finished trial's record, or None when it has not finished.
+
+    A half-written file is never seen.
+    """
     path = result_path(trial)
     if not path.is_file():
         return None
@@ -62,8 +77,11 @@ def read_result(trial: Trial) -> dict[str, Any] | None:
 
 
 def _progress_reader(metrics: Path, report: Report) -> Callable[[], None]:
-    """A poll that reports the newest complete row of a growing metrics.jsonl as {iteration, j_hat, …}, reading only
-    what was appended since the last poll."""
+    """
+    Return a poll of the newest complete row of a growing metrics.jsonl.
+
+    The row as {iteration, j_hat, …}; each poll reads only what was appended since the last one.
+    """
     seen = {'offset': 0}
 
     def poll() -> None:
@@ -90,20 +108,39 @@ def _progress_reader(metrics: Path, report: Report) -> Callable[[], None]:
 
 
 def run_trial(trial: Trial, threads: int = 1, report: Report | None = None) -> dict[str, Any]:
-    """Fit and evaluate (a finished run from an interrupted trial is only evaluated, a partial one resumes from its
-    checkpoint); write and return the trial's record: its figures, or the one-line reason it failed."""
+    """
+    Fit and evaluate; write and return the trial's record.
+
+    A finished run from an interrupted trial is only evaluated, a partial one resumes from its
+    checkpoint. The record holds its figures, or the one-line reason it failed.
+    """
     run = Path(trial.run)
     run.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if not (run / 'summary.json').is_file():
-        fit = ['fit', trial.bag, '--config', trial.config, '--method', trial.method, '--seed', str(trial.seed),
-               '--out', trial.run, '--quiet']
+        fit = [
+            'fit',
+            trial.bag,
+            '--config',
+            trial.config,
+            '--method',
+            trial.method,
+            '--seed',
+            str(trial.seed),
+            '--out',
+            trial.run,
+            '--quiet',
+        ]
         if trial.iterations is not None:
             fit += ['--iterations', str(trial.iterations)]
-        poll = None if report is None else _progress_reader(partial_of(run) / 'metrics.jsonl', report)
+        poll = (
+            None if report is None else _progress_reader(partial_of(run) / 'metrics.jsonl', report)
+        )
         proc = watch_module('poem_ros.cli.main', fit, threads, poll)
         if proc.returncode != 0:
-            return _finish(trial, {'error': last_error_line(proc), 'wall_s': time.perf_counter() - t0})
+            return _finish(
+                trial, {'error': last_error_line(proc), 'wall_s': time.perf_counter() - t0}
+            )
     wall = time.perf_counter() - t0
     summary = json.loads((run / 'summary.json').read_text())
     ev = run_module('poem_ros.cli.main', ['evaluate', trial.run, '--json'], threads)
@@ -117,7 +154,7 @@ def run_trial(trial: Trial, threads: int = 1, report: Report | None = None) -> d
 
 
 def _finish(trial: Trial, figures: dict[str, Any]) -> dict[str, Any]:
-    """The record with the trial's identity, written atomically beside the run."""
+    """Return the record with the trial's identity, written atomically beside the run."""
     record = {'dataset': trial.dataset, 'method': trial.label, 'seed': trial.seed, **figures}
     atomic_write_json(result_path(trial), record)
     return record

@@ -3,26 +3,33 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
-from poem_ros.bags.align import StateStream, Stream, align
+from poem_ros.bags.align import align, StateStream, Stream
 from poem_ros.bags.layout import EpisodeEvent
-from poem_ros.errors import ConfigError
 from poem_ros.envs.systems import make_system
+from poem_ros.errors import ConfigError
 from poem_ros.settings import load_setup
+import pytest
 
 DT = 50_000_000
 GAP = 1_000_000_000
 
 
-def _episodes(rng: np.random.Generator, lengths: list[int], ds: int = 2, da: int = 1) -> list[dict]:
+def _episodes(
+    rng: np.random.Generator, lengths: list[int], ds: int = 2, da: int = 1
+) -> list[dict]:
     """Random episodes: states (T+1, ds), actions (T, da), rewards (T,)."""
-    return [{'s': rng.normal(size=(t + 1, ds)), 'a': rng.normal(size=(t, da)), 'r': rng.normal(size=t)}
-            for t in lengths]
+    return [
+        {'s': rng.normal(size=(t + 1, ds)), 'a': rng.normal(size=(t, da)), 'r': rng.normal(size=t)}
+        for t in lengths
+    ]
 
 
 def _streams(eps: list[dict], ends: list[list[int]]) -> tuple[StateStream, Stream, Stream]:
-    """Arrays as the layout publishes them: bag time = stamp, reward and events with their state."""
+    """
+    Arrays as the layout publishes them.
+
+    Bag time = stamp, reward and events with their state.
+    """
     stamps, states, efforts, rt, rv, et, ev = [], [], [], [], [], [], []
     t = 0
     for i, (ep, end) in enumerate(zip(eps, ends, strict=True)):
@@ -58,7 +65,7 @@ def _expected(eps: list[dict]) -> dict[str, np.ndarray]:
 
 @pytest.fixture
 def cfg() -> dict:
-    """The default (pendulum) config."""
+    """Return the default (pendulum) config."""
     return load_setup()
 
 
@@ -81,7 +88,7 @@ def test_without_episode_topic_splits_on_empty_effort_and_stamp_jump(cfg: dict) 
     eps = _episodes(rng, [3, 2, 4])
     js, rew, _ = _streams(eps, [[EpisodeEvent.TERMINATED]] * 3)
     efforts = list(js.efforts)
-    efforts[7] = np.array([0.5])          # episode 2 starts with an effort: only the stamp gap splits it
+    efforts[7] = np.array([0.5])  # episode 2 starts with an effort: only the stamp gap splits it
     js = StateStream(js.stamps, js.times, js.states, efforts)
     tr, problems = align(js, cfg, rewards=rew)
     assert problems == []
@@ -108,7 +115,9 @@ def test_out_of_order_stamp_with_events_drops_transition(cfg: dict) -> None:
     js, rew, ev = _streams(eps, [[EpisodeEvent.TERMINATED]])
     stamps = js.stamps.copy()
     stamps[2] = stamps[1]
-    tr, problems = align(StateStream(stamps, js.times, js.states, js.efforts), cfg, rewards=rew, events=ev)
+    tr, problems = align(
+        StateStream(stamps, js.times, js.states, js.efforts), cfg, rewards=rew, events=ev
+    )
     assert len(tr) == 4
     assert tr.episodes.tolist() == [0, 1, 1, 1]
     assert tr.truncated.tolist() == [True, False, False, False]
@@ -122,7 +131,9 @@ def test_nan_state_is_dropped_and_reported(cfg: dict) -> None:
     js, rew, ev = _streams(eps, [[EpisodeEvent.TERMINATED]])
     x = js.states.copy()
     x[3, 1] = np.nan
-    tr, problems = align(StateStream(js.stamps, js.times, x, js.efforts), cfg, rewards=rew, events=ev)
+    tr, problems = align(
+        StateStream(js.stamps, js.times, x, js.efforts), cfg, rewards=rew, events=ev
+    )
     assert len(tr) == 4 and np.isfinite(tr.states).all()
     assert tr.episodes.tolist() == [0, 0, 1, 1]
     assert tr.truncated.tolist() == [False, True, False, False]
@@ -160,11 +171,15 @@ def test_reward_count_mismatch_drops_transition(cfg: dict) -> None:
     tr, problems = align(js, cfg, rewards=Stream(times, values), events=ev)
     assert len(tr) == 3
     assert np.array_equal(tr.rewards, eps[0]['r'][[0, 2, 4]])
-    assert any(p.startswith("2 x transition(s) without exactly one reward") for p in problems)
+    assert any(p.startswith('2 x transition(s) without exactly one reward') for p in problems)
 
 
 def test_rewards_logged_out_of_order_still_match(cfg: dict) -> None:
-    """A reward logged just before or just after its state (arrival order varies) still belongs to it."""
+    """
+    A reward logged just before or after its state still belongs to it.
+
+    Arrival order varies.
+    """
     rng = np.random.default_rng(9)
     eps = _episodes(rng, [6])
     js, rew, ev = _streams(eps, [[EpisodeEvent.TRUNCATED]])
@@ -197,7 +212,7 @@ def test_rewards_computed_when_no_reward_topic(cfg: dict) -> None:
     u = np.clip(eps[0]['a'][:, 0], -2.0, 2.0)
     wrapped = np.arctan2(np.sin(th), np.cos(th))
     assert problems == []
-    np.testing.assert_allclose(tr.rewards, -(wrapped ** 2 + 0.1 * om ** 2 + 0.001 * u ** 2), rtol=1e-12)
+    np.testing.assert_allclose(tr.rewards, -(wrapped**2 + 0.1 * om**2 + 0.001 * u**2), rtol=1e-12)
 
 
 def test_commands_give_actions_when_no_effort(cfg: dict) -> None:
@@ -213,7 +228,7 @@ def test_commands_give_actions_when_no_effort(cfg: dict) -> None:
 
 
 def _bag_reward(**over):
-    """The reward a bag without a reward topic gets under these overrides."""
+    """Return the reward a bag without a reward topic gets under these overrides."""
     setup = load_setup(overrides=over)
     return make_system(setup).bag_reward(setup)
 
@@ -221,10 +236,16 @@ def _bag_reward(**over):
 def test_reward_functions() -> None:
     s = np.array([[3 * np.pi, 1.0], [0.5, -2.0]])
     a = np.array([[-3.0], [0.1]])
-    expected = -(np.array([np.pi, 0.5]) ** 2 + 0.1 * np.array([1.0, 4.0]) + 0.001 * np.array([4.0, 0.01]))
+    expected = -(
+        np.array([np.pi, 0.5]) ** 2 + 0.1 * np.array([1.0, 4.0]) + 0.001 * np.array([4.0, 0.01])
+    )
     np.testing.assert_allclose(_bag_reward()(s, a), expected, rtol=1e-12)
-    np.testing.assert_allclose(_bag_reward(topics={'reward_function': 'pendulum'})(s, a), expected, rtol=1e-12)
-    quadratic = _bag_reward(system={'Q': [1.0, 0.0, 0.0, 2.0], 'R': [3.0]}, topics={'reward_function': 'quadratic'})
+    np.testing.assert_allclose(
+        _bag_reward(topics={'reward_function': 'pendulum'})(s, a), expected, rtol=1e-12
+    )
+    quadratic = _bag_reward(
+        system={'Q': [1.0, 0.0, 0.0, 2.0], 'R': [3.0]}, topics={'reward_function': 'quadratic'}
+    )
     np.testing.assert_allclose(quadratic(s[1:], a[1:]), [-(0.25 + 8.0 + 0.03)])
     x, u = np.array([[1.0, 2.0]]), np.array([[1.0, -1.0]])
     assert _bag_reward(system={'name': 'lqr'})(x, u)[0] == pytest.approx(-(0.4 + 0.8 * 4 + 2.0))
@@ -233,8 +254,11 @@ def test_reward_functions() -> None:
     with pytest.raises(ConfigError, match='quadratic reward needs'):
         _bag_reward(topics={'reward_function': 'quadratic'})  # the pendulum with the LQR's 2 x 2 R
     with pytest.raises(ConfigError, match='pendulum reward'):
-        _bag_reward(system={'name': 'lqr', 'state_dim': 3, 'A': [0.0] * 9, 'B': [0.0] * 6, 'Q': [0.0] * 9},
-                    initial_state={'value': [0.0, 0.0, 0.0]}, topics={'reward_function': 'pendulum'})
+        _bag_reward(
+            system={'name': 'lqr', 'state_dim': 3, 'A': [0.0] * 9, 'B': [0.0] * 6, 'Q': [0.0] * 9},
+            initial_state={'value': [0.0, 0.0, 0.0]},
+            topics={'reward_function': 'pendulum'},
+        )
 
 
 def test_too_few_states(cfg: dict) -> None:

@@ -2,35 +2,22 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
+import shutil
 
 import numpy as np
-import pytest
-from rosbags.highlevel import AnyReader
-import yaml
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-
-from poem_ros.bags import (
-    CONFIG_KEY,
-    BagError,
-    BagWriter,
-    EpisodeEvent,
-    bag_custom_data,
-    bag_info,
-    joint_state_fields,
-    read_bag,
-    read_transitions,
-    state_from_joint_state,
-    state_spec,
-    topic_names,
-    write_bag,
-)
+from poem_ros.bags import (bag_custom_data, bag_info, BagError, BagWriter, CONFIG_KEY,
+                           EpisodeEvent, joint_state_fields, read_bag, read_transitions,
+                           state_from_joint_state, state_spec, topic_names, write_bag)
 from poem_ros.bags.layout import typestore
-from poem_ros.errors import ConfigError
-from poem_ros.settings import load_setup
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.generators import generate
+from poem_ros.errors import ConfigError
+from poem_ros.settings import load_setup
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+import yaml
 
 FIELDS = ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes')
 MODES = [('mcap', None), ('mcap', 'file'), ('mcap', 'message'), ('mcap', 'storage'),
@@ -48,7 +35,11 @@ def _episode(rng: np.random.Generator, ep: int, steps: int, ds: int, da: int,
 
 
 def _pendulum_data() -> Transitions:
-    """Three episodes (one terminated) of different lengths, then ten one-step grid-like episodes."""
+    """
+    Three episodes (one terminated) of different lengths.
+
+    Then ten one-step grid-like episodes.
+    """
     rng = np.random.default_rng(0)
     eps = [_episode(rng, 0, 7, 2, 1, False), _episode(rng, 1, 4, 2, 1, True),
            _episode(rng, 2, 11, 2, 1, False)]
@@ -64,25 +55,38 @@ def _assert_same(a: Transitions, b: Transitions) -> None:
 
 @pytest.fixture
 def cfg() -> dict:
-    """The default (pendulum) config."""
+    """Return the default (pendulum) config."""
     return load_setup()
 
 
 def _header(t_ns: int) -> object:
-    """A Header stamped at t_ns."""
+    """Return a Header stamped at t_ns."""
     types = typestore().types
     return types['std_msgs/msg/Header'](stamp=types['builtin_interfaces/msg/Time'](
         sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id='')
 
 
-def _stock_bag(path: Path, names: list[str], rows: list[tuple[int, list[float], list[float], list[float]]],
-               topic: str = '/joint_states', commands: bool = True) -> None:
-    """A bag as `ros2 bag record` of a robot would give: joint_states (+ commands), nothing else."""
+def _stock_bag(
+    path: Path,
+    names: list[str],
+    rows: list[tuple[int, list[float], list[float], list[float]]],
+    topic: str = '/joint_states',
+    commands: bool = True,
+) -> None:
+    """
+    Write a bag as `ros2 bag record` of a robot would give it.
+
+    joint_states (+ commands), nothing else.
+    """
     ts = typestore()
     js_type, cmd_type = 'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64MultiArray'
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c_js = w.add_connection(topic, js_type, typestore=ts)
-        c_cmd = w.add_connection('/effort_controller/commands', cmd_type, typestore=ts) if commands else None
+        c_cmd = (
+            w.add_connection('/effort_controller/commands', cmd_type, typestore=ts)
+            if commands
+            else None
+        )
         for k, (t_ns, pos, vel, eff) in enumerate(rows):
             msg = ts.types[js_type](header=_header(t_ns), name=names, position=np.array(pos),
                                     velocity=np.array(vel), effort=np.array(eff))
@@ -98,16 +102,23 @@ def test_topic_names_and_state_spec() -> None:
     pend, lqr = load_setup(), load_setup(overrides={'system': {'name': 'lqr'}})
     assert topic_names(pend).joint_states == '/pendulum/joint_states'
     assert topic_names(lqr).commands == '/lqr/effort_controller/commands'
-    robot = load_setup(overrides={'topics': {'namespace': '/', 'reward': '/rl/reward', 'joints': ['j2']}})
+    robot = load_setup(
+        overrides={'topics': {'namespace': '/', 'reward': '/rl/reward', 'joints': ['j2']}}
+    )
     names = topic_names(robot)
-    assert (names.joint_states, names.reward, names.episode) == ('/joint_states', '/rl/reward', '/episode')
+    assert (
+        (names.joint_states, names.reward, names.episode)
+        == ('/joint_states', '/rl/reward', '/episode')
+    )
     spec = state_spec(robot)
     assert spec.joints == ('j2',) and spec.use_velocity and spec.state_dim == 2
     assert state_spec(lqr).joints == ('x1', 'x2') and not state_spec(lqr).use_velocity
     state = state_from_joint_state(['j1', 'j2'], np.array([1.0, 2.0]), np.array([3.0, 4.0]), spec)
     assert state.tolist() == [2.0, 4.0]
-    assert [x.tolist() if hasattr(x, 'tolist') else x for x in joint_state_fields(state, spec)] == \
-        [['j2'], [2.0], [4.0]]
+    assert (
+        [x.tolist() if hasattr(x, 'tolist') else x for x in joint_state_fields(state, spec)]
+        == [['j2'], [2.0], [4.0]]
+    )
     with pytest.raises(BagError, match='lack joint'):
         state_from_joint_state(['j1'], np.array([1.0]), np.array([3.0]), spec)
     with pytest.raises(ConfigError, match='state_dim'):
@@ -115,7 +126,9 @@ def test_topic_names_and_state_spec() -> None:
 
 
 @pytest.mark.parametrize(('storage', 'compression'), MODES)
-def test_round_trip_pendulum(tmp_path: Path, cfg: dict, storage: str, compression: str | None) -> None:
+def test_round_trip_pendulum(
+    tmp_path: Path, cfg: dict, storage: str, compression: str | None
+) -> None:
     data = _pendulum_data()
     stats = write_bag(tmp_path / 'bag', data, cfg, storage=storage, compression=compression)
     assert stats.episodes == 13 and stats.transitions == len(data) and stats.notes == ()
@@ -128,13 +141,17 @@ def test_round_trip_pendulum(tmp_path: Path, cfg: dict, storage: str, compressio
 def test_round_trip_lqr_and_layout(tmp_path: Path) -> None:
     cfg = load_setup(overrides={'system': {'name': 'lqr', 'dt': 1.0}})
     rng = np.random.default_rng(1)
-    data = Transitions.concatenate([_episode(rng, 0, 5, 2, 2, True), _episode(rng, 1, 3, 2, 2, False)])
+    data = Transitions.concatenate(
+        [_episode(rng, 0, 5, 2, 2, True), _episode(rng, 1, 3, 2, 2, False)]
+    )
     write_bag(tmp_path / 'lqr', data, cfg)
     _assert_same(read_transitions([tmp_path / 'lqr'], cfg), data)
     with AnyReader([tmp_path / 'lqr']) as r:
         seen = [(c.topic, t, r.deserialize(raw, c.msgtype)) for c, t, raw in r.messages()]
     js = [(t, m) for topic, t, m in seen if topic == '/lqr/joint_states']
-    assert js[0][1].name == ['x1', 'x2'] and js[0][1].velocity.size == 0 and js[0][1].effort.size == 0
+    assert (
+        js[0][1].name == ['x1', 'x2'] and js[0][1].velocity.size == 0 and js[0][1].effort.size == 0
+    )
     assert np.array_equal(js[1][1].position, data.next_states[0])
     assert np.array_equal(js[1][1].effort, data.actions[0])
     assert all(t == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for t, m in js)
@@ -205,7 +222,11 @@ def test_bag_writer_streams_raw_messages(tmp_path: Path, cfg: dict) -> None:
         bag.write('/extra', 20, raw)
         with pytest.raises(BagError, match='not registered'):
             bag.write('/nope', 1, raw)
-    assert bag.counts[names.reward] == 3 and bag.counts['/extra'] == 1 and bag.counts[names.joint_states] == 0
+    assert (
+        bag.counts[names.reward] == 3
+        and bag.counts['/extra'] == 1
+        and bag.counts[names.joint_states] == 0
+    )
     info = bag_info(tmp_path / 'rec', cfg)
     assert info['topics']['/extra']['count'] == 1
     assert any('fewer than 2' in p for p in info['problems'])
@@ -219,18 +240,28 @@ def test_stock_bag_maps_joints_splits_episodes_and_computes_reward(tmp_path: Pat
     dt = 50_000_000
     t = [0, dt, 2 * dt, 3 * dt, 4 * dt, 5 * dt, 10 * dt, 11 * dt, 12 * dt]
     effort = [[], [u[1]], [u[2]], [u[3]], [], [u[5]], [u[6]], [u[7]], [u[8]]]
-    rows = [(t[i], [7.0, x[i, 0]], [8.0, x[i, 1]], [0.0, *e] if e else []) for i, e in enumerate(effort)]
+    rows = [
+        (t[i], [7.0, x[i, 0]], [8.0, x[i, 1]], [0.0, *e] if e else [])
+        for i, e in enumerate(effort)
+    ]
     _stock_bag(tmp_path / 'stock', ['extra_joint', 'pendulum_joint'], rows)
     out, problems = read_bag(tmp_path / 'stock', cfg)
-    assert problems == ['no reward topic /reward: rewards computed by topics.reward_function']  # said, not silent
+    assert problems == [
+        'no reward topic /reward: rewards computed by topics.reward_function'
+    ]  # said, not silent
     assert out.episodes.tolist() == [0, 0, 0, 1, 2, 2]
-    assert out.truncated.tolist() == [False, False, True, True, False, True] and not out.terminated.any()
+    assert (
+        out.truncated.tolist() == [False, False, True, True, False, True]
+        and not out.terminated.any()
+    )
     pairs = [0, 1, 2, 4, 6, 7]
-    assert np.array_equal(out.states, x[pairs]) and np.array_equal(out.next_states, x[[p + 1 for p in pairs]])
+    assert np.array_equal(out.states, x[pairs]) and np.array_equal(
+        out.next_states, x[[p + 1 for p in pairs]]
+    )
     assert np.array_equal(out.actions[:, 0], u[[p + 1 for p in pairs]])
     th, om = np.arctan2(np.sin(x[pairs, 0]), np.cos(x[pairs, 0])), x[pairs, 1]
     a = np.clip(u[[p + 1 for p in pairs]], -2, 2)
-    np.testing.assert_allclose(out.rewards, -(th ** 2 + 0.1 * om ** 2 + 0.001 * a ** 2), rtol=1e-12)
+    np.testing.assert_allclose(out.rewards, -(th**2 + 0.1 * om**2 + 0.001 * a**2), rtol=1e-12)
     (tmp_path / 'stock' / 'metadata.yaml').unlink()
     _assert_same(read_bag(tmp_path / 'stock', cfg)[0], out)
     _assert_same(read_bag(tmp_path / 'stock' / 'stock.mcap', cfg)[0], out)
@@ -238,7 +269,10 @@ def test_stock_bag_maps_joints_splits_episodes_and_computes_reward(tmp_path: Pat
 
 def test_stock_bag_with_nan_state_is_reported(tmp_path: Path) -> None:
     cfg = load_setup(overrides={'topics': {'namespace': '/'}})
-    rows = [(i * 50_000_000, [0.1 * i], [np.nan if i == 3 else 0.0], [0.5] if i else []) for i in range(7)]
+    rows = [
+        (i * 50_000_000, [0.1 * i], [np.nan if i == 3 else 0.0], [0.5] if i else [])
+        for i in range(7)
+    ]
     _stock_bag(tmp_path / 'nan', ['pendulum_joint'], rows, commands=False)
     out, problems = read_bag(tmp_path / 'nan', cfg)
     assert len(out) == 4 and out.episodes.tolist() == [0, 0, 1, 1]
@@ -252,7 +286,9 @@ def test_read_errors(tmp_path: Path, cfg: dict) -> None:
     with pytest.raises(BagError, match='not a bag'):
         read_bag(tmp_path / 'empty_dir', cfg)
     with Writer(tmp_path / 'no_msgs', version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        w.add_connection('/pendulum/joint_states', 'sensor_msgs/msg/JointState', typestore=typestore())
+        w.add_connection(
+            '/pendulum/joint_states', 'sensor_msgs/msg/JointState', typestore=typestore()
+        )
     with pytest.raises(BagError, match='empty'):
         read_bag(tmp_path / 'no_msgs', cfg)
     write_bag(tmp_path / 'cut', _pendulum_data(), cfg)
@@ -272,12 +308,22 @@ def test_missing_topic_and_wrong_joints(tmp_path: Path, cfg: dict) -> None:
         read_bag(tmp_path / 'robot', cfg)
     msg = str(err.value)
     assert '\n' not in msg
-    for part in ('/pendulum/joint_states', '/robot/joint_states', 'topics.joint_states', 'topics.namespace'):
+    for part in (
+        '/pendulum/joint_states',
+        '/robot/joint_states',
+        'topics.joint_states',
+        'topics.namespace',
+    ):
         assert part in msg
     mapped = load_setup(overrides={'topics': {'namespace': '/robot'}})
     assert len(read_bag(tmp_path / 'robot', mapped)[0]) == 2
     renamed = load_setup(overrides={'topics': {'namespace': '/robot', 'joints': ['elbow']}})
-    with pytest.raises(BagError, match=r"names any of the joints \['elbow'\], they name \['pendulum_joint'\].*topics.joints"):
+    with pytest.raises(
+        BagError,
+        match=(
+            r"names any of the joints \['elbow'\], they name \['pendulum_joint'\].*topics.joints"
+        ),
+    ):
         read_bag(tmp_path / 'robot', renamed)
     wrong_type = load_setup(overrides={'topics': {'joint_states': '/effort_controller/commands'}})
     with pytest.raises(BagError, match='expected sensor_msgs/msg/JointState'):
@@ -295,27 +341,47 @@ def test_read_transitions_concatenates_bags(tmp_path: Path, cfg: dict) -> None:
 def test_a_joint_named_twice_is_refused_not_last_wins(tmp_path: Path) -> None:
     cfg = load_setup(overrides={'topics': {'namespace': '/'}})
     with pytest.raises(BagError, match='more than once'):
-        state_from_joint_state(['pendulum_joint', 'pendulum_joint'], np.array([1.0, 2.0]), np.array([3.0, 4.0]),
-                               state_spec(cfg))
-    rows = [(i * 50_000_000, [0.1 * i, 0.2], [0.0, 0.0], [0.5, 0.5] if i else []) for i in range(4)]
+        state_from_joint_state(
+            ['pendulum_joint', 'pendulum_joint'],
+            np.array([1.0, 2.0]),
+            np.array([3.0, 4.0]),
+            state_spec(cfg),
+        )
+    rows = [
+        (i * 50_000_000, [0.1 * i, 0.2], [0.0, 0.0], [0.5, 0.5] if i else []) for i in range(4)
+    ]
     _stock_bag(tmp_path / 'twice', ['pendulum_joint', 'pendulum_joint'], rows)
     with pytest.raises(BagError, match='more than once'):
         read_bag(tmp_path / 'twice', cfg)
 
 
-def test_an_empty_reward_topic_falls_back_to_the_reward_function_and_says_so(tmp_path: Path, cfg: dict) -> None:
-    data = generate(cfg, episodes=3, steps=6, seed=0)  # the sim's own rewards: the reward function's
+def test_an_empty_reward_topic_falls_back_to_the_reward_function_and_says_so(
+    tmp_path: Path, cfg: dict
+) -> None:
+    data = generate(
+        cfg, episodes=3, steps=6, seed=0
+    )  # the sim's own rewards: the reward function's
     write_bag(tmp_path / 'bag', data, cfg)
     names = topic_names(cfg)
     silent = tmp_path / 'silent'
-    with Reader(tmp_path / 'bag') as src, Writer(silent, version=9, storage_plugin=StoragePlugin.MCAP) as dst:
-        conns = {c.id: dst.add_connection(c.topic, c.msgtype, typestore=typestore()) for c in src.connections}
+    with (
+        Reader(tmp_path / 'bag') as src,
+        Writer(silent, version=9, storage_plugin=StoragePlugin.MCAP) as dst,
+    ):
+        conns = {
+            c.id: dst.add_connection(c.topic, c.msgtype, typestore=typestore())
+            for c in src.connections
+        }
         for c, t, raw in src.messages():
-            if c.topic != names.reward:  # the recorder subscribed, but no reward was ever published
+            if (
+                c.topic != names.reward
+            ):  # the recorder subscribed, but no reward was ever published
                 dst.write(conns[c.id], t, raw)
     out, problems = read_bag(silent, cfg)
     assert len(out) == len(data) and np.allclose(out.rewards, data.rewards)
-    assert any('holds no messages: rewards computed by topics.reward_function' in p for p in problems)
+    assert any(
+        'holds no messages: rewards computed by topics.reward_function' in p for p in problems
+    )
 
 
 def test_counts_come_from_the_data_and_unlisted_files_are_named(tmp_path: Path, cfg: dict) -> None:
@@ -328,27 +394,41 @@ def test_counts_come_from_the_data_and_unlisted_files_are_named(tmp_path: Path, 
         if entry['topic_metadata']['name'] == topic:
             true_count, entry['message_count'] = entry['message_count'], 10 ** 6
     meta.write_text(yaml.safe_dump(doc))
-    (tmp_path / 'bag' / 'stray.mcap').write_bytes((tmp_path / 'bag' / info['relative_file_paths'][0]).read_bytes())
+    (tmp_path / 'bag' / 'stray.mcap').write_bytes(
+        (tmp_path / 'bag' / info['relative_file_paths'][0]).read_bytes()
+    )
     report = bag_info(tmp_path / 'bag', cfg)
     assert report['topics'][topic]['count'] == true_count
     assert any(f'metadata counts 1000000 message(s) on {topic}, the bag holds {true_count}' in p
                for p in report['problems'])
-    assert any('stray.mcap is not listed in metadata.yaml and was not read' in p for p in report['problems'])
+    assert any(
+        'stray.mcap is not listed in metadata.yaml and was not read' in p
+        for p in report['problems']
+    )
 
 
 def test_what_was_flushed_survives_a_kill_and_is_recovered(tmp_path: Path, cfg: dict) -> None:
-    """The bytes on disk at a SIGKILL (no summary, a pending chunk lost) give back every flushed message."""
+    """
+    The bytes on disk at a SIGKILL give back every flushed message.
+
+    No summary, a pending chunk lost.
+    """
     from poem_ros.bags.recover import recover_bag
     names = topic_names(cfg)
     writer = BagWriter(tmp_path / 'live', names)
-    writer.open()
+    writer.start()
     js = typestore().types['sensor_msgs/msg/JointState']
     header = typestore().types['std_msgs/msg/Header']
     time_ = typestore().types['builtin_interfaces/msg/Time']
 
     def state(k: int) -> object:
-        return js(header=header(stamp=time_(sec=k, nanosec=0), frame_id=''), name=['pendulum_joint'],
-                  position=np.array([0.1 * k]), velocity=np.array([0.0]), effort=np.array([]))
+        return js(
+            header=header(stamp=time_(sec=k, nanosec=0), frame_id=''),
+            name=['pendulum_joint'],
+            position=np.array([0.1 * k]),
+            velocity=np.array([0.0]),
+            effort=np.array([]),
+        )
 
     for k in range(3000):
         writer.write_message(names.joint_states, k * 1000, state(k))
@@ -371,10 +451,15 @@ def test_a_truncated_mcap_gives_back_its_whole_chunks(tmp_path: Path, cfg: dict)
     from poem_ros.bags.recover import salvage_mcap
     names = topic_names(cfg)
     writer = BagWriter(tmp_path / 'b', names)
-    writer.open()
+    writer.start()
     for k in range(4):
-        writer.write(names.reward, k, typestore().serialize_cdr(typestore().types['std_msgs/msg/Float64'](data=k),
-                                                                 'std_msgs/msg/Float64'))
+        writer.write(
+            names.reward,
+            k,
+            typestore().serialize_cdr(
+                typestore().types['std_msgs/msg/Float64'](data=k), 'std_msgs/msg/Float64'
+            ),
+        )
         writer.flush()
     mcap = next((tmp_path / 'b.partial').rglob('*.mcap'))
     data = mcap.read_bytes()
@@ -382,7 +467,9 @@ def test_a_truncated_mcap_gives_back_its_whole_chunks(tmp_path: Path, cfg: dict)
     cut = tmp_path / 'cut.mcap'
     whole = None
     kept = []
-    for end in range(len(data), 7, -5):  # cut at (nearly) every offset: never an error, always a prefix
+    for end in range(
+        len(data), 7, -5
+    ):  # cut at (nearly) every offset: never an error, always a prefix
         cut.write_bytes(data[:end])
         part = salvage_mcap(cut)
         whole = whole or part.messages

@@ -5,14 +5,13 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import pytest
-
 from poem_ros.baselines.minari_export import export_minari, minari_id
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 from poem_ros.settings import load_setup
+import pytest
 
 minari = pytest.importorskip('minari')
 
@@ -26,17 +25,24 @@ def test_every_transition_comes_back_from_minari(tmp_path, monkeypatch) -> None:
     system = make_system(cfg)
     where = export_minari(data, tmp_path, minari_id('my bag!'), system.state_box(cfg),
                           (system.action_low, system.action_high))
-    assert where == tmp_path / 'poem_ros' / 'my_bag-v0' and 'MINARI_DATASETS_PATH' not in os.environ
+    assert (
+        where == tmp_path / 'poem_ros' / 'my_bag-v0' and 'MINARI_DATASETS_PATH' not in os.environ
+    )
     monkeypatch.setenv('MINARI_DATASETS_PATH', str(tmp_path))
     dataset = minari.load_dataset('poem_ros/my_bag-v0')
     assert dataset.total_steps == len(data) and dataset.total_episodes == 7
     episodes = list(dataset.iterate_episodes())
     states = np.concatenate([e.observations[:-1] for e in episodes])
     nexts = np.concatenate([e.observations[1:] for e in episodes])
-    back = Transitions(states, np.concatenate([e.actions for e in episodes]),
-                       np.concatenate([e.rewards for e in episodes]), nexts,
-                       np.concatenate([e.terminations for e in episodes]), np.zeros(len(states), bool),
-                       np.zeros(len(states), np.int64))
+    back = Transitions(
+        states,
+        np.concatenate([e.actions for e in episodes]),
+        np.concatenate([e.rewards for e in episodes]),
+        nexts,
+        np.concatenate([e.terminations for e in episodes]),
+        np.zeros(len(states), bool),
+        np.zeros(len(states), np.int64),
+    )
     np.testing.assert_array_equal(back.states, data.states)
     np.testing.assert_array_equal(back.next_states, data.next_states)
     np.testing.assert_array_equal(back.actions, data.actions)

@@ -1,24 +1,26 @@
-"""d3rlpy baselines as `poem fit` runs: complete run directory, actor.pt2 = d3rlpy's greedy policy, seeded."""
+"""
+d3rlpy baselines as `poem fit` runs.
+
+Complete run directory, actor.pt2 = d3rlpy's greedy policy, seeded.
+"""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
+import sys
 
-import numpy as np
-import pytest
-import torch
 from node_helpers import exported
-from tiny_lqr import LQR
-
+import numpy as np
 from poem_ros.baselines.offline_rl import BaselineError, require_d3rlpy
-from poem_ros.settings import OFFLINE_RL, load_setup
 from poem_ros.envs.generators import generate
 from poem_ros.learn.estimators import rebuild_actor
 from poem_ros.learn.objective import state_map_of
 from poem_ros.learn.run import fit_run
-
+from poem_ros.settings import load_setup, OFFLINE_RL
+import pytest
+from tiny_lqr import LQR
+import torch
 
 TINY = {'baselines': {'steps': 20, 'steps_per_epoch': 10}}
 
@@ -43,12 +45,21 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     cfg = cfg.override({'method': method})
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
-    assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'd3rlpy.d3',
-                                                      'metrics.jsonl', 'summary.json']
+    assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == [
+        'actor.pt2',
+        'actor.state.pt',
+        'config.yaml',
+        'd3rlpy.d3',
+        'metrics.jsonl',
+        'summary.json',
+    ]
     assert not (tmp_path / 'run.partial').exists()
     assert summary['method'] == method and summary['iterations'] == 20 and summary['j_hat'] is None
     assert summary['transitions'] == len(data) and summary['d3rlpy_episodes'] == len(data)
-    assert [json.loads(r)['iteration'] for r in (run / 'metrics.jsonl').read_text().splitlines()] == [10, 20]
+    assert (
+        [json.loads(r)['iteration'] for r in (run / 'metrics.jsonl').read_text().splitlines()]
+        == [10, 20]
+    )
     states = _states(64)
     ours = exported(run / 'actor.pt2')(torch.as_tensor(states)).detach().numpy()
     algo = d3rlpy.load_learnable(str(run / 'd3rlpy.d3'))
@@ -65,7 +76,9 @@ def test_same_seed_same_policy_other_seed_another(tmp_path: Path, pendulum) -> N
     actions = []
     for i, seed in enumerate((0, 0, 1)):
         fit_run(cfg, data, tmp_path / f'run{i}', seed=seed)
-        actions.append(exported(tmp_path / f'run{i}' / 'actor.pt2')(torch.as_tensor(_states(16))).detach())
+        actions.append(
+            exported(tmp_path / f'run{i}' / 'actor.pt2')(torch.as_tensor(_states(16))).detach()
+        )
     torch.testing.assert_close(actions[0], actions[1], rtol=0, atol=0)
     assert not torch.allclose(actions[0], actions[2])
 

@@ -1,4 +1,7 @@
-"""Bad input to `poem`: one clear line on stderr, a non-zero exit, no traceback, no finished-looking run.
+"""
+Bad input to `poem`: one clear line on stderr, a non-zero exit, no traceback.
+
+No finished-looking run.
 
 Covers a missing, empty or corrupt bag, a bag without the layout topics, NaN/inf states, a k the
 data cannot support, a singular system, argparse misuse, an unknown config key and an existing
@@ -8,18 +11,18 @@ fitted mixture start in the background at once, so they overlap the quick ones.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
-from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import get_typestore, Stores
 
 ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 
@@ -73,8 +76,14 @@ SINGULAR_LQR_YAML = """\
 
 def poem(cwd: Path, *args: object) -> subprocess.CompletedProcess[str]:
     """Run `python -m poem_ros.cli.main ARGS` in cwd and capture its output."""
-    return subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)], cwd=cwd, env=ENV,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)],
+        cwd=cwd,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def ok(result: subprocess.CompletedProcess[str]) -> subprocess.CompletedProcess[str]:
@@ -84,8 +93,11 @@ def ok(result: subprocess.CompletedProcess[str]) -> subprocess.CompletedProcess[
 
 
 def one_error_line(result: subprocess.CompletedProcess[str], *fragments: str) -> str:
-    """Assert a non-zero exit and exactly one non-empty stderr line, without a traceback, holding every
-    fragment; return the line."""
+    """
+    Assert a non-zero exit and exactly one non-empty stderr line, without a traceback.
+
+    Holding every fragment; return the line.
+    """
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert result.returncode != 0, f'{result.args} succeeded:\n{result.stdout}'
     assert 'Traceback' not in result.stderr, result.stderr
@@ -102,7 +114,9 @@ def no_finished_run(run: Path) -> None:
     assert not (partial / 'summary.json').exists() and not (partial / 'actor.pt2').exists()
 
 
-def fit_fails(work: Path, bag: object, out: str, *fragments: str, extra: tuple[object, ...] = ()) -> str:
+def fit_fails(
+    work: Path, bag: object, out: str, *fragments: str, extra: tuple[object, ...] = ()
+) -> str:
     """`poem fit BAG --out OUT` fails with one line holding the fragments and leaves no run."""
     line = one_error_line(poem(work, 'fit', bag, '--out', out, '--quiet', *extra), *fragments)
     no_finished_run(work / out)
@@ -111,7 +125,7 @@ def fit_fails(work: Path, bag: object, out: str, *fragments: str, extra: tuple[o
 
 @pytest.fixture(scope='module')
 def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """This module's working directory, with the configs written."""
+    """Return this module's working directory, with the configs written."""
     path = tmp_path_factory.mktemp('bad')
     (path / 'tiny.yaml').write_text(TINY_YAML)
     (path / 'unknown-key.yaml').write_text(UNKNOWN_KEY_YAML)
@@ -121,8 +135,20 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope='module')
 def grid_bag(work: Path) -> Path:
-    """A valid 6x6x3 pendulum grid bag (108 transitions)."""
-    ok(poem(work, 'generate', 'pendulum', '--config', 'tiny.yaml', '--out', 'grid', '--grid', '6x6x3'))
+    """Return a valid 6x6x3 pendulum grid bag (108 transitions)."""
+    ok(
+        poem(
+            work,
+            'generate',
+            'pendulum',
+            '--config',
+            'tiny.yaml',
+            '--out',
+            'grid',
+            '--grid',
+            '6x6x3',
+        )
+    )
     return work / 'grid'
 
 
@@ -136,20 +162,39 @@ def _singular_run(work: Path) -> list[subprocess.CompletedProcess[str]]:
 
 @pytest.fixture(scope='module', autouse=True)
 def slow(work: Path, grid_bag: Path) -> Iterator[dict[str, Future]]:
-    """The slow commands, started one after the other in the background when the module begins."""
+    """
+    Yield the slow commands.
+
+    Started one after the other in the background when the module begins.
+    """
     with ThreadPoolExecutor(1) as pool:
-        yield {'singular': pool.submit(_singular_run, work),
-               'k500': pool.submit(poem, work, 'fit', grid_bag.name, '--out', 'run-k500', '--quiet',
-                                   '--config', 'tiny.yaml', '--components', 500, '--iterations', 3)}
+        yield {
+            'singular': pool.submit(_singular_run, work),
+            'k500': pool.submit(
+                poem,
+                work,
+                'fit',
+                grid_bag.name,
+                '--out',
+                'run-k500',
+                '--quiet',
+                '--config',
+                'tiny.yaml',
+                '--components',
+                500,
+                '--iterations',
+                3,
+            ),
+        }
 
 
 def _typestore():
-    """The ROS 2 Jazzy message types of rosbags."""
+    """Return the ROS 2 Jazzy message types of rosbags."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _chatter_bag(path: Path) -> None:
-    """A well-formed bag holding only an unrelated std_msgs/String topic."""
+    """Write a well-formed bag holding only an unrelated std_msgs/String topic."""
     ts = _typestore()
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conn = w.add_connection('/chatter', 'std_msgs/msg/String', typestore=ts)
@@ -159,7 +204,11 @@ def _chatter_bag(path: Path) -> None:
 
 
 def _pendulum_bag_of(path: Path, value: float) -> None:
-    """A bag in the pendulum layout (4 episodes of 3 steps) whose every joint state is ``value``."""
+    """
+    Write a bag in the pendulum layout whose every joint state is ``value``.
+
+    4 episodes of 3 steps.
+    """
     ts = _typestore()
     t_ = ts.types
 
@@ -168,18 +217,29 @@ def _pendulum_bag_of(path: Path, value: float) -> None:
         return t_['std_msgs/msg/Header'](stamp=stamp, frame_id='')
 
     def joint_state(t: int, effort: list[float]) -> object:
-        return t_['sensor_msgs/msg/JointState'](header=header(t), name=['pendulum_joint'],
-                                                position=np.array([value]), velocity=np.array([value]),
-                                                effort=np.array(effort, np.float64))
+        return t_['sensor_msgs/msg/JointState'](
+            header=header(t),
+            name=['pendulum_joint'],
+            position=np.array([value]),
+            velocity=np.array([value]),
+            effort=np.array(effort, np.float64),
+        )
 
     def array(kind: str, data: np.ndarray) -> object:
-        return t_[kind](layout=t_['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0), data=data)
+        return t_[kind](
+            layout=t_['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0), data=data
+        )
 
-    types = {'/pendulum/joint_states': 'sensor_msgs/msg/JointState',
-             '/pendulum/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
-             '/pendulum/reward': 'std_msgs/msg/Float64', '/pendulum/episode': 'std_msgs/msg/Int64MultiArray'}
+    types = {
+        '/pendulum/joint_states': 'sensor_msgs/msg/JointState',
+        '/pendulum/effort_controller/commands': 'std_msgs/msg/Float64MultiArray',
+        '/pendulum/reward': 'std_msgs/msg/Float64',
+        '/pendulum/episode': 'std_msgs/msg/Int64MultiArray',
+    }
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        conns = {topic: w.add_connection(topic, kind, typestore=ts) for topic, kind in types.items()}
+        conns = {
+            topic: w.add_connection(topic, kind, typestore=ts) for topic, kind in types.items()
+        }
 
         def put(topic: str, t: int, msg: object) -> None:
             w.write(conns[topic], t, ts.serialize_cdr(msg, types[topic]))
@@ -187,20 +247,33 @@ def _pendulum_bag_of(path: Path, value: float) -> None:
         t = 0
         for ep in range(4):
             put('/pendulum/joint_states', t, joint_state(t, []))
-            put('/pendulum/episode', t, array('std_msgs/msg/Int64MultiArray', np.array([ep, 0], np.int64)))
+            put(
+                '/pendulum/episode',
+                t,
+                array('std_msgs/msg/Int64MultiArray', np.array([ep, 0], np.int64)),
+            )
             for _ in range(3):
-                put('/pendulum/effort_controller/commands', t + 1, array('std_msgs/msg/Float64MultiArray',
-                                                                         np.array([1.0])))
+                put(
+                    '/pendulum/effort_controller/commands',
+                    t + 1,
+                    array('std_msgs/msg/Float64MultiArray', np.array([1.0])),
+                )
                 t += 50_000_000
                 put('/pendulum/joint_states', t, joint_state(t, [1.0]))
                 put('/pendulum/reward', t, t_['std_msgs/msg/Float64'](data=-1.0))
-            put('/pendulum/episode', t, array('std_msgs/msg/Int64MultiArray', np.array([ep, 2], np.int64)))
+            put(
+                '/pendulum/episode',
+                t,
+                array('std_msgs/msg/Int64MultiArray', np.array([ep, 2], np.int64)),
+            )
             t += 10**9
 
 
 def test_missing_bag(work: Path) -> None:
     fit_fails(work, 'no-such-bag', 'run-missing', 'bag not found', 'no-such-bag')
-    one_error_line(poem(work, 'bag', 'info', 'no-such-bag', '--json'), 'bag not found', 'no-such-bag')
+    one_error_line(
+        poem(work, 'bag', 'info', 'no-such-bag', '--json'), 'bag not found', 'no-such-bag'
+    )
 
 
 def test_value_of_an_actor_that_is_not_a_run(work: Path, grid_bag: Path) -> None:
@@ -209,8 +282,10 @@ def test_value_of_an_actor_that_is_not_a_run(work: Path, grid_bag: Path) -> None
 
 
 def test_empty_directory_is_not_a_bag(work: Path) -> None:
-    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--reference', 'oracle', '--out', 'cmp'),
-                   '--reference takes LABEL=SCORE')
+    one_error_line(
+        poem(work, 'compare', '--data', grid_bag.name, '--reference', 'oracle', '--out', 'cmp'),
+        '--reference takes LABEL=SCORE',
+    )
     (work / 'empty').mkdir()
     fit_fails(work, 'empty', 'run-empty', 'empty', 'is not a bag')
 
@@ -225,14 +300,20 @@ def test_corrupt_bag(work: Path, grid_bag: Path, damage: str) -> None:
         bag = work / damage
         bag.mkdir()
         shutil.copy(grid_bag / 'metadata.yaml', bag / 'metadata.yaml')
-        data = os.urandom(4096) if damage == 'garbage' else mcap.read_bytes()[: mcap.stat().st_size // 2]
+        data = (
+            os.urandom(4096)
+            if damage == 'garbage'
+            else mcap.read_bytes()[: mcap.stat().st_size // 2]
+        )
         (bag / 'grid.mcap').write_bytes(data)
     fit_fails(work, bag.name, f'run-{damage}', bag.name, 'corrupt')
 
 
 def test_bag_without_the_layout_topics(work: Path) -> None:
     _chatter_bag(work / 'chatter')
-    line = fit_fails(work, 'chatter', 'run-chatter', 'chatter', 'has no topic /pendulum/joint_states')
+    line = fit_fails(
+        work, 'chatter', 'run-chatter', 'chatter', 'has no topic /pendulum/joint_states'
+    )
     assert '/chatter (std_msgs/msg/String)' in line
 
 
@@ -256,12 +337,20 @@ def test_singular_system(work: Path, slow: dict[str, Future]) -> None:
     assert line.startswith('poem: error: ')
 
 
-@pytest.mark.parametrize('args, sub, fragment', [
-    (['generate', 'pendulum', '--out', 'g', '--grid', '50x50'], 'generate', "three positive sizes"),
-    (['fit', '--out', 'run-nobag'], 'fit', 'required: bags'),
-    (['bag'], 'bag', 'required: ACTION'),
-    (['frobnicate'], '', "invalid choice: 'frobnicate'"),
-], ids=['grid-of-two', 'fit-without-bag', 'bag-without-action', 'unknown-command'])
+@pytest.mark.parametrize(
+    'args, sub, fragment',
+    [
+        (
+            ['generate', 'pendulum', '--out', 'g', '--grid', '50x50'],
+            'generate',
+            'three positive sizes',
+        ),
+        (['fit', '--out', 'run-nobag'], 'fit', 'required: bags'),
+        (['bag'], 'bag', 'required: ACTION'),
+        (['frobnicate'], '', "invalid choice: 'frobnicate'"),
+    ],
+    ids=['grid-of-two', 'fit-without-bag', 'bag-without-action', 'unknown-command'],
+)
 def test_wrong_command_line(work: Path, args: list[str], sub: str, fragment: str) -> None:
     result = poem(work, *args)
     prog = f'poem {sub}'.strip()
@@ -282,15 +371,20 @@ def test_existing_run_directory_is_refused(work: Path, grid_bag: Path) -> None:
     run = work / 'run-exists'
     run.mkdir()
     (run / 'notes.txt').write_text('mine')
-    one_error_line(poem(work, 'fit', grid_bag.name, '--out', run.name, '--quiet', '--config', 'tiny.yaml'),
-                   'run-exists', 'exists already')
+    one_error_line(
+        poem(work, 'fit', grid_bag.name, '--out', run.name, '--quiet', '--config', 'tiny.yaml'),
+        'run-exists',
+        'exists already',
+    )
     assert sorted(p.name for p in run.iterdir()) == ['notes.txt']
     assert not (work / 'run-exists.partial').exists()
 
 
 def test_closed_stdout_is_no_traceback(work: Path, grid_bag: Path) -> None:
     cmd = [sys.executable, '-m', 'poem_ros.cli.main', 'bag', 'info', grid_bag.name, '--json']
-    proc = subprocess.Popen(cmd, cwd=work, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, cwd=work, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     proc.stdout.close()  # the reader of a pipe (`| head`) went away before anything was written
     err = proc.stderr.read()
     proc.wait(timeout=300)
@@ -298,40 +392,88 @@ def test_closed_stdout_is_no_traceback(work: Path, grid_bag: Path) -> None:
     assert proc.returncode != 0
 
 
-def test_compare_refuses_an_unknown_method_and_a_bad_config_for(work: Path, grid_bag: Path) -> None:
-    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,sac', '--out', 'cmp'),
-                   'unknown method(s) sac', 'poem, nopg, semi, averager, td3bc, iql, cql, bc')
-    one_error_line(poem(work, 'compare', '--data', grid_bag.name, '--config-for', 'nopg', '--out', 'cmp'),
-                   '--config-for takes METHOD=FILE')
-    one_error_line(poem(work, 'compare', '--data', 'missing-bag', '--out', 'cmp'), 'bag not found: missing-bag')
+def test_compare_refuses_an_unknown_method_and_a_bad_config_for(
+    work: Path, grid_bag: Path
+) -> None:
+    one_error_line(
+        poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,sac', '--out', 'cmp'),
+        'unknown method(s) sac',
+        'poem, nopg, semi, averager, td3bc, iql, cql, bc',
+    )
+    one_error_line(
+        poem(work, 'compare', '--data', grid_bag.name, '--config-for', 'nopg', '--out', 'cmp'),
+        '--config-for takes METHOD=FILE',
+    )
+    one_error_line(
+        poem(work, 'compare', '--data', 'missing-bag', '--out', 'cmp'),
+        'bag not found: missing-bag',
+    )
     one_error_line(poem(work, 'compare', '--out', 'cmp'), 'needs --data BAG')
-    one_error_line(poem(work, 'compare', '--merge', 'nowhere', '--out', 'cmp'), 'no compare.json in nowhere')
+    one_error_line(
+        poem(work, 'compare', '--merge', 'nowhere', '--out', 'cmp'), 'no compare.json in nowhere'
+    )
     (work / 'no-bags-here').mkdir(exist_ok=True)
     one_error_line(poem(work, 'compare', '--suite', 'no-bags-here', '--out', 'cmp'),
                    'no bags (directories with metadata.yaml)')
-    one_error_line(poem(work, 'compare', '--suite', 'nothing', '--out', 'cmp'), '--suite nothing is not a directory')
+    one_error_line(
+        poem(work, 'compare', '--suite', 'nothing', '--out', 'cmp'),
+        '--suite nothing is not a directory',
+    )
     assert not (work / 'cmp').exists()
 
 
 def test_generate_suite_refuses_other_options_and_other_systems(work: Path) -> None:
-    one_error_line(poem(work, 'generate', 'pendulum', '--suite', '--grid', '10x10x3', '--out', 'suite'),
-                   '--suite makes its own datasets')
-    one_error_line(poem(work, 'generate', 'lqr', '--suite', '--out', 'suite'), "the dataset suite is the pendulum's")
+    one_error_line(
+        poem(work, 'generate', 'pendulum', '--suite', '--grid', '10x10x3', '--out', 'suite'),
+        '--suite makes its own datasets',
+    )
+    one_error_line(
+        poem(work, 'generate', 'lqr', '--suite', '--out', 'suite'),
+        "the dataset suite is the pendulum's",
+    )
     assert not (work / 'suite').exists()
 
 
 def test_unknown_method_in_config_is_one_line(work: Path, grid_bag: Path) -> None:
     (work / 'method.yaml').write_text('/**:\n  ros__parameters:\n    method: sac\n')
-    fit_fails(work, grid_bag.name, 'run-method', "'method' must be one of poem, nopg, semi, averager, td3bc", extra=('--config', 'method.yaml'))
+    fit_fails(
+        work,
+        grid_bag.name,
+        'run-method',
+        "'method' must be one of poem, nopg, semi, averager, td3bc",
+        extra=('--config', 'method.yaml'),
+    )
 
 
 def test_a_baseline_without_d3rlpy_names_the_extra(work: Path, grid_bag: Path) -> None:
-    without = "import sys; sys.modules['d3rlpy'] = None; from poem_ros.cli.main import main; sys.exit(main())"
-    result = subprocess.run([sys.executable, '-c', without, 'fit', grid_bag.name, '--method', 'iql', '--out', 'run-iql',
-                             '--quiet'], cwd=work, env=ENV, capture_output=True, text=True, timeout=300)
+    without = (
+        "import sys; sys.modules['d3rlpy'] = None; from poem_ros.cli.main import main;"
+        ' sys.exit(main())'
+    )
+    result = subprocess.run(
+        [
+            sys.executable,
+            '-c',
+            without,
+            'fit',
+            grid_bag.name,
+            '--method',
+            'iql',
+            '--out',
+            'run-iql',
+            '--quiet',
+        ],
+        cwd=work,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     one_error_line(result, 'pip install "poem_ros[baselines]"')
     no_finished_run(work / 'run-iql')
 
 
 def test_bench_refuses_no_policies(work: Path) -> None:
-    one_error_line(poem(work, 'bench', '--policies', '0', '--json'), '--policies must be at least 1')
+    one_error_line(
+        poem(work, 'bench', '--policies', '0', '--json'), '--policies must be at least 1'
+    )

@@ -1,4 +1,5 @@
-"""The `poem` command end to end, run as a user runs it: a subprocess of the real entry point.
+"""
+The `poem` command end to end, run as a user runs it: a subprocess of the real entry point.
 
 Everything is tiny (a 6x6x3 pendulum grid, k 4, 3 optimisation steps, 20 x 5 LQR steps) so the
 file stays a smoke test of the wiring: files written, JSON keys and shapes, determinism, and
@@ -9,26 +10,31 @@ check one command's result each.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 import json
 import math
 import os
+from pathlib import Path
 import subprocess
 import sys
 import textwrap
-from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
-import pytest
-
-from poem_ros.settings import load_setup
-from poem_ros.envs.lqr import LQRParams, policy_value_matrix
-from poem_ros.envs.lqr import linear_gain_of
+from poem_ros.envs.lqr import linear_gain_of, LQRParams, policy_value_matrix
 from poem_ros.report.evaluation import load_actor, numpy_policy
+from poem_ros.settings import load_setup
+import pytest
 
 ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 GRID_TRANSITIONS = 6 * 6 * 3
-RUN_FILES = ('config.yaml', 'mixture.npz', 'actor.pt2', 'actor.state.pt', 'metrics.jsonl', 'summary.json')
+RUN_FILES = (
+    'config.yaml',
+    'mixture.npz',
+    'actor.pt2',
+    'actor.state.pt',
+    'metrics.jsonl',
+    'summary.json',
+)
 
 PENDULUM_YAML = """\
 /**:
@@ -116,46 +122,107 @@ def ok(result: subprocess.CompletedProcess[str]) -> subprocess.CompletedProcess[
 
 
 def json_of(result: subprocess.CompletedProcess[str]) -> dict:
-    """The JSON object a successful `--json` command printed."""
+    """Return the JSON object a successful `--json` command printed."""
     return json.loads(ok(result).stdout)
 
 
 def finite(value: object) -> bool:
-    """A real, finite number (not a bool)."""
+    """Whether ``value`` is a real, finite number (not a bool)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def rounds(work: Path) -> list[dict[str, list[object]]]:
-    """The end-to-end commands by name, in rounds; a round needs only what earlier rounds wrote."""
+    """
+    Return the end-to-end commands by name, in rounds.
+
+    A round needs only what earlier rounds wrote.
+    """
     tiny = ['--components', 4, '--iterations', 3, '--quiet']
     fit = [*POEM, 'fit', 'grid', '--config', 'tiny.yaml', '--seed', 0, *tiny]
     actors = [str(work / run / 'actor.pt2') for run in ('run-a', 'run-b')]
     return [
-        {'generate': [*POEM, 'generate', 'pendulum', '--config', 'tiny.yaml', '--out', 'grid',
-                      '--grid', '6x6x3'],
-         'generate-lqr': [*POEM, 'generate', 'lqr', '--config', 'lqr.yaml', '--out', 'lqr-bag',
-                          '--episodes', 20, '--steps', 5, '--behavior', 'noisy-linear']},
-        {'fit-a': [*fit, '--out', 'run-a'],
-         'fit-b': [*fit, '--out', 'run-b'],
-         'fit-lqr': [*POEM, 'fit', 'lqr-bag', '--config', 'lqr.yaml', '--out', 'lqr-run', *tiny],
-         'bench': [*POEM, 'bench', '--config', 'tiny.yaml', '--quick', '--json'],
-         'gradcheck': [*POEM, 'gradcheck', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--policies', 3,
-                       '--json'],
-         'value': [*POEM, 'value', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--json'],
-         'bag-info': [*POEM, 'bag', 'info', 'grid', '--json'],
-         'config-show': [*POEM, 'config', 'show', 'tiny.yaml'],
-         'bag-export': [*POEM, 'bag', 'export', 'grid', '--out', 'grid.npz']},
-        {'evaluate': [*POEM, 'evaluate', 'run-a', '--json', '--plot'],
-         'evaluate-lqr': [*POEM, 'evaluate', 'lqr-run', '--json'],
-         'value-actor': [*POEM, 'value', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--actor', 'lqr-run', '--json'],
-         # a fresh interpreter (-I: neither cwd nor PYTHONPATH on sys.path) that never imports poem_ros
-         'load-actors': [sys.executable, '-I', '-c', LOAD_ACTORS, *actors]},
+        {
+            'generate': [
+                *POEM,
+                'generate',
+                'pendulum',
+                '--config',
+                'tiny.yaml',
+                '--out',
+                'grid',
+                '--grid',
+                '6x6x3',
+            ],
+            'generate-lqr': [
+                *POEM,
+                'generate',
+                'lqr',
+                '--config',
+                'lqr.yaml',
+                '--out',
+                'lqr-bag',
+                '--episodes',
+                20,
+                '--steps',
+                5,
+                '--behavior',
+                'noisy-linear',
+            ],
+        },
+        {
+            'fit-a': [*fit, '--out', 'run-a'],
+            'fit-b': [*fit, '--out', 'run-b'],
+            'fit-lqr': [
+                *POEM,
+                'fit',
+                'lqr-bag',
+                '--config',
+                'lqr.yaml',
+                '--out',
+                'lqr-run',
+                *tiny,
+            ],
+            'bench': [*POEM, 'bench', '--config', 'tiny.yaml', '--quick', '--json'],
+            'gradcheck': [
+                *POEM,
+                'gradcheck',
+                '--config',
+                'lqr.yaml',
+                '--data',
+                'lqr-bag',
+                '--policies',
+                3,
+                '--json',
+            ],
+            'value': [*POEM, 'value', '--config', 'lqr.yaml', '--data', 'lqr-bag', '--json'],
+            'bag-info': [*POEM, 'bag', 'info', 'grid', '--json'],
+            'config-show': [*POEM, 'config', 'show', 'tiny.yaml'],
+            'bag-export': [*POEM, 'bag', 'export', 'grid', '--out', 'grid.npz'],
+        },
+        {
+            'evaluate': [*POEM, 'evaluate', 'run-a', '--json', '--plot'],
+            'evaluate-lqr': [*POEM, 'evaluate', 'lqr-run', '--json'],
+            'value-actor': [
+                *POEM,
+                'value',
+                '--config',
+                'lqr.yaml',
+                '--data',
+                'lqr-bag',
+                '--actor',
+                'lqr-run',
+                '--json',
+            ],
+            # a fresh interpreter (-I: neither cwd nor PYTHONPATH on sys.path) that never imports
+            # poem_ros
+            'load-actors': [sys.executable, '-I', '-c', LOAD_ACTORS, *actors],
+        },
     ]
 
 
 @pytest.fixture(scope='module')
 def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The working directory of this module's commands, with the tiny configs written."""
+    """Return the working directory of this module's commands, with the tiny configs written."""
     path = tmp_path_factory.mktemp('cli')
     (path / 'tiny.yaml').write_text(PENDULUM_YAML)
     (path / 'lqr.yaml').write_text(LQR_YAML)
@@ -176,8 +243,21 @@ def results(work: Path) -> dict[str, subprocess.CompletedProcess[str]]:
     return done
 
 
-SUBCOMMANDS = [[], ['generate'], ['fit'], ['evaluate'], ['value'], ['gradcheck'], ['bench'], ['bag'],
-               ['bag', 'info'], ['bag', 'export'], ['bag', 'recover'], ['config'], ['config', 'show']]
+SUBCOMMANDS = [
+    [],
+    ['generate'],
+    ['fit'],
+    ['evaluate'],
+    ['value'],
+    ['gradcheck'],
+    ['bench'],
+    ['bag'],
+    ['bag', 'info'],
+    ['bag', 'export'],
+    ['bag', 'recover'],
+    ['config'],
+    ['config', 'show'],
+]
 
 
 @pytest.mark.parametrize('sub', SUBCOMMANDS, ids=lambda s: ' '.join(s) or 'poem')
@@ -225,7 +305,10 @@ def test_same_seed_gives_the_same_actor(work: Path, results: dict) -> None:
     ok(results['fit-b'])
     a, b = json_of(results['load-actors'])['outputs']
     assert np.array_equal(np.array(a), np.array(b))
-    j_a, j_b = (json.loads((work / run / 'summary.json').read_text())['j_hat'] for run in ('run-a', 'run-b'))
+    j_a, j_b = (
+        json.loads((work / run / 'summary.json').read_text())['j_hat']
+        for run in ('run-a', 'run-b')
+    )
     assert j_a == j_b
 
 
@@ -262,8 +345,12 @@ def test_value_of_a_runs_actor_is_its_closed_form_value(work: Path, results: dic
     assert gain is not None
     states = np.asarray(out['states'])
     p = policy_value_matrix(params, gain, cfg.gamma)
-    np.testing.assert_allclose(out['v_true'], -np.einsum('ni,ij,nj->n', states, p, states), rtol=1e-9)
-    assert out['v_true'] != json_of(results['value'])['v_true']  # the run's gain, not the behaviour's
+    np.testing.assert_allclose(
+        out['v_true'], -np.einsum('ni,ij,nj->n', states, p, states), rtol=1e-9
+    )
+    assert (
+        out['v_true'] != json_of(results['value'])['v_true']
+    )  # the run's gain, not the behaviour's
 
 
 def test_gradcheck_json(results: dict) -> None:
@@ -291,15 +378,26 @@ def test_bag_info_json(results: dict) -> None:
 
 def test_bag_export_round_trips(work: Path, results: dict) -> None:
     from poem_ros.bags import read_transitions
-    from poem_ros.settings import load_setup
     from poem_ros.core.dataset import Transitions
     from poem_ros.envs.generators import generate
+    from poem_ros.settings import load_setup
     ok(results['bag-export'])
     exported = Transitions.from_npz(str(work / 'grid.npz'))
     cfg = load_setup(work / 'tiny.yaml')
-    for expected in (read_transitions([work / 'grid'], cfg), generate(cfg, grid=(6, 6, 3), seed=0)):
+    for expected in (
+        read_transitions([work / 'grid'], cfg),
+        generate(cfg, grid=(6, 6, 3), seed=0),
+    ):
         assert len(exported) == len(expected) == GRID_TRANSITIONS
-        for key in ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes'):
+        for key in (
+            'states',
+            'actions',
+            'rewards',
+            'next_states',
+            'terminated',
+            'truncated',
+            'episodes',
+        ):
             assert np.array_equal(getattr(exported, key), getattr(expected, key)), key
 
 

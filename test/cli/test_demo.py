@@ -1,5 +1,9 @@
-"""`poem demo`'s phases end on evidence: under real CPU contention the recorder lags, the sim keeps pace, and the
-collected bag holds every transition the sim logged."""
+"""
+`poem demo`'s phases end on evidence.
+
+Under real CPU contention the recorder lags, the sim keeps pace, and the collected bag holds every
+transition the sim logged.
+"""
 
 from __future__ import annotations
 
@@ -8,24 +12,34 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
-
 from poem_ros.bags import read_transitions
 from poem_ros.cli.demo import run_demo
 from poem_ros.nodes.processes import start_node
 from poem_ros.settings import load_setup
+import pytest
 
 GRID = [25, 25, 3]
-SMALL = {'gamma': 0.95, 'data': {'grid': GRID}, 'mixture': {'components': [4], 'max_iter': 30},
-         'guard': {'holdout_fraction': 0.0}, 'policy': {'hidden': [8]}, 'optimizer': {'iterations': 2},
-         'evaluate': {'steps': 40, 'gym_episodes': 2, 'gym_steps': 20},
-         'recorder': {'queue_depth': 200}, 'sim': {'max_unrecorded': 100}}
+SMALL = {
+    'gamma': 0.95,
+    'data': {'grid': GRID},
+    'mixture': {'components': [4], 'max_iter': 30},
+    'guard': {'holdout_fraction': 0.0},
+    'policy': {'hidden': [8]},
+    'optimizer': {'iterations': 2},
+    'evaluate': {'steps': 40, 'gym_episodes': 2, 'gym_steps': 20},
+    'recorder': {'queue_depth': 200},
+    'sim': {'max_unrecorded': 100},
+}
 """Queues shallower than the default 1000, so that contention overruns them at a small size."""
 
 
 @pytest.fixture
 def busy_core():
-    """Three processes spinning on core 0, where the test also pins the recorder: it gets a quarter of a core."""
+    """
+    Three processes spinning on core 0, where the test also pins the recorder.
+
+    It gets a quarter of a core.
+    """
     procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(3)]
     for p in procs:
         os.sched_setaffinity(p.pid, {0})
@@ -45,43 +59,98 @@ def test_the_collected_bag_holds_every_transition_with_the_recorder_starved(tmp_
         return proc
 
     cfg = load_setup(overrides=SMALL)
-    result = run_demo(cfg, tmp_path / 'demo', 'grid', 0, 0, seed=0, timeout=600.0, log=lambda _: None, start=start)
+    result = run_demo(
+        cfg,
+        tmp_path / 'demo',
+        'grid',
+        0,
+        0,
+        seed=0,
+        timeout=600.0,
+        log=lambda _: None,
+        start=start,
+    )
     episodes = GRID[0] * GRID[1] * GRID[2]
     sent = result['collected_messages']
     assert sent['/pendulum/joint_states'] == 2 * episodes and sent['/pendulum/reward'] == episodes
-    assert sent['/pendulum/episode'] == 2 * episodes and sent['/pendulum/effort_controller/commands'] >= episodes
+    assert (
+        sent['/pendulum/episode'] == 2 * episodes
+        and sent['/pendulum/effort_controller/commands'] >= episodes
+    )
     data = read_transitions([tmp_path / 'demo' / 'bags' / 'bag_0000'], cfg)
     assert len(data) == episodes and result['transitions'] == episodes
     assert result['exit_status'] == {'recorder': 0, 'policy_server': 0, 'learner': 0}
-    assert result['closed_loop']['hanging_down_40'] == pytest.approx(result['offline']['hanging_down_40'], abs=1e-6)
+    assert result['closed_loop']['hanging_down_40'] == pytest.approx(
+        result['offline']['hanging_down_40'], abs=1e-6
+    )
 
 
 def test_rounds_explore_refit_every_bag_and_deploy_each_new_actor(tmp_path):
-    cfg = load_setup(overrides={**SMALL, 'evaluate': {'steps': 30, 'gym_episodes': 2, 'gym_steps': 20}})
-    result = run_demo(cfg, tmp_path / 'demo', 'random', 4, 20, seed=0, timeout=600.0, log=lambda _: None,
-                      rounds=2, explore_episodes=2, explore_std=0.5)
+    cfg = load_setup(
+        overrides={**SMALL, 'evaluate': {'steps': 30, 'gym_episodes': 2, 'gym_steps': 20}}
+    )
+    result = run_demo(
+        cfg,
+        tmp_path / 'demo',
+        'random',
+        4,
+        20,
+        seed=0,
+        timeout=600.0,
+        log=lambda _: None,
+        rounds=2,
+        explore_episodes=2,
+        explore_std=0.5,
+    )
     rounds = result['rounds']
     assert [r['round'] for r in rounds] == [0, 1, 2]
     assert [r['transitions'] for r in rounds] == [80, 120, 160]
-    assert [r['run'] for r in rounds] == [str(tmp_path / 'demo' / 'runs' / f'run_{i:04d}') for i in range(3)]
+    assert (
+        [r['run'] for r in rounds]
+        == [str(tmp_path / 'demo' / 'runs' / f'run_{i:04d}') for i in range(3)]
+    )
     for r in rounds:
         assert r['closed_loop'] == pytest.approx(r['offline']['hanging_down_30'], abs=1e-6)
     explored = read_transitions([tmp_path / 'demo' / 'explore' / 'round_2' / 'bag_0000'], cfg)
     assert len(explored) == 40 and explored.num_episodes == 2
     assert abs(explored.actions).max() <= cfg.system.max_torque
-    first, second = (explored.actions[explored.episodes == e] for e in np.unique(explored.episodes))
-    assert not np.allclose(first, second)  # both start hanging down: only the exploration noise tells them apart
+    first, second = (
+        explored.actions[explored.episodes == e] for e in np.unique(explored.episodes)
+    )
+    assert not np.allclose(
+        first, second
+    )  # both start hanging down: only the exploration noise tells them apart
 
 
 def test_a_mujoco_task_end_to_end_over_topics_equals_its_offline_evaluation(tmp_path):
-    """sim (MuJoCo) → recorder → learner → lifecycle policy server, judged on gymnasium-seeded episodes over topics."""
+    """
+    Sim (MuJoCo) → recorder → learner → lifecycle policy server.
+
+    Judged on gymnasium-seeded episodes over topics.
+    """
     from poem_ros.settings import packaged_config
-    cfg = load_setup(packaged_config('inverted_double_pendulum.yaml'), overrides={
-        'averager': {'components': [2, 3], 'centres': 40, 'distil_steps': 100}, 'optimizer': {'iterations': 2},
-        'policy': {'hidden': [8]}, 'evaluate': {'gym_episodes': 2, 'gym_steps': 40}})
-    result = run_demo(cfg, tmp_path / 'demo', 'behavior', 4, 30, seed=0, timeout=600.0, log=lambda _: None)
-    assert result['closed_loop']['episodes'] == 2 and result['exit_status'] == {'recorder': 0, 'policy_server': 0,
-                                                                                 'learner': 0}
-    np.testing.assert_allclose(result['closed_loop']['returns'], result['offline']['returns'], rtol=0, atol=1e-6)
+
+    cfg = load_setup(
+        packaged_config('inverted_double_pendulum.yaml'),
+        overrides={
+            'averager': {'components': [2, 3], 'centres': 40, 'distil_steps': 100},
+            'optimizer': {'iterations': 2},
+            'policy': {'hidden': [8]},
+            'evaluate': {'gym_episodes': 2, 'gym_steps': 40},
+        },
+    )
+    result = run_demo(
+        cfg, tmp_path / 'demo', 'behavior', 4, 30, seed=0, timeout=600.0, log=lambda _: None
+    )
+    assert result['closed_loop']['episodes'] == 2 and result['exit_status'] == {
+        'recorder': 0,
+        'policy_server': 0,
+        'learner': 0,
+    }
+    np.testing.assert_allclose(
+        result['closed_loop']['returns'], result['offline']['returns'], rtol=0, atol=1e-6
+    )
     data = read_transitions(result['collected_bags'], cfg)
-    assert data.states.shape[1] == 6 and data.num_episodes == 4 and result['transitions'] == len(data)
+    assert (
+        data.states.shape[1] == 6 and data.num_episodes == 4 and result['transitions'] == len(data)
+    )

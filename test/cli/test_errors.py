@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import pytest
-
 from poem_ros.cli import main as cli
 from poem_ros.errors import ConfigError
+import pytest
 
 
 def test_a_poem_error_is_one_line_and_exit_2(monkeypatch, capsys) -> None:

@@ -20,14 +20,21 @@ def test_a_log_gets_lines_a_terminal_a_bar_and_quiet_nothing() -> None:
         p.update(i, f'J {i}')
     p.close()
     lines = log.getvalue().splitlines()
-    assert lines == ['averager: K 800', 'poem fit (averager): 1/100 it (J 1)', 'poem fit (averager): 2/100 it (J 2)',
-                     'poem fit (averager): 3/100 it (J 3)']  # the end already said: not again
+    assert lines == [
+        'averager: K 800',
+        'poem fit (averager): 1/100 it (J 1)',
+        'poem fit (averager): 2/100 it (J 2)',
+        'poem fit (averager): 3/100 it (J 3)',
+    ]  # the end already said: not again
     slow = io.StringIO()
     q = Progress(100, 'fit', stream=slow, every=3600.0)
     for i in range(1, 50):
         q.update(i)
     q.close()
-    assert slow.getvalue().splitlines() == ['fit: 1/100 it', 'fit: 49/100 it']  # the first line, then the end
+    assert slow.getvalue().splitlines() == [
+        'fit: 1/100 it',
+        'fit: 49/100 it',
+    ]  # the first line, then the end
     quiet = io.StringIO()
     r = Progress(10, 'fit', quiet=True, stream=quiet)
     r.write('x')

@@ -1,37 +1,57 @@
-"""Averager POEM's objective: the held-v/µ surrogate's gradient is ∇Ĵ, the basis is a sub-stochastic averager,
-and the data-derived rules and value iteration do what they say."""
+"""
+Averager POEM's objective.
+
+The held-v/µ surrogate's gradient is ∇Ĵ, the basis is a sub-stochastic averager, and the
+data-derived rules and value iteration do what they say.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
-import torch
-
-from poem_ros.core.averager import (AveragerObjective, CentreBasis, action_reach, action_variety, candidate_actions,
-                                    choose_steps, choose_tau, fit_centres, value_iteration)
+from poem_ros.core.averager import (action_reach, action_variety, AveragerObjective,
+                                    candidate_actions, CentreBasis, choose_steps, choose_tau,
+                                    fit_centres, value_iteration)
 from poem_ros.core.local_dynamics import fit_local_dynamics
 from poem_ros.core.mixture import EMSettings
 from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
 from poem_ros.learn.objective import make_actor, state_map_of
 from poem_ros.settings import load_setup
+import pytest
+import torch
 
 
 def _problem(policy: str = 'mlp', steps: int = 2, tau: float = 3.0, guard: bool = False):
-    """An averager objective on 1200 random pendulum steps (k_g 6, 60 centres; with ``guard`` 60 input centres
-    too) and a fresh actor."""
-    cfg = load_setup(None, overrides={'policy': {'kind': policy, 'hidden': [8], 'gain_structure': 'full',
-                                                 'init_gain': [0.5, -0.3]}})
+    """
+    Return an averager objective on 1200 random pendulum steps and a fresh actor.
+
+    k_g 6, 60 centres; with ``guard`` 60 input centres too.
+    """
+    cfg = load_setup(
+        None,
+        overrides={
+            'policy': {
+                'kind': policy,
+                'hidden': [8],
+                'gain_structure': 'full',
+                'init_gain': [0.5, -0.3],
+            }
+        },
+    )
     data = generate(cfg, episodes=12, steps=100, behavior='random', seed=0)
     system, sm = make_system(cfg), state_map_of(cfg)
-    dyn = fit_local_dynamics(data, sm, 6, system.action_low, system.action_high, EMSettings(seed=0, tol=1e-4))
+    dyn = fit_local_dynamics(
+        data, sm, 6, system.action_low, system.action_high, EMSettings(seed=0, tol=1e-4)
+    )
     z = dyn.z(torch.as_tensor(data.states)).numpy()
     centres, h, _ = fit_centres(z, 60, 0, 0.5)
     basis = CentreBasis(torch.as_tensor(centres), h, 8, tau)
     s0 = torch.tensor([[np.pi, 0.0], [2.5, 0.5]], dtype=torch.float64)
     inputs = None
     if guard:
-        x = torch.cat([torch.as_tensor(z), dyn.action_scale(torch.as_tensor(data.actions))], dim=1).numpy()
+        x = torch.cat(
+            [torch.as_tensor(z), dyn.action_scale(torch.as_tensor(data.actions))], dim=1
+        ).numpy()
         x_centres, x_h, _ = fit_centres(x, 60, 1, 0.5)
         inputs = CentreBasis(torch.as_tensor(x_centres), x_h, 8, tau)
     obj = AveragerObjective(dyn, basis, dyn.raw(torch.as_tensor(centres)), s0, 0.95, steps,
@@ -62,7 +82,9 @@ def test_surrogate_gradient_equals_autograd_through_the_solve(steps, guard):
     reference = _grad(actor)
     assert j == pytest.approx(float(j_ref.detach()), rel=1e-10)
     assert float(reference.norm()) > 1e-6
-    assert torch.allclose(surrogate, reference, rtol=1e-6, atol=1e-9 * float(reference.abs().max()))
+    assert torch.allclose(
+        surrogate, reference, rtol=1e-6, atol=1e-9 * float(reference.abs().max())
+    )
 
 
 @pytest.mark.parametrize('guard', [False, True])
@@ -71,7 +93,7 @@ def test_gradient_equals_finite_differences(guard):
     actor.zero_grad()
     obj.backward(actor)
     grad = _grad(actor).clone()
-    params = [p for p in actor.parameters()]
+    params = list(actor.parameters())
     fd = []
     eps = 1e-6
     for p in params:
@@ -141,13 +163,22 @@ def test_candidate_actions_span_the_box():
     assert wide.shape == (obj.basis.k, 16, 2)
     assert bool((np.abs(wide[:, :8]) <= [2.0, 1.0]).all())  # the Sobol set fills the box
     nearest = np.argmin(((z - centres[0]) ** 2).sum(1))
-    assert two[nearest].tolist() in wide[0, 8:].tolist()  # and the actions logged nearest the centre follow
+    assert (
+        two[nearest].tolist() in wide[0, 8:].tolist()
+    )  # and the actions logged nearest the centre follow
 
 
 def test_value_iteration_is_a_fixed_point_and_beats_every_held_action():
     obj, _, data, _ = _problem(steps=2)
-    cands = candidate_actions(obj.basis.centres.numpy(), obj.dynamics.z(torch.as_tensor(data.states)).numpy(),
-                              data.actions, np.array([-2.0]), np.array([2.0]), 5, 0)
+    cands = candidate_actions(
+        obj.basis.centres.numpy(),
+        obj.dynamics.z(torch.as_tensor(data.states)).numpy(),
+        data.actions,
+        np.array([-2.0]),
+        np.array([2.0]),
+        5,
+        0,
+    )
     greedy, v, sweeps = value_iteration(obj, cands, tol=1e-10)
     assert 1 < sweeps < 5000
     r, idx, w, _ = obj.backup(torch.as_tensor(greedy))
@@ -166,7 +197,9 @@ def test_the_input_guard_sends_unlogged_actions_to_the_unknown_state():
     s = torch.as_tensor(data.states[:200])
     logged = obj.input_unknown(s, torch.as_tensor(data.actions[:200]))
     assert float(logged.median()) < 0.05
-    far = obj.input_unknown(s + torch.tensor([0.0, 30.0], dtype=torch.float64), torch.as_tensor(data.actions[:200]))
+    far = obj.input_unknown(
+        s + torch.tensor([0.0, 30.0], dtype=torch.float64), torch.as_tensor(data.actions[:200])
+    )
     assert float(far.min()) > 0.99
     _, _, known = obj.rollout(s, torch.as_tensor(data.actions[:200]))
     assert bool((known <= 1.0).all()) and bool((known > 0.0).all())
@@ -184,4 +217,7 @@ def test_action_variety_tells_exploration_from_demonstrations():
         varieties[kind] = action_variety(z, data.actions, low, high, 0)
     assert varieties['random'] > 0.8 > 0.6 > varieties['noisy-energy']
     constant = np.zeros((500, 1))
-    assert action_variety(np.random.default_rng(0).normal(size=(500, 2)), constant, low, high, 0) == 0.0
+    assert (
+        action_variety(np.random.default_rng(0).normal(size=(500, 2)), constant, low, high, 0)
+        == 0.0
+    )

@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
-
 from poem_ros.core.dataset import DataError, Transitions
+import pytest
 
 
 def _batch(n: int = 6, episodes: list[int] | None = None, seed: int = 0) -> Transitions:
@@ -15,17 +14,42 @@ def _batch(n: int = 6, episodes: list[int] | None = None, seed: int = 0) -> Tran
     ep = np.asarray(episodes if episodes is not None else [0] * n)
     term = np.zeros(n, bool)
     term[-1] = True
-    return Transitions(rng.normal(size=(n, 2)), rng.normal(size=(n, 1)), rng.normal(size=n), rng.normal(size=(n, 2)),
-                       term, np.zeros(n, bool), ep)
+    return Transitions(
+        rng.normal(size=(n, 2)),
+        rng.normal(size=(n, 1)),
+        rng.normal(size=n),
+        rng.normal(size=(n, 2)),
+        term,
+        np.zeros(n, bool),
+        ep,
+    )
 
 
 def _fields(t: Transitions) -> dict[str, np.ndarray]:
-    return {k: getattr(t, k) for k in ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated',
-                                       'episodes')}
+    return {
+        k: getattr(t, k)
+        for k in (
+            'states',
+            'actions',
+            'rewards',
+            'next_states',
+            'terminated',
+            'truncated',
+            'episodes',
+        )
+    }
 
 
 def test_dtypes_and_shapes_are_coerced() -> None:
-    t = Transitions([0.0, 1.0, 2.0], [1, 2, 3], [[1], [2], [3]], [1.0, 2.0, 3.0], [0, 0, 1], [0, 0, 0], [0, 0, 0])
+    t = Transitions(
+        [0.0, 1.0, 2.0],
+        [1, 2, 3],
+        [[1], [2], [3]],
+        [1.0, 2.0, 3.0],
+        [0, 0, 1],
+        [0, 0, 0],
+        [0, 0, 0],
+    )
     assert t.states.shape == (3, 1) and t.actions.shape == (3, 1) and t.rewards.shape == (3,)
     assert t.states.dtype == np.float64 and t.actions.dtype == np.float64
     assert t.terminated.dtype == bool and t.episodes.dtype == np.int64
@@ -40,7 +64,9 @@ def test_non_finite_values_are_rejected_naming_the_field(field: str, bad: float)
     arr = f[field].copy()
     arr.reshape(arr.shape[0], -1)[3, 0] = bad
     f[field] = arr
-    with pytest.raises(DataError, match=rf'^{field} holds NaN or inf in 1 transition\(s\), first at 3$'):
+    with pytest.raises(
+        DataError, match=rf'^{field} holds NaN or inf in 1 transition\(s\), first at 3$'
+    ):
         Transitions(**f)
 
 
@@ -81,8 +107,12 @@ def test_concatenate_renumbers_episodes() -> None:
     np.testing.assert_array_equal(joined.episodes, [0, 0, 1, 1, 2, 2, 3, 4, 4])
     assert joined.num_episodes == 5
     np.testing.assert_array_equal(joined.states, np.concatenate([a.states, b.states, c.states]))
-    np.testing.assert_array_equal(joined.terminated, np.concatenate([a.terminated, b.terminated, c.terminated]))
-    np.testing.assert_array_equal(joined.rewards, np.concatenate([a.rewards, b.rewards, c.rewards]))
+    np.testing.assert_array_equal(
+        joined.terminated, np.concatenate([a.terminated, b.terminated, c.terminated])
+    )
+    np.testing.assert_array_equal(
+        joined.rewards, np.concatenate([a.rewards, b.rewards, c.rewards])
+    )
 
 
 def test_concatenate_skips_empty_parts_and_refuses_nothing() -> None:

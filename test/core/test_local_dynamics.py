@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
-
 from poem_ros.core.local_dynamics import choose_components, fit_local_dynamics
 from poem_ros.core.mixture import EMSettings
 from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
 from poem_ros.learn.objective import state_map_of
 from poem_ros.settings import load_setup
+import torch
 
 
 def _data(episodes: int = 20, seed: int = 0):
@@ -35,7 +34,9 @@ def test_the_torque_moves_the_predicted_velocity_as_the_pendulum_does():
 def test_predictions_clip_actions_to_the_limits():
     cfg, data = _data(episodes=8)
     system = make_system(cfg)
-    dyn = fit_local_dynamics(data, state_map_of(cfg), 4, system.action_low, system.action_high, EMSettings(seed=0))
+    dyn = fit_local_dynamics(
+        data, state_map_of(cfg), 4, system.action_low, system.action_high, EMSettings(seed=0)
+    )
     s = torch.as_tensor(data.states[:10])
     at_limit = dyn.step(s, torch.full((10, 1), 2.0, dtype=torch.float64))
     beyond = dyn.step(s, torch.full((10, 1), 9.0, dtype=torch.float64))
@@ -47,7 +48,9 @@ def test_components_are_chosen_by_held_out_error():
     _, held = _data(episodes=5, seed=1)
     system = make_system(cfg)
     sm, em = state_map_of(cfg), EMSettings(seed=0, tol=1e-4)
-    k, errors = choose_components(data, held, sm, [1, 8, 500], system.action_low, system.action_high, em)
+    k, errors = choose_components(
+        data, held, sm, [1, 8, 500], system.action_low, system.action_high, em
+    )
     assert set(errors) == {1, 8}  # 500 components are more than 2000 transitions support
     assert k == min(errors, key=errors.__getitem__) == 8
     refit = fit_local_dynamics(data, sm, 8, system.action_low, system.action_high, em)

@@ -5,11 +5,10 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from poem_ros.core.mixture import (bic, dirichlet_process_k, EMSettings, fit_mixture, log_gaussian,
+                                   MixtureError, select_components)
 import pytest
 import torch
-
-from poem_ros.core.mixture import (EMSettings, MixtureError, bic, dirichlet_process_k, fit_mixture, log_gaussian,
-                                   select_components)
 
 
 def _blobs(n: int = 600, seed: int = 0) -> np.ndarray:
@@ -22,7 +21,9 @@ def _blobs(n: int = 600, seed: int = 0) -> np.ndarray:
 
 @pytest.mark.parametrize('block_split', [None, 2])
 def test_log_likelihood_never_decreases(block_split: int | None) -> None:
-    m = fit_mixture(_blobs(), 5, EMSettings(block_split=block_split, ridge=1e-9, tol=0.0, max_iter=60, seed=1))
+    m = fit_mixture(
+        _blobs(), 5, EMSettings(block_split=block_split, ridge=1e-9, tol=0.0, max_iter=60, seed=1)
+    )
     h = np.asarray(m.history)
     assert len(h) == 60
     assert np.all(np.diff(h) >= -1e-10 * np.abs(h[1:]))
@@ -89,7 +90,9 @@ def _same_mixture(a, b, tol: float = 1e-9) -> None:
 def test_sharded_em_gives_the_whole_data_mixture(shard_rows: int) -> None:
     x = _blobs(n=600)
     settings = EMSettings(block_split=2, tol=0.0, max_iter=40, seed=3)
-    _same_mixture(fit_mixture(x, 5, settings), fit_mixture(x, 5, replace(settings, shard_rows=shard_rows)))
+    _same_mixture(
+        fit_mixture(x, 5, settings), fit_mixture(x, 5, replace(settings, shard_rows=shard_rows))
+    )
 
 
 def test_sharded_em_streams_a_memory_map_and_subsamples_k_means(tmp_path) -> None:
@@ -105,5 +108,10 @@ def test_sharded_em_streams_a_memory_map_and_subsamples_k_means(tmp_path) -> Non
 
 def test_progress_is_told_every_em_iteration() -> None:
     seen: list[tuple[int, float]] = []
-    m = fit_mixture(_blobs(), 3, EMSettings(tol=0.0, max_iter=7, seed=0), progress=lambda i, ll: seen.append((i, ll)))
+    m = fit_mixture(
+        _blobs(),
+        3,
+        EMSettings(tol=0.0, max_iter=7, seed=0),
+        progress=lambda i, ll: seen.append((i, ll)),
+    )
     assert [i for i, _ in seen] == list(range(1, 8)) and [ll for _, ll in seen] == m.history

@@ -1,4 +1,8 @@
-"""The fitted model: representation maps, discrete actions, column layout, persistence, reward units."""
+"""
+The fitted model.
+
+Representation maps, discrete actions, column layout, persistence, reward units.
+"""
 
 from __future__ import annotations
 
@@ -6,24 +10,24 @@ import math
 from pathlib import Path
 
 import numpy as np
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.model import (build_columns, dequantize_actions, fit_model, Layout, PoemModel,
+                                 quantisation_scale)
+from poem_ros.core.policies import LinearActor, MLPActor
+from poem_ros.core.representation import Standardizer, StateMap
+from poem_ros.settings import MixtureSettings
 import pytest
 import torch
 
-from poem_ros.core.dataset import Transitions
-from poem_ros.core.model import (Layout, PoemModel, build_columns, dequantize_actions, fit_model,
-                                 quantisation_scale)
-from poem_ros.core.policies import LinearActor, MLPActor
-from poem_ros.core.representation import StateMap, Standardizer
-from poem_ros.settings import MixtureSettings
 
-
-
-# --- representation ---------------------------------------------------------------------------------
+# --- representation ------------------------------------------------------------------------------
 
 def _angles(n: int = 401) -> torch.Tensor:
     """Angles covering (−π, π], both ends of the seam included on the open side's neighbour."""
     theta = torch.linspace(-math.pi, math.pi, n, dtype=torch.float64)[1:]
-    return torch.cat([theta, torch.tensor([math.pi, -math.pi + 1e-9, math.pi - 1e-9], dtype=torch.float64)])
+    return torch.cat(
+        [theta, torch.tensor([math.pi, -math.pi + 1e-9, math.pi - 1e-9], dtype=torch.float64)]
+    )
 
 
 def test_state_map_round_trip_over_the_whole_circle() -> None:
@@ -68,15 +72,19 @@ def test_standardizer_round_trip_and_constant_columns() -> None:
     x[:, 2] = 4.0  # a constant column
     sc = Standardizer.fit(x)
     z = sc(x)
-    torch.testing.assert_close(z[:, :2].mean(0), torch.zeros(2, dtype=torch.float64), rtol=0, atol=1e-12)
-    torch.testing.assert_close(z[:, :2].std(0), torch.ones(2, dtype=torch.float64), rtol=1e-12, atol=0)
+    torch.testing.assert_close(
+        z[:, :2].mean(0), torch.zeros(2, dtype=torch.float64), rtol=0, atol=1e-12
+    )
+    torch.testing.assert_close(
+        z[:, :2].std(0), torch.ones(2, dtype=torch.float64), rtol=1e-12, atol=0
+    )
     assert float(sc.std[2]) == 1.0 and torch.all(z[:, 2] == 0)
     torch.testing.assert_close(sc.inverse(z), x, rtol=1e-14, atol=1e-13)
     part = sc.select(slice(1, 3))
     torch.testing.assert_close(part(x[:, 1:3]), z[:, 1:3], rtol=0, atol=0)
 
 
-# --- discrete actions --------------------------------------------------------------------------------
+# --- discrete actions ----------------------------------------------------------------------------
 
 def test_dequantize_maps_each_atom_into_its_third() -> None:
     rng = np.random.default_rng(0)
@@ -100,7 +108,8 @@ def test_dequantize_leaves_its_input_untouched_and_handles_columns_apart() -> No
     copy = a.copy()
     out = dequantize_actions(a, np.array([-1.0, -np.inf]), np.array([1.0, np.inf]), rng)
     np.testing.assert_array_equal(a, copy)
-    # column 0: halves of [−1, 1]; column 1 has no finite bounds, so quarters of [min, max] = [0, 3]
+    # column 0: halves of [−1, 1]; column 1 has no finite bounds, so quarters of [min, max] = [0,
+    # 3]
     assert np.all((out[:, 0] < 0) == (a[:, 0] < 0))
     edges = np.linspace(0.0, 3.0, 5)
     bins = np.searchsorted(edges, out[:, 1], side='right') - 1
@@ -120,14 +129,22 @@ def test_quantisation_scale() -> None:
     assert quantisation_scale(both, np.array([-2.0, -np.inf]), np.array([2.0, np.inf])) is None
 
 
-# --- layout and columns ------------------------------------------------------------------------------
+# --- layout and columns --------------------------------------------------------------------------
 
 def test_layout_blocks() -> None:
     lay = Layout(3, 1, False)
     assert (lay.s, lay.a, lay.r, lay.q, lay.cont) == (slice(0, 3), slice(3, 4), 4, 5, None)
-    assert lay.block_split == 6 and lay.s_next == slice(6, 9) and lay.dim == 9 and lay.x_index == [0, 1, 2, 3]
+    assert (
+        lay.block_split == 6
+        and lay.s_next == slice(6, 9)
+        and lay.dim == 9
+        and lay.x_index == [0, 1, 2, 3]
+    )
     lay = Layout(2, 2, True)
-    assert (lay.r, lay.q, lay.cont, lay.block_split, lay.s_next, lay.dim) == (4, 5, 6, 7, slice(7, 9), 9)
+    assert (
+        (lay.r, lay.q, lay.cont, lay.block_split, lay.s_next, lay.dim)
+        == (4, 5, 6, 7, slice(7, 9), 9)
+    )
 
 
 def _pendulum_like(n: int = 300, seed: int = 0, discrete: bool = True) -> Transitions:
@@ -145,44 +162,83 @@ def _pendulum_like(n: int = 300, seed: int = 0, discrete: bool = True) -> Transi
 def test_build_columns_layout_and_dequantisation() -> None:
     data = _pendulum_like()
     sm = StateMap(2, (0,))
-    joint, lay = build_columns(data, sm, 0.9, MixtureSettings(tol=1e-6), np.array([-2.0]), np.array([2.0]),
-                               np.random.default_rng(0))
+    joint, lay = build_columns(
+        data,
+        sm,
+        0.9,
+        MixtureSettings(tol=1e-6),
+        np.array([-2.0]),
+        np.array([2.0]),
+        np.random.default_rng(0),
+    )
     assert lay == Layout(3, 1, False) and joint.shape == (len(data), lay.dim)
     np.testing.assert_allclose(joint[:, lay.s], sm.forward(torch.as_tensor(data.states)).numpy())
-    np.testing.assert_allclose(joint[:, lay.s_next], sm.forward(torch.as_tensor(data.next_states)).numpy())
+    np.testing.assert_allclose(
+        joint[:, lay.s_next], sm.forward(torch.as_tensor(data.next_states)).numpy()
+    )
     np.testing.assert_array_equal(joint[:, lay.r], data.rewards)
     # actions dequantised, each inside the third of its atom
     a = joint[:, lay.a.start]
-    np.testing.assert_array_equal(np.digitize(a, [-2 / 3, 2 / 3]), np.digitize(data.actions[:, 0], [-2 / 3, 2 / 3]))
+    np.testing.assert_array_equal(
+        np.digitize(a, [-2 / 3, 2 / 3]), np.digitize(data.actions[:, 0], [-2 / 3, 2 / 3])
+    )
     assert np.unique(a).size == len(data)
     assert np.all(np.isfinite(joint[:, lay.q]))
-    raw, _ = build_columns(data, sm, 0.9, MixtureSettings(tol=1e-6, dequantize=False), np.array([-2.0]), np.array([2.0]),
-                           np.random.default_rng(0))
+    raw, _ = build_columns(
+        data,
+        sm,
+        0.9,
+        MixtureSettings(tol=1e-6, dequantize=False),
+        np.array([-2.0]),
+        np.array([2.0]),
+        np.random.default_rng(0),
+    )
     np.testing.assert_array_equal(raw[:, lay.a.start], data.actions[:, 0])
 
 
 def test_action_floor_without_dequantisation() -> None:
     data = _pendulum_like(600)
-    model, _ = fit_model(data, StateMap(2, (0,)), 0.9, MixtureSettings(tol=1e-6, components=(6,), dequantize=False),
-                         np.array([-2.0]), np.array([2.0]), 0)
+    model, _ = fit_model(
+        data,
+        StateMap(2, (0,)),
+        0.9,
+        MixtureSettings(tol=1e-6, components=(6,), dequantize=False),
+        np.array([-2.0]),
+        np.array([2.0]),
+        0,
+    )
     j = model.layout.a.start
     std_phys = torch.sqrt(model.mixture.covariances[:, j, j]) * model.scaler.std[j]
     assert torch.all(std_phys >= (4.0 / 3.0) / math.sqrt(12.0) * (1 - 1e-9))
 
 
-# --- persistence and reward ---------------------------------------------------------------------------
+# --- persistence and reward ----------------------------------------------------------------------
 
 def test_to_numpy_from_numpy_round_trip(tmp_path: Path) -> None:
     data = _pendulum_like()
     sm = StateMap(2, (0,))
-    model, _ = fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(4,)), np.array([-2.0]), np.array([2.0]), 0)
+    model, _ = fit_model(
+        data,
+        sm,
+        0.9,
+        MixtureSettings(tol=1e-6, components=(4,)),
+        np.array([-2.0]),
+        np.array([2.0]),
+        0,
+    )
     np.savez(tmp_path / 'mixture.npz', **model.to_numpy())
     with np.load(tmp_path / 'mixture.npz') as z:
         back = PoemModel.from_numpy(dict(z))
     assert back.layout == model.layout and back.state_map == model.state_map and back.k == model.k
     torch.manual_seed(0)
-    actor = MLPActor(sm, Standardizer.fit(sm.forward(torch.as_tensor(data.states))), 1, [6], 'tanh',
-                     torch.tensor([2.0], dtype=torch.float64))
+    actor = MLPActor(
+        sm,
+        Standardizer.fit(sm.forward(torch.as_tensor(data.states))),
+        1,
+        [6],
+        'tanh',
+        torch.tensor([2.0], dtype=torch.float64),
+    )
     s = torch.as_tensor(data.states[:40])
     with torch.no_grad():
         assert torch.equal(back.policy_features(s, actor), model.policy_features(s, actor))
@@ -194,10 +250,24 @@ def test_to_numpy_from_numpy_round_trip(tmp_path: Path) -> None:
 def test_dirichlet_process_chooses_k_below_its_truncation() -> None:
     data = _pendulum_like()
     sm = StateMap(2, (0,))
-    model, scores = fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(30,), select_k='dp'), np.array([-2.0]),
-                              np.array([2.0]), 0)
-    again, _ = fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(30,), select_k='dp'), np.array([-2.0]),
-                         np.array([2.0]), 0)
+    model, scores = fit_model(
+        data,
+        sm,
+        0.9,
+        MixtureSettings(tol=1e-6, components=(30,), select_k='dp'),
+        np.array([-2.0]),
+        np.array([2.0]),
+        0,
+    )
+    again, _ = fit_model(
+        data,
+        sm,
+        0.9,
+        MixtureSettings(tol=1e-6, components=(30,), select_k='dp'),
+        np.array([-2.0]),
+        np.array([2.0]),
+        0,
+    )
     assert 1 < model.k < 30 and scores == {} and again.k == model.k
 
 
@@ -210,20 +280,29 @@ def test_reward_vector_is_in_physical_units() -> None:
     s2 = 0.8 * s + 0.2 * a
     data = Transitions(s, a, r, s2, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
     inf = np.full(1, np.inf)
-    model, _ = fit_model(data, StateMap(2), 0.9, MixtureSettings(tol=1e-6, components=(3,)), -inf, inf, 0)
+    model, _ = fit_model(
+        data, StateMap(2), 0.9, MixtureSettings(tol=1e-6, components=(3,)), -inf, inf, 0
+    )
     with torch.no_grad():
         pred = (model.features(torch.as_tensor(s), torch.as_tensor(a)) @ model.reward).numpy()
-    # r is exactly linear in a, so every component's regression recovers it: only the ridge blurs it
+    # r is exactly linear in a, so every component's regression recovers it: only the ridge blurs
+    # it
     np.testing.assert_allclose(pred, r, rtol=0, atol=1e-4 * r.std())
     # and off the training points too (inside the data's box)
     s_new, a_new = rng.uniform(-0.9, 0.9, (30, 2)), rng.uniform(-1.8, 1.8, (30, 1))
     with torch.no_grad():
-        pred_new = (model.features(torch.as_tensor(s_new), torch.as_tensor(a_new)) @ model.reward).numpy()
+        pred_new = (
+            model.features(torch.as_tensor(s_new), torch.as_tensor(a_new)) @ model.reward
+        ).numpy()
     np.testing.assert_allclose(pred_new, 3.0 * a_new[:, 0] + 1.0, rtol=0, atol=1e-4 * r.std())
 
 
 def _quadratic_reward_model(experts: str) -> tuple[PoemModel, np.ndarray]:
-    """A mixture of r = −(s² + a²) on a band of actions around a = −s, as the LQR behaviour logs it."""
+    """
+    Return a mixture of r = −(s² + a²) on a band of actions around a = −s.
+
+    As the LQR behaviour logs it.
+    """
     rng = np.random.default_rng(5)
     n = 2000
     s = rng.uniform(-1, 1, (n, 1))
@@ -231,7 +310,15 @@ def _quadratic_reward_model(experts: str) -> tuple[PoemModel, np.ndarray]:
     r = -(s ** 2 + a ** 2)[:, 0]
     data = Transitions(s, a, r, 0.5 * s + a, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
     inf = np.full(1, np.inf)
-    model, _ = fit_model(data, StateMap(1), 0.5, MixtureSettings(tol=1e-6, components=(6,), reward_experts=experts), -inf, inf, 0)
+    model, _ = fit_model(
+        data,
+        StateMap(1),
+        0.5,
+        MixtureSettings(tol=1e-6, components=(6,), reward_experts=experts),
+        -inf,
+        inf,
+        0,
+    )
     return model, r
 
 
@@ -243,7 +330,8 @@ def test_constant_reward_experts_never_leave_the_logged_rewards() -> None:
     with torch.no_grad():
         lin = (linear.features(x[:, :1], x[:, 1:]) @ linear.reward).numpy()
         const = (constant.features(x[:, :1], x[:, 1:]) @ constant.reward).numpy()
-    # the tangent planes promise rewards above every logged one (r ≤ 0 everywhere); the means cannot
+    # the tangent planes promise rewards above every logged one (r ≤ 0 everywhere); the means
+    # cannot
     assert lin.max() > 0.1 > r.max()
     assert const.min() >= r.min() and const.max() <= r.max()
     k = constant.k
@@ -259,8 +347,12 @@ def test_state_reward_experts_regress_on_the_state_alone() -> None:
     slots = (state.reward[k:] / state.scaler.std[ri]).reshape(k, 2)
     w = torch.linalg.solve(cov[:, :2, :2], slots.unsqueeze(-1)).squeeze(-1)
     assert torch.allclose(w[:, 1], torch.zeros(k, dtype=w.dtype), atol=1e-12)  # flat in the action
-    assert torch.allclose(w[:, 0], cov[:, 0, ri] / cov[:, 0, 0], rtol=1e-10)  # r on s, a marginalised
-    assert torch.equal(state.reward[:k], linear.reward[:k])  # same component means as the linear experts
+    assert torch.allclose(
+        w[:, 0], cov[:, 0, ri] / cov[:, 0, 0], rtol=1e-10
+    )  # r on s, a marginalised
+    assert torch.equal(
+        state.reward[:k], linear.reward[:k]
+    )  # same component means as the linear experts
 
 
 def test_reward_experts_survive_the_round_trip(tmp_path: Path) -> None:
@@ -277,23 +369,43 @@ def test_policy_features_use_the_actor() -> None:
     n = 300
     s = rng.uniform(-1, 1, (n, 2))
     a = rng.uniform(-1, 1, (n, 2))
-    data = Transitions(s, a, -(s ** 2).sum(1), 0.5 * s + a, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
+    data = Transitions(
+        s, a, -(s**2).sum(1), 0.5 * s + a, np.zeros(n, bool), np.ones(n, bool), np.arange(n)
+    )
     inf = np.full(2, np.inf)
-    model, _ = fit_model(data, StateMap(2), 0.9, MixtureSettings(tol=1e-6, components=(3,)), -inf, inf, 0)
-    actor = LinearActor(2, 2, 'full', torch.tensor([[0.3, -0.2], [0.1, 0.4]], dtype=torch.float64), None)
+    model, _ = fit_model(
+        data, StateMap(2), 0.9, MixtureSettings(tol=1e-6, components=(3,)), -inf, inf, 0
+    )
+    actor = LinearActor(
+        2, 2, 'full', torch.tensor([[0.3, -0.2], [0.1, 0.4]], dtype=torch.float64), None
+    )
     x = torch.as_tensor(s[:10])
     with torch.no_grad():
-        torch.testing.assert_close(model.policy_features(x, actor), model.features(x, actor(x)), rtol=0, atol=0)
+        torch.testing.assert_close(
+            model.policy_features(x, actor), model.features(x, actor(x)), rtol=0, atol=0
+        )
         # inputs are the z-scored (s, a) columns of the joint
         z = model.inputs(x, actor(x))
-        torch.testing.assert_close(z * model.scaler.std[:4] + model.scaler.mean[:4], torch.cat([x, actor(x)], 1))
+        torch.testing.assert_close(
+            z * model.scaler.std[:4] + model.scaler.mean[:4], torch.cat([x, actor(x)], 1)
+        )
 
 
 def test_mixture_shard_rows_fits_the_same_model() -> None:
     data = _pendulum_like(600)
     sm = StateMap(2, (0,))
-    fits = [fit_model(data, sm, 0.9, MixtureSettings(tol=1e-6, components=(4,), shard_rows=rows), np.array([-2.0]),
-                      np.array([2.0]), 0)[0].mixture for rows in (0, 128)]
+    fits = [
+        fit_model(
+            data,
+            sm,
+            0.9,
+            MixtureSettings(tol=1e-6, components=(4,), shard_rows=rows),
+            np.array([-2.0]),
+            np.array([2.0]),
+            0,
+        )[0].mixture
+        for rows in (0, 128)
+    ]
     assert fits[0].history == pytest.approx(fits[1].history, abs=1e-12)
     assert float((fits[0].means - fits[1].means).abs().max()) <= 1e-9
     assert float((fits[0].covariances - fits[1].covariances).abs().max()) <= 1e-9

@@ -1,27 +1,35 @@
-"""NOPG's kernel estimator: exact surrogate gradient (dense and top-k sparse), bandwidths, P rows."""
+"""
+NOPG's kernel estimator.
+
+Exact surrogate gradient (dense and top-k sparse), bandwidths, P rows.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
-import pytest
-import torch
-from tiny_lqr import LQR
-
-from poem_ros.settings import NopgSettings, load_setup
-from poem_ros.core.nopg import KernelObjective, cv_bandwidths, fit_kernel_model
+from poem_ros.core.nopg import cv_bandwidths, fit_kernel_model, KernelObjective
 from poem_ros.core.poem import SemiGradientObjective
 from poem_ros.envs.generators import generate
 from poem_ros.learn.objective import make_actor, state_map_of
+from poem_ros.settings import load_setup, NopgSettings
+import pytest
+from tiny_lqr import LQR
+import torch
 
 
 def _problem(sparse_k: int = 0, chunk: int = 7, gamma: float = 0.9):
-    cfg = load_setup(None, overrides={**LQR, 'gamma': gamma, 'policy': {'kind': 'mlp', 'hidden': [6]}})
+    cfg = load_setup(
+        None, overrides={**LQR, 'gamma': gamma, 'policy': {'kind': 'mlp', 'hidden': [6]}}
+    )
     data = generate(cfg, episodes=6, steps=8, seed=0)
     sm = state_map_of(cfg)
-    model = fit_kernel_model(data, sm, NopgSettings(action_bandwidth_factor=1.0, sparse_k=sparse_k, chunk=chunk,
-                                                      cv_bandwidths=8))
+    model = fit_kernel_model(
+        data,
+        sm,
+        NopgSettings(action_bandwidth_factor=1.0, sparse_k=sparse_k, chunk=chunk, cv_bandwidths=8),
+    )
     s0 = torch.as_tensor(np.random.default_rng(1).uniform(-1, 1, (5, 2)))
     actor = make_actor(cfg, sm, data, 0)[0]
     return KernelObjective(model, s0, gamma), actor, data
@@ -32,7 +40,11 @@ def _grad(actor) -> torch.Tensor:
 
 
 def _autograd_j(obj: KernelObjective, actor, sparse_k: int = 0) -> torch.Tensor:
-    """Ĵ with the solve inside the graph (dense, or top-k with indices fixed at the current policy)."""
+    """
+    Ĵ with the solve inside the graph.
+
+    dense, or top-k with indices fixed at the current policy.
+    """
     m = obj.model
     p = torch.cat([m.p_rows(actor, rows) for rows in m.chunks()])
     if sparse_k:
@@ -99,7 +111,11 @@ def test_cv_bandwidths_scale_with_the_data_and_the_factor() -> None:
 
 
 def test_semi_gradient_is_the_full_gradient_when_nothing_follows_the_first_step() -> None:
-    """γ = 0 and the logged states as µ0: J = mean ε(s, π(s))ᵀr, so both gradients coincide."""
+    """
+    With γ = 0 and the logged states as µ0.
+
+    J = mean ε(s, π(s))ᵀr, so both gradients coincide.
+    """
     obj, actor, data = _problem(gamma=0.0)
     states = torch.as_tensor(data.states)
     obj = KernelObjective(obj.model, states, 0.0)

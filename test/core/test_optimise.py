@@ -1,4 +1,8 @@
-"""The optimisation loop: ascent on Ĵ, resumable checkpoints, the Ĵ-range guard and holdout selection."""
+"""
+The optimisation loop.
+
+Ascent on Ĵ, resumable checkpoints, the Ĵ-range guard and holdout selection.
+"""
 
 from __future__ import annotations
 
@@ -7,17 +11,21 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pytest
-import torch
-
-from poem_ros.core.optimise import OptimiserSettings, optimise
+from poem_ros.core.optimise import optimise, OptimiserSettings
 from poem_ros.core.poem import EnsembleObjective
 from poem_ros.errors import SingularSystemError
+import pytest
 from tiny_lqr import tiny_lqr
+import torch
+
 
 @pytest.fixture(scope='module')
 def problem(_one_thread):
-    """A deterministic (unscented) Ĵ of a small LQR model, and a factory of identical fresh actors."""
+    """
+    Return a deterministic (unscented) Ĵ of a small LQR model and an actor factory.
+
+    The factory gives identical fresh actors.
+    """
     obj, fresh = tiny_lqr({'mixture': {'components': [4]},
                            'transition': {'integral': 'unscented', 'samples': 64, 'support': 40}},
                           episodes=20, support=40)
@@ -27,7 +35,7 @@ def problem(_one_thread):
 def _same_rows(a: list[dict], b: list[dict]) -> bool:
     """Row-wise equality that treats NaN (a rejected step's gradient norm) as equal to NaN."""
     def norm(row):
-        return {k: ('nan' if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+        return {k: 'nan' if isinstance(v, float) and math.isnan(v) else v for k, v in row.items()}
     return len(a) == len(b) and all(norm(x) == norm(y) for x, y in zip(a, b))
 
 
@@ -40,7 +48,9 @@ def test_j_hat_increases(problem) -> None:
     actor = fresh()
     j0 = objective.evaluate(actor)[0]
     seen = []
-    result = optimise(actor, objective, OptimiserSettings(lr=0.01, iterations=30), on_iteration=seen.append)
+    result = optimise(
+        actor, objective, OptimiserSettings(lr=0.01, iterations=30), on_iteration=seen.append
+    )
     js = [row['j_hat'] for row in result.history]
     assert [row['iteration'] for row in result.history] == list(range(30))
     assert seen == result.history
@@ -63,15 +73,21 @@ def test_resume_continues_from_the_checkpoint(problem, tmp_path: Path) -> None:
     assert ckpt.is_file() and len(first.history) == 10
     assert sorted(p.name for p in tmp_path.iterdir()) == ['checkpoint.pt']
     resumed_actor = fresh()
-    resumed = optimise(resumed_actor, objective, OptimiserSettings(lr=0.01, iterations=20, checkpoint_every=5),
-                       checkpoint=ckpt)
+    resumed = optimise(
+        resumed_actor,
+        objective,
+        OptimiserSettings(lr=0.01, iterations=20, checkpoint_every=5),
+        checkpoint=ckpt,
+    )
     assert len(resumed.history) == 20
     assert [row['iteration'] for row in resumed.history] == list(range(20))
     assert resumed.history[:10] == first.history
     # identical to one uninterrupted run: the Adam moments came back with the actor
     straight_actor = fresh()
     straight = optimise(straight_actor, objective, OptimiserSettings(lr=0.01, iterations=20))
-    for a, b in zip(_rows_without_time(resumed.history[10:]), _rows_without_time(straight.history[10:])):
+    for a, b in zip(
+        _rows_without_time(resumed.history[10:]), _rows_without_time(straight.history[10:])
+    ):
         assert a['iteration'] == b['iteration']
         assert a['j_hat'] == pytest.approx(b['j_hat'], rel=1e-12)
     torch.testing.assert_close(resumed_actor.gain, straight_actor.gain, rtol=1e-12, atol=0)
@@ -129,12 +145,16 @@ def test_holdout_selects_the_best_scored_checkpoint(problem) -> None:
     objective, fresh = problem
     holdout = _ScriptedHoldout([1.0, 5.0, None, 3.0])  # scored at iterations 0, 5, 10, 15
     actor = fresh()
-    result = optimise(actor, objective, OptimiserSettings(lr=0.01, iterations=15, eval_every=5), holdout=holdout)
+    result = optimise(
+        actor, objective, OptimiserSettings(lr=0.01, iterations=15, eval_every=5), holdout=holdout
+    )
     assert len(holdout.states) == 4
     assert result.best_iteration == 5 and result.best_score == 5.0
     for key, value in holdout.states[1].items():
         assert torch.equal(result.best_state[key], value), key
-    assert not torch.equal(result.best_state['gain'], actor.state_dict()['gain'])  # not the last iterate
+    assert not torch.equal(
+        result.best_state['gain'], actor.state_dict()['gain']
+    )  # not the last iterate
     scored = {row['iteration']: row['j_holdout'] for row in result.history if 'j_holdout' in row}
     assert scored == {0: 1.0, 5: 5.0, 10: float('-inf')}
 
@@ -143,7 +163,9 @@ def test_holdout_final_iterate_can_win(problem) -> None:
     objective, fresh = problem
     holdout = _ScriptedHoldout([1.0, 2.0, 9.0])  # iterations 0, 4, 8 (the end)
     actor = fresh()
-    result = optimise(actor, objective, OptimiserSettings(lr=0.01, iterations=8, eval_every=4), holdout=holdout)
+    result = optimise(
+        actor, objective, OptimiserSettings(lr=0.01, iterations=8, eval_every=4), holdout=holdout
+    )
     assert result.best_iteration == 8 and result.best_score == 9.0
     for key, value in actor.state_dict().items():
         assert torch.equal(result.best_state[key], value)
@@ -162,7 +184,9 @@ def test_holdout_with_a_real_objective_picks_its_maximum(problem) -> None:
             return out
 
     holdout = Recording(objective.members)
-    result = optimise(actor, objective, OptimiserSettings(lr=0.05, iterations=12, eval_every=3), holdout=holdout)
+    result = optimise(
+        actor, objective, OptimiserSettings(lr=0.05, iterations=12, eval_every=3), holdout=holdout
+    )
     best = int(np.argmax(scores))
     assert result.best_score == scores[best] and result.best_iteration == 3 * best
     assert torch.equal(result.best_state['gain'], states[best]['gain'])
@@ -176,7 +200,9 @@ def test_should_stop_ends_the_loop(problem) -> None:
         calls.append(1)
         return len(calls) > 4
 
-    result = optimise(fresh(), objective, OptimiserSettings(lr=0.01, iterations=50), should_stop=stop)
+    result = optimise(
+        fresh(), objective, OptimiserSettings(lr=0.01, iterations=50), should_stop=stop
+    )
     assert len(result.history) == 4
 
 
@@ -186,30 +212,50 @@ def test_resume_keeps_the_rejected_step_count(problem, tmp_path: Path) -> None:
     j0 = objective.evaluate(actor)[0]
     bounds = (j0 - 1e-12, j0 + 1e-12)
     ckpt = tmp_path / 'checkpoint.pt'
-    first = optimise(actor, objective, OptimiserSettings(lr=0.01, iterations=10, checkpoint_every=5, j_bounds=bounds),
-                     checkpoint=ckpt)
+    first = optimise(
+        actor,
+        objective,
+        OptimiserSettings(lr=0.01, iterations=10, checkpoint_every=5, j_bounds=bounds),
+        checkpoint=ckpt,
+    )
     assert first.rejected_steps == sum(bool(row.get('rejected')) for row in first.history) > 0
-    resumed = optimise(fresh(), objective,
-                       OptimiserSettings(lr=0.01, iterations=20, checkpoint_every=5, j_bounds=bounds), checkpoint=ckpt)
+    resumed = optimise(
+        fresh(),
+        objective,
+        OptimiserSettings(lr=0.01, iterations=20, checkpoint_every=5, j_bounds=bounds),
+        checkpoint=ckpt,
+    )
     assert _same_rows(resumed.history[:10], first.history)
     assert resumed.rejected_steps == sum(bool(row.get('rejected')) for row in resumed.history)
 
 
-def test_a_resumed_bounded_run_ends_where_an_uninterrupted_one_does(problem, tmp_path: Path) -> None:
+def test_a_resumed_bounded_run_ends_where_an_uninterrupted_one_does(
+    problem, tmp_path: Path
+) -> None:
     objective, fresh = problem
     actor = fresh()
     start = copy.deepcopy(actor.state_dict())
     j0 = objective.evaluate(actor)[0]
     bounds = (j0 - 1e-12, j0 + 1e-12)
     ckpt = tmp_path / 'checkpoint.pt'
-    optimise(actor, objective, OptimiserSettings(lr=0.01, iterations=5, checkpoint_every=5, j_bounds=bounds),
-             checkpoint=ckpt)
+    optimise(
+        actor,
+        objective,
+        OptimiserSettings(lr=0.01, iterations=5, checkpoint_every=5, j_bounds=bounds),
+        checkpoint=ckpt,
+    )
     resumed_actor = fresh()
-    optimise(resumed_actor, objective, OptimiserSettings(lr=0.01, iterations=10, checkpoint_every=5, j_bounds=bounds),
-             checkpoint=ckpt)
+    optimise(
+        resumed_actor,
+        objective,
+        OptimiserSettings(lr=0.01, iterations=10, checkpoint_every=5, j_bounds=bounds),
+        checkpoint=ckpt,
+    )
     straight_actor = fresh()
     optimise(straight_actor, objective, OptimiserSettings(lr=0.01, iterations=10, j_bounds=bounds))
-    assert torch.equal(straight_actor.gain, start['gain'])  # the uninterrupted run is back at its start
+    assert torch.equal(
+        straight_actor.gain, start['gain']
+    )  # the uninterrupted run is back at its start
     assert torch.equal(resumed_actor.gain, straight_actor.gain)
 
 
@@ -222,8 +268,17 @@ def test_without_holdout_best_iteration_is_the_iteration_count(problem) -> None:
 def test_resumed_run_without_holdout_reports_its_true_iteration(problem, tmp_path: Path) -> None:
     objective, fresh = problem
     ckpt = tmp_path / 'checkpoint.pt'
-    optimise(fresh(), objective, OptimiserSettings(lr=0.01, iterations=10, checkpoint_every=5), checkpoint=ckpt)
-    resumed = optimise(fresh(), objective, OptimiserSettings(lr=0.01, iterations=20, checkpoint_every=5),
-                       checkpoint=ckpt)
+    optimise(
+        fresh(),
+        objective,
+        OptimiserSettings(lr=0.01, iterations=10, checkpoint_every=5),
+        checkpoint=ckpt,
+    )
+    resumed = optimise(
+        fresh(),
+        objective,
+        OptimiserSettings(lr=0.01, iterations=20, checkpoint_every=5),
+        checkpoint=ckpt,
+    )
     assert len(resumed.history) == 20
     assert resumed.best_iteration == 20

@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-import torch
-
-from tiny_lqr import LQR, tiny_lqr
-
-from poem_ros.settings import load_setup
+from poem_ros.core.bellman import solve_value
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.model import fit_model
-from poem_ros.core.bellman import solve_value
 from poem_ros.core.poem import EnsembleObjective, Objective
 from poem_ros.core.transition import BlockIntegral
 from poem_ros.envs.systems import make_system
 from poem_ros.learn.objective import make_actor, member_objective, state_map_of
+from poem_ros.settings import load_setup
+import pytest
+from tiny_lqr import LQR, tiny_lqr
+import torch
 
 
 def _problem(integral: str, covariance: str, policy: str = 'linear', k: int = 6):
@@ -26,7 +24,9 @@ def _problem(integral: str, covariance: str, policy: str = 'linear', k: int = 6)
 
 
 def _full_autograd_j(obj: Objective, actor) -> torch.Tensor:
-    p = obj.integral.p_matrix(actor, obj.integral.nodes() if isinstance(obj.integral, BlockIntegral) else None)
+    p = obj.integral.p_matrix(
+        actor, obj.integral.nodes() if isinstance(obj.integral, BlockIntegral) else None
+    )
     lam = torch.eye(p.shape[0], dtype=p.dtype) - obj.gamma * p
     v = torch.linalg.solve(lam, obj.model.reward)
     return obj.model.policy_features(obj.initial_states, actor).mean(0) @ v
@@ -52,18 +52,32 @@ def _fd_gain_gradient(evaluate, actor, eps: float = 1e-6) -> torch.Tensor:
     return fd
 
 
-_SURROGATE_CASES = [('crn', 'block', 'linear'), ('unscented', 'block', 'mlp'), ('gauss-hermite-3', 'block', 'linear'),
-                    ('taylor', 'full', 'linear'), ('taylor', 'full', 'mlp')]
+_SURROGATE_CASES = [
+    ('crn', 'block', 'linear'),
+    ('unscented', 'block', 'mlp'),
+    ('gauss-hermite-3', 'block', 'linear'),
+    ('taylor', 'full', 'linear'),
+    ('taylor', 'full', 'mlp'),
+]
 
 
 @pytest.mark.parametrize('integral,covariance,policy,chunked',
                          [case + (False,) for case in _SURROGATE_CASES]
                          + [case + (True,) for case in _SURROGATE_CASES if case[1] == 'block'])
-def test_surrogate_gradient_equals_autograd_through_solve(integral: str, covariance: str, policy: str, chunked: bool,
-                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    """Both block paths (all rows built once with their graph, or chunk by chunk) give autograd's gradient."""
+def test_surrogate_gradient_equals_autograd_through_solve(
+    integral: str, covariance: str, policy: str, chunked: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """
+    Both block paths give autograd's gradient.
+
+    All rows built once with their graph, or chunk by chunk.
+    """
     if chunked:
-        monkeypatch.setattr(BlockIntegral, 'chunks', lambda self, raw: [slice(i, i + 2) for i in range(0, raw.shape[0], 2)])
+        monkeypatch.setattr(
+            BlockIntegral,
+            'chunks',
+            lambda self, raw: [slice(i, i + 2) for i in range(0, raw.shape[0], 2)],
+        )
     obj, actor = _problem(integral, covariance, policy)
     actor.zero_grad()
     j = obj.backward(actor)
@@ -76,7 +90,9 @@ def test_surrogate_gradient_equals_autograd_through_solve(integral: str, covaria
     assert torch.allclose(g_sur, g_full, rtol=1e-6, atol=1e-10 * float(g_full.abs().max()))
 
 
-@pytest.mark.parametrize('integral,covariance', [('crn', 'block'), ('taylor', 'full'), ('projected', 'full')])
+@pytest.mark.parametrize(
+    'integral,covariance', [('crn', 'block'), ('taylor', 'full'), ('projected', 'full')]
+)
 def test_gradient_matches_finite_differences(integral: str, covariance: str) -> None:
     obj, actor = _problem(integral, covariance)
     actor.zero_grad()
@@ -102,7 +118,9 @@ def test_pessimistic_ensemble_gradient_is_exact() -> None:
     actor.zero_grad()
     ens.backward(actor)
     g = actor.gain.grad.clone()
-    assert torch.allclose(g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8)
+    assert torch.allclose(
+        g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8
+    )
 
 
 def test_pessimistic_ensemble_solves_each_member_once_and_accumulates_scaled() -> None:
@@ -126,7 +144,10 @@ def test_pessimistic_ensemble_solves_each_member_once_and_accumulates_scaled() -
     actor.zero_grad()
     j, js = ens.backward(actor)
     assert calls == ['backward a', 'backward b']
-    assert j == pytest.approx(ens.evaluate(actor)[0], rel=1e-12) and js == [a.evaluate(actor), b.evaluate(actor)]
+    assert j == pytest.approx(ens.evaluate(actor)[0], rel=1e-12) and js == [
+        a.evaluate(actor),
+        b.evaluate(actor),
+    ]
     g = actor.gain.grad.clone()
     actor.gain.grad = torch.ones_like(g)
     ens.backward(actor, scale=0.5)
@@ -134,7 +155,10 @@ def test_pessimistic_ensemble_solves_each_member_once_and_accumulates_scaled() -
 
 
 def test_terminal_transitions_end_the_value() -> None:
-    cfg = load_setup(None, overrides={**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'}})
+    cfg = load_setup(
+        None,
+        overrides={**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'}},
+    )
     rng = np.random.default_rng(0)
     s = rng.uniform(-1, 1, (400, 2))
     a = rng.normal(size=(400, 2))
@@ -142,7 +166,9 @@ def test_terminal_transitions_end_the_value() -> None:
     data = Transitions(s, a, r, s * 1.1, np.ones(400, bool), np.zeros(400, bool), np.arange(400))
     sm = state_map_of(cfg)
     system = make_system(cfg)
-    model, _ = fit_model(data, sm, cfg.gamma, cfg.mixture, system.action_low, system.action_high, 0, cfg.qvalue)
+    model, _ = fit_model(
+        data, sm, cfg.gamma, cfg.mixture, system.action_low, system.action_high, 0, cfg.qvalue
+    )
     assert model.layout.cont is not None
     obj = member_objective(cfg, model, s[:10], s[:10], 0)
     actor, _, _ = make_actor(cfg, sm, data, 0)
@@ -152,13 +178,22 @@ def test_terminal_transitions_end_the_value() -> None:
 
 
 def test_density_penalty_gradient_is_exact_and_lowers_the_objective() -> None:
-    from poem_ros.core.guards import DensityPenalty, density_floor
+    from poem_ros.core.guards import density_floor, DensityPenalty
     obj, actor = _problem('crn', 'block', k=5)
     states = obj.initial_states
-    data_floor = density_floor(obj.model, Transitions(states.numpy(), actor(states).detach().numpy(),
-                                                      np.zeros(len(states)), states.numpy(),
-                                                      np.zeros(len(states), bool), np.zeros(len(states), bool),
-                                                      np.arange(len(states))), 0.9)
+    data_floor = density_floor(
+        obj.model,
+        Transitions(
+            states.numpy(),
+            actor(states).detach().numpy(),
+            np.zeros(len(states)),
+            states.numpy(),
+            np.zeros(len(states), bool),
+            np.zeros(len(states), bool),
+            np.arange(len(states)),
+        ),
+        0.9,
+    )
     pen = DensityPenalty(obj.model, states, data_floor, 5.0)
     ens = EnsembleObjective([obj], penalty=pen)
     plain = EnsembleObjective([obj])
@@ -166,4 +201,6 @@ def test_density_penalty_gradient_is_exact_and_lowers_the_objective() -> None:
     actor.zero_grad()
     ens.backward(actor)
     g = actor.gain.grad.clone()
-    assert torch.allclose(g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8)
+    assert torch.allclose(
+        g, _fd_gain_gradient(lambda a: ens.evaluate(a)[0], actor), rtol=1e-5, atol=1e-8
+    )

@@ -1,4 +1,8 @@
-"""Actors: bounds, gain structures, export with a dynamic batch, state round trips, atomic writes."""
+"""
+Actors.
+
+Bounds, gain structures, export with a dynamic batch, state round trips, atomic writes.
+"""
 
 from __future__ import annotations
 
@@ -6,14 +10,12 @@ import math
 import os
 from pathlib import Path
 
+from node_helpers import exported
+from poem_ros.core.policies import (atomic_write_bytes, build_actor, export_actor, LinearActor,
+                                    load_state, MLPActor, save_state)
+from poem_ros.core.representation import Standardizer, StateMap
 import pytest
 import torch
-
-from node_helpers import exported
-from poem_ros.core.policies import (LinearActor, MLPActor, atomic_write_bytes, build_actor, export_actor,
-                                    load_state, save_state)
-from poem_ros.core.representation import StateMap, Standardizer
-
 
 PENDULUM = StateMap(2, (0,))
 SCALE = Standardizer(torch.tensor([0.1, -0.2, 0.5], dtype=torch.float64),
@@ -51,7 +53,9 @@ def test_mlp_is_limit_times_tanh_of_the_net_on_standardised_features() -> None:
     s = _states(7)
     with torch.no_grad():
         inner = actor.net(SCALE(PENDULUM.forward(s)))
-        torch.testing.assert_close(actor(s), torch.tensor([2.0, 0.5], dtype=torch.float64) * torch.tanh(inner))
+        torch.testing.assert_close(
+            actor(s), torch.tensor([2.0, 0.5], dtype=torch.float64) * torch.tanh(inner)
+        )
     unbounded = MLPActor(PENDULUM, SCALE, 2, [4], 'relu', None)
     with torch.no_grad():
         torch.testing.assert_close(unbounded(s), unbounded.net(SCALE(PENDULUM.forward(s))))
@@ -73,10 +77,14 @@ def test_linear_actor_diagonal_and_full() -> None:
     diag = LinearActor(2, 2, 'diagonal', g, None)
     full = LinearActor(2, 2, 'full', g, None)
     assert diag.gain.shape == (2,) and full.gain.shape == (2, 2)
-    torch.testing.assert_close(diag.matrix(), torch.diag(torch.tensor([-1.2, -1.1], dtype=torch.float64)))
+    torch.testing.assert_close(
+        diag.matrix(), torch.diag(torch.tensor([-1.2, -1.1], dtype=torch.float64))
+    )
     torch.testing.assert_close(full.matrix(), g)
     with torch.no_grad():
-        torch.testing.assert_close(diag(s), s * torch.tensor([-1.2, -1.1], dtype=torch.float64), rtol=1e-14, atol=0)
+        torch.testing.assert_close(
+            diag(s), s * torch.tensor([-1.2, -1.1], dtype=torch.float64), rtol=1e-14, atol=0
+        )
         torch.testing.assert_close(full(s), (g @ s.T).T, rtol=1e-14, atol=1e-15)
     # diagonal learns only two numbers: its gradient has no off-diagonal part to move
     diag(s).sum().backward()
@@ -92,8 +100,11 @@ def test_linear_actor_bound_and_refusals() -> None:
     s = _states(50) * 10
     with torch.no_grad():
         u = actor(s)
-        torch.testing.assert_close(u, torch.tensor([1.0, 2.0], dtype=torch.float64)
-                                   * torch.tanh(3.0 * s / torch.tensor([1.0, 2.0], dtype=torch.float64)))
+        torch.testing.assert_close(
+            u,
+            torch.tensor([1.0, 2.0], dtype=torch.float64)
+            * torch.tanh(3.0 * s / torch.tensor([1.0, 2.0], dtype=torch.float64)),
+        )
     assert torch.all(u.abs() <= torch.tensor([1.0, 2.0], dtype=torch.float64))
     with pytest.raises(ValueError, match='diagonal needs'):
         LinearActor(3, 2, 'diagonal', torch.zeros(2, 3, dtype=torch.float64), None)
@@ -118,8 +129,13 @@ def test_export_round_trip_with_dynamic_batch(tmp_path: Path) -> None:
 
 
 def test_export_of_a_linear_actor(tmp_path: Path) -> None:
-    actor = LinearActor(2, 2, 'full', torch.tensor([[-1.0, 0.5], [0.2, -0.3]], dtype=torch.float64),
-                        torch.tensor([2.0, 2.0], dtype=torch.float64))
+    actor = LinearActor(
+        2,
+        2,
+        'full',
+        torch.tensor([[-1.0, 0.5], [0.2, -0.3]], dtype=torch.float64),
+        torch.tensor([2.0, 2.0], dtype=torch.float64),
+    )
     export_actor(actor, 2, tmp_path / 'lin.pt2')
     loaded = exported(tmp_path / 'lin.pt2')
     s = _states(4)
@@ -139,15 +155,29 @@ def test_save_and_load_state_round_trip(tmp_path: Path) -> None:
     for key, value in actor.state_dict().items():
         assert torch.equal(back.state_dict()[key], value), key
 
-    lin_spec = {'kind': 'linear', 'state_dim': 2, 'action_dim': 2, 'hidden': [], 'activation': 'relu', 'limit': None,
-                'structure': 'diagonal', 'init_gain': [-1.2, 0.0, 0.0, -1.1]}
+    lin_spec = {
+        'kind': 'linear',
+        'state_dim': 2,
+        'action_dim': 2,
+        'hidden': [],
+        'activation': 'relu',
+        'limit': None,
+        'structure': 'diagonal',
+        'init_gain': [-1.2, 0.0, 0.0, -1.1],
+    }
     lin = build_actor(lin_spec, StateMap(2), SCALE)
     with torch.no_grad():
-        lin.gain.copy_(torch.tensor([-0.4, -0.9], dtype=torch.float64))  # trained away from init_gain
+        lin.gain.copy_(
+            torch.tensor([-0.4, -0.9], dtype=torch.float64)
+        )  # trained away from init_gain
     save_state(lin, lin_spec, StateMap(2), SCALE, tmp_path / 'lin.state.pt')
     back_lin, _ = load_state(tmp_path / 'lin.state.pt')
-    torch.testing.assert_close(back_lin.matrix(), torch.diag(torch.tensor([-0.4, -0.9], dtype=torch.float64)),
-                               rtol=0, atol=0)
+    torch.testing.assert_close(
+        back_lin.matrix(),
+        torch.diag(torch.tensor([-0.4, -0.9], dtype=torch.float64)),
+        rtol=0,
+        atol=0,
+    )
 
 
 def test_build_actor_refuses_an_unknown_kind() -> None:

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.qvalues import estimate_q, fitted_evaluation, returns_to_go
+import pytest
 
 GAMMA = 0.9
 
 
-def _hand_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float, tail: np.ndarray | None) -> np.ndarray:
+def _hand_returns(
+    rewards: np.ndarray, episodes: np.ndarray, gamma: float, tail: np.ndarray | None
+) -> np.ndarray:
     """q_t = Σ_{j≥t} γ^(j−t) r_j + γ^(T−t) tail_{T−1}, one plain loop per episode."""
     q = np.zeros(len(rewards))
     for ep in np.unique(episodes):
@@ -37,7 +38,9 @@ def _episodes() -> tuple[np.ndarray, np.ndarray]:
 def test_returns_to_go_without_tail() -> None:
     rewards, episodes = _episodes()
     q = returns_to_go(rewards, episodes, GAMMA)
-    np.testing.assert_allclose(q, _hand_returns(rewards, episodes, GAMMA, None), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        q, _hand_returns(rewards, episodes, GAMMA, None), rtol=1e-12, atol=1e-12
+    )
     # the last step of every episode is just its reward: nothing leaks across episode boundaries
     ends = [3, 4, 10]
     np.testing.assert_allclose(q[ends], rewards[ends], rtol=0, atol=1e-15)
@@ -48,7 +51,9 @@ def test_returns_to_go_with_tail_values_at_episode_ends() -> None:
     tail = np.zeros(rewards.size)
     tail[[3, 4, 10]] = [5.0, -2.0, 10.0]
     q = returns_to_go(rewards, episodes, GAMMA, tail)
-    np.testing.assert_allclose(q, _hand_returns(rewards, episodes, GAMMA, tail), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        q, _hand_returns(rewards, episodes, GAMMA, tail), rtol=1e-12, atol=1e-12
+    )
     # e.g. the first step of the 6-step episode sees the tail discounted six times
     want0 = sum(GAMMA ** j * rewards[5 + j] for j in range(6)) + GAMMA ** 6 * 10.0
     assert q[5] == pytest.approx(want0, rel=1e-12)
@@ -58,8 +63,12 @@ def test_returns_to_go_with_tail_values_at_episode_ends() -> None:
 def test_returns_to_go_with_non_consecutive_episode_ids() -> None:
     rewards, _ = _episodes()
     episodes = np.repeat([7, 2, 9], [4, 1, 6])
-    np.testing.assert_allclose(returns_to_go(rewards, episodes, GAMMA),
-                               _hand_returns(rewards, episodes, GAMMA, None), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        returns_to_go(rewards, episodes, GAMMA),
+        _hand_returns(rewards, episodes, GAMMA, None),
+        rtol=1e-12,
+        atol=1e-12,
+    )
 
 
 @pytest.mark.parametrize('gamma', [0.5, 0.9])
@@ -103,7 +112,9 @@ def test_estimate_q_chooses_by_episode_length() -> None:
     n = 60
     s = rng.normal(size=(n, 2))
     r = -np.ones(n)
-    one_step = Transitions(s, np.zeros((n, 1)), r, s, np.zeros(n, bool), np.ones(n, bool), np.arange(n))
+    one_step = Transitions(
+        s, np.zeros((n, 1)), r, s, np.zeros(n, bool), np.ones(n, bool), np.arange(n)
+    )
     np.testing.assert_allclose(estimate_q(one_step, s, s, 0.9, 'auto', 30),
                                fitted_evaluation(s, s, r, one_step.terminated, 0.9, 30))
     # long terminated episodes: plain discounted returns, no tail
@@ -111,6 +122,8 @@ def test_estimate_q_chooses_by_episode_length() -> None:
     term = np.zeros(n, bool)
     term[[19, 39, 59]] = True
     long = Transitions(s, np.zeros((n, 1)), r, s, term, np.zeros(n, bool), ep)
-    np.testing.assert_allclose(estimate_q(long, s, s, 0.9, 'auto'), _hand_returns(r, ep, 0.9, None), rtol=1e-12)
+    np.testing.assert_allclose(
+        estimate_q(long, s, s, 0.9, 'auto'), _hand_returns(r, ep, 0.9, None), rtol=1e-12
+    )
     with pytest.raises(ValueError, match='qvalue.kind'):
         estimate_q(long, s, s, 0.9, 'td')

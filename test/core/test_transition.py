@@ -6,16 +6,14 @@ import itertools
 import math
 
 import numpy as np
-import pytest
-import torch
-
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.model import fit_model
 from poem_ros.core.policies import LinearActor
 from poem_ros.core.representation import StateMap
 from poem_ros.core.transition import BlockIntegral, make_integral, sobol_sets, standard_nodes
 from poem_ros.settings import MixtureSettings
-
+import pytest
+import torch
 
 
 def _normal_moment(powers: tuple[int, ...]) -> float:
@@ -44,8 +42,11 @@ def test_gauss_hermite_is_exact_up_to_degree_2n_minus_1_per_axis(dim: int, n: in
     assert float(w.sum()) == pytest.approx(1.0, abs=1e-14)
     for powers in itertools.product(range(2 * n), repeat=dim):
         size = float(_terms(xi, w, powers).abs().sum())  # round-off scale of the sum
-        assert _quad(xi, w, powers) == pytest.approx(_normal_moment(powers), rel=1e-11, abs=1e-13 * size), powers
-    # and not beyond: degree 2n along one axis is already wrong (the rule has exactly n nodes per axis)
+        assert _quad(xi, w, powers) == pytest.approx(
+            _normal_moment(powers), rel=1e-11, abs=1e-13 * size
+        ), powers
+    # and not beyond: degree 2n along one axis is already wrong (the rule has exactly n nodes per
+    # axis)
     powers = (2 * n,) + (0,) * (dim - 1)
     assert abs(_quad(xi, w, powers) - _normal_moment(powers)) > 0.1
 
@@ -68,7 +69,9 @@ def test_unscented_matches_mean_and_covariance_exactly(dim: int) -> None:
     assert xi.shape == (2 * dim + 1, dim)
     assert float(w.sum()) == pytest.approx(1.0, abs=1e-14)
     torch.testing.assert_close(w @ xi, torch.zeros(dim, dtype=torch.float64), rtol=0, atol=1e-14)
-    torch.testing.assert_close((w[:, None] * xi).T @ xi, torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-13)
+    torch.testing.assert_close(
+        (w[:, None] * xi).T @ xi, torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-13
+    )
     # odd moments vanish by symmetry
     assert float((w * xi[:, 0] ** 3).sum()) == pytest.approx(0.0, abs=1e-13)
 
@@ -80,7 +83,9 @@ def test_monte_carlo_nodes() -> None:
     assert float(w.sum()) == pytest.approx(1.0, abs=1e-12)
     assert torch.all(w == w[0])
     assert float((w @ xi).abs().max()) < 0.1  # 4 sigma of 1/sqrt(4000)
-    torch.testing.assert_close((w[:, None] * xi).T @ xi, torch.eye(2, dtype=torch.float64), rtol=0, atol=0.1)
+    torch.testing.assert_close(
+        (w[:, None] * xi).T @ xi, torch.eye(2, dtype=torch.float64), rtol=0, atol=0.1
+    )
     again, _ = standard_nodes('mc', 2, samples=4000, generator=torch.Generator().manual_seed(0))
     assert torch.equal(xi, again)
 
@@ -90,7 +95,9 @@ def test_sobol_matches_mean_and_covariance_exactly_and_is_seeded(dim: int) -> No
     xi, w = standard_nodes('sobol-64', dim, generator=torch.Generator().manual_seed(0))
     assert xi.shape == (64, dim) and torch.all(w == 1.0 / 64)
     torch.testing.assert_close(w @ xi, torch.zeros(dim, dtype=torch.float64), rtol=0, atol=1e-13)
-    torch.testing.assert_close((w[:, None] * xi).T @ xi, torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        (w[:, None] * xi).T @ xi, torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-12
+    )
     again, _ = standard_nodes('sobol-64', dim, generator=torch.Generator().manual_seed(0))
     other, _ = standard_nodes('sobol-64', dim, generator=torch.Generator().manual_seed(1))
     assert torch.equal(xi, again) and not torch.allclose(xi, other)
@@ -99,19 +106,29 @@ def test_sobol_matches_mean_and_covariance_exactly_and_is_seeded(dim: int) -> No
 def test_rqmc_sets_are_each_moment_matched_independent_and_seeded() -> None:
     xi, w = sobol_sets(64, 3, 5, torch.Generator().manual_seed(0))
     assert xi.shape == (5, 64, 3) and torch.all(w == 1.0 / 64)
-    torch.testing.assert_close(xi.mean(1), torch.zeros(5, 3, dtype=torch.float64), rtol=0, atol=1e-13)
+    torch.testing.assert_close(
+        xi.mean(1), torch.zeros(5, 3, dtype=torch.float64), rtol=0, atol=1e-13
+    )
     eye = torch.eye(3, dtype=torch.float64).expand(5, 3, 3)
     torch.testing.assert_close(xi.transpose(1, 2) @ xi / 64, eye, rtol=0, atol=1e-12)
     # one scramble per set: no two sets share a node
     assert float(torch.cdist(xi[0], xi[1]).min()) > 1e-6
     # the first set is sobol-N's single set, and the seed fixes them all
-    torch.testing.assert_close(xi[0], standard_nodes('sobol-64', 3, generator=torch.Generator().manual_seed(0))[0],
-                               rtol=0, atol=0)
+    torch.testing.assert_close(
+        xi[0],
+        standard_nodes('sobol-64', 3, generator=torch.Generator().manual_seed(0))[0],
+        rtol=0,
+        atol=0,
+    )
     assert torch.equal(xi, sobol_sets(64, 3, 5, torch.Generator().manual_seed(0))[0])
 
 
 def test_sobol_integrates_a_smooth_function_far_better_than_as_many_random_draws() -> None:
-    """E[exp(aᵀx)] = exp(|a|²/2) under N(0, I): quasi-Monte Carlo against plain draws, 64 nodes, 8 seeds."""
+    """
+    E[exp(aᵀx)] = exp(|a|²/2) under N(0, I).
+
+    quasi-Monte Carlo against plain draws, 64 nodes, 8 seeds.
+    """
     a = torch.tensor([0.6, -0.4, 0.5], dtype=torch.float64)
     truth = float(torch.exp(a @ a / 2))
 
@@ -138,13 +155,17 @@ def test_unknown_rule_is_refused() -> None:
         standard_nodes('simpson', 2)
 
 
-# --- BlockIntegral on a small fitted model ---------------------------------------------------------
+# --- BlockIntegral on a small fitted model -------------------------------------------------------
 
 K = 4
 
 
 def _data(terminal: bool = False, n: int = 400, seed: int = 0) -> Transitions:
-    """Contracting linear system s′ = 0.6 s + 0.3 a + small noise, quadratic reward, one-step samples."""
+    """
+    Contracting linear system s′ = 0.6 s + 0.3 a + small noise, quadratic reward.
+
+    one-step samples.
+    """
     rng = np.random.default_rng(seed)
     s = rng.uniform(-1, 1, (n, 2))
     a = rng.uniform(-1, 1, (n, 2))
@@ -156,7 +177,9 @@ def _data(terminal: bool = False, n: int = 400, seed: int = 0) -> Transitions:
 
 def _model(terminal: bool = False):
     inf = np.full(2, np.inf)
-    model, _ = fit_model(_data(terminal), StateMap(2), 0.5, MixtureSettings(tol=1e-6, components=(K,)), -inf, inf, 0)
+    model, _ = fit_model(
+        _data(terminal), StateMap(2), 0.5, MixtureSettings(tol=1e-6, components=(K,)), -inf, inf, 0
+    )
     return model
 
 
@@ -166,10 +189,14 @@ def model():
 
 
 def _actor() -> LinearActor:
-    return LinearActor(2, 2, 'full', torch.tensor([[-0.8, 0.1], [0.2, -0.7]], dtype=torch.float64), None)
+    return LinearActor(
+        2, 2, 'full', torch.tensor([[-0.8, 0.1], [0.2, -0.7]], dtype=torch.float64), None
+    )
 
 
-@pytest.mark.parametrize('rule', ['crn', 'mc', 'gauss-hermite-3', 'unscented', 'sobol-64', 'rqmc-64'])
+@pytest.mark.parametrize(
+    'rule', ['crn', 'mc', 'gauss-hermite-3', 'unscented', 'sobol-64', 'rqmc-64']
+)
 def test_p_has_row_stochastic_top_block_and_zero_lower_rows(model, rule: str) -> None:
     integral = make_integral(rule, model, 200, 0)
     p = integral.p_matrix(_actor()).detach()
@@ -177,19 +204,30 @@ def test_p_has_row_stochastic_top_block_and_zero_lower_rows(model, rule: str) ->
     assert p.shape == (f, f) and f == (1 + 4) * K
     assert torch.all(p[K:] == 0)
     assert torch.all(p[:K, :K] >= 0)
-    torch.testing.assert_close(p[:K, :K].sum(1), torch.ones(K, dtype=torch.float64), rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        p[:K, :K].sum(1), torch.ones(K, dtype=torch.float64), rtol=0, atol=1e-12
+    )
 
 
 def test_terminal_model_scales_each_row_by_its_continuation() -> None:
     model = _model(terminal=True)
     cont = model.continuation()
-    assert cont is not None and float(cont.min()) < 0.5 and torch.all(cont >= 0) and torch.all(cont <= 1)
+    assert (
+        cont is not None
+        and float(cont.min()) < 0.5
+        and torch.all(cont >= 0)
+        and torch.all(cont <= 1)
+    )
     p = make_integral('unscented', model, 0, 0).p_matrix(_actor()).detach()
     torch.testing.assert_close(p[:K, :K].sum(1), cont, rtol=0, atol=1e-12)
 
 
 def test_nodes_reproduce_each_components_next_state_gaussian(model) -> None:
-    """Weighted mean and covariance of the (standardised) nodes are µ_i′ and Σ_i′ for GH, unscented, Sobol."""
+    """
+    The nodes' weighted mean and covariance are each component's next-state Gaussian.
+
+    µ_i′ and Σ_i′ of the (standardised) nodes for GH, unscented and Sobol.
+    """
     sl = model.layout.s_next
     mean, cov = model.mixture.means[:, sl], model.mixture.covariances[:, sl, sl]
     for rule in ('gauss-hermite-3', 'unscented', 'sobol-64', 'rqmc-64'):
@@ -206,8 +244,12 @@ def test_crn_is_fixed_and_mc_is_fresh(model) -> None:
     crn = BlockIntegral('crn', model, samples=100, seed=3)
     torch.testing.assert_close(crn.p_matrix(actor), crn.p_matrix(actor), rtol=0, atol=0)
     # the same seed gives the same common numbers in a new integral
-    torch.testing.assert_close(BlockIntegral('crn', model, samples=100, seed=3).p_matrix(actor), crn.p_matrix(actor),
-                               rtol=0, atol=0)
+    torch.testing.assert_close(
+        BlockIntegral('crn', model, samples=100, seed=3).p_matrix(actor),
+        crn.p_matrix(actor),
+        rtol=0,
+        atol=0,
+    )
     mc = BlockIntegral('mc', model, samples=100, seed=3)
     with torch.no_grad():
         p1, p2 = mc.p_matrix(actor), mc.p_matrix(actor)
@@ -216,7 +258,11 @@ def test_crn_is_fixed_and_mc_is_fresh(model) -> None:
 
 
 def _reference_rows(model, actor, draws: int, seed: int) -> torch.Tensor:
-    """E_{s′~N(µ_i′, Σ_i′)}[ε_θ(s′)] by plain numpy sampling, independent of the integral's node code."""
+    """
+    E_{s′~N(µ_i′, Σ_i′)}[ε_θ(s′)] by plain numpy sampling.
+
+    Independent of the integral's node code.
+    """
     rng = np.random.default_rng(seed)
     sl = model.layout.s_next
     rows = []
@@ -239,7 +285,8 @@ def test_monte_carlo_gauss_hermite_and_sobol_estimate_the_same_integral(model) -
         rqmc = BlockIntegral('rqmc-64', model, seed=1).p_matrix(actor)[:K]
     ref = _reference_rows(model, actor, 20000, seed=2)
     scale = float(ref.abs().max())
-    # responsibilities: probabilities, compared absolutely; linear slots relative to their magnitude
+    # responsibilities: probabilities, compared absolutely; linear slots relative to their
+    # magnitude
     assert float((mc[:, :K] - ref[:, :K]).abs().max()) < 0.015
     assert float((gh[:, :K] - ref[:, :K]).abs().max()) < 0.02
     assert float((mc - ref).abs().max()) < 0.02 * scale

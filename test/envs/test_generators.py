@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
-from poem_ros.settings import load_setup
-from poem_ros.envs.generators import (generate, noisy_linear_episodes, pendulum_grid, policy_episodes,
-                                      random_episodes)
-from poem_ros.envs.lqr import LQRParams, lqr_step, thesis_params
-from poem_ros.envs.pendulum import PendulumParams, pendulum_step
+from poem_ros.envs.generators import (generate, noisy_linear_episodes, pendulum_grid,
+                                      policy_episodes, random_episodes)
+from poem_ros.envs.lqr import lqr_step, LQRParams, thesis_params
+from poem_ros.envs.pendulum import pendulum_step, PendulumParams
 from poem_ros.envs.systems import behaviour_policy, make_system
+from poem_ros.settings import load_setup
+import pytest
 
 LQR_CFG = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-linear'},
            'initial_state': {'kind': 'uniform', 'low': [-2.0, -2.0], 'high': [2.0, 2.0]}}
@@ -18,7 +17,15 @@ LQR_CFG = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-
 
 def _assert_same(a, b):
     """Two Transitions equal field by field."""
-    for key in ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes'):
+    for key in (
+        'states',
+        'actions',
+        'rewards',
+        'next_states',
+        'terminated',
+        'truncated',
+        'episodes',
+    ):
         np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
 
 
@@ -67,10 +74,13 @@ def test_noisy_linear_lqr_transitions():
     """Noisy-linear LQR data satisfy x' = Ax + Bu to 1e-12 with the asked noise."""
     params = thesis_params()
     K = np.diag([-1.2, -1.1])
-    data = noisy_linear_episodes(params, K, 0.3, 20, 15, np.random.default_rng(1), [-2, -2], [2, 2])
+    data = noisy_linear_episodes(
+        params, K, 0.3, 20, 15, np.random.default_rng(1), [-2, -2], [2, 2]
+    )
     assert len(data) == 300 and data.state_dim == 2 and data.action_dim == 2
-    np.testing.assert_allclose(data.next_states, data.states @ params.A.T + data.actions @ params.B.T,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        data.next_states, data.states @ params.A.T + data.actions @ params.B.T, rtol=0, atol=1e-12
+    )
     _, rew = lqr_step(params, data.states, data.actions)
     np.testing.assert_allclose(data.rewards, rew, rtol=0, atol=1e-12)
     noise = data.actions - data.states @ K.T
@@ -88,7 +98,7 @@ def test_policy_episodes_clips_and_takes_fixed_starts():
 
 
 def test_generate_grid_and_lqr_grid_error():
-    """generate builds the grid for the pendulum and refuses it for the LQR."""
+    """``generate`` builds the grid for the pendulum and refuses it for the LQR."""
     cfg = load_setup()
     data = generate(cfg, grid=(50, 50, 3))
     assert len(data) == 7500
@@ -97,7 +107,7 @@ def test_generate_grid_and_lqr_grid_error():
 
 
 def test_generate_default_pendulum_episodes():
-    """generate with the default config gives pendulum episodes from the data box."""
+    """``generate`` with the default config gives pendulum episodes from the data box."""
     cfg = load_setup()
     data = generate(cfg, episodes=4, steps=25)
     assert len(data) == 100 and data.num_episodes == 4
@@ -105,8 +115,15 @@ def test_generate_default_pendulum_episodes():
     assert np.all(np.abs(starts[:, 1]) <= 1.0)
 
 
-@pytest.mark.parametrize('overrides', [{}, LQR_CFG, {'behavior': {'kind': 'energy'}},
-                                       {'behavior': {'kind': 'noisy-linear', 'gain': [-1.0, -0.5]}}])
+@pytest.mark.parametrize(
+    'overrides',
+    [
+        {},
+        LQR_CFG,
+        {'behavior': {'kind': 'energy'}},
+        {'behavior': {'kind': 'noisy-linear', 'gain': [-1.0, -0.5]}},
+    ],
+)
 def test_generate_is_deterministic(overrides):
     """Same seed, same data; another seed, other data."""
     cfg = load_setup(overrides=overrides)
@@ -124,8 +141,9 @@ def test_generate_lqr_uses_initial_state_box_and_noisy_linear():
     starts = data.states[data.episode_starts]
     assert np.all(np.abs(starts) <= 2.0) and np.abs(starts).max() > 1.0
     params = LQRParams.from_config(cfg)
-    np.testing.assert_allclose(data.next_states, data.states @ params.A.T + data.actions @ params.B.T,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        data.next_states, data.states @ params.A.T + data.actions @ params.B.T, rtol=0, atol=1e-12
+    )
     noise = data.actions - data.states @ np.diag([-1.2, -1.1]).T
     assert 0.2 < noise.std() < 0.4
 
@@ -136,7 +154,9 @@ def test_behaviour_kinds():
     cfg = load_setup(overrides=LQR_CFG)
     system = make_system(cfg)
     x = np.ones((3, 2))
-    np.testing.assert_array_equal(behaviour_policy(cfg, system, rng, kind='zero')(x), np.zeros((3, 2)))
+    np.testing.assert_array_equal(
+        behaviour_policy(cfg, system, rng, kind='zero')(x), np.zeros((3, 2))
+    )
     assert behaviour_policy(cfg, system, rng, kind='random')(x).shape == (3, 2)
     with pytest.raises(ValueError, match='pendulum'):
         behaviour_policy(cfg, system, rng, kind='energy')
@@ -150,7 +170,9 @@ def test_demonstrations_start_near_hanging_rest_with_noise_and_slips():
     data = generate(cfg, episodes=10, steps=50, behavior='noisy-energy', seed=0)
     starts = data.states[data.episode_starts]
     assert np.all(np.abs(starts[:, 0] - np.pi) <= 0.3) and np.all(np.abs(starts[:, 1]) <= 0.3)
-    expert = behaviour_policy(cfg, make_system(cfg), np.random.default_rng(0), kind='energy')(data.states)
+    expert = behaviour_policy(cfg, make_system(cfg), np.random.default_rng(0), kind='energy')(
+        data.states
+    )
     off = np.abs(data.actions - expert)[:, 0]
     assert 0.1 < float(np.median(off)) < 0.4  # the noise
     assert 0.1 < float(np.mean(off > 1.2)) < 0.3  # and the slips to random torques
@@ -167,7 +189,9 @@ def test_the_suite_stands_for_real_logs():
     mixed, demos = sets['mixed-16000'], sets['demos-8000']
     starts = mixed.states[mixed.episode_starts]
     assert np.all(np.abs(starts[40:, 0] - np.pi) <= 0.3)  # the second half: demonstrations
-    assert np.abs(starts[:40, 1]).max() > 0.5  # the first: random episodes from the whole start box
+    assert (
+        np.abs(starts[:40, 1]).max() > 0.5
+    )  # the first: random episodes from the whole start box
     _assert_same(suite(load_setup(), seed=0)['demos-8000'], demos)
     with pytest.raises(ValueError, match='pendulum'):
         suite(load_setup(overrides=LQR_CFG), seed=0)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
+from poem_ros.envs.lqr import (expected_return, expected_return_gradient, InitialStates, lqr_step,
+                               LQRParams, optimal_gain, policy_value_matrix, thesis_params,
+                               UnstableGainError)
 from poem_ros.envs.systems import make_system
 from poem_ros.settings import load_setup
-from poem_ros.envs.lqr import (InitialStates, LQRParams, UnstableGainError, expected_return,
-                               expected_return_gradient, lqr_step, optimal_gain, policy_value_matrix,
-                               thesis_params)
+import pytest
 
 GAMMA = 0.5
 
@@ -20,12 +19,16 @@ def _thesis_gains(rng: np.random.Generator, n: int) -> list[np.ndarray]:
 
 
 def _full_gain(rng: np.random.Generator) -> np.ndarray:
-    """A dense gain near the thesis's draw, so off-diagonal derivatives are exercised too."""
+    """
+    Return a dense gain near the thesis's draw.
+
+    So off-diagonal derivatives are exercised too.
+    """
     return np.diag([-1.2, -1.1]) + rng.normal(0.0, 0.3, (2, 2))
 
 
 def test_from_config_reads_row_major():
-    """LQRParams reshapes the config's row-major lists."""
+    """The LQR parameters reshape the config's row-major lists."""
     cfg = load_setup(overrides={'system': {'name': 'lqr', 'A': [1.0, 2.0, 3.0, 4.0]}})
     p = LQRParams.from_config(cfg)
     np.testing.assert_array_equal(p.A, [[1.0, 2.0], [3.0, 4.0]])
@@ -70,7 +73,9 @@ def test_second_moments():
     """E[xxᵀ] of the box and of fixed points, and what sample draws."""
     box = InitialStates('uniform', low=[-1.0, 0.0], high=[1.0, 2.0])
     samples = box.sample(np.random.default_rng(0), 200000)
-    np.testing.assert_allclose(samples.T @ samples / samples.shape[0], box.second_moment(), atol=1e-2)
+    np.testing.assert_allclose(
+        samples.T @ samples / samples.shape[0], box.second_moment(), atol=1e-2
+    )
     pts = InitialStates('fixed', points=[[1.0, 2.0], [3.0, -1.0]])
     np.testing.assert_allclose(pts.second_moment(), [[5.0, -0.5], [-0.5, 2.5]])
     drawn = pts.sample(np.random.default_rng(0), 10)
@@ -81,8 +86,15 @@ def test_initial_states_of_the_lqr_system():
     """µ0 of the truth: fixed points, the uniform box, and data's start box for kind 'data'."""
     cfg = load_setup(overrides={'system': {'name': 'lqr'},
                                 'initial_state': {'kind': 'fixed', 'value': [1.0, 2.0, 3.0, 4.0]}})
-    np.testing.assert_array_equal(make_system(cfg).initial_states(cfg).points, [[1.0, 2.0], [3.0, 4.0]])
-    cfg = load_setup(overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'uniform', 'low': [-2.0, -1.0]}})
+    np.testing.assert_array_equal(
+        make_system(cfg).initial_states(cfg).points, [[1.0, 2.0], [3.0, 4.0]]
+    )
+    cfg = load_setup(
+        overrides={
+            'system': {'name': 'lqr'},
+            'initial_state': {'kind': 'uniform', 'low': [-2.0, -1.0]},
+        }
+    )
     init = make_system(cfg).initial_states(cfg)
     assert init.kind == 'uniform' and list(init.low) == [-2.0, -1.0]
     cfg = load_setup(overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'data'},
@@ -117,14 +129,21 @@ def test_gradient_matches_central_differences(init):
 def test_gradient_on_non_square_system():
     """The gradient formula holds for a 3-state, 1-action system and γ = 0.9."""
     rng = np.random.default_rng(4)
-    p = LQRParams(A=np.array([[1.0, 0.2, 0.0], [0.0, 0.9, 0.3], [0.1, 0.0, 1.1]]),
-                  B=np.array([[1.0], [0.0], [0.5]]), Q=np.diag([1.0, 0.5, 0.2]), R=np.array([[0.3]]))
+    p = LQRParams(
+        A=np.array([[1.0, 0.2, 0.0], [0.0, 0.9, 0.3], [0.1, 0.0, 1.1]]),
+        B=np.array([[1.0], [0.0], [0.5]]),
+        Q=np.diag([1.0, 0.5, 0.2]),
+        R=np.array([[0.3]]),
+    )
     init = InitialStates('uniform', low=-np.ones(3), high=np.ones(3))
     K = np.array([[-0.4, 0.1, -0.6]]) + rng.normal(0, 0.05, (1, 3))
     grad = expected_return_gradient(p, K, 0.9, init)
     eps = 1e-5
-    fd = np.array([[(expected_return(p, K + eps * e, 0.9, init) - expected_return(p, K - eps * e, 0.9, init))
-                    / (2 * eps) for e in np.eye(3)]])
+    fd = np.array([[
+        (expected_return(p, K + eps * e, 0.9, init) - expected_return(p, K - eps * e, 0.9, init))
+        / (2 * eps)
+        for e in np.eye(3)
+    ]])
     np.testing.assert_allclose(grad, fd, rtol=1e-6)
 
 

@@ -1,16 +1,19 @@
-"""A MuJoCo model as a System: gymnasium's InvertedDoublePendulum-v5 to 1e-9, any MJCF with the quadratic task."""
+"""
+A MuJoCo model as a System.
+
+gymnasium's InvertedDoublePendulum-v5 to 1e-9, any MJCF with the quadratic task.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-import pytest
-
 from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import ConfigError
 from poem_ros.settings import load_setup, packaged_config
+import pytest
 
 gym = pytest.importorskip('gymnasium')
 pytest.importorskip('mujoco')
@@ -49,8 +52,16 @@ def _gym_env():
 
 def test_a_step_is_gymnasiums_step_to_1e9(idp) -> None:
     cfg, system = idp
-    assert system.joints == ('slider', 'hinge', 'hinge2') and system.state_dim == 6 and system.action_dim == 1
-    assert system.action_low.tolist() == [-1.0] and system.action_high.tolist() == [1.0] and system.angles == (1, 2)
+    assert (
+        system.joints == ('slider', 'hinge', 'hinge2')
+        and system.state_dim == 6
+        and system.action_dim == 1
+    )
+    assert (
+        system.action_low.tolist() == [-1.0]
+        and system.action_high.tolist() == [1.0]
+        and system.angles == (1, 2)
+    )
     rng = np.random.default_rng(0)
     x = np.c_[rng.uniform(-0.5, 0.5, (40, 3)), rng.normal(0, 1, (40, 3))]
     u = rng.uniform(-1.5, 1.5, (40, 1))  # beyond the ctrlrange too: both clamp
@@ -87,7 +98,9 @@ def test_evaluation_is_gymnasiums_own_episodes(idp) -> None:
             returns.append(total)
         np.testing.assert_allclose(ours['returns'], returns, rtol=0, atol=1e-9)
         assert ours[system.score(cfg)] == pytest.approx(np.mean(returns), abs=1e-9)
-    assert system.evaluate(cfg, system.swing_up_policy())['mean_length'] == 150  # the expert balances
+    assert (
+        system.evaluate(cfg, system.swing_up_policy())['mean_length'] == 150
+    )  # the expert balances
 
 
 def test_generated_episodes_end_where_the_pole_falls(idp) -> None:
@@ -97,31 +110,64 @@ def test_generated_episodes_end_where_the_pole_falls(idp) -> None:
     assert data.num_episodes == 12 and data.terminated.sum() + data.truncated.sum() == 12
     assert np.array_equal(np.flatnonzero(data.terminated | data.truncated), ends)
     assert data.terminated.sum() >= 10  # random pushes topple it within 60 steps
-    assert np.all(data.rewards[data.terminated] < 1.0) and np.all(data.rewards[~data.terminated] > 8.0)
+    assert np.all(data.rewards[data.terminated] < 1.0) and np.all(
+        data.rewards[~data.terminated] > 8.0
+    )
 
 
 def test_any_mjcf_with_the_quadratic_task(tmp_path: Path) -> None:
     model = tmp_path / 'arm.xml'
     model.write_text(ARM_XML)
-    over = {'system': {'name': 'mujoco', 'task': 'quadratic', 'model': str(model), 'frame_skip': 2, 'dt': 0.02,
-                       'reward_target': [1.0, 0.0, 0.0, 0.0]}, 'initial_state': {'kind': 'data'},
-            'data': {'initial_low': [-0.1] * 4, 'initial_high': [0.1] * 4}}
+    over = {
+        'system': {
+            'name': 'mujoco',
+            'task': 'quadratic',
+            'model': str(model),
+            'frame_skip': 2,
+            'dt': 0.02,
+            'reward_target': [1.0, 0.0, 0.0, 0.0],
+        },
+        'initial_state': {'kind': 'data'},
+        'data': {'initial_low': [-0.1] * 4, 'initial_high': [0.1] * 4},
+    }
     system = make_system(load_setup(overrides=over))
     assert system.joints == ('shoulder', 'elbow') and system.angles == (1,)
     assert system.action_low.tolist() == [-3.0, -2.0] and system.action_high.tolist() == [3.0, 2.0]
     low, high = system.state_box(load_setup(overrides=over))
-    assert low.tolist() == [-2.0, -np.pi, -10.0, -10.0] and high.tolist() == [2.0, np.pi, 10.0, 10.0]
+    assert low.tolist() == [-2.0, -np.pi, -10.0, -10.0] and high.tolist() == [
+        2.0,
+        np.pi,
+        10.0,
+        10.0,
+    ]
     nxt, r = system.step(np.zeros((2, 4)), np.array([[3.0, 0.0], [-3.0, 0.0]]))
     assert nxt[0, 2] > nxt[1, 2]  # the shoulder pushed either way (against gravity)
-    np.testing.assert_allclose(r, -(nxt[:, 0] - 1.0) ** 2 - nxt[:, 1] ** 2 - 0.1 * (nxt[:, 2:] ** 2).sum(axis=1)
-                               - 1e-3 * 9.0, rtol=1e-12)
+    np.testing.assert_allclose(
+        r,
+        -((nxt[:, 0] - 1.0) ** 2)
+        - nxt[:, 1] ** 2
+        - 0.1 * (nxt[:, 2:] ** 2).sum(axis=1)
+        - 1e-3 * 9.0,
+        rtol=1e-12,
+    )
     with pytest.raises(ConfigError, match='set system.dt 0.02'):
         make_system(load_setup(overrides={**over, 'system': {**over['system'], 'dt': 0.05}}))
     with pytest.raises(ConfigError, match='is not a file'):
-        make_system(load_setup(overrides={**over, 'system': {**over['system'], 'model': str(tmp_path / 'no.xml')}}))
+        make_system(
+            load_setup(
+                overrides={**over, 'system': {**over['system'], 'model': str(tmp_path / 'no.xml')}}
+            )
+        )
     (tmp_path / 'bad.xml').write_text('<mujoco><worldbody><body><joint/></body></worldbody>')
     with pytest.raises(ConfigError, match='MuJoCo cannot load'):
-        make_system(load_setup(overrides={**over, 'system': {**over['system'], 'model': str(tmp_path / 'bad.xml')}}))
+        make_system(
+            load_setup(
+                overrides={
+                    **over,
+                    'system': {**over['system'], 'model': str(tmp_path / 'bad.xml')},
+                }
+            )
+        )
 
 
 def test_the_sim_runs_mujoco_episodes_that_end_when_the_pole_falls(idp) -> None:
@@ -135,4 +181,6 @@ def test_the_sim_runs_mujoco_episodes_that_end_when_the_pole_falls(idp) -> None:
         assert steps[-1].terminated and all(not s.done for s in steps[:-1])
     log = sim.transitions()
     assert log.num_episodes == 2 and log.terminated.sum() == 2
-    np.testing.assert_allclose(system.step(log.states, log.actions)[0], log.next_states, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        system.step(log.states, log.actions)[0], log.next_states, rtol=0, atol=1e-12
+    )

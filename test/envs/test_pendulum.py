@@ -1,22 +1,26 @@
-"""Pendulum-v1 dynamics against gymnasium, the rollout, the evaluation protocol and the swing-up."""
+"""
+Pendulum-v1 against gymnasium.
+
+The dynamics, the rollout, the evaluation protocol and the swing-up.
+"""
 
 from __future__ import annotations
 
 import gymnasium
 import numpy as np
-import pytest
-
-from poem_ros.settings import load_setup
-from poem_ros.envs.pendulum import (PendulumParams, energy_swingup_policy, gym_mean_return,
-                                    hanging_down_return, pendulum_reward, pendulum_step, rollout,
+from poem_ros.envs.pendulum import (energy_swingup_policy, gym_mean_return, hanging_down_return,
+                                    pendulum_reward, pendulum_step, PendulumParams, rollout,
                                     wrap_angle)
+from poem_ros.settings import load_setup
+import pytest
 
 
 def _gym_step_many(params: PendulumParams, states: np.ndarray, actions: np.ndarray):
     """Step gymnasium's unwrapped Pendulum-v1 from each (state, action), one at a time."""
     env = gymnasium.make('Pendulum-v1', g=params.g)
     raw = env.unwrapped
-    raw.dt, raw.m, raw.l = params.dt, params.m, params.l
+    raw.dt, raw.m = params.dt, params.m
+    setattr(raw, 'l', params.l)  # gymnasium's name for the length
     raw.max_speed, raw.max_torque = params.max_speed, params.max_torque
     env.reset(seed=0)
     nxt, rew = np.empty_like(states), np.empty(states.shape[0])
@@ -40,7 +44,11 @@ def _random_inputs(seed: int, n: int = 300):
     PendulumParams(dt=0.03, g=9.81, m=1.3, l=0.7, max_torque=1.5, max_speed=6.0),
 ])
 def test_step_matches_gymnasium(params):
-    """Next state and reward equal gymnasium's bit for bit (1e-9) from clipped and unclipped inputs."""
+    """
+    Next state and reward equal gymnasium's bit for bit (1e-9).
+
+    From clipped and unclipped inputs.
+    """
     states, actions = _random_inputs(1)
     expected_next, expected_reward = _gym_step_many(params, states, actions)
     next_states, rewards = pendulum_step(params, states, actions)
@@ -65,13 +73,13 @@ def test_wrap_angle_range():
 
 
 def test_params_from_config():
-    """PendulumParams reads cfg.system."""
+    """The pendulum parameters come from cfg.system."""
     cfg = load_setup(overrides={'system': {'g': 9.81, 'dt': 0.02}})
     assert PendulumParams.from_config(cfg) == PendulumParams(dt=0.02, g=9.81)
 
 
 def test_rollout_shapes_and_consistency():
-    """rollout has the documented shapes, chains pendulum_step and is deterministic."""
+    """``rollout`` has the documented shapes, chains pendulum_step and is deterministic."""
     params = PendulumParams()
     rng = np.random.default_rng(2)
     x0 = np.column_stack([rng.uniform(-np.pi, np.pi, 5), rng.uniform(-1, 1, 5)])

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
-
+from poem_ros.envs.pendulum import pendulum_step, PendulumParams
+from poem_ros.envs.simulator import check_command, EpisodeSim
 from poem_ros.settings import load_setup
-from poem_ros.envs.pendulum import PendulumParams, pendulum_step
-from poem_ros.envs.simulator import EpisodeSim, check_command
+import pytest
 
 LQR_YAML = Path(__file__).resolve().parents[2] / 'config' / 'lqr.yaml'
 
@@ -30,14 +29,20 @@ def test_episodes_step_like_the_pendulum_and_truncate() -> None:
     assert flags == [False, False, True] and not sim.running
     assert sim.time_ns() == 150_000_000
     tr = sim.transitions()
-    assert len(tr) == 3 and tr.truncated.tolist() == [False, False, True] and not tr.terminated.any()
+    assert (
+        len(tr) == 3 and tr.truncated.tolist() == [False, False, True] and not tr.terminated.any()
+    )
     with pytest.raises(RuntimeError, match='reset'):
         sim.step(np.array([0.0]))
 
 
 def test_uniform_starts_are_seeded_and_end_marks_truncated(tmp_path) -> None:
-    cfg = load_setup(overrides={'initial_state': {'kind': 'uniform', 'low': [-1.0, -2.0], 'high': [1.0, 2.0]},
-                                 'sim': {'seed': 4}})
+    cfg = load_setup(
+        overrides={
+            'initial_state': {'kind': 'uniform', 'low': [-1.0, -2.0], 'high': [1.0, 2.0]},
+            'sim': {'seed': 4},
+        }
+    )
     a, b = EpisodeSim(cfg, log=True), EpisodeSim(cfg)
     starts = [a.reset() for _ in range(3)]
     assert all(np.array_equal(x, b.reset()) for x in starts)
@@ -50,15 +55,22 @@ def test_uniform_starts_are_seeded_and_end_marks_truncated(tmp_path) -> None:
 
 
 def test_lqr_terminates_when_the_state_leaves_the_bound() -> None:
-    cfg = load_setup(LQR_YAML, overrides={'sim': {'terminate_above': 1.5},
-                                                    'initial_state': {'kind': 'fixed', 'value': [1.0, 1.0]}})
+    cfg = load_setup(
+        LQR_YAML,
+        overrides={
+            'sim': {'terminate_above': 1.5},
+            'initial_state': {'kind': 'fixed', 'value': [1.0, 1.0]},
+        },
+    )
     sim = EpisodeSim(cfg)
     sim.reset()
     step = sim.step(np.zeros(2))
     assert step.terminated and not step.truncated
 
 
-@pytest.mark.parametrize('values, why', [([1.0, 2.0], '2 value'), ([float('nan')], 'NaN'), ([], '0 value')])
+@pytest.mark.parametrize(
+    'values, why', [([1.0, 2.0], '2 value'), ([float('nan')], 'NaN'), ([], '0 value')]
+)
 def test_check_command_refuses(values, why) -> None:
     system = EpisodeSim(load_setup()).system
     action, reason = check_command(values, system)

@@ -1,14 +1,17 @@
-"""What each System knows of itself: dimensions, joints, limits, angles, reward, truth and score names."""
+"""
+What each System knows of itself.
+
+dimensions, joints, limits, angles, reward, truth and score names.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
-from poem_ros.envs.pendulum import PendulumParams, pendulum_step
-from poem_ros.envs.systems import LQRSystem, PendulumSystem, make_system
+from poem_ros.envs.pendulum import pendulum_step, PendulumParams
+from poem_ros.envs.systems import LQRSystem, make_system, PendulumSystem
 from poem_ros.errors import UsageError
 from poem_ros.settings import load_setup
+import pytest
 
 
 def test_the_pendulum_owns_its_joint_fields_limits_angles_and_reward() -> None:
@@ -19,7 +22,9 @@ def test_the_pendulum_owns_its_joint_fields_limits_angles_and_reward() -> None:
     assert system.action_high.tolist() == [1.5] and system.state_map('auto').angles == (0,)
     assert system.state_map('raw').angles == ()
     s, a = np.array([[3.0, -1.0], [0.2, 4.0]]), np.array([[2.0], [-0.5]])
-    np.testing.assert_array_equal(system.reward(s, a), pendulum_step(PendulumParams(max_torque=1.5), s, a)[1])
+    np.testing.assert_array_equal(
+        system.reward(s, a), pendulum_step(PendulumParams(max_torque=1.5), s, a)[1]
+    )
 
 
 def test_the_lqr_has_positions_only_unbounded_actions_and_no_grid() -> None:
@@ -34,18 +39,34 @@ def test_the_lqr_has_positions_only_unbounded_actions_and_no_grid() -> None:
 
 
 def test_score_names_follow_the_evaluation_settings() -> None:
-    """A 100-step evaluation is scored as hanging_down_100 everywhere (the learning curve read a fixed 500)."""
-    setup = load_setup(None, overrides={'evaluate': {'steps': 100, 'gym_episodes': 1, 'gym_steps': 10}})
+    """
+    A 100-step evaluation is scored as hanging_down_100 everywhere.
+
+    The learning curve read a fixed 500.
+    """
+    setup = load_setup(
+        None, overrides={'evaluate': {'steps': 100, 'gym_episodes': 1, 'gym_steps': 10}}
+    )
     system = make_system(setup)
     figures = system.evaluate(setup, lambda s: np.zeros((len(s), 1)))
-    assert system.score(setup) == 'hanging_down_100' and set(figures) == {'hanging_down_100', 'gym_mean_10'}
-    lqr = load_setup(None, overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'uniform'}})
+    assert system.score(setup) == 'hanging_down_100' and set(figures) == {
+        'hanging_down_100',
+        'gym_mean_10',
+    }
+    lqr = load_setup(
+        None, overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'uniform'}}
+    )
     assert make_system(lqr).score(lqr) in make_system(lqr).evaluate(lqr, lambda x: -0.5 * x)
 
 
 def test_start_boxes_differ_by_system() -> None:
     pend = load_setup(None, overrides={'initial_state': {'kind': 'uniform'}})
     assert make_system(pend).start_box(pend)[0].tolist() == list(pend.data.initial_low)
-    lqr = load_setup(None, overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'uniform',
-                                                                                    'low': [-0.3, -0.2]}})
+    lqr = load_setup(
+        None,
+        overrides={
+            'system': {'name': 'lqr'},
+            'initial_state': {'kind': 'uniform', 'low': [-0.3, -0.2]},
+        },
+    )
     assert make_system(lqr).start_box(lqr)[0].tolist() == [-0.3, -0.2]

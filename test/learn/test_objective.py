@@ -1,24 +1,32 @@
-"""The one objective and the estimator registry: every method registered, each objective built as fit builds it."""
+"""
+The one objective and the estimator registry.
+
+Every method registered, each objective built as fit builds it.
+"""
 
 from __future__ import annotations
-
-import pytest
-import torch
-from tiny_lqr import LQR
 
 from poem_ros.core.averager import AveragerObjective
 from poem_ros.core.nopg import KernelObjective
 from poem_ros.core.poem import Objective, SemiGradientObjective
 from poem_ros.envs.generators import generate
 from poem_ros.errors import UsageError
-from poem_ros.learn.estimators import REGISTRY, estimator
+from poem_ros.learn.estimators import estimator, REGISTRY
 from poem_ros.learn.objective import build_objective
 from poem_ros.learn.seeds import Seeds
-from poem_ros.settings import METHODS, OFFLINE_RL, load_setup
+from poem_ros.settings import load_setup, METHODS, OFFLINE_RL
+import pytest
+from tiny_lqr import LQR
+import torch
 
-SMALL = {**LQR, 'mixture': {'components': [4]}, 'transition': {'integral': 'unscented'},
-         'nopg': {'cv_bandwidths': 4, 'action_bandwidth_factor': 1.0}, 'guard': {'holdout_fraction': 0.0},
-         'averager': {'components': [2, 3], 'centres': 10, 'distil_steps': 50}}
+SMALL = {
+    **LQR,
+    'mixture': {'components': [4]},
+    'transition': {'integral': 'unscented'},
+    'nopg': {'cv_bandwidths': 4, 'action_bandwidth_factor': 1.0},
+    'guard': {'holdout_fraction': 0.0},
+    'averager': {'components': [2, 3], 'centres': 10, 'distil_steps': 50},
+}
 
 
 @pytest.fixture(scope='module')
@@ -29,13 +37,20 @@ def data():
 
 def test_every_method_is_registered_once() -> None:
     assert sorted(REGISTRY) == sorted(METHODS)
-    assert all(REGISTRY[m].name == m and REGISTRY[m].help for m in METHODS)
+    assert all(REGISTRY[m].name == m and REGISTRY[m].summary for m in METHODS)
     with pytest.raises(UsageError, match='method must be one of'):
         estimator('sac')
 
 
-@pytest.mark.parametrize('method, member', [('poem', Objective), ('semi', SemiGradientObjective),
-                                            ('nopg', KernelObjective), ('averager', AveragerObjective)])
+@pytest.mark.parametrize(
+    'method, member',
+    [
+        ('poem', Objective),
+        ('semi', SemiGradientObjective),
+        ('nopg', KernelObjective),
+        ('averager', AveragerObjective),
+    ],
+)
 def test_each_model_method_builds_its_own_objective(data, method: str, member: type) -> None:
     problem = build_objective(load_setup(None, overrides={**SMALL, 'method': method}), data, 0)
     assert all(isinstance(m, member) for m in problem.objective.members)
@@ -60,8 +75,16 @@ def test_the_same_seed_builds_the_same_objective(data) -> None:
 
 def test_seed_streams_are_distinct_per_purpose() -> None:
     s = Seeds(0)
-    streams = [s.mixture(0), s.mixture(1), s.bootstrap(0), s.split(), s.support(), s.holdout_mixture(),
-               s.holdout_integral(), s.reference_integral()]
+    streams = [
+        s.mixture(0),
+        s.mixture(1),
+        s.bootstrap(0),
+        s.split(),
+        s.support(),
+        s.holdout_mixture(),
+        s.holdout_integral(),
+        s.reference_integral(),
+    ]
     assert len(set(streams)) == len(streams)
 
 
@@ -78,17 +101,29 @@ def test_the_averager_says_what_it_chose_and_why(data) -> None:
         assert sum(line.startswith(f'averager: {key} ') for line in lines) == 1
     assert 'pessimistic' in problem.model_summary['j_hat_is']
     guard = chosen['input_guard']
-    assert guard['value'] == (guard['action_variety'] < setup.averager.variety_floor) and guard['why']
+    assert (
+        guard['value'] == (guard['action_variety'] < setup.averager.variety_floor) and guard['why']
+    )
     off = build_objective(setup.override({'averager': {'input_guard': 'never'}}), data, 0)
     on = build_objective(setup.override({'averager': {'input_guard': 'always'}}), data, 0)
     assert off.objective.members[0].inputs is None and on.objective.members[0].inputs is not None
-    assert (off.settings.iterations, on.settings.iterations) == (setup.optimizer.iterations, 0)  # finish: auto
-    kept = build_objective(setup.override({'averager': {'input_guard': 'always', 'finish': 'always'}}), data, 0)
+    assert (
+        (off.settings.iterations, on.settings.iterations)
+        == (setup.optimizer.iterations, 0)
+    )  # finish: auto
+    kept = build_objective(
+        setup.override({'averager': {'input_guard': 'always', 'finish': 'always'}}), data, 0
+    )
     assert kept.settings.iterations == setup.optimizer.iterations
     assert kept.model_summary['averager']['finish'] == {'iterations': setup.optimizer.iterations,
                                                         'why': 'averager.finish always'}
     again = build_objective(setup, data, 0)
     assert again.objective.evaluate(again.actor) == problem.objective.evaluate(problem.actor)
-    fixed = build_objective(setup.override({'averager': {'tau': 2.5, 'steps': 3, 'components': [3]}}), data, 0)
+    fixed = build_objective(
+        setup.override({'averager': {'tau': 2.5, 'steps': 3, 'components': [3]}}), data, 0
+    )
     assert fixed.model_summary['averager']['tau'] == {'value': 2.5, 'why': 'averager.tau'}
-    assert fixed.model_summary['averager']['H']['value'] == 3 and fixed.model_summary['components'] == 3
+    assert (
+        fixed.model_summary['averager']['H']['value'] == 3
+        and fixed.model_summary['components'] == 3
+    )

@@ -1,4 +1,8 @@
-"""The one job `poem fit` and the learner share: guards wired in, atomic run dir, resume, every estimator."""
+"""
+The one job `poem fit` and the learner share.
+
+Guards wired in, atomic run dir, resume, every estimator.
+"""
 
 from __future__ import annotations
 
@@ -6,15 +10,14 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
-import torch
-from tiny_lqr import LQR
-
 from poem_ros.envs.generators import generate
 from poem_ros.errors import RunError
 from poem_ros.learn.objective import bootstrap_episodes, build_objective
 from poem_ros.learn.run import fit_run, locked
 from poem_ros.settings import load_setup
+import pytest
+from tiny_lqr import LQR
+import torch
 
 OVERRIDES = {**LQR, 'mixture': {'components': [4]},
              'transition': {'integral': 'unscented', 'support': 50},
@@ -34,8 +37,14 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
     cfg, data = setup
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
-    assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == ['actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl',
-                                                      'mixture.npz', 'summary.json']
+    assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == [
+        'actor.pt2',
+        'actor.state.pt',
+        'config.yaml',
+        'metrics.jsonl',
+        'mixture.npz',
+        'summary.json',
+    ]
     assert not (tmp_path / 'run.partial').exists()
     assert summary['ensemble'] == 2 and summary['selected_by'] == 'holdout'
     assert summary['selected_iteration'] % 2 == 0
@@ -49,7 +58,9 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
 
 def test_dirichlet_k_is_chosen_once_and_shared_by_the_ensemble(setup) -> None:
     cfg, data = setup
-    cfg = load_setup(None, overrides={**OVERRIDES, 'mixture': {'components': [12], 'select_k': 'dp'}})
+    cfg = load_setup(
+        None, overrides={**OVERRIDES, 'mixture': {'components': [12], 'select_k': 'dp'}}
+    )
     said: list[str] = []
     problem = build_objective(cfg, data, 0, said.append)
     ks = {m.k for m in problem.models}
@@ -73,38 +84,65 @@ def test_interrupted_fit_resumes_to_the_same_result(tmp_path: Path, setup) -> No
     resumed = fit_run(cfg, data, tmp_path / 'run', seed=0)
     straight = fit_run(cfg, data, tmp_path / 'straight', seed=0)
     assert resumed['gain'] == pytest.approx(straight['gain'], rel=1e-12)
-    rows = [json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()]
+    rows = [
+        json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()
+    ]
     assert [r['iteration'] for r in rows] == list(range(6))
 
 
 @pytest.mark.parametrize('method', ['nopg', 'semi', 'averager'])
-def test_other_methods_write_the_same_run_and_raise_j_hat(tmp_path: Path, setup, method: str) -> None:
-    """NOPG's kernels, the semi-gradient and the averager sit behind the same optimiser and write the same files."""
+def test_other_methods_write_the_same_run_and_raise_j_hat(
+    tmp_path: Path, setup, method: str
+) -> None:
+    """
+    The kernels of NOPG, the semi-gradient and the averager share the optimiser.
+
+    They sit behind the same optimiser and write the same files.
+    """
     cfg, data = setup
-    cfg = load_setup(None, overrides={**OVERRIDES, 'method': method, 'guard': {'holdout_fraction': 0.0},
-                                       'optimizer': {'iterations': 15, 'lr': 0.02},
-                                       'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0},
-                                       'averager': {'components': [4], 'centres': 40, 'distil_steps': 0,
-                                                    'input_guard': 'never'}})
+    cfg = load_setup(
+        None,
+        overrides={
+            **OVERRIDES,
+            'method': method,
+            'guard': {'holdout_fraction': 0.0},
+            'optimizer': {'iterations': 15, 'lr': 0.02},
+            'nopg': {'cv_bandwidths': 8, 'action_bandwidth_factor': 1.0},
+            'averager': {
+                'components': [4],
+                'centres': 40,
+                'distil_steps': 0,
+                'input_guard': 'never',
+            },
+        },
+    )
     summary = fit_run(cfg, data, tmp_path / method, seed=0)
     names = {p.name for p in (tmp_path / method).iterdir()}
     assert {'actor.pt2', 'actor.state.pt', 'config.yaml', 'metrics.jsonl', 'summary.json'} <= names
-    assert ('kernels.npz' in names) == (method == 'nopg') and ('mixture.npz' in names) == (method == 'semi')
+    assert ('kernels.npz' in names) == (method == 'nopg') and ('mixture.npz' in names) == (
+        method == 'semi'
+    )
     assert ('averager.npz' in names) == (method == 'averager')
     assert summary['method'] == method
     assert summary['components'] == (len(data) if method == 'nopg' else 4)
-    rows = [json.loads(line) for line in (tmp_path / method / 'metrics.jsonl').read_text().splitlines()]
+    rows = [
+        json.loads(line) for line in (tmp_path / method / 'metrics.jsonl').read_text().splitlines()
+    ]
     assert rows[-1]['j_hat'] > rows[0]['j_hat']
 
 
 def test_bootstrap_draws_whole_episodes_with_replacement(setup) -> None:
     _, data = setup
     a, b = bootstrap_episodes(data, 3), bootstrap_episodes(data, 3)
-    assert np.array_equal(a.states, b.states) and not np.array_equal(a.states, bootstrap_episodes(data, 4).states)
+    assert np.array_equal(a.states, b.states) and not np.array_equal(
+        a.states, bootstrap_episodes(data, 4).states
+    )
     n = np.unique(data.episodes).size
     assert np.array_equal(np.unique(a.episodes), np.arange(n)) and np.all(np.diff(a.episodes) >= 0)
     source = {data.states[data.episodes == e].tobytes(): e for e in np.unique(data.episodes)}
-    drawn = [source[a.states[a.episodes == e].tobytes()] for e in range(n)]  # every copy is one logged episode
+    drawn = [
+        source[a.states[a.episodes == e].tobytes()] for e in range(n)
+    ]  # every copy is one logged episode
     assert len(set(drawn)) < n  # with replacement: some episodes twice, some not at all
     for e, src in zip(range(n), drawn):
         assert np.array_equal(a.rewards[a.episodes == e], data.rewards[data.episodes == src])
@@ -120,10 +158,14 @@ def test_bootstrap_ensemble_fits_each_member_on_its_own_resample(setup) -> None:
     said: list[str] = []
     boot, seeds = problem(said.append, ensemble_data='bootstrap'), problem()
     assert sum('bootstrap resample' in line for line in said) == 2
-    for b, s in zip(boot.models, seeds.models):  # same seeds, other data: other mixtures, other standardisation
+    for b, s in zip(
+        boot.models, seeds.models
+    ):  # same seeds, other data: other mixtures, other standardisation
         assert not torch.allclose(b.scaler.mean, s.scaler.mean)
     single, alone = problem(ensemble=1, ensemble_data='bootstrap'), problem(ensemble=1)
-    assert torch.equal(single.models[0].mixture.means, alone.models[0].mixture.means)  # one member: all the data
+    assert torch.equal(
+        single.models[0].mixture.means, alone.models[0].mixture.means
+    )  # one member: all the data
 
 
 def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, setup) -> None:
@@ -133,8 +175,14 @@ def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, set
             fit_run(cfg, data, tmp_path / 'run', seed=0)
     assert not (tmp_path / 'run').exists()
     fit_run(cfg, data, tmp_path / 'run', seed=0)
-    assert sorted(p.name for p in (tmp_path / 'run').iterdir() if 'tfevents' not in p.name) == ['actor.pt2', 'actor.state.pt', 'config.yaml',
-                                                                    'metrics.jsonl', 'mixture.npz', 'summary.json']
+    assert sorted(p.name for p in (tmp_path / 'run').iterdir() if 'tfevents' not in p.name) == [
+        'actor.pt2',
+        'actor.state.pt',
+        'config.yaml',
+        'metrics.jsonl',
+        'mixture.npz',
+        'summary.json',
+    ]
 
 
 def _interrupted(cfg, data, out: Path) -> None:
@@ -150,7 +198,9 @@ def _interrupted(cfg, data, out: Path) -> None:
     assert (out.with_name(out.name + '.partial') / 'checkpoint.pt').is_file()
 
 
-def test_resuming_after_the_config_changed_is_refused_unless_restarted(tmp_path: Path, setup) -> None:
+def test_resuming_after_the_config_changed_is_refused_unless_restarted(
+    tmp_path: Path, setup
+) -> None:
     cfg, data = setup
     _interrupted(cfg, data, tmp_path / 'run')
     other = cfg.override({'optimizer': {'lr': 0.5}})
@@ -161,8 +211,13 @@ def test_resuming_after_the_config_changed_is_refused_unless_restarted(tmp_path:
     restarted = fit_run(other, data, tmp_path / 'run', seed=0, restart=True)
     straight = fit_run(other, data, tmp_path / 'straight', seed=0)
     assert restarted['gain'] == straight['gain']
-    rows = [json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()]
-    assert {r['lr'] for r in rows if not r.get('rejected')} <= {0.5, 0.25, 0.125}  # the new lr, not Adam's saved one
+    rows = [
+        json.loads(line) for line in (tmp_path / 'run' / 'metrics.jsonl').read_text().splitlines()
+    ]
+    assert (
+        {r['lr'] for r in rows if not r.get('rejected')}
+        <= {0.5, 0.25, 0.125}
+    )  # the new lr, not Adam's saved one
 
 
 class _Payload:
@@ -182,7 +237,9 @@ def test_a_planted_pickle_checkpoint_runs_nothing(tmp_path: Path, setup) -> None
     torch.save({'actor': _Payload(marker)}, partial / 'checkpoint.pt')
     with pytest.raises(RunError, match='cannot be resumed from'):
         fit_run(cfg, data, tmp_path / 'run', seed=0)
-    assert not marker.exists() and (partial / 'checkpoint.pt').is_file()  # refused, nothing run, nothing deleted
+    assert (
+        not marker.exists() and (partial / 'checkpoint.pt').is_file()
+    )  # refused, nothing run, nothing deleted
 
 
 def test_two_claims_in_one_directory_get_two_names(tmp_path: Path) -> None:

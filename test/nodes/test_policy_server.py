@@ -1,42 +1,51 @@
-"""The policy server in-process: answers, clamps, never NaN, hot-swaps, refuses bad files, goes
-quiet safely when states stop."""
+"""
+The policy server in-process.
+
+answers, clamps, never NaN, hot-swaps, refuses bad files, goes quiet safely when states stop.
+"""
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
-import torch
 from node_helpers import linear_pendulum_actor, linear_pendulum_run, params
-from ros_helpers import spin_until
-
+import numpy as np
 from poem_ros.settings import load_setup
+import pytest
+from ros_helpers import spin_until
+import torch
 
 
 @pytest.fixture
 def rig(ros_context, executor):
-    """A probe node publishing states and collecting commands, added to the executor."""
+    """Return a probe node publishing states and collecting commands, added to the executor."""
+    from poem_ros.nodes.runtime import latched
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, String
-
-    from poem_ros.nodes.runtime import latched
 
     class Rig:
         def __init__(self) -> None:
             self.node = Node('probe', context=ros_context)
             self.commands: list[list[float]] = []
-            self.node.create_subscription(Float64MultiArray, '/pendulum/effort_controller/commands',
-                                          lambda m: self.commands.append(list(m.data)), 50)
+            self.node.create_subscription(
+                Float64MultiArray,
+                '/pendulum/effort_controller/commands',
+                lambda m: self.commands.append(list(m.data)),
+                50,
+            )
             self.states = self.node.create_publisher(JointState, '/pendulum/joint_states', 50)
             self.policy = self.node.create_publisher(String, '/learner/policy', latched())
             executor.add_node(self.node)
 
         def send(self, theta: float, omega: float, name: str = 'pendulum_joint') -> None:
-            self.states.publish(JointState(name=[name], position=[theta], velocity=[omega], effort=[]))
+            self.states.publish(
+                JointState(name=[name], position=[theta], velocity=[omega], effort=[])
+            )
 
-        def answer(self, theta: float, omega: float, name: str = 'pendulum_joint', timeout: float = 5.0) -> list[float]:
+        def answer(
+            self, theta: float, omega: float, name: str = 'pendulum_joint', timeout: float = 5.0
+        ) -> list[float]:
             n = len(self.commands)
             self.send(theta, omega, name)
             assert spin_until(executor, lambda: len(self.commands) > n, timeout=timeout)
@@ -53,8 +62,13 @@ def _server(ros_context, executor, tree):
 
 
 def _connected(executor, rig, server) -> None:
-    assert spin_until(executor, lambda: server.pub_cmd is not None and server.pub_cmd.get_subscription_count() > 0
-                      and rig.states.get_subscription_count() > 0, timeout=10.0)
+    assert spin_until(
+        executor,
+        lambda: server.pub_cmd is not None
+        and server.pub_cmd.get_subscription_count() > 0
+        and rig.states.get_subscription_count() > 0,
+        timeout=10.0,
+    )
 
 
 def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig, actor_file):
@@ -66,9 +80,14 @@ def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig
     assert server.answered == 2 and server.latency_summary()['count'] == 2
 
 
-def test_exploration_noise_is_seeded_and_stays_within_the_limits(ros_context, executor, rig, actor_file):
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'explore_std': 0.5,
-                                                               'seed': 3}})
+def test_exploration_noise_is_seeded_and_stays_within_the_limits(
+    ros_context, executor, rig, actor_file
+):
+    server = _server(
+        ros_context,
+        executor,
+        {'policy_server': {'actor': str(actor_file), 'explore_std': 0.5, 'seed': 3}},
+    )
     _connected(executor, rig, server)
     clean = 2.0 * math.tanh((-0.3 + 0.1) / 2.0)
     noisy = [rig.answer(0.3, -0.2)[0] for _ in range(40)]
@@ -77,18 +96,27 @@ def test_exploration_noise_is_seeded_and_stays_within_the_limits(ros_context, ex
     assert 0.3 < float(np.std(noisy)) < 0.7
 
 
-def test_status_says_the_actor_and_the_listeners_its_commands_reach(ros_context, executor, rig, actor_file):
+def test_status_says_the_actor_and_the_listeners_its_commands_reach(
+    ros_context, executor, rig, actor_file
+):
     from diagnostic_msgs.msg import DiagnosticArray
-
     from poem_ros.nodes.runtime import latched, status_values
     seen = []
-    rig.node.create_subscription(DiagnosticArray, '/policy_server/status', lambda m: seen.append(status_values(m)),
-                                 latched())
+    rig.node.create_subscription(
+        DiagnosticArray,
+        '/policy_server/status',
+        lambda m: seen.append(status_values(m)),
+        latched(),
+    )
     server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     _connected(executor, rig, server)
-    assert spin_until(executor, lambda: bool(seen) and seen[-1][1]['listeners'] == '1', timeout=10.0)
+    assert spin_until(
+        executor, lambda: bool(seen) and seen[-1][1]['listeners'] == '1', timeout=10.0
+    )
     message, values = seen[-1]
-    assert message == 'serving' and values['actor'] == str(actor_file) and values['answered'] == '0'
+    assert (
+        message == 'serving' and values['actor'] == str(actor_file) and values['answered'] == '0'
+    )
     rig.answer(0.3, -0.2)
     assert spin_until(executor, lambda: seen[-1][1]['answered'] == '1', timeout=10.0)
 
@@ -98,7 +126,9 @@ def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, 
     _connected(executor, rig, server)
     rig.send(float('nan'), 0.0)
     rig.send(0.1, 0.0, name='elbow')
-    assert spin_until(executor, lambda: server.ignored == 1 and server.other_joints == 1, timeout=5.0)
+    assert spin_until(
+        executor, lambda: server.ignored == 1 and server.other_joints == 1, timeout=5.0
+    )
     assert rig.commands == []
     assert np.isfinite(rig.answer(0.1, 0.0)).all()
 
@@ -110,21 +140,32 @@ def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_pa
         """Finite on the load check (zeros), NaN for large states."""
 
         def forward(self, s: torch.Tensor) -> torch.Tensor:
-            return torch.where(s[:, :1] > 10.0, torch.full_like(s[:, :1], float('nan')), s[:, :1] * 0.0)
+            return torch.where(
+                s[:, :1] > 10.0, torch.full_like(s[:, :1], float('nan')), s[:, :1] * 0.0
+            )
 
     run = linear_pendulum_run(tmp_path / 'run', [-1.0, -0.5])
     server = _server(ros_context, executor, {'policy_server': {'actor': str(run)}})
-    server._pending = (check_actor(Half(), tmp_path / 'half', server.system, server.probes), 'half')
+    server._pending = (
+        check_actor(Half(), tmp_path / 'half', server.system, server.probes),
+        'half',
+    )
     server._install_pending()  # an actor that passes the gate and still answers NaN somewhere
     _connected(executor, rig, server)
     assert rig.answer(20.0, 0.0) == [0.0]
     assert server.nonfinite == 1
 
 
-def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(ros_context, executor, rig, actor_file,
-                                                                       tmp_path):
+def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(
+    ros_context, executor, rig, actor_file, tmp_path
+):
     from std_msgs.msg import String
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'actor_dir': str(tmp_path)}})
+
+    server = _server(
+        ros_context,
+        executor,
+        {'policy_server': {'actor': str(actor_file), 'actor_dir': str(tmp_path)}},
+    )
     _connected(executor, rig, server)
     before = rig.answer(0.5, 0.0)
     new = linear_pendulum_run(tmp_path / 'run_new', [0.5, 0.0])
@@ -142,7 +183,9 @@ def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(ros_conte
 def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, executor, rig, tmp_path):
     from std_msgs.msg import String
     run = linear_pendulum_run(tmp_path / 'run_0000', [-1.0, -0.5])
-    server = _server(ros_context, executor, {'policy_server': {'stale_after': 0.3, 'actor_dir': str(tmp_path)}})
+    server = _server(
+        ros_context, executor, {'policy_server': {'stale_after': 0.3, 'actor_dir': str(tmp_path)}}
+    )
     rig.send(0.1, 0.0)
     assert spin_until(executor, lambda: False, timeout=0.5) is False
     assert server.pub_cmd is None and rig.commands == []
@@ -154,18 +197,32 @@ def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, execut
     assert rig.commands[-1] == [0.0]
 
 
-def test_a_stream_of_unusable_states_ends_in_exactly_one_zero_command(ros_context, executor, rig, actor_file):
-    """NaN states and states of unknown joints are not fresh states: the last torque does not stay applied."""
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'stale_after': 0.3}})
+def test_a_stream_of_unusable_states_ends_in_exactly_one_zero_command(
+    ros_context, executor, rig, actor_file
+):
+    """
+    Neither NaN states nor states of unknown joints are fresh states.
+
+    The last torque does not stay applied.
+    """
+    server = _server(
+        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'stale_after': 0.3}}
+    )
     _connected(executor, rig, server)
     assert rig.answer(0.5, 0.0) != [0.0]
     n = len(rig.commands)
     for i in range(30):  # 1.5 s of unusable states, five times stale_after
         rig.send(float('nan'), 0.0) if i % 2 else rig.send(0.5, 0.0, name='other_joint')
         spin_until(executor, lambda: False, timeout=0.05)
-    during = list(rig.commands[n:])  # before the stream stops: silence alone would also end in a zero
+    during = list(
+        rig.commands[n:]
+    )  # before the stream stops: silence alone would also end in a zero
     spin_until(executor, lambda: False, timeout=0.6)
-    assert during == [[0.0]] and rig.commands[n:] == [[0.0]] and server.ignored + server.other_joints >= 30
+    assert (
+        during == [[0.0]]
+        and rig.commands[n:] == [[0.0]]
+        and server.ignored + server.other_joints >= 30
+    )
 
 
 class _Crafted(torch.nn.Module):
@@ -186,7 +243,8 @@ class _BangBang(torch.nn.Module):
                                              (_BangBang(), 'at its action limit on 100%')])
 def test_the_load_gate_refuses_actors_a_robot_must_not_run(tmp_path, actor, fragment: str) -> None:
     from poem_ros.envs.systems import pendulum_system
-    from poem_ros.nodes.policy_server import ActorError, check_actor, load_checked_actor, probe_states
+    from poem_ros.nodes.policy_server import (ActorError, check_actor, load_checked_actor,
+                                              probe_states)
     system = pendulum_system()
     probes = probe_states(*system.state_box(load_setup(None)))
     with pytest.raises(ActorError, match=fragment):
@@ -206,20 +264,36 @@ class _Payload:
         return (pathlib.Path.write_text, (self.marker, 'ran'))
 
 
-def test_announced_paths_outside_the_actor_dir_are_refused_unopened(ros_context, executor, rig, actor_file, tmp_path):
-    """Any node on the domain can announce a path: one outside policy_server.actor_dir is never opened."""
+def test_announced_paths_outside_the_actor_dir_are_refused_unopened(
+    ros_context, executor, rig, actor_file, tmp_path
+):
+    """
+    Any node on the domain can announce a path.
+
+    One outside policy_server.actor_dir is never opened.
+    """
     import zipfile
 
     from std_msgs.msg import String
     trusted = tmp_path / 'runs'
     trusted.mkdir()
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}})
+    server = _server(
+        ros_context,
+        executor,
+        {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}},
+    )
     _connected(executor, rig, server)
     marker = tmp_path / 'marker'
     evil = tmp_path / 'evil.pt2'
-    with zipfile.ZipFile(evil, 'w') as z:  # a real-looking archive whose sample inputs are a pickle payload
-        z.writestr('evil/data/sample_inputs/model.pt', __import__('pickle').dumps(_Payload(marker)))
-    lone = linear_pendulum_actor(trusted / 'lone.pt2', [-1.0, -0.5])  # a valid export, but no weights-only state
+    with zipfile.ZipFile(
+        evil, 'w'
+    ) as z:  # a real-looking archive whose sample inputs are a pickle payload
+        z.writestr(
+            'evil/data/sample_inputs/model.pt', __import__('pickle').dumps(_Payload(marker))
+        )
+    lone = linear_pendulum_actor(
+        trusted / 'lone.pt2', [-1.0, -0.5]
+    )  # a valid export, but no weights-only state
     for announced in (str(evil), '/etc/passwd', str(trusted / '..' / 'evil.pt2'), str(lone)):
         refused = server.refused_actors
         rig.policy.publish(String(data=announced))
@@ -228,21 +302,41 @@ def test_announced_paths_outside_the_actor_dir_are_refused_unopened(ros_context,
 
 
 def test_a_learners_run_is_rebuilt_from_weights_only(tmp_path):
-    """With actor.state.pt beside it, a tampered actor.pt2 is never loaded; a tampered state file is refused."""
+    """
+    With actor.state.pt beside it, a tampered actor.pt2 is never loaded.
+
+    A tampered state file is refused.
+    """
     import json
 
     from poem_ros.core.policies import LinearActor, save_state
-    from poem_ros.core.representation import StateMap, Standardizer
+    from poem_ros.core.representation import Standardizer, StateMap
     from poem_ros.envs.systems import pendulum_system
     from poem_ros.nodes.policy_server import ActorError, load_checked_actor, probe_states
     run = tmp_path / 'run_0000'
     run.mkdir()
     marker = tmp_path / 'marker'
     (run / 'actor.pt2').write_bytes(__import__('pickle').dumps(_Payload(marker)))
-    actor = LinearActor(2, 1, 'full', torch.tensor([[-1.0, -0.3]], dtype=torch.float64), torch.tensor([2.0]))
-    spec = {'kind': 'linear', 'state_dim': 2, 'action_dim': 1, 'hidden': [], 'activation': 'relu', 'limit': [2.0],
-            'structure': 'full', 'init_gain': [-1.0, -0.3]}
-    save_state(actor, spec, StateMap(2, (0,)), Standardizer(torch.zeros(3), torch.ones(3)), run / 'actor.state.pt')
+    actor = LinearActor(
+        2, 1, 'full', torch.tensor([[-1.0, -0.3]], dtype=torch.float64), torch.tensor([2.0])
+    )
+    spec = {
+        'kind': 'linear',
+        'state_dim': 2,
+        'action_dim': 1,
+        'hidden': [],
+        'activation': 'relu',
+        'limit': [2.0],
+        'structure': 'full',
+        'init_gain': [-1.0, -0.3],
+    }
+    save_state(
+        actor,
+        spec,
+        StateMap(2, (0,)),
+        Standardizer(torch.zeros(3), torch.ones(3)),
+        run / 'actor.state.pt',
+    )
     system = pendulum_system()
     probes = probe_states(*system.state_box(load_setup(None)))
     served = load_checked_actor(run / 'actor.pt2', system, probes)
@@ -254,11 +348,19 @@ def test_a_learners_run_is_rebuilt_from_weights_only(tmp_path):
         load_checked_actor(run, system, probes)
 
 
-def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(ros_context, executor, rig, actor_file):
-    """States the queue dropped are counted, the delay from publication is reported, and states that waited longer
-    than policy_server.max_age are skipped instead of answered late."""
+def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(
+    ros_context, executor, rig, actor_file
+):
+    """
+    States the queue dropped are counted, the delay from publication is reported.
+
+    And states that waited longer than policy_server.max_age are skipped instead of answered late.
+    """
     import time
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'max_age': 0.3}})
+
+    server = _server(
+        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'max_age': 0.3}}
+    )
     _connected(executor, rig, server)
     rig.answer(0.5, 0.0)
     for _ in range(2000):  # far faster than anything is taken off the queue (depth 10)
@@ -267,15 +369,25 @@ def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(ros_con
     spin_until(executor, lambda: False, timeout=1.0)
     assert server.too_old >= 1 and server.dropped >= 1000
     n = len(rig.commands)
-    assert rig.answer(0.5, 0.0) != [0.0] and len(rig.commands) == n + 1  # a fresh state is answered at once
+    assert (
+        rig.answer(0.5, 0.0) != [0.0] and len(rig.commands) == n + 1
+    )  # a fresh state is answered at once
     summary = server.latency_summary()
-    assert summary['sent_to_command_max_us'] >= summary['p50_us'] and summary['sent_to_command_p50_us'] > 0
+    assert (
+        summary['sent_to_command_max_us'] >= summary['p50_us']
+        and summary['sent_to_command_p50_us'] > 0
+    )
 
 
-def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(ros_context, executor, rig, actor_file):
+def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(
+    ros_context, executor, rig, actor_file
+):
     """States at 5 × rate_hz: one command per tick on the newest state, not one per state."""
     import time
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'rate_hz': 20.0}})
+
+    server = _server(
+        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'rate_hz': 20.0}}
+    )
     _connected(executor, rig, server)
     sent, t_end = 0, time.monotonic() + 1.0
     while time.monotonic() < t_end:  # states as fast as the executor takes them, for 1 s
@@ -289,8 +401,12 @@ def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(ros_conte
 
 
 def _transition(executor, node, service: str, transition_id: int) -> bool:
-    """One lifecycle transition through the node's change_state service, as a lifecycle manager asks for it (one
-    client per service, kept on the node across transitions as a manager keeps it)."""
+    """
+    One lifecycle transition through the node's change_state service.
+
+    As a lifecycle manager asks for it (one client per service, kept on the node across transitions
+    as a manager keeps it).
+    """
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
     clients = node.__dict__.setdefault('lifecycle_clients', {})
@@ -303,25 +419,40 @@ def _transition(executor, node, service: str, transition_id: int) -> bool:
     return future.result().success
 
 
-def test_a_lifecycle_manager_configures_activates_and_deactivates_it(ros_context, executor, rig, actor_file):
-    """No command before activate; commands while active; the safe command once on deactivate, then silence."""
+def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
+    ros_context, executor, rig, actor_file
+):
+    """
+    No command before activate; commands while active.
+
+    The safe command once on deactivate, then silence.
+    """
     from lifecycle_msgs.msg import Transition
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'autostart': False}})
+
+    server = _server(
+        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'autostart': False}}
+    )
     assert server.actor is None
     for _ in range(5):
         rig.send(0.5, 0.0)
         spin_until(executor, lambda: False, timeout=0.05)
     assert rig.commands == []
-    assert _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_CONFIGURE)
+    assert _transition(
+        executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_CONFIGURE
+    )
     assert server.actor is not None
     rig.send(0.5, 0.0)
     spin_until(executor, lambda: False, timeout=0.3)
     assert rig.commands == []  # configured, not active
-    assert _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_ACTIVATE)
+    assert _transition(
+        executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_ACTIVATE
+    )
     _connected(executor, rig, server)
     assert rig.answer(0.5, 0.0) == pytest.approx([2.0 * math.tanh(-0.25)], abs=1e-9)
     n = len(rig.commands)
-    assert _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_DEACTIVATE)
+    assert _transition(
+        executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_DEACTIVATE
+    )
     for _ in range(5):
         rig.send(0.5, 0.0)
         spin_until(executor, lambda: False, timeout=0.05)
@@ -332,24 +463,40 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(ros_context
 def test_a_bad_actor_fails_configure(ros_context, executor, rig, tmp_path):
     from lifecycle_msgs.msg import Transition
     missing = tmp_path / 'no_run'
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(missing), 'autostart': False}})
-    assert not _transition(executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_CONFIGURE)
+    server = _server(
+        ros_context, executor, {'policy_server': {'actor': str(missing), 'autostart': False}}
+    )
+    assert not _transition(
+        executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_CONFIGURE
+    )
     assert server.actor is None and server.refused_actors == 1
 
 
-def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(ros_context, executor, rig, actor_file):
+def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(
+    ros_context, executor, rig, actor_file
+):
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
-    driver = rig.node.create_publisher(JointState, '/pendulum/joint_states', qos_profile_sensor_data)
+
+    driver = rig.node.create_publisher(
+        JointState, '/pendulum/joint_states', qos_profile_sensor_data
+    )
     strict = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     spin_until(executor, lambda: False, timeout=0.5)
-    assert driver.get_subscription_count() == 0  # a reliable subscription does not match a best-effort publisher
+    assert (
+        driver.get_subscription_count() == 0
+    )  # a reliable subscription does not match a best-effort publisher
     strict.destroy_node()
     executor.remove_node(strict)
     server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)},
                                              'topics': {'state_qos': 'best_effort'}})
-    assert spin_until(executor, lambda: driver.get_subscription_count() == 1 and server.pub_cmd is not None
-                      and server.pub_cmd.get_subscription_count() > 0, timeout=10.0)
+    assert spin_until(
+        executor,
+        lambda: driver.get_subscription_count() == 1
+        and server.pub_cmd is not None
+        and server.pub_cmd.get_subscription_count() > 0,
+        timeout=10.0,
+    )
     n = len(rig.commands)
     driver.publish(JointState(name=['pendulum_joint'], position=[0.5], velocity=[0.0]))
     assert spin_until(executor, lambda: len(rig.commands) > n, timeout=5.0)
@@ -357,36 +504,66 @@ def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(ros_context, e
 
 def test_diagnostics_levels_mean_something() -> None:
     from diagnostic_msgs.msg import DiagnosticStatus
-
     from poem_ros.nodes.policy_server import health
-    now = {'answered': 10, 'clamped': 0, 'dropped': 0, 'too_old': 0, 'refused_actors': 0, 'nonfinite': 0,
-           'actor': 'runs/run_0000', 'p99_us': 800.0}
+
+    now = {
+        'answered': 10,
+        'clamped': 0,
+        'dropped': 0,
+        'too_old': 0,
+        'refused_actors': 0,
+        'nonfinite': 0,
+        'actor': 'runs/run_0000',
+        'p99_us': 800.0,
+    }
     assert health(now, {}, True, False, 5.0) == (DiagnosticStatus.OK, '10 command(s)')
     assert health(now, {}, False, True, 5.0) == (DiagnosticStatus.OK, 'inactive')
-    level, message = health({**now, 'clamped': 3, 'p99_us': 9000.0}, {'clamped': 1}, True, True, 5.0)
+    level, message = health(
+        {**now, 'clamped': 3, 'p99_us': 9000.0}, {'clamped': 1}, True, True, 5.0
+    )
     assert level == DiagnosticStatus.WARN
     assert message == 'no fresh state (zero effort sent); 2 clamped; slow: p99 9.00 ms > 5 ms'
     assert health({**now, 'actor': ''}, {}, True, False, 5.0)[1] == 'active without an actor'
 
 
-def test_diagnostics_go_to_slash_diagnostics_and_warn_when_states_stop(ros_context, executor, rig, actor_file):
+def test_diagnostics_go_to_slash_diagnostics_and_warn_when_states_stop(
+    ros_context, executor, rig, actor_file
+):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     got: list = []
-    rig.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: got.append(m.status[0]), 10)
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file), 'report_every_s': 0.2,
-                                                              'stale_after': 0.3}})
+    rig.node.create_subscription(
+        DiagnosticArray, '/diagnostics', lambda m: got.append(m.status[0]), 10
+    )
+    server = _server(
+        ros_context,
+        executor,
+        {'policy_server': {'actor': str(actor_file), 'report_every_s': 0.2, 'stale_after': 0.3}},
+    )
     _connected(executor, rig, server)
     rig.answer(0.5, 0.0)
-    assert spin_until(executor, lambda: any(s.level == DiagnosticStatus.WARN and 'no fresh state' in s.message
-                                            for s in got), timeout=5.0)
+    assert spin_until(
+        executor,
+        lambda: any(
+            s.level == DiagnosticStatus.WARN and 'no fresh state' in s.message for s in got
+        ),
+        timeout=5.0,
+    )
     assert got[-1].name == '/policy_server: policy'
 
 
 def test_a_destroyed_server_leaves_the_graph(ros_context, executor, rig, actor_file):
-    """Its lifecycle services go with it: a stale change_state left behind blocks every later lifecycle manager."""
+    """
+    Its lifecycle services go with it.
+
+    A stale change_state left behind blocks every later lifecycle manager.
+    """
     server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     assert spin_until(executor, lambda: 'policy_server' in rig.node.get_node_names(), timeout=10.0)
     executor.remove_node(server)
     server.destroy_node()
-    assert spin_until(executor, lambda: 'policy_server' not in rig.node.get_node_names()
-                      and rig.node.count_services('/policy_server/change_state') == 0, timeout=10.0)
+    assert spin_until(
+        executor,
+        lambda: 'policy_server' not in rig.node.get_node_names()
+        and rig.node.count_services('/policy_server/change_state') == 0,
+        timeout=10.0,
+    )

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
 from node_helpers import params, status_counts
-from ros_helpers import spin_until
-
+import numpy as np
 from poem_ros.bags import read_bag
 from poem_ros.settings import setup_from_tree
+import pytest
+from ros_helpers import spin_until
 
 COMMON = {'system': {'episode_steps': 15},
           'initial_state': {'kind': 'uniform', 'low': [-3.0, -1.0], 'high': [3.0, 1.0]}}
@@ -19,8 +18,18 @@ def test_lockstep_bag_holds_exactly_the_sims_transitions(ros_context, executor, 
     from poem_ros.nodes.recorder import RecorderNode
     from poem_ros.nodes.sim import SimNode
     log = tmp_path / 'sim_log.npz'
-    sim = SimNode(context=ros_context, parameter_overrides=params(
-        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 3, 'min_subscribers': 2, 'transition_log': str(log)}}))
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            **COMMON,
+            'sim': {
+                'mode': 'lockstep',
+                'episodes': 3,
+                'min_subscribers': 2,
+                'transition_log': str(log),
+            },
+        }),
+    )
     beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
     rec = RecorderNode(context=ros_context, parameter_overrides=params(
         {**COMMON, 'recorder': {'out': str(tmp_path / 'bags'), 'storage': 'sqlite3'}}))
@@ -37,35 +46,54 @@ def test_lockstep_bag_holds_exactly_the_sims_transitions(ros_context, executor, 
 
 
 def test_bad_commands_are_refused_and_never_applied(ros_context, executor):
+    from poem_ros.nodes.sim import SimNode
     from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray
 
-    from poem_ros.nodes.sim import SimNode
-    sim = SimNode(context=ros_context, parameter_overrides=params(
-        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 0, 'lockstep_timeout': 0.2}}))
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            **COMMON,
+            'sim': {
+                'mode': 'lockstep',
+                'episodes': 1,
+                'min_subscribers': 0,
+                'lockstep_timeout': 0.2,
+            },
+        }),
+    )
     probe = Node('probe', context=ros_context)
     pub = probe.create_publisher(Float64MultiArray, '/pendulum/effort_controller/commands', 10)
     executor.add_node(sim)
     executor.add_node(probe)
-    assert spin_until(executor, lambda: sim.count_publishers('/pendulum/effort_controller/commands') > 0)
+    assert spin_until(
+        executor, lambda: sim.count_publishers('/pendulum/effort_controller/commands') > 0
+    )
     assert spin_until(executor, lambda: sim.sim.running, timeout=5.0)
     for data in ([1.0, 2.0], [float('nan')], [float('inf')]):
         pub.publish(Float64MultiArray(data=data))
     assert spin_until(executor, lambda: sim.rejected == 3, timeout=5.0)
     assert sim.sim.step_in_episode == 0 or sim.timeouts > 0
     pub.publish(Float64MultiArray(data=[5.0]))
-    assert spin_until(executor, lambda: sim.sim.step_in_episode >= 1 or not sim.sim.running, timeout=5.0)
+    assert spin_until(
+        executor, lambda: sim.sim.step_in_episode >= 1 or not sim.sim.running, timeout=5.0
+    )
     assert np.all(np.abs(sim._command) <= 2.0) and np.all(np.isfinite(sim._command))
 
 
 def test_realtime_steps_on_its_timer_and_reset_service_starts_a_new_episode(ros_context, executor):
+    from poem_ros.nodes.sim import SimNode
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from poem_ros.nodes.sim import SimNode
-    sim = SimNode(context=ros_context, parameter_overrides=params(
-        {'system': {'dt': 0.01, 'episode_steps': 1000}, 'sim': {'min_subscribers': 1, 'publish_clock': True}}))
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            'system': {'dt': 0.01, 'episode_steps': 1000},
+            'sim': {'min_subscribers': 1, 'publish_clock': True},
+        }),
+    )
     probe = Node('probe', context=ros_context)
     got: list[JointState] = []
     probe.create_subscription(JointState, '/pendulum/joint_states', got.append, 50)
@@ -74,7 +102,11 @@ def test_realtime_steps_on_its_timer_and_reset_service_starts_a_new_episode(ros_
     executor.add_node(probe)
     assert spin_until(executor, lambda: len(got) >= 10, timeout=10.0)
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got[:10]]
-    assert np.all(np.diff(stamps) == 10_000_000) and len(got[0].effort) == 0 and len(got[1].effort) == 1
+    assert (
+        np.all(np.diff(stamps) == 10_000_000)
+        and len(got[0].effort) == 0
+        and len(got[1].effort) == 1
+    )
     future = client.call_async(Trigger.Request())
     assert spin_until(executor, future.done, timeout=5.0) and future.result().success
     assert sim.sim.episode == 1
@@ -84,18 +116,33 @@ def test_realtime_steps_on_its_timer_and_reset_service_starts_a_new_episode(ros_
 
 
 @pytest.mark.parametrize('command_type', ['multiarray', 'trajectory'])
-def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, executor, tmp_path, command_type):
-    """A second commander (late or foreign answers) never gets its command applied in lock step, whichever type the
-    commands have."""
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
+def test_lockstep_applies_only_the_answer_to_the_state_awaited(
+    ros_context, executor, tmp_path, command_type
+):
+    """
+    A second commander (late or foreign answers) never gets its command applied in lock step.
 
+    Whichever type the commands have.
+    """
     from poem_ros.nodes.runtime import Commands
     from poem_ros.nodes.sim import SimNode
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
     log = tmp_path / 'sim_log.npz'
-    sim = SimNode(context=ros_context, parameter_overrides=params(
-        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 2, 'min_subscribers': 1, 'lockstep_timeout': 5.0,
-                           'transition_log': str(log)}, 'topics': {'command_type': command_type}}))
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            **COMMON,
+            'sim': {
+                'mode': 'lockstep',
+                'episodes': 2,
+                'min_subscribers': 1,
+                'lockstep_timeout': 5.0,
+                'transition_log': str(log),
+            },
+            'topics': {'command_type': command_type},
+        }),
+    )
     commands = Commands(sim.cfg)
     probe = Node('commanders', context=ros_context)
     good = probe.create_publisher(commands.msg_class, '/pendulum/effort_controller/commands', 10)
@@ -105,7 +152,9 @@ def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, exec
     def on_state(msg: JointState) -> None:
         seen.append(msg)
         if len(seen) > 1:
-            rogue.publish(commands.answer(seen[-2], [-1.5]))  # the answer to the state before: late
+            rogue.publish(
+                commands.answer(seen[-2], [-1.5])
+            )  # the answer to the state before: late
         rogue.publish(commands.plain(np.array([-2.0])))  # untagged: another commander's
         good.publish(commands.answer(msg, [0.1 * (len(seen) % 7)]))
         rogue.publish(commands.answer(msg, [-1.0]))  # a second answer to this state
@@ -116,28 +165,48 @@ def test_lockstep_applies_only_the_answer_to_the_state_awaited(ros_context, exec
     assert spin_until(executor, lambda: sim.finished, timeout=30.0)
     tr = np.load(log)
     assert len(tr['actions']) == 30 and sim.timeouts == 0 and sim.unpaired >= 60
-    assert not np.any(tr['actions'] < 0)  # every applied action is the good commander's, none the rogue's
+    assert not np.any(
+        tr['actions'] < 0
+    )  # every applied action is the good commander's, none the rogue's
 
 
 def _fake_recorder(ros_context, name: str = 'fake_recorder'):
-    """A node whose latched ~/status the test fills with written counts, as a recorder's would be."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.node import Node
+    """
+    Return a node whose latched ~/status the test fills with written counts.
 
+    As a recorder's would be.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
     from poem_ros.nodes.runtime import latched, status_array
+    from rclpy.node import Node
     node = Node(name, context=ros_context)
     pub = node.create_publisher(DiagnosticArray, '~/status', latched())
     return node, lambda counts: pub.publish(status_array(node, 'recording', counts))
 
 
 def _paced(ros_context, executor, max_unrecorded: int):
-    """A lock-step sim paced by a fake recorder, a behaviour, the fake recorder's report function and the sim's
-    published counts as its ~/status tells them."""
+    """
+    Return a lock-step sim paced by a fake recorder, and its helpers.
+
+    A behaviour, the fake recorder's report function and the sim's published counts as its ~/status
+    tells them.
+    """
     from poem_ros.nodes.behaviour import BehaviourNode
     from poem_ros.nodes.sim import SimNode
-    sim = SimNode(context=ros_context, parameter_overrides=params(
-        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 3, 'min_subscribers': 1, 'pace_by': '/fake_recorder/status',
-                           'max_unrecorded': max_unrecorded}}))
+
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            **COMMON,
+            'sim': {
+                'mode': 'lockstep',
+                'episodes': 3,
+                'min_subscribers': 1,
+                'pace_by': '/fake_recorder/status',
+                'max_unrecorded': max_unrecorded,
+            },
+        }),
+    )
     beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
     rec, report = _fake_recorder(ros_context)
     heard = status_counts(rec, '/sim/status')
@@ -146,12 +215,16 @@ def _paced(ros_context, executor, max_unrecorded: int):
     return sim, report, heard
 
 
-def test_a_paced_sim_holds_its_step_while_the_recorder_is_max_unrecorded_behind(ros_context, executor):
+def test_a_paced_sim_holds_its_step_while_the_recorder_is_max_unrecorded_behind(
+    ros_context, executor
+):
     sim, report, heard = _paced(ros_context, executor, max_unrecorded=10)
     report({'/pendulum/joint_states': 0})
     assert spin_until(executor, lambda: sim._held, timeout=10.0)
     spin_until(executor, lambda: False, timeout=0.3)
-    assert sim.published['/pendulum/joint_states'] == 11 and sim.sim.total_steps == 10  # 11 unwritten: held
+    assert (
+        sim.published['/pendulum/joint_states'] == 11 and sim.sim.total_steps == 10
+    )  # 11 unwritten: held
     report({'/pendulum/joint_states': 5})
     spin_until(executor, lambda: False, timeout=0.3)
     assert sim.published['/pendulum/joint_states'] == 16 and sim.sim.total_steps == 15
@@ -164,25 +237,41 @@ def test_a_paced_sim_finishes_only_once_the_recorder_holds_everything(ros_contex
     sim, report, heard = _paced(ros_context, executor, max_unrecorded=999)
     report({'/pendulum/joint_states': 0})
     assert spin_until(executor, lambda: sim._closing, timeout=10.0)
-    report({**sim.published, '/pendulum/effort_controller/commands': 0})  # every message published, no command
+    report(
+        {**sim.published, '/pendulum/effort_controller/commands': 0}
+    )  # every message published, no command
     spin_until(executor, lambda: False, timeout=0.3)
     assert not sim.finished and not heard
     report({**sim.published, '/pendulum/effort_controller/commands': sim.heard})
     assert spin_until(executor, lambda: sim.finished and heard, timeout=10.0)
     assert not sim.failed and sim.sim.total_steps == 45
-    assert heard['/pendulum/joint_states'] == 48 and heard['/pendulum/reward'] == 45 and heard['/pendulum/episode'] == 6
+    assert (
+        heard['/pendulum/joint_states'] == 48
+        and heard['/pendulum/reward'] == 45
+        and heard['/pendulum/episode'] == 6
+    )
     assert heard['/pendulum/effort_controller/commands'] == sim.heard >= 45
 
 
 def test_a_recorder_that_stops_writing_stops_a_paced_sim_with_a_failure(ros_context, executor):
     from diagnostic_msgs.msg import DiagnosticArray
-
     from poem_ros.nodes.behaviour import BehaviourNode
     from poem_ros.nodes.runtime import latched
     from poem_ros.nodes.sim import SimNode
-    sim = SimNode(context=ros_context, parameter_overrides=params(
-        {**COMMON, 'sim': {'mode': 'lockstep', 'episodes': 3, 'min_subscribers': 1, 'pace_by': '/fake_recorder/status',
-                           'pace_timeout': 0.5}}))
+
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            **COMMON,
+            'sim': {
+                'mode': 'lockstep',
+                'episodes': 3,
+                'min_subscribers': 1,
+                'pace_by': '/fake_recorder/status',
+                'pace_timeout': 0.5,
+            },
+        }),
+    )
     beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
     rec, report = _fake_recorder(ros_context)
     final: list[DiagnosticArray] = []
@@ -192,12 +281,18 @@ def test_a_recorder_that_stops_writing_stops_a_paced_sim_with_a_failure(ros_cont
     report(dict.fromkeys(('/pendulum/joint_states', '/pendulum/reward', '/pendulum/episode',
                           '/pendulum/effort_controller/commands'), 0))  # and never more
     assert spin_until(executor, lambda: sim.finished and final, timeout=10.0)
-    assert sim.failed and sim.sim.total_steps == 45  # all 45 steps within the 500 allowed, then no finish
+    assert (
+        sim.failed and sim.sim.total_steps == 45
+    )  # all 45 steps within the 500 allowed, then no finish
     assert final[-1].status[0].message.startswith('failed: the recorder stopped writing')
 
 
 def test_a_paced_sim_waits_for_the_recorder_to_match_its_publishers(ros_context, executor):
-    """The first messages go to a recorder that has matched the sim and the commander, or the sim does not start."""
+    """
+    The first messages go to a recorder that has matched the sim and the commander.
+
+    Or the sim does not start.
+    """
     from poem_ros.nodes.sim import SimNode
     sim, report, heard = _paced(ros_context, executor, max_unrecorded=999)
     report({'/pendulum/joint_states': 0, 'matched:/pendulum/joint_states': 1,
@@ -207,10 +302,21 @@ def test_a_paced_sim_waits_for_the_recorder_to_match_its_publishers(ros_context,
     report({'/pendulum/joint_states': 0, 'matched:/pendulum/joint_states': 1,
             'matched:/pendulum/effort_controller/commands': 1})
     assert spin_until(executor, lambda: sim.published['/pendulum/joint_states'] > 0, timeout=5.0)
-    lone = SimNode(context=ros_context, node_name='lone_sim', parameter_overrides=params(
-        {**COMMON, 'topics': {'namespace': '/other'},
-         'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 0, 'pace_by': '/nobody/status',
-                 'start_timeout': 0.3}}))
+    lone = SimNode(
+        context=ros_context,
+        node_name='lone_sim',
+        parameter_overrides=params({
+            **COMMON,
+            'topics': {'namespace': '/other'},
+            'sim': {
+                'mode': 'lockstep',
+                'episodes': 1,
+                'min_subscribers': 0,
+                'pace_by': '/nobody/status',
+                'start_timeout': 0.3,
+            },
+        }),
+    )
     executor.add_node(lone)
     assert spin_until(executor, lambda: lone.finished, timeout=5.0)
     assert lone.failed and lone.published['/other/joint_states'] == 0

@@ -1,4 +1,8 @@
-"""`poem compare`: every cell a real fit + evaluation in a child process; failures kept in the table."""
+"""
+`poem compare`: every cell a real fit + evaluation in a child process.
+
+Failures kept in the table.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +10,11 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
-
 from poem_ros.bags import write_bag
-from poem_ros.settings import load_setup
 from poem_ros.envs.generators import generate
 from poem_ros.report.compare import compare, markdown_table, merge, plot_compare
+from poem_ros.settings import load_setup
+import pytest
 
 SMALL = """\
 /**:
@@ -38,8 +41,15 @@ def result(tmp_path_factory):
     ok, too_big = root / 'ok.yaml', root / 'big.yaml'
     ok.write_text(SMALL.format(k=4))
     too_big.write_text(SMALL.format(k=60))
-    res = compare({'grid': bag}, ['nopg', 'poem'], [0], {'nopg': ok, 'poem': too_big}, root / 'out', 'hanging_down_500',
-                  iterations=3)
+    res = compare(
+        {'grid': bag},
+        ['nopg', 'poem'],
+        [0],
+        {'nopg': ok, 'poem': too_big},
+        root / 'out',
+        'hanging_down_500',
+        iterations=3,
+    )
     return root, res
 
 
@@ -52,7 +62,9 @@ def test_every_cell_is_a_finished_run_with_its_figures(result) -> None:
     summary = json.loads((run / 'summary.json').read_text())
     assert summary['method'] == 'nopg' and summary['components'] == 6 * 6 * 3
     assert (run / 'actor.pt2').is_file()
-    assert json.loads((root / 'out' / 'compare.json').read_text())['table'] == json.loads(json.dumps(res['table']))
+    assert json.loads((root / 'out' / 'compare.json').read_text())['table'] == json.loads(
+        json.dumps(res['table'])
+    )
 
 
 def test_a_failing_method_is_reported_in_the_table_not_raised(result) -> None:
@@ -84,8 +96,12 @@ def test_a_d3rlpy_baseline_is_a_cell_like_any_other(tmp_path: Path) -> None:
     bag = tmp_path / 'grid'
     write_bag(bag, generate(cfg, grid=(5, 5, 3), seed=0), cfg)
     config = tmp_path / 'bc.yaml'
-    config.write_text(SMALL.format(k=4) + '    baselines:\n      steps: 20\n      steps_per_epoch: 10\n')
-    res = compare({'grid': bag}, ['bc'], [0], {'bc': config}, tmp_path / 'out', 'hanging_down_500', threads=1)
+    config.write_text(
+        SMALL.format(k=4) + '    baselines:\n      steps: 20\n      steps_per_epoch: 10\n'
+    )
+    res = compare(
+        {'grid': bag}, ['bc'], [0], {'bc': config}, tmp_path / 'out', 'hanging_down_500', threads=1
+    )
     agg = res['table']['grid']['bc']
     assert agg['seeds'] == 1 and agg['gradient_steps'] == 20 and res['cells'][0]['model_size'] > 0
     assert np.isfinite(agg['mean']) and '| grid | bc |' in markdown_table(res)
@@ -95,7 +111,9 @@ def test_merge_re_aggregates_cells_and_refuses_a_cell_twice(result, tmp_path: Pa
     _, res = result
     other = json.loads(json.dumps(res))
     other['methods'] = ['semi']
-    other['cells'] = [{**c, 'method': 'semi', 'seed': 1} for c in res['cells'] if c['method'] == 'nopg']
+    other['cells'] = [
+        {**c, 'method': 'semi', 'seed': 1} for c in res['cells'] if c['method'] == 'nopg'
+    ]
     merged = merge([res, other])
     assert merged['methods'] == ['nopg', 'poem', 'semi']
     assert merged['table']['grid']['nopg'] == res['table']['grid']['nopg']
@@ -107,8 +125,18 @@ def test_merge_re_aggregates_cells_and_refuses_a_cell_twice(result, tmp_path: Pa
 
 
 def test_a_gymnasium_score_is_not_shown_twice() -> None:
-    agg = {'seeds': 1, 'mean': 9000.0, 'std': 0.0, 'min': 9000.0, 'max': 9000.0, 'values': [9000.0],
-           'gym_mean_1000': 9000.0, 'gradient_steps': 0, 'wall_s': 20.0, 'peak_mb': 700.0}
+    agg = {
+        'seeds': 1,
+        'mean': 9000.0,
+        'std': 0.0,
+        'min': 9000.0,
+        'max': 9000.0,
+        'values': [9000.0],
+        'gym_mean_1000': 9000.0,
+        'gradient_steps': 0,
+        'wall_s': 20.0,
+        'peak_mb': 700.0,
+    }
     table = markdown_table({'score': 'gym_mean_1000', 'table': {'idp': {'averager': agg}}})
     assert table.splitlines()[0].count('gym_mean_1000') == 1
     assert '| idp | averager | 9000.0 ± 0.0 (n=1) | 9000.0 … 9000.0 | 0 | 20 | 700 |' in table

@@ -5,9 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+from poem_ros.report.reproduce import report_steps, reproduce, Sizes
 import pytest
-
-from poem_ros.report.reproduce import Sizes, report_steps, reproduce
 
 LOGGED: list[str] = []
 
@@ -37,7 +36,10 @@ def test_every_figure_is_a_png_and_named_in_the_markdown(report) -> None:
 def test_value_gradient_and_learning_numbers(report) -> None:
     _, summary = report
     assert set(summary['value']) == {'lqr_noisy_linear', 'pendulum_grid', 'pendulum_random'}
-    assert all(math.isfinite(v['relative_rmse']) and v['relative_rmse'] >= 0 for v in summary['value'].values())
+    assert all(
+        math.isfinite(v['relative_rmse']) and v['relative_rmse'] >= 0
+        for v in summary['value'].values()
+    )
     lqr = summary['gradient']['lqr_noisy_linear']
     assert lqr['policies'] == Sizes.quick().lqr_policies and lqr['median_angle_deg'] < 90
     learn = summary['learning']['lqr_noisy_linear']

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-
 from poem_ros.report import scaling as sc
+import pytest
 
 OVER = {'poem': {'mixture': {'components': [4]}, 'guard': {'ensemble': 1, 'pessimism': 0.0}},
         'nopg': {'nopg': {'sparse_k': 20, 'cv_bandwidths': 6}}}
@@ -14,7 +13,11 @@ def test_measure_builds_and_times_each_method() -> None:
     for method in ('poem', 'nopg'):
         row = sc.measure(None, method, 120, 2, 0, OVER[method])
         assert row['method'] == method and row['n'] == 120
-        assert len(row['iteration_times']) == 2 and row['seconds_per_iteration'] > 0 and row['peak_mb'] > 0
+        assert (
+            len(row['iteration_times']) == 2
+            and row['seconds_per_iteration'] > 0
+            and row['peak_mb'] > 0
+        )
 
 
 def test_sizes_stop_at_the_cap_and_at_memory(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -36,5 +39,7 @@ def test_nopg_memory_estimate_grows_as_n_squared_only_when_dense() -> None:
 
 
 def test_a_failing_size_is_a_row_with_its_reason() -> None:
-    res = sc.scaling(None, ['poem'], [12], 1, 0, {'poem': {'mixture': {'components': [50]}}}, cap_s=100.0)
+    res = sc.scaling(
+        None, ['poem'], [12], 1, 0, {'poem': {'mixture': {'components': [50]}}}, cap_s=100.0
+    )
     assert 'cannot support 50 components' in res['rows'][0]['error']

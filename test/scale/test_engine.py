@@ -1,18 +1,21 @@
-"""The Ray engine gives the local engine's results: a sweep on Ray started here, and one on a separately started
-head (`ray start --head` on loopback) reached through --address, as a cluster user runs it."""
+"""
+The Ray engine gives the local engine's results.
+
+A sweep on Ray started here, and one on a separately started head (`ray start --head` on loopback)
+reached through --address, as a cluster user runs it.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
 import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import pytest
-
 from sweep_helpers import ENV, make_sweep, poem, scores
 
 pytest.importorskip('ray')
@@ -20,7 +23,7 @@ pytest.importorskip('ray')
 
 @pytest.fixture(scope='module')
 def serial(tmp_path_factory):
-    """The reference: the spec's trials one after another on the local engine."""
+    """Return the reference: the spec's trials one after another on the local engine."""
     root = tmp_path_factory.mktemp('engine')
     spec = make_sweep(root, variants='  k4: {mixture.components: [4]}\n', seeds='[0, 1]')
     proc = poem(root, 'sweep', spec, '--out', 'local', '--engine', 'local')
@@ -53,12 +56,28 @@ def _free_port() -> int:
 def test_a_sweep_on_a_separately_started_head_through_address(serial) -> None:
     root, spec, reference = serial
     port = _free_port()
-    temp = Path(tempfile.mkdtemp(prefix='ray-', dir='/tmp'))  # Ray's unix sockets need a short path (107 bytes)
+    temp = Path(
+        tempfile.mkdtemp(prefix='ray-', dir='/tmp')
+    )  # Ray's unix sockets need a short path (107 bytes)
     ray_cli = Path(sys.executable).with_name('ray')
-    head = subprocess.Popen([str(ray_cli), 'start', '--head', '--block', '--node-ip-address=127.0.0.1',
-                             f'--port={port}', '--num-cpus=2', '--include-dashboard=false', '--disable-usage-stats',
-                             f'--temp-dir={temp}'], env=ENV, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    head = subprocess.Popen(
+        [
+            str(ray_cli),
+            'start',
+            '--head',
+            '--block',
+            '--node-ip-address=127.0.0.1',
+            f'--port={port}',
+            '--num-cpus=2',
+            '--include-dashboard=false',
+            '--disable-usage-stats',
+            f'--temp-dir={temp}',
+        ],
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and head.poll() is None:
@@ -82,5 +101,7 @@ def test_a_sweep_on_a_separately_started_head_through_address(serial) -> None:
 
 def test_local_refuses_an_address(serial) -> None:
     root, spec, _ = serial
-    proc = poem(root, 'sweep', spec, '--out', 'nowhere', '--engine', 'local', '--address', '127.0.0.1:1')
+    proc = poem(
+        root, 'sweep', spec, '--out', 'nowhere', '--engine', 'local', '--address', '127.0.0.1:1'
+    )
     assert proc.returncode == 2 and 'needs --engine ray' in proc.stderr

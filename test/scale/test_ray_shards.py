@@ -5,9 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pytest
-
 from poem_ros.core.mixture import EMSettings, fit_mixture
+import pytest
 
 ray = pytest.importorskip('ray')
 
