@@ -36,7 +36,16 @@ setup(
         'tensorboard>=2.14',
     ],
     extras_require={
-        'test': ['pytest'],
+        'test': [
+            'pytest',
+            'flake8>=7',
+            'flake8-builtins',
+            'flake8-comprehensions',
+            'flake8-docstrings',
+            'flake8-import-order',
+            'flake8-quotes',
+            'pydocstyle',
+        ],
         'baselines': ['d3rlpy==2.8.1'],
         'mujoco': ['mujoco>=3.2'],
         'scale': ['ray[tune]>=2.40'],
