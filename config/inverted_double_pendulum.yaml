@@ -30,9 +30,8 @@
     averager:
       centres: 3000
     policy:
-      kind: mlp
-      hidden: [50]
-      activation: relu
+      kind: linear
+      gain_structure: full
     optimizer:
       lr: 0.003
       iterations: 200

@@ -147,7 +147,7 @@ def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | No
              steps: int | None = None, behavior: str | None = None,
              seed: int | None = None) -> Transitions:
     """
-    Return the one entry point of ``poem generate``: the system's grid, or behaviour episodes.
+    Generate data as ``poem generate`` does: the system's grid, or behaviour episodes.
 
     With ``grid`` (nθ, nω, na) the pendulum grid; else ``episodes`` × ``steps`` (default
     setup.data) of ``behavior`` (default setup.behavior.kind) from uniform starts in the system's

@@ -85,9 +85,9 @@ def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no
             should_stop: Callable[[], bool] | None = None, sources: list[str] | None = None,
             restart: bool = False) -> dict[str, Any]:
     """
-    Return the whole offline job on these transitions into a run directory; returns the summary.
+    Run the whole offline job on these transitions into a run directory; return the summary.
 
-    Also summary.json.
+    The summary is also the run's summary.json.
 
     An unfinished fit of the same config, data and seed in ``RUN.partial`` resumes from its
     checkpoint; one of anything else is refused unless ``restart`` (which discards that

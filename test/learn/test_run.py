@@ -247,3 +247,24 @@ def test_two_claims_in_one_directory_get_two_names(tmp_path: Path) -> None:
     first, second = claim_numbered(tmp_path, 'run'), claim_numbered(tmp_path, 'run')
     assert (first.name, second.name) == ('run_0000', 'run_0001')
     assert (tmp_path / 'run_0000.partial').is_dir() and (tmp_path / 'run_0001.partial').is_dir()
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_the_shipped_double_pendulum_config_balances_from_demonstrations(tmp_path, seed) -> None:
+    """
+    Averager POEM with the shipped config keeps the double pendulum up from every seed.
+
+    20 noisy demonstrations of the LQR expert; three gymnasium-seeded episodes of 300 steps, all
+    survived (doing nothing falls after about 9 steps).
+    """
+    from poem_ros.report.evaluation import evaluate_run
+    from poem_ros.settings import packaged_config
+
+    torch.set_num_threads(1)
+    cfg = load_setup(
+        packaged_config('inverted_double_pendulum.yaml'),
+        overrides={'evaluate': {'gym_episodes': 3, 'gym_steps': 300}},
+    )
+    data = generate(cfg, episodes=20, steps=200, behavior='noisy-energy', seed=0)
+    fit_run(cfg, data, tmp_path / 'run', seed)
+    assert evaluate_run(tmp_path / 'run', cfg)['mean_length'] == 300.0
