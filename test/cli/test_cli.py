@@ -377,6 +377,8 @@ def test_bag_info_json(results: dict) -> None:
 
 
 def test_bag_export_round_trips(work: Path, results: dict) -> None:
+    from dataclasses import fields
+
     from poem_ros.bags import read_transitions
     from poem_ros.core.dataset import Transitions
     from poem_ros.envs.generators import generate
@@ -389,15 +391,7 @@ def test_bag_export_round_trips(work: Path, results: dict) -> None:
         generate(cfg, grid=(6, 6, 3), seed=0),
     ):
         assert len(exported) == len(expected) == GRID_TRANSITIONS
-        for key in (
-            'states',
-            'actions',
-            'rewards',
-            'next_states',
-            'terminated',
-            'truncated',
-            'episodes',
-        ):
+        for key in (f.name for f in fields(Transitions)):
             assert np.array_equal(getattr(exported, key), getattr(expected, key)), key
 
 

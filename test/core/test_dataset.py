@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -26,18 +27,7 @@ def _batch(n: int = 6, episodes: list[int] | None = None, seed: int = 0) -> Tran
 
 
 def _fields(t: Transitions) -> dict[str, np.ndarray]:
-    return {
-        k: getattr(t, k)
-        for k in (
-            'states',
-            'actions',
-            'rewards',
-            'next_states',
-            'terminated',
-            'truncated',
-            'episodes',
-        )
-    }
+    return {f.name: getattr(t, f.name) for f in fields(t)}
 
 
 def test_dtypes_and_shapes_are_coerced() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 from poem_ros.envs.generators import (generate, noisy_linear_episodes, pendulum_grid,
                                       policy_episodes, random_episodes)
@@ -17,16 +19,8 @@ LQR_CFG = {'system': {'name': 'lqr'}, 'gamma': 0.5, 'behavior': {'kind': 'noisy-
 
 def _assert_same(a, b):
     """Two Transitions equal field by field."""
-    for key in (
-        'states',
-        'actions',
-        'rewards',
-        'next_states',
-        'terminated',
-        'truncated',
-        'episodes',
-    ):
-        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    for f in fields(a):
+        np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))
 
 
 def test_grid_shape_and_content():

@@ -184,12 +184,12 @@ def _fake_recorder(ros_context, name: str = 'fake_recorder'):
     return node, lambda counts: pub.publish(status_array(node, 'recording', counts))
 
 
-def _paced(ros_context, executor, max_unrecorded: int):
+def _paced(ros_context, executor, **sim_keys):
     """
     Return a lock-step sim paced by a fake recorder, and its helpers.
 
-    A behaviour, the fake recorder's report function and the sim's published counts as its ~/status
-    tells them.
+    ``sim_keys`` go into the sim's config; a behaviour drives it. Also the fake recorder's report
+    function, the sim's published counts as its ~/status tells them, and the fake recorder's node.
     """
     from poem_ros.nodes.behaviour import BehaviourNode
     from poem_ros.nodes.sim import SimNode
@@ -203,7 +203,7 @@ def _paced(ros_context, executor, max_unrecorded: int):
                 'episodes': 3,
                 'min_subscribers': 1,
                 'pace_by': '/fake_recorder/status',
-                'max_unrecorded': max_unrecorded,
+                **sim_keys,
             },
         }),
     )
@@ -212,13 +212,13 @@ def _paced(ros_context, executor, max_unrecorded: int):
     heard = status_counts(rec, '/sim/status')
     for node in (sim, beh, rec):
         executor.add_node(node)
-    return sim, report, heard
+    return sim, report, heard, rec
 
 
 def test_a_paced_sim_holds_its_step_while_the_recorder_is_max_unrecorded_behind(
     ros_context, executor
 ):
-    sim, report, heard = _paced(ros_context, executor, max_unrecorded=10)
+    sim, report, heard, _ = _paced(ros_context, executor, max_unrecorded=10)
     report({'/pendulum/joint_states': 0})
     assert spin_until(executor, lambda: sim._held, timeout=10.0)
     spin_until(executor, lambda: False, timeout=0.3)
@@ -234,7 +234,7 @@ def test_a_paced_sim_holds_its_step_while_the_recorder_is_max_unrecorded_behind(
 
 
 def test_a_paced_sim_finishes_only_once_the_recorder_holds_everything(ros_context, executor):
-    sim, report, heard = _paced(ros_context, executor, max_unrecorded=999)
+    sim, report, heard, _ = _paced(ros_context, executor, max_unrecorded=999)
     report({'/pendulum/joint_states': 0})
     assert spin_until(executor, lambda: sim._closing, timeout=10.0)
     report(
@@ -255,29 +255,11 @@ def test_a_paced_sim_finishes_only_once_the_recorder_holds_everything(ros_contex
 
 def test_a_recorder_that_stops_writing_stops_a_paced_sim_with_a_failure(ros_context, executor):
     from diagnostic_msgs.msg import DiagnosticArray
-    from poem_ros.nodes.behaviour import BehaviourNode
     from poem_ros.nodes.runtime import latched
-    from poem_ros.nodes.sim import SimNode
 
-    sim = SimNode(
-        context=ros_context,
-        parameter_overrides=params({
-            **COMMON,
-            'sim': {
-                'mode': 'lockstep',
-                'episodes': 3,
-                'min_subscribers': 1,
-                'pace_by': '/fake_recorder/status',
-                'pace_timeout': 0.5,
-            },
-        }),
-    )
-    beh = BehaviourNode(context=ros_context, parameter_overrides=params(COMMON))
-    rec, report = _fake_recorder(ros_context)
+    sim, report, _, rec = _paced(ros_context, executor, pace_timeout=0.5)
     final: list[DiagnosticArray] = []
     rec.create_subscription(DiagnosticArray, '/sim/status', final.append, latched())
-    for node in (sim, beh, rec):
-        executor.add_node(node)
     report(dict.fromkeys(('/pendulum/joint_states', '/pendulum/reward', '/pendulum/episode',
                           '/pendulum/effort_controller/commands'), 0))  # and never more
     assert spin_until(executor, lambda: sim.finished and final, timeout=10.0)
@@ -294,7 +276,7 @@ def test_a_paced_sim_waits_for_the_recorder_to_match_its_publishers(ros_context,
     Or the sim does not start.
     """
     from poem_ros.nodes.sim import SimNode
-    sim, report, heard = _paced(ros_context, executor, max_unrecorded=999)
+    sim, report, heard, _ = _paced(ros_context, executor, max_unrecorded=999)
     report({'/pendulum/joint_states': 0, 'matched:/pendulum/joint_states': 1,
             'matched:/pendulum/effort_controller/commands': 0})  # the commander not matched yet
     spin_until(executor, lambda: False, timeout=0.5)
