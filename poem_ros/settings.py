@@ -661,6 +661,12 @@ class SimSettings:
     min_subscribers: int = setting(
         1, 'subscribers of joint_states awaited before the first episode', minimum=0
     )
+    status_subscribers: int = setting(
+        0,
+        'subscribers of ~/status awaited before the first episode (the demo waits for its '
+        'watcher), so a short run cannot end before its final counts have a reader',
+        minimum=0,
+    )
     start_timeout: float = setting(0.0, 'seconds to wait for them (0: forever)', minimum=0.0)
     terminate_above: float = setting(
         0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0

@@ -384,6 +384,7 @@ def run_demo(
         'mode': mode,
         'seed': seed,
         'min_subscribers': 2,
+        'status_subscribers': 1,
         'pace_by': Watch.RECORDER,
         'pace_timeout': stall,
     }

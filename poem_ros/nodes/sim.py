@@ -127,7 +127,13 @@ class SimNode(Node):
             return True
         subs = self.count_subscribers(self.topics.joint_states)
         commander = not self.lockstep or self.count_publishers(self.topics.commands) > 0
-        if subs >= self.opts.min_subscribers and commander and self._recorder_matched():
+        watched = self.pub_status.get_subscription_count() >= self.opts.status_subscribers
+        if (
+            subs >= self.opts.min_subscribers
+            and commander
+            and watched
+            and self._recorder_matched()
+        ):
             self._started = True
             return True
         waited = time.monotonic() - self._wait_since
@@ -138,6 +144,13 @@ class SimNode(Node):
                 f'gave up after {waited:.1f} s waiting for {self.opts.min_subscribers} '
                 f'subscriber(s) of {self.topics.joint_states} (have {subs}), a '
                 f'commander on {self.topics.commands}'
+                + (
+                    f', {self.opts.status_subscribers} subscriber(s) of '
+                    f'{self.pub_status.topic_name} (have '
+                    f'{self.pub_status.get_subscription_count()})'
+                    if self.opts.status_subscribers
+                    else ''
+                )
                 + (
                     f' and the recorder on {self.opts.pace_by} matched to every publisher'
                     if self.opts.pace_by

@@ -302,3 +302,30 @@ def test_a_paced_sim_waits_for_the_recorder_to_match_its_publishers(ros_context,
     executor.add_node(lone)
     assert spin_until(executor, lambda: lone.finished, timeout=5.0)
     assert lone.failed and lone.published['/other/joint_states'] == 0
+
+
+def test_a_sim_awaiting_a_status_watcher_starts_only_once_one_has_matched(ros_context, executor):
+    """
+    A short run cannot finish before its final counts have a reader.
+
+    ``poem demo``'s watcher once missed them.
+    """
+    from poem_ros.nodes.sim import SimNode
+    from rclpy.node import Node
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=params({
+            **COMMON,
+            'sim': {'mode': 'realtime', 'episodes': 1, 'min_subscribers': 0,
+                    'status_subscribers': 1},
+        }),
+    )
+    executor.add_node(sim)
+    spin_until(executor, lambda: False, timeout=0.5)
+    assert sim.published['/pendulum/joint_states'] == 0 and not sim.finished
+    watcher = Node('watcher', context=ros_context)
+    counts = status_counts(watcher, '/sim/status')
+    executor.add_node(watcher)
+    assert spin_until(executor, lambda: sim.finished, timeout=10.0)
+    assert spin_until(executor, lambda: counts.get('steps') == 15, timeout=5.0)
+    assert counts['/pendulum/joint_states'] == sim.published['/pendulum/joint_states'] == 16
