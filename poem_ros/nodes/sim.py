@@ -17,7 +17,9 @@ With ``sim.pace_by`` (a recorder's ``~/status``) a lock-step sim never runs more
 ``sim.max_unrecorded`` messages ahead of what the recorder has written, and any sim finishes only
 once the recorder holds every message it published (``sim.pace_timeout`` without progress stops it
 with status 1). It publishes ``~/status`` (latched): the messages published per topic and the
-commands heard, 'finished' at the end, which ``poem demo`` checks the bag against.
+commands heard, 'finished' at the end, which ``poem demo`` checks the bag against; with
+``sim.status_subscribers`` the first episode waits until that many readers of it have matched, so
+a short run cannot end before its final counts have a reader.
 
     sim --ros-args --params-file config/pendulum.yaml -p sim.mode:=lockstep
 """
