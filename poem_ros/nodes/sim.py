@@ -129,11 +129,11 @@ class SimNode(Node):
             return True
         subs = self.count_subscribers(self.topics.joint_states)
         commander = not self.lockstep or self.count_publishers(self.topics.commands) > 0
-        watched = self.pub_status.get_subscription_count() >= self.opts.status_subscribers
+        watchers = self.pub_status.get_subscription_count()
         if (
             subs >= self.opts.min_subscribers
             and commander
-            and watched
+            and watchers >= self.opts.status_subscribers
             and self._recorder_matched()
         ):
             self._started = True
@@ -148,8 +148,7 @@ class SimNode(Node):
                 f'commander on {self.topics.commands}'
                 + (
                     f', {self.opts.status_subscribers} subscriber(s) of '
-                    f'{self.pub_status.topic_name} (have '
-                    f'{self.pub_status.get_subscription_count()})'
+                    f'{self.pub_status.topic_name} (have {watchers})'
                     if self.opts.status_subscribers
                     else ''
                 )
