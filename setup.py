@@ -13,6 +13,7 @@ setup(
     maintainer='poem_ros maintainers',
     maintainer_email='maintainers@example.com',
     packages=find_packages(exclude=['test', 'test.*']),
+    package_data={package_name: ['envs/models/*.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

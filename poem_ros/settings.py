@@ -58,10 +58,11 @@ MUJOCO_TASKS = ('inverted-double-pendulum', 'quadratic')
 STATE_FIELDS = ('position', 'velocity', 'effort')
 """The JointState fields a robot's state may be made of (``system.state_fields``)."""
 
-ESTIMATORS = ('poem', 'nopg', 'semi', 'averager')
+ESTIMATORS = ('poem', 'nopg', 'semi', 'averager', 'rollout')
 """Estimators behind the one optimiser: POEM's mixture, NOPG's kernels, the mixture with a
-semi-gradient, and averager POEM (a state-centre value basis over the mixture's local linear
-dynamics, POEM.md §11)."""
+semi-gradient, averager POEM (a state-centre value basis over the mixture's local linear
+dynamics) and rollout (policy search through rollouts of those dynamics, held to the data's
+support: robots with many joints)."""
 
 OFFLINE_RL = ('td3bc', 'iql', 'cql', 'bc')
 """d3rlpy's TD3PlusBC, IQL, CQL (continuous) and BC with their defaults (the optional extra
@@ -186,7 +187,10 @@ class SystemSettings:
     R: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: action cost R (row-major)')
     episode_steps: int = setting(200, 'steps of a sim episode before it is truncated', minimum=1)
     joints: tuple[str, ...] = setting(
-        [], 'robot: joint names, in state order (the JointState names)'
+        [],
+        'robot: joint names, in state order (the JointState names); mujoco: the model joints'
+        ' of the state, in that order (empty: every slide and hinge; the rest stay out of the'
+        ' state and the reward)',
     )
     state_fields: tuple[str, ...] = setting(
         ['position', 'velocity'],
@@ -243,8 +247,9 @@ class BehaviorSettings:
 
     kind: str = setting(
         'random',
-        'random | noisy-linear (u = Kx + noise) | energy (pendulum swing-up) | noisy-energy'
-        ' (swing-up demonstrations: + noise_std noise, a slip fraction of random steps) | mixed'
+        "random | noisy-linear (u = Kx + noise) | energy (the expert: the pendulum's swing-up,"
+        " a MuJoCo model's LQR) | noisy-energy (the expert's demonstrations: + noise_std noise, a"
+        ' slip fraction of random steps) | mixed'
         ' (half the episodes random, half noisy-energy; poem generate only) | zero | sweep (one'
         ' action level per episode, node only)',
         choices=('random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero', 'sweep'),
@@ -488,6 +493,74 @@ class AveragerSettings:
 
 
 @dataclass(frozen=True)
+class RolloutSettings:
+    """
+    Policy search through model rollouts (method rollout): robots with many joints.
+
+    The mixture's local linear dynamics, a quadratic reward fitted to the logged rewards, a trust
+    region on the mixture's input density; the actor starts from an LQR on the learned model.
+    """
+
+    components: tuple[int, ...] = setting(
+        [1, 3, 10, 30],
+        'k_g candidates of the full-covariance dynamics mixture, chosen by held-out one-step'
+        ' prediction error of f̂ (1: one global linear model)',
+        minimum=1,
+    )
+    holdout_fraction: float = setting(
+        0.2, 'episodes (one episode: transitions) held out to choose k_g', above=0.0, below=1.0
+    )
+    horizon: int | str = setting(
+        'auto',
+        'T, model steps of a rollout: auto (the median logged episode length, at most'
+        ' max_horizon) or a number',
+        choices=('auto',),
+        minimum=1,
+    )
+    max_horizon: int = setting(200, 'horizon auto: at most this many steps', minimum=1)
+    starts: int = setting(64, 'µ0 states a rollout starts from (a seeded subset)', minimum=1)
+    support_quantile: float = setting(
+        0.01,
+        "trust region: the quantile of the logged inputs' log-density below which a model step"
+        ' counts as unsupported',
+        above=0.0,
+        below=0.5,
+    )
+    support_width: float = setting(
+        1.0, 'trust region: nats below the floor over which a step becomes unsupported',
+        above=0.0,
+    )
+    reward_ridge: float = setting(
+        1e-8, 'ridge of the quadratic reward regression (times the row count)', minimum=0.0
+    )
+    reward_focus: float = setting(
+        3.0,
+        'weight exp(−focus · reward rank) of each logged transition in the reward regression'
+        ' (0: all alike; larger fits r̂ closest where rewards are high)',
+        minimum=0.0,
+    )
+    lqr_starts: int = setting(
+        4,
+        'lqr start: rest states searched from this many of the best logged transitions; the'
+        ' LQR of highest Ĵ is kept',
+        minimum=1,
+    )
+    kinematics: str = setting(
+        'auto',
+        'auto: where the state is positions then velocities, positions move by the trapezoid of'
+        ' the velocities over system.dt and the mixture predicts the velocities only; off: the'
+        ' mixture predicts everything',
+        choices=('auto', 'off'),
+    )
+    start: str = setting(
+        'lqr',
+        'the initial actor: lqr (a discounted LQR on the learned model linearised at the'
+        " reward's peak) or zero (the configured initialisation)",
+        choices=('lqr', 'zero'),
+    )
+
+
+@dataclass(frozen=True)
 class BaselineSettings:
     """d3rlpy's offline RL baselines (method td3bc, iql, cql, bc)."""
 
@@ -538,6 +611,11 @@ class PolicySettings:
     init_gain: tuple[float, ...] = setting(
         [], 'linear: initial gain (row-major); empty: behavior.gain when it fits, else zeros'
     )
+    offset: bool = setting(
+        False,
+        'linear: learn a constant command too (u = K s + b), which a target away from the'
+        ' origin or gravity needs',
+    )
 
 
 @dataclass(frozen=True)
@@ -555,9 +633,12 @@ class EvaluateSettings:
 
     steps: int = setting(500, 'pendulum: steps of the return from hanging down', minimum=1)
     gym_episodes: int = setting(
-        20, 'pendulum: gymnasium episodes averaged (seeds 0 … N-1)', minimum=1
+        20,
+        'pendulum and mujoco: episodes averaged (gymnasium seeds 0 … N-1, or seeded starts from'
+        ' the start box)',
+        minimum=1,
     )
-    gym_steps: int = setting(200, 'pendulum: steps of a gymnasium episode', minimum=1)
+    gym_steps: int = setting(200, 'pendulum and mujoco: steps of an episode', minimum=1)
     value_grid: int = setting(11, 'poem value: points per axis of the state grid', minimum=2)
     value_horizon: int = setting(300, 'pendulum: rollout steps of a true value', minimum=1)
 
@@ -850,7 +931,8 @@ class Setup:
     method: str = setting(
         'poem',
         'poem: the mixture and its exact gradient; nopg: kernels; semi: the mixture critic '
-        'with the semi-gradient; averager: averager POEM (§11); td3bc, iql, cql, bc: d3rlpy '
+        'with the semi-gradient; averager: averager POEM; rollout: policy search through model '
+        'rollouts (robots with many joints); td3bc, iql, cql, bc: d3rlpy '
         'baselines',
         choices=METHODS,
     )
@@ -862,6 +944,7 @@ class Setup:
     transition: TransitionSettings = field(default_factory=TransitionSettings)
     nopg: NopgSettings = field(default_factory=NopgSettings)
     averager: AveragerSettings = field(default_factory=AveragerSettings)
+    rollout: RolloutSettings = field(default_factory=RolloutSettings)
     baselines: BaselineSettings = field(default_factory=BaselineSettings)
     guard: GuardSettings = field(default_factory=GuardSettings)
     policy: PolicySettings = field(default_factory=PolicySettings)

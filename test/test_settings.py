@@ -31,7 +31,8 @@ def test_every_method_is_accepted(method: str) -> None:
     [
         (
             {'method': 'sac'},
-            "'method' must be one of poem, nopg, semi, averager, td3bc, iql, cql, bc, got 'sac'",
+            "'method' must be one of poem, nopg, semi, averager, rollout, td3bc, iql, cql, bc,"
+            " got 'sac'",
         ),
         (
             {'baselines': {'steps': 1500, 'steps_per_epoch': 1000}},

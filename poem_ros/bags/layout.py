@@ -350,16 +350,19 @@ class JointMerger:
         parts = [self._fresh(f, stamp_ns) for f in self.spec.fields]
         stale = [f for f, part in zip(self.spec.fields, parts) if part is None]
         if stale:
-            old = [
-                self.spec.joints[k] for k in np.flatnonzero(~self._is_fresh(stale[0], stamp_ns))
-            ]
+            late = ~self._is_fresh(stale[0], stamp_ns)
+            never = late & (self.stamps[stale[0]] == np.iinfo(np.int64).min)
+            if never.any():
+                why = (f'joint(s) {[self.spec.joints[k] for k in np.flatnonzero(never)]} absent:'
+                       f' no message so far has a {stale[0]} for them (the state waits for them)')
+            else:
+                why = (f'joint(s) {[self.spec.joints[k] for k in np.flatnonzero(late)]} without a'
+                       f' {stale[0]} within topics.joint_max_age of the message (the state waits'
+                       ' for them)')
             return (
                 None,
                 action,
-                (
-                    f'joint(s) {old} without a {stale[0]} within topics.joint_max_age of the'
-                    ' message (the state waits for them)'
-                ),
+                why,
             )
         return np.concatenate(parts), action, ''
 

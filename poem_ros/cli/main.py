@@ -148,8 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
         'generate',
         help='simulate a dataset and write it as a rosbag2 bag',
         description=(
-            'Simulate the pendulum or the LQR and write the transitions as a bag in the '
-            'topic layout the sim node publishes (joint_states, commands, reward, episode).'
+            'Simulate the system (the pendulum, the LQR or a MuJoCo model: system.model, e.g. a'
+            ' shipped arm reacher_arm, arm3_gravity or pusher_arm) under a behaviour and write the'
+            ' transitions as a bag in the topic layout the sim node publishes (joint_states,'
+            " commands, reward, episode). noisy-energy is the system's expert with noise: the"
+            " pendulum's swing-up, a MuJoCo model's LQR (to system.reward_target with the task's"
+            ' weights for the quadratic task).'
         ),
     )
     g.add_argument('system', choices=list(SYSTEMS))
@@ -218,7 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
             ' averager POEM (local linear dynamics, a value basis on logged-state centres with an'
             ' unknown state, value iteration, then the exact gradient; every choice from the data,'
             " printed); nopg: NOPG's n x n kernel model; semi: the mixture critic with the"
-            " semi-gradient; td3bc, iql, cql, bc: d3rlpy's algorithms with their defaults for"
+            ' semi-gradient; rollout: policy search through rollouts of the local linear dynamics'
+            ' inside the data, from an LQR on the learned model (robots with many joints; config/'
+            "robot.yaml); td3bc, iql, cql, bc: d3rlpy's algorithms with their defaults for"
             ' baselines.steps gradient steps (needs pip install "poem_ros[baselines]")'
         ),
     )
@@ -236,7 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument(
         '--iterations',
         type=int,
-        help='override optimizer.iterations (a d3rlpy baseline runs baselines.steps)',
+        help='override optimizer.iterations (for a d3rlpy baseline: baselines.steps, its gradient'
+        ' steps)',
+    )
+    f.add_argument(
+        '--threads', type=int, default=2, help='torch threads of the fit (default 2)'
     )
     f.add_argument(
         '--restart',
@@ -259,7 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
         'evaluate',
         help="judge a run's actor.pt2 on the true system",
         description=(
-            'pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...}.'
+            'pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...};'
+            ' mujoco: {"gym_mean_N": the mean return of evaluate.gym_episodes episodes of'
+            ' evaluate.gym_steps steps, "returns", "mean_length"}; robot: no ground truth'
+            ' (exit 2).'
         ),
     )
     e.add_argument('run', type=Path)
@@ -315,14 +328,27 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         'target',
         nargs='?',
-        choices=['integrals', 'ros', 'scaling', 'em'],
+        choices=['integrals', 'ros', 'scaling', 'em', 'arms'],
         default='integrals',
         help=(
             'integrals (default): the transition integrals and the mixture fit; ros: recorder loss'
             ' and throughput at --rate Hz, policy-server latency (node processes over DDS);'
             ' scaling: seconds per gradient step against n; em: EM on millions of transitions,'
-            ' whole vs sharded vs Ray'
+            ' whole vs sharded vs Ray; arms: the arm suite (2-, 3- and 7-joint MuJoCo arms from'
+            " random, demonstrated and mixed logs, config/robot.yaml's learning sections) against"
+            ' zero action, the expert and the LQR on the true physics'
         ),
+    )
+    b.add_argument('--arms', default='reacher,arm3,arm7', help='arms: which arms (comma list)')
+    b.add_argument(
+        '--logs', default='random,noisy-energy,mixed', help='arms: which logs of each (comma list)'
+    )
+    b.add_argument('--seeds', default='0', help='arms: seeds (comma list, default 0)')
+    b.add_argument(
+        '--baseline-steps',
+        type=int,
+        default=15000,
+        help='arms: gradient steps of the d3rlpy methods among --methods (default 15000)',
     )
     b.add_argument('--config', type=Path)
     b.add_argument('--seed', type=int, default=0)
@@ -394,10 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument(
         '--methods',
-        default='averager,poem,nopg',
         help=(
-            f"scaling: methods measured, from {', '.join(ESTIMATORS)} (the averager at k_g 40,"
-            ' without its value-iteration start: the step is what is timed)'
+            f"scaling: methods measured, from {', '.join(ESTIMATORS)} (default averager,poem,nopg;"
+            ' the averager at k_g 40, without its value-iteration start: the step is what is'
+            f" timed); arms: methods fitted, from {', '.join(METHODS)} (default rollout)"
         ),
     )
     b.add_argument(
@@ -853,12 +879,15 @@ def _cmd_fit(a: argparse.Namespace) -> int:
                 f'--components takes N, a comma list, auto or dp, got {a.components!r}'
             )
         over['mixture'] = {'components': comps, 'select_k': 'bic'}
-    if a.iterations is not None:
-        over['optimizer'] = {'iterations': a.iterations}
     if a.method is not None:
         over['method'] = a.method
     if over:
         cfg = cfg.override(over)
+    if a.iterations is not None:
+        key = ('baselines', 'steps') if cfg.offline_rl else ('optimizer', 'iterations')
+        cfg = cfg.override({key[0]: {key[1]: a.iterations}})
+    if a.threads < 1:
+        raise UsageError(f'--threads must be at least 1, got {a.threads}')
     from poem_ros.cli.progress import Progress
     from poem_ros.learn.estimators import j_hat_label
     from poem_ros.learn.run import fit_bags, progress_figures
@@ -889,6 +918,7 @@ def _cmd_fit(a: argparse.Namespace) -> int:
             progress,
             read=lambda paths, setup: _read(paths, setup, a.quiet),
             restart=a.restart,
+            threads=a.threads,
         )
     finally:
         bar.close()
@@ -1032,7 +1062,7 @@ def _bench_scaling(a: argparse.Namespace) -> int:
     config = a.config if a.config is not None else packaged_config('pendulum.yaml')
     _config(config)
     sizes = _sizes(a.sizes or '1000,4000,16000,64000,256000')
-    methods = [m.strip() for m in a.methods.split(',') if m.strip()]
+    methods = [m.strip() for m in (a.methods or 'averager,poem,nopg').split(',') if m.strip()]
     if not sizes or min(sizes) < 10 or any(m not in ESTIMATORS for m in methods):
         raise UsageError(
             f"--sizes needs numbers >= 10 and --methods names from {', '.join(ESTIMATORS)}"
@@ -1058,6 +1088,36 @@ def _bench_scaling(a: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_arms(a: argparse.Namespace) -> int:
+    """Run the arm suite and print its table (arms.json under --out, default arms-bench)."""
+    from poem_ros.report.arms import ARMS, arms_table, bench_arms, DATA_KINDS
+    arms = [x.strip() for x in a.arms.split(',') if x.strip()]
+    logs = [x.strip() for x in a.logs.split(',') if x.strip()]
+    methods = [x.strip() for x in (a.methods or 'rollout').split(',') if x.strip()]
+    seeds = _integers(a.seeds, ',')
+    for name, given, valid in (('--arms', arms, ARMS), ('--logs', logs, DATA_KINDS),
+                               ('--methods', methods, METHODS)):
+        bad = [x for x in given if x not in valid]
+        if bad or not given:
+            raise UsageError(
+                f"{name} takes a comma list of {', '.join(valid)}, got {bad or given}"
+            )
+    if not seeds:
+        raise UsageError(f'--seeds takes a comma list of integers, got {a.seeds!r}')
+    out = a.out or Path('arms-bench')
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f'{out} exists and is not empty; choose another --out')
+    _limit_threads()
+    result = bench_arms(out, arms, logs, seeds, methods, a.baseline_steps,
+                        (lambda _: None) if a.json else (lambda m: print(m, flush=True)))
+    if a.json:
+        print(json.dumps(result, default=float))
+    else:
+        print(arms_table(result))
+        print(f"wrote {out / 'arms.json'}")
+    return 0
+
+
 def _cmd_bench(a: argparse.Namespace) -> int:
     if a.target == 'ros':
         return _bench_ros(a)
@@ -1065,6 +1125,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         return _bench_scaling(a)
     if a.target == 'em':
         return _bench_em(a)
+    if a.target == 'arms':
+        return _bench_arms(a)
     if a.policies < 1:
         raise UsageError('--policies must be at least 1')
     _limit_threads()

@@ -23,12 +23,35 @@ from poem_ros.errors import MixtureError
 import torch
 
 __all__ = [
+    'Kinematics',
     'LocalDynamics',
     'fit_local_dynamics',
     'choose_components',
     'joint_columns',
     'spread_actions',
 ]
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """
+    Where a state holds positions and their velocities: q′ = q + dt (q̇ + q̇′) / 2.
+
+    The mixture then predicts only the velocities; positions follow from them, so a state at rest
+    stays where it is, however coarse the model is at rest.
+    """
+
+    positions: tuple[int, ...]
+    velocities: tuple[int, ...]
+    dt: float
+
+    def integrate(self, states: torch.Tensor, predicted: torch.Tensor) -> torch.Tensor:
+        """Return ``predicted`` with its positions replaced by the trapezoid of the velocities."""
+        q, v = list(self.positions), list(self.velocities)
+        moved = states[:, q] + 0.5 * self.dt * (states[:, v] + predicted[:, v])
+        out = predicted.clone()
+        out[:, q] = moved
+        return out
 
 
 @dataclass
@@ -47,6 +70,7 @@ class LocalDynamics:
     reward_std: float
     action_low: torch.Tensor
     action_high: torch.Tensor
+    kinematics: Kinematics | None = None
 
     def __post_init__(self) -> None:
         """
@@ -81,7 +105,10 @@ class LocalDynamics:
         """(f̂(s, a) as raw states, r̂(s, a)) for rows; actions are clipped to the limits first."""
         x = torch.cat([self.z(raw_states), self.action_scale(self.clip(actions))], dim=-1)
         y = self.gmr.features(x) @ self.chi
-        return self.raw(y[:, :-1]), self.reward_mean + self.reward_std * y[:, -1]
+        nxt = self.raw(y[:, :-1])
+        if self.kinematics is not None:
+            nxt = self.kinematics.integrate(raw_states, nxt)
+        return nxt, self.reward_mean + self.reward_std * y[:, -1]
 
     def one_step_error(self, data: Transitions) -> float:
         """Mean squared error of f̂'s standardised φ(s′) on transitions (what k_g is chosen by)."""

@@ -76,11 +76,12 @@ class MLPActor(nn.Module):
 
 
 class LinearActor(nn.Module):
-    """u = K s (diagonal or full gain), optionally clipped smoothly to a box centre ± limit."""
+    """u = K s (+ b), diagonal or full gain, optionally squashed smoothly into a box."""
 
     def __init__(self, state_dim: int, action_dim: int, structure: str, init_gain: torch.Tensor,
-                 limit: torch.Tensor | None, centre: torch.Tensor | None = None) -> None:
-        """``init_gain`` is (da, ds); 'diagonal' learns only its diagonal."""
+                 limit: torch.Tensor | None, centre: torch.Tensor | None = None,
+                 offset: bool = False) -> None:
+        """``init_gain`` is (da, ds); 'diagonal' learns only its diagonal; ``offset`` adds b."""
         super().__init__()
         if structure not in ('diagonal', 'full'):
             raise ValueError(
@@ -95,6 +96,9 @@ class LinearActor(nn.Module):
         self.gain = nn.Parameter(
             torch.diagonal(init).clone() if structure == 'diagonal' else init.clone()
         )
+        self.offset = (
+            nn.Parameter(torch.zeros(action_dim, dtype=torch.float64)) if offset else None
+        )
         _register_bound(self, action_dim, limit, centre)
 
     def matrix(self) -> torch.Tensor:
@@ -104,6 +108,8 @@ class LinearActor(nn.Module):
     def forward(self, states: torch.Tensor) -> torch.Tensor:
         """Actions for a batch of raw states (n, ds)."""
         u = states @ self.matrix().T
+        if self.offset is not None:
+            u = u + self.offset
         if not self.bounded:
             return u
         return self.centre + self.limit * torch.tanh((u - self.centre) / self.limit)
@@ -136,7 +142,8 @@ def build_actor(spec: dict[str, Any], state_map: StateMap, input_scale: Standard
             spec['action_dim'], spec['state_dim']
         )
         return LinearActor(
-            spec['state_dim'], spec['action_dim'], spec['structure'], init, limit, centre
+            spec['state_dim'], spec['action_dim'], spec['structure'], init, limit, centre,
+            bool(spec.get('offset', False)),
         )
     raise ValueError(f"policy.kind must be 'mlp' or 'linear', got {spec['kind']!r}")
 

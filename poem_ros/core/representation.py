@@ -59,7 +59,15 @@ class StateMap:
 
 
 class Standardizer(torch.nn.Module):
-    """Affine z-score map per column; constant columns keep unit scale so nothing divides by 0."""
+    """
+    Affine z-score map per column.
+
+    Constant columns keep unit scale so nothing divides by 0; a column whose spread is below
+    ``CONSTANT_SPREAD`` of the widest column's (a slide that jitters by 1e-6 beside joints that
+    move by radians) counts as constant, so noise is never blown up to unit variance.
+    """
+
+    CONSTANT_SPREAD = 1e-6
 
     def __init__(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Store the column means and scales as buffers (they travel with an exported actor)."""
@@ -70,8 +78,11 @@ class Standardizer(torch.nn.Module):
 
     @staticmethod
     def fit(x: torch.Tensor) -> Standardizer:
-        """Column statistics of x (n, d)."""
-        return Standardizer(x.mean(0), x.std(0))
+        """Column statistics of x (n, d); near-constant columns get unit scale."""
+        std = x.std(0).to(torch.float64)
+        widest = float(std.max()) if std.numel() else 0.0
+        std = torch.where(std > Standardizer.CONSTANT_SPREAD * widest, std, torch.ones_like(std))
+        return Standardizer(x.mean(0), std)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Standardise."""

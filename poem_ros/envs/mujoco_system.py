@@ -1,7 +1,8 @@
 """
 A MuJoCo model as a System.
 
-The state is the qpos and qvel of its joints by name, the action its actuators' ctrl.
+The state is the qpos and qvel of its joints by name (``system.joints``, or every joint in model
+order), the action its actuators' ctrl.
 
 ``system.model`` names an MJCF file (or a URDF MuJoCo reads); ``system.task`` gives the reward and
 the ground truth. The task ``inverted-double-pendulum`` is gymnasium's InvertedDoublePendulum-v5
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
     from poem_ros.envs.pendulum import Policy
     from poem_ros.settings import Setup
 
-__all__ = ['MujocoParams', 'MujocoSystem', 'mujoco_system']
+__all__ = ['MujocoParams', 'MujocoSystem', 'mujoco_system', 'shipped_models', 'MODELS_DIR']
 
 _IDP_MODEL = 'inverted_double_pendulum.xml'
 _IDP_NOISE = 0.1
@@ -57,16 +58,29 @@ class MujocoParams:
         return float(self.model.opt.timestep) * self.frame_skip
 
 
+MODELS_DIR = Path(__file__).parent / 'models'
+"""The MJCF models the package ships: the arms of the robot suite."""
+
+
+def shipped_models() -> list[str]:
+    """Return the names of the shipped models (what ``system.model`` may name without a path)."""
+    return sorted(p.stem for p in MODELS_DIR.glob('*.xml'))
+
+
 def _model_path(setup: Setup) -> Path:
     """system.model, or gymnasium's own file of the task when empty."""
     name = setup.system.model
     if name:
         p = Path(name).expanduser()
-        if not p.is_file():
-            raise ConfigError(
-                f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads)'
-            )
-        return p
+        if p.is_file():
+            return p
+        shipped = MODELS_DIR / f'{name}.xml'
+        if shipped.is_file():
+            return shipped
+        raise ConfigError(
+            f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads) nor a model'
+            f" the package ships ({', '.join(shipped_models())})"
+        )
     if setup.system.task != 'inverted-double-pendulum':
         raise ConfigError(
             'system mujoco needs system.model: an MJCF file (or a URDF MuJoCo reads)'
@@ -86,8 +100,29 @@ def _load(path: Path) -> Any:
         ) from None
 
 
+def _selected(setup: Setup, model: Any, scalar: list[int], path: Path) -> list[int]:
+    """
+    Return the joints of the state: system.joints by name, in that order, or every joint.
+
+    Joints left out stay in the physics at their qpos0 and out of the state and the reward.
+    """
+    wanted = tuple(setup.system.joints)
+    if not wanted:
+        return scalar
+    by_name = {model.joint(j).name: j for j in scalar}
+    unknown = [n for n in wanted if n not in by_name]
+    if unknown:
+        raise ConfigError(
+            f'system.joints names {unknown}, which {path} does not have (its joints:'
+            f' {list(by_name)})'
+        )
+    if len(set(wanted)) != len(wanted):
+        raise ConfigError(f'system.joints names a joint twice: {list(wanted)}')
+    return [by_name[n] for n in wanted]
+
+
 def mujoco_params(setup: Setup) -> MujocoParams:
-    """Load the model and find its joints (slide and hinge joints, in model order)."""
+    """Load the model and find its joints (system.joints, or every slide and hinge in order)."""
     import mujoco
     path = _model_path(setup)
     model = _load(path)
@@ -99,6 +134,7 @@ def mujoco_params(setup: Setup) -> MujocoParams:
         )
     if model.nu < 1:
         raise ConfigError(f'system.model {path} has no actuator to command')
+    scalar = _selected(setup, model, scalar, path)
     names = tuple(model.joint(j).name for j in scalar)
     free = tuple(
         k for k, j in enumerate(scalar) if int(model.jnt_type[j]) == 3 and not model.jnt_limited[j]
@@ -324,12 +360,13 @@ class MujocoSystem(System):
 
     def swing_up_policy(self) -> Policy:
         """
-        Return the scripted expert: an LQR balance about the model's qpos0.
+        Return the scripted expert: an LQR from MuJoCo's finite-difference linearisation.
 
-        MuJoCo's finite-difference linearisation.
+        The quadratic task's: to system.reward_target with its Q and R; the inverted double
+        pendulum's: a balance about qpos0.
         """
-        from poem_ros.envs.mujoco_expert import lqr_balance
-        return lqr_balance(self)
+        from poem_ros.envs.mujoco_expert import lqr_balance, task_lqr
+        return task_lqr(self) if self.params.quadratic is not None else lqr_balance(self)
 
 
 def mujoco_system(setup: Setup) -> MujocoSystem:

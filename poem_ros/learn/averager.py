@@ -30,12 +30,13 @@ from poem_ros.core.poem import EnsembleObjective
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError
 from poem_ros.learn.objective import (check_dims, initial_states, Log, make_actor, no_log,
-                                      optimiser_settings, Problem, split_episodes, state_map_of)
+                                      optimiser_settings, Problem, split_episodes, state_map_of,
+                                      whole_data_use)
 from poem_ros.learn.seeds import Seeds
 from poem_ros.settings import Setup
 import torch
 
-__all__ = ['build_averager_problem', 'averager_dynamics', 'J_HAT_PESSIMISTIC']
+__all__ = ['build_averager_problem', 'averager_dynamics', 'choose_dynamics', 'J_HAT_PESSIMISTIC']
 
 J_HAT_PESSIMISTIC = (
     'a pessimistic score, not a value: states far from every logged state count as the unknown '
@@ -62,25 +63,39 @@ def _choice_split(
 def averager_dynamics(
     setup: Setup, data: Transitions, seed: int, log: Log = no_log
 ) -> tuple[LocalDynamics, dict[str, Any]]:
-    """
-    f̂ of averager POEM, k_g chosen from averager.components by held-out one-step error.
+    """f̂ of averager POEM, k_g chosen from averager.components; what was chosen, why."""
+    av = setup.averager
+    return choose_dynamics(setup, data, seed, av.components, av.holdout_fraction, 'averager', log)
 
-    What was chosen, why.
+
+def choose_dynamics(
+    setup: Setup,
+    data: Transitions,
+    seed: int,
+    components: tuple[int, ...],
+    holdout_fraction: float,
+    label: str,
+    log: Log = no_log,
+) -> tuple[LocalDynamics, dict[str, Any]]:
     """
-    system, sm, ms, av = make_system(setup), state_map_of(setup), setup.mixture, setup.averager
+    f̂ by local linear experts, k_g the candidate of lowest held-out one-step error.
+
+    What was chosen, why (logged as ``label``).
+    """
+    system, sm, ms = make_system(setup), state_map_of(setup), setup.mixture
     em = EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, Seeds(seed).mixture(),
                     shard_rows=ms.shard_rows or None, engine=ms.engine, workers=ms.workers)
     low, high = system.action_low, system.action_high
-    candidates = sorted(set(av.components))
+    candidates = sorted(set(components))
     errors: dict[int, float] = {}
     if len(candidates) > 1:
-        train, held = _choice_split(data, av.holdout_fraction, seed)
+        train, held = _choice_split(data, holdout_fraction, seed)
         k_g, errors = choose_components(train, held, sm, candidates, low, high, em)
         why = (f'lowest held-out one-step error of f̂ ({len(held)} held-out transitions): '
                + ', '.join(f'k {k}: {e:.4g}' for k, e in errors.items()))
     else:
-        k_g, why = candidates[0], 'averager.components names one k'
-    log(f'averager: k_g {k_g} — {why}')
+        k_g, why = candidates[0], f'{label}.components names one k'
+    log(f'{label}: k_g {k_g} — {why}')
     dynamics = fit_local_dynamics(data, sm, k_g, low, high, em)
     return dynamics, {
         'value': k_g,
@@ -327,17 +342,7 @@ def build_averager_problem(
         'averager': chosen,
         'j_hat_is': J_HAT_PESSIMISTIC,
     }
-    used = {
-        'transitions': len(data),
-        'train_transitions': len(data),
-        'held_out_transitions': 0,
-        'initial_states': len(s0),
-        'support_states': state.basis.k,
-        'ensemble': 1,
-        'pessimism': 0.0,
-        'density_weight': 0.0,
-        'method': setup.method,
-    }
+    used = whole_data_use(setup, data, s0, state.basis.k)
     return Problem(
         setup,
         system,

@@ -28,6 +28,7 @@ from poem_ros.errors import DataError, RunError, UsageError
 from poem_ros.learn import objective as obj
 from poem_ros.learn.averager import build_averager_problem
 from poem_ros.learn.events import EventLog
+from poem_ros.learn.rollout import build_rollout_problem
 from poem_ros.settings import dump_config, METHODS, Setup
 import torch
 
@@ -318,6 +319,15 @@ register(
         'averager POEM: local linear dynamics, a state-centre value basis with the '
         'unknown state, value iteration then the exact gradient (POEM.md §11)',
         build_averager_problem,
+        pessimistic=True,
+    )
+)
+register(
+    ModelEstimator(
+        'rollout',
+        'policy search through rollouts of the local linear dynamics inside the data, from an '
+        'LQR on the learned model (robots with many joints)',
+        build_rollout_problem,
         pessimistic=True,
     )
 )

@@ -50,6 +50,7 @@ __all__ = [
     'no_log',
     'check_dims',
     'optimiser_settings',
+    'whole_data_use',
 ]
 
 Log = Callable[[str], None]
@@ -137,6 +138,7 @@ def actor_spec(setup: Setup) -> dict[str, Any]:
         'centre': mid.tolist() if np.any(mid) else None,
         'structure': pol.gain_structure,
         'init_gain': list(init),
+        'offset': pol.offset,
     }
 
 
@@ -265,6 +267,22 @@ def check_dims(system: System, data: Transitions) -> None:
     if data.state_dim != system.state_dim or data.action_dim != system.action_dim:
         raise DataError(f'data has state/action dims {data.state_dim}/{data.action_dim}, '
                         f'config {system.name} expects {system.state_dim}/{system.action_dim}')
+
+
+def whole_data_use(setup: Setup, data: Transitions, s0: np.ndarray,
+                   support: int) -> dict[str, Any]:
+    """Return what summary.json says a one-model objective on all the data used."""
+    return {
+        'transitions': len(data),
+        'train_transitions': len(data),
+        'held_out_transitions': 0,
+        'initial_states': len(s0),
+        'support_states': support,
+        'ensemble': 1,
+        'pessimism': 0.0,
+        'density_weight': 0.0,
+        'method': setup.method,
+    }
 
 
 def optimiser_settings(setup: Setup, data: Transitions, seed: int) -> OptimiserSettings:
@@ -401,17 +419,7 @@ def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = 
         'mixture_converged': True,
         'em_iterations': 0,
     }
-    used = {
-        'transitions': len(data),
-        'train_transitions': len(data),
-        'held_out_transitions': 0,
-        'initial_states': len(s0),
-        'support_states': 0,
-        'ensemble': 1,
-        'pessimism': 0.0,
-        'density_weight': 0.0,
-        'method': setup.method,
-    }
+    used = whole_data_use(setup, data, s0, 0)
     return Problem(setup, system, s0, objective, None, actor, spec, sm, scale,
                    optimiser_settings(setup, data, seed), fit_seconds, files, summary, used)
 

@@ -128,11 +128,13 @@ def fit_bags(
     should_stop: Callable[[], bool] | None = None,
     read: Callable[[list[Path], Setup], Transitions] | None = None,
     restart: bool = False,
+    threads: int = 2,
 ) -> dict[str, Any]:
     """
     Read the bags (``read``, default :func:`~poem_ros.bags.read_transitions`).
 
-    Cap the threads and fit them into ``out``: what `poem fit` and the learner node run.
+    Cap torch at ``threads`` threads and fit them into ``out``: what `poem fit` and the learner
+    node run.
     """
     if Path(out).exists():  # refused before reading the bags (fit_run checks again, for races)
         raise RunError(f'run directory {out} exists already; choose another --out or remove it')
@@ -140,7 +142,7 @@ def fit_bags(
         from poem_ros.bags import read_transitions as read
     data = read(list(bags), setup)
     log(f'fitting {len(data)} transitions ({data.num_episodes} episodes) into {out}')
-    limit_threads()
+    limit_threads(threads)
     return fit_run(
         setup, data, out, seed, log, on_iteration, should_stop, [str(b) for b in bags], restart
     )

@@ -104,14 +104,12 @@ def test_joint_trajectory_commands_are_actions_in_joint_order(tmp_path) -> None:
 def test_partial_messages_merge_into_states_while_every_joint_is_fresh() -> None:
     spec = StateSpec(joints=ARM, fields=('position', 'velocity'), action_dim=3)
     merger = JointMerger(spec, max_age_ns=100)
-    assert merger.update(['shoulder', 'elbow'], [1.0, 2.0], [0.1, 0.2], [], 0)[2].startswith(
-        "joint(s) ['wrist']"
-    )
+    first = merger.update(['shoulder', 'elbow'], [1.0, 2.0], [0.1, 0.2], [], 0)[2]
+    assert first.startswith("joint(s) ['wrist'] absent: no message so far has a position")
     state, _, why = merger.update(['wrist', 'gripper'], [3.0, 9.0], [0.3, 9.0], [], 50)
     assert why == '' and state.tolist() == [1.0, 2.0, 3.0, 0.1, 0.2, 0.3]
-    assert merger.update(['wrist'], [3.5], [0.35], [], 200)[2].startswith(
-        "joint(s) ['shoulder', 'elbow']"
-    )
+    late = merger.update(['wrist'], [3.5], [0.35], [], 200)[2]
+    assert late.startswith("joint(s) ['shoulder', 'elbow'] without a position within")
     assert (
         merger.update(['gripper'], [1.0], [], [], 210)[2] == 'names none of the configured joints'
     )

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+import json
 import os
 from pathlib import Path
 import shutil
@@ -398,7 +399,7 @@ def test_compare_refuses_an_unknown_method_and_a_bad_config_for(
     one_error_line(
         poem(work, 'compare', '--data', grid_bag.name, '--methods', 'poem,sac', '--out', 'cmp'),
         'unknown method(s) sac',
-        'poem, nopg, semi, averager, td3bc, iql, cql, bc',
+        'poem, nopg, semi, averager, rollout, td3bc, iql, cql, bc',
     )
     one_error_line(
         poem(work, 'compare', '--data', grid_bag.name, '--config-for', 'nopg', '--out', 'cmp'),
@@ -440,7 +441,7 @@ def test_unknown_method_in_config_is_one_line(work: Path, grid_bag: Path) -> Non
         work,
         grid_bag.name,
         'run-method',
-        "'method' must be one of poem, nopg, semi, averager, td3bc",
+        "'method' must be one of poem, nopg, semi, averager, rollout, td3bc",
         extra=('--config', 'method.yaml'),
     )
 
@@ -477,3 +478,24 @@ def test_bench_refuses_no_policies(work: Path) -> None:
     one_error_line(
         poem(work, 'bench', '--policies', '0', '--json'), '--policies must be at least 1'
     )
+
+
+def test_bench_arms_refuses_an_unknown_arm_log_or_method(work: Path) -> None:
+    one_error_line(poem(work, 'bench', 'arms', '--arms', 'arm9'),
+                   '--arms takes a comma list of reacher, arm3, arm7', 'arm9')
+    one_error_line(poem(work, 'bench', 'arms', '--logs', 'teleop'), '--logs', 'teleop')
+    one_error_line(poem(work, 'bench', 'arms', '--methods', 'sac'), '--methods', 'sac')
+    one_error_line(poem(work, 'bench', 'arms', '--seeds', 'a'), '--seeds takes a comma list')
+
+
+def test_fit_refuses_zero_threads(work: Path, grid_bag: Path) -> None:
+    fit_fails(work, grid_bag.name, 'run-threads', '--threads must be at least 1',
+              extra=('--threads', '0'))
+
+
+def test_fit_iterations_are_a_d3rlpy_baselines_gradient_steps(work: Path, grid_bag: Path) -> None:
+    pytest.importorskip('d3rlpy')
+    ok(poem(work, 'fit', grid_bag.name, '--method', 'bc', '--iterations', '30', '--threads', '1',
+            '--out', 'run-bc-steps', '--quiet'))
+    summary = json.loads((work / 'run-bc-steps' / 'summary.json').read_text())
+    assert summary['iterations'] == 30

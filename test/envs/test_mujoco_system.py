@@ -184,3 +184,55 @@ def test_the_sim_runs_mujoco_episodes_that_end_when_the_pole_falls(idp) -> None:
     np.testing.assert_allclose(
         system.step(log.states, log.actions)[0], log.next_states, rtol=0, atol=1e-12
     )
+
+
+def _shipped(model: str, **system) -> dict:
+    """Return the overrides of a shipped arm with the quadratic task."""
+    return {'system': {'name': 'mujoco', 'task': 'quadratic', 'model': model, **system},
+            'initial_state': {'kind': 'data'}}
+
+
+def test_system_joints_select_the_state_and_the_reward() -> None:
+    over = _shipped('pusher_arm', frame_skip=5, dt=0.05,
+                    joints=['r_elbow_flex_joint', 'r_shoulder_pan_joint'],
+                    reward_target=[-1.0, 0.5, 0.0, 0.0])
+    system = make_system(load_setup(overrides=over))
+    assert system.joints == ('r_elbow_flex_joint', 'r_shoulder_pan_joint')
+    assert system.state_dim == 4 and system.action_dim == 7
+    nxt, r = system.step(np.zeros((1, 4)), np.zeros((1, 7)))
+    np.testing.assert_allclose(r, -((nxt[0, 0] + 1.0) ** 2) - (nxt[0, 1] - 0.5) ** 2
+                               - 0.1 * (nxt[0, 2:] ** 2).sum(), rtol=1e-12)
+    bad = _shipped('pusher_arm', frame_skip=5, dt=0.05, joints=['r_elbow_flex_joint', 'elbow'])
+    with pytest.raises(ConfigError, match=r"system.joints names \['elbow'\]"):
+        make_system(load_setup(overrides=bad))
+
+
+def test_a_shipped_model_is_named_without_a_path() -> None:
+    from poem_ros.envs.mujoco_system import shipped_models
+    assert {'reacher_arm', 'arm3_gravity', 'pusher_arm'} <= set(shipped_models())
+    with pytest.raises(ConfigError, match='nor a model the package ships'):
+        make_system(load_setup(overrides=_shipped('no_such_arm')))
+
+
+def test_the_expert_drives_to_the_reward_target_with_the_tasks_weights() -> None:
+    target = [0.3, -0.4, 0.2, 0.0, 0.0, 0.0]
+    cfg = load_setup(overrides={**_shipped('arm3_gravity', frame_skip=2, dt=0.02,
+                                           reward_target=target),
+                                'evaluate': {'gym_episodes': 4, 'gym_steps': 150}})
+    system = make_system(cfg)
+    expert = system.swing_up_policy()
+    out = system.rollouts(expert, system.starts(cfg, 4), 150)
+    zero = system.rollouts(lambda x: np.zeros((len(x), 3)), system.starts(cfg, 4), 150)
+    assert out['rewards'].sum(1).mean() > 10 * zero['rewards'].sum(1).mean()
+    x = system.starts(cfg, 1)
+    for _ in range(150):
+        x = system.step(x, expert(x))[0]
+    np.testing.assert_allclose(x[0, :3], target[:3], atol=0.02)  # held against gravity
+
+
+def test_an_unsolvable_riccati_equation_names_the_joints_no_actuator_moves() -> None:
+    reacher = Path(gym.__file__).parent / 'envs' / 'mujoco' / 'assets' / 'reacher.xml'
+    cfg = load_setup(overrides={**_shipped(str(reacher), frame_skip=2, dt=0.02),
+                                'behavior': {'kind': 'noisy-energy'}})
+    with pytest.raises(ConfigError, match=r"joints \['target_x', 'target_y'\] are moved by no"):
+        generate(cfg, episodes=1, steps=2, seed=0)

@@ -1,0 +1,237 @@
+"""
+The rollout method's :class:`~poem_ros.learn.objective.Problem`: robots with many joints.
+
+f̂ by the mixture's local linear experts (k_g by held-out one-step error, one global linear model
+among the candidates), r̂ a quadratic fitted to the logged rewards, the trust region's floor a low
+quantile of the logged inputs' own log-density, T the median logged episode length. The actor
+starts from a discounted LQR on the learned model (a linear actor takes its gain, an MLP is
+distilled from it on the logged states) and the one optimiser finishes it with the exact gradient
+through the rollout. Every choice is logged in one line and kept in summary.json.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from poem_ros.core.averager import distil
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.local_dynamics import Kinematics, LocalDynamics
+from poem_ros.core.poem import EnsembleObjective
+from poem_ros.core.rollout import (fit_quadratic_reward, LqrStart, model_inputs, model_lqr,
+                                   RolloutObjective)
+from poem_ros.envs.systems import make_system, System
+from poem_ros.errors import DataError
+from poem_ros.learn.averager import choose_dynamics
+from poem_ros.learn.objective import (check_dims, initial_states, Log, make_actor, no_log,
+                                      optimiser_settings, Problem, state_map_of, whole_data_use)
+from poem_ros.learn.seeds import Seeds
+from poem_ros.settings import Setup
+import torch
+from torch import nn
+
+__all__ = ['build_rollout_problem', 'J_HAT_GUARDED']
+
+J_HAT_GUARDED = (
+    'a pessimistic score, not a value: every model step outside the data pays a penalty that '
+    'grows with its distance from the logged (s, a)'
+)
+"""What the rollout method's Ĵ is, wherever it is shown."""
+
+
+def _horizon(setup: Setup, data: Transitions) -> tuple[int, str]:
+    """T by its rule (or rollout.horizon)."""
+    ro = setup.rollout
+    if ro.horizon != 'auto':
+        return int(ro.horizon), 'rollout.horizon'
+    lengths = np.unique(data.episodes, return_counts=True)[1]
+    median = int(np.median(lengths))
+    return min(max(median, 1), ro.max_horizon), (
+        f'median logged episode length {median}, at most rollout.max_horizon {ro.max_horizon}'
+    )
+
+
+def _kinematics(setup: Setup, system: System) -> tuple[Kinematics | None, str]:
+    """Return the kinematics where the state is (q, q̇) and rollout.kinematics allows, and why."""
+    fields = tuple(system.state_fields)
+    if setup.rollout.kinematics == 'off':
+        return None, 'off — rollout.kinematics off'
+    if fields[:2] != ('position', 'velocity'):
+        return None, f'off — the state is {list(fields)}, not positions then velocities'
+    n = len(system.joints)
+    return Kinematics(tuple(range(n)), tuple(range(n, 2 * n)), float(setup.system.dt)), (
+        f'on — positions move by the trapezoid of the velocities over dt {setup.system.dt:g}'
+    )
+
+
+def _support(
+    setup: Setup, dynamics: LocalDynamics, data: Transitions
+) -> tuple[float, dict[str, Any]]:
+    """Return the trust region's floor: rollout.support_quantile of the inputs' log-density."""
+    ro = setup.rollout
+    with torch.no_grad():
+        logp = dynamics.gmr.log_marginal(
+            model_inputs(dynamics, torch.as_tensor(data.states), torch.as_tensor(data.actions))
+        ).numpy()
+    floor = float(np.quantile(logp, ro.support_quantile))
+    return floor, {
+        'floor': floor,
+        'width': ro.support_width,
+        'why': f"{ro.support_quantile:g} quantile of the {len(logp)} logged inputs' log-density"
+               f' (median {float(np.median(logp)):.4g})',
+    }
+
+
+def _starting_actor(
+    setup: Setup,
+    actor: nn.Module,
+    objective: RolloutObjective,
+    data: Transitions,
+    seed: int,
+    log: Log,
+) -> dict[str, Any]:
+    """
+    Put the model's LQR into the actor (rollout.start lqr); what it was.
+
+    One LQR per rest state searched from each of the rollout.lqr_starts best logged transitions
+    (their positions at zero velocity, where the state has kinematics); the one of highest Ĵ is
+    kept.
+    """
+    if setup.rollout.start == 'zero':
+        log('rollout: the actor starts as configured — rollout.start zero')
+        return {'start': 'zero'}
+    rows = np.argsort(-data.rewards, kind='stable')[:setup.rollout.lqr_starts]
+    tried: list[tuple[float, LqrStart, str]] = []
+    refused: list[str] = []
+    initial = {k: v.clone() for k, v in actor.state_dict().items()}
+    for row in rows:
+        start = data.states[row].copy()
+        kin = objective.dynamics.kinematics
+        if kin is not None:
+            start[list(kin.velocities)] = 0.0
+        try:
+            lqr = model_lqr(objective, start, data.actions[row])
+        except DataError as exc:
+            refused.append(str(exc))
+            continue
+        actor.load_state_dict(initial)
+        how = _load_lqr(actor, lqr, data, setup, seed)
+        tried.append((objective.evaluate(actor), lqr, how))
+    if not tried:
+        actor.load_state_dict(initial)
+        log(f'rollout: the actor starts as configured — {refused[0]}')
+        return {'start': 'zero', 'why': refused[0]}
+    j, lqr, _ = max(tried, key=lambda t: t[0])
+    actor.load_state_dict(initial)
+    how = _load_lqr(actor, lqr, data, setup, seed)
+    log(f'rollout: the actor starts from an LQR on the learned model at a rest state, the best'
+        f" Ĵ of {len(tried)} ({', '.join(f'{t[0]:.4g}' for t in tried)}; model rest residual"
+        f' {lqr.residual:.3g}; {how})')
+    return {
+        'start': 'lqr',
+        'how': how,
+        'candidates_j_hat': [t[0] for t in tried],
+        'peak_state': lqr.state.tolist(),
+        'rest_action': lqr.action.tolist(),
+        'rest_residual': lqr.residual,
+        'gain': (-lqr.gain).reshape(-1).tolist(),
+        'offset': lqr.offset.tolist(),
+    }
+
+
+def _load_lqr(actor: nn.Module, lqr: LqrStart, data: Transitions, setup: Setup,
+              seed: int) -> str:
+    """Set a linear actor to u = −K s + b, or distil that policy into an MLP on logged states."""
+    gain = torch.as_tensor(-lqr.gain)
+    offset = torch.as_tensor(lqr.offset)
+    if getattr(actor, 'structure', None) == 'full':
+        with torch.no_grad():
+            actor.gain.copy_(gain)
+            if actor.offset is not None:
+                actor.offset.copy_(offset)
+        if actor.offset is None and np.abs(lqr.offset).max() > 1e-6:
+            return 'gain set; its offset dropped (policy.offset false)'
+        return 'gain set'
+    if getattr(actor, 'structure', None) == 'diagonal':
+        return 'kept: a diagonal gain cannot hold the LQR (policy.gain_structure full can)'
+    states = torch.as_tensor(data.states)
+    low = torch.as_tensor(make_system(setup).action_low)
+    high = torch.as_tensor(make_system(setup).action_high)
+    targets = torch.maximum(torch.minimum(states @ gain.T + offset, high), low)
+    steps = setup.averager.distil_steps
+    mse = distil(actor, states, targets, steps, setup.averager.distil_lr, Seeds(seed).actor())
+    return f'distilled into the MLP in {steps} steps (mse {mse:.4g})'
+
+
+def build_rollout_problem(
+    setup: Setup, data: Transitions, seed: int, log: Log = no_log
+) -> Problem:
+    """Policy search through guarded rollouts of the mixture's local linear dynamics."""
+    system = make_system(setup)
+    check_dims(system, data)
+    ro = setup.rollout
+    sm = state_map_of(setup)
+    s0 = initial_states(setup, data, seed)
+    if len(s0) > ro.starts:
+        rows = np.random.default_rng(Seeds(seed).initial_states()).choice(
+            len(s0), ro.starts, replace=False
+        )
+        s0 = s0[np.sort(rows)]
+    t0 = time.perf_counter()
+    dynamics, k_choice = choose_dynamics(
+        setup, data, seed, ro.components, ro.holdout_fraction, 'rollout', log
+    )
+    dynamics.kinematics, kin_why = _kinematics(setup, system)
+    log(f'rollout: kinematics {kin_why}')
+    reward, r2 = fit_quadratic_reward(dynamics, data, ro.reward_ridge, ro.reward_focus)
+    log(f'rollout: r̂ quadratic in (z(φ(s)), z(a), z(φ(s′))), R² {r2:.6f} on the logged rewards')
+    horizon, horizon_why = _horizon(setup, data)
+    log(f'rollout: T {horizon} — {horizon_why}')
+    floor, support = _support(setup, dynamics, data)
+    log(f"rollout: trust region below log p {floor:.4g} — {support['why']}")
+    penalty = float(data.rewards.max() - data.rewards.min())
+    member = RolloutObjective(dynamics, reward, torch.as_tensor(s0), setup.gamma, horizon,
+                              floor, ro.support_width, penalty)
+    actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
+    start = _starting_actor(setup, actor, member, data, seed, log)
+    fit_seconds = time.perf_counter() - t0
+    settings = replace(optimiser_settings(setup, data, seed),
+                       j_bounds=(-sys.float_info.max, sys.float_info.max))
+    chosen = {
+        'k_g': k_choice,
+        'kinematics': kin_why,
+        'reward_r2': r2,
+        'T': {'value': horizon, 'why': horizon_why},
+        'support': support,
+        'penalty': penalty,
+        'initialisation': start,
+        'start_j_hat': member.evaluate(actor),
+    }
+    summary = {
+        'components': dynamics.k,
+        'bic': {},
+        'ensemble': 1,
+        'integral': f'rollout (T {horizon})',
+        'mixture_converged': bool(dynamics.gmr.mixture.converged),
+        'em_iterations': len(dynamics.gmr.mixture.history),
+        'rollout': chosen,
+        'j_hat_is': J_HAT_GUARDED,
+    }
+    used = whole_data_use(setup, data, s0, 0)
+    files = {
+        'rollout.npz': {
+            **dynamics.gmr.mixture.to_numpy(),
+            'state_mean': dynamics.state_scale.mean.numpy(),
+            'state_std': dynamics.state_scale.std.numpy(),
+            'action_mean': dynamics.action_scale.mean.numpy(),
+            'action_std': dynamics.action_scale.std.numpy(),
+            'reward_scale': np.asarray([dynamics.reward_mean, dynamics.reward_std]),
+            'reward_coef': reward.coef.numpy(),
+            'support_floor': np.asarray([floor]),
+        }
+    }
+    return Problem(setup, system, s0, EnsembleObjective([member]), None, actor, spec, sm, scale,
+                   settings, fit_seconds, files, summary, used)

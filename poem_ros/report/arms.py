@@ -1,0 +1,165 @@
+"""
+The arm suite: robots with 2, 3 and 7 joints learned from random, demonstrated and mixed logs.
+
+Each arm is a shipped MuJoCo model with the quadratic task; its learning sections are those of
+config/robot.yaml, unchanged, and only ``system``, ``data``, ``behavior``, ``initial_state`` and
+``evaluate`` are the arm's. References on the same starts: zero action, the noise-free expert
+(the task's LQR on the true physics) and the best LQR of R × {1, 10, 100}.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+import json
+from pathlib import Path
+import resource
+import time
+from typing import Any
+
+import numpy as np
+from poem_ros.envs.generators import generate
+from poem_ros.envs.systems import make_system, zero_policy
+from poem_ros.errors import UsageError
+from poem_ros.learn.run import fit_run
+from poem_ros.report.evaluation import evaluate_run
+from poem_ros.settings import load_setup, packaged_config, Setup, setup_from_tree
+
+__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'references', 'bench_arms', 'arms_table']
+
+ARMS: dict[str, dict[str, Any]] = {
+    'reacher': {
+        'system': {'name': 'mujoco', 'task': 'quadratic', 'model': 'reacher_arm', 'frame_skip': 2,
+                   'dt': 0.02, 'episode_steps': 50, 'reward_target': [1.0, 0.5, 0.0, 0.0]},
+        'data': {'episodes': 40, 'steps': 50},
+        'evaluate': {'gym_episodes': 20, 'gym_steps': 50},
+    },
+    'arm3': {
+        'system': {'name': 'mujoco', 'task': 'quadratic', 'model': 'arm3_gravity',
+                   'frame_skip': 2, 'dt': 0.02, 'episode_steps': 100,
+                   'reward_target': [0.3, -0.4, 0.2, 0.0, 0.0, 0.0]},
+        'data': {'episodes': 40, 'steps': 100},
+        'evaluate': {'gym_episodes': 20, 'gym_steps': 100},
+    },
+    'arm7': {
+        'system': {'name': 'mujoco', 'task': 'quadratic', 'model': 'pusher_arm', 'frame_skip': 5,
+                   'dt': 0.05, 'episode_steps': 100,
+                   'reward_target': [0.3, 0.4, -0.3, -1.0, 0.3, -0.5, 0.3] + [0.0] * 7},
+        'data': {'episodes': 100, 'steps': 100},
+        'evaluate': {'gym_episodes': 20, 'gym_steps': 100},
+    },
+}
+"""The suite's arms: joints (2, 3, 7), state dims (4, 6, 14), each to an interior target."""
+
+DATA_KINDS = ('random', 'noisy-energy', 'mixed')
+"""Logs of each arm: uniform random commands, noisy demonstrations of the expert, half of each."""
+
+_BEHAVIOR = {'noise_std': 0.1, 'slip': 0.05}
+
+
+def arm_setup(arm: str, behavior: str, base: Setup | None = None) -> Setup:
+    """Return the learning sections of ``base`` (config/robot.yaml) with the arm's own sections."""
+    if arm not in ARMS:
+        raise UsageError(f"arm must be one of {', '.join(ARMS)}, got {arm!r}")
+    base = base or load_setup(packaged_config('robot.yaml'))
+    tree = base.to_tree()
+    tree['system'] = {}
+    tree.update({k: dict(v) for k, v in ARMS[arm].items()})
+    tree['behavior'] = {'kind': behavior, **_BEHAVIOR}
+    tree['initial_state'] = {'kind': 'data'}
+    return setup_from_tree(tree)
+
+
+def _score(setup: Setup, policy: Callable[[np.ndarray], np.ndarray]) -> float:
+    """Return the mean return of the arm's judged episodes under a numpy policy."""
+    system = make_system(setup)
+    return float(system.evaluate(setup, policy)[system.score(setup)])
+
+
+def references(setup: Setup) -> dict[str, float]:
+    """Zero action, the expert (the task's LQR) and the best LQR of R × {1, 10, 100}."""
+    from poem_ros.envs.mujoco_expert import task_lqr
+    system = make_system(setup)
+    lqr = {scale: _score(setup, task_lqr(system, scale)) for scale in (1.0, 10.0, 100.0)}
+    best = max(lqr, key=lqr.__getitem__)
+    return {
+        'zero': _score(setup, zero_policy(system)),
+        'expert': lqr[1.0],
+        'lqr': lqr[best],
+        'lqr_r_scale': best,
+    }
+
+
+def _fit_one(setup: Setup, data: Any, run: Path, seed: int) -> dict[str, Any]:
+    """Fit one run and judge it: return, fit seconds (CPU), peak memory."""
+    cpu0 = time.process_time()
+    summary = fit_run(setup, data, run, seed)
+    cpu = time.process_time() - cpu0
+    score = evaluate_run(run, setup)[make_system(setup).score(setup)]
+    return {'return': float(score), 'fit_cpu_s': cpu, 'peak_rss_mb': summary.get('peak_rss_mb'),
+            'k_g': summary.get('components')}
+
+
+def bench_arms(out: Path, arms: Sequence[str], kinds: Sequence[str], seeds: Sequence[int],
+               methods: Sequence[str], baseline_steps: int,
+               log: Callable[[str], None] = print,
+               overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """
+    Generate each arm's logs, fit every method at every seed, judge by MuJoCo rollouts.
+
+    Runs go under ``out/ARM-KIND/METHOD-sSEED``; the result is also ``out/arms.json``.
+    ``overrides`` (a partial config tree) go over every arm's setup (smaller sizes for a test).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for arm in arms:
+        for kind in kinds:
+            setup = arm_setup(arm, kind).override(overrides or {})
+            refs = references(setup)
+            log(f'{arm} {kind}: zero {refs["zero"]:.4g}, expert {refs["expert"]:.4g},'
+                f' LQR {refs["lqr"]:.4g} (R × {refs["lqr_r_scale"]:g})')
+            for seed in seeds:
+                data = generate(setup, seed=seed)
+                behaviour = float(
+                    np.mean(np.add.reduceat(data.rewards, np.flatnonzero(data.episode_starts)))
+                )
+                for method in methods:
+                    over = {'method': method}
+                    if method in ('td3bc', 'iql', 'cql', 'bc'):
+                        over['baselines'] = {'steps': baseline_steps}
+                    run = out / f'{arm}-{kind}' / f'{method}-s{seed}'
+                    cell = _fit_one(setup.override(over), data, run, seed)
+                    row = {'arm': arm, 'data': kind, 'method': method, 'seed': seed,
+                           'transitions': len(data), 'behaviour': behaviour, **refs, **cell,
+                           'cost_over_lqr': cell['return'] / refs['lqr']}
+                    rows.append(row)
+                    log(f"  {method} seed {seed}: {cell['return']:.4g}"
+                        f" ({row['cost_over_lqr']:.3g} × LQR), fit {cell['fit_cpu_s']:.1f} s CPU,"
+                        f" {cell['peak_rss_mb']:.0f} MiB")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    result = {'rows': rows, 'peak_rss_mb': peak}
+    (out / 'arms.json').write_text(json.dumps(result, indent=1))
+    return result
+
+
+def arms_table(result: dict[str, Any]) -> str:
+    """Return the suite as a markdown table: a row per arm, log and method, seeds side by side."""
+    cells: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for row in result['rows']:
+        cells.setdefault((row['arm'], row['data'], row['method']), []).append(row)
+    lines = [
+        '| arm | data | method | return per seed | × LQR (worst) | zero | behaviour | LQR |'
+        ' fit CPU s |',
+        '|---|---|---|---|---|---|---|---|---|',
+    ]
+    for (arm, kind, method), rows in cells.items():
+        rows = sorted(rows, key=lambda r: r['seed'])
+        first = rows[0]
+        returns = ' '.join(f"{r['return']:.4g}" for r in rows)
+        lines.append(
+            f'| {arm} | {kind} | {method} | {returns}'
+            f" | {max(r['cost_over_lqr'] for r in rows):.3g} | {first['zero']:.4g} |"
+            f" {np.mean([r['behaviour'] for r in rows]):.4g} | {first['lqr']:.4g} |"
+            f" {np.mean([r['fit_cpu_s'] for r in rows]):.0f} |"
+        )
+    return '\n'.join(lines)

@@ -1,0 +1,127 @@
+"""
+Policy search through model rollouts: the reward fit, the model's LQR, the objective.
+
+On a linear system with a quadratic reward, where one linear expert is the exact model: r̂ is
+exact, the model's LQR is the discounted LQR of the true system, the gradient of Ĵ through the
+rollout is the finite difference of Ĵ, and the support penalty acts only outside the data.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from poem_ros.core.dataset import Transitions
+from poem_ros.core.local_dynamics import fit_local_dynamics, Kinematics
+from poem_ros.core.mixture import EMSettings
+from poem_ros.core.policies import LinearActor
+from poem_ros.core.representation import StateMap
+from poem_ros.core.rollout import (fit_quadratic_reward, model_inputs, model_lqr, reward_weights,
+                                   RolloutObjective)
+import pytest
+from scipy.linalg import solve_discrete_are
+import torch
+
+A = np.array([[1.0, 0.1], [0.0, 0.95]])
+B = np.array([[0.005], [0.1]])
+Q = np.diag([1.0, 0.1])
+R = np.array([[0.01]])
+GAMMA = 0.95
+
+
+def _linear_data(n: int = 3000, seed: int = 0) -> Transitions:
+    """Random states and actions of x′ = Ax + Bu, r = −(x′ᵀQx′ + uᵀRu)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 2))
+    u = rng.uniform(-1, 1, (n, 1))
+    nxt = x @ A.T + u @ B.T
+    r = -np.einsum('ni,ij,nj->n', nxt, Q, nxt) - np.einsum('ni,ij,nj->n', u, R, u)
+    return Transitions(x, u, r, nxt, np.zeros(n, bool), np.zeros(n, bool), np.arange(n) // 10)
+
+
+def _objective(data: Transitions, horizon: int = 30) -> RolloutObjective:
+    """One linear expert (exact here), the quadratic reward, 16 starts."""
+    sm = StateMap(2, ())
+    em = EMSettings(None, 1e-9, 1e-6, 50, 1, 0)
+    dyn = fit_local_dynamics(data, sm, 1, np.array([-1.0]), np.array([1.0]), em)
+    reward, _ = fit_quadratic_reward(dyn, data, 1e-10)
+    s0 = torch.as_tensor(np.random.default_rng(1).uniform(-0.5, 0.5, (16, 2)))
+    with torch.no_grad():
+        logp = dyn.gmr.log_marginal(
+            model_inputs(dyn, torch.as_tensor(data.states), torch.as_tensor(data.actions))
+        )
+    floor = float(np.quantile(logp.numpy(), 0.01))
+    return RolloutObjective(dyn, reward, s0, GAMMA, horizon, floor, 1.0,
+                            float(np.ptp(data.rewards)))
+
+
+@pytest.fixture(scope='module')
+def linear() -> tuple[Transitions, RolloutObjective]:
+    data = _linear_data()
+    return data, _objective(data)
+
+
+def test_the_quadratic_reward_is_exact_for_a_quadratic_reward(linear) -> None:
+    data, obj = linear
+    with torch.no_grad():
+        pred = obj.reward(torch.as_tensor(data.states[:50]), torch.as_tensor(data.actions[:50]),
+                          torch.as_tensor(data.next_states[:50]))
+    np.testing.assert_allclose(pred.numpy(), data.rewards[:50], atol=1e-7)
+    assert fit_quadratic_reward(obj.dynamics, data, 1e-10, focus=3.0)[1] > 1 - 1e-9
+
+
+def test_reward_weights_favour_the_best_rewards() -> None:
+    w = reward_weights(np.array([-3.0, -1.0, -2.0]), 2.0)
+    assert w[1] == 1.0 and w[1] > w[2] > w[0]
+    np.testing.assert_array_equal(reward_weights(np.array([-3.0, -1.0]), 0.0), [1.0, 1.0])
+
+
+def test_the_models_lqr_is_the_discounted_lqr_of_the_true_system(linear) -> None:
+    data, obj = linear
+    lqr = model_lqr(obj, data.states[0] * 0.1, data.actions[0])
+    # the reward of the state reached: cost (Ax + Bu)ᵀQ(Ax + Bu) + uᵀRu, an LQR with a cross term
+    q, r, s = A.T @ Q @ A, R + B.T @ Q @ B, A.T @ Q @ B
+    root = np.sqrt(GAMMA)
+    p = solve_discrete_are(root * A, root * B, q, r, s=s)
+    gain = np.linalg.solve(r + GAMMA * B.T @ p @ B, GAMMA * B.T @ p @ A + s.T)
+    np.testing.assert_allclose(lqr.gain, gain, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(lqr.offset, 0.0, atol=1e-5)
+    assert lqr.residual < 1e-3
+
+
+def test_the_gradient_through_the_rollout_is_the_finite_difference(linear) -> None:
+    _, obj = linear
+    actor = LinearActor(2, 1, 'full', torch.tensor([[-1.0, -0.5]]), None, offset=True)
+    actor.zero_grad()
+    j = obj.backward(actor)
+    grad = actor.gain.grad.clone()
+    eps = 1e-6
+    for i in range(2):
+        with torch.no_grad():
+            actor.gain[0, i] += eps
+        up = obj.evaluate(actor)
+        with torch.no_grad():
+            actor.gain[0, i] -= 2 * eps
+        down = obj.evaluate(actor)
+        with torch.no_grad():
+            actor.gain[0, i] += eps
+        assert (up - down) / (2 * eps) == pytest.approx(float(grad[0, i]), rel=1e-5, abs=1e-8)
+    assert j == pytest.approx(obj.evaluate(actor))
+
+
+def test_the_support_penalty_acts_outside_the_data_only(linear) -> None:
+    _, obj = linear
+    inside = obj.unsupported(torch.zeros(1, 2, dtype=torch.float64),
+                             torch.zeros(1, 1, dtype=torch.float64))
+    outside = obj.unsupported(torch.full((1, 2), 4.0, dtype=torch.float64),
+                              torch.zeros(1, 1, dtype=torch.float64))
+    assert float(inside) < 0.05 and float(outside) > 10.0
+    held = LinearActor(2, 1, 'full', torch.zeros(1, 2), None)
+    ret, paid = obj.returns(held)
+    assert float(paid.mean()) < 0.5 * float(-ret.mean())
+
+
+def test_kinematics_move_positions_by_the_trapezoid_of_the_velocities() -> None:
+    kin = Kinematics((0, 1), (2, 3), 0.1)
+    states = torch.tensor([[1.0, 2.0, 1.0, -2.0]], dtype=torch.float64)
+    predicted = torch.tensor([[9.0, 9.0, 3.0, 0.0]], dtype=torch.float64)
+    out = kin.integrate(states, predicted)
+    np.testing.assert_allclose(out.numpy(), [[1.2, 1.9, 3.0, 0.0]])

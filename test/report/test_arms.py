@@ -1,0 +1,47 @@
+"""The arm suite: each arm's setup, its references and a bench row at a small size."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from poem_ros.envs.systems import make_system
+from poem_ros.report.arms import arm_setup, ARMS, arms_table, bench_arms, DATA_KINDS, references
+from poem_ros.settings import load_setup, packaged_config
+import pytest
+
+pytest.importorskip('mujoco')
+
+
+@pytest.mark.parametrize('arm, joints', [('reacher', 2), ('arm3', 3), ('arm7', 7)])
+def test_each_arm_keeps_robot_yamls_learning_sections(arm: str, joints: int) -> None:
+    base = load_setup(packaged_config('robot.yaml'))
+    setup = arm_setup(arm, 'noisy-energy')
+    system = make_system(setup)
+    assert len(system.joints) == joints and system.state_dim == 2 * joints
+    for section in ('method', 'gamma', 'mixture', 'rollout', 'policy', 'optimizer'):
+        assert getattr(setup, section) == getattr(base, section), section
+    assert setup.behavior.kind == 'noisy-energy' and setup.initial_state.kind == 'data'
+
+
+def test_the_references_order_zero_below_the_lqr() -> None:
+    setup = arm_setup('arm7', 'random').override({'evaluate': {'gym_episodes': 3}})
+    refs = references(setup)
+    assert refs['zero'] < 5 * refs['lqr'] < 0
+    assert refs['lqr'] >= refs['expert'] and refs['lqr_r_scale'] in (1.0, 10.0, 100.0)
+
+
+def test_a_bench_row_is_judged_against_its_references(tmp_path: Path) -> None:
+    small = {'data': {'episodes': 10}, 'evaluate': {'gym_episodes': 3},
+             'rollout': {'components': [1], 'lqr_starts': 1}, 'optimizer': {'iterations': 2}}
+    lines: list[str] = []
+    result = bench_arms(tmp_path, ['reacher'], ['noisy-energy'], [0], ['rollout'], 1000,
+                        lines.append, small)
+    (row,) = result['rows']
+    assert row['return'] / row['lqr'] == pytest.approx(row['cost_over_lqr'])
+    assert row['return'] > row['zero'] and row['transitions'] == 10 * 50
+    assert (tmp_path / 'reacher-noisy-energy' / 'rollout-s0' / 'actor.pt2').is_file()
+    assert json.loads((tmp_path / 'arms.json').read_text())['rows'][0]['seed'] == 0
+    table = arms_table(result)
+    assert table.splitlines()[2].startswith('| reacher | noisy-energy | rollout |')
+    assert set(ARMS) == {'reacher', 'arm3', 'arm7'} and 'mixed' in DATA_KINDS
