@@ -850,8 +850,9 @@ class PolicyServerSettings:
     )
     max_saturated: float = setting(
         0.95,
-        'refuse an actor at its torque limit on more than this fraction of a grid '
-        'over the state box (learned pendulum actors: 0.73 ... 0.79)',
+        'refuse an actor at its torque limit on more than this fraction of its commands'
+        ' (each actuator at each state of a grid over the state box; learned pendulum actors:'
+        ' 0.73 ... 0.79)',
         minimum=0.0,
         maximum=1.0,
     )

@@ -5,7 +5,7 @@ Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_co
 computed by a run's actor (rebuilt from its weights-only ``actor.state.pt``), clamped to the torque
 limits and never NaN (a non-finite output becomes zero effort, with a warning). An actor is served
 only once it answers finite actions within the limits on a grid over the state box, and is not at a
-limit on more than ``policy_server.max_saturated`` of it. A path announced on
+limit on more than ``policy_server.max_saturated`` of its commands there. A path announced on
 ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and checked in a background
 thread and swapped in between two states, so no step is dropped; a path outside
 ``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, every actor
@@ -126,7 +126,7 @@ def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.nda
     Return ``module`` if it passes the load gate on ``states``; ``p`` names it if not.
 
     The actor must answer shape (n, da), finite, within the action limits, and be at a limit on no
-    more than ``max_saturated`` of the states.
+    more than ``max_saturated`` of its commands (each actuator at each state).
     """
     try:
         with torch.no_grad():
@@ -152,11 +152,12 @@ def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.nda
                 f' of {n} probe states'
             )
         margin = 0.0005 * (high - low)
-        at_limit = ((out >= high - margin) | (out <= low + margin)).any(axis=1).mean()
+        at_limit = ((out >= high - margin) | (out <= low + margin)).mean()
         if at_limit > max_saturated:
             raise ActorError(
-                f'actor {p} is at its action limit on {at_limit:.0%} of {n} probe states (more'
-                f' than policy_server.max_saturated {max_saturated:.0%})'
+                f'actor {p} is at its action limit on {at_limit:.0%} of its commands (each'
+                f' actuator at {n} probe states; more than policy_server.max_saturated'
+                f' {max_saturated:.0%})'
             )
     return module
 

@@ -154,3 +154,22 @@ def test_a_mujoco_task_end_to_end_over_topics_equals_its_offline_evaluation(tmp_
     assert (
         data.states.shape[1] == 6 and data.num_episodes == 4 and result['transitions'] == len(data)
     )
+
+
+def test_the_7_joint_arm_learned_over_topics_serves_what_it_scores_offline(tmp_path):
+    """Config/robot.yaml's learning sections on the 7-joint arm, through every node."""
+    from poem_ros.report.arms import arm_setup
+
+    cfg = arm_setup('arm7', 'random').override({
+        'rollout': {'components': [1], 'lqr_starts': 1},
+        'optimizer': {'iterations': 2},
+        'evaluate': {'gym_episodes': 2, 'gym_steps': 30},
+    })
+    result = run_demo(cfg, tmp_path / 'demo', 'random', 12, 30, seed=0, timeout=600.0,
+                      log=lambda _: None)
+    assert result['exit_status'] == {'recorder': 0, 'policy_server': 0, 'learner': 0}
+    np.testing.assert_allclose(
+        result['closed_loop']['returns'], result['offline']['returns'], rtol=0, atol=1e-6
+    )
+    data = read_transitions(result['collected_bags'], cfg)
+    assert data.states.shape[1] == 14 and data.actions.shape[1] == 7 and len(data) == 12 * 30

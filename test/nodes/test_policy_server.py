@@ -567,3 +567,22 @@ def test_a_destroyed_server_leaves_the_graph(ros_context, executor, rig, actor_f
         and rig.node.count_services('/policy_server/change_state') == 0,
         timeout=10.0,
     )
+
+
+class _OneJointPinned(torch.nn.Module):
+    """First actuator always at its upper limit, the second at rest."""
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return torch.stack([torch.ones_like(s[:, 0]), torch.zeros_like(s[:, 0])], dim=1)
+
+
+def test_saturation_is_counted_per_command_not_per_state(tmp_path) -> None:
+    from poem_ros.envs.systems import make_system
+    from poem_ros.nodes.policy_server import ActorError, check_actor, probe_states
+    from poem_ros.settings import packaged_config
+    cfg = load_setup(packaged_config('robot.yaml'))
+    system = make_system(cfg)
+    probes = probe_states(*system.state_box(cfg))
+    assert check_actor(_OneJointPinned(), tmp_path / 'half', system, probes, 0.95) is not None
+    with pytest.raises(ActorError, match='at its action limit on 50% of its commands'):
+        check_actor(_OneJointPinned(), tmp_path / 'half', system, probes, 0.4)
