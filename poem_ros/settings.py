@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field, fields
+import inspect
 import logging
 import math
 from pathlib import Path
@@ -1441,7 +1442,8 @@ def annotated_yaml(setup: Setup) -> str:
         for f in fields(obj):
             value = getattr(obj, f.name)
             if dataclasses.is_dataclass(value):
-                lines.append(f'{pad}{f.name}:  # {type(value).__doc__.splitlines()[0]}')
+                summary = inspect.getdoc(type(value)).splitlines()[0]
+                lines.append(f'{pad}{f.name}:  # {summary}')
                 walk(value, f'{prefix}{f.name}.', indent + 2)
                 continue
             text = (

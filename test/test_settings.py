@@ -140,3 +140,10 @@ def test_every_key_has_a_description_and_lists_have_tuples() -> None:
     described = key_descriptions()
     assert 'guard.ensemble' in described and described['guard.ensemble'][1] == '≥ 1'
     assert isinstance(Setup().mixture.components, tuple)
+
+
+def test_every_section_of_the_annotated_config_says_what_it_is() -> None:
+    from poem_ros.settings import annotated_yaml
+    empty = [line for line in annotated_yaml(load_setup(None)).splitlines()
+             if line.rstrip().endswith(':  #')]
+    assert not empty, empty
