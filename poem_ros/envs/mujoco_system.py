@@ -113,8 +113,8 @@ def _selected(setup: Setup, model: Any, scalar: list[int], path: Path) -> list[i
     unknown = [n for n in wanted if n not in by_name]
     if unknown:
         raise ConfigError(
-            f'system.joints names {unknown}, which {path} does not have (its joints:'
-            f' {list(by_name)})'
+            f'system.joints names {unknown}, which {path} does not have as slide or hinge joints'
+            f' (those it has: {list(by_name)})'
         )
     if len(set(wanted)) != len(wanted):
         raise ConfigError(f'system.joints names a joint twice: {list(wanted)}')
@@ -127,10 +127,10 @@ def mujoco_params(setup: Setup) -> MujocoParams:
     path = _model_path(setup)
     model = _load(path)
     scalar = [j for j in range(model.njnt) if int(model.jnt_type[j]) in _SCALAR_JOINTS]
-    if len(scalar) != model.njnt:
+    if len(scalar) != model.njnt and not setup.system.joints:
         raise ConfigError(
             f'system.model {path} has ball or free joints; the state holds slide and hinge joints'
-            ' only'
+            ' only (name them in system.joints to leave the others out)'
         )
     if model.nu < 1:
         raise ConfigError(f'system.model {path} has no actuator to command')

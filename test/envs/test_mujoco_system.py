@@ -203,7 +203,7 @@ def test_system_joints_select_the_state_and_the_reward() -> None:
     np.testing.assert_allclose(r, -((nxt[0, 0] + 1.0) ** 2) - (nxt[0, 1] - 0.5) ** 2
                                - 0.1 * (nxt[0, 2:] ** 2).sum(), rtol=1e-12)
     bad = _shipped('pusher_arm', frame_skip=5, dt=0.05, joints=['r_elbow_flex_joint', 'elbow'])
-    with pytest.raises(ConfigError, match=r"system.joints names \['elbow'\]"):
+    with pytest.raises(ConfigError, match=r"system.joints names \['elbow'\], which"):
         make_system(load_setup(overrides=bad))
 
 
@@ -236,3 +236,19 @@ def test_an_unsolvable_riccati_equation_names_the_joints_no_actuator_moves() -> 
                                 'behavior': {'kind': 'noisy-energy'}})
     with pytest.raises(ConfigError, match=r"joints \['target_x', 'target_y'\] are moved by no"):
         generate(cfg, episodes=1, steps=2, seed=0)
+
+
+def test_a_free_body_is_left_out_by_naming_the_joints(tmp_path: Path) -> None:
+    model = tmp_path / 'arm_ball.xml'
+    model.write_text(ARM_XML.replace(
+        '  </worldbody>',
+        '    <body name="ball" pos="2 0 1"><freejoint/><geom type="sphere" size="0.1"/></body>\n'
+        '  </worldbody>'))
+    over = {'system': {'name': 'mujoco', 'task': 'quadratic', 'model': str(model),
+                       'frame_skip': 2, 'dt': 0.02}, 'initial_state': {'kind': 'data'}}
+    with pytest.raises(ConfigError, match='name them in system.joints'):
+        make_system(load_setup(overrides=over))
+    over['system']['joints'] = ['elbow', 'shoulder']
+    system = make_system(load_setup(overrides=over))
+    assert system.joints == ('elbow', 'shoulder') and system.state_dim == 4
+    assert np.isfinite(system.step(np.zeros((1, 4)), np.ones((1, 2)))[0]).all()
