@@ -16,13 +16,13 @@ from typing import Any, TYPE_CHECKING
 import numpy as np
 from poem_ros.envs.pendulum import Policy
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import RunNotFoundError
+from poem_ros.errors import ConfigError, PoemError, RunNotFoundError
 import torch
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run']
+__all__ = ['RunNotFoundError', 'load_actor', 'numpy_policy', 'evaluate_run', 'check_same_system']
 
 
 def load_actor(run: Path) -> torch.nn.Module:
@@ -49,12 +49,55 @@ def numpy_policy(module: torch.nn.Module) -> Policy:
     return policy
 
 
+def _identity(setup: Setup) -> dict[str, Any]:
+    """Return what makes two configs one system: its name, its model and task, its dimensions."""
+    system = make_system(setup)
+    out: dict[str, Any] = {'name': setup.system.name, 'state_dim': system.state_dim,
+                           'action_dim': system.action_dim, 'joints': list(system.joints)}
+    if setup.system.name == 'mujoco':
+        out.update(model=str(getattr(system, 'params').path), task=setup.system.task)
+    return out
+
+
+def check_same_system(run: Path, setup: Setup) -> None:
+    """
+    Refuse to judge a run on another system than the one its config.yaml says it learned.
+
+    Another system's score of an actor is meaningless (or a shape error); the other keys (how
+    many episodes, how long) may differ.
+    """
+    from poem_ros.settings import load_setup
+    own_path = Path(run) / 'config.yaml'
+    if not own_path.is_file():
+        return
+    try:
+        own = _identity(load_setup(own_path))
+    except PoemError:  # its model file is not where the run was fitted: nothing to compare
+        return
+    given = _identity(setup)
+    differ = [k for k in own if own[k] != given.get(k)]
+    if differ:
+        raise ConfigError(
+            f'{run} learned on {_describe(own)}; this config describes {_describe(given)}'
+            f" (its {', '.join(differ)} differ): judge a run on its own system (leave --config"
+            ' out to use RUN/config.yaml)'
+        )
+
+
+def _describe(identity: dict[str, Any]) -> str:
+    """Return a system's identity in a few words."""
+    model = f" {Path(identity['model']).name}" if identity.get('model') else ''
+    return (f"{identity['name']}{model} ({identity['state_dim']} state entries,"
+            f" {identity['action_dim']} actions)")
+
+
 def evaluate_run(run: Path, setup: Setup) -> dict[str, Any]:
     """
     Evaluate a finished run's exported actor by the system's truth.
 
-    With the model's own Ĵ beside it.
+    With the model's own Ĵ beside it; a config of another system than the run's is refused.
     """
+    check_same_system(run, setup)
     system = make_system(setup)
     out = system.evaluate(setup, numpy_policy(load_actor(run)))
     summary = json.loads((Path(run) / 'summary.json').read_text())

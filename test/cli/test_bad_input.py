@@ -499,3 +499,12 @@ def test_fit_iterations_are_a_d3rlpy_baselines_gradient_steps(work: Path, grid_b
             '--out', 'run-bc-steps', '--quiet'))
     summary = json.loads((work / 'run-bc-steps' / 'summary.json').read_text())
     assert summary['iterations'] == 30
+
+
+def test_a_run_is_judged_on_its_own_system_only(work: Path, slow: dict[str, Future]) -> None:
+    for result in slow['singular'].result():
+        ok(result)
+    one_error_line(poem(work, 'evaluate', 'singular-run', '--config', 'tiny.yaml', '--json'),
+                   'singular-run learned on lqr (2 state entries, 2 actions)',
+                   'this config describes pendulum (2 state entries, 1 actions)',
+                   'judge a run on its own system')
