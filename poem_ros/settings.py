@@ -406,7 +406,7 @@ class NopgSettings:
 @dataclass(frozen=True)
 class AveragerSettings:
     """
-    Averager POEM (method averager, POEM.md §11).
+    Averager POEM (method averager, docs/method.md §11).
 
     Every 'auto' is a rule from the data, printed by poem fit.
     """

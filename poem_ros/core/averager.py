@@ -1,5 +1,5 @@
 """
-Averager POEM (POEM.md §11).
+Averager POEM (docs/method.md §11).
 
 A value basis on logged-state centres with an absorbing unknown state.
 
@@ -141,8 +141,8 @@ def choose_steps(spacing: float, reach: float, max_steps: int, spacings: float =
     H: ⌈spacings × centre spacing / action reach⌉ in 1 … max_steps.
 
     So the extreme actions of one backup land ``spacings`` centres apart (with less, every action
-    averages onto the same centres and the policy sticks: POEM.md §11 failure 2; and every backup
-    adds the averager's interpolation error once more).
+    averages onto the same centres and the policy sticks: docs/method.md §11, failure modes; and
+    every backup adds the averager's interpolation error once more).
     """
     if reach <= 0:
         return max_steps

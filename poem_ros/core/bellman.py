@@ -1,4 +1,4 @@
-"""The closed-form Bellman solve of POEM.md §6: v* = Λ⁻¹r and µ = Λ⁻ᵀε0 for Λ = I − γP."""
+"""The closed-form Bellman solve of docs/method.md §6: v* = Λ⁻¹r and µ = Λ⁻ᵀε0 for Λ = I − γP."""
 
 from __future__ import annotations
 

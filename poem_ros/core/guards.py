@@ -1,5 +1,5 @@
 """
-Guards that keep the optimiser where the data is (POEM.md §9): a low-density penalty.
+Guards that keep the optimiser where the data is (docs/method.md §9): a low-density penalty.
 
 The mixture is trustworthy only near the logged (s, a); the penalty is the mean softplus of how
 far log p(s, π(s)) falls below a floor — the given quantile of the data's own log-density — over

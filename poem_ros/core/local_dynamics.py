@@ -1,7 +1,7 @@
 """
 Dynamics and reward from a full-covariance mixture by GMR's local linear experts.
 
-POEM.md §5 e, §11.
+docs/method.md §5 e, §11.
 
 One joint mixture over (φ(s), a, r, φ(s′)), standardised, with full covariances: inside a component
 s′ depends linearly on (s, a), so ∂s′/∂a survives (the block constraint drops it). f̂(s, a) = Σ_i

@@ -1,5 +1,5 @@
 """
-Constrained Gaussian mixture over the joint transition vector, fitted by EM (POEM.md §3).
+Constrained Gaussian mixture over the joint transition vector, fitted by EM (docs/method.md §3).
 
 Block-diagonal covariances keep s' independent of (s, a, r, q) inside a component; the
 constrained M-step is the full weighted covariance with the cross block zeroed, which is the

@@ -1,5 +1,5 @@
 """
-Closed-form value, objective Ĵ and its exact gradient (POEM.md §6–7, §5e, §9).
+Closed-form value, objective Ĵ and its exact gradient (docs/method.md §6–7, §5e, §9).
 
 P-based integrals: Λ = I − γP, v* = Λ⁻¹r, µ = Λ⁻ᵀε0, Ĵ = ε0ᵀv*, and ∇Ĵ is the gradient of the
 surrogate L(θ) = (ε0(θ) + γ µᵀP(θ)) v* with v*, µ held fixed — eq. (4.11) without differentiating
@@ -123,7 +123,7 @@ class EnsembleObjective:
     """
     Pessimistic Ĵ over several models, mean − β · standard deviation, minus a density penalty.
 
-    POEM.md §9.
+    docs/method.md §9.
     """
 
     members: list[Any]

@@ -1,5 +1,5 @@
 """
-Gaussian mixture regression: the feature vector ε(x) and the χ vectors of POEM.md §4.
+Gaussian mixture regression: the feature vector ε(x) and the χ vectors of docs/method.md §4.
 
 ε(x) = [resp_1 … resp_k, resp_1 (x−µ_1)ᵀΣ_1⁻¹, …, resp_k (x−µ_k)ᵀΣ_k⁻¹], so E[y | x] = ε(x)ᵀ χ_y
 with χ_y = [µ_1^y … µ_k^y, Σ_1^{x,y} … Σ_k^{x,y}]. Responsibilities are computed in log space.

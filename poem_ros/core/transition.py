@@ -1,5 +1,5 @@
 """
-The transition integrals of POEM.md §5: E[ε_θ(s′)] under each component's next-state law.
+The transition integrals of docs/method.md §5: E[ε_θ(s′)] under each component's next-state law.
 
 Rules (all behind :func:`make_integral`):
 - ``mc``: Monte Carlo, Np fresh draws per component each call (the thesis);

@@ -1,5 +1,5 @@
 """
-Averager POEM's :class:`~poem_ros.learn.objective.Problem` (POEM.md §11).
+Averager POEM's :class:`~poem_ros.learn.objective.Problem` (docs/method.md §11).
 
 Every choice a rule from the data.
 
@@ -42,7 +42,7 @@ J_HAT_PESSIMISTIC = (
     'a pessimistic score, not a value: states far from every logged state count as the unknown '
     'state, which pays the worst logged reward forever'
 )
-"""What averager POEM's Ĵ is, wherever it is shown (POEM.md §11, failure 4)."""
+"""What averager POEM's Ĵ is, wherever it is shown (docs/method.md §11: a pessimistic score)."""
 
 
 def _choice_split(
@@ -290,7 +290,7 @@ def build_averager_problem(
     setup: Setup, data: Transitions, seed: int, log: Log = no_log
 ) -> Problem:
     """
-    Averager POEM (POEM.md §11).
+    Averager POEM (docs/method.md §11).
 
     f̂ by local linear experts, a k-means centre basis with the unknown state, H steps a backup;
     the actor starts from value iteration at the centres distilled by regression.

@@ -317,7 +317,7 @@ register(
     ModelEstimator(
         'averager',
         'averager POEM: local linear dynamics, a state-centre value basis with the '
-        'unknown state, value iteration then the exact gradient (POEM.md §11)',
+        'unknown state, value iteration then the exact gradient (docs/method.md §11)',
         build_averager_problem,
         pessimistic=True,
     )

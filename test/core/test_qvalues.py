@@ -1,4 +1,4 @@
-"""The q column (POEM.md §2): Monte-Carlo returns-to-go and fitted evaluation."""
+"""The q column (docs/method.md §2): Monte-Carlo returns-to-go and fitted evaluation."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """
-GMR (POEM.md §4) against textbook formulas.
+GMR (docs/method.md §4) against textbook formulas.
 
 Conditional means, features, responsibilities and linear experts.
 """

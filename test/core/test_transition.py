@@ -1,4 +1,4 @@
-"""Transition integrals (POEM.md §5): quadrature exactness, the block form of P and its rules."""
+"""Transition integrals (docs/method.md §5): quadrature exactness, the block form of P."""
 
 from __future__ import annotations
 
