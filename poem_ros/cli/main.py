@@ -1090,18 +1090,11 @@ def _bench_scaling(a: argparse.Namespace) -> int:
 
 def _bench_arms(a: argparse.Namespace) -> int:
     """Run the arm suite and print its table (arms.json under --out, default arms-bench)."""
-    from poem_ros.report.arms import ARMS, arms_table, bench_arms, DATA_KINDS
-    arms = [x.strip() for x in a.arms.split(',') if x.strip()]
-    logs = [x.strip() for x in a.logs.split(',') if x.strip()]
-    methods = [x.strip() for x in (a.methods or 'rollout').split(',') if x.strip()]
+    from poem_ros.report.arms import arms_table, bench_arms, check_choices
+    arms, logs, methods = ([x.strip() for x in text.split(',') if x.strip()]
+                           for text in (a.arms, a.logs, a.methods or 'rollout'))
+    check_choices(arms, logs, methods)
     seeds = _integers(a.seeds, ',')
-    for name, given, valid in (('--arms', arms, ARMS), ('--logs', logs, DATA_KINDS),
-                               ('--methods', methods, METHODS)):
-        bad = [x for x in given if x not in valid]
-        if bad or not given:
-            raise UsageError(
-                f"{name} takes a comma list of {', '.join(valid)}, got {bad or given}"
-            )
     if not seeds:
         raise UsageError(f'--seeds takes a comma list of integers, got {a.seeds!r}')
     out = a.out or Path('arms-bench')

@@ -11,6 +11,7 @@ through the rollout. Every choice is logged in one line and kept in summary.json
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 import sys
 import time
@@ -104,12 +105,12 @@ def _starting_actor(
         log('rollout: the actor starts as configured — rollout.start zero')
         return {'start': 'zero'}
     rows = np.argsort(-data.rewards, kind='stable')[:setup.rollout.lqr_starts]
-    tried: list[tuple[float, LqrStart, str]] = []
+    tried: list[tuple[float, LqrStart, str, dict[str, torch.Tensor]]] = []
     refused: list[str] = []
-    initial = {k: v.clone() for k, v in actor.state_dict().items()}
+    initial = copy.deepcopy(actor.state_dict())
+    kin = objective.dynamics.kinematics
     for row in rows:
         start = data.states[row].copy()
-        kin = objective.dynamics.kinematics
         if kin is not None:
             start[list(kin.velocities)] = 0.0
         try:
@@ -119,14 +120,13 @@ def _starting_actor(
             continue
         actor.load_state_dict(initial)
         how = _load_lqr(actor, lqr, data, setup, seed)
-        tried.append((objective.evaluate(actor), lqr, how))
+        tried.append((objective.evaluate(actor), lqr, how, copy.deepcopy(actor.state_dict())))
     if not tried:
         actor.load_state_dict(initial)
         log(f'rollout: the actor starts as configured — {refused[0]}')
         return {'start': 'zero', 'why': refused[0]}
-    j, lqr, _ = max(tried, key=lambda t: t[0])
-    actor.load_state_dict(initial)
-    how = _load_lqr(actor, lqr, data, setup, seed)
+    _, lqr, how, weights = max(tried, key=lambda t: t[0])
+    actor.load_state_dict(weights)
     log(f'rollout: the actor starts from an LQR on the learned model at a rest state, the best'
         f" Ĵ of {len(tried)} ({', '.join(f'{t[0]:.4g}' for t in tried)}; model rest residual"
         f' {lqr.residual:.3g}; {how})')
@@ -157,10 +157,11 @@ def _load_lqr(actor: nn.Module, lqr: LqrStart, data: Transitions, setup: Setup,
         return 'gain set'
     if getattr(actor, 'structure', None) == 'diagonal':
         return 'kept: a diagonal gain cannot hold the LQR (policy.gain_structure full can)'
+    system = make_system(setup)
     states = torch.as_tensor(data.states)
-    low = torch.as_tensor(make_system(setup).action_low)
-    high = torch.as_tensor(make_system(setup).action_high)
-    targets = torch.maximum(torch.minimum(states @ gain.T + offset, high), low)
+    targets = states @ gain.T + offset
+    targets = torch.maximum(torch.minimum(targets, torch.as_tensor(system.action_high)),
+                            torch.as_tensor(system.action_low))
     steps = setup.averager.distil_steps
     mse = distil(actor, states, targets, steps, setup.averager.distil_lr, Seeds(seed).actor())
     return f'distilled into the MLP in {steps} steps (mse {mse:.4g})'

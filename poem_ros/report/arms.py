@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 from poem_ros.envs.generators import generate
-from poem_ros.envs.systems import make_system, zero_policy
+from poem_ros.envs.systems import make_system, System, zero_policy
 from poem_ros.errors import UsageError
 from poem_ros.learn.run import fit_run
 from poem_ros.report.evaluation import evaluate_run
 from poem_ros.settings import load_setup, packaged_config, Setup, setup_from_tree
 
-__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'references', 'bench_arms', 'arms_table']
+__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'references', 'bench_arms', 'arms_table',
+           'check_choices']
 
 ARMS: dict[str, dict[str, Any]] = {
     'reacher': {
@@ -69,9 +70,8 @@ def arm_setup(arm: str, behavior: str, base: Setup | None = None) -> Setup:
     return setup_from_tree(tree)
 
 
-def _score(setup: Setup, policy: Callable[[np.ndarray], np.ndarray]) -> float:
+def _score(setup: Setup, system: System, policy: Callable[[np.ndarray], np.ndarray]) -> float:
     """Return the mean return of the arm's judged episodes under a numpy policy."""
-    system = make_system(setup)
     return float(system.evaluate(setup, policy)[system.score(setup)])
 
 
@@ -79,10 +79,10 @@ def references(setup: Setup) -> dict[str, float]:
     """Zero action, the expert (the task's LQR) and the best LQR of R × {1, 10, 100}."""
     from poem_ros.envs.mujoco_expert import task_lqr
     system = make_system(setup)
-    lqr = {scale: _score(setup, task_lqr(system, scale)) for scale in (1.0, 10.0, 100.0)}
+    lqr = {s: _score(setup, system, task_lqr(system, s)) for s in (1.0, 10.0, 100.0)}
     best = max(lqr, key=lqr.__getitem__)
     return {
-        'zero': _score(setup, zero_policy(system)),
+        'zero': _score(setup, system, zero_policy(system)),
         'expert': lqr[1.0],
         'lqr': lqr[best],
         'lqr_r_scale': best,
@@ -90,13 +90,25 @@ def references(setup: Setup) -> dict[str, float]:
 
 
 def _fit_one(setup: Setup, data: Any, run: Path, seed: int) -> dict[str, Any]:
-    """Fit one run and judge it: return, fit seconds (CPU), peak memory."""
+    """Fit one run and judge it: return, fit seconds (CPU), the process's peak memory so far."""
     cpu0 = time.process_time()
     summary = fit_run(setup, data, run, seed)
     cpu = time.process_time() - cpu0
     score = evaluate_run(run, setup)[make_system(setup).score(setup)]
     return {'return': float(score), 'fit_cpu_s': cpu, 'peak_rss_mb': summary.get('peak_rss_mb'),
             'k_g': summary.get('components')}
+
+
+def check_choices(arms: Sequence[str], logs: Sequence[str], methods: Sequence[str]) -> None:
+    """Refuse an empty or unknown arm, log or method before anything is generated."""
+    from poem_ros.settings import METHODS
+    for name, given, valid in (('--arms', arms, tuple(ARMS)), ('--logs', logs, DATA_KINDS),
+                               ('--methods', methods, METHODS)):
+        bad = [x for x in given if x not in valid]
+        if bad or not given:
+            raise UsageError(
+                f"{name} takes a comma list of {', '.join(valid)}, got {bad or list(given)}"
+            )
 
 
 def bench_arms(out: Path, arms: Sequence[str], kinds: Sequence[str], seeds: Sequence[int],
@@ -135,7 +147,7 @@ def bench_arms(out: Path, arms: Sequence[str], kinds: Sequence[str], seeds: Sequ
                     rows.append(row)
                     log(f"  {method} seed {seed}: {cell['return']:.4g}"
                         f" ({row['cost_over_lqr']:.3g} × LQR), fit {cell['fit_cpu_s']:.1f} s CPU,"
-                        f" {cell['peak_rss_mb']:.0f} MiB")
+                        f" process peak {cell['peak_rss_mb']:.0f} MiB")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     result = {'rows': rows, 'peak_rss_mb': peak}
     (out / 'arms.json').write_text(json.dumps(result, indent=1))
