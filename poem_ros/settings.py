@@ -24,6 +24,7 @@ import types
 import typing
 from typing import Any
 
+from poem_ros.bounded_yaml import load_yaml
 from poem_ros.errors import ConfigError
 import yaml
 
@@ -41,6 +42,9 @@ __all__ = [
     'unflatten',
     'packaged_config',
     'key_descriptions',
+    'key_bounds',
+    'out_of_range',
+    'SEED_MAX',
     'ESTIMATORS',
     'OFFLINE_RL',
     'METHODS',
@@ -49,6 +53,16 @@ __all__ = [
 ]
 
 PI = math.pi
+
+SEED_MAX = 2**32 - 1
+"""Seeds are 0 … 2³² - 1: what numpy's generators and torch.manual_seed take whole."""
+
+BIG = 1.0e6
+"""
+The bound on the magnitude of a physical constant, limit, target, weight or matrix entry.
+
+Far beyond any real system's, small enough that the squares and products of a few stay finite.
+"""
 
 SYSTEMS = ('pendulum', 'lqr', 'robot', 'mujoco')
 """Every value of ``system.name``."""
@@ -163,30 +177,42 @@ class SystemSettings:
         'mujoco: physics steps per control step (the control period is frame_skip × the '
         "model's timestep; set system.dt to it)",
         minimum=1,
+        maximum=1000,
     )
     dt: float = setting(
-        0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0
+        0.05, 'seconds per step (the sim timer; pendulum integration step)', above=0.0,
+        maximum=60.0
     )
-    g: float = setting(10.0, 'pendulum: gravity (m/s²)', minimum=0.0)
-    m: float = setting(1.0, 'pendulum: mass (kg)', above=0.0)
-    l: float = setting(1.0, 'pendulum: length (m)', above=0.0)
+    g: float = setting(10.0, 'pendulum: gravity (m/s²)', minimum=0.0, maximum=1000.0)
+    m: float = setting(1.0, 'pendulum: mass (kg)', above=0.0, maximum=BIG)
+    l: float = setting(1.0, 'pendulum: length (m)', above=0.0, maximum=BIG)
     max_torque: float = setting(
-        2.0, 'pendulum: torque limit (N·m), actions are clipped to ±max_torque', above=0.0
+        2.0, 'pendulum: torque limit (N·m), actions are clipped to ±max_torque', above=0.0,
+        maximum=BIG
     )
-    max_speed: float = setting(8.0, 'pendulum: angular speed limit (rad/s)', above=0.0)
-    state_dim: int = setting(2, 'lqr: state dimension', minimum=1)
-    action_dim: int = setting(2, 'lqr: action dimension', minimum=1)
+    max_speed: float = setting(
+        8.0, 'pendulum: angular speed limit (rad/s)', above=0.0, maximum=BIG
+    )
+    state_dim: int = setting(2, 'lqr: state dimension', minimum=1, maximum=1000)
+    action_dim: int = setting(2, 'lqr: action dimension', minimum=1, maximum=1000)
     A: tuple[float, ...] = setting(
-        [1.2, 0.0, 0.0, 1.1], 'lqr: A (state_dim × state_dim, row-major)'
+        [1.2, 0.0, 0.0, 1.1], 'lqr: A (state_dim × state_dim, row-major)',
+        minimum=-BIG, maximum=BIG
     )
     B: tuple[float, ...] = setting(
-        [1.0, 0.0, 0.0, 1.0], 'lqr: B (state_dim × action_dim, row-major)'
+        [1.0, 0.0, 0.0, 1.0], 'lqr: B (state_dim × action_dim, row-major)',
+        minimum=-BIG, maximum=BIG
     )
     Q: tuple[float, ...] = setting(
-        [0.4, 0.0, 0.0, 0.8], 'lqr: state cost Q (row-major); r = -(xᵀQx + uᵀRu)'
+        [0.4, 0.0, 0.0, 0.8], 'lqr: state cost Q (row-major); r = -(xᵀQx + uᵀRu)',
+        minimum=-BIG, maximum=BIG
     )
-    R: tuple[float, ...] = setting([1.0, 0.0, 0.0, 1.0], 'lqr: action cost R (row-major)')
-    episode_steps: int = setting(200, 'steps of a sim episode before it is truncated', minimum=1)
+    R: tuple[float, ...] = setting(
+        [1.0, 0.0, 0.0, 1.0], 'lqr: action cost R (row-major)', minimum=-BIG, maximum=BIG
+    )
+    episode_steps: int = setting(
+        200, 'steps of a sim episode before it is truncated', minimum=1, maximum=10**6
+    )
     joints: tuple[str, ...] = setting(
         [],
         'robot: joint names, in state order (the JointState names); mujoco: the model joints'
@@ -204,17 +230,24 @@ class SystemSettings:
         '(cos, sin) in the model, wrapped in the reward',
     )
     action_low: tuple[float, ...] = setting(
-        [], 'robot: lower command limit per actuator (the actions, in command order)'
+        [], 'robot: lower command limit per actuator (the actions, in command order)',
+        minimum=-BIG, maximum=BIG
     )
-    action_high: tuple[float, ...] = setting([], 'robot: upper command limit per actuator')
+    action_high: tuple[float, ...] = setting(
+        [], 'robot: upper command limit per actuator', minimum=-BIG, maximum=BIG
+    )
     state_low: tuple[float, ...] = setting(
         [],
         'robot: lower corner of the state box an actor is checked on before it '
         'is served (one per state entry)',
+        minimum=-BIG,
+        maximum=BIG,
     )
-    state_high: tuple[float, ...] = setting([], 'robot: upper corner of that box')
+    state_high: tuple[float, ...] = setting(
+        [], 'robot: upper corner of that box', minimum=-BIG, maximum=BIG
+    )
     reward_target: tuple[float, ...] = setting(
-        [], 'robot: target state of the quadratic reward (empty: zeros)'
+        [], 'robot: target state of the quadratic reward (empty: zeros)', minimum=-BIG, maximum=BIG
     )
     reward_state_weights: tuple[float, ...] = setting(
         [],
@@ -222,9 +255,11 @@ class SystemSettings:
         'r = -Σ w (x - target)² - Σ c u² (empty: 1 on positions, 0.1 on '
         'the rest)',
         minimum=0.0,
+        maximum=BIG,
     )
     reward_action_weights: tuple[float, ...] = setting(
-        [], 'robot: weight c per action of the quadratic reward (empty: 0.001)', minimum=0.0
+        [], 'robot: weight c per action of the quadratic reward (empty: 0.001)', minimum=0.0,
+        maximum=BIG
     )
 
 
@@ -237,9 +272,15 @@ class InitialStateSettings:
         'fixed points, a uniform box, or the episode starts found in the data',
         choices=('fixed', 'uniform', 'data'),
     )
-    value: tuple[float, ...] = setting([PI, 0.0], 'fixed: one or more states, concatenated')
-    low: tuple[float, ...] = setting([-1.0, -1.0], 'uniform: lower corner of the box')
-    high: tuple[float, ...] = setting([1.0, 1.0], 'uniform: upper corner of the box')
+    value: tuple[float, ...] = setting(
+        [PI, 0.0], 'fixed: one or more states, concatenated', minimum=-BIG, maximum=BIG
+    )
+    low: tuple[float, ...] = setting(
+        [-1.0, -1.0], 'uniform: lower corner of the box', minimum=-BIG, maximum=BIG
+    )
+    high: tuple[float, ...] = setting(
+        [1.0, 1.0], 'uniform: upper corner of the box', minimum=-BIG, maximum=BIG
+    )
 
 
 @dataclass(frozen=True)
@@ -256,12 +297,14 @@ class BehaviorSettings:
         choices=('random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero', 'sweep'),
     )
     gain: tuple[float, ...] = setting(
-        [-1.2, 0.0, 0.0, -1.1], 'noisy-linear: K (action_dim × state_dim, row-major)'
+        [-1.2, 0.0, 0.0, -1.1], 'noisy-linear: K (action_dim × state_dim, row-major)',
+        minimum=-BIG, maximum=BIG
     )
     noise_std: float = setting(
         0.3,
         'noisy-linear and noisy-energy noise, and random actions where the limits are infinite',
         minimum=0.0,
+        maximum=BIG,
     )
     slip: float = setting(
         0.15,
@@ -269,9 +312,10 @@ class BehaviorSettings:
         minimum=0.0,
         maximum=1.0,
     )
-    seed: int = setting(0, "the behaviour node's random seed")
+    seed: int = setting(0, "the behaviour node's random seed", minimum=0, maximum=SEED_MAX)
     levels: int = setting(
-        3, 'sweep: number of action levels from the lower to the upper limit', minimum=1
+        3, 'sweep: number of action levels from the lower to the upper limit', minimum=1,
+        maximum=10**4
     )
 
 
@@ -280,19 +324,27 @@ class DataSettings:
     """What poem generate simulates when its options do not say."""
 
     grid: tuple[int, ...] = setting(
-        [50, 50, 3], 'pendulum grid: angles × velocities × actions', minimum=1
+        [50, 50, 3], 'pendulum grid: angles × velocities × actions', minimum=1, maximum=10**4
     )
-    episodes: int = setting(80, 'episodes of behaviour data', minimum=1)
-    steps: int = setting(200, 'steps per episode', minimum=1)
-    initial_low: tuple[float, ...] = setting([-PI, -1.0], 'lower corner of the episode start box')
-    initial_high: tuple[float, ...] = setting([PI, 1.0], 'upper corner of the episode start box')
-    seed: int = setting(0, 'seed of generated data when poem generate --seed is not given')
+    episodes: int = setting(80, 'episodes of behaviour data', minimum=1, maximum=10**6)
+    steps: int = setting(200, 'steps per episode', minimum=1, maximum=10**6)
+    initial_low: tuple[float, ...] = setting(
+        [-PI, -1.0], 'lower corner of the episode start box', minimum=-BIG, maximum=BIG
+    )
+    initial_high: tuple[float, ...] = setting(
+        [PI, 1.0], 'upper corner of the episode start box', minimum=-BIG, maximum=BIG
+    )
+    seed: int = setting(
+        0, 'seed of generated data when poem generate --seed is not given',
+        minimum=0, maximum=SEED_MAX
+    )
     rate_hz: float = setting(
         0.0,
         'resample logged states to this many per second (the rate the policy acts at: the '
         'latest state at each tick, the command in force, rewards summed over the tick); 0: the '
         'states as logged',
         minimum=0.0,
+        maximum=BIG,
     )
 
 
@@ -301,7 +353,8 @@ class MixtureSettings:
     """The joint Gaussian mixture over (φ(s), a, r, q, φ(s′)) and its EM."""
 
     components: tuple[int, ...] = setting(
-        [100], 'k, or a list of k to choose from by BIC (or the DP truncation)', minimum=1
+        [100], 'k, or a list of k to choose from by BIC (or the DP truncation)', minimum=1,
+        maximum=10**4
     )
     select_k: str = setting(
         'bic',
@@ -319,16 +372,23 @@ class MixtureSettings:
         "auto/angle: the system's angles as (cos, sin); raw: states as logged",
         choices=('auto', 'raw', 'angle'),
     )
-    ridge: float = setting(1.0e-6, "EM's covariance ridge (standardised units)", minimum=0.0)
-    tol: float = setting(1.0e-5, 'EM stops when the mean log-likelihood gains less', above=0.0)
-    max_iter: int = setting(300, 'EM iterations at most', minimum=1)
-    kmeans_init: int = setting(1, "k-means restarts of EM's initialisation", minimum=1)
+    ridge: float = setting(
+        1.0e-6, "EM's covariance ridge (standardised units)", minimum=0.0, maximum=1000.0
+    )
+    tol: float = setting(
+        1.0e-5, 'EM stops when the mean log-likelihood gains less', above=0.0, maximum=1.0
+    )
+    max_iter: int = setting(300, 'EM iterations at most', minimum=1, maximum=10**5)
+    kmeans_init: int = setting(
+        1, "k-means restarts of EM's initialisation", minimum=1, maximum=1000
+    )
     action_floor: float | str = setting(
         'auto',
         'std floor of the action columns: auto (the quantisation scale of '
         'discrete actions), off, or a number',
         choices=('auto', 'off'),
         minimum=0.0,
+        maximum=BIG,
     )
     dequantize: bool = setting(
         True, 'spread discrete logged actions uniformly over their bins before fitting'
@@ -343,6 +403,7 @@ class MixtureSettings:
         "EM's E-step in shards of this many rows (the M-step on their summed statistics, "
         'the same mixture); 0: all rows at once, fastest while they fit in memory',
         minimum=0,
+        maximum=10**9,
     )
     engine: str = setting(
         'local',
@@ -351,7 +412,7 @@ class MixtureSettings:
         choices=('local', 'ray'),
     )
     workers: int = setting(
-        0, 'ray: CPUs for the shards when Ray starts here (0: every core)', minimum=0
+        0, 'ray: CPUs for the shards when Ray starts here (0: every core)', minimum=0, maximum=4096
     )
 
 
@@ -364,7 +425,7 @@ class QValueSettings:
         'montecarlo returns-to-go, fitted evaluation, or auto (fitted for one-step data)',
         choices=('auto', 'montecarlo', 'fitted'),
     )
-    iterations: int = setting(30, 'iterations of fitted evaluation', minimum=1)
+    iterations: int = setting(30, 'iterations of fitted evaluation', minimum=1, maximum=10**5)
 
 
 @dataclass(frozen=True)
@@ -376,11 +437,12 @@ class TransitionSettings:
         'the rule: mc, crn, gauss-hermite-N, unscented, sobol-N, rqmc-N, taylor, projected[-RULE]',
         choices=INTEGRALS,
     )
-    samples: int = setting(2000, 'mc/crn draws per component', minimum=1)
+    samples: int = setting(2000, 'mc/crn draws per component', minimum=1, maximum=10**6)
     support: int = setting(
         2000,
         'support states of the projected integral (a subsample of the logged states)',
         minimum=1,
+        maximum=10**6,
     )
 
 
@@ -389,18 +451,23 @@ class NopgSettings:
     """NOPG's kernel model (method nopg)."""
 
     state_bandwidth_factor: float = setting(
-        1.0, 'state bandwidths × this after cross-validation', above=0.0
+        1.0, 'state bandwidths × this after cross-validation', above=0.0, maximum=BIG
     )
     action_bandwidth_factor: float = setting(
-        50.0, 'action bandwidths × this after cross-validation', above=0.0
+        50.0, 'action bandwidths × this after cross-validation', above=0.0, maximum=BIG
     )
-    cv_bandwidths: int = setting(30, 'candidate bandwidths cross-validated', minimum=2)
-    cv_folds: int = setting(5, 'cross-validation folds', minimum=2)
-    cv_max_samples: int = setting(2000, 'transitions used for cross-validation at most', minimum=2)
+    cv_bandwidths: int = setting(
+        30, 'candidate bandwidths cross-validated', minimum=2, maximum=1000
+    )
+    cv_folds: int = setting(5, 'cross-validation folds', minimum=2, maximum=100)
+    cv_max_samples: int = setting(
+        2000, 'transitions used for cross-validation at most', minimum=2, maximum=10**6
+    )
     sparse_k: int = setting(
-        0, 'keep the k largest entries of each row of P (0: dense P and LU)', minimum=0
+        0, 'keep the k largest entries of each row of P (0: dense P and LU)', minimum=0,
+        maximum=10**5
     )
-    chunk: int = setting(1024, 'rows of P built at once', minimum=1)
+    chunk: int = setting(1024, 'rows of P built at once', minimum=1, maximum=10**6)
 
 
 @dataclass(frozen=True)
@@ -416,16 +483,21 @@ class AveragerSettings:
         'k_g candidates of the full-covariance dynamics mixture, '
         'chosen by held-out one-step prediction error of f̂',
         minimum=1,
+        maximum=10**4,
     )
     holdout_fraction: float = setting(
         0.2, 'episodes (grid: transitions) held out to choose k_g', above=0.0, below=1.0
     )
     centres: int = setting(
-        800, 'K: k-means centres of the logged states at most (and n/2 at most)', minimum=2
+        800, 'K: k-means centres of the logged states at most (and n/2 at most)', minimum=2,
+        maximum=10**5
     )
-    neighbours: int = setting(8, 'm: nearest centres a state is averaged over', minimum=1)
+    neighbours: int = setting(
+        8, 'm: nearest centres a state is averaged over', minimum=1, maximum=1000
+    )
     bandwidth: float = setting(
-        0.5, 'h = this × the median distance from a centre to its nearest other centre', above=0.0
+        0.5, 'h = this × the median distance from a centre to its nearest other centre', above=0.0,
+        maximum=1000.0
     )
     tau: float | str = setting(
         'auto',
@@ -433,6 +505,7 @@ class AveragerSettings:
         'leaks unknown_leak of its weight to the unknown state) or a number',
         choices=('auto',),
         minimum=0.0,
+        maximum=1000.0,
     )
     unknown_leak: float = setting(
         0.01,
@@ -446,11 +519,13 @@ class AveragerSettings:
         'the action moves one step) or a number',
         choices=('auto',),
         minimum=1,
+        maximum=1000,
     )
     reach_spacings: float = setting(
-        1.0, 'H auto: centre spacings the extreme actions of one backup move apart', above=0.0
+        1.0, 'H auto: centre spacings the extreme actions of one backup move apart', above=0.0,
+        maximum=1000.0
     )
-    max_steps: int = setting(8, 'H auto: at most this many steps', minimum=1)
+    max_steps: int = setting(8, 'H auto: at most this many steps', minimum=1, maximum=1000)
     input_guard: str = setting(
         'auto',
         'a model step from an (s, a) far from every logged (s, a) ends in the unknown '
@@ -470,6 +545,7 @@ class AveragerSettings:
         "state's 16 nearest logged states, over a uniform action's std) below which the "
         'guard is on',
         minimum=0.0,
+        maximum=100.0,
     )
     finish: str = setting(
         'auto',
@@ -483,14 +559,18 @@ class AveragerSettings:
         'value iteration: candidate actions per centre (one action: evenly spaced '
         'levels; more: a Sobol set plus nearby logged actions)',
         minimum=2,
+        maximum=10**4,
     )
     distil_steps: int = setting(
         6000,
         "regression steps distilling value iteration's greedy actions into the actor "
         '(0: no initialisation)',
         minimum=0,
+        maximum=10**7,
     )
-    distil_lr: float = setting(0.003, 'Adam learning rate of the distillation', above=0.0)
+    distil_lr: float = setting(
+        0.003, 'Adam learning rate of the distillation', above=0.0, maximum=10.0
+    )
 
 
 @dataclass(frozen=True)
@@ -507,6 +587,7 @@ class RolloutSettings:
         'k_g candidates of the full-covariance dynamics mixture, chosen by held-out one-step'
         ' prediction error of f̂ (1: one global linear model)',
         minimum=1,
+        maximum=10**4,
     )
     holdout_fraction: float = setting(
         0.2, 'episodes (one episode: transitions) held out to choose k_g', above=0.0, below=1.0
@@ -517,9 +598,14 @@ class RolloutSettings:
         ' max_horizon) or a number',
         choices=('auto',),
         minimum=1,
+        maximum=10**5,
     )
-    max_horizon: int = setting(200, 'horizon auto: at most this many steps', minimum=1)
-    starts: int = setting(64, 'µ0 states a rollout starts from (a seeded subset)', minimum=1)
+    max_horizon: int = setting(
+        200, 'horizon auto: at most this many steps', minimum=1, maximum=10**5
+    )
+    starts: int = setting(
+        64, 'µ0 states a rollout starts from (a seeded subset)', minimum=1, maximum=10**5
+    )
     support_quantile: float = setting(
         0.01,
         "trust region: the quantile of the logged inputs' log-density below which a model step"
@@ -530,21 +616,25 @@ class RolloutSettings:
     support_width: float = setting(
         1.0, 'trust region: nats below the floor over which a step becomes unsupported',
         above=0.0,
+        maximum=BIG,
     )
     reward_ridge: float = setting(
-        1e-8, 'ridge of the quadratic reward regression (times the row count)', minimum=0.0
+        1e-8, 'ridge of the quadratic reward regression (times the row count)', minimum=0.0,
+        maximum=BIG
     )
     reward_focus: float = setting(
         3.0,
         'weight exp(−focus · reward rank) of each logged transition in the reward regression'
         ' (0: all alike; larger fits r̂ closest where rewards are high)',
         minimum=0.0,
+        maximum=1000.0,
     )
     lqr_starts: int = setting(
         4,
         'lqr start: rest states searched from this many of the best logged transitions; the'
         ' LQR of highest Ĵ is kept',
         minimum=1,
+        maximum=1000,
     )
     kinematics: str = setting(
         'auto',
@@ -565,8 +655,10 @@ class RolloutSettings:
 class BaselineSettings:
     """d3rlpy's offline RL baselines (method td3bc, iql, cql, bc)."""
 
-    steps: int = setting(15000, 'gradient steps', minimum=1)
-    steps_per_epoch: int = setting(1000, 'gradient steps between two metrics rows', minimum=1)
+    steps: int = setting(15000, 'gradient steps', minimum=1, maximum=10**7)
+    steps_per_epoch: int = setting(
+        1000, 'gradient steps between two metrics rows', minimum=1, maximum=10**7
+    )
 
 
 @dataclass(frozen=True)
@@ -580,8 +672,12 @@ class GuardSettings:
     holdout_fraction: float = setting(
         0.2, 'episodes held out to select the iterate (0: keep the last)', minimum=0.0, below=0.9
     )
-    eval_every: int = setting(25, 'iterations between held-out evaluations', minimum=1)
-    ensemble: int = setting(1, 'mixtures fitted (from their own seeds or resamples)', minimum=1)
+    eval_every: int = setting(
+        25, 'iterations between held-out evaluations', minimum=1, maximum=10**7
+    )
+    ensemble: int = setting(
+        1, 'mixtures fitted (from their own seeds or resamples)', minimum=1, maximum=100
+    )
     ensemble_data: str = setting(
         'seeds',
         'seeds: every member fits all the data from its own seed; bootstrap: its '
@@ -589,10 +685,10 @@ class GuardSettings:
         choices=('seeds', 'bootstrap'),
     )
     pessimism: float = setting(
-        0.0, 'objective mean − pessimism · spread over the ensemble', minimum=0.0
+        0.0, 'objective mean − pessimism · spread over the ensemble', minimum=0.0, maximum=1000.0
     )
     density_weight: float = setting(
-        0.0, 'weight of the penalty on actions the data does not support', minimum=0.0
+        0.0, 'weight of the penalty on actions the data does not support', minimum=0.0, maximum=BIG
     )
     density_quantile: float = setting(
         0.05, 'log-density quantile of the data below which the penalty acts', above=0.0, below=1.0
@@ -604,13 +700,14 @@ class PolicySettings:
     """The actor that is learned and deployed."""
 
     kind: str = setting('mlp', 'mlp or linear', choices=('mlp', 'linear'))
-    hidden: tuple[int, ...] = setting([50], 'mlp: hidden layer widths', minimum=1)
+    hidden: tuple[int, ...] = setting([50], 'mlp: hidden layer widths', minimum=1, maximum=10**4)
     activation: str = setting('relu', 'mlp: activation', choices=('relu', 'tanh'))
     gain_structure: str = setting(
         'diagonal', 'linear: diagonal or full gain', choices=('diagonal', 'full')
     )
     init_gain: tuple[float, ...] = setting(
-        [], 'linear: initial gain (row-major); empty: behavior.gain when it fits, else zeros'
+        [], 'linear: initial gain (row-major); empty: behavior.gain when it fits, else zeros',
+        minimum=-BIG, maximum=BIG
     )
     offset: bool = setting(
         False,
@@ -623,25 +720,36 @@ class PolicySettings:
 class OptimizerSettings:
     """Adam on the model's objective."""
 
-    lr: float = setting(0.003, 'Adam learning rate', above=0.0)
-    iterations: int = setting(600, 'gradient steps', minimum=1)
-    checkpoint_every: int = setting(50, 'iterations between checkpoints in RUN.partial', minimum=1)
+    lr: float = setting(0.003, 'Adam learning rate', above=0.0, maximum=10.0)
+    iterations: int = setting(600, 'gradient steps', minimum=1, maximum=10**7)
+    checkpoint_every: int = setting(
+        50, 'iterations between checkpoints in RUN.partial', minimum=1, maximum=10**7
+    )
 
 
 @dataclass(frozen=True)
 class EvaluateSettings:
     """Ground-truth evaluation (poem evaluate, poem value)."""
 
-    steps: int = setting(500, 'pendulum: steps of the return from hanging down', minimum=1)
+    steps: int = setting(
+        500, 'pendulum: steps of the return from hanging down', minimum=1, maximum=10**6
+    )
     gym_episodes: int = setting(
         20,
         'pendulum and mujoco: episodes averaged (gymnasium seeds 0 … N-1, or seeded starts from'
         ' the start box)',
         minimum=1,
+        maximum=10**5,
     )
-    gym_steps: int = setting(200, 'pendulum and mujoco: steps of an episode', minimum=1)
-    value_grid: int = setting(11, 'poem value: points per axis of the state grid', minimum=2)
-    value_horizon: int = setting(300, 'pendulum: rollout steps of a true value', minimum=1)
+    gym_steps: int = setting(
+        200, 'pendulum and mujoco: steps of an episode', minimum=1, maximum=10**6
+    )
+    value_grid: int = setting(
+        11, 'poem value: points per axis of the state grid', minimum=2, maximum=1000
+    )
+    value_horizon: int = setting(
+        300, 'pendulum: rollout steps of a true value', minimum=1, maximum=10**5
+    )
 
 
 @dataclass(frozen=True)
@@ -652,15 +760,19 @@ class GradcheckSettings:
     lqr: diagonal gains; pendulum: a 2-parameter linear actor.
     """
 
-    gain_mean: tuple[float, ...] = setting([-1.2, -1.1], 'mean of the drawn gains')
+    gain_mean: tuple[float, ...] = setting(
+        [-1.2, -1.1], 'mean of the drawn gains', minimum=-BIG, maximum=BIG
+    )
     gain_std: tuple[float, ...] = setting(
-        [0.3, 0.3], 'standard deviation of the drawn gains', minimum=0.0
+        [0.3, 0.3], 'standard deviation of the drawn gains', minimum=0.0, maximum=BIG
     )
-    policies: int = setting(40, 'policies drawn', minimum=1)
+    policies: int = setting(40, 'policies drawn', minimum=1, maximum=10**5)
     fd_eps: float = setting(
-        1.0e-4, 'pendulum: finite-difference step of the true gradient', above=0.0
+        1.0e-4, 'pendulum: finite-difference step of the true gradient', above=0.0, maximum=1.0
     )
-    rollout_steps: int = setting(100, 'pendulum: rollout steps of the true gradient', minimum=1)
+    rollout_steps: int = setting(
+        100, 'pendulum: rollout steps of the true gradient', minimum=1, maximum=10**6
+    )
 
 
 @dataclass(frozen=True)
@@ -719,6 +831,7 @@ class TopicSettings:
         'a state is made of the latest value of every joint (drivers publish '
         'joints on several messages); each must be at most this old (s, header stamps)',
         above=0.0,
+        maximum=3600.0,
     )
 
 
@@ -735,23 +848,27 @@ class SimSettings:
         'wall', 'the timer clock: wall (steady) or ros (follows /clock)', choices=('wall', 'ros')
     )
     publish_clock: bool = setting(False, 'publish sim time on /clock')
-    episodes: int = setting(0, 'episodes to run (0: unlimited)', minimum=0)
-    seed: int = setting(0, 'seed of the start states', minimum=0)
+    episodes: int = setting(0, 'episodes to run (0: unlimited)', minimum=0, maximum=10**9)
+    seed: int = setting(0, 'seed of the start states', minimum=0, maximum=SEED_MAX)
     lockstep_timeout: float = setting(
-        1.0, 'lockstep: seconds to wait for a command before stepping with zero', above=0.0
+        1.0, 'lockstep: seconds to wait for a command before stepping with zero', above=0.0,
+        maximum=3600.0
     )
     min_subscribers: int = setting(
-        1, 'subscribers of joint_states awaited before the first episode', minimum=0
+        1, 'subscribers of joint_states awaited before the first episode', minimum=0, maximum=1000
     )
     status_subscribers: int = setting(
         0,
         'subscribers of ~/status awaited before the first episode (the demo waits for its '
         'watcher), so a short run cannot end before its final counts have a reader',
         minimum=0,
+        maximum=1000,
     )
-    start_timeout: float = setting(0.0, 'seconds to wait for them (0: forever)', minimum=0.0)
+    start_timeout: float = setting(
+        0.0, 'seconds to wait for them (0: forever)', minimum=0.0, maximum=86400.0
+    )
     terminate_above: float = setting(
-        0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0
+        0.0, 'terminate an episode when |state| exceeds this (0: never)', minimum=0.0, maximum=BIG
     )
     transition_log: str = setting(
         '', 'write every transition to this .npz at the end (empty: none)'
@@ -773,6 +890,7 @@ class SimSettings:
         60.0,
         'pace_by: seconds without the recorder writing more before the sim stops with status 1',
         above=0.0,
+        maximum=86400.0,
     )
 
 
@@ -786,24 +904,32 @@ class RecorderSettings:
         'none', 'zstd compression mode', choices=('none', 'file', 'message', 'storage')
     )
     split_size_mb: float = setting(
-        0.0, 'start a new bag at the next episode end past this size (0: never)', minimum=0.0
+        0.0, 'start a new bag at the next episode end past this size (0: never)', minimum=0.0,
+        maximum=10**7
     )
     split_duration_s: float = setting(
         600.0,
         'start a new bag at the next episode end past this duration (0: never); '
         'bounds what one damaged file holds',
         minimum=0.0,
+        maximum=7 * 86400.0,
     )
-    queue_depth: int = setting(1000, 'subscription queue depth', minimum=1)
-    report_every_s: float = setting(10.0, 'seconds between status lines', above=0.0)
+    queue_depth: int = setting(1000, 'subscription queue depth', minimum=1, maximum=10**6)
+    report_every_s: float = setting(
+        10.0, 'seconds between status lines', above=0.0, maximum=86400.0
+    )
     status_every_s: float = setting(
-        0.1, 'seconds between ~/status messages (written counts per topic, bags closed)', above=0.0
+        0.1,
+        'seconds between ~/status messages (written counts per topic, bags closed)',
+        above=0.0,
+        maximum=3600.0,
     )
     flush_every_s: float = setting(
         1.0,
         'seconds between flushes of whole chunks to disk (what a SIGKILL can lose; '
         'poem bag recover salvages the rest)',
         above=0.0,
+        maximum=3600.0,
     )
     log_time: str = setting(
         'source',
@@ -819,8 +945,14 @@ class LearnerSettings:
     bags: tuple[str, ...] = setting([], 'bags fitted at start (and on ~/learn)')
     bag_dir: str = setting('', 'on ~/learn, also every finished bag under this directory')
     out_dir: str = setting('runs', 'directory of the run directories (run_NNNN)')
-    seed: int = setting(0, 'seed of every fit', minimum=0)
+    seed: int = setting(0, 'seed of every fit', minimum=0, maximum=SEED_MAX)
     learn_on_start: bool = setting(True, 'fit learner.bags as soon as the node starts')
+    signing_key: str = setting(
+        '',
+        'file holding the secret key (at least 16 bytes) that signs every run summary.json '
+        '(HMAC-SHA256 of its file hashes, its config hash and its name); keep it outside '
+        'policy_server.actor_dir, readable by the learner alone (empty: runs are not signed)',
+    )
 
 
 @dataclass(frozen=True)
@@ -840,14 +972,31 @@ class PolicyServerSettings:
     actor_dir: str = setting(
         '', 'announced actors are loaded only from inside this directory (empty: learner.out_dir)'
     )
+    trusted_key: str = setting(
+        '',
+        "file holding learner.signing_key's key: serve only runs whose summary.json signature "
+        'verifies with it (empty: any run inside actor_dir whose files match their hashes; '
+        'said once at start)',
+    )
+    max_chatter: float = setting(
+        0.3,
+        'refuse an actor that goes back and forth across its action range on more than this '
+        'fraction of the short lines (a quarter of the box, along one state axis) through the '
+        'logged states its run keeps (learned actors measured: at most 0.09; a comb of hostile '
+        'weights that a grid-only gate passes: 1.0)',
+        minimum=0.0,
+        maximum=1.0,
+    )
     stale_after: float = setting(
-        0.5, 'seconds without a usable state before zero effort is commanded', above=0.0
+        0.5, 'seconds without a usable state before zero effort is commanded', above=0.0,
+        maximum=3600.0
     )
     max_age: float = setting(
         1.0,
         'do not answer a state sent longer ago than this by its DDS source timestamp (a '
         "backlog; one host's clock: 0 turns it off across unsynchronised hosts)",
         minimum=0.0,
+        maximum=3600.0,
     )
     max_saturated: float = setting(
         0.95,
@@ -857,14 +1006,17 @@ class PolicyServerSettings:
         minimum=0.0,
         maximum=1.0,
     )
-    report_every_s: float = setting(5.0, 'seconds between status lines', above=0.0)
+    report_every_s: float = setting(
+        5.0, 'seconds between status lines', above=0.0, maximum=86400.0
+    )
     explore_std: float = setting(
         0.0,
         'exploration: N(0, explore_std²) added to every action before the limits '
         '(0: the actor as learned; poem demo --rounds explores with it)',
         minimum=0.0,
+        maximum=BIG,
     )
-    seed: int = setting(0, 'seed of the exploration noise', minimum=0)
+    seed: int = setting(0, 'seed of the exploration noise', minimum=0, maximum=SEED_MAX)
     autostart: bool = setting(
         True,
         'configure and activate at start (ros2 run without a lifecycle manager); false: '
@@ -881,6 +1033,7 @@ class PolicyServerSettings:
         5.0,
         '/diagnostics says WARN when the p99 time from a state to its command exceeds this (ms)',
         above=0.0,
+        maximum=10**5,
     )
     rate_hz: float = setting(
         0.0,
@@ -888,6 +1041,7 @@ class PolicyServerSettings:
         'faster than the policy should act); 0: one command per state (what a lock-step sim '
         'needs)',
         minimum=0.0,
+        maximum=10**5,
     )
 
 
@@ -903,7 +1057,7 @@ class TeleopSettings:
         'joy', "sensor_msgs/Joy topic (relative: under the node's namespace)"
     )
     axes: tuple[int, ...] = setting(
-        [1], 'the Joy axis of each action, in command order', minimum=0
+        [1], 'the Joy axis of each action, in command order', minimum=0, maximum=1000
     )
     scale: tuple[float, ...] = setting(
         [1.0],
@@ -913,10 +1067,12 @@ class TeleopSettings:
         maximum=1.0,
     )
     deadman_button: int = setting(
-        4, 'the button that must be held for any command other than zero (-1: none)', minimum=-1
+        4, 'the button that must be held for any command other than zero (-1: none)', minimum=-1,
+        maximum=1000
     )
     joy_timeout: float = setting(
-        0.5, 'seconds without a Joy message before the command is zero (a dropped pad)', above=0.0
+        0.5, 'seconds without a Joy message before the command is zero (a dropped pad)', above=0.0,
+        maximum=3600.0
     )
 
 
@@ -1078,6 +1234,39 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
     return _coerce_scalar(name, tp, value)
 
 
+def _bound_text(bound: float) -> str:
+    """Return a bound as written: an integer whole (2³² - 1 is 4294967295), a float by %g."""
+    return str(bound) if isinstance(bound, int) else f'{bound:g}'
+
+
+_BOUNDS = (
+    ('minimum', lambda x, b: x >= b, 'at least'),
+    ('above', lambda x, b: x > b, 'above'),
+    ('maximum', lambda x, b: x <= b, 'at most'),
+    ('below', lambda x, b: x < b, 'below'),
+)
+"""Each bound of :func:`setting`: its name, the test a value must pass, the word that says it."""
+
+
+def out_of_range(value: float, bounds: typing.Mapping[str, Any]) -> str | None:
+    """
+    Return why a number breaks its bounds ('must be at most 10, got 20.0'), or None.
+
+    ``bounds`` holds minimum/above/maximum/below as :func:`setting` takes them (a field's
+    metadata, or :func:`key_bounds`); a float must also be finite.
+    """
+    shown = repr(value)
+    if len(shown) > 40:  # a 400-digit integer
+        shown = f'{shown[:12]}… ({len(shown)} digits)'
+    if isinstance(value, float) and not math.isfinite(value):
+        return f'must be finite, got {shown}'
+    for bound, ok, word in _BOUNDS:
+        b = bounds.get(bound)
+        if b is not None and not ok(value, b):
+            return f'must be {word} {_bound_text(b)}, got {shown}'
+    return None
+
+
 def _check_range(name: str, f: dataclasses.Field, value: Any) -> None:
     """Return the field's choices and bounds, item by item for a list."""
     meta = f.metadata
@@ -1092,17 +1281,9 @@ def _check_range(name: str, f: dataclasses.Field, value: Any) -> None:
             continue
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
-        if not math.isfinite(v):
-            raise ConfigError(f"config key '{name}' must be finite, got {v!r}")
-        for bound, ok, word in (
-            ('minimum', lambda x, b: x >= b, 'at least'),
-            ('above', lambda x, b: x > b, 'above'),
-            ('maximum', lambda x, b: x <= b, 'at most'),
-            ('below', lambda x, b: x < b, 'below'),
-        ):
-            b = meta.get(bound)
-            if b is not None and not ok(v, b):
-                raise ConfigError(f"config key '{name}' must be {word} {b:g}, got {v!r}")
+        problem = out_of_range(v, meta)
+        if problem:
+            raise ConfigError(f"config key '{name}' {problem}")
 
 
 def _build(cls: type, tree: dict[str, Any], path: str) -> Any:
@@ -1145,27 +1326,6 @@ def setup_from_tree(tree: dict[str, Any] | None) -> Setup:
     return setup
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """
-    A safe YAML loader that refuses a key given twice in one mapping.
-
-    YAML would keep the last.
-    """
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        """Build the mapping, raising on a duplicate key."""
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise ConfigError(
-                    f"key '{key}' is given twice (line {key_node.start_mark.line + 1}); "
-                    'YAML would silently keep the last'
-                )
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
 def _parameters_of(doc: dict[str, Any], node: str | None) -> dict[str, Any]:
     """
     Return the ``ros__parameters`` that apply to ``node``.
@@ -1179,19 +1339,25 @@ def _parameters_of(doc: dict[str, Any], node: str | None) -> dict[str, Any]:
         body = doc[section]
         if not isinstance(body, dict) or 'ros__parameters' not in body:
             raise ConfigError(f"section '{section}' has no ros__parameters")
-        params.update(flatten(body['ros__parameters'] or {}))
+        tree = body['ros__parameters'] or {}
+        if not isinstance(tree, dict):
+            raise ConfigError(
+                f"section '{section}': ros__parameters must be a mapping of keys, got"
+                f' {type(tree).__name__}'
+            )
+        params.update(flatten(tree))
     return unflatten(params)
 
 
-def setup_from_text(text: str, source: str = 'config', node: str | None = None,
+def setup_from_text(text: str | bytes, source: str = 'config', node: str | None = None,
                     overrides: dict[str, Any] | None = None) -> Setup:
-    """Return a Setup from the text of a ROS parameter file (``source`` names it in errors)."""
-    try:
-        doc = yaml.load(text, Loader=_UniqueKeyLoader) or {}
-    except ConfigError as exc:
-        raise ConfigError(f'config file {source}: {exc}') from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'config file {source} is not valid YAML: {exc}') from None
+    """
+    Return a Setup from the text (or bytes) of a ROS parameter file.
+
+    ``source`` names it in errors. The YAML is read by :func:`~poem_ros.bounded_yaml.load_yaml`:
+    no aliases, no deep nesting, UTF-8 only.
+    """
+    doc = load_yaml(text, f'config file {source}') or {}
     if not isinstance(doc, dict):
         raise ConfigError(
             f'config file {source} must be a mapping of node names to ros__parameters'
@@ -1216,7 +1382,11 @@ def load_setup(path: str | Path | None = None, node: str | None = None,
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f'config file not found: {p}')
-    return setup_from_text(p.read_text(), str(p), node, overrides)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f'cannot read config file {p}: {exc.strerror}') from None
+    return setup_from_text(data, str(p), node, overrides)
 
 
 def _dims(sysc: SystemSettings) -> tuple[int, int]:
@@ -1332,25 +1502,45 @@ def _check(s: Setup) -> None:
 
 
 def flatten(tree: dict[str, Any], prefix: str = '') -> dict[str, Any]:
-    """Nested dict to dotted keys, as ROS parameters name them."""
+    """
+    Nested dict to dotted keys, as ROS parameters name them.
+
+    A key given both dotted and nested (``optimizer.lr`` beside ``optimizer: {lr: ...}``) is a
+    ConfigError: one of the two would be silently lost.
+    """
     out: dict[str, Any] = {}
     for key, value in tree.items():
         name = f'{prefix}{key}'
-        if isinstance(value, dict):
-            out.update(flatten(value, name + '.'))
-        else:
-            out[name] = value
+        inner = flatten(value, name + '.') if isinstance(value, dict) else {name: value}
+        twice = sorted(inner.keys() & out.keys())
+        if twice:
+            raise ConfigError(f"config key '{twice[0]}' is given twice (dotted and nested)")
+        out.update(inner)
     return out
 
 
 def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
-    """Dotted keys back to a nested dict."""
+    """
+    Dotted keys back to a nested dict.
+
+    A key that is both a value and a section (``optimizer: 5`` beside ``optimizer.lr: 0.1``) is
+    a ConfigError.
+    """
     tree: dict[str, Any] = {}
     for name, value in flat.items():
         node = tree
-        *parents, leaf = name.split('.')
-        for p in parents:
+        *parents, leaf = str(name).split('.')
+        for i, p in enumerate(parents):
             node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(
+                    f"config key '{'.'.join(parents[:i + 1])}' is given both as a value and as"
+                    f" the section of '{name}'"
+                )
+        if leaf in node and (isinstance(node[leaf], dict) or isinstance(value, dict)):
+            raise ConfigError(
+                f"config key '{name}' is given both as a value and as a section"
+            )
         node[leaf] = value
     return tree
 
@@ -1390,7 +1580,7 @@ def _range_text(meta: typing.Mapping[str, Any]) -> str:
         parts.append(' | '.join(map(str, meta['choices'])))
     for bound, sign in (('minimum', '≥'), ('above', '>'), ('maximum', '≤'), ('below', '<')):
         if meta.get(bound) is not None:
-            parts.append(f'{sign} {meta[bound]:g}')
+            parts.append(f'{sign} {_bound_text(meta[bound])}')
     return ', '.join(parts)
 
 
@@ -1416,6 +1606,19 @@ def key_descriptions() -> dict[str, tuple[str, str]]:
     For descriptors and help.
     """
     return {key: (f.metadata['help'], _range_text(f.metadata)) for key, _, f in _leaves()}
+
+
+def key_bounds(key: str) -> dict[str, float]:
+    """
+    Return the bounds of a dotted numeric key: its minimum/above/maximum/below that are set.
+
+    What :func:`out_of_range` checks a number against; the command line's options that set a key
+    take the key's bounds from here.
+    """
+    for name, _, f in _leaves():
+        if name == key:
+            return {b: f.metadata[b] for b, _, _ in _BOUNDS if f.metadata.get(b) is not None}
+    raise KeyError(key)
 
 
 def key_types() -> dict[str, Any]:

@@ -23,8 +23,8 @@ def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0) -> Pat
     """
     Return a run directory with u = limit·tanh(K s / limit) as its actor.
 
-    actor.pt2 and its weights-only actor.state.pt: what a policy server accepts when the path is
-    announced.
+    actor.pt2, its weights-only actor.state.pt and summary.json with their hashes: what a policy
+    server accepts when the path is announced.
     """
     from poem_ros.core.policies import export_actor, LinearActor, save_state
     from poem_ros.core.representation import Standardizer, StateMap
@@ -50,7 +50,14 @@ def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0) -> Pat
         run / 'actor.state.pt',
     )
     export_actor(actor, 2, run / 'actor.pt2')
+    seal(run)
     return run
+
+
+def seal(run: Path, key: bytes | None = None, **summary: Any) -> Path:
+    """Write summary.json with the file hashes (and signature) the learner writes."""
+    from poem_ros.learn.run_seal import seal_run
+    return seal_run(run, key, **summary)
 
 
 def linear_pendulum_actor(path: Path, gain: list[float], limit: float = 2.0) -> Path:

@@ -7,6 +7,8 @@ Every shipped file loads.
 from __future__ import annotations
 
 from pathlib import Path
+import time
+import typing
 
 from poem_ros.errors import ConfigError
 from poem_ros.settings import (annotated_yaml, BaselineSettings, key_descriptions, load_setup,
@@ -138,7 +140,7 @@ def test_the_commented_dump_reads_back_to_the_same_setup(path: Path) -> None:
 
 def test_every_key_has_a_description_and_lists_have_tuples() -> None:
     described = key_descriptions()
-    assert 'guard.ensemble' in described and described['guard.ensemble'][1] == '≥ 1'
+    assert 'guard.ensemble' in described and described['guard.ensemble'][1] == '≥ 1, ≤ 100'
     assert isinstance(Setup().mixture.components, tuple)
 
 
@@ -147,3 +149,95 @@ def test_every_section_of_the_annotated_config_says_what_it_is() -> None:
     empty = [line for line in annotated_yaml(load_setup(None)).splitlines()
              if line.rstrip().endswith(':  #')]
     assert not empty, empty
+
+
+def _numeric(tp: object) -> bool:
+    """Whether a key's type holds numbers: int, float, a tuple of them, or ``float | str``."""
+    return any(a in (int, float) for a in typing.get_args(tp) or (tp,))
+
+
+def test_every_numeric_key_has_a_finite_upper_bound_that_config_show_prints() -> None:
+    from poem_ros.settings import key_bounds, key_types
+    unbounded = [k for k, tp in key_types().items()
+                 if _numeric(tp) and not {'maximum', 'below'} & key_bounds(k).keys()]
+    assert not unbounded, unbounded
+    shown = annotated_yaml(load_setup(None))
+    assert 'lr: 0.003  # Adam learning rate [> 0, ≤ 10]' in shown
+    assert 'seed: 0  # seed of every fit [≥ 0, ≤ 4294967295]' in shown
+    assert key_descriptions()['optimizer.iterations'][1] == '≥ 1, ≤ 10000000'
+
+
+@pytest.mark.parametrize(
+    'over, fragment',
+    [
+        ({'optimizer': {'lr': 1.0e308}}, "'optimizer.lr' must be at most 10, got 1e+308"),
+        ({'optimizer': {'iterations': 10**20}}, "'optimizer.iterations' must be at most 10000000"),
+        ({'optimizer': {'iterations': 10**400}}, '(401 digits)'),
+        ({'data': {'episodes': 10**7}}, "'data.episodes' must be at most 1000000"),
+        ({'data': {'grid': [50, 10**5, 3]}}, "'data.grid' must be at most 10000"),
+        ({'data': {'seed': -1}}, "'data.seed' must be at least 0"),
+        ({'behavior': {'seed': 2**32}}, "'behavior.seed' must be at most 4294967295"),
+        ({'system': {'A': [1.0, 0.0, 0.0, 1.0e300]}}, "'system.A' must be at most 1e+06"),
+        ({'system': {'dt': float('nan')}}, "'system.dt' must be finite"),
+    ],
+)
+def test_numbers_past_their_upper_bound_are_refused(over: dict, fragment: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_setup(None, overrides=over)
+    assert fragment in str(err.value) and '\n' not in str(err.value) and len(str(err.value)) < 200
+
+
+def _laughs(levels: int) -> str:
+    """Return a "billion laughs" parameter file: each level's mapping aliases the last one 3x."""
+    lines = ['    optimizer: &a0 {lr: 0.1, iterations: 3, checkpoint_every: 1}']
+    lines += [f'    l{i}: &a{i} {{p: *a{i - 1}, q: *a{i - 1}, r: *a{i - 1}}}'
+              for i in range(1, levels)]
+    return '/**:\n  ros__parameters:\n' + '\n'.join(lines) + '\n'
+
+
+@pytest.mark.parametrize(
+    'text, fragment',
+    [
+        (_laughs(12), 'YAML aliases (*a0) are not accepted'),
+        ('/**:\n  ros__parameters: &r\n    optimizer: *r\n', 'YAML aliases (*r)'),
+        ('/**:\n  ros__parameters:\n    gamma: ' + '[' * 5000 + ']' * 5000 + '\n',
+         'nested more than 32 levels deep'),
+        ('/**:\n  ros__parameters:\n    gamma: ' + '{a: ' * 5000 + '1' + '}' * 5000 + '\n',
+         'nested more than 32 levels deep'),
+        ('/**:\n  ros__parameters:\n    optimizer: 5\n    optimizer.lr: 0.1\n',
+         "'optimizer' is given both as a value and as the section of 'optimizer.lr'"),
+        ('/**:\n  ros__parameters:\n    optimizer.lr: 0.1\n    optimizer: 5\n',
+         "'optimizer' is given both as a value and as a section"),
+        ('/**:\n  ros__parameters:\n    optimizer: {lr: 0.2}\n    optimizer.lr: 0.1\n',
+         "'optimizer.lr' is given twice (dotted and nested)"),
+        ('/**:\n  ros__parameters:\n    ? [a, b]\n    : 1\n', 'a key must be a plain value'),
+        ('/**:\n  ros__parameters: [1, 2]\n', 'ros__parameters must be a mapping'),
+    ],
+    ids=['laughs', 'self-reference', 'deep-lists', 'deep-maps', 'value-and-section',
+         'section-and-value', 'dotted-and-nested', 'list-key', 'list-parameters'],
+)
+def test_hostile_yaml_is_one_line_at_once(tmp_path: Path, text: str, fragment: str) -> None:
+    path = tmp_path / 'hostile.yaml'
+    path.write_text(text)
+    start = time.monotonic()
+    with pytest.raises(ConfigError) as err:
+        load_setup(path)
+    assert time.monotonic() - start < 5.0
+    assert fragment in str(err.value) and '\n' not in str(err.value), str(err.value)
+
+
+def test_a_file_that_is_not_utf8_is_a_config_error(tmp_path: Path) -> None:
+    path = tmp_path / 'latin1.yaml'
+    path.write_bytes(b'/**:\n  ros__parameters:\n    gamma: 0.9  # caf\xe9\n')
+    with pytest.raises(ConfigError, match=r'latin1.yaml is not UTF-8 text \(byte 45'):
+        load_setup(path)
+
+
+def test_out_of_range_says_why_and_key_bounds_names_a_keys_bounds() -> None:
+    from poem_ros.settings import key_bounds, out_of_range
+    assert key_bounds('optimizer.lr') == {'above': 0.0, 'maximum': 10.0}
+    assert out_of_range(0.5, key_bounds('optimizer.lr')) is None
+    assert out_of_range(11.0, key_bounds('optimizer.lr')) == 'must be at most 10, got 11.0'
+    assert out_of_range(float('inf'), {}) == 'must be finite, got inf'
+    with pytest.raises(KeyError):
+        key_bounds('optimizer.nothing')

@@ -3,7 +3,9 @@ Read rosbag2 bags (mcap or sqlite3, zstd or not, ours or foreign) into Transitio
 
 A bag is a rosbag2 directory (metadata.yaml + storage files), a directory that lost its
 metadata.yaml but holds .mcap/.db3 files, or a single .mcap/.db3 file. Messages are decoded with
-the definitions embedded in the bag, or with the ROS 2 Jazzy types when it has none.
+the definitions embedded in the bag, or with the ROS 2 Jazzy types when it has none. Only regular
+files are opened (a FIFO or a device is refused before anything reads it), and metadata.yaml and
+the stored config are read with the bounded YAML loader: a hostile bag is one BagError line.
 """
 
 from __future__ import annotations
@@ -11,18 +13,23 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 import logging
+import os
 from pathlib import Path
+import stat
+import struct
 from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.bags.align import align, episode_sync, Rows, StateStream, Stream
+from poem_ros.bags.files import kind_of, path_stat, read_regular, require_storage_file
 from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, JointMerger,
                                   OTHER_JOINTS, REWARD_TYPE, state_spec, StateSpec, topic_names,
                                   TopicNames, trajectory_action, TRAJECTORY_TYPE, typestore)
+from poem_ros.bags.writer import CONFIG_KEY
+from poem_ros.bounded_yaml import load_yaml, MAX_BYTES
 from poem_ros.core.dataset import Transitions
-from poem_ros.errors import BagError
+from poem_ros.errors import BagError, ConfigError
 from rosbags.highlevel import AnyReader
-import yaml
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -30,7 +37,7 @@ if TYPE_CHECKING:
     from poem_ros.settings import Setup
     from rosbags.interfaces import Connection
 
-__all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data']
+__all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data', 'bag_config_text']
 
 log = logging.getLogger(__name__)
 
@@ -55,19 +62,105 @@ class _Contents:
 
 
 def _storage_files(path: Path) -> list[Path]:
-    """Uncompressed storage files directly in a directory, sorted by name."""
-    return sorted(p for p in path.iterdir() if p.is_file() and p.suffix in _STORAGE_SUFFIXES)
+    """
+    Storage files directly in a directory (by suffix, whatever they are), sorted by name.
+
+    Whoever opens one checks that it is a regular file first.
+    """
+    try:
+        return sorted(p for p in path.iterdir() if p.suffix in _STORAGE_SUFFIXES)
+    except OSError as exc:
+        raise BagError(f'cannot list bag {path}: {exc.strerror or exc}') from None
+
+
+def _shape(value: Any) -> str:
+    """Say what a metadata value is without printing it (it may be large)."""
+    if isinstance(value, (dict, list)):
+        inner = value.values() if isinstance(value, dict) else value
+        held = ', '.join(sorted({type(v).__name__ for v in inner})) or 'nothing'
+        return f'a {"mapping" if isinstance(value, dict) else "list"} of {held}'
+    name = type(value).__name__
+    return f'{"an" if name[0] in "aeiou" else "a"} {name}'
+
+
+def _text(info: dict[str, Any], key: str, path: Path) -> str | None:
+    """Return a metadata entry that must be a string (or absent)."""
+    value = info.get(key)
+    if value is None or isinstance(value, str):
+        return value
+    raise BagError(f'bag {path}: metadata.yaml {key} must be a string, not {_shape(value)}')
+
+
+def _custom_data(info: dict[str, Any], path: Path) -> dict[str, str]:
+    """Return ``custom_data``: a mapping of strings (numbers and booleans kept as text)."""
+    custom = info.get('custom_data') or {}
+    plain = (str, int, float, bool)
+    if not isinstance(custom, dict) or not all(
+        isinstance(k, plain) and isinstance(v, plain) for k, v in custom.items()
+    ):
+        raise BagError(f'bag {path}: metadata.yaml custom_data must be a mapping of strings to '
+                       f'strings, not {_shape(custom)}')
+    return {str(k): str(v) for k, v in custom.items()}
+
+
+def _listed(info: dict[str, Any], path: Path) -> list[str]:
+    """Return ``relative_file_paths``: a list of file names."""
+    files = info.get('relative_file_paths') or []
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise BagError(f'bag {path}: metadata.yaml relative_file_paths must be a list of file '
+                       f'names, not {_shape(files)}')
+    return files
+
+
+def _count(value: Any) -> bool:
+    """Whether a metadata value is a count or a time in nanoseconds (an int, not a bool)."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _check_topics(info: dict[str, Any], path: Path) -> None:
+    """
+    Refuse the fields rosbags builds its connections from unless they have their types.
+
+    ``topics_with_message_count`` (names, types, formats as strings, counts as integers),
+    ``duration``, ``starting_time`` and ``message_count``: rosbags indexes and adds them as given.
+    """
+    topics = info.get('topics_with_message_count', [])
+    where = f'bag {path}: metadata.yaml'
+    if not isinstance(topics, list):
+        raise BagError(f'{where} topics_with_message_count must be a list, not {_shape(topics)}')
+    for i, entry in enumerate(topics):
+        meta = entry.get('topic_metadata') if isinstance(entry, dict) else None
+        ok = (isinstance(meta, dict) and _count(entry.get('message_count'))
+              and all(isinstance(meta.get(k), str)
+                      for k in ('name', 'type', 'serialization_format'))
+              and meta['name'].startswith('/') and '/' in meta['type']
+              and isinstance(meta.get('offered_qos_profiles', ''), (str, list))
+              and isinstance(meta.get('type_description_hash', ''), str))
+        if not ok:
+            raise BagError(f'{where} topics_with_message_count[{i}] must hold topic_metadata'
+                           ' (an absolute topic name, a pkg/msg/Type type and a'
+                           ' serialization_format) and an integer message_count')
+    for key, inner in (('duration', 'nanoseconds'), ('starting_time', 'nanoseconds_since_epoch')):
+        value = info.get(key, {inner: 0})
+        if not isinstance(value, dict) or not _count(value.get(inner)):
+            raise BagError(f'{where} {key} must be a mapping with an integer {inner}')
+    if not _count(info.get('message_count', 0)) or not _count(info.get('version', 0)):
+        raise BagError(f'{where} version and message_count must be non-negative integers')
 
 
 def _metadata(path: Path) -> dict[str, Any]:
-    """Return the ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml."""
+    """
+    Return the ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml.
+
+    Read with the bounded YAML loader (a hostile bag cannot make it hang or recurse) from a
+    regular file only.
+    """
+    meta = path / 'metadata.yaml'
     try:
-        doc = yaml.safe_load((path / 'metadata.yaml').read_text())
-        info = doc['rosbag2_bagfile_information']
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise BagError(
-            f'bag {path}: unreadable metadata.yaml ({type(exc).__name__}: {exc})'
-        ) from None
+        doc = load_yaml(read_regular(meta, MAX_BYTES), str(meta))
+    except ConfigError as exc:
+        raise BagError(f'bag {path}: unreadable metadata.yaml ({exc})') from None
+    info = doc.get('rosbag2_bagfile_information') if isinstance(doc, dict) else None
     if not isinstance(info, dict):
         raise BagError(f'bag {path}: metadata.yaml holds no rosbag2_bagfile_information mapping')
     return info
@@ -78,31 +171,42 @@ def _resolve(path: str | Path) -> tuple[list[Path], str, str | None, dict[str, s
     Return what AnyReader should open for a bag path, and what it found.
 
     The storage, the compression, custom_data and a problem line for each storage file its
-    metadata.yaml does not list (which is not read).
+    metadata.yaml does not list (which is not read). Every file that will be opened is a regular
+    file (a FIFO or device is refused before anything reads it).
     """
     p = Path(path)
-    if not p.exists():
-        raise BagError(f'bag not found: {p}')
-    if p.is_file() and p.name == 'metadata.yaml':
+    mode = path_stat(p).st_mode
+    if stat.S_ISREG(mode) and p.name == 'metadata.yaml':
         p = p.parent
-    if p.is_file():
+        mode = path_stat(p).st_mode
+    if stat.S_ISREG(mode):
         if p.suffix not in _STORAGE_SUFFIXES:
             raise BagError(f'{p} is not a bag: expected a rosbag2 directory or a .mcap/.db3 file')
+        require_storage_file(p)
         return [p], _STORAGE_SUFFIXES[p.suffix], None, {}, []
-    if (p / 'metadata.yaml').is_file():
+    if not stat.S_ISDIR(mode):
+        raise BagError(f'{p} is {kind_of(mode)}, not a bag: expected a rosbag2 directory or a '
+                       '.mcap/.db3 file (bags are read from regular files only)')
+    if os.path.lexists(p / 'metadata.yaml'):
         info = _metadata(p)
-        custom = {str(k): str(v) for k, v in (info.get('custom_data') or {}).items()}
-        storage = str(info.get('storage_identifier', 'unknown'))
-        listed = {Path(str(f)).name for f in info.get('relative_file_paths') or []}
+        _check_topics(info, p)
+        custom = _custom_data(info, p)
+        storage = _text(info, 'storage_identifier', p) or 'unknown'
+        compression = (_text(info, 'compression_mode', p) or '').lower() or None
+        listed = {Path(f).name for f in _listed(info, p)}
+        for name in sorted(listed):
+            require_storage_file(p / name, 'file listed in metadata.yaml')
         unlisted = [
             f'{f.name} is not listed in metadata.yaml and was not read'
             for f in _storage_files(p)
             if f.name not in listed and f.with_suffix('').name not in listed
         ]
-        return [p], storage, (info.get('compression_mode') or '').lower() or None, custom, unlisted
+        return [p], storage, compression, custom, unlisted
     files = _storage_files(p)
     if not files:
         raise BagError(f'{p} is not a bag: no metadata.yaml and no .mcap or .db3 file in it')
+    for f in files:
+        require_storage_file(f)
     kinds = {_STORAGE_SUFFIXES[f.suffix] for f in files}
     if len(kinds) > 1:
         raise BagError(
@@ -373,6 +477,9 @@ def _load(path: str | Path, cfg: Setup, progress: Progress | None = None) -> _Co
         contents = _read_open(
             reader, Path(path), spec, names, int(cfg.topics.joint_max_age * 1e9), progress
         )
+    except (TypeError, ValueError, KeyError, AttributeError, IndexError, struct.error) as exc:
+        raise BagError(f'cannot read bag {path} (rosbags fails on what it holds, corrupt or'
+                       f' hostile): {type(exc).__name__}: {str(exc)[:200]}') from None
     finally:
         reader.close()
     contents.storage, contents.compression, contents.custom_data = storage, compression, custom
@@ -508,3 +615,20 @@ def bag_custom_data(path: str | Path) -> dict[str, str]:
     {} if none.
     """
     return _resolve(path)[3]
+
+
+def bag_config_text(custom: dict[str, str], path: str | Path) -> str | None:
+    """
+    Return the config a bag stores (custom_data ``poem_ros.config``), or None.
+
+    Checked with the bounded YAML loader first, so a hostile stored config (a "billion laughs",
+    a self-referencing anchor, 5000 nested brackets) is one BagError line, not a hang.
+    """
+    text = custom.get(CONFIG_KEY)
+    if not text:
+        return None
+    try:
+        load_yaml(text, f'bag {path}: its stored config (custom_data {CONFIG_KEY})')
+    except ConfigError as exc:
+        raise BagError(f'{exc}; give --config FILE to read the bag with another config') from None
+    return text

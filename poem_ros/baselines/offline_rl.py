@@ -196,11 +196,22 @@ def save_greedy_state(actor: GreedyActor, method: str, observation_dim: int, pat
 
 
 def greedy_from_blob(blob: dict[str, Any]) -> GreedyActor:
-    """Rebuild a greedy actor from what :func:`save_greedy_state` wrote (loaded weights-only)."""
+    """
+    Rebuild a greedy actor from what :func:`save_greedy_state` wrote (loaded weights-only).
+
+    Its sizes are checked before d3rlpy allocates the network (d3rlpy's default widths).
+    """
+    from poem_ros.core.policies import check_spec_sizes
+    sm = json.loads(blob['state_map'])
+    check_spec_sizes({'kind': 'd3rlpy', 'state_dim': sm.get('state_dim'),
+                      'action_dim': blob.get('action_dim')}, sm)
+    if not 1 <= int(blob['observation_dim']) <= 2 * int(sm['state_dim']):
+        raise BaselineError(
+            f"observation_dim {blob['observation_dim']} does not fit the state map"
+        )
     low, high = blob['low'].double().numpy(), blob['high'].double().numpy()
     algo = make_algorithm(str(blob['method']), low, high)
     algo.create_impl((int(blob['observation_dim']),), int(blob['action_dim']))
-    sm = json.loads(blob['state_map'])
     actor = greedy_actor(algo, StateMap(sm['state_dim'], tuple(sm['angles'])), low, high)
     actor.head.load_state_dict(blob['head'])
     return actor.eval()

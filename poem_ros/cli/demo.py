@@ -14,7 +14,11 @@ real time); ``--realtime`` runs it on its 1/dt timer instead. A phase ends on ev
 timer: the sim keeps pace with the recorder (``sim.pace_by``) and reports what it published; the
 phase ends once the recorder has written all of it, every node has stopped with status 0 and the
 closed bags hold every message; a recorder that writes nothing new for ``stall`` seconds fails the
-phase by name.
+phase by name. The start of a phase is waited for while it moves: until the sim's first episode,
+every node not yet up (the recorder until its ``~/status`` is heard, any other until it is on the
+ROS graph) is watched by its CPU time, and only one whose CPU time stands still for
+``start_stall`` seconds fails the phase, by name; a slow start on a starved core that is still
+importing is waited for. Once every node is up, the sim must start within ``start_stall``.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 from poem_ros.bags import read_transitions
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DemoError
-from poem_ros.nodes.processes import NodeProcess, ros_env, start_node, stop_all
+from poem_ros.nodes.processes import cpu_seconds, NodeProcess, ros_env, start_node, stop_all
 from poem_ros.settings import dump_parameters, load_setup, packaged_config, Setup
 
 if TYPE_CHECKING:
@@ -38,12 +42,17 @@ if TYPE_CHECKING:
 
 __all__ = [
     'DemoError',
+    'START_STALL',
     'run_demo',
     'closed_loop_returns',
     'Watch',
     'collect_settings',
     'demo_config',
 ]
+
+START_STALL = 120.0
+"""Seconds a starting node may use no CPU time at all (or the sim, with every node up, wait for its
+first episode) before the phase fails naming it."""
 
 
 class Watch:
@@ -109,6 +118,14 @@ class Watch:
         """
         _, values = self.latest.get(topic, ('', {}))
         return {k: int(v) for k, v in values.items() if k.startswith('/') and v.isdigit()}
+
+    def up(self) -> set[str]:
+        """Return the names of the nodes on the ROS graph (its domain) now."""
+        return {name for name, _ in self.node.get_node_names_and_namespaces()}
+
+    def started(self) -> bool:
+        """Whether the recorder has written a message of this phase: the sim has begun."""
+        return any(n > 0 for n in self.counts(self.RECORDER).values())
 
     def forget(self) -> None:
         """Drop what the last phase's nodes said."""
@@ -181,6 +198,58 @@ def _wait(
         f'{what}: {proc.name} did not finish within {timeout:.0f} s; see'
         f' {proc.log}:\n{proc.tail()}'
     )
+
+
+def _used(cpu: tuple[float, str] | None, age: float) -> str:
+    """Return a starting node's CPU time and state, in words."""
+    if cpu is None:
+        return f'its CPU time unknown after {age:.0f} s'
+    return f'{cpu[0]:.2f} s of CPU in {age:.0f} s, now {cpu[1]}'
+
+
+def _await_start(
+    sim: NodeProcess, procs: list[NodeProcess], recorder: NodeProcess, watch: Watch, what: str,
+    limit: float,
+) -> None:
+    """
+    Wait for the sim's first episode while the start moves.
+
+    A node not yet up (the recorder until its ~/status is heard, any other until it is on the
+    graph) whose CPU time has not moved for ``limit`` seconds fails the phase, named, with its
+    state; so does a sim that has not begun ``limit`` seconds after every node was up. The others
+    must keep running and no fit fail; a sim that exits is left to :func:`_wait`.
+    """
+    nodes = [*procs, sim]
+    seen = {p.name: cpu_seconds(p.popen.pid) for p in nodes}
+    moved = {p.name: p.started for p in nodes}
+    ready: set[str] = set()
+    all_up: float | None = None
+    while sim.running() and not watch.started():
+        _check_others(watch, procs, what)
+        now, up = time.monotonic(), watch.up()
+        ready |= {p.name for p in nodes
+                  if (Watch.RECORDER in watch.latest if p is recorder else p.name in up)}
+        pending = [p for p in nodes if p.name not in ready]
+        for proc in pending:
+            cpu = cpu_seconds(proc.popen.pid)
+            if cpu is not None and (seen[proc.name] is None or cpu[0] != seen[proc.name][0]):
+                moved[proc.name] = now
+            seen[proc.name] = cpu
+        stalled = next((p for p in pending if now - moved[p.name] > limit), None)
+        if stalled is not None:
+            raise DemoError(
+                f'{what}: {stalled.name} stalled while starting: no CPU time for {limit:.0f} s and'
+                f' not up yet ({_used(seen[stalled.name], now - stalled.started)}); see'
+                f' {stalled.log}:\n{stalled.tail()}'
+            )
+        all_up = None if pending else (all_up or now)
+        if all_up is not None and now - all_up > limit:
+            raise DemoError(
+                f'{what}: every node is up, but the sim has not begun its first episode'
+                f' {limit:.0f} s later (it waits for the subscribers, the commander and the'
+                f" recorder's match it needs); see {sim.log}:\n{sim.tail()}"
+            )
+        time.sleep(0.2)
 
 
 def _await_server(watch: Watch, procs: list[NodeProcess], what: str, timeout: float) -> None:
@@ -281,15 +350,18 @@ def _phase(
     watch: Watch,
     timeout: float,
     stall: float,
+    start_stall: float = START_STALL,
 ) -> tuple[dict[str, int], dict[str, int]]:
     """
     Run a phase to its evidence.
 
-    The sim exits 0 with its counts on ``~/status``, the recorder has written them, every other
-    node stops with status 0. Returns the sim's counts and the exit statuses; after a failure every
-    node is still stopped (and its files kept).
+    The start is waited for while it moves (:func:`_await_start`, ``start_stall``); the sim exits 0
+    with its counts on ``~/status``, the recorder has written them, every other node stops with
+    status 0. Returns the sim's counts and the exit statuses; after a failure every node is still
+    stopped (and its files kept).
     """
     try:
+        _await_start(sim, procs, recorder, watch, what, start_stall)
         _wait(sim, procs, timeout, what, watch)
         published = watch.counts(Watch.SIM)
         if not published:
@@ -366,12 +438,15 @@ def run_demo(
     rounds: int = 0,
     explore_episodes: int = 20,
     explore_std: float = 0.5,
+    start_stall: float = START_STALL,
 ) -> dict[str, Any]:
     """
     Run the three phases in ``out`` and return the closed-loop and offline figures.
 
     ``start`` starts a node process (:func:`start_node`); ``stall`` is how long a recorder may
-    write nothing new before the phase fails. With ``rounds``, iterated learning follows: each
+    write nothing new before the phase fails, ``start_stall`` how long a starting node may use no
+    CPU time (the sim's own start deadline is only the phase's ``timeout``, a backstop). With
+    ``rounds``, iterated learning follows: each
     round the current actor explores (``explore_episodes`` episodes with N(0, ``explore_std``²) on
     its actions, recorded), the learner refits every bag so far and the new actor is deployed and
     judged as in phase 2.
@@ -389,7 +464,7 @@ def run_demo(
         'pace_timeout': stall,
     }
     over = collect_settings(cfg, data, episodes, steps, seed)
-    collect = _params(cfg, {**over, 'sim': {**over['sim'], **pace, 'start_timeout': 120.0},
+    collect = _params(cfg, {**over, 'sim': {**over['sim'], **pace, 'start_timeout': timeout},
                             'recorder': {'out': str(out / 'bags')}}, out / 'collect.yaml')
     log(
         f"demo: collecting {over['sim']['episodes']} episode(s) of"
@@ -398,7 +473,7 @@ def run_demo(
     )
     t0 = time.monotonic()
     watch = Watch(env)
-    phases = _Phases(cfg, out, env, start, watch, pace, timeout, stall)
+    phases = _Phases(cfg, out, env, start, watch, pace, timeout, stall, start_stall)
     try:
         bags, collected = phases.record('collect', collect, out / 'bags', ('behaviour',))
         collect_s = time.monotonic() - t0
@@ -423,7 +498,7 @@ def run_demo(
                         **pace,
                         'episodes': explore_episodes,
                         'seed': seed + r,
-                        'start_timeout': 120.0,
+                        'start_timeout': timeout,
                     },
                     'recorder': {'out': str(out / 'explore' / f'round_{r}')},
                     'policy_server': {
@@ -513,10 +588,11 @@ class _Phases:
         pace: dict[str, Any],
         timeout: float,
         stall: float,
+        start_stall: float = START_STALL,
     ) -> None:
         """Bind what every phase shares."""
         self.cfg, self.out, self.env, self.start, self.watch = cfg, out, env, start, watch
-        self.pace, self.timeout, self.stall = pace, timeout, stall
+        self.pace, self.timeout, self.stall, self.start_stall = pace, timeout, stall, start_stall
         self.deployed = 0
 
     def record(
@@ -535,7 +611,9 @@ class _Phases:
         if 'policy_server' in drivers:
             self._await_server(procs, what)
         sim = self.start('sim', params, logs, env=self.env)
-        published, _ = _phase(what, sim, procs, recorder, self.watch, self.timeout, self.stall)
+        published, _ = _phase(
+            what, sim, procs, recorder, self.watch, self.timeout, self.stall, self.start_stall
+        )
         bags = find_bags(
             where
         )  # more than one if the recorder split the collection (recorder.split_*)
@@ -600,7 +678,7 @@ class _Phases:
         self._await_server(procs, name)
         sim = self.start('sim', deploy, logs, env=self.env)
         deployed, statuses = _phase(
-            name, sim, procs, recorder, self.watch, self.timeout, self.stall
+            name, sim, procs, recorder, self.watch, self.timeout, self.stall, self.start_stall
         )
         deployed_bags = find_bags(out / name)
         _check_bags(deployed_bags, deployed, cfg, name, out / name)

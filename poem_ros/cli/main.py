@@ -9,15 +9,19 @@ keeps its traceback.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import json
 import logging
+import math
 from pathlib import Path
 import sys
 from typing import Any, NoReturn, TYPE_CHECKING
 import warnings
 
 from poem_ros.errors import ConfigError, PoemError, RunError, UsageError
-from poem_ros.settings import annotated_yaml, ESTIMATORS, key_descriptions, METHODS, SYSTEMS
+from poem_ros.scale.sweep import MAX_SEEDS, plain_name
+from poem_ros.settings import (annotated_yaml, ESTIMATORS, key_bounds, key_descriptions, METHODS,
+                               out_of_range, SEED_MAX, SYSTEMS)
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
@@ -56,11 +60,16 @@ EXAMPLES = """examples:
 def _integers(text: str, sep: str) -> list[int] | None:
     """'50x50x3' (sep 'x') or '1000,4000' (sep ',') as integers; None if any part is not one."""
     parts = [p.strip() for p in text.lower().split(sep) if p.strip()]
-    return [int(p) for p in parts] if parts and all(p.isdigit() for p in parts) else None
+    if not parts or not all(p.isascii() and p.isdigit() for p in parts):
+        return None
+    try:
+        return [int(p) for p in parts]
+    except ValueError:  # more digits than Python converts (4300)
+        return None
 
 
 def _grid(text: str) -> tuple[int, ...]:
-    """'50x50x3' → (50, 50, 3)."""
+    """'50x50x3' → (50, 50, 3), each size within data.grid's range."""
     values = _integers(text, 'x')
     if values is None:
         raise argparse.ArgumentTypeError(f'grid must look like 50x50x3, got {text!r}')
@@ -69,7 +78,84 @@ def _grid(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(
             f'grid needs three positive sizes (angles x velocities x actions), got {text!r}'
         )
+    problem = next(filter(None, (out_of_range(n, key_bounds('data.grid')) for n in shape)), None)
+    if problem:
+        raise argparse.ArgumentTypeError(f'each size of the grid {problem}')
     return shape
+
+
+def _number(kind: type, key: str | None = None, **bounds: float) -> Callable[[str], Any]:
+    """
+    Return an argparse type: the text as ``kind`` (int or float), finite and within bounds.
+
+    The bounds are those of the settings key ``key`` (so an option and the key it stands for agree)
+    and any given here (minimum, above, maximum, below, as :func:`~poem_ros.settings.setting`
+    takes them).
+    """
+    limits = {**(key_bounds(key) if key else {}), **bounds}
+    word = 'an integer' if kind is int else 'a number'
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'must be {word}, got {text[:40]!r}') from None
+        problem = out_of_range(value, limits)
+        if problem:
+            raise argparse.ArgumentTypeError(problem)
+        return value
+
+    return parse
+
+
+_MAX_SECONDS = 7 * 86400.0
+"""The longest duration or timeout an option takes: a week."""
+
+_MAX_HZ = 1.0e6
+"""The highest rate an option takes (messages per second)."""
+
+_SEED = _number(int, minimum=0, maximum=SEED_MAX)
+_SEEDS = _number(int, minimum=1, maximum=MAX_SEEDS)
+_THREADS = _number(int, minimum=1, maximum=1024)
+_SECONDS = _number(float, above=0.0, maximum=_MAX_SECONDS)
+_EPISODES = _number(int, 'data.episodes')
+_STEPS = _number(int, 'data.steps')
+_ITERATIONS = _number(int, 'optimizer.iterations')
+
+TRANSITION_BYTES = 32
+"""
+Memory per number of one generated transition, while it is simulated and written to its bag.
+
+A pendulum transition (2 + 1 + 1 + 2 numbers and its flags) measured about 225 bytes on a grid
+and 100 in episodes: 32 bytes a number over 2·ds + da + 4 numbers bounds both.
+"""
+
+
+def _available_memory() -> int:
+    """Return the bytes of memory the kernel says are available now (its total where unknown)."""
+    try:
+        for line in Path('/proc/meminfo').read_text().splitlines():
+            if line.startswith('MemAvailable:'):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    import os
+    return os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES')
+
+
+def _check_memory(what: str, transitions: int, state_dim: int, action_dim: int) -> None:
+    """
+    Refuse to generate data that cannot fit in memory, before anything is allocated.
+
+    'the grid needs 2.3e+03 GB for 1e+10 transitions (more than the 12.1 GB available)'.
+    """
+    need = transitions * TRANSITION_BYTES * (2 * state_dim + action_dim + 4)
+    have = _available_memory()
+    if need > have:
+        raise UsageError(
+            f'{what} needs {need / 1e9:.3g} GB for {transitions:.3g} transitions (more than the'
+            f' {have / 1e9:.3g} GB of memory available)'
+        )
 
 
 def _sweep_doc() -> str:
@@ -116,11 +202,11 @@ def _engine_options(p: argparse.ArgumentParser, threads_help: str) -> None:
     )
     p.add_argument(
         '--cpus-per-trial',
-        type=int,
+        type=_THREADS,
         default=1,
         help='ray: CPUs (and torch threads) of each fit (default 1)',
     )
-    p.add_argument('--threads', type=int, default=2, help=threads_help)
+    p.add_argument('--threads', type=_THREADS, default=2, help=threads_help)
     p.add_argument(
         '--quiet',
         action='store_true',
@@ -179,8 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_grid,
         help='uniform grid angles x velocities x actions (pendulum), e.g. 50x50x3',
     )
-    g.add_argument('--episodes', type=int, help='number of episodes (default data.episodes)')
-    g.add_argument('--steps', type=int, help='steps per episode (default data.steps)')
+    g.add_argument('--episodes', type=_EPISODES, help='number of episodes (default data.episodes)')
+    g.add_argument('--steps', type=_STEPS, help='steps per episode (default data.steps)')
     g.add_argument(
         '--behavior',
         choices=['random', 'noisy-linear', 'energy', 'noisy-energy', 'mixed', 'zero'],
@@ -192,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
             ' several behaviours)'
         ),
     )
-    g.add_argument('--seed', type=int, default=0)
+    g.add_argument('--seed', type=_SEED, default=0)
     g.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     g.add_argument(
         '--compression', choices=['file', 'message', 'storage'], help='zstd compression mode'
@@ -229,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     f.add_argument(
-        '--seed', type=int, default=0, help='drives mixture init, policy init and resampling'
+        '--seed', type=_SEED, default=0, help='drives mixture init, policy init and resampling'
     )
     f.add_argument(
         '--components',
@@ -241,12 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     f.add_argument(
         '--iterations',
-        type=int,
+        type=_ITERATIONS,
         help='override optimizer.iterations (for a d3rlpy baseline: baselines.steps, its gradient'
         ' steps)',
     )
     f.add_argument(
-        '--threads', type=int, default=2, help='torch threads of the fit (default 2)'
+        '--threads', type=_THREADS, default=2, help='torch threads of the fit (default 2)'
     )
     f.add_argument(
         '--restart',
@@ -304,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
             "a finished run directory: value its actor.pt2 instead of the config's behaviour gain"
         ),
     )
-    v.add_argument('--seed', type=int, default=0)
+    v.add_argument('--seed', type=_SEED, default=0)
     v.add_argument('--json', action='store_true')
 
     c = sub.add_parser(
@@ -318,8 +404,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument('--config', type=Path)
     c.add_argument('--data', type=Path, nargs='+', required=True)
-    c.add_argument('--policies', type=int, help='default gradcheck.policies')
-    c.add_argument('--seed', type=int, default=0)
+    c.add_argument(
+        '--policies', type=_number(int, 'gradcheck.policies'), help='default gradcheck.policies'
+    )
+    c.add_argument('--seed', type=_SEED, default=0)
     c.add_argument('--json', action='store_true')
 
     b = sub.add_parser(
@@ -328,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         'target',
         nargs='?',
-        choices=['integrals', 'ros', 'scaling', 'em', 'arms'],
+        choices=['integrals', 'ros', 'scaling', 'em', 'arms', 'gate', 'fuzz'],
         default='integrals',
         help=(
             'integrals (default): the transition integrals and the mixture fit; ros: recorder loss'
@@ -336,8 +424,19 @@ def build_parser() -> argparse.ArgumentParser:
             ' scaling: seconds per gradient step against n; em: EM on millions of transitions,'
             ' whole vs sharded vs Ray; arms: the arm suite (2-, 3- and 7-joint MuJoCo arms from'
             " random, demonstrated and mixed logs, config/robot.yaml's learning sections) against"
-            ' zero action, the expert and the LQR on the true physics'
+            ' zero action, the expert and the LQR on the true physics; gate: the policy'
+            " server's load-gate figures of each run under --runs (at a limit on the grid and on"
+            ' the logged states, back-and-forth chatter) beside those of a hostile comb; fuzz:'
+            ' --cases seeded mutations of configs, sweep specs, metadata.yaml and mcap/sqlite3'
+            ' bags (and FIFOs) fed to config show, the sweep spec reader, bag info, bag recover'
+            ' and fit: each must end in status 0 or one error line, never a traceback or a hang'
         ),
+    )
+    b.add_argument('--cases', type=_number(int, minimum=1, maximum=1_000_000), default=500,
+                   help='fuzz: mutated inputs (default 500; each bag one also runs bag recover)')
+    b.add_argument(
+        '--runs', default='runs',
+        help='gate: runs, or directories searched for runs (comma list, default runs)',
     )
     b.add_argument('--arms', default='reacher,arm3,arm7', help='arms: which arms (comma list)')
     b.add_argument(
@@ -346,19 +445,22 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--seeds', default='0', help='arms: seeds (comma list, default 0)')
     b.add_argument(
         '--baseline-steps',
-        type=int,
+        type=_number(int, 'baselines.steps'),
         default=15000,
         help='arms: gradient steps of the d3rlpy methods among --methods (default 15000)',
     )
     b.add_argument('--config', type=Path)
-    b.add_argument('--seed', type=int, default=0)
+    b.add_argument('--seed', type=_SEED, default=0)
     b.add_argument(
-        '--rate', type=float, default=1000.0, help='ros: state+command+reward messages per second'
+        '--rate',
+        type=_number(float, above=0.0, maximum=_MAX_HZ),
+        default=1000.0,
+        help='ros: state+command+reward messages per second',
     )
-    b.add_argument('--duration', type=float, default=60.0, help='ros: seconds of publishing')
+    b.add_argument('--duration', type=_SECONDS, default=60.0, help='ros: seconds of publishing')
     b.add_argument(
         '--stream-hz',
-        type=float,
+        type=_number(float, minimum=0.0, maximum=_MAX_HZ),
         default=0.0,
         help=(
             'ros: also stream states at this rate to a policy server for --stream-seconds and'
@@ -367,15 +469,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument(
         '--serve-rate-hz',
-        type=float,
+        type=_number(float, 'policy_server.rate_hz'),
         default=0.0,
         help='ros: policy_server.rate_hz of the streamed server (0: one command per state)',
     )
     b.add_argument(
-        '--stream-seconds', type=float, default=10.0, help='ros: seconds of streaming (default 10)'
+        '--stream-seconds',
+        type=_number(float, above=1.0, maximum=_MAX_SECONDS),
+        default=10.0,
+        help='ros: seconds of streaming (default 10)',
     )
     b.add_argument(
-        '--latency-states', type=int, default=2000, help='ros: states sent to the policy server'
+        '--latency-states',
+        type=_number(int, minimum=1, maximum=10**6),
+        default=2000,
+        help='ros: states sent to the policy server',
     )
     b.add_argument(
         '--actor',
@@ -388,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
         help=(
             'ros: where bags and logs go (default a temporary directory); '
             'scaling: where scaling.json/.png go (default .); em: em.json and '
-            'the mixtures (default em-bench)'
+            'the mixtures (default em-bench); fuzz: where the cases are written and kept'
+            ' (default a temporary directory)'
         ),
     )
     b.add_argument(
@@ -407,16 +516,22 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     b.add_argument(
-        '--shard-rows', type=int, default=250000, help='em: rows per shard (default 250000)'
+        '--shard-rows',
+        type=_number(int, minimum=1, maximum=10**9),
+        default=250000,
+        help='em: rows per shard (default 250000)',
     )
     b.add_argument(
         '--em-iterations',
-        type=int,
+        type=_number(int, 'mixture.max_iter'),
         default=10,
         help='em: EM steps timed (no early stop; default 10)',
     )
     b.add_argument(
-        '--workers', type=int, default=2, help='em: Ray workers (CPUs) of the ray mode (default 2)'
+        '--workers',
+        type=_number(int, minimum=1, maximum=4096),
+        default=2,
+        help='em: Ray workers (CPUs) of the ray mode (default 2)',
     )
     b.add_argument(
         '--methods',
@@ -428,36 +543,41 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument(
         '--steps',
-        type=int,
+        type=_number(int, minimum=1, maximum=10**4),
         default=3,
         help='scaling: gradient steps timed per size (the fastest counts)',
     )
     b.add_argument(
         '--cap',
-        type=float,
+        type=_SECONDS,
         default=120.0,
         help='scaling: stop growing n for a method once one step takes longer (seconds)',
     )
     b.add_argument(
-        '--threads', type=int, default=2, help='scaling: torch threads of each measurement'
+        '--threads', type=_THREADS, default=2, help='scaling: torch threads of each measurement'
     )
     b.add_argument(
         '--nopg-sparse-k',
-        type=int,
+        type=_number(int, 'nopg.sparse_k'),
         default=50,
         help='scaling: NOPG keeps the k largest entries of each row of P (0: dense P and LU)',
     )
     b.add_argument(
         '--policies',
-        type=int,
+        type=_number(int, minimum=1, maximum=10**4),
         default=3,
         help=(
             'integrals: fresh seeded policies the angle and P error are averaged over (--quick: 1)'
         ),
     )
-    b.add_argument('--reference-samples', type=int, default=20000,
+    b.add_argument('--reference-samples', type=_number(int, 'transition.samples'), default=20000,
                    help='common random draws per component of the reference integral')
-    b.add_argument('--mixture-components', type=int, default=50, help='k of the timed mixture fit')
+    b.add_argument(
+        '--mixture-components',
+        type=_number(int, 'mixture.components'),
+        default=50,
+        help='k of the timed mixture fit',
+    )
     b.add_argument(
         '--quick', action='store_true', help='small data and reference (seconds, for smoke tests)'
     )
@@ -497,15 +617,18 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     d.add_argument(
-        '--episodes', type=int, default=750, help='random data: episodes collected (default 750)'
+        '--episodes',
+        type=_EPISODES,
+        default=750,
+        help='random data: episodes collected (default 750)',
     )
     d.add_argument(
-        '--steps', type=int, default=10, help='random data: steps per episode (default 10)'
+        '--steps', type=_STEPS, default=10, help='random data: steps per episode (default 10)'
     )
-    d.add_argument('--iterations', type=int, help='override optimizer.iterations')
+    d.add_argument('--iterations', type=_ITERATIONS, help='override optimizer.iterations')
     d.add_argument(
         '--rounds',
-        type=int,
+        type=_number(int, minimum=0, maximum=1000),
         default=0,
         help=(
             'iterated learning after the deploy: each round the current actor explores over topics'
@@ -517,24 +640,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument(
         '--explore-episodes',
-        type=int,
+        type=_number(int, minimum=1, maximum=10**6),
         default=20,
         help='rounds: episodes explored per round (default 20)',
     )
     d.add_argument(
         '--explore-std',
-        type=float,
+        type=_number(float, 'policy_server.explore_std'),
         default=0.5,
         help="rounds: std of the exploration noise on the actor's actions (default 0.5)",
     )
-    d.add_argument('--seed', type=int, default=0, help='seeds the sim, the behaviour and the fit')
+    d.add_argument(
+        '--seed', type=_SEED, default=0, help='seeds the sim, the behaviour and the fit'
+    )
     d.add_argument(
         '--realtime',
         action='store_true',
         help='step the sim on its 1/dt timer instead of lock step',
     )
     d.add_argument(
-        '--timeout', type=float, default=1800.0, help='seconds allowed per phase (default 1800)'
+        '--timeout', type=_SECONDS, default=1800.0, help='seconds allowed per phase (default 1800)'
     )
     d.add_argument('--json', action='store_true')
 
@@ -578,10 +703,10 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument(
         '--methods', default='averager,poem,nopg,semi', help=f"comma list of {', '.join(METHODS)}"
     )
-    cmp_.add_argument('--seeds', type=int, default=3, help='seeds 0 … N-1 per cell (default 3)')
+    cmp_.add_argument('--seeds', type=_SEEDS, default=3, help='seeds 0 … N-1 per cell (default 3)')
     cmp_.add_argument(
         '--iterations',
-        type=int,
+        type=_ITERATIONS,
         help=(
             'override optimizer.iterations of poem, nopg and semi (the d3rlpy '
             'baselines run baselines.steps)'
@@ -624,7 +749,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         '--quick', action='store_true', help='small sizes: a few minutes (what the tests run)'
     )
-    rep.add_argument('--seeds', type=int, help='seeds of the learning curves (default 6; quick 2)')
+    rep.add_argument(
+        '--seeds', type=_SEEDS, help='seeds of the learning curves (default 6; quick 2)'
+    )
     _engine_options(rep, 'local: torch threads of the report (default 2)')
     rep.add_argument('--json', action='store_true')
 
@@ -819,6 +946,7 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     cfg = _config(a.config, a.system)
     if a.suite:
         return _generate_suite(cfg, a)
+    _check_generated(cfg, a.grid, a.episodes, a.steps)
     data = generate(
         cfg, grid=a.grid, episodes=a.episodes, steps=a.steps, behavior=a.behavior, seed=a.seed
     )
@@ -840,6 +968,26 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     )
     print(f'wrote {stats.transitions} transitions in {stats.episodes} episodes to {stats.path}')
     return 0
+
+
+def _check_generated(
+    cfg: Setup, grid: tuple[int, ...] | None, episodes: int | None, steps: int | None
+) -> None:
+    """
+    Refuse data that cannot fit in memory, before it is simulated.
+
+    A grid, or episodes × steps (default cfg.data's), as :func:`poem_ros.envs.generators.generate`
+    takes them.
+    """
+    from poem_ros.envs.systems import make_system
+    system = make_system(cfg)
+    dims = system.state_dim, system.action_dim
+    if grid is not None:
+        _check_memory('the grid', math.prod(grid), *dims)
+        return
+    n = cfg.data.episodes if episodes is None else episodes
+    t = cfg.data.steps if steps is None else steps
+    _check_memory(f'the data ({n} episodes of {t} steps)', n * t, *dims)
 
 
 def _generate_suite(cfg: Any, a: argparse.Namespace) -> int:
@@ -886,8 +1034,6 @@ def _cmd_fit(a: argparse.Namespace) -> int:
     if a.iterations is not None:
         key = ('baselines', 'steps') if cfg.offline_rl else ('optimizer', 'iterations')
         cfg = cfg.override({key[0]: {key[1]: a.iterations}})
-    if a.threads < 1:
-        raise UsageError(f'--threads must be at least 1, got {a.threads}')
     from poem_ros.cli.progress import Progress
     from poem_ros.learn.estimators import j_hat_label
     from poem_ros.learn.run import fit_bags, progress_figures
@@ -952,9 +1098,11 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 def _cmd_value(a: argparse.Namespace) -> int:
     _limit_threads()
-    from poem_ros.report.evaluation import load_actor
+    from poem_ros.report.evaluation import check_same_system, load_actor
     from poem_ros.report.value import value_prediction
     cfg = _config(a.config)
+    if a.actor is not None:
+        check_same_system(a.actor, cfg)
     actor = load_actor(a.actor) if a.actor is not None else None
     policy = f'actor of {a.actor}' if a.actor is not None else 'behaviour gain'
     _emit(value_prediction(cfg, _read(a.data, cfg), a.seed, actor, policy), a.json)
@@ -974,10 +1122,6 @@ def _bench_ros(a: argparse.Namespace) -> int:
     import tempfile
 
     from poem_ros.cli.bench_ros import bench_policy_server, bench_policy_stream, bench_recorder
-    if a.stream_hz < 0 or a.serve_rate_hz < 0 or a.stream_seconds <= 1.0:
-        raise UsageError(
-            '--stream-hz and --serve-rate-hz must be >= 0 and --stream-seconds above 1'
-        )
     cfg = _config(a.config)
     with tempfile.TemporaryDirectory(prefix='poem-bench-ros-') as tmp:
         out = a.out or Path(tmp)
@@ -987,6 +1131,7 @@ def _bench_ros(a: argparse.Namespace) -> int:
             from poem_ros.core.policies import export_actor, save_state
             from poem_ros.envs.generators import generate
             from poem_ros.learn.objective import make_actor, state_map_of
+            from poem_ros.learn.run_seal import seal_run
             data = generate(cfg, episodes=4, steps=10, seed=a.seed)
             sm = state_map_of(cfg)
             module, spec, scale = make_actor(cfg, sm, data, a.seed)
@@ -994,6 +1139,7 @@ def _bench_ros(a: argparse.Namespace) -> int:
             actor.mkdir(exist_ok=True)
             save_state(module, spec, sm, scale, actor / 'actor.state.pt')
             export_actor(module, spec['state_dim'], actor / 'actor.pt2')
+            seal_run(actor)
         result = {
             'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
             'policy_server': bench_policy_server(
@@ -1008,11 +1154,17 @@ def _bench_ros(a: argparse.Namespace) -> int:
     return 0
 
 
+MAX_SIZE = 10**9
+"""The most transitions a benchmark size (--sizes) may name."""
+
+
 def _sizes(text: str) -> list[int]:
-    """--sizes as numbers."""
+    """--sizes as numbers, each at most :data:`MAX_SIZE`."""
     sizes = _integers(text, ',')
     if sizes is None:
         raise UsageError(f'--sizes takes a comma list of numbers, got {text!r}')
+    if max(sizes) > MAX_SIZE:
+        raise UsageError(f'--sizes takes numbers up to {MAX_SIZE}, got {max(sizes)}')
     return sizes
 
 
@@ -1024,15 +1176,10 @@ def _bench_em(a: argparse.Namespace) -> int:
         raise UsageError(
             f"--em-modes takes a comma list of {', '.join(EM_MODES)}, got {a.em_modes!r}"
         )
-    if (
-        min(sizes) < 10 * a.mixture_components
-        or a.shard_rows < 1
-        or a.em_iterations < 1
-        or a.workers < 1
-    ):
+    if min(sizes) < 10 * a.mixture_components:
         raise UsageError(
-            'bench em needs sizes of at least 10 rows per component and positive --shard-rows, '
-            '--em-iterations and --workers'
+            f'bench em needs sizes of at least 10 rows per component (--mixture-components'
+            f' {a.mixture_components}: {10 * a.mixture_components}), got {min(sizes)}'
         )
     out = a.out or Path('em-bench')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
@@ -1045,7 +1192,7 @@ def _bench_em(a: argparse.Namespace) -> int:
         a.workers,
         a.seed,
         out,
-        max(1, a.threads),
+        a.threads,
         log,
     )
     (out / 'em.json').write_text(json.dumps(result, indent=2, default=float))
@@ -1075,7 +1222,7 @@ def _bench_scaling(a: argparse.Namespace) -> int:
     }  # the step, not its start
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
     result = scaling(
-        config, methods, sizes, max(1, a.steps), a.seed, overrides, a.cap, max(1, a.threads), log
+        config, methods, sizes, a.steps, a.seed, overrides, a.cap, a.threads, log
     )
     out = a.out or Path('.')
     out.mkdir(parents=True, exist_ok=True)
@@ -1088,6 +1235,39 @@ def _bench_scaling(a: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_gate(a: argparse.Namespace) -> int:
+    """Print the load-gate figures of the runs under --runs, and the comb's beside each."""
+    from poem_ros.report.gate import bench_gate, find_runs, gate_table
+    runs = find_runs(Path(x.strip()) for x in a.runs.split(',') if x.strip())
+    if not runs:
+        raise UsageError(f'no run (a directory with summary.json) under {a.runs}')
+    rows = bench_gate(runs)
+    if a.json:
+        print(json.dumps(rows, default=float))
+    else:
+        print(gate_table(rows))
+    return 0
+
+
+def _bench_fuzz(a: argparse.Namespace) -> int:
+    """Fuzz the readers of untrusted input; status 1 if any case broke the guarantee."""
+    import tempfile
+
+    from poem_ros.report.fuzz import fuzz
+    _limit_threads()
+    with tempfile.TemporaryDirectory(prefix='poem-fuzz-') as tmp:
+        work = a.out or Path(tmp)
+        result = fuzz(work, a.cases, a.seed, log=lambda line: print(line, file=sys.stderr))
+    if a.json:
+        print(json.dumps(result))
+    else:
+        print(f"{result['cases']} cases (seed {result['seed']}): "
+              + ', '.join(f'{k} {v}' for k, v in sorted(result['counts'].items())))
+        for f in result['failures']:
+            print(f"  {f['status']}: {f['kind']}: {' '.join(f['argv'])}: {f['detail']}")
+    return 1 if result['failures'] else 0
+
+
 def _bench_arms(a: argparse.Namespace) -> int:
     """Run the arm suite and print its table (arms.json under --out, default arms-bench)."""
     from poem_ros.report.arms import arms_table, bench_arms, check_choices
@@ -1095,8 +1275,10 @@ def _bench_arms(a: argparse.Namespace) -> int:
                            for text in (a.arms, a.logs, a.methods or 'rollout'))
     check_choices(arms, logs, methods)
     seeds = _integers(a.seeds, ',')
-    if not seeds:
-        raise UsageError(f'--seeds takes a comma list of integers, got {a.seeds!r}')
+    if not seeds or max(seeds) > SEED_MAX:
+        raise UsageError(
+            f'--seeds takes a comma list of integers from 0 to {SEED_MAX}, got {a.seeds!r}'
+        )
     out = a.out or Path('arms-bench')
     if out.exists() and any(out.iterdir()):
         raise UsageError(f'{out} exists and is not empty; choose another --out')
@@ -1120,8 +1302,10 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         return _bench_em(a)
     if a.target == 'arms':
         return _bench_arms(a)
-    if a.policies < 1:
-        raise UsageError('--policies must be at least 1')
+    if a.target == 'gate':
+        return _bench_gate(a)
+    if a.target == 'fuzz':
+        return _bench_fuzz(a)
     _limit_threads()
     from poem_ros.envs.generators import generate
     from poem_ros.envs.systems import make_system
@@ -1140,6 +1324,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         out = bench_integrals(cfg, data, a.seed, policies=1, reference_samples=2000, repeats=1)
         out['mixture'] = bench_mixture(cfg, data, 8, a.seed)
     else:
+        _check_generated(cfg, tuple(cfg.data.grid) if grid else None, None, None)
         data = (
             generate(cfg, grid=tuple(cfg.data.grid), seed=a.seed)
             if grid
@@ -1189,16 +1374,18 @@ def _config_from_bag(bag: Path) -> Setup:
     """
     Return the config a poem_ros bag carries, else the defaults.
 
-    A stock bag of the default topics, or one whose custom data cannot be read: bag info then says
-    what it can.
+    A stock bag of the default topics, or one whose metadata cannot be read: bag info then says
+    what it can. A stored config the bounded YAML loader refuses (aliases, deep nesting) is a
+    BagError line, not a fallback to the defaults.
     """
-    from poem_ros.bags.reader import bag_custom_data
+    from poem_ros.bags.reader import bag_config_text, bag_custom_data
     from poem_ros.errors import BagError
     from poem_ros.settings import load_setup, setup_from_text
     try:
-        text = bag_custom_data(bag).get('poem_ros.config')
+        custom = bag_custom_data(bag)
     except BagError:
-        text = None
+        custom = {}
+    text = bag_config_text(custom, bag)
     return (
         setup_from_text(text, f'{bag} (custom data poem_ros.config)') if text else load_setup(None)
     )
@@ -1222,9 +1409,9 @@ def _cmd_compare(a: argparse.Namespace) -> int:
             path = d / 'compare.json' if d.is_dir() else d
             if not path.is_file():
                 raise UsageError(f'no compare.json in {d}')
-            results.append(json.loads(path.read_text()))
-        a.out.mkdir(parents=True, exist_ok=True)
+            results.append(_compare_result(path))
         result = merge(results)
+        a.out.mkdir(parents=True, exist_ok=True)
         (a.out / 'compare.json').write_text(json.dumps(result, indent=2, default=float))
         return _report_compare(result, a)
     if a.suite is not None:
@@ -1262,16 +1449,94 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     for bag in a.data:
         if not bag.exists():
             raise UsageError(f'bag not found: {bag}')
-        name, i = bag.name, 2
+        folder = _dataset_name(bag)
+        name, i = folder, 2
         while name in datasets:
-            name, i = f'{bag.name}-{i}', i + 1
+            name, i = f'{folder}-{i}', i + 1
         datasets[name] = bag
-    if a.seeds < 1:
-        raise UsageError('--seeds must be at least 1')
     result = _run_compare(
         a, datasets, methods, list(range(a.seeds)), configs, score, a.iterations, None, False
     )
     return _report_compare(result, a)
+
+
+def _dataset_name(bag: Path) -> str:
+    """
+    Return the name a compare gives a bag: its folder's, as one plain path component.
+
+    ``..`` or ``.`` name no folder of their own: the absolute path's last folder stands in (and
+    'dataset' for ``/`` or a name that is no plain folder name), so a dataset's runs stay under
+    OUT/runs.
+    """
+    import os
+    name = Path(os.path.abspath(bag)).name
+    return name if plain_name(name) else 'dataset'
+
+
+MAX_RESULT_BYTES = 64 << 20
+"""The largest compare.json `poem compare --merge` reads (a sweep of thousands of cells: MBs)."""
+
+
+def _is_number(value: Any) -> bool:
+    """Whether a JSON value is a number (``true`` is not)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _cell_problem(cell: Any, score: str) -> str | None:
+    """Return what keeps a compare.json cell from being merged, or None."""
+    if not isinstance(cell, dict):
+        return f'a cell is a {type(cell).__name__}, not a mapping'
+    if not (isinstance(cell.get('dataset'), str) and isinstance(cell.get('method'), str)
+            and isinstance(cell.get('seed'), int) and not isinstance(cell.get('seed'), bool)):
+        return 'a cell lacks its dataset, method or seed'
+    if 'error' in cell:
+        return None if isinstance(cell['error'], str) else 'a failed cell has no error line'
+    figures = [score, 'gradient_steps', 'wall_s', 'peak_mb']
+    figures += [k for k in cell if k.startswith('gym_mean_')]
+    bad = [k for k in figures if not _is_number(cell.get(k))]
+    return f"a cell's {bad[0]} is not a number" if bad else None
+
+
+def _result_problem(result: Any) -> str | None:
+    """Return what keeps a parsed compare.json from being merged, or None."""
+    if not isinstance(result, dict):
+        return f'it holds a {type(result).__name__}, not a mapping'
+    score, methods, datasets = result.get('score'), result.get('methods'), result.get('datasets')
+    if not isinstance(score, str) or not score:
+        return 'it names no score'
+    if not isinstance(methods, list) or not all(isinstance(m, str) for m in methods):
+        return 'its methods are not a list of names'
+    if not isinstance(datasets, dict) or not all(isinstance(v, str) for v in datasets.values()):
+        return 'its datasets are not a mapping of names to bags'
+    if not isinstance(result.get('cells'), list):
+        return 'it has no list of cells'
+    if not isinstance(result.get('threads', 0), int) or not isinstance(
+        result.get('configs', {}), dict
+    ):
+        return 'its threads or configs are ill-typed'
+    return next(filter(None, (_cell_problem(c, score) for c in result['cells'])), None)
+
+
+def _compare_result(path: Path) -> dict[str, Any]:
+    """
+    Return an earlier compare.json for --merge, checked to be one.
+
+    A file that is too large, not JSON, or not a compare's result is a UsageError naming it.
+    """
+    try:
+        if path.stat().st_size > MAX_RESULT_BYTES:
+            raise UsageError(
+                f'{path} is larger than the {MAX_RESULT_BYTES >> 20} MiB a compare.json may be'
+            )
+        result = json.loads(path.read_bytes())
+    except OSError as exc:
+        raise UsageError(f'cannot read {path}: {exc.strerror}') from None
+    except (ValueError, RecursionError) as exc:
+        raise UsageError(f'{path} is not JSON: {" ".join(str(exc).split())[:200]}') from None
+    problem = _result_problem(result)
+    if problem:
+        raise UsageError(f'{path} is not the compare.json of a poem compare or sweep: {problem}')
+    return result
 
 
 def _check_engine_options(a: argparse.Namespace) -> None:
@@ -1330,13 +1595,13 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     spec = load_spec(a.spec)
     score = common_score(spec.methods, spec.configs)
     stored = a.out / 'sweep.yaml'
-    text = a.spec.read_text()
+    text = a.spec.read_bytes()
     if a.resume:
         if not stored.is_file():
             raise UsageError(
                 f'{a.out} holds no sweep to resume (no sweep.yaml); run it without --resume'
             )
-        if stored.read_text() != text:
+        if stored.read_bytes() != text:
             raise UsageError(
                 f'{a.spec} differs from the spec {a.out} was started with ({stored}); resume with'
                 ' that one or give a fresh --out'
@@ -1346,7 +1611,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
             f'{a.out} holds a sweep already; add --resume to continue it, or give a fresh --out'
         )
     a.out.mkdir(parents=True, exist_ok=True)
-    stored.write_text(text)
+    stored.write_bytes(text)
     result = _run_compare(
         a,
         spec.datasets,
@@ -1399,8 +1664,6 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     from poem_ros.report.reproduce import report_steps, reproduce, Sizes
     sizes = Sizes.quick() if a.quick else Sizes()
     if a.seeds is not None:
-        if a.seeds < 1:
-            raise UsageError('--seeds must be at least 1')
         sizes = replace(sizes, seeds=a.seeds)
     bar = Progress(report_steps(sizes), 'poem reproduce', 'step', quiet=a.quiet or a.json)
 
@@ -1431,8 +1694,6 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise RunError(f'demo directory {out} exists and is not empty; choose another --out')
     log = (lambda _: None) if a.json else (lambda m: print(m, flush=True))
-    if a.rounds < 0 or a.explore_episodes < 1 or a.explore_std < 0:
-        raise UsageError('--rounds must be ≥ 0, --explore-episodes ≥ 1 and --explore-std ≥ 0')
     result = run_demo(
         cfg,
         out,

@@ -12,14 +12,14 @@ import json
 from pathlib import Path
 from typing import Any
 
-from poem_ros.atomic import atomic_path, atomic_write_bytes
+from poem_ros.atomic import atomic_write_bytes, atomic_write_from
 from poem_ros.core.representation import Standardizer, StateMap
 from poem_ros.errors import ConfigError
 import torch
 from torch import nn
 
 __all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'save_state',
-           'load_state']
+           'load_state', 'check_spec_sizes', 'MAX_PARAMETERS']
 
 _ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU}
 
@@ -155,8 +155,8 @@ def export_actor(actor: nn.Module, state_dim: int, path: Path) -> None:
     batch = torch.export.Dim('batch', min=1, max=1 << 20)
     with torch.no_grad():
         program = torch.export.export(actor, (example,), dynamic_shapes=({0: batch},))
-    with atomic_path(path, suffix='.pt2') as tmp:
-        torch.export.save(program, str(tmp))
+    # into memory first: torch's own zip writer, failing on a full disk, aborts the process
+    atomic_write_from(path, lambda buf: torch.export.save(program, buf))
 
 
 def save_state(
@@ -180,14 +180,59 @@ def load_state(path: Path) -> tuple[nn.Module, dict[str, Any]]:
     return actor_from_blob(torch.load(str(path), weights_only=True))
 
 
+MAX_DIM = 4096
+"""The widest state, action or hidden layer an actor file may ask for."""
+MAX_LAYERS = 16
+MAX_PARAMETERS = 20_000_000
+"""160 MB of float64 weights: far above any actor of ours, far below what hurts a robot's PC."""
+
+
+def _size(value: Any, what: str) -> int:
+    """Return ``value`` if it is an int from 1 to :data:`MAX_DIM`; ConfigError naming it if not."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_DIM:
+        raise ConfigError(
+            f'{what} must be a whole number from 1 to {MAX_DIM}, got {value!r}'[:200]
+        )
+    return value
+
+
+def check_spec_sizes(spec: Any, state_map: Any) -> None:
+    """
+    Refuse an actor spec whose sizes are not whole, bounded numbers, before anything is allocated.
+
+    An actor file is untrusted: ``hidden: [40000, 40000, 40000]`` would ask for 12.8 GB.
+    """
+    if not isinstance(spec, dict) or not isinstance(state_map, dict):
+        raise ConfigError('actor spec and state map must be JSON objects')
+    ds = _size(spec.get('state_dim'), 'actor spec state_dim')
+    da = _size(spec.get('action_dim'), 'actor spec action_dim')
+    angles = state_map.get('angles', ())
+    if _size(state_map.get('state_dim'), 'state map state_dim') != ds or not isinstance(
+            angles, list) or len(angles) > ds:
+        raise ConfigError('actor state map does not fit its spec')
+    hidden = spec.get('hidden', [])
+    if not isinstance(hidden, list) or len(hidden) > MAX_LAYERS:
+        raise ConfigError(f'actor spec hidden must be a list of at most {MAX_LAYERS} sizes')
+    if spec.get('kind') == 'mlp':
+        sizes = [ds + len(angles), *(_size(h, 'actor spec hidden size') for h in hidden), da]
+        count = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
+    else:
+        count = da * ds + da
+    if count > MAX_PARAMETERS:
+        raise ConfigError(
+            f'actor spec asks for {count} parameters (more than {MAX_PARAMETERS}): refused'
+        )
+
+
 def actor_from_blob(blob: dict[str, Any]) -> tuple[nn.Module, dict[str, Any]]:
     """
     Rebuild an actor from the tensors and JSON strings :func:`save_state` wrote.
 
-    Loaded weights-only.
+    Loaded weights-only; its sizes checked (:func:`check_spec_sizes`) before it is built.
     """
     spec = json.loads(blob['spec'])
     sm = json.loads(blob['state_map'])
+    check_spec_sizes(spec, sm)
     actor = build_actor(spec, StateMap(sm['state_dim'], tuple(sm['angles'])),
                         Standardizer(blob['input_mean'], blob['input_std']))
     actor.load_state_dict(blob['state_dict'])

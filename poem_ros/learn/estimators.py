@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 import hashlib
+import io
 import json
 from pathlib import Path
 import resource
@@ -24,11 +25,12 @@ from poem_ros.core.dataset import Transitions
 from poem_ros.core.optimise import optimise
 from poem_ros.core.policies import actor_from_blob, export_actor, save_state
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import DataError, RunError, UsageError
+from poem_ros.errors import DataError, PoemError, RunError, UsageError
 from poem_ros.learn import objective as obj
 from poem_ros.learn.averager import build_averager_problem
 from poem_ros.learn.events import EventLog
 from poem_ros.learn.rollout import build_rollout_problem
+from poem_ros.learn.run_seal import read_sealed_run, SealedRun
 from poem_ros.settings import dump_config, METHODS, Setup
 import torch
 
@@ -40,6 +42,7 @@ __all__ = [
     'register',
     'estimator',
     'rebuild_actor',
+    'load_run_actor',
     'REGISTRY',
     'fit_identity',
     'j_hat_label',
@@ -350,27 +353,41 @@ def j_hat_label(method: str) -> str:
     return 'Ĵ (pessimistic score)' if estimator(method).pessimistic else 'Ĵ'
 
 
-def rebuild_actor(path: Path) -> torch.nn.Module:
+def rebuild_actor(data: bytes) -> torch.nn.Module:
     """
-    Return the actor a run's ``actor.state.pt`` describes.
+    Return the actor the bytes of an ``actor.state.pt`` describe.
 
-    Loaded weights-only (tensors and JSON: nothing in the file can run) after checking it against
-    the SHA-256 its run's summary.json lists: POEM's and NOPG's actors by
+    Loaded weights-only (tensors and JSON: nothing in the file can run), its sizes checked before
+    anything is allocated: POEM's and NOPG's actors by
     :func:`~poem_ros.core.policies.actor_from_blob`, a d3rlpy baseline's greedy policy rebuilt by
     d3rlpy from its method and sizes. No actor is ever loaded from ``actor.pt2`` (torch.export
     unpickles parts of it).
     """
-    path = Path(path)
-    summary = path.parent / 'summary.json'
-    listed = (
-        json.loads(summary.read_text()).get('files', {}).get(path.name)
-        if summary.is_file()
-        else None
-    )
-    if listed is not None and listed != hashlib.sha256(path.read_bytes()).hexdigest():
-        raise RunError(f'{path} does not match the SHA-256 its summary.json lists: refused')
-    blob = torch.load(str(path), weights_only=True)
+    blob = torch.load(io.BytesIO(data), weights_only=True)
+    if not isinstance(blob, dict):
+        raise RunError(f'actor.state.pt holds a {type(blob).__name__}, not weights of an actor')
     if blob.get('kind') == 'd3rlpy':
         from poem_ros.baselines.offline_rl import greedy_from_blob
         return greedy_from_blob(blob)
     return actor_from_blob(blob)[0].eval()
+
+
+def load_run_actor(path: str | Path, root: Path | None = None,
+                   key: bytes | None = None) -> tuple[torch.nn.Module, SealedRun]:
+    """
+    Return a run's actor, rebuilt from the very bytes its seal was checked on, and the run.
+
+    :func:`~poem_ros.learn.run_seal.read_sealed_run` refuses it whole (files outside ``root``,
+    a hash that does not match, a bad signature with ``key``); RunError if the weights do not
+    rebuild.
+    """
+    sealed = read_sealed_run(path, root, key)
+    try:
+        return rebuild_actor(sealed.data['actor.state.pt']), sealed
+    except PoemError as exc:
+        raise RunError(f'{sealed.run}/actor.state.pt: {exc}') from None
+    except Exception as exc:  # noqa: BLE001 - weights that do not rebuild are unusable
+        raise RunError(
+            f'cannot rebuild the actor of {sealed.run} from actor.state.pt: {type(exc).__name__}:'
+            f' {str(exc).splitlines()[0][:200] if str(exc) else ""}'
+        ) from None

@@ -2,17 +2,23 @@ r"""
 The `policy_server` node: a learned actor in closed loop, hot-swapped without a restart.
 
 Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
-computed by a run's actor (rebuilt from its weights-only ``actor.state.pt``), clamped to the torque
-limits and never NaN (a non-finite output becomes zero effort, with a warning). An actor is served
-only once it answers finite actions within the limits on a grid over the state box, and is not at a
-limit on more than ``policy_server.max_saturated`` of its commands there. A path announced on
+computed by a run's actor, clamped to the torque limits and never NaN (a non-finite output becomes
+zero effort, with a warning). A run is trusted as a whole or not at all: every file its
+summary.json lists is read once (symlinks followed, but never outside ``policy_server.actor_dir``
+for an announced run; regular files under a size cap), checked against its SHA-256 and, with
+``policy_server.trusted_key``, against the learner's signature; the actor is rebuilt from those
+same bytes of the weights-only ``actor.state.pt`` (nothing unpickled, ``actor.pt2`` hashed but
+never loaded). It is served only once it answers finite actions within the limits on a grid over
+the state box and on the logged states the run keeps (``gate_states.npz``), is at a limit on no
+more than ``policy_server.max_saturated`` of its commands on either, and goes back and forth across
+its action range on no more than ``policy_server.max_chatter`` of the short lines through the
+logged states. A path announced on
 ``policy_server.policy_topic`` (the learner's ``~/policy``) is loaded and checked in a background
 thread and swapped in between two states, so no step is dropped; a path outside
-``policy_server.actor_dir`` (default ``learner.out_dir``) is refused unopened, every actor
-(configured or announced) is rebuilt from its run's weights-only ``actor.state.pt`` (hash checked
-against summary.json; nothing unpickled, ``actor.pt2`` never opened) and one without it is refused,
-and a file that does not load or answers badly is refused and the old actor stays, with the reason
-logged. When no usable state (finite, with the configured joints) has arrived for
+``policy_server.actor_dir`` (default ``learner.out_dir``), too long or holding a control character
+is refused unopened, and a run that does not load or answers badly is refused and the old actor
+stays, with the reason logged and a WARN on /diagnostics. When no usable state (finite, with the
+configured joints) has arrived for
 ``policy_server.stale_after`` seconds it publishes zero effort once and warns. The command
 publisher exists only once an actor is loaded, so a lock-step sim waits for it. Latency is
 published as p50/p99/max on ``~/latency``: the callback's own (state in to command out) and from
@@ -26,6 +32,7 @@ states the queue dropped (sequence gaps) and those skipped as older than ``polic
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 import threading
 import time
@@ -35,8 +42,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from poem_ros.bags.layout import node_topics, OTHER_JOINTS, state_spec
 from poem_ros.envs.systems import box_grid, make_system, System
-from poem_ros.errors import PoemError
-from poem_ros.learn.estimators import rebuild_actor
+from poem_ros.errors import ConfigError, PoemError
+from poem_ros.learn.estimators import load_run_actor
+from poem_ros.learn.run_seal import check_path_text, gate_states_of, SealedRun
+from poem_ros.learn.signing import key_warning, read_key
 from poem_ros.nodes.runtime import (Commands, config_from_node, joint_merger, latched,
                                     NODE_OPTIONS, reliable, run_node, state_of, state_qos,
                                     status_array)
@@ -52,6 +61,8 @@ __all__ = [
     'LIVE',
     'health',
     'check_actor',
+    'chatter',
+    'at_limit',
     'load_checked_actor',
     'probe_states',
     'PolicyServerNode',
@@ -83,9 +94,13 @@ def trusted_path(path: str | Path, root: Path) -> Path:
     """
     Return an announced actor path, resolved, if it lies inside the trusted ``root``.
 
-    Refused before it is opened.
+    Refused before it is opened (a path too long or holding a control character before it is even
+    looked at).
     """
-    real, base = Path(path).resolve(), root.resolve()
+    try:
+        real, base = Path(check_path_text(str(path), 'announced path')).resolve(), root.resolve()
+    except (PoemError, OSError, ValueError) as exc:
+        raise ActorError(str(exc)[:300]) from None
     if not real.is_relative_to(base):
         raise ActorError(
             f'{path} is outside policy_server.actor_dir {base}: refused without opening it'
@@ -94,72 +109,143 @@ def trusted_path(path: str | Path, root: Path) -> Path:
 
 
 def load_checked_actor(path: str | Path, system: System, states: np.ndarray,
-                       max_saturated: float = 1.0) -> torch.nn.Module:
+                       max_saturated: float = 1.0, root: Path | None = None,
+                       key: bytes | None = None,
+                       max_chatter: float = 1.0) -> tuple[torch.nn.Module, SealedRun]:
     """
-    Load an actor from its weights and check it on ``states`` (:func:`check_actor`).
+    Load a run's actor as a whole and check it on ``states`` and the run's (:func:`check_actor`).
 
-    ``path`` is a run directory, its ``actor.pt2`` or its ``actor.state.pt``: the actor is rebuilt
-    from the weights-only ``actor.state.pt`` (every run ``poem fit`` and the learner write, d3rlpy
-    baselines included), hash checked against summary.json; ``actor.pt2`` is never opened, since
-    torch.export unpickles parts of it.
+    ``path`` is a run directory, its ``actor.pt2`` or its ``actor.state.pt``. Every file its
+    summary.json lists is read once (inside ``root``: default the run itself), checked against its
+    SHA-256 (and, with ``key``, the signature) and the actor rebuilt from those bytes of
+    ``actor.state.pt``; ``actor.pt2`` is hashed, never loaded, since torch.export unpickles parts
+    of it.
     """
-    p = Path(path)
-    state = p / 'actor.state.pt' if p.is_dir() else p.with_name('actor.state.pt')
-    if not state.is_file():
-        raise ActorError(
-            f'no weights-only actor.state.pt at {state.parent}: the policy server rebuilds actors'
-            ' from their weights (actor.pt2 is the portable export for other tools, never loaded'
-            ' here)'
-        )
     try:
-        module = rebuild_actor(state)
-    except Exception as exc:  # noqa: BLE001 - any failure to load means the file is unusable
-        raise ActorError(
-            f'cannot load actor {state}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}'
-        ) from None
-    return check_actor(module, state, system, states, max_saturated)
+        module, sealed = load_run_actor(path, root, key)
+        neighbours = gate_states_of(sealed, system.state_dim)
+    except PoemError as exc:
+        raise ActorError(str(exc)) from None
+    check_actor(module, sealed.run, system, states, max_saturated, neighbours, max_chatter)
+    return module, sealed
+
+
+def at_limit(out: np.ndarray, low: np.ndarray, high: np.ndarray) -> float:
+    """Fraction of commands (each actuator at each state) at an action limit."""
+    margin = 0.0005 * (high - low)
+    return float(((out >= high - margin) | (out <= low + margin)).mean())
+
+
+SEGMENT = 0.25
+"""Length of the gate's lines through logged states, as a fraction of the state box's width."""
+SEGMENT_POINTS = 33
+
+
+def _flips(x: np.ndarray) -> np.ndarray:
+    """Sign changes along the last axis among the entries beyond half the range (|x| > 0.5)."""
+    sure = np.abs(x) > 0.5
+    idx = np.maximum.accumulate(np.where(sure, np.arange(x.shape[-1]), 0), axis=-1)
+    last = np.take_along_axis(np.where(sure, np.sign(x), 0.0), idx, axis=-1)
+    return (last[..., 1:] * last[..., :-1] < 0).sum(axis=-1)
+
+
+def chatter(answer: Callable[[np.ndarray], np.ndarray], states: np.ndarray, width: np.ndarray,
+            low: np.ndarray | None = None, high: np.ndarray | None = None) -> float:
+    """
+    Fraction of short lines through logged states on which a command goes back and forth.
+
+    The worst state axis's fraction. One line per state and axis, a quarter of the box wide,
+    centred on the state: back and forth is two or more jumps between beyond-half-limit commands
+    of opposite sign. A learned actor crosses a switching surface at most once in so short a span;
+    a comb of hostile weights does so on every line along its axis. Without limits, half the 99th
+    percentile of |command| stands in for half the limit.
+    """
+    n, ds = states.shape
+    t = np.linspace(-0.5, 0.5, SEGMENT_POINTS) * SEGMENT
+    offsets = t[None, :, None] * (np.eye(ds) * width)[:, None, :]
+    lines = (states[:, None, None, :] + offsets[None]).reshape(-1, ds)
+    out = answer(lines).reshape(n * ds, SEGMENT_POINTS, -1)
+    if low is None or high is None:
+        centre = np.zeros(out.shape[-1])
+        half = np.maximum(np.percentile(np.abs(out), 99, axis=(0, 1)), 1e-12)
+    else:
+        centre, half = (high + low) / 2.0, (high - low) / 2.0
+    x = np.moveaxis((out - centre) / half, 1, -1)
+    back_and_forth = (_flips(x) >= 2).any(axis=-1).reshape(n, ds)
+    return float(back_and_forth.mean(axis=0).max())
 
 
 def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.ndarray,
-                max_saturated: float = 1.0) -> torch.nn.Module:
+                max_saturated: float = 1.0,
+                neighbours: tuple[np.ndarray, np.ndarray] | None = None,
+                max_chatter: float = 1.0) -> torch.nn.Module:
     """
-    Return ``module`` if it passes the load gate on ``states``; ``p`` names it if not.
+    Return ``module`` if it passes the load gate; ``p`` names it if not.
 
-    The actor must answer shape (n, da), finite, within the action limits, and be at a limit on no
-    more than ``max_saturated`` of its commands (each actuator at each state).
+    On the box ``states`` and on the run's logged ``neighbours`` (s, s′): shape (n, da), finite,
+    within the action limits, at a limit on no more than ``max_saturated`` of its commands on
+    either set, and going back and forth across its range (:func:`chatter`) on no more than
+    ``max_chatter`` of the lines through the logged states.
     """
+    sets = {'probe states': states}
+    if neighbours is not None:
+        sets['logged states'] = np.vstack(neighbours)
+    outs = {name: _answer(module, p, system, x) for name, x in sets.items()}
+    for name, out in outs.items():
+        _within_limits(out, p, system, name, max_saturated)
+    if neighbours is not None:
+        low, high = (system.action_low, system.action_high) if system.bounded else (None, None)
+        width = states.max(axis=0) - states.min(axis=0)
+        flips = chatter(lambda x: _answer(module, p, system, x), sets['logged states'], width,
+                        low, high)
+        if flips > max_chatter:
+            raise ActorError(
+                f'actor {p} goes back and forth across its action range on {flips:.0%} of the'
+                f' short lines through {len(sets["logged states"])} logged states (more than'
+                f' policy_server.max_chatter {max_chatter:.0%}): refused'
+            )
+    return module
+
+
+def _answer(module: torch.nn.Module, p: Path, system: System, states: np.ndarray) -> np.ndarray:
+    """Return the actor's (n, da) answer on ``states``; ActorError if it fails or misshapes."""
     try:
         with torch.no_grad():
             out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
     except Exception as exc:  # noqa: BLE001 - an actor that cannot answer is unusable
         raise ActorError(f'actor {p} fails on the probe states: {type(exc).__name__}: '
-                         f'{str(exc).splitlines()[0][:200]}') from None
+                         f'{str(exc).splitlines()[0][:200] if str(exc) else ""}') from None
     n, da = len(states), system.action_dim
     if out.shape != (n, da) or not np.all(np.isfinite(out)):
         raise ActorError(
             f'actor {p} maps a ({n}, {system.state_dim}) batch to shape {out.shape} (need ({n},'
             f' {da}), finite)'
         )
-    if system.bounded:
-        low, high = system.action_low, system.action_high
-        outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (
-            1.0 + np.maximum(np.abs(low), np.abs(high))
+    return out
+
+
+def _within_limits(out: np.ndarray, p: Path, system: System, name: str,
+                   max_saturated: float) -> None:
+    """Raise ActorError if ``out`` leaves the action box or sits at its limit too often."""
+    if not system.bounded:
+        return
+    low, high = system.action_low, system.action_high
+    outside = np.abs(out - system.clip_actions(out)) > 1e-6 * (
+        1.0 + np.maximum(np.abs(low), np.abs(high))
+    )
+    if outside.any():
+        raise ActorError(
+            f'actor {p} answers beyond the action limits ({out.min():.3g} … {out.max():.3g}'
+            f' against {low.tolist()} … {high.tolist()}) on {int(outside.any(axis=1).sum())}'
+            f' of {len(out)} {name}'
         )
-        if outside.any():
-            raise ActorError(
-                f'actor {p} answers beyond the action limits ({out.min():.3g} … {out.max():.3g}'
-                f' against {low.tolist()} … {high.tolist()}) on {int(outside.any(axis=1).sum())}'
-                f' of {n} probe states'
-            )
-        margin = 0.0005 * (high - low)
-        at_limit = ((out >= high - margin) | (out <= low + margin)).mean()
-        if at_limit > max_saturated:
-            raise ActorError(
-                f'actor {p} is at its action limit on {at_limit:.0%} of its commands (each'
-                f' actuator at {n} probe states; more than policy_server.max_saturated'
-                f' {max_saturated:.0%})'
-            )
-    return module
+    saturated = at_limit(out, low, high)
+    if saturated > max_saturated:
+        raise ActorError(
+            f'actor {p} is at its action limit on {saturated:.0%} of its commands (each'
+            f' actuator at {len(out)} {name}; more than policy_server.max_saturated'
+            f' {max_saturated:.0%})'
+        )
 
 
 def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: bool,
@@ -188,10 +274,11 @@ def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: boo
 
 
 LIVE = frozenset({'policy_server.actor', 'policy_server.stale_after', 'policy_server.max_age',
-                  'policy_server.max_saturated', 'policy_server.explore_std'})
+                  'policy_server.max_saturated', 'policy_server.max_chatter',
+                  'policy_server.explore_std'})
 """Keys a ``ros2 param set`` changes while the server runs (an actor must pass the load gate
-first); every other key is read once at start (policy_server.actor_dir above all: it is what
-announced paths are trusted by)."""
+first); every other key is read once at start (policy_server.actor_dir and trusted_key above all:
+they are what announced runs are trusted by)."""
 
 
 class PolicyServerNode(LifecycleNode):
@@ -207,6 +294,16 @@ class PolicyServerNode(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         """Read the config, subscribe, and (autostart) configure and activate."""
         super().__init__(kwargs.pop('node_name', 'policy_server'), **NODE_OPTIONS, **kwargs)
+        try:
+            self._build()
+        except Exception:  # a bad config or key: leave no half-built node in the graph
+            self.destroy_node()
+            raise
+        if self.opts.autostart and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            self.trigger_activate()
+
+    def _build(self) -> None:
+        """Read the config and the key, make the publishers, subscriptions and timers."""
         self.active = False
         torch.set_num_threads(1)
         self.cfg = config_from_node(self, LIVE, self._apply)
@@ -214,6 +311,7 @@ class PolicyServerNode(LifecycleNode):
         self.system = make_system(self.cfg)
         self.probes = probe_states(*self.system.state_box(self.cfg))
         self.actor_dir = Path(self.opts.actor_dir or self.cfg.learner.out_dir).expanduser()
+        self.key = self._trusted_key()
         self.spec = state_spec(self.cfg)
         self.merger = joint_merger(self.cfg)
         self.topics = node_topics(self.cfg, self.resolve_topic_name)
@@ -237,7 +335,7 @@ class PolicyServerNode(LifecycleNode):
         self._last_state = time.monotonic()
         self._stale_reported = True
         self._loading = threading.Lock()
-        self._pending: tuple[torch.nn.Module, str] | None = None
+        self._pending: tuple[torch.nn.Module, str, SealedRun] | None = None
         self.pub_latency = self.create_publisher(DiagnosticArray, '~/latency', reliable())
         self.pub_active = self.create_publisher(String, '~/active', latched())
         self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
@@ -255,8 +353,34 @@ class PolicyServerNode(LifecycleNode):
         self.latest: tuple[JointState, np.ndarray, int | None] | None = None
         if self.opts.rate_hz > 0:
             self.create_timer(1.0 / self.opts.rate_hz, self._on_tick)
-        if self.opts.autostart and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-            self.trigger_activate()
+
+    def _trusted_key(self) -> bytes | None:
+        """
+        Read policy_server.trusted_key (None: runs unsigned, said once).
+
+        Refused inside actor_dir, where whoever writes runs could read it.
+        """
+        log = self.get_logger()
+        if not self.opts.trusted_key:
+            log.warning(
+                'runs are not signed (policy_server.trusted_key empty): any run inside'
+                f' {self.actor_dir} whose files match their summary.json hashes is served;'
+                ' whoever can write there chooses the actor (set learner.signing_key and'
+                ' policy_server.trusted_key to require signed runs)'
+            )
+            return None
+        path = Path(self.opts.trusted_key).expanduser()
+        if path.resolve().is_relative_to(self.actor_dir.resolve()):
+            raise ConfigError(
+                f'policy_server.trusted_key {path} lies inside policy_server.actor_dir'
+                f' {self.actor_dir}: whoever writes runs could read it; keep it outside'
+            )
+        key = read_key(path, 'policy_server.trusted_key')
+        loose = key_warning(path)
+        if loose:
+            log.warning(loose)
+        log.info(f'serving only runs signed by the key in {path}')
+        return key
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
         """
@@ -318,13 +442,15 @@ class PolicyServerNode(LifecycleNode):
         if (
             actor and actor != self.opts.actor
         ):  # the graph reaches a parameter as it reaches a topic: trusted dir only
-            self._queue(actor, True, new.policy_server.max_saturated)
+            self._queue(actor, True, new.policy_server.max_saturated,
+                        new.policy_server.max_chatter)
         self.cfg, self.opts = new, new.policy_server
         self.get_logger().info(
             'live parameters applied: '
             + ', '.join(
                 f'{k} {getattr(self.opts, k)}'
-                for k in ('actor', 'stale_after', 'max_age', 'max_saturated', 'explore_std')
+                for k in ('actor', 'stale_after', 'max_age', 'max_saturated', 'max_chatter',
+                          'explore_std')
             )
         )
 
@@ -336,39 +462,54 @@ class PolicyServerNode(LifecycleNode):
         directory. Safe to call from any thread.
         """
         try:
-            self._queue(path, announced, self.opts.max_saturated)
-        except ActorError as exc:
+            self._queue(path, announced, self.opts.max_saturated, self.opts.max_chatter)
+        except (ActorError, OSError, ValueError) as exc:  # a bad path is a refusal, not a crash
             self.refused_actors += 1
             keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'
-            self.get_logger().error(f'{exc}; {keep}')
+            why = str(exc) if isinstance(exc, ActorError) else f'{type(exc).__name__}: {exc}'
+            self.get_logger().error(f'{why[:400]}; {keep}')
             return False
         return True
 
-    def _queue(self, path: str, trusted_only: bool, max_saturated: float) -> None:
+    def _queue(self, path: str, trusted_only: bool, max_saturated: float,
+               max_chatter: float) -> None:
         """
         Load and check an actor (from inside actor_dir only, where asked) and queue it.
 
         ActorError says why not.
         """
         with self._loading:
-            if trusted_only:
-                path = str(trusted_path(path, self.actor_dir))
-            module = load_checked_actor(path, self.system, self.probes, max_saturated)
-            self._pending = (module, str(path))
+            root = None
+            if trusted_only or self._inside_actor_dir(path):
+                path, root = str(trusted_path(path, self.actor_dir)), self.actor_dir
+            module, sealed = load_checked_actor(path, self.system, self.probes, max_saturated,
+                                                root, self.key, max_chatter)
+            self._pending = (module, str(path), sealed)
+
+    def _inside_actor_dir(self, path: str) -> bool:
+        """Whether a configured path lies in actor_dir (its files are then held to it too)."""
+        try:
+            return Path(path).resolve().is_relative_to(self.actor_dir.resolve())
+        except (OSError, ValueError):
+            return False
 
     def _install_pending(self) -> None:
         """Swap in a loaded actor (executor thread, between two states)."""
         pending, self._pending = self._pending, None
         if pending is None:
             return
-        self.actor, self.actor_path = pending
+        self.actor, self.actor_path, sealed = pending
         self.swaps += 1
         if self.pub_cmd is None:
             self.pub_cmd = self.create_publisher(
                 self.commands.msg_class, self.topics.commands, reliable()
             )
         self.pub_active.publish(String(data=self.actor_path))
-        self.get_logger().info(f'serving actor {self.actor_path} (actor #{self.swaps})')
+        self.get_logger().info(
+            f'serving run {sealed.run}: weights actor.state.pt sha256'
+            f" {sealed.sha('actor.state.pt')[:16]}…, {len(sealed.data)} file(s) checked,"
+            f" {'signature verified' if sealed.signed else 'unsigned'} (actor #{self.swaps})"
+        )
 
     def _on_policy(self, msg: String) -> None:
         """Load an announced actor in the background; states keep being answered meanwhile."""

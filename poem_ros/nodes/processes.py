@@ -7,8 +7,8 @@ not have).
 Each node runs as ``python -m poem_ros.nodes.<name> --ros-args --params-file F [-r __node:=N]``
 with this interpreter, so it works from a venv and from a colcon install alike; discovery stays on
 this host. Output goes to ``<log_dir>/<name>.log``. Stopping a node is never a kill while it still
-writes: after the signal it is waited for as long as its log or the files it writes (``writes``)
-keep growing.
+works: after the signal it is waited for as long as its log or the files it writes (``writes``)
+keep growing or it keeps using CPU time (ten times the patience at most).
 """
 
 from __future__ import annotations
@@ -21,9 +21,27 @@ import subprocess
 import sys
 import time
 
-__all__ = ['NODES', 'NodeProcess', 'ros_env', 'start_node', 'stop_all']
+__all__ = ['NODES', 'NodeProcess', 'cpu_seconds', 'ros_env', 'start_node', 'stop_all']
 
 NODES = ('sim', 'behaviour', 'recorder', 'learner', 'policy_server')
+
+_STATES = {'R': 'running', 'S': 'sleeping', 'D': 'waiting on the disk', 'T': 'stopped',
+           't': 'stopped by a tracer', 'Z': 'a zombie'}
+
+
+def cpu_seconds(pid: int) -> tuple[float, str] | None:
+    """
+    Return the CPU time (user + system, in seconds) a process has used and its state in words.
+
+    From ``/proc/PID/stat``; None where that cannot be read (the process is gone, or no /proc).
+    """
+    try:
+        text = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(')') + 2:].split()  # after "pid (comm) ": state is field 3
+    ticks = int(fields[11]) + int(fields[12])  # utime, stime: fields 14 and 15
+    return ticks / os.sysconf('SC_CLK_TCK'), _STATES.get(fields[0], fields[0])
 
 
 def ros_env(domain_id: int | None = None) -> dict[str, str]:
@@ -77,18 +95,25 @@ class NodeProcess:
                 continue
         return total
 
+    def progress(self) -> tuple[int, float]:
+        """Return what moves while it works: the bytes it wrote and the CPU seconds it used."""
+        cpu = cpu_seconds(self.popen.pid)
+        return self.written(), cpu[0] if cpu is not None else 0.0
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
         """
         Send a signal and wait.
 
-        Kill it only once it has written nothing for ``timeout`` seconds. Returns the exit status.
+        Kill it only once it has neither written nor used CPU time for ``timeout`` seconds (a
+        starved node closing its bag is slow, not stuck), or after ten times ``timeout`` in all.
+        Returns the exit status.
         """
         if self.running():
             self.popen.send_signal(sig)
-            seen = self.written()
+            seen, deadline = self.progress(), time.monotonic() + 10 * timeout
             while self.wait(timeout) is None:
-                now = self.written()
-                if now == seen:
+                now = self.progress()
+                if now == seen or time.monotonic() > deadline:
                     self.popen.kill()
                     self.popen.wait()
                     break

@@ -29,16 +29,17 @@ def load_actor(run: Path) -> torch.nn.Module:
     """
     Return the actor of a finished run, rebuilt from its weights-only ``actor.state.pt``.
 
-    A run directory is untrusted input: its ``actor.pt2`` is never opened, since torch.export
-    unpickles parts of it.
+    A run directory is untrusted input: read whole and checked against its summary.json hashes
+    (:func:`~poem_ros.learn.estimators.load_run_actor`); its ``actor.pt2`` is never opened, since
+    torch.export unpickles parts of it.
     """
-    from poem_ros.learn.estimators import rebuild_actor
+    from poem_ros.learn.estimators import load_run_actor
     run = Path(run)
     if not (run / 'actor.state.pt').is_file() or not (run / 'summary.json').is_file():
         raise RunNotFoundError(
             f'{run} is not a finished run directory (no actor.state.pt/summary.json)'
         )
-    return rebuild_actor(run / 'actor.state.pt')
+    return load_run_actor(run)[0]
 
 
 def numpy_policy(module: torch.nn.Module) -> Policy:

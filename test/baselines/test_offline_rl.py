@@ -14,7 +14,7 @@ from node_helpers import exported
 import numpy as np
 from poem_ros.baselines.offline_rl import BaselineError, require_d3rlpy
 from poem_ros.envs.generators import generate
-from poem_ros.learn.estimators import rebuild_actor
+from poem_ros.learn.estimators import load_run_actor
 from poem_ros.learn.objective import state_map_of
 from poem_ros.learn.run import fit_run
 from poem_ros.settings import load_setup, OFFLINE_RL
@@ -50,6 +50,7 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
         'actor.state.pt',
         'config.yaml',
         'd3rlpy.d3',
+        'gate_states.npz',
         'metrics.jsonl',
         'summary.json',
     ]
@@ -66,7 +67,7 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     obs = state_map_of(cfg).forward(torch.as_tensor(states)).numpy().astype(np.float32)
     np.testing.assert_allclose(ours, algo.predict(obs), rtol=1e-5, atol=1e-5)
     assert ours.dtype == np.float64 and np.all(np.abs(ours) <= 2.0 + 1e-6)
-    rebuilt = rebuild_actor(run / 'actor.state.pt')  # weights only: what a policy server serves
+    rebuilt, _ = load_run_actor(run)  # weights only, hash checked: what a policy server serves
     np.testing.assert_array_equal(rebuilt(torch.as_tensor(states)).detach().numpy(), ours)
 
 

@@ -476,7 +476,7 @@ def test_a_baseline_without_d3rlpy_names_the_extra(work: Path, grid_bag: Path) -
 
 def test_bench_refuses_no_policies(work: Path) -> None:
     one_error_line(
-        poem(work, 'bench', '--policies', '0', '--json'), '--policies must be at least 1'
+        poem(work, 'bench', '--policies', '0', '--json'), 'argument --policies: must be at least 1'
     )
 
 
@@ -489,7 +489,7 @@ def test_bench_arms_refuses_an_unknown_arm_log_or_method(work: Path) -> None:
 
 
 def test_fit_refuses_zero_threads(work: Path, grid_bag: Path) -> None:
-    fit_fails(work, grid_bag.name, 'run-threads', '--threads must be at least 1',
+    fit_fails(work, grid_bag.name, 'run-threads', 'argument --threads: must be at least 1',
               extra=('--threads', '0'))
 
 
@@ -501,10 +501,159 @@ def test_fit_iterations_are_a_d3rlpy_baselines_gradient_steps(work: Path, grid_b
     assert summary['iterations'] == 30
 
 
-def test_a_run_is_judged_on_its_own_system_only(work: Path, slow: dict[str, Future]) -> None:
+def test_a_run_is_judged_on_its_own_system_only(
+    work: Path, slow: dict[str, Future], grid_bag: Path
+) -> None:
     for result in slow['singular'].result():
         ok(result)
     one_error_line(poem(work, 'evaluate', 'singular-run', '--config', 'tiny.yaml', '--json'),
                    'singular-run learned on lqr (2 state entries, 2 actions)',
                    'this config describes pendulum (2 state entries, 1 actions)',
                    'judge a run on its own system')
+    one_error_line(poem(work, 'value', '--config', 'tiny.yaml', '--data', grid_bag, '--actor',
+                        'singular-run', '--json'),
+                   'singular-run learned on lqr', 'judge a run on its own system')
+
+
+def _quick(work: Path, *args: object) -> subprocess.CompletedProcess[str]:
+    """Run `poem ARGS` like :func:`poem`, but a minute at most: a hang fails the test."""
+    return subprocess.run([sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)], cwd=work,
+                          env=ENV, capture_output=True, text=True, timeout=60)
+
+
+def test_bag_readers_refuse_a_fifo_and_a_device_in_one_line(work: Path) -> None:
+    os.mkfifo(work / 'pipe.mcap')
+    held = work / 'held'
+    held.mkdir()
+    os.symlink('/dev/zero', held / 'bag_0.mcap')
+    for args, fragment in [
+        (('bag', 'info', 'pipe.mcap'), 'pipe.mcap is a FIFO (named pipe), not a bag'),
+        (('bag', 'info', '/dev/null'), '/dev/null is a character device, not a bag'),
+        (('bag', 'info', 'held'), 'bag_0.mcap is a character device, not a regular file'),
+        (('fit', 'pipe.mcap', '--out', 'run-fifo', '--quiet'), 'pipe.mcap is a FIFO'),
+        (('bag', 'recover', 'pipe.mcap', '--out', 'rec-fifo'), 'pipe.mcap is a FIFO'),
+        (('bag', 'recover', '/dev/zero', '--out', 'rec-fifo'), 'is a character device'),
+        (('bag', 'recover', 'held', '--out', 'rec-fifo'), 'bag_0.mcap is a character device'),
+    ]:
+        one_error_line(_quick(work, *args), fragment)
+    no_finished_run(work / 'run-fifo')
+    assert not (work / 'rec-fifo').exists() and not (work / 'rec-fifo.partial').exists()
+
+
+def test_bag_recover_with_nothing_to_salvage_fails_and_writes_no_bag(
+    work: Path, grid_bag: Path
+) -> None:
+    data = (grid_bag / 'grid.mcap').read_bytes()
+    (work / 'cut.mcap').write_bytes(data[:200])  # inside the grid bag's only chunk
+    one_error_line(_quick(work, 'bag', 'recover', 'cut.mcap', '--out', 'rec-cut'),
+                   'nothing to recover from cut.mcap', 'inside the Chunk record', 'no bag written')
+    assert not (work / 'rec-cut').exists() and not (work / 'rec-cut.partial').exists()
+
+
+def test_bag_recover_of_malformed_records_is_one_line(work: Path) -> None:
+    def record(op: int, content: bytes) -> bytes:
+        return bytes([op]) + len(content).to_bytes(8, 'little') + content
+
+    def string(s: bytes) -> bytes:
+        return len(s).to_bytes(4, 'little') + s
+
+    schema = record(3, b'\x01\x00' + string(b'std_msgs/msg/Float64') + string(b'ros2msg')
+                    + string(b''))
+    channel = record(4, b'\x01\x00\x01\x00' + string(b'/r') + string(b'cdr') + bytes(4))
+    message = record(5, b'\x07\x00' + bytes(20) + b'\x00\x01\x00\x00' + bytes(8))
+    (work / 'ch7.mcap').write_bytes(b'\x89MCAP0\r\n' + schema + channel + message)
+    one_error_line(_quick(work, 'bag', 'recover', 'ch7.mcap', '--out', 'rec-ch7'),
+                   'malformed MCAP Message record', 'channel 7, which no Channel record')
+    assert not (work / 'rec-ch7').exists()
+
+
+def test_bag_info_of_hostile_metadata_or_stored_config_is_one_line(
+    work: Path, grid_bag: Path
+) -> None:
+    import yaml
+    laughs = '[&a [lol,lol,lol,lol,lol,lol,lol,lol,lol], ' + ', '.join(
+        f'&{c} [{",".join(["*" + p] * 9)}]' for p, c in zip('abcde', 'bcdef')) + ']'
+    meta = (grid_bag / 'metadata.yaml').read_text()
+    doc = yaml.safe_load(meta)
+    doc['rosbag2_bagfile_information']['custom_data']['poem_ros.config'] = (
+        f'/**:\n  ros__parameters:\n    topics:\n      joints: {laughs}\n')
+    cases = {'laughs-config': yaml.safe_dump(doc), 'deep-meta': meta + 'x: ' + '[' * 5000 + '\n',
+             'list-custom': meta.replace('  custom_data:\n', '  custom_data: [a]\n  xcustom:\n')}
+    fragments = {'laughs-config': ('its stored config', 'YAML aliases', '--config FILE'),
+                 'deep-meta': ('unreadable metadata.yaml', 'nested more than 32 levels'),
+                 'list-custom': ('custom_data must be a mapping',)}
+    for name, text in cases.items():
+        shutil.copytree(grid_bag, work / name)
+        (work / name / 'metadata.yaml').write_text(text)
+        one_error_line(_quick(work, 'bag', 'info', name), *fragments[name])
+
+
+@pytest.mark.parametrize(
+    'args, fragment',
+    [
+        (['generate', 'pendulum', '--episodes', '-1'], 'argument --episodes: must be at least 1'),
+        (['generate', 'pendulum', '--steps', '1e20'], 'argument --steps: must be an integer, got'),
+        (['generate', 'pendulum', '--grid', '1000000x1000000x3'],
+         'each size of the grid must be at most 10000, got 1000000'),
+        (['generate', 'pendulum', '--seed', '4294967296'], 'must be at most 4294967295'),
+        (['fit', 'grid', '--seed', '-1'], 'argument --seed: must be at least 0, got -1'),
+        (['fit', 'grid', '--iterations', '100000000000000000000'],
+         'argument --iterations: must be at most 10000000'),
+        (['compare', '--data', 'grid', '--seeds', '1000000000'], 'must be at most 1000'),
+        (['bench', 'ros', '--rate', 'nan'], 'argument --rate: must be finite, got nan'),
+        (['demo', '--timeout', 'inf'], 'argument --timeout: must be finite, got inf'),
+        (['sweep', 'spec.yaml', '--threads', '0'], 'argument --threads: must be at least 1'),
+    ],
+    ids=['episodes', 'steps', 'grid', 'generate-seed', 'fit-seed', 'iterations', 'seeds', 'rate',
+         'timeout', 'threads'],
+)
+def test_numbers_out_of_range_are_usage_lines(work: Path, args: list[str], fragment: str) -> None:
+    result = _quick(work, *args, '--out', 'range-out')
+    one_error_line(result, fragment)
+    assert result.returncode == 2 and not (work / 'range-out').exists()
+
+
+def test_data_beyond_memory_is_refused_before_it_is_allocated(work: Path) -> None:
+    one_error_line(_quick(work, 'generate', 'pendulum', '--grid', '10000x10000x10000', '--out',
+                          'mem-grid'), 'the grid needs', 'GB of memory available')
+    one_error_line(_quick(work, 'generate', 'pendulum', '--episodes', '1000000', '--steps',
+                          '1000000', '--out', 'mem-episodes'),
+                   'the data (1000000 episodes of 1000000 steps) needs', 'GB of memory available')
+    assert not (work / 'mem-grid').exists() and not (work / 'mem-episodes').exists()
+
+
+def test_config_show_of_hostile_yaml_is_one_line_at_once(work: Path) -> None:
+    head = '/**:\n  ros__parameters:\n'
+    laughs = ['    optimizer: &a0 {lr: 0.1, iterations: 3}']
+    laughs += [f'    l{i}: &a{i} {{p: *a{i - 1}, q: *a{i - 1}, r: *a{i - 1}}}'
+               for i in range(1, 12)]
+    cases = {
+        'laughs.yaml': (head + '\n'.join(laughs) + '\n', 'YAML aliases (*a0) are not accepted'),
+        'nested.yaml': (head + '    gamma: ' + '[' * 5000 + ']' * 5000 + '\n', 'more than 32'),
+        'lr.yaml': (head + '    optimizer.lr: 1.0e+308\n', "'optimizer.lr' must be at most 10"),
+        'both.yaml': (head + '    optimizer: 5\n    optimizer.lr: 0.1\n', 'value and as the'),
+        'key.yaml': (head + '    ? [a, b]\n    : 1\n', 'a key must be a plain value, not a list'),
+    }
+    for name, (text, fragment) in cases.items():
+        (work / name).write_text(text)
+        one_error_line(_quick(work, 'config', 'show', name), fragment)
+    (work / 'latin1.yaml').write_bytes(head.encode() + b'    gamma: 0.9  # caf\xe9\n')
+    one_error_line(_quick(work, 'config', 'show', 'latin1.yaml'), 'latin1.yaml is not UTF-8')
+
+
+def test_compare_merge_of_what_is_no_compare_result_is_one_line(work: Path) -> None:
+    cell = {'dataset': 'g', 'method': 'poem', 'seed': 0, 'wall_s': 1.0}
+    files = {
+        'empty.json': ('{}', 'it names no score'),
+        'pair.json': ('[1, 2]', 'it holds a list, not a mapping'),
+        'text.json': ('not json', 'is not JSON'),
+        'deep.json': ('[' * 100_000 + ']' * 100_000, 'is not JSON'),
+        'cell.json': (json.dumps({'score': 'gym_mean_200', 'methods': ['poem'],
+                                  'datasets': {'g': 'g'}, 'cells': [cell]}),
+                      "a cell's gym_mean_200 is not a number"),
+    }
+    for name, (text, fragment) in files.items():
+        (work / name).write_text(text)
+        one_error_line(_quick(work, 'compare', '--merge', name, '--out', 'merged'), name,
+                       fragment)
+    assert not (work / 'merged').exists()

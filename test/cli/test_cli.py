@@ -399,10 +399,24 @@ def test_config_show_prints_every_key_resolved_and_commented(work: Path, results
     text = ok(results['config-show']).stdout
     (work / 'shown.yaml').write_text(text)
     assert load_setup(work / 'shown.yaml') == load_setup(work / 'tiny.yaml')
-    assert 'components: [4]  # k, or a list of k' in text and '[≥ 1]' in text
+    assert 'components: [4]  # k, or a list of k' in text and '[≥ 1, ≤ 10000]' in text
 
 
 def test_config_help_describes_every_key(tmp_path: Path) -> None:
     out = ok(poem(tmp_path, 'config', '--help')).stdout
-    assert 'guard.pessimism: objective mean − pessimism · spread over the ensemble [≥ 0]' in out
+    assert (
+        'guard.pessimism: objective mean − pessimism · spread over the ensemble [≥ 0, ≤ 1000]'
+        in out
+    )
     assert 'system.name: which system' in out
+
+
+def test_a_compare_names_each_bag_by_a_folder_under_its_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from poem_ros.cli.main import _dataset_name
+    inner = tmp_path / 'bags' / 'grid'
+    inner.mkdir(parents=True)
+    monkeypatch.chdir(inner)
+    assert _dataset_name(Path('.')) == 'grid' and _dataset_name(Path('..')) == 'bags'
+    assert _dataset_name(Path('/')) == 'dataset' and _dataset_name(Path('../grid/')) == 'grid'

@@ -8,13 +8,17 @@ transition the sim logged.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 from poem_ros.bags import read_transitions
 from poem_ros.cli.demo import run_demo
-from poem_ros.nodes.processes import start_node
+from poem_ros.errors import DemoError
+from poem_ros.nodes.processes import cpu_seconds, start_node
 from poem_ros.settings import load_setup
 import pytest
 
@@ -173,3 +177,108 @@ def test_the_7_joint_arm_learned_over_topics_serves_what_it_scores_offline(tmp_p
     )
     data = read_transitions(result['collected_bags'], cfg)
     assert data.states.shape[1] == 14 and data.actions.shape[1] == 7 and len(data) == 12 * 30
+
+
+TINY = {**SMALL, 'evaluate': {'steps': 20, 'gym_episodes': 2, 'gym_steps': 20}}
+
+
+def _throttled(proc, duty: float = 0.1, period: float = 0.5) -> None:
+    """Let ``proc`` run ``duty`` of each period (SIGSTOP/SIGCONT) until its log says it records."""
+    try:
+        while proc.running() and 'recording ' not in proc.log.read_text(errors='replace'):
+            os.kill(proc.popen.pid, signal.SIGSTOP)
+            time.sleep(period * (1.0 - duty))
+            os.kill(proc.popen.pid, signal.SIGCONT)
+            time.sleep(period * duty)
+    except ProcessLookupError:
+        return
+
+
+def test_a_slow_start_that_moves_is_waited_for_past_the_start_deadline(tmp_path):
+    """The recorder runs a tenth of the time while it starts: slow, but its CPU time moves."""
+    started: dict[str, float] = {}
+    threads: list[threading.Thread] = []
+
+    def start(executable, *args, **kwargs):
+        proc = start_node(executable, *args, **kwargs)
+        if executable == 'recorder' and 'recorder' not in started:
+            started['recorder'] = time.monotonic()
+
+            def throttle() -> None:
+                _throttled(proc)
+                started['up'] = time.monotonic()
+
+            threads.append(threading.Thread(target=throttle, daemon=True))
+            threads[-1].start()
+        return proc
+
+    cfg = load_setup(overrides=TINY)
+    result = run_demo(cfg, tmp_path / 'demo', 'random', 4, 10, seed=0, timeout=600.0,
+                      log=lambda _: None, start=start, start_stall=5.0)
+    for thread in threads:
+        thread.join(timeout=5.0)
+    assert started['up'] - started['recorder'] > 5.0  # its start outlasted the deadline
+    assert result['collected_messages']['/pendulum/reward'] == 40
+    assert result['exit_status'] == {'recorder': 0, 'policy_server': 0, 'learner': 0}
+
+
+def test_a_stalled_start_fails_by_name_and_leaves_no_node(tmp_path):
+    """A recorder stopped (SIGSTOP) as it starts uses no CPU: the phase fails naming it."""
+    procs = []
+
+    def start(executable, *args, **kwargs):
+        proc = start_node(executable, *args, **kwargs)
+        procs.append(proc)
+        if executable == 'recorder':
+            os.kill(proc.popen.pid, signal.SIGSTOP)
+        return proc
+
+    cfg = load_setup(overrides=TINY)
+    t0 = time.monotonic()
+    with pytest.raises(DemoError) as caught:
+        run_demo(cfg, tmp_path / 'demo', 'random', 2, 10, seed=0, timeout=600.0,
+                 log=lambda _: None, start=start, start_stall=3.0)
+    first = str(caught.value).splitlines()[0]
+    assert first.startswith('collect: recorder stalled while starting: no CPU time for 3 s and'
+                            ' not up yet (') and first.endswith(f'stopped); see {procs[0].log}:')
+    assert time.monotonic() - t0 < 120.0
+    assert [p.name for p in procs] == ['recorder', 'behaviour', 'sim']
+    assert all(p.popen.poll() is not None for p in procs)  # no node left running
+
+
+def test_a_sim_that_cannot_start_with_every_node_up_fails_after_the_start_deadline(tmp_path):
+    """The behaviour listens elsewhere: the sim waits for a second joint_states reader forever."""
+    procs = []
+
+    def start(executable, *args, **kwargs):
+        if executable == 'behaviour':
+            kwargs['extra_args'] = ['-r', '/pendulum/joint_states:=/elsewhere']
+        procs.append(start_node(executable, *args, **kwargs))
+        return procs[-1]
+
+    cfg = load_setup(overrides=TINY)
+    with pytest.raises(DemoError) as caught:
+        run_demo(cfg, tmp_path / 'demo', 'random', 2, 10, seed=0, timeout=600.0,
+                 log=lambda _: None, start=start, start_stall=3.0)
+    assert str(caught.value).startswith(
+        'collect: every node is up, but the sim has not begun its first episode 3 s later'
+    )
+    assert all(p.popen.poll() is not None for p in procs)
+
+
+def test_cpu_seconds_moves_with_work_and_not_while_stopped() -> None:
+    busy = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+    try:
+        time.sleep(0.5)
+        before, state = cpu_seconds(busy.pid)
+        time.sleep(0.5)
+        assert cpu_seconds(busy.pid)[0] > before and state == 'running'
+        os.kill(busy.pid, signal.SIGSTOP)
+        time.sleep(0.2)
+        stopped, state = cpu_seconds(busy.pid)
+        time.sleep(0.5)
+        assert cpu_seconds(busy.pid) == (stopped, 'stopped') and state == 'stopped'
+    finally:
+        busy.kill()
+        busy.wait()
+    assert cpu_seconds(busy.pid) is None

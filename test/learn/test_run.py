@@ -6,14 +6,16 @@ Guards wired in, atomic run dir, resume, every estimator.
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 from poem_ros.envs.generators import generate
 from poem_ros.errors import RunError
 from poem_ros.learn.objective import bootstrap_episodes, build_objective
-from poem_ros.learn.run import fit_run, locked
+from poem_ros.learn.run import fit_run, locked, unfinished_runs
 from poem_ros.settings import load_setup
 import pytest
 from tiny_lqr import LQR
@@ -41,6 +43,7 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
         'actor.pt2',
         'actor.state.pt',
         'config.yaml',
+        'gate_states.npz',
         'metrics.jsonl',
         'mixture.npz',
         'summary.json',
@@ -179,6 +182,7 @@ def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, set
         'actor.pt2',
         'actor.state.pt',
         'config.yaml',
+        'gate_states.npz',
         'metrics.jsonl',
         'mixture.npz',
         'summary.json',
@@ -268,3 +272,55 @@ def test_the_shipped_double_pendulum_config_balances_from_demonstrations(tmp_pat
     data = generate(cfg, episodes=20, steps=200, behavior='noisy-energy', seed=0)
     fit_run(cfg, data, tmp_path / 'run', seed)
     assert evaluate_run(tmp_path / 'run', cfg)['mean_length'] == 300.0
+
+
+@pytest.mark.parametrize('code, cause', [
+    (errno.ENOSPC, 'the disk is full (No space left on device'),
+    (errno.EROFS, 'the file system is read-only (Read-only file system'),
+])
+def test_a_run_the_disk_refuses_is_one_line_naming_the_directory_and_the_cause(
+    tmp_path: Path, setup, monkeypatch, code: int, cause: str
+) -> None:
+    cfg, data = setup
+    runs = tmp_path / 'runs'
+    real = Path.write_bytes
+
+    def refused(self: Path, payload: bytes) -> int:
+        if runs in self.parents:
+            raise OSError(code, os.strerror(code))
+        return real(self, payload)
+
+    monkeypatch.setattr(Path, 'write_bytes', refused)
+    with pytest.raises(RunError) as caught:
+        fit_run(cfg, data, runs / 'run', seed=0)
+    assert str(caught.value) == (
+        f'cannot write the run into {runs}: {cause}, config.yaml); what was written stays in'
+        f' {runs / "run.partial"}'
+    )
+    assert not (runs / 'run').exists() and not list(runs.rglob('.*.tmp'))
+
+
+def test_unfinished_runs_are_named_with_the_identity_of_their_checkpoint(
+    tmp_path: Path, setup
+) -> None:
+    from poem_ros.learn.estimators import fit_identity
+    cfg, data = setup
+    _interrupted(cfg, data, tmp_path / 'run_0000')
+    (tmp_path / 'run_0001.partial').mkdir()
+    (tmp_path / 'run_0002.partial').mkdir()
+    (tmp_path / 'run_0002.partial' / 'config.yaml').write_text('system: {}')
+    (tmp_path / 'run_0003.partial').mkdir()
+    (tmp_path / 'run_0003.partial' / 'checkpoint.pt').write_bytes(b'not a checkpoint')
+    (tmp_path / 'run_0004').mkdir()  # a finished run is not one of them
+    with locked(tmp_path / 'run_0005.partial'):
+        found = unfinished_runs(tmp_path)
+    assert [u.run.name for u in found] == [f'run_000{i}' for i in (0, 1, 2, 3, 5)]
+    assert [u.state for u in found[:3]] == [
+        'checkpoint of iteration 4', 'empty', 'no checkpoint: nothing to resume'
+    ]
+    assert found[3].state.startswith('checkpoint unreadable: ')
+    assert found[4].state == f'in use by another fit, pid {os.getpid()}' and found[4].in_use
+    assert found[0].identity == fit_identity(cfg, data, 0)
+    assert [u.identity for u in found[1:]] == [None] * 4
+    assert found[0].describe() == f'{tmp_path / "run_0000.partial"} (checkpoint of iteration 4)'
+    assert unfinished_runs(tmp_path / 'absent') == []

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import errno
+import json
+import os
 from pathlib import Path
+import resource
 import signal
+import subprocess
+import sys
 import time
 
 from node_helpers import exported, params
-from poem_ros.bags import write_bag
+from poem_ros.bags import read_transitions, write_bag
 from poem_ros.envs.generators import generate
+from poem_ros.learn.run import fit_run
 from poem_ros.nodes.processes import ros_env, start_node
 from poem_ros.settings import dump_parameters, load_setup
 import pytest
@@ -36,8 +43,10 @@ def _listener(ros_context, executor):
     node.create_subscription(
         String, '/learner/policy', lambda m: got['policy'].append(m.data), latched()
     )
+    history = latched()
+    history.depth = 50  # transient local: a status published before matching is heard too
     node.create_subscription(
-        DiagnosticArray, '/learner/progress', lambda m: got['progress'].append(m), 50
+        DiagnosticArray, '/learner/progress', lambda m: got['progress'].append(m), history
     )
     executor.add_node(node)
     return got
@@ -70,6 +79,163 @@ def test_fits_in_a_thread_reports_progress_and_announces(ros_context, executor, 
     assert spin_until(executor, again.done, timeout=10.0)
 
 
+def _heard(got, level):
+    """Return the messages of this level heard on ~/progress."""
+    return [s.message for m in got['progress'] for s in m.status if s.level == level]
+
+
+def _errors(got):
+    """Return the ERROR messages heard on ~/progress."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    return _heard(got, DiagnosticStatus.ERROR)
+
+
+def _learn(executor, learner):
+    """Call ~/learn once; return the response."""
+    from std_srvs.srv import Trigger
+    client = learner.create_client(Trigger, '/learner/learn')
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, future.done, timeout=10.0)
+    return future.result()
+
+
+def _limit_file_size(limit: int):
+    """Return a preexec_fn: files of the child may grow to ``limit`` bytes (SIGXFSZ ignored)."""
+    def limit_it() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    return limit_it
+
+
+def test_an_actor_the_disk_cannot_take_fails_in_one_line_and_the_node_stays_up(
+    ros_context, executor, lqr_bag, tmp_path
+):
+    """
+    A real write failure inside the actor export (torch's zip writer) is no native abort.
+
+    Every file written before actor.pt2 (9.5 kB) fits under the child's 8 kB file-size limit
+    (RLIMIT_FSIZE: like a disk that fills up during the export); once lifted, ~/learn fits again.
+    """
+    runs = tmp_path / 'runs'
+    cfg = load_setup(overrides={**TREE, 'learner': {'bags': [str(lqr_bag)], 'out_dir': str(runs)}})
+    (tmp_path / 'p.yaml').write_text(dump_parameters(cfg))
+    got = _listener(ros_context, executor)
+    log = tmp_path / 'learner.log'
+    with open(log, 'wb') as fh:
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'poem_ros.nodes.learner', '--ros-args', '--params-file',
+             str(tmp_path / 'p.yaml')],
+            stdout=fh, stderr=subprocess.STDOUT, env=ros_env(), preexec_fn=_limit_file_size(8000),
+        )
+    try:
+        assert spin_until(executor, lambda: _errors(got) or proc.poll() is not None,
+                          timeout=120.0), log.read_text()
+        spin_until(executor, lambda: False, timeout=1.0)
+        assert proc.poll() is None, f'the learner died ({proc.returncode}): {log.read_text()}'
+        assert _errors(got) == [
+            f"fit failed: cannot write the run into {runs}: a file exceeds the process's file-size"
+            ' limit, ulimit -f (File too large, actor.pt2); what was written stays in'
+            f' {runs / "run_0000.partial"}'
+        ]
+        assert sum('fit failed' in line for line in log.read_text().splitlines()) == 1
+        assert not list(runs.rglob('actor.pt2')) and not list(runs.rglob('.actor.pt2.*'))
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE,
+                         (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+        from rclpy.node import Node
+        from std_srvs.srv import Trigger
+        caller = Node('caller', context=ros_context)
+        executor.add_node(caller)
+        client = caller.create_client(Trigger, '/learner/learn')
+        assert spin_until(executor, lambda: client.service_is_ready(), timeout=10.0)
+        future = client.call_async(Trigger.Request())
+        assert spin_until(executor, future.done, timeout=10.0) and future.result().success
+        assert spin_until(executor, lambda: got['policy'], timeout=120.0), log.read_text()
+        assert Path(got['policy'][-1]) == (runs / 'run_0001' / 'actor.pt2').resolve()
+        assert (runs / 'run_0000.partial' / 'config.yaml').is_file()  # the failed one is kept
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30.0)
+    assert proc.returncode == 0, log.read_text()
+
+
+@pytest.mark.parametrize('call, code, cause', [
+    ('write_bytes', errno.ENOSPC, 'the disk is full (No space left on device'),
+    ('mkdir', errno.EROFS, 'the file system is read-only (Read-only file system'),
+])
+def test_a_full_or_read_only_out_dir_is_one_line_and_learn_works_once_it_has_room(
+    ros_context, executor, lqr_bag, tmp_path, monkeypatch, call, code, cause
+):
+    """The disk refuses the run's first write (a full disk) or its directory (read-only)."""
+    from poem_ros.nodes.learner import LearnerNode
+    runs = tmp_path / 'runs'
+    real = getattr(Path, call)
+
+    def refused(self, *args, **kwargs):
+        if self == runs or runs in self.parents:
+            raise OSError(code, os.strerror(code), str(self))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, call, refused)
+    got = _listener(ros_context, executor)
+    learner = LearnerNode(context=ros_context, parameter_overrides=params(
+        {**TREE, 'learner': {'bags': [str(lqr_bag)], 'out_dir': str(runs)}}))
+    executor.add_node(learner)
+    assert spin_until(executor, lambda: _errors(got), timeout=120.0)
+    assert learner.wait(30.0) and learner.failures == 1
+    [error] = _errors(got)
+    assert error.startswith(f'fit failed: cannot write the run into {runs}: {cause}')
+    assert '\n' not in error
+    monkeypatch.undo()
+    response = _learn(executor, learner)
+    assert response.success, response.message
+    assert spin_until(executor, lambda: got['policy'], timeout=120.0), 'no actor announced'
+    assert Path(got['policy'][0]).is_file()
+
+
+def _interrupted(cfg, bag: Path, out: Path, seed: int) -> None:
+    """Leave OUT.partial with a checkpoint, as a learner stopped mid-fit does."""
+    calls = {'n': 0}
+
+    def stop() -> bool:
+        calls['n'] += 1
+        return calls['n'] > 4
+
+    data = read_transitions([bag], cfg)
+    with pytest.raises(InterruptedError):
+        fit_run(cfg, data, out, seed, should_stop=stop)
+    assert (out.with_name(out.name + '.partial') / 'checkpoint.pt').is_file()
+
+
+def test_a_restarted_learner_names_unfinished_runs_and_resumes_its_own(
+    ros_context, executor, lqr_bag, tmp_path
+):
+    """run_0000.partial is of this very fit (resumed), run_0001.partial of another seed (left)."""
+    from poem_ros.nodes.learner import LearnerNode
+    runs = tmp_path / 'runs'
+    tree = {**TREE, 'optimizer': {'iterations': 6, 'checkpoint_every': 2},
+            'learner': {'bags': [str(lqr_bag)], 'out_dir': str(runs)}}
+    cfg = load_setup(overrides=tree)
+    _interrupted(cfg, lqr_bag, runs / 'run_0000', seed=0)
+    _interrupted(cfg, lqr_bag, runs / 'run_0001', seed=1)
+    other = sorted(p.name for p in (runs / 'run_0001.partial').iterdir())
+    got = _listener(ros_context, executor)
+    learner = LearnerNode(context=ros_context, parameter_overrides=params(tree))
+    executor.add_node(learner)
+    assert spin_until(executor, lambda: got['policy'], timeout=120.0), 'no actor announced'
+    assert Path(got['policy'][0]) == (runs / 'run_0000' / 'actor.pt2').resolve()
+    from diagnostic_msgs.msg import DiagnosticStatus
+    named = _heard(got, DiagnosticStatus.WARN)
+    assert named == [
+        f'2 unfinished run(s) in {runs}: {runs / "run_0000.partial"} (checkpoint of iteration 4);'
+        f' {runs / "run_0001.partial"} (checkpoint of iteration 4)'
+    ]
+    rows = [json.loads(line)
+            for line in (runs / 'run_0000' / 'metrics.jsonl').read_text().splitlines()]
+    assert [r['iteration'] for r in rows] == list(range(6))
+    assert sorted(p.name for p in (runs / 'run_0001.partial').iterdir()) == other
+    assert sorted(p.name for p in runs.iterdir()) == ['run_0000', 'run_0001.partial']
+
+
 def test_killed_mid_fit_announces_nothing(ros_context, executor, lqr_bag, tmp_path):
     cfg = load_setup(
         overrides={
@@ -95,3 +261,24 @@ def test_killed_mid_fit_announces_nothing(ros_context, executor, lqr_bag, tmp_pa
     assert [p for p in got['policy'] if p.startswith(str(tmp_path))] == []
     assert not (tmp_path / 'runs' / 'run_0000').exists()
     assert not list((tmp_path / 'runs').glob('*/actor.pt2'))
+    from poem_ros.nodes.learner import LearnerNode
+    restarted = LearnerNode(context=ros_context, parameter_overrides=params(
+        {**TREE, 'learner': {'bags': [str(lqr_bag)], 'out_dir': str(tmp_path / 'runs'),
+                             'learn_on_start': False}}))
+    executor.add_node(restarted)
+    assert spin_until(executor, lambda: any(
+        s.message.startswith(f'1 unfinished run(s) in {tmp_path / "runs"}:')
+        for m in got['progress'] for s in m.status), timeout=10.0)
+
+
+def test_a_signing_key_is_checked_when_the_learner_starts(ros_context, tmp_path: Path) -> None:
+    """A short key, or one inside out_dir, stops the node at start in one line."""
+    from poem_ros.errors import ConfigError
+    from poem_ros.nodes.learner import LearnerNode
+    runs = tmp_path / 'runs'
+    runs.mkdir()
+    for key, words in ((tmp_path / 'short.key', 'at least 16'), (runs / 'in.key', 'inside')):
+        key.write_bytes(b'k' * (8 if 'short' in key.name else 32))
+        with pytest.raises(ConfigError, match=words):
+            LearnerNode(context=ros_context, parameter_overrides=params(
+                {'learner': {'out_dir': str(runs), 'signing_key': str(key)}}))

@@ -7,9 +7,13 @@ answers, clamps, never NaN, hot-swaps, refuses bad files, goes quiet safely when
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
-from node_helpers import linear_pendulum_actor, linear_pendulum_run, params
+from diagnostic_msgs.msg import DiagnosticStatus
+from node_helpers import linear_pendulum_actor, linear_pendulum_run, params, seal
 import numpy as np
+from poem_ros.nodes.policy_server import health
 from poem_ros.settings import load_setup
 import pytest
 from ros_helpers import spin_until
@@ -134,6 +138,7 @@ def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, 
 
 
 def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_path):
+    from poem_ros.learn.run_seal import read_sealed_run
     from poem_ros.nodes.policy_server import check_actor
 
     class Half(torch.nn.Module):
@@ -149,6 +154,7 @@ def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_pa
     server._pending = (
         check_actor(Half(), tmp_path / 'half', server.system, server.probes),
         'half',
+        read_sealed_run(run),
     )
     server._install_pending()  # an actor that passes the gate and still answers NaN somewhere
     _connected(executor, rig, server)
@@ -301,51 +307,106 @@ def test_announced_paths_outside_the_actor_dir_are_refused_unopened(
     assert not marker.exists() and server.actor_path == str(actor_file) and server.swaps == 1
 
 
-def test_a_learners_run_is_rebuilt_from_weights_only(tmp_path):
+def test_a_learners_run_is_rebuilt_from_weights_only_and_trusted_whole(tmp_path):
     """
-    With actor.state.pt beside it, a tampered actor.pt2 is never loaded.
+    The actor is rebuilt from actor.state.pt, never from actor.pt2.
 
-    A tampered state file is refused.
+    A replaced actor.pt2 (a pickle payload) refuses the whole run, unopened; so does a run
+    without summary.json or with a tampered state file.
     """
     import json
 
-    from poem_ros.core.policies import LinearActor, save_state
-    from poem_ros.core.representation import Standardizer, StateMap
     from poem_ros.envs.systems import pendulum_system
     from poem_ros.nodes.policy_server import ActorError, load_checked_actor, probe_states
-    run = tmp_path / 'run_0000'
-    run.mkdir()
-    marker = tmp_path / 'marker'
-    (run / 'actor.pt2').write_bytes(__import__('pickle').dumps(_Payload(marker)))
-    actor = LinearActor(
-        2, 1, 'full', torch.tensor([[-1.0, -0.3]], dtype=torch.float64), torch.tensor([2.0])
-    )
-    spec = {
-        'kind': 'linear',
-        'state_dim': 2,
-        'action_dim': 1,
-        'hidden': [],
-        'activation': 'relu',
-        'limit': [2.0],
-        'structure': 'full',
-        'init_gain': [-1.0, -0.3],
-    }
-    save_state(
-        actor,
-        spec,
-        StateMap(2, (0,)),
-        Standardizer(torch.zeros(3), torch.ones(3)),
-        run / 'actor.state.pt',
-    )
+    run = linear_pendulum_run(tmp_path / 'run_0000', [-1.0, -0.3])
     system = pendulum_system()
     probes = probe_states(*system.state_box(load_setup(None)))
-    served = load_checked_actor(run / 'actor.pt2', system, probes)
-    assert not marker.exists()
+    served, sealed = load_checked_actor(run / 'actor.pt2', system, probes)
+    assert sealed.sha('actor.pt2') and not sealed.signed
     x = torch.tensor([[0.5, 0.1]], dtype=torch.float64)
-    assert torch.allclose(served(x), actor(x))
-    (run / 'summary.json').write_text(json.dumps({'files': {'actor.state.pt': '0' * 64}}))
+    gain = torch.tensor([[-1.0], [-0.3]], dtype=torch.float64)
+    assert torch.allclose(served(x), 2.0 * torch.tanh((x @ gain) / 2))
+    marker = tmp_path / 'marker'
+    good_export = (run / 'actor.pt2').read_bytes()
+    (run / 'actor.pt2').write_bytes(__import__('pickle').dumps(_Payload(marker)))
+    with pytest.raises(ActorError, match=r'actor\.pt2 does not match'):
+        load_checked_actor(run, system, probes)
+    assert not marker.exists()
+    (run / 'actor.pt2').write_bytes(good_export)
+    summary = json.loads((run / 'summary.json').read_text())
+    summary['files']['actor.state.pt'] = '0' * 64
+    (run / 'summary.json').write_text(json.dumps(summary))
     with pytest.raises(ActorError, match='does not match the SHA-256'):
         load_checked_actor(run, system, probes)
+    (run / 'summary.json').unlink()
+    with pytest.raises(ActorError, match='summary.json'):
+        load_checked_actor(run, system, probes)
+
+
+def test_hostile_announcements_are_counted_refusals_not_thread_tracebacks(
+    ros_context, executor, rig, actor_file, tmp_path
+):
+    """A 100 000-character path, a symlink out of actor_dir: refused, counted, the actor kept."""
+    from std_msgs.msg import String
+    trusted = tmp_path / 'runs'
+    server = _server(ros_context, executor,
+                     {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}})
+    _connected(executor, rig, server)
+    linked = linear_pendulum_run(trusted / 'run_linked', [-0.2, 0.0])
+    outside = tmp_path / 'outside.pt'
+    os.replace(linked / 'actor.state.pt', outside)
+    (linked / 'actor.state.pt').symlink_to(outside)
+    for announced in ('x' * 100_000, str(linked)):
+        refused = server.refused_actors
+        rig.policy.publish(String(data=announced))
+        assert spin_until(executor, lambda: server.refused_actors == refused + 1, timeout=20.0)
+    assert server.actor_path == str(actor_file) and server.swaps == 1
+    level, message = health({'refused_actors': 2, 'clamped': 0, 'dropped': 0, 'too_old': 0,
+                             'nonfinite': 0, 'actor': 'a', 'answered': 1}, {}, True, False, 5.0)
+    assert level == DiagnosticStatus.WARN and '2 refused actors' in message
+
+
+def test_with_a_trusted_key_only_signed_runs_are_served(ros_context, executor, rig, tmp_path):
+    """Signed run served; its tampered summary, an unsigned run and another key's run refused."""
+    import json
+
+    from std_msgs.msg import String
+    runs, keys = tmp_path / 'runs', tmp_path / 'keys'
+    keys.mkdir()
+    (keys / 'poem.key').write_bytes(b'k' * 32)
+    (keys / 'poem.key').chmod(0o600)
+
+    def signed(name: str, gain: list[float], key: bytes | None) -> Path:
+        run = linear_pendulum_run(runs / name, gain)
+        (run / 'config.yaml').write_text('/**:\n  ros__parameters: {}\n')
+        return seal(run, key)
+
+    good = signed('run_0000', [-1.0, -0.5], b'k' * 32)
+    server = _server(ros_context, executor, {'policy_server': {
+        'actor': str(good), 'actor_dir': str(runs), 'trusted_key': str(keys / 'poem.key')}})
+    assert server.actor_path == str(good) and server.key == b'k' * 32
+    _connected(executor, rig, server)
+    tampered = signed('run_0001', [0.3, 0.0], b'k' * 32)
+    summary = json.loads((tampered / 'summary.json').read_text())
+    summary['signature']['value'] = '0' * 64
+    (tampered / 'summary.json').write_text(json.dumps(summary))
+    for bad in (tampered, signed('run_0002', [0.3, 0.0], None),
+                signed('run_0003', [0.3, 0.0], b'z' * 32)):
+        refused = server.refused_actors
+        rig.policy.publish(String(data=str(bad)))
+        assert spin_until(executor, lambda: server.refused_actors == refused + 1, timeout=20.0)
+    again = signed('run_0004', [0.5, 0.0], b'k' * 32)
+    rig.policy.publish(String(data=str(again)))
+    assert spin_until(executor, lambda: server.swaps == 2, timeout=20.0)
+
+
+def test_a_trusted_key_inside_the_actor_dir_stops_the_node(ros_context, tmp_path):
+    from poem_ros.errors import ConfigError
+    from poem_ros.nodes.policy_server import PolicyServerNode
+    (tmp_path / 'poem.key').write_bytes(b'k' * 32)
+    with pytest.raises(ConfigError, match='inside policy_server.actor_dir'):
+        PolicyServerNode(context=ros_context, parameter_overrides=params({'policy_server': {
+            'actor_dir': str(tmp_path), 'trusted_key': str(tmp_path / 'poem.key')}}))
 
 
 def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(

@@ -136,12 +136,17 @@ def test_a_killed_sweep_resumes_without_redoing_a_finished_trial(tmp_path: Path)
 def test_a_bad_spec_is_refused_before_anything_runs(
     tmp_path: Path, text: str, fragment: str
 ) -> None:
+    assert fragment in _refusal(tmp_path, text)
+
+
+def _refusal(tmp_path: Path, text: str) -> str:
+    """Return the UsageError line load_spec refuses ``text`` with (a bag folder grid beside)."""
     (tmp_path / 'grid').mkdir()
     spec = tmp_path / 'spec.yaml'
     spec.write_text(text)
     with pytest.raises(UsageError) as err:
         load_spec(spec)
-    assert fragment in str(err.value)
+    return str(err.value)
 
 
 def test_without_ray_auto_runs_serially_and_ray_names_the_extra(tmp_path: Path) -> None:
@@ -172,3 +177,79 @@ def test_without_ray_auto_runs_serially_and_ray_names_the_extra(tmp_path: Path) 
     assert serial.returncode == 0, serial.stderr
     assert json.loads((tmp_path / 'auto' / 'compare.json').read_text())['engine'] == 'local'
     assert isinstance(scores(tmp_path / 'auto')['grid', 'poem/k4', 0], float)
+
+
+@pytest.mark.parametrize(
+    'text, fragment',
+    [
+        ('datasets: {../../escaped: grid}\nmethods: [poem]\n', "dataset name '../../escaped'"),
+        ('datasets: {/tmp/escaped: grid}\nmethods: [poem]\n', "dataset name '/tmp/escaped'"),
+        ('datasets: {..: grid}\nmethods: [poem]\n', "dataset name '..'"),
+        ('datasets: {.hidden: grid}\nmethods: [poem]\n', "dataset name '.hidden'"),
+        ('datasets: {grid: grid}\nmethods: [poem]\nvariants: {../up: {gamma: 0.9}}\n',
+         "variant '../up' needs a plain name"),
+        ('datasets: {grid: grid}\nmethods: [poem]\nseeds: 1000000000\n',
+         '1000000000 seeds, more than the 1000'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nseeds: [-1]\n', 'distinct integers from 0'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nseeds: [4294967296]\n', 'to 4294967295'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nseeds: 2.5\n', 'seeds must be a count'),
+        ('datasets: {grid: grid}\nmethods: [poem]\niterations: 100000000000000000000\n',
+         'iterations must be at most 10000000'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nvariants:\n  v: &v {a: *v}\n',
+         'YAML aliases (*v) are not accepted'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nvariants:\n  v: ' + '{a: ' * 5000 + '1'
+         + '}' * 5000 + '\n', 'nested more than 32 levels deep'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nvariants: {v: {optimizer: 5, optimizer.lr: 1}}'
+         '\n', "variant 'v': config key 'optimizer' is given both as a value and as the section"),
+        ('datasets: {grid: grid}\nmethods: [poem]\nvariants: {v: {optimizer.lr: 1.0e+308}}\n',
+         "'optimizer.lr' must be at most 10"),
+        ('datasets: {grid: grid}\nmethods: 5\n', 'methods must list some of'),
+        ('datasets: {grid: grid}\nmethods: [poem]\nconfig: [a, b]\n', 'config must be a file'),
+        ('datasets: 5\nmethods: [poem]\n', 'datasets must map names to bags'),
+        ('datasets: {grid: 5}\nmethods: [poem]\n', "dataset 'grid' must be a bag path"),
+        ('datasets: {grid: grid}\nmethods: [poem]\n1: 2\n', 'unknown key(s) 1'),
+    ],
+)
+def test_a_hostile_spec_is_one_line_before_anything_runs(
+    tmp_path: Path, text: str, fragment: str
+) -> None:
+    line = _refusal(tmp_path, text)
+    assert fragment in line and '\n' not in line, line
+
+
+def test_a_spec_that_is_not_utf8_is_a_usage_error(tmp_path: Path) -> None:
+    spec = tmp_path / 'spec.yaml'
+    spec.write_bytes(b'datasets: {grid: grid}  # caf\xe9\nmethods: [poem]\n')
+    with pytest.raises(UsageError, match='is not UTF-8 text'):
+        load_spec(spec)
+
+
+def test_names_are_plain_folders_and_bags_named_by_folder_stay_so(tmp_path: Path) -> None:
+    from poem_ros.scale.sweep import plain_name
+    assert plain_name('grid-7500') and plain_name('k 4') and not plain_name('')
+    for bad in ('..', '.', 'a/b', '/abs', '.hidden', 'tab\there', 'x' * 101):
+        assert not plain_name(bad), bad
+    (tmp_path / 'grid').mkdir()
+    spec = tmp_path / 'spec.yaml'
+    spec.write_text('datasets: [grid, ./grid]\nmethods: [poem]\n')
+    assert list(load_spec(spec).datasets) == ['grid', 'grid-2']
+
+
+def test_a_dataset_name_outside_out_writes_nothing_anywhere(tmp_path: Path) -> None:
+    work = tmp_path / 'a' / 'b'
+    (work / 'grid').mkdir(parents=True)
+    (work / 'spec.yaml').write_text(
+        'datasets: {../../escaped: grid}\nmethods: [poem]\nseeds: [0]\niterations: 2\n'
+    )
+    proc = poem(work, 'sweep', 'spec.yaml', '--out', 'out', '--engine', 'local')
+    assert proc.returncode == 2 and 'Traceback' not in proc.stderr, proc.stderr
+    assert "dataset name '../../escaped'" in proc.stderr.strip().splitlines()[-1]
+    assert not (work / 'out').exists() and not (tmp_path / 'escaped').exists()
+    assert sorted(p.name for p in tmp_path.rglob('*')) == ['a', 'b', 'grid', 'spec.yaml']
+
+
+def test_a_sweeps_compare_json_merges_into_a_table(local) -> None:
+    root, _ = local
+    merged = poem(root, 'compare', '--merge', 'out/compare.json', '--out', 'merged')
+    assert merged.returncode == 0, merged.stderr
+    assert '| grid | poem/k4 |' in (root / 'merged' / 'compare.md').read_text()

@@ -1,0 +1,306 @@
+"""
+A standing guarantee against hostile input, by seeded fuzzing (`poem bench fuzz`, test/report).
+
+Mutated configs go to ``poem config show``, mutated sweep specs to the spec reader ``poem sweep``
+checks before anything runs, bags with a mutated metadata.yaml and truncated or byte-flipped mcap
+and sqlite3 files to ``poem bag info``, ``poem bag recover`` and ``poem fit``, and FIFOs and
+devices where a bag should be. Every case runs in this process under a deadline and must end
+with status 0, or with one ``poem: error:`` line and a non-zero status: never a traceback, never
+a hang, nothing written outside the case's own folder, and no finished-looking bag or run after a
+failure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
+from dataclasses import dataclass, field
+import io
+import os
+from pathlib import Path
+import shutil
+import signal
+import traceback
+from typing import Any
+
+import numpy as np
+from poem_ros.errors import PoemError
+
+__all__ = ['Case', 'make_cases', 'run_case', 'fuzz', 'HOSTILE_VALUES']
+
+HOSTILE_VALUES = (
+    '1.0e+308', '-1', '1e20', '.nan', '.inf', '-.inf', 'x', '[]', '{}', '~', 'true', '-0',
+    '[1, [2, [3]]]', '"\\0"', '99999999999999999999', '"' + 'a' * 5000 + '"', '0x7fffffff',
+    '&a [*a]', '!!binary aGVsbG8=', '!!python/object:os.system {}', '2000000000', '-1e-308',
+)
+"""Values a mutation puts in place of a key's: huge, negative, non-finite, wrong types, tags."""
+
+BILLION_LAUGHS = ''.join(
+    [f'l{i}: &l{i} [' + ', '.join([f'*l{i - 1}'] * 9) + ']\n' if i else 'l0: &l0 [lol]\n'
+     for i in range(12)]
+)
+
+
+@dataclass
+class Case:
+    """One hostile input and the command it is fed to (``argv`` of poem, or a library call)."""
+
+    kind: str
+    folder: Path
+    argv: list[str]
+    out: Path | None = None
+    call: Callable[[], Any] | None = None
+    note: str = ''
+
+
+@dataclass
+class Outcome:
+    """How a case ended: ok, refused (one line), or a failure of the guarantee."""
+
+    case: Case
+    status: str
+    detail: str = ''
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class _Deadline(Exception):
+    """The case ran past its deadline (a hang)."""
+
+
+@contextmanager
+def _deadline(seconds: float) -> Iterator[None]:
+    """Raise :class:`_Deadline` in this (main) thread after ``seconds``."""
+    def fire(signum: int, frame: Any) -> None:
+        raise _Deadline()
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def _mutate_text(text: str, rng: np.random.Generator) -> bytes:
+    """One seeded mutation of a YAML document (a value, the structure, or raw bytes)."""
+    lines = text.splitlines(keepends=True)
+    keyed = [i for i, line in enumerate(lines) if ':' in line and not line.strip().endswith(':')]
+    pick = int(rng.integers(10))
+    if pick <= 3 and keyed:
+        i = int(rng.choice(keyed))
+        key = lines[i].split(':', 1)[0]
+        lines[i] = f'{key}: {HOSTILE_VALUES[int(rng.integers(len(HOSTILE_VALUES)))]}\n'
+        return ''.join(lines).encode()
+    if pick == 4:
+        return (BILLION_LAUGHS + text).encode()
+    if pick == 5:
+        depth = int(rng.choice([40, 5000]))
+        return (text + 'deep: ' + '[' * depth + ']' * depth + '\n').encode()
+    if pick == 6 and lines:
+        i = int(rng.integers(len(lines)))
+        indent = lines[i][:len(lines[i]) - len(lines[i].lstrip())]
+        extra = rng.choice([f'{indent}? [a, b]\n{indent}: 1\n', lines[i],
+                            f'{indent}optimizer: 5\n'])
+        return ''.join(lines[:i] + [str(extra)] + lines[i:]).encode()
+    raw = bytearray(text.encode())
+    if pick == 7 and raw:
+        return bytes(raw[:int(rng.integers(len(raw)))])
+    for _ in range(int(rng.integers(1, 8))):
+        if raw:
+            raw[int(rng.integers(len(raw)))] = int(rng.integers(256))
+    return bytes(raw)
+
+
+def _mutate_bytes(data: bytes, rng: np.random.Generator) -> bytes:
+    """Truncate, flip bytes in, or zero a span of a bag file."""
+    raw = bytearray(data)
+    pick = int(rng.integers(3))
+    if pick == 0:
+        return bytes(raw[:int(rng.integers(len(raw)))])
+    if pick == 1:
+        for _ in range(int(rng.integers(1, 16))):
+            raw[int(rng.integers(len(raw)))] = int(rng.integers(256))
+        return bytes(raw)
+    start = int(rng.integers(len(raw)))
+    raw[start:start + int(rng.integers(1, 512))] = bytes(min(512, len(raw) - start))
+    return bytes(raw[:len(data)])
+
+
+def _bag_file(bag: Path) -> Path:
+    """Return the one storage file of a bag directory."""
+    return next(p for p in sorted(bag.iterdir()) if p.suffix in ('.mcap', '.db3'))
+
+
+def _base(work: Path) -> dict[str, Path]:
+    """Write the valid inputs every case mutates: a config, a sweep spec, two small bags."""
+    from poem_ros.cli.main import main
+    from poem_ros.settings import dump_config, load_setup
+    base = work / 'base'
+    if (base / 'ready').is_file():
+        return {p.stem: p for p in base.iterdir()}
+    shutil.rmtree(base, ignore_errors=True)
+    base.mkdir(parents=True)
+    tiny = {'mixture': {'components': [4]}, 'optimizer': {'iterations': 2},
+            'guard': {'ensemble': 1, 'holdout_fraction': 0.0}, 'method': 'poem'}
+    (base / 'config.yaml').write_text(dump_config(load_setup(None, overrides=tiny)))
+    for storage in ('mcap', 'sqlite3'):
+        with redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
+            rc = main(['generate', 'pendulum', '--config', str(base / 'config.yaml'), '--grid',
+                       '6x6x3', '--storage', storage, '--out', str(base / storage)])
+        if rc != 0:
+            raise PoemError(f'fuzz: could not write the base {storage} bag')
+    (base / 'spec.yaml').write_text(
+        f'datasets: {{grid: {base / "mcap"}}}\nmethods: [averager, poem]\nseeds: 2\n'
+        'variants: {base: {}, fast: {optimizer: {lr: 0.1}}}\niterations: 3\n'
+    )
+    (base / 'ready').write_text('')
+    return {p.stem: p for p in base.iterdir()}
+
+
+def _bag_case(base: dict[str, Path], folder: Path, rng: np.random.Generator,
+              kind: str) -> Path:
+    """Copy a base bag into ``folder`` and mutate its metadata.yaml or its storage file."""
+    storage = 'mcap' if kind != 'sqlite3' else 'sqlite3'
+    bag = folder / 'bag'
+    shutil.copytree(base[storage], bag)
+    if kind == 'metadata':
+        meta = bag / 'metadata.yaml'
+        meta.write_bytes(_mutate_text(meta.read_text(), rng))
+    else:
+        target = _bag_file(bag)
+        target.write_bytes(_mutate_bytes(target.read_bytes(), rng))
+    return bag
+
+
+def _special_cases(work: Path) -> list[Case]:
+    """Return cases with FIFOs and devices where a bag should be (refused, never waited on)."""
+    folder = work / 'special'
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    fifo = folder / 'fifo.mcap'
+    os.mkfifo(fifo)
+    holder = folder / 'bag_with_fifo'
+    holder.mkdir()
+    os.mkfifo(holder / 'bag_0.mcap')
+    cases = []
+    for target in (fifo, holder, Path('/dev/null'), Path('/dev/zero')):
+        cases.append(Case('special', folder, ['bag', 'info', str(target)]))
+        out = folder / f'recovered-{target.name}'
+        cases.append(Case('special', folder, ['bag', 'recover', str(target), '--out', str(out)],
+                          out))
+    return cases
+
+
+def make_cases(work: Path, n: int, seed: int = 0, fit_share: float = 0.05) -> list[Case]:
+    """
+    Return ``n`` seeded cases (plus the FIFO and device ones) with their inputs under ``work``.
+
+    About ``fit_share`` of the bag cases also run ``poem fit`` (seconds each, not milliseconds).
+    """
+    from poem_ros.scale.sweep import load_spec
+    base = _base(work)
+    rng = np.random.default_rng(seed)
+    cases = _special_cases(work)
+    kinds = ('config', 'spec', 'metadata', 'mcap', 'sqlite3')
+    for i in range(n):
+        kind = kinds[i % len(kinds)]
+        folder = work / f'case_{i:05d}'
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir()
+        if kind == 'config':
+            path = folder / 'config.yaml'
+            path.write_bytes(_mutate_text(base['config'].read_text(), rng))
+            cases.append(Case(kind, folder, ['config', 'show', '--config', str(path)]))
+        elif kind == 'spec':
+            path = folder / 'spec.yaml'
+            path.write_bytes(_mutate_text(base['spec'].read_text(), rng))
+            cases.append(Case(kind, folder, ['(load_spec)', str(path)],
+                              call=lambda p=path: load_spec(p)))
+        else:
+            bag = _bag_case(base, folder, rng, kind)
+            cases.append(Case(kind, folder, ['bag', 'info', str(bag)]))
+            out = folder / 'recovered'
+            cases.append(Case(kind, folder, ['bag', 'recover', str(bag), '--out', str(out)], out))
+            if rng.random() < fit_share:
+                run = folder / 'run'
+                cases.append(Case(kind, folder, ['fit', str(bag), '--config',
+                                                 str(base['config']), '--out', str(run),
+                                                 '--threads', '1', '--quiet'], run))
+    return cases
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every path under ``folder`` with its size and mtime (nothing opened)."""
+    out = {}
+    for root, dirs, files in os.walk(folder):
+        for name in dirs + files:
+            p = os.path.join(root, name)
+            st = os.lstat(p)
+            out[p] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _finished(out: Path | None) -> bool:
+    """Whether ``out`` looks like a finished bag or run."""
+    return out is not None and any((out / f).is_file() for f in ('metadata.yaml', 'summary.json'))
+
+
+def run_case(case: Case, deadline: float = 30.0) -> Outcome:
+    """Run one case in this process under ``deadline`` seconds and judge how it ended."""
+    from poem_ros.cli.main import main
+    before = _snapshot(case.folder)
+    err, rc = io.StringIO(), None
+    try:
+        with _deadline(deadline), redirect_stdout(io.StringIO()), redirect_stderr(err):
+            if case.call is not None:
+                try:
+                    case.call()
+                    rc = 0
+                except PoemError as exc:
+                    print(f'poem: error: {exc}', file=err)
+                    rc = 2
+            else:
+                try:
+                    rc = main(case.argv)
+                except SystemExit as exc:  # argparse refusing an argument: one usage line
+                    rc = int(exc.code or 0)
+    except _Deadline:
+        return Outcome(case, 'hang', f'still running after {deadline:g} s')
+    except Exception as exc:  # noqa: BLE001 - any escape is what the fuzzer looks for
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        return Outcome(case, 'traceback', f'{type(exc).__name__}: {str(exc)[:200]}',
+                       {'where': f'{frame.filename}:{frame.lineno}'})
+    after = _snapshot(case.folder)
+    inside = str(case.out) if case.out is not None else None
+    changed = [p for p in after if after[p] != before.get(p)
+               and not (inside and (p == inside or p.startswith(inside + os.sep)
+                                    or p.startswith(inside + '.')))]
+    if changed or any(p not in after for p in before):
+        return Outcome(case, 'outside', f'wrote {changed[:3]} outside {case.out}')
+    if rc != 0:
+        lines = [x for x in err.getvalue().splitlines() if x.strip()]
+        if 'Traceback' in err.getvalue() or not lines or 'error' not in lines[-1]:
+            return Outcome(case, 'traceback', err.getvalue()[-300:])
+        if _finished(case.out):
+            return Outcome(case, 'finished-looking', f'status {rc} but {case.out} looks finished')
+        return Outcome(case, 'refused', lines[-1][:200])
+    return Outcome(case, 'ok')
+
+
+def fuzz(work: Path, n: int, seed: int = 0, deadline: float = 30.0,
+         log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
+    """Make and run the cases; counts by outcome and every failure of the guarantee."""
+    work.mkdir(parents=True, exist_ok=True)
+    cases = make_cases(work, n, seed)
+    counts: dict[str, int] = {}
+    failures = []
+    for i, case in enumerate(cases):
+        outcome = run_case(case, deadline)
+        counts[outcome.status] = counts.get(outcome.status, 0) + 1
+        if outcome.status not in ('ok', 'refused'):
+            failures.append({'kind': case.kind, 'argv': case.argv, 'status': outcome.status,
+                             'detail': outcome.detail, **outcome.extra})
+            log(f'{outcome.status}: {case.kind} {" ".join(case.argv)}: {outcome.detail}')
+        if (i + 1) % 50 == 0:
+            log(f'{i + 1}/{len(cases)} cases: {counts}')
+    return {'cases': len(cases), 'seed': seed, 'counts': counts, 'failures': failures}
