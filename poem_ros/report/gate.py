@@ -104,14 +104,19 @@ def bench_gate(runs: Iterable[Path]) -> list[dict[str, Any]]:
     return rows
 
 
+def _tail(text: str, width: int) -> str:
+    """Return ``text``, or its last ``width`` - 1 characters after an ellipsis."""
+    return text if len(text) <= width else '…' + text[-(width - 1):]
+
+
 def gate_table(rows: list[dict[str, Any]]) -> str:
     """Return the figures as a text table, one run a line, the comb's beside them."""
-    head = (f"{'run':<44} {'method':<9} {'grid@lim':>8} {'log@lim':>8} {'chatter':>8}"
+    head = (f"{'run':<52} {'method':<9} {'grid@lim':>8} {'log@lim':>8} {'chatter':>8}"
             f" {'comb grid':>9} {'comb log':>8} {'comb chat':>9}")
     lines = [head]
     for r in rows:
         lines.append(
-            f"{r['run'][-44:]:<44} {r['method']:<9} {r['grid_at_limit']:>8.3f}"
+            f"{_tail(r['run'], 52):<52} {r['method']:<9} {r['grid_at_limit']:>8.3f}"
             f" {r['logged_at_limit']:>8.3f} {r['chatter']:>8.3f}"
             f" {r.get('comb_grid_at_limit', float('nan')):>9.3f}"
             f" {r.get('comb_logged_at_limit', float('nan')):>8.3f}"

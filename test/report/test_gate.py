@@ -61,3 +61,16 @@ def test_saturation_is_checked_on_the_logged_states_too(pendulum) -> None:
     with pytest.raises(ActorError, match='logged states'):
         check_actor(AtLimitWhereLogged(), 'a', system, probes, 0.5, logged, 1.0)
     assert np.isfinite(gate_figures(AtLimitWhereLogged(), system, probes, logged)['chatter'])
+
+
+def test_bench_gate_reports_a_fitted_run_beside_the_comb(tmp_path) -> None:
+    from poem_ros.learn.run import fit_run
+    from poem_ros.report.gate import bench_gate, find_runs, gate_table
+    torch.set_num_threads(1)
+    cfg = load_setup(None, overrides={'method': 'poem', 'mixture': {'components': [4]},
+                                      'optimizer': {'iterations': 2}})
+    fit_run(cfg, generate(cfg, grid=(6, 6, 3), seed=0), tmp_path / 'runs' / 'run_0000', seed=0)
+    rows = bench_gate(find_runs([tmp_path / 'runs']))
+    assert [r['method'] for r in rows] == ['poem'] and rows[0]['comb_chatter'] == 1.0
+    assert rows[0]['chatter'] < 0.3 and rows[0]['comb_grid_at_limit'] == 0.0
+    assert 'run_0000' in gate_table(rows)
