@@ -19,7 +19,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 import errno
 import fcntl
-import functools
 import math
 import os
 from pathlib import Path
@@ -112,26 +111,6 @@ def write_failure(directory: Path, exc: OSError) -> str:
     return f'cannot write the run into {directory}: {cause} ({exc.strerror or exc}{where})'
 
 
-def _naming_write_failures(
-    fit: Callable[..., dict[str, Any]]
-) -> Callable[..., dict[str, Any]]:
-    """Make an ``OSError`` of ``fit(setup, data, out, ...)`` a RunError naming out's directory."""
-    @functools.wraps(fit)
-    def wrapped(setup: Setup, data: Transitions, out: Path, *args: Any,
-                **kwargs: Any) -> dict[str, Any]:
-        """Fit; an OSError (not a stop, not one of ours) becomes a one-line RunError."""
-        try:
-            return fit(setup, data, out, *args, **kwargs)
-        except (PoemError, InterruptedError):
-            raise
-        except OSError as exc:
-            partial = partial_of(Path(out))
-            kept = f'; what was written stays in {partial}' if partial.is_dir() else ''
-            raise RunError(write_failure(Path(out).parent, exc) + kept) from exc
-    return wrapped
-
-
-@_naming_write_failures
 def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no_log,
             on_iteration: Callable[[dict[str, Any]], None] | None = None,
             should_stop: Callable[[], bool] | None = None, sources: list[str] | None = None,
@@ -151,23 +130,29 @@ def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no
         raise RunError(f'run directory {out} exists already; choose another --out or remove it')
     key = signing_key_of(setup, out)
     partial = partial_of(out)
-    with locked(partial):
-        if restart:
-            (partial / 'checkpoint.pt').unlink(missing_ok=True)
-        fitted = estimator(setup.method).fit(
-            setup, data, partial, seed, Hooks(log, on_iteration, should_stop)
-        )
-        summary = {
-            'method': setup.method,
-            'seed': seed,
-            'system': setup.system.name,
-            'transitions': len(data),
-            'episodes': data.num_episodes,
-            'sources': sources or [],
-            **fitted,
-        }
-        write_gate_states(partial, data.states, data.next_states, seed)
-        _finish_run(partial, out, summary, key)
+    try:
+        with locked(partial):
+            if restart:
+                (partial / 'checkpoint.pt').unlink(missing_ok=True)
+            fitted = estimator(setup.method).fit(
+                setup, data, partial, seed, Hooks(log, on_iteration, should_stop)
+            )
+            summary = {
+                'method': setup.method,
+                'seed': seed,
+                'system': setup.system.name,
+                'transitions': len(data),
+                'episodes': data.num_episodes,
+                'sources': sources or [],
+                **fitted,
+            }
+            write_gate_states(partial, data.states, data.next_states, seed)
+            _finish_run(partial, out, summary, key)
+    except (PoemError, InterruptedError):  # ours, or a stop: both say what they are
+        raise
+    except OSError as exc:  # a full disk, a read-only directory: one line naming both
+        kept = f'; what was written stays in {partial}' if partial.is_dir() else ''
+        raise RunError(write_failure(out.parent, exc) + kept) from exc
     if summary['j_hat'] is not None and not math.isfinite(summary['j_hat']):
         log('warning: final Ĵ is not finite')
     return summary
