@@ -35,6 +35,10 @@ setup(
         'tqdm>=4.60',
         'PyYAML>=6',
         'tensorboard>=2.14',
+        # every run's actor.onnx and the policy server's default backend (also the extra 'onnx')
+        'onnx>=1.17',
+        'onnxruntime>=1.20',
+        'onnxscript>=0.5',
     ],
     extras_require={
         'test': [
@@ -51,6 +55,9 @@ setup(
         'mujoco': ['mujoco>=3.2'],
         'scale': ['ray[tune]>=2.40'],
         'minari': ['minari[hdf5]>=0.5'],
+        # every run's actor.onnx: torch.onnx's exporter (onnxscript), onnx, onnxruntime to run it;
+        # in install_requires too, kept as an extra: the rosdep-less pip half of a colcon install
+        'onnx': ['onnx>=1.17', 'onnxruntime>=1.20', 'onnxscript>=0.5'],
     },
     zip_safe=True,
     entry_points={
@@ -61,6 +68,7 @@ setup(
             'recorder = poem_ros.nodes.recorder:main',
             'learner = poem_ros.nodes.learner:main',
             'policy_server = poem_ros.nodes.policy_server:main',
+            'shadow_check = poem_ros.nodes.shadow_check:main',
             'teleop = poem_ros.nodes.teleop:main',
         ],
     },

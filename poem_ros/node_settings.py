@@ -2,15 +2,21 @@
 The sections the ROS nodes read: the topic names and each node's own keys.
 
 :class:`~poem_ros.settings.Setup` holds them under ``topics``, ``sim``, ``recorder``, ``learner``,
-``policy_server`` and ``teleop``. Free of ROS, so the aggregate imports it without rclpy; beside
-nodes/ rather than in it, since every node imports the aggregate (a sub-package circle otherwise).
+``policy_server``, ``teleop`` and ``shadow_check``. Free of ROS, so the aggregate imports it
+without rclpy; beside nodes/ rather than in it, since every node imports the aggregate (a
+sub-package circle otherwise).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
+from poem_ros.errors import ConfigError
 from poem_ros.schema import BIG, SEED_MAX, setting
+
+if TYPE_CHECKING:
+    from poem_ros.envs.settings import SystemSettings
 
 __all__ = [
     'TopicSettings',
@@ -19,6 +25,8 @@ __all__ = [
     'LearnerSettings',
     'PolicyServerSettings',
     'TeleopSettings',
+    'ShadowCheckSettings',
+    'check_command_limits',
 ]
 
 
@@ -291,6 +299,78 @@ class PolicyServerSettings:
         minimum=0.0,
         maximum=10**5,
     )
+    backend: str = setting(
+        'onnxruntime',
+        "what runs the actor: torch (rebuilt from the run's weights-only actor.state.pt) or "
+        "onnxruntime (the run's actor.onnx, served once its contract names the run's weights "
+        'and it answers as they do on the gate states; the default: measured faster, p50 and p99, '
+        'by poem bench ros); both pass the same load gate; a run without actor.onnx needs torch',
+        choices=('torch', 'onnxruntime'),
+    )
+    max_rate: tuple[float, ...] = setting(
+        [],
+        "largest change of each actuator's command per second (N·m/s for efforts, rad/s or m/s "
+        'for position targets), between the command sent last and the next, timed by the '
+        "states' stamps; one per actuator, or one for all; empty or 0: no rate limit",
+        minimum=0.0,
+        maximum=BIG,
+    )
+    position_margin: float = setting(
+        0.05,
+        "distance (rad or m) to a joint's soft position limit (system.position_low/high) within "
+        'which a command that pushes the joint further is cut',
+        minimum=0.0,
+        maximum=1000.0,
+    )
+    command_kind: str = setting(
+        'effort',
+        'what each command sets, one actuator per joint where soft position limits are set: '
+        'effort (a torque or force: near a limit, one pushing further is cut to 0) or position '
+        '(a target: clamped into [low + position_margin, high - position_margin])',
+        choices=('effort', 'position'),
+    )
+    max_unsupported_s: float = setting(
+        1.0,
+        'deactivate (safe_command, a WARN) when, over the last this many seconds, more than '
+        'max_unsupported_share of the states lay outside the data the run was fitted on (where '
+        'its model knows nothing); 0: never',
+        minimum=0.0,
+        maximum=3600.0,
+    )
+    max_unsupported_share: float = setting(
+        0.5,
+        'the share of states outside the fitted data, over max_unsupported_s, beyond which the '
+        'server deactivates',
+        minimum=0.0,
+        maximum=1.0,
+    )
+
+
+@dataclass(frozen=True)
+class ShadowCheckSettings:
+    """
+    The shadow_check node: the deploy check on the robot's live states.
+
+    Beside a policy server whose topics.commands point where no controller listens.
+    """
+
+    run: str = setting('', 'the run the shadow policy server serves (empty: policy_server.actor)')
+    states: int = setting(
+        500, 'answered states compared before the report (then the node ends)', minimum=2,
+        maximum=10**6
+    )
+    tolerance: float = setting(
+        1e-6, 'largest difference between a command the server sent and the offline one',
+        minimum=0.0, maximum=1.0
+    )
+    max_outside: float = setting(
+        0.05, "largest share of the live states outside the run's data that passes",
+        minimum=0.0, maximum=1.0
+    )
+    timeout_s: float = setting(
+        300.0, 'seconds to wait for the states before reporting on what came', above=0.0,
+        maximum=86400.0
+    )
 
 
 @dataclass(frozen=True)
@@ -322,3 +402,42 @@ class TeleopSettings:
         0.5, 'seconds without a Joy message before the command is zero (a dropped pad)', above=0.0,
         maximum=3600.0
     )
+
+
+def check_command_limits(system: SystemSettings, ps: PolicyServerSettings, joints: int,
+                         action_dim: int) -> None:
+    """
+    Check the policy server's command limits against the state's joints and the actuators.
+
+    Soft position limits: none or one per joint, low below high with room for the margin on both
+    sides, one actuator per joint (actuator i moves joint i); ``policy_server.max_rate``: none,
+    one for all or one per actuator. The config's checks run it where the config alone gives the
+    dimensions, :func:`poem_ros.learn.command_limits.limits_of` on the built system.
+    """
+    low, high = system.position_low, system.position_high
+    if len(ps.max_rate) not in (0, 1, action_dim):
+        raise ConfigError(
+            f'policy_server.max_rate needs one number per actuator ({action_dim}), one for all or'
+            f' none, got {len(ps.max_rate)}'
+        )
+    if not low and not high:
+        return
+    if len(low) != joints or len(high) != joints:
+        raise ConfigError(
+            f'system.position_low and system.position_high need one number per joint of the state'
+            f' ({joints}) or none, got {len(low)} and {len(high)}'
+        )
+    room = 2 * ps.position_margin
+    narrow = [i for i, (lo, hi) in enumerate(zip(low, high)) if not hi - lo > room]
+    if narrow:
+        raise ConfigError(
+            'system.position_low must be below system.position_high by more than twice'
+            f' policy_server.position_margin ({ps.position_margin:g}) for every joint; not for'
+            f' joint(s) {narrow}'
+        )
+    if action_dim != joints:
+        raise ConfigError(
+            f'system.position_low/high with policy_server.command_kind {ps.command_kind} need one'
+            f' actuator per joint (actuator i moves joint i), but there are {action_dim}'
+            f' actuator(s) for {joints} joint(s)'
+        )

@@ -26,8 +26,9 @@ from poem_ros.envs.settings import (BehaviorSettings, DataSettings, EvaluateSett
 from poem_ros.errors import ConfigError
 from poem_ros.learn.settings import (AveragerSettings, GuardSettings, METHODS, OptimizerSettings,
                                      PolicySettings, RolloutSettings)
-from poem_ros.node_settings import (LearnerSettings, PolicyServerSettings, RecorderSettings,
-                                    SimSettings, TeleopSettings, TopicSettings)
+from poem_ros.node_settings import (check_command_limits, LearnerSettings, PolicyServerSettings,
+                                    RecorderSettings, ShadowCheckSettings, SimSettings,
+                                    TeleopSettings, TopicSettings)
 from poem_ros.schema import build, flatten, merge_trees, setting, tree_of, unflatten
 
 __all__ = [
@@ -78,6 +79,7 @@ class Setup:
     learner: LearnerSettings = field(default_factory=LearnerSettings)
     policy_server: PolicyServerSettings = field(default_factory=PolicyServerSettings)
     teleop: TeleopSettings = field(default_factory=TeleopSettings)
+    shadow_check: ShadowCheckSettings = field(default_factory=ShadowCheckSettings)
 
     def to_tree(self) -> dict[str, Any]:
         """
@@ -266,11 +268,28 @@ def _check_sizes(s: Setup) -> None:
         )
 
 
+def _check_limits(s: Setup) -> None:
+    """
+    Check the command limits where the config alone gives the dimensions.
+
+    A MuJoCo model's joints are known when it loads
+    (:func:`~poem_ros.node_settings.check_command_limits` then).
+    """
+    if s.system.name == 'mujoco':
+        return
+    joints = 0
+    if s.system.position_low or s.system.position_high:
+        from poem_ros.bags.layout import state_spec  # builds the system: only with soft limits
+        joints = len(state_spec(s).joints)
+    check_command_limits(s.system, s.policy_server, joints, _dims(s.system)[1])
+
+
 def _check(s: Setup) -> None:
     """Cross-key checks that no single field's type or range can make."""
     if s.system.name == 'robot':
         _check_robot(s)
     _check_sizes(s)
+    _check_limits(s)
     if not s.mixture.components:
         raise ConfigError('mixture.components must be a positive integer or a list of them')
     steps, per_epoch = s.baselines.steps, s.baselines.steps_per_epoch

@@ -24,6 +24,6 @@ demo, ev = json.load(open(f'{out}/demo.json')), json.load(open(f'{run}/evaluatio
 print(f"job: closed-loop return from hanging down over 500 steps, over topics: "
       f"{demo['closed_loop']['hanging_down_500']:.1f} (offline: {ev['hanging_down_500']:.1f}; "
       f"gymnasium mean over 20 episodes of 200 steps: {ev['gym_mean_200']:.1f})")
-print(f"job: run directory {run} (actor.pt2 deploys with the policy server); plot {ev['plot']}; "
+print(f"job: run directory {run} (actor.onnx, with its contract, and actor.pt2 deploy with the policy server); plot {ev['plot']}; "
       f"bags {out}/bags and {out}/deploy; node logs {out}/logs")
 PY

@@ -19,12 +19,14 @@ def params(tree: dict[str, Any]) -> list[Any]:
     return [Parameter(k, value=v) for k, v in flatten(tree).items()]
 
 
-def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0) -> Path:
+def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0,
+                        onnx: bool = True) -> Path:
     """
     Return a run directory with u = limit·tanh(K s / limit) as its actor.
 
-    actor.pt2, its weights-only actor.state.pt and summary.json with their hashes: what a policy
-    server accepts when the path is announced.
+    actor.pt2, its weights-only actor.state.pt, its actor.onnx (unless not ``onnx``: a run from
+    before the ONNX export) and summary.json with their hashes: what a policy server accepts when
+    the path is announced.
     """
     from poem_ros.core.policies import export_actor, LinearActor, save_state
     from poem_ros.core.representation import Standardizer, StateMap
@@ -50,8 +52,38 @@ def linear_pendulum_run(run: Path, gain: list[float], limit: float = 2.0) -> Pat
         run / 'actor.state.pt',
     )
     export_actor(actor, 2, run / 'actor.pt2')
+    if onnx:
+        _export_onnx(run, None)
     seal(run)
     return run
+
+
+def _export_onnx(run: Path, cfg: Any) -> None:
+    """Write the run's actor.onnx for ``cfg`` (default: the built-in pendulum)."""
+    from poem_ros.learn.onnx_actor import export_onnx
+    from poem_ros.settings import load_setup
+    said: list[str] = []
+    assert export_onnx(run, cfg if cfg is not None else load_setup(None), said.append), said
+
+
+def deployable_pendulum_run(run: Path, gain: list[float], states: Any = None,
+                            cfg: Any = None) -> Path:
+    """
+    Return :func:`linear_pendulum_run` with what `poem fit` adds: config.yaml and actor.onnx.
+
+    And, given fitted ``states`` (n, 2), the data support the run was "fitted" on (support.npz).
+    """
+    from poem_ros.atomic import atomic_write_text
+    from poem_ros.learn.support import write_support
+    from poem_ros.schema import dump_config
+    from poem_ros.settings import load_setup
+    linear_pendulum_run(run, gain, onnx=False)
+    cfg = cfg if cfg is not None else load_setup(None)
+    atomic_write_text(run / 'config.yaml', dump_config(cfg))
+    if states is not None:
+        write_support(run, states, states, (0,), 0)
+    _export_onnx(run, cfg)
+    return seal(run)
 
 
 def seal(run: Path, key: bytes | None = None, **summary: Any) -> Path:
@@ -81,6 +113,26 @@ def linear_pendulum_actor(path: Path, gain: list[float], limit: float = 2.0) -> 
     )
     export_actor(actor, 2, path)
     return path
+
+
+def start_server(ros_context: Any, executor: Any, tree: dict[str, Any]) -> Any:
+    """Return a policy server in-process with ``tree``'s keys as parameters, on ``executor``."""
+    from poem_ros.nodes.policy_server import PolicyServerNode
+    node = PolicyServerNode(context=ros_context, parameter_overrides=params(tree))
+    executor.add_node(node)
+    return node
+
+
+def wait_connected(executor: Any, rig: Any, server: Any) -> None:
+    """Spin until the server's commands reach the rig and the rig's states reach the server."""
+    from ros_helpers import spin_until
+    assert spin_until(
+        executor,
+        lambda: server.pub_cmd is not None
+        and server.pub_cmd.get_subscription_count() > 0
+        and rig.states.get_subscription_count() > 0,
+        timeout=10.0,
+    )
 
 
 def status_counts(node: Any, topic: str) -> dict[str, int]:

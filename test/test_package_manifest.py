@@ -25,6 +25,7 @@ ROSDEP = {
     'gymnasium': 'python3-gymnasium-pip',
     'backports': 'python3-rosbags-pip',
     'threadpoolctl': 'python3-sklearn',
+    'onnxruntime': 'python3-onnxruntime-pip',
 }
 """Python module -> rosdep key (backports.zstd is what rosbags decompresses with; it comes with
 rosbags; threadpoolctl, which caps scikit-learn's threads, comes with scikit-learn)."""
@@ -35,9 +36,11 @@ EXTRAS = {
     'mujoco': 'mujoco',
     'ray': 'scale',
     'minari': 'minari',
+    'onnx': 'onnx',
+    'onnxscript': 'onnx',
 }
 """Modules of an optional extra of setup.py (imported only where that extra is used; structlog
-comes with d3rlpy)."""
+comes with d3rlpy; onnx and onnxscript, the exporter's, have no rosdep key: pip installs them)."""
 
 
 def _imports() -> set[str]:

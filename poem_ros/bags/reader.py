@@ -33,9 +33,13 @@ if TYPE_CHECKING:
     from poem_ros.settings import Setup
     from rosbags.interfaces import Connection
 
-__all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data', 'bag_config_text']
+__all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data', 'bag_config_text',
+           'read_state_log', 'StateLog']
 
 log = logging.getLogger(__name__)
+MAX_ORDERS = 16
+"""Distinct joint-name lists a bag's joint_states are counted by (more are not told apart)."""
+MAX_ORDER_NAMES = 4096
 
 
 @dataclass
@@ -53,6 +57,7 @@ class _Contents:
     streams: dict[str, Stream] = field(default_factory=dict)
     fatal: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    name_orders: dict[tuple[str, ...], int] = field(default_factory=dict)
 
 
 def _topic_summary(reader: AnyReader) -> dict[str, dict[str, Any]]:
@@ -168,13 +173,15 @@ class _Count:
 
 
 def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, max_age_ns: int,
-                  count: _Count) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
+                  count: _Count, orders: dict[tuple[str, ...], int]
+                  ) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
     """
     Turn JointState messages into raw states and their efforts into actions.
 
     States are merged by joint name (:class:`JointMerger`), defects labelled; also how many
     messages lack configured joints and why the first did, and the joint names of every message
-    that named none of them (another driver's, not a state at all).
+    that named none of them (another driver's, not a state at all). ``orders`` counts the name
+    lists (in message order) of the messages that are states: at most :data:`MAX_ORDERS` kinds.
     """
     cols = _Columns(
         sum(int(c.msgcount) for c in conns),
@@ -202,6 +209,9 @@ def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, m
         i = cols.next_row()
         cols['time'][i], cols['stamp'][i] = t_ns, stamp_ns
         cols['effort_len'][i] = cols.put('effort', i, action)
+        names = tuple(str(n)[:128] for n in msg.name[:MAX_ORDER_NAMES])
+        if names in orders or len(orders) < MAX_ORDERS:
+            orders[names] = orders.get(names, 0) + 1
         if state is None:
             defects.append(why)
             unmapped, first_unmapped = unmapped + 1, first_unmapped or why
@@ -258,7 +268,7 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
                 continue
             if msgtype == JOINT_STATE_TYPE:
                 contents.states, unmapped, why, (others, named) = _state_stream(
-                    reader, conns, spec, max_age_ns, counter
+                    reader, conns, spec, max_age_ns, counter, contents.name_orders
                 )
                 held[topic] = len(contents.states.times) + others
                 if others and len(contents.states.times):
@@ -384,6 +394,36 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
     for p, line in all_problems:
         log.warning('bag %s: %s', p, line)
     return out
+
+
+@dataclass(frozen=True)
+class StateLog:
+    """
+    A bag's joint_states as the robot sent them and the commands it logged (for deploy-check).
+
+    ``name_orders`` counts the joint-name lists of the state messages in message order (the order
+    a controller reading by index would take them in).
+    """
+
+    path: Path
+    states: StateStream
+    commands: Stream | None
+    name_orders: dict[tuple[str, ...], int]
+    notes: list[str]
+
+
+def read_state_log(path: str | Path, cfg: Setup) -> StateLog:
+    """
+    Return a bag's states (by joint name, in bag-time order), its commands and its name lists.
+
+    :raises BagError: as :func:`read_bag`.
+    """
+    contents = _load(path, cfg)
+    if contents.fatal:
+        raise BagError(contents.fatal[0])
+    assert contents.states is not None
+    return StateLog(Path(path), contents.states, contents.streams.get(COMMAND_TYPE),
+                    dict(contents.name_orders), contents.notes)
 
 
 def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:

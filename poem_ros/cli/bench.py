@@ -106,7 +106,8 @@ def _ros_options(p: argparse.ArgumentParser) -> None:
         '--latency-states',
         type=number(int, minimum=1, maximum=10**6),
         default=2000,
-        help='ros: states sent to the policy server',
+        help='ros: states sent to the policy server, on each backend (torch, onnxruntime; the'
+        " same run): 'policy_server' is the config's backend, 'policy_server_backends' both",
     )
     p.add_argument(
         '--actor',
@@ -242,11 +243,15 @@ def _ros(a: argparse.Namespace) -> int:
         out = a.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         actor = a.actor if a.actor is not None else fresh_actor(cfg, out, a.seed)
+        backends = {
+            backend: bench_policy_server(cfg, actor, out / f'policy_server_{backend}',
+                                         a.latency_states, backend)
+            for backend in ('torch', 'onnxruntime')
+        }
         result = {
             'recorder': bench_recorder(cfg, out / 'recorder', a.rate, a.duration),
-            'policy_server': bench_policy_server(
-                cfg, actor, out / 'policy_server', a.latency_states
-            ),
+            'policy_server': backends[cfg.policy_server.backend],
+            'policy_server_backends': backends,
         }
         if a.stream_hz > 0:
             result['policy_stream'] = bench_policy_stream(

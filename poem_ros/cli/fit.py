@@ -15,7 +15,8 @@ from poem_ros.learn.settings import METHODS
 HELP = 'fit POEM to bags and write a run directory with a deployable actor'
 DESCRIPTION = (
     'Read the bags, fit the mixture, optimise the policy on the model only and write'
-    ' RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, metrics.jsonl,'
+    ' RUN/{config.yaml, mixture.npz, actor.pt2, actor.state.pt, actor.onnx (the same actor'
+    ' with its deployment contract), gate_states.npz, support.npz, metrics.jsonl,'
     ' summary.json} (NOPG: kernels.npz for mixture.npz; averager: averager.npz; a d3rlpy'
     ' baseline: d3rlpy.d3, and an actor.state.pt that d3rlpy rebuilds its greedy policy'
     ' from). An interrupted POEM or NOPG fit resumes from RUN.partial.'

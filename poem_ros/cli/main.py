@@ -17,8 +17,8 @@ import sys
 from types import ModuleType
 import warnings
 
-from poem_ros.cli import (bag, bench, compare, config, demo, evaluate, fit, generate, gradcheck,
-                          reproduce, sweep, value)
+from poem_ros.cli import (bag, bench, compare, config, demo, deploy_check, evaluate, fit,
+                          generate, gradcheck, reproduce, sweep, value)
 from poem_ros.cli.options import Parser
 from poem_ros.errors import PoemError
 
@@ -32,6 +32,7 @@ VERBS: dict[str, ModuleType] = {
     'gradcheck': gradcheck,
     'bench': bench,
     'demo': demo,
+    'deploy-check': deploy_check,
     'compare': compare,
     'reproduce': reproduce,
     'sweep': sweep,
@@ -50,6 +51,8 @@ EXAMPLES = """examples:
   poem bag info data/grid --json
   # sim, recorder, learner, policy server as node processes
   poem demo --out runs/demo --json
+  # before the robot moves: its own bag through the policy server, the contract checked
+  poem deploy-check runs/grid-s0 robot_bags/today
   # recorder loss and throughput, policy-server latency
   poem bench ros --rate 1000 --duration 60
   # + states streamed at 250 Hz: commands/s, latency p99

@@ -135,6 +135,22 @@ class SystemSettings:
     state_high: tuple[float, ...] = setting(
         [], 'robot: upper corner of that box', minimum=-BIG, maximum=BIG
     )
+    position_low: tuple[float, ...] = setting(
+        [],
+        'soft lower position limit per joint (rad or m), in state order (system.joints, or '
+        'topics.joints): the policy server cuts a command that pushes a joint further once it is '
+        'within policy_server.position_margin of it (a continuous joint: -1e6); empty: no soft '
+        'limits',
+        minimum=-BIG,
+        maximum=BIG,
+    )
+    position_high: tuple[float, ...] = setting(
+        [],
+        'soft upper position limit per joint (rad or m), as position_low (a continuous joint: '
+        '1e6); empty: none',
+        minimum=-BIG,
+        maximum=BIG,
+    )
     reward_target: tuple[float, ...] = setting(
         [], 'robot: target state of the quadratic reward (empty: zeros)', minimum=-BIG, maximum=BIG
     )

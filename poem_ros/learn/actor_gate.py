@@ -26,7 +26,11 @@ from poem_ros.errors import ActorError, PoemError, RunError
 from poem_ros.learn.run_seal import check_path_text, gate_states_of, read_sealed_run, SealedRun
 import torch
 
+Answer = torch.nn.Module | Callable[[np.ndarray], np.ndarray]
+"""An actor as the gate asks it: a torch module, or a function of float64 states (n, ds)."""
+
 __all__ = [
+    'Answer',
     'rebuild_actor',
     'load_run_actor',
     'probe_states',
@@ -178,12 +182,14 @@ def chatter(answer: Callable[[np.ndarray], np.ndarray], states: np.ndarray, widt
     return float(back_and_forth.mean(axis=0).max())
 
 
-def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.ndarray,
+def check_actor(module: Answer, p: Path, system: System, states: np.ndarray,
                 max_saturated: float = 1.0,
                 neighbours: tuple[np.ndarray, np.ndarray] | None = None,
-                max_chatter: float = 1.0) -> torch.nn.Module:
+                max_chatter: float = 1.0) -> Answer:
     """
     Return ``module`` if it passes the load gate; ``p`` names it if not.
+
+    ``module`` is a torch actor or any function of (n, ds) float64 states (an ONNX session's).
 
     On the box ``states`` and on the run's logged ``neighbours`` (s, s′): shape (n, da), finite,
     within the action limits, at a limit on no more than ``max_saturated`` of its commands on
@@ -210,11 +216,14 @@ def check_actor(module: torch.nn.Module, p: Path, system: System, states: np.nda
     return module
 
 
-def _answer(module: torch.nn.Module, p: Path, system: System, states: np.ndarray) -> np.ndarray:
+def _answer(module: Answer, p: Path, system: System, states: np.ndarray) -> np.ndarray:
     """Return the actor's (n, da) answer on ``states``; ActorError if it fails or misshapes."""
     try:
-        with torch.no_grad():
-            out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
+        if isinstance(module, torch.nn.Module):
+            with torch.no_grad():
+                out = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
+        else:
+            out = np.asarray(module(np.asarray(states, dtype=np.float64)))
     except Exception as exc:  # noqa: BLE001 - an actor that cannot answer is unusable
         raise ActorError(f'actor {p} fails on the probe states: {type(exc).__name__}: '
                          f'{str(exc).splitlines()[0][:200] if str(exc) else ""}') from None

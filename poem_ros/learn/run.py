@@ -22,13 +22,16 @@ from typing import Any, TYPE_CHECKING
 
 from poem_ros.bags import read_transitions
 from poem_ros.core.dataset import Transitions
+from poem_ros.envs.systems import make_system
 from poem_ros.errors import ConfigError, PoemError, RunError
 from poem_ros.learn.estimators import estimator, Hooks
 from poem_ros.learn.objective import Log, no_log
+from poem_ros.learn.onnx_actor import export_onnx
 from poem_ros.learn.run_dirs import LOCK, locked, partial_of
 from poem_ros.learn.run_seal import write_gate_states, write_summary
 from poem_ros.learn.signing import read_key
 from poem_ros.learn.summary import RunSummary
+from poem_ros.learn.support import write_support
 import torch
 
 if TYPE_CHECKING:
@@ -105,6 +108,9 @@ def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no
                              transitions=len(data), episodes=data.num_episodes,
                              sources=sources or [], fit=fitted)
             write_gate_states(partial, data.states, data.next_states, seed)
+            write_support(partial, data.states, data.next_states,
+                          tuple(make_system(setup).angles), seed)
+            export_onnx(partial, setup, log)
             summary = _finish_run(partial, out, run, key)
     except (PoemError, InterruptedError):  # ours, or a stop: both say what they are
         raise

@@ -2,11 +2,12 @@
 A run's seal, and reading a run back as one trusted whole.
 
 summary.json lists the SHA-256 of every file a consumer reads (config.yaml, actor.state.pt,
-actor.pt2, gate_states.npz), and with ``learner.signing_key`` a signature over them
-(:mod:`~poem_ros.learn.signing`). :func:`read_sealed_run` reads each listed file once, following
-symlinks but refusing any whose real place is outside the trusted root, that is not a regular file
-or that is larger than its cap, and checks its bytes against the hash: the caller rebuilds from
-those same bytes, so a file swapped after the check is never the one used.
+actor.pt2, actor.onnx, gate_states.npz, support.npz), and with ``learner.signing_key`` a
+signature over them (:mod:`~poem_ros.learn.signing`). :func:`read_sealed_run` reads each listed
+file once, following symlinks but refusing any whose real place is outside the trusted root,
+that is not a regular file or that is larger than its cap, and checks its bytes against the
+hash: the caller rebuilds from those same bytes, so a file swapped after the check is never the
+one used.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ __all__ = ['SEALED', 'GATE_STATES', 'MAX_PATH_CHARS', 'SealedRun', 'check_path_t
            'seal_files', 'seal_run', 'write_summary', 'read_regular', 'read_sealed_run',
            'write_gate_states', 'gate_states_of']
 
-SEALED = ('config.yaml', 'actor.state.pt', 'actor.pt2', 'gate_states.npz')
+SEALED = ('config.yaml', 'actor.state.pt', 'actor.pt2', 'actor.onnx', 'gate_states.npz',
+          'support.npz')
 """The files of a run its summary.json hashes (those present)."""
 GATE_STATES = 'gate_states.npz'
 GATE_SAMPLE = 256

@@ -20,7 +20,7 @@ from typing import Any
 from poem_ros.errors import ConfigError, RunError
 
 __all__ = ['SCHEME', 'KEY_MIN_BYTES', 'read_key', 'run_message', 'sign_run', 'verify_run',
-           'key_warning']
+           'key_warning', 'serving_key']
 
 SCHEME = 'hmac-sha256'
 KEY_MIN_BYTES = 16
@@ -91,3 +91,27 @@ def verify_run(summary: dict[str, Any], name: str, key: bytes) -> None:
             f'run {name}: its signature does not verify with policy_server.trusted_key (changed,'
             ' renamed, or signed by another key): refused'
         )
+
+
+def serving_key(trusted_key: str, actor_dir: Path) -> tuple[bytes | None, list[str]]:
+    """
+    Return policy_server.trusted_key's key (None: runs are not signed) and the warnings to log.
+
+    ConfigError for a key inside ``actor_dir``, where whoever writes runs could read it.
+    """
+    if not trusted_key:
+        return None, [
+            'runs are not signed (policy_server.trusted_key empty): any run inside'
+            f' {actor_dir} whose files match their summary.json hashes is served; whoever can'
+            ' write there chooses the actor (set learner.signing_key and'
+            ' policy_server.trusted_key to require signed runs)'
+        ]
+    path = Path(trusted_key).expanduser()
+    if path.resolve().is_relative_to(actor_dir.resolve()):
+        raise ConfigError(
+            f'policy_server.trusted_key {path} lies inside policy_server.actor_dir'
+            f' {actor_dir}: whoever writes runs could read it; keep it outside'
+        )
+    key = read_key(path, 'policy_server.trusted_key')
+    loose = key_warning(path)
+    return key, [loose] if loose else []

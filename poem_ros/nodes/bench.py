@@ -13,28 +13,24 @@ commands per second that come back.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 import time
 from typing import Any, TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
+from poem_ros.atomic import atomic_write_text
 from poem_ros.bags import bag_info
 from poem_ros.bags.layout import topic_names
 from poem_ros.core.policies import export_actor, save_state
 from poem_ros.envs.generators import generate
 from poem_ros.learn.objective import make_actor, state_map_of
+from poem_ros.learn.onnx_actor import export_onnx
 from poem_ros.learn.run_seal import seal_run
 from poem_ros.nodes.processes import ros_env, start_node
 from poem_ros.nodes.runtime import latched, reliable, stamp, status_values
-from poem_ros.schema import dump_parameters
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from poem_ros.nodes.serving import close_context, ros_context, serving, spin_until
+from poem_ros.schema import dump_config, dump_parameters
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -49,7 +45,8 @@ def fresh_actor(cfg: Setup, out: Path, seed: int) -> Path:
     Write a sealed run of the config's untrained actor under ``out``/actor for the server to serve.
 
     Its weights are a seeded initialisation on four short episodes: the latency, not the policy,
-    is what is measured.
+    is what is measured. The run is complete: config.yaml and, where the onnx packages are
+    installed, actor.onnx beside the actor files.
     """
     data = generate(cfg, episodes=4, steps=10, seed=seed)
     sm = state_map_of(cfg)
@@ -58,42 +55,10 @@ def fresh_actor(cfg: Setup, out: Path, seed: int) -> Path:
     actor.mkdir(exist_ok=True)
     save_state(module, spec, sm, scale, actor / 'actor.state.pt')
     export_actor(module, spec['state_dim'], actor / 'actor.pt2')
+    atomic_write_text(actor / 'config.yaml', dump_config(cfg))
+    export_onnx(actor, cfg, lambda _: None)
     seal_run(actor)
     return actor
-
-
-def _spin_until(executor: Any, predicate: Any, timeout: float) -> bool:
-    """Spin once at a time until ``predicate()`` or the timeout."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not predicate():
-        executor.spin_once(timeout_sec=0.01)
-    return bool(predicate())
-
-
-def _context() -> tuple[Any, Any, Any]:
-    """Return a fresh rclpy context, a node in it and an executor."""
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = Node('poem_bench', context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    return ctx, node, executor
-
-
-def _close(ctx: Any, node: Any, executor: Any) -> None:
-    """
-    Tear the bench node down.
-
-    Out of the executor and destroyed first, then the executor and the context.
-
-    Call it while the other process still runs: once a CI run crashed (SIGSEGV in the rcl node's
-    destruction) when this participant was deleted just as the stopped process's one left the
-    graph.
-    """
-    executor.remove_node(node)
-    node.destroy_node()
-    executor.shutdown(timeout_sec=1.0)
-    rclpy.try_shutdown(context=ctx)
 
 
 def _await_written(
@@ -122,7 +87,7 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
     params = out / 'recorder.yaml'
     params.write_text(dump_parameters(cfg.override({'recorder': {'out': str(out / 'bags')}})))
     proc = start_node('recorder', params, out / 'logs', env=ros_env(), writes=(out / 'bags',))
-    ctx, node, executor = _context()
+    ctx, node, executor = ros_context()
     written: dict[str, int] = {}
     try:
         node.create_subscription(DiagnosticArray, '/recorder/status', lambda m: written.update(
@@ -130,7 +95,7 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
         pubs = {'js': node.create_publisher(JointState, names.joint_states, reliable(1000)),
                 'cmd': node.create_publisher(Float64MultiArray, names.commands, reliable(1000)),
                 'r': node.create_publisher(Float64, names.reward, reliable(1000))}
-        if not _spin_until(
+        if not spin_until(
             executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 60.0
         ):
             raise RuntimeError(f'the recorder did not subscribe within 60 s; see {proc.log}')
@@ -158,7 +123,7 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
         )
     finally:
         try:
-            _close(ctx, node, executor)
+            close_context(ctx, node, executor)
         finally:
             rc = proc.stop()
     close_s = time.perf_counter() - t0 - send_s
@@ -185,88 +150,28 @@ def bench_recorder(cfg: Setup, out: Path, rate: float, duration: float) -> dict[
     }
 
 
-@dataclass
-class _Served:
-    """
-    A policy-server process with this process's state publisher, and what came back.
-
-    Command arrival times and its ``~/latency`` reports.
-    """
-
-    executor: Any
-    pub: Any
-    got: list[float] = field(default_factory=list)
-    reports: list[dict[str, str]] = field(default_factory=list)
-
-    def await_report(self) -> None:
-        """Spin until one more latency report arrives (or 3 s)."""
-        n = len(self.reports)
-        _spin_until(self.executor, lambda: len(self.reports) > n, 3.0)
-
-
-@contextmanager
-def _serving(
-    cfg: Setup, actor: Path, out: Path, depth: int, **policy_server: Any
-) -> Iterator[_Served]:
-    """
-    Start a policy server on ``actor`` (with the given policy_server keys).
-
-    Wait until it is matched both ways, and stop it after the block.
-    """
-    names = topic_names(cfg)
-    out.mkdir(parents=True, exist_ok=True)
-    params = out / 'policy_server.yaml'
-    keys = {'actor': str(actor), 'report_every_s': 0.5, **policy_server}
-    params.write_text(dump_parameters(cfg.override({'policy_server': keys})))
-    proc = start_node('policy_server', params, out / 'logs', env=ros_env())
-    ctx, node, executor = _context()
-    try:
-        served = _Served(
-            executor, node.create_publisher(JointState, names.joint_states, reliable(depth))
-        )
-        node.create_subscription(
-            Float64MultiArray,
-            names.commands,
-            lambda m: served.got.append(time.perf_counter()),
-            depth,
-        )
-        node.create_subscription(
-            DiagnosticArray,
-            '/policy_server/latency',
-            lambda m: served.reports.append({kv.key: kv.value for kv in m.status[0].values}),
-            10,
-        )
-        if not _spin_until(executor, lambda: served.pub.get_subscription_count() > 0
-                           and node.count_publishers(names.commands), 120.0):
-            raise RuntimeError(f'the policy server did not come up within 120 s; see {proc.log}')
-        yield served
-    finally:
-        try:
-            _close(ctx, node, executor)
-        finally:
-            proc.stop()
-
-
 def _state(rng: np.random.Generator) -> Any:
     """Return a random pendulum state message."""
     return JointState(name=['pendulum_joint'], position=[float(rng.uniform(-np.pi, np.pi))],
                       velocity=[float(rng.uniform(-8, 8))], effort=[])
 
 
-def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict[str, Any]:
+def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int,
+                        backend: str | None = None) -> dict[str, Any]:
     """
-    Send states one at a time to a policy-server process.
+    Send states one at a time to a policy-server process (on ``backend``: default the config's).
 
     Time round trips and read its report.
     """
     rng = np.random.default_rng(0)
     rtt = []
-    with _serving(cfg, actor, out, 10) as served:
+    backend = backend or cfg.policy_server.backend
+    with serving(cfg, actor, out, 10, backend=backend) as served:
         for _ in range(states):
             n = len(served.got)
             t = time.perf_counter()
             served.pub.publish(_state(rng))
-            if not _spin_until(served.executor, lambda n=n: len(served.got) > n, 1.0):
+            if not spin_until(served.executor, lambda n=n: len(served.got) > n, 1.0):
                 continue
             rtt.append((served.got[-1] - t) * 1e6)
         served.await_report()
@@ -288,6 +193,7 @@ def bench_policy_server(cfg: Setup, actor: Path, out: Path, states: int) -> dict
             k: float(server[k]) for k in ('p50_us', 'p99_us', 'max_us') if k in server
         },
         'actor': str(actor),
+        'backend': backend,
     }
 
 
@@ -301,7 +207,7 @@ def bench_policy_stream(cfg: Setup, actor: Path, out: Path, input_hz: float, ser
     server's latency percentiles (state in → command out) read from its ``~/latency`` report.
     """
     rng = np.random.default_rng(0)
-    with _serving(cfg, actor, out, 100, rate_hz=serve_hz) as served:
+    with serving(cfg, actor, out, 100, rate_hz=serve_hz) as served:
         period, sent, late, t0 = 1.0 / input_hz, 0, 0, time.perf_counter()
         total = int(input_hz * duration)
         while sent < total:

@@ -402,6 +402,12 @@ def _log_round(log: Callable[[str], None], prefix: str, row: dict[str, Any]) -> 
     )
 
 
+SIM_SERVER = {'max_unsupported_s': 0.0}
+"""The demo's policy server is never cut off for leaving the data: in a sim its closed loop is
+compared with the offline evaluation of the same actor, which nothing cuts off, and exploration
+leaves the data on purpose (on a robot, policy_server.max_unsupported_s stays on)."""
+
+
 def _explore_params(cfg: Setup, out: Path, r: int, steps: int, pace: dict[str, Any],
                     episodes: int, std: float, seed: int, timeout: float, actor: str) -> Path:
     """Write the parameter file of round ``r``'s exploration: ``actor`` with N(0, std²) noise."""
@@ -411,7 +417,7 @@ def _explore_params(cfg: Setup, out: Path, r: int, steps: int, pace: dict[str, A
             'system': {'episode_steps': steps},
             'sim': {**pace, 'episodes': episodes, 'seed': seed + r, 'start_timeout': timeout},
             'recorder': {'out': str(out / 'explore' / f'round_{r}')},
-            'policy_server': {'actor': actor, 'explore_std': std, 'seed': seed + r},
+            'policy_server': {'actor': actor, 'explore_std': std, 'seed': seed + r, **SIM_SERVER},
         },
         out / f'explore_{r}.yaml',
     )
@@ -536,7 +542,7 @@ class _Phases:
                     'out_dir': str(out / 'runs'),
                     'seed': seed,
                 },
-                'policy_server': {'policy_topic': '/learner/policy'},
+                'policy_server': {'policy_topic': '/learner/policy', **SIM_SERVER},
             },
             out / f'{name}.yaml',
         )

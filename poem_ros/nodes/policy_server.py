@@ -2,8 +2,15 @@ r"""
 The `policy_server` node: a learned actor in closed loop, hot-swapped without a restart.
 
 Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
-computed by a run's actor, clamped to the torque limits and never NaN (a non-finite output becomes
-zero effort, with a warning). A run is trusted as a whole or not at all (the ROS-free load gate,
+computed by a run's actor on ``policy_server.backend`` (onnxruntime on the run's actor.onnx, or
+torch on its weights: :mod:`poem_ros.learn.served_actor`), clamped to the torque limits, never NaN
+(a non-finite output becomes zero effort, with a warning), then held to the rate limit
+(``policy_server.max_rate``) and the soft position limits (``system.position_low/high``, within
+``policy_server.position_margin``: :mod:`poem_ros.learn.command_limits`), each cut counted on
+/diagnostics. When more than ``policy_server.max_unsupported_share`` of the states of the last
+``policy_server.max_unsupported_s`` seconds lie outside the data the run was fitted on
+(:mod:`poem_ros.learn.support`), the server deactivates itself: the safe command once, a WARN.
+A run is trusted as a whole or not at all (the ROS-free load gate,
 :mod:`poem_ros.learn.actor_gate`, decides): every file its summary.json lists is read once
 (symlinks followed, but never outside ``policy_server.actor_dir`` for an announced run; regular
 files under a size cap), checked against its SHA-256 and, with
@@ -42,10 +49,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from poem_ros.bags.layout import node_topics, OTHER_JOINTS, state_spec
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import ActorError, ConfigError
-from poem_ros.learn.actor_gate import load_checked_actor, probe_states, trusted_path
-from poem_ros.learn.run_seal import SealedRun
-from poem_ros.learn.signing import key_warning, read_key
+from poem_ros.errors import ActorError
+from poem_ros.learn.actor_gate import probe_states, trusted_path
+from poem_ros.learn.command_limits import limits_of
+from poem_ros.learn.served_actor import load_served_actor, ServedActor
+from poem_ros.learn.signing import serving_key
+from poem_ros.learn.support import SupportWatch
 from poem_ros.nodes.runtime import (Commands, config_from_node, joint_merger, latched,
                                     NODE_OPTIONS, reliable, run_node, state_of, state_qos,
                                     status_array)
@@ -74,8 +83,9 @@ def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: boo
     OK otherwise.
     """
     new = {
-        k: now[k] - before.get(k, 0)
-        for k in ('clamped', 'dropped', 'too_old', 'refused_actors', 'nonfinite')
+        k: now.get(k, 0) - before.get(k, 0)
+        for k in ('clamped', 'rate_limited', 'soft_limited', 'unsupported_stops', 'dropped',
+                  'too_old', 'refused_actors', 'nonfinite')
     }
     said = [f'{n} {k.replace("_", " ")}' for k, n in new.items() if n > 0]
     if active and stale:
@@ -136,7 +146,14 @@ class PolicyServerNode(LifecycleNode):
         self.merger = joint_merger(self.cfg)
         self.topics = node_topics(self.cfg, self.resolve_topic_name)
         self.commands = Commands(self.cfg)
-        self.actor: torch.nn.Module | None = None
+        self.limits = limits_of(self.cfg)
+        self.watch = SupportWatch(self.opts.max_unsupported_s, self.opts.max_unsupported_share)
+        self.unsupported_stops = 0
+        fields = self.spec.fields
+        n = len(self.spec.joints)
+        at = fields.index('position') if 'position' in fields else None
+        self.positions = slice(at * n, (at + 1) * n) if at is not None else None
+        self.actor: ServedActor | None = None
         self.actor_path: str = ''
         self.swaps = 0
         self.refused_actors = 0
@@ -155,7 +172,7 @@ class PolicyServerNode(LifecycleNode):
         self._last_state = time.monotonic()
         self._stale_reported = True
         self._loading = threading.Lock()
-        self._pending: tuple[torch.nn.Module, str, SealedRun] | None = None
+        self._pending: tuple[ServedActor, str] | None = None
         self.pub_latency = self.create_publisher(DiagnosticArray, '~/latency', reliable())
         self.pub_active = self.create_publisher(String, '~/active', latched())
         self.pub_status = self.create_publisher(DiagnosticArray, '~/status', latched())
@@ -175,31 +192,13 @@ class PolicyServerNode(LifecycleNode):
             self.create_timer(1.0 / self.opts.rate_hz, self._on_tick)
 
     def _trusted_key(self) -> bytes | None:
-        """
-        Read policy_server.trusted_key (None: runs unsigned, said once).
-
-        Refused inside actor_dir, where whoever writes runs could read it.
-        """
-        log = self.get_logger()
-        if not self.opts.trusted_key:
-            log.warning(
-                'runs are not signed (policy_server.trusted_key empty): any run inside'
-                f' {self.actor_dir} whose files match their summary.json hashes is served;'
-                ' whoever can write there chooses the actor (set learner.signing_key and'
-                ' policy_server.trusted_key to require signed runs)'
-            )
-            return None
-        path = Path(self.opts.trusted_key).expanduser()
-        if path.resolve().is_relative_to(self.actor_dir.resolve()):
-            raise ConfigError(
-                f'policy_server.trusted_key {path} lies inside policy_server.actor_dir'
-                f' {self.actor_dir}: whoever writes runs could read it; keep it outside'
-            )
-        key = read_key(path, 'policy_server.trusted_key')
-        loose = key_warning(path)
-        if loose:
-            log.warning(loose)
-        log.info(f'serving only runs signed by the key in {path}')
+        """Read policy_server.trusted_key (None: runs unsigned, said once)."""
+        key, warnings = serving_key(self.opts.trusted_key, self.actor_dir)
+        for line in warnings:
+            self.get_logger().warning(line)
+        if key is not None:
+            self.get_logger().info(f'serving only runs signed by the key in'
+                                   f' {self.opts.trusted_key}')
         return key
 
     def on_configure(self, state: State) -> TransitionCallbackReturn:
@@ -219,7 +218,9 @@ class PolicyServerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
-        """Start commanding."""
+        """Start commanding (the rate limit and the support window start afresh)."""
+        self.limits.reset()
+        self.watch.reset()
         self.active = True
         self.get_logger().info(f'active: commanding on {self.topics.commands}')
         return super().on_activate(state)
@@ -302,9 +303,9 @@ class PolicyServerNode(LifecycleNode):
             root = None
             if trusted_only or self._inside_actor_dir(path):
                 path, root = str(trusted_path(path, self.actor_dir)), self.actor_dir
-            module, sealed = load_checked_actor(path, self.system, self.probes, max_saturated,
-                                                root, self.key, max_chatter)
-            self._pending = (module, str(path), sealed)
+            served = load_served_actor(path, self.system, self.probes, self.opts.backend,
+                                       max_saturated, root, self.key, max_chatter)
+            self._pending = (served, str(path))
 
     def _inside_actor_dir(self, path: str) -> bool:
         """Whether a configured path lies in actor_dir (its files are then held to it too)."""
@@ -318,7 +319,10 @@ class PolicyServerNode(LifecycleNode):
         pending, self._pending = self._pending, None
         if pending is None:
             return
-        self.actor, self.actor_path, sealed = pending
+        self.actor, self.actor_path = pending
+        sealed = self.actor.sealed
+        self.limits.reset()
+        self.watch.reset()
         self.swaps += 1
         if self.pub_cmd is None:
             self.pub_cmd = self.create_publisher(
@@ -328,7 +332,8 @@ class PolicyServerNode(LifecycleNode):
         self.get_logger().info(
             f'serving run {sealed.run}: weights actor.state.pt sha256'
             f" {sealed.sha('actor.state.pt')[:16]}…, {len(sealed.data)} file(s) checked,"
-            f" {'signature verified' if sealed.signed else 'unsigned'} (actor #{self.swaps})"
+            f" {'signature verified' if sealed.signed else 'unsigned'}, on"
+            f' {self.actor.backend} (actor #{self.swaps})'
         )
 
     def _on_policy(self, msg: String) -> None:
@@ -402,13 +407,18 @@ class PolicyServerNode(LifecycleNode):
         """
         Answer one state with the actor's command.
 
-        Clamped, zero when non-finite, exploration noise where asked; nothing while inactive.
+        Clamped, zero when non-finite, exploration noise where asked, then the rate and soft
+        position limits; nothing while inactive. A policy off the run's data support for too long
+        is deactivated instead.
         """
         actor = self.actor
         if actor is None or self.pub_cmd is None or not self.active:
             return
-        with torch.no_grad():
-            action = actor(torch.from_numpy(state.reshape(1, -1))).numpy().reshape(-1)
+        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        t = stamp_ns / 1e9 if stamp_ns else time.monotonic()
+        if self._left_support(actor, state, t):
+            return
+        action = np.asarray(actor.answer(state.reshape(1, -1))).reshape(-1)
         if not np.all(np.isfinite(action)):
             self.nonfinite += 1
             self.get_logger().warning(
@@ -421,12 +431,34 @@ class PolicyServerNode(LifecycleNode):
             action = action + self.noise.normal(0.0, self.opts.explore_std, size=action.shape)
         clipped = self.system.clip_actions(action)[0]
         self.clamped += bool(np.any(np.abs(clipped - action) > 1e-9))
-        action = clipped
+        positions = state[self.positions] if self.positions is not None else None
+        action = self.limits.apply(clipped, positions, t)
         self.pub_cmd.publish(self.commands.answer(msg, action))
         self.answered += 1
         self.latencies_us.append((time.perf_counter() - t0) * 1e6)
         if sent:
             self.delays_us.append((time.time_ns() - sent) / 1e3)
+
+    def _left_support(self, actor: ServedActor, state: np.ndarray, t: float) -> bool:
+        """
+        Deactivate (safe command, WARN) once the recent states lie off the data too often.
+
+        policy_server.max_unsupported_s and max_unsupported_share; True when it did.
+        """
+        if actor.support is None or self.opts.max_unsupported_s <= 0:
+            return False
+        outside = bool(actor.support.outside(state.reshape(1, -1))[0])
+        if not self.watch.update(t, outside):
+            return False
+        self.unsupported_stops += 1
+        self.get_logger().warning(
+            f'{self.watch.share:.0%} of the states of the last {self.opts.max_unsupported_s:g} s'
+            ' lie outside the data the run was fitted on (more than'
+            f' policy_server.max_unsupported_share {self.opts.max_unsupported_share:g}):'
+            f' deactivating, {self.opts.safe_command} command sent'
+        )
+        self.trigger_deactivate()
+        return True
 
     def _check_stale(self) -> None:
         """Zero effort, once, when the state stream stops; install a newly loaded actor."""
@@ -502,6 +534,7 @@ class PolicyServerNode(LifecycleNode):
             'swaps': self.swaps,
             'refused_actors': self.refused_actors,
             'actor': self.actor_path,
+            'backend': self.actor.backend if self.actor is not None else '',
         }
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK,
@@ -513,7 +546,9 @@ class PolicyServerNode(LifecycleNode):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_latency.publish(msg)
-        values['clamped'] = self.clamped
+        values.update(clamped=self.clamped, rate_limited=self.limits.rate_limited,
+                      soft_limited=self.limits.soft_limited,
+                      unsupported_stops=self.unsupported_stops)
         stale = time.monotonic() - self._last_state >= self.opts.stale_after
         level, message = health(values, self._reported, self.active, stale, self.opts.slow_ms)
         self._reported = values

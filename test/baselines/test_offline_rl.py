@@ -47,6 +47,7 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
     assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == [
+        'actor.onnx',
         'actor.pt2',
         'actor.state.pt',
         'config.yaml',
@@ -54,6 +55,7 @@ def test_baseline_run_exports_the_greedy_policy(tmp_path: Path, pendulum, method
         'gate_states.npz',
         'metrics.jsonl',
         'summary.json',
+        'support.npz',
     ]
     assert not (tmp_path / 'run.partial').exists()
     assert summary['method'] == method and summary['iterations'] == 20 and summary['j_hat'] is None

@@ -103,7 +103,7 @@ def test_saturation_is_counted_per_command_not_per_state(tmp_path) -> None:
 
 def test_a_sealed_run_is_read_whole_and_rebuilt_from_the_checked_bytes(run: Path) -> None:
     sealed = read_sealed_run(run / 'actor.pt2', run.parent)
-    assert set(sealed.data) == {'actor.state.pt', 'actor.pt2'} and not sealed.signed
+    assert set(sealed.data) == {'actor.state.pt', 'actor.pt2', 'actor.onnx'} and not sealed.signed
     module, _ = load_run_actor(run, run.parent)
     x = torch.tensor([[0.3, -0.2]], dtype=torch.float64)
     before = module(x)

@@ -7,6 +7,7 @@ Guards wired in, atomic run dir, resume, every estimator.
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -17,6 +18,7 @@ from poem_ros.envs.generators import generate
 from poem_ros.errors import RunError
 from poem_ros.learn.estimators import build_objective
 from poem_ros.learn.objective import bootstrap_episodes
+from poem_ros.learn.onnx_actor import OnnxActor
 from poem_ros.learn.run import fit_run
 from poem_ros.learn.run_dirs import locked, unfinished_runs
 from poem_ros.settings import load_setup
@@ -43,6 +45,7 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
     summary = fit_run(cfg, data, tmp_path / 'run', seed=0)
     run = tmp_path / 'run'
     assert sorted(p.name for p in run.iterdir() if 'tfevents' not in p.name) == [
+        'actor.onnx',
         'actor.pt2',
         'actor.state.pt',
         'config.yaml',
@@ -50,6 +53,7 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
         'metrics.jsonl',
         'mixture.npz',
         'summary.json',
+        'support.npz',
     ]
     assert not (tmp_path / 'run.partial').exists()
     assert summary['ensemble'] == 2 and summary['selected_by'] == 'holdout'
@@ -58,6 +62,10 @@ def test_guarded_fit_writes_a_complete_run(tmp_path: Path, setup) -> None:
     assert [r['iteration'] for r in rows] == list(range(6))
     assert all(len(r['j_members']) == 2 for r in rows)
     assert json.loads((run / 'summary.json').read_text()) == json.loads(json.dumps(summary))
+    onnx = (run / 'actor.onnx').read_bytes()
+    assert summary['files']['actor.onnx'] == hashlib.sha256(onnx).hexdigest()
+    assert OnnxActor(onnx, run).contract.files['actor.state.pt'] == summary['files'][
+        'actor.state.pt']
     with pytest.raises(RunError, match='exists already'):
         fit_run(cfg, data, run, seed=0)
 
@@ -184,6 +192,7 @@ def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, set
     assert not (tmp_path / 'run').exists()
     fit_run(cfg, data, tmp_path / 'run', seed=0)
     assert sorted(p.name for p in (tmp_path / 'run').iterdir() if 'tfevents' not in p.name) == [
+        'actor.onnx',
         'actor.pt2',
         'actor.state.pt',
         'config.yaml',
@@ -191,6 +200,7 @@ def test_a_second_fit_into_the_same_place_is_refused_at_once(tmp_path: Path, set
         'metrics.jsonl',
         'mixture.npz',
         'summary.json',
+        'support.npz',
     ]
 
 

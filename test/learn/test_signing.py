@@ -76,8 +76,8 @@ def test_a_fit_with_a_signing_key_writes_a_run_the_key_verifies(tmp_path: Path) 
     data = generate(cfg, episodes=40, steps=6, seed=0)
     run = tmp_path / 'runs' / 'run_0000'
     summary = fit_run(cfg, data, run, seed=0)
-    assert set(summary['files']) == {'config.yaml', 'actor.state.pt', 'actor.pt2',
-                                     'gate_states.npz'}
+    assert set(summary['files']) == {'config.yaml', 'actor.state.pt', 'actor.pt2', 'actor.onnx',
+                                     'gate_states.npz', 'support.npz'}
     assert read_sealed_run(run, run.parent, KEY).signed
     inside = tmp_path / 'runs' / 'poem.key'
     inside.write_bytes(KEY)

@@ -11,7 +11,8 @@ import os
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from node_helpers import linear_pendulum_actor, linear_pendulum_run, params, Payload, seal
+from node_helpers import (deployable_pendulum_run, linear_pendulum_actor, linear_pendulum_run,
+                          params, Payload, seal, start_server, wait_connected)
 import numpy as np
 from poem_ros.nodes.policy_server import health
 import pytest
@@ -19,64 +20,9 @@ from ros_helpers import spin_until
 import torch
 
 
-@pytest.fixture
-def rig(ros_context, executor):
-    """Return a probe node publishing states and collecting commands, added to the executor."""
-    from poem_ros.nodes.runtime import latched
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray, String
-
-    class Rig:
-        def __init__(self) -> None:
-            self.node = Node('probe', context=ros_context)
-            self.commands: list[list[float]] = []
-            self.node.create_subscription(
-                Float64MultiArray,
-                '/pendulum/effort_controller/commands',
-                lambda m: self.commands.append(list(m.data)),
-                50,
-            )
-            self.states = self.node.create_publisher(JointState, '/pendulum/joint_states', 50)
-            self.policy = self.node.create_publisher(String, '/learner/policy', latched())
-            executor.add_node(self.node)
-
-        def send(self, theta: float, omega: float, name: str = 'pendulum_joint') -> None:
-            self.states.publish(
-                JointState(name=[name], position=[theta], velocity=[omega], effort=[])
-            )
-
-        def answer(
-            self, theta: float, omega: float, name: str = 'pendulum_joint', timeout: float = 5.0
-        ) -> list[float]:
-            n = len(self.commands)
-            self.send(theta, omega, name)
-            assert spin_until(executor, lambda: len(self.commands) > n, timeout=timeout)
-            return self.commands[-1]
-
-    return Rig()
-
-
-def _server(ros_context, executor, tree):
-    from poem_ros.nodes.policy_server import PolicyServerNode
-    node = PolicyServerNode(context=ros_context, parameter_overrides=params(tree))
-    executor.add_node(node)
-    return node
-
-
-def _connected(executor, rig, server) -> None:
-    assert spin_until(
-        executor,
-        lambda: server.pub_cmd is not None
-        and server.pub_cmd.get_subscription_count() > 0
-        and rig.states.get_subscription_count() > 0,
-        timeout=10.0,
-    )
-
-
 def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig, actor_file):
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
-    _connected(executor, rig, server)
+    server = start_server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    wait_connected(executor, rig, server)
     assert rig.answer(0.3, -0.2) == pytest.approx([2.0 * math.tanh((-0.3 + 0.1) / 2.0)], rel=1e-12)
     big = rig.answer(100.0, 0.0)
     assert -2.0 <= big[0] <= 2.0
@@ -86,12 +32,12 @@ def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig
 def test_exploration_noise_is_seeded_and_stays_within_the_limits(
     ros_context, executor, rig, actor_file
 ):
-    server = _server(
+    server = start_server(
         ros_context,
         executor,
         {'policy_server': {'actor': str(actor_file), 'explore_std': 0.5, 'seed': 3}},
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     clean = 2.0 * math.tanh((-0.3 + 0.1) / 2.0)
     noisy = [rig.answer(0.3, -0.2)[0] for _ in range(40)]
     expected = np.clip(clean + np.random.default_rng(3).normal(0.0, 0.5, size=40), -2.0, 2.0)
@@ -111,8 +57,8 @@ def test_status_says_the_actor_and_the_listeners_its_commands_reach(
         lambda m: seen.append(status_values(m)),
         latched(),
     )
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
-    _connected(executor, rig, server)
+    server = start_server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    wait_connected(executor, rig, server)
     assert spin_until(
         executor, lambda: bool(seen) and seen[-1][1]['listeners'] == '1', timeout=10.0
     )
@@ -125,8 +71,8 @@ def test_status_says_the_actor_and_the_listeners_its_commands_reach(
 
 
 def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, rig, actor_file):
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
-    _connected(executor, rig, server)
+    server = start_server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    wait_connected(executor, rig, server)
     rig.send(float('nan'), 0.0)
     rig.send(0.1, 0.0, name='elbow')
     assert spin_until(
@@ -139,6 +85,7 @@ def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, 
 def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_path):
     from poem_ros.learn.actor_gate import check_actor
     from poem_ros.learn.run_seal import read_sealed_run
+    from poem_ros.learn.served_actor import ServedActor, torch_answer
 
     class Half(torch.nn.Module):
         """Finite on the load check (zeros), NaN for large states."""
@@ -149,14 +96,12 @@ def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_pa
             )
 
     run = linear_pendulum_run(tmp_path / 'run', [-1.0, -0.5])
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(run)}})
-    server._pending = (
-        check_actor(Half(), tmp_path / 'half', server.system, server.probes),
-        'half',
-        read_sealed_run(run),
-    )
+    server = start_server(ros_context, executor, {'policy_server': {'actor': str(run)}})
+    module = check_actor(Half(), tmp_path / 'half', server.system, server.probes)
+    server._pending = (ServedActor(torch_answer(module), read_sealed_run(run), 'torch', None),
+                       'half')
     server._install_pending()  # an actor that passes the gate and still answers NaN somewhere
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     assert rig.answer(20.0, 0.0) == [0.0]
     assert server.nonfinite == 1
 
@@ -166,12 +111,12 @@ def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(
 ):
     from std_msgs.msg import String
 
-    server = _server(
+    server = start_server(
         ros_context,
         executor,
         {'policy_server': {'actor': str(actor_file), 'actor_dir': str(tmp_path)}},
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     before = rig.answer(0.5, 0.0)
     new = linear_pendulum_run(tmp_path / 'run_new', [0.5, 0.0])
     rig.policy.publish(String(data=str(new)))
@@ -188,14 +133,14 @@ def test_hot_swap_on_announcement_and_corrupt_file_keeps_the_old_actor(
 def test_waits_without_actor_and_sends_zero_when_states_stop(ros_context, executor, rig, tmp_path):
     from std_msgs.msg import String
     run = linear_pendulum_run(tmp_path / 'run_0000', [-1.0, -0.5])
-    server = _server(
+    server = start_server(
         ros_context, executor, {'policy_server': {'stale_after': 0.3, 'actor_dir': str(tmp_path)}}
     )
     rig.send(0.1, 0.0)
     assert spin_until(executor, lambda: False, timeout=0.5) is False
     assert server.pub_cmd is None and rig.commands == []
     rig.policy.publish(String(data=str(run)))
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     rig.answer(0.1, 0.0)
     n = len(rig.commands)
     assert spin_until(executor, lambda: len(rig.commands) > n, timeout=5.0)
@@ -210,10 +155,10 @@ def test_a_stream_of_unusable_states_ends_in_exactly_one_zero_command(
 
     The last torque does not stay applied.
     """
-    server = _server(
+    server = start_server(
         ros_context, executor, {'policy_server': {'actor': str(actor_file), 'stale_after': 0.3}}
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     assert rig.answer(0.5, 0.0) != [0.0]
     n = len(rig.commands)
     for i in range(30):  # 1.5 s of unusable states, five times stale_after
@@ -243,12 +188,12 @@ def test_announced_paths_outside_the_actor_dir_are_refused_unopened(
     from std_msgs.msg import String
     trusted = tmp_path / 'runs'
     trusted.mkdir()
-    server = _server(
+    server = start_server(
         ros_context,
         executor,
         {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}},
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     marker = tmp_path / 'marker'
     evil = tmp_path / 'evil.pt2'
     with zipfile.ZipFile(
@@ -273,9 +218,9 @@ def test_hostile_announcements_are_counted_refusals_not_thread_tracebacks(
     """A 100 000-character path, a symlink out of actor_dir: refused, counted, the actor kept."""
     from std_msgs.msg import String
     trusted = tmp_path / 'runs'
-    server = _server(ros_context, executor,
-                     {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}})
-    _connected(executor, rig, server)
+    server = start_server(ros_context, executor,
+                          {'policy_server': {'actor': str(actor_file), 'actor_dir': str(trusted)}})
+    wait_connected(executor, rig, server)
     linked = linear_pendulum_run(trusted / 'run_linked', [-0.2, 0.0])
     outside = tmp_path / 'outside.pt'
     os.replace(linked / 'actor.state.pt', outside)
@@ -301,15 +246,13 @@ def test_with_a_trusted_key_only_signed_runs_are_served(ros_context, executor, r
     (keys / 'poem.key').chmod(0o600)
 
     def signed(name: str, gain: list[float], key: bytes | None) -> Path:
-        run = linear_pendulum_run(runs / name, gain)
-        (run / 'config.yaml').write_text('/**:\n  ros__parameters: {}\n')
-        return seal(run, key)
+        return seal(deployable_pendulum_run(runs / name, gain), key)
 
     good = signed('run_0000', [-1.0, -0.5], b'k' * 32)
-    server = _server(ros_context, executor, {'policy_server': {
+    server = start_server(ros_context, executor, {'policy_server': {
         'actor': str(good), 'actor_dir': str(runs), 'trusted_key': str(keys / 'poem.key')}})
     assert server.actor_path == str(good) and server.key == b'k' * 32
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     tampered = signed('run_0001', [0.3, 0.0], b'k' * 32)
     summary = json.loads((tampered / 'summary.json').read_text())
     summary['signature']['value'] = '0' * 64
@@ -343,10 +286,10 @@ def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(
     """
     import time
 
-    server = _server(
+    server = start_server(
         ros_context, executor, {'policy_server': {'actor': str(actor_file), 'max_age': 0.3}}
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     rig.answer(0.5, 0.0)
     for _ in range(2000):  # far faster than anything is taken off the queue (depth 10)
         rig.send(0.5, 0.0)
@@ -370,10 +313,10 @@ def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(
     """States at 5 × rate_hz: one command per tick on the newest state, not one per state."""
     import time
 
-    server = _server(
+    server = start_server(
         ros_context, executor, {'policy_server': {'actor': str(actor_file), 'rate_hz': 20.0}}
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     sent, t_end = 0, time.monotonic() + 1.0
     while time.monotonic() < t_end:  # states as fast as the executor takes them, for 1 s
         rig.send(0.5, 0.0)
@@ -414,7 +357,7 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
     """
     from lifecycle_msgs.msg import Transition
 
-    server = _server(
+    server = start_server(
         ros_context, executor, {'policy_server': {'actor': str(actor_file), 'autostart': False}}
     )
     assert server.actor is None
@@ -432,7 +375,7 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
     assert _transition(
         executor, rig.node, '/policy_server/change_state', Transition.TRANSITION_ACTIVATE
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     assert rig.answer(0.5, 0.0) == pytest.approx([2.0 * math.tanh(-0.25)], abs=1e-9)
     n = len(rig.commands)
     assert _transition(
@@ -448,7 +391,7 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
 def test_a_bad_actor_fails_configure(ros_context, executor, rig, tmp_path):
     from lifecycle_msgs.msg import Transition
     missing = tmp_path / 'no_run'
-    server = _server(
+    server = start_server(
         ros_context, executor, {'policy_server': {'actor': str(missing), 'autostart': False}}
     )
     assert not _transition(
@@ -466,15 +409,15 @@ def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(
     driver = rig.node.create_publisher(
         JointState, '/pendulum/joint_states', qos_profile_sensor_data
     )
-    strict = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    strict = start_server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     spin_until(executor, lambda: False, timeout=0.5)
     assert (
         driver.get_subscription_count() == 0
     )  # a reliable subscription does not match a best-effort publisher
     strict.destroy_node()
     executor.remove_node(strict)
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)},
-                                             'topics': {'state_qos': 'best_effort'}})
+    server = start_server(ros_context, executor, {'policy_server': {'actor': str(actor_file)},
+                                                  'topics': {'state_qos': 'best_effort'}})
     assert spin_until(
         executor,
         lambda: driver.get_subscription_count() == 1
@@ -519,12 +462,12 @@ def test_diagnostics_go_to_slash_diagnostics_and_warn_when_states_stop(
     rig.node.create_subscription(
         DiagnosticArray, '/diagnostics', lambda m: got.append(m.status[0]), 10
     )
-    server = _server(
+    server = start_server(
         ros_context,
         executor,
         {'policy_server': {'actor': str(actor_file), 'report_every_s': 0.2, 'stale_after': 0.3}},
     )
-    _connected(executor, rig, server)
+    wait_connected(executor, rig, server)
     rig.answer(0.5, 0.0)
     assert spin_until(
         executor,
@@ -542,7 +485,7 @@ def test_a_destroyed_server_leaves_the_graph(ros_context, executor, rig, actor_f
 
     A stale change_state left behind blocks every later lifecycle manager.
     """
-    server = _server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
+    server = start_server(ros_context, executor, {'policy_server': {'actor': str(actor_file)}})
     assert spin_until(executor, lambda: 'policy_server' in rig.node.get_node_names(), timeout=10.0)
     executor.remove_node(server)
     server.destroy_node()

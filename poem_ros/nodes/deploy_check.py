@@ -1,0 +1,192 @@
+"""
+`poem deploy-check RUN BAG`: before a robot moves, its own states through the policy server.
+
+The bag's states are sent one at a time (lock step, as the demo's sim does) to a policy-server
+process serving the run, over the configured topics, each stamped as the robot stamped it; every
+command that answers one is kept and compared with what the offline actor makes of the same state
+through the same limits (:func:`~poem_ros.report.deploy_check.offline_commands`). The contract is
+checked against the bag beside it (:mod:`poem_ros.report.deploy_check`). The server runs with
+``rate_hz`` 0 (one command per state, as lock step needs), no exploration, no age limit and no
+support cut-off: the support is this check's own finding.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+import time
+from typing import Any, TYPE_CHECKING
+
+import numpy as np
+from poem_ros.bags.layout import state_spec, StateSpec
+from poem_ros.bags.reader import read_state_log, StateLog
+from poem_ros.envs.systems import make_system
+from poem_ros.errors import BagError
+from poem_ros.learn.actor_gate import load_checked_actor, probe_states
+from poem_ros.learn.command_limits import limits_of
+from poem_ros.learn.contract import Contract, contract_of
+from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
+from poem_ros.learn.run_seal import SealedRun
+from poem_ros.learn.served_actor import torch_answer
+from poem_ros.learn.support import support_of_run
+from poem_ros.nodes.runtime import Commands, stamp
+from poem_ros.nodes.serving import serving
+from poem_ros.report import deploy_check as dc
+from sensor_msgs.msg import JointState
+import torch
+
+if TYPE_CHECKING:
+    from poem_ros.settings import Setup
+
+__all__ = ['MAX_STATES', 'joint_state_messages', 'replay', 'load_reference', 'judge',
+           'deploy_check']
+
+MAX_STATES = 2000
+"""States replayed by default: a minute of a 30 Hz log, a couple of seconds over DDS."""
+
+
+def _bag_order(log: StateLog, spec: StateSpec) -> list[int]:
+    """Return the spec's joints in the order the bag's state messages list them most often."""
+    if not log.name_orders:
+        return list(range(len(spec.joints)))
+    names = max(log.name_orders.items(), key=lambda kv: kv[1])[0]
+    order = [spec.joints.index(n) for n in names if n in spec.joints]
+    return order if sorted(order) == list(range(len(spec.joints))) else list(
+        range(len(spec.joints)))
+
+
+def joint_state_messages(states: np.ndarray, times_ns: np.ndarray, spec: StateSpec,
+                         order: list[int]) -> list[JointState]:
+    """
+    Return one JointState per raw state, its joints in ``order``, stamped with its time.
+
+    As the robot's driver sent them: each field of the state (positions, velocities, efforts) over
+    the joints.
+    """
+    n = len(spec.joints)
+    cols = {f: slice(i * n, (i + 1) * n) for i, f in enumerate(spec.fields)}
+    names = [spec.joints[j] for j in order]
+    msgs = []
+    for x, t in zip(states, times_ns):
+        msg = JointState(name=names)
+        for field, cut in cols.items():
+            setattr(msg, field, [float(v) for v in x[cut][order]])
+        msg.header.stamp = stamp(int(t))
+        msgs.append(msg)
+    return msgs
+
+
+def replay(cfg: Setup, run: Path, msgs: list[JointState], out: Path, backend: str,
+           progress: Callable[[int, int], None] | None = None,
+           timeout: float = 5.0) -> np.ndarray:
+    """
+    Send ``msgs`` one at a time to a policy server on ``run``; return each one's command.
+
+    NaN rows for the states no command answered within ``timeout`` seconds.
+    """
+    commands = Commands(cfg)
+    sent = np.full((len(msgs), commands.spec.action_dim), np.nan)
+    keys = {'backend': backend, 'rate_hz': 0.0, 'max_unsupported_s': 0.0, 'explore_std': 0.0,
+            'max_age': 0.0, 'stale_after': 3600.0}
+    with serving(cfg, run, out, 10, **keys) as served:
+        for i, msg in enumerate(msgs):
+            want = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            seen = len(served.commands)
+            served.pub.publish(msg)
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                served.executor.spin_once(timeout_sec=0.01)
+                got = [c for c in served.commands[seen:] if commands.answered(c) == want]
+                if got:
+                    sent[i] = np.asarray(commands.values(got[-1]), dtype=np.float64)
+                    break
+            if progress is not None:
+                progress(i + 1, len(msgs))
+    return sent
+
+
+def _onnx_contract(sealed: SealedRun) -> Contract | None:
+    """Return the contract the run's actor.onnx carries (None without one)."""
+    data = sealed.data.get(ONNX_FILE)
+    return None if data is None else OnnxActor(data, sealed.run / ONNX_FILE).contract
+
+
+def load_reference(run: Path, cfg: Setup) -> tuple[torch.nn.Module, SealedRun]:
+    """Return the offline actor (rebuilt from the run's weights, gated) and the run, read whole."""
+    system = make_system(cfg)
+    return load_checked_actor(run, system, probe_states(*system.state_box(cfg)),
+                              cfg.policy_server.max_saturated, None, None,
+                              cfg.policy_server.max_chatter)
+
+
+def judge(cfg: Setup, module: torch.nn.Module, sealed: SealedRun, log: StateLog,
+          send: Callable[[np.ndarray, np.ndarray], np.ndarray], max_states: int = MAX_STATES,
+          tolerance: float = dc.TOLERANCE, max_outside: float = dc.MAX_OUTSIDE,
+          backend: str = 'torch', warm: bool = False) -> dict[str, Any]:
+    """
+    Return the findings on a robot's states ``log`` and on what ``send`` answered for them.
+
+    ``send(states, times_ns)`` returns the command the policy server sent for each of the first
+    ``max_states`` usable states (NaN rows where none came): the bag replayed over topics, or the
+    commands a shadow server sent live. ``warm``: the server answered states before the first one
+    (live), so the first command only serves as the previous of the second and is not compared.
+    """
+    system, spec = make_system(cfg), state_spec(cfg)
+    expected = contract_of(cfg, sealed.summary['files'])
+    states, times = dc.usable_states(log)
+    findings = [dc.check_contract(_onnx_contract(sealed), expected), dc.check_rate(times, cfg),
+                dc.check_joints(log, spec),
+                dc.check_logged_commands(log, system, expected.actions)]
+    support = support_of_run(sealed, system.state_dim, tuple(system.angles))
+    found, support_report = dc.check_support(states, support, expected.state_layout, max_outside)
+    findings.append(found)
+    n = min(len(states), max_states)
+    figures: dict[str, Any] = {'run': str(sealed.run), 'bag': str(log.path), 'backend': backend,
+                               'states': int(len(states)), 'replayed': n,
+                               'support': support_report}
+    if n:
+        sent = send(states[:n], times[:n])
+        n_joints = len(spec.joints)
+        at = spec.fields.index('position') if 'position' in spec.fields else None
+        positions = slice(at * n_joints, (at + 1) * n_joints) if at is not None else None
+        offline = dc.offline_commands(torch_answer(module), states[:n], times[:n], system,
+                                      limits_of(cfg), positions, sent)
+        sent, offline = (sent[1:], offline[1:]) if warm else (sent, offline)
+        findings.append(dc.check_parity(sent, offline, tolerance, backend))
+        answered = np.all(np.isfinite(sent), axis=1)
+        figures['largest_difference'] = (float(np.abs(sent - offline)[answered].max())
+                                         if answered.any() else None)
+    return _result(findings, figures)
+
+
+def deploy_check(run: Path, bag: Path, cfg: Setup, out: Path, backend: str = 'torch',
+                 max_states: int = MAX_STATES, tolerance: float = dc.TOLERANCE,
+                 max_outside: float = dc.MAX_OUTSIDE,
+                 progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """
+    Check ``run`` against the robot's ``bag`` and replay it through a policy-server process.
+
+    Return the findings, the figures and the report text; ``ok`` is whether every check passed.
+    """
+    module, sealed = load_reference(run, cfg)
+    try:
+        log = read_state_log(bag, cfg)
+    except BagError as exc:
+        if 'joint' not in str(exc):
+            raise
+        finding = dc.Finding('joints', False, str(exc)[:400])
+        return _result([finding], {'run': str(run), 'bag': str(bag), 'backend': backend})
+    spec = state_spec(cfg)
+
+    def send(states: np.ndarray, times: np.ndarray) -> np.ndarray:
+        msgs = joint_state_messages(states, times, spec, _bag_order(log, spec))
+        return replay(cfg, run, msgs, out, backend, progress)
+
+    return judge(cfg, module, sealed, log, send, max_states, tolerance, max_outside, backend)
+
+
+def _result(findings: list[dc.Finding], figures: dict[str, Any]) -> dict[str, Any]:
+    """Return the JSON result: verdict, failed checks, findings, figures and the report."""
+    failed = [f.check for f in findings if not f.ok]
+    return {'ok': not failed, 'failed': failed, 'findings': [f.as_json() for f in findings],
+            'figures': figures, 'report': dc.render(findings, figures)}
