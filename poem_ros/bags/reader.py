@@ -411,6 +411,13 @@ class StateLog:
     name_orders: dict[tuple[str, ...], int]
     notes: list[str]
 
+    @property
+    def main_order(self) -> tuple[tuple[str, ...], int]:
+        """Return the joint-name list most state messages carry, and how many carry it."""
+        if not self.name_orders:
+            return (), 0
+        return max(self.name_orders.items(), key=lambda kv: kv[1])
+
 
 def read_state_log(path: str | Path, cfg: Setup) -> StateLog:
     """

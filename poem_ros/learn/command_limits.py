@@ -42,7 +42,8 @@ if TYPE_CHECKING:
 
     from poem_ros.settings import Setup
 
-__all__ = ['CommandLimits', 'limits_of', 'positions_of', 'CHANGED', 'MAX_GAP_S']
+__all__ = ['CommandLimits', 'limits_of', 'position_slice', 'positions_of', 'CHANGED',
+           'MAX_GAP_S']
 
 CHANGED = 1e-12
 """A stage changed a command when some entry moved by more than this."""
@@ -160,14 +161,24 @@ class CommandLimits:
         return np.where(cut, 0.0, u)
 
 
-def positions_of(state: np.ndarray, fields: Sequence[str], joints: int) -> np.ndarray:
+def position_slice(fields: Sequence[str], joints: int) -> slice | None:
     """
-    Return the joints' positions in a raw state: its ``position`` field over every joint.
+    Return where a raw state holds the joints' positions (None: it holds none).
 
     The raw state is each field over every joint (``state_spec(cfg).fields``), in joint order.
     """
+    if 'position' not in fields:
+        return None
     k = list(fields).index('position')
-    return np.asarray(state, dtype=np.float64).reshape(-1)[k * joints:(k + 1) * joints]
+    return slice(k * joints, (k + 1) * joints)
+
+
+def positions_of(state: np.ndarray, fields: Sequence[str], joints: int) -> np.ndarray:
+    """Return the joints' positions in a raw state: its ``position`` field over every joint."""
+    cut = position_slice(fields, joints)
+    if cut is None:
+        raise ValueError(f'a state of fields {list(fields)} holds no positions')
+    return np.asarray(state, dtype=np.float64).reshape(-1)[cut]
 
 
 def _rates(values: Sequence[float], action_dim: int) -> np.ndarray | None:

@@ -49,20 +49,14 @@ def torch_answer(module: torch.nn.Module) -> Callable[[np.ndarray], np.ndarray]:
     return answer
 
 
-def _gate_states(sealed: SealedRun, system: System, probes: np.ndarray) -> np.ndarray:
-    """Return the states parity is checked on: the gate's box probes and the run's logged ones."""
-    logged = gate_states_of(sealed, system.state_dim)
-    return probes if logged is None else np.vstack([probes, *logged])
-
-
-def onnx_answer(sealed: SealedRun, module: torch.nn.Module, system: System,
-                probes: np.ndarray) -> OnnxActor:
+def onnx_answer(sealed: SealedRun, module: torch.nn.Module, system: System, probes: np.ndarray,
+                logged: tuple[np.ndarray, np.ndarray] | None) -> OnnxActor:
     """
     Return the run's actor.onnx as a session, if it is the run's own and answers as its weights do.
 
     ActorError where the run has none, its contract names other weights or another config, its
     sizes do not fit the system, or it differs from the rebuilt weights by more than
-    :data:`PARITY_TOL` on the gate's states.
+    :data:`PARITY_TOL` on the gate's states: the box ``probes`` and the run's ``logged`` (s, s′).
     """
     where = sealed.run / ONNX_FILE
     data = sealed.data.get(ONNX_FILE)
@@ -89,7 +83,7 @@ def onnx_answer(sealed: SealedRun, module: torch.nn.Module, system: System,
             f'{where} maps {onnx.state_dim} state entries to {onnx.action_dim} actions; the'
             f' system has {system.state_dim} and {system.action_dim}: refused'
         )
-    states = _gate_states(sealed, system, probes)
+    states = probes if logged is None else np.vstack([probes, *logged])
     want = torch_answer(module)(states)
     diff, tol = float(np.max(np.abs(onnx(states) - want))), parity_tolerance(module, want)
     if not diff <= tol:
@@ -116,9 +110,10 @@ def load_served_actor(path: str | Path, system: System, probes: np.ndarray, back
                                         max_chatter)
     answer: Callable[[np.ndarray], np.ndarray] = torch_answer(module)
     if backend == 'onnxruntime':
-        onnx = onnx_answer(sealed, module, system, probes)
-        check_actor(onnx, sealed.run / ONNX_FILE, system, probes, max_saturated,
-                    gate_states_of(sealed, system.state_dim), max_chatter)
+        logged = gate_states_of(sealed, system.state_dim)  # checked by the gate above already
+        onnx = onnx_answer(sealed, module, system, probes, logged)
+        check_actor(onnx, sealed.run / ONNX_FILE, system, probes, max_saturated, logged,
+                    max_chatter)
         answer = onnx
     try:
         support = support_of_run(sealed, system.state_dim, tuple(system.angles))

@@ -23,13 +23,13 @@ from poem_ros.bags.reader import read_state_log, StateLog
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import BagError
 from poem_ros.learn.actor_gate import load_checked_actor, probe_states
-from poem_ros.learn.command_limits import limits_of
+from poem_ros.learn.command_limits import limits_of, position_slice
 from poem_ros.learn.contract import Contract, contract_of
 from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
 from poem_ros.learn.run_seal import SealedRun
 from poem_ros.learn.served_actor import torch_answer
 from poem_ros.learn.support import support_of_run
-from poem_ros.nodes.runtime import Commands, stamp
+from poem_ros.nodes.runtime import Commands, header_ns, stamp
 from poem_ros.nodes.serving import serving
 from poem_ros.report import deploy_check as dc
 from sensor_msgs.msg import JointState
@@ -47,10 +47,7 @@ MAX_STATES = 2000
 
 def _bag_order(log: StateLog, spec: StateSpec) -> list[int]:
     """Return the spec's joints in the order the bag's state messages list them most often."""
-    if not log.name_orders:
-        return list(range(len(spec.joints)))
-    names = max(log.name_orders.items(), key=lambda kv: kv[1])[0]
-    order = [spec.joints.index(n) for n in names if n in spec.joints]
+    order = [spec.joints.index(n) for n in log.main_order[0] if n in spec.joints]
     return order if sorted(order) == list(range(len(spec.joints))) else list(
         range(len(spec.joints)))
 
@@ -90,7 +87,7 @@ def replay(cfg: Setup, run: Path, msgs: list[JointState], out: Path, backend: st
             'max_age': 0.0, 'stale_after': 3600.0}
     with serving(cfg, run, out, 10, **keys) as served:
         for i, msg in enumerate(msgs):
-            want = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            want = header_ns(msg)
             seen = len(served.commands)
             served.pub.publish(msg)
             deadline = time.monotonic() + timeout
@@ -146,11 +143,9 @@ def judge(cfg: Setup, module: torch.nn.Module, sealed: SealedRun, log: StateLog,
                                'support': support_report}
     if n:
         sent = send(states[:n], times[:n])
-        n_joints = len(spec.joints)
-        at = spec.fields.index('position') if 'position' in spec.fields else None
-        positions = slice(at * n_joints, (at + 1) * n_joints) if at is not None else None
         offline = dc.offline_commands(torch_answer(module), states[:n], times[:n], system,
-                                      limits_of(cfg), positions, sent)
+                                      limits_of(cfg),
+                                      position_slice(spec.fields, len(spec.joints)), sent)
         sent, offline = (sent[1:], offline[1:]) if warm else (sent, offline)
         findings.append(dc.check_parity(sent, offline, tolerance, backend))
         answered = np.all(np.isfinite(sent), axis=1)

@@ -51,13 +51,13 @@ from poem_ros.bags.layout import node_topics, OTHER_JOINTS, state_spec
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import ActorError
 from poem_ros.learn.actor_gate import probe_states, trusted_path
-from poem_ros.learn.command_limits import limits_of
+from poem_ros.learn.command_limits import limits_of, position_slice
 from poem_ros.learn.served_actor import load_served_actor, ServedActor
 from poem_ros.learn.signing import serving_key
 from poem_ros.learn.support import SupportWatch
-from poem_ros.nodes.runtime import (Commands, config_from_node, joint_merger, latched,
-                                    NODE_OPTIONS, reliable, run_node, state_of, state_qos,
-                                    status_array)
+from poem_ros.nodes.runtime import (Commands, config_from_node, header_ns, joint_merger,
+                                    latched, NODE_OPTIONS, reliable, run_node, state_of,
+                                    state_qos, status_array)
 from poem_ros.settings import Setup
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
@@ -149,10 +149,7 @@ class PolicyServerNode(LifecycleNode):
         self.limits = limits_of(self.cfg)
         self.watch = SupportWatch(self.opts.max_unsupported_s, self.opts.max_unsupported_share)
         self.unsupported_stops = 0
-        fields = self.spec.fields
-        n = len(self.spec.joints)
-        at = fields.index('position') if 'position' in fields else None
-        self.positions = slice(at * n, (at + 1) * n) if at is not None else None
+        self.positions = position_slice(self.spec.fields, len(self.spec.joints))
         self.actor: ServedActor | None = None
         self.actor_path: str = ''
         self.swaps = 0
@@ -414,7 +411,7 @@ class PolicyServerNode(LifecycleNode):
         actor = self.actor
         if actor is None or self.pub_cmd is None or not self.active:
             return
-        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp_ns = header_ns(msg)
         t = stamp_ns / 1e9 if stamp_ns else time.monotonic()
         if self._left_support(actor, state, t):
             return

@@ -177,9 +177,7 @@ class Commands:
         if self.trajectory:
             if command.header.frame_id != ANSWERS:
                 return None
-            return int(command.header.stamp.sec) * 1_000_000_000 + int(
-                command.header.stamp.nanosec
-            )
+            return header_ns(command)
         for dim in command.layout.dim:
             if dim.label.startswith(ANSWERS):
                 sec, _, nsec = dim.label[len(ANSWERS):].partition('.')
@@ -227,6 +225,11 @@ def joint_merger(cfg: Setup) -> JointMerger:
     return JointMerger(state_spec(cfg), int(cfg.topics.joint_max_age * 1e9))
 
 
+def header_ns(msg: Any) -> int:
+    """Return a stamped message's header stamp in nanoseconds (0: the sender set none)."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
 def state_of(msg: Any, merger: JointMerger) -> tuple[np.ndarray | None, str]:
     """
     Return the raw state a JointState message completes, or None and why not.
@@ -234,8 +237,8 @@ def state_of(msg: Any, merger: JointMerger) -> tuple[np.ndarray | None, str]:
     Joints missing or stale, lengths wrong, NaN/inf; :data:`OTHER_JOINTS` for another driver's
     message.
     """
-    t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-    state, _, why = merger.update(list(msg.name), msg.position, msg.velocity, msg.effort, t_ns)
+    state, _, why = merger.update(list(msg.name), msg.position, msg.velocity, msg.effort,
+                                  header_ns(msg))
     if state is None:
         return None, why
     if not np.all(np.isfinite(state)):

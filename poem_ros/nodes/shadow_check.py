@@ -30,8 +30,8 @@ from poem_ros.bags.reader import MAX_ORDERS, StateLog
 from poem_ros.bags.streams import Rows, StateStream
 from poem_ros.errors import ConfigError
 from poem_ros.nodes.deploy_check import judge, load_reference
-from poem_ros.nodes.runtime import (Commands, config_from_node, joint_merger, NODE_OPTIONS,
-                                    reliable, run_node, state_of, state_qos)
+from poem_ros.nodes.runtime import (Commands, config_from_node, header_ns, joint_merger,
+                                    NODE_OPTIONS, reliable, run_node, state_of, state_qos)
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -78,7 +78,7 @@ class ShadowCheckNode(Node):
         state, _ = state_of(msg, self.merger)
         if state is None:
             return
-        t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        t_ns = header_ns(msg)
         names = tuple(str(n) for n in msg.name)
         if names in self.orders or len(self.orders) < MAX_ORDERS:
             self.orders[names] += 1

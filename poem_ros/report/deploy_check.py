@@ -105,9 +105,9 @@ def check_rate(times_ns: np.ndarray, cfg: Setup) -> Finding:
 def check_joints(log: StateLog, spec: StateSpec) -> Finding:
     """Check the joints of the bag's state messages, in message order, against the run's."""
     want = list(spec.joints)
-    if not log.name_orders:
+    names, count = log.main_order
+    if not count:
         return Finding('joints', False, 'the bag holds no joint_states names')
-    names, count = max(log.name_orders.items(), key=lambda kv: kv[1])
     order = [n for n in names if n in want]
     total = sum(log.name_orders.values())
     if order == want:
