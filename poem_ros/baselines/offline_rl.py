@@ -211,7 +211,7 @@ def greedy_from_blob(blob: dict[str, Any]) -> GreedyActor:
     low, high = blob['low'].double().numpy(), blob['high'].double().numpy()
     algo = make_algorithm(str(blob['method']), low, high)
     algo.create_impl((int(blob['observation_dim']),), int(blob['action_dim']))
-    actor = greedy_actor(algo, StateMap(sm['state_dim'], tuple(sm['angles'])), low, high)
+    actor = greedy_actor(algo, StateMap.from_dict(sm), low, high)
     actor.head.load_state_dict(blob['head'])
     return actor.eval()
 

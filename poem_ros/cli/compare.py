@@ -67,8 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         '--iterations',
         type=ITERATIONS,
         help=(
-            'override optimizer.iterations of poem, nopg and semi (the d3rlpy '
-            'baselines run baselines.steps)'
+            "override what every method counts: optimizer.iterations, or a d3rlpy baseline's"
+            ' baselines.steps'
         ),
     )
     engine_options(

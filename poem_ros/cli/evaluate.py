@@ -11,8 +11,10 @@ HELP = "judge a run's actor.pt2 on the true system"
 DESCRIPTION = (
     'pendulum: {"hanging_down_500", "gym_mean_200"}; lqr: {"J_true", "J_hat", ...};'
     ' mujoco: {"gym_mean_N": the mean return of evaluate.gym_episodes episodes of'
-    ' evaluate.gym_steps steps, "returns", "mean_length"}; robot: no ground truth'
-    ' (exit 2).'
+    ' evaluate.gym_steps steps, "returns", "mean_length"; the gymnasium locomotion tasks'
+    ' half-cheetah, hopper and walker2d add "d4rl_score" (100 · (R − R_random) / (R_expert −'
+    ' R_random), D4RL\'s constants "d4rl_random", "d4rl_expert") and "random_return_here" (a'
+    ' uniform random policy on the same starts)}; robot: no ground truth (exit 2).'
 )
 
 

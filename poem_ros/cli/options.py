@@ -92,6 +92,8 @@ SECONDS = number(float, above=0.0, maximum=MAX_SECONDS)
 EPISODES = number(int, 'data.episodes')
 STEPS = number(int, 'data.steps')
 ITERATIONS = number(int, 'optimizer.iterations')
+TRANSITIONS = number(int, minimum=1, maximum=10**8)
+NOISE = number(float, minimum=0.0, maximum=1e6)
 
 
 def engine_options(p: argparse.ArgumentParser, threads_help: str) -> None:

@@ -228,6 +228,7 @@ class PoemModel:
             ),
             state_dim=np.asarray(self.state_map.state_dim),
             angles=np.asarray(self.state_map.angles, dtype=np.int64),
+            dropped=np.asarray(self.state_map.dropped, dtype=np.int64),
             reward_experts=np.asarray(self.reward_experts),
         )
         return out
@@ -242,7 +243,8 @@ class PoemModel:
                 torch.as_tensor(arrays['scaler_mean']), torch.as_tensor(arrays['scaler_std'])
             ),
             Layout(dm, da, bool(cont)),
-            StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles'])),
+            StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles']),
+                     tuple(int(a) for a in arrays.get('dropped', ()))),
             str(arrays['reward_experts']) if 'reward_experts' in arrays else 'linear',
         )
 

@@ -196,6 +196,12 @@ def _size(value: Any, what: str) -> int:
     return value
 
 
+def _indices(value: Any, ds: int) -> bool:
+    """Whether ``value`` is a list of distinct state indices (0 … ds − 1)."""
+    return isinstance(value, list) and len(set(value)) == len(value) and all(
+        isinstance(i, int) and not isinstance(i, bool) and 0 <= i < ds for i in value)
+
+
 def check_spec_sizes(spec: Any, state_map: Any) -> None:
     """
     Refuse an actor spec whose sizes are not whole, bounded numbers, before anything is allocated.
@@ -206,15 +212,16 @@ def check_spec_sizes(spec: Any, state_map: Any) -> None:
         raise ConfigError('actor spec and state map must be JSON objects')
     ds = _size(spec.get('state_dim'), 'actor spec state_dim')
     da = _size(spec.get('action_dim'), 'actor spec action_dim')
-    angles = state_map.get('angles', ())
-    if _size(state_map.get('state_dim'), 'state map state_dim') != ds or not isinstance(
-            angles, list) or len(angles) > ds:
+    angles, dropped = state_map.get('angles', []), state_map.get('dropped', [])
+    if _size(state_map.get('state_dim'), 'state map state_dim') != ds or not (
+            _indices(angles, ds) and _indices(dropped, ds) and len(dropped) < ds):
         raise ConfigError('actor state map does not fit its spec')
     hidden = spec.get('hidden', [])
     if not isinstance(hidden, list) or len(hidden) > MAX_LAYERS:
         raise ConfigError(f'actor spec hidden must be a list of at most {MAX_LAYERS} sizes')
     if spec.get('kind') == 'mlp':
-        sizes = [ds + len(angles), *(_size(h, 'actor spec hidden size') for h in hidden), da]
+        widths = [_size(h, 'actor spec hidden size') for h in hidden]
+        sizes = [ds + len(angles) - len(dropped), *widths, da]
         count = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
     else:
         count = da * ds + da
@@ -233,7 +240,7 @@ def actor_from_blob(blob: dict[str, Any]) -> tuple[nn.Module, dict[str, Any]]:
     spec = json.loads(blob['spec'])
     sm = json.loads(blob['state_map'])
     check_spec_sizes(spec, sm)
-    actor = build_actor(spec, StateMap(sm['state_dim'], tuple(sm['angles'])),
+    actor = build_actor(spec, StateMap.from_dict(sm),
                         Standardizer(blob['input_mean'], blob['input_std']))
     actor.load_state_dict(blob['state_dict'])
     return actor, spec

@@ -17,22 +17,37 @@ __all__ = ['StateMap', 'Standardizer']
 
 @dataclass(frozen=True)
 class StateMap:
-    """Raw state (…, ds) → model state (…, dm): each index in ``angles`` becomes (cos, sin)."""
+    """
+    Raw state (…, ds) → model state (…, dm).
+
+    Each index in ``angles`` becomes (cos, sin); each in ``dropped`` is left out: a floating
+    base's position along the ground, which the task is invariant to (gymnasium's locomotion
+    observations leave it out the same way).
+    """
 
     state_dim: int
     angles: tuple[int, ...] = ()
+    dropped: tuple[int, ...] = ()
 
     @property
     def model_dim(self) -> int:
         """Dimension of the model state."""
-        return self.state_dim + len(self.angles)
+        return self.state_dim + len(self.angles) - len(self.dropped)
+
+    @classmethod
+    def from_dict(cls, tree: dict[str, object]) -> StateMap:
+        """Inverse of :meth:`to_dict` (files written before ``dropped`` existed have none)."""
+        return cls(int(tree['state_dim']), tuple(int(i) for i in tree['angles']),
+                   tuple(int(i) for i in tree.get('dropped', ())))
 
     def forward(self, raw: torch.Tensor) -> torch.Tensor:
         """Raw physical states to the model representation."""
-        if not self.angles:
+        if not self.angles and not self.dropped:
             return raw
         cols = []
         for j in range(self.state_dim):
+            if j in self.dropped:
+                continue
             if j in self.angles:
                 cols += [torch.cos(raw[..., j]), torch.sin(raw[..., j])]
             else:
@@ -40,12 +55,18 @@ class StateMap:
         return torch.stack(cols, dim=-1)
 
     def inverse(self, model: torch.Tensor) -> torch.Tensor:
-        """Model states (possibly off the circle, e.g. Gaussian samples) back to raw states."""
-        if not self.angles:
+        """
+        Model states (possibly off the circle, e.g. Gaussian samples) back to raw states.
+
+        A dropped entry comes back as 0: the model does not know it, and nothing it feeds reads it.
+        """
+        if not self.angles and not self.dropped:
             return model
         cols, j = [], 0
         for i in range(self.state_dim):
-            if i in self.angles:
+            if i in self.dropped:
+                cols.append(torch.zeros_like(model[..., 0]))
+            elif i in self.angles:
                 cols.append(torch.atan2(model[..., j + 1], model[..., j]))
                 j += 2
             else:
@@ -55,7 +76,8 @@ class StateMap:
 
     def to_dict(self) -> dict[str, object]:
         """JSON-able form."""
-        return {'state_dim': self.state_dim, 'angles': list(self.angles)}
+        return {'state_dim': self.state_dim, 'angles': list(self.angles),
+                'dropped': list(self.dropped)}
 
 
 class Standardizer(torch.nn.Module):

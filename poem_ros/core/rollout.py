@@ -2,14 +2,12 @@
 Policy search through rollouts of the mixture's local linear dynamics, held to the data.
 
 The cost of a backup grows polynomially in the number of joints: no basis has to cover the state
-space. Ĵ = mean over µ0 of Σ_t γ^t κ_t [(1 − u_t) r̂_t + u_t v_⊥] along T model steps of the
-actor, where u_t = σ((floor − log p(x_t)) / width) is how far the model input x_t = (z(φ(s)), z(a))
-lies below the data's own log-density under the mixture (the trust region: a step the data does
-not support ends in the unknown state, which pays the worst logged reward forever, as averager
-POEM's does) and κ_t the weight still known. r̂ is a quadratic in the model input fitted to the
-logged rewards by least squares (exact for the robot reward). The actor starts from a discounted
-LQR on the model linearised where r̂ is largest (:func:`model_lqr`) and ascends the exact gradient
-of Ĵ (backpropagation through the rollout).
+space. Ĵ = mean over µ0 of Σ_t γ^t [r̂_t − penalty · softplus((floor − log p(x_t)) / width)]
+along T model steps of the actor, x_t = (z(φ(s)), z(a)) the model input and log p its density
+under the mixture (the trust region: nothing inside the data, a pull back that grows outside it).
+r̂ is a quadratic in the model input fitted to the logged rewards by least squares (exact for the
+robot reward). The actor starts from a discounted LQR on the model linearised where r̂ is largest
+(:func:`model_lqr`) and ascends the exact gradient of Ĵ (backpropagation through the rollout).
 """
 
 from __future__ import annotations

@@ -38,15 +38,17 @@ class System:
 
     ``action_low``/``action_high`` are (da,) arrays, ±inf where actions are unbounded (LQR). The
     class attributes: ``state_fields`` the JointState fields of a state (positions, then
-    velocities), ``angles`` the state entries that are angles, ``model_score`` the key under which
-    `poem evaluate` shows the model's Ĵ, ``score_is_return`` whether :meth:`score` is a return a
-    recorded episode from µ0 can be compared with, ``grid_data`` whether :meth:`grid` makes a
-    dataset.
+    velocities), ``angles`` the state entries that are angles, ``translations`` those the task is
+    invariant to (a floating base's position along the ground: left out of the model),
+    ``model_score`` the key under which `poem evaluate` shows the model's Ĵ, ``score_is_return``
+    whether :meth:`score` is a return a recorded episode from µ0 can be compared with,
+    ``grid_data`` whether :meth:`grid` makes a dataset.
     """
 
     name: ClassVar[str] = ''
     state_fields: ClassVar[tuple[str, ...]] = ('position',)
     angles: ClassVar[tuple[int, ...]] = ()
+    translations: ClassVar[tuple[int, ...]] = ()
     model_score: ClassVar[str] = 'j_hat'
     score_is_return: ClassVar[bool] = False
     grid_data: ClassVar[bool] = False
@@ -96,10 +98,11 @@ class System:
         """
         Return the mixture's view of the raw state.
 
-        The angles as (cos, sin) unless the representation is raw.
+        The angles as (cos, sin) unless the representation is raw; the translations left out.
         """
         from poem_ros.core.representation import StateMap  # torch: only where a model is built
-        return StateMap(self.state_dim, self.angles if representation in ('auto', 'angle') else ())
+        angles = self.angles if representation in ('auto', 'angle') else ()
+        return StateMap(self.state_dim, tuple(angles), tuple(self.translations))
 
     def score(self, setup: Setup) -> str:
         """Return the key of :meth:`evaluate`'s output that judges a policy (higher is better)."""

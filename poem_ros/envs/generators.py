@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence, TYPE_CHECKING
+from dataclasses import replace
+from typing import Any, Callable, Sequence, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
@@ -13,6 +14,7 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 
 if TYPE_CHECKING:
+    from poem_ros.envs.mujoco_system import MujocoSystem
     from poem_ros.settings import Setup
 
 __all__ = [
@@ -24,6 +26,7 @@ __all__ = [
     'MIXED',
     'SUITE',
     'suite',
+    'gym_log',
 ]
 
 
@@ -195,3 +198,37 @@ def suite(setup: Setup, seed: int) -> dict[str, Transitions]:
             ' swing-up (generate its episodes with --episodes/--steps/--behavior)'
         )
     return {name: generate(setup, seed=seed, **spec) for name, spec in SUITE.items()}
+
+
+def gym_log(system: MujocoSystem, policy: Policy, transitions: int, steps: int,
+            rng: np.random.Generator, progress: Callable[[int], None] | None = None
+            ) -> Transitions:
+    """
+    Return ``transitions`` logged steps of ``policy``, as D4RL made its sets.
+
+    Episodes start from the task's reset.
+
+    Each episode runs ``steps`` steps or until it terminates; batches of episodes are stepped
+    until the count is reached, and the last episode is cut there (truncated). ``progress`` gets
+    the transitions logged so far.
+    """
+    if transitions < 1 or steps < 1:
+        raise UsageError(f'need at least one transition and one step, got {transitions}, {steps}')
+    parts: list[Transitions] = []
+    done, episodes = 0, 0
+    while done < transitions:
+        mean_length = done / episodes if episodes else steps
+        batch = int(np.clip(np.ceil((transitions - done) / mean_length), 1, 256))
+        starts = np.stack([system.reset_draw(rng) for _ in range(batch)])
+        part = system.recorded(policy, starts, steps, first=episodes)
+        parts.append(part)
+        done, episodes = done + len(part), episodes + batch
+        if progress is not None:
+            progress(min(done, transitions))
+    data = Transitions.concatenate(parts)
+    if len(data) == transitions:
+        return data
+    data = data.subset(np.arange(transitions))
+    truncated = data.truncated.copy()
+    truncated[-1] = not data.terminated[-1]
+    return replace(data, truncated=truncated)

@@ -8,7 +8,10 @@ order), the action its actuators' ctrl.
 the ground truth. The task ``inverted-double-pendulum`` is gymnasium's InvertedDoublePendulum-v5
 (its model when ``system.model`` is empty, five physics steps a control step, its reward and
 termination, its seeded starts), so a policy judged here scores what it scores in gymnasium's own
-env; ``quadratic`` takes the robot reward (``system.reward_*``) on any model. One control step is
+env; ``half-cheetah``, ``hopper`` and ``walker2d`` are gymnasium's v5 locomotion tasks the same way
+(envs/locomotion.py; the root's position along the ground is left out of the model, as gymnasium's
+observation leaves it out); ``quadratic`` takes the robot reward (``system.reward_*``) on any
+model. One control step is
 ``mj_step`` over ``frame_skip`` physics steps in MuJoCo's C code; a batch steps its rows in turn on
 one MjData, each from a fresh reset (closed-loop rollouts keep one MjData per episode, as gymnasium
 does).
@@ -21,7 +24,10 @@ from pathlib import Path
 from typing import Any, ClassVar, TYPE_CHECKING
 
 import numpy as np
+from poem_ros.core.dataset import Transitions
 from poem_ros.envs.base import System
+from poem_ros.envs.behaviours import random_policy
+from poem_ros.envs.locomotion import gym_reset, LOCOMOTION, Locomotion, ROOT_JOINTS
 from poem_ros.envs.mujoco_expert import lqr_balance, task_lqr
 from poem_ros.envs.robot import robot_reward, RobotParams
 from poem_ros.errors import ConfigError
@@ -83,12 +89,14 @@ def _model_path(setup: Setup) -> Path:
             f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads) nor a model'
             f" the package ships ({', '.join(shipped_models())})"
         )
-    if setup.system.task != 'inverted-double-pendulum':
+    task = setup.system.task
+    if task != 'inverted-double-pendulum' and task not in LOCOMOTION:
         raise ConfigError(
             'system mujoco needs system.model: an MJCF file (or a URDF MuJoCo reads)'
         )
     import gymnasium  # its mujoco package imports a renderer; the model file is all that is needed
-    return Path(gymnasium.__file__).parent / 'envs' / 'mujoco' / 'assets' / _IDP_MODEL
+    xml = LOCOMOTION[task].xml if task in LOCOMOTION else _IDP_MODEL
+    return Path(gymnasium.__file__).parent / 'envs' / 'mujoco' / 'assets' / xml
 
 
 def _load(path: Path) -> Any:
@@ -154,6 +162,7 @@ def mujoco_params(setup: Setup) -> MujocoParams:
                 'task inverted-double-pendulum needs its model (joints slider, hinge, hinge2 and'
                 f' a site tip); {path} has joints {list(names)}'
             )
+    _check_locomotion(setup.system.task, names, path)
     return MujocoParams(
         str(path),
         setup.system.task,
@@ -167,6 +176,16 @@ def mujoco_params(setup: Setup) -> MujocoParams:
         tip,
         mujoco.MjData(model),
     )
+
+
+def _check_locomotion(task: str, names: tuple[str, ...], path: Path) -> None:
+    """Refuse a locomotion task on a model whose state does not start with the planar root."""
+    if task in LOCOMOTION and names[:3] != ROOT_JOINTS:
+        raise ConfigError(
+            f'task {task} needs a state that starts with the root joints {list(ROOT_JOINTS)} (its'
+            f' reward is the progress of rootx, its health rootz and rooty); {path} gives'
+            f' {list(names[:3])}'
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,6 +210,16 @@ class MujocoSystem(System):
         """Hinge joints without limits: angles in the model's representation."""
         return self.params.hinge_free
 
+    @property
+    def translations(self) -> tuple[int, ...]:  # type: ignore[override]
+        """Return a locomotion task's rootx position: neither reward nor physics depend on it."""
+        return (0,) if self.locomotion is not None else ()
+
+    @property
+    def locomotion(self) -> Locomotion | None:
+        """Return the gymnasium locomotion task, or None."""
+        return LOCOMOTION.get(self.params.task)
+
     def _set(self, data: Any, state: np.ndarray) -> None:
         """Put a raw state (positions then velocities) into an MjData."""
         n = len(self.params.joints)
@@ -205,9 +234,13 @@ class MujocoSystem(System):
         """One control step of one MjData: (state reached, reward, terminated)."""
         import mujoco  # the optional extra poem_ros[mujoco], loaded where a model is used
         p = self.params
+        x_before = float(data.qpos[0])
         data.ctrl[:] = action
         mujoco.mj_step(p.model, data, nstep=p.frame_skip)
         state = self._get(data)
+        if self.locomotion is not None:
+            reward, terminated = self.locomotion.reward(data, x_before, action, p.dt)
+            return state, reward, terminated
         if p.task == 'inverted-double-pendulum':
             x, _, y = data.site_xpos[p.tip_site]
             terminated = bool(y <= 1)
@@ -260,22 +293,33 @@ class MujocoSystem(System):
         """
         Return the episode starts.
 
-        Gymnasium's reset of the task seeded 0 … count-1 (the qpos0 of the model ± 0.1 uniform,
-        qvel N(0, 0.1²)), or draws from initial_state's box for other tasks.
+        Gymnasium's reset of the task seeded 0 … count-1 (gymnasium's tasks: :meth:`reset_draw`),
+        or draws from initial_state's box for other tasks.
         """
-        p = self.params
-        if p.task == 'inverted-double-pendulum':
+        if self.gym_task:
             from gymnasium.utils import seeding  # gymnasium's own seeding, as its env resets
-            out = np.empty((count, self.state_dim))
-            nq, nv = p.model.nq, p.model.nv
-            for i in range(count):
-                rng, _ = seeding.np_random(i)
-                qpos = p.model.qpos0 + rng.uniform(low=-_IDP_NOISE, high=_IDP_NOISE, size=nq)
-                qvel = np.zeros(nv) + rng.standard_normal(nv) * _IDP_NOISE
-                out[i] = np.concatenate([qpos[p.qpos_at], qvel[p.qvel_at]])
-            return out
+            return np.stack([self.reset_draw(seeding.np_random(i)[0]) for i in range(count)])
         low, high = self.start_box(setup)
         return np.random.default_rng(0).uniform(low, high, size=(count, self.state_dim))
+
+    @property
+    def gym_task(self) -> bool:
+        """Whether the task is one of gymnasium's (its reset noise, its seeded starts)."""
+        return self.params.task == 'inverted-double-pendulum' or self.locomotion is not None
+
+    def reset_draw(self, rng: np.random.Generator) -> np.ndarray:
+        """
+        Return one start of gymnasium's reset_model of the task, drawn from ``rng``.
+
+        InvertedDoublePendulum: qpos0 ± 0.1 uniform, qvel N(0, 0.1²); the locomotion tasks: their
+        own noise (envs/locomotion.py).
+        """
+        p, spec = self.params, self.locomotion
+        noise, normal = (
+            (spec.reset_noise, spec.normal_velocity_noise) if spec else (_IDP_NOISE, True)
+        )
+        full = gym_reset(rng, p.model.qpos0, p.model.nv, noise, normal)
+        return np.concatenate([full[:p.model.nq][p.qpos_at], full[p.model.nq:][p.qvel_at]])
 
     def rollouts(self, policy: Policy, starts: np.ndarray, steps: int) -> dict[str, np.ndarray]:
         """
@@ -283,26 +327,54 @@ class MujocoSystem(System):
 
         Rewards (n, steps), zero after an episode terminated, and the step count of each episode.
         """
+        path = self._paths(policy, starts, steps)
+        return {'rewards': path['rewards'], 'lengths': path['lengths']}
+
+    def recorded(self, policy: Policy, starts: np.ndarray, steps: int, first: int = 0
+                 ) -> Transitions:
+        """
+        Return the transitions of :meth:`rollouts` as a log: episodes numbered from ``first``.
+
+        An episode that ran all ``steps`` is truncated there, one that fell terminated.
+        """
+        path = self._paths(policy, starts, steps)
+        n, lengths = len(starts), path['lengths']
+        keep = np.arange(steps)[None, :] < lengths[:, None]
+        truncated = np.zeros((n, steps), dtype=bool)
+        truncated[np.arange(n), lengths - 1] = ~path['terminated'][np.arange(n), lengths - 1]
+        return Transitions(path['states'][:, :-1][keep], path['actions'][keep],
+                           path['rewards'][keep], path['states'][:, 1:][keep],
+                           path['terminated'][keep], truncated[keep],
+                           np.repeat(np.arange(first, first + n), lengths))
+
+    def _paths(self, policy: Policy, starts: np.ndarray, steps: int) -> dict[str, np.ndarray]:
+        """Step every episode until it terminates or ``steps`` ran: states (n, steps + 1, ds)."""
         import mujoco  # the optional extra poem_ros[mujoco], loaded where a model is used
         p = self.params
         datas = [mujoco.MjData(p.model) for _ in range(len(starts))]
         for d, s in zip(datas, starts):
             self._set(d, s)
             mujoco.mj_forward(p.model, d)
-        x = np.array(starts, np.float64)
-        alive = np.ones(len(starts), dtype=bool)
-        rewards = np.zeros((len(starts), steps))
-        lengths = np.zeros(len(starts), dtype=np.int64)
+        n = len(starts)
+        states = np.zeros((n, steps + 1, self.state_dim))
+        states[:, 0] = starts
+        actions = np.zeros((n, steps, self.action_dim))
+        rewards = np.zeros((n, steps))
+        terminated = np.zeros((n, steps), dtype=bool)
+        alive = np.ones(n, dtype=bool)
+        lengths = np.zeros(n, dtype=np.int64)
         for t in range(steps):
             live = np.flatnonzero(alive)
             if not live.size:
                 break
-            u = self.clip_actions(policy(x[live]))
+            u = self.clip_actions(policy(states[live, t]))
+            actions[live, t] = u
             for j, i in enumerate(live):
-                x[i], rewards[i, t], terminated = self._advance(datas[i], u[j])
+                states[i, t + 1], rewards[i, t], terminated[i, t] = self._advance(datas[i], u[j])
                 lengths[i] += 1
-                alive[i] = not terminated
-        return {'rewards': rewards, 'lengths': lengths}
+                alive[i] = not terminated[i, t]
+        return {'states': states, 'actions': actions, 'rewards': rewards,
+                'terminated': terminated, 'lengths': lengths}
 
     def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
         """Return the gymnasium-seeded starts of :meth:`evaluate`, evaluate.gym_steps each."""
@@ -319,10 +391,26 @@ class MujocoSystem(System):
         evaluate.gym_episodes episodes of at most evaluate.gym_steps steps.
         """
         ev = setup.evaluate
-        out = self.rollouts(policy, self.starts(setup, ev.gym_episodes), ev.gym_steps)
+        starts = self.starts(setup, ev.gym_episodes)
+        out = self.rollouts(policy, starts, ev.gym_steps)
         returns = out['rewards'].sum(axis=1)
-        return {self.score(setup): float(returns.mean()), 'returns': returns.tolist(),
-                'mean_length': float(out['lengths'].mean())}
+        result = {self.score(setup): float(returns.mean()), 'returns': returns.tolist(),
+                  'mean_length': float(out['lengths'].mean())}
+        if self.locomotion is not None:
+            result.update(self._normalised(float(returns.mean()), starts, ev.gym_steps))
+        return result
+
+    def _normalised(self, mean: float, starts: np.ndarray, steps: int) -> dict[str, float]:
+        """
+        D4RL's normalised score of a mean return, and the random reference measured here.
+
+        The uniform random policy (seed 0) on the same starts: 0 on the score against it.
+        """
+        spec = self.locomotion
+        random = self.rollouts(random_policy(self, np.random.default_rng(0), 1.0), starts, steps)
+        here = float(random['rewards'].sum(axis=1).mean())
+        return {'d4rl_score': float(spec.normalised(mean)), 'random_return_here': here,
+                'd4rl_random': spec.d4rl_random, 'd4rl_expert': spec.d4rl_expert}
 
     def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
         """Discounted returns of closed-loop rollouts of evaluate.value_horizon steps."""
@@ -346,7 +434,8 @@ class MujocoSystem(System):
         if len(setup.data.initial_low) == self.state_dim:
             return super().start_box(setup)
         centre = np.concatenate([self.params.model.qpos0[self.params.qpos_at], np.zeros(n)])
-        return centre - _IDP_NOISE, centre + _IDP_NOISE
+        noise = self.locomotion.reset_noise if self.locomotion is not None else _IDP_NOISE
+        return centre - noise, centre + noise
 
     def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
         """Joint ranges where limited (hinges ±π, slides ±1 where not), velocities ±10."""

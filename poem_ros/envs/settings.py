@@ -28,7 +28,7 @@ __all__ = [
 SYSTEMS = ('pendulum', 'lqr', 'robot', 'mujoco')
 """Every value of ``system.name``."""
 
-MUJOCO_TASKS = ('inverted-double-pendulum', 'quadratic')
+MUJOCO_TASKS = ('inverted-double-pendulum', 'half-cheetah', 'hopper', 'walker2d', 'quadratic')
 """Every value of ``system.task`` (envs/mujoco_system.py implements them)."""
 
 STATE_FIELDS = ('position', 'velocity', 'effort')
@@ -52,13 +52,14 @@ class SystemSettings:
     )
     model: str = setting(
         '',
-        'mujoco: the MJCF file (or a URDF MuJoCo reads); empty with task inverted-double-pendulum:'
-        " gymnasium's own file",
+        "mujoco: the MJCF file (or a URDF MuJoCo reads); empty with one of gymnasium's tasks"
+        " (inverted-double-pendulum, half-cheetah, hopper, walker2d): gymnasium's own file",
     )
     task: str = setting(
         'inverted-double-pendulum',
         "mujoco: reward, termination and starts: inverted-double-pendulum (gymnasium's"
-        ' InvertedDoublePendulum-v5) or quadratic (the reward_* keys, never terminates)',
+        " InvertedDoublePendulum-v5), half-cheetah, hopper, walker2d (gymnasium's v5 locomotion;"
+        ' empty system.model: its own file) or quadratic (the reward_* keys, never terminates)',
         choices=MUJOCO_TASKS,
     )
     frame_skip: int = setting(

@@ -170,6 +170,24 @@ def _load_lqr(actor: nn.Module, lqr: LqrStart, data: Transitions, setup: Setup,
     return f'distilled into the MLP in {steps} steps (mse {mse:.4g})'
 
 
+def subsample_episodes(data: Transitions, limit: int, seed: int) -> tuple[Transitions, str]:
+    """
+    At most ``limit`` transitions of ``data``: whole episodes in a seeded order (0: all of them).
+
+    Always at least one episode; kept in their logged order.
+    """
+    if not limit or len(data) <= limit:
+        return data, f'all {len(data)} logged transitions'
+    ids, counts = np.unique(data.episodes, return_counts=True)
+    order = np.random.default_rng(Seeds(seed).subsample()).permutation(ids.size)
+    fits = np.cumsum(counts[order]) <= limit
+    fits[0] = True
+    keep = np.isin(data.episodes, ids[order[fits]])
+    kept = data.subset(keep)
+    return kept, (f'{len(kept)} of {len(data)} logged transitions ({int(fits.sum())} of'
+                  f' {ids.size} episodes, seeded; rollout.max_transitions {limit})')
+
+
 def build_rollout_problem(
     setup: Setup, data: Transitions, seed: int, log: Log = no_log
 ) -> Problem:
@@ -177,8 +195,10 @@ def build_rollout_problem(
     system = make_system(setup)
     check_dims(system, data)
     ro = setup.rollout
+    data, used = subsample_episodes(data, ro.max_transitions, seed)
+    log(f'rollout: fitted to {used}')
     sm = state_map_of(setup)
-    s0 = initial_states(setup, data, seed)
+    s0 = initial_states(setup, data, seed) if ro.start_states == 'episodes' else data.states
     if len(s0) > ro.starts:
         rows = np.random.default_rng(Seeds(seed).initial_states()).choice(
             len(s0), ro.starts, replace=False
@@ -205,6 +225,7 @@ def build_rollout_problem(
     settings = replace(optimiser_settings(setup, data, seed),
                        j_bounds=(-sys.float_info.max, sys.float_info.max))
     chosen = {
+        'transitions': used,
         'k_g': k_choice,
         'kinematics': kin_why,
         'reward_r2': r2,

@@ -40,6 +40,10 @@ class Seeds:
         """Which episodes are held out (guard.holdout_fraction)."""
         return self.seed + 7919
 
+    def subsample(self) -> int:
+        """Which episodes a learner keeps of a bigger log (rollout.max_transitions)."""
+        return self.seed + 611953
+
     def support(self) -> int:
         """
         Return the support states of the projected integral.

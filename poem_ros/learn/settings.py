@@ -167,8 +167,22 @@ class RolloutSettings:
     max_horizon: int = setting(
         200, 'horizon auto: at most this many steps', minimum=1, maximum=10**5
     )
+    max_transitions: int = setting(
+        200_000,
+        'the model is fitted to at most this many logged transitions: whole episodes drawn'
+        ' (seeded) until the next would pass it; 0: every one',
+        minimum=0,
+        maximum=10**9,
+    )
     starts: int = setting(
         64, 'µ0 states a rollout starts from (a seeded subset)', minimum=1, maximum=10**5
+    )
+    start_states: str = setting(
+        'episodes',
+        'where the rollouts start: episodes (initial_state, e.g. the logged episode starts) or'
+        ' logged (a seeded sample of every logged state: short rollouts branched from the whole'
+        ' log, as MOPO does)',
+        choices=('episodes', 'logged'),
     )
     support_quantile: float = setting(
         0.01,

@@ -24,7 +24,10 @@ from poem_ros.scale.trial import read_result, result_path, Trial
 from poem_ros.schema import dump_config
 from poem_ros.settings import load_setup
 
-__all__ = ['compare', 'markdown_table', 'merge', 'plan', 'plot_compare']
+__all__ = ['compare', 'markdown_table', 'merge', 'plan', 'plot_compare', 'NORMALISED']
+
+NORMALISED = ('d4rl_score', 'random_return_here')
+"""What `poem evaluate` adds on gymnasium's locomotion tasks, averaged over seeds too."""
 
 
 def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
@@ -43,7 +46,7 @@ def _aggregate(cells: list[dict[str, Any]], score: str) -> dict[str, Any]:
         **{
             k: float(np.mean([c.get(k, math.nan) for c in ok]))
             for k in ok[0]
-            if k.startswith('gym_mean_')
+            if k.startswith('gym_mean_') or k in NORMALISED
         },
         'gradient_steps': int(np.mean([c['gradient_steps'] for c in ok])),
         'wall_s': float(np.mean([c['wall_s'] for c in ok])),
@@ -239,7 +242,8 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
     """
     One result from several compare.json (e.g. methods run side by side on the two cores).
 
-    re-aggregated from their cells; a (dataset, method, seed) cell measured twice is an error.
+    re-aggregated from their cells; a (dataset, method, seed) cell measured twice is an error, a
+    failed one is replaced by its measured re-run.
     """
     if not results:
         raise UsageError('nothing to merge')
@@ -249,16 +253,17 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
             f"cannot merge results judged by different scores: {', '.join(sorted(scores))}"
         )
     score = scores.pop()
-    cells, seen = [], set()
+    by_key: dict[tuple[str, str, int], dict[str, Any]] = {}
     for r in results:
         for c in r['cells']:
             key = (c['dataset'], c['method'], c['seed'])
-            if key in seen:
+            if key in by_key and 'error' not in by_key[key] and 'error' not in c:
                 raise UsageError(
                     f'{key[0]} {key[1]} seed {key[2]} appears in more than one result'
                 )
-            seen.add(key)
-            cells.append(c)
+            if key not in by_key or 'error' in by_key[key]:
+                by_key[key] = c
+    cells = list(by_key.values())
     methods = list(dict.fromkeys(m for r in results for m in r['methods']))
     datasets = {k: v for r in results for k, v in r['datasets'].items()}
     table = {d: {m: _aggregate([c for c in cells if c['dataset'] == d and c['method'] == m], score)
@@ -315,7 +320,32 @@ def markdown_table(result: dict[str, Any], references: dict[str, float] | None =
         f'\n{label}: {score} {value:.1f} (given, not measured here)'
         for label, value in (references or {}).items()
     ]
+    if any('d4rl_score' in agg for agg in aggs):
+        lines += ['', *normalised_table(result)]
     return '\n'.join(lines) + '\n'
+
+
+def normalised_table(result: dict[str, Any]) -> list[str]:
+    """
+    Return D4RL's normalised score of every row, and the same against references measured here.
+
+    Here: 0 the uniform random policy on the same starts, 100 the best row of the dataset.
+    """
+    lines = [
+        '| dataset | method | D4RL score | score here | random here (= 0) | best row (= 100) |',
+        '|---|---|---|---|---|---|',
+    ]
+    for dname, row in result['table'].items():
+        done = {m: agg for m, agg in row.items() if agg['seeds'] and 'd4rl_score' in agg}
+        if not done:
+            continue
+        best = max(agg['mean'] for agg in done.values())
+        for method, agg in done.items():
+            low = agg['random_return_here']
+            here = 100.0 * (agg['mean'] - low) / (best - low) if best > low else math.nan
+            lines.append(f"| {dname} | {method} | {agg['d4rl_score']:.1f} | {here:.1f}"
+                         f' | {low:.1f} | {best:.1f} |')
+    return lines
 
 
 def plot_compare(

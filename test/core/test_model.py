@@ -63,7 +63,7 @@ def test_state_map_without_angles_is_the_identity() -> None:
     sm = StateMap(2)
     x = torch.randn(5, 2, dtype=torch.float64)
     assert sm.model_dim == 2 and torch.equal(sm.forward(x), x) and torch.equal(sm.inverse(x), x)
-    assert StateMap(2, (0,)).to_dict() == {'state_dim': 2, 'angles': [0]}
+    assert StateMap(2, (0,)).to_dict() == {'state_dim': 2, 'angles': [0], 'dropped': []}
 
 
 def test_standardizer_round_trip_and_constant_columns() -> None:

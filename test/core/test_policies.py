@@ -11,9 +11,10 @@ import os
 from pathlib import Path
 
 from node_helpers import exported
-from poem_ros.core.policies import (atomic_write_bytes, build_actor, export_actor, LinearActor,
-                                    load_state, MLPActor, save_state)
+from poem_ros.core.policies import (atomic_write_bytes, build_actor, check_spec_sizes,
+                                    export_actor, LinearActor, load_state, MLPActor, save_state)
 from poem_ros.core.representation import Standardizer, StateMap
+from poem_ros.errors import ConfigError
 import pytest
 import torch
 
@@ -201,3 +202,11 @@ def test_atomic_write_failure_keeps_the_old_file(tmp_path: Path) -> None:
         atomic_write_bytes(target, 'not bytes')  # type: ignore[arg-type]
     assert target.read_bytes() == b'good'
     assert sorted(os.listdir(tmp_path)) == ['blob.bin']
+
+
+@pytest.mark.parametrize('dropped', [[5], [0, 0], [True], ['0'], [0, 1]])
+def test_a_state_map_dropping_what_the_state_has_not_is_refused(dropped) -> None:
+    spec = {'kind': 'mlp', 'state_dim': 2, 'action_dim': 1, 'hidden': [4]}
+    check_spec_sizes(spec, {'state_dim': 2, 'angles': [1], 'dropped': [0]})
+    with pytest.raises(ConfigError, match='does not fit its spec'):
+        check_spec_sizes(spec, {'state_dim': 2, 'angles': [], 'dropped': dropped})

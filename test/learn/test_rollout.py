@@ -10,11 +10,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from poem_ros.envs.generators import generate
+import numpy as np
+from poem_ros.core.dataset import Transitions
+from poem_ros.envs.generators import generate, gym_log
 from poem_ros.envs.systems import make_system
+from poem_ros.learn.rollout import subsample_episodes
 from poem_ros.learn.run import fit_run
 from poem_ros.report.arms import arm_setup, references
 from poem_ros.report.evaluation import evaluate_run
+from poem_ros.settings import load_setup, packaged_config
 import pytest
 
 pytest.importorskip('mujoco')
@@ -61,3 +65,43 @@ def test_the_same_seed_gives_the_same_actor(arm3, tmp_path: Path) -> None:
     again = fit_run(setup, generate(setup, seed=0), tmp_path / 'again', 0)
     assert again['j_hat'] == pytest.approx(summary['j_hat'], rel=1e-12)  # threaded BLAS sums
     assert again['gain'] == pytest.approx(summary['gain'], rel=1e-9, abs=1e-12)
+
+
+def test_a_big_log_is_subsampled_by_whole_seeded_episodes() -> None:
+    lengths = np.array([30, 5, 50, 20, 40, 10])
+    episodes = np.repeat(np.arange(6), lengths)
+    n = len(episodes)
+    data = Transitions(np.arange(n)[:, None], np.zeros((n, 1)), np.zeros(n),
+                       np.arange(n)[:, None] + 1, np.zeros(n, bool), np.zeros(n, bool), episodes)
+    kept, why = subsample_episodes(data, 60, seed=0)
+    ids = np.unique(kept.episodes)
+    assert len(kept) <= 60 and len(kept) == lengths[ids].sum()  # whole episodes only
+    assert np.all(np.diff(kept.states[:, 0]) > 0) and f'of {n} logged' in why  # logged order
+    again, _ = subsample_episodes(data, 60, seed=0)
+    np.testing.assert_array_equal(again.states, kept.states)
+    assert subsample_episodes(data, 0, seed=0)[0] is data
+    assert len(subsample_episodes(data, 1, seed=0)[0]) >= 1  # one episode however small the cap
+    others = [subsample_episodes(data, 60, seed=s)[0].episodes for s in range(1, 6)]
+    assert any(not np.array_equal(o, kept.episodes) for o in others)  # the seed chooses
+
+
+def test_hopper_from_a_random_log_is_judged_as_d4rl_judges_it(tmp_path: Path) -> None:
+    setup = load_setup(packaged_config('hopper.yaml')).override({
+        'evaluate': {'gym_episodes': 3, 'gym_steps': 200},
+        'rollout': {'components': [1, 3], 'max_transitions': 1500, 'horizon': 20},
+        'optimizer': {'iterations': 3},
+        'policy': {'hidden': [8]},
+    })
+    system = make_system(setup)
+    rng = np.random.default_rng(0)
+    data = gym_log(system, lambda s: rng.uniform(-1, 1, (len(s), 3)), 3000, 1000,
+                   np.random.default_rng(1))
+    run = tmp_path / 'hopper'
+    fit_run(setup, data, run, seed=0)
+    chosen = json.loads((run / 'summary.json').read_text())['rollout']
+    used = chosen['transitions']
+    assert 'of 3000 logged transitions' in used and int(used.split()[0]) <= 1500
+    result = evaluate_run(run, setup)
+    assert result['d4rl_score'] == pytest.approx(
+        100 * (result['gym_mean_200'] + 20.272305) / (3234.3 + 20.272305))
+    assert 0 < result['random_return_here'] < 200  # a random hopper falls within tens of steps

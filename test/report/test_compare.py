@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from poem_ros.bags import write_bag
 from poem_ros.envs.generators import generate
-from poem_ros.report.compare import compare, markdown_table, merge, plot_compare
+from poem_ros.report.compare import compare, markdown_table, merge, normalised_table, plot_compare
 from poem_ros.settings import load_setup
 import pytest
 
@@ -125,6 +125,12 @@ def test_merge_re_aggregates_cells_and_refuses_a_cell_twice(result, tmp_path: Pa
     assert plot_compare(merged, tmp_path / 'm.png').is_file()
     with pytest.raises(ValueError, match='appears in more than one result'):
         merge([res, res])
+    rerun = json.loads(json.dumps(res))
+    rerun['cells'] = [{**c, 'method': 'poem', res['score']: -400.0}
+                      for c in res['cells'] if c['method'] == 'nopg']
+    fixed = merge([res, rerun])
+    assert fixed['table']['grid']['poem']['mean'] == -400.0  # the failed cell, measured again
+    assert merge([rerun, res])['table']['grid']['poem']['mean'] == -400.0
 
 
 def test_a_gymnasium_score_is_not_shown_twice() -> None:
@@ -143,3 +149,14 @@ def test_a_gymnasium_score_is_not_shown_twice() -> None:
     table = markdown_table({'score': 'gym_mean_1000', 'table': {'idp': {'averager': agg}}})
     assert table.splitlines()[0].count('gym_mean_1000') == 1
     assert '| idp | averager | 9000.0 ± 0.0 (n=1) | 9000.0 … 9000.0 | 0 | 20 | 700 |' in table
+
+
+def test_locomotion_rows_are_normalised_as_d4rl_and_against_what_was_measured_here() -> None:
+    row = {'seeds': 1, 'random_return_here': -300.0}
+    res = {'table': {'hc': {'iql': {**row, 'mean': 100.0, 'd4rl_score': 3.0},
+                            'rollout': {**row, 'mean': 500.0, 'd4rl_score': 6.2}},
+                     'pendulum': {'iql': {'seeds': 1, 'mean': -400.0}}}}
+    lines = normalised_table(res)
+    assert lines[2] == '| hc | iql | 3.0 | 50.0 | -300.0 | 500.0 |'
+    assert lines[3] == '| hc | rollout | 6.2 | 100.0 | -300.0 | 500.0 |'
+    assert len(lines) == 4  # a dataset without D4RL's constants has no row
