@@ -3,7 +3,7 @@
 # root's position along the ground (rootx) is left out of the model and the actor's input, as gymnasium's
 # observation leaves it out. poem generate gym HalfCheetah-v5 writes its D4RL-style logs; poem evaluate runs 10
 # gymnasium-seeded episodes of 1000 steps (CORL's evaluation) and prints D4RL's normalised score.
-# The learning sections (rollout from 50 000 logged transitions, branched from logged states) and their
+# The learning sections (rollout from 200 000 logged transitions, branched from logged states) and their
 # measurements: docs/results.md, "D4RL".
 /**:
   ros__parameters:
@@ -33,7 +33,7 @@
       kind: mlp
       hidden: [64, 64]
     rollout:
-      max_transitions: 50000
+      max_transitions: 200000
       components: [30]
       start_states: logged
       starts: 256

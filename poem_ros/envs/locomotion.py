@@ -4,7 +4,7 @@ Gymnasium's v5 locomotion tasks (HalfCheetah, Hopper, Walker2d) as MuJoCo tasks.
 Each is its gymnasium file, frame skip, reward (forward progress of the root over the step minus
 the control cost, plus the healthy bonus), termination (leaving the healthy range) and reset noise,
 so a policy judged in :class:`~poem_ros.envs.mujoco_system.MujocoSystem` scores what it scores in
-gymnasium's own env. ``REFERENCE`` holds D4RL's normalisation constants (``d4rl/infos.py``).
+gymnasium's own env. Each task also holds D4RL's normalisation constants (``d4rl/infos.py``).
 """
 
 from __future__ import annotations
