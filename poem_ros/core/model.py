@@ -243,8 +243,7 @@ class PoemModel:
                 torch.as_tensor(arrays['scaler_mean']), torch.as_tensor(arrays['scaler_std'])
             ),
             Layout(dm, da, bool(cont)),
-            StateMap(int(arrays['state_dim']), tuple(int(a) for a in arrays['angles']),
-                     tuple(int(a) for a in arrays.get('dropped', ()))),
+            StateMap.from_dict(arrays),
             str(arrays['reward_experts']) if 'reward_experts' in arrays else 'linear',
         )
 

@@ -11,10 +11,9 @@ termination, its seeded starts), so a policy judged here scores what it scores i
 env; ``half-cheetah``, ``hopper`` and ``walker2d`` are gymnasium's v5 locomotion tasks the same way
 (envs/locomotion.py; the root's position along the ground is left out of the model, as gymnasium's
 observation leaves it out); ``quadratic`` takes the robot reward (``system.reward_*``) on any
-model. One control step is
-``mj_step`` over ``frame_skip`` physics steps in MuJoCo's C code; a batch steps its rows in turn on
-one MjData, each from a fresh reset (closed-loop rollouts keep one MjData per episode, as gymnasium
-does).
+model. One control step is ``mj_step`` over ``frame_skip`` physics steps in MuJoCo's C code; a
+batch steps its rows in turn on one MjData, each from a fresh reset (closed-loop rollouts keep one
+MjData per episode, as gymnasium does).
 """
 
 from __future__ import annotations
