@@ -121,7 +121,8 @@ def _ros_options(p: argparse.ArgumentParser) -> None:
             'ros: where bags and logs go (default a temporary directory); '
             'scaling: where scaling.json/.png go (default .); em: em.json and '
             'the mixtures (default em-bench); fuzz: where the cases are written and kept'
-            ' (default a temporary directory)'
+            ' (a new or empty folder, or one an earlier fuzz wrote; default a temporary'
+            ' directory)'
         ),
     )
 

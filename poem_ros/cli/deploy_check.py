@@ -10,6 +10,7 @@ import tempfile
 from poem_ros.cli.common import load_config, progress_lines
 from poem_ros.cli.options import number
 from poem_ros.cli.progress import Progress
+from poem_ros.out_dirs import claim_out
 
 HELP = "before a robot moves: replay the robot's bag through the policy server, check the contract"
 DESCRIPTION = (
@@ -43,7 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--max-outside', type=number(float, minimum=0.0, maximum=1.0), default=0.05,
                    help="largest share of the bag's states outside the run's data (default 0.05)")
     p.add_argument('--out', type=Path,
-                   help="where the server's parameters and log go (default a temporary directory)")
+                   help="where the server's parameters and log go: a new or empty folder, or one"
+                   ' an earlier deploy-check wrote (default a temporary directory)')
     p.add_argument('--json', action='store_true', help='print the result as one JSON object')
 
 
@@ -70,6 +72,8 @@ def main(a: argparse.Namespace) -> int:
         if done >= total:
             bar[0].close()
 
+    if a.out is not None:
+        claim_out(a.out, 'deploy-check')
     with tempfile.TemporaryDirectory(prefix='poem-deploy-check-') as tmp:
         out = a.out or Path(tmp)
         say(f'serving {a.run} on {backend}, replaying {a.bag}')

@@ -9,9 +9,11 @@ and returns the command to send, in two stages:
 1. Rate (``policy_server.max_rate``, per actuator, units of the command per second):
    ``|u_t - u_prev| <= max_rate * Δt``, where ``u_prev`` is the command *sent* last (after every
    stage) and ``Δt = t - t_prev`` from the states' stamps when both are known and
-   ``0 < Δt <= 1`` s, else ``system.dt`` (so a replayed or restamped stream is limited
-   deterministically, and a long gap never opens the limit wide). The first command after
-   :meth:`~CommandLimits.reset` (activate, a new actor) has no previous one and passes as it is.
+   ``0 < Δt <= 1`` s, 0 when the stamp repeats or goes back (no time passed that the stamps
+   show: the command is held), else ``system.dt`` (so a replayed or restamped stream is limited
+   deterministically, and neither a duplicate nor a long gap opens the limit wide). The first
+   command after :meth:`~CommandLimits.reset` (activate, a new actor) has no previous one and
+   passes as it is.
 2. Soft position limits (``system.position_low/high``, one per joint, actuator i moving joint i),
    on the measured positions of the state's joints (its ``position`` field, in joint order):
    ``command_kind`` effort: where a joint is within ``position_margin`` of its upper limit a
@@ -35,6 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from poem_ros.bags.layout import state_spec
 from poem_ros.envs.systems import make_system
+from poem_ros.learn.stamps import valid_gap
 from poem_ros.node_settings import check_command_limits
 
 if TYPE_CHECKING:
@@ -94,6 +97,10 @@ class CommandLimits:
         """Forget the previous command (activate, a new actor): the next is not rate limited."""
         self._previous, self._previous_t = None, None
 
+    def restart_clock(self) -> None:
+        """Forget when the previous command went (its times came from another clock): next, dt."""
+        self._previous_t = None
+
     def follow(self, sent: np.ndarray, t: float | None) -> None:
         """
         Take ``sent`` (at time ``t``) as the previous command: one another process sent.
@@ -126,11 +133,16 @@ class CommandLimits:
         return sent
 
     def _elapsed(self, t: float | None) -> float:
-        """Return the time since the previous command: the stamps' when they tell, else dt."""
-        if t is None or self._previous_t is None:
+        """
+        Return the time since the previous command: the stamps' when they tell, else dt.
+
+        A stamp that repeats or goes back tells that no time passed (0: the command is held), so
+        a duplicated state never re-opens the limit by a full period (:mod:`.stamps`).
+        """
+        gap = valid_gap(self._previous_t, t)
+        if gap is None:
             return self.dt
-        gap = float(t) - self._previous_t
-        return gap if 0.0 < gap <= MAX_GAP_S else self.dt
+        return gap if gap <= MAX_GAP_S else self.dt
 
     def _rate(self, u: np.ndarray, t: float | None) -> np.ndarray:
         """Return ``u`` moved at most max_rate·Δt from the previous command (as is without one)."""

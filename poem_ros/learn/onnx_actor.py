@@ -31,7 +31,8 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import RunError
 from poem_ros.learn.actor_gate import probe_states, rebuild_actor
 from poem_ros.learn.contract import Contract, contract_of
-from poem_ros.learn.run_seal import GATE_STATES
+from poem_ros.learn.onnx_graph import check_graph, parse_model
+from poem_ros.learn.run_seal import gate_arrays, GATE_STATES
 import torch
 
 if TYPE_CHECKING:
@@ -114,13 +115,9 @@ def _parity_states(run: Path, setup: Setup) -> np.ndarray:
     system = make_system(setup)
     sets = [probe_states(*system.state_box(setup))]
     if (run / GATE_STATES).is_file():
-        with np.load(run / GATE_STATES, allow_pickle=False) as z:
-            sets += [np.asarray(z['states'], np.float64), np.asarray(z['next_states'], np.float64)]
-    states = np.vstack(sets)
-    if states.ndim != 2 or states.shape[1] != system.state_dim:
-        raise RunError(f'{GATE_STATES} holds states of shape {states.shape[1:]}, the system'
-                       f' {system.state_dim} entries')
-    return states
+        sets += gate_arrays((run / GATE_STATES).read_bytes(), str(run / GATE_STATES),
+                            system.state_dim)
+    return np.vstack(sets)
 
 
 @contextlib.contextmanager
@@ -176,17 +173,24 @@ class OnnxActor:
 
     def __init__(self, data: bytes, where: str | Path) -> None:
         """
-        Open an onnxruntime session on ``data`` (one thread, CPU), signature and contract checked.
+        Open an onnxruntime session on ``data`` (one thread, CPU), contract and graph checked.
 
-        ``where`` names the file in every RunError: bytes that are not ONNX, an input other than
-        one float64 ``state`` of (batch, ds), an output other than one float64 ``action``, or a
-        missing or bad contract.
+        ``where`` names the file in every RunError: bytes that are not ONNX, a missing or bad
+        contract, a graph that is not one the exporter makes
+        (:func:`~poem_ros.learn.onnx_graph.check_graph`: operators, shapes, sizes), an input other
+        than one float64 ``state`` of (batch, ds), an output other than one float64 ``action``.
         """
         try:
             import onnxruntime  # optional dependency: only a served actor.onnx needs it
         except ImportError as exc:
             raise RunError(f'{where}: running actor.onnx needs onnxruntime: {_INSTALL}'
                            f' ({exc})') from None
+        model = parse_model(data, where)
+        try:
+            self.contract = Contract.from_metadata({p.key: p.value for p in model.metadata_props})
+        except RunError as exc:
+            raise RunError(f'{where}: {exc}'[:300]) from None
+        check_graph(model, where, self.contract.state_dim, self.contract.action_dim)
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
@@ -198,10 +202,6 @@ class OnnxActor:
         except Exception as exc:  # noqa: BLE001 - onnxruntime's own errors: the file is unusable
             raise RunError(f'{where} is not an ONNX model onnxruntime can run: {_reason(exc)}'
                            [:300]) from None
-        try:
-            self.contract = Contract.from_metadata(session.get_modelmeta().custom_metadata_map)
-        except RunError as exc:
-            raise RunError(f'{where}: {exc}'[:300]) from None
         self.state_dim, self.action_dim = self._signature(session, where)
         self._session = session
         self._input = session.get_inputs()[0].name

@@ -29,7 +29,7 @@ from poem_ros.learn.objective import Log, no_log
 from poem_ros.learn.onnx_actor import export_onnx
 from poem_ros.learn.run_dirs import LOCK, locked, partial_of
 from poem_ros.learn.run_seal import write_gate_states, write_summary
-from poem_ros.learn.signing import read_key
+from poem_ros.learn.signing import key_warning, read_key
 from poem_ros.learn.summary import RunSummary
 from poem_ros.learn.support import write_support
 import torch
@@ -95,7 +95,7 @@ def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no
     out = Path(out)
     if out.exists():
         raise RunError(f'run directory {out} exists already; choose another --out or remove it')
-    key = signing_key_of(setup, out)
+    key = signing_key_of(setup, out, log)
     partial = partial_of(out)
     try:
         with locked(partial):
@@ -177,11 +177,13 @@ def fit_data(
     )
 
 
-def signing_key_of(setup: Setup, out: Path) -> bytes | None:
+def signing_key_of(setup: Setup, out: Path, log: Log = no_log) -> bytes | None:
     """
     Return learner.signing_key's key (None when runs are not signed).
 
     Refused inside the directory runs are written to: whoever reads the runs would read the key.
+    A key file readable by group or others is said on ``log`` (the warning the policy server
+    gives for the same mode of policy_server.trusted_key).
     """
     if not setup.learner.signing_key:
         return None
@@ -191,7 +193,11 @@ def signing_key_of(setup: Setup, out: Path) -> bytes | None:
             f'learner.signing_key {path} lies inside {out.parent}, where the runs are written:'
             ' keep the key outside it'
         )
-    return read_key(path, 'learner.signing_key')
+    key = read_key(path, 'learner.signing_key')
+    loose = key_warning(path)
+    if loose is not None:
+        log(f'warning: learner.signing_key {loose}')
+    return key
 
 
 def _finish_run(partial: Path, out: Path, run: RunSummary, key: bytes | None) -> dict[str, Any]:

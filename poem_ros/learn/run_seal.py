@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import hashlib
-import io
 import json
 from pathlib import Path
 import re
@@ -23,12 +22,13 @@ from typing import Any
 import numpy as np
 from poem_ros import regular_files
 from poem_ros.atomic import atomic_write_json
+from poem_ros.bounded_npz import read_npz
 from poem_ros.errors import RunError
 from poem_ros.learn.signing import sign_run, verify_run
 
 __all__ = ['SEALED', 'GATE_STATES', 'MAX_PATH_CHARS', 'SealedRun', 'check_path_text',
            'seal_files', 'seal_run', 'write_summary', 'read_regular', 'read_sealed_run',
-           'write_gate_states', 'gate_states_of']
+           'write_gate_states', 'gate_states_of', 'gate_arrays']
 
 SEALED = ('config.yaml', 'actor.state.pt', 'actor.pt2', 'actor.onnx', 'gate_states.npz',
           'support.npz')
@@ -183,17 +183,26 @@ def gate_states_of(sealed: SealedRun, state_dim: int) -> tuple[np.ndarray, np.nd
     raw = sealed.data.get(GATE_STATES)
     if raw is None:
         return None
-    try:
-        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-            states, nxt = np.asarray(z['states']), np.asarray(z['next_states'])
-    except (ValueError, KeyError, OSError, EOFError) as exc:
-        raise RunError(f'{sealed.run / GATE_STATES} cannot be read: {exc}') from None
-    ok = (states.dtype == np.float64 and states.shape == nxt.shape and states.ndim == 2
-          and states.shape[1] == state_dim and 0 < len(states) <= 4 * GATE_SAMPLE
+    return gate_arrays(raw, str(sealed.run / GATE_STATES), state_dim)
+
+
+def gate_arrays(raw: bytes, where: str, state_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the (s, s′) of a gate_states.npz's bytes, read bounded and validated.
+
+    Through :func:`~poem_ros.bounded_npz.read_npz` (headers first, no pickles, a size and a
+    compression cap): RunError naming ``where`` for anything but up to four times
+    :data:`GATE_SAMPLE` finite float64 rows of ``state_dim``, twice.
+    """
+    cap = 4 * GATE_SAMPLE * max(int(state_dim), 1)
+    arrays = read_npz(raw, where, {'states': np.float64, 'next_states': np.float64}, cap)
+    states, nxt = arrays['states'], arrays['next_states']
+    ok = (states.shape == nxt.shape and states.ndim == 2 and states.shape[1] == state_dim
+          and 0 < len(states) <= 4 * GATE_SAMPLE
           and np.all(np.isfinite(states)) and np.all(np.isfinite(nxt)))
     if not ok:
         raise RunError(
-            f'{sealed.run / GATE_STATES} holds {states.shape} {states.dtype} states (need up to'
+            f'{where} holds {states.shape} {states.dtype} states (need up to'
             f' {4 * GATE_SAMPLE} finite float64 rows of {state_dim}, twice)'
         )
     return states, nxt

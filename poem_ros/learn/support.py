@@ -35,15 +35,14 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-import io
-import math
 from pathlib import Path
 from typing import Any, TYPE_CHECKING
-import zipfile
 
 import numpy as np
+from poem_ros.bounded_npz import read_npz
 from poem_ros.errors import RunError
 from poem_ros.learn.run_seal import gate_states_of
+from poem_ros.learn.stamps import valid_gap
 from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:
@@ -217,54 +216,11 @@ def write_support(run: Path, states: np.ndarray, next_states: np.ndarray,
              radius=np.float64(s.radius), angles=np.asarray(s.angles, dtype=np.int64))
 
 
-def _header(fp: Any) -> tuple[tuple[int, ...], bool, np.dtype]:
-    """Return an .npy member's (shape, fortran order, dtype) from its header (versions 1, 2)."""
-    version = np.lib.format.read_magic(fp)
-    if version == (1, 0):
-        return np.lib.format.read_array_header_1_0(fp)
-    if version == (2, 0):
-        return np.lib.format.read_array_header_2_0(fp)
-    raise ValueError(f'.npy format version {version} is not read')
-
-
-def _read_arrays(data: bytes, where: str, cap: int) -> dict[str, np.ndarray]:
-    """
-    Return the arrays of an .npz, each checked by its header before a byte of it is read.
-
-    Only the expected names and dtypes, no pickles, at most ``cap`` entries each: a hostile file
-    (a compressed member that claims a huge shape) cannot make it allocate more.
-    """
-    out: dict[str, np.ndarray] = {}
-    try:
-        with zipfile.ZipFile(io.BytesIO(data)) as z:
-            names = sorted(z.namelist())
-            if names != sorted(f'{k}.npy' for k in _ARRAYS):
-                raise RunError(f'{where} holds {names[:10]}, not the arrays of a support')
-            for name in names:
-                with z.open(name) as fp:
-                    shape, fortran, dtype = _header(fp)
-                    key = name[:-4]
-                    if dtype != np.dtype(_ARRAYS[key]) or math.prod(shape) > cap:
-                        raise RunError(
-                            f'{where}: {key} is {dtype} of shape {shape} (need'
-                            f' {np.dtype(_ARRAYS[key])}, at most {cap} entries)'
-                        )
-                    count = math.prod(shape)
-                    raw = fp.read(count * dtype.itemsize)
-                    if len(raw) != count * dtype.itemsize:
-                        raise RunError(f'{where}: {key} is cut short')
-                    order = 'F' if fortran else 'C'
-                    out[key] = np.frombuffer(raw, dtype=dtype).reshape(shape, order=order)
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise RunError(f'{where} cannot be read: {exc}') from None
-    return out
-
-
 def support_from_npz(data: bytes, state_dim: int, where: str) -> Support:
     """Return the support in an .npz's bytes, validated whole; a RunError naming ``where``."""
     if not 0 < state_dim <= MAX_STATE_DIM:
         raise RunError(f'{where}: a state of {state_dim} entries has no support')
-    a = _read_arrays(data, where, 4 * SUPPORT_SAMPLE * 2 * state_dim)
+    a = read_npz(data, where, _ARRAYS, 4 * SUPPORT_SAMPLE * 2 * state_dim)
     angles = tuple(int(i) for i in a['angles'].reshape(-1))
     f = state_dim + len(angles)
     wraps = np.isin(np.arange(state_dim), angles)
@@ -319,10 +275,13 @@ class SupportWatch:
     """
     The share of recent states outside the support, over a time window.
 
-    The window holds the states of the last ``window_s`` seconds, ``(t - window_s, t]``. It has
+    The window holds the states of the last ``window_s`` seconds, ``(t - window_s, t]``, on the
+    watch's own clock, which advances only by the valid gaps between consecutive stamps
+    (:func:`~poem_ros.learn.stamps.valid_gap`: a repeated stamp or one going back adds no time and
+    never restarts the watch, so a driver's faulty clock cannot keep it from covering). It has
     *covered* the window once the first state since (re)start is at least ``window_s`` old;
     :meth:`update` says True from then on while strictly more than ``max_share`` of the window's
-    states are outside. A stamp going back, or a gap longer than ``window_s``, restarts the watch.
+    states are outside. A gap longer than ``window_s`` restarts the watch.
     """
 
     def __init__(self, window_s: float, max_share: float) -> None:
@@ -334,11 +293,13 @@ class SupportWatch:
         self._states: deque[tuple[float, bool]] = deque()
         self._outside = 0
         self._first: float | None = None
+        self._stamp: float | None = None
+        self._clock = 0.0
 
     def reset(self) -> None:
         """Forget every state (on activate, a new actor)."""
         self._states.clear()
-        self._outside, self._first = 0, None
+        self._outside, self._first, self._stamp, self._clock = 0, None, None, 0.0
 
     @property
     def share(self) -> float:
@@ -349,9 +310,12 @@ class SupportWatch:
         """Add the state at time ``t`` (s); return whether too much of the window is outside."""
         if self.window_s <= 0:
             return False
-        t = float(t)
-        if self._states and not (0 <= t - self._states[-1][0] <= self.window_s):
+        gap = valid_gap(self._stamp, t)
+        if gap is not None and gap > self.window_s:
             self.reset()
+            gap = None
+        self._stamp, self._clock = float(t), self._clock + (gap or 0.0)
+        t = self._clock
         if self._first is None:
             self._first = t
         self._states.append((t, bool(outside)))

@@ -21,13 +21,13 @@ import numpy as np
 from poem_ros.bags.layout import state_spec, StateSpec
 from poem_ros.bags.reader import read_state_log, StateLog
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import BagError
+from poem_ros.errors import ActorError, BagError, PoemError
 from poem_ros.learn.actor_gate import load_checked_actor, probe_states
 from poem_ros.learn.command_limits import limits_of, position_slice
 from poem_ros.learn.contract import Contract, contract_of
 from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
-from poem_ros.learn.run_seal import SealedRun
-from poem_ros.learn.served_actor import torch_answer
+from poem_ros.learn.run_seal import gate_states_of, SealedRun
+from poem_ros.learn.served_actor import onnx_answer, torch_answer
 from poem_ros.learn.support import support_of_run
 from poem_ros.nodes.runtime import Commands, header_ns, stamp
 from poem_ros.nodes.serving import serving
@@ -108,12 +108,27 @@ def _onnx_contract(sealed: SealedRun) -> Contract | None:
     return None if data is None else OnnxActor(data, sealed.run / ONNX_FILE).contract
 
 
-def load_reference(run: Path, cfg: Setup) -> tuple[torch.nn.Module, SealedRun]:
-    """Return the offline actor (rebuilt from the run's weights, gated) and the run, read whole."""
+def load_reference(run: Path, cfg: Setup,
+                   backend: str = 'torch') -> tuple[torch.nn.Module, SealedRun]:
+    """
+    Return the offline actor (rebuilt from the run's weights, gated) and the run, read whole.
+
+    On ``backend`` onnxruntime the run's actor.onnx is checked as the server checks it
+    (:func:`~poem_ros.learn.served_actor.onnx_answer`) before anything starts: a run without one,
+    or with one the server would refuse, is one ActorError at once, not a server that never
+    comes up.
+    """
     system = make_system(cfg)
-    return load_checked_actor(run, system, probe_states(*system.state_box(cfg)),
-                              cfg.policy_server.max_saturated, None, None,
-                              cfg.policy_server.max_chatter)
+    probes = probe_states(*system.state_box(cfg))
+    module, sealed = load_checked_actor(run, system, probes, cfg.policy_server.max_saturated,
+                                        None, None, cfg.policy_server.max_chatter)
+    if backend == 'onnxruntime':
+        if ONNX_FILE not in sealed.data:
+            raise ActorError(f'run {sealed.run} has no {ONNX_FILE} (a run from before the ONNX'
+                             ' export, or one whose export failed): refit it, or use'
+                             ' --backend torch')
+        onnx_answer(sealed, module, system, probes, gate_states_of(sealed, system.state_dim))
+    return module, sealed
 
 
 def judge(cfg: Setup, module: torch.nn.Module, sealed: SealedRun, log: StateLog,
@@ -131,7 +146,11 @@ def judge(cfg: Setup, module: torch.nn.Module, sealed: SealedRun, log: StateLog,
     system, spec = make_system(cfg), state_spec(cfg)
     expected = contract_of(cfg, sealed.summary['files'])
     states, times = dc.usable_states(log)
-    findings = [dc.check_contract(_onnx_contract(sealed), expected), dc.check_rate(times, cfg),
+    try:
+        contract = dc.check_contract(_onnx_contract(sealed), expected)
+    except PoemError as exc:  # an actor.onnx that is not ours: the contract check fails, named
+        contract = dc.Finding('contract', False, str(exc)[:400])
+    findings = [contract, dc.check_rate(times, cfg),
                 dc.check_joints(log, spec),
                 dc.check_logged_commands(log, system, expected.actions)]
     support = support_of_run(sealed, system.state_dim, tuple(system.angles))
@@ -163,7 +182,7 @@ def deploy_check(run: Path, bag: Path, cfg: Setup, out: Path, backend: str = 'to
 
     Return the findings, the figures and the report text; ``ok`` is whether every check passed.
     """
-    module, sealed = load_reference(run, cfg)
+    module, sealed = load_reference(run, cfg, backend)
     try:
         log = read_state_log(bag, cfg)
     except BagError as exc:

@@ -80,7 +80,7 @@ class LearnerNode(Node):
 
     def _check_signing_key(self) -> None:
         """Read learner.signing_key once at start (a bad key stops the node in one line)."""
-        if signing_key_of(self.cfg, self.out_dir / 'run') is None:
+        if signing_key_of(self.cfg, self.out_dir / 'run', self.get_logger().warning) is None:
             self.get_logger().info('runs are not signed (learner.signing_key empty)')
         else:
             self.get_logger().info(f'signing every run with the key in {self.opts.signing_key}')

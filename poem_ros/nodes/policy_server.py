@@ -49,11 +49,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from poem_ros.bags.layout import node_topics, OTHER_JOINTS, state_spec
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import ActorError
+from poem_ros.errors import PoemError
 from poem_ros.learn.actor_gate import probe_states, trusted_path
 from poem_ros.learn.command_limits import limits_of, position_slice
 from poem_ros.learn.served_actor import load_served_actor, ServedActor
 from poem_ros.learn.signing import serving_key
+from poem_ros.learn.stamps import StampWatch
 from poem_ros.learn.support import SupportWatch
 from poem_ros.nodes.runtime import (Commands, config_from_node, header_ns, joint_merger,
                                     latched, NODE_OPTIONS, reliable, run_node, state_of,
@@ -85,7 +86,7 @@ def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: boo
     new = {
         k: now.get(k, 0) - before.get(k, 0)
         for k in ('clamped', 'rate_limited', 'soft_limited', 'unsupported_stops', 'dropped',
-                  'too_old', 'refused_actors', 'nonfinite')
+                  'too_old', 'refused_actors', 'nonfinite', 'failed', 'late', 'bad_stamps')
     }
     said = [f'{n} {k.replace("_", " ")}' for k, n in new.items() if n > 0]
     if active and stale:
@@ -159,6 +160,12 @@ class PolicyServerNode(LifecycleNode):
         self.other_joints = 0
         self.clamped = 0
         self.nonfinite = 0
+        self.failed = 0
+        self.late = 0
+        self.stamps = StampWatch()
+        self._stamped: bool | None = None
+        self.period = 1.0 / self.opts.rate_hz if self.opts.rate_hz > 0 else float(
+            self.cfg.system.dt)
         self.noise = np.random.default_rng(self.opts.seed)
         self.latencies_us: deque[float] = deque(maxlen=20000)
         self.delays_us: deque[float] = deque(maxlen=20000)
@@ -281,11 +288,11 @@ class PolicyServerNode(LifecycleNode):
         """
         try:
             self._queue(path, announced, self.opts.max_saturated, self.opts.max_chatter)
-        except (ActorError, OSError, ValueError) as exc:  # a bad path is a refusal, not a crash
+        except Exception as exc:  # noqa: BLE001 - any failure to load is a refusal, never a crash
             self.refused_actors += 1
             keep = f'keeping {self.actor_path}' if self.actor is not None else 'still no actor'
-            why = str(exc) if isinstance(exc, ActorError) else f'{type(exc).__name__}: {exc}'
-            self.get_logger().error(f'{why[:400]}; {keep}')
+            why = str(exc) if isinstance(exc, PoemError) else f'{type(exc).__name__}: {exc}'
+            self.get_logger().error(f'{" ".join(why.split())[:400]}; {keep}')
             return False
         return True
 
@@ -301,7 +308,7 @@ class PolicyServerNode(LifecycleNode):
             if trusted_only or self._inside_actor_dir(path):
                 path, root = str(trusted_path(path, self.actor_dir)), self.actor_dir
             served = load_served_actor(path, self.system, self.probes, self.opts.backend,
-                                       max_saturated, root, self.key, max_chatter)
+                                       max_saturated, root, self.key, max_chatter, self.period)
             self._pending = (served, str(path))
 
     def _inside_actor_dir(self, path: str) -> bool:
@@ -413,10 +420,16 @@ class PolicyServerNode(LifecycleNode):
             return
         stamp_ns = header_ns(msg)
         t = stamp_ns / 1e9 if stamp_ns else time.monotonic()
+        if self._stamped is not None and self._stamped != bool(stamp_ns):
+            self.limits.restart_clock()  # stamps and this host's clock are not one time line
+        self._stamped = bool(stamp_ns)
+        self._check_stamp(stamp_ns)
         if self._left_support(actor, state, t):
             return
-        action = np.asarray(actor.answer(state.reshape(1, -1))).reshape(-1)
-        if not np.all(np.isfinite(action)):
+        action = self._infer(actor, state)
+        if action is None:
+            action = self._safe_action()
+        elif not np.all(np.isfinite(action)):
             self.nonfinite += 1
             self.get_logger().warning(
                 f'actor output {action.tolist()} is not finite: zero effort sent '
@@ -435,6 +448,46 @@ class PolicyServerNode(LifecycleNode):
         self.latencies_us.append((time.perf_counter() - t0) * 1e6)
         if sent:
             self.delays_us.append((time.time_ns() - sent) / 1e3)
+
+    def _infer(self, actor: ServedActor, state: np.ndarray) -> np.ndarray | None:
+        """
+        Return the actor's action on one state, or None where the safe command must go instead.
+
+        None when the backend raises or answers the wrong size (one line, counted ``failed``) or
+        answers later than the control period (1/rate_hz, else system.dt: counted ``late``, a
+        WARN): a late command acts on a state that is gone. The graph's structure bounds its work
+        (onnx_graph), so a call ends; this is the deadline on what it answers.
+        """
+        t0 = time.perf_counter()
+        try:
+            action = np.asarray(actor.answer(state.reshape(1, -1)), dtype=np.float64).reshape(-1)
+        except Exception as exc:  # noqa: BLE001 - a failing backend: the safe command, node up
+            return self._instead('failed', f'the actor failed on a state ({type(exc).__name__}:'
+                                           f' {" ".join(str(exc).split())[:200]})')
+        took = time.perf_counter() - t0
+        if took > self.period:
+            return self._instead('late', f'the actor answered after {took * 1e3:.1f} ms, more'
+                                         f' than the control period {self.period * 1e3:.1f} ms')
+        if action.shape != (self.spec.action_dim,):
+            return self._instead('failed', f'the actor answered {action.size} numbers for'
+                                           f' {self.spec.action_dim} actions')
+        return action
+
+    def _instead(self, counter: str, why: str) -> None:
+        """Count ``counter`` (failed or late) and say, throttled, that the safe command went."""
+        setattr(self, counter, getattr(self, counter) + 1)
+        self.get_logger().warning(
+            f'{why}: {self.opts.safe_command} command sent ({getattr(self, counter)} {counter} so'
+            ' far)', throttle_duration_sec=2.0)
+
+    def _check_stamp(self, stamp_ns: int) -> None:
+        """Count a stamp that repeats or goes back (the rate limit and support use valid gaps)."""
+        fault = self.stamps.update(stamp_ns)
+        if fault is not None:
+            self.get_logger().warning(
+                f'state stamp {fault} ({self.stamps.faults} such stamp(s) so far): its time is'
+                ' not evidence, the rate limit and the support window take no time from it',
+                throttle_duration_sec=2.0)
 
     def _left_support(self, actor: ServedActor, state: np.ndarray, t: float) -> bool:
         """
@@ -528,6 +581,9 @@ class PolicyServerNode(LifecycleNode):
             'dropped': self.dropped,
             'too_old': self.too_old,
             'nonfinite': self.nonfinite,
+            'failed': self.failed,
+            'late': self.late,
+            'bad_stamps': self.stamps.faults,
             'swaps': self.swaps,
             'refused_actors': self.refused_actors,
             'actor': self.actor_path,

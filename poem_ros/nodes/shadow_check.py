@@ -52,7 +52,7 @@ class ShadowCheckNode(Node):
         run = self.opts.run or self.cfg.policy_server.actor
         if not run:
             raise ConfigError('shadow_check.run (or policy_server.actor) names no run to check')
-        self.module, self.sealed = load_reference(run, self.cfg)
+        self.module, self.sealed = load_reference(run, self.cfg, self.cfg.policy_server.backend)
         self.merger = joint_merger(self.cfg)
         self.commands = Commands(self.cfg)
         self.topics = node_topics(self.cfg, self.resolve_topic_name)

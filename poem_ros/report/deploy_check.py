@@ -5,9 +5,10 @@ ROS-free.
 
 Each check is a :class:`Finding`, named and said in one line:
 
-- ``rate``: the bag's state period (median of its stamps) against the run's ``system.dt``, within
-  :data:`RATE_TOL`; a faster driver passes only where ``policy_server.rate_hz`` brings the commands
-  down to the learned rate (or the fit resampled with ``data.rate_hz``).
+- ``rate``: the bag's state period (median of its stamps' gaps) against the run's ``system.dt``,
+  within :data:`RATE_TOL`; stamps that repeat or go back fail it
+  (:mod:`~poem_ros.learn.stamps`); a faster driver passes only where ``policy_server.rate_hz``
+  brings the commands down to the learned rate (or the fit resampled with ``data.rate_hz``).
 - ``joints``: the joints of the bag's joint_states in message order against the state order of the
   run (a controller that reads the state by index, as actor.onnx's contract does, takes them so).
 - ``logged commands``: the commands the bag holds against the run's action box (another scale or
@@ -29,6 +30,7 @@ from poem_ros.bags.streams import Rows
 from poem_ros.envs.base import System
 from poem_ros.learn.command_limits import CommandLimits
 from poem_ros.learn.contract import Contract
+from poem_ros.learn.stamps import describe_faults, stamp_faults
 from poem_ros.learn.support import Support
 
 if TYPE_CHECKING:
@@ -77,15 +79,24 @@ def usable_states(log: StateLog) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _period(times_ns: np.ndarray) -> float | None:
-    """Return the median positive gap of increasing times in seconds (None below two)."""
-    gaps = np.diff(np.sort(times_ns)) / 1e9
+    """Return the median valid gap (later than the stamp before, in bag order), s; None: none."""
+    gaps = np.diff(np.asarray(times_ns, dtype=np.int64)) / 1e9
     gaps = gaps[gaps > 0]
     return float(np.median(gaps)) if gaps.size else None
 
 
 def check_rate(times_ns: np.ndarray, cfg: Setup) -> Finding:
-    """Check the bag's state rate against the rate the run was learned at (system.dt)."""
+    """
+    Check the bag's state rate against the rate the run was learned at (system.dt).
+
+    Stamps are evidence: a stream whose stamps repeat or go back (in bag order) fails, named in
+    one line, whatever its median gap says; the period is the median of the valid gaps alone.
+    """
     dt = float(cfg.system.dt)
+    faulty = describe_faults(stamp_faults(times_ns))
+    if faulty is not None:
+        return Finding('rate', False, f"{faulty}: the server's rate limit and support window"
+                                      " take no time from them; fix the driver's stamps")
     period = _period(times_ns)
     if period is None:
         return Finding('rate', False, 'fewer than two timed states: the rate cannot be told')

@@ -28,6 +28,7 @@ import numpy as np
 from poem_ros.bags import write_bag
 from poem_ros.envs.generators import generate
 from poem_ros.errors import PoemError
+from poem_ros.out_dirs import claim_out
 from poem_ros.scale.sweep import load_spec
 from poem_ros.schema import dump_config
 from poem_ros.settings import load_setup
@@ -294,8 +295,13 @@ def run_case(case: Case, command: Command, deadline: float = 30.0) -> Outcome:
 
 def fuzz(work: Path, n: int, command: Command, seed: int = 0, deadline: float = 30.0,
          log: Callable[[str], None] = lambda _: None) -> dict[str, Any]:
-    """Make the cases and run each through ``command``; counts by outcome, every failure."""
-    work.mkdir(parents=True, exist_ok=True)
+    """
+    Make the cases and run each through ``command``; counts by outcome, every failure.
+
+    ``work`` must be new, empty or a folder an earlier fuzz wrote (:func:`claim_out`): the cases
+    replace its ``base``, ``special`` and ``case_*`` folders whole.
+    """
+    claim_out(work, 'bench-fuzz')
     cases = make_cases(work, n, seed)
     counts: dict[str, int] = {}
     failures = []

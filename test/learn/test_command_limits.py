@@ -29,11 +29,19 @@ def test_stamps_set_the_elapsed_time_and_gaps_fall_back_to_dt() -> None:
     lim = _limits()
     lim.apply(np.array([0.0]), None, 10.0)
     assert lim.apply(np.array([5.0]), None, 10.2)[0] == pytest.approx(2.0)  # 0.2 s: 2 units
-    assert lim.apply(np.array([5.0]), None, 10.2)[0] == pytest.approx(2.5)  # Δt 0: dt
-    assert lim.apply(np.array([5.0]), None, 9.0)[0] == pytest.approx(3.0)  # back in time: dt
-    assert lim.apply(np.array([5.0]), None, 30.0)[0] == pytest.approx(3.5)  # a gap over 1 s: dt
-    assert lim.apply(np.array([5.0]), None, None)[0] == pytest.approx(4.0)  # no stamp: dt
-    assert lim.apply(np.array([5.0]), None, 30.0)[0] == pytest.approx(4.5)  # no previous stamp
+    assert lim.apply(np.array([5.0]), None, 10.2)[0] == pytest.approx(2.0)  # a repeat: held
+    assert lim.apply(np.array([5.0]), None, 9.0)[0] == pytest.approx(2.0)  # back in time: held
+    assert lim.apply(np.array([5.0]), None, 30.0)[0] == pytest.approx(2.5)  # a gap over 1 s: dt
+    assert lim.apply(np.array([5.0]), None, None)[0] == pytest.approx(3.0)  # no stamp: dt
+    assert lim.apply(np.array([5.0]), None, 30.0)[0] == pytest.approx(3.5)  # no previous stamp
+
+
+def test_every_state_twice_under_one_stamp_moves_at_the_rate_not_twice_it() -> None:
+    lim = _limits(max_rate=np.array([1.0]), dt=0.05)
+    lim.apply(np.array([0.0]), None, 0.0)
+    t = np.repeat(np.arange(1, 21) * 0.05, 2)  # 20 Hz, each state sent twice with its stamp
+    sent = [lim.apply(np.array([2.0]), None, float(x))[0] for x in t]
+    assert sent[-1] == pytest.approx(1.0)  # 1 s at 1 N·m/s: 1.0, not the 2.0 duplicates gave
 
 
 def test_reset_forgets_the_previous_command() -> None:

@@ -161,7 +161,7 @@ def test_onnx_that_is_not_a_poem_actor_is_refused(cfg) -> None:
         m.setitem(sys.modules, 'onnxruntime', None)  # as if the extra were not installed
         with pytest.raises(RunError, match='x.onnx: running actor.onnx needs onnxruntime'):
             OnnxActor(b'', 'x.onnx')
-    with pytest.raises(RunError, match="x.onnx takes .*tensor\\(float\\).*not one 'state'"):
+    with pytest.raises(RunError, match='x.onnx: state is not float64 of shape \\[batch, 2\\]'):
         OnnxActor(_model(onnx.TensorProto.FLOAT, meta), 'x.onnx')
     with pytest.raises(RunError, match=f'x.onnx: .*no {CONTRACT_KEY}'):
         OnnxActor(_model(onnx.TensorProto.DOUBLE, None), 'x.onnx')
