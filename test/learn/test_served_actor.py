@@ -50,3 +50,26 @@ def test_onnxruntime_refuses_a_run_without_its_own_actor_onnx(tmp_path, probes) 
     assert load_served_actor(run, system, probes, 'torch').backend == 'torch'
     with pytest.raises(ActorError, match='backend must be one of'):
         load_served_actor(run, system, probes, 'tensorrt')
+
+
+def test_a_contract_whose_dt_or_action_box_lie_is_refused_with_the_right_hashes(
+        tmp_path, probes) -> None:
+    """The Python server reads neither field, but a C++ consumer reads exactly those."""
+    from dataclasses import replace
+
+    import onnx
+    from poem_ros.learn.contract import Contract
+    from poem_ros.learn.onnx_actor import _with_metadata, ONNX_FILE
+    system = pendulum_system()
+    for lie in ({'dt': 0.002}, {'action_low': (-200.0,), 'action_high': (200.0,)},
+                {'joints': ('elbow',), 'state_layout': ('elbow.position', 'elbow.velocity'),
+                 'actions': ('elbow',)}):
+        run = deployable_pendulum_run(tmp_path / f'run{len(list(tmp_path.iterdir()))}',
+                                      [-1.0, -0.5])
+        model = onnx.load_from_string((run / ONNX_FILE).read_bytes())
+        contract = Contract.from_metadata({p.key: p.value for p in model.metadata_props})
+        (run / ONNX_FILE).write_bytes(_with_metadata(model, replace(contract,
+                                                                    **lie).to_metadata()))
+        seal(run)
+        with pytest.raises(ActorError, match="contract differs from the run's config.yaml in"):
+            load_served_actor(run, system, probes, 'onnxruntime')

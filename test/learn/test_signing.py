@@ -84,3 +84,21 @@ def test_a_fit_with_a_signing_key_writes_a_run_the_key_verifies(tmp_path: Path) 
     with pytest.raises(ConfigError, match='inside'):
         fit_run(load_setup(None, overrides={**tree, 'learner': {'signing_key': str(inside)}}),
                 data, tmp_path / 'runs' / 'run_0001', seed=0)
+
+
+def test_a_group_readable_signing_key_is_warned_as_the_servers_trusted_key_is(
+        tmp_path: Path) -> None:
+    from poem_ros.learn.run import signing_key_of
+    from poem_ros.learn.signing import serving_key
+    from poem_ros.settings import load_setup
+    key = tmp_path / 'keys' / 'key'
+    key.parent.mkdir()
+    key.write_bytes(os.urandom(32).hex().encode())
+    cfg = load_setup(None, overrides={'learner': {'signing_key': str(key)}})
+    for mode, warned in ((0o600, False), (0o640, True), (0o604, True)):
+        os.chmod(key, mode)
+        said: list[str] = []
+        assert signing_key_of(cfg, tmp_path / 'runs' / 'r0', said.append) is not None
+        _, server_said = serving_key(str(key), tmp_path / 'runs')
+        assert bool(said) == warned == bool(server_said), (oct(mode), said, server_said)
+        assert all('readable by group or others' in line for line in said)

@@ -128,3 +128,15 @@ def test_the_report_names_what_failed() -> None:
                      {'run': 'R', 'bag': 'B'})
     assert text.splitlines()[-1] == 'deploy check: FAILED: rate'
     assert '  FAIL rate: x' in text and '  ok   joints: y' in text
+
+
+@pytest.mark.parametrize('kind', ['every state twice', 'back 1 s every 20', 'going backwards'])
+def test_stamps_that_repeat_or_go_back_fail_the_rate_check_in_one_line(kind: str) -> None:
+    cfg = load_setup(None)
+    t = np.arange(400, dtype=np.int64) * 50_000_000 + 1
+    times = {'every state twice': np.repeat(t[:200], 2),
+             'back 1 s every 20': t - (np.arange(400) // 20) * 1_000_000_000,
+             'going backwards': t[::-1]}[kind]
+    found = dc.check_rate(times, cfg)
+    assert not found.ok and 'stamps are not a clock' in found.detail and '\n' not in found.detail
+    assert dc.check_rate(t, cfg).ok  # the same states, stamped by a clock: 20 Hz, passes
