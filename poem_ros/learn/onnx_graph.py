@@ -87,8 +87,9 @@ def _check_nodes(model: Any, where: Any) -> None:
     initializers = {t.name for t in graph.initializer}
     for node in graph.node:
         if node.domain not in ('', 'ai.onnx') or node.op_type not in ALLOWED_OPS:
-            raise _fail(where, f'it uses the operator {(node.domain + "." + node.op_type)[:60]!r}'
-                               f' (only {", ".join(sorted(ALLOWED_OPS))})')
+            name = f'{node.domain}.{node.op_type}' if node.domain else node.op_type
+            raise _fail(where, f'it uses the operator {name[:60]!r} (only'
+                               f' {", ".join(sorted(ALLOWED_OPS))})')
         for attr in node.attribute:
             if attr.type in (onnx.AttributeProto.GRAPH, onnx.AttributeProto.GRAPHS):
                 raise _fail(where, f'{node.op_type} carries a subgraph')

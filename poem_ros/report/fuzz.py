@@ -3,11 +3,14 @@ A standing guarantee against hostile input, by seeded fuzzing (`poem bench fuzz`
 
 Mutated configs go to ``poem config show``, mutated sweep specs to the spec reader ``poem sweep``
 checks before anything runs, bags with a mutated metadata.yaml and truncated or byte-flipped mcap
-and sqlite3 files to ``poem bag info``, ``poem bag recover`` and ``poem fit``, and FIFOs and
-devices where a bag should be. Every case runs in this process under a deadline and must end
-with status 0, or with one ``poem: error:`` line and a non-zero status: never a traceback, never
-a hang, nothing written outside the case's own folder, and no finished-looking bag or run after a
-failure.
+and sqlite3 files to ``poem bag info``, ``poem bag recover`` and ``poem fit``, FIFOs and devices
+where a bag should be, and a run's mutated ``actor.onnx`` (an operator, an attribute, a weight,
+the contract, its bytes) or ``gate_states.npz``/``support.npz`` (bytes, a header's shape claim, a
+deflate bomb, a pickle), resealed as an attacker would, to the policy server's loader: refused in
+one line, or served only where every answer at batch 1 is the weights'. Every case runs in this
+process under a deadline and must end with status 0, or with one ``poem: error:`` line and a
+non-zero status: never a traceback, never a hang, nothing written outside the case's own folder,
+and no finished-looking bag or run after a failure.
 """
 
 from __future__ import annotations
@@ -23,15 +26,19 @@ import shutil
 import signal
 import traceback
 from typing import Any
+import zipfile
 
 import numpy as np
 from poem_ros.bags import write_bag
 from poem_ros.envs.generators import generate
+from poem_ros.envs.systems import make_system
 from poem_ros.errors import PoemError
+from poem_ros.learn.run_seal import seal_run, write_gate_states
+from poem_ros.learn.support import write_support
 from poem_ros.out_dirs import claim_out
 from poem_ros.scale.sweep import load_spec
 from poem_ros.schema import dump_config
-from poem_ros.settings import load_setup
+from poem_ros.settings import load_setup, Setup
 
 __all__ = ['Case', 'Command', 'make_cases', 'run_case', 'fuzz', 'HOSTILE_VALUES']
 
@@ -161,8 +168,112 @@ def _base(work: Path) -> dict[str, Path]:
         f'datasets: {{grid: {base / "mcap"}}}\nmethods: [averager, poem]\nseeds: 2\n'
         'variants: {base: {}, fast: {optimizer: {lr: 0.1}}}\niterations: 3\n'
     )
+    _base_run(base, cfg)
     (base / 'ready').write_text('')
     return {p.stem: p for p in base.iterdir()}
+
+
+def _base_run(base: Path, cfg: Setup) -> None:
+    """Write the valid run the onnx and npz cases mutate: actor.onnx, gate_states, support."""
+    from poem_ros.nodes.bench import fresh_actor  # rclpy: only the run cases need it
+    made = fresh_actor(cfg, base, seed=0)
+    data = generate(cfg, episodes=4, steps=20, seed=1)
+    write_gate_states(made, data.states, data.next_states, seed=0)
+    write_support(made, data.states, data.next_states, tuple(make_system(cfg).angles), seed=0)
+    seal_run(made)
+    made.rename(base / 'run')
+
+
+GRAPH_OPS = ('Loop', 'If', 'Scan', 'RandomUniformLike', 'RandomNormalLike', 'Shape', 'Size',
+             'Reshape', 'Identity', 'Neg', 'Abs', 'Sqrt', 'Log', 'Exp', 'Tanh', 'Relu', 'Add')
+"""Operators a graph mutation puts in: control flow, random, shape-reading and plain ones."""
+
+
+def _mutate_graph(data: bytes, rng: np.random.Generator) -> bytes:
+    """One seeded mutation of an actor.onnx: an operator, attribute, weight or the contract."""
+    import onnx  # the run cases exist only where the onnx extra is installed
+    model = onnx.ModelProto.FromString(data)
+    nodes = model.graph.node
+    pick = int(rng.integers(5))
+    if pick == 0:  # one node becomes another operator
+        nodes[int(rng.integers(len(nodes)))].op_type = str(rng.choice(GRAPH_OPS))
+    elif pick == 1:  # action = clean + op(clean)
+        for node in nodes:
+            node.output[:] = ['clean' if o == 'action' else o for o in node.output]
+        nodes.extend([onnx.helper.make_node(str(rng.choice(GRAPH_OPS)), ['clean'], ['extra']),
+                      onnx.helper.make_node('Add', ['clean', 'extra'], ['action'])])
+    elif pick == 2:  # an axis or transpose flag moved onto the batch
+        attrs = [a for n in nodes for a in n.attribute if a.type == onnx.AttributeProto.INT]
+        if attrs:
+            attrs[int(rng.integers(len(attrs)))].i = int(rng.choice([0, 1, -1, 7, 1 << 40]))
+    elif pick == 3 and len(model.graph.initializer):  # a weight changed
+        t = model.graph.initializer[int(rng.integers(len(model.graph.initializer)))]
+        values = onnx.numpy_helper.to_array(t).copy()
+        values.flat[int(rng.integers(values.size))] += float(rng.choice([1e-3, 2.0, np.nan]))
+        t.CopyFrom(onnx.numpy_helper.from_array(values, t.name))
+    else:  # a contract key of the plain metadata lies (dt, the action box, the joints)
+        props = [p for p in model.metadata_props if p.key in ('dt', 'action_low', 'joints')]
+        if props:
+            props[int(rng.integers(len(props)))].value = str(rng.choice(['0.002', '-200.0',
+                                                                         'elbow', '']))
+    return model.SerializeToString()
+
+
+def _mutate_npz(data: bytes, rng: np.random.Generator) -> bytes:
+    """One seeded mutation of an .npz: its bytes, a header's shape claim, a bomb, a pickle."""
+    pick = int(rng.integers(4))
+    if pick == 0:
+        return _mutate_bytes(data, rng)
+    if pick == 1:  # np.savez stores its members: the header's shape text is in the bytes
+        return data.replace(b"'shape': (", b"'shape': (1000000000000, ", 1)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, 'w', zipfile.ZIP_DEFLATED) as z:
+        for name in ('states.npy', 'next_states.npy'):
+            member = io.BytesIO()
+            if pick == 2:  # 80 MB of zeros in about 80 kB
+                np.save(member, np.zeros((5 << 20, 2)))
+            else:
+                np.save(member, np.array([{'code': 'runs'}], dtype=object), allow_pickle=True)
+            z.writestr(name, member.getvalue())
+    return buf.getvalue()
+
+
+def _run_case(base: Path, folder: Path, rng: np.random.Generator, kind: str,
+              cfg: Setup) -> Case:
+    """Copy the base run, mutate its actor.onnx or an .npz, reseal it, and load it to serve."""
+    run = folder / 'run'
+    shutil.copytree(base / 'run', run)
+    if kind == 'onnx':
+        target = run / 'actor.onnx'
+        raw = target.read_bytes()
+        target.write_bytes(_mutate_graph(raw, rng) if rng.random() < 0.8 else
+                           _mutate_bytes(raw, rng))
+    else:
+        target = run / str(rng.choice(['gate_states.npz', 'support.npz']))
+        target.write_bytes(_mutate_npz(target.read_bytes(), rng))
+    seal_run(run)  # the attacker recomputes the hashes of an unsigned run
+    return Case(kind, folder, ['(load_served_actor)', str(target)],
+                call=lambda: _serve_or_refuse(run, cfg))
+
+
+def _serve_or_refuse(run: Path, cfg: Setup) -> None:
+    """
+    Load ``run`` as the server does (onnxruntime); a served actor must answer as its weights do.
+
+    PoemError: refused (one line). A served actor answering anything else at batch 1 raises a
+    RuntimeError, which the fuzzer counts as a failure.
+    """
+    from poem_ros.learn.actor_gate import load_run_actor, probe_states
+    from poem_ros.learn.served_actor import load_served_actor, torch_answer
+    system = make_system(cfg)
+    served = load_served_actor(run, system, probe_states(*system.state_box(cfg)), 'onnxruntime',
+                               period=float(cfg.system.dt))
+    states = np.random.default_rng(7).uniform(*system.state_box(cfg), size=(32, system.state_dim))
+    want = torch_answer(load_run_actor(run)[0])(states)
+    got = np.vstack([served.answer(x.reshape(1, -1)) for x in states])
+    if not np.allclose(got, want, atol=1e-6, rtol=0.0):
+        raise RuntimeError(f'{run} was served and answers up to {np.nanmax(np.abs(got - want))}'
+                           ' away from its weights at batch 1')
 
 
 def _bag_case(base: dict[str, Path], folder: Path, rng: np.random.Generator,
@@ -208,7 +319,8 @@ def make_cases(work: Path, n: int, seed: int = 0, fit_share: float = 0.05) -> li
     base = _base(work)
     rng = np.random.default_rng(seed)
     cases = _special_cases(work)
-    kinds = ('config', 'spec', 'metadata', 'mcap', 'sqlite3')
+    kinds = ('config', 'spec', 'metadata', 'mcap', 'sqlite3', 'onnx', 'npz')
+    cfg = load_setup(base['config'])
     for i in range(n):
         kind = kinds[i % len(kinds)]
         folder = work / f'case_{i:05d}'
@@ -218,6 +330,8 @@ def make_cases(work: Path, n: int, seed: int = 0, fit_share: float = 0.05) -> li
             path = folder / 'config.yaml'
             path.write_bytes(_mutate_text(base['config'].read_text(), rng))
             cases.append(Case(kind, folder, ['config', 'show', '--config', str(path)]))
+        elif kind in ('onnx', 'npz'):
+            cases.append(_run_case(work / 'base', folder, rng, kind, cfg))
         elif kind == 'spec':
             path = folder / 'spec.yaml'
             path.write_bytes(_mutate_text(base['spec'].read_text(), rng))
