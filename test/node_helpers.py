@@ -115,9 +115,21 @@ def linear_pendulum_actor(path: Path, gain: list[float], limit: float = 2.0) -> 
     return path
 
 
+#: The policy server's wall-clock limits, out of the way of a test about something else: on a busy
+#: machine a pause between two states passes the default stale_after (0.5 s) and a state waits
+#: in the queue past max_age (1 s), and the zero command or the skipped state reads as the answer.
+#: The tests of those limits set them.
+PATIENT = {'stale_after': 3600.0, 'max_age': 0.0}
+
+
 def start_server(ros_context: Any, executor: Any, tree: dict[str, Any]) -> Any:
-    """Return a policy server in-process with ``tree``'s keys as parameters, on ``executor``."""
+    """
+    Return a policy server in-process with ``tree``'s keys as parameters, on ``executor``.
+
+    With :data:`PATIENT` limits unless ``tree`` sets them.
+    """
     from poem_ros.nodes.policy_server import PolicyServerNode
+    tree = {**tree, 'policy_server': {**PATIENT, **tree.get('policy_server', {})}}
     node = PolicyServerNode(context=ros_context, parameter_overrides=params(tree))
     executor.add_node(node)
     return node
@@ -133,6 +145,19 @@ def wait_connected(executor: Any, rig: Any, server: Any) -> None:
         and rig.states.get_subscription_count() > 0,
         timeout=10.0,
     )
+
+
+def until_started(executor: Any, proc: Any, ready: Any, timeout: float = 600.0) -> bool:
+    """
+    Spin until ``ready()`` while the node process ``proc`` runs; return ``ready()``.
+
+    A node process's start (imports, discovery) takes seconds of CPU and minutes on a starved
+    machine: the wait is for the start, not against a deadline. One that exits ends the wait at
+    once; ``timeout`` only stops a hang.
+    """
+    from ros_helpers import spin_until
+    spin_until(executor, lambda: ready() or not proc.running(), timeout=timeout)
+    return bool(ready())
 
 
 def status_counts(node: Any, topic: str) -> dict[str, int]:

@@ -12,7 +12,7 @@ from pathlib import Path
 import subprocess
 import sys
 
-from node_helpers import params
+from node_helpers import params, PATIENT
 from poem_ros.schema import dump_parameters
 from poem_ros.settings import load_setup
 import pytest
@@ -54,8 +54,11 @@ def test_in_process_closed_loop_equals_offline_evaluation(
         **TINY,
         'system': {'episode_steps': 40},
         'recorder': {'out': str(tmp_path / 'bags')},
-        'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 2},
-        'policy_server': {'actor': str(tiny_run / 'actor.pt2')},
+        # lock step waits for each answer however long a busy machine takes (a timed-out step
+        # holds the last command, and the return is no longer the offline one)
+        'sim': {'mode': 'lockstep', 'episodes': 1, 'min_subscribers': 2,
+                'lockstep_timeout': 3600.0},
+        'policy_server': {'actor': str(tiny_run / 'actor.pt2'), **PATIENT},
         'topics': {'command_type': command_type},
     }
     sim = SimNode(context=ros_context, parameter_overrides=params(tree))

@@ -25,6 +25,9 @@ from tiny_lqr import LQR
 
 TREE = {**LQR, 'mixture': {'components': [3], 'max_iter': 30}, 'guard': {'holdout_fraction': 0.0},
         'optimizer': {'iterations': 4}}
+#: How long a fit (and a learner process's start) is waited for: a hang guard, not a deadline
+#: (a busy machine takes many times longer); each wait ends at the event it waits on.
+FIT_WAIT = 600.0
 
 
 @pytest.fixture
@@ -64,7 +67,7 @@ def test_fits_in_a_thread_reports_progress_and_announces(ros_context, executor, 
     client = learner.create_client(Trigger, '/learner/learn')
     future = client.call_async(Trigger.Request())
     assert spin_until(executor, future.done, timeout=10.0) and future.result().success
-    assert spin_until(executor, lambda: got['policy'], timeout=120.0), 'no actor announced'
+    assert spin_until(executor, lambda: got['policy'], timeout=FIT_WAIT), 'no actor announced'
     actor = Path(got['policy'][0])
     assert actor == (tmp_path / 'runs' / 'run_0000' / 'actor.pt2').resolve() and actor.is_file()
     exported(actor)
@@ -131,7 +134,7 @@ def test_an_actor_the_disk_cannot_take_fails_in_one_line_and_the_node_stays_up(
         )
     try:
         assert spin_until(executor, lambda: _errors(got) or proc.poll() is not None,
-                          timeout=120.0), log.read_text()
+                          timeout=FIT_WAIT), log.read_text()
         spin_until(executor, lambda: False, timeout=1.0)
         assert proc.poll() is None, f'the learner died ({proc.returncode}): {log.read_text()}'
         assert _errors(got) == [
@@ -151,7 +154,7 @@ def test_an_actor_the_disk_cannot_take_fails_in_one_line_and_the_node_stays_up(
         assert spin_until(executor, lambda: client.service_is_ready(), timeout=10.0)
         future = client.call_async(Trigger.Request())
         assert spin_until(executor, future.done, timeout=10.0) and future.result().success
-        assert spin_until(executor, lambda: got['policy'], timeout=120.0), log.read_text()
+        assert spin_until(executor, lambda: got['policy'], timeout=FIT_WAIT), log.read_text()
         assert Path(got['policy'][-1]) == (runs / 'run_0001' / 'actor.pt2').resolve()
         assert (runs / 'run_0000.partial' / 'config.yaml').is_file()  # the failed one is kept
     finally:
@@ -182,7 +185,7 @@ def test_a_full_or_read_only_out_dir_is_one_line_and_learn_works_once_it_has_roo
     learner = LearnerNode(context=ros_context, parameter_overrides=params(
         {**TREE, 'learner': {'bags': [str(lqr_bag)], 'out_dir': str(runs)}}))
     executor.add_node(learner)
-    assert spin_until(executor, lambda: _errors(got), timeout=120.0)
+    assert spin_until(executor, lambda: _errors(got), timeout=FIT_WAIT)
     assert learner.wait(30.0) and learner.failures == 1
     [error] = _errors(got)
     assert error.startswith(f'fit failed: cannot write the run into {runs}: {cause}')
@@ -190,7 +193,7 @@ def test_a_full_or_read_only_out_dir_is_one_line_and_learn_works_once_it_has_roo
     monkeypatch.undo()
     response = _learn(executor, learner)
     assert response.success, response.message
-    assert spin_until(executor, lambda: got['policy'], timeout=120.0), 'no actor announced'
+    assert spin_until(executor, lambda: got['policy'], timeout=FIT_WAIT), 'no actor announced'
     assert Path(got['policy'][0]).is_file()
 
 
@@ -223,7 +226,7 @@ def test_a_restarted_learner_names_unfinished_runs_and_resumes_its_own(
     got = _listener(ros_context, executor)
     learner = LearnerNode(context=ros_context, parameter_overrides=params(tree))
     executor.add_node(learner)
-    assert spin_until(executor, lambda: got['policy'], timeout=120.0), 'no actor announced'
+    assert spin_until(executor, lambda: got['policy'], timeout=FIT_WAIT), 'no actor announced'
     assert Path(got['policy'][0]) == (runs / 'run_0000' / 'actor.pt2').resolve()
     from diagnostic_msgs.msg import DiagnosticStatus
     named = _heard(got, DiagnosticStatus.WARN)
@@ -255,7 +258,7 @@ def test_killed_mid_fit_announces_nothing(ros_context, executor, lqr_bag, tmp_pa
         assert spin_until(
             executor,
             lambda: got['progress'] and partial.is_file() and partial.stat().st_size,
-            timeout=120.0,
+            timeout=FIT_WAIT,
         ), proc.tail()
     finally:
         proc.stop(signal.SIGKILL)

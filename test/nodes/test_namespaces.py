@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from node_helpers import linear_pendulum_run, params
+from node_helpers import linear_pendulum_run, params, PATIENT
 import pytest
 from ros_helpers import spin_until
 
@@ -30,7 +30,8 @@ def test_two_namespaced_robots_are_each_served_their_own_actor(
             context=ros_context,
             namespace=robot,
             parameter_overrides=params(
-                {'policy_server': {'actor': str(run), 'actor_dir': str(tmp_path / robot)}}
+                {'policy_server': {'actor': str(run), 'actor_dir': str(tmp_path / robot),
+                                   **PATIENT}}
             ),
         )
         executor.add_node(servers[robot])

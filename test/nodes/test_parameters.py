@@ -111,7 +111,7 @@ def test_a_structural_key_is_refused_with_the_reason_and_a_live_one_applied(
     assert spin_until(
         executor,
         lambda: (server._install_pending() or server.actor_path) == str(second),
-        timeout=5.0,
+        timeout=30.0,
     )
     outside = linear_pendulum_run(tmp_path / 'elsewhere', [-2.0, -1.0])
     kept = _call(

@@ -161,18 +161,19 @@ def test_a_stream_of_unusable_states_ends_in_exactly_one_zero_command(
     wait_connected(executor, rig, server)
     assert rig.answer(0.5, 0.0) != [0.0]
     n = len(rig.commands)
-    for i in range(30):  # 1.5 s of unusable states, five times stale_after
-        rig.send(float('nan'), 0.0) if i % 2 else rig.send(0.5, 0.0, name='other_joint')
+    sent = 0  # at least 1.5 s of unusable states (five times stale_after), until the zero came
+    while sent < 30 or (len(rig.commands) == n and sent < 1200):
+        rig.send(float('nan'), 0.0) if sent % 2 else rig.send(0.5, 0.0, name='other_joint')
+        sent += 1
         spin_until(executor, lambda: False, timeout=0.05)
     during = list(
         rig.commands[n:]
     )  # before the stream stops: silence alone would also end in a zero
-    spin_until(executor, lambda: False, timeout=0.6)
-    assert (
-        during == [[0.0]]
-        and rig.commands[n:] == [[0.0]]
-        and server.ignored + server.other_joints >= 30
+    assert spin_until(
+        executor, lambda: server.ignored + server.other_joints >= sent, timeout=30.0
     )
+    spin_until(executor, lambda: False, timeout=0.6)
+    assert during == [[0.0]] and rig.commands[n:] == [[0.0]]
 
 
 def test_announced_paths_outside_the_actor_dir_are_refused_unopened(
@@ -310,21 +311,25 @@ def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(
 def test_at_rate_hz_the_latest_of_fast_states_is_answered_at_that_rate(
     ros_context, executor, rig, actor_file
 ):
-    """States at 5 × rate_hz: one command per tick on the newest state, not one per state."""
+    """
+    States far faster than rate_hz: one command per tick on the newest state, not one per state.
+
+    Counted over three ticks, not a span of wall time: at 2 Hz even a machine ten times slower
+    than an idle one sends dozens of states a tick.
+    """
     import time
 
     server = start_server(
-        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'rate_hz': 20.0}}
+        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'rate_hz': 2.0}}
     )
     wait_connected(executor, rig, server)
-    sent, t_end = 0, time.monotonic() + 1.0
-    while time.monotonic() < t_end:  # states as fast as the executor takes them, for 1 s
+    sent, hang = 0, time.monotonic() + 60.0
+    while len(rig.commands) < 3 and time.monotonic() < hang:  # states as fast as they are taken
         rig.send(0.5, 0.0)
         sent += 1
         executor.spin_once(timeout_sec=0.002)
-    spin_until(executor, lambda: False, timeout=0.2)
     got = len(rig.commands)
-    assert 0 < got < sent / 2, (got, sent)
+    assert 3 <= got < sent / 2, (got, sent)
     assert rig.commands[-1] == pytest.approx([2.0 * math.tanh(-0.5 / 2.0)], abs=1e-9)
 
 
@@ -358,7 +363,9 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
     from lifecycle_msgs.msg import Transition
 
     server = start_server(
-        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'autostart': False}}
+        ros_context,
+        executor,
+        {'policy_server': {'actor': str(actor_file), 'autostart': False, 'stale_after': 0.3}},
     )
     assert server.actor is None
     for _ in range(5):
@@ -384,7 +391,10 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
     for _ in range(5):
         rig.send(0.5, 0.0)
         spin_until(executor, lambda: False, timeout=0.05)
-    spin_until(executor, lambda: False, timeout=0.8)  # past stale_after: no stale command either
+    assert spin_until(  # the stale check has run past stale_after: no stale command either
+        executor, lambda: server._stale_reported and len(rig.commands) > n, timeout=30.0
+    )
+    spin_until(executor, lambda: False, timeout=0.3)
     assert rig.commands[n:] == [[0.0]]
 
 
@@ -474,7 +484,7 @@ def test_diagnostics_go_to_slash_diagnostics_and_warn_when_states_stop(
         lambda: any(
             s.level == DiagnosticStatus.WARN and 'no fresh state' in s.message for s in got
         ),
-        timeout=5.0,
+        timeout=30.0,
     )
     assert got[-1].name == '/policy_server: policy'
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import signal
 import time
 
-from node_helpers import params, status_counts
+from node_helpers import params, status_counts, until_started
 import numpy as np
 from poem_ros.bags import bag_info, read_bag
 from poem_ros.nodes.processes import ros_env, start_node
@@ -68,9 +68,9 @@ def test_signal_closes_the_bag_with_every_message_received(ros_context, executor
         ros_context, executor, tmp_path, report_every_s=0.2
     )
     try:
-        assert spin_until(
-            executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0
-        )
+        assert until_started(
+            executor, proc, lambda: all(p.get_subscription_count() for p in pubs.values())
+        ), proc.tail()
         for ep in range(5):
             episode(ep, 20)
         assert spin_until(
@@ -112,11 +112,11 @@ def test_split_by_size_starts_new_bags_at_episode_starts(ros_context, executor, 
     assert spin_until(
         executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=10.0
     )
-    for ep in range(6):
+    for ep in range(6):  # each episode recorded before the next is sent, however slowly
         episode(ep, 10)
-        time.sleep(0.05)
-        spin_until(executor, lambda: False, timeout=0.2)
-    assert spin_until(executor, lambda: rec.totals['/pendulum/episode'] == 12, timeout=5.0)
+        assert spin_until(
+            executor, lambda: sum(rec.totals.values()) == 23 * (ep + 1), timeout=30.0
+        )
     rec.close()
     bags = sorted((tmp_path / 'bags').iterdir())
     assert len(bags) >= 2 and [b.name for b in bags][:2] == ['bag_0000', 'bag_0001']
@@ -199,16 +199,15 @@ def test_sigkill_loses_at_most_what_came_after_the_last_flush(
         ros_context, executor, tmp_path, flush_every_s=0.2, storage=storage
     )
     try:
-        assert spin_until(
-            executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30.0
-        )
+        assert until_started(
+            executor, proc, lambda: all(p.get_subscription_count() for p in pubs.values())
+        ), proc.tail()
         for ep in range(120):  # 120 x 43 = 5160 messages
             episode(ep, 20)
             spin_until(executor, lambda: False, timeout=0.01)
         assert spin_until(executor, lambda: written.get('/pendulum/episode') == 240, timeout=30.0)
-        spin_until(
-            executor, lambda: False, timeout=1.0
-        )  # several flush periods after the last write
+        # twenty flush periods after the last write: on a busy machine a late timer still runs
+        spin_until(executor, lambda: False, timeout=4.0)
     finally:
         rc = proc.stop(signal.SIGKILL)
     assert rc != 0
@@ -246,7 +245,7 @@ def test_a_stop_writes_what_was_received_before_it_and_nothing_after(
     )
     for ep in range(3):
         episode(ep, 20)  # queued: the recorder's executor has not spun yet
-    time.sleep(0.2)
+    time.sleep(1.0)  # delivered into its queue, on a busy machine too
     rec.request_stop('test')
     time.sleep(0.01)
     episode(3, 20)  # received after the stop

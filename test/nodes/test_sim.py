@@ -26,6 +26,7 @@ def test_lockstep_bag_holds_exactly_the_sims_transitions(ros_context, executor, 
                 'mode': 'lockstep',
                 'episodes': 3,
                 'min_subscribers': 2,
+                'lockstep_timeout': 30.0,  # a busy machine's slow answer is still the answer
                 'transition_log': str(log),
             },
         }),
@@ -226,6 +227,9 @@ def test_a_paced_sim_holds_its_step_while_the_recorder_is_max_unrecorded_behind(
         sim.published['/pendulum/joint_states'] == 11 and sim.sim.total_steps == 10
     )  # 11 unwritten: held
     report({'/pendulum/joint_states': 5})
+    assert spin_until(
+        executor, lambda: sim.published['/pendulum/joint_states'] == 16 and sim._held, timeout=30.0
+    )
     spin_until(executor, lambda: False, timeout=0.3)
     assert sim.published['/pendulum/joint_states'] == 16 and sim.sim.total_steps == 15
     report({t: 10 ** 6 for t in (*sim.published, '/pendulum/effort_controller/commands')})

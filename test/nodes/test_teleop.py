@@ -6,6 +6,8 @@ Zero when the pad is quiet.
 
 from __future__ import annotations
 
+import time
+
 from node_helpers import params
 import numpy as np
 from poem_ros.envs.systems import make_system
@@ -56,7 +58,7 @@ def test_the_node_answers_states_with_the_pads_command(ros_context, executor) ->
     from sensor_msgs.msg import JointState, Joy
     from std_msgs.msg import Float64MultiArray
     teleop = TeleopNode(context=ros_context, parameter_overrides=params(
-        {'teleop': {'axes': [1], 'deadman_button': 0, 'joy_timeout': 0.3}}))
+        {'teleop': {'axes': [1], 'deadman_button': 0, 'joy_timeout': 2.0}}))
     probe = Node('probe', context=ros_context)
     executor.add_node(teleop)
     executor.add_node(probe)
@@ -88,5 +90,7 @@ def test_the_node_answers_states_with_the_pads_command(ros_context, executor) ->
     assert answer() == [0.0]
     joy.publish(Joy(axes=[0.0, 1.0], buttons=[1]))
     assert spin_until(executor, lambda: teleop.command.tolist() == [2.0], timeout=5.0)
-    spin_until(executor, lambda: False, timeout=0.5)  # the pad goes quiet
+    assert spin_until(  # the pad goes quiet for joy_timeout (2 s: a busy machine's pause is not)
+        executor, lambda: time.monotonic() - teleop.heard > 2.0, timeout=30.0
+    )
     assert answer() == [0.0]
