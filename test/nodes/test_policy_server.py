@@ -361,11 +361,10 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
     The safe command once on deactivate, then silence.
     """
     from lifecycle_msgs.msg import Transition
+    from rclpy.parameter import Parameter
 
     server = start_server(
-        ros_context,
-        executor,
-        {'policy_server': {'actor': str(actor_file), 'autostart': False, 'stale_after': 0.3}},
+        ros_context, executor, {'policy_server': {'actor': str(actor_file), 'autostart': False}}
     )
     assert server.actor is None
     for _ in range(5):
@@ -391,6 +390,8 @@ def test_a_lifecycle_manager_configures_activates_and_deactivates_it(
     for _ in range(5):
         rig.send(0.5, 0.0)
         spin_until(executor, lambda: False, timeout=0.05)
+    # stale_after short only now: while active, a busy machine's pause would send a stale zero
+    assert server.set_parameters([Parameter('policy_server.stale_after', value=0.3)])[0].successful
     assert spin_until(  # the stale check has run past stale_after: no stale command either
         executor, lambda: server._stale_reported and len(rig.commands) > n, timeout=30.0
     )
