@@ -19,46 +19,19 @@ from typing import Any, TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-from poem_ros.atomic import atomic_write_text
 from poem_ros.bags import bag_info
 from poem_ros.bags.layout import topic_names
-from poem_ros.core.policies import export_actor, save_state
-from poem_ros.envs.generators import generate
-from poem_ros.learn.objective import make_actor, state_map_of
-from poem_ros.learn.onnx_actor import export_onnx
-from poem_ros.learn.run_seal import seal_run
 from poem_ros.nodes.processes import ros_env, start_node
 from poem_ros.nodes.runtime import latched, reliable, stamp, status_values
 from poem_ros.nodes.serving import close_context, ros_context, serving, spin_until
-from poem_ros.schema import dump_config, dump_parameters
+from poem_ros.schema import dump_parameters
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['bench_recorder', 'bench_policy_server', 'bench_policy_stream', 'fresh_actor']
-
-
-def fresh_actor(cfg: Setup, out: Path, seed: int) -> Path:
-    """
-    Write a sealed run of the config's untrained actor under ``out``/actor for the server to serve.
-
-    Its weights are a seeded initialisation on four short episodes: the latency, not the policy,
-    is what is measured. The run is complete: config.yaml and, where the onnx packages are
-    installed, actor.onnx beside the actor files.
-    """
-    data = generate(cfg, episodes=4, steps=10, seed=seed)
-    sm = state_map_of(cfg)
-    module, spec, scale = make_actor(cfg, sm, data, seed)
-    actor = out / 'actor'
-    actor.mkdir(exist_ok=True)
-    save_state(module, spec, sm, scale, actor / 'actor.state.pt')
-    export_actor(module, spec['state_dim'], actor / 'actor.pt2')
-    atomic_write_text(actor / 'config.yaml', dump_config(cfg))
-    export_onnx(actor, cfg, lambda _: None)
-    seal_run(actor)
-    return actor
+__all__ = ['bench_recorder', 'bench_policy_server', 'bench_policy_stream']
 
 
 def _await_written(

@@ -27,11 +27,11 @@ from poem_ros.learn.command_limits import limits_of, position_slice
 from poem_ros.learn.contract import Contract, contract_of
 from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
 from poem_ros.learn.run_seal import gate_states_of, SealedRun
-from poem_ros.learn.served_actor import onnx_answer, torch_answer
 from poem_ros.learn.support import support_of_run
 from poem_ros.nodes.runtime import Commands, header_ns, stamp
 from poem_ros.nodes.serving import serving
 from poem_ros.report import deploy_check as dc
+from poem_ros.served_actor import onnx_answer, torch_answer
 from sensor_msgs.msg import JointState
 import torch
 
@@ -114,7 +114,7 @@ def load_reference(run: Path, cfg: Setup,
     Return the offline actor (rebuilt from the run's weights, gated) and the run, read whole.
 
     On ``backend`` onnxruntime the run's actor.onnx is checked as the server checks it
-    (:func:`~poem_ros.learn.served_actor.onnx_answer`) before anything starts: a run without one,
+    (:func:`~poem_ros.served_actor.onnx_answer`) before anything starts: a run without one,
     or with one the server would refuse, is one ActorError at once, not a server that never
     comes up.
     """

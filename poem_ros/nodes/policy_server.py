@@ -3,7 +3,7 @@ The `policy_server` node: a learned actor in closed loop, hot-swapped without a 
 
 Answers every ``<ns>/joint_states`` message with one command on ``<ns>/effort_controller/commands``
 computed by a run's actor on ``policy_server.backend`` (onnxruntime on the run's actor.onnx, or
-torch on its weights: :mod:`poem_ros.learn.served_actor`), clamped to the torque limits, never NaN
+torch on its weights: :mod:`poem_ros.served_actor`), clamped to the torque limits, never NaN
 (a non-finite output becomes zero effort, with a warning), then held to the rate limit
 (``policy_server.max_rate``) and the soft position limits (``system.position_low/high``, within
 ``policy_server.position_margin``: :mod:`poem_ros.learn.command_limits`), each cut counted on
@@ -39,7 +39,6 @@ states the queue dropped (sequence gaps) and those skipped as older than ``polic
 
 from __future__ import annotations
 
-from collections import deque
 from pathlib import Path
 import threading
 import time
@@ -52,13 +51,14 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import PoemError
 from poem_ros.learn.actor_gate import probe_states, trusted_path
 from poem_ros.learn.command_limits import limits_of, position_slice
-from poem_ros.learn.served_actor import load_served_actor, ServedActor
 from poem_ros.learn.signing import serving_key
 from poem_ros.learn.stamps import StampWatch
 from poem_ros.learn.support import SupportWatch
 from poem_ros.nodes.runtime import (Commands, config_from_node, header_ns, joint_merger,
                                     latched, NODE_OPTIONS, reliable, run_node, state_of,
                                     state_qos, status_array)
+from poem_ros.nodes.server_health import health, Latency
+from poem_ros.served_actor import load_served_actor, ServedActor
 from poem_ros.settings import Setup
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.lifecycle import State, TransitionCallbackReturn
@@ -68,36 +68,9 @@ import torch
 
 __all__ = [
     'LIVE',
-    'health',
     'PolicyServerNode',
     'main',
 ]
-
-
-def health(now: dict[str, Any], before: dict[str, Any], active: bool, stale: bool,
-           slow_ms: float) -> tuple[bytes, str]:
-    """
-    Return the /diagnostics level and message of the policy server.
-
-    From its counts now and at the last report: WARN for a stale state stream, commands clamped to
-    the limits, a slow p99, states dropped or too old, a refused actor, or no actor while active;
-    OK otherwise.
-    """
-    new = {
-        k: now.get(k, 0) - before.get(k, 0)
-        for k in ('clamped', 'rate_limited', 'soft_limited', 'unsupported_stops', 'dropped',
-                  'too_old', 'refused_actors', 'nonfinite', 'failed', 'late', 'bad_stamps')
-    }
-    said = [f'{n} {k.replace("_", " ")}' for k, n in new.items() if n > 0]
-    if active and stale:
-        said.insert(0, 'no fresh state (zero effort sent)')
-    if active and not now['actor']:
-        said.insert(0, 'active without an actor')
-    if now.get('p99_us', 0.0) > slow_ms * 1e3:
-        said.append(f"slow: p99 {now['p99_us'] / 1e3:.2f} ms > {slow_ms:g} ms")
-    if said:
-        return DiagnosticStatus.WARN, '; '.join(said)
-    return DiagnosticStatus.OK, f"{now['answered']} command(s)" if active else 'inactive'
 
 
 LIVE = frozenset({'policy_server.actor', 'policy_server.stale_after', 'policy_server.max_age',
@@ -167,11 +140,8 @@ class PolicyServerNode(LifecycleNode):
         self.period = 1.0 / self.opts.rate_hz if self.opts.rate_hz > 0 else float(
             self.cfg.system.dt)
         self.noise = np.random.default_rng(self.opts.seed)
-        self.latencies_us: deque[float] = deque(maxlen=20000)
-        self.delays_us: deque[float] = deque(maxlen=20000)
-        self.dropped = 0
+        self.latency = Latency()
         self.too_old = 0
-        self._last_seq: int | None = None
         self.pub_cmd = None
         self._last_state = time.monotonic()
         self._stale_reported = True
@@ -347,20 +317,6 @@ class PolicyServerNode(LifecycleNode):
                 target=self.load, args=(msg.data, True), name='actor-load', daemon=True
             ).start()
 
-    def _count_drops(self, info: dict[str, Any]) -> None:
-        """
-        States the DDS queue dropped before this one.
-
-        Gaps in the publisher's sequence numbers; one state publisher assumed, as the sim or a
-        robot driver is.
-        """
-        seq = info.get('publication_sequence_number')
-        if seq is None:
-            return
-        if self._last_seq is not None and seq > self._last_seq + 1:
-            self.dropped += seq - self._last_seq - 1
-        self._last_seq = seq if self._last_seq is None else max(seq, self._last_seq)
-
     def _on_state(self, msg: JointState, info: dict[str, Any]) -> None:
         """
         One command per usable, recent state (or, at policy_server.rate_hz, on the latest one).
@@ -371,7 +327,7 @@ class PolicyServerNode(LifecycleNode):
         """
         t0 = time.perf_counter()
         self._install_pending()
-        self._count_drops(info)
+        self.latency.count_drops(info)
         sent = info.get('source_timestamp')
         age = (time.time_ns() - sent) / 1e9 if sent else 0.0
         if self.opts.max_age > 0 and age > self.opts.max_age:
@@ -445,9 +401,7 @@ class PolicyServerNode(LifecycleNode):
         action = self.limits.apply(clipped, positions, t)
         self.pub_cmd.publish(self.commands.answer(msg, action))
         self.answered += 1
-        self.latencies_us.append((time.perf_counter() - t0) * 1e6)
-        if sent:
-            self.delays_us.append((time.time_ns() - sent) / 1e3)
+        self.latency.answered(t0, sent)
 
     def _infer(self, actor: ServedActor, state: np.ndarray) -> np.ndarray | None:
         """
@@ -524,30 +478,6 @@ class PolicyServerNode(LifecycleNode):
             f'no state on {self.topics.joint_states} for {idle:.2f} s: zero effort sent'
         )
 
-    def latency_summary(self) -> dict[str, float]:
-        """
-        Return the latency percentiles in microseconds, and the count.
-
-        p50, p99 and max of the callback's own time (state in to command out) and of the delay from
-        the state's publication to the command (queueing included).
-        """
-        lat = np.asarray(self.latencies_us)
-        if not lat.size:
-            return {'count': 0}
-        p50, p99 = np.percentile(lat, [50, 99])
-        out = {
-            'count': int(lat.size),
-            'p50_us': float(p50),
-            'p99_us': float(p99),
-            'max_us': float(lat.max()),
-        }
-        delay = np.asarray(self.delays_us)
-        if delay.size:
-            d50, d99 = np.percentile(delay, [50, 99])
-            out.update(sent_to_command_p50_us=float(d50), sent_to_command_p99_us=float(d99),
-                       sent_to_command_max_us=float(delay.max()))
-        return out
-
     def _publish_status(self) -> None:
         """
         ``~/status`` (latched) when it changes.
@@ -575,10 +505,10 @@ class PolicyServerNode(LifecycleNode):
         The same with a level that means something on /diagnostics.
         """
         values = {
-            **self.latency_summary(),
+            **self.latency.summary(),
             'answered': self.answered,
             'ignored': self.ignored,
-            'dropped': self.dropped,
+            'dropped': self.latency.dropped,
             'too_old': self.too_old,
             'nonfinite': self.nonfinite,
             'failed': self.failed,
@@ -614,7 +544,7 @@ class PolicyServerNode(LifecycleNode):
 
     def close(self) -> None:
         """Log the final counts and latency."""
-        s = self.latency_summary()
+        s = self.latency.summary()
         lat = f", latency p50 {s['p50_us']:.0f} µs, p99 {s['p99_us']:.0f} µs" if s['count'] else ''
         sent = (
             f", sent to command p99 {s['sent_to_command_p99_us']:.0f} µs"
@@ -623,7 +553,7 @@ class PolicyServerNode(LifecycleNode):
         )
         self.get_logger().info(
             f'answered {self.answered} state(s), ignored {self.ignored}, dropped by the queue '
-            f'{self.dropped}, too old {self.too_old}{lat}{sent}'
+            f'{self.latency.dropped}, too old {self.too_old}{lat}{sent}'
         )
 
     def destroy_node(self) -> None:

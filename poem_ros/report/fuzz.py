@@ -33,11 +33,14 @@ from poem_ros.bags import write_bag
 from poem_ros.envs.generators import generate
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import PoemError
+from poem_ros.learn.actor_gate import load_run_actor, probe_states
+from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.learn.run_seal import seal_run, write_gate_states
 from poem_ros.learn.support import write_support
 from poem_ros.out_dirs import claim_out
 from poem_ros.scale.sweep import load_spec
 from poem_ros.schema import dump_config
+from poem_ros.served_actor import load_served_actor, torch_answer
 from poem_ros.settings import load_setup, Setup
 
 __all__ = ['Case', 'Command', 'make_cases', 'run_case', 'fuzz', 'HOSTILE_VALUES']
@@ -175,7 +178,6 @@ def _base(work: Path) -> dict[str, Path]:
 
 def _base_run(base: Path, cfg: Setup) -> None:
     """Write the valid run the onnx and npz cases mutate: actor.onnx, gate_states, support."""
-    from poem_ros.nodes.bench import fresh_actor  # rclpy: only the run cases need it
     made = fresh_actor(cfg, base, seed=0)
     data = generate(cfg, episodes=4, steps=20, seed=1)
     write_gate_states(made, data.states, data.next_states, seed=0)
@@ -263,8 +265,6 @@ def _serve_or_refuse(run: Path, cfg: Setup) -> None:
     PoemError: refused (one line). A served actor answering anything else at batch 1 raises a
     RuntimeError, which the fuzzer counts as a failure.
     """
-    from poem_ros.learn.actor_gate import load_run_actor, probe_states
-    from poem_ros.learn.served_actor import load_served_actor, torch_answer
     system = make_system(cfg)
     served = load_served_actor(run, system, probe_states(*system.state_box(cfg)), 'onnxruntime',
                                period=float(cfg.system.dt))

@@ -20,6 +20,7 @@ from poem_ros.errors import RunError
 from poem_ros.learn import onnx_actor
 from poem_ros.learn.actor_gate import probe_states, rebuild_actor
 from poem_ros.learn.contract import CONTRACT_KEY, contract_of
+from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.learn.onnx_actor import export_onnx, ONNX_FILE, OnnxActor, PARITY_TOL
 from poem_ros.learn.run_seal import read_sealed_run, write_gate_states
 from poem_ros.schema import dump_config
@@ -71,7 +72,6 @@ def test_a_linear_run_gets_an_onnx_actor_with_its_contract(tmp_path: Path, cfg) 
 
 
 def test_the_bench_actor_is_an_mlp_with_onnx_config_and_seal(tmp_path: Path, cfg) -> None:
-    from poem_ros.nodes.bench import fresh_actor  # imports rclpy: only this test needs it
     run = fresh_actor(cfg, tmp_path, seed=0)
     want, got = _torch_vs_onnx(run, cfg)
     assert np.max(np.abs(got - want)) <= PARITY_TOL and np.ptp(want) > 0

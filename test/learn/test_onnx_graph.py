@@ -17,9 +17,10 @@ import onnx
 from poem_ros.envs.systems import pendulum_system
 from poem_ros.errors import ActorError, RunError
 from poem_ros.learn.actor_gate import probe_states
+from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
 from poem_ros.learn.onnx_graph import ALLOWED_OPS, check_graph, parse_model
-from poem_ros.learn.served_actor import load_served_actor
+from poem_ros.served_actor import load_served_actor
 from poem_ros.settings import load_setup
 import pytest
 
@@ -35,7 +36,6 @@ def good(tmp_path_factory) -> Path:
 
 
 def test_the_exporters_linear_and_mlp_graphs_pass(good: Path, tmp_path: Path) -> None:
-    from poem_ros.nodes.bench import fresh_actor  # imports rclpy: only this test needs it
     (tmp_path / 'mlp').mkdir()
     mlp = fresh_actor(load_setup(None), tmp_path / 'mlp', seed=0)
     for run in (good, mlp):
@@ -77,7 +77,7 @@ def test_answers_at_batch_1_are_checked_too_where_a_graph_evaded_the_structure(
         good: Path) -> None:
     """The second line of defence: the gate asks one state at a time, as the server does."""
     import onnxruntime
-    from poem_ros.learn import served_actor
+    from poem_ros import served_actor
     session = onnxruntime.InferenceSession(spliced(good, *hostile('plus 2 at batch 1')))
 
     class Evading:

@@ -15,7 +15,7 @@ import numpy as np
 from poem_cli import poem_here
 from poem_ros.bags.writer import write_bag
 from poem_ros.envs.generators import generate
-from poem_ros.nodes.bench import fresh_actor
+from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 

@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from node_helpers import (deployable_pendulum_run, linear_pendulum_actor, linear_pendulum_run,
                           params, Payload, seal, start_server, wait_connected)
 import numpy as np
-from poem_ros.nodes.policy_server import health
+from poem_ros.nodes.server_health import health
 import pytest
 from ros_helpers import spin_until
 import torch
@@ -26,7 +26,7 @@ def test_answers_each_state_with_the_actor_and_clamps(ros_context, executor, rig
     assert rig.answer(0.3, -0.2) == pytest.approx([2.0 * math.tanh((-0.3 + 0.1) / 2.0)], rel=1e-12)
     big = rig.answer(100.0, 0.0)
     assert -2.0 <= big[0] <= 2.0
-    assert server.answered == 2 and server.latency_summary()['count'] == 2
+    assert server.answered == 2 and server.latency.summary()['count'] == 2
 
 
 def test_exploration_noise_is_seeded_and_stays_within_the_limits(
@@ -85,7 +85,7 @@ def test_nonfinite_states_and_unknown_joints_are_ignored(ros_context, executor, 
 def test_nan_actor_output_becomes_zero_effort(ros_context, executor, rig, tmp_path):
     from poem_ros.learn.actor_gate import check_actor
     from poem_ros.learn.run_seal import read_sealed_run
-    from poem_ros.learn.served_actor import ServedActor, torch_answer
+    from poem_ros.served_actor import ServedActor, torch_answer
 
     class Half(torch.nn.Module):
         """Finite on the load check (zeros), NaN for large states."""
@@ -296,12 +296,12 @@ def test_a_flood_is_reported_honestly_and_a_backlog_is_not_answered_late(
         rig.send(0.5, 0.0)
     time.sleep(0.6)  # every queued state is now older than max_age
     spin_until(executor, lambda: False, timeout=1.0)
-    assert server.too_old >= 1 and server.dropped >= 1000
+    assert server.too_old >= 1 and server.latency.dropped >= 1000
     n = len(rig.commands)
     assert (
         rig.answer(0.5, 0.0) != [0.0] and len(rig.commands) == n + 1
     )  # a fresh state is answered at once
-    summary = server.latency_summary()
+    summary = server.latency.summary()
     assert (
         summary['sent_to_command_max_us'] >= summary['p50_us']
         and summary['sent_to_command_p50_us'] > 0
@@ -443,7 +443,7 @@ def test_a_best_effort_driver_is_heard_with_state_qos_best_effort(
 
 def test_diagnostics_levels_mean_something() -> None:
     from diagnostic_msgs.msg import DiagnosticStatus
-    from poem_ros.nodes.policy_server import health
+    from poem_ros.nodes.server_health import health
 
     now = {
         'answered': 10,

@@ -59,7 +59,7 @@ def test_rate_and_soft_position_limits_cut_a_crafted_sequence(ros_context, execu
     assert sent[3] == pytest.approx(raw[2] + 0.5, abs=1e-12)  # still negative: back from the limit
     assert sent[4] == 0.0  # rate-limited to a push further at θ 0.95 ≥ 0.9: cut
     assert (server.limits.rate_limited, server.limits.soft_limited) == (3, 1)
-    from poem_ros.nodes.policy_server import health
+    from poem_ros.nodes.server_health import health
     values = {'rate_limited': 3, 'soft_limited': 1, 'actor': 'r', 'answered': 5}
     level, message = health(values, {}, True, False, 5.0)
     assert '3 rate limited' in message and '1 soft limited' in message

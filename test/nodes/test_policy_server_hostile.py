@@ -59,7 +59,7 @@ def test_a_backend_that_raises_sends_the_safe_command_and_the_node_stays_up(
     assert rig.answer(0.3, -0.2) == [0.0] and server.failed == 1
     server.actor = served
     assert rig.answer(0.3, -0.2) == pytest.approx([2.0 * np.tanh((-0.3 + 0.1) / 2.0)])
-    from poem_ros.nodes.policy_server import health
+    from poem_ros.nodes.server_health import health
     level, message = health({'failed': 1, 'late': 2, 'bad_stamps': 3, 'actor': 'r',
                              'answered': 5}, {}, True, False, 5.0)
     assert '1 failed' in message and '2 late' in message and '3 bad stamps' in message

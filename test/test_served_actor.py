@@ -9,7 +9,7 @@ import numpy as np
 from poem_ros.envs.systems import pendulum_system
 from poem_ros.errors import ActorError
 from poem_ros.learn.actor_gate import probe_states
-from poem_ros.learn.served_actor import load_served_actor
+from poem_ros.served_actor import load_served_actor
 from poem_ros.settings import load_setup
 import pytest
 
