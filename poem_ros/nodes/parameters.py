@@ -53,10 +53,22 @@ def resolve_overrides(node: Node) -> Setup:
 
     A misspelt key is a ConfigError naming the valid ones.
     """
-    overrides = (
-        node._parameter_overrides
-    )  # rclpy's parsed --params-file / -p values and parameter_overrides
-    return setup_from_tree(unflatten({n: p.value for n, p in overrides.items() if _ours(n)}))
+    overrides = node._parameter_overrides  # rclpy's parsed --params-file / -p values
+    types = key_types(Setup)
+    return setup_from_tree(unflatten({n: _carried(p.value, types.get(n))
+                                      for n, p in overrides.items() if _ours(n)}))
+
+
+def _carried(value: Any, tp: Any) -> Any:
+    """
+    Return a parameter's value as a config file means it.
+
+    rcl's YAML parser cannot type an empty list (``angle_joints: []``) and hands it over unset
+    (None): for a list-typed key that is the empty list the file wrote, as the poem CLI reads it.
+    """
+    if value is None and typing.get_origin(tp) is tuple:
+        return []
+    return value
 
 
 def in_scope(key: str, sections: Collection[str]) -> bool:

@@ -119,3 +119,26 @@ def test_a_structural_key_is_refused_with_the_reason_and_a_live_one_applied(
     ).results[0]
     assert not kept.successful and 'outside policy_server.actor_dir' in kept.reason
     assert server.actor_path == str(second)
+
+
+@pytest.mark.parametrize('config', ['robot.yaml', 'pendulum.yaml', 'lqr.yaml'])
+def test_a_shipped_params_file_loads_in_the_recorder_unchanged(
+        config: str, tmp_path: Path) -> None:
+    # rcl hands `angle_joints: []` over unset; it must mean the empty list the file wrote
+    import rclpy
+    from rclpy.context import Context
+    from poem_ros.nodes.recorder import RecorderNode
+    from poem_ros.settings import load_setup, packaged_config
+    path = packaged_config(config)
+    ctx = Context()
+    rclpy.init(context=ctx, args=['--ros-args', '--params-file', str(path),
+                                  '-p', f'recorder.out:={tmp_path / "bags"}'])
+    try:
+        node = RecorderNode(context=ctx)
+        try:
+            assert node.cfg.system == load_setup(path).system   # what the poem CLI reads
+        finally:
+            node.close()
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
