@@ -63,6 +63,19 @@ def _target_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument('--seeds', default='0', help='arms: seeds (comma list, default 0)')
     p.add_argument(
+        '--width',
+        type=number(float, above=0.0, maximum=3.2),
+        help=(
+            'arms: start box of the logs and of the judged episodes, target ± WIDTH rad on every'
+            " joint (velocities ± 0.1); default: each arm's own box (e.g. 0.5 for the wide case)"
+        ),
+    )
+    p.add_argument(
+        '--transitions',
+        type=number(int, minimum=1, maximum=10**8),
+        help="arms: logged transitions of each log (default: each arm's own episodes)",
+    )
+    p.add_argument(
         '--baseline-steps',
         type=number(int, 'baselines.steps'),
         default=15000,
@@ -369,7 +382,8 @@ def _arms(a: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise UsageError(f'{out} exists and is not empty; choose another --out')
     limit_threads()
-    result = bench_arms(out, arms, logs, seeds, methods, a.baseline_steps, progress_lines(a.json))
+    result = bench_arms(out, arms, logs, seeds, methods, a.baseline_steps, progress_lines(a.json),
+                        width=a.width, transitions=a.transitions)
     if a.json:
         print(json.dumps(result, default=float))
     else:

@@ -73,6 +73,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ),
     )
     p.add_argument(
+        '--judge',
+        action='store_true',
+        help=(
+            'where a simulator exists (system.name mujoco, pendulum, lqr, the gym tasks): score'
+            ' every actor the fit considers (the LQR starts, iterates, the actor kept) by Ĵ and'
+            " by the true return on `poem evaluate`'s starts, and print how well Ĵ ranks them"
+            " (Spearman); kept in summary.json's judge. The fit itself never sees these numbers"
+        ),
+    )
+    p.add_argument(
         '--quiet',
         action='store_true',
         help=(
@@ -109,7 +119,7 @@ def main(a: argparse.Namespace) -> int:
         refuse_existing(a.out)
         data = read_bags(a.bags, cfg, a.quiet)
         summary = fit_data(cfg, data, a.bags, a.out, a.seed, bar.write, progress,
-                           restart=a.restart, threads=a.threads)
+                           restart=a.restart, threads=a.threads, judge=a.judge)
     finally:
         bar.close()
     print(_summary_line(a.out, cfg.method, j_name, baseline, summary))

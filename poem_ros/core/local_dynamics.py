@@ -189,12 +189,14 @@ def choose_components(
     low: np.ndarray,
     high: np.ndarray,
     em: EMSettings,
+    keep: dict[int, LocalDynamics] | None = None,
 ) -> tuple[int, dict[int, float]]:
     """
     Return the k_g of ``candidates`` whose f̂ predicts held-out next states best.
 
     f̂ is fitted on ``train`` and judged on ``held`` (standardised squared error); also every
-    candidate's error. Candidates the training split cannot support are skipped.
+    candidate's error. Candidates the training split cannot support are skipped. ``keep``, where
+    given, receives each candidate's f̂ of the training split (k → f̂).
     """
     dim = 2 * state_map.model_dim + train.action_dim + 1
     usable = [k for k in candidates if len(train) >= k * (dim + 1)]
@@ -204,8 +206,8 @@ def choose_components(
             f' dimensions (need {min(candidates) * (dim + 1)}); give averager.components a'
             ' smaller k'
         )
-    errors = {
-        k: fit_local_dynamics(train, state_map, k, low, high, em).one_step_error(held)
-        for k in usable
-    }
+    fitted = {k: fit_local_dynamics(train, state_map, k, low, high, em) for k in usable}
+    errors = {k: f.one_step_error(held) for k, f in fitted.items()}
+    if keep is not None:
+        keep.update(fitted)
     return min(errors, key=errors.__getitem__), errors

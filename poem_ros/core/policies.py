@@ -8,18 +8,20 @@ dict with the JSON hyper-parameters that rebuild it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import io
 import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from poem_ros.atomic import atomic_write_bytes, atomic_write_from
 from poem_ros.core.representation import Standardizer, StateMap
 from poem_ros.errors import ConfigError
 import torch
 from torch import nn
 
-__all__ = ['MLPActor', 'LinearActor', 'build_actor', 'export_actor', 'save_state',
+__all__ = ['MLPActor', 'LinearActor', 'numpy_policy', 'build_actor', 'export_actor', 'save_state',
            'load_state', 'check_spec_sizes', 'MAX_PARAMETERS']
 
 _ACTIVATIONS = {'relu': nn.ReLU, 'tanh': nn.Tanh, 'elu': nn.ELU, 'silu': nn.SiLU}
@@ -114,6 +116,15 @@ class LinearActor(nn.Module):
         if not self.bounded:
             return u
         return self.centre + self.limit * torch.tanh((u - self.centre) / self.limit)
+
+
+def numpy_policy(module: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
+    """Wrap an actor module as a numpy (n, ds) → (n, da) policy."""
+    def policy(states: np.ndarray) -> np.ndarray:
+        """Return the module's actions for a batch of raw states."""
+        with torch.no_grad():
+            return module(torch.as_tensor(np.asarray(states, dtype=np.float64))).numpy()
+    return policy
 
 
 def build_actor(spec: dict[str, Any], state_map: StateMap, input_scale: Standardizer) -> nn.Module:

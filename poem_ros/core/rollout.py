@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
+from poem_ros.core.ensemble import EnsembleDynamics
 from poem_ros.core.local_dynamics import LocalDynamics
 from poem_ros.errors import DataError
 from scipy.linalg import solve_discrete_are
@@ -116,7 +117,7 @@ class RolloutObjective:
     reward penalty, on the mixture's own density).
     """
 
-    dynamics: LocalDynamics
+    dynamics: LocalDynamics | EnsembleDynamics
     reward: QuadraticReward
     initial_states: torch.Tensor
     gamma: float
@@ -124,11 +125,26 @@ class RolloutObjective:
     floor: float
     width: float
     penalty: float
+    uncertainty: float = 0.0
 
     def unsupported(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Return softplus of how far the input's log-density lies below the floor (in widths)."""
         logp = self.dynamics.gmr.log_marginal(model_inputs(self.dynamics, states, actions))
         return torch.nn.functional.softplus((self.floor - logp) / self.width)
+
+    def step(self, states: torch.Tensor,
+             actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """
+        Return the model's next states and the step's penalty.
+
+        The trust region's, plus ``uncertainty`` · u(s, a) where the dynamics are an ensemble
+        (the members' disagreement).
+        """
+        cost = self.penalty * self.unsupported(states, actions)
+        if isinstance(self.dynamics, EnsembleDynamics):
+            nxt, _, spread = self.dynamics.step_and_spread(states, actions)
+            return nxt, cost + self.uncertainty * spread
+        return self.dynamics.step(states, actions)[0], cost
 
     def returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
         """Return each start's penalised discounted return and its penalty alone."""
@@ -137,8 +153,7 @@ class RolloutObjective:
         paid = torch.zeros(states.shape[0], dtype=torch.float64)
         for t in range(self.horizon):
             actions = act(states)
-            cost = self.penalty * self.unsupported(states, actions)
-            nxt = self.dynamics.step(states, actions)[0]
+            nxt, cost = self.step(states, actions)
             ret = ret + self.gamma ** t * (self.reward(states, actions, nxt) - cost)
             paid = paid + self.gamma ** t * cost
             states = nxt
@@ -172,8 +187,8 @@ def _rest_peak(objective: RolloutObjective, start_state: torch.Tensor,
     """
     Return a supported state the model can rest in, with a high reward there.
 
-    Adam on r̂(s, a, f̂(s, a)) − ‖z(f̂(s, a)) − z(s)‖² − the support penalty (penalty units),
-    from a logged transition.
+    Adam on r̂(s, a, f̂(s, a)) − ‖z(f̂(s, a)) − z(s)‖² − the step's penalties (the trust region's
+    and the ensemble's), from a logged transition.
     """
     dyn = objective.dynamics
     s = start_state.clone().requires_grad_(True)
@@ -182,10 +197,9 @@ def _rest_peak(objective: RolloutObjective, start_state: torch.Tensor,
     spread = max(objective.penalty, 1e-12)
     for _ in range(steps):
         opt.zero_grad(set_to_none=True)
-        nxt = dyn.step(s[None], a[None])[0]
+        nxt, cost = objective.step(s[None], a[None])
         gap = ((dyn.z(nxt) - dyn.z(s[None])) ** 2).sum()
-        score = (objective.reward(s[None], a[None], nxt)[0] - spread * gap
-                 - objective.penalty * objective.unsupported(s[None], a[None])[0])
+        score = objective.reward(s[None], a[None], nxt)[0] - spread * gap - cost[0]
         (-score).backward()
         opt.step()
     with torch.no_grad():

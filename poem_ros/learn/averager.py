@@ -38,8 +38,8 @@ import torch
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['build_averager_problem', 'averager_dynamics', 'choose_dynamics', 'dynamics_arrays',
-           'dynamics_summary', 'J_HAT_PESSIMISTIC']
+__all__ = ['build_averager_problem', 'averager_dynamics', 'choice_split', 'choose_dynamics',
+           'dynamics_arrays', 'dynamics_summary', 'em_settings', 'J_HAT_PESSIMISTIC']
 
 J_HAT_PESSIMISTIC = (
     'a pessimistic score, not a value: states far from every logged state count as the unknown '
@@ -48,7 +48,7 @@ J_HAT_PESSIMISTIC = (
 """What averager POEM's Ĵ is, wherever it is shown (docs/method.md §11: a pessimistic score)."""
 
 
-def _choice_split(
+def choice_split(
     data: Transitions, fraction: float, seed: int
 ) -> tuple[Transitions, Transitions]:
     """
@@ -71,6 +71,13 @@ def averager_dynamics(
     return choose_dynamics(setup, data, seed, av.components, av.holdout_fraction, 'averager', log)
 
 
+def em_settings(setup: Setup, seed: int) -> EMSettings:
+    """Return EM's settings of mixture.* with full covariances, seeded by ``seed``."""
+    ms = setup.mixture
+    return EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, seed,
+                      shard_rows=ms.shard_rows or None, engine=ms.engine, workers=ms.workers)
+
+
 def choose_dynamics(
     setup: Setup,
     data: Transitions,
@@ -79,21 +86,22 @@ def choose_dynamics(
     holdout_fraction: float,
     label: str,
     log: Log = no_log,
+    keep: dict[int, LocalDynamics] | None = None,
 ) -> tuple[LocalDynamics, dict[str, Any]]:
     """
     f̂ by local linear experts, k_g the candidate of lowest held-out one-step error.
 
-    What was chosen, why (logged as ``label``).
+    What was chosen, why (logged as ``label``); ``keep`` receives the candidates' f̂ of the
+    training split where there was one (:func:`choice_split`).
     """
-    system, sm, ms = make_system(setup), state_map_of(setup), setup.mixture
-    em = EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, Seeds(seed).mixture(),
-                    shard_rows=ms.shard_rows or None, engine=ms.engine, workers=ms.workers)
+    system, sm = make_system(setup), state_map_of(setup)
+    em = em_settings(setup, Seeds(seed).mixture())
     low, high = system.action_low, system.action_high
     candidates = sorted(set(components))
     errors: dict[int, float] = {}
     if len(candidates) > 1:
-        train, held = _choice_split(data, holdout_fraction, seed)
-        k_g, errors = choose_components(train, held, sm, candidates, low, high, em)
+        train, held = choice_split(data, holdout_fraction, seed)
+        k_g, errors = choose_components(train, held, sm, candidates, low, high, em, keep)
         why = (f'lowest held-out one-step error of f̂ ({len(held)} held-out transitions): '
                + ', '.join(f'k {k}: {e:.4g}' for k, e in errors.items()))
     else:

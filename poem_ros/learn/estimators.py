@@ -30,6 +30,7 @@ from poem_ros.errors import DataError, UsageError
 from poem_ros.learn import objective as obj
 from poem_ros.learn.averager import build_averager_problem
 from poem_ros.learn.events import EventLog
+from poem_ros.learn.judge import Judge, judge_iterations
 from poem_ros.learn.rollout import build_rollout_problem
 from poem_ros.learn.settings import METHODS
 from poem_ros.learn.summary import FitSummary
@@ -63,6 +64,8 @@ class Hooks:
     log: Callable[[str], None] = obj.no_log
     on_iteration: Callable[[dict[str, Any]], None] | None = None
     should_stop: Callable[[], bool] | None = None
+    judge: Judge | None = None
+    """Scores every candidate actor by the true system too (poem fit --judge)."""
 
     def stopped(self) -> bool:
         """Whether the caller asked the fit to stop."""
@@ -156,6 +159,26 @@ def _streamer(metrics: Any, hooks: Hooks, events: EventLog) -> Callable[[dict[st
     return record
 
 
+def _judging(stream: Callable[[dict[str, Any]], None], judge: Judge,
+             problem: obj.Problem) -> Callable[[dict[str, Any]], None]:
+    """
+    Return ``stream`` that also keeps the builder's candidates and a few iterates for the judge.
+
+    A row comes after its step: the actor then holds iterate ``iteration`` + 1.
+    """
+    judge.candidates.extend(problem.candidates)
+    if not problem.candidates:
+        judge.keep('iterate 0 (the start)', problem.actor)
+    kept = judge_iterations(problem.settings.iterations)
+
+    def record(row: dict[str, Any]) -> None:
+        """Pass the row on; keep the iterate it leaves when it is one the judge scores."""
+        stream(row)
+        if row['iteration'] + 1 in kept - {0}:
+            judge.keep(f"iterate {row['iteration'] + 1}", problem.actor)
+    return record
+
+
 def _peak_rss_mb() -> float:
     """Peak resident memory of this process (MiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -186,6 +209,7 @@ class ModelEstimator(Estimator):
     ) -> FitSummary:
         """Build, optimise, and write config, model, metrics and the actor into ``partial``."""
         partial.mkdir(parents=True, exist_ok=True)
+        judge = hooks.judge
         problem = self.build(setup, data, seed, hooks.log)
         atomic_write_text(partial / 'config.yaml', dump_config(setup))
         for name, arrays in problem.model_files.items():
@@ -197,6 +221,9 @@ class ModelEstimator(Estimator):
             if 'log_likelihood_history' in arrays:
                 events.series('em/log_likelihood', arrays['log_likelihood_history'])
         with open(partial / 'metrics.jsonl', 'w') as metrics:
+            stream = _streamer(metrics, hooks, events)
+            if judge is not None:
+                stream = _judging(stream, judge, problem)
             try:
                 result = optimise(
                     problem.actor,
@@ -204,7 +231,7 @@ class ModelEstimator(Estimator):
                     problem.settings,
                     problem.holdout,
                     partial / 'checkpoint.pt',
-                    _streamer(metrics, hooks, events),
+                    stream,
                     hooks.should_stop,
                     fit_identity(setup, data, seed),
                 )
@@ -234,6 +261,9 @@ class ModelEstimator(Estimator):
         }
         if problem.spec['kind'] == 'linear':
             details['gain'] = problem.actor.matrix().detach().reshape(-1).tolist()
+        if judge is not None:
+            judge.keep('the actor kept', problem.actor)
+            details['judge'] = judge.report(problem.actor, problem.objective, hooks.log)
         return FitSummary(
             model_size=problem.model_size,
             model_size_unit=problem.model_size_unit,

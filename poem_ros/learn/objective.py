@@ -73,7 +73,9 @@ class Problem:
     ``initial_states`` are µ0's states; ``model_files`` the arrays the run directory keeps of the
     model (file name → arrays); ``model_size`` counts the model in ``model_size_unit`` (a mixture's
     components, NOPG's kernels); ``model_summary`` what else summary.json says of it;
-    ``data_used`` which data and guard the objective has.
+    ``data_used`` which data and guard the objective has; ``candidates`` the actors (label,
+    weights) the builder considered before the one it starts from (what ``poem fit --judge``
+    scores beside the iterates).
     """
 
     setup: Setup
@@ -93,6 +95,7 @@ class Problem:
     model_summary: dict[str, Any]
     data_used: dict[str, Any] = field(default_factory=dict)
     models: list[PoemModel] = field(default_factory=list)
+    candidates: list[tuple[str, dict[str, torch.Tensor]]] = field(default_factory=list)
 
 
 def model_size_of(problem: Problem) -> dict[str, Any]:

@@ -20,16 +20,19 @@ from typing import Any, TYPE_CHECKING
 import numpy as np
 from poem_ros.core.averager import distil
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.local_dynamics import Kinematics, LocalDynamics
+from poem_ros.core.ensemble import calibrate_penalty, EnsembleDynamics, held_out_errors
+from poem_ros.core.local_dynamics import fit_local_dynamics, Kinematics, LocalDynamics
 from poem_ros.core.poem import EnsembleObjective
 from poem_ros.core.rollout import (fit_quadratic_reward, LqrStart, model_inputs, model_lqr,
-                                   RolloutObjective)
+                                   QuadraticReward, RolloutObjective)
 from poem_ros.envs.base import System
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError
-from poem_ros.learn.averager import choose_dynamics, dynamics_arrays, dynamics_summary
-from poem_ros.learn.objective import (check_dims, initial_states, Log, make_actor, no_log,
-                                      optimiser_settings, Problem, state_map_of, whole_data_use)
+from poem_ros.learn.averager import (choice_split, choose_dynamics, dynamics_arrays,
+                                     dynamics_summary, em_settings)
+from poem_ros.learn.objective import (bootstrap_episodes, check_dims, initial_states, Log,
+                                      make_actor, no_log, optimiser_settings, Problem,
+                                      state_map_of, whole_data_use)
 from poem_ros.learn.seeds import Seeds
 import torch
 from torch import nn
@@ -96,13 +99,14 @@ def _starting_actor(
     data: Transitions,
     seed: int,
     log: Log,
+    candidates: list[tuple[str, dict[str, torch.Tensor]]],
 ) -> dict[str, Any]:
     """
     Put the model's LQR into the actor (rollout.start lqr); what it was.
 
     One LQR per rest state searched from each of the rollout.lqr_starts best logged transitions
     (their positions at zero velocity, where the state has kinematics); the one of highest Ĵ is
-    kept.
+    kept. Every LQR tried goes into ``candidates`` (label, weights).
     """
     if setup.rollout.start == 'zero':
         log('rollout: the actor starts as configured — rollout.start zero')
@@ -128,8 +132,13 @@ def _starting_actor(
         actor.load_state_dict(initial)
         log(f'rollout: the actor starts as configured — {refused[0]}')
         return {'start': 'zero', 'why': refused[0]}
-    _, lqr, how, weights = max(tried, key=lambda t: t[0])
+    best = max(range(len(tried)), key=lambda i: tried[i][0])
+    _, lqr, how, weights = tried[best]
     actor.load_state_dict(weights)
+    candidates.extend(
+        (f"LQR start {i + 1}{' (the start)' if i == best else ''}", t[3])
+        for i, t in enumerate(tried)
+    )
     log(f'rollout: the actor starts from an LQR on the learned model at a rest state, the best'
         f" Ĵ of {len(tried)} ({', '.join(f'{t[0]:.4g}' for t in tried)}; model rest residual"
         f' {lqr.residual:.3g}; {how})')
@@ -188,6 +197,81 @@ def subsample_episodes(data: Transitions, limit: int, seed: int) -> tuple[Transi
                   f' {ids.size} episodes, seeded; rollout.max_transitions {limit})')
 
 
+def _members(setup: Setup, data: Transitions, k: int, kinematics: Kinematics | None,
+             seed: int, stream: int) -> list[LocalDynamics]:
+    """B mixtures of k components, each fitted on its own bootstrap of the logged episodes."""
+    system, sm, seeds = make_system(setup), state_map_of(setup), Seeds(seed)
+    members = []
+    for b in range(setup.rollout.ensemble):
+        index = stream + b + 1
+        sample = bootstrap_episodes(data, seeds.bootstrap(index))
+        em = em_settings(setup, seeds.mixture(index))
+        member = fit_local_dynamics(sample, sm, k, system.action_low, system.action_high, em)
+        member.kinematics = kinematics
+        members.append(member)
+    return members
+
+
+def _ensemble(
+    setup: Setup, data: Transitions, base: LocalDynamics, reward: QuadraticReward, k: int,
+    single: LocalDynamics | None, seed: int, log: Log
+) -> tuple[LocalDynamics | EnsembleDynamics, float, dict[str, Any]]:
+    """
+    Return the rollouts' model, the weight of its penalty and what held-out data measured.
+
+    One mixture of the training episodes is judged on the held-out ones (one-step and H-step
+    error, open loop under the logged actions). With rollout.ensemble B > 1, B bootstrap
+    mixtures of the training episodes are judged there too (their mean's errors, the penalty's
+    λ from the H-step return errors), then B mixtures of bootstraps of every episode are the
+    model. ``single`` is the mixture of the training episodes where choosing k_g fitted it.
+    """
+    ro = setup.rollout
+    train, held = choice_split(data, ro.holdout_fraction, seed)
+    if single is None:
+        single = fit_local_dynamics(train, base.state_map, k, base.action_low.numpy(),
+                                    base.action_high.numpy(),
+                                    em_settings(setup, Seeds(seed).mixture()))
+    single.kinematics = base.kinematics
+    one = held_out_errors(EnsembleDynamics(base, [single]), reward, held, ro.error_steps, seed)
+    one_model = {'one_step': one.one_step, 'h_step': one.h_step,
+                 'return_error_median': float(np.median(one.return_error))}
+    if ro.ensemble == 1:
+        log(f'rollout: held-out error ({len(held)} transitions) of one model: one-step'
+            f' {one.one_step:.4g}, {one.steps}-step {one.h_step:.4g}, median |{one.steps}-step'
+            f" return error| {one_model['return_error_median']:.4g}; no ensemble penalty —"
+            ' rollout.ensemble 1')
+        return base, 0.0, {'members': 1, 'heldout': {'transitions': len(held), 'H': one.steps,
+                                                     'one_model': one_model}}
+    trial = EnsembleDynamics(base, _members(setup, train, k, base.kinematics, seed, 0))
+    many = held_out_errors(trial, reward, held, ro.error_steps, seed)
+    ratio, witness = calibrate_penalty(many)
+    if ro.uncertainty == 'auto':
+        weight = ratio
+        why = (f'median |{many.steps}-step return error| / median Σ u over {many.spread.size}'
+               f' held-out windows (their rank correlation {witness:.3g}; 0 where not positive)')
+    else:
+        weight, why = float(ro.uncertainty), 'rollout.uncertainty'
+    log(f'rollout: held-out error ({len(held)} transitions), one model: one-step'
+        f' {one.one_step:.4g}, {one.steps}-step {one.h_step:.4g}; mean of {ro.ensemble}: one-step'
+        f' {many.one_step:.4g}, {many.steps}-step {many.h_step:.4g}; median Σ u'
+        f' {float(np.median(many.spread)):.4g}')
+    log(f'rollout: ensemble of {ro.ensemble} bootstrap mixtures (k {k}), penalty λ {weight:.4g}'
+        f' · u per step — {why}')
+    model = EnsembleDynamics(base, _members(setup, data, k, base.kinematics, seed, ro.ensemble))
+    return model, weight, {
+        'members': ro.ensemble,
+        'uncertainty': {'value': weight, 'why': why, 'spread_error_spearman': witness},
+        'heldout': {
+            'transitions': len(held),
+            'H': many.steps,
+            'one_model': one_model,
+            'ensemble_mean': {'one_step': many.one_step, 'h_step': many.h_step,
+                              'return_error_median': float(np.median(many.return_error)),
+                              'spread_median': float(np.median(many.spread))},
+        },
+    }
+
+
 def build_rollout_problem(
     setup: Setup, data: Transitions, seed: int, log: Log = no_log
 ) -> Problem:
@@ -205,8 +289,9 @@ def build_rollout_problem(
         )
         s0 = s0[np.sort(rows)]
     t0 = time.perf_counter()
+    trained: dict[int, LocalDynamics] = {}
     dynamics, k_choice = choose_dynamics(
-        setup, data, seed, ro.components, ro.holdout_fraction, 'rollout', log
+        setup, data, seed, ro.components, ro.holdout_fraction, 'rollout', log, trained
     )
     dynamics.kinematics, kin_why = _kinematics(setup, system)
     log(f'rollout: kinematics {kin_why}')
@@ -217,10 +302,13 @@ def build_rollout_problem(
     floor, support = _support(setup, dynamics, data)
     log(f"rollout: trust region below log p {floor:.4g} — {support['why']}")
     penalty = float(data.rewards.max() - data.rewards.min())
-    member = RolloutObjective(dynamics, reward, torch.as_tensor(s0), setup.gamma, horizon,
-                              floor, ro.support_width, penalty)
+    model, weight, ensemble = _ensemble(setup, data, dynamics, reward, k_choice['value'],
+                                        trained.get(k_choice['value']), seed, log)
+    member = RolloutObjective(model, reward, torch.as_tensor(s0), setup.gamma, horizon,
+                              floor, ro.support_width, penalty, weight)
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
-    start = _starting_actor(setup, actor, member, data, seed, log)
+    candidates: list[tuple[str, dict[str, torch.Tensor]]] = []
+    start = _starting_actor(setup, actor, member, data, seed, log, candidates)
     fit_seconds = time.perf_counter() - t0
     settings = replace(optimiser_settings(setup, data, seed),
                        j_bounds=(-sys.float_info.max, sys.float_info.max))
@@ -232,10 +320,12 @@ def build_rollout_problem(
         'T': {'value': horizon, 'why': horizon_why},
         'support': support,
         'penalty': penalty,
+        'ensemble': ensemble,
         'initialisation': start,
         'start_j_hat': member.evaluate(actor),
     }
     summary = {**dynamics_summary(dynamics, f'rollout (T {horizon})'), 'rollout': chosen,
+               'ensemble': len(model.members) if isinstance(model, EnsembleDynamics) else 1,
                'j_hat_is': J_HAT_GUARDED}
     files = {'rollout.npz': {**dynamics.gmr.mixture.to_numpy(), **dynamics_arrays(dynamics),
                              'reward_coef': reward.coef.numpy(),
@@ -244,4 +334,5 @@ def build_rollout_problem(
                    objective=EnsembleObjective([member]), holdout=None, actor=actor, spec=spec,
                    state_map=sm, input_scale=scale, settings=settings, fit_seconds=fit_seconds,
                    model_files=files, model_size=dynamics.k, model_size_unit='components',
-                   model_summary=summary, data_used=whole_data_use(setup, data, s0, 0))
+                   model_summary=summary, data_used=whole_data_use(setup, data, s0, 0),
+                   candidates=candidates)

@@ -21,10 +21,12 @@ from pathlib import Path
 from typing import Any, TYPE_CHECKING
 
 from poem_ros.bags import read_transitions
+from poem_ros.baselines.settings import OFFLINE_RL
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import make_system
-from poem_ros.errors import ConfigError, PoemError, RunError
+from poem_ros.errors import ConfigError, PoemError, RunError, UsageError
 from poem_ros.learn.estimators import estimator, Hooks
+from poem_ros.learn.judge import Judge
 from poem_ros.learn.objective import Log, no_log
 from poem_ros.learn.onnx_actor import export_onnx
 from poem_ros.learn.run_dirs import LOCK, locked, partial_of
@@ -82,7 +84,7 @@ def write_failure(directory: Path, exc: OSError) -> str:
 def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no_log,
             on_iteration: Callable[[dict[str, Any]], None] | None = None,
             should_stop: Callable[[], bool] | None = None, sources: list[str] | None = None,
-            restart: bool = False) -> dict[str, Any]:
+            restart: bool = False, judge: bool = False) -> dict[str, Any]:
     """
     Run the whole offline job on these transitions into a run directory; return its summary.
 
@@ -96,13 +98,14 @@ def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no
     if out.exists():
         raise RunError(f'run directory {out} exists already; choose another --out or remove it')
     key = signing_key_of(setup, out, log)
+    judged = judge_of(setup) if judge else None
     partial = partial_of(out)
     try:
         with locked(partial):
             if restart:
                 (partial / 'checkpoint.pt').unlink(missing_ok=True)
             fitted = estimator(setup.method).fit(
-                setup, data, partial, seed, Hooks(log, on_iteration, should_stop)
+                setup, data, partial, seed, Hooks(log, on_iteration, should_stop, judged)
             )
             run = RunSummary(method=setup.method, seed=seed, system=setup.system.name,
                              transitions=len(data), episodes=data.num_episodes,
@@ -147,6 +150,20 @@ def fit_bags(
     return fit_data(setup, data, bags, out, seed, log, on_iteration, should_stop, restart, threads)
 
 
+def judge_of(setup: Setup) -> Judge:
+    """
+    Return the judge of ``setup``'s candidate actors (poem fit --judge), or refuse at once.
+
+    Only a method with Ĵ on a system with a simulator can be judged.
+    """
+    if setup.method in OFFLINE_RL:
+        raise UsageError(
+            f'--judge compares Ĵ with the truth; {setup.method} has no Ĵ (judge its run with'
+            ' poem evaluate)'
+        )
+    return Judge(setup, make_system(setup))
+
+
 def refuse_existing(out: Path) -> None:
     """
     Refuse a run directory that exists already, before the bags are read.
@@ -168,12 +185,14 @@ def fit_data(
     should_stop: Callable[[], bool] | None = None,
     restart: bool = False,
     threads: int = 2,
+    judge: bool = False,
 ) -> dict[str, Any]:
     """Cap torch at ``threads`` threads and fit the transitions read from ``bags`` into ``out``."""
     log(f'fitting {len(data)} transitions ({data.num_episodes} episodes) into {out}')
     limit_threads(threads)
     return fit_run(
-        setup, data, out, seed, log, on_iteration, should_stop, [str(b) for b in bags], restart
+        setup, data, out, seed, log, on_iteration, should_stop, [str(b) for b in bags], restart,
+        judge
     )
 
 

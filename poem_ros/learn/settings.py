@@ -227,6 +227,30 @@ class RolloutSettings:
         " reward's peak) or zero (the configured initialisation)",
         choices=('lqr', 'zero'),
     )
+    ensemble: int = setting(
+        1,
+        'B dynamics models, each fitted on a bootstrap of the logged episodes: the rollouts'
+        ' follow their mean and pay for their disagreement (1: one model, no ensemble penalty)',
+        minimum=1,
+        maximum=100,
+    )
+    uncertainty: float | str = setting(
+        'auto',
+        "λ of the ensemble penalty λ · u per model step, u the farthest member's distance from"
+        ' the mean (standardised state units): auto (median H-step return error / median summed'
+        ' u over held-out windows, 0 where the two are not positively rank-correlated) or a'
+        ' number (0: none)',
+        choices=('auto',),
+        minimum=0.0,
+        maximum=BIG,
+    )
+    error_steps: int = setting(
+        10,
+        'H of the held-out H-step error (open loop under the logged actions) that is reported'
+        ' for the models and calibrates the ensemble penalty',
+        minimum=1,
+        maximum=10**4,
+    )
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ import time
 from typing import Any
 
 import numpy as np
+from poem_ros.baselines.settings import OFFLINE_RL
 from poem_ros.envs.base import System
 from poem_ros.envs.behaviours import zero_policy
 from poem_ros.envs.generators import generate
@@ -28,7 +29,7 @@ from poem_ros.learn.settings import METHODS
 from poem_ros.report.evaluation import evaluate_run
 from poem_ros.settings import load_setup, packaged_config, Setup, setup_from_tree
 
-__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'references', 'bench_arms', 'arms_table',
+__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'widened', 'references', 'bench_arms', 'arms_table',
            'check_choices']
 
 ARMS: dict[str, dict[str, Any]] = {
@@ -74,6 +75,27 @@ def arm_setup(arm: str, behavior: str, base: Setup | None = None) -> Setup:
     return setup_from_tree(tree)
 
 
+def widened(setup: Setup, width: float | None, transitions: int | None) -> Setup:
+    """
+    Return ``setup`` logging and judging over target ± ``width`` rad, ``transitions`` logged.
+
+    Positions within ± width of system.reward_target, velocities within ± 0.1 rad/s (the
+    default start box's), the same box for the logs and for the judged episodes; the episode
+    count made so that episodes × system.episode_steps is ``transitions``. None keeps each.
+    """
+    over: dict[str, Any] = {'data': {}}
+    if width is not None:
+        target = np.asarray(setup.system.reward_target, dtype=np.float64)
+        n = target.size // 2
+        spread = np.concatenate([np.full(n, width), np.full(n, 0.1)])
+        over['data'].update(initial_low=(target - spread).tolist(),
+                            initial_high=(target + spread).tolist())
+    if transitions is not None:
+        steps = setup.system.episode_steps
+        over['data'].update(episodes=max(1, transitions // steps), steps=steps)
+    return setup.override(over)
+
+
 def _score(setup: Setup, system: System, policy: Callable[[np.ndarray], np.ndarray]) -> float:
     """Return the mean return of the arm's judged episodes under a numpy policy."""
     return float(system.evaluate(setup, policy)[system.score(setup)])
@@ -93,12 +115,21 @@ def references(setup: Setup) -> dict[str, float]:
 
 
 def _fit_one(setup: Setup, data: Any, run: Path, seed: int) -> dict[str, Any]:
-    """Fit one run and judge it: return, fit seconds (CPU), the process's peak memory so far."""
+    """
+    Fit one run and judge it: return, Ĵ, fit seconds (CPU), the process's peak memory so far.
+
+    Model-based fits are judged candidate by candidate too (poem fit --judge): the rank
+    correlation of Ĵ with the truth over the actors the fit considered.
+    """
     cpu0 = time.process_time()
-    summary = fit_run(setup, data, run, seed)
+    judged = setup.method not in OFFLINE_RL
+    summary = fit_run(setup, data, run, seed, judge=judged)
     cpu = time.process_time() - cpu0
     score = evaluate_run(run, setup)[make_system(setup).score(setup)]
-    return {'return': float(score), 'fit_cpu_s': cpu, 'peak_rss_mb': summary.get('peak_rss_mb'),
+    judge = summary.get('judge', {}) if judged else {}
+    return {'return': float(score), 'j_hat': summary.get('j_hat'),
+            'spearman': judge.get('spearman'), 'fit_cpu_s': cpu,
+            'peak_rss_mb': summary.get('peak_rss_mb'),
             'k_g': summary.get('components'), 'model_size': summary['model_size'],
             'model_size_unit': summary['model_size_unit']}
 
@@ -117,19 +148,21 @@ def check_choices(arms: Sequence[str], logs: Sequence[str], methods: Sequence[st
 def bench_arms(out: Path, arms: Sequence[str], kinds: Sequence[str], seeds: Sequence[int],
                methods: Sequence[str], baseline_steps: int,
                log: Callable[[str], None] = print,
-               overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+               overrides: dict[str, Any] | None = None, width: float | None = None,
+               transitions: int | None = None) -> dict[str, Any]:
     """
     Generate each arm's logs, fit every method at every seed, judge by MuJoCo rollouts.
 
     Runs go under ``out/ARM-KIND/METHOD-sSEED``; the result is also ``out/arms.json``.
-    ``overrides`` (a partial config tree) go over every arm's setup (smaller sizes for a test).
+    ``overrides`` (a partial config tree) go over every arm's setup (smaller sizes for a test);
+    ``width`` and ``transitions`` widen the start box and size the logs (:func:`widened`).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for arm in arms:
         for kind in kinds:
-            setup = arm_setup(arm, kind).override(overrides or {})
+            setup = widened(arm_setup(arm, kind).override(overrides or {}), width, transitions)
             refs = references(setup)
             log(f'{arm} {kind}: zero {refs["zero"]:.4g}, expert {refs["expert"]:.4g},'
                 f' LQR {refs["lqr"]:.4g} (R × {refs["lqr_r_scale"]:g})')
@@ -148,9 +181,13 @@ def bench_arms(out: Path, arms: Sequence[str], kinds: Sequence[str], seeds: Sequ
                            'transitions': len(data), 'behaviour': behaviour, **refs, **cell,
                            'cost_over_lqr': cell['return'] / refs['lqr']}
                     rows.append(row)
+                    judged = ('' if cell['j_hat'] is None else
+                              f", Ĵ {cell['j_hat']:.4g} (rank correlation with the truth over"
+                              f" its candidates {cell['spearman']:.2f})")
                     log(f"  {method} seed {seed}: {cell['return']:.4g}"
-                        f" ({row['cost_over_lqr']:.3g} × LQR), fit {cell['fit_cpu_s']:.1f} s CPU,"
-                        f" process peak {cell['peak_rss_mb']:.0f} MiB")
+                        f" ({row['cost_over_lqr']:.3g} × LQR){judged}, fit"
+                        f" {cell['fit_cpu_s']:.1f} s CPU, process peak"
+                        f" {cell['peak_rss_mb']:.0f} MiB")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     result = {'rows': rows, 'peak_rss_mb': peak}
     (out / 'arms.json').write_text(json.dumps(result, indent=1))
@@ -163,17 +200,21 @@ def arms_table(result: dict[str, Any]) -> str:
     for row in result['rows']:
         cells.setdefault((row['arm'], row['data'], row['method']), []).append(row)
     lines = [
-        '| arm | data | method | return per seed | × LQR (worst) | zero | behaviour | LQR |'
-        ' fit CPU s |',
-        '|---|---|---|---|---|---|---|---|---|',
+        '| arm | data | method | return per seed | × LQR (worst) | Ĵ per seed |'
+        ' rank corr. Ĵ/truth per seed | zero | behaviour | LQR | fit CPU s |',
+        '|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for (arm, kind, method), rows in cells.items():
         rows = sorted(rows, key=lambda r: r['seed'])
         first = rows[0]
         returns = ' '.join(f"{r['return']:.4g}" for r in rows)
+        j_hats = ' '.join('–' if r.get('j_hat') is None else f"{r['j_hat']:.4g}" for r in rows)
+        ranks = ' '.join('–' if r.get('spearman') is None else f"{r['spearman']:.2f}"
+                         for r in rows)
         lines.append(
             f'| {arm} | {kind} | {method} | {returns}'
-            f" | {max(r['cost_over_lqr'] for r in rows):.3g} | {first['zero']:.4g} |"
+            f" | {max(r['cost_over_lqr'] for r in rows):.3g} | {j_hats} | {ranks} |"
+            f" {first['zero']:.4g} |"
             f" {np.mean([r['behaviour'] for r in rows]):.4g} | {first['lqr']:.4g} |"
             f" {np.mean([r['fit_cpu_s'] for r in rows]):.0f} |"
         )

@@ -13,8 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from poem_ros.envs.pendulum import Policy
+from poem_ros.core.policies import numpy_policy
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import ConfigError, PoemError, RunNotFoundError
 from poem_ros.learn.actor_gate import load_run_actor
@@ -38,15 +37,6 @@ def load_actor(run: Path) -> torch.nn.Module:
             f'{run} is not a finished run directory (no actor.state.pt/summary.json)'
         )
     return load_run_actor(run)[0]
-
-
-def numpy_policy(module: torch.nn.Module) -> Policy:
-    """Wrap an actor module as a numpy (n, ds) → (n, da) policy."""
-    def policy(states: np.ndarray) -> np.ndarray:
-        """Return the module's actions for a batch of raw states."""
-        with torch.no_grad():
-            return module(torch.as_tensor(np.asarray(states, dtype=np.float64))).numpy()
-    return policy
 
 
 def _identity(setup: Setup) -> dict[str, Any]:

@@ -52,11 +52,15 @@ def test_every_choice_is_logged_and_kept(arm3) -> None:
     _, run, summary, lines = arm3
     text = '\n'.join(lines)
     for part in ('rollout: k_g', 'rollout: kinematics on', 'R² 1.0000', 'rollout: T 100',
-                 'trust region below', 'starts from an LQR'):
+                 'trust region below', 'rollout: held-out error', '10-step',
+                 'starts from an LQR'):
         assert part in text, part
     kept = json.loads((Path(run) / 'summary.json').read_text())['rollout']
     assert kept['initialisation']['start'] == 'lqr'
     assert len(kept['initialisation']['candidates_j_hat']) == 2
+    held = kept['ensemble']['heldout']
+    assert kept['ensemble']['members'] == 1 and held['H'] == 10
+    assert 0 < held['one_model']['one_step'] < held['one_model']['h_step']
     assert summary['components'] in (1, 3) and (Path(run) / 'rollout.npz').is_file()
 
 

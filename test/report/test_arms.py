@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 from poem_ros.envs.systems import make_system
-from poem_ros.report.arms import arm_setup, ARMS, arms_table, bench_arms, DATA_KINDS, references
+from poem_ros.report.arms import (arm_setup, ARMS, arms_table, bench_arms, DATA_KINDS, references,
+                                  widened)
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 
@@ -42,6 +44,19 @@ def test_a_bench_row_is_judged_against_its_references(tmp_path: Path) -> None:
     assert row['return'] > row['zero'] and row['transitions'] == 10 * 50
     assert (tmp_path / 'reacher-noisy-energy' / 'rollout-s0' / 'actor.pt2').is_file()
     assert json.loads((tmp_path / 'arms.json').read_text())['rows'][0]['seed'] == 0
+    assert np.isfinite(row['j_hat']) and 'spearman' in row   # judged candidate by candidate
     table = arms_table(result)
     assert table.splitlines()[2].startswith('| reacher | noisy-energy | rollout |')
     assert set(ARMS) == {'reacher', 'arm3', 'arm7'} and 'mixed' in DATA_KINDS
+
+
+def test_a_widened_arm_logs_and_is_judged_over_target_plus_minus_the_width() -> None:
+    setup = widened(arm_setup('arm3', 'random'), 0.5, 10_000)
+    target = np.asarray(ARMS['arm3']['system']['reward_target'])
+    spread = np.array([0.5, 0.5, 0.5, 0.1, 0.1, 0.1])
+    np.testing.assert_allclose(setup.data.initial_low, target - spread)
+    np.testing.assert_allclose(setup.data.initial_high, target + spread)
+    assert setup.data.episodes * setup.data.steps == 10_000
+    low, high = make_system(setup).start_box(setup)   # the judged starts come from the same box
+    np.testing.assert_allclose(low, target - spread)
+    assert widened(arm_setup('arm3', 'random'), None, None) == arm_setup('arm3', 'random')
