@@ -35,6 +35,7 @@ __all__ = [
     'pendulum_system',
     'lqr_system',
     'make_system',
+    'unread_limits',
 ]
 
 
@@ -286,3 +287,28 @@ _FACTORIES: dict[str, Callable[[Setup], System]] = {
 def make_system(setup: Setup) -> System:
     """Return the system that ``setup.system`` describes."""
     return _FACTORIES[setup.system.name](setup)
+
+
+ROBOT_LIMITS = ('action_low', 'action_high', 'state_low', 'state_high')
+"""Keys only ``system.name: robot`` reads; every other system has its own limits."""
+
+
+def unread_limits(setup: Setup) -> str | None:
+    """
+    Return one line naming the robot-only limit keys that are set but not read, or None.
+
+    A MuJoCo model takes its command limits from its actuators' ctrlrange and its state box from
+    its joint ranges; the pendulum and the LQR have their own. Set and ignored, such a key would
+    mislead whoever reads the config.
+    """
+    if setup.system.name == 'robot':
+        return None
+    given = [f'system.{k}' for k in ROBOT_LIMITS if getattr(setup.system, k)]
+    if not given:
+        return None
+    system = make_system(setup)
+    return (f"{', '.join(given)} set but not read by system.name {setup.system.name}: its commands"
+            f' are limited to {np.round(system.action_low, 4).tolist()} …'
+            f" {np.round(system.action_high, 4).tolist()} (for MuJoCo the actuators' ctrlrange)"
+            ' and its state box is its own (the joint ranges); remove them or use system.name'
+            ' robot')

@@ -23,7 +23,7 @@ from typing import Any, TYPE_CHECKING
 from poem_ros.bags import read_transitions
 from poem_ros.baselines.settings import OFFLINE_RL
 from poem_ros.core.dataset import Transitions
-from poem_ros.envs.systems import make_system
+from poem_ros.envs.systems import make_system, unread_limits
 from poem_ros.errors import ConfigError, PoemError, RunError, UsageError
 from poem_ros.learn.estimators import estimator, Hooks
 from poem_ros.learn.judge import Judge
@@ -189,6 +189,9 @@ def fit_data(
 ) -> dict[str, Any]:
     """Cap torch at ``threads`` threads and fit the transitions read from ``bags`` into ``out``."""
     log(f'fitting {len(data)} transitions ({data.num_episodes} episodes) into {out}')
+    unread = unread_limits(setup)
+    if unread is not None:
+        log(f'warning: {unread}')
     limit_threads(threads)
     return fit_run(
         setup, data, out, seed, log, on_iteration, should_stop, [str(b) for b in bags], restart,

@@ -18,18 +18,16 @@ from typing import Any
 
 import numpy as np
 from poem_ros.baselines.settings import OFFLINE_RL
-from poem_ros.envs.base import System
-from poem_ros.envs.behaviours import zero_policy
 from poem_ros.envs.generators import generate
-from poem_ros.envs.mujoco_expert import task_lqr
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 from poem_ros.learn.run import fit_run
 from poem_ros.learn.settings import METHODS
 from poem_ros.report.evaluation import evaluate_run
+from poem_ros.report.references import references
 from poem_ros.settings import load_setup, packaged_config, Setup, setup_from_tree
 
-__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'widened', 'references', 'bench_arms', 'arms_table',
+__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'widened', 'bench_arms', 'arms_table',
            'check_choices']
 
 ARMS: dict[str, dict[str, Any]] = {
@@ -94,24 +92,6 @@ def widened(setup: Setup, width: float | None, transitions: int | None) -> Setup
         steps = setup.system.episode_steps
         over['data'].update(episodes=max(1, transitions // steps), steps=steps)
     return setup.override(over)
-
-
-def _score(setup: Setup, system: System, policy: Callable[[np.ndarray], np.ndarray]) -> float:
-    """Return the mean return of the arm's judged episodes under a numpy policy."""
-    return float(system.evaluate(setup, policy)[system.score(setup)])
-
-
-def references(setup: Setup) -> dict[str, float]:
-    """Zero action, the expert (the task's LQR) and the best LQR of R × {1, 10, 100}."""
-    system = make_system(setup)
-    lqr = {s: _score(setup, system, task_lqr(system, s)) for s in (1.0, 10.0, 100.0)}
-    best = max(lqr, key=lqr.__getitem__)
-    return {
-        'zero': _score(setup, system, zero_policy(system)),
-        'expert': lqr[1.0],
-        'lqr': lqr[best],
-        'lqr_r_scale': best,
-    }
 
 
 def _fit_one(setup: Setup, data: Any, run: Path, seed: int) -> dict[str, Any]:

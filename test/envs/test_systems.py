@@ -70,3 +70,18 @@ def test_start_boxes_differ_by_system() -> None:
         },
     )
     assert make_system(lqr).start_box(lqr)[0].tolist() == [-0.3, -0.2]
+
+
+def test_robot_only_limits_set_on_a_mujoco_model_are_named_with_what_it_reads() -> None:
+    pytest.importorskip('mujoco')
+    from poem_ros.envs.systems import unread_limits
+    from poem_ros.report.arms import arm_setup
+    from poem_ros.settings import packaged_config
+    arm = arm_setup('reacher', 'random')
+    assert unread_limits(arm) is None
+    line = unread_limits(arm.override({'system': {'action_low': [-1.0, -1.0],
+                                                  'action_high': [1.0, 1.0]}}))
+    low = np.round(make_system(arm).action_low, 4).tolist()
+    assert line.startswith('system.action_low, system.action_high set but not read by system.name'
+                           ' mujoco') and str(low) in line
+    assert unread_limits(load_setup(packaged_config('robot.yaml'))) is None

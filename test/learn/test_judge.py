@@ -15,8 +15,9 @@ from poem_ros.envs.generators import generate
 from poem_ros.errors import UsageError
 from poem_ros.learn.judge import judge_iterations
 from poem_ros.learn.run import fit_run
-from poem_ros.report.arms import arm_setup, references
+from poem_ros.report.arms import arm_setup
 from poem_ros.report.evaluation import evaluate_run
+from poem_ros.report.references import references
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 

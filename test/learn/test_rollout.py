@@ -16,8 +16,9 @@ from poem_ros.envs.generators import generate, gym_log
 from poem_ros.envs.systems import make_system
 from poem_ros.learn.rollout import subsample_episodes
 from poem_ros.learn.run import fit_run
-from poem_ros.report.arms import arm_setup, references
+from poem_ros.report.arms import arm_setup
 from poem_ros.report.evaluation import evaluate_run
+from poem_ros.report.references import references
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 from poem_ros.envs.systems import make_system
-from poem_ros.report.arms import (arm_setup, ARMS, arms_table, bench_arms, DATA_KINDS, references,
-                                  widened)
+from poem_ros.report.arms import arm_setup, ARMS, arms_table, bench_arms, DATA_KINDS, widened
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 
@@ -24,13 +23,6 @@ def test_each_arm_keeps_robot_yamls_learning_sections(arm: str, joints: int) -> 
     for section in ('method', 'gamma', 'mixture', 'rollout', 'policy', 'optimizer'):
         assert getattr(setup, section) == getattr(base, section), section
     assert setup.behavior.kind == 'noisy-energy' and setup.initial_state.kind == 'data'
-
-
-def test_the_references_order_zero_below_the_lqr() -> None:
-    setup = arm_setup('arm7', 'random').override({'evaluate': {'gym_episodes': 3}})
-    refs = references(setup)
-    assert refs['zero'] < 5 * refs['lqr'] < 0
-    assert refs['lqr'] >= refs['expert'] and refs['lqr_r_scale'] in (1.0, 10.0, 100.0)
 
 
 def test_a_bench_row_is_judged_against_its_references(tmp_path: Path) -> None:
