@@ -21,6 +21,8 @@
       reward_target: [0.0, 0.0, 0.0, 0.0]
       reward_state_weights: [1.0, 1.0, 0.1, 0.1]
       reward_action_weights: [0.001, 0.001]
+    teleop:
+      axes: [1, 3]              # the gamepad's Joy axis of each action (the teleop node), in command order
     gamma: 0.98
     initial_state:
       kind: data

@@ -19,8 +19,9 @@ DESCRIPTION = (
     ' (numpy default_rng(0)) from data.initial_low/high, else qpos0 ± 0.1 and velocities ± 0.1,'
     ' the same for every actor and reference; each step pays the reward of the state it reaches'
     ' and the command that reached it, undiscounted (docs/robots.md, "Judging an actor").'
-    ' J_hat and the "pessimistic score" beside it are the model estimate, discounted by'
-    " gamma over the fit's starts: not the same number as the true return."
+    " J_hat (j_hat) is the learned model's estimate of the gamma-discounted return from the"
+    " fit's starts, as j_hat_is says: not the true return; MuJoCo's discounted_return is the"
+    ' true discounted return of the judged episodes (the same gamma).'
 )
 
 

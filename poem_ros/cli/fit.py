@@ -136,7 +136,8 @@ def _summary_line(out: Path, method: str, j_name: str, baseline: bool,
             f" {summary['model_size']} parameters"
         )
     return (
-        f"wrote {out}: {j_name} {summary['j_hat']:.6g}, k {summary['model_size']}, "
+        f"wrote {out}: {j_name} {summary['j_hat']:.6g} (the model's estimate of the γ"
+        f" {summary['gamma']:g}-discounted return), k {summary['model_size']}, "
         f"{summary['iterations']} iterations ({summary['seconds_per_iteration']:.3g} s each), "
         f"checkpoint of iteration {summary['selected_iteration']} ({summary['selected_by']})"
     )

@@ -63,6 +63,9 @@ class System:
         """Advance every row one step."""
         raise NotImplementedError
 
+    def check_simulator(self) -> None:
+        """Refuse, in one line that says what would do, where there is nothing to step."""
+
     def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """r(s, a) of every row, as :meth:`step` computes it."""
         return self.step(states, actions)[1]

@@ -132,6 +132,7 @@ def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | No
     start box. ``seed`` (default setup.data.seed) fixes the output exactly.
     """
     system = make_system(setup)
+    system.check_simulator()
     rng = np.random.default_rng(int(setup.data.seed if seed is None else seed))
     if grid is not None:
         return system.grid(tuple(grid))

@@ -387,14 +387,17 @@ class MujocoSystem(System):
         """
         Return the mean return and steps survived of gymnasium episodes.
 
-        evaluate.gym_episodes episodes of at most evaluate.gym_steps steps.
+        evaluate.gym_episodes episodes of at most evaluate.gym_steps steps; ``discounted_return``
+        is their mean Σ γᵗ rₜ (γ the config's gamma): the quantity Ĵ estimates, on these starts.
         """
         ev = setup.evaluate
         starts = self.starts(setup, ev.gym_episodes)
         out = self.rollouts(policy, starts, ev.gym_steps)
         returns = out['rewards'].sum(axis=1)
+        discount = float(setup.gamma) ** np.arange(out['rewards'].shape[1])
         result = {self.score(setup): float(returns.mean()), 'returns': returns.tolist(),
-                  'mean_length': float(out['lengths'].mean())}
+                  'mean_length': float(out['lengths'].mean()),
+                  'discounted_return': float((out['rewards'] @ discount).mean())}
         if self.locomotion is not None:
             result.update(self._normalised(float(returns.mean()), starts, ev.gym_steps))
         return result

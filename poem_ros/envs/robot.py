@@ -24,7 +24,13 @@ __all__ = ['RobotParams', 'RobotSystem', 'robot_reward', 'robot_system']
 
 _NO_TRUTH = (
     "system 'robot' has no ground truth: a learned actor is judged on the robot (poem demo, the"
-    ' policy server) or in a simulator of it'
+    ' policy server) or in a simulator of it (a MuJoCo model: config/robot_mujoco.yaml)'
+)
+_NO_SIMULATOR = (
+    "system 'robot' has no simulator to step: learn from its bags (poem fit BAG) and judge actors"
+    ' on the robot (poem demo, the policy server); a MuJoCo model of the robot is a simulator and'
+    ' a truth (system.name mujoco, system.model, system.task quadratic, system.frame_skip:'
+    ' config/robot_mujoco.yaml)'
 )
 
 
@@ -139,10 +145,11 @@ class RobotSystem(System):
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """No simulator: a robot is known from its bags only."""
-        raise UsageError(
-            "system 'robot' has no simulator to step: learn from its bags (poem fit BAG), and"
-            ' judge actors on the robot (poem demo, the policy server)'
-        )
+        raise UsageError(_NO_SIMULATOR)
+
+    def check_simulator(self) -> None:
+        """Refuse: a robot is known from its bags only; say what gives a simulator."""
+        raise UsageError(_NO_SIMULATOR)
 
     def reward(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Return the quadratic reward to system.reward_target."""

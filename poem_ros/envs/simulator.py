@@ -105,6 +105,7 @@ class EpisodeSim:
     def __init__(self, cfg: Setup, log: bool = False) -> None:
         """Build the system and the seeded start sampler; no episode runs yet."""
         self.system = make_system(cfg)
+        self.system.check_simulator()
         self.steps_per_episode = int(cfg.system.episode_steps)
         self.dt = float(cfg.system.dt)
         self.terminate_above = float(cfg.sim.terminate_above)

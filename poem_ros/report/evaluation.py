@@ -91,4 +91,10 @@ def evaluate_run(run: Path, setup: Setup) -> dict[str, Any]:
     out = system.evaluate(setup, numpy_policy(load_actor(run)))
     summary = json.loads((Path(run) / 'summary.json').read_text())
     out[system.model_score] = summary.get('j_hat')
+    if summary.get('j_hat') is not None and 'gamma' in summary:
+        out['j_hat_is'] = (
+            f"the learned model's estimate of the γ {summary['gamma']:g}-discounted return from"
+            " the fit's starts (logged states), not of these episodes"
+            + (f"; {summary['j_hat_is']}" if summary.get('j_hat_is') else '')
+        )
     return out

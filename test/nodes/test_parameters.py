@@ -121,24 +121,48 @@ def test_a_structural_key_is_refused_with_the_reason_and_a_live_one_applied(
     assert server.actor_path == str(second)
 
 
-@pytest.mark.parametrize('config', ['robot.yaml', 'pendulum.yaml', 'lqr.yaml'])
-def test_a_shipped_params_file_loads_in_the_recorder_unchanged(
-        config: str, tmp_path: Path) -> None:
+_CONFIGS = sorted(p.name for p in (Path(__file__).resolve().parents[2] / 'config').glob('*.yaml'))
+_NODES = {
+    'sim': 'poem_ros.nodes.sim:SimNode',
+    'behaviour': 'poem_ros.nodes.behaviour:BehaviourNode',
+    'teleop': 'poem_ros.nodes.teleop:TeleopNode',
+    'recorder': 'poem_ros.nodes.recorder:RecorderNode',
+    'learner': 'poem_ros.nodes.learner:LearnerNode',
+    'policy_server': 'poem_ros.nodes.policy_server:PolicyServerNode',
+}
+"""Every node that reads a user's config at start (shadow_check needs a run to start)."""
+
+
+@pytest.mark.parametrize('config', _CONFIGS)
+@pytest.mark.parametrize('node', sorted(_NODES))
+def test_each_node_starts_on_each_shipped_params_file_unchanged(
+        node: str, config: str, tmp_path: Path) -> None:
     # rcl hands `angle_joints: []` over unset; it must mean the empty list the file wrote
+    import importlib
     import rclpy
     from rclpy.context import Context
-    from poem_ros.nodes.recorder import RecorderNode
+    from poem_ros.errors import PoemError
     from poem_ros.settings import load_setup, packaged_config
     path = packaged_config(config)
+    module, name = _NODES[node].split(':')
+    cls = getattr(importlib.import_module(module), name)
     ctx = Context()
-    rclpy.init(context=ctx, args=['--ros-args', '--params-file', str(path),
-                                  '-p', f'recorder.out:={tmp_path / "bags"}'])
+    rclpy.init(context=ctx, args=[
+        '--ros-args', '--params-file', str(path), '-p', f'recorder.out:={tmp_path / "bags"}',
+        '-p', f'learner.out_dir:={tmp_path / "runs"}', '-p', 'learner.learn_on_start:=false',
+        '-p', 'policy_server.autostart:=false'])
     try:
-        node = RecorderNode(context=ctx)
         try:
-            assert node.cfg.system == load_setup(path).system   # what the poem CLI reads
+            made = cls(context=ctx)
+        except PoemError as exc:  # a node this config cannot run says why, in its own words
+            assert (node == 'sim' and config == 'robot.yaml' and 'no simulator' in str(exc)
+                    or node == 'teleop' and 'teleop.axes needs one axis per action' in str(exc)
+                    and 'robot' not in config), str(exc)
+            return
+        try:
+            assert made.cfg.system == load_setup(path).system   # what the poem CLI reads
         finally:
-            node.close()
-            node.destroy_node()
+            getattr(made, 'close', lambda: None)()
+            made.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
