@@ -57,7 +57,16 @@ def _target_options(p: argparse.ArgumentParser) -> None:
         '--runs', default='runs',
         help='gate: runs, or directories searched for runs (comma list, default runs)',
     )
-    p.add_argument('--arms', default='reacher,arm3,arm7', help='arms: which arms (comma list)')
+    p.add_argument(
+        '--arms',
+        default='reacher,arm3,arm7',
+        help=(
+            'arms: which arms (comma list of reacher, arm3, arm7 and config files: a MuJoCo model'
+            ' of your own robot with system.task quadratic, as config/robot_mujoco.yaml; its'
+            ' data, evaluate and learning sections are used as written). --config FILE is the'
+            ' same as --arms FILE'
+        ),
+    )
     p.add_argument(
         '--logs', default='random,noisy-energy,mixed', help='arms: which logs of each (comma list)'
     )
@@ -372,6 +381,11 @@ def _arms(a: argparse.Namespace) -> int:
     from poem_ros.report.arms import arms_table, bench_arms, check_choices
     arms, logs, methods = ([x.strip() for x in text.split(',') if x.strip()]
                            for text in (a.arms, a.logs, a.methods or 'rollout'))
+    if a.config is not None:
+        arms = [str(a.config)]
+    for arm in arms:
+        if Path(arm).suffix in ('.yaml', '.yml') and not Path(arm).is_file():
+            raise UsageError(f'--arms: no config file {arm}')
     check_choices(arms, logs, methods)
     seeds = integers(a.seeds, ',')
     if not seeds or max(seeds) > SEED_MAX:

@@ -92,6 +92,11 @@ class System:
         return np.clip(a, self.action_low, self.action_high)
 
     @property
+    def action_names(self) -> tuple[str, ...]:
+        """Return each command entry's name where no joint names it: ``actuator_0`` ...."""
+        return tuple(f'actuator_{i}' for i in range(self.action_dim))
+
+    @property
     def joints(self) -> tuple[str, ...]:
         """Return the default joint names (``topics.joints`` maps others)."""
         per = len(self.state_fields)

@@ -205,6 +205,12 @@ class MujocoSystem(System):
         return self.params.joints
 
     @property
+    def action_names(self) -> tuple[str, ...]:
+        """Return the model's actuator names (``actuator_i`` where one has none), in ctrl order."""
+        model = self.params.model
+        return tuple(model.actuator(i).name or f'actuator_{i}' for i in range(model.nu))
+
+    @property
     def angles(self) -> tuple[int, ...]:  # type: ignore[override]
         """Hinge joints without limits: angles in the model's representation."""
         return self.params.hinge_free

@@ -106,8 +106,9 @@ class Contract:
 
     ``state_layout`` names each state entry ``joint.field`` (each field over every joint);
     ``angles`` are the state entries that are unbounded angles; ``actions`` the command order (the
-    joints where there is one actuator per joint, else ``actuator_0`` ...); ``action_low`` /
-    ``action_high`` the action box, ±inf on an unbounded side; ``dt`` the period in seconds the
+    joints where there is one actuator per joint, else the system's action names: a MuJoCo
+    model's actuators, ``actuator_0`` ... elsewhere); ``action_low`` / ``action_high`` the action
+    box, ±inf on an unbounded side; ``dt`` the period in seconds the
     actor was learned at; ``config_sha256`` the SHA-256 of the run's config.yaml ('' where the run
     has none); ``files`` the SHA-256 of the run's files the ONNX model was exported from. Checked
     when built: a contract that exists is consistent.
@@ -276,7 +277,7 @@ def contract_of(setup: Setup, files: Mapping[str, str]) -> Contract:
     those present); ``config_sha256`` is config.yaml's, '' where the run has none.
     """
     system, spec = make_system(setup), state_spec(setup)
-    actions = command_joints(spec) or [f'actuator_{i}' for i in range(spec.action_dim)]
+    actions = command_joints(spec) or list(system.action_names)
     return Contract(
         joints=tuple(spec.joints),
         state_fields=tuple(spec.fields),

@@ -27,8 +27,8 @@ from poem_ros.report.evaluation import evaluate_run
 from poem_ros.report.references import references
 from poem_ros.settings import load_setup, packaged_config, Setup, setup_from_tree
 
-__all__ = ['ARMS', 'DATA_KINDS', 'arm_setup', 'widened', 'bench_arms', 'arms_table',
-           'check_choices']
+__all__ = ['ARMS', 'DATA_KINDS', 'is_config', 'arm_name', 'arm_setup', 'widened', 'bench_arms',
+           'arms_table', 'check_choices']
 
 ARMS: dict[str, dict[str, Any]] = {
     'reacher': {
@@ -60,14 +60,31 @@ DATA_KINDS = ('random', 'noisy-energy', 'mixed')
 _BEHAVIOR = {'noise_std': 0.1, 'slip': 0.05}
 
 
+def is_config(arm: str) -> bool:
+    """Whether an arm is given as a config file (a robot of your own) rather than by name."""
+    return arm not in ARMS and Path(arm).suffix in ('.yaml', '.yml')
+
+
+def arm_name(arm: str) -> str:
+    """Return the name an arm's rows and run folders carry: its own, or its config's stem."""
+    return Path(arm).stem if is_config(arm) else arm
+
+
 def arm_setup(arm: str, behavior: str, base: Setup | None = None) -> Setup:
-    """Return the learning sections of ``base`` (config/robot.yaml) with the arm's own sections."""
-    if arm not in ARMS:
-        raise UsageError(f"arm must be one of {', '.join(ARMS)}, got {arm!r}")
-    base = base or load_setup(packaged_config('robot.yaml'))
-    tree = base.to_tree()
-    tree['system'] = {}
-    tree.update({k: dict(v) for k, v in ARMS[arm].items()})
+    """
+    Return the learning sections of ``base`` (config/robot.yaml) with the arm's own sections.
+
+    An arm given as a config file (a MuJoCo model of your robot: config/robot_mujoco.yaml) is
+    that config with the suite's behaviour ``behavior`` logging it.
+    """
+    if is_config(arm):
+        tree = load_setup(Path(arm)).to_tree()
+    elif arm in ARMS:
+        tree = (base or load_setup(packaged_config('robot.yaml'))).to_tree()
+        tree['system'] = {}
+        tree.update({k: dict(v) for k, v in ARMS[arm].items()})
+    else:
+        raise UsageError(f"arm must be one of {', '.join(ARMS)} or a config file, got {arm!r}")
     tree['behavior'] = {'kind': behavior, **_BEHAVIOR}
     tree['initial_state'] = {'kind': 'data'}
     return setup_from_tree(tree)
@@ -118,7 +135,7 @@ def check_choices(arms: Sequence[str], logs: Sequence[str], methods: Sequence[st
     """Refuse an empty or unknown arm, log or method before anything is generated."""
     for name, given, valid in (('--arms', arms, tuple(ARMS)), ('--logs', logs, DATA_KINDS),
                                ('--methods', methods, METHODS)):
-        bad = [x for x in given if x not in valid]
+        bad = [x for x in given if x not in valid and not (name == '--arms' and is_config(x))]
         if bad or not given:
             raise UsageError(
                 f"{name} takes a comma list of {', '.join(valid)}, got {bad or list(given)}"
@@ -140,9 +157,10 @@ def bench_arms(out: Path, arms: Sequence[str], kinds: Sequence[str], seeds: Sequ
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for arm in arms:
+    for given in arms:
+        arm = arm_name(given)
         for kind in kinds:
-            setup = widened(arm_setup(arm, kind).override(overrides or {}), width, transitions)
+            setup = widened(arm_setup(given, kind).override(overrides or {}), width, transitions)
             refs = references(setup)
             log(f'{arm} {kind}: zero {refs["zero"]:.4g}, expert {refs["expert"]:.4g},'
                 f' LQR {refs["lqr"]:.4g} (R × {refs["lqr_r_scale"]:g})')

@@ -192,9 +192,16 @@ def check_contract(contract: Contract | None, expected: Contract) -> Finding:
         return Finding('contract', False, f"actor.onnx's contract differs from the run in"
                                           f' {wrong}: it was exported for another setup')
     return Finding('contract', True, f'actor.onnx: {len(contract.state_layout)} inputs'
-                                     f' {list(contract.state_layout)[:6]}, {len(contract.actions)}'
-                                     f' outputs {list(contract.actions)[:6]}, {contract.dtype},'
+                                     f' {_listed(contract.state_layout)},'
+                                     f' {len(contract.actions)} outputs'
+                                     f' {_listed(contract.actions)}, {contract.dtype},'
                                      f' dt {contract.dt:g} s')
+
+
+def _listed(names: Sequence[str], most: int = 16) -> str:
+    """Return every name, or the first ``most`` and how many more: a count and its names agree."""
+    shown = list(names[:most])
+    return f'{shown}' if len(names) <= most else f'{shown} and {len(names) - most} more'
 
 
 def offline_commands(answer: Callable[[np.ndarray], np.ndarray], states: np.ndarray,

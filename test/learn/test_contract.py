@@ -6,6 +6,7 @@ import json
 import math
 
 from poem_ros.bags.layout import state_spec
+from poem_ros.envs.systems import make_system
 from poem_ros.errors import RunError
 from poem_ros.learn.contract import (Contract, CONTRACT_KEY, contract_of, CONTRACT_VERSION,
                                      state_names)
@@ -43,10 +44,12 @@ def test_a_two_joint_robot_lays_out_fields_outer_joints_inner() -> None:
     assert c.config_sha256 == '' and c.files == {}  # a run without config.yaml
 
 
-def test_actuators_that_are_not_one_per_joint_are_numbered() -> None:
+def test_actuators_that_are_not_one_per_joint_carry_the_models_names() -> None:
     c = contract_of(load_setup(packaged_config('inverted_double_pendulum.yaml')), FILES)
     assert c.joints == ('slider', 'hinge', 'hinge2') and c.angles == (1, 2)
-    assert c.actions == ('actuator_0',)
+    assert c.actions == ('slide',)   # the MJCF's <motor name="slide">, not actuator_0
+    unnamed = make_system(load_setup(packaged_config('lqr.yaml')))   # no model names them
+    assert unnamed.action_names == ('actuator_0', 'actuator_1')
 
 
 def test_metadata_round_trips_and_carries_plain_keys() -> None:

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy as np
 from poem_ros.envs.systems import make_system
-from poem_ros.report.arms import arm_setup, ARMS, arms_table, bench_arms, DATA_KINDS, widened
+from poem_ros.errors import UsageError
+from poem_ros.report.arms import (arm_setup, ARMS, arms_table, bench_arms, check_choices,
+                                  DATA_KINDS, widened)
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 
@@ -52,3 +54,19 @@ def test_a_widened_arm_logs_and_is_judged_over_target_plus_minus_the_width() -> 
     low, high = make_system(setup).start_box(setup)   # the judged starts come from the same box
     np.testing.assert_allclose(low, target - spread)
     assert widened(arm_setup('arm3', 'random'), None, None) == arm_setup('arm3', 'random')
+
+
+def test_your_own_robot_benches_from_its_config_beside_the_shipped_arms(tmp_path: Path) -> None:
+    config = str(packaged_config('robot_mujoco.yaml'))
+    check_choices([config, 'arm3'], ['random'], ['rollout'])
+    with pytest.raises(UsageError, match='or a config file'):
+        arm_setup('arm9', 'random')
+    setup = arm_setup(config, 'mixed')
+    assert setup.system == load_setup(config).system and setup.behavior.kind == 'mixed'
+    small = {'data': {'episodes': 6}, 'evaluate': {'gym_episodes': 3},
+             'rollout': {'components': [1], 'lqr_starts': 1}, 'optimizer': {'iterations': 2}}
+    result = bench_arms(tmp_path, [config], ['random'], [0], ['rollout'], 1000, lambda _: None,
+                        small)
+    (row,) = result['rows']
+    assert row['arm'] == 'robot_mujoco' and row['transitions'] == 6 * 50
+    assert (tmp_path / 'robot_mujoco-random' / 'rollout-s0' / 'actor.pt2').is_file()
