@@ -39,7 +39,7 @@ def generate_launch_description() -> LaunchDescription:
             executable='sim',
             name='sim',
             namespace=namespace,
-            parameters=[params],
+            parameters=[params, {'sim.wait_for_commander': True}],  # served from the first step
             output='screen',
         ),
         Node(

@@ -107,11 +107,18 @@ class SimSettings:
     episodes: int = setting(0, 'episodes to run (0: unlimited)', minimum=0, maximum=10**9)
     seed: int = setting(0, 'seed of the start states', minimum=0, maximum=SEED_MAX)
     lockstep_timeout: float = setting(
-        1.0, 'lockstep: seconds to wait for a command before stepping with zero', above=0.0,
+        1.0, 'lockstep (and realtime with wait_for_commander, for the first state): seconds to'
+        ' wait for a command before stepping with the last one (zero at first)', above=0.0,
         maximum=3600.0
     )
     min_subscribers: int = setting(
         1, 'subscribers of joint_states awaited before the first episode', minimum=0, maximum=1000
+    )
+    wait_for_commander: bool = setting(
+        False,
+        'realtime: await a publisher on the commands topic before the first episode and hold'
+        ' the first state until its answer, so a controller that starts late (a policy server'
+        ' still checking its actor) misses none of the first steps (lockstep always awaits one)',
     )
     status_subscribers: int = setting(
         0,

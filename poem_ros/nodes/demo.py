@@ -348,6 +348,7 @@ def run_demo(
     env = ros_env()
     mode = 'realtime' if realtime else 'lockstep'
     pace = {'mode': mode, 'seed': seed, 'min_subscribers': 2, 'status_subscribers': 1,
+            'wait_for_commander': True,
             'pace_by': Watch.RECORDER, 'pace_timeout': stall}
     over = collect_settings(cfg, data, episodes, steps, seed)
     collect = _params(cfg, {**over, 'sim': {**over['sim'], **pace, 'start_timeout': timeout},

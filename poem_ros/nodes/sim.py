@@ -7,7 +7,9 @@ an episode's start or end, ``<ns>/episode`` ``[id, event]``. Subscribes
 ``<ns>/effort_controller/commands``: zero-order hold, clamped to the limits, a wrong length or a
 NaN refused with a throttled warning. ``sim.mode: realtime`` steps on a timer at 1/dt (wall clock,
 or the ROS clock with ``sim.clock: ros``); ``lockstep`` steps as soon as the command answering
-the last state arrives (or after ``sim.lockstep_timeout``, holding the last command). A command
+the last state arrives (or after ``sim.lockstep_timeout``, holding the last command); with
+``sim.wait_for_commander`` a realtime sim also waits for a commander and holds the first episode's
+first state until its answer arrives (at most ``sim.lockstep_timeout``). A command
 names the state it answers by its stamp (its layout's ``answers:SEC.NANOSEC`` label, which the
 behaviour and the policy server set): late answers, second answers and, with several commanders,
 untagged commands are counted and not applied. Stamps advance a nanosecond per episode, so an
@@ -78,6 +80,7 @@ class SimNode(Node):
         self._awaiting_since: float | None = None
         self._ending = False
         self._started = False
+        self._first_since: float | None = None
         self._wait_since = time.monotonic()
         self.published = dict.fromkeys(
             (self.topics.joint_states, self.topics.reward, self.topics.episode), 0
@@ -132,7 +135,8 @@ class SimNode(Node):
         if self._started:
             return True
         subs = self.count_subscribers(self.topics.joint_states)
-        commander = not self.lockstep or self.count_publishers(self.topics.commands) > 0
+        awaits = self.lockstep or self.opts.wait_for_commander
+        commander = not awaits or self.count_publishers(self.topics.commands) > 0
         watchers = self.pub_status.get_subscription_count()
         if (
             subs >= self.opts.min_subscribers
@@ -184,6 +188,7 @@ class SimNode(Node):
         if self.lockstep and not self._pairs(self.commands.answered(msg)):
             return
         self._command = action
+        self._first_since = None
         if self.lockstep and self._awaiting_since is not None:
             self._awaiting_since = None
             self._advance_when_recorded()
@@ -440,7 +445,16 @@ class SimNode(Node):
         if not self.sim.running:
             self._ending = False
             self._begin_episode()
+            if self.opts.wait_for_commander and self.sim.episode == 0 and not self.heard:
+                self._first_since = time.monotonic()
             return
+        if self._first_since is not None:
+            if time.monotonic() - self._first_since <= self.opts.lockstep_timeout:
+                return  # the first state waits for its answer: no uncommanded first steps
+            self._first_since = None
+            self.get_logger().warning(
+                f'no command within {self.opts.lockstep_timeout} s of the first state on'
+                f' {self.topics.commands}: stepping with zero effort')
         self._advance()
 
 

@@ -333,3 +333,33 @@ def test_a_sim_awaiting_a_status_watcher_starts_only_once_one_has_matched(ros_co
     assert spin_until(executor, lambda: sim.finished, timeout=10.0)
     assert spin_until(executor, lambda: counts.get('steps') == 15, timeout=5.0)
     assert counts['/pendulum/joint_states'] == sim.published['/pendulum/joint_states'] == 16
+
+
+def test_a_realtime_sim_waiting_for_its_commander_steps_only_once_the_first_state_is_answered(
+        ros_context, executor):
+    """A controller that starts late (a policy server checking its actor) misses no first step."""
+    from poem_ros.nodes.sim import SimNode
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    sim = SimNode(context=ros_context, parameter_overrides=params({
+        **COMMON, 'system': {'episode_steps': 15, 'dt': 0.01},
+        'sim': {'mode': 'realtime', 'episodes': 1, 'min_subscribers': 0,
+                'wait_for_commander': True, 'lockstep_timeout': 600.0}}))
+    executor.add_node(sim)
+    spin_until(executor, lambda: False, timeout=0.5)   # 50 periods: no commander, no episode
+    assert sim.published['/pendulum/joint_states'] == 0
+    controller = Node('late_controller', context=ros_context)
+    commands = controller.create_publisher(Float64MultiArray,
+                                           '/pendulum/effort_controller/commands', 10)
+    executor.add_node(controller)
+    assert spin_until(executor, lambda: sim.published['/pendulum/joint_states'] == 1,
+                      timeout=30.0)
+    spin_until(executor, lambda: False, timeout=0.5)   # the first state waits for its answer
+    assert sim.published['/pendulum/joint_states'] == 1 and sim.sim.step_in_episode == 0
+    answered: list[JointState] = []
+    controller.create_subscription(JointState, '/pendulum/joint_states', answered.append, 50)
+    commands.publish(Float64MultiArray(data=[0.5]))
+    assert spin_until(executor, lambda: sim.finished, timeout=30.0)
+    assert sim.heard >= 1 and sim.published['/pendulum/joint_states'] == 16
+    assert all(list(m.effort) == [0.5] for m in answered if m.effort)   # every step commanded
