@@ -12,17 +12,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+import itertools
 import logging
+import operator
 from pathlib import Path
 import struct
 from typing import Any, TYPE_CHECKING
 
 import numpy as np
-from poem_ros.bags.align import align, episode_sync, Rows, StateStream, Stream
-from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, JointMerger,
-                                  OTHER_JOINTS, REWARD_TYPE, state_spec, StateSpec, topic_names,
-                                  TopicNames, trajectory_action, TRAJECTORY_TYPE, typestore)
+from poem_ros.bags.align import align, episode_sync, StateStream, Stream
+from poem_ros.bags.cdr_columns import same_definition, TopicDecoder
+from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, REWARD_TYPE,
+                                  state_spec, StateSpec, topic_names, TopicNames, TRAJECTORY_TYPE,
+                                  typestore)
 from poem_ros.bags.metadata import bag_config_text, bag_custom_data, resolve_bag
+from poem_ros.bags.topic_streams import MAX_ORDERS, StateBuilder, StreamBuilder
 from poem_ros.core.dataset import Transitions
 from poem_ros.errors import BagError
 from rosbags.highlevel import AnyReader
@@ -33,13 +37,14 @@ if TYPE_CHECKING:
     from poem_ros.settings import Setup
     from rosbags.interfaces import Connection
 
-__all__ = ['read_bag', 'read_transitions', 'bag_info', 'bag_custom_data', 'bag_config_text',
-           'read_state_log', 'StateLog']
+__all__ = ['MAX_ORDERS', 'read_bag', 'read_transitions', 'bag_info', 'bag_custom_data',
+           'bag_config_text', 'read_state_log', 'StateLog']
 
 log = logging.getLogger(__name__)
-MAX_ORDERS = 16
-"""Distinct joint-name lists a bag's joint_states are counted by (more are not told apart)."""
-MAX_ORDER_NAMES = 4096
+BATCH = 8192
+"""Messages read and decoded together (one batch's columns are what reading holds extra)."""
+_CONN_KEY = operator.attrgetter('id', 'owner')
+"""A connection in a reader of several files (their ids start at 1 in each)."""
 
 
 @dataclass
@@ -100,46 +105,6 @@ def _connections(
     return conns
 
 
-class _Columns:
-    """
-    Fixed-width rows appended one message at a time into preallocated arrays.
-
-    The arrays are sized from the bag's index counts (doubled if the counts lie), so reading holds
-    the data's numbers, never a list of decoded messages.
-    """
-
-    def __init__(self, capacity: int, **columns: tuple[int, Any, float]) -> None:
-        """``columns``: name -> (width, dtype, fill); width 0 is a scalar column."""
-        self.n = 0
-        self._spec = columns
-        self._data = {name: np.full((max(capacity, 1),) + ((w,) if w else ()), fill, dtype)
-                      for name, (w, dtype, fill) in columns.items()}
-
-    def next_row(self) -> int:
-        """Return the index of a new row (the arrays grow when full)."""
-        if self.n == len(next(iter(self._data.values()))):
-            for name, (w, dtype, fill) in self._spec.items():
-                more = np.full((self.n,) + ((w,) if w else ()), fill, dtype)
-                self._data[name] = np.concatenate([self._data[name], more])
-        self.n += 1
-        return self.n - 1
-
-    def put(self, name: str, row: int, payload: Any) -> int:
-        """
-        Store a 1-D payload in a row of a width-w column when it has w values.
-
-        Returns its length.
-        """
-        vec = np.asarray(payload, np.float64).reshape(-1)
-        if vec.size == self._data[name].shape[1]:
-            self._data[name][row] = vec
-        return int(vec.size)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        """Return a column's filled rows."""
-        return self._data[name][:self.n]
-
-
 Progress = Callable[[Path, int, int], None]
 """Told (bag, messages read, messages to read) while a bag is read: every few thousand messages and
 at its end."""
@@ -160,10 +125,10 @@ class _Count:
             0,
         )
 
-    def step(self) -> None:
-        """One more message."""
-        self.done += 1
-        if self.progress is not None and self.done % self.every == 0:
+    def add(self, n: int) -> None:
+        """``n`` more messages (told on when a multiple of ``every`` was passed)."""
+        before, self.done = self.done, self.done + n
+        if self.progress is not None and self.done // self.every > before // self.every:
             self.progress(self.path, self.done, self.total)
 
     def end(self) -> None:
@@ -172,75 +137,76 @@ class _Count:
             self.progress(self.path, self.total, self.total)
 
 
-def _state_stream(reader: AnyReader, conns: list[Connection], spec: StateSpec, max_age_ns: int,
-                  count: _Count, orders: dict[tuple[str, ...], int]
-                  ) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
-    """
-    Turn JointState messages into raw states and their efforts into actions.
+class _Topic:
+    """A layout topic being read: its connections, decoder and builder, and what failed."""
 
-    States are merged by joint name (:class:`JointMerger`), defects labelled; also how many
-    messages lack configured joints and why the first did, and the joint names of every message
-    that named none of them (another driver's, not a state at all). ``orders`` counts the name
-    lists (in message order) of the messages that are states: at most :data:`MAX_ORDERS` kinds.
+    def __init__(self, reader: AnyReader, conns: list[Connection],
+                 builder: Callable[[list[tuple[str, ...]]], StateBuilder | StreamBuilder]
+                 ) -> None:
+        """Decode in bulk where the bag defines the type as ROS 2 Jazzy does."""
+        msgtype = conns[0].msgtype
+        self.conns = conns
+        self.decoder = TopicDecoder(msgtype, lambda raw: reader.deserialize(raw, msgtype),
+                                    same_definition(reader.typestore, typestore(), msgtype))
+        self.builder = builder(self.decoder.name_lists)
+        self.error: Exception | None = None
+
+
+def _take(chunk: list[tuple[Connection, int, bytes]], topics: list[_Topic],
+          topic_of: dict[tuple[int, object], int], count: _Count) -> None:
     """
-    cols = _Columns(
-        sum(int(c.msgcount) for c in conns),
-        time=(0, np.int64, 0),
-        stamp=(0, np.int64, 0),
-        state=(spec.state_dim, np.float64, np.nan),
-        effort=(spec.action_dim, np.float64, np.nan),
-        effort_len=(0, np.int64, 0),
-    )
-    merger = JointMerger(spec, max_age_ns)
-    defects: list[str] = []
-    unmapped, first_unmapped, others = 0, '', 0
-    other_names: set[str] = set()
-    for conn, t_ns, raw in reader.messages(connections=conns):
-        count.step()
-        msg = reader.deserialize(raw, conn.msgtype)
-        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        state, action, why = merger.update(
-            msg.name, msg.position, msg.velocity, msg.effort, stamp_ns
-        )
-        if why == OTHER_JOINTS:
-            others += 1
-            other_names.update(msg.name)
+    Decode a chunk of messages of every topic into its builder, one batch per topic.
+
+    The first failure of a topic is kept, and the topic read no further (:func:`_read_topics`).
+    """
+    if not chunk:
+        return
+    conns, times, raws = zip(*chunk)
+    count.add(len(chunk))
+    which = np.fromiter(map(topic_of.__getitem__, map(_CONN_KEY, conns)), np.int64,
+                        count=len(chunk))
+    stamps = np.fromiter(times, np.int64, count=len(chunk))
+    for k, topic in enumerate(topics):
+        rows = np.flatnonzero(which == k)
+        if topic.error is not None or not rows.size:
             continue
-        i = cols.next_row()
-        cols['time'][i], cols['stamp'][i] = t_ns, stamp_ns
-        cols['effort_len'][i] = cols.put('effort', i, action)
-        names = tuple(str(n)[:128] for n in msg.name[:MAX_ORDER_NAMES])
-        if names in orders or len(orders) < MAX_ORDERS:
-            orders[names] = orders.get(names, 0) + 1
-        if state is None:
-            defects.append(why)
-            unmapped, first_unmapped = unmapped + 1, first_unmapped or why
-            continue
-        cols['state'][i] = state
-        defects.append('')
-    stream = StateStream(stamps=cols['stamp'], times=cols['time'], states=cols['state'],
-                         efforts=Rows(cols['effort'], cols['effort_len']), defects=defects)
-    return stream, unmapped, first_unmapped, (others, sorted(other_names))
+        part = raws if rows.size == len(raws) else [raws[i] for i in rows.tolist()]
+        try:
+            topic.builder.add(topic.decoder.decode(part, stamps[rows]))
+        except Exception as exc:
+            topic.error = exc
 
 
-def _stream(
-    reader: AnyReader, conns: list[Connection], width: int, spec: StateSpec, count: _Count
-) -> Stream:
+def _read_topics(reader: AnyReader, topics: list[_Topic], count: _Count) -> None:
     """
-    Stack Float64, MultiArray or JointTrajectory messages ``width`` wide.
+    Read the layout topics in one pass over the bag, :data:`BATCH` messages at a time.
 
-    Returns times and payloads (``data`` for Float64).
+    What is raised is what reading the topics one after another raised: the first message of
+    the first topic (in layout order) that fails to decode, unless the bag itself breaks before.
     """
-    cols = _Columns(sum(int(c.msgcount) for c in conns), time=(0, np.int64, 0),
-                    value=(width, np.float64, np.nan), length=(0, np.int64, 0))
-    for conn, t_ns, raw in reader.messages(connections=conns):
-        count.step()
-        i = cols.next_row()
-        cols['time'][i] = t_ns
-        msg = reader.deserialize(raw, conn.msgtype)
-        payload = trajectory_action(msg, spec) if conn.msgtype == TRAJECTORY_TYPE else msg.data
-        cols['length'][i] = cols.put('value', i, payload)
-    return Stream(cols['time'], Rows(cols['value'], cols['length']))
+    topic_of = {_CONN_KEY(c): k for k, t in enumerate(topics) for c in t.conns}
+    if not topic_of:  # no connections at all would mean every message to rosbags
+        return
+    messages = reader.messages(connections=[c for t in topics for c in t.conns])
+    while True:
+        chunk: list[tuple[Connection, int, bytes]] = []
+        try:
+            chunk.extend(itertools.islice(messages, BATCH))
+        except Exception:
+            _take(chunk, topics, topic_of, count)
+            _raise_first(topics)
+            raise
+        if not chunk:
+            break
+        _take(chunk, topics, topic_of, count)
+    _raise_first(topics)
+
+
+def _raise_first(topics: list[_Topic]) -> None:
+    """Raise the failure of the first topic that failed."""
+    for topic in topics:
+        if topic.error is not None:
+            raise topic.error
 
 
 def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames, max_age_ns: int,
@@ -262,35 +228,50 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
     counter = _Count(
         path, sum(int(c.msgcount) for c in reader.connections if c.topic in wanted), progress
     )
+    layout, refused = {}, {}
+    for topic, msgtype in wanted.items():  # what is refused is said in this order, below
+        before = len(contents.fatal)
+        if conns := _connections(reader, topic, msgtype, contents):
+            layout[topic] = conns
+        refused[topic] = contents.fatal[before:]
+        del contents.fatal[before:]
+    topics = {}
+    for topic, conns in layout.items():
+        msgtype = wanted[topic]
+        trajectory = conns[0].msgtype == TRAJECTORY_TYPE
+        topics[topic] = _Topic(reader, conns, (
+            lambda lists: StateBuilder(spec, max_age_ns, lists, contents.name_orders)
+        ) if msgtype == JOINT_STATE_TYPE else (
+            lambda lists, w=widths[msgtype], tr=trajectory: StreamBuilder(w, spec, lists, tr)))
     try:
-        for topic, msgtype in wanted.items():
-            if not (conns := _connections(reader, topic, msgtype, contents)):
-                continue
-            if msgtype == JOINT_STATE_TYPE:
-                contents.states, unmapped, why, (others, named) = _state_stream(
-                    reader, conns, spec, max_age_ns, counter, contents.name_orders
-                )
-                held[topic] = len(contents.states.times) + others
-                if others and len(contents.states.times):
-                    contents.notes.append(
-                        f'{others} x joint_states message(s) naming none of the joints '
-                        f"{list(spec.joints)}, only {named} (another driver's; ignored)"
-                    )
-                elif others:
-                    contents.fatal.append(
-                        f'bag {path}: no joint_states message names any of the joints '
-                        f'{list(spec.joints)}, they name {named} (map them with topics.joints; '
-                        'robot: system.joints)'
-                    )
-                elif unmapped and unmapped == len(contents.states.times):
-                    contents.fatal.append(f'bag {path}: {why}')
-            else:
-                contents.streams[msgtype] = _stream(reader, conns, widths[msgtype], spec, counter)
-                held[topic] = len(contents.streams[msgtype].times)
+        _read_topics(reader, list(topics.values()), counter)
     except Exception as exc:
         raise BagError(
             f'bag {path} is corrupt or unreadable: {type(exc).__name__}: {exc}'
         ) from None
+    for topic, msgtype in wanted.items():
+        contents.fatal += refused[topic]
+        if (reading := topics.get(topic)) is None:
+            continue
+        if isinstance(reading.builder, StateBuilder):
+            contents.states, unmapped, why, (others, named) = reading.builder.result()
+            held[topic] = len(contents.states.times) + others
+            if others and len(contents.states.times):
+                contents.notes.append(
+                    f'{others} x joint_states message(s) naming none of the joints '
+                    f"{list(spec.joints)}, only {named} (another driver's; ignored)"
+                )
+            elif others:
+                contents.fatal.append(
+                    f'bag {path}: no joint_states message names any of the joints '
+                    f'{list(spec.joints)}, they name {named} (map them with topics.joints; '
+                    'robot: system.joints)'
+                )
+            elif unmapped and unmapped == len(contents.states.times):
+                contents.fatal.append(f'bag {path}: {why}')
+        else:
+            contents.streams[msgtype] = reading.builder.result()
+            held[topic] = len(contents.streams[msgtype].times)
     counter.end()
     for topic, n in held.items():
         said = contents.topics.get(topic, {}).get('count')
