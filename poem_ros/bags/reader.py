@@ -10,8 +10,9 @@ the stored config are read with the bounded YAML loader: a hostile bag is one Ba
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+import gc
 import itertools
 import logging
 import operator
@@ -170,7 +171,8 @@ def _take(chunk: list[tuple[Connection, int, bytes]], topics: list[_Topic],
         rows = np.flatnonzero(which == k)
         if topic.error is not None or not rows.size:
             continue
-        part = raws if rows.size == len(raws) else [raws[i] for i in rows.tolist()]
+        part = (raws if rows.size == len(raws) else
+                operator.itemgetter(*rows.tolist())(raws) if rows.size > 1 else [raws[rows[0]]])
         try:
             topic.builder.add(topic.decoder.decode(part, stamps[rows]))
         except Exception as exc:
@@ -187,7 +189,19 @@ def _read_topics(reader: AnyReader, topics: list[_Topic], count: _Count) -> None
     topic_of = {_CONN_KEY(c): k for k, t in enumerate(topics) for c in t.conns}
     if not topic_of:  # no connections at all would mean every message to rosbags
         return
-    messages = reader.messages(connections=[c for t in topics for c in t.conns])
+    collecting = gc.isenabled()
+    gc.disable()  # rosbags makes objects per message: full collections of a big process cost 2x
+    try:
+        _read_all(reader.messages(connections=[c for t in topics for c in t.conns]), topics,
+                  topic_of, count)
+    finally:
+        if collecting:
+            gc.enable()
+
+
+def _read_all(messages: Iterator[tuple[Connection, int, bytes]], topics: list[_Topic],
+              topic_of: dict[tuple[int, object], int], count: _Count) -> None:
+    """Take the messages a chunk at a time; raise as :func:`_read_topics` says."""
     while True:
         chunk: list[tuple[Connection, int, bytes]] = []
         try:

@@ -35,7 +35,7 @@ def _target_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         'target',
         nargs='?',
-        choices=['integrals', 'ros', 'scaling', 'em', 'arms', 'gate', 'fuzz'],
+        choices=['integrals', 'ros', 'scaling', 'em', 'arms', 'gate', 'fuzz', 'read'],
         default='integrals',
         help=(
             'integrals (default): the transition integrals and the mixture fit; ros: recorder loss'
@@ -48,9 +48,13 @@ def _target_options(p: argparse.ArgumentParser) -> None:
             ' the logged states, back-and-forth chatter) beside those of a hostile comb; fuzz:'
             ' --cases seeded mutations of configs, sweep specs, metadata.yaml and mcap/sqlite3'
             ' bags (and FIFOs) fed to config show, the sweep spec reader, bag info, bag recover'
-            ' and fit: each must end in status 0 or one error line, never a traceback or a hang'
+            ' and fit: each must end in status 0 or one error line, never a traceback or a hang;'
+            " read BAG: messages/s of rosbags' raw record iteration, of rosbags iterating and"
+            " deserialising, and of poem's read to transitions, on the same bag in one run"
+            " (--config: the bag's stored config, else the defaults)"
         ),
     )
+    p.add_argument('bag', nargs='?', type=Path, help='read: the bag timed')
     p.add_argument('--cases', type=number(int, minimum=1, maximum=1_000_000), default=500,
                    help='fuzz: mutated inputs (default 500; each bag one also runs bag recover)')
     p.add_argument(
@@ -406,6 +410,19 @@ def _arms(a: argparse.Namespace) -> int:
     return 0
 
 
+def _read(a: argparse.Namespace) -> int:
+    """Time rosbags' raw iteration, rosbags' deserialisation and poem's read on one bag."""
+    # the bag reader and rosbags: loaded when the verb runs, so `poem --help` starts at once
+    from poem_ros.cli.bag import config_from_bag
+    from poem_ros.report.read_bench import bench_read, read_table
+    if a.bag is None:
+        raise UsageError('poem bench read needs the bag to time: poem bench read BAG')
+    cfg = config_from_bag(a.bag) if a.config is None else load_config(a.config)
+    result = bench_read(a.bag, cfg)
+    print(json.dumps(result) if a.json else read_table(result))
+    return 0
+
+
 TARGETS = {
     'integrals': _integrals,
     'ros': _ros,
@@ -414,4 +431,5 @@ TARGETS = {
     'arms': _arms,
     'gate': _gate,
     'fuzz': _fuzz,
+    'read': _read,
 }
