@@ -16,12 +16,14 @@ import gc
 import itertools
 import logging
 import operator
+import os
 from pathlib import Path
 import struct
 from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.bags.align import align, episode_sync, StateStream, Stream
+from poem_ros.bags.cache import cache_file, cache_key, load_cached, save_cached
 from poem_ros.bags.cdr_columns import same_definition, TopicDecoder
 from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, REWARD_TYPE,
                                   state_spec, StateSpec, topic_names, TopicNames, TRAJECTORY_TYPE,
@@ -347,26 +349,52 @@ def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:
 
 
 def read_bag(
-    path: str | Path, cfg: Setup, progress: Progress | None = None
+    path: str | Path, cfg: Setup, progress: Progress | None = None, cache: Path | None = None
 ) -> tuple[Transitions, list[str]]:
     """
     Transitions of one bag and the problems met (dropped data, each kind counted once).
 
+    ``cache``: a folder where the transitions are kept once read (:mod:`poem_ros.bags.cache`)
+    and taken from while the bag's files and the reading settings are the same; a cache file that
+    is not is refused in one warning and the bag read again.
+
     :raises BagError: missing path, not a bag, corrupt, empty, no joint_states topic, wrong joints.
     """
+    if cache is not None:
+        return _read_cached(path, cfg, progress, cache)
     contents = _load(path, cfg, progress)
     if contents.fatal:
         raise BagError(contents.fatal[0])
     return _align(contents, cfg)
 
 
+def _read_cached(path: str | Path, cfg: Setup, progress: Progress | None, folder: Path
+                 ) -> tuple[Transitions, list[str]]:
+    """Return a bag's transitions from its cache when that is current, else read and keep them."""
+    key = cache_key(path, cfg)
+    file = cache_file(path, folder)
+    if os.path.lexists(file):
+        try:
+            return load_cached(file, key, path, cfg)
+        except BagError as exc:
+            log.warning('%s', exc)
+    data, problems = read_bag(path, cfg, progress)
+    try:
+        save_cached(file, key, data, problems)
+    except OSError as exc:
+        log.warning('cache %s not written: %s', file, exc.strerror or exc)
+    return data, problems
+
+
 def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
-                     progress: Progress | None = None) -> Transitions:
+                     progress: Progress | None = None, cache: Path | None = None) -> Transitions:
     """
     Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
 
     Problems in the data are logged as warnings once the bags are read; a set of bags that yields
     no transition at all raises instead, its error naming them.
+
+    ``cache``: as :func:`read_bag`.
 
     :raises BagError: as :func:`read_bag`, or when no transition could be extracted.
     """
@@ -376,7 +404,7 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
         raise BagError('no bag paths given')
     parts, all_problems = [], []
     for p in paths:
-        tr, problems = read_bag(p, cfg, progress)
+        tr, problems = read_bag(p, cfg, progress, cache)
         parts.append(tr)
         all_problems += [(p, line) for line in problems]
     out = Transitions.concatenate(parts)
@@ -428,11 +456,13 @@ def read_state_log(path: str | Path, cfg: Setup) -> StateLog:
                     dict(contents.name_orders), contents.notes)
 
 
-def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:
+def bag_info(path: str | Path, cfg: Setup, cache: Path | None = None) -> dict[str, Any]:
     """
     Return a JSON-able summary.
 
-    storage, topics (type, count), duration, episodes, transitions, problems.
+    storage, topics (type, count), duration, episodes, transitions, problems; with a ``cache``
+    folder also whether the bag's transitions are kept there (``cache``: the file and ``current``,
+    ``absent`` or why it would not be used).
 
     Only a bag that cannot be opened raises; anything that stops transitions being read is
     listed under ``problems``.
@@ -467,7 +497,19 @@ def bag_info(path: str | Path, cfg: Setup) -> dict[str, Any]:
         'sync_summary': sync_summary(sync),
         'sync': sync,
         'problems': problems,
-    }
+    } | ({'cache': _cache_state(path, cfg, cache)} if cache is not None else {})
+
+
+def _cache_state(path: str | Path, cfg: Setup, folder: Path) -> dict[str, str]:
+    """Return a bag's cache file under ``folder`` and whether it would be used."""
+    file = cache_file(path, folder)
+    if not os.path.lexists(file):
+        return {'file': str(file), 'state': 'absent'}
+    try:
+        load_cached(file, cache_key(path, cfg), path, cfg)
+    except BagError as exc:
+        return {'file': str(file), 'state': str(exc)}
+    return {'file': str(file), 'state': 'current'}
 
 
 def sync_summary(sync: list[dict[str, Any]]) -> dict[str, Any]:
