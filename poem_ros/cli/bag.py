@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 from poem_ros.bags import bag_info
 from poem_ros.bags.metadata import bag_config_text, bag_custom_data
 from poem_ros.bags.recover import recover_bag
-from poem_ros.cli.common import emit, load_config, read_bags
+from poem_ros.cli.common import add_cache_option, emit, load_config, read_bags
 from poem_ros.cli.options import Parser
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import BagError
@@ -33,6 +33,9 @@ def add_arguments(bag: argparse.ArgumentParser) -> None:
     bi.add_argument('bag', type=Path)
     bi.add_argument('--config', type=Path)
     bi.add_argument('--json', action='store_true')
+    bi.add_argument('--cache', type=Path, metavar='DIR',
+                    help="also say whether DIR holds the bag's current transitions (--cache of"
+                         ' poem fit and bag export)')
     bx = bsub.add_parser(
         'export',
         help=(
@@ -54,6 +57,7 @@ def add_arguments(bag: argparse.ArgumentParser) -> None:
     bx.add_argument('--out', type=Path, required=True)
     bx.add_argument('--format', choices=('npz', 'd3rlpy', 'minari'), default='npz')
     bx.add_argument('--dataset-id', help='minari: the dataset id (default poem_ros/<bag name>-v0)')
+    add_cache_option(bx)
     br = bsub.add_parser(
         'recover',
         help=(
@@ -81,14 +85,14 @@ def main(a: argparse.Namespace) -> int:
         return 0
     cfg = config_from_bag(a.bag) if a.config is None else load_config(a.config)
     if a.bag_command == 'info':
-        emit(bag_info(a.bag, cfg), a.json)
+        emit(bag_info(a.bag, cfg, a.cache), a.json)
         return 0
     return _export(a, cfg)
 
 
 def _export(a: argparse.Namespace, cfg: Setup) -> int:
     """Write the bag's transitions as an .npz, d3rlpy's MDPDataset or a Minari dataset."""
-    data = read_bags([a.bag], cfg)
+    data = read_bags([a.bag], cfg, cache=a.cache)
     if a.format == 'd3rlpy':
         # d3rlpy: an optional extra (poem_ros[baselines]), loaded only for this format
         from poem_ros.baselines.offline_rl import export_d3rlpy

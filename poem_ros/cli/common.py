@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Callable
 import json
 from pathlib import Path
@@ -16,7 +17,15 @@ if TYPE_CHECKING:
     from poem_ros.core.dataset import Transitions
     from poem_ros.settings import Setup
 
-__all__ = ['load_config', 'emit', 'progress_lines', 'read_bags', 'BIG_BAG']
+__all__ = ['load_config', 'emit', 'progress_lines', 'read_bags', 'BIG_BAG', 'add_cache_option',
+           'CACHE_HELP']
+
+CACHE_HELP = (
+    'keep the transitions read from each bag under DIR (Arrow IPC, one file a bag) and take them'
+    " from there while the bag's files and the reading settings (system, topics, data, sim,"
+    ' initial_state) are unchanged; a cache that is not current is refused in one warning and'
+    ' the bag read again'
+)
 
 BIG_BAG = 100_000
 """Messages from which reading a bag gets a progress bar of its own."""
@@ -51,8 +60,18 @@ def progress_lines(as_json: bool) -> Callable[[str], None]:
     return (lambda _: None) if as_json else (lambda m: print(m, flush=True))
 
 
-def read_bags(paths: list[Path], cfg: Setup, quiet: bool = False) -> Transitions:
-    """Read the transitions of the bags, with a progress bar for each big bag (none when quiet)."""
+def add_cache_option(p: argparse.ArgumentParser) -> None:
+    """Add --cache DIR (:data:`CACHE_HELP`)."""
+    p.add_argument('--cache', type=Path, metavar='DIR', help=CACHE_HELP)
+
+
+def read_bags(paths: list[Path], cfg: Setup, quiet: bool = False,
+              cache: Path | None = None) -> Transitions:
+    """
+    Read the transitions of the bags, with a progress bar for each big bag (none when quiet).
+
+    ``cache``: the folder of --cache (none: every bag is read).
+    """
     bars: dict[Path, Progress] = {}
 
     def progress(bag: Path, done: int, total: int) -> None:
@@ -64,4 +83,4 @@ def read_bags(paths: list[Path], cfg: Setup, quiet: bool = False) -> Transitions
         if done >= total:
             bars[bag].close()
 
-    return read_transitions(paths, cfg, progress)
+    return read_transitions(paths, cfg, progress, cache)

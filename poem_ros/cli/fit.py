@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from poem_ros.cli.common import load_config, read_bags
+from poem_ros.cli.common import add_cache_option, load_config, read_bags
 from poem_ros.cli.options import ITERATIONS, SEED, THREADS
 from poem_ros.cli.progress import Progress
 from poem_ros.learn.fit_overrides import fit_overrides
@@ -30,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument('--config', type=Path)
     p.add_argument('--out', type=Path, required=True, help='run directory to create')
+    add_cache_option(p)
     p.add_argument(
         '--method',
         choices=list(METHODS),
@@ -117,7 +118,7 @@ def main(a: argparse.Namespace) -> int:
 
     try:
         refuse_existing(a.out)
-        data = read_bags(a.bags, cfg, a.quiet)
+        data = read_bags(a.bags, cfg, a.quiet, a.cache)
         summary = fit_data(cfg, data, a.bags, a.out, a.seed, bar.write, progress,
                            restart=a.restart, threads=a.threads, judge=a.judge)
     finally:

@@ -6,8 +6,10 @@ topics (joint_states, reward, episode, commands: what poem reads), rosbags itera
 deserialising every one of them, and poem reading the bag to transitions
 (:func:`~poem_ros.bags.reader.read_bag`, which pauses the garbage collector while it reads: in a
 process that has loaded torch a full collection scans a million objects, and rosbags makes objects
-per message). The raw iteration is timed both ways. Each is timed once, after one untimed raw pass
-that brings the files into the page cache; figures are messages per second of the same messages.
+per message). The raw iteration is timed both ways; poem's read also when it writes its cache
+(:mod:`poem_ros.bags.cache`, in a temporary folder) and from that cache. Each is timed once, after
+one untimed raw pass that brings the files into the page cache; figures are messages per second of
+the same messages.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 import gc
 from pathlib import Path
+import tempfile
 import time
 from typing import Any, TYPE_CHECKING
 
@@ -84,15 +87,18 @@ def bench_read(bag: Path, cfg: Setup) -> dict[str, Any]:
     if not messages:
         raise BagError(f'bag {bag} holds no message on the layout topics {sorted(topics)}')
     result: dict[str, Any] = {'bag': str(bag), 'messages': messages}
-    for name, run in (('rosbags_raw', lambda: _rosbags_pass(paths, topics, False)),
-                      ('rosbags_raw_gc_paused', lambda: _rosbags_pass(paths, topics, False, True)),
-                      ('rosbags_deserialise', lambda: _rosbags_pass(paths, topics, True)),
-                      ('poem_read', lambda: read_bag(bag, cfg))):
-        out, seconds = _timed(run)
-        seconds = max(round(seconds, 6), 1e-6)
-        result[name] = {'seconds': seconds, 'messages_per_s': round(messages / seconds)}
-        if name == 'poem_read':
-            result[name]['transitions'] = len(out[0])
+    with tempfile.TemporaryDirectory(prefix='poem-bench-read-') as cache:
+        for name, run in (
+                ('rosbags_raw', lambda: _rosbags_pass(paths, topics, False)),
+                ('rosbags_raw_gc_paused', lambda: _rosbags_pass(paths, topics, False, True)),
+                ('rosbags_deserialise', lambda: _rosbags_pass(paths, topics, True)),
+                ('poem_read', lambda: read_bag(bag, cfg)),
+                ('poem_read_and_cache', lambda: read_bag(bag, cfg, cache=Path(cache))),
+                ('poem_cached', lambda: read_bag(bag, cfg, cache=Path(cache)))):
+            out, seconds = _timed(run)
+            seconds = max(round(seconds, 6), 1e-6)
+            result[name] = {'seconds': seconds, 'messages_per_s': round(messages / seconds),
+                            'transitions': len(out[0]) if isinstance(out, tuple) else None}
     result['poem_read_vs_raw'] = round(
         result['poem_read']['seconds'] / result['rosbags_raw_gc_paused']['seconds'], 2)
     return result
@@ -104,9 +110,11 @@ def read_table(result: dict[str, Any]) -> str:
     for name, what in (('rosbags_raw', 'rosbags, iterate raw records'),
                        ('rosbags_raw_gc_paused', '  the same, garbage collector paused'),
                        ('rosbags_deserialise', 'rosbags, iterate and deserialise'),
-                       ('poem_read', 'poem, read to transitions')):
+                       ('poem_read', 'poem, read to transitions'),
+                       ('poem_read_and_cache', '  the same, and write its cache'),
+                       ('poem_cached', 'poem, from the cache (--cache)')):
         row = result[name]
-        extra = f"  ({row['transitions']} transitions)" if 'transitions' in row else ''
+        extra = f"  ({row['transitions']} transitions)" if row['transitions'] is not None else ''
         lines.append(f"  {what:<34} {row['seconds']:>9.3f} s {row['messages_per_s']:>10} msg/s"
                      f'{extra}')
     lines.append("  poem's read / rosbags' raw iteration (collector paused both):"

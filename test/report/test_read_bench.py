@@ -20,7 +20,8 @@ from poem_ros.report.read_bench import bench_read
 from poem_ros.settings import load_setup
 import pytest
 
-ROWS = ('rosbags_raw', 'rosbags_raw_gc_paused', 'rosbags_deserialise', 'poem_read')
+ROWS = ('rosbags_raw', 'rosbags_raw_gc_paused', 'rosbags_deserialise', 'poem_read',
+        'poem_read_and_cache', 'poem_cached')
 
 
 @pytest.fixture(scope='module')
@@ -42,7 +43,9 @@ def test_every_reader_counts_the_layout_topics_messages(bag: Path, collecting: b
     finally:
         gc.enable()
     assert result['messages'] == sum(info['topics'][t]['count'] for t in info['expected_topics'])
-    assert result['poem_read']['transitions'] == len(read_bag(bag, cfg)[0]) == info['transitions']
+    n = len(read_bag(bag, cfg)[0])
+    assert n == info['transitions'] > 0
+    assert [result[row]['transitions'] for row in ROWS] == [None] * 3 + [n] * 3
     for row in ROWS:
         assert result[row]['seconds'] > 0
         assert result[row]['messages_per_s'] == round(result['messages']
@@ -53,7 +56,7 @@ def test_the_command_prints_its_table_and_json_and_needs_a_bag(bag: Path, tmp_pa
     text = poem_here(tmp_path, 'bench', 'read', bag)
     assert text.returncode == 0, text.stderr
     lines = text.stdout.splitlines()
-    assert lines[0].endswith('messages on the layout topics') and len(lines) == 6
+    assert lines[0].endswith('messages on the layout topics') and len(lines) == 8
     assert 'poem, read to transitions' in lines[4] and 'msg/s' in lines[4]
     out = poem_here(tmp_path, 'bench', 'read', bag, '--json')
     assert set(ROWS) <= set(json.loads(out.stdout))
