@@ -1,7 +1,7 @@
 """
 A bag's aligned transitions kept once read: an Arrow IPC file under a cache folder.
 
-One file per bag path (``<folder>/<digest of the absolute path>.arrow``) holds the transitions
+One file per bag path and settings (``<folder>/<digest of both>.arrow``) holds the transitions
 :func:`~poem_ros.bags.reader.read_bag` made of the bag and the problems it found, and the key they
 were made under: the SHA-256 of every file the bag is read from (metadata.yaml and the storage
 files), the settings that change what is read or how it is aligned (the ``system``, ``topics``,
@@ -88,9 +88,14 @@ def cache_key(path: str | Path, cfg: Setup) -> dict[str, Any]:
     }
 
 
-def cache_file(path: str | Path, folder: Path) -> Path:
-    """Return the cache file of a bag path under ``folder``."""
-    where = str(Path(path).resolve())
+def cache_file(path: str | Path, folder: Path, key: dict[str, Any]) -> Path:
+    """
+    Return the cache file of a bag path read under a key's settings, under ``folder``.
+
+    One file a bag and settings (trials of other settings keep theirs); the bag's contents are
+    not in the name: a bag that changed finds its old cache, and refuses it.
+    """
+    where = f"{Path(path).resolve()}\n{key['settings']}"
     return folder / f'{hashlib.sha256(where.encode()).hexdigest()[:32]}.arrow'
 
 

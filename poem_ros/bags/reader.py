@@ -372,7 +372,7 @@ def _read_cached(path: str | Path, cfg: Setup, progress: Progress | None, folder
                  ) -> tuple[Transitions, list[str]]:
     """Return a bag's transitions from its cache when that is current, else read and keep them."""
     key = cache_key(path, cfg)
-    file = cache_file(path, folder)
+    file = cache_file(path, folder, key)
     if os.path.lexists(file):
         try:
             return load_cached(file, key, path, cfg)
@@ -502,11 +502,12 @@ def bag_info(path: str | Path, cfg: Setup, cache: Path | None = None) -> dict[st
 
 def _cache_state(path: str | Path, cfg: Setup, folder: Path) -> dict[str, str]:
     """Return a bag's cache file under ``folder`` and whether it would be used."""
-    file = cache_file(path, folder)
+    key = cache_key(path, cfg)
+    file = cache_file(path, folder, key)
     if not os.path.lexists(file):
         return {'file': str(file), 'state': 'absent'}
     try:
-        load_cached(file, cache_key(path, cfg), path, cfg)
+        load_cached(file, key, path, cfg)
     except BagError as exc:
         return {'file': str(file), 'state': str(exc)}
     return {'file': str(file), 'state': 'current'}

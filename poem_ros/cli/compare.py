@@ -184,9 +184,17 @@ def run_compare(
             variants,
             resume,
             lambda done, _, figures: bar.update(done, figures),
+            trial_cache(a),
         )
     finally:
         bar.close()
+
+
+def trial_cache(a: argparse.Namespace) -> Path | None:
+    """Return the folder the trials keep the bags' transitions in: --cache, OUT/bag-cache, none."""
+    if a.cache is None:
+        return a.out / 'bag-cache'
+    return None if str(a.cache) == 'none' else a.cache
 
 
 def references(items: list[str]) -> dict[str, float]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NoReturn
 
 from poem_ros.scale.sweep import MAX_SEEDS
@@ -100,8 +101,17 @@ def engine_options(p: argparse.ArgumentParser, threads_help: str) -> None:
     """
     Add the options of the commands that run many fits.
 
-    --engine, --address, --cpus-per-trial, --threads and --quiet.
+    --engine, --address, --cpus-per-trial, --threads, --quiet and --cache.
     """
+    p.add_argument(
+        '--cache',
+        type=Path,
+        metavar='DIR',
+        help=(
+            "where each bag's transitions are kept once read, so that the trials read every bag"
+            ' once (poem fit --cache; default OUT/bag-cache; none: every trial reads every bag)'
+        ),
+    )
     p.add_argument(
         '--engine',
         choices=('auto', 'local', 'ray'),

@@ -94,11 +94,13 @@ def plan(
     out: Path,
     iterations: int | None = None,
     variants: dict[str, dict[str, Any]] | None = None,
+    cache: Path | None = None,
 ) -> list[Trial]:
     """
     Every trial: datasets × methods × config variants × seeds.
 
-    Each with its run directory under OUT/runs.
+    Each with its run directory under OUT/runs (and ``cache``, the folder its fit keeps the bag's
+    transitions in, if any).
     """
     variants = variants or {'': {}}
     files = _config_files(methods, configs, variants, out)
@@ -118,6 +120,7 @@ def plan(
                             str(files[method, variant]),
                             str((out / 'runs' / dname / label / f'seed_{seed}').resolve()),
                             iterations,
+                            None if cache is None else str(cache.resolve()),
                         )
                     )
     return trials
@@ -155,6 +158,7 @@ def compare(
     variants: dict[str, dict[str, Any]] | None = None,
     resume: bool = False,
     progress: Callable[[int, int, str], None] | None = None,
+    cache: Path | None = None,
 ) -> dict[str, Any]:
     """
     Every method (and config variant) on every dataset for every seed.
@@ -168,7 +172,7 @@ def compare(
     """
     out.mkdir(parents=True, exist_ok=True)
     engine = engine or LocalEngine(threads)
-    trials = plan(datasets, methods, seeds, configs, out, iterations, variants)
+    trials = plan(datasets, methods, seeds, configs, out, iterations, variants, cache)
     todo = _pending(trials, resume)
     total, count = len(trials), {'done': len(trials) - len(todo)}
     if resume and count['done']:

@@ -43,6 +43,8 @@ class Trial:
     config: str
     run: str
     iterations: int | None = None
+    cache: str | None = None
+    """Where the fit keeps and finds the bag's transitions (poem fit --cache), if anywhere."""
 
     @property
     def label(self) -> str:
@@ -134,6 +136,8 @@ def run_trial(trial: Trial, threads: int = 1, report: Report | None = None) -> d
         ]
         if trial.iterations is not None:
             fit += ['--iterations', str(trial.iterations)]
+        if trial.cache is not None:
+            fit += ['--cache', trial.cache]
         poll = (
             None if report is None else _progress_reader(partial_of(run) / 'metrics.jsonl', report)
         )

@@ -60,8 +60,8 @@ def test_the_cache_gives_back_the_readers_transitions_without_reading(
     first, said, told = _read(bag, cfg, folder)
     assert told > 0 and said == problems
     _same(first, want)
-    assert bag_info(bag, cfg, folder)['cache'] == {'file': str(cache_file(bag, folder)),
-                                                   'state': 'current'}
+    file = cache_file(bag, folder, cache_key(bag, cfg))
+    assert bag_info(bag, cfg, folder)['cache'] == {'file': str(file), 'state': 'current'}
     with caplog.at_level(logging.WARNING):
         again, said, told = _read(bag, cfg, folder)
     assert told == 0 and said == problems and not caplog.records  # not read: from the cache
@@ -74,18 +74,28 @@ def test_the_cache_gives_back_the_readers_transitions_without_reading(
 
 @pytest.mark.parametrize('change', [{'topics': {'joint_max_age': 0.5}}, {'data': {'rate_hz': 25}},
                                     {'system': {'dt': 0.025}}])
-def test_a_setting_that_changes_reading_refuses_the_cache_in_one_line(
+def test_settings_that_change_reading_have_a_cache_of_their_own(
         bag: Path, tmp_path: Path, caplog, change: dict) -> None:
-    folder = tmp_path / 'cache'
-    _read(bag, _cfg(), folder)
+    folder, before = tmp_path / 'cache', _cfg()
+    _read(bag, before, folder)
     cfg = _cfg(**change)
+    assert bag_info(bag, cfg, folder)['cache']['state'] == 'absent'
+    with caplog.at_level(logging.WARNING):
+        data, _, told = _read(bag, cfg, folder)
+    assert told > 0 and not caplog.records
+    _same(data, read_bag(bag, cfg)[0])
+    for settings in (before, cfg):
+        assert bag_info(bag, settings, folder)['cache']['state'] == 'current'
+    # a cache put where another settings' would be is refused in one line, then replaced
+    mine, theirs = (cache_file(bag, folder, cache_key(bag, c)) for c in (cfg, before))
+    shutil.copyfile(theirs, mine)
     assert 'other bag contents or settings' in bag_info(bag, cfg, folder)['cache']['state']
     with caplog.at_level(logging.WARNING):
         data, _, told = _read(bag, cfg, folder)
     lines = [r.getMessage() for r in caplog.records]
     assert told > 0 and len(lines) == 1 and 'not used' in lines[0] and '\n' not in lines[0]
     _same(data, read_bag(bag, cfg)[0])
-    assert bag_info(bag, cfg, folder)['cache']['state'] == 'current'  # written again
+    assert bag_info(bag, cfg, folder)['cache']['state'] == 'current'
 
 
 def test_other_bytes_in_the_bag_refuse_the_cache(bag: Path, tmp_path: Path) -> None:
@@ -141,7 +151,7 @@ def test_a_damaged_or_foreign_cache_is_refused_in_one_line_and_the_bag_read(
         bag: Path, tmp_path: Path, caplog, how: str) -> None:
     cfg, folder = _cfg(), tmp_path / 'cache'
     want, _, _ = _read(bag, cfg, folder)
-    file = cache_file(bag, folder)
+    file = cache_file(bag, folder, cache_key(bag, cfg))
     _damaged(file, how, bag)
     state = bag_info(bag, cfg, folder)['cache']['state']
     assert state != 'current' and '\n' not in state

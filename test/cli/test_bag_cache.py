@@ -44,7 +44,7 @@ def test_export_keeps_and_reuses_the_cache_and_info_tells_it(tmp_path: Path) -> 
     tree['/**']['ros__parameters'].setdefault('topics', {})['joint_max_age'] = 0.5
     other.write_text(yaml.safe_dump(tree))
     info = poem_here(tmp_path, 'bag', 'info', bag, '--cache', cache, '--config', other, '--json')
-    assert 'other bag contents or settings' in json.loads(info.stdout)['cache']['state']
+    assert json.loads(info.stdout)['cache']['state'] == 'absent'  # other settings, other file
 
 
 def test_fit_takes_the_cache_option(tmp_path: Path) -> None:
