@@ -20,8 +20,10 @@ from typing import Any, TYPE_CHECKING
 import numpy as np
 from poem_ros.core.averager import distil
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.ensemble import calibrate_penalty, EnsembleDynamics, held_out_errors
+from poem_ros.core.ensemble import (calibrate_penalty, EnsembleDynamics, held_out_errors,
+                                    HeldOutErrors)
 from poem_ros.core.local_dynamics import fit_local_dynamics, Kinematics, LocalDynamics
+from poem_ros.core.mlp_dynamics import fit_mlp_dynamics, MLPDynamics, MLPSettings
 from poem_ros.core.poem import EnsembleObjective
 from poem_ros.core.rollout import (fit_quadratic_reward, LqrStart, model_inputs, model_lqr,
                                    QuadraticReward, RolloutObjective)
@@ -197,19 +199,36 @@ def subsample_episodes(data: Transitions, limit: int, seed: int) -> tuple[Transi
                   f' {ids.size} episodes, seeded; rollout.max_transitions {limit})')
 
 
-def _members(setup: Setup, data: Transitions, k: int, kinematics: Kinematics | None,
-             seed: int, stream: int) -> list[LocalDynamics]:
-    """B mixtures of k components, each fitted on its own bootstrap of the logged episodes."""
-    system, sm, seeds = make_system(setup), state_map_of(setup), Seeds(seed)
-    members = []
-    for b in range(setup.rollout.ensemble):
+def _members(setup: Setup, data: Transitions, base: LocalDynamics, k: int, seed: int,
+             stream: int, kind: str) -> list[LocalDynamics | MLPDynamics]:
+    """
+    Return B members, each fitted on its own bootstrap of the logged episodes.
+
+    ``kind`` mixture: k components of local linear experts; mlp: a probabilistic MLP in
+    ``base``'s coordinates. Member b of stream s draws the same episodes whatever its kind.
+    """
+    ro, seeds = setup.rollout, Seeds(seed)
+    low, high = base.action_low.numpy(), base.action_high.numpy()
+    members: list[LocalDynamics | MLPDynamics] = []
+    for b in range(ro.ensemble):
         index = stream + b + 1
         sample = bootstrap_episodes(data, seeds.bootstrap(index))
+        if kind == 'mlp':
+            members.append(fit_mlp_dynamics(sample, base, MLPSettings(
+                hidden=tuple(ro.mlp_hidden), epochs=ro.mlp_epochs, seed=seeds.network(index))))
+            continue
         em = em_settings(setup, seeds.mixture(index))
-        member = fit_local_dynamics(sample, sm, k, system.action_low, system.action_high, em)
-        member.kinematics = kinematics
+        member = fit_local_dynamics(sample, base.state_map, k, low, high, em)
+        member.kinematics = base.kinematics
         members.append(member)
     return members
+
+
+def _errors_summary(errors: HeldOutErrors) -> dict[str, float]:
+    """Return what summary.json keeps of held-out errors."""
+    return {'one_step': errors.one_step, 'h_step': errors.h_step,
+            'return_error_median': float(np.median(errors.return_error)),
+            'spread_median': float(np.median(errors.spread))}
 
 
 def _ensemble(
@@ -220,10 +239,12 @@ def _ensemble(
     Return the rollouts' model, the weight of its penalty and what held-out data measured.
 
     One mixture of the training episodes is judged on the held-out ones (one-step and H-step
-    error, open loop under the logged actions). With rollout.ensemble B > 1, B bootstrap
-    mixtures of the training episodes are judged there too (their mean's errors, the penalty's
-    λ from the H-step return errors), then B mixtures of bootstraps of every episode are the
-    model. ``single`` is the mixture of the training episodes where choosing k_g fitted it.
+    error, open loop under the logged actions). With rollout.ensemble B > 1 or MLP members, B
+    bootstrap members of the training episodes are judged there too (their mean's errors, the
+    penalty's λ from the H-step return errors; rollout.ensemble_model auto: mixtures and MLPs
+    both, the lower H-step error kept), then B members of that kind on bootstraps of every
+    episode are the model. ``single`` is the mixture of the training episodes where choosing
+    k_g fitted it.
     """
     ro = setup.rollout
     train, held = choice_split(data, ro.holdout_fraction, seed)
@@ -235,15 +256,27 @@ def _ensemble(
     one = held_out_errors(EnsembleDynamics(base, [single]), reward, held, ro.error_steps, seed)
     one_model = {'one_step': one.one_step, 'h_step': one.h_step,
                  'return_error_median': float(np.median(one.return_error))}
-    if ro.ensemble == 1:
+    if ro.ensemble == 1 and ro.ensemble_model == 'mixture':
         log(f'rollout: held-out error ({len(held)} transitions) of one model: one-step'
             f' {one.one_step:.4g}, {one.steps}-step {one.h_step:.4g}, median |{one.steps}-step'
             f" return error| {one_model['return_error_median']:.4g}; no ensemble penalty —"
             ' rollout.ensemble 1')
         return base, 0.0, {'members': 1, 'heldout': {'transitions': len(held), 'H': one.steps,
                                                      'one_model': one_model}}
-    trial = EnsembleDynamics(base, _members(setup, train, k, base.kinematics, seed, 0))
-    many = held_out_errors(trial, reward, held, ro.error_steps, seed)
+    kinds = ('mixture', 'mlp') if ro.ensemble_model == 'auto' else (ro.ensemble_model,)
+    trials = {
+        kind: held_out_errors(EnsembleDynamics(base, _members(setup, train, base, k, seed, 0,
+                                                              kind)),
+                              reward, held, ro.error_steps, seed)
+        for kind in kinds
+    }
+    kind = min(kinds, key=lambda x: trials[x].h_step)
+    for name, errors in trials.items():
+        log(f'rollout: held-out error of {ro.ensemble} {name} member(s) (their mean): one-step'
+            f' {errors.one_step:.4g}, {errors.steps}-step {errors.h_step:.4g}, median'
+            f' |{errors.steps}-step return error| {float(np.median(errors.return_error)):.4g}'
+            + (' — kept' if name == kind and len(kinds) > 1 else ''))
+    many = trials[kind]
     ratio, witness = calibrate_penalty(many)
     if ro.uncertainty == 'auto':
         weight = ratio
@@ -255,19 +288,20 @@ def _ensemble(
         f' {one.one_step:.4g}, {one.steps}-step {one.h_step:.4g}; mean of {ro.ensemble}: one-step'
         f' {many.one_step:.4g}, {many.steps}-step {many.h_step:.4g}; median Σ u'
         f' {float(np.median(many.spread)):.4g}')
-    log(f'rollout: ensemble of {ro.ensemble} bootstrap mixtures (k {k}), penalty λ {weight:.4g}'
+    what = f'mixtures (k {k})' if kind == 'mixture' else 'probabilistic MLPs'
+    log(f'rollout: ensemble of {ro.ensemble} bootstrap {what}, penalty λ {weight:.4g}'
         f' · u per step — {why}')
-    model = EnsembleDynamics(base, _members(setup, data, k, base.kinematics, seed, ro.ensemble))
+    model = EnsembleDynamics(base, _members(setup, data, base, k, seed, ro.ensemble, kind))
     return model, weight, {
         'members': ro.ensemble,
+        'model': kind,
         'uncertainty': {'value': weight, 'why': why, 'spread_error_spearman': witness},
         'heldout': {
             'transitions': len(held),
             'H': many.steps,
             'one_model': one_model,
-            'ensemble_mean': {'one_step': many.one_step, 'h_step': many.h_step,
-                              'return_error_median': float(np.median(many.return_error)),
-                              'spread_median': float(np.median(many.spread))},
+            'ensemble_mean': _errors_summary(many),
+            **{f'ensemble_mean_{name}': _errors_summary(e) for name, e in trials.items()},
         },
     }
 

@@ -36,6 +36,10 @@ class Seeds:
         """
         return self.mixture(member) + 15485863
 
+    def network(self, member: int = 0) -> int:
+        """Return the initialisation, batches and held-out rows of MLP member ``member``."""
+        return self.mixture(member) + 32452843
+
     def split(self) -> int:
         """Which episodes are held out (guard.holdout_fraction)."""
         return self.seed + 7919

@@ -234,6 +234,21 @@ class RolloutSettings:
         minimum=1,
         maximum=100,
     )
+    ensemble_model: str = setting(
+        'mixture',
+        "what each of the ensemble's members is: mixture (local linear experts at k_g, as the"
+        ' single model), mlp (a probabilistic MLP, Gaussian outputs, as MBPO and MOPO use) or'
+        ' auto (both fitted on the training episodes, the lower held-out H-step error kept)',
+        choices=('mixture', 'mlp', 'auto'),
+    )
+    mlp_hidden: tuple[int, ...] = setting(
+        [200, 200, 200], 'rollout.ensemble_model mlp: hidden widths of each member',
+        minimum=1, maximum=4096,
+    )
+    mlp_epochs: int = setting(
+        200, 'rollout.ensemble_model mlp: most training epochs of a member (it stops 20 epochs'
+        ' after its held-out error last improved)', minimum=1, maximum=100000,
+    )
     uncertainty: float | str = setting(
         'auto',
         "λ of the ensemble penalty λ · u per model step, u the farthest member's distance from"

@@ -110,3 +110,24 @@ def test_hopper_from_a_random_log_is_judged_as_d4rl_judges_it(tmp_path: Path) ->
     assert result['d4rl_score'] == pytest.approx(
         100 * (result['gym_mean_200'] + 20.272305) / (3234.3 + 20.272305))
     assert 0 < result['random_return_here'] < 200  # a random hopper falls within tens of steps
+
+
+def test_an_auto_ensemble_keeps_the_kind_of_lower_held_out_error_and_says_both(
+        tmp_path: Path) -> None:
+    setup = arm_setup('reacher', 'random').override({
+        'data': {'episodes': 12},
+        'evaluate': {'gym_episodes': 3},
+        'rollout': {'components': [1], 'lqr_starts': 1, 'ensemble': 2, 'ensemble_model': 'auto',
+                    'mlp_hidden': [16, 16], 'mlp_epochs': 5},
+        'optimizer': {'iterations': 2},
+    })
+    lines: list[str] = []
+    fit_run(setup, generate(setup, seed=0), tmp_path / 'run', 0, lines.append)
+    kept = json.loads((tmp_path / 'run' / 'summary.json').read_text())['rollout']['ensemble']
+    held = kept['heldout']
+    errors = {kind: held[f'ensemble_mean_{kind}']['h_step'] for kind in ('mixture', 'mlp')}
+    assert kept['members'] == 2 and kept['model'] == min(errors, key=errors.__getitem__)
+    assert held['ensemble_mean'] == held[f"ensemble_mean_{kept['model']}"]
+    text = '\n'.join(lines)
+    assert 'of 2 mixture member(s)' in text and 'of 2 mlp member(s)' in text and '— kept' in text
+    assert ('probabilistic MLPs' in text) == (kept['model'] == 'mlp')
