@@ -66,6 +66,8 @@ class StateBuilder:
         self.batches = {'bulk': 0, 'merged': 0}
         """How many batches went each way."""
         self._index: dict[int, np.ndarray | str] = {}
+        self._sizes: list[int] = []
+        """How many names each name list holds (as far as lists are known)."""
 
     def _where(self, g: int) -> np.ndarray | str:
         """
@@ -90,7 +92,8 @@ class StateBuilder:
         counts = {f: batch.arrays[f].counts for f in FIELDS}
         groups = np.unique(ids)
         where = {int(g): self._where(int(g)) for g in groups}
-        size = np.array([len(self.names[g]) for g in range(len(self.names))], np.int64)[ids]
+        self._sizes += [len(n) for n in self.names[len(self._sizes):]]
+        size = np.array(self._sizes, np.int64)[ids]
         said = {g: w for g, w in where.items() if isinstance(w, str)}
         other = np.isin(ids, [g for g, w in said.items() if w == OTHER_JOINTS])
         refused = np.isin(ids, [g for g, w in said.items() if w not in (OTHER_JOINTS, 'partial')])
