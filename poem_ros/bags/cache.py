@@ -28,10 +28,10 @@ from poem_ros.bags.layout import state_spec
 from poem_ros.bags.metadata import resolve_bag
 from poem_ros.core.dataset import Transitions
 from poem_ros.errors import BagError, DataError
-import pyarrow as pa
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
+    import pyarrow as pa
 
 __all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'cache_file', 'cache_key', 'default_cache_dir',
            'load_cached', 'save_cached', 'size_limit']
@@ -44,6 +44,13 @@ _KEY = b'poem_ros.cache_key'
 _PROBLEMS = b'poem_ros.problems'
 _DIGEST = b'poem_ros.data_sha256'
 _BLOCK = 1 << 20
+
+
+def _arrow() -> Any:
+    """Return pyarrow, imported when a cache is read or written."""
+    # pyarrow: 28 MB resident once imported, so only the commands that use a cache pay for it
+    import pyarrow
+    return pyarrow
 
 
 def default_cache_dir() -> Path:
@@ -107,6 +114,7 @@ def size_limit(path: str | Path) -> int:
 def _schema(ds: int, da: int, key: dict[str, Any], problems: list[str], digest: str = ''
             ) -> pa.Schema:
     """Return the columns of a cache of ``ds``-wide states and ``da``-wide actions."""
+    pa = _arrow()
     return pa.schema([
         ('states', pa.list_(pa.float64(), ds)), ('actions', pa.list_(pa.float64(), da)),
         ('rewards', pa.float64()), ('next_states', pa.list_(pa.float64(), ds)),
@@ -126,6 +134,7 @@ def _data_digest(data: Transitions) -> str:
 
 def save_cached(file: Path, key: dict[str, Any], data: Transitions, problems: list[str]) -> None:
     """Write transitions and their problems under ``key`` (atomically)."""
+    pa = _arrow()
     ds, da = data.states.shape[1], data.actions.shape[1]
     schema = _schema(ds, da, key, problems, _data_digest(data))
 
@@ -152,7 +161,7 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: Setup
     if size > (limit := size_limit(path)):
         raise BagError(f'cache {file} holds {size} bytes, more than the {limit} its bag could '
                        'make; not used')
-    spec = state_spec(cfg)
+    spec, pa = state_spec(cfg), _arrow()
     try:
         with pa.memory_map(str(file)) as source:
             table = pa.ipc.open_file(source).read_all()

@@ -218,6 +218,12 @@ def _read_all(messages: Iterator[tuple[Connection, int, bytes]], topics: list[_T
     _raise_first(topics)
 
 
+def _bag_bytes(path: Path) -> int:
+    """Return the bytes of a bag's regular files (a directory's, or the one file's)."""
+    files = list(path.iterdir()) if path.is_dir() else [path]
+    return sum(f.stat().st_size for f in files if f.is_file())
+
+
 def _raise_first(topics: list[_Topic]) -> None:
     """Raise the failure of the first topic that failed."""
     for topic in topics:
@@ -251,14 +257,18 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
             layout[topic] = conns
         refused[topic] = contents.fatal[before:]
         del contents.fatal[before:]
+    room = _bag_bytes(path) // 8 + 1024  # rows a lying index count may make us allocate
     topics = {}
     for topic, conns in layout.items():
         msgtype = wanted[topic]
         trajectory = conns[0].msgtype == TRAJECTORY_TYPE
+        held_by_index = min(sum(int(c.msgcount) for c in conns), room)  # the columns' first size
         topics[topic] = _Topic(reader, conns, (
-            lambda lists: StateBuilder(spec, max_age_ns, lists, contents.name_orders)
+            lambda lists, n=held_by_index: StateBuilder(
+                spec, max_age_ns, lists, contents.name_orders, capacity=n)
         ) if msgtype == JOINT_STATE_TYPE else (
-            lambda lists, w=widths[msgtype], tr=trajectory: StreamBuilder(w, spec, lists, tr)))
+            lambda lists, w=widths[msgtype], tr=trajectory, n=held_by_index: StreamBuilder(
+                w, spec, lists, tr, capacity=n)))
     try:
         _read_topics(reader, list(topics.values()), counter)
     except Exception as exc:

@@ -13,7 +13,7 @@ way.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.bags.cdr_columns import Ragged, TopicBatch
@@ -44,6 +44,37 @@ def _put(out: np.ndarray, rag: Ragged, rows: np.ndarray, counts: np.ndarray) -> 
         out[full] = _take(rag, full, np.arange(width))
 
 
+class _Table:
+    """
+    Fixed-width columns filled a batch at a time into arrays sized from the bag's index counts.
+
+    Doubled when the counts lie, so reading holds each column once, never a list of batches.
+    """
+
+    def __init__(self, capacity: int, **columns: tuple[tuple[int, ...], Any]) -> None:
+        """``columns``: name -> (the shape of a row, dtype)."""
+        self.n = 0
+        self._data = {name: np.empty((max(capacity, 1),) + shape, dtype)
+                      for name, (shape, dtype) in columns.items()}
+
+    def append(self, **blocks: np.ndarray) -> None:
+        """Add the rows of a batch (one block per column, as many rows each)."""
+        end = self.n + len(next(iter(blocks.values())))
+        size = len(next(iter(self._data.values())))
+        if end > size:
+            for name, old in self._data.items():
+                grown = np.empty((max(2 * size, end),) + old.shape[1:], old.dtype)
+                grown[:self.n] = old[:self.n]
+                self._data[name] = grown
+        for name, block in blocks.items():
+            self._data[name][self.n:end] = block
+        self.n = end
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """Return a column's filled rows."""
+        return self._data[name][:self.n]
+
+
 class StateBuilder:
     """
     JointState batches -> the raw states, the efforts as actions, and what could not be mapped.
@@ -53,11 +84,14 @@ class StateBuilder:
     """
 
     def __init__(self, spec: StateSpec, max_age_ns: int, name_lists: list[tuple[str, ...]],
-                 orders: dict[tuple[str, ...], int], in_bulk: bool = True) -> None:
+                 orders: dict[tuple[str, ...], int], in_bulk: bool = True, capacity: int = 0
+                 ) -> None:
         """Nothing read yet; ``name_lists`` is the decoder's (grows as it decodes)."""
         self.spec, self.merger, self.names = spec, JointMerger(spec, max_age_ns), name_lists
         self.orders, self.in_bulk, self.max_age_ns = orders, in_bulk, int(max_age_ns)
-        self.parts: list[dict[str, np.ndarray]] = []
+        self.rows = _Table(capacity, time=((), np.int64), stamp=((), np.int64),
+                           state=((spec.state_dim,), np.float64),
+                           effort=((spec.action_dim,), np.float64), effort_len=((), np.int64))
         self.defects: list[str] = []
         self.unmapped, self.first_unmapped, self.others = 0, '', 0
         self.other_names: set[str] = set()
@@ -156,8 +190,8 @@ class StateBuilder:
             state[j] = got
             self.defects.append('')
         assert batch.stamps is not None
-        self.parts.append({'time': batch.times[keep], 'stamp': batch.stamps[keep],
-                           'state': state, 'effort': effort, 'effort_len': effort_len})
+        self.rows.append(time=batch.times[keep], stamp=batch.stamps[keep], state=state,
+                         effort=effort, effort_len=effort_len)
 
     def _unmapped(self, why: str) -> None:
         """Note a message that made no state, and why."""
@@ -205,9 +239,8 @@ class StateBuilder:
             if rows.size:
                 self._replay[key] = (self._seen + int(rows[-1]), self._row(batch, int(rows[-1])))
         assert batch.stamps is not None
-        self.parts.append({'time': batch.times[keep], 'stamp': batch.stamps[keep],
-                           'state': state[keep], 'effort': effort[keep],
-                           'effort_len': effort_len[keep]})
+        self.rows.append(time=batch.times[keep], stamp=batch.stamps[keep], state=state[keep],
+                         effort=effort[keep], effort_len=effort_len[keep])
 
     def result(self) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
         """
@@ -216,12 +249,7 @@ class StateBuilder:
         (stream, messages lacking configured joints, why the first did, (messages of another
         driver's joints, their names)).
         """
-        spec = self.spec
-        empty = {'time': np.zeros(0, np.int64), 'stamp': np.zeros(0, np.int64),
-                 'state': np.zeros((0, spec.state_dim)), 'effort': np.zeros((0, spec.action_dim)),
-                 'effort_len': np.zeros(0, np.int64)}
-        cols = {k: np.concatenate([empty[k]] + [p[k] for p in self.parts]).astype(empty[k].dtype)
-                for k in empty}
+        cols = self.rows
         stream = StateStream(stamps=cols['stamp'], times=cols['time'], states=cols['state'],
                              efforts=Rows(cols['effort'], cols['effort_len']),
                              defects=self.defects)
@@ -233,10 +261,11 @@ class StreamBuilder:
     """Float64, MultiArray or JointTrajectory batches stacked ``width`` wide (NaN otherwise)."""
 
     def __init__(self, width: int, spec: StateSpec, name_lists: list[tuple[str, ...]],
-                 trajectory: bool = False) -> None:
+                 trajectory: bool = False, capacity: int = 0) -> None:
         """Nothing read yet."""
         self.width, self.spec, self.names, self.trajectory = width, spec, name_lists, trajectory
-        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.rows = _Table(capacity, time=((), np.int64), value=((width,), np.float64),
+                           length=((), np.int64))
 
     def add(self, batch: TopicBatch) -> None:
         """Take one batch, in bag order."""
@@ -250,7 +279,7 @@ class StreamBuilder:
             if data.flat.dtype != np.float64:
                 data = Ragged(data.flat.astype(np.float64), data.offsets)
             _put(value, data, np.arange(m), length)
-        self.parts.append((batch.times, value, length))
+        self.rows.append(time=batch.times, value=value, length=length)
 
     def _actions(self, batch: TopicBatch, value: np.ndarray) -> np.ndarray:
         """Fill the actions of JointTrajectory messages (:func:`trajectory_action`); lengths."""
@@ -284,7 +313,4 @@ class StreamBuilder:
 
     def result(self) -> Stream:
         """Return the stream of every batch taken."""
-        times = np.concatenate([np.zeros(0, np.int64)] + [p[0] for p in self.parts])
-        value = np.concatenate([np.zeros((0, self.width))] + [p[1] for p in self.parts])
-        length = np.concatenate([np.zeros(0, np.int64)] + [p[2] for p in self.parts])
-        return Stream(times.astype(np.int64), Rows(value, length.astype(np.int64)))
+        return Stream(self.rows['time'], Rows(self.rows['value'], self.rows['length']))

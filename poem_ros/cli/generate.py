@@ -20,7 +20,6 @@ from poem_ros.envs.mujoco_system import MujocoSystem
 from poem_ros.envs.settings import SYSTEMS
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import ConfigError, UsageError
-from poem_ros.report.evaluation import check_same_system, load_actor, numpy_policy
 from poem_ros.settings import load_setup, packaged_config
 
 if TYPE_CHECKING:
@@ -178,6 +177,8 @@ def _gym_policy(a: argparse.Namespace, cfg: Setup, system: MujocoSystem,
         if a.noise:
             raise UsageError("--noise adds to a run's actions; the random policy has none")
         return random_policy(system, rng, 1.0)
+    # torch: loaded for a run's actor only, so that no other verb pays its 224 MB resident
+    from poem_ros.report.evaluation import check_same_system, load_actor, numpy_policy
     run = Path(a.policy)
     check_same_system(run, cfg)
     actor = numpy_policy(load_actor(run))

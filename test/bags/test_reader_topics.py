@@ -5,7 +5,7 @@ A type the bag defines otherwise than ROS 2 Jazzy (the same name, fields in anot
 decoded by rosbags from the bag's own definition, never walked as Jazzy's; a message that fails to
 decode fails the read as it did when the topics were read one after another: the first topic in
 layout order (joint_states, reward, episode, commands) that holds one, whatever comes first in the
-bag.
+bag; an index that claims more messages than the bag's bytes could hold sizes nothing by it.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from poem_ros.settings import load_setup
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+import yaml
 
 JS = 'sensor_msgs/msg/JointState'
 CMD = 'std_msgs/msg/Float64MultiArray'
@@ -98,3 +99,17 @@ def test_the_first_topic_in_layout_order_that_fails_is_what_the_read_says(
     _write(tmp_path / 'bag', broken=broken)
     with pytest.raises(BagError, match=f'corrupt or unreadable: .*{named}'):
         read_bag(tmp_path / 'bag', cfg)
+
+
+def test_a_lying_index_count_allocates_no_more_than_the_bag_could_hold(
+        tmp_path: Path, cfg: Any) -> None:
+    positions = _write(tmp_path / 'bag')
+    meta = tmp_path / 'bag' / 'metadata.yaml'
+    doc = yaml.safe_load(meta.read_text())
+    for entry in doc['rosbag2_bagfile_information']['topics_with_message_count']:
+        entry['message_count'] = 10 ** 15  # 10^15 rows would be petabytes of columns
+    meta.write_text(yaml.safe_dump(doc))
+    data, problems = read_bag(tmp_path / 'bag', cfg)
+    np.testing.assert_array_equal(data.states[:, :3], positions[:len(data)])
+    assert any('metadata counts 1000000000000000 message(s) on /joint_states' in p
+               for p in problems)
