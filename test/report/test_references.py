@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 from poem_cli import poem_here
-from poem_ros.envs.systems import make_system
 from poem_ros.envs.generators import generate
+from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 from poem_ros.learn.run import fit_run
 from poem_ros.report.arms import arm_setup
