@@ -39,6 +39,8 @@ setup(
         'onnx>=1.17',
         'onnxruntime>=1.20',
         'onnxscript>=0.5',
+        # the bags' cache of aligned transitions (poem_ros/bags/cache.py)
+        'pyarrow>=14',
     ],
     extras_require={
         'test': [

@@ -26,6 +26,7 @@ ROSDEP = {
     'backports': 'python3-rosbags-pip',
     'threadpoolctl': 'python3-sklearn',
     'onnxruntime': 'python3-onnxruntime-pip',
+    'pyarrow': 'python3-pyarrow-pip',
 }
 """Python module -> rosdep key (backports.zstd is what rosbags decompresses with; it comes with
 rosbags; threadpoolctl, which caps scikit-learn's threads, comes with scikit-learn)."""
