@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.local_dynamics import Kinematics, LocalDynamics
+from poem_ros.core.local_dynamics import Kinematics, LocalDynamics, StateCoordinates
 from poem_ros.core.regression import GMR
 from poem_ros.core.representation import Standardizer, StateMap
 from scipy.stats import spearmanr
@@ -49,7 +49,7 @@ RewardModel = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 @dataclass
-class EnsembleDynamics:
+class EnsembleDynamics(StateCoordinates):
     """
     f̄ = the members' mean, u = the largest member's distance from it in z (the base's scale).
 
@@ -98,17 +98,15 @@ class EnsembleDynamics:
         """Return the base's action standardiser."""
         return self.base.action_scale
 
-    def z(self, raw_states: torch.Tensor) -> torch.Tensor:
-        """Standardised φ(s) in the base's scale."""
-        return self.base.z(raw_states)
+    @property
+    def action_low(self) -> torch.Tensor:
+        """Return the base's lower action limits."""
+        return self.base.action_low
 
-    def raw(self, z: torch.Tensor) -> torch.Tensor:
-        """Standardised φ coordinates back to raw states."""
-        return self.base.raw(z)
-
-    def clip(self, actions: torch.Tensor) -> torch.Tensor:
-        """Actions clipped to the limits, as the robot applies them."""
-        return self.base.clip(actions)
+    @property
+    def action_high(self) -> torch.Tensor:
+        """Return the base's upper action limits."""
+        return self.base.action_high
 
     def predictions(self, raw_states: torch.Tensor,
                     actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -137,13 +135,6 @@ class EnsembleDynamics:
     def spread(self, raw_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """u(s, a): how far the farthest member's next state lies from the mean (z units)."""
         return self.step_and_spread(raw_states, actions)[2]
-
-    def one_step_error(self, data: Transitions) -> float:
-        """Mean squared error of f̄'s standardised φ(s′) on transitions."""
-        with torch.no_grad():
-            pred, _ = self.step(torch.as_tensor(data.states), torch.as_tensor(data.actions))
-            err = self.z(pred) - self.z(torch.as_tensor(data.next_states))
-        return float((err ** 2).sum(1).mean())
 
 
 @dataclass(frozen=True)

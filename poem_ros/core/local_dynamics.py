@@ -23,6 +23,7 @@ from poem_ros.errors import MixtureError
 import torch
 
 __all__ = [
+    'StateCoordinates',
     'Kinematics',
     'LocalDynamics',
     'fit_local_dynamics',
@@ -54,8 +55,41 @@ class Kinematics:
         return out
 
 
+class StateCoordinates:
+    """
+    The mixture's coordinates, shared by every model of f̂ that speaks in them.
+
+    z(φ(s)) and back, the action limits, the models' input (z(φ(s)), z(a)) and the one-step
+    error; from ``state_map``, ``state_scale``, ``action_scale``, ``action_low``, ``action_high``
+    and ``step`` of the class that uses it (a mixture, an MLP member, an ensemble).
+    """
+
+    def z(self, raw_states: torch.Tensor) -> torch.Tensor:
+        """Standardised φ(s): the coordinates of the value basis."""
+        return self.state_scale(self.state_map.forward(raw_states))
+
+    def raw(self, z: torch.Tensor) -> torch.Tensor:
+        """Standardised φ coordinates (possibly off the angles' circles) back to raw states."""
+        return self.state_map.inverse(self.state_scale.inverse(z))
+
+    def clip(self, actions: torch.Tensor) -> torch.Tensor:
+        """Actions clipped to the limits, as the robot applies them."""
+        return torch.maximum(torch.minimum(actions, self.action_high), self.action_low)
+
+    def inputs(self, raw_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Return a model's input (z(φ(s)), z(a)) of rows, the actions clipped first."""
+        return torch.cat([self.z(raw_states), self.action_scale(self.clip(actions))], dim=-1)
+
+    def one_step_error(self, data: Transitions) -> float:
+        """Mean squared error of the standardised φ(s′) predicted for transitions."""
+        with torch.no_grad():
+            pred, _ = self.step(torch.as_tensor(data.states), torch.as_tensor(data.actions))
+            err = self.z(pred) - self.z(torch.as_tensor(data.next_states))
+        return float((err ** 2).sum(1).mean())
+
+
 @dataclass
-class LocalDynamics:
+class LocalDynamics(StateCoordinates):
     """
     f̂, r̂ on raw states and physical actions.
 
@@ -87,35 +121,15 @@ class LocalDynamics:
         """Components of the mixture."""
         return self.gmr.k
 
-    def z(self, raw_states: torch.Tensor) -> torch.Tensor:
-        """Standardised φ(s): the coordinates of the value basis."""
-        return self.state_scale(self.state_map.forward(raw_states))
-
-    def raw(self, z: torch.Tensor) -> torch.Tensor:
-        """Standardised φ coordinates (possibly off the angles' circles) back to raw states."""
-        return self.state_map.inverse(self.state_scale.inverse(z))
-
-    def clip(self, actions: torch.Tensor) -> torch.Tensor:
-        """Actions clipped to the limits, as the robot applies them."""
-        return torch.maximum(torch.minimum(actions, self.action_high), self.action_low)
-
     def step(
         self, raw_states: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(f̂(s, a) as raw states, r̂(s, a)) for rows; actions are clipped to the limits first."""
-        x = torch.cat([self.z(raw_states), self.action_scale(self.clip(actions))], dim=-1)
-        y = self.gmr.features(x) @ self.chi
+        y = self.gmr.features(self.inputs(raw_states, actions)) @ self.chi
         nxt = self.raw(y[:, :-1])
         if self.kinematics is not None:
             nxt = self.kinematics.integrate(raw_states, nxt)
         return nxt, self.reward_mean + self.reward_std * y[:, -1]
-
-    def one_step_error(self, data: Transitions) -> float:
-        """Mean squared error of f̂'s standardised φ(s′) on transitions (what k_g is chosen by)."""
-        with torch.no_grad():
-            pred, _ = self.step(torch.as_tensor(data.states), torch.as_tensor(data.actions))
-            err = self.z(pred) - self.z(torch.as_tensor(data.next_states))
-        return float((err ** 2).sum(1).mean())
 
 
 def spread_actions(data: Transitions, low: np.ndarray, high: np.ndarray, seed: int) -> np.ndarray:

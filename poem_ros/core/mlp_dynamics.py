@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
-from poem_ros.core.local_dynamics import Kinematics, LocalDynamics
+from poem_ros.core.local_dynamics import Kinematics, LocalDynamics, StateCoordinates
 from poem_ros.core.representation import Standardizer, StateMap
 import torch
 from torch import nn
@@ -64,7 +64,7 @@ class GaussianNet(nn.Module):
 
 
 @dataclass
-class MLPDynamics:
+class MLPDynamics(StateCoordinates):
     """f̂, r̂ on raw states and physical actions from one :class:`GaussianNet` (its means)."""
 
     net: GaussianNet
@@ -76,22 +76,6 @@ class MLPDynamics:
     action_low: torch.Tensor
     action_high: torch.Tensor
     kinematics: Kinematics | None = None
-
-    def z(self, raw_states: torch.Tensor) -> torch.Tensor:
-        """Standardised φ(s), in the mixture's scale."""
-        return self.state_scale(self.state_map.forward(raw_states))
-
-    def raw(self, z: torch.Tensor) -> torch.Tensor:
-        """Standardised φ coordinates back to raw states."""
-        return self.state_map.inverse(self.state_scale.inverse(z))
-
-    def clip(self, actions: torch.Tensor) -> torch.Tensor:
-        """Actions clipped to the limits, as the robot applies them."""
-        return torch.maximum(torch.minimum(actions, self.action_high), self.action_low)
-
-    def inputs(self, raw_states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Return the network's input (z(φ(s)), z(a)) of rows."""
-        return torch.cat([self.z(raw_states), self.action_scale(self.clip(actions))], dim=-1)
 
     def step(self, raw_states: torch.Tensor,
              actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -106,7 +90,7 @@ class MLPDynamics:
 def _targets(base: LocalDynamics, data: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
     """Return the inputs and the targets (Δz of φ, standardised reward) of transitions."""
     s, a = torch.as_tensor(data.states), torch.as_tensor(data.actions)
-    x = torch.cat([base.z(s), base.action_scale(base.clip(a))], dim=-1)
+    x = base.inputs(s, a)
     dz = base.z(torch.as_tensor(data.next_states)) - base.z(s)
     r = (torch.as_tensor(data.rewards) - base.reward_mean) / base.reward_std
     return x, torch.cat([dz, r[:, None]], dim=1)

@@ -36,7 +36,7 @@ __all__ = [
 def model_inputs(dynamics: LocalDynamics, states: torch.Tensor,
                  actions: torch.Tensor) -> torch.Tensor:
     """Return (z(φ(s)), z(a)), the mixture's input, actions clipped as the robot clips them."""
-    return torch.cat([dynamics.z(states), dynamics.action_scale(dynamics.clip(actions))], dim=-1)
+    return dynamics.inputs(states, actions)
 
 
 def _quadratic_features(y: torch.Tensor) -> torch.Tensor:

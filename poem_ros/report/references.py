@@ -34,14 +34,14 @@ def _score(setup: Setup, system: System, policy: Callable[[np.ndarray], np.ndarr
     return float(system.evaluate(setup, policy)[system.score(setup)])
 
 
-def references(setup: Setup) -> dict[str, float]:
+def references(setup: Setup, system: System | None = None) -> dict[str, float]:
     """
     Return zero torque's, the expert's and the best LQR's returns (and that LQR's R scale).
 
     Only a MuJoCo system with ``system.task: quadratic`` has an LQR to linearise; any other is
-    refused in one line.
+    refused in one line. ``system``: ``setup``'s, where the caller has built it already.
     """
-    system = make_system(setup)
+    system = make_system(setup) if system is None else system
     if not isinstance(system, MujocoSystem) or system.params.quadratic is None:
         raise UsageError(
             f'references need a MuJoCo model with system.task quadratic (an LQR about'
@@ -65,6 +65,7 @@ def with_references(figures: dict[str, Any], setup: Setup) -> dict[str, Any]:
     The ratio is the actor's return over the LQR's: both are negative costs, so 1.0 is the LQR's
     cost and 2.0 twice it.
     """
-    refs = references(setup)
-    actor = float(figures[make_system(setup).score(setup)])
+    system = make_system(setup)
+    refs = references(setup, system)
+    actor = float(figures[system.score(setup)])
     return {**figures, 'references': refs, 'cost_ratio_lqr': actor / refs['lqr']}
