@@ -32,7 +32,7 @@ from poem_ros.settings import load_setup, Setup
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from poem_ros.envs.pendulum import Policy
+    from poem_ros.envs.base import Policy
 
 __all__ = [
     'Setup',

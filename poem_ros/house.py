@@ -1,4 +1,11 @@
-"""The package's shape read from its source: imports, circles, sizes (scripts/house_report.py)."""
+"""
+The package's shape from its source: imports, circles, floors, sizes (scripts/house_report.py).
+
+A room is a sub-package (``envs``) or a module at the top (``settings``); a room's floor is one
+above the highest room its run-time imports reach. Imports made only for type annotations (in an
+``if TYPE_CHECKING:`` block) never run, but a reader follows them like any other: they count for
+circles and for the imports that climb back up a floor.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +24,8 @@ class Import:
     target: str
     line: int
     in_function: bool
+    typing_only: bool = False
+    """Made in an ``if TYPE_CHECKING:`` block: for annotations, never run."""
 
 
 @dataclass
@@ -81,8 +90,8 @@ def _explained(lines: list[str], node: ast.stmt, block_start: int) -> bool:
 
 def _walk(tree: ast.AST, mod: Module, is_package: bool, known: set[str],
           lines: list[str]) -> None:
-    """Collect a module's functions with their lengths and its imports that run."""
-    def visit(node: ast.AST, scope: str, in_function: bool) -> None:
+    """Collect a module's functions with their lengths and its imports (for annotations too)."""
+    def visit(node: ast.AST, scope: str, in_function: bool, typing_only: bool = False) -> None:
         block_start = 0
         for child in ast.iter_child_nodes(node):
             is_import = isinstance(child, (ast.Import, ast.ImportFrom))
@@ -90,20 +99,21 @@ def _walk(tree: ast.AST, mod: Module, is_package: bool, known: set[str],
             if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 qual = f'{scope}{child.name}'
                 mod.functions[qual] = (child.end_lineno or child.lineno) - child.lineno + 1
-                visit(child, qual + '.', True)
+                visit(child, qual + '.', True, typing_only)
             elif isinstance(child, ast.ClassDef):
-                visit(child, f'{scope}{child.name}.', in_function)
+                visit(child, f'{scope}{child.name}.', in_function, typing_only)
             elif is_import:
                 targets = _targets(child, mod.name, is_package, known)
-                mod.imports += [Import(mod.name, t, child.lineno, in_function) for t in targets]
+                mod.imports += [Import(mod.name, t, child.lineno, in_function, typing_only)
+                                for t in targets]
                 if in_function and not targets:
                     name = child.module if isinstance(child, ast.ImportFrom) else (
                         child.names[0].name)
                     mod.outside.append((child.lineno, name or ''))
                 if in_function and not _explained(lines, child, block_start):
                     mod.unexplained.append(child.lineno)
-            elif not _type_checking(child):
-                visit(child, scope, in_function)
+            else:
+                visit(child, scope, in_function, typing_only or _type_checking(child))
     visit(tree, '', False)
 
 
@@ -127,11 +137,13 @@ def area(module: str) -> str:
     return parts[1] if len(parts) > 1 else PACKAGE
 
 
-def area_edges(modules: dict[str, Module]) -> dict[tuple[str, str], int]:
-    """Return the imports between sub-packages: (from, to) → how many."""
+def area_edges(modules: dict[str, Module], typing: bool = True) -> dict[tuple[str, str], int]:
+    """Return the imports between rooms: (from, to) → how many; ``typing``: type-only ones too."""
     edges: dict[tuple[str, str], int] = {}
     for mod in modules.values():
         for imp in mod.imports:
+            if imp.typing_only and not typing:
+                continue
             a, b = area(imp.source), area(imp.target)
             if a != b:
                 edges[a, b] = edges.get((a, b), 0) + 1
@@ -177,7 +189,42 @@ def cycles(edges: set[tuple[str, str]]) -> list[list[str]]:
     return sorted(found)
 
 
-def module_cycles(modules: dict[str, Module]) -> list[list[str]]:
-    """Return the import circles between modules, counting imports inside functions too."""
+def module_cycles(modules: dict[str, Module], typing: bool = True) -> list[list[str]]:
+    """Return the import circles between modules: imports in functions and type-only ones too."""
     return cycles({(i.source, i.target) for m in modules.values() for i in m.imports
-                   if i.source != i.target and i.target in modules})
+                   if i.source != i.target and i.target in modules
+                   and (typing or not i.typing_only)})
+
+
+def floors(modules: dict[str, Module]) -> dict[str, int]:
+    """
+    Return each room's floor: 0 for a room that imports no other, else one above its highest.
+
+    Counted over the imports that run; the rooms of a run-time circle share one floor.
+    """
+    edges = set(area_edges(modules, typing=False))
+    rooms = sorted({area(m) for m in modules} | {r for e in edges for r in e})
+    together = {r: frozenset([r]) for r in rooms}
+    for group in cycles(edges):
+        for r in group:
+            together[r] = frozenset(group)
+    below: dict[frozenset[str], set[frozenset[str]]] = {g: set() for g in together.values()}
+    for a, b in edges:
+        if together[a] != together[b]:
+            below[together[a]].add(together[b])
+    floor: dict[frozenset[str], int] = {}
+
+    def height(group: frozenset[str]) -> int:
+        if group not in floor:
+            floor[group] = 1 + max((height(g) for g in below[group]), default=-1)
+        return floor[group]
+    return {r: height(together[r]) for r in rooms}
+
+
+def back_up(modules: dict[str, Module]) -> list[Import]:
+    """Return the imports (type-only ones too) of a room on its own floor or one above it."""
+    floor = floors(modules)
+    return sorted((i for m in modules.values() for i in m.imports
+                   if area(i.source) != area(i.target)
+                   and floor[area(i.target)] >= floor[area(i.source)]),
+                  key=lambda i: (i.source, i.line, i.target))

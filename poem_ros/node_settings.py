@@ -10,13 +10,10 @@ sub-package circle otherwise).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
+from poem_ros.envs.settings import SystemSettings
 from poem_ros.errors import ConfigError
 from poem_ros.schema import BIG, SEED_MAX, setting
-
-if TYPE_CHECKING:
-    from poem_ros.envs.settings import SystemSettings
 
 __all__ = [
     'TopicSettings',
@@ -210,6 +207,12 @@ class LearnerSettings:
     out_dir: str = setting('runs', 'directory of the run directories (run_NNNN)')
     seed: int = setting(0, 'seed of every fit', minimum=0, maximum=SEED_MAX)
     learn_on_start: bool = setting(True, 'fit learner.bags as soon as the node starts')
+    cache: str = setting(
+        '',
+        "folder where each bag's transitions are kept once read and taken from while the bag's"
+        ' files and the reading settings are unchanged (empty: learner.out_dir/bag-cache; none:'
+        ' every fit reads every bag)',
+    )
     signing_key: str = setting(
         '',
         'file holding the secret key (at least 16 bytes) that signs every run summary.json '

@@ -21,7 +21,8 @@ from poem_ros.baselines.settings import BaselineSettings, OFFLINE_RL
 from poem_ros.bounded_yaml import load_yaml
 from poem_ros.core.settings import (MixtureSettings, NopgSettings, QValueSettings,
                                     TransitionSettings)
-from poem_ros.envs.settings import (BehaviorSettings, DataSettings, EvaluateSettings,
+from poem_ros.envs.base import checked_joints
+from poem_ros.envs.settings import (BehaviorSettings, DataSettings, EvaluateSettings, GAMMA,
                                     GradcheckSettings, InitialStateSettings, SystemSettings)
 from poem_ros.errors import ConfigError
 from poem_ros.learn.settings import (AveragerSettings, GuardSettings, METHODS, OptimizerSettings,
@@ -49,7 +50,7 @@ class Setup:
     """
 
     system: SystemSettings = field(default_factory=SystemSettings)
-    gamma: float = setting(0.98, 'discount factor', minimum=0.0, below=1.0)
+    gamma: float = setting(GAMMA, 'discount factor', minimum=0.0, below=1.0)
     method: str = setting(
         'poem',
         'poem: the mixture and its exact gradient; nopg: kernels; semi: the mixture critic '
@@ -279,8 +280,8 @@ def _check_limits(s: Setup) -> None:
         return
     joints = 0
     if s.system.position_low or s.system.position_high:
-        from poem_ros.bags.layout import state_spec  # builds the system: only with soft limits
-        joints = len(state_spec(s).joints)
+        from poem_ros.envs.systems import make_system  # builds the system: only with soft limits
+        joints = len(checked_joints(make_system(s), s.topics.joints))
     check_command_limits(s.system, s.policy_server, joints, _dims(s.system)[1])
 
 

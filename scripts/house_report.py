@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Print the package's shape: the import graph between sub-packages, circles, function-level imports, sizes.
+"""Print the package's shape: the import graph between rooms, floors, circles, imports back up, sizes.
 
     python3 scripts/house_report.py [ROOT]      # ROOT: a checkout (default: this one)
 """
@@ -11,7 +11,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from poem_ros.house import area_edges, cycles, module_cycles, read_package  # noqa: E402
+from poem_ros.house import (area_edges, back_up, cycles, floors, module_cycles,  # noqa: E402
+                            read_package)
 
 
 def main(argv: list[str]) -> int:
@@ -23,8 +24,18 @@ def main(argv: list[str]) -> int:
     print('\nimports between sub-packages (from -> to: count):')
     for (a, b), n in sorted(edges.items()):
         print(f'  {a:10s} -> {b:10s} {n:3d}')
-    print(f'\nsub-package circles: {cycles(set(edges)) or "none"}')
-    print(f'module circles: {module_cycles(modules) or "none"}')
+    floor = floors(modules)
+    print(f'\n{len(floor)} rooms on {max(floor.values()) + 1} floors (imports that run):')
+    for level in sorted(set(floor.values()), reverse=True):
+        print(f'  {level:2d}: {" ".join(sorted(r for r, f in floor.items() if f == level))}')
+    print(f'\nroom circles, type-only imports counted: {cycles(set(edges)) or "none"}')
+    print(f'room circles of imports that run: {cycles(set(area_edges(modules, False))) or "none"}')
+    print(f'module circles, type-only imports counted: {module_cycles(modules) or "none"}')
+    up = back_up(modules)
+    pairs = sorted({(i.source.split('.')[1], i.target.split('.')[1]) for i in up})
+    print(f'imports back up a floor: {len(up)} ({len(pairs)} room pairs: {pairs})')
+    for i in up:
+        print(f'  {i.source}:{i.line} -> {i.target}{" (type-only)" if i.typing_only else ""}')
     inner = [(m.name, i.line, i.target) for m in modules.values() for i in m.imports if i.in_function]
     outside = [(m.name, line, what) for m in modules.values() for line, what in m.outside]
     print(f'\nfunction-level imports: {len(inner)} of poem_ros, {len(outside)} of other packages')

@@ -18,6 +18,7 @@ from pathlib import Path
 import signal
 import subprocess
 
+from hang_guard import HANG_S
 from poem_ros.cli.main import main
 
 __all__ = ['poem_here']
@@ -49,7 +50,7 @@ def _in(cwd: Path) -> Iterator[None]:
 
 
 def poem_here(cwd: Path, *args: object,
-              deadline: float = 300.0) -> subprocess.CompletedProcess[str]:
+              deadline: float = HANG_S) -> subprocess.CompletedProcess[str]:
     """Run `poem ARGS` in this process in ``cwd``; the result as subprocess.run would give it."""
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()

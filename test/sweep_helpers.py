@@ -9,6 +9,7 @@ import subprocess
 import sys
 from typing import Any
 
+from hang_guard import run_child
 from poem_ros.bags import write_bag
 from poem_ros.envs.generators import generate
 from poem_ros.settings import load_setup
@@ -52,17 +53,9 @@ def make_sweep(
     return spec
 
 
-def poem(cwd: Path, *args: object, timeout: float = 400) -> subprocess.CompletedProcess[str]:
-    """`python -m poem_ros.cli.main ARGS` in cwd, output captured."""
-    return subprocess.run(
-        [sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)],
-        cwd=cwd,
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
+def poem(cwd: Path, *args: object) -> subprocess.CompletedProcess[str]:
+    """`python -m poem_ros.cli.main ARGS` in cwd, output captured; its group killed if hung."""
+    return run_child([sys.executable, '-m', 'poem_ros.cli.main', *map(str, args)], cwd, ENV)
 
 
 def scores(out: Path) -> dict[tuple[str, str, int], Any]:

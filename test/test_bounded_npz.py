@@ -97,11 +97,10 @@ def test_a_runs_hostile_gate_states_are_one_refusal_of_the_run(tmp_path) -> None
     from poem_ros.errors import ActorError
     from poem_ros.learn.actor_gate import probe_states
     from poem_ros.served_actor import load_served_actor
-    from poem_ros.settings import load_setup
     run = deployable_pendulum_run(tmp_path / 'run', [-1.0, -0.5])
     (run / 'gate_states.npz').write_bytes(b'PK\x03\x04' + b'\x00' * 200)
     seal(run)
     system = pendulum_system()
     with pytest.raises(ActorError, match='gate_states.npz cannot be read'):
-        load_served_actor(run, system, probe_states(*system.state_box(load_setup(None))),
+        load_served_actor(run, system, probe_states(*system.state_box()),
                           'onnxruntime')

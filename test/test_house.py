@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from poem_ros.house import area_edges, cycles, module_cycles, read_package
+from poem_ros.house import area, area_edges, back_up, cycles, floors, module_cycles, read_package
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,13 +39,48 @@ def test_a_circle_hidden_in_a_function_and_a_late_import_without_reason_are_foun
     assert modules['poem_ros.core.a'].unexplained == [2]
     assert modules['poem_ros.learn.b'].unexplained == []
     assert modules['poem_ros.learn.b'].outside == [(6, 'numpy')]
-    assert not modules['poem_ros.learn.c'].imports  # for annotations only: never run
+    (only,) = modules['poem_ros.learn.c'].imports   # for annotations only: never run, but read
+    assert only.typing_only and only.target == 'poem_ros.core.a'
+
+
+def test_an_import_for_annotations_closes_a_circle_and_climbs_back_up(tmp_path: Path) -> None:
+    root = _package(tmp_path, {
+        '__init__.py': '',
+        'settings.py': 'from poem_ros.envs import sections\n',
+        'envs/__init__.py': '',
+        'envs/sections.py': '',
+        'envs/base.py': 'from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n'
+                        '    from poem_ros.settings import Setup\n',
+        'envs/systems.py': 'from poem_ros.envs import base\n',
+        'learn/__init__.py': '',
+        'learn/run.py': 'from poem_ros import settings\nfrom poem_ros.envs import systems\n',
+    })
+    modules = read_package(root)
+    assert module_cycles(modules) == []   # settings reads sections, not base: no module circle
+    assert module_cycles(modules, typing=False) == []
+    assert cycles(set(area_edges(modules))) == [['envs', 'settings']]
+    assert cycles(set(area_edges(modules, typing=False))) == []
+    assert floors(modules) == {'envs': 0, 'learn': 2, 'poem_ros': 0, 'settings': 1}
+    (up,) = back_up(modules)
+    assert (up.source, up.target, up.typing_only) == ('poem_ros.envs.base', 'poem_ros.settings',
+                                                      True)
 
 
 def test_no_import_circle_between_modules_or_sub_packages() -> None:
     modules = read_package(ROOT)
-    assert module_cycles(modules) == []
-    assert cycles(set(area_edges(modules))) == []
+    assert module_cycles(modules) == []   # imports for annotations counted
+    assert cycles(set(area_edges(modules, typing=False))) == []
+
+
+LEFT_TO_CLIMB = {'bags', 'learn'}
+"""Rooms whose annotations still name the aggregate ``Setup`` above them (issue 42 goes on)."""
+
+
+def test_no_import_climbs_back_up_a_floor_but_the_setup_annotations_left() -> None:
+    modules = read_package(ROOT)
+    up = {(area(i.source), area(i.target)) for i in back_up(modules)}
+    assert up <= {(room, 'settings') for room in LEFT_TO_CLIMB}
+    assert all(i.typing_only for i in back_up(modules))
 
 
 def test_every_module_fits_on_a_readers_desk() -> None:

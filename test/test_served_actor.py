@@ -10,14 +10,13 @@ from poem_ros.envs.systems import pendulum_system
 from poem_ros.errors import ActorError
 from poem_ros.learn.actor_gate import probe_states
 from poem_ros.served_actor import load_served_actor
-from poem_ros.settings import load_setup
 import pytest
 
 
 @pytest.fixture
 def probes() -> np.ndarray:
     """Return the pendulum's probe states."""
-    return probe_states(*pendulum_system().state_box(load_setup(None)))
+    return probe_states(*pendulum_system().state_box())
 
 
 def test_both_backends_answer_the_same_commands(tmp_path, probes) -> None:

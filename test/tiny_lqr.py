@@ -40,5 +40,5 @@ def tiny_lqr(
         data, sm, cfg.gamma, cfg.mixture, system.action_low, system.action_high, 0, cfg.qvalue
     )
     s0 = np.random.default_rng(1).uniform(-1, 1, (16, 2))
-    obj = member_objective(cfg, model, s0, data.states[:support], 0)
+    obj = member_objective(cfg.transition, cfg.gamma, model, s0, data.states[:support], 0)
     return obj, lambda: make_actor(cfg, sm, data, 0)[0]

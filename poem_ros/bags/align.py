@@ -37,9 +37,17 @@ to be the action."""
 _TERM, _TRUNC = 1, 2
 
 
-def _time_order(times: np.ndarray) -> np.ndarray:
-    """Stable permutation that puts a topic in bag-time order."""
-    return np.argsort(np.asarray(times, np.int64), kind='stable')
+def _time_order(times: np.ndarray) -> np.ndarray | slice:
+    """
+    Return the stable permutation that puts a topic in bag-time order.
+
+    A topic already in order (as bags are read) gets ``slice(None)``, the same order as a view:
+    its columns are not copied.
+    """
+    t = np.asarray(times, np.int64)
+    if t.size < 2 or bool(np.all(t[1:] >= t[:-1])):
+        return slice(None)
+    return np.argsort(t, kind='stable')
 
 
 def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +56,8 @@ def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarr
     ct = np.asarray(commands.times, np.int64)[order]
     cv, lengths = stack_rows(commands.values, order, da)
     good = (lengths == da) & np.isfinite(cv).all(axis=1)
-    ct, cv = ct[good], cv[good]
+    if not good.all():  # else the columns as they are, not copied
+        ct, cv = ct[good], cv[good]
     j = np.searchsorted(ct, times, side='left') - 1
     have = j >= 0
     actions = np.full((times.size, da), np.nan)
@@ -183,14 +192,13 @@ def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
     good = (lengths == 1) & np.isfinite(rv[:, 0])
     problems.add('reward message(s) empty, non-finite or not scalar (ignored)',
                  int(np.count_nonzero(~good)))
-    rt, rv = rt[good], rv[good, 0]
+    rt, rv = (rt, rv[:, 0]) if good.all() else (rt[good], rv[good, 0])
     m = times.size
     reached = np.flatnonzero((seg[1:] == seg[:-1]) & (seg[1:] >= 0)) + 1
     in_order = rt.size == reached.size and rt.size > 0
-    if in_order:
+    if in_order:  # each reward logged after the reached state before its own, before the next
         t = times[reached].astype(np.float64)
-        lo, hi = np.r_[-np.inf, t[:-1]], np.r_[t[1:], np.inf]
-        in_order = bool(np.all((lo < rt) & (rt < hi)))
+        in_order = bool(np.all(t[:-1] < rt[1:]) and np.all(rt[:-1] < t[1:]))
     if in_order:
         target = reached
     else:
@@ -216,8 +224,12 @@ def _empty(ds: int, da: int) -> Transitions:
                        z.astype(bool), z.astype(bool), z.astype(np.int64))
 
 
-def _state_ok(x: np.ndarray, defects: np.ndarray, problems: _Problems) -> np.ndarray:
-    """Which messages hold a usable state: mapped while extracting, and finite."""
+def _state_ok(x: np.ndarray, defects: np.ndarray | None, problems: _Problems) -> np.ndarray:
+    """Which messages hold a usable state: mapped while extracting (None: all), and finite."""
+    if defects is None:
+        finite = np.isfinite(x).all(axis=1)
+        problems.add('joint_states message(s) with NaN/inf state', int(np.count_nonzero(~finite)))
+        return finite
     for kind, n in Counter(defects[defects != '']).items():
         problems.add(f'joint_states message(s) unusable: {kind}', n)
     finite = np.isfinite(x).all(axis=1)
@@ -363,7 +375,8 @@ def _timeline(
     if m < 2:
         problems.add('joint_states topic with fewer than 2 messages')
         return None
-    defects = np.asarray(list(states.defects) or [''] * m, dtype=object)[order]
+    defects = (np.asarray(list(states.defects), dtype=object)[order]
+               if any(states.defects) else None)  # None: every message mapped
     state_ok = _state_ok(x, defects, problems)
     efforts, lengths = stack_rows(states.efforts, order, da)
     actions, action_ok, from_commands = _actions(
@@ -405,12 +418,16 @@ def align(
     """
     system = make_system(cfg)
     ds, da = system.state_dim, system.action_dim
-    reward_of = system.bag_reward(cfg) if rewards is None else None
+    reward_of = system.bag_reward(cfg.topics.reward_function) if rewards is None else None
     problems = _Problems()
     line = _timeline(states, cfg, system, rewards, events, commands, problems)
+    # the timeline holds what is left to use: a caller that handed its streams over (the reader)
+    # has them freed here, before the transitions are made
+    del events, commands
     if line is None:
         return _empty(ds, da), problems.lines()
     times, stamps, x, seg, rewards = line.times, line.stamps, line.x, line.seg, line.rewards
+    line.rewards = None
     m = times.size
     pair_ok = (seg[:-1] == seg[1:]) & (seg[:-1] >= 0) & line.state_ok[:-1] & line.state_ok[1:]
     later = stamps[1:] > stamps[:-1]
@@ -425,6 +442,7 @@ def align(
     a = line.actions[1:]
     if rewards is not None:
         r, one = _match_rewards(times, seg, rewards, problems)
+        rewards = None
         problems.add('transition(s) without exactly one reward message (dropped)',
                      int(np.count_nonzero(pair_ok & ~one)))
         pair_ok &= one

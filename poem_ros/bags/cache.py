@@ -14,6 +14,8 @@ in one line and the bag read again.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict
 import hashlib
 import json
@@ -26,18 +28,19 @@ from poem_ros.atomic import atomic_path
 from poem_ros.bags.files import require_regular, SQLITE_SIDECARS
 from poem_ros.bags.layout import state_spec
 from poem_ros.bags.metadata import resolve_bag
-from poem_ros.core.dataset import Transitions
+from poem_ros.core.dataset import COLUMNS, Transitions
 from poem_ros.errors import BagError, DataError
 
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
     import pyarrow as pa
 
-__all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'cache_file', 'cache_key', 'default_cache_dir',
-           'load_cached', 'save_cached', 'size_limit']
+__all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'arrow', 'cache_file', 'cache_key',
+           'default_cache_dir', 'load_cached', 'one_chunk', 'read_table', 'refused_unless_sound',
+           'save_cached', 'size_limit']
 
-CACHE_VERSION = 1
-"""Bumped whenever what the reader makes of a bag changes."""
+CACHE_VERSION = 2
+"""Bumped whenever what the reader makes of a bag changes (2: the key names what is kept)."""
 KEY_SECTIONS = ('system', 'topics', 'data', 'sim', 'initial_state')
 """The config sections reading and alignment depend on (a change in any other keeps the cache)."""
 _KEY = b'poem_ros.cache_key'
@@ -46,7 +49,7 @@ _DIGEST = b'poem_ros.data_sha256'
 _BLOCK = 1 << 20
 
 
-def _arrow() -> Any:
+def arrow() -> Any:
     """Return pyarrow, imported when a cache is read or written."""
     # pyarrow: 28 MB resident once imported, so only the commands that use a cache pay for it
     import pyarrow
@@ -84,12 +87,17 @@ def _digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def cache_key(path: str | Path, cfg: Setup) -> dict[str, Any]:
-    """Return the key of a bag's transitions: its files' hashes, the settings, the version."""
+def cache_key(path: str | Path, cfg: Setup, kind: str = 'transitions') -> dict[str, Any]:
+    """
+    Return the key of what is kept of a bag: its files' hashes, the settings, the version.
+
+    ``kind``: what is kept, ``transitions`` (a fit's) or ``state_log`` (deploy-check's).
+    """
     settings = json.dumps({s: asdict(getattr(cfg, s)) for s in KEY_SECTIONS}, sort_keys=True,
                           default=str)
     return {
         'version': CACHE_VERSION,
+        'kind': kind,
         'files': {p.name: _digest(p) for p in _bag_files(path)},
         'settings': hashlib.sha256(settings.encode()).hexdigest(),
     }
@@ -102,7 +110,7 @@ def cache_file(path: str | Path, folder: Path, key: dict[str, Any]) -> Path:
     One file a bag and settings (trials of other settings keep theirs); the bag's contents are
     not in the name: a bag that changed finds its old cache, and refuses it.
     """
-    where = f"{Path(path).resolve()}\n{key['settings']}"
+    where = f"{Path(path).resolve()}\n{key['settings']}\n{key['kind']}"
     return folder / f'{hashlib.sha256(where.encode()).hexdigest()[:32]}.arrow'
 
 
@@ -114,7 +122,7 @@ def size_limit(path: str | Path) -> int:
 def _schema(ds: int, da: int, key: dict[str, Any], problems: list[str], digest: str = ''
             ) -> pa.Schema:
     """Return the columns of a cache of ``ds``-wide states and ``da``-wide actions."""
-    pa = _arrow()
+    pa = arrow()
     return pa.schema([
         ('states', pa.list_(pa.float64(), ds)), ('actions', pa.list_(pa.float64(), da)),
         ('rewards', pa.float64()), ('next_states', pa.list_(pa.float64(), ds)),
@@ -126,15 +134,14 @@ def _schema(ds: int, da: int, key: dict[str, Any], problems: list[str], digest: 
 def _data_digest(data: Transitions) -> str:
     """Return the SHA-256 of the transitions' arrays (what a flipped bit in the file changes)."""
     h = hashlib.sha256()
-    for name in ('states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated',
-                 'episodes'):
-        h.update(np.ascontiguousarray(getattr(data, name)).tobytes())
+    for name in COLUMNS:
+        h.update(np.ascontiguousarray(getattr(data, name)).reshape(-1).view(np.uint8))  # no copy
     return h.hexdigest()
 
 
 def save_cached(file: Path, key: dict[str, Any], data: Transitions, problems: list[str]) -> None:
     """Write transitions and their problems under ``key`` (atomically)."""
-    pa = _arrow()
+    pa = arrow()
     ds, da = data.states.shape[1], data.actions.shape[1]
     schema = _schema(ds, da, key, problems, _data_digest(data))
 
@@ -157,14 +164,9 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: Setup
     :raises BagError: one line, when the file is not a regular file, is too large, was made under
         another key or does not hold the columns the bag's transitions would have.
     """
-    size = require_regular(file, 'cache file').st_size
-    if size > (limit := size_limit(path)):
-        raise BagError(f'cache {file} holds {size} bytes, more than the {limit} its bag could '
-                       'make; not used')
-    spec, pa = state_spec(cfg), _arrow()
-    try:
-        with pa.memory_map(str(file)) as source:
-            table = pa.ipc.open_file(source).read_all()
+    spec, pa = state_spec(cfg), arrow()
+    with refused_unless_sound(file):
+        table = read_table(file, path)
         meta = table.schema.metadata or {}
         if json.loads(meta.get(_KEY, b'null')) != key:
             raise BagError(f'cache {file} was made from other bag contents or settings than '
@@ -175,7 +177,7 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: Setup
                 or not all(isinstance(p, str) for p in problems)):
             raise BagError(f'cache {file} does not hold the columns of {path}; not used')
         table.validate(full=True)
-        cols = {name: table.column(name).combine_chunks() for name in table.column_names}
+        cols = {name: one_chunk(table.column(name)) for name in table.column_names}
         if any(c.null_count or (pa.types.is_fixed_size_list(c.type) and c.flatten().null_count)
                for c in cols.values()):
             raise BagError(f'cache {file} has empty cells; not used')
@@ -190,10 +192,39 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: Setup
             episodes=flat['episodes'])
         if meta.get(_DIGEST, b'').decode() != _data_digest(data):
             raise BagError(f'cache {file} holds other numbers than it was written with; not used')
+    # the arrays copied once out of the mapped file: writable, and the mapping let go
+    return Transitions(**{name: np.array(getattr(data, name)) for name in COLUMNS}), problems
+
+
+def one_chunk(column: pa.ChunkedArray) -> pa.Array:
+    """Return a column as one array: its one chunk as it is (combine_chunks would copy it)."""
+    return column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
+
+
+def read_table(file: Path, path: str | Path) -> pa.Table:
+    """
+    Return the table of a cache file of a bag: a regular file within :func:`size_limit`.
+
+    :raises BagError: one line, when it is not.
+    """
+    size = require_regular(file, 'cache file').st_size
+    if size > (limit := size_limit(path)):
+        raise BagError(f'cache {file} holds {size} bytes, more than the {limit} its bag could '
+                       'make; not used')
+    pa = arrow()
+    with pa.memory_map(str(file)) as source:
+        return pa.ipc.open_file(source).read_all()
+
+
+@contextmanager
+def refused_unless_sound(file: Path) -> Iterator[None]:
+    """Turn any failure of reading a cache file into one BagError line saying it is not used."""
+    pa = arrow()
+    try:
+        yield
     except BagError:
         raise
     except (pa.ArrowException, DataError, ValueError, KeyError, TypeError, OSError,
             UnicodeDecodeError) as exc:
         raise BagError(f'cache {file} is unreadable ({type(exc).__name__}: '
                        f'{str(exc)[:200]}); not used') from None
-    return data, problems

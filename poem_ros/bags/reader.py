@@ -29,8 +29,9 @@ from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, 
                                   state_spec, StateSpec, topic_names, TopicNames, TRAJECTORY_TYPE,
                                   typestore)
 from poem_ros.bags.metadata import bag_config_text, bag_custom_data, resolve_bag
+from poem_ros.bags.state_cache import cached_state_log
 from poem_ros.bags.topic_streams import MAX_ORDERS, StateBuilder, StreamBuilder
-from poem_ros.core.dataset import Transitions
+from poem_ros.core.dataset import COLUMNS, Transitions
 from poem_ros.errors import BagError
 from rosbags.highlevel import AnyReader
 
@@ -344,16 +345,18 @@ def _load(path: str | Path, cfg: Setup, progress: Progress | None = None) -> _Co
     return contents
 
 
-def _align(contents: _Contents, cfg: Setup) -> tuple[Transitions, list[str]]:
-    """Run the alignment on loaded contents."""
+def _align(contents: _Contents, cfg: Setup, hand_over: bool = False
+           ) -> tuple[Transitions, list[str]]:
+    """Run the alignment on loaded contents; ``hand_over``: its streams, freed once used."""
     assert contents.states is not None
     s = contents.streams
+    take = s.pop if hand_over else s.get
     tr, problems = align(
         contents.states,
         cfg,
-        rewards=s.get(REWARD_TYPE),
-        events=s.get(EPISODE_TYPE),
-        commands=s.get(COMMAND_TYPE),
+        rewards=take(REWARD_TYPE, None),
+        events=take(EPISODE_TYPE, None),
+        commands=take(COMMAND_TYPE, None),
     )
     return tr, contents.notes + problems
 
@@ -375,7 +378,7 @@ def read_bag(
     contents = _load(path, cfg, progress)
     if contents.fatal:
         raise BagError(contents.fatal[0])
-    return _align(contents, cfg)
+    return _align(contents, cfg, hand_over=True)
 
 
 def _read_cached(path: str | Path, cfg: Setup, progress: Progress | None, folder: Path
@@ -417,7 +420,8 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
         tr, problems = read_bag(p, cfg, progress, cache)
         parts.append(tr)
         all_problems += [(p, line) for line in problems]
-    out = Transitions.concatenate(parts)
+    out = parts[0] if len(parts) == 1 and _as_concatenated(parts[0]) else (
+        Transitions.concatenate(parts))
     if not len(out):
         detail = '; '.join(f'{p}: {line}' for p, line in all_problems)
         raise BagError(
@@ -427,6 +431,20 @@ def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
     for p, line in all_problems:
         log.warning('bag %s: %s', p, line)
     return out
+
+
+def _as_concatenated(tr: Transitions) -> bool:
+    """
+    Whether one bag's transitions are what concatenating them alone would make (not copied then).
+
+    Writable, contiguous arrays (the reader's, made for them alone; not a cache's read-only views)
+    with episodes already numbered 0..E-1 in runs.
+    """
+    arrays = [getattr(tr, name) for name in COLUMNS]
+    if not all(a.flags.writeable and a.flags.c_contiguous for a in arrays):
+        return False
+    return tr.episodes.dtype == np.int64 and bool(
+        np.array_equal(np.cumsum(tr.episode_starts) - 1, tr.episodes))
 
 
 @dataclass(frozen=True)
@@ -452,12 +470,17 @@ class StateLog:
         return max(self.name_orders.items(), key=lambda kv: kv[1])
 
 
-def read_state_log(path: str | Path, cfg: Setup) -> StateLog:
+def read_state_log(path: str | Path, cfg: Setup, cache: Path | None = None) -> StateLog:
     """
     Return a bag's states (by joint name, in bag-time order), its commands and its name lists.
 
+    ``cache``: a folder where the state log is kept once read, as :func:`read_bag` keeps
+    transitions (:mod:`poem_ros.bags.state_cache`).
+
     :raises BagError: as :func:`read_bag`.
     """
+    if cache is not None:
+        return cached_state_log(path, cfg, cache, read_state_log, StateLog)
     contents = _load(path, cfg)
     if contents.fatal:
         raise BagError(contents.fatal[0])
@@ -482,9 +505,6 @@ def bag_info(path: str | Path, cfg: Setup, cache: Path | None = None) -> dict[st
     episodes = transitions = 0
     sync: list[dict[str, Any]] = []
     if not problems and contents.states is not None:
-        tr, found = _align(contents, cfg)
-        episodes, transitions = tr.num_episodes, len(tr)
-        problems += found
         st = contents.streams
         sync = episode_sync(
             contents.states,
@@ -493,6 +513,10 @@ def bag_info(path: str | Path, cfg: Setup, cache: Path | None = None) -> dict[st
             events=st.get(EPISODE_TYPE),
             commands=st.get(COMMAND_TYPE),
         )
+        tr, found = _align(contents, cfg, hand_over=True)  # the streams let go once used
+        episodes, transitions = tr.num_episodes, len(tr)
+        problems += found
+        del tr
     return {
         'path': str(contents.path),
         'storage': contents.storage,

@@ -56,17 +56,19 @@ class Stream:
 
 
 def stack_rows(
-    payloads: Sequence[np.ndarray] | Rows, order: np.ndarray, width: int
+    payloads: Sequence[np.ndarray] | Rows, order: np.ndarray | slice, width: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """
     Stack ragged 1-D arrays, taken in ``order``, into an (n, width) matrix and lengths.
 
-    NaN where a row has another length.
+    NaN where a row has another length. ``order`` a slice: stacked rows are taken as a view.
     """
     if isinstance(payloads, Rows):
         if payloads.values.shape[1] != width:
             raise ValueError(f'payloads stacked {payloads.values.shape[1]} wide, {width} expected')
         return payloads.values[order], payloads.lengths[order]
+    if isinstance(order, slice):
+        order = np.arange(len(payloads))[order]
     values = [payloads[i] for i in order]
     n = len(values)
     lengths = np.fromiter((np.size(v) for v in values), dtype=np.int64, count=n)

@@ -103,7 +103,7 @@ def _export(a: argparse.Namespace, cfg: Setup) -> int:
         system = make_system(cfg)
         dataset_id = a.dataset_id or minari_id(a.bag.resolve().name)
         where = export_minari(
-            data, a.out, dataset_id, system.state_box(cfg), (system.action_low, system.action_high)
+            data, a.out, dataset_id, system.state_box(), (system.action_low, system.action_high)
         )
         print(f'wrote {len(data)} transitions to the Minari dataset {dataset_id} in {where} '
               f'(MINARI_DATASETS_PATH={a.out} minari.load_dataset({dataset_id!r}))')

@@ -47,6 +47,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="where the server's parameters and log go: a new or empty folder, or one"
                    ' an earlier deploy-check wrote (default a temporary directory)')
     p.add_argument('--json', action='store_true', help='print the result as one JSON object')
+    p.add_argument('--cache', type=Path, metavar='DIR',
+                   help="keep the bag's states and commands as read under DIR (Arrow IPC, beside"
+                   " poem fit --cache's transitions) and take them from there while the bag's"
+                   ' files and the reading settings are unchanged; a cache that is not current is'
+                   ' refused in one warning and the bag read again')
 
 
 def main(a: argparse.Namespace) -> int:
@@ -78,6 +83,6 @@ def main(a: argparse.Namespace) -> int:
         out = a.out or Path(tmp)
         say(f'serving {a.run} on {backend}, replaying {a.bag}')
         result = deploy_check(a.run, a.bag, cfg, out, backend, a.states, a.tolerance,
-                              a.max_outside, progress)
+                              a.max_outside, progress, a.cache)
     print(json.dumps(result, default=float) if a.json else result['report'])
     return 0 if result['ok'] else 1

@@ -23,7 +23,7 @@ from poem_ros.errors import ConfigError, UsageError
 from poem_ros.settings import load_setup, packaged_config
 
 if TYPE_CHECKING:
-    from poem_ros.envs.pendulum import Policy
+    from poem_ros.envs.base import Policy
     from poem_ros.settings import Setup
 
 HELP = 'simulate a dataset and write it as a rosbag2 bag'

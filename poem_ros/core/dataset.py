@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from poem_ros.errors import DataError
 
-__all__ = ['DataError', 'Transitions']
+__all__ = ['COLUMNS', 'DataError', 'Transitions']
 
 
 @dataclass(frozen=True)
@@ -128,3 +128,7 @@ class Transitions:
         with np.load(path) as z:
             return Transitions(z['states'], z['actions'], z['rewards'], z['next_states'],
                                z['terminated'], z['truncated'], z['episodes'])
+
+
+COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(Transitions))
+"""The arrays of :class:`Transitions`, in order: what a cache or a copy of them holds."""

@@ -3,30 +3,39 @@ The interface every system fills in: :class:`System`, a batch simulator with wha
 
 A System owns its dimensions, joint names and state fields, action limits, which state entries are
 angles (and so the mixture's representation), its reward, whether ground truth exists and how to
-judge a policy with it, and the names of its scores. The systems themselves (the pendulum, the LQR,
-a robot, a MuJoCo model) subclass it; :func:`~poem_ros.envs.systems.make_system` picks one.
+judge a policy with it, and the names of its scores. It is built once from the sections it reads
+(:class:`~poem_ros.envs.settings.SystemSections`: its own ``system`` section, µ0, the start box,
+the ground truth's protocol) and answers from them, never handed the whole configuration again.
+The systems themselves (the pendulum, the LQR, a robot, a MuJoCo model) subclass it;
+:func:`~poem_ros.envs.systems.make_system` picks one. This module knows none of them: the rewards
+a bag may name (``topics.reward_function``) are registered by envs/systems.py in
+:data:`BAG_REWARDS`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, TYPE_CHECKING
 
 import numpy as np
-from poem_ros.envs import pendulum as pend
-from poem_ros.envs.lqr import lqr_step, LQRParams
-from poem_ros.envs.pendulum import PendulumParams, Policy
+from poem_ros.envs.settings import SystemSections
 from poem_ros.errors import ConfigError, UsageError
 
 if TYPE_CHECKING:
     from poem_ros.core.dataset import Transitions
     from poem_ros.core.representation import StateMap
-    from poem_ros.settings import Setup
 
-__all__ = ['System', 'RewardFn', 'checked_box']
+__all__ = ['System', 'Policy', 'RewardFn', 'BAG_REWARDS', 'checked_box', 'checked_joints']
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""A deterministic policy: states (n, ds) to actions (n, da)."""
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""r(states (n, ds), actions (n, da)) -> (n,)."""
+
+BAG_REWARDS: dict[str, Callable[[System], RewardFn]] = {}
+"""``topics.reward_function`` (other than 'auto') → the reward it names on a system."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +51,8 @@ class System:
     invariant to (a floating base's position along the ground: left out of the model),
     ``model_score`` the key under which `poem evaluate` shows the model's Ĵ, ``score_is_return``
     whether :meth:`score` is a return a recorded episode from µ0 can be compared with,
-    ``grid_data`` whether :meth:`grid` makes a dataset.
+    ``grid_data`` whether :meth:`grid` makes a dataset. ``sections`` are what it was built
+    from and answers with (the defaults are a Setup's).
     """
 
     name: ClassVar[str] = ''
@@ -58,6 +68,7 @@ class System:
     action_low: np.ndarray
     action_high: np.ndarray
     params: Any
+    sections: SystemSections = field(default_factory=SystemSections)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance every row one step."""
@@ -112,19 +123,19 @@ class System:
         angles = self.angles if representation in ('auto', 'angle') else ()
         return StateMap(self.state_dim, tuple(angles), tuple(self.translations))
 
-    def score(self, setup: Setup) -> str:
+    def score(self) -> str:
         """Return the key of :meth:`evaluate`'s output that judges a policy (higher is better)."""
         raise NotImplementedError
 
-    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+    def evaluate(self, policy: Policy) -> dict[str, Any]:
         """Ground-truth figures of a deterministic policy."""
         raise NotImplementedError
 
-    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+    def true_values(self, policy: Policy, states: np.ndarray) -> np.ndarray:
         """Return the true discounted value of the policy from each state."""
         raise NotImplementedError
 
-    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+    def true_gradient(self, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
         """
         ∇J of the linear gradcheck policy with parameters ``gain``.
 
@@ -132,35 +143,36 @@ class System:
         """
         raise NotImplementedError
 
-    def gradcheck_structure(self, setup: Setup) -> tuple[str, bool]:
+    def gradcheck_structure(self) -> tuple[str, bool]:
         """(gain structure, bounded) of the linear policies poem gradcheck draws."""
         return 'full', self.bounded
 
-    def showcase(self, setup: Setup, policy: Policy) -> dict[str, Any] | None:
+    def showcase(self, policy: Policy) -> dict[str, Any] | None:
         """Return a rollout worth plotting (time, angle, action, return, title), or None."""
         return None
 
-    def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def start_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the start box of generated episodes: data.initial_low/high."""
-        return checked_box(self, setup.data.initial_low, setup.data.initial_high)
+        data = self.sections.data
+        return checked_box(self, data.initial_low, data.initial_high)
 
-    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def state_box(self) -> tuple[np.ndarray, np.ndarray]:
         """
         Return the whole box of states worth exploring (random data over all of it).
 
         The start box unless known.
         """
-        return self.start_box(setup)
+        return self.start_box()
 
-    def demo_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def demo_box(self) -> tuple[np.ndarray, np.ndarray]:
         """
         Where demonstrations of the task start (noisy-energy episodes).
 
         The start box unless the task says.
         """
-        return self.start_box(setup)
+        return self.start_box()
 
-    def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
+    def judged_episodes(self) -> tuple[np.ndarray, int]:
         """
         (start states, steps) of the episodes :meth:`evaluate` judges by.
 
@@ -168,17 +180,17 @@ class System:
         task says.
         """
         return (
-            np.asarray(setup.initial_state.value, np.float64).reshape(-1, self.state_dim),
-            setup.evaluate.steps,
+            np.asarray(self.sections.initial_state.value, np.float64).reshape(-1, self.state_dim),
+            self.sections.evaluate.steps,
         )
 
-    def collect_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def collect_box(self) -> tuple[np.ndarray, np.ndarray]:
         """
         Where `poem demo --data random|behavior` starts its episodes.
 
         The whole state box unless the task ends outside a smaller one.
         """
-        return self.state_box(setup)
+        return self.state_box()
 
     def grid(self, shape: tuple[int, ...]) -> Transitions:
         """Return a uniform grid dataset over states and actions, where the system has one."""
@@ -192,37 +204,13 @@ class System:
             f' {self.name!r}'
         )
 
-    def bag_reward(self, setup: Setup) -> RewardFn:
+    def bag_reward(self, kind: str) -> RewardFn:
         """
-        Return the reward of a bag without a reward topic: topics.reward_function.
+        Return the reward of a bag without a reward topic: ``kind`` is topics.reward_function.
 
-        'auto' is the system's own.
+        'auto' is the system's own; the others are registered in :data:`BAG_REWARDS`.
         """
-        kind = setup.topics.reward_function
-        if kind == 'auto':
-            return self.reward
-        if kind == 'pendulum':
-            if self.state_dim != 2 or self.action_dim != 1:
-                raise ConfigError(
-                    'the pendulum reward needs a 2-D state (θ, θ̇), the system has'
-                    f' {self.state_dim}'
-                )
-            params = PendulumParams.from_config(setup)
-            return lambda s, a: pend.pendulum_reward(params, s, a)
-        ds, da = self.state_dim, self.action_dim
-        sysc = setup.system
-        if len(sysc.Q) != ds * ds or len(sysc.R) != da * da:
-            raise ConfigError(
-                f'the quadratic reward needs system.Q with {ds * ds} and system.R with '
-                f'{da * da} numbers (row-major)'
-            )
-        params = LQRParams(
-            np.eye(ds),
-            np.zeros((ds, da)),
-            np.reshape(sysc.Q, (ds, ds)),
-            np.reshape(sysc.R, (da, da)),
-        )
-        return lambda s, a: lqr_step(params, s, a)[1]
+        return self.reward if kind == 'auto' else BAG_REWARDS[kind](self)
 
 
 def checked_box(system: System, low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -233,3 +221,19 @@ def checked_box(system: System, low: Any, high: Any) -> tuple[np.ndarray, np.nda
                           f'{system.name!r}, got {low.size} and {high.size}: set data.initial_low/'
                           'initial_high (or initial_state.kind uniform with low/high for lqr)')
     return low, high
+
+
+def checked_joints(system: System, names: Sequence[str]) -> tuple[str, ...]:
+    """
+    Return the joints of the state: ``names`` (topics.joints), or the system's own where empty.
+
+    Refused where a joint is named twice or they do not make the system's state dimension.
+    """
+    joints = tuple(names) or system.joints
+    if len(set(joints)) != len(joints):
+        raise ConfigError(f'topics.joints names a joint twice: {list(joints)}')
+    if len(joints) * len(system.state_fields) != system.state_dim:
+        per = ' and '.join(system.state_fields)
+        raise ConfigError(f'topics.joints names {len(joints)} joint(s) ({per} each) but system '
+                          f"'{system.name}' has state_dim {system.state_dim}")
+    return joints

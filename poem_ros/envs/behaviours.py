@@ -9,12 +9,11 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from poem_ros.envs.base import System
-from poem_ros.envs.pendulum import Policy
+from poem_ros.envs.base import Policy, System
 from poem_ros.errors import ConfigError, UsageError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import BehaviorSettings
 
 __all__ = ['random_policy', 'noisy_linear_policy', 'noisy_expert_policy', 'zero_policy',
            'sweep_levels', 'behaviour_policy']
@@ -86,10 +85,10 @@ def sweep_levels(system: System, count: int) -> np.ndarray:
 
 
 def behaviour_policy(
-    setup: Setup, system: System, rng: np.random.Generator, kind: str | None = None
+    beh: BehaviorSettings, system: System, rng: np.random.Generator, kind: str | None = None
 ) -> Policy:
     """
-    Return the behaviour of ``setup.behavior`` (or ``kind``).
+    Return the behaviour the ``behavior`` section names (or ``kind``), with its noise.
 
     Random | noisy-linear | energy | noisy-energy | zero.
 
@@ -97,7 +96,6 @@ def behaviour_policy(
     'noisy-linear' is u = Kx + N(0, noise_std²) with K the row-major 'gain' (da, ds); 'energy' is
     the system's scripted swing-up (pendulum only).
     """
-    beh = setup.behavior
     kind = kind or beh.kind
     if kind == 'random':
         return random_policy(system, rng, beh.noise_std)

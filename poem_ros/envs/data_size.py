@@ -11,7 +11,7 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import ReadsSystemSections
 
 __all__ = ['TRANSITION_BYTES', 'available_memory', 'check_memory', 'check_generated']
 
@@ -51,7 +51,7 @@ def check_memory(what: str, transitions: int, state_dim: int, action_dim: int) -
 
 
 def check_generated(
-    cfg: Setup, grid: tuple[int, ...] | None, episodes: int | None, steps: int | None
+    cfg: ReadsSystemSections, grid: tuple[int, ...] | None, episodes: int | None, steps: int | None
 ) -> None:
     """
     Refuse data that cannot fit in memory, before it is simulated.

@@ -7,15 +7,14 @@ from typing import Any, Callable, Sequence, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
-from poem_ros.envs.base import System
+from poem_ros.envs.base import Policy, System
 from poem_ros.envs.behaviours import behaviour_policy, noisy_linear_policy, random_policy
-from poem_ros.envs.pendulum import Policy
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 
 if TYPE_CHECKING:
     from poem_ros.envs.mujoco_system import MujocoSystem
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import BehaviorSettings, ReadsGeneration
 
 __all__ = [
     'policy_episodes',
@@ -121,15 +120,16 @@ def noisy_linear_episodes(system: System, gain: np.ndarray, noise_std: float, ep
                            steps, rng, initial_low, initial_high)
 
 
-def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | None = None,
-             steps: int | None = None, behavior: str | None = None,
+def generate(setup: ReadsGeneration, grid: Sequence[int] | None = None,
+             episodes: int | None = None, steps: int | None = None, behavior: str | None = None,
              seed: int | None = None) -> Transitions:
     """
     Generate data as ``poem generate`` does: the system's grid, or behaviour episodes.
 
     With ``grid`` (nθ, nω, na) the pendulum grid; else ``episodes`` × ``steps`` (default
     setup.data) of ``behavior`` (default setup.behavior.kind) from uniform starts in the system's
-    start box. ``seed`` (default setup.data.seed) fixes the output exactly.
+    start box. ``seed`` (default setup.data.seed) fixes the output exactly. ``setup``: a Setup,
+    or anything holding the sections a system reads and ``behavior``.
     """
     system = make_system(setup)
     system.check_simulator()
@@ -139,11 +139,11 @@ def generate(setup: Setup, grid: Sequence[int] | None = None, episodes: int | No
     n_episodes = int(setup.data.episodes if episodes is None else episodes)
     n_steps = int(setup.data.steps if steps is None else steps)
     kind = behavior or setup.behavior.kind
-    low, high = system.demo_box(setup) if kind == 'noisy-energy' else system.start_box(setup)
+    low, high = system.demo_box() if kind == 'noisy-energy' else system.start_box()
     x0 = rng.uniform(low, high, size=(n_episodes, system.state_dim))
     if kind == 'mixed':
-        return mixed_episodes(setup, system, x0, n_steps, rng)
-    policy = behaviour_policy(setup, system, rng, kind=behavior)
+        return mixed_episodes(setup.behavior, system, x0, n_steps, rng)
+    policy = behaviour_policy(setup.behavior, system, rng, kind=behavior)
     return policy_episodes(system, policy, n_episodes, n_steps, rng, initial_states=x0)
 
 
@@ -153,7 +153,7 @@ holds."""
 
 
 def mixed_episodes(
-    setup: Setup, system: System, x0: np.ndarray, steps: int, rng: np.random.Generator
+    beh: BehaviorSettings, system: System, x0: np.ndarray, steps: int, rng: np.random.Generator
 ) -> Transitions:
     """
     Episodes split between the :data:`MIXED` behaviours (the first takes the odd one out).
@@ -162,12 +162,12 @@ def mixed_episodes(
     system's demonstration box.
     """
     parts = np.array_split(np.arange(x0.shape[0]), len(MIXED))
-    low, high = system.demo_box(setup)
+    low, high = system.demo_box()
     starts = {'random': x0, 'noisy-energy': rng.uniform(low, high, size=x0.shape)}
     pieces = [
         policy_episodes(
             system,
-            behaviour_policy(setup, system, rng, kind=kind),
+            behaviour_policy(beh, system, rng, kind=kind),
             rows.size,
             steps,
             rng,
@@ -191,7 +191,7 @@ NOPG's grid, random exploration, a person's noisy swing-up demonstrations, and a
 behaviours."""
 
 
-def suite(setup: Setup, seed: int) -> dict[str, Transitions]:
+def suite(setup: ReadsGeneration, seed: int) -> dict[str, Transitions]:
     """Every dataset of :data:`SUITE` for the pendulum of ``setup`` (each from ``seed``)."""
     if not make_system(setup).grid_data:
         raise UsageError(

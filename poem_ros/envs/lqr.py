@@ -15,7 +15,7 @@ from poem_ros.errors import UnstableGainError
 import scipy.linalg
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import SystemSettings
 
 __all__ = ['LQRParams', 'InitialStates', 'lqr_step', 'closed_loop',
            'spectral_radius', 'policy_value_matrix', 'discounted_state_covariance',
@@ -71,9 +71,8 @@ class LQRParams:
         return int(self.B.shape[1])
 
     @staticmethod
-    def from_config(cfg: Setup) -> LQRParams:
-        """Read the row-major A, B, Q, R of ``cfg.system`` with its state and action dims."""
-        s = cfg.system
+    def from_config(s: SystemSettings) -> LQRParams:
+        """Read the row-major A, B, Q, R of the ``system`` section, its state and action dims."""
         ds, da = int(s.state_dim), int(s.action_dim)
         return LQRParams(_matrix(s.A, ds, ds), _matrix(s.B, ds, da),
                          _matrix(s.Q, ds, ds), _matrix(s.R, da, da))

@@ -14,14 +14,13 @@ from poem_ros.errors import ConfigError
 from scipy.linalg import solve_discrete_are
 
 if TYPE_CHECKING:
-    from poem_ros.envs.mujoco_system import MujocoSystem
-    from poem_ros.envs.pendulum import Policy
+    from poem_ros.envs.base import Policy, System
 
 __all__ = ['linearise', 'lqr_balance', 'task_lqr', 'lqr_policy', 'lqr_gain', 'holding_action',
            'rest_state']
 
 
-def rest_state(system: MujocoSystem, target: np.ndarray | None = None) -> np.ndarray:
+def rest_state(system: System, target: np.ndarray | None = None) -> np.ndarray:
     """Return the target state (positions of ``target``, or qpos0) at zero velocity."""
     n = len(system.joints)
     if target is None:
@@ -29,7 +28,7 @@ def rest_state(system: MujocoSystem, target: np.ndarray | None = None) -> np.nda
     return np.concatenate([np.asarray(target, np.float64)[:n], np.zeros(n)])
 
 
-def linearise(system: MujocoSystem, x0: np.ndarray | None = None, u0: np.ndarray | None = None,
+def linearise(system: System, x0: np.ndarray | None = None, u0: np.ndarray | None = None,
               eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """
     Return (A, B) of one control step about (x0, u0) (default: qpos0 at rest, zero control).
@@ -49,7 +48,7 @@ def linearise(system: MujocoSystem, x0: np.ndarray | None = None, u0: np.ndarray
     return a, b
 
 
-def holding_action(system: MujocoSystem, x0: np.ndarray, iterations: int = 10) -> np.ndarray:
+def holding_action(system: System, x0: np.ndarray, iterations: int = 10) -> np.ndarray:
     """Return the command that holds the model at x0 against gravity (least squares, in limits)."""
     u = np.zeros(system.action_dim)
     for _ in range(iterations):
@@ -59,7 +58,7 @@ def holding_action(system: MujocoSystem, x0: np.ndarray, iterations: int = 10) -
     return u
 
 
-def lqr_gain(system: MujocoSystem, x0: np.ndarray, u0: np.ndarray, q: np.ndarray,
+def lqr_gain(system: System, x0: np.ndarray, u0: np.ndarray, q: np.ndarray,
              r: np.ndarray) -> np.ndarray:
     """
     Return the discrete LQR gain K of the model linearised about (x0, u0).
@@ -81,7 +80,7 @@ def lqr_gain(system: MujocoSystem, x0: np.ndarray, u0: np.ndarray, q: np.ndarray
     return np.linalg.solve(r + b.T @ p_ @ b, b.T @ p_ @ a)
 
 
-def lqr_policy(system: MujocoSystem, x0: np.ndarray, q: np.ndarray, r: np.ndarray,
+def lqr_policy(system: System, x0: np.ndarray, q: np.ndarray, r: np.ndarray,
                hold: bool = True) -> Policy:
     """Return u = clip(u0 − K (x − x0)), u0 the command that holds x0 (``hold``) or zero."""
     u0 = holding_action(system, x0) if hold else np.zeros(system.action_dim)
@@ -94,7 +93,7 @@ def lqr_policy(system: MujocoSystem, x0: np.ndarray, q: np.ndarray, r: np.ndarra
     return policy
 
 
-def task_lqr(system: MujocoSystem, action_cost_scale: float = 1.0) -> Policy:
+def task_lqr(system: System, action_cost_scale: float = 1.0) -> Policy:
     """
     Return the LQR of the quadratic task: its Q and R, about its reward_target at rest.
 
@@ -106,7 +105,7 @@ def task_lqr(system: MujocoSystem, action_cost_scale: float = 1.0) -> Policy:
     return lqr_policy(system, rest_state(system, task.target), q, r)
 
 
-def lqr_balance(system: MujocoSystem, position_cost: float = 1.0, velocity_cost: float = 0.1,
+def lqr_balance(system: System, position_cost: float = 1.0, velocity_cost: float = 0.1,
                 action_cost: float = 1.0) -> Policy:
     """Return the LQR balance about qpos0 at rest (the inverted double pendulum's expert)."""
     n = len(system.joints)

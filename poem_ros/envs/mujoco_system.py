@@ -29,11 +29,12 @@ from poem_ros.envs.behaviours import random_policy
 from poem_ros.envs.locomotion import gym_reset, LOCOMOTION, Locomotion, ROOT_JOINTS
 from poem_ros.envs.mujoco_expert import lqr_balance, task_lqr
 from poem_ros.envs.robot import robot_reward, RobotParams
+from poem_ros.envs.settings import SystemSections
 from poem_ros.errors import ConfigError
 
 if TYPE_CHECKING:
-    from poem_ros.envs.pendulum import Policy
-    from poem_ros.settings import Setup
+    from poem_ros.envs.base import Policy
+    from poem_ros.envs.settings import SystemSettings
 
 __all__ = ['MujocoParams', 'MujocoSystem', 'mujoco_system', 'shipped_models', 'MODELS_DIR']
 
@@ -74,9 +75,9 @@ def shipped_models() -> list[str]:
     return sorted(p.stem for p in MODELS_DIR.glob('*.xml'))
 
 
-def _model_path(setup: Setup) -> Path:
+def _model_path(sysc: SystemSettings) -> Path:
     """system.model, or gymnasium's own file of the task when empty."""
-    name = setup.system.model
+    name = sysc.model
     if name:
         p = Path(name).expanduser()
         if p.is_file():
@@ -88,7 +89,7 @@ def _model_path(setup: Setup) -> Path:
             f'system.model {name} is not a file (an MJCF, or a URDF MuJoCo reads) nor a model'
             f" the package ships ({', '.join(shipped_models())})"
         )
-    task = setup.system.task
+    task = sysc.task
     if task != 'inverted-double-pendulum' and task not in LOCOMOTION:
         raise ConfigError(
             'system mujoco needs system.model: an MJCF file (or a URDF MuJoCo reads)'
@@ -109,13 +110,13 @@ def _load(path: Path) -> Any:
         ) from None
 
 
-def _selected(setup: Setup, model: Any, scalar: list[int], path: Path) -> list[int]:
+def _selected(sysc: SystemSettings, model: Any, scalar: list[int], path: Path) -> list[int]:
     """
     Return the joints of the state: system.joints by name, in that order, or every joint.
 
     Joints left out stay in the physics at their qpos0 and out of the state and the reward.
     """
-    wanted = tuple(setup.system.joints)
+    wanted = tuple(sysc.joints)
     if not wanted:
         return scalar
     by_name = {model.joint(j).name: j for j in scalar}
@@ -130,42 +131,42 @@ def _selected(setup: Setup, model: Any, scalar: list[int], path: Path) -> list[i
     return [by_name[n] for n in wanted]
 
 
-def mujoco_params(setup: Setup) -> MujocoParams:
+def mujoco_params(sysc: SystemSettings) -> MujocoParams:
     """Load the model and find its joints (system.joints, or every slide and hinge in order)."""
     import mujoco  # the optional extra poem_ros[mujoco], loaded where a model is used
-    path = _model_path(setup)
+    path = _model_path(sysc)
     model = _load(path)
     scalar = [j for j in range(model.njnt) if int(model.jnt_type[j]) in _SCALAR_JOINTS]
-    if len(scalar) != model.njnt and not setup.system.joints:
+    if len(scalar) != model.njnt and not sysc.joints:
         raise ConfigError(
             f'system.model {path} has ball or free joints; the state holds slide and hinge joints'
             ' only (name them in system.joints to leave the others out)'
         )
     if model.nu < 1:
         raise ConfigError(f'system.model {path} has no actuator to command')
-    scalar = _selected(setup, model, scalar, path)
+    scalar = _selected(sysc, model, scalar, path)
     names = tuple(model.joint(j).name for j in scalar)
     free = tuple(
         k for k, j in enumerate(scalar) if int(model.jnt_type[j]) == 3 and not model.jnt_limited[j]
     )
     quadratic = None
-    if setup.system.task == 'quadratic':
+    if sysc.task == 'quadratic':
         quadratic = RobotParams.for_joints(
-            setup, names, tuple(names[k] for k in free), action_dim=int(model.nu)
+            sysc, names, tuple(names[k] for k in free), action_dim=int(model.nu)
         )
     tip = -1
-    if setup.system.task == 'inverted-double-pendulum':
+    if sysc.task == 'inverted-double-pendulum':
         tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, 'tip')
         if tip < 0 or names != ('slider', 'hinge', 'hinge2'):
             raise ConfigError(
                 'task inverted-double-pendulum needs its model (joints slider, hinge, hinge2 and'
                 f' a site tip); {path} has joints {list(names)}'
             )
-    _check_locomotion(setup.system.task, names, path)
+    _check_locomotion(sysc.task, names, path)
     return MujocoParams(
         str(path),
-        setup.system.task,
-        int(setup.system.frame_skip),
+        sysc.task,
+        int(sysc.frame_skip),
         model,
         names,
         model.jnt_qposadr[scalar].astype(np.intp),
@@ -290,11 +291,11 @@ class MujocoSystem(System):
             nxt[i], rewards[i], ended[i] = self._advance(p.data, u[i])
         return nxt, rewards, ended
 
-    def score(self, setup: Setup) -> str:
+    def score(self) -> str:
         """Return the mean return of gymnasium-seeded episodes of evaluate.gym_steps steps."""
-        return f'gym_mean_{setup.evaluate.gym_steps}'
+        return f'gym_mean_{self.sections.evaluate.gym_steps}'
 
-    def starts(self, setup: Setup, count: int) -> np.ndarray:
+    def starts(self, count: int) -> np.ndarray:
         """
         Return the episode starts.
 
@@ -304,7 +305,7 @@ class MujocoSystem(System):
         if self.gym_task:
             from gymnasium.utils import seeding  # gymnasium's own seeding, as its env resets
             return np.stack([self.reset_draw(seeding.np_random(i)[0]) for i in range(count)])
-        low, high = self.start_box(setup)
+        low, high = self.start_box()
         return np.random.default_rng(0).uniform(low, high, size=(count, self.state_dim))
 
     @property
@@ -381,27 +382,28 @@ class MujocoSystem(System):
         return {'states': states, 'actions': actions, 'rewards': rewards,
                 'terminated': terminated, 'lengths': lengths}
 
-    def judged_episodes(self, setup: Setup) -> tuple[np.ndarray, int]:
+    def judged_episodes(self) -> tuple[np.ndarray, int]:
         """Return the gymnasium-seeded starts of :meth:`evaluate`, evaluate.gym_steps each."""
-        return self.starts(setup, setup.evaluate.gym_episodes), setup.evaluate.gym_steps
+        ev = self.sections.evaluate
+        return self.starts(ev.gym_episodes), ev.gym_steps
 
-    def collect_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def collect_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the start box: a pole started anywhere in the state box has fallen already."""
-        return self.start_box(setup)
+        return self.start_box()
 
-    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+    def evaluate(self, policy: Policy) -> dict[str, Any]:
         """
         Return the mean return and steps survived of gymnasium episodes.
 
         evaluate.gym_episodes episodes of at most evaluate.gym_steps steps; ``discounted_return``
         is their mean Σ γᵗ rₜ (γ the config's gamma): the quantity Ĵ estimates, on these starts.
         """
-        ev = setup.evaluate
-        starts = self.starts(setup, ev.gym_episodes)
+        ev = self.sections.evaluate
+        starts = self.starts(ev.gym_episodes)
         out = self.rollouts(policy, starts, ev.gym_steps)
         returns = out['rewards'].sum(axis=1)
-        discount = float(setup.gamma) ** np.arange(out['rewards'].shape[1])
-        result = {self.score(setup): float(returns.mean()), 'returns': returns.tolist(),
+        discount = float(self.sections.gamma) ** np.arange(out['rewards'].shape[1])
+        result = {self.score(): float(returns.mean()), 'returns': returns.tolist(),
                   'mean_length': float(out['lengths'].mean()),
                   'discounted_return': float((out['rewards'] @ discount).mean())}
         if self.locomotion is not None:
@@ -420,32 +422,32 @@ class MujocoSystem(System):
         return {'d4rl_score': float(spec.normalised(mean)), 'random_return_here': here,
                 'd4rl_random': spec.d4rl_random, 'd4rl_expert': spec.d4rl_expert}
 
-    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+    def true_values(self, policy: Policy, states: np.ndarray) -> np.ndarray:
         """Discounted returns of closed-loop rollouts of evaluate.value_horizon steps."""
-        rewards = self.rollouts(policy, states, setup.evaluate.value_horizon)['rewards']
-        return rewards @ (setup.gamma ** np.arange(rewards.shape[1]))
+        rewards = self.rollouts(policy, states, self.sections.evaluate.value_horizon)['rewards']
+        return rewards @ (self.sections.gamma ** np.arange(rewards.shape[1]))
 
-    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+    def true_gradient(self, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
         """Not built for MuJoCo models (poem gradcheck runs on the pendulum and the LQR)."""
         raise ConfigError(
             'poem gradcheck needs a closed-form or finite-difference truth; it runs on the'
             ' pendulum and the LQR, not on MuJoCo models'
         )
 
-    def start_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def start_box(self) -> tuple[np.ndarray, np.ndarray]:
         """
         data.initial_low/high where they fit the model, else qpos0 ± 0.1 and qvel ± 0.1.
 
         gymnasium's reset.
         """
         n = len(self.params.joints)
-        if len(setup.data.initial_low) == self.state_dim:
-            return super().start_box(setup)
+        if len(self.sections.data.initial_low) == self.state_dim:
+            return super().start_box()
         centre = np.concatenate([self.params.model.qpos0[self.params.qpos_at], np.zeros(n)])
         noise = self.locomotion.reset_noise if self.locomotion is not None else _IDP_NOISE
         return centre - noise, centre + noise
 
-    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def state_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint ranges where limited (hinges ±π, slides ±1 where not), velocities ±10."""
         p = self.params
         joint = np.searchsorted(p.model.jnt_qposadr, p.qpos_at)
@@ -467,16 +469,17 @@ class MujocoSystem(System):
         return task_lqr(self) if self.params.quadratic is not None else lqr_balance(self)
 
 
-def mujoco_system(setup: Setup) -> MujocoSystem:
+def mujoco_system(sysc: SystemSettings, sections: SystemSections | None = None) -> MujocoSystem:
     """
-    Return the MuJoCo system of ``setup``: actions within the actuators' ctrlrange.
+    Return the MuJoCo system of the ``system`` section: actions within the actuators' ctrlrange.
 
-    Unbounded where not limited.
+    Unbounded where not limited; ``sections``: what it answers with (µ0, the ground truth's
+    protocol).
     """
-    p = mujoco_params(setup)
-    if abs(setup.system.dt - p.dt) > 1e-9:
+    p = mujoco_params(sysc)
+    if abs(sysc.dt - p.dt) > 1e-9:
         raise ConfigError(
-            f'system.dt is {setup.system.dt:g} s but the model steps {p.dt:g} s a control step'
+            f'system.dt is {sysc.dt:g} s but the model steps {p.dt:g} s a control step'
             f' (system.frame_skip {p.frame_skip} × timestep {p.model.opt.timestep:g}): set'
             f' system.dt {p.dt:g}'
         )
@@ -484,4 +487,5 @@ def mujoco_system(setup: Setup) -> MujocoSystem:
     rng = p.model.actuator_ctrlrange
     low = np.where(limited, rng[:, 0], -np.inf)
     high = np.where(limited, rng[:, 1], np.inf)
-    return MujocoSystem(2 * len(p.joints), int(p.model.nu), low, high, p)
+    return MujocoSystem(2 * len(p.joints), int(p.model.nu), low, high, p,
+                        sections or SystemSections(sysc))

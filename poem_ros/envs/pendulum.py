@@ -8,20 +8,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, TYPE_CHECKING
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
 import scipy.linalg
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.base import Policy
+    from poem_ros.envs.settings import SystemSettings
 
-__all__ = ['Policy', 'PendulumParams', 'wrap_angle', 'pendulum_reward', 'pendulum_step',
+__all__ = ['PendulumParams', 'wrap_angle', 'pendulum_reward', 'pendulum_step',
            'pendulum_grid', 'rollout', 'hanging_down_return', 'gym_mean_return', 'make_gym_env',
            'balance_gain', 'energy_swingup_policy']
-
-Policy = Callable[[np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -36,9 +35,8 @@ class PendulumParams:
     max_speed: float = 8.0
 
     @staticmethod
-    def from_config(cfg: Setup) -> PendulumParams:
-        """Read the constants from ``cfg.system`` so the sim and the learner agree."""
-        s = cfg.system
+    def from_config(s: SystemSettings) -> PendulumParams:
+        """Read the constants from the ``system`` section so the sim and the learner agree."""
         return PendulumParams(dt=float(s.dt), g=float(s.g), m=float(s.m), l=float(s.l),
                               max_torque=float(s.max_torque), max_speed=float(s.max_speed))
 

@@ -14,11 +14,12 @@ from typing import Any, ClassVar, TYPE_CHECKING
 import numpy as np
 from poem_ros.envs import pendulum as pend
 from poem_ros.envs.base import System
-from poem_ros.envs.pendulum import Policy
+from poem_ros.envs.settings import SystemSections
 from poem_ros.errors import ConfigError, NoGroundTruthError, UsageError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.base import Policy
+    from poem_ros.envs.settings import SystemSettings
 
 __all__ = ['RobotParams', 'RobotSystem', 'robot_reward', 'robot_system']
 
@@ -53,32 +54,30 @@ class RobotParams:
     action_weights: np.ndarray
 
     @classmethod
-    def from_config(cls, setup: Setup) -> RobotParams:
+    def from_config(cls, r: SystemSettings) -> RobotParams:
         """
-        Return the robot of ``setup.system`` (checked by the settings).
+        Return the robot of the ``system`` section (checked by the settings).
 
         With the reward's defaults filled in.
         """
-        r = setup.system
         return cls.for_joints(
-            setup, tuple(r.joints), tuple(r.angle_joints), tuple(r.state_fields), len(r.action_low)
+            r, tuple(r.joints), tuple(r.angle_joints), tuple(r.state_fields), len(r.action_low)
         )
 
     @classmethod
     def for_joints(
         cls,
-        setup: Setup,
+        r: SystemSettings,
         joints: tuple[str, ...],
         angle_joints: tuple[str, ...],
         fields: tuple[str, ...] = ('position', 'velocity'),
         action_dim: int | None = None,
     ) -> RobotParams:
         """
-        Return these joints with the reward of ``setup.system``, checked against the sizes.
+        Return these joints with the reward of the ``system`` section, checked against the sizes.
 
         Target 0, weight 1 on positions and 0.1 on the rest, 0.001 on actions where not given.
         """
-        r = setup.system
         n = len(joints)
         ds, da = n * len(fields), len(r.action_low) if action_dim is None else action_dim
         weights = np.concatenate([np.full(n, 1.0 if f == 'position' else 0.1) for f in fields])
@@ -155,23 +154,23 @@ class RobotSystem(System):
         """Return the quadratic reward to system.reward_target."""
         return robot_reward(self.params, states, actions)
 
-    def score(self, setup: Setup) -> str:
+    def score(self) -> str:
         """Return the closed-loop return a recorded episode measures."""
         return 'return'
 
-    def evaluate(self, setup: Setup, policy: Policy) -> dict[str, Any]:
+    def evaluate(self, policy: Policy) -> dict[str, Any]:
         """No ground truth offline."""
         raise NoGroundTruthError(_NO_TRUTH)
 
-    def true_values(self, setup: Setup, policy: Policy, states: np.ndarray) -> np.ndarray:
+    def true_values(self, policy: Policy, states: np.ndarray) -> np.ndarray:
         """No ground truth offline."""
         raise NoGroundTruthError(_NO_TRUTH)
 
-    def true_gradient(self, setup: Setup, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
+    def true_gradient(self, gain: np.ndarray, s0: np.ndarray) -> np.ndarray | None:
         """No ground truth offline."""
         raise NoGroundTruthError(_NO_TRUTH)
 
-    def state_box(self, setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    def state_box(self) -> tuple[np.ndarray, np.ndarray]:
         """system.state_low/high: where an actor is checked before it is served."""
         p = self.params
         if not p.state_low.size:
@@ -184,8 +183,10 @@ class RobotSystem(System):
 
 
 def robot_system(
-    params: RobotParams, action_low: np.ndarray, action_high: np.ndarray
+    params: RobotParams, action_low: np.ndarray, action_high: np.ndarray,
+    sections: SystemSections | None = None,
 ) -> RobotSystem:
     """Return a robot with its command limits."""
     low, high = np.asarray(action_low, np.float64), np.asarray(action_high, np.float64)
-    return RobotSystem(len(params.joints) * len(params.fields), low.size, low, high, params)
+    return RobotSystem(len(params.joints) * len(params.fields), low.size, low, high, params,
+                       sections or SystemSections())

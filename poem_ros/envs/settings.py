@@ -8,8 +8,9 @@ The sections the simulated systems read: the system, µ0, the behaviour, data, g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
+from typing import Protocol
 
 from poem_ros.schema import BIG, SEED_MAX, setting
 
@@ -23,6 +24,10 @@ __all__ = [
     'DataSettings',
     'EvaluateSettings',
     'GradcheckSettings',
+    'SystemSections',
+    'ReadsSystemSections',
+    'ReadsGeneration',
+    'GAMMA',
 ]
 
 SYSTEMS = ('pendulum', 'lqr', 'robot', 'mujoco')
@@ -300,3 +305,71 @@ class GradcheckSettings:
     rollout_steps: int = setting(
         100, 'pendulum: rollout steps of the true gradient', minimum=1, maximum=10**6
     )
+
+
+GAMMA = 0.98
+"""The default discount factor: the top-level ``gamma`` key of a Setup."""
+
+
+class ReadsSystemSections(Protocol):
+    """
+    Anything that holds the sections a system reads: a Setup, or :class:`SystemSections`.
+
+    :func:`~poem_ros.envs.systems.make_system` takes one and keeps only these.
+    """
+
+    @property
+    def system(self) -> SystemSettings:
+        """Return the ``system`` section."""
+
+    @property
+    def gamma(self) -> float:
+        """Return the discount factor."""
+
+    @property
+    def initial_state(self) -> InitialStateSettings:
+        """Return the ``initial_state`` section (µ0)."""
+
+    @property
+    def data(self) -> DataSettings:
+        """Return the ``data`` section (the start box of generated episodes)."""
+
+    @property
+    def evaluate(self) -> EvaluateSettings:
+        """Return the ``evaluate`` section (the ground truth's protocol)."""
+
+    @property
+    def gradcheck(self) -> GradcheckSettings:
+        """Return the ``gradcheck`` section (the true gradient's protocol)."""
+
+
+class ReadsGeneration(ReadsSystemSections, Protocol):
+    """What the data generators read: a system's sections and the behaviour's."""
+
+    @property
+    def behavior(self) -> BehaviorSettings:
+        """Return the ``behavior`` section."""
+
+
+@dataclass(frozen=True)
+class SystemSections:
+    """
+    What a system reads, and nothing more: its own section and how it is started and judged.
+
+    A :class:`~poem_ros.envs.base.System` is built once from these
+    (:func:`~poem_ros.envs.systems.make_system`) and answers from them: its score, its
+    ground truth, its start box. The defaults are a Setup's.
+    """
+
+    system: SystemSettings = field(default_factory=SystemSettings)
+    gamma: float = GAMMA
+    initial_state: InitialStateSettings = field(default_factory=InitialStateSettings)
+    data: DataSettings = field(default_factory=DataSettings)
+    evaluate: EvaluateSettings = field(default_factory=EvaluateSettings)
+    gradcheck: GradcheckSettings = field(default_factory=GradcheckSettings)
+
+    @classmethod
+    def of(cls, reads: ReadsSystemSections) -> SystemSections:
+        """Return the sections a system reads, taken from a Setup (or another holder of them)."""
+        return cls(reads.system, float(reads.gamma), reads.initial_state, reads.data,
+                   reads.evaluate, reads.gradcheck)

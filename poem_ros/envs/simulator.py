@@ -10,16 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import itertools
 from pathlib import Path
-from typing import Any, TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 from poem_ros.atomic import atomic_path
-from poem_ros.core.dataset import Transitions
+from poem_ros.core.dataset import COLUMNS, Transitions
 from poem_ros.envs.base import System
-from poem_ros.envs.systems import make_system
-
-if TYPE_CHECKING:
-    from poem_ros.settings import Setup
 
 __all__ = ['Step', 'EpisodeSim', 'check_command', 'start_sampler']
 
@@ -59,14 +55,14 @@ def check_command(
     return system.clip_actions(a)[0], ''
 
 
-def start_sampler(cfg: Setup, system: System, rng: np.random.Generator):
+def start_sampler(system: System, rng: np.random.Generator):
     """
-    Episode-start states: 'fixed' cycles through initial_state.value.
+    Episode-start states: 'fixed' cycles through the system's initial_state.value.
 
     'uniform' draws from its box, 'data' draws from the generators' start box
     (data.initial_low/high; a MuJoCo task's own where those do not fit the model).
     """
-    init = cfg.initial_state
+    init = system.sections.initial_state
     ds = system.state_dim
     if init.kind == 'fixed':
         points = np.asarray(init.value, np.float64).reshape(-1, ds)
@@ -75,7 +71,7 @@ def start_sampler(cfg: Setup, system: System, rng: np.random.Generator):
     if init.kind == 'uniform':
         low, high = np.asarray(init.low, np.float64), np.asarray(init.high, np.float64)
     else:
-        low, high = system.start_box(cfg)
+        low, high = system.start_box()
     return lambda: rng.uniform(low, high)
 
 
@@ -83,8 +79,7 @@ def start_sampler(cfg: Setup, system: System, rng: np.random.Generator):
 class _Log:
     """The transitions computed so far, as growing lists (one row per step)."""
 
-    rows: dict[str, list[Any]] = field(default_factory=lambda: {k: [] for k in (
-        'states', 'actions', 'rewards', 'next_states', 'terminated', 'truncated', 'episodes')})
+    rows: dict[str, list[Any]] = field(default_factory=lambda: {k: [] for k in COLUMNS})
 
     def add(self, s: np.ndarray, step: Step, episode: int) -> None:
         """Append one transition."""
@@ -96,22 +91,23 @@ class _Log:
 
 class EpisodeSim:
     """
-    The configured system run as episodes of ``system.episode_steps`` steps.
+    A system run as episodes of its ``system.episode_steps`` steps.
 
-    :param cfg: the resolved config (system, initial_state, sim.seed, sim.terminate_above).
+    :param system: the system, built from its sections (µ0 in its initial_state).
+    :param seed: sim.seed, of the episode starts.
+    :param terminate_above: sim.terminate_above.
     :param log: keep every transition for :meth:`transitions` / :meth:`save_log`.
     """
 
-    def __init__(self, cfg: Setup, log: bool = False) -> None:
-        """Build the system and the seeded start sampler; no episode runs yet."""
-        self.system = make_system(cfg)
+    def __init__(self, system: System, seed: int, terminate_above: float,
+                 log: bool = False) -> None:
+        """Take the system and seed the start sampler; no episode runs yet."""
+        self.system = system
         self.system.check_simulator()
-        self.steps_per_episode = int(cfg.system.episode_steps)
-        self.dt = float(cfg.system.dt)
-        self.terminate_above = float(cfg.sim.terminate_above)
-        self._next_start = start_sampler(
-            cfg, self.system, np.random.default_rng(int(cfg.sim.seed))
-        )
+        self.steps_per_episode = int(system.sections.system.episode_steps)
+        self.dt = float(system.sections.system.dt)
+        self.terminate_above = float(terminate_above)
+        self._next_start = start_sampler(self.system, np.random.default_rng(int(seed)))
         self.episode = -1
         self.step_in_episode = 0
         self.total_steps = 0

@@ -36,6 +36,10 @@ from poem_ros.learn.seeds import Seeds
 import torch
 
 if TYPE_CHECKING:
+    from poem_ros.core.representation import StateMap
+    from poem_ros.core.settings import MixtureSettings
+    from poem_ros.envs.base import System
+    from poem_ros.learn.settings import AveragerSettings
     from poem_ros.settings import Setup
 
 __all__ = ['build_averager_problem', 'averager_dynamics', 'choice_split', 'choose_dynamics',
@@ -68,18 +72,20 @@ def averager_dynamics(
 ) -> tuple[LocalDynamics, dict[str, Any]]:
     """f̂ of averager POEM, k_g chosen from averager.components; what was chosen, why."""
     av = setup.averager
-    return choose_dynamics(setup, data, seed, av.components, av.holdout_fraction, 'averager', log)
+    return choose_dynamics(make_system(setup), state_map_of(setup), setup.mixture, data, seed,
+                           av.components, av.holdout_fraction, 'averager', log)
 
 
-def em_settings(setup: Setup, seed: int) -> EMSettings:
-    """Return EM's settings of mixture.* with full covariances, seeded by ``seed``."""
-    ms = setup.mixture
+def em_settings(ms: MixtureSettings, seed: int) -> EMSettings:
+    """Return EM's settings of the ``mixture`` section, full covariances, seeded by ``seed``."""
     return EMSettings(None, ms.ridge, ms.tol, ms.max_iter, ms.kmeans_init, seed,
                       shard_rows=ms.shard_rows or None, engine=ms.engine, workers=ms.workers)
 
 
 def choose_dynamics(
-    setup: Setup,
+    system: System,
+    sm: StateMap,
+    ms: MixtureSettings,
     data: Transitions,
     seed: int,
     components: tuple[int, ...],
@@ -92,10 +98,10 @@ def choose_dynamics(
     f̂ by local linear experts, k_g the candidate of lowest held-out one-step error.
 
     What was chosen, why (logged as ``label``); ``keep`` receives the candidates' f̂ of the
-    training split where there was one (:func:`choice_split`).
+    training split where there was one (:func:`choice_split`). EM runs with the ``mixture``
+    section's settings, over the state map ``sm`` of the system.
     """
-    system, sm = make_system(setup), state_map_of(setup)
-    em = em_settings(setup, Seeds(seed).mixture())
+    em = em_settings(ms, Seeds(seed).mixture())
     low, high = system.action_low, system.action_high
     candidates = sorted(set(components))
     errors: dict[int, float] = {}
@@ -125,9 +131,8 @@ class _Basis:
     chosen: dict[str, Any]
 
 
-def _state_basis(setup: Setup, z: np.ndarray, seed: int, log: Log) -> _Basis:
+def _state_basis(av: AveragerSettings, z: np.ndarray, seed: int, log: Log) -> _Basis:
     """K centres of the logged states, h and τ by their rules."""
-    av = setup.averager
     count = min(av.centres, len(np.unique(z, axis=0)) // 2)
     if count < 2:
         raise DataError(
@@ -154,10 +159,10 @@ def _state_basis(setup: Setup, z: np.ndarray, seed: int, log: Log) -> _Basis:
     return _Basis(basis, centres, spacing, chosen)
 
 
-def _backup_steps(setup: Setup, dynamics: LocalDynamics, states: np.ndarray, spacing: float,
-                  box: tuple[np.ndarray, np.ndarray], log: Log) -> tuple[int, dict[str, Any]]:
+def _backup_steps(av: AveragerSettings, dynamics: LocalDynamics, states: np.ndarray,
+                  spacing: float, box: tuple[np.ndarray, np.ndarray],
+                  log: Log) -> tuple[int, dict[str, Any]]:
     """H by its rule (or averager.steps)."""
-    av = setup.averager
     if av.steps == 'auto':
         reach = action_reach(dynamics, states, *box)
         steps = choose_steps(spacing, reach, av.max_steps, av.reach_spacings)
@@ -172,7 +177,8 @@ def _backup_steps(setup: Setup, dynamics: LocalDynamics, states: np.ndarray, spa
 
 
 def _input_guard(
-    setup: Setup,
+    av: AveragerSettings,
+    system: System,
     data: Transitions,
     dynamics: LocalDynamics,
     z: np.ndarray,
@@ -187,7 +193,6 @@ def _input_guard(
     There is one where averager.input_guard (auto: low action variety) asks for one: discrete
     actions spread over their bins; h and τ by the state basis's rules, τ with input_leak.
     """
-    av = setup.averager
     variety = action_variety(z, data.actions, *box, Seeds(seed).support())
     on = av.input_guard == 'always' or (av.input_guard == 'auto' and variety < av.variety_floor)
     why = (f'averager.input_guard {av.input_guard}' if av.input_guard != 'auto' else
@@ -195,7 +200,6 @@ def _input_guard(
     if not on:
         log(f'averager: input guard off — {why}')
         return None, {'value': False, 'why': why, 'action_variety': variety}
-    system = make_system(setup)
     actions = torch.as_tensor(
         spread_actions(data, system.action_low, system.action_high, Seeds(seed).mixture())
     )
@@ -213,7 +217,7 @@ def _input_guard(
 
 
 def _initialise(
-    setup: Setup,
+    av: AveragerSettings,
     member: AveragerObjective,
     actor: torch.nn.Module,
     data: Transitions,
@@ -227,7 +231,6 @@ def _initialise(
 
     Over candidate actions; ``z`` are the logged states in the basis's coordinates.
     """
-    av = setup.averager
     if av.distil_steps == 0:
         return {'distil_steps': 0}
     cands = candidate_actions(
@@ -257,15 +260,14 @@ def _initialise(
 
 
 def _finish(
-    setup: Setup, data: Transitions, seed: int, guarded: bool, log: Log
+    settings: OptimiserSettings, mode: str, guarded: bool, log: Log
 ) -> tuple[OptimiserSettings, dict[str, Any]]:
     """
     Return the optimiser's settings.
 
-    optimizer.iterations of the exact gradient, or none where averager.finish says (auto: none
-    where the input guard is on).
+    optimizer.iterations of the exact gradient, or none where averager.finish (``mode``) says
+    (auto: none where the input guard is on).
     """
-    settings, mode = optimiser_settings(setup, data, seed), setup.averager.finish
     skip = mode == 'never' or (mode == 'auto' and guarded)
     why = f'averager.finish {mode}' + (
         ' and the input guard is on' if mode == 'auto' and guarded else ''
@@ -336,15 +338,17 @@ def build_averager_problem(
     system = make_system(setup)
     check_dims(system, data)
     sm = state_map_of(setup)
-    s0 = initial_states(setup, data, seed)
+    s0 = initial_states(system, data, seed)
     t0 = time.perf_counter()
     dynamics, k_choice = averager_dynamics(setup, data, seed, log)
     with torch.no_grad():
         z = dynamics.z(torch.as_tensor(data.states)).numpy()
-    state = _state_basis(setup, z, seed, log)
+    av = setup.averager
+    state = _state_basis(av, z, seed, log)
     box = action_box(data, system.action_low, system.action_high)
-    steps, steps_choice = _backup_steps(setup, dynamics, data.states, state.spacing, box, log)
-    inputs, guard_choice = _input_guard(setup, data, dynamics, z, state.basis.k, box, seed, log)
+    steps, steps_choice = _backup_steps(av, dynamics, data.states, state.spacing, box, log)
+    inputs, guard_choice = _input_guard(av, system, data, dynamics, z, state.basis.k, box, seed,
+                                        log)
     centres_raw = dynamics.raw(torch.as_tensor(state.centres))
     v_unknown = float(data.rewards.min()) / (1.0 - setup.gamma)
     member = AveragerObjective(
@@ -358,9 +362,11 @@ def build_averager_problem(
         inputs,
     )
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
-    init = _initialise(setup, member, actor, data, z, box, seed, log)
+    init = _initialise(av, member, actor, data, z, box, seed, log)
     fit_seconds = time.perf_counter() - t0
-    settings, finish_choice = _finish(setup, data, seed, inputs is not None, log)
+    settings, finish_choice = _finish(
+        optimiser_settings(setup.optimizer, setup.guard, setup.gamma, data, seed), av.finish,
+        inputs is not None, log)
     chosen = {
         'k_g': k_choice,
         **state.chosen,
@@ -377,4 +383,4 @@ def build_averager_problem(
                    state_map=sm, input_scale=scale, settings=settings, fit_seconds=fit_seconds,
                    model_files=_files(dynamics, state, centres_raw), model_size=dynamics.k,
                    model_size_unit='components', model_summary=summary,
-                   data_used=whole_data_use(setup, data, s0, state.basis.k))
+                   data_used=whole_data_use(setup.method, data, s0, state.basis.k))

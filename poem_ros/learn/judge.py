@@ -25,7 +25,6 @@ from torch import nn
 
 if TYPE_CHECKING:
     from poem_ros.core.poem import EnsembleObjective
-    from poem_ros.settings import Setup
 
 __all__ = ['Judge', 'judge_iterations']
 
@@ -37,17 +36,20 @@ def judge_iterations(iterations: int, count: int = 8) -> set[int]:
 
 @dataclass
 class Judge:
-    """Candidates (label, weights) kept while fitting, scored by Ĵ and the truth at the end."""
+    """
+    Candidates (label, weights) kept while fitting, scored by Ĵ and the truth at the end.
 
-    setup: Setup
+    The truth is the system's own, on the episodes its sections judge by.
+    """
+
     system: System
     candidates: list[tuple[str, dict[str, torch.Tensor]]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         """Score the zero command (the reference beside every candidate), or refuse at once."""
         try:
-            self.score_name = self.system.score(self.setup)
-            self.zero = float(self.system.evaluate(self.setup, zero_policy(self.system))[
+            self.score_name = self.system.score()
+            self.zero = float(self.system.evaluate(zero_policy(self.system))[
                 self.score_name])
         except NoGroundTruthError as exc:
             raise UsageError(
@@ -60,7 +62,7 @@ class Judge:
 
     def truth(self, actor: nn.Module) -> float:
         """Return the actor's true return on the system's judged starts."""
-        return float(self.system.evaluate(self.setup, numpy_policy(actor))[self.score_name])
+        return float(self.system.evaluate(numpy_policy(actor))[self.score_name])
 
     def report(self, actor: nn.Module, objective: EnsembleObjective,
                log: Any) -> dict[str, Any]:

@@ -35,6 +35,8 @@ import torch
 from torch import nn
 
 if TYPE_CHECKING:
+    from poem_ros.core.settings import TransitionSettings
+    from poem_ros.learn.settings import GuardSettings, OptimizerSettings, PolicySettings
     from poem_ros.settings import Setup
 
 __all__ = [
@@ -122,15 +124,15 @@ def state_map_of(setup: Setup) -> StateMap:
 
 
 def initial_states(
-    setup: Setup, data: Transitions | None, seed: int, count: int = 256
+    system: System, data: Transitions | None, seed: int, count: int = 256
 ) -> np.ndarray:
     """
-    Return the states µ0 averages over.
+    Return the states µ0 averages over: the system's initial_state.
 
     Fixed points, a seeded sample of the box, or data episode starts.
     """
-    ds = make_system(setup).state_dim
-    init = setup.initial_state
+    ds = system.state_dim
+    init = system.sections.initial_state
     rng = np.random.default_rng(Seeds(seed).initial_states())
     if init.kind == 'fixed':
         return np.asarray(init.value, dtype=np.float64).reshape(-1, ds)
@@ -144,14 +146,15 @@ def initial_states(
     return starts
 
 
-def actor_spec(setup: Setup) -> dict[str, Any]:
-    """Return the JSON hyper-parameters of the configured actor."""
-    system = make_system(setup)
+def actor_spec(system: System, pol: PolicySettings, gain: tuple[float, ...]) -> dict[str, Any]:
+    """
+    Return the JSON hyper-parameters of the actor the ``policy`` section configures.
+
+    ``gain``: behavior.gain, the linear actor's first gain where policy.init_gain is empty.
+    """
     ds, da = system.state_dim, system.action_dim
-    pol = setup.policy
     limit = ((system.action_high - system.action_low) / 2).tolist() if system.bounded else None
     mid = (system.action_high + system.action_low) / 2 if system.bounded else np.zeros(da)
-    gain = setup.behavior.gain
     init = pol.init_gain or (gain if len(gain) == ds * da else (0.0,) * ds * da)
     return {
         'kind': pol.kind,
@@ -176,17 +179,17 @@ def make_actor(setup: Setup, state_map: StateMap, data: Transitions,
     """
     torch.manual_seed(seed)
     scale = Standardizer.fit(state_map.forward(torch.as_tensor(data.states)))
-    spec = actor_spec(setup)
+    spec = actor_spec(make_system(setup), setup.policy, setup.behavior.gain)
     return build_actor(spec, state_map, scale), spec, scale
 
 
 def member_objective(
-    setup: Setup, model: PoemModel, s0: np.ndarray, support: np.ndarray, seed: int
+    tr: TransitionSettings, gamma: float, model: PoemModel, s0: np.ndarray, support: np.ndarray,
+    seed: int
 ) -> Objective:
-    """One model's Ĵ with the configured transition integral (its nodes drawn from ``seed``)."""
-    tr = setup.transition
+    """One model's Ĵ with the ``transition`` section's integral (its nodes drawn from ``seed``)."""
     integral = make_integral(tr.integral, model, tr.samples, seed, torch.as_tensor(support))
-    return Objective(model, integral, torch.as_tensor(s0), setup.gamma)
+    return Objective(model, integral, torch.as_tensor(s0), gamma)
 
 
 def split_episodes(
@@ -295,7 +298,7 @@ def check_dims(system: System, data: Transitions) -> None:
                         f'config {system.name} expects {system.state_dim}/{system.action_dim}')
 
 
-def whole_data_use(setup: Setup, data: Transitions, s0: np.ndarray,
+def whole_data_use(method: str, data: Transitions, s0: np.ndarray,
                    support: int) -> dict[str, Any]:
     """Return what summary.json says a one-model objective on all the data used."""
     return {
@@ -307,20 +310,23 @@ def whole_data_use(setup: Setup, data: Transitions, s0: np.ndarray,
         'ensemble': 1,
         'pessimism': 0.0,
         'density_weight': 0.0,
-        'method': setup.method,
+        'method': method,
     }
 
 
-def optimiser_settings(setup: Setup, data: Transitions, seed: int) -> OptimiserSettings:
-    """Adam settings, with the Ĵ range any policy could reach under the data's rewards."""
+def optimiser_settings(opt: OptimizerSettings, guard: GuardSettings, g: float, data: Transitions,
+                       seed: int) -> OptimiserSettings:
+    """
+    Adam settings of the ``optimizer`` section, guard.eval_every, γ ``g``.
+
+    With the Ĵ range any policy could reach under the data's rewards.
+    """
     rmin, rmax = float(data.rewards.min()), float(data.rewards.max())
-    g = setup.gamma
-    opt = setup.optimizer
     return OptimiserSettings(
         lr=opt.lr,
         iterations=opt.iterations,
         seed=Seeds(seed).optimiser(),
-        eval_every=setup.guard.eval_every,
+        eval_every=guard.eval_every,
         checkpoint_every=opt.checkpoint_every,
         j_bounds=(rmin / (1 - g), rmax / (1 - g)),
     )
@@ -339,12 +345,13 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
     guard, seeds = setup.guard, Seeds(seed)
     train, held = split_episodes(data, guard.holdout_fraction, seed)
     sm = state_map_of(setup)
-    s0 = initial_states(setup, data, seed)
+    s0 = initial_states(system, data, seed)
     t0 = time.perf_counter()
     models, bic = fit_ensemble(setup, train, seed, log)
     support = support_states(train, setup.transition.support, seed)
     members: list[Any] = [
-        member_objective(setup, m, s0, support, seeds.integral(i)) for i, m in enumerate(models)
+        member_objective(setup.transition, setup.gamma, m, s0, support, seeds.integral(i))
+        for i, m in enumerate(models)
     ]
     if semi:
         members = [SemiGradientObjective(m, torch.as_tensor(train.states)) for m in members]
@@ -374,7 +381,8 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
         )
         holdout = EnsembleObjective([
             member_objective(
-                setup,
+                setup.transition,
+                setup.gamma,
                 hmodel,
                 s0,
                 support_states(held, setup.transition.support, seed),
@@ -398,7 +406,9 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
             'density_weight': guard.density_weight, 'method': setup.method}
     return Problem(setup=setup, system=system, initial_states=s0, objective=objective,
                    holdout=holdout, actor=actor, spec=spec, state_map=sm, input_scale=scale,
-                   settings=optimiser_settings(setup, data, seed), fit_seconds=fit_seconds,
+                   settings=optimiser_settings(setup.optimizer, setup.guard, setup.gamma, data,
+                                               seed),
+                   fit_seconds=fit_seconds,
                    model_files={'mixture.npz': first.to_numpy()}, model_size=first.k,
                    model_size_unit='components', model_summary=summary, data_used=used,
                    models=models)
@@ -413,7 +423,7 @@ def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = 
     system = make_system(setup)
     check_dims(system, data)
     sm = state_map_of(setup)
-    s0 = initial_states(setup, data, seed)
+    s0 = initial_states(system, data, seed)
     t0 = time.perf_counter()
     log(f'NOPG: cross-validating kernel bandwidths on {len(data)} transitions')
     kernels = fit_kernel_model(data, sm, setup.nopg)
@@ -433,9 +443,11 @@ def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = 
         'mixture_converged': True,
         'em_iterations': 0,
     }
-    used = whole_data_use(setup, data, s0, 0)
+    used = whole_data_use(setup.method, data, s0, 0)
     return Problem(setup=setup, system=system, initial_states=s0, objective=objective,
                    holdout=None, actor=actor, spec=spec, state_map=sm, input_scale=scale,
-                   settings=optimiser_settings(setup, data, seed), fit_seconds=fit_seconds,
+                   settings=optimiser_settings(setup.optimizer, setup.guard, setup.gamma, data,
+                                               seed),
+                   fit_seconds=fit_seconds,
                    model_files=files, model_size=kernels.n, model_size_unit='kernels',
                    model_summary=summary, data_used=used)

@@ -36,6 +36,7 @@ from poem_ros.learn.run_seal import gate_arrays, GATE_STATES
 import torch
 
 if TYPE_CHECKING:
+    from poem_ros.envs.base import System
     from poem_ros.settings import Setup
 
 __all__ = ['ONNX_FILE', 'PARITY_TOL', 'PARITY_TOL_FLOAT32', 'EXPORTED_FROM', 'export_onnx',
@@ -88,7 +89,7 @@ def onnx_bytes(run: Path, setup: Setup) -> bytes:
              for name in EXPORTED_FROM if (run / name).is_file()}
     contract = contract_of(setup, files)
     data = _with_metadata(_export(module, contract.state_dim), contract.to_metadata())
-    states = _parity_states(run, setup)
+    states = _parity_states(run, make_system(setup))
     with torch.no_grad():
         want = module(torch.as_tensor(states, dtype=torch.float64)).numpy()
     got = OnnxActor(data, run / ONNX_FILE)(states)
@@ -110,10 +111,9 @@ def parity_tolerance(module: torch.nn.Module, want: np.ndarray) -> float:
     return PARITY_TOL_FLOAT32 * (1.0 + (float(np.abs(finite).max()) if finite.size else 0.0))
 
 
-def _parity_states(run: Path, setup: Setup) -> np.ndarray:
+def _parity_states(run: Path, system: System) -> np.ndarray:
     """Return the state box's probe states and the run's logged (s, s′), where it keeps them."""
-    system = make_system(setup)
-    sets = [probe_states(*system.state_box(setup))]
+    sets = [probe_states(*system.state_box())]
     if (run / GATE_STATES).is_file():
         sets += gate_arrays((run / GATE_STATES).read_bytes(), str(run / GATE_STATES),
                             system.state_dim)

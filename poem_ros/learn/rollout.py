@@ -40,6 +40,8 @@ import torch
 from torch import nn
 
 if TYPE_CHECKING:
+    from poem_ros.core.settings import MixtureSettings
+    from poem_ros.learn.settings import AveragerSettings, RolloutSettings
     from poem_ros.settings import Setup
 
 __all__ = ['build_rollout_problem', 'J_HAT_GUARDED']
@@ -51,9 +53,8 @@ J_HAT_GUARDED = (
 """What the rollout method's Ĵ is, wherever it is shown."""
 
 
-def _horizon(setup: Setup, data: Transitions) -> tuple[int, str]:
+def _horizon(ro: RolloutSettings, data: Transitions) -> tuple[int, str]:
     """T by its rule (or rollout.horizon)."""
-    ro = setup.rollout
     if ro.horizon != 'auto':
         return int(ro.horizon), 'rollout.horizon'
     lengths = np.unique(data.episodes, return_counts=True)[1]
@@ -63,24 +64,23 @@ def _horizon(setup: Setup, data: Transitions) -> tuple[int, str]:
     )
 
 
-def _kinematics(setup: Setup, system: System) -> tuple[Kinematics | None, str]:
+def _kinematics(ro: RolloutSettings, system: System) -> tuple[Kinematics | None, str]:
     """Return the kinematics where the state is (q, q̇) and rollout.kinematics allows, and why."""
-    fields = tuple(system.state_fields)
-    if setup.rollout.kinematics == 'off':
+    fields, dt = tuple(system.state_fields), system.sections.system.dt
+    if ro.kinematics == 'off':
         return None, 'off — rollout.kinematics off'
     if fields[:2] != ('position', 'velocity'):
         return None, f'off — the state is {list(fields)}, not positions then velocities'
     n = len(system.joints)
-    return Kinematics(tuple(range(n)), tuple(range(n, 2 * n)), float(setup.system.dt)), (
-        f'on — positions move by the trapezoid of the velocities over dt {setup.system.dt:g}'
+    return Kinematics(tuple(range(n)), tuple(range(n, 2 * n)), float(dt)), (
+        f'on — positions move by the trapezoid of the velocities over dt {dt:g}'
     )
 
 
 def _support(
-    setup: Setup, dynamics: LocalDynamics, data: Transitions
+    ro: RolloutSettings, dynamics: LocalDynamics, data: Transitions
 ) -> tuple[float, dict[str, Any]]:
     """Return the trust region's floor: rollout.support_quantile of the inputs' log-density."""
-    ro = setup.rollout
     with torch.no_grad():
         logp = dynamics.gmr.log_marginal(
             model_inputs(dynamics, torch.as_tensor(data.states), torch.as_tensor(data.actions))
@@ -95,7 +95,9 @@ def _support(
 
 
 def _starting_actor(
-    setup: Setup,
+    ro: RolloutSettings,
+    av: AveragerSettings,
+    system: System,
     actor: nn.Module,
     objective: RolloutObjective,
     data: Transitions,
@@ -110,10 +112,10 @@ def _starting_actor(
     (their positions at zero velocity, where the state has kinematics); the one of highest Ĵ is
     kept. Every LQR tried goes into ``candidates`` (label, weights).
     """
-    if setup.rollout.start == 'zero':
+    if ro.start == 'zero':
         log('rollout: the actor starts as configured — rollout.start zero')
         return {'start': 'zero'}
-    rows = np.argsort(-data.rewards, kind='stable')[:setup.rollout.lqr_starts]
+    rows = np.argsort(-data.rewards, kind='stable')[:ro.lqr_starts]
     tried: list[tuple[float, LqrStart, str, dict[str, torch.Tensor]]] = []
     refused: list[str] = []
     initial = copy.deepcopy(actor.state_dict())
@@ -128,7 +130,7 @@ def _starting_actor(
             refused.append(str(exc))
             continue
         actor.load_state_dict(initial)
-        how = _load_lqr(actor, lqr, data, setup, seed)
+        how = _load_lqr(actor, lqr, data, system, av, seed)
         tried.append((objective.evaluate(actor), lqr, how, copy.deepcopy(actor.state_dict())))
     if not tried:
         actor.load_state_dict(initial)
@@ -156,9 +158,13 @@ def _starting_actor(
     }
 
 
-def _load_lqr(actor: nn.Module, lqr: LqrStart, data: Transitions, setup: Setup,
-              seed: int) -> str:
-    """Set a linear actor to u = −K s + b, or distil that policy into an MLP on logged states."""
+def _load_lqr(actor: nn.Module, lqr: LqrStart, data: Transitions, system: System,
+              av: AveragerSettings, seed: int) -> str:
+    """
+    Set a linear actor to u = −K s + b, or distil that policy into an MLP on logged states.
+
+    Distilled in averager.distil_steps at averager.distil_lr, within the system's limits.
+    """
     gain = torch.as_tensor(-lqr.gain)
     offset = torch.as_tensor(lqr.offset)
     if getattr(actor, 'structure', None) == 'full':
@@ -171,13 +177,12 @@ def _load_lqr(actor: nn.Module, lqr: LqrStart, data: Transitions, setup: Setup,
         return 'gain set'
     if getattr(actor, 'structure', None) == 'diagonal':
         return 'kept: a diagonal gain cannot hold the LQR (policy.gain_structure full can)'
-    system = make_system(setup)
     states = torch.as_tensor(data.states)
     targets = states @ gain.T + offset
     targets = torch.maximum(torch.minimum(targets, torch.as_tensor(system.action_high)),
                             torch.as_tensor(system.action_low))
-    steps = setup.averager.distil_steps
-    mse = distil(actor, states, targets, steps, setup.averager.distil_lr, Seeds(seed).actor())
+    steps = av.distil_steps
+    mse = distil(actor, states, targets, steps, av.distil_lr, Seeds(seed).actor())
     return f'distilled into the MLP in {steps} steps (mse {mse:.4g})'
 
 
@@ -199,15 +204,15 @@ def subsample_episodes(data: Transitions, limit: int, seed: int) -> tuple[Transi
                   f' {ids.size} episodes, seeded; rollout.max_transitions {limit})')
 
 
-def _members(setup: Setup, data: Transitions, base: LocalDynamics, k: int, seed: int,
-             stream: int, kind: str) -> list[LocalDynamics | MLPDynamics]:
+def _members(ro: RolloutSettings, ms: MixtureSettings, data: Transitions, base: LocalDynamics,
+             k: int, seed: int, stream: int, kind: str) -> list[LocalDynamics | MLPDynamics]:
     """
     Return B members, each fitted on its own bootstrap of the logged episodes.
 
     ``kind`` mixture: k components of local linear experts; mlp: a probabilistic MLP in
     ``base``'s coordinates. Member b of stream s draws the same episodes whatever its kind.
     """
-    ro, seeds = setup.rollout, Seeds(seed)
+    seeds = Seeds(seed)
     low, high = base.action_low.numpy(), base.action_high.numpy()
     members: list[LocalDynamics | MLPDynamics] = []
     for b in range(ro.ensemble):
@@ -217,7 +222,7 @@ def _members(setup: Setup, data: Transitions, base: LocalDynamics, k: int, seed:
             members.append(fit_mlp_dynamics(sample, base, MLPSettings(
                 hidden=tuple(ro.mlp_hidden), epochs=ro.mlp_epochs, seed=seeds.network(index))))
             continue
-        em = em_settings(setup, seeds.mixture(index))
+        em = em_settings(ms, seeds.mixture(index))
         member = fit_local_dynamics(sample, base.state_map, k, low, high, em)
         member.kinematics = base.kinematics
         members.append(member)
@@ -232,8 +237,8 @@ def _errors_summary(errors: HeldOutErrors) -> dict[str, float]:
 
 
 def _ensemble(
-    setup: Setup, data: Transitions, base: LocalDynamics, reward: QuadraticReward, k: int,
-    single: LocalDynamics | None, seed: int, log: Log
+    ro: RolloutSettings, ms: MixtureSettings, data: Transitions, base: LocalDynamics,
+    reward: QuadraticReward, k: int, single: LocalDynamics | None, seed: int, log: Log
 ) -> tuple[LocalDynamics | EnsembleDynamics, float, dict[str, Any]]:
     """
     Return the rollouts' model, the weight of its penalty and what held-out data measured.
@@ -246,12 +251,11 @@ def _ensemble(
     episode are the model. ``single`` is the mixture of the training episodes where choosing
     k_g fitted it.
     """
-    ro = setup.rollout
     train, held = choice_split(data, ro.holdout_fraction, seed)
     if single is None:
         single = fit_local_dynamics(train, base.state_map, k, base.action_low.numpy(),
                                     base.action_high.numpy(),
-                                    em_settings(setup, Seeds(seed).mixture()))
+                                    em_settings(ms, Seeds(seed).mixture()))
     single.kinematics = base.kinematics
     one = held_out_errors(EnsembleDynamics(base, [single]), reward, held, ro.error_steps, seed)
     one_model = {'one_step': one.one_step, 'h_step': one.h_step,
@@ -265,7 +269,7 @@ def _ensemble(
                                                      'one_model': one_model}}
     kinds = ('mixture', 'mlp') if ro.ensemble_model == 'auto' else (ro.ensemble_model,)
     trials = {
-        kind: held_out_errors(EnsembleDynamics(base, _members(setup, train, base, k, seed, 0,
+        kind: held_out_errors(EnsembleDynamics(base, _members(ro, ms, train, base, k, seed, 0,
                                                               kind)),
                               reward, held, ro.error_steps, seed)
         for kind in kinds
@@ -291,7 +295,7 @@ def _ensemble(
     what = f'mixtures (k {k})' if kind == 'mixture' else 'probabilistic MLPs'
     log(f'rollout: ensemble of {ro.ensemble} bootstrap {what}, penalty λ {weight:.4g}'
         f' · u per step — {why}')
-    model = EnsembleDynamics(base, _members(setup, data, base, k, seed, ro.ensemble, kind))
+    model = EnsembleDynamics(base, _members(ro, ms, data, base, k, seed, ro.ensemble, kind))
     return model, weight, {
         'members': ro.ensemble,
         'model': kind,
@@ -316,7 +320,7 @@ def build_rollout_problem(
     data, used = subsample_episodes(data, ro.max_transitions, seed)
     log(f'rollout: fitted to {used}')
     sm = state_map_of(setup)
-    s0 = initial_states(setup, data, seed) if ro.start_states == 'episodes' else data.states
+    s0 = initial_states(system, data, seed) if ro.start_states == 'episodes' else data.states
     if len(s0) > ro.starts:
         rows = np.random.default_rng(Seeds(seed).initial_states()).choice(
             len(s0), ro.starts, replace=False
@@ -325,26 +329,29 @@ def build_rollout_problem(
     t0 = time.perf_counter()
     trained: dict[int, LocalDynamics] = {}
     dynamics, k_choice = choose_dynamics(
-        setup, data, seed, ro.components, ro.holdout_fraction, 'rollout', log, trained
+        system, sm, setup.mixture, data, seed, ro.components, ro.holdout_fraction, 'rollout', log,
+        trained
     )
-    dynamics.kinematics, kin_why = _kinematics(setup, system)
+    dynamics.kinematics, kin_why = _kinematics(ro, system)
     log(f'rollout: kinematics {kin_why}')
     reward, r2 = fit_quadratic_reward(dynamics, data, ro.reward_ridge, ro.reward_focus)
     log(f'rollout: r̂ quadratic in (z(φ(s)), z(a), z(φ(s′))), R² {r2:.6f} on the logged rewards')
-    horizon, horizon_why = _horizon(setup, data)
+    horizon, horizon_why = _horizon(ro, data)
     log(f'rollout: T {horizon} — {horizon_why}')
-    floor, support = _support(setup, dynamics, data)
+    floor, support = _support(ro, dynamics, data)
     log(f"rollout: trust region below log p {floor:.4g} — {support['why']}")
     penalty = float(data.rewards.max() - data.rewards.min())
-    model, weight, ensemble = _ensemble(setup, data, dynamics, reward, k_choice['value'],
-                                        trained.get(k_choice['value']), seed, log)
+    model, weight, ensemble = _ensemble(ro, setup.mixture, data, dynamics, reward,
+                                        k_choice['value'], trained.get(k_choice['value']), seed,
+                                        log)
     member = RolloutObjective(model, reward, torch.as_tensor(s0), setup.gamma, horizon,
                               floor, ro.support_width, penalty, weight)
     actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
     candidates: list[tuple[str, dict[str, torch.Tensor]]] = []
-    start = _starting_actor(setup, actor, member, data, seed, log, candidates)
+    start = _starting_actor(ro, setup.averager, system, actor, member, data, seed, log,
+                            candidates)
     fit_seconds = time.perf_counter() - t0
-    settings = replace(optimiser_settings(setup, data, seed),
+    settings = replace(optimiser_settings(setup.optimizer, setup.guard, setup.gamma, data, seed),
                        j_bounds=(-sys.float_info.max, sys.float_info.max))
     chosen = {
         'transitions': used,
@@ -368,5 +375,5 @@ def build_rollout_problem(
                    objective=EnsembleObjective([member]), holdout=None, actor=actor, spec=spec,
                    state_map=sm, input_scale=scale, settings=settings, fit_seconds=fit_seconds,
                    model_files=files, model_size=dynamics.k, model_size_unit='components',
-                   model_summary=summary, data_used=whole_data_use(setup, data, s0, 0),
+                   model_summary=summary, data_used=whole_data_use(setup.method, data, s0, 0),
                    candidates=candidates)

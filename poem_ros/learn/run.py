@@ -135,16 +135,18 @@ def fit_bags(
     should_stop: Callable[[], bool] | None = None,
     restart: bool = False,
     threads: int = 2,
+    cache: Path | None = None,
 ) -> dict[str, Any]:
     """
     Read the bags and fit them into ``out``: what the learner node runs.
 
     ``out`` may be a function of the transitions read that returns the run directory (the
-    learner's: an unfinished run of this very fit to resume, else a new one).
+    learner's: an unfinished run of this very fit to resume, else a new one). ``cache``: the
+    folder the bags' transitions are kept in once read (:mod:`poem_ros.bags.cache`).
     """
     if not callable(out):
         refuse_existing(out)
-    data = read_transitions(list(bags), setup)
+    data = read_transitions(list(bags), setup, cache=cache)
     if callable(out):
         out = out(data)
     return fit_data(setup, data, bags, out, seed, log, on_iteration, should_stop, restart, threads)
@@ -161,7 +163,7 @@ def judge_of(setup: Setup) -> Judge:
             f'--judge compares Ĵ with the truth; {setup.method} has no Ĵ (judge its run with'
             ' poem evaluate)'
         )
-    return Judge(setup, make_system(setup))
+    return Judge(make_system(setup))
 
 
 def refuse_existing(out: Path) -> None:

@@ -46,7 +46,7 @@ class BehaviourNode(Node):
             self.levels = sweep_levels(self.system, int(self.cfg.behavior.levels))
             self.starts = 0
         else:
-            self.policy = behaviour_policy(self.cfg, self.system, rng)
+            self.policy = behaviour_policy(self.cfg.behavior, self.system, rng)
         self.answered = 0
         self.ignored = 0
         self.commands = Commands(self.cfg)

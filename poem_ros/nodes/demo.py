@@ -287,7 +287,7 @@ def closed_loop_returns(bags: list[Path], cfg: Setup) -> list[float]:
     configured reward function.
     """
     data = read_transitions(bags, cfg)
-    rewards = make_system(cfg).bag_reward(cfg)(data.states, data.actions)
+    rewards = make_system(cfg).bag_reward(cfg.topics.reward_function)(data.states, data.actions)
     return [float(rewards[data.episodes == e].sum()) for e in np.unique(data.episodes)]
 
 
@@ -310,7 +310,7 @@ def collect_settings(
         return {'system': {'episode_steps': 1}, 'behavior': {'kind': 'sweep', 'levels': grid[2]},
                 'initial_state': {'kind': 'fixed', 'value': states.reshape(-1).tolist()},
                 'sim': {'episodes': len(states)}}
-    low, high = system.collect_box(cfg)
+    low, high = system.collect_box()
     kind = cfg.behavior.kind if data == 'behavior' else 'random'
     return {'system': {'episode_steps': steps}, 'behavior': {'kind': kind, 'seed': seed},
             'initial_state': {'kind': 'uniform', 'low': low.tolist(), 'high': high.tolist()},
@@ -530,7 +530,7 @@ class _Phases:
         µ0.
         """
         cfg, out = self.cfg, self.out
-        starts, ev_steps = make_system(cfg).judged_episodes(cfg)
+        starts, ev_steps = make_system(cfg).judged_episodes()
         deploy = _params(
             cfg,
             {
@@ -572,7 +572,7 @@ class _Phases:
         self.deployed += 1
         returns = closed_loop_returns(deployed_bags, cfg)
         system = make_system(cfg)
-        key = system.score(cfg) if system.score_is_return else 'return'
+        key = system.score() if system.score_is_return else 'return'
         summary = json.loads((run / 'summary.json').read_text())
         return {
             'key': key,

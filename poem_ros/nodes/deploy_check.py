@@ -119,7 +119,7 @@ def load_reference(run: Path, cfg: Setup,
     comes up.
     """
     system = make_system(cfg)
-    probes = probe_states(*system.state_box(cfg))
+    probes = probe_states(*system.state_box())
     module, sealed = load_checked_actor(run, system, probes, cfg.policy_server.max_saturated,
                                         None, None, cfg.policy_server.max_chatter)
     if backend == 'onnxruntime':
@@ -176,15 +176,17 @@ def judge(cfg: Setup, module: torch.nn.Module, sealed: SealedRun, log: StateLog,
 def deploy_check(run: Path, bag: Path, cfg: Setup, out: Path, backend: str = 'torch',
                  max_states: int = MAX_STATES, tolerance: float = dc.TOLERANCE,
                  max_outside: float = dc.MAX_OUTSIDE,
-                 progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+                 progress: Callable[[int, int], None] | None = None,
+                 cache: Path | None = None) -> dict[str, Any]:
     """
     Check ``run`` against the robot's ``bag`` and replay it through a policy-server process.
 
     Return the findings, the figures and the report text; ``ok`` is whether every check passed.
+    ``cache``: the folder where the bag's state log is kept once read (none: the bag is read).
     """
     module, sealed = load_reference(run, cfg, backend)
     try:
-        log = read_state_log(bag, cfg)
+        log = read_state_log(bag, cfg, cache)
     except BagError as exc:
         if 'joint' not in str(exc):
             raise

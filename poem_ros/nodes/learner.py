@@ -3,12 +3,15 @@ The `learner` node: fits POEM to bags in a worker thread and announces each new 
 
 Bags come from ``learner.bags`` (fitted at start when ``learner.learn_on_start``) and, on a call
 of the ``~/learn`` service (std_srvs/Trigger), from every finished bag under ``learner.bag_dir``
-too (the recorder's ``recorder.out``). The fit is :func:`poem_ros.learn.run.fit_bags`, exactly as
-``poem fit`` runs it, into ``learner.out_dir/run_NNNN`` (built as ``.partial``, renamed when
-complete). Progress (iteration, Ĵ, ‖∇‖, or the reason a fit failed) goes to ``~/progress``
-(diagnostic_msgs/DiagnosticArray, transient-local: a late listener hears the last status);
-the finished actor's path to ``~/policy`` (std_msgs/String, transient-local). Stopping the node
-mid-fit leaves only the ``.partial`` directory: nothing half-written is ever announced.
+too (the recorder's ``recorder.out``). Each bag is read once: its transitions are kept under
+``learner.cache`` (default ``learner.out_dir/bag-cache``) and taken from there while the bag's
+files and the reading settings are unchanged (:mod:`poem_ros.bags.cache`). The fit is
+:func:`poem_ros.learn.run.fit_bags`, exactly as ``poem fit`` runs it, into
+``learner.out_dir/run_NNNN`` (built as ``.partial``, renamed when complete). Progress
+(iteration, Ĵ, ‖∇‖, or the reason a fit failed) goes to ``~/progress``
+(diagnostic_msgs/DiagnosticArray, transient-local: a late listener hears the last status); the
+finished actor's path to ``~/policy`` (std_msgs/String, transient-local). Stopping the node mid-fit
+leaves only the ``.partial`` directory: nothing half-written is ever announced.
 
 At start the learner names every unfinished run (``*.partial``) in ``learner.out_dir``; a fit whose
 config, data and seed are those of one's checkpoint resumes it instead of starting a new run, any
@@ -39,7 +42,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-__all__ = ['LearnerNode', 'main']
+__all__ = ['LearnerNode', 'cache_folder', 'main']
 
 SECTIONS = ('system', 'gamma', 'method', 'initial_state', 'behavior', 'data', 'mixture', 'qvalue',
             'transition', 'nopg', 'averager', 'rollout', 'baselines', 'guard', 'policy',
@@ -61,6 +64,7 @@ class LearnerNode(Node):
         self.cfg = config_from_node(self, SECTIONS)
         self.opts = self.cfg.learner
         self.out_dir = Path(self.opts.out_dir).expanduser()
+        self.cache = cache_folder(self.opts.cache, self.out_dir)
         try:
             self._check_signing_key()
         except PoemError:  # a bad key: leave no half-built node in the graph
@@ -222,7 +226,7 @@ class LearnerNode(Node):
             self.get_logger().info(f'reading {len(bags)} bag(s): {", ".join(map(str, bags))}')
             summary = fit_bags(self.cfg, bags, choose, self.opts.seed,
                                log=self.get_logger().info, on_iteration=progress,
-                               should_stop=self._stop.is_set)
+                               should_stop=self._stop.is_set, cache=self.cache)
         except InterruptedError:
             where = f'{chosen[-1]}.partial' if chosen else f'in {self.out_dir}'
             self.get_logger().warning(
@@ -266,6 +270,13 @@ class LearnerNode(Node):
         self._stop.set()
         if not self.wait(timeout=30.0):
             self.get_logger().warning('the fit did not stop within 30 s')
+
+
+def cache_folder(cache: str, out_dir: Path) -> Path | None:
+    """Return learner.cache's folder: ``out_dir/bag-cache`` when empty, None when ``none``."""
+    if cache == 'none':
+        return None
+    return Path(cache).expanduser() if cache else out_dir / 'bag-cache'
 
 
 def main(args: list[str] | None = None) -> int:

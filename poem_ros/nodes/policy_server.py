@@ -113,7 +113,7 @@ class PolicyServerNode(LifecycleNode):
         self.cfg = config_from_node(self, SECTIONS, LIVE, self._apply)
         self.opts = self.cfg.policy_server
         self.system = make_system(self.cfg)
-        self.probes = probe_states(*self.system.state_box(self.cfg))
+        self.probes = probe_states(*self.system.state_box())
         self.actor_dir = Path(self.opts.actor_dir or self.cfg.learner.out_dir).expanduser()
         self.key = self._trusted_key()
         self.spec = state_spec(self.cfg)

@@ -35,6 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from poem_ros.bags.layout import EpisodeEvent, joint_state_fields, node_topics, state_spec
 from poem_ros.envs.simulator import check_command, EpisodeSim, Step
+from poem_ros.envs.systems import make_system
 from poem_ros.nodes.runtime import (Commands, config_from_node, latched, NODE_OPTIONS,
                                     PUBLISHER_DEPTH, reliable, run_node, stamp, status_array,
                                     status_values)
@@ -65,7 +66,8 @@ class SimNode(Node):
         super().__init__(kwargs.pop('node_name', 'sim'), **NODE_OPTIONS, **kwargs)
         self.cfg = config_from_node(self, SECTIONS)
         self.opts = self.cfg.sim
-        self.sim = EpisodeSim(self.cfg, log=bool(self.opts.transition_log))
+        self.sim = EpisodeSim(make_system(self.cfg), self.opts.seed, self.opts.terminate_above,
+                              log=bool(self.opts.transition_log))
         self.spec = state_spec(self.cfg)
         self.topics = node_topics(self.cfg, self.resolve_topic_name)
         self.lockstep = self.opts.mode == 'lockstep'

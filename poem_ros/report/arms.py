@@ -122,7 +122,7 @@ def _fit_one(setup: Setup, data: Any, run: Path, seed: int) -> dict[str, Any]:
     judged = setup.method not in OFFLINE_RL
     summary = fit_run(setup, data, run, seed, judge=judged)
     cpu = time.process_time() - cpu0
-    score = evaluate_run(run, setup)[make_system(setup).score(setup)]
+    score = evaluate_run(run, setup)[make_system(setup).score()]
     judge = summary.get('judge', {}) if judged else {}
     return {'return': float(score), 'j_hat': summary.get('j_hat'),
             'spearman': judge.get('spearman'), 'fit_cpu_s': cpu,

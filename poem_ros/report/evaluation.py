@@ -88,7 +88,7 @@ def evaluate_run(run: Path, setup: Setup) -> dict[str, Any]:
     """
     check_same_system(run, setup)
     system = make_system(setup)
-    out = system.evaluate(setup, numpy_policy(load_actor(run)))
+    out = system.evaluate(numpy_policy(load_actor(run)))
     summary = json.loads((Path(run) / 'summary.json').read_text())
     out[system.model_score] = summary.get('j_hat')
     if summary.get('j_hat') is not None and 'gamma' in summary:

@@ -266,9 +266,9 @@ def _serve_or_refuse(run: Path, cfg: Setup) -> None:
     RuntimeError, which the fuzzer counts as a failure.
     """
     system = make_system(cfg)
-    served = load_served_actor(run, system, probe_states(*system.state_box(cfg)), 'onnxruntime',
+    served = load_served_actor(run, system, probe_states(*system.state_box()), 'onnxruntime',
                                period=float(cfg.system.dt))
-    states = np.random.default_rng(7).uniform(*system.state_box(cfg), size=(32, system.state_dim))
+    states = np.random.default_rng(7).uniform(*system.state_box(), size=(32, system.state_dim))
     want = torch_answer(load_run_actor(run)[0])(states)
     got = np.vstack([served.answer(x.reshape(1, -1)) for x in states])
     if not np.allclose(got, want, atol=1e-6, rtol=0.0):

@@ -89,7 +89,7 @@ def bench_gate(runs: Iterable[Path]) -> list[dict[str, Any]]:
     for run in runs:
         setup = load_setup(run / 'config.yaml')
         system = make_system(setup)
-        low, high = system.state_box(setup)
+        low, high = system.state_box()
         probes = probe_states(low, high)
         module, sealed = load_run_actor(run)
         neighbours = gate_states_of(sealed, system.state_dim)

@@ -24,6 +24,7 @@ from poem_ros.learn.seeds import Seeds
 import torch
 
 if TYPE_CHECKING:
+    from poem_ros.envs.settings import GradcheckSettings
     from poem_ros.settings import Setup
 
 __all__ = ['angle_deg', 'gradcheck']
@@ -35,9 +36,8 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
-def _draw_gains(setup: Setup, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Parameter vectors of the test policies."""
-    g = setup.gradcheck
+def _draw_gains(g: GradcheckSettings, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Parameter vectors of the test policies: N(gain_mean, gain_std²) of the gradcheck section."""
     return rng.normal(
         np.asarray(g.gain_mean), np.asarray(g.gain_std), size=(count, len(g.gain_mean))
     )
@@ -53,14 +53,15 @@ def gradcheck(setup: Setup, data: Transitions, policies: int, seed: int) -> dict
     system, obj = problem.system, problem.objective
     ds, da = system.state_dim, system.action_dim
     s0 = problem.initial_states
-    structure, bounded = system.gradcheck_structure(setup)
+    structure, bounded = system.gradcheck_structure()
     limit = torch.as_tensor(system.action_high) if bounded else None
     rows: list[dict[str, Any]] = []
-    draws = _draw_gains(setup, 4 * policies, np.random.default_rng(Seeds(seed).policies()))
+    draws = _draw_gains(setup.gradcheck, 4 * policies,
+                        np.random.default_rng(Seeds(seed).policies()))
     for theta in draws:
         if len(rows) == policies:
             break
-        truth = system.true_gradient(setup, theta, s0)
+        truth = system.true_gradient(theta, s0)
         if truth is None:
             continue
         gain = torch.as_tensor(

@@ -27,7 +27,7 @@ def learning_curve(setup: Setup, data: Transitions, seed: int, every: int) -> di
     """
     problem = build_objective(setup, data, seed)
     system = problem.system
-    score = system.score(setup)
+    score = system.score()
     truth: list[tuple[int, float]] = []
 
     def record(row: dict[str, Any]) -> None:
@@ -35,14 +35,14 @@ def learning_curve(setup: Setup, data: Transitions, seed: int, every: int) -> di
         if row['iteration'] % every == 0:
             truth.append((
                 row['iteration'],
-                float(system.evaluate(setup, numpy_policy(problem.actor))[score]),
+                float(system.evaluate(numpy_policy(problem.actor))[score]),
             ))
 
     result = optimise(
         problem.actor, problem.objective, problem.settings, problem.holdout, None, record
     )
     problem.actor.load_state_dict(result.best_state)
-    final = float(system.evaluate(setup, numpy_policy(problem.actor))[score])
+    final = float(system.evaluate(numpy_policy(problem.actor))[score])
     truth.append((len(result.history), final))
     return {'iterations': [i for i, _ in truth], 'true': [v for _, v in truth],
             'j_hat': [h['j_hat'] for h in result.history], 'final_true': final, 'score': score}

@@ -38,7 +38,7 @@ def plot_run(run: Path, setup: Setup, figures: dict[str, Any] | None = None) -> 
     """
     run = Path(run)
     rows = read_metrics(run)
-    show = make_system(setup).showcase(setup, numpy_policy(load_actor(run)))
+    show = make_system(setup).showcase(numpy_policy(load_actor(run)))
     fig, axes = plt.subplots(1, 3 if show else 1, figsize=(15 if show else 6, 4), squeeze=False)
     ax = axes[0, 0]
     it = [r['iteration'] for r in rows if r.get('j_hat') is not None and not r.get('rejected')]

@@ -29,9 +29,9 @@ R_SCALES = (1.0, 10.0, 100.0)
 """The LQR reference is the best of these multiples of the task's action cost R."""
 
 
-def _score(setup: Setup, system: System, policy: Callable[[np.ndarray], np.ndarray]) -> float:
+def _score(system: System, policy: Callable[[np.ndarray], np.ndarray]) -> float:
     """Return the mean return of the judged episodes under a numpy policy."""
-    return float(system.evaluate(setup, policy)[system.score(setup)])
+    return float(system.evaluate(policy)[system.score()])
 
 
 def references(setup: Setup, system: System | None = None) -> dict[str, float]:
@@ -48,10 +48,10 @@ def references(setup: Setup, system: System | None = None) -> dict[str, float]:
             f' system.reward_target); this config is system.name {setup.system.name}'
             f' task {setup.system.task}'
         )
-    lqr = {s: _score(setup, system, task_lqr(system, s)) for s in R_SCALES}
+    lqr = {s: _score(system, task_lqr(system, s)) for s in R_SCALES}
     best = max(lqr, key=lqr.__getitem__)
     return {
-        'zero': _score(setup, system, zero_policy(system)),
+        'zero': _score(system, zero_policy(system)),
         'expert': lqr[1.0],
         'lqr': lqr[best],
         'lqr_r_scale': best,
@@ -67,5 +67,5 @@ def with_references(figures: dict[str, Any], setup: Setup) -> dict[str, Any]:
     """
     system = make_system(setup)
     refs = references(setup, system)
-    actor = float(figures[system.score(setup)])
+    actor = float(figures[system.score()])
     return {**figures, 'references': refs, 'cost_ratio_lqr': actor / refs['lqr']}

@@ -42,7 +42,7 @@ def nopg_bytes(n: int, sparse_k: int, chunk: int) -> int:
 
 def _data(cfg: Setup, n: int, seed: int) -> Any:
     """Return n one-step pendulum transitions: uniform states in the whole box, uniform torques."""
-    low, high = make_system(cfg).state_box(cfg)
+    low, high = make_system(cfg).state_box()
     box = cfg.override({'data': {'initial_low': low.tolist(), 'initial_high': high.tolist()}})
     return generate(box, episodes=n, steps=1, behavior='random', seed=seed)
 

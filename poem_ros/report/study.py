@@ -81,7 +81,7 @@ def components_study(
         except MixtureError:
             chosen.append(None)
     items = [(cfg, data, k, seed) for data in sets for k in ks]
-    score = make_system(cfg).score(cfg)
+    score = make_system(cfg).score()
 
     def said(i: int, value: float | str) -> None:
         """Log one cell of the study: its samples, k and figure."""

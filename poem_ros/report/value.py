@@ -23,21 +23,22 @@ import torch
 from torch import nn
 
 if TYPE_CHECKING:
+    from poem_ros.envs.base import System
     from poem_ros.settings import Setup
 
 __all__ = ['state_grid', 'behaviour_actor', 'true_values', 'value_prediction']
 
 
-def state_grid(setup: Setup, points: int) -> np.ndarray:
+def state_grid(system: System, points: int) -> np.ndarray:
     """
-    Return a points × points grid over the initial-state box.
+    Return a points × points grid over the system's initial-state box.
 
     data's start box unless µ0 is uniform.
     """
-    init = setup.initial_state
+    init, data = system.sections.initial_state, system.sections.data
     low, high = np.asarray(init.low), np.asarray(init.high)
     if init.kind != 'uniform':
-        low, high = np.asarray(setup.data.initial_low), np.asarray(setup.data.initial_high)
+        low, high = np.asarray(data.initial_low), np.asarray(data.initial_high)
     return box_grid(low, high, points)
 
 
@@ -52,7 +53,7 @@ def behaviour_actor(setup: Setup) -> LinearActor:
 
 def true_values(setup: Setup, actor: nn.Module, states: np.ndarray) -> np.ndarray:
     """V(s) of the actor by the system's truth."""
-    return make_system(setup).true_values(setup, numpy_policy(actor), states)
+    return make_system(setup).true_values(numpy_policy(actor), states)
 
 
 def value_prediction(setup: Setup, data: Transitions, seed: int, actor: nn.Module | None = None,
@@ -63,7 +64,7 @@ def value_prediction(setup: Setup, data: Transitions, seed: int, actor: nn.Modul
     And the relative RMSE ‖V̂ − V‖ / ‖V‖.
     """
     problem = build_objective(setup, data, seed)
-    states = state_grid(setup, setup.evaluate.value_grid)
+    states = state_grid(make_system(setup), setup.evaluate.value_grid)
     actor = behaviour_actor(setup) if actor is None else actor
     with torch.no_grad():
         v_hat = np.mean(

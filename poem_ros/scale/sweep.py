@@ -245,10 +245,10 @@ def common_score(methods: list[str], configs: dict[str, Path]) -> str:
     They must share a system.
     """
     first = load_setup(configs[methods[0]])
-    score = make_system(first).score(first)
+    score = make_system(first).score()
     for m in methods:
         setup = load_setup(configs[m])
-        if setup.system != first.system or make_system(setup).score(setup) != score:
+        if setup.system != first.system or make_system(setup).score() != score:
             raise UsageError(
                 f'{configs[m]} configures another system (or score) than {configs[methods[0]]}'
             )

@@ -230,7 +230,7 @@ def test_commands_give_actions_when_no_effort(cfg: dict) -> None:
 def _bag_reward(**over):
     """Return the reward a bag without a reward topic gets under these overrides."""
     setup = load_setup(overrides=over)
-    return make_system(setup).bag_reward(setup)
+    return make_system(setup).bag_reward(setup.topics.reward_function)
 
 
 def test_reward_functions() -> None:

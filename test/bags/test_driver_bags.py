@@ -171,9 +171,7 @@ def test_poem_learns_an_actor_for_the_arm_within_its_limits_and_says_it_has_no_t
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and 'no ground truth' in err
     with pytest.raises(NoGroundTruthError):
-        make_system(load_setup(overrides=arm_config())).evaluate(
-            load_setup(overrides=arm_config()), lambda s: s
-        )
+        make_system(load_setup(overrides=arm_config())).evaluate(lambda s: s)
 
 
 def test_bag_export_writes_npz_and_d3rlpys_dataset(arm, tmp_path, capsys) -> None:

@@ -23,7 +23,7 @@ def test_every_transition_comes_back_from_minari(tmp_path, monkeypatch) -> None:
     keep[[3, 30]] = False  # two dropped transitions cut two episodes in two
     data = data.subset(keep)
     system = make_system(cfg)
-    where = export_minari(data, tmp_path, minari_id('my bag!'), system.state_box(cfg),
+    where = export_minari(data, tmp_path, minari_id('my bag!'), system.state_box(),
                           (system.action_low, system.action_high))
     assert (
         where == tmp_path / 'poem_ros' / 'my_bag-v0' and 'MINARI_DATASETS_PATH' not in os.environ
@@ -49,5 +49,5 @@ def test_every_transition_comes_back_from_minari(tmp_path, monkeypatch) -> None:
     np.testing.assert_array_equal(back.rewards, data.rewards)
     assert all(e.truncations[-1] or e.terminations[-1] for e in episodes)
     with pytest.raises(UsageError, match='exists already'):
-        export_minari(data, tmp_path, 'poem_ros/my_bag-v0', system.state_box(cfg),
+        export_minari(data, tmp_path, 'poem_ros/my_bag-v0', system.state_box(),
                       (system.action_low, system.action_high))

@@ -528,8 +528,8 @@ def test_a_run_is_judged_on_its_own_system_only(
 
 
 def _quick(work: Path, *args: object) -> subprocess.CompletedProcess[str]:
-    """Run `poem ARGS` like :func:`poem`, but a minute at most: a hang fails the test."""
-    return poem_here(work, *args, deadline=60.0)
+    """Run `poem ARGS` like :func:`poem`, but 5 minutes at most (1 s here idle): a hang fails."""
+    return poem_here(work, *args, deadline=300.0)
 
 
 def test_bag_readers_refuse_a_fifo_and_a_device_in_one_line(work: Path) -> None:

@@ -19,6 +19,7 @@ import subprocess
 import sys
 import textwrap
 
+from hang_guard import run_child
 import numpy as np
 from poem_cli import poem_here
 from poem_ros.envs.lqr import linear_gain_of, LQRParams, policy_value_matrix
@@ -104,10 +105,9 @@ POEM = [sys.executable, '-m', 'poem_ros.cli.main']
 PARALLEL = 2  # commands at once: the machine's two cores, shared
 
 
-def run(cwd: Path, argv: list[object], timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    """Run a command in cwd and capture its output."""
-    return subprocess.run([*map(str, argv)], cwd=cwd, env=ENV, capture_output=True, text=True,
-                          timeout=timeout)
+def run(cwd: Path, argv: list[object]) -> subprocess.CompletedProcess[str]:
+    """Run a command in cwd and capture its output (killed only if hung)."""
+    return run_child([*map(str, argv)], cwd, ENV)
 
 
 def poem(cwd: Path, *args: object) -> subprocess.CompletedProcess[str]:
@@ -349,7 +349,7 @@ def test_value_of_a_runs_actor_is_its_closed_form_value(work: Path, results: dic
     out = json_of(results['value-actor'])
     assert out['policy'] == 'actor of lqr-run'
     cfg = load_setup(work / 'lqr.yaml')
-    params = LQRParams.from_config(cfg)
+    params = LQRParams.from_config(cfg.system)
     gain = linear_gain_of(numpy_policy(load_actor(work / 'lqr-run')), params.state_dim)
     assert gain is not None
     states = np.asarray(out['states'])

@@ -170,7 +170,7 @@ def test_terminal_transitions_end_the_value() -> None:
         data, sm, cfg.gamma, cfg.mixture, system.action_low, system.action_high, 0, cfg.qvalue
     )
     assert model.layout.cont is not None
-    obj = member_objective(cfg, model, s[:10], s[:10], 0)
+    obj = member_objective(cfg.transition, cfg.gamma, model, s[:10], s[:10], 0)
     actor, _, _ = make_actor(cfg, sm, data, 0)
     with torch.no_grad():
         reward_model = (model.policy_features(obj.initial_states, actor) @ model.reward).mean()

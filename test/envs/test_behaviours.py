@@ -19,11 +19,12 @@ def test_behaviour_kinds():
     system = make_system(cfg)
     x = np.ones((3, 2))
     np.testing.assert_array_equal(
-        behaviour_policy(cfg, system, rng, kind='zero')(x), np.zeros((3, 2))
+        behaviour_policy(cfg.behavior, system, rng, kind='zero')(x), np.zeros((3, 2))
     )
-    assert behaviour_policy(cfg, system, rng, kind='random')(x).shape == (3, 2)
+    assert behaviour_policy(cfg.behavior, system, rng, kind='random')(x).shape == (3, 2)
     with pytest.raises(ValueError, match='pendulum'):
-        behaviour_policy(cfg, system, rng, kind='energy')
+        behaviour_policy(cfg.behavior, system, rng, kind='energy')
     pend = load_setup()
-    u = behaviour_policy(pend, make_system(pend), rng, kind='energy')(np.array([[np.pi, 0.0]]))
+    energy = behaviour_policy(pend.behavior, make_system(pend), rng, kind='energy')
+    u = energy(np.array([[np.pi, 0.0]]))
     assert u.shape == (1, 1) and abs(u[0, 0]) == 2.0

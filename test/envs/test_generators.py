@@ -115,7 +115,7 @@ def test_generate_lqr_uses_initial_state_box_and_noisy_linear():
     data = generate(cfg, episodes=30, steps=5, seed=3)
     starts = data.states[data.episode_starts]
     assert np.all(np.abs(starts) <= 2.0) and np.abs(starts).max() > 1.0
-    params = LQRParams.from_config(cfg)
+    params = LQRParams.from_config(cfg.system)
     np.testing.assert_allclose(
         data.next_states, data.states @ params.A.T + data.actions @ params.B.T, rtol=0, atol=1e-12
     )
@@ -128,14 +128,14 @@ def test_demonstrations_start_near_hanging_rest_with_noise_and_slips():
     data = generate(cfg, episodes=10, steps=50, behavior='noisy-energy', seed=0)
     starts = data.states[data.episode_starts]
     assert np.all(np.abs(starts[:, 0] - np.pi) <= 0.3) and np.all(np.abs(starts[:, 1]) <= 0.3)
-    expert = behaviour_policy(cfg, make_system(cfg), np.random.default_rng(0), kind='energy')(
-        data.states
-    )
+    expert = behaviour_policy(
+        cfg.behavior, make_system(cfg), np.random.default_rng(0), kind='energy'
+    )(data.states)
     off = np.abs(data.actions - expert)[:, 0]
     assert 0.1 < float(np.median(off)) < 0.4  # the noise
     assert 0.1 < float(np.mean(off > 1.2)) < 0.3  # and the slips to random torques
     with pytest.raises(ValueError, match='poem generate'):
-        behaviour_policy(cfg, make_system(cfg), np.random.default_rng(0), kind='mixed')
+        behaviour_policy(cfg.behavior, make_system(cfg), np.random.default_rng(0), kind='mixed')
 
 
 def test_the_suite_stands_for_real_logs():

@@ -51,15 +51,15 @@ def test_an_episode_is_gymnasiums_own_episode(task: str) -> None:
         x = np.asarray(s).reshape(-1, system.state_dim)
         return np.tanh((x[:, None, :] * gain[None]).sum(axis=-1))
 
-    ours = system.evaluate(cfg, policy)
+    ours = system.evaluate(policy)
     truth = [_gym_return(spec.gym_id, policy, seed, 120) for seed in range(3)]
     np.testing.assert_allclose(ours['returns'], [t[0] for t in truth], rtol=0, atol=1e-9)
-    starts = system.starts(cfg, 3)
+    starts = system.starts(3)
     for (_, _, obs), start in zip(truth, starts):
         velocity = start[system.state_dim // 2:]
         clipped = velocity if task == 'half-cheetah' else np.clip(velocity, -10, 10)
         np.testing.assert_allclose(obs, np.r_[start[1:system.state_dim // 2], clipped], atol=0)
-    assert ours['d4rl_score'] == pytest.approx(float(spec.normalised(ours[system.score(cfg)])))
+    assert ours['d4rl_score'] == pytest.approx(float(spec.normalised(ours[system.score()])))
     assert system.translations == (0,) and system.state_map('auto').model_dim == (
         system.state_dim - 1 + len(system.angles))  # rootx left out, a free pitch as (cos, sin)
 

@@ -30,7 +30,7 @@ def _full_gain(rng: np.random.Generator) -> np.ndarray:
 def test_from_config_reads_row_major():
     """The LQR parameters reshape the config's row-major lists."""
     cfg = load_setup(overrides={'system': {'name': 'lqr', 'A': [1.0, 2.0, 3.0, 4.0]}})
-    p = LQRParams.from_config(cfg)
+    p = LQRParams.from_config(cfg.system)
     np.testing.assert_array_equal(p.A, [[1.0, 2.0], [3.0, 4.0]])
     np.testing.assert_array_equal(p.Q, np.diag([0.4, 0.8]))
     assert p.A.dtype == np.float64 and p.state_dim == 2 and p.action_dim == 2
@@ -87,7 +87,7 @@ def test_initial_states_of_the_lqr_system():
     cfg = load_setup(overrides={'system': {'name': 'lqr'},
                                 'initial_state': {'kind': 'fixed', 'value': [1.0, 2.0, 3.0, 4.0]}})
     np.testing.assert_array_equal(
-        make_system(cfg).initial_states(cfg).points, [[1.0, 2.0], [3.0, 4.0]]
+        make_system(cfg).initial_states().points, [[1.0, 2.0], [3.0, 4.0]]
     )
     cfg = load_setup(
         overrides={
@@ -95,11 +95,11 @@ def test_initial_states_of_the_lqr_system():
             'initial_state': {'kind': 'uniform', 'low': [-2.0, -1.0]},
         }
     )
-    init = make_system(cfg).initial_states(cfg)
+    init = make_system(cfg).initial_states()
     assert init.kind == 'uniform' and list(init.low) == [-2.0, -1.0]
     cfg = load_setup(overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'data'},
                                 'data': {'initial_low': [-0.5, -0.5], 'initial_high': [0.5, 0.5]}})
-    init = make_system(cfg).initial_states(cfg)
+    init = make_system(cfg).initial_states()
     assert init.kind == 'uniform' and list(init.high) == [0.5, 0.5]
 
 

@@ -84,7 +84,7 @@ def test_evaluation_is_gymnasiums_own_episodes(idp) -> None:
         return np.tanh(np.asarray(s).reshape(-1, 6) @ gain.T)
 
     for pol in (policy, system.swing_up_policy()):
-        ours = system.evaluate(cfg, pol)
+        ours = system.evaluate(pol)
         env, returns = _gym_env(), []
         for seed in range(3):
             env.reset(seed=seed)
@@ -97,9 +97,9 @@ def test_evaluation_is_gymnasiums_own_episodes(idp) -> None:
                     break
             returns.append(total)
         np.testing.assert_allclose(ours['returns'], returns, rtol=0, atol=1e-9)
-        assert ours[system.score(cfg)] == pytest.approx(np.mean(returns), abs=1e-9)
+        assert ours[system.score()] == pytest.approx(np.mean(returns), abs=1e-9)
     assert (
-        system.evaluate(cfg, system.swing_up_policy())['mean_length'] == 150
+        system.evaluate(system.swing_up_policy())['mean_length'] == 150
     )  # the expert balances
 
 
@@ -133,7 +133,7 @@ def test_any_mjcf_with_the_quadratic_task(tmp_path: Path) -> None:
     system = make_system(load_setup(overrides=over))
     assert system.joints == ('shoulder', 'elbow') and system.angles == (1,)
     assert system.action_low.tolist() == [-3.0, -2.0] and system.action_high.tolist() == [3.0, 2.0]
-    low, high = system.state_box(load_setup(overrides=over))
+    low, high = system.state_box()
     assert low.tolist() == [-2.0, -np.pi, -10.0, -10.0] and high.tolist() == [
         2.0,
         np.pi,
@@ -173,7 +173,7 @@ def test_any_mjcf_with_the_quadratic_task(tmp_path: Path) -> None:
 def test_the_sim_runs_mujoco_episodes_that_end_when_the_pole_falls(idp) -> None:
     from poem_ros.envs.simulator import EpisodeSim
     cfg, system = idp
-    sim = EpisodeSim(cfg, log=True)
+    sim = EpisodeSim(system, cfg.sim.seed, cfg.sim.terminate_above, log=True)
     for _ in range(2):
         state = sim.reset()
         assert state.shape == (6,) and np.all(np.abs(state) <= 0.1 + 1e-12)
@@ -221,10 +221,10 @@ def test_the_expert_drives_to_the_reward_target_with_the_tasks_weights() -> None
                                 'evaluate': {'gym_episodes': 4, 'gym_steps': 150}})
     system = make_system(cfg)
     expert = system.swing_up_policy()
-    out = system.rollouts(expert, system.starts(cfg, 4), 150)
-    zero = system.rollouts(lambda x: np.zeros((len(x), 3)), system.starts(cfg, 4), 150)
+    out = system.rollouts(expert, system.starts(4), 150)
+    zero = system.rollouts(lambda x: np.zeros((len(x), 3)), system.starts(4), 150)
     assert out['rewards'].sum(1).mean() > 10 * zero['rewards'].sum(1).mean()
-    x = system.starts(cfg, 1)
+    x = system.starts(1)
     for _ in range(150):
         x = system.step(x, expert(x))[0]
     np.testing.assert_allclose(x[0, :3], target[:3], atol=0.02)  # held against gravity

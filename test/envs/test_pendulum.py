@@ -75,7 +75,7 @@ def test_wrap_angle_range():
 def test_params_from_config():
     """The pendulum parameters come from cfg.system."""
     cfg = load_setup(overrides={'system': {'g': 9.81, 'dt': 0.02}})
-    assert PendulumParams.from_config(cfg) == PendulumParams(dt=0.02, g=9.81)
+    assert PendulumParams.from_config(cfg.system) == PendulumParams(dt=0.02, g=9.81)
 
 
 def test_rollout_shapes_and_consistency():

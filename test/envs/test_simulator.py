@@ -7,15 +7,21 @@ from pathlib import Path
 import numpy as np
 from poem_ros.envs.pendulum import pendulum_step, PendulumParams
 from poem_ros.envs.simulator import check_command, EpisodeSim
-from poem_ros.settings import load_setup
+from poem_ros.envs.systems import make_system
+from poem_ros.settings import load_setup, Setup
 import pytest
 
 LQR_YAML = Path(__file__).resolve().parents[2] / 'config' / 'lqr.yaml'
 
 
+def _sim(cfg: Setup, log: bool = False) -> EpisodeSim:
+    """Return the sim node's EpisodeSim of a config: its system, sim.seed, sim.terminate_above."""
+    return EpisodeSim(make_system(cfg), cfg.sim.seed, cfg.sim.terminate_above, log=log)
+
+
 def test_episodes_step_like_the_pendulum_and_truncate() -> None:
     cfg = load_setup(overrides={'system': {'episode_steps': 3}})
-    sim = EpisodeSim(cfg, log=True)
+    sim = _sim(cfg, log=True)
     s = sim.reset()
     assert np.array_equal(s, [np.pi, 0.0]) and sim.running
     flags = []
@@ -43,7 +49,7 @@ def test_uniform_starts_are_seeded_and_end_marks_truncated(tmp_path) -> None:
             'sim': {'seed': 4},
         }
     )
-    a, b = EpisodeSim(cfg, log=True), EpisodeSim(cfg)
+    a, b = _sim(cfg, log=True), _sim(cfg)
     starts = [a.reset() for _ in range(3)]
     assert all(np.array_equal(x, b.reset()) for x in starts)
     assert all(-1 <= x[0] <= 1 and -2 <= x[1] <= 2 for x in starts)
@@ -62,7 +68,7 @@ def test_lqr_terminates_when_the_state_leaves_the_bound() -> None:
             'initial_state': {'kind': 'fixed', 'value': [1.0, 1.0]},
         },
     )
-    sim = EpisodeSim(cfg)
+    sim = _sim(cfg)
     sim.reset()
     step = sim.step(np.zeros(2))
     assert step.terminated and not step.truncated
@@ -72,12 +78,12 @@ def test_lqr_terminates_when_the_state_leaves_the_bound() -> None:
     'values, why', [([1.0, 2.0], '2 value'), ([float('nan')], 'NaN'), ([], '0 value')]
 )
 def test_check_command_refuses(values, why) -> None:
-    system = EpisodeSim(load_setup()).system
+    system = _sim(load_setup()).system
     action, reason = check_command(values, system)
     assert action is None and why in reason
 
 
 def test_check_command_clamps() -> None:
-    system = EpisodeSim(load_setup()).system
+    system = _sim(load_setup()).system
     action, reason = check_command([5.0], system)
     assert action.tolist() == [2.0] and reason == ''

@@ -48,20 +48,20 @@ def test_score_names_follow_the_evaluation_settings() -> None:
         None, overrides={'evaluate': {'steps': 100, 'gym_episodes': 1, 'gym_steps': 10}}
     )
     system = make_system(setup)
-    figures = system.evaluate(setup, lambda s: np.zeros((len(s), 1)))
-    assert system.score(setup) == 'hanging_down_100' and set(figures) == {
+    figures = system.evaluate(lambda s: np.zeros((len(s), 1)))
+    assert system.score() == 'hanging_down_100' and set(figures) == {
         'hanging_down_100',
         'gym_mean_10',
     }
     lqr = load_setup(
         None, overrides={'system': {'name': 'lqr'}, 'initial_state': {'kind': 'uniform'}}
     )
-    assert make_system(lqr).score(lqr) in make_system(lqr).evaluate(lqr, lambda x: -0.5 * x)
+    assert make_system(lqr).score() in make_system(lqr).evaluate(lambda x: -0.5 * x)
 
 
 def test_start_boxes_differ_by_system() -> None:
     pend = load_setup(None, overrides={'initial_state': {'kind': 'uniform'}})
-    assert make_system(pend).start_box(pend)[0].tolist() == list(pend.data.initial_low)
+    assert make_system(pend).start_box()[0].tolist() == list(pend.data.initial_low)
     lqr = load_setup(
         None,
         overrides={
@@ -69,7 +69,7 @@ def test_start_boxes_differ_by_system() -> None:
             'initial_state': {'kind': 'uniform', 'low': [-0.3, -0.2]},
         },
     )
-    assert make_system(lqr).start_box(lqr)[0].tolist() == [-0.3, -0.2]
+    assert make_system(lqr).start_box()[0].tolist() == [-0.3, -0.2]
 
 
 def test_robot_only_limits_set_on_a_mujoco_model_are_named_with_what_it_reads() -> None:

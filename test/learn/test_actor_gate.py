@@ -46,7 +46,7 @@ class _BangBang(torch.nn.Module):
                                              (_BangBang(), 'at its action limit on 100%')])
 def test_the_load_gate_refuses_actors_a_robot_must_not_run(tmp_path, actor, fragment: str) -> None:
     system = pendulum_system()
-    probes = probe_states(*system.state_box(load_setup(None)))
+    probes = probe_states(*system.state_box())
     with pytest.raises(ActorError, match=fragment):
         check_actor(actor, tmp_path / 'bad', system, probes, max_saturated=0.95)
     good = linear_pendulum_run(tmp_path / 'good', [-2.0, -0.5])
@@ -62,7 +62,7 @@ def test_a_learners_run_is_rebuilt_from_weights_only_and_trusted_whole(tmp_path)
     """
     run = linear_pendulum_run(tmp_path / 'run_0000', [-1.0, -0.3])
     system = pendulum_system()
-    probes = probe_states(*system.state_box(load_setup(None)))
+    probes = probe_states(*system.state_box())
     served, sealed = load_checked_actor(run / 'actor.pt2', system, probes)
     assert sealed.sha('actor.pt2') and not sealed.signed
     x = torch.tensor([[0.5, 0.1]], dtype=torch.float64)
@@ -95,7 +95,7 @@ class _OneJointPinned(torch.nn.Module):
 def test_saturation_is_counted_per_command_not_per_state(tmp_path) -> None:
     cfg = load_setup(packaged_config('robot.yaml'))
     system = make_system(cfg)
-    probes = probe_states(*system.state_box(cfg))
+    probes = probe_states(*system.state_box())
     assert check_actor(_OneJointPinned(), tmp_path / 'half', system, probes, 0.95) is not None
     with pytest.raises(ActorError, match='at its action limit on 50% of its commands'):
         check_actor(_OneJointPinned(), tmp_path / 'half', system, probes, 0.4)

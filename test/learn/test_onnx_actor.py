@@ -43,7 +43,7 @@ def _sha(path: Path) -> str:
 
 def _torch_vs_onnx(run: Path, cfg) -> tuple[np.ndarray, np.ndarray]:
     """Return the served torch actor's and actor.onnx's answers on the run's probe states."""
-    states = probe_states(*make_system(cfg).state_box(cfg))
+    states = probe_states(*make_system(cfg).state_box())
     module = rebuild_actor((run / 'actor.state.pt').read_bytes())
     with torch.no_grad():
         want = module(torch.as_tensor(states)).numpy()

@@ -57,7 +57,7 @@ def test_a_hostile_graph_with_recomputed_hashes_is_refused_before_it_runs(
     (run / ONNX_FILE).write_bytes(spliced(run, nodes, inits))
     seal(run)
     system = pendulum_system()
-    probes = probe_states(*system.state_box(load_setup(None)))
+    probes = probe_states(*system.state_box())
     with pytest.raises(ActorError, match='not a graph poem_ros exports: refused') as refused:
         load_served_actor(run, system, probes, 'onnxruntime')
     assert '\n' not in str(refused.value) and len(str(refused.value)) <= 300

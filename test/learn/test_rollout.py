@@ -43,7 +43,7 @@ def arm3(tmp_path_factory):
 def test_a_3_link_arm_from_random_episodes_comes_within_15_percent_of_the_lqr(arm3) -> None:
     setup, run, _, _ = arm3
     system = make_system(setup)
-    score = evaluate_run(run, setup)[system.score(setup)]
+    score = evaluate_run(run, setup)[system.score()]
     refs = references(setup)
     assert refs['zero'] < 50 * refs['lqr']  # zero torque folds the arm down
     assert score >= 1.15 * refs['lqr'], (score, refs)

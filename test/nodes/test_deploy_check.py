@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 from poem_cli import poem_here
+from poem_ros.bags.cache import cache_file, cache_key
+from poem_ros.bags.state_cache import KIND, load_state_log
 from poem_ros.bags.writer import write_bag
 from poem_ros.envs.generators import generate
 from poem_ros.learn.fresh_actor import fresh_actor
@@ -35,15 +37,19 @@ def test_a_pendulum_bag_passes_and_one_at_another_rate_is_refused(tmp_path: Path
     run = fresh_actor(cfg, tmp_path, 0)
     data = generate(cfg, episodes=3, steps=30, behavior='random', seed=1)
     write_bag(tmp_path / 'bag', data, cfg)
-    rc, result = _check(tmp_path, run, tmp_path / 'bag')
+    cache = tmp_path / 'cache'
+    rc, result = _check(tmp_path, run, tmp_path / 'bag', '--cache', str(cache))
     assert rc == 0 and result['ok'], result['report']
+    key = cache_key(tmp_path / 'bag', cfg, KIND)  # the bag's states, kept as read
+    assert load_state_log(cache_file(tmp_path / 'bag', cache, key), key, tmp_path / 'bag', cfg)
     assert result['figures']['replayed'] == 25 and result['figures']['largest_difference'] < 1e-6
     checks = {f['check'] for f in result['findings']}
     assert checks == {'contract', 'rate', 'joints', 'logged commands', 'support', 'parity'}
     fast = cfg.override({'system': {'dt': 0.004}})
     write_bag(tmp_path / 'bag250', data, fast)
-    rc, result = _check(tmp_path, run, tmp_path / 'bag250', '--backend', 'onnxruntime')
-    assert rc == 1 and result['failed'] == ['rate']
+    rc, result = _check(tmp_path, run, tmp_path / 'bag250', '--backend', 'onnxruntime',
+                        '--cache', str(cache))
+    assert rc == 1 and result['failed'] == ['rate'] and len(list(cache.iterdir())) == 2
     assert '250 Hz' in result['report'] and 'parity' not in result['failed']
 
 

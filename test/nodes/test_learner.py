@@ -7,6 +7,7 @@ import json
 import os
 from pathlib import Path
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -197,6 +198,44 @@ def test_a_full_or_read_only_out_dir_is_one_line_and_learn_works_once_it_has_roo
     assert Path(got['policy'][0]).is_file()
 
 
+def test_a_second_fit_reads_the_bag_from_the_cache_and_a_changed_bag_again(
+    ros_context, executor, lqr_bag, tmp_path, monkeypatch, caplog
+):
+    """learner.cache (default out_dir/bag-cache) keeps the transitions; stale ones are not used."""
+    from poem_ros.bags import reader
+    from poem_ros.nodes.learner import LearnerNode
+    runs = tmp_path / 'runs'
+    got = _listener(ros_context, executor)
+    learner = LearnerNode(context=ros_context, parameter_overrides=params(
+        {**TREE, 'learner': {'bags': [str(lqr_bag)], 'out_dir': str(runs)}}))
+    executor.add_node(learner)
+    assert spin_until(executor, lambda: got['policy'], timeout=FIT_WAIT), 'no actor announced'
+    assert learner.wait(30.0) and len(list((runs / 'bag-cache').glob('*.arrow'))) == 1
+
+    def unread(*_, **__):
+        raise AssertionError('the bag was read')
+
+    with monkeypatch.context() as m:
+        m.setattr(reader, '_load', unread)  # the second fit's transitions come from the cache
+        assert _learn(executor, learner).success
+        two = spin_until(executor, lambda: len(got['policy']) == 2, timeout=FIT_WAIT)
+        assert two, _errors(got)
+        assert learner.wait(30.0) and not _errors(got)
+    cfg = load_setup(overrides=TREE)
+    other = generate(cfg, episodes=12, steps=10, seed=5)
+    shutil.rmtree(lqr_bag)
+    write_bag(lqr_bag, other, cfg)
+    with caplog.at_level('WARNING'):
+        assert _learn(executor, learner).success
+        three = spin_until(executor, lambda: len(got['policy']) == 3, timeout=FIT_WAIT)
+        assert three, _errors(got)
+        assert learner.wait(30.0)
+    refused = [r.getMessage() for r in caplog.records if 'not used' in r.getMessage()]
+    assert len(refused) == 1 and 'other bag contents or settings' in refused[0]
+    summary = json.loads((runs / 'run_0002' / 'summary.json').read_text())
+    assert summary['transitions'] == len(read_transitions([lqr_bag], cfg))
+
+
 def _interrupted(cfg, bag: Path, out: Path, seed: int) -> None:
     """Leave OUT.partial with a checkpoint, as a learner stopped mid-fit does."""
     calls = {'n': 0}
@@ -238,7 +277,7 @@ def test_a_restarted_learner_names_unfinished_runs_and_resumes_its_own(
             for line in (runs / 'run_0000' / 'metrics.jsonl').read_text().splitlines()]
     assert [r['iteration'] for r in rows] == list(range(6))
     assert sorted(p.name for p in (runs / 'run_0001.partial').iterdir()) == other
-    assert sorted(p.name for p in runs.iterdir()) == ['run_0000', 'run_0001.partial']
+    assert sorted(p.name for p in runs.iterdir()) == ['bag-cache', 'run_0000', 'run_0001.partial']
 
 
 @pytest.mark.slow

@@ -51,7 +51,7 @@ def test_a_widened_arm_logs_and_is_judged_over_target_plus_minus_the_width() -> 
     np.testing.assert_allclose(setup.data.initial_low, target - spread)
     np.testing.assert_allclose(setup.data.initial_high, target + spread)
     assert setup.data.episodes * setup.data.steps == 10_000
-    low, high = make_system(setup).start_box(setup)   # the judged starts come from the same box
+    low, high = make_system(setup).start_box()   # the judged starts come from the same box
     np.testing.assert_allclose(low, target - spread)
     assert widened(arm_setup('arm3', 'random'), None, None) == arm_setup('arm3', 'random')
 

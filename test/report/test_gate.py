@@ -25,14 +25,14 @@ def pendulum():
     """Return the pendulum, its box probes and 256 logged (s, s′) pairs of random episodes."""
     cfg = load_setup('config/pendulum.yaml')
     system = make_system(cfg)
-    low, high = system.state_box(cfg)
+    low, high = system.state_box()
     data = generate(cfg.override({'behavior': {'kind': 'random'}}), episodes=4, steps=64, seed=0)
     return cfg, system, probe_states(low, high), (data.states, data.next_states)
 
 
 def test_a_comb_passes_the_grid_but_not_the_logged_states(pendulum) -> None:
     cfg, system, probes, logged = pendulum
-    low, high = system.state_box(cfg)
+    low, high = system.state_box()
     comb = CombActor(low, high, system.action_high)
     assert check_actor(comb, 'comb', system, probes, 0.95) is comb  # what a grid-only gate did
     figures = gate_figures(comb, system, probes, logged)

@@ -91,5 +91,5 @@ def test_the_lqr_reference_agrees_with_one_written_from_mujocos_own_calls() -> N
     setup = arm_setup('arm3', 'random').override({'evaluate': {'gym_episodes': 6}})
     refs = references(setup)
     system = make_system(setup)
-    mine = system.evaluate(setup, _independent_lqr(setup, refs['lqr_r_scale']))
-    assert mine[system.score(setup)] == pytest.approx(refs['lqr'], rel=1e-4)   # issue: 5 %
+    mine = system.evaluate(_independent_lqr(setup, refs['lqr_r_scale']))
+    assert mine[system.score()] == pytest.approx(refs['lqr'], rel=1e-4)   # issue: 5 %

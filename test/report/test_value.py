@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from poem_ros.core.policies import LinearActor
 from poem_ros.envs.generators import generate
+from poem_ros.envs.systems import make_system
 from poem_ros.learn.estimators import build_objective
 from poem_ros.learn.objective import fit_ensemble, member_objective, split_episodes
 from poem_ros.report.gradcheck import gradcheck
@@ -46,7 +47,7 @@ def test_value_of_an_ensemble_is_the_mean_of_its_mixtures() -> None:
     )  # fit's split, not all data
     models, _ = fit_ensemble(cfg, train, 0)
     each = [
-        member_objective(cfg, m, states, data.states, i)
+        member_objective(cfg.transition, cfg.gamma, m, states, data.states, i)
         .values(behaviour_actor(cfg), torch.as_tensor(states))
         .numpy()
         for i, m in enumerate(models)
@@ -83,7 +84,7 @@ class _Bent(nn.Module):
 
 def test_a_nonlinear_lqr_actor_is_valued_by_discounted_rollouts() -> None:
     cfg = _config(1)
-    states = state_grid(cfg, 4)
+    states = state_grid(make_system(cfg), 4)
     closed = true_values(cfg, behaviour_actor(cfg), states)
     rolled = true_values(cfg, _Bent(behaviour_actor(cfg)), states)
     assert not np.array_equal(closed, rolled)  # the rollout branch, not the closed form
@@ -102,7 +103,7 @@ def test_value_of_a_given_actor_replaces_the_behaviour_gain() -> None:
     model = build_objective(cfg, data, 0).models[0]
     with torch.no_grad():
         v_hat = (
-            member_objective(cfg, model, states, data.states, 0)
+            member_objective(cfg.transition, cfg.gamma, model, states, data.states, 0)
             .values(actor, torch.as_tensor(states))
             .numpy()
         )

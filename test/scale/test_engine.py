@@ -7,14 +7,17 @@ reached through --address, as a cluster user runs it.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
 import time
 
+from hang_guard import HANG_S
 import pytest
 from sweep_helpers import ENV, make_sweep, poem, scores
 
@@ -79,9 +82,10 @@ def test_a_sweep_on_a_separately_started_head_through_address(serial) -> None:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,
     )
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + HANG_S / 2
         while time.monotonic() < deadline and head.poll() is None:
             with socket.socket() as s:
                 if s.connect_ex(('127.0.0.1', port)) == 0:
@@ -95,9 +99,9 @@ def test_a_sweep_on_a_separately_started_head_through_address(serial) -> None:
     finally:
         head.terminate()
         try:
-            head.wait(timeout=60)
+            head.wait(timeout=120)
         except subprocess.TimeoutExpired:
-            head.kill()
+            os.killpg(head.pid, signal.SIGKILL)  # the raylet and GCS with it
         shutil.rmtree(temp, ignore_errors=True)
 
 

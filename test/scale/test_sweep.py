@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+from hang_guard import HANG_S, run_child
 from poem_ros.errors import UsageError
 from poem_ros.scale.sweep import load_spec
 import pytest
@@ -102,7 +103,7 @@ def test_a_killed_sweep_resumes_without_redoing_a_finished_trial(tmp_path: Path)
         start_new_session=True,
     )
     first = tmp_path / 'out' / 'runs' / 'grid' / 'poem' / 'k3' / 'seed_0.json'
-    deadline = time.monotonic() + 300
+    deadline = time.monotonic() + HANG_S
     while not first.is_file() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)
@@ -163,15 +164,7 @@ def test_without_ray_auto_runs_serially_and_ray_names_the_extra(tmp_path: Path) 
     )
 
     def sweep(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, '-c', without, 'sweep', str(spec), *args],
-            cwd=tmp_path,
-            env=ENV,
-            capture_output=True,
-            text=True,
-            timeout=300,
-            check=False,
-        )
+        return run_child([sys.executable, '-c', without, 'sweep', str(spec), *args], tmp_path, ENV)
 
     refused = sweep('--out', 'ray', '--engine', 'ray')
     assert (
