@@ -301,6 +301,14 @@ class PolicyServerSettings:
         above=0.0,
         maximum=10**5,
     )
+    deadline_ms: float = setting(
+        0.0,
+        'longest the actor may take on one state before the safe command goes instead (ms; '
+        'counted late): a late command acts on a state that is gone; 0: the control period '
+        '(1/rate_hz, else system.dt)',
+        minimum=0.0,
+        maximum=10**5,
+    )
     rate_hz: float = setting(
         0.0,
         'commands per second, each on the latest fresh state (a driver may publish states '

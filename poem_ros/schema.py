@@ -38,6 +38,7 @@ __all__ = [
     'key_types',
     'annotated_yaml',
     'dump_config',
+    'dump_tree',
     'dump_parameters',
 ]
 
@@ -404,7 +405,12 @@ def dump_config(settings: Any) -> str:
     Building the tree back (:func:`poem_ros.settings.setup_from_text` for a Setup) gives the same
     object.
     """
-    return yaml.safe_dump({'/**': {'ros__parameters': tree_of(settings)}}, sort_keys=False)
+    return dump_tree(tree_of(settings))
+
+
+def dump_tree(tree: dict[str, Any]) -> str:
+    """Return a nested tree of keys as a parameter file: what :func:`dump_config` writes."""
+    return yaml.safe_dump({'/**': {'ros__parameters': tree}}, sort_keys=False)
 
 
 def dump_parameters(settings: Any) -> str:

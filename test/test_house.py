@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from poem_ros.house import area, area_edges, back_up, cycles, floors, module_cycles, read_package
+from poem_ros.house import area_edges, back_up, cycles, floors, module_cycles, read_package
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,18 +69,12 @@ def test_an_import_for_annotations_closes_a_circle_and_climbs_back_up(tmp_path: 
 def test_no_import_circle_between_modules_or_sub_packages() -> None:
     modules = read_package(ROOT)
     assert module_cycles(modules) == []   # imports for annotations counted
+    assert cycles(set(area_edges(modules))) == []
     assert cycles(set(area_edges(modules, typing=False))) == []
 
 
-LEFT_TO_CLIMB = {'bags', 'learn'}
-"""Rooms whose annotations still name the aggregate ``Setup`` above them (issue 42 goes on)."""
-
-
-def test_no_import_climbs_back_up_a_floor_but_the_setup_annotations_left() -> None:
-    modules = read_package(ROOT)
-    up = {(area(i.source), area(i.target)) for i in back_up(modules)}
-    assert up <= {(room, 'settings') for room in LEFT_TO_CLIMB}
-    assert all(i.typing_only for i in back_up(modules))
+def test_no_import_climbs_back_up_a_floor_type_only_ones_counted() -> None:
+    assert back_up(read_package(ROOT)) == []
 
 
 def test_every_module_fits_on_a_readers_desk() -> None:

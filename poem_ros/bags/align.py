@@ -23,8 +23,8 @@ from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import make_system
 
 if TYPE_CHECKING:
+    from poem_ros.bags.sections import ReadsBagSections
     from poem_ros.envs.base import System
-    from poem_ros.settings import Setup
 
 __all__ = ['Rows', 'StateStream', 'Stream', 'align', 'episode_sync']
 
@@ -345,7 +345,7 @@ class _Timeline:
 
 def _timeline(
     states: StateStream,
-    cfg: Setup,
+    cfg: ReadsBagSections,
     system: System,
     rewards: Stream | None,
     events: Stream | None,
@@ -396,7 +396,7 @@ def _timeline(
 
 def align(
     states: StateStream,
-    cfg: Setup,
+    cfg: ReadsBagSections,
     *,
     rewards: Stream | None = None,
     events: Stream | None = None,
@@ -466,7 +466,7 @@ def _in_window(t: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
 
 def episode_sync(
     states: StateStream,
-    cfg: Setup,
+    cfg: ReadsBagSections,
     *,
     rewards: Stream | None = None,
     events: Stream | None = None,

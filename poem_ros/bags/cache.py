@@ -14,7 +14,7 @@ in one line and the bag read again.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict
 import hashlib
@@ -32,10 +32,10 @@ from poem_ros.core.dataset import COLUMNS, Transitions
 from poem_ros.errors import BagError, DataError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.bags.sections import ReadsBagSections
     import pyarrow as pa
 
-__all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'arrow', 'cache_file', 'cache_key',
+__all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'arrow', 'cache_file', 'cache_key', 'cache_state',
            'default_cache_dir', 'load_cached', 'one_chunk', 'read_table', 'refused_unless_sound',
            'save_cached', 'size_limit']
 
@@ -87,7 +87,8 @@ def _digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def cache_key(path: str | Path, cfg: Setup, kind: str = 'transitions') -> dict[str, Any]:
+def cache_key(path: str | Path, cfg: ReadsBagSections,
+              kind: str = 'transitions') -> dict[str, Any]:
     """
     Return the key of what is kept of a bag: its files' hashes, the settings, the version.
 
@@ -156,7 +157,7 @@ def save_cached(file: Path, key: dict[str, Any], data: Transitions, problems: li
             writer.write_table(table)
 
 
-def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: Setup
+def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: ReadsBagSections
                 ) -> tuple[Transitions, list[str]]:
     """
     Return the transitions and problems a cache file holds for a bag read under ``key``.
@@ -214,6 +215,17 @@ def read_table(file: Path, path: str | Path) -> pa.Table:
     pa = arrow()
     with pa.memory_map(str(file)) as source:
         return pa.ipc.open_file(source).read_all()
+
+
+def cache_state(file: Path, check: Callable[[], object]) -> dict[str, str]:
+    """Return a cache file and whether it would be used: ``current``, ``absent`` or why not."""
+    if not os.path.lexists(file):
+        return {'file': str(file), 'state': 'absent'}
+    try:
+        check()
+    except BagError as exc:
+        return {'file': str(file), 'state': str(exc)}
+    return {'file': str(file), 'state': 'current'}
 
 
 @contextmanager

@@ -20,7 +20,7 @@ from rosbags.typesys import get_typestore, Stores
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
-    from poem_ros.settings import Setup
+    from poem_ros.bags.sections import ReadsBagSections
     from rosbags.typesys.store import Typestore
 
 __all__ = [
@@ -116,7 +116,7 @@ def _in_root(name: str) -> str:
     return name if name.startswith('/') else '/' + name
 
 
-def topic_names(cfg: Setup) -> TopicNames:
+def topic_names(cfg: ReadsBagSections) -> TopicNames:
     """
     Return the four layout topics for a config, as absolute names.
 
@@ -125,7 +125,7 @@ def topic_names(cfg: Setup) -> TopicNames:
     return node_topics(cfg, _in_root)
 
 
-def node_topics(cfg: Setup, resolve: Callable[[str], str]) -> TopicNames:
+def node_topics(cfg: ReadsBagSections, resolve: Callable[[str], str]) -> TopicNames:
     """
     Return a node's layout topics.
 
@@ -150,7 +150,7 @@ def node_topics(cfg: Setup, resolve: Callable[[str], str]) -> TopicNames:
     )
 
 
-def state_spec(cfg: Setup) -> StateSpec:
+def state_spec(cfg: ReadsBagSections) -> StateSpec:
     """Return the state mapping of a config, checked against the system's state dimension."""
     system = make_system(cfg)
     ds, da = system.state_dim, system.action_dim

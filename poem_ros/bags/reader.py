@@ -23,13 +23,13 @@ from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.bags.align import align, episode_sync, StateStream, Stream
-from poem_ros.bags.cache import cache_file, cache_key, load_cached, save_cached
+from poem_ros.bags.cache import cache_file, cache_key, cache_state, load_cached, save_cached
 from poem_ros.bags.cdr_columns import same_definition, TopicDecoder
 from poem_ros.bags.layout import (COMMAND_TYPE, EPISODE_TYPE, JOINT_STATE_TYPE, REWARD_TYPE,
                                   state_spec, StateSpec, topic_names, TopicNames, TRAJECTORY_TYPE,
                                   typestore)
 from poem_ros.bags.metadata import bag_config_text, bag_custom_data, resolve_bag
-from poem_ros.bags.state_cache import cached_state_log
+from poem_ros.bags.state_cache import cached_state_log, state_log_cache
 from poem_ros.bags.topic_streams import MAX_ORDERS, StateBuilder, StreamBuilder
 from poem_ros.core.dataset import COLUMNS, Transitions
 from poem_ros.errors import BagError
@@ -38,7 +38,7 @@ from rosbags.highlevel import AnyReader
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from poem_ros.settings import Setup
+    from poem_ros.bags.sections import ReadsBagSections
     from rosbags.interfaces import Connection
 
 __all__ = ['MAX_ORDERS', 'read_bag', 'read_transitions', 'bag_info', 'bag_custom_data',
@@ -321,7 +321,7 @@ def _read_open(reader: AnyReader, path: Path, spec: StateSpec, names: TopicNames
     return contents
 
 
-def _load(path: str | Path, cfg: Setup, progress: Progress | None = None) -> _Contents:
+def _load(path: str | Path, cfg: ReadsBagSections, progress: Progress | None = None) -> _Contents:
     """Open a bag once and pull out its summary and the layout topics."""
     paths, storage, compression, custom, unlisted = resolve_bag(path)
     spec, names = state_spec(cfg), topic_names(cfg)
@@ -345,7 +345,7 @@ def _load(path: str | Path, cfg: Setup, progress: Progress | None = None) -> _Co
     return contents
 
 
-def _align(contents: _Contents, cfg: Setup, hand_over: bool = False
+def _align(contents: _Contents, cfg: ReadsBagSections, hand_over: bool = False
            ) -> tuple[Transitions, list[str]]:
     """Run the alignment on loaded contents; ``hand_over``: its streams, freed once used."""
     assert contents.states is not None
@@ -362,7 +362,8 @@ def _align(contents: _Contents, cfg: Setup, hand_over: bool = False
 
 
 def read_bag(
-    path: str | Path, cfg: Setup, progress: Progress | None = None, cache: Path | None = None
+    path: str | Path, cfg: ReadsBagSections, progress: Progress | None = None,
+    cache: Path | None = None
 ) -> tuple[Transitions, list[str]]:
     """
     Transitions of one bag and the problems met (dropped data, each kind counted once).
@@ -381,7 +382,7 @@ def read_bag(
     return _align(contents, cfg, hand_over=True)
 
 
-def _read_cached(path: str | Path, cfg: Setup, progress: Progress | None, folder: Path
+def _read_cached(path: str | Path, cfg: ReadsBagSections, progress: Progress | None, folder: Path
                  ) -> tuple[Transitions, list[str]]:
     """Return a bag's transitions from its cache when that is current, else read and keep them."""
     key = cache_key(path, cfg)
@@ -399,7 +400,7 @@ def _read_cached(path: str | Path, cfg: Setup, progress: Progress | None, folder
     return data, problems
 
 
-def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: Setup,
+def read_transitions(paths: Sequence[str | Path] | str | Path, cfg: ReadsBagSections,
                      progress: Progress | None = None, cache: Path | None = None) -> Transitions:
     """
     Transitions of one or more bags, concatenated with episodes renumbered 0..E-1.
@@ -470,7 +471,7 @@ class StateLog:
         return max(self.name_orders.items(), key=lambda kv: kv[1])
 
 
-def read_state_log(path: str | Path, cfg: Setup, cache: Path | None = None) -> StateLog:
+def read_state_log(path: str | Path, cfg: ReadsBagSections, cache: Path | None = None) -> StateLog:
     """
     Return a bag's states (by joint name, in bag-time order), its commands and its name lists.
 
@@ -489,13 +490,14 @@ def read_state_log(path: str | Path, cfg: Setup, cache: Path | None = None) -> S
                     dict(contents.name_orders), contents.notes)
 
 
-def bag_info(path: str | Path, cfg: Setup, cache: Path | None = None) -> dict[str, Any]:
+def bag_info(path: str | Path, cfg: ReadsBagSections, cache: Path | None = None) -> dict[str, Any]:
     """
     Return a JSON-able summary.
 
     storage, topics (type, count), duration, episodes, transitions, problems; with a ``cache``
     folder also whether the bag's transitions are kept there (``cache``: the file and ``current``,
-    ``absent`` or why it would not be used).
+    ``absent`` or why it would not be used) and its state log, deploy-check's
+    (``state_log_cache``, the same).
 
     Only a bag that cannot be opened raises; anything that stops transitions being read is
     listed under ``problems``.
@@ -531,20 +533,15 @@ def bag_info(path: str | Path, cfg: Setup, cache: Path | None = None) -> dict[st
         'sync_summary': sync_summary(sync),
         'sync': sync,
         'problems': problems,
-    } | ({'cache': _cache_state(path, cfg, cache)} if cache is not None else {})
+    } | ({'cache': _cache_state(path, cfg, cache),
+          'state_log_cache': state_log_cache(path, cfg, cache)} if cache is not None else {})
 
 
-def _cache_state(path: str | Path, cfg: Setup, folder: Path) -> dict[str, str]:
+def _cache_state(path: str | Path, cfg: ReadsBagSections, folder: Path) -> dict[str, str]:
     """Return a bag's cache file under ``folder`` and whether it would be used."""
     key = cache_key(path, cfg)
     file = cache_file(path, folder, key)
-    if not os.path.lexists(file):
-        return {'file': str(file), 'state': 'absent'}
-    try:
-        load_cached(file, key, path, cfg)
-    except BagError as exc:
-        return {'file': str(file), 'state': str(exc)}
-    return {'file': str(file), 'state': 'current'}
+    return cache_state(file, lambda: load_cached(file, key, path, cfg))
 
 
 def sync_summary(sync: list[dict[str, Any]]) -> dict[str, Any]:

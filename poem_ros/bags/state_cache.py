@@ -24,16 +24,16 @@ from typing import Any, Protocol, TYPE_CHECKING, TypeVar
 
 import numpy as np
 from poem_ros.atomic import atomic_path
-from poem_ros.bags.cache import (arrow, cache_file, cache_key, one_chunk, read_table,
-                                 refused_unless_sound)
+from poem_ros.bags.cache import (arrow, cache_file, cache_key, cache_state, one_chunk,
+                                 read_table, refused_unless_sound)
 from poem_ros.bags.layout import state_spec
 from poem_ros.bags.streams import Rows, StateStream, Stream
 from poem_ros.errors import BagError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.bags.sections import ReadsBagSections
 
-__all__ = ['KIND', 'cached_state_log', 'load_state_log', 'save_state_log']
+__all__ = ['KIND', 'cached_state_log', 'load_state_log', 'save_state_log', 'state_log_cache']
 
 log = logging.getLogger(__name__)
 KIND = 'state_log'
@@ -133,7 +133,7 @@ def _checked_meta(meta: dict[str, Any], key: dict[str, Any], file: Path, path: s
         raise BagError(f'cache {file} does not hold the state log of {path}; not used')
 
 
-def load_state_log(file: Path, key: dict[str, Any], path: str | Path, cfg: Setup
+def load_state_log(file: Path, key: dict[str, Any], path: str | Path, cfg: ReadsBagSections
                    ) -> tuple[StateStream, Stream | None, dict[tuple[str, ...], int], list[str]]:
     """
     Return the states, commands, name lists and notes a cache file holds for a bag.
@@ -191,8 +191,16 @@ def _columns(table: Any, file: Path, path: str | Path, ds: int, da: int, texts: 
     return out
 
 
-def cached_state_log(path: str | Path, cfg: Setup, folder: Path,
-                     read: Callable[[str | Path, Setup], Log], make: Callable[..., Log]) -> Log:
+def state_log_cache(path: str | Path, cfg: ReadsBagSections, folder: Path) -> dict[str, str]:
+    """Return a bag's state-log cache file under ``folder`` and whether deploy-check uses it."""
+    key = cache_key(path, cfg, KIND)
+    file = cache_file(path, folder, key)
+    return cache_state(file, lambda: load_state_log(file, key, path, cfg))
+
+
+def cached_state_log(path: str | Path, cfg: ReadsBagSections, folder: Path,
+                     read: Callable[[str | Path, ReadsBagSections], Log],
+                     make: Callable[..., Log]) -> Log:
     """Return a bag's state log from its cache when that is current, else ``read`` and keep it."""
     key = cache_key(path, cfg, KIND)
     file = cache_file(path, folder, key)

@@ -26,8 +26,8 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 if TYPE_CHECKING:
     from types import TracebackType
 
+    from poem_ros.bags.sections import ReadsBagSections
     from poem_ros.core.dataset import Transitions
-    from poem_ros.settings import Setup
     from rosbags.interfaces import Connection
 
 __all__ = ['BagStats', 'BagWriter', 'write_bag', 'CONFIG_KEY', 'LAYOUT_KEY', 'LAYOUT_VERSION']
@@ -381,7 +381,8 @@ def _write_episode(bag: BagWriter, topics: TopicNames, spec: StateSpec, tr: Tran
     return t
 
 
-def write_bag(path: str | Path, transitions: Transitions, cfg: Setup, storage: str = 'mcap',
+def write_bag(path: str | Path, transitions: Transitions, cfg: ReadsBagSections,
+              storage: str = 'mcap',
               compression: str | None = None, custom_data: dict[str, str] | None = None,
               start_ns: int = 0) -> BagStats:
     """
@@ -389,8 +390,8 @@ def write_bag(path: str | Path, transitions: Transitions, cfg: Setup, storage: s
 
     :param path: the bag directory to create; it must not exist.
     :param transitions: the data, ordered by episode then time.
-    :param cfg: the resolved config; it names topics and joints, gives dt, and is stored in the bag
-        as custom_data ``poem_ros.config``.
+    :param cfg: the resolved config (a Setup: every section); it names topics and joints, gives
+        dt, and all it holds is stored in the bag as custom_data ``poem_ros.config``.
     :param storage: 'mcap' or 'sqlite3'.
     :param compression: None, 'file', 'message' or 'storage' (zstd; 'storage' needs mcap).
     :param custom_data: further string metadata for the bag.

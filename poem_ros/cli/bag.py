@@ -35,7 +35,7 @@ def add_arguments(bag: argparse.ArgumentParser) -> None:
     bi.add_argument('--json', action='store_true')
     bi.add_argument('--cache', type=Path, metavar='DIR',
                     help="also say whether DIR holds the bag's current transitions (--cache of"
-                         ' poem fit and bag export)')
+                         ' poem fit and bag export) and its state log (--cache of deploy-check)')
     bx = bsub.add_parser(
         'export',
         help=(

@@ -263,7 +263,7 @@ def _integrals(a: argparse.Namespace) -> int:
 def _ros(a: argparse.Namespace) -> int:
     """Measure the recorder's loss and throughput and the policy server's latency over DDS."""
     # torch and rclpy: loaded when the verb runs, so `poem --help` starts at once
-    from poem_ros.learn.fresh_actor import fresh_actor
+    from poem_ros.report.fresh_actor import fresh_actor
     from poem_ros.nodes.bench import bench_policy_server, bench_policy_stream, bench_recorder
     cfg = load_config(a.config)
     with tempfile.TemporaryDirectory(prefix='poem-bench-ros-') as tmp:

@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from poem_ros.cli.common import add_cache_option, load_config, read_bags
+from poem_ros.cli.fit_overrides import fit_overrides
 from poem_ros.cli.options import ITERATIONS, SEED, THREADS
 from poem_ros.cli.progress import Progress
-from poem_ros.learn.fit_overrides import fit_overrides
 from poem_ros.learn.settings import METHODS
 
 HELP = 'fit POEM to bags and write a run directory with a deployable actor'

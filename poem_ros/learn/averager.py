@@ -39,8 +39,8 @@ if TYPE_CHECKING:
     from poem_ros.core.representation import StateMap
     from poem_ros.core.settings import MixtureSettings
     from poem_ros.envs.base import System
+    from poem_ros.learn.sections import ReadsProblemSections
     from poem_ros.learn.settings import AveragerSettings
-    from poem_ros.settings import Setup
 
 __all__ = ['build_averager_problem', 'averager_dynamics', 'choice_split', 'choose_dynamics',
            'dynamics_arrays', 'dynamics_summary', 'em_settings', 'J_HAT_PESSIMISTIC']
@@ -68,7 +68,7 @@ def choice_split(
 
 
 def averager_dynamics(
-    setup: Setup, data: Transitions, seed: int, log: Log = no_log
+    setup: ReadsProblemSections, data: Transitions, seed: int, log: Log = no_log
 ) -> tuple[LocalDynamics, dict[str, Any]]:
     """f̂ of averager POEM, k_g chosen from averager.components; what was chosen, why."""
     av = setup.averager
@@ -327,7 +327,7 @@ def _files(
 
 
 def build_averager_problem(
-    setup: Setup, data: Transitions, seed: int, log: Log = no_log
+    setup: ReadsProblemSections, data: Transitions, seed: int, log: Log = no_log
 ) -> Problem:
     """
     Averager POEM (docs/method.md §11).

@@ -43,7 +43,7 @@ from poem_ros.node_settings import check_command_limits
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from poem_ros.settings import Setup
+    from poem_ros.learn.sections import ReadsLimitSections
 
 __all__ = ['CommandLimits', 'limits_of', 'position_slice', 'positions_of', 'CHANGED',
            'MAX_GAP_S']
@@ -202,7 +202,7 @@ def _rates(values: Sequence[float], action_dim: int) -> np.ndarray | None:
     return None if np.all(np.isinf(rate)) else rate
 
 
-def limits_of(setup: Setup) -> CommandLimits:
+def limits_of(setup: ReadsLimitSections) -> CommandLimits:
     """
     Return the command limits a config asks for (policy_server and system keys).
 

@@ -26,7 +26,7 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import RunError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.bags.sections import ReadsBagSections
 
 __all__ = ['CONTRACT_VERSION', 'CONTRACT_KEY', 'Contract', 'contract_of', 'state_names']
 
@@ -269,7 +269,7 @@ def _no_constant(name: str) -> None:
     raise ValueError(f'{name} is not a JSON number')
 
 
-def contract_of(setup: Setup, files: Mapping[str, str]) -> Contract:
+def contract_of(setup: ReadsBagSections, files: Mapping[str, str]) -> Contract:
     """
     Return the contract of an actor learned under ``setup``, exported from ``files``.
 

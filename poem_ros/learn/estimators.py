@@ -34,10 +34,10 @@ from poem_ros.learn.judge import Judge, judge_iterations
 from poem_ros.learn.rollout import build_rollout_problem
 from poem_ros.learn.settings import METHODS
 from poem_ros.learn.summary import FitSummary
-from poem_ros.schema import dump_config
+from poem_ros.schema import dump_tree
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.learn.sections import ReadsProblemSections, ReadsRunSections
 
 __all__ = [
     'Estimator',
@@ -81,7 +81,7 @@ class Estimator:
     """Whether its Ĵ is a pessimistic score rather than a value estimate."""
 
     def build(
-        self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log
+        self, setup: ReadsProblemSections, data: Transitions, seed: int, log: obj.Log = obj.no_log
     ) -> obj.Problem:
         """Return the objective this estimator ascends."""
         raise UsageError(
@@ -90,7 +90,7 @@ class Estimator:
         )
 
     def fit(
-        self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks
+        self, setup: ReadsRunSections, data: Transitions, partial: Path, seed: int, hooks: Hooks
     ) -> FitSummary:
         """Fill ``partial`` with the run's files; return what the fit says of itself."""
         raise NotImplementedError
@@ -112,7 +112,7 @@ def estimator(name: str) -> Estimator:
     return REGISTRY[name]
 
 
-def build_objective(setup: Setup, data: Transitions, seed: int,
+def build_objective(setup: ReadsProblemSections, data: Transitions, seed: int,
                     log: obj.Log = obj.no_log) -> obj.Problem:
     """
     Return the objective of ``setup.method`` on these data, built by its registered estimator.
@@ -122,13 +122,13 @@ def build_objective(setup: Setup, data: Transitions, seed: int,
     return estimator(setup.method).build(setup, data, seed, log)
 
 
-def fit_identity(setup: Setup, data: Transitions, seed: int) -> str:
+def fit_identity(setup: ReadsRunSections, data: Transitions, seed: int) -> str:
     """
     SHA-256 of what decides a fit.
 
     The resolved config (method included), the transitions and the seed.
     """
-    digest = hashlib.sha256(dump_config(setup).encode())
+    digest = hashlib.sha256(dump_tree(setup.to_tree()).encode())
     for array in (
         data.states,
         data.actions,
@@ -199,19 +199,19 @@ class ModelEstimator(Estimator):
     pessimistic: bool = False
 
     def build(
-        self, setup: Setup, data: Transitions, seed: int, log: obj.Log = obj.no_log
+        self, setup: ReadsProblemSections, data: Transitions, seed: int, log: obj.Log = obj.no_log
     ) -> obj.Problem:
         """Return the estimator's Problem."""
         return self.builder(setup, data, seed, log)
 
     def fit(
-        self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks
+        self, setup: ReadsRunSections, data: Transitions, partial: Path, seed: int, hooks: Hooks
     ) -> FitSummary:
         """Build, optimise, and write config, model, metrics and the actor into ``partial``."""
         partial.mkdir(parents=True, exist_ok=True)
         judge = hooks.judge
         problem = self.build(setup, data, seed, hooks.log)
-        atomic_write_text(partial / 'config.yaml', dump_config(setup))
+        atomic_write_text(partial / 'config.yaml', dump_tree(setup.to_tree()))
         for name, arrays in problem.model_files.items():
             with atomic_path(partial / name, suffix='.npz') as tmp:
                 np.savez(tmp, **arrays)
@@ -293,7 +293,7 @@ class OfflineEstimator(Estimator):
     summary: str
 
     def fit(
-        self, setup: Setup, data: Transitions, partial: Path, seed: int, hooks: Hooks
+        self, setup: ReadsRunSections, data: Transitions, partial: Path, seed: int, hooks: Hooks
     ) -> FitSummary:
         """Train and write config, d3rlpy.d3, metrics and the greedy actor into ``partial``."""
         d3rlpy = orl.require_d3rlpy()
@@ -309,7 +309,7 @@ class OfflineEstimator(Estimator):
             ' [-1, 1]'
         )
         partial.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(partial / 'config.yaml', dump_config(setup))
+        atomic_write_text(partial / 'config.yaml', dump_tree(setup.to_tree()))
         d3rlpy.seed(seed)
         dataset, rows = orl.d3rlpy_dataset(data, sm)
         algo = orl.make_algorithm(self.name, low, high)

@@ -1,8 +1,8 @@
 """
 The one objective `poem fit` ascends, built once for fit, gradcheck, value and bench alike.
 
-A builder turns a :class:`~poem_ros.settings.Setup`, transitions and a seed into a
-:class:`Problem`: the model(s) fitted on the training split, the pessimistic ensemble objective
+A builder turns the sections it reads (:mod:`poem_ros.learn.sections`), transitions and a seed into
+a :class:`Problem`: the model(s) fitted on the training split, the pessimistic ensemble objective
 with its density penalty, the held-out objective, µ0, the support states and an initial actor.
 POEM's mixture and NOPG's kernels are built here, the averager and the rollout method in their own
 modules; :func:`~poem_ros.learn.estimators.build_objective` picks the method's builder from the
@@ -36,8 +36,8 @@ from torch import nn
 
 if TYPE_CHECKING:
     from poem_ros.core.settings import TransitionSettings
+    from poem_ros.learn.sections import ReadsModelSections, ReadsProblemSections
     from poem_ros.learn.settings import GuardSettings, OptimizerSettings, PolicySettings
-    from poem_ros.settings import Setup
 
 __all__ = [
     'Problem',
@@ -80,7 +80,7 @@ class Problem:
     scores beside the iterates).
     """
 
-    setup: Setup
+    setup: ReadsProblemSections
     system: System
     initial_states: np.ndarray
     objective: EnsembleObjective
@@ -114,7 +114,7 @@ def model_size_of(problem: Problem) -> dict[str, Any]:
     return out
 
 
-def state_map_of(setup: Setup) -> StateMap:
+def state_map_of(setup: ReadsModelSections) -> StateMap:
     """
     Return the mixture's and the actor's view of the system's raw state.
 
@@ -170,7 +170,7 @@ def actor_spec(system: System, pol: PolicySettings, gain: tuple[float, ...]) -> 
     }
 
 
-def make_actor(setup: Setup, state_map: StateMap, data: Transitions,
+def make_actor(setup: ReadsProblemSections, state_map: StateMap, data: Transitions,
                seed: int) -> tuple[nn.Module, dict[str, Any], Standardizer]:
     """
     Return a freshly initialised actor whose input scaling comes from the data.
@@ -238,7 +238,7 @@ def support_states(data: Transitions, count: int, seed: int) -> np.ndarray:
     return states[idx]
 
 
-def fit_ensemble(setup: Setup, data: Transitions, seed: int,
+def fit_ensemble(setup: ReadsModelSections, data: Transitions, seed: int,
                  log: Log = no_log) -> tuple[list[PoemModel], dict[int, float]]:
     """
     Return the guard.ensemble mixtures (on bootstrap resamples if guard.ensemble_data says so).
@@ -332,8 +332,8 @@ def optimiser_settings(opt: OptimizerSettings, guard: GuardSettings, g: float, d
     )
 
 
-def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log,
-                          semi: bool = False) -> Problem:
+def build_mixture_problem(setup: ReadsProblemSections, data: Transitions, seed: int,
+                          log: Log = no_log, semi: bool = False) -> Problem:
     """
     Build POEM's objective: mixture(s) on the training split, ensemble, held-out.
 
@@ -414,7 +414,8 @@ def build_mixture_problem(setup: Setup, data: Transitions, seed: int, log: Log =
                    models=models)
 
 
-def build_kernel_problem(setup: Setup, data: Transitions, seed: int, log: Log = no_log) -> Problem:
+def build_kernel_problem(setup: ReadsProblemSections, data: Transitions, seed: int,
+                         log: Log = no_log) -> Problem:
     """
     Build NOPG's kernel model over every transition, behind the same optimiser.
 

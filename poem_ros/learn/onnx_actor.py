@@ -36,8 +36,8 @@ from poem_ros.learn.run_seal import gate_arrays, GATE_STATES
 import torch
 
 if TYPE_CHECKING:
+    from poem_ros.bags.sections import ReadsBagSections
     from poem_ros.envs.base import System
-    from poem_ros.settings import Setup
 
 __all__ = ['ONNX_FILE', 'PARITY_TOL', 'PARITY_TOL_FLOAT32', 'EXPORTED_FROM', 'export_onnx',
            'onnx_bytes', 'OnnxActor', 'parity_tolerance']
@@ -52,7 +52,7 @@ EXPORTED_FROM = ('config.yaml', 'actor.state.pt', 'actor.pt2')
 _INSTALL = 'pip install "poem_ros[onnx]" (onnx, onnxruntime, onnxscript)'
 
 
-def export_onnx(run: Path, setup: Setup, log: Callable[[str], None]) -> bool:
+def export_onnx(run: Path, setup: ReadsBagSections, log: Callable[[str], None]) -> bool:
     """
     Write ``run``/actor.onnx with its contract; return whether it was written.
 
@@ -78,7 +78,7 @@ def _reason(exc: BaseException) -> str:
     return text if len(text) <= 300 else text[:299] + '…'
 
 
-def onnx_bytes(run: Path, setup: Setup) -> bytes:
+def onnx_bytes(run: Path, setup: ReadsBagSections) -> bytes:
     """
     Return the bytes of ``run``'s actor.onnx, checked against torch on the run's states.
 

@@ -41,8 +41,8 @@ from torch import nn
 
 if TYPE_CHECKING:
     from poem_ros.core.settings import MixtureSettings
+    from poem_ros.learn.sections import ReadsProblemSections
     from poem_ros.learn.settings import AveragerSettings, RolloutSettings
-    from poem_ros.settings import Setup
 
 __all__ = ['build_rollout_problem', 'J_HAT_GUARDED']
 
@@ -311,7 +311,7 @@ def _ensemble(
 
 
 def build_rollout_problem(
-    setup: Setup, data: Transitions, seed: int, log: Log = no_log
+    setup: ReadsProblemSections, data: Transitions, seed: int, log: Log = no_log
 ) -> Problem:
     """Policy search through guarded rollouts of the mixture's local linear dynamics."""
     system = make_system(setup)

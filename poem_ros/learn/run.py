@@ -37,7 +37,7 @@ from poem_ros.learn.support import write_support
 import torch
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.learn.sections import ReadsRunSections
 
 __all__ = ['fit_run', 'fit_bags', 'fit_data', 'refuse_existing', 'progress_figures',
            'limit_threads', 'write_failure']
@@ -81,8 +81,8 @@ def write_failure(directory: Path, exc: OSError) -> str:
     return f'cannot write the run into {directory}: {cause} ({exc.strerror or exc}{where})'
 
 
-def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no_log,
-            on_iteration: Callable[[dict[str, Any]], None] | None = None,
+def fit_run(setup: ReadsRunSections, data: Transitions, out: Path, seed: int,
+            log: Log = no_log, on_iteration: Callable[[dict[str, Any]], None] | None = None,
             should_stop: Callable[[], bool] | None = None, sources: list[str] | None = None,
             restart: bool = False, judge: bool = False) -> dict[str, Any]:
     """
@@ -126,7 +126,7 @@ def fit_run(setup: Setup, data: Transitions, out: Path, seed: int, log: Log = no
 
 
 def fit_bags(
-    setup: Setup,
+    setup: ReadsRunSections,
     bags: list[Path],
     out: Path | Callable[[Transitions], Path],
     seed: int,
@@ -152,7 +152,7 @@ def fit_bags(
     return fit_data(setup, data, bags, out, seed, log, on_iteration, should_stop, restart, threads)
 
 
-def judge_of(setup: Setup) -> Judge:
+def judge_of(setup: ReadsRunSections) -> Judge:
     """
     Return the judge of ``setup``'s candidate actors (poem fit --judge), or refuse at once.
 
@@ -177,7 +177,7 @@ def refuse_existing(out: Path) -> None:
 
 
 def fit_data(
-    setup: Setup,
+    setup: ReadsRunSections,
     data: Transitions,
     bags: list[Path],
     out: Path,
@@ -201,7 +201,7 @@ def fit_data(
     )
 
 
-def signing_key_of(setup: Setup, out: Path, log: Log = no_log) -> bytes | None:
+def signing_key_of(setup: ReadsRunSections, out: Path, log: Log = no_log) -> bytes | None:
     """
     Return learner.signing_key's key (None when runs are not signed).
 

@@ -6,8 +6,9 @@ process serving the run, over the configured topics, each stamped as the robot s
 command that answers one is kept and compared with what the offline actor makes of the same state
 through the same limits (:func:`~poem_ros.report.deploy_check.offline_commands`). The contract is
 checked against the bag beside it (:mod:`poem_ros.report.deploy_check`). The server runs with
-``rate_hz`` 0 (one command per state, as lock step needs), no exploration, no age limit and no
-support cut-off: the support is this check's own finding.
+``rate_hz`` 0 (one command per state, as lock step needs), no exploration, no age limit, no
+support cut-off (the support is this check's own finding) and a deadline of a minute: parity is
+what the actor answers, not how fast the machine running the check is (`poem bench ros` times it).
 """
 
 from __future__ import annotations
@@ -38,11 +39,14 @@ import torch
 if TYPE_CHECKING:
     from poem_ros.settings import Setup
 
-__all__ = ['MAX_STATES', 'joint_state_messages', 'replay', 'load_reference', 'judge',
-           'deploy_check']
+__all__ = ['MAX_STATES', 'REPLAY_DEADLINE_MS', 'joint_state_messages', 'replay', 'load_reference',
+           'judge', 'deploy_check']
 
 MAX_STATES = 2000
 """States replayed by default: a minute of a 30 Hz log, a couple of seconds over DDS."""
+
+REPLAY_DEADLINE_MS = 60_000.0
+"""The replayed server's inference deadline: a busy checking machine is not a late robot."""
 
 
 def _bag_order(log: StateLog, spec: StateSpec) -> list[int]:
@@ -84,7 +88,7 @@ def replay(cfg: Setup, run: Path, msgs: list[JointState], out: Path, backend: st
     commands = Commands(cfg)
     sent = np.full((len(msgs), commands.spec.action_dim), np.nan)
     keys = {'backend': backend, 'rate_hz': 0.0, 'max_unsupported_s': 0.0, 'explore_std': 0.0,
-            'max_age': 0.0, 'stale_after': 3600.0}
+            'max_age': 0.0, 'stale_after': 3600.0, 'deadline_ms': REPLAY_DEADLINE_MS}
     with serving(cfg, run, out, 10, **keys) as served:
         for i, msg in enumerate(msgs):
             want = header_ns(msg)

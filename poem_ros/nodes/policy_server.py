@@ -139,6 +139,8 @@ class PolicyServerNode(LifecycleNode):
         self._stamped: bool | None = None
         self.period = 1.0 / self.opts.rate_hz if self.opts.rate_hz > 0 else float(
             self.cfg.system.dt)
+        self.deadline = (self.opts.deadline_ms / 1e3 if self.opts.deadline_ms > 0
+                         else self.period)
         self.noise = np.random.default_rng(self.opts.seed)
         self.latency = Latency()
         self.too_old = 0
@@ -408,9 +410,10 @@ class PolicyServerNode(LifecycleNode):
         Return the actor's action on one state, or None where the safe command must go instead.
 
         None when the backend raises or answers the wrong size (one line, counted ``failed``) or
-        answers later than the control period (1/rate_hz, else system.dt: counted ``late``, a
-        WARN): a late command acts on a state that is gone. The graph's structure bounds its work
-        (onnx_graph), so a call ends; this is the deadline on what it answers.
+        answers after policy_server.deadline_ms (else the control period, 1/rate_hz or
+        system.dt: counted ``late``, a WARN): a late command acts on a state that is gone. The
+        graph's structure bounds its work (onnx_graph), so a call ends; this is the deadline on
+        what it answers.
         """
         t0 = time.perf_counter()
         try:
@@ -419,9 +422,9 @@ class PolicyServerNode(LifecycleNode):
             return self._instead('failed', f'the actor failed on a state ({type(exc).__name__}:'
                                            f' {" ".join(str(exc).split())[:200]})')
         took = time.perf_counter() - t0
-        if took > self.period:
+        if took > self.deadline:
             return self._instead('late', f'the actor answered after {took * 1e3:.1f} ms, more'
-                                         f' than the control period {self.period * 1e3:.1f} ms')
+                                         f' than its deadline {self.deadline * 1e3:.1f} ms')
         if action.shape != (self.spec.action_dim,):
             return self._instead('failed', f'the actor answered {action.size} numbers for'
                                            f' {self.spec.action_dim} actions')

@@ -30,6 +30,7 @@ from poem_ros.report.gradcheck import angle_deg
 import torch
 
 if TYPE_CHECKING:
+    from poem_ros.learn.sections import ReadsModelSections, ReadsProblemSections
     from poem_ros.settings import Setup
 
 __all__ = ['bench_integrals', 'bench_mixture', 'integral_figures', 'BENCH_RULES']
@@ -56,7 +57,7 @@ def _gradient(obj: Objective, actor: torch.nn.Module) -> tuple[np.ndarray, float
     return torch.cat([p.grad.reshape(-1) for p in actor.parameters()]).numpy().copy(), dt
 
 
-def bench_integrals(cfg: Setup, data: Transitions, seed: int, policies: int = 3,
+def bench_integrals(cfg: ReadsProblemSections, data: Transitions, seed: int, policies: int = 3,
                     reference_samples: int = 20000, repeats: int = 3,
                     rules: tuple[str, ...] = BENCH_RULES) -> dict[str, Any]:
     """Per rule: seconds per iteration, P relative error and gradient angle vs the reference."""
@@ -98,7 +99,7 @@ def bench_integrals(cfg: Setup, data: Transitions, seed: int, policies: int = 3,
             'components': model.k, 'policies': policies}
 
 
-def bench_mixture(cfg: Setup, data: Transitions, k: int, seed: int) -> dict[str, Any]:
+def bench_mixture(cfg: ReadsModelSections, data: Transitions, k: int, seed: int) -> dict[str, Any]:
     """
     Seconds to fit a k-component block mixture to the data.
 

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
     from poem_ros.bags.reader import StateLog
-    from poem_ros.settings import Setup
+    from poem_ros.learn.sections import ReadsLimitSections
 
 __all__ = ['Finding', 'RATE_TOL', 'TOLERANCE', 'MAX_OUTSIDE', 'usable_states', 'check_rate',
            'check_joints', 'check_logged_commands', 'check_support', 'check_contract',
@@ -85,7 +85,7 @@ def _period(times_ns: np.ndarray) -> float | None:
     return float(np.median(gaps)) if gaps.size else None
 
 
-def check_rate(times_ns: np.ndarray, cfg: Setup) -> Finding:
+def check_rate(times_ns: np.ndarray, cfg: ReadsLimitSections) -> Finding:
     """
     Check the bag's state rate against the rate the run was learned at (system.dt).
 

@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from poem_ros.core.policies import numpy_policy
+from poem_ros.envs.settings import ReadsSystemSections
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import ConfigError, PoemError, RunNotFoundError
 from poem_ros.learn.actor_gate import load_run_actor
-from poem_ros.settings import load_setup, Setup
+from poem_ros.settings import load_setup
 import torch
 
 __all__ = ['load_actor', 'numpy_policy', 'evaluate_run', 'check_same_system']
@@ -39,7 +40,7 @@ def load_actor(run: Path) -> torch.nn.Module:
     return load_run_actor(run)[0]
 
 
-def _identity(setup: Setup) -> dict[str, Any]:
+def _identity(setup: ReadsSystemSections) -> dict[str, Any]:
     """Return what makes two configs one system: its name, its model and task, its dimensions."""
     system = make_system(setup)
     out: dict[str, Any] = {'name': setup.system.name, 'state_dim': system.state_dim,
@@ -49,7 +50,7 @@ def _identity(setup: Setup) -> dict[str, Any]:
     return out
 
 
-def check_same_system(run: Path, setup: Setup) -> None:
+def check_same_system(run: Path, setup: ReadsSystemSections) -> None:
     """
     Refuse to judge a run on another system than the one its config.yaml says it learned.
 
@@ -80,7 +81,7 @@ def _describe(identity: dict[str, Any]) -> str:
             f" {identity['action_dim']} actions)")
 
 
-def evaluate_run(run: Path, setup: Setup) -> dict[str, Any]:
+def evaluate_run(run: Path, setup: ReadsSystemSections) -> dict[str, Any]:
     """
     Evaluate a finished run's exported actor by the system's truth.
 

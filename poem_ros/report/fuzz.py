@@ -31,13 +31,14 @@ import zipfile
 import numpy as np
 from poem_ros.bags import write_bag
 from poem_ros.envs.generators import generate
+from poem_ros.envs.settings import ReadsSystemSections
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import PoemError
 from poem_ros.learn.actor_gate import load_run_actor, probe_states
-from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.learn.run_seal import seal_run, write_gate_states
 from poem_ros.learn.support import write_support
 from poem_ros.out_dirs import claim_out
+from poem_ros.report.fresh_actor import fresh_actor
 from poem_ros.scale.sweep import load_spec
 from poem_ros.schema import dump_config
 from poem_ros.served_actor import load_served_actor, torch_answer
@@ -241,7 +242,7 @@ def _mutate_npz(data: bytes, rng: np.random.Generator) -> bytes:
 
 
 def _run_case(base: Path, folder: Path, rng: np.random.Generator, kind: str,
-              cfg: Setup) -> Case:
+              cfg: ReadsSystemSections) -> Case:
     """Copy the base run, mutate its actor.onnx or an .npz, reseal it, and load it to serve."""
     run = folder / 'run'
     shutil.copytree(base / 'run', run)
@@ -258,7 +259,7 @@ def _run_case(base: Path, folder: Path, rng: np.random.Generator, kind: str,
                 call=lambda: _serve_or_refuse(run, cfg))
 
 
-def _serve_or_refuse(run: Path, cfg: Setup) -> None:
+def _serve_or_refuse(run: Path, cfg: ReadsSystemSections) -> None:
     """
     Load ``run`` as the server does (onnxruntime); a served actor must answer as its weights do.
 

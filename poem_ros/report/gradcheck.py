@@ -25,7 +25,7 @@ import torch
 
 if TYPE_CHECKING:
     from poem_ros.envs.settings import GradcheckSettings
-    from poem_ros.settings import Setup
+    from poem_ros.learn.sections import ReadsProblemSections
 
 __all__ = ['angle_deg', 'gradcheck']
 
@@ -43,7 +43,8 @@ def _draw_gains(g: GradcheckSettings, count: int, rng: np.random.Generator) -> n
     )
 
 
-def gradcheck(setup: Setup, data: Transitions, policies: int, seed: int) -> dict[str, Any]:
+def gradcheck(setup: ReadsProblemSections, data: Transitions, policies: int,
+              seed: int) -> dict[str, Any]:
     """
     Compare POEM's gradient with the true one for each drawn policy.
 

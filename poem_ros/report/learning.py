@@ -14,12 +14,13 @@ from poem_ros.learn.estimators import build_objective
 from poem_ros.report.evaluation import numpy_policy
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.learn.sections import ReadsProblemSections
 
 __all__ = ['learning_curve']
 
 
-def learning_curve(setup: Setup, data: Transitions, seed: int, every: int) -> dict[str, Any]:
+def learning_curve(setup: ReadsProblemSections, data: Transitions, seed: int,
+                   every: int) -> dict[str, Any]:
     """
     Optimise as `poem fit` does and record the true score every ``every`` iterations.
 

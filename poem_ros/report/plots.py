@@ -14,7 +14,7 @@ from poem_ros.envs.systems import make_system  # noqa: E402
 from poem_ros.report.evaluation import load_actor, numpy_policy  # noqa: E402
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import ReadsSystemSections
 
 __all__ = ['plot_run', 'read_metrics']
 
@@ -29,7 +29,7 @@ def read_metrics(run: Path) -> list[dict[str, Any]]:
     )
 
 
-def plot_run(run: Path, setup: Setup, figures: dict[str, Any] | None = None) -> Path:
+def plot_run(run: Path, setup: ReadsSystemSections, figures: dict[str, Any] | None = None) -> Path:
     """
     RUN/evaluation.png: Ĵ per iteration.
 

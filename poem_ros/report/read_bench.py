@@ -28,7 +28,7 @@ from poem_ros.errors import BagError
 from rosbags.highlevel import AnyReader
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.bags.sections import ReadsBagSections
 
 __all__ = ['bench_read', 'read_table']
 
@@ -72,7 +72,7 @@ def _timed(run: Callable[[], Any]) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
-def bench_read(bag: Path, cfg: Setup) -> dict[str, Any]:
+def bench_read(bag: Path, cfg: ReadsBagSections) -> dict[str, Any]:
     """
     Time the three readers on one bag; return their seconds and messages per second.
 

@@ -21,7 +21,7 @@ from poem_ros.envs.systems import make_system
 from poem_ros.errors import UsageError
 
 if TYPE_CHECKING:
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import ReadsSystemSections
 
 __all__ = ['R_SCALES', 'references', 'with_references']
 
@@ -34,7 +34,7 @@ def _score(system: System, policy: Callable[[np.ndarray], np.ndarray]) -> float:
     return float(system.evaluate(policy)[system.score()])
 
 
-def references(setup: Setup, system: System | None = None) -> dict[str, float]:
+def references(setup: ReadsSystemSections, system: System | None = None) -> dict[str, float]:
     """
     Return zero torque's, the expert's and the best LQR's returns (and that LQR's R scale).
 
@@ -58,7 +58,7 @@ def references(setup: Setup, system: System | None = None) -> dict[str, float]:
     }
 
 
-def with_references(figures: dict[str, Any], setup: Setup) -> dict[str, Any]:
+def with_references(figures: dict[str, Any], setup: ReadsSystemSections) -> dict[str, Any]:
     """
     Return ``figures`` with ``references`` and the actor's ``cost_ratio_lqr`` added.
 

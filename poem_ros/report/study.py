@@ -23,12 +23,14 @@ from poem_ros.scale.engine import Engine, LocalEngine
 
 if TYPE_CHECKING:
     from poem_ros.core.dataset import Transitions
+    from poem_ros.learn.sections import ReadsModelSections
     from poem_ros.settings import Setup
 
 __all__ = ['components_study', 'plot_study']
 
 
-def _bic_choice(setup: Setup, data: Any, ks: list[int], seed: int) -> tuple[int, dict[int, float]]:
+def _bic_choice(setup: ReadsModelSections, data: Any, ks: list[int],
+                seed: int) -> tuple[int, dict[int, float]]:
     """Return the k BIC picks from the ``ks`` the data supports, with every score."""
     system = make_system(setup)
     model, scores = fit_model(

@@ -24,7 +24,8 @@ from torch import nn
 
 if TYPE_CHECKING:
     from poem_ros.envs.base import System
-    from poem_ros.settings import Setup
+    from poem_ros.envs.settings import ReadsGeneration, ReadsSystemSections
+    from poem_ros.learn.sections import ReadsProblemSections
 
 __all__ = ['state_grid', 'behaviour_actor', 'true_values', 'value_prediction']
 
@@ -42,7 +43,7 @@ def state_grid(system: System, points: int) -> np.ndarray:
     return box_grid(low, high, points)
 
 
-def behaviour_actor(setup: Setup) -> LinearActor:
+def behaviour_actor(setup: ReadsGeneration) -> LinearActor:
     """Return the deterministic behaviour gain u = K s (smoothly bounded where torque is)."""
     system = make_system(setup)
     ds, da = system.state_dim, system.action_dim
@@ -51,12 +52,13 @@ def behaviour_actor(setup: Setup) -> LinearActor:
     return LinearActor(ds, da, 'full', gain, limit)
 
 
-def true_values(setup: Setup, actor: nn.Module, states: np.ndarray) -> np.ndarray:
+def true_values(setup: ReadsSystemSections, actor: nn.Module, states: np.ndarray) -> np.ndarray:
     """V(s) of the actor by the system's truth."""
     return make_system(setup).true_values(numpy_policy(actor), states)
 
 
-def value_prediction(setup: Setup, data: Transitions, seed: int, actor: nn.Module | None = None,
+def value_prediction(setup: ReadsProblemSections, data: Transitions, seed: int,
+                     actor: nn.Module | None = None,
                      policy: str = 'behaviour gain') -> dict[str, Any]:
     """
     V̂ and V of ``actor`` (default the behaviour gain) on the grid.

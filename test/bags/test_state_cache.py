@@ -20,7 +20,7 @@ import numpy as np
 from odd_bags import write_odd_bag
 from poem_ros.bags import reader
 from poem_ros.bags.cache import cache_file, cache_key
-from poem_ros.bags.reader import read_bag, read_state_log, StateLog
+from poem_ros.bags.reader import bag_info, read_bag, read_state_log, StateLog
 from poem_ros.bags.state_cache import KIND, load_state_log, save_state_log
 from poem_ros.errors import BagError
 from poem_ros.settings import load_setup
@@ -70,7 +70,12 @@ def test_the_second_read_comes_from_the_cache_bit_for_bit(
     want = read_state_log(bag, cfg)
     assert any(want.states.defects) and want.commands is not None  # partial states, said why
     folder = tmp_path / 'cache'
+    assert bag_info(bag, cfg, folder)['state_log_cache']['state'] == 'absent'
     _same_log(read_state_log(bag, cfg, folder), want)
+    info = bag_info(bag, cfg, folder)
+    assert info['state_log_cache'] == {'file': str(cache_file(bag, folder, cache_key(
+        bag, cfg, KIND))), 'state': 'current'}
+    assert info['cache']['state'] == 'absent'
     read_bag(bag, cfg, cache=folder)  # the transitions keep a file of their own beside it
     assert len(list(folder.iterdir())) == 2
     with monkeypatch.context() as m, caplog.at_level(logging.WARNING):
@@ -90,6 +95,7 @@ def test_a_stale_or_damaged_cache_is_refused_in_one_line_and_the_bag_read(
     shutil.copytree(tmp_path / 'other', bag)
     with pytest.raises(BagError, match='other bag contents or settings'):
         load_state_log(file, cache_key(bag, cfg, KIND), bag, cfg)
+    assert 'other bag contents' in bag_info(bag, cfg, folder)['state_log_cache']['state']
     with caplog.at_level(logging.WARNING):
         got = read_state_log(bag, cfg, folder)
     lines = [r.getMessage() for r in caplog.records]

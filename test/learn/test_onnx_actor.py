@@ -20,9 +20,9 @@ from poem_ros.errors import RunError
 from poem_ros.learn import onnx_actor
 from poem_ros.learn.actor_gate import probe_states, rebuild_actor
 from poem_ros.learn.contract import CONTRACT_KEY, contract_of
-from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.learn.onnx_actor import export_onnx, ONNX_FILE, OnnxActor, PARITY_TOL
 from poem_ros.learn.run_seal import read_sealed_run, write_gate_states
+from poem_ros.report.fresh_actor import fresh_actor
 from poem_ros.schema import dump_config
 from poem_ros.settings import load_setup, packaged_config
 import pytest

@@ -17,9 +17,9 @@ import onnx
 from poem_ros.envs.systems import pendulum_system
 from poem_ros.errors import ActorError, RunError
 from poem_ros.learn.actor_gate import probe_states
-from poem_ros.learn.fresh_actor import fresh_actor
 from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
 from poem_ros.learn.onnx_graph import ALLOWED_OPS, check_graph, parse_model
+from poem_ros.report.fresh_actor import fresh_actor
 from poem_ros.served_actor import load_served_actor
 from poem_ros.settings import load_setup
 import pytest

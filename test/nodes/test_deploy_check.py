@@ -17,7 +17,7 @@ from poem_ros.bags.cache import cache_file, cache_key
 from poem_ros.bags.state_cache import KIND, load_state_log
 from poem_ros.bags.writer import write_bag
 from poem_ros.envs.generators import generate
-from poem_ros.learn.fresh_actor import fresh_actor
+from poem_ros.report.fresh_actor import fresh_actor
 from poem_ros.settings import load_setup, packaged_config
 import pytest
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 import shutil
+import time
 
 from node_helpers import deployable_pendulum_run, seal, start_server, wait_connected
 import numpy as np
@@ -63,6 +64,24 @@ def test_a_backend_that_raises_sends_the_safe_command_and_the_node_stays_up(
     level, message = health({'failed': 1, 'late': 2, 'bad_stamps': 3, 'actor': 'r',
                              'answered': 5}, {}, True, False, 5.0)
     assert '1 failed' in message and '2 late' in message and '3 bad stamps' in message
+
+
+@pytest.mark.parametrize('deadline_ms, late', [(0.0, 1), (20_000.0, 0)])
+def test_an_answer_after_its_deadline_is_the_safe_command_unless_the_deadline_is_longer(
+        ros_context, executor, rig, tmp_path, deadline_ms: float, late: int) -> None:
+    """
+    A backend 0.3 s slow: late for the pendulum's 50 ms period, in time for a 20 s deadline.
+
+    What `poem deploy-check` relies on: its replay sets the deadline out of a busy machine's way.
+    """
+    good = deployable_pendulum_run(tmp_path / 'run_good', [-1.0, -0.5])
+    server = start_server(ros_context, executor, {'policy_server': {
+        'actor': str(good), 'max_unsupported_s': 0.0, 'deadline_ms': deadline_ms}})
+    wait_connected(executor, rig, server)
+    served = server.actor
+    server.actor = replace(served, answer=lambda x: (time.sleep(0.3), served.answer(x))[1])
+    right = pytest.approx([2.0 * np.tanh((-0.3 + 0.1) / 2.0)])
+    assert rig.answer(0.3, -0.2) == ([0.0] if late else right) and server.late == late
 
 
 def test_repeated_stamps_are_counted_and_hold_the_rate_limit(

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from poem_ros.cli.fit_overrides import components_override, fit_overrides
 from poem_ros.errors import UsageError
-from poem_ros.learn.fit_overrides import components_override, fit_overrides
 from poem_ros.settings import load_setup
 import pytest
 
