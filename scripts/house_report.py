@@ -2,6 +2,8 @@
 """Print the package's shape: the import graph between rooms, floors, circles, imports back up, sizes.
 
     python3 scripts/house_report.py [ROOT]      # ROOT: a checkout (default: this one)
+    python3 scripts/house_report.py [ROOT] --walk learn/averager.py:build_averager_problem:setup
+        # where one parameter goes (poem_ros/parameter_walks.py); --walk may be given again
 """
 
 from __future__ import annotations
@@ -13,11 +15,30 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from poem_ros.house import (area_edges, back_up, cycles, floors, module_cycles,  # noqa: E402
                             read_package)
+from poem_ros.parameter_walks import walk  # noqa: E402
+
+
+def print_walk(root: Path, start: str) -> None:
+    """Print one parameter's walk: the moves by kind, the functions read, what was not resolved."""
+    w = walk(root, start)
+    counts = ', '.join(f'{n} {k}' for k, n in w.counts().items())
+    print(f'walk {start}: {len(w.read)} functions in {len(w.modules())} modules; moves: {counts}'
+          f'; {len(w.unresolved)} calls not resolved')
+    for step in w.steps:
+        print(f'  {step.kind:7s} {step.came} -> {step.went}')
+    for where in w.unresolved:
+        print(f'  not resolved: {where}')
 
 
 def main(argv: list[str]) -> int:
     """Print the report for the checkout named on the command line (this one by default)."""
-    root = Path(argv[0]) if argv else Path(__file__).resolve().parents[1]
+    walks = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--walk']
+    rest = [a for i, a in enumerate(argv) if a != '--walk' and (i == 0 or argv[i - 1] != '--walk')]
+    root = Path(rest[0]) if rest else Path(__file__).resolve().parents[1]
+    if walks:
+        for start in walks:
+            print_walk(root, start)
+        return 0
     modules = read_package(root)
     edges = area_edges(modules)
     print(f'lines of poem_ros: {sum(m.lines for m in modules.values())} in {len(modules)} modules')

@@ -6,24 +6,17 @@ from pathlib import Path
 
 from poem_ros.house import area_edges, back_up, cycles, floors, module_cycles, read_package
 
+from tiny_package import write_package
+
 ROOT = Path(__file__).resolve().parents[1]
 
 MAX_LINES = 600
 """The most lines a module of poem_ros may have."""
 
 
-def _package(root: Path, files: dict[str, str]) -> Path:
-    """Write a tiny poem_ros under ``root`` from {relative path: source}."""
-    for rel, text in files.items():
-        path = root / 'poem_ros' / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
-    return root
-
-
 def test_a_circle_hidden_in_a_function_and_a_late_import_without_reason_are_found(
         tmp_path: Path) -> None:
-    root = _package(tmp_path, {
+    root = write_package(tmp_path, {
         '__init__.py': '',
         'core/__init__.py': '',
         'core/a.py': 'def f():\n    from poem_ros.learn import b\n    return b\n',
@@ -44,7 +37,7 @@ def test_a_circle_hidden_in_a_function_and_a_late_import_without_reason_are_foun
 
 
 def test_an_import_for_annotations_closes_a_circle_and_climbs_back_up(tmp_path: Path) -> None:
-    root = _package(tmp_path, {
+    root = write_package(tmp_path, {
         '__init__.py': '',
         'settings.py': 'from poem_ros.envs import sections\n',
         'envs/__init__.py': '',
