@@ -29,6 +29,7 @@ __all__ = [
     'RolloutObjective',
     'LqrStart',
     'model_lqr',
+    'least_squares',
     'model_inputs',
 ]
 
@@ -215,8 +216,17 @@ def _rest_action(dynamics: LocalDynamics, s: torch.Tensor, a: torch.Tensor,
         )
         with torch.no_grad():
             gap = dynamics.step(s[None], a[None])[0][0] - s
-            a = dynamics.clip(a - torch.linalg.lstsq(jac, gap[:, None]).solution[:, 0])
+            a = dynamics.clip(a - least_squares(jac, gap))
     return a
+
+
+def least_squares(jac: torch.Tensor, gap: torch.Tensor) -> torch.Tensor:
+    """
+    Return the x of least ‖jac x − gap‖, the same bits whatever the memory layout.
+
+    gelsd (SVD); torch's default on the CPU, gelsy, answers differently run to run.
+    """
+    return torch.linalg.lstsq(jac, gap[:, None], driver='gelsd').solution[:, 0]
 
 
 def model_lqr(objective: RolloutObjective, start_state: np.ndarray,

@@ -14,8 +14,8 @@ from poem_ros.core.local_dynamics import fit_local_dynamics, Kinematics
 from poem_ros.core.mixture import EMSettings
 from poem_ros.core.policies import LinearActor
 from poem_ros.core.representation import StateMap
-from poem_ros.core.rollout import (fit_quadratic_reward, model_inputs, model_lqr, reward_weights,
-                                   RolloutObjective)
+from poem_ros.core.rollout import (fit_quadratic_reward, least_squares, model_inputs, model_lqr,
+                                   reward_weights, RolloutObjective)
 import pytest
 from scipy.linalg import solve_discrete_are
 import torch
@@ -85,6 +85,19 @@ def test_the_models_lqr_is_the_discounted_lqr_of_the_true_system(linear) -> None
     np.testing.assert_allclose(lqr.gain, gain, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(lqr.offset, 0.0, atol=1e-5)
     assert lqr.residual < 1e-3
+
+
+def test_the_rest_actions_least_squares_has_the_same_bits_whatever_the_memory_layout() -> None:
+    rng = np.random.default_rng(0)
+    jac, gap = torch.as_tensor(rng.normal(size=(14, 7))), torch.as_tensor(rng.normal(size=14))
+    answers = set()
+    for shift in range(64):   # allocations in between move where the copies land
+        kept = [torch.empty(shift % 17 + 1) for _ in range(shift % 5)]
+        answers.add(least_squares(jac.clone(), gap.clone()).numpy().tobytes())
+        del kept
+    assert len(answers) == 1
+    numpy_answer = np.linalg.lstsq(jac.numpy(), gap.numpy(), rcond=None)[0]
+    np.testing.assert_allclose(np.frombuffer(answers.pop()), numpy_answer, atol=1e-12)
 
 
 def test_the_gradient_through_the_rollout_is_the_finite_difference(linear) -> None:
