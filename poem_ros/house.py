@@ -50,7 +50,7 @@ def module_name(root: Path, path: Path) -> str:
     return '.'.join(parts)
 
 
-def _resolve(name: str, is_package: bool, node: ast.ImportFrom) -> str:
+def absolute_module(name: str, is_package: bool, node: ast.ImportFrom) -> str:
     """Return the absolute module that a relative `from .x import y` names."""
     if not node.level:
         return node.module or ''
@@ -65,7 +65,7 @@ def _targets(node: ast.Import | ast.ImportFrom, name: str, is_package: bool,
     """Return the poem_ros modules an import brings in (`from pkg import mod`: the module)."""
     if isinstance(node, ast.Import):
         return [a.name for a in node.names if a.name.split('.')[0] == PACKAGE]
-    mod = _resolve(name, is_package, node)
+    mod = absolute_module(name, is_package, node)
     if mod.split('.')[0] != PACKAGE:
         return []
     subs = [f'{mod}.{a.name}' for a in node.names if f'{mod}.{a.name}' in known]

@@ -21,7 +21,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from poem_ros.house import area, floors, module_name, PACKAGE, read_package
+from poem_ros.house import absolute_module, area, floors, module_name, PACKAGE, read_package
 
 __all__ = ['Step', 'Walk', 'walk']
 
@@ -76,15 +76,6 @@ class _Source:
     """Local name → (module, attribute), or (module, None) where the name is the module itself."""
 
 
-def _absolute(name: str, is_package: bool, node: ast.ImportFrom) -> str:
-    """Return the module a `from … import` names, relative imports resolved."""
-    if not node.level:
-        return node.module or ''
-    base = name.split('.') if is_package else name.split('.')[:-1]
-    base = base[:len(base) - node.level + 1]
-    return '.'.join(base + ([node.module] if node.module else []))
-
-
 def _parse(path: Path, name: str, known: set[str]) -> _Source:
     """Return a module's functions, classes and import bindings (late imports too)."""
     tree = ast.parse(path.read_text(encoding='utf-8'), str(path))
@@ -101,7 +92,7 @@ def _parse(path: Path, name: str, known: set[str]) -> _Source:
                     src.functions[f'{node.name}.{item.name}'] = item
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            mod = _absolute(name, path.name == '__init__.py', node)
+            mod = absolute_module(name, path.name == '__init__.py', node)
             for a in node.names:
                 sub = f'{mod}.{a.name}'
                 src.bound[a.asname or a.name] = (sub, None) if sub in known else (mod, a.name)
