@@ -32,6 +32,8 @@ _GAP_FACTOR = 3.0
 _AGREE = 0.9
 """action_source auto: the share of states whose effort equals the clipped command for the effort
 to be the action."""
+_AGREE_ROWS = 1 << 16
+"""States compared at a time for that share (the comparison's arrays are a few of these rows)."""
 
 # Segment end kinds: bit 1 = terminated, bit 2 = truncated, 0 = no end event seen.
 _TERM, _TRUNC = 1, 2
@@ -50,19 +52,27 @@ def _time_order(times: np.ndarray) -> np.ndarray | slice:
     return np.argsort(t, kind='stable')
 
 
-def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per state i, the last command logged before it (zero-order hold), and whether one was."""
+def _command_columns(commands: Stream, da: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return the usable commands' bag times and values (right length, finite), in time order."""
     order = _time_order(commands.times)
     ct = np.asarray(commands.times, np.int64)[order]
     cv, lengths = stack_rows(commands.values, order, da)
     good = (lengths == da) & np.isfinite(cv).all(axis=1)
-    if not good.all():  # else the columns as they are, not copied
-        ct, cv = ct[good], cv[good]
+    return (ct, cv) if good.all() else (ct[good], cv[good])  # all good: not copied
+
+
+def _hold(times: np.ndarray, ct: np.ndarray, cv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per state, the last command logged before it (zero-order hold), and whether one was."""
     j = np.searchsorted(ct, times, side='left') - 1
     have = j >= 0
-    actions = np.full((times.size, da), np.nan)
+    actions = np.full((times.size, cv.shape[1]), np.nan)
     actions[have] = cv[j[have]]
     return actions, have
+
+
+def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per state i, the last command logged before it (zero-order hold), and whether one was."""
+    return _hold(times, *_command_columns(commands, da))
 
 
 class _Problems:
@@ -197,24 +207,27 @@ def _match_rewards(times: np.ndarray, seg: np.ndarray, rewards: Stream,
     reached = np.flatnonzero((seg[1:] == seg[:-1]) & (seg[1:] >= 0)) + 1
     in_order = rt.size == reached.size and rt.size > 0
     if in_order:  # each reward logged after the reached state before its own, before the next
-        t = times[reached].astype(np.float64)
+        t = times[reached]
         in_order = bool(np.all(t[:-1] < rt[1:]) and np.all(rt[:-1] < t[1:]))
+        del t
     if in_order:
-        target = reached
+        pair = reached
     else:
         if rt.size:
             problems.add(
                 'reward(s) not matched in order to the reached states (matched by nearest time)',
                 int(rt.size),
             )
-        target = _nearest_state(times, rt)
-    pair = target - 1
+        pair = _nearest_state(times, rt)
+    pair -= 1  # the pair a reward's state ends (both arrays are made here)
     use = pair >= 0
-    hits = np.bincount(pair[use], minlength=m - 1)[:m - 1]
+    if not use.all():
+        pair, rv = pair[use], rv[use]
+    one = np.bincount(pair, minlength=m - 1)[:m - 1] == 1
     value = np.full(m - 1, np.nan)
-    value[pair[use]] = rv[use]
-    one = hits == 1
-    return np.where(one, value, np.nan), one
+    value[pair] = rv
+    value[~one] = np.nan
+    return value, one
 
 
 def _empty(ds: int, da: int) -> Transitions:
@@ -236,6 +249,29 @@ def _state_ok(x: np.ndarray, defects: np.ndarray | None, problems: _Problems) ->
     problems.add('joint_states message(s) with NaN/inf state',
                  int(np.count_nonzero((defects == '') & ~finite)))
     return (defects == '') & finite
+
+
+def _agreement(times: np.ndarray, efforts: np.ndarray, effort_ok: np.ndarray, commands: Stream,
+               system: System) -> tuple[int, int]:
+    """
+    Return on how many states the effort equals the command held (as sent or clipped), of how many.
+
+    Counted :data:`_AGREE_ROWS` states at a time, so the comparison holds a slice of the log.
+    """
+    ct, cv = _command_columns(commands, system.action_dim)
+    agree = both_n = 0
+    for lo in range(0, times.size, _AGREE_ROWS):
+        rows = slice(lo, lo + _AGREE_ROWS)
+        zoh, ok = _hold(times[rows], ct, cv)
+        both = ok & effort_ok[rows]
+        sent = np.where(both[:, None], zoh, 0.0)
+        e = efforts[rows]
+        tol = 1e-6 * (1.0 + np.abs(e))
+        applied = system.clip_actions(sent)
+        agree += int(np.count_nonzero(both & np.all(
+            (np.abs(e - sent) <= tol) | (np.abs(e - applied) <= tol), axis=1)))
+        both_n += int(np.count_nonzero(both))
+    return agree, both_n
 
 
 def _actions(
@@ -263,15 +299,8 @@ def _actions(
     if source == 'auto':
         source = 'commands' if have_commands and not have_effort else 'effort'
         if have_effort and have_commands:
-            zoh, ok = _zoh_actions(times, commands, da)
-            both = ok & effort_ok
-            sent = np.where(both[:, None], zoh, 0.0)
-            tol = 1e-6 * (1.0 + np.abs(efforts))
-            applied = system.clip_actions(sent)
-            agree = both & np.all(
-                (np.abs(efforts - sent) <= tol) | (np.abs(efforts - applied) <= tol), axis=1
-            )
-            share = float(agree.sum() / max(int(both.sum()), 1))
+            agree, both = _agreement(times, efforts, effort_ok, commands, system)
+            share = float(agree / max(both, 1))
             if share < _AGREE:
                 source = 'commands'
                 problems.add(
@@ -313,8 +342,10 @@ def _flags(k: np.ndarray, seg: np.ndarray, end_kind: np.ndarray,
     new_run[1:] = k[1:] != k[:-1] + 1
     last = np.ones(k.size, dtype=bool)
     last[:-1] = new_run[1:]
-    padded = np.r_[seg, -2]
-    ends_segment = padded[k + 2] != padded[k + 1]
+    boundary = np.ones(seg.size, dtype=bool)  # state i+1 is not in state i's segment (or none)
+    boundary[:-1] = seg[1:] != seg[:-1]
+    ends_segment = boundary[1:][k]
+    del boundary
     kind = end_kind[seg[k]]
     terminated = last & ends_segment & ((kind & _TERM) > 0)
     truncated = last & (~ends_segment | ((kind & _TRUNC) > 0) | (kind == 0))
@@ -422,15 +453,13 @@ def align(
     problems = _Problems()
     line = _timeline(states, cfg, system, rewards, events, commands, problems)
     # the timeline holds what is left to use: a caller that handed its streams over (the reader)
-    # has them freed here, before the transitions are made
-    del events, commands
+    # has them freed here, and each column below once used, before the transitions are made
+    del states, events, commands
     if line is None:
         return _empty(ds, da), problems.lines()
-    times, stamps, x, seg, rewards = line.times, line.stamps, line.x, line.seg, line.rewards
-    line.rewards = None
-    m = times.size
+    times, x, seg, actions, rewards = line.times, line.x, line.seg, line.actions, line.rewards
     pair_ok = (seg[:-1] == seg[1:]) & (seg[:-1] >= 0) & line.state_ok[:-1] & line.state_ok[1:]
-    later = stamps[1:] > stamps[:-1]
+    later = line.stamps[1:] > line.stamps[:-1]
     if line.with_events:
         problems.add('joint_states stamp(s) not after the previous one (transition dropped)',
                      int(np.count_nonzero(pair_ok & ~later)))
@@ -438,25 +467,34 @@ def align(
     problems.add('transition(s) without a usable action (dropped)',
                  int(np.count_nonzero(pair_ok & ~line.action_ok[1:])))
     pair_ok &= line.action_ok[1:]
+    end_kind = line.end_kind
+    del line, later  # the stamps and the checks are used
 
-    a = line.actions[1:]
+    m = times.size
     if rewards is not None:
         r, one = _match_rewards(times, seg, rewards, problems)
-        rewards = None
+        del rewards
         problems.add('transition(s) without exactly one reward message (dropped)',
                      int(np.count_nonzero(pair_ok & ~one)))
         pair_ok &= one
+        del one
     else:
         r = np.full(m - 1, np.nan)
         if reward_of is not None and pair_ok.any():
-            r[pair_ok] = reward_of(x[:-1][pair_ok], a[pair_ok])
+            r[pair_ok] = reward_of(x[:-1][pair_ok], actions[1:][pair_ok])
+    del times
 
     k = np.flatnonzero(pair_ok)
+    del pair_ok
     if not k.size:
         return _empty(ds, da), problems.lines()
-    terminated, truncated, episodes = _flags(k, seg, line.end_kind, problems)
-    tr = Transitions(x[:-1][k], a[k], r[k], x[1:][k], terminated, truncated, episodes)
-    return tr, problems.lines()
+    terminated, truncated, episodes = _flags(k, seg, end_kind, problems)
+    del seg
+    r = r[k]
+    a = actions[1:][k]
+    del actions
+    return Transitions(x[:-1][k], a, r, x[1:][k], terminated, truncated, episodes), (
+        problems.lines())
 
 
 def _in_window(t: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:

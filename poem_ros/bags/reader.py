@@ -352,13 +352,20 @@ def _align(contents: _Contents, cfg: ReadsBagSections, hand_over: bool = False
     s = contents.streams
     take = s.pop if hand_over else s.get
     tr, problems = align(
-        contents.states,
+        _hand_over_states(contents) if hand_over else contents.states,
         cfg,
         rewards=take(REWARD_TYPE, None),
         events=take(EPISODE_TYPE, None),
         commands=take(COMMAND_TYPE, None),
     )
     return tr, contents.notes + problems
+
+
+def _hand_over_states(contents: _Contents) -> StateStream:
+    """Return the contents' state stream and forget it, so the callee holds the only reference."""
+    states, contents.states = contents.states, None
+    assert states is not None
+    return states
 
 
 def read_bag(

@@ -15,7 +15,7 @@ logged state period). The command in force at a tick is what alignment's zero-or
 from __future__ import annotations
 
 import numpy as np
-from poem_ros.bags.streams import Rows, stack_rows, StateStream, Stream
+from poem_ros.bags.streams import LENGTH, Rows, stack_rows, StateStream, Stream
 
 __all__ = ['resample']
 
@@ -53,7 +53,7 @@ def _summed(rewards: Stream, ticks: np.ndarray, opening: np.ndarray, lead: int) 
     at = np.searchsorted(rt, ticks + lead, side='right')
     sums = np.where(broken[at[1:]] > broken[at[:-1]], np.nan, total[at[1:]] - total[at[:-1]])
     keep = np.flatnonzero((at[1:] > at[:-1]) & ~opening[1:])
-    return Stream(ticks[1:][keep], Rows(sums[keep, None], np.ones(keep.size, dtype=np.int64)))
+    return Stream(ticks[1:][keep], Rows(sums[keep, None], np.ones(keep.size, dtype=LENGTH)))
 
 
 def resample(states: StateStream, rewards: Stream | None, rate_hz: float, max_age_ns: int,

@@ -27,7 +27,7 @@ from poem_ros.atomic import atomic_path
 from poem_ros.bags.cache import (arrow, cache_file, cache_key, cache_state, one_chunk,
                                  read_table, refused_unless_sound)
 from poem_ros.bags.layout import state_spec
-from poem_ros.bags.streams import Rows, StateStream, Stream
+from poem_ros.bags.streams import as_lengths, Rows, StateStream, Stream
 from poem_ros.errors import BagError
 
 if TYPE_CHECKING:
@@ -155,10 +155,10 @@ def load_state_log(file: Path, key: dict[str, Any], path: str | Path, cfg: Reads
             raise BagError(f'cache {file} holds other numbers than it was written with; not used')
     texts = [''] + meta['defects']
     states = StateStream(stamps=arrays['stamps'], times=arrays['times'], states=arrays['states'],
-                         efforts=Rows(arrays['efforts'], arrays['effort_lengths']),
+                         efforts=Rows(arrays['efforts'], as_lengths(arrays['effort_lengths'])),
                          defects=[texts[c] for c in arrays['defect_codes'].tolist()])
     commands = Stream(arrays['command_times'], Rows(arrays['command_values'],
-                                                    arrays['command_lengths']))
+                                                    as_lengths(arrays['command_lengths'])))
     orders = {tuple(names): count for names, count in meta['name_orders']}
     return states, commands if meta['commands'] else None, orders, meta['notes']
 

@@ -7,7 +7,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ['Rows', 'StateStream', 'Stream', 'stack_rows']
+__all__ = ['as_lengths', 'LENGTH', 'Rows', 'StateStream', 'Stream', 'stack_rows']
+
+LENGTH = np.int32
+"""How the reader keeps a payload's length: half an int64's bytes, 4 bytes a message on a log of
+10⁸; lengths are only compared with a row's width (:func:`as_lengths` clips any beyond int32)."""
+
+
+def as_lengths(counts: np.ndarray) -> np.ndarray:
+    """Return payload lengths as :data:`LENGTH`, those beyond its range clipped to its largest."""
+    return np.minimum(counts, np.iinfo(LENGTH).max).astype(LENGTH, copy=False)
 
 
 @dataclass(frozen=True)
@@ -71,7 +80,7 @@ def stack_rows(
         order = np.arange(len(payloads))[order]
     values = [payloads[i] for i in order]
     n = len(values)
-    lengths = np.fromiter((np.size(v) for v in values), dtype=np.int64, count=n)
+    lengths = as_lengths(np.fromiter((np.size(v) for v in values), dtype=np.int64, count=n))
     out = np.full((n, width), np.nan)
     rows = np.flatnonzero(lengths == width)
     if rows.size and width:

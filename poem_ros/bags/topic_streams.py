@@ -18,7 +18,7 @@ from typing import Any, TYPE_CHECKING
 import numpy as np
 from poem_ros.bags.cdr_columns import Ragged, TopicBatch
 from poem_ros.bags.layout import JointMerger, OTHER_JOINTS
-from poem_ros.bags.streams import Rows, StateStream, Stream
+from poem_ros.bags.streams import as_lengths, LENGTH, Rows, StateStream, Stream
 
 if TYPE_CHECKING:
     from poem_ros.bags.layout import StateSpec
@@ -91,7 +91,7 @@ class StateBuilder:
         self.orders, self.in_bulk, self.max_age_ns = orders, in_bulk, int(max_age_ns)
         self.rows = _Table(capacity, time=((), np.int64), stamp=((), np.int64),
                            state=((spec.state_dim,), np.float64),
-                           effort=((spec.action_dim,), np.float64), effort_len=((), np.int64))
+                           effort=((spec.action_dim,), np.float64), effort_len=((), LENGTH))
         self.defects: list[str] = []
         self.unmapped, self.first_unmapped, self.others = 0, '', 0
         self.other_names: set[str] = set()
@@ -191,7 +191,7 @@ class StateBuilder:
             self.defects.append('')
         assert batch.stamps is not None
         self.rows.append(time=batch.times[keep], stamp=batch.stamps[keep], state=state,
-                         effort=effort, effort_len=effort_len)
+                         effort=effort, effort_len=as_lengths(effort_len))
 
     def _unmapped(self, why: str) -> None:
         """Note a message that made no state, and why."""
@@ -240,7 +240,7 @@ class StateBuilder:
                 self._replay[key] = (self._seen + int(rows[-1]), self._row(batch, int(rows[-1])))
         assert batch.stamps is not None
         self.rows.append(time=batch.times[keep], stamp=batch.stamps[keep], state=state[keep],
-                         effort=effort[keep], effort_len=effort_len[keep])
+                         effort=effort[keep], effort_len=as_lengths(effort_len[keep]))
 
     def result(self) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
         """
@@ -265,7 +265,7 @@ class StreamBuilder:
         """Nothing read yet."""
         self.width, self.spec, self.names, self.trajectory = width, spec, name_lists, trajectory
         self.rows = _Table(capacity, time=((), np.int64), value=((width,), np.float64),
-                           length=((), np.int64))
+                           length=((), LENGTH))
 
     def add(self, batch: TopicBatch) -> None:
         """Take one batch, in bag order."""
@@ -279,7 +279,7 @@ class StreamBuilder:
             if data.flat.dtype != np.float64:
                 data = Ragged(data.flat.astype(np.float64), data.offsets)
             _put(value, data, np.arange(m), length)
-        self.rows.append(time=batch.times, value=value, length=length)
+        self.rows.append(time=batch.times, value=value, length=as_lengths(length))
 
     def _actions(self, batch: TopicBatch, value: np.ndarray) -> np.ndarray:
         """Fill the actions of JointTrajectory messages (:func:`trajectory_action`); lengths."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 from poem_ros.bags.align import align, StateStream, Stream
 from poem_ros.bags.layout import EpisodeEvent
@@ -265,3 +267,51 @@ def test_too_few_states(cfg: dict) -> None:
     js = StateStream(np.array([0]), np.array([0]), np.zeros((1, 2)), [np.empty(0)])
     tr, problems = align(js, cfg)
     assert len(tr) == 0 and problems
+
+
+def test_effort_or_commands_decided_the_same_counted_a_slice_at_a_time(
+        cfg: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """action_source auto counts the agreeing states in slices: any slice gives the same choice."""
+    rng = np.random.default_rng(11)
+    eps = _episodes(rng, [40, 30])
+    js, rew, ev = _streams(eps, [[EpisodeEvent.TRUNCATED]] * 2)
+    sent = [np.asarray(e, float) for e in js.efforts[1:]] + [np.zeros(1)]
+    # a tenth of the states report another effort than the command: the effort stays the action
+    for k in range(0, len(sent), 10):
+        sent[k] = sent[k] + 0.5
+    cmd = Stream(js.times + 1, list(sent))
+    whole = align(js, cfg, rewards=rew, events=ev, commands=cmd)
+    # a fifth of them: the commands take over
+    for k in range(5, len(sent), 10):
+        sent[k] = sent[k] + 0.5
+    other = align(js, cfg, rewards=rew, events=ev, commands=Stream(cmd.times, sent))
+    module = importlib.import_module('poem_ros.bags.align')  # not bags.align, the function
+    for rows in (1, 7, 64):
+        monkeypatch.setattr(module, '_AGREE_ROWS', rows)
+        for before, commands in ((whole, cmd), (other, Stream(cmd.times, sent))):
+            tr, problems = align(js, cfg, rewards=rew, events=ev, commands=commands)
+            assert problems == before[1]
+            assert all(np.array_equal(getattr(tr, c), getattr(before[0], c), equal_nan=True)
+                       for c in ('states', 'actions', 'rewards', 'next_states', 'episodes'))
+    assert not any('effort ignored' in p for p in whole[1])
+    assert any('effort ignored' in p for p in other[1])
+
+
+def test_rewards_match_in_order_at_epoch_nanoseconds(cfg: dict) -> None:
+    """
+    A reward logged 100 ns after the state before its own is still matched in order.
+
+    Bag times are nanoseconds since 1970 (≈1.7e18): as floats those two times are one number.
+    """
+    rng = np.random.default_rng(12)
+    eps = _episodes(rng, [6])
+    js, rew, ev = _streams(eps, [[EpisodeEvent.TRUNCATED]])
+    epoch = np.int64(1_700_000_000_123_456_789)
+    states = StateStream(js.stamps + epoch, js.times + epoch, js.states, js.efforts)
+    rt = rew.times + epoch
+    rt[3] = states.times[3] + 100  # reward of reached state 4, logged right after state 3
+    assert float(rt[3]) == float(states.times[3])
+    tr, problems = align(states, cfg, rewards=Stream(rt, rew.values),
+                         events=Stream(ev.times + epoch, ev.values))
+    assert problems == []
+    assert np.array_equal(tr.rewards, eps[0]['r'])
