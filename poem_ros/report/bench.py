@@ -146,15 +146,16 @@ def integral_figures(cfg: Setup, seed: int, quick: bool, policies: int, referenc
         cfg = cfg.override({'method': 'poem'})
     grid = make_system(cfg).grid_data
     if quick:
-        data = (generate(cfg, grid=(10, 10, 3), seed=seed) if grid
-                else generate(cfg, episodes=40, steps=10, seed=seed))
+        size = {'grid': (10, 10, 3)} if grid else {'episodes': 40, 'steps': 10}
+    else:
+        size = {'grid': tuple(cfg.data.grid)} if grid else {}
+    check_generated(cfg, size.get('grid'), size.get('episodes'), size.get('steps'))
+    data = generate(cfg, seed=seed, **size)
+    if quick:
         cfg = cfg.override({'mixture': {'components': [8]}, 'transition': {'samples': 200}})
         out = bench_integrals(cfg, data, seed, policies=1, reference_samples=2000, repeats=1)
         out['mixture'] = bench_mixture(cfg, data, 8, seed)
         return out
-    check_generated(cfg, tuple(cfg.data.grid) if grid else None, None, None)
-    data = (generate(cfg, grid=tuple(cfg.data.grid), seed=seed) if grid
-            else generate(cfg, seed=seed))
     out = bench_integrals(cfg, data, seed, policies=policies, reference_samples=reference_samples)
     mix_data = data if grid else generate(cfg, episodes=2000, steps=20, seed=seed)
     out['mixture'] = bench_mixture(cfg, mix_data, components, seed)
