@@ -21,6 +21,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
+import stat
 from typing import Any, TYPE_CHECKING
 
 import numpy as np
@@ -36,8 +37,8 @@ if TYPE_CHECKING:
     import pyarrow as pa
 
 __all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'arrow', 'cache_file', 'cache_key', 'cache_state',
-           'default_cache_dir', 'load_cached', 'one_chunk', 'read_table', 'refused_unless_sound',
-           'save_cached', 'size_limit']
+           'column_values', 'default_cache_dir', 'load_cached', 'one_chunk', 'read_file_table',
+           'read_table', 'refused_unless_sound', 'save_cached', 'size_limit']
 
 CACHE_VERSION = 2
 """Bumped whenever what the reader makes of a bag changes (2: the key names what is kept)."""
@@ -167,7 +168,7 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: ReadsBag
     """
     spec, pa = state_spec(cfg), arrow()
     with refused_unless_sound(file):
-        table = read_table(file, path)
+        table, whole = read_file_table(file, path)
         meta = table.schema.metadata or {}
         if json.loads(meta.get(_KEY, b'null')) != key:
             raise BagError(f'cache {file} was made from other bag contents or settings than '
@@ -182,8 +183,8 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: ReadsBag
         if any(c.null_count or (pa.types.is_fixed_size_list(c.type) and c.flatten().null_count)
                for c in cols.values()):
             raise BagError(f'cache {file} has empty cells; not used')
-        flat = {name: (col.flatten() if pa.types.is_fixed_size_list(col.type) else col)
-                .to_numpy(zero_copy_only=False) for name, col in cols.items()}
+        flat = {name: column_values(col.flatten() if pa.types.is_fixed_size_list(col.type)
+                                    else col, whole, file) for name, col in cols.items()}
         n = table.num_rows
         data = Transitions(
             states=flat['states'].reshape(n, spec.state_dim),
@@ -193,8 +194,7 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: ReadsBag
             episodes=flat['episodes'])
         if meta.get(_DIGEST, b'').decode() != _data_digest(data):
             raise BagError(f'cache {file} holds other numbers than it was written with; not used')
-    # the arrays copied once out of the mapped file: writable, and the mapping let go
-    return Transitions(**{name: np.array(getattr(data, name)) for name in COLUMNS}), problems
+    return data, problems  # writable views of the file's bytes, read once: no copy of them
 
 
 def one_chunk(column: pa.ChunkedArray) -> pa.Array:
@@ -208,13 +208,53 @@ def read_table(file: Path, path: str | Path) -> pa.Table:
 
     :raises BagError: one line, when it is not.
     """
-    size = require_regular(file, 'cache file').st_size
-    if size > (limit := size_limit(path)):
-        raise BagError(f'cache {file} holds {size} bytes, more than the {limit} its bag could '
-                       'make; not used')
+    return read_file_table(file, path)[0]
+
+
+def read_file_table(file: Path, path: str | Path) -> tuple[pa.Table, np.ndarray]:
+    """
+    Return the table of a cache file and the file's bytes it lies in (read once, writable).
+
+    :raises BagError: one line, when the file is not a regular file within :func:`size_limit`.
+    """
+    require_regular(file, 'cache file')
+    limit = size_limit(path)
+    fd = os.open(file, os.O_RDONLY | getattr(os, 'O_NONBLOCK', 0))  # a FIFO put there: no wait
+    with os.fdopen(fd, 'rb') as fh:
+        st = os.fstat(fh.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise BagError(f'cache {file} is not a regular file; not used')
+        if st.st_size > limit:
+            raise BagError(f'cache {file} holds {st.st_size} bytes, more than the {limit} its '
+                           'bag could make; not used')
+        whole = np.empty(st.st_size, np.uint8)
+        if fh.readinto(memoryview(whole)) != st.st_size:
+            raise BagError(f'cache {file} changed while it was read; not used')
     pa = arrow()
-    with pa.memory_map(str(file)) as source:
-        return pa.ipc.open_file(source).read_all()
+    return pa.ipc.open_file(pa.BufferReader(pa.py_buffer(whole))).read_all(), whole
+
+
+def column_values(column: pa.Array, whole: np.ndarray, file: Path) -> np.ndarray:
+    """
+    Return a numeric column's values as a writable view of the file's bytes it lies in (no copy).
+
+    Booleans (bits in Arrow) come unpacked, in a new array.
+
+    :raises BagError: one line, when the values do not lie within those bytes as written.
+    """
+    if arrow().types.is_boolean(column.type):
+        return column.to_numpy(zero_copy_only=False, writable=True)
+    dtype = np.dtype(column.type.to_pandas_dtype())
+    values = column.buffers()[1]
+    if not len(column):  # an empty column need not point into the file
+        return np.empty(0, dtype)
+    if values is None:
+        raise BagError(f'cache {file} does not hold its columns where it says; not used')
+    start = values.address - whole.ctypes.data + column.offset * dtype.itemsize
+    end = start + len(column) * dtype.itemsize
+    if not 0 <= start <= end <= whole.size or start % dtype.itemsize:
+        raise BagError(f'cache {file} does not hold its columns where it says; not used')
+    return whole[start:end].view(dtype)
 
 
 def cache_state(file: Path, check: Callable[[], object]) -> dict[str, str]:

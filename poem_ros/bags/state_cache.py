@@ -24,8 +24,8 @@ from typing import Any, Protocol, TYPE_CHECKING, TypeVar
 
 import numpy as np
 from poem_ros.atomic import atomic_path
-from poem_ros.bags.cache import (arrow, cache_file, cache_key, cache_state, one_chunk,
-                                 read_table, refused_unless_sound)
+from poem_ros.bags.cache import (arrow, cache_file, cache_key, cache_state, column_values,
+                                 one_chunk, read_file_table, refused_unless_sound)
 from poem_ros.bags.layout import state_spec
 from poem_ros.bags.streams import as_lengths, Rows, StateStream, Stream
 from poem_ros.errors import BagError
@@ -143,13 +143,14 @@ def load_state_log(file: Path, key: dict[str, Any], path: str | Path, cfg: Reads
     """
     spec = state_spec(cfg)
     with refused_unless_sound(file):
-        table = read_table(file, path)
+        table, whole = read_file_table(file, path)
         raw = (table.schema.metadata or {}).get(_META, b'{}').decode()
         meta = json.loads(raw)
         if not isinstance(meta, dict):
             raise BagError(f'cache {file} does not hold the state log of {path}; not used')
         _checked_meta(meta, key, file, path)
-        arrays = _columns(table, file, path, spec.state_dim, spec.action_dim, len(meta['defects']))
+        arrays = _columns(table, whole, file, path, spec.state_dim, spec.action_dim,
+                          len(meta['defects']))
         if (table.schema.metadata or {}).get(b'poem_ros.data_sha256', b'').decode() != _digest(
                 arrays, raw):
             raise BagError(f'cache {file} holds other numbers than it was written with; not used')
@@ -163,8 +164,8 @@ def load_state_log(file: Path, key: dict[str, Any], path: str | Path, cfg: Reads
     return states, commands if meta['commands'] else None, orders, meta['notes']
 
 
-def _columns(table: Any, file: Path, path: str | Path, ds: int, da: int, texts: int
-             ) -> dict[str, np.ndarray]:
+def _columns(table: Any, whole: np.ndarray, file: Path, path: str | Path, ds: int, da: int,
+             texts: int) -> dict[str, np.ndarray]:
     """Return the arrays of a one-row table, checked for their types, lengths and codes."""
     pa = arrow()
     wrong = BagError(f'cache {file} does not hold the state log of {path}; not used')
@@ -180,7 +181,7 @@ def _columns(table: Any, file: Path, path: str | Path, ds: int, da: int, texts: 
         flat = col.flatten()
         if col.null_count or flat.null_count or len(flat) % widths[width]:
             raise wrong
-        values = np.array(flat.to_numpy(zero_copy_only=False))  # writable, not the mapped file
+        values = column_values(flat, whole, file)  # a writable view of the file's bytes
         out[name] = values.reshape(-1, widths[width]) if width else values
     n, m = len(out['times']), len(out['command_times'])
     if (any(len(out[c]) != n for c in ('stamps', 'states', 'efforts', 'effort_lengths',

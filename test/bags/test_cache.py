@@ -72,6 +72,25 @@ def test_the_cache_gives_back_the_readers_transitions_without_reading(
     assert _read(bag, _cfg(optimizer={'iterations': 7}), folder)[2] == 0
 
 
+def test_a_cached_read_holds_the_file_once(bag: Path, tmp_path: Path) -> None:
+    """The numbers come back as writable views of the file's bytes, read once: not copied again."""
+    cfg, folder = _cfg(), tmp_path / 'cache'
+    want = _read(bag, cfg, folder)[0]
+    got = _read(bag, cfg, folder)[0]
+    _same(got, want)
+    size = cache_file(bag, folder, cache_key(bag, cfg)).stat().st_size
+    for name in FIELDS:
+        column = getattr(got, name)
+        assert column.flags.writeable and column.flags.c_contiguous, name
+        if column.dtype != bool:  # Arrow keeps booleans as bits: those come unpacked
+            base = column
+            while base.base is not None:
+                base = base.base
+            assert base.dtype == np.uint8 and base.size == size, name
+    got.rewards[0] += 1.0  # the caller's to change: the file is not
+    _same(_read(bag, cfg, folder)[0], want)
+
+
 @pytest.mark.parametrize('change', [{'topics': {'joint_max_age': 0.5}}, {'data': {'rate_hz': 25}},
                                     {'system': {'dt': 0.025}}])
 def test_settings_that_change_reading_have_a_cache_of_their_own(
