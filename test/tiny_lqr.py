@@ -41,4 +41,4 @@ def tiny_lqr(
     )
     s0 = np.random.default_rng(1).uniform(-1, 1, (16, 2))
     obj = member_objective(cfg.transition, cfg.gamma, model, s0, data.states[:support], 0)
-    return obj, lambda: make_actor(cfg, sm, data, 0)[0]
+    return obj, lambda: make_actor(system, cfg.policy, cfg.behavior.gain, sm, data, 0)[0]

@@ -30,8 +30,7 @@ from poem_ros.core.poem import EnsembleObjective
 from poem_ros.envs.systems import make_system
 from poem_ros.errors import DataError
 from poem_ros.learn.objective import (check_dims, initial_states, Log, make_actor, no_log,
-                                      optimiser_settings, Problem, split_episodes, state_map_of,
-                                      whole_data_use)
+                                      optimiser_settings, Problem, split_episodes, whole_data_use)
 from poem_ros.learn.seeds import Seeds
 import torch
 
@@ -68,12 +67,12 @@ def choice_split(
 
 
 def averager_dynamics(
-    setup: ReadsProblemSections, data: Transitions, seed: int, log: Log = no_log
+    system: System, setup: ReadsProblemSections, data: Transitions, seed: int, log: Log = no_log
 ) -> tuple[LocalDynamics, dict[str, Any]]:
     """f̂ of averager POEM, k_g chosen from averager.components; what was chosen, why."""
     av = setup.averager
-    return choose_dynamics(make_system(setup), state_map_of(setup), setup.mixture, data, seed,
-                           av.components, av.holdout_fraction, 'averager', log)
+    return choose_dynamics(system, system.state_map(setup.mixture.representation), setup.mixture,
+                           data, seed, av.components, av.holdout_fraction, 'averager', log)
 
 
 def em_settings(ms: MixtureSettings, seed: int) -> EMSettings:
@@ -337,10 +336,10 @@ def build_averager_problem(
     """
     system = make_system(setup)
     check_dims(system, data)
-    sm = state_map_of(setup)
+    sm = system.state_map(setup.mixture.representation)
     s0 = initial_states(system, data, seed)
     t0 = time.perf_counter()
-    dynamics, k_choice = averager_dynamics(setup, data, seed, log)
+    dynamics, k_choice = averager_dynamics(system, setup, data, seed, log)
     with torch.no_grad():
         z = dynamics.z(torch.as_tensor(data.states)).numpy()
     av = setup.averager
@@ -361,7 +360,8 @@ def build_averager_problem(
         v_unknown,
         inputs,
     )
-    actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
+    actor, spec, scale = make_actor(system, setup.policy, setup.behavior.gain, sm, data,
+                                    Seeds(seed).actor())
     init = _initialise(av, member, actor, data, z, box, seed, log)
     fit_seconds = time.perf_counter() - t0
     settings, finish_choice = _finish(

@@ -300,7 +300,7 @@ class OfflineEstimator(Estimator):
         if len(data) == 0:
             raise DataError('no transitions to learn from')
         system = make_system(setup)
-        sm = obj.state_map_of(setup)
+        sm = system.state_map(setup.mixture.representation)
         base = setup.baselines
         low, high = orl.action_box(data, system.action_low, system.action_high)
         hooks.log(

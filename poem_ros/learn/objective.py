@@ -170,16 +170,17 @@ def actor_spec(system: System, pol: PolicySettings, gain: tuple[float, ...]) -> 
     }
 
 
-def make_actor(setup: ReadsProblemSections, state_map: StateMap, data: Transitions,
-               seed: int) -> tuple[nn.Module, dict[str, Any], Standardizer]:
+def make_actor(system: System, pol: PolicySettings, gain: tuple[float, ...], state_map: StateMap,
+               data: Transitions, seed: int) -> tuple[nn.Module, dict[str, Any], Standardizer]:
     """
     Return a freshly initialised actor whose input scaling comes from the data.
 
-    Torch is seeded with ``seed``.
+    ``pol`` the ``policy`` section, ``gain`` the behaviour's (``behavior.gain``). Torch is seeded
+    with ``seed``.
     """
     torch.manual_seed(seed)
     scale = Standardizer.fit(state_map.forward(torch.as_tensor(data.states)))
-    spec = actor_spec(make_system(setup), setup.policy, setup.behavior.gain)
+    spec = actor_spec(system, pol, gain)
     return build_actor(spec, state_map, scale), spec, scale
 
 
@@ -238,15 +239,14 @@ def support_states(data: Transitions, count: int, seed: int) -> np.ndarray:
     return states[idx]
 
 
-def fit_ensemble(setup: ReadsModelSections, data: Transitions, seed: int,
+def fit_ensemble(system: System, setup: ReadsModelSections, data: Transitions, seed: int,
                  log: Log = no_log) -> tuple[list[PoemModel], dict[int, float]]:
     """
     Return the guard.ensemble mixtures (on bootstrap resamples if guard.ensemble_data says so).
 
     Sharing the k the first one chose, and the first one's BIC scores.
     """
-    system = make_system(setup)
-    sm = state_map_of(setup)
+    sm = system.state_map(setup.mixture.representation)
     seeds = Seeds(seed)
     settings = setup.mixture
     members_n = setup.guard.ensemble
@@ -344,10 +344,10 @@ def build_mixture_problem(setup: ReadsProblemSections, data: Transitions, seed: 
     check_dims(system, data)
     guard, seeds = setup.guard, Seeds(seed)
     train, held = split_episodes(data, guard.holdout_fraction, seed)
-    sm = state_map_of(setup)
+    sm = system.state_map(setup.mixture.representation)
     s0 = initial_states(system, data, seed)
     t0 = time.perf_counter()
-    models, bic = fit_ensemble(setup, train, seed, log)
+    models, bic = fit_ensemble(system, setup, train, seed, log)
     support = support_states(train, setup.transition.support, seed)
     members: list[Any] = [
         member_objective(setup.transition, setup.gamma, m, s0, support, seeds.integral(i))
@@ -390,7 +390,8 @@ def build_mixture_problem(setup: ReadsProblemSections, data: Transitions, seed: 
             )
         ])
     fit_seconds = time.perf_counter() - t0
-    actor, spec, scale = make_actor(setup, sm, data, seeds.actor())
+    actor, spec, scale = make_actor(system, setup.policy, setup.behavior.gain, sm, data,
+                                    seeds.actor())
     first = models[0]
     summary = {
         'components': first.k,
@@ -423,7 +424,7 @@ def build_kernel_problem(setup: ReadsProblemSections, data: Transitions, seed: i
     """
     system = make_system(setup)
     check_dims(system, data)
-    sm = state_map_of(setup)
+    sm = system.state_map(setup.mixture.representation)
     s0 = initial_states(system, data, seed)
     t0 = time.perf_counter()
     log(f'NOPG: cross-validating kernel bandwidths on {len(data)} transitions')
@@ -434,7 +435,8 @@ def build_kernel_problem(setup: ReadsProblemSections, data: Transitions, seed: i
     )
     objective = EnsembleObjective([KernelObjective(kernels, torch.as_tensor(s0), setup.gamma)])
     fit_seconds = time.perf_counter() - t0
-    actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
+    actor, spec, scale = make_actor(system, setup.policy, setup.behavior.gain, sm, data,
+                                    Seeds(seed).actor())
     files = {'kernels.npz': {'state_bandwidth': kernels.state_bw.numpy(),
                              'action_bandwidth': kernels.action_bw.numpy()}}
     summary = {

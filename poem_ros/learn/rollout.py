@@ -34,7 +34,7 @@ from poem_ros.learn.averager import (choice_split, choose_dynamics, dynamics_arr
                                      dynamics_summary, em_settings)
 from poem_ros.learn.objective import (bootstrap_episodes, check_dims, initial_states, Log,
                                       make_actor, no_log, optimiser_settings, Problem,
-                                      state_map_of, whole_data_use)
+                                      whole_data_use)
 from poem_ros.learn.seeds import Seeds
 import torch
 from torch import nn
@@ -319,7 +319,7 @@ def build_rollout_problem(
     ro = setup.rollout
     data, used = subsample_episodes(data, ro.max_transitions, seed)
     log(f'rollout: fitted to {used}')
-    sm = state_map_of(setup)
+    sm = system.state_map(setup.mixture.representation)
     s0 = initial_states(system, data, seed) if ro.start_states == 'episodes' else data.states
     if len(s0) > ro.starts:
         rows = np.random.default_rng(Seeds(seed).initial_states()).choice(
@@ -346,7 +346,8 @@ def build_rollout_problem(
                                         log)
     member = RolloutObjective(model, reward, torch.as_tensor(s0), setup.gamma, horizon,
                               floor, ro.support_width, penalty, weight)
-    actor, spec, scale = make_actor(setup, sm, data, Seeds(seed).actor())
+    actor, spec, scale = make_actor(system, setup.policy, setup.behavior.gain, sm, data,
+                                    Seeds(seed).actor())
     candidates: list[tuple[str, dict[str, torch.Tensor]]] = []
     start = _starting_actor(ro, setup.averager, system, actor, member, data, seed, log,
                             candidates)

@@ -30,6 +30,7 @@ from poem_ros.report.gradcheck import angle_deg
 import torch
 
 if TYPE_CHECKING:
+    from poem_ros.envs.base import System
     from poem_ros.learn.sections import ReadsModelSections, ReadsProblemSections
     from poem_ros.settings import Setup
 
@@ -69,7 +70,9 @@ def bench_integrals(cfg: ReadsProblemSections, data: Transitions, seed: int, pol
         )
     model, sm, seeds = problem.models[0], problem.state_map, Seeds(seed)
     s0 = torch.as_tensor(problem.initial_states)
-    actors = [make_actor(cfg, sm, data, seeds.actor(i))[0] for i in range(policies)]
+    system = problem.system
+    actors = [make_actor(system, cfg.policy, cfg.behavior.gain, sm, data, seeds.actor(i))[0]
+              for i in range(policies)]
     ref = BlockIntegral('crn', model, reference_samples, seeds.reference_integral())
     ref_obj = Objective(model, ref, s0, cfg.gamma)
     ref_p, ref_g = [], []
@@ -99,13 +102,13 @@ def bench_integrals(cfg: ReadsProblemSections, data: Transitions, seed: int, pol
             'components': model.k, 'policies': policies}
 
 
-def bench_mixture(cfg: ReadsModelSections, data: Transitions, k: int, seed: int) -> dict[str, Any]:
+def bench_mixture(system: System, cfg: ReadsModelSections, data: Transitions, k: int, seed: int
+                  ) -> dict[str, Any]:
     """
     Seconds to fit a k-component block mixture to the data.
 
     Columns built as `poem fit` does.
     """
-    system = make_system(cfg)
     settings = cfg.mixture
     joint, layout = build_columns(
         data,
@@ -144,7 +147,8 @@ def integral_figures(cfg: Setup, seed: int, quick: bool, policies: int, referenc
     """
     if cfg.method not in ('poem', 'semi'):
         cfg = cfg.override({'method': 'poem'})
-    grid = make_system(cfg).grid_data
+    system = make_system(cfg)
+    grid = system.grid_data
     if quick:
         size = {'grid': (10, 10, 3)} if grid else {'episodes': 40, 'steps': 10}
     else:
@@ -154,9 +158,9 @@ def integral_figures(cfg: Setup, seed: int, quick: bool, policies: int, referenc
     if quick:
         cfg = cfg.override({'mixture': {'components': [8]}, 'transition': {'samples': 200}})
         out = bench_integrals(cfg, data, seed, policies=1, reference_samples=2000, repeats=1)
-        out['mixture'] = bench_mixture(cfg, data, 8, seed)
+        out['mixture'] = bench_mixture(system, cfg, data, 8, seed)
         return out
     out = bench_integrals(cfg, data, seed, policies=policies, reference_samples=reference_samples)
     mix_data = data if grid else generate(cfg, episodes=2000, steps=20, seed=seed)
-    out['mixture'] = bench_mixture(cfg, mix_data, components, seed)
+    out['mixture'] = bench_mixture(system, cfg, mix_data, components, seed)
     return out

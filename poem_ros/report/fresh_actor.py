@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING
 from poem_ros.atomic import atomic_write_text
 from poem_ros.core.policies import export_actor, save_state
 from poem_ros.envs.generators import generate
-from poem_ros.learn.objective import make_actor, state_map_of
+from poem_ros.envs.systems import make_system
+from poem_ros.learn.objective import make_actor
 from poem_ros.learn.onnx_actor import export_onnx
 from poem_ros.learn.run_seal import seal_run
 from poem_ros.schema import dump_config
@@ -32,8 +33,9 @@ def fresh_actor(cfg: Setup, out: Path, seed: int) -> Path:
     installed, actor.onnx beside the actor files.
     """
     data = generate(cfg, episodes=4, steps=10, seed=seed)
-    sm = state_map_of(cfg)
-    module, spec, scale = make_actor(cfg, sm, data, seed)
+    system = make_system(cfg)
+    sm = system.state_map(cfg.mixture.representation)
+    module, spec, scale = make_actor(system, cfg.policy, cfg.behavior.gain, sm, data, seed)
     actor = out / 'actor'
     actor.mkdir(exist_ok=True)
     save_state(module, spec, sm, scale, actor / 'actor.state.pt')

@@ -56,7 +56,7 @@ def _problem(policy: str = 'mlp', steps: int = 2, tau: float = 3.0, guard: bool 
         inputs = CentreBasis(torch.as_tensor(x_centres), x_h, 8, tau)
     obj = AveragerObjective(dyn, basis, dyn.raw(torch.as_tensor(centres)), s0, 0.95, steps,
                             float(data.rewards.min()) / 0.05, inputs)
-    return obj, make_actor(cfg, sm, data, 0)[0], data, cfg
+    return obj, make_actor(system, cfg.policy, cfg.behavior.gain, sm, data, 0)[0], data, cfg
 
 
 def _autograd_j(obj: AveragerObjective, actor) -> torch.Tensor:

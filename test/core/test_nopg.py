@@ -13,6 +13,7 @@ from poem_ros.core.nopg import cv_bandwidths, fit_kernel_model, KernelObjective
 from poem_ros.core.poem import SemiGradientObjective
 from poem_ros.core.settings import NopgSettings
 from poem_ros.envs.generators import generate
+from poem_ros.envs.systems import make_system
 from poem_ros.learn.objective import make_actor, state_map_of
 from poem_ros.settings import load_setup
 import pytest
@@ -32,7 +33,7 @@ def _problem(sparse_k: int = 0, chunk: int = 7, gamma: float = 0.9):
         NopgSettings(action_bandwidth_factor=1.0, sparse_k=sparse_k, chunk=chunk, cv_bandwidths=8),
     )
     s0 = torch.as_tensor(np.random.default_rng(1).uniform(-1, 1, (5, 2)))
-    actor = make_actor(cfg, sm, data, 0)[0]
+    actor = make_actor(make_system(cfg), cfg.policy, cfg.behavior.gain, sm, data, 0)[0]
     return KernelObjective(model, s0, gamma), actor, data
 
 

@@ -171,7 +171,7 @@ def test_terminal_transitions_end_the_value() -> None:
     )
     assert model.layout.cont is not None
     obj = member_objective(cfg.transition, cfg.gamma, model, s[:10], s[:10], 0)
-    actor, _, _ = make_actor(cfg, sm, data, 0)
+    actor, _, _ = make_actor(system, cfg.policy, cfg.behavior.gain, sm, data, 0)
     with torch.no_grad():
         reward_model = (model.policy_features(obj.initial_states, actor) @ model.reward).mean()
     assert obj.evaluate(actor) == pytest.approx(float(reward_model), rel=1e-9)

@@ -39,7 +39,7 @@ def test_the_averagers_dynamics_from_the_mixture_section_alone_equal_the_configu
     system = make_system(_Sections())
     alone, why = choose_dynamics(system, system.state_map('auto'), MixtureSettings(), data, 0,
                                  (3,), 0.2, 'test')
-    configured, _ = averager_dynamics(setup, data, 0)
+    configured, _ = averager_dynamics(make_system(setup), setup, data, 0)
     for key, value in configured.gmr.mixture.to_numpy().items():
         np.testing.assert_array_equal(alone.gmr.mixture.to_numpy()[key], value)
     assert why['value'] == 3

@@ -45,7 +45,7 @@ def test_value_of_an_ensemble_is_the_mean_of_its_mixtures() -> None:
     assert held is not None and both['objective']['train_transitions'] == len(
         train
     )  # fit's split, not all data
-    models, _ = fit_ensemble(cfg, train, 0)
+    models, _ = fit_ensemble(make_system(cfg), cfg, train, 0)
     each = [
         member_objective(cfg.transition, cfg.gamma, m, states, data.states, i)
         .values(behaviour_actor(cfg), torch.as_tensor(states))
