@@ -12,6 +12,10 @@ section (``f(setup.system)``) is not handing on the parameter.
 Each step from one function read to the next stays in its room (:func:`poem_ros.house.area`),
 climbs to a room on the same floor or above (:func:`poem_ros.house.floors`: back up, where the
 reader came from or worse), returns to a room already left, or enters a new one.
+
+``every_call`` reads a function again at every call that hands the parameter to it (not into a
+function already being read: no recursion), and counts the reader's way back to the caller after
+each callee: the walk a reader makes who follows each call and comes back.
 """
 
 from __future__ import annotations
@@ -47,7 +51,8 @@ class Walk:
     module: str
     """The dotted module it starts in."""
     read: list[str] = field(default_factory=list)
-    """The functions read (``module:function``), in reading order, the start first."""
+    """The functions read (``module:function``), in reading order, the start first (a function
+    again each time the reader reads or comes back to it, with ``every_call``)."""
     steps: list[Step] = field(default_factory=list)
     unresolved: list[str] = field(default_factory=list)
     """The calls (``module:function:line``) that hand the parameter to what cannot be resolved."""
@@ -56,6 +61,10 @@ class Walk:
         """Return how many of the reader's moves were of each kind (:data:`KINDS`)."""
         seen = Counter(s.kind for s in self.steps)
         return {k: seen[k] for k in KINDS}
+
+    def functions(self) -> list[str]:
+        """Return the functions read, each once, in the order they were first read."""
+        return list(dict.fromkeys(self.read))
 
     def modules(self) -> list[str]:
         """Return the modules the walk reached, in the order it first reached them."""
@@ -127,6 +136,7 @@ class _Walker:
                 if '.' in qual:
                     self.methods.setdefault(qual.split('.', 1)[1], []).append((name, qual))
         self.entered: set[tuple[str, str, str]] = set()
+        self.every_call = False
 
     def target(self, module: str, name: str, depth: int = 0) -> tuple[str, str] | None:
         """Return (module, function) that ``module``'s name ``name`` is, following re-exports."""
@@ -182,10 +192,16 @@ class _Walker:
         return out + [k.arg for k in call.keywords
                       if k.arg in names and isinstance(k.value, ast.Name) and k.value.id == param]
 
-    def follow(self, module: str, qual: str, param: str, out: Walk) -> None:
-        """Read ``module:qual``, then (depth first, in source order) each call handing it on."""
+    def follow(self, module: str, qual: str, param: str, out: Walk,
+               reading: tuple[tuple[str, str, str], ...] = ()) -> None:
+        """
+        Read ``module:qual``, then (depth first, in source order) each call handing it on.
+
+        ``reading``: the functions being read, the caller's last (:attr:`every_call` only).
+        """
         self.entered.add((module, qual, param))
         out.read.append(f'{module}:{qual}')
+        reading += ((module, qual, param),)
         calls = sorted((c for c in ast.walk(self.sources[module].functions[qual])
                         if isinstance(c, ast.Call)), key=lambda c: (c.lineno, c.col_offset))
         for call in calls:
@@ -197,8 +213,11 @@ class _Walker:
                 out.unresolved.append(f'{module}:{qual}:{call.lineno}')
             for mod, fn in found:
                 for target_param in (['self'] if own else self.handed_to(call, param, mod, fn)):
-                    if (mod, fn, target_param) not in self.entered:
-                        self.follow(mod, fn, target_param, out)
+                    went = (mod, fn, target_param)
+                    if went not in (reading if self.every_call else self.entered):
+                        self.follow(mod, fn, target_param, out, reading)
+                        if self.every_call:  # the reader comes back to the call
+                            out.read.append(f'{module}:{qual}')
 
     def steps(self, read: list[str]) -> list[Step]:
         """Return the reader's moves between the functions read, each with its kind."""
@@ -235,16 +254,18 @@ def _passes(call: ast.Call, param: str) -> bool:
         isinstance(k.value, ast.Name) and k.value.id == param for k in call.keywords)
 
 
-def walk(root: Path, start: str) -> Walk:
+def walk(root: Path, start: str, every_call: bool = False) -> Walk:
     """
     Return the walk of ``start`` (``path/to/module.py:function:parameter`` or dotted module).
 
     ``root`` is the folder holding ``poem_ros/``. A method is named ``Class.method``.
+    ``every_call``: read as the module's docstring says.
     """
     where, qual, param = start.rsplit(':', 2)
     module = where[:-3].replace('/', '.') if where.endswith('.py') else where
     module = module if module.startswith(f'{PACKAGE}.') else f'{PACKAGE}.{module}'
     walker = _Walker(Path(root))
+    walker.every_call = every_call
     if module not in walker.sources or qual not in walker.sources[module].functions:
         raise ValueError(f'no function {qual} in {module}')
     out = Walk(start, module)

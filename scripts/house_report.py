@@ -3,7 +3,8 @@
 
     python3 scripts/house_report.py [ROOT]      # ROOT: a checkout (default: this one)
     python3 scripts/house_report.py [ROOT] --walk learn/averager.py:build_averager_problem:setup
-        # where one parameter goes (poem_ros/parameter_walks.py); --walk may be given again
+        # where one parameter goes (poem_ros/parameter_walks.py); --walk may be given again;
+        # --every-call: read a function at each call handing it on, and come back after each
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ from poem_ros.house import (area_edges, back_up, cycles, floors, module_cycles, 
 from poem_ros.parameter_walks import walk  # noqa: E402
 
 
-def print_walk(root: Path, start: str) -> None:
+def print_walk(root: Path, start: str, every_call: bool = False) -> None:
     """Print one parameter's walk: the moves by kind, the functions read, what was not resolved."""
-    w = walk(root, start)
+    w = walk(root, start, every_call)
     counts = ', '.join(f'{n} {k}' for k, n in w.counts().items())
-    print(f'walk {start}: {len(w.read)} functions in {len(w.modules())} modules; moves: {counts}'
-          f'; {len(w.unresolved)} calls not resolved')
+    how = ' (every call, and back)' if every_call else ''
+    print(f'walk {start}{how}: {len(w.functions())} functions in {len(w.modules())} modules; moves:'
+          f' {counts}; {len(w.unresolved)} calls not resolved')
     for step in w.steps:
         print(f'  {step.kind:7s} {step.came} -> {step.went}')
     for where in w.unresolved:
@@ -32,12 +34,14 @@ def print_walk(root: Path, start: str) -> None:
 
 def main(argv: list[str]) -> int:
     """Print the report for the checkout named on the command line (this one by default)."""
+    every_call = '--every-call' in argv
+    argv = [a for a in argv if a != '--every-call']
     walks = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--walk']
     rest = [a for i, a in enumerate(argv) if a != '--walk' and (i == 0 or argv[i - 1] != '--walk')]
     root = Path(rest[0]) if rest else Path(__file__).resolve().parents[1]
     if walks:
         for start in walks:
-            print_walk(root, start)
+            print_walk(root, start, every_call)
         return 0
     modules = read_package(root)
     edges = area_edges(modules)

@@ -92,3 +92,16 @@ def test_a_start_that_is_not_a_function_is_refused(tmp_path: Path) -> None:
 def test_the_whole_config_reaches_few_functions_from_the_averager_builder() -> None:
     w = walk(Path(__file__).resolve().parents[1], 'learn/averager.py:build_averager_problem:setup')
     assert len(w.read) <= 8 and w.counts()['returns'] == 0   # 16 read before issue 42
+
+
+def test_every_call_reads_a_function_at_each_call_and_comes_back(tmp_path: Path) -> None:
+    w = walk(write_package(tmp_path, FILES), 'learn/objective.py:build:setup', every_call=True)
+    build, fit = 'poem_ros.learn.objective:build', 'poem_ros.learn.objective:fit'
+    make, helper = 'poem_ros.envs.systems:make_system', 'poem_ros.envs.systems:helper'
+    pend, arm = 'poem_ros.envs.systems:Pendulum.evaluate', 'poem_ros.envs.systems:Arm.evaluate'
+    assert w.read == [build, make, build, pend, build, arm, helper, arm, build, fit, make, fit,
+                      build]
+    assert w.functions() == [build, make, pend, arm, helper, fit]
+    # each way back to learn climbs (learn is above envs); each later way down to envs returns
+    assert w.counts() == {'stays': 4, 'climbs': 4, 'returns': 3, 'enters': 1}
+    assert walk(tmp_path, 'learn/objective.py:build:setup').counts()['returns'] == 0
