@@ -124,7 +124,7 @@ def _params(fn: ast.FunctionDef | ast.AsyncFunctionDef,
 class _Walker:
     """The package's sources and the walk's state: each (function, parameter) is entered once."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, every_call: bool = False) -> None:
         paths = sorted((root / PACKAGE).rglob('*.py'))
         known = {module_name(root, p) for p in paths}
         self.sources = {module_name(root, p): _parse(p, module_name(root, p), known)
@@ -136,7 +136,7 @@ class _Walker:
                 if '.' in qual:
                     self.methods.setdefault(qual.split('.', 1)[1], []).append((name, qual))
         self.entered: set[tuple[str, str, str]] = set()
-        self.every_call = False
+        self.every_call = every_call
 
     def target(self, module: str, name: str, depth: int = 0) -> tuple[str, str] | None:
         """Return (module, function) that ``module``'s name ``name`` is, following re-exports."""
@@ -264,8 +264,7 @@ def walk(root: Path, start: str, every_call: bool = False) -> Walk:
     where, qual, param = start.rsplit(':', 2)
     module = where[:-3].replace('/', '.') if where.endswith('.py') else where
     module = module if module.startswith(f'{PACKAGE}.') else f'{PACKAGE}.{module}'
-    walker = _Walker(Path(root))
-    walker.every_call = every_call
+    walker = _Walker(Path(root), every_call)
     if module not in walker.sources or qual not in walker.sources[module].functions:
         raise ValueError(f'no function {qual} in {module}')
     out = Walk(start, module)

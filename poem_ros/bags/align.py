@@ -70,11 +70,6 @@ def _hold(times: np.ndarray, ct: np.ndarray, cv: np.ndarray) -> tuple[np.ndarray
     return actions, have
 
 
-def _zoh_actions(times: np.ndarray, commands: Stream, da: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per state i, the last command logged before it (zero-order hold), and whether one was."""
-    return _hold(times, *_command_columns(commands, da))
-
-
 class _Problems:
     """Counts problems by kind, so each kind is reported once with its count."""
 
@@ -251,14 +246,15 @@ def _state_ok(x: np.ndarray, defects: np.ndarray | None, problems: _Problems) ->
     return (defects == '') & finite
 
 
-def _agreement(times: np.ndarray, efforts: np.ndarray, effort_ok: np.ndarray, commands: Stream,
-               system: System) -> tuple[int, int]:
+def _agreement(times: np.ndarray, efforts: np.ndarray, effort_ok: np.ndarray,
+               held: tuple[np.ndarray, np.ndarray], system: System) -> tuple[int, int]:
     """
     Return on how many states the effort equals the command held (as sent or clipped), of how many.
 
-    Counted :data:`_AGREE_ROWS` states at a time, so the comparison holds a slice of the log.
+    ``held``: the usable commands (:func:`_command_columns`). Counted :data:`_AGREE_ROWS` states
+    at a time, so the comparison holds a slice of the log.
     """
-    ct, cv = _command_columns(commands, system.action_dim)
+    ct, cv = held
     agree = both_n = 0
     for lo in range(0, times.size, _AGREE_ROWS):
         rows = slice(lo, lo + _AGREE_ROWS)
@@ -296,10 +292,13 @@ def _actions(
     have_effort = bool((lengths > 0).any())
     have_commands = commands is not None and len(commands.times) > 0
     effort_ok = (lengths == da) & np.isfinite(efforts).all(axis=1)
+    held = None  # the usable commands, taken from the topic once where needed
     if source == 'auto':
         source = 'commands' if have_commands and not have_effort else 'effort'
         if have_effort and have_commands:
-            agree, both = _agreement(times, efforts, effort_ok, commands, system)
+            assert commands is not None
+            held = _command_columns(commands, da)
+            agree, both = _agreement(times, efforts, effort_ok, held, system)
             share = float(agree / max(both, 1))
             if share < _AGREE:
                 source = 'commands'
@@ -317,7 +316,8 @@ def _actions(
                 'no commands topic messages: no actions (topics.action_source needs them)'
             )
             return np.full((times.size, da), np.nan), np.zeros(times.size, dtype=bool), True
-        actions, ok = _zoh_actions(times, commands, da)
+        assert commands is not None
+        actions, ok = _hold(times, *(held or _command_columns(commands, da)))
         if not have_effort:
             problems.add(
                 'joint_states carry no effort: actions taken from the last command before each'

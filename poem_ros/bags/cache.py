@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
 __all__ = ['CACHE_VERSION', 'KEY_SECTIONS', 'arrow', 'cache_file', 'cache_key', 'cache_state',
            'column_values', 'default_cache_dir', 'load_cached', 'one_chunk', 'read_file_table',
-           'read_table', 'refused_unless_sound', 'save_cached', 'size_limit']
+           'refused_unless_sound', 'save_cached', 'size_limit']
 
 CACHE_VERSION = 2
 """Bumped whenever what the reader makes of a bag changes (2: the key names what is kept)."""
@@ -200,15 +200,6 @@ def load_cached(file: Path, key: dict[str, Any], path: str | Path, cfg: ReadsBag
 def one_chunk(column: pa.ChunkedArray) -> pa.Array:
     """Return a column as one array: its one chunk as it is (combine_chunks would copy it)."""
     return column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
-
-
-def read_table(file: Path, path: str | Path) -> pa.Table:
-    """
-    Return the table of a cache file of a bag: a regular file within :func:`size_limit`.
-
-    :raises BagError: one line, when it is not.
-    """
-    return read_file_table(file, path)[0]
 
 
 def read_file_table(file: Path, path: str | Path) -> tuple[pa.Table, np.ndarray]:
