@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from poem_ros.bags.layout import EpisodeEvent
 from poem_ros.bags.resample import resample
-from poem_ros.bags.streams import Rows, stack_rows, StateStream, Stream
+from poem_ros.bags.streams import defect_codes, Rows, stack_rows, StateStream, Stream
 from poem_ros.core.dataset import Transitions
 from poem_ros.envs.systems import make_system
 
@@ -232,18 +232,26 @@ def _empty(ds: int, da: int) -> Transitions:
                        z.astype(bool), z.astype(bool), z.astype(np.int64))
 
 
-def _state_ok(x: np.ndarray, defects: np.ndarray | None, problems: _Problems) -> np.ndarray:
-    """Which messages hold a usable state: mapped while extracting (None: all), and finite."""
+def _state_ok(x: np.ndarray, defects: tuple[np.ndarray, tuple[str, ...]] | None,
+              problems: _Problems) -> np.ndarray:
+    """
+    Which messages hold a usable state: mapped while extracting (None: all), and finite.
+
+    ``defects``: the messages' codes (0: mapped) in this order and the texts they index; each kind
+    is counted in the order it first appears.
+    """
+    finite = np.isfinite(x).all(axis=1)
     if defects is None:
-        finite = np.isfinite(x).all(axis=1)
         problems.add('joint_states message(s) with NaN/inf state', int(np.count_nonzero(~finite)))
         return finite
-    for kind, n in Counter(defects[defects != '']).items():
-        problems.add(f'joint_states message(s) unusable: {kind}', n)
-    finite = np.isfinite(x).all(axis=1)
+    codes, texts = defects
+    mapped = codes == 0
+    kinds, first, counts = np.unique(codes[~mapped], return_index=True, return_counts=True)
+    for k in np.argsort(first, kind='stable').tolist():
+        problems.add(f'joint_states message(s) unusable: {texts[int(kinds[k])]}', int(counts[k]))
     problems.add('joint_states message(s) with NaN/inf state',
-                 int(np.count_nonzero((defects == '') & ~finite)))
-    return (defects == '') & finite
+                 int(np.count_nonzero(mapped & ~finite)))
+    return mapped & finite
 
 
 def _agreement(times: np.ndarray, efforts: np.ndarray, effort_ok: np.ndarray,
@@ -406,9 +414,8 @@ def _timeline(
     if m < 2:
         problems.add('joint_states topic with fewer than 2 messages')
         return None
-    defects = (np.asarray(list(states.defects), dtype=object)[order]
-               if any(states.defects) else None)  # None: every message mapped
-    state_ok = _state_ok(x, defects, problems)
+    codes, texts = defect_codes(states.defects, m)
+    state_ok = _state_ok(x, (codes[order], texts) if codes.any() else None, problems)
     efforts, lengths = stack_rows(states.efforts, order, da)
     actions, action_ok, from_commands = _actions(
         times, efforts, lengths, commands, system, cfg.topics.action_source, problems

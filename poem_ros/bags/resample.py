@@ -15,7 +15,7 @@ logged state period). The command in force at a tick is what alignment's zero-or
 from __future__ import annotations
 
 import numpy as np
-from poem_ros.bags.streams import LENGTH, Rows, stack_rows, StateStream, Stream
+from poem_ros.bags.streams import defect_codes, LENGTH, Rows, stack_rows, StateStream, Stream
 
 __all__ = ['resample']
 
@@ -69,8 +69,7 @@ def resample(states: StateStream, rewards: Stream | None, rate_hz: float, max_ag
     order = np.argsort(np.asarray(states.times, np.int64), kind='stable')
     times = np.asarray(states.times, np.int64)[order]
     x = np.asarray(states.states, np.float64)[order]
-    defects = np.asarray(list(states.defects) or [''] * times.size, dtype=object)[order]
-    keep = (defects == '') & np.isfinite(x).all(axis=1)
+    keep = (defect_codes(states.defects, times.size)[0][order] == 0) & np.isfinite(x).all(axis=1)
     if np.count_nonzero(keep) < 2:
         return states, rewards, 0
     times, x = times[keep], x[keep]

@@ -27,7 +27,8 @@ from poem_ros.atomic import atomic_path
 from poem_ros.bags.cache import (arrow, cache_file, cache_key, cache_state, column_values,
                                  one_chunk, read_file_table, refused_unless_sound)
 from poem_ros.bags.layout import state_spec
-from poem_ros.bags.streams import as_lengths, Rows, StateStream, Stream
+from poem_ros.bags.streams import (as_lengths, DEFECT, defect_codes, Defects, MAX_DEFECTS, Rows,
+                                   StateStream, Stream)
 from poem_ros.errors import BagError
 
 if TYPE_CHECKING:
@@ -80,16 +81,16 @@ def _digest(arrays: dict[str, np.ndarray], meta: str) -> str:
 def _arrays(states: StateStream, commands: Stream | None
             ) -> tuple[dict[str, np.ndarray], list[str]]:
     """Return a state log's arrays, its defects as codes and the texts they stand for."""
-    texts = sorted(set(states.defects) - {''})
-    code = {t: i + 1 for i, t in enumerate(texts)} | {'': 0}
+    codes, seen = defect_codes(states.defects, len(states.times))
+    texts = sorted(set(seen[1:]))
+    lut = np.array([0] + [texts.index(t) + 1 for t in seen[1:]], np.int64)
     efforts, cmd = states.efforts, commands.values if commands is not None else None
     assert isinstance(efforts, Rows) and (cmd is None or isinstance(cmd, Rows))
     width = efforts.values.shape[1]
     return {
         'stamps': states.stamps, 'times': states.times, 'states': states.states,
         'efforts': efforts.values, 'effort_lengths': efforts.lengths,
-        'defect_codes': np.fromiter((code[d] for d in states.defects), np.int64,
-                                    len(states.defects)),
+        'defect_codes': lut[codes] if len(states.defects) else np.zeros(0, np.int64),
         'command_times': (commands.times if commands is not None else np.zeros(0, np.int64)),
         'command_values': cmd.values if cmd is not None else np.zeros((0, width)),
         'command_lengths': cmd.lengths if cmd is not None else np.zeros(0, np.int64),
@@ -123,7 +124,7 @@ def _checked_meta(meta: dict[str, Any], key: dict[str, Any], file: Path, path: s
         raise BagError(f'cache {file} was made from other bag contents or settings than '
                        f'{path} has now; not used')
     lists = [meta.get(k) for k in ('defects', 'notes', 'name_orders')]
-    if not all(isinstance(x, list) for x in lists):
+    if not all(isinstance(x, list) for x in lists) or len(lists[0]) > MAX_DEFECTS:
         raise BagError(f'cache {file} does not hold the state log of {path}; not used')
     strings = all(isinstance(t, str) for t in lists[0] + lists[1])
     orders = all(isinstance(o, list) and len(o) == 2 and isinstance(o[0], list)
@@ -154,10 +155,10 @@ def load_state_log(file: Path, key: dict[str, Any], path: str | Path, cfg: Reads
         if (table.schema.metadata or {}).get(b'poem_ros.data_sha256', b'').decode() != _digest(
                 arrays, raw):
             raise BagError(f'cache {file} holds other numbers than it was written with; not used')
-    texts = [''] + meta['defects']
+    codes = arrays['defect_codes']
     states = StateStream(stamps=arrays['stamps'], times=arrays['times'], states=arrays['states'],
                          efforts=Rows(arrays['efforts'], as_lengths(arrays['effort_lengths'])),
-                         defects=[texts[c] for c in arrays['defect_codes'].tolist()])
+                         defects=Defects(codes.astype(DEFECT), ('', *meta['defects'])))
     commands = Stream(arrays['command_times'], Rows(arrays['command_values'],
                                                     as_lengths(arrays['command_lengths'])))
     orders = {tuple(names): count for names, count in meta['name_orders']}

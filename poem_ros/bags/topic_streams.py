@@ -18,7 +18,8 @@ from typing import Any, TYPE_CHECKING
 import numpy as np
 from poem_ros.bags.cdr_columns import Ragged, TopicBatch
 from poem_ros.bags.layout import JointMerger, OTHER_JOINTS
-from poem_ros.bags.streams import as_lengths, LENGTH, Rows, StateStream, Stream
+from poem_ros.bags.streams import (as_lengths, DEFECT, DefectCoder, LENGTH, Rows, StateStream,
+                                   Stream)
 
 if TYPE_CHECKING:
     from poem_ros.bags.layout import StateSpec
@@ -91,8 +92,9 @@ class StateBuilder:
         self.orders, self.in_bulk, self.max_age_ns = orders, in_bulk, int(max_age_ns)
         self.rows = _Table(capacity, time=((), np.int64), stamp=((), np.int64),
                            state=((spec.state_dim,), np.float64),
-                           effort=((spec.action_dim,), np.float64), effort_len=((), LENGTH))
-        self.defects: list[str] = []
+                           effort=((spec.action_dim,), np.float64), effort_len=((), LENGTH),
+                           defect=((), DEFECT))
+        self.coder = DefectCoder()
         self.unmapped, self.first_unmapped, self.others = 0, '', 0
         self.other_names: set[str] = set()
         self._replay: dict[str, tuple[int, tuple]] = {}
@@ -179,24 +181,24 @@ class StateBuilder:
         state = np.full((keep.size, spec.state_dim), np.nan)
         effort = np.full((keep.size, spec.action_dim), np.nan)
         effort_len = np.zeros(keep.size, np.int64)
+        defect = np.zeros(keep.size, DEFECT)
         for j, i in enumerate(keep.tolist()):
             got, action, why = self.merger.update(*self._row(batch, i))
             effort_len[j] = action.size
             if action.size == spec.action_dim:
                 effort[j] = action
             if got is None:
-                self._unmapped(why)
+                defect[j] = self._unmapped(why)
                 continue
             state[j] = got
-            self.defects.append('')
         assert batch.stamps is not None
         self.rows.append(time=batch.times[keep], stamp=batch.stamps[keep], state=state,
-                         effort=effort, effort_len=as_lengths(effort_len))
+                         effort=effort, effort_len=as_lengths(effort_len), defect=defect)
 
-    def _unmapped(self, why: str) -> None:
-        """Note a message that made no state, and why."""
-        self.defects.append(why)
+    def _unmapped(self, why: str) -> int:
+        """Note a message that made no state; return the code of why."""
         self.unmapped, self.first_unmapped = self.unmapped + 1, self.first_unmapped or why
+        return self.coder.code(why)
 
     def _bulk(self, batch: TopicBatch, ids: np.ndarray, size: np.ndarray,
               counts: dict[str, np.ndarray], where: dict[int, np.ndarray | str],
@@ -228,19 +230,19 @@ class StateBuilder:
             f = next(f for f in spec.fields if counts[f][i] not in (0, size[i]))
             why[i] = f'joint_states has {counts[f][i]} {f} value(s) for {size[i]} joint name(s)'
         keep = ~other
-        reasons = why[keep].tolist()
-        self.defects.extend(reasons)
-        failed = [r for r in reasons if r]
-        if failed:
-            self.unmapped += len(failed)
-            self.first_unmapped = self.first_unmapped or failed[0]
+        reasons = why[keep]
+        failed = np.flatnonzero(reasons != '')
+        if failed.size:
+            self.unmapped += int(failed.size)
+            self.first_unmapped = self.first_unmapped or str(reasons[failed[0]])
         for key, pick in (('state', simple), ('effort', simple & (counts['effort'] == size))):
             rows = np.flatnonzero(pick)
             if rows.size:
                 self._replay[key] = (self._seen + int(rows[-1]), self._row(batch, int(rows[-1])))
         assert batch.stamps is not None
         self.rows.append(time=batch.times[keep], stamp=batch.stamps[keep], state=state[keep],
-                         effort=effort[keep], effort_len=as_lengths(effort_len[keep]))
+                         effort=effort[keep], effort_len=as_lengths(effort_len[keep]),
+                         defect=self.coder.codes(reasons))
 
     def result(self) -> tuple[StateStream, int, str, tuple[int, list[str]]]:
         """
@@ -252,7 +254,7 @@ class StateBuilder:
         cols = self.rows
         stream = StateStream(stamps=cols['stamp'], times=cols['time'], states=cols['state'],
                              efforts=Rows(cols['effort'], cols['effort_len']),
-                             defects=self.defects)
+                             defects=self.coder.defects(cols['defect']))
         return (stream, self.unmapped, self.first_unmapped,
                 (self.others, sorted(self.other_names)))
 

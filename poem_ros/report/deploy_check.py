@@ -26,7 +26,7 @@ from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.bags.layout import StateSpec
-from poem_ros.bags.streams import Rows
+from poem_ros.bags.streams import defect_codes, Rows
 from poem_ros.envs.base import System
 from poem_ros.learn.command_limits import CommandLimits
 from poem_ros.learn.contract import Contract
@@ -71,8 +71,7 @@ def usable_states(log: StateLog) -> tuple[np.ndarray, np.ndarray]:
     The header stamp where the driver set one, else the bag's receive time.
     """
     st = log.states
-    ok = np.array([not d for d in st.defects], dtype=bool) if len(st.defects) else np.ones(
-        len(st.times), dtype=bool)
+    ok = defect_codes(st.defects, len(st.times))[0] == 0
     ok &= np.all(np.isfinite(st.states), axis=1)
     stamps = np.where(np.asarray(st.stamps) > 0, st.stamps, st.times).astype(np.int64)
     return np.asarray(st.states)[ok], stamps[ok]

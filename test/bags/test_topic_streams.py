@@ -17,7 +17,7 @@ from odd_bags import ARM, write_odd_bag
 from poem_ros.bags.cdr_columns import TopicDecoder
 from poem_ros.bags.layout import JOINT_STATE_TYPE, StateSpec, TRAJECTORY_TYPE, typestore
 from poem_ros.bags.metadata import resolve_bag
-from poem_ros.bags.streams import StateStream, Stream
+from poem_ros.bags.streams import DEFECT, Defects, StateStream, Stream
 from poem_ros.bags.topic_streams import StateBuilder, StreamBuilder
 import pytest
 from rosbags.highlevel import AnyReader
@@ -71,6 +71,7 @@ def _same_streams(got: tuple, want: tuple) -> None:
     _same(s.efforts.values, r.efforts.values)
     _same(s.efforts.lengths, r.efforts.lengths)
     assert list(s.defects) == list(r.defects)
+    assert isinstance(s.defects, Defects) and s.defects.codes.dtype == DEFECT  # 2 bytes each
     assert list(orders.items()) == list(orders_ref.items())
     _same(commands.times, commands_ref.times)
     _same(commands.values.values, commands_ref.values.values)
