@@ -70,8 +70,9 @@ def _save_checkpoint(
     last_good: dict[str, torch.Tensor] | None,
     last_j: float,
     identity: str,
+    objective: dict[str, Any],
 ) -> None:
-    """Everything needed to resume, written atomically."""
+    """Everything needed to resume (the objective's learned state too), written atomically."""
     buf = io.BytesIO()
     torch.save(
         {
@@ -83,6 +84,7 @@ def _save_checkpoint(
             'last_good': last_good,
             'last_j': last_j,
             'identity': identity,
+            'objective': objective,
         },
         buf,
     )
@@ -146,6 +148,7 @@ def optimise(
         opt.load_state_dict(blob['optimizer'])
         start, best, history = int(blob['iteration']), blob['best'], json.loads(blob['history'])
         last_good, last_j = blob['last_good'], float(blob['last_j'])
+        objective.load_state_dict(blob.get('objective', {}))
     lo, hi = settings.j_bounds
     rejected = sum(1 for h in history if h.get('rejected'))
     for it in range(start, settings.iterations + 1):
@@ -210,7 +213,8 @@ def optimise(
             and (it + 1) % settings.checkpoint_every == 0
         ):
             _save_checkpoint(
-                Path(checkpoint), actor, opt, it + 1, best, history, last_good, last_j, identity
+                Path(checkpoint), actor, opt, it + 1, best, history, last_good, last_j, identity,
+                objective.state_dict(),
             )
     if holdout is None:
         if last_good is not None:

@@ -141,6 +141,17 @@ class EnsembleObjective:
         (-scale * pen).backward()
         return float(pen.detach())
 
+    def state_dict(self) -> dict[str, Any]:
+        """Return what the members learn as the actor is optimised (a critic), by member."""
+        return {str(i): m.state_dict() for i, m in enumerate(self.members)
+                if hasattr(m, 'state_dict')}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s tensors into the members."""
+        for i, m in enumerate(self.members):
+            if str(i) in state:
+                m.load_state_dict(state[str(i)])
+
     def evaluate(self, actor: nn.Module) -> tuple[float, list[float]]:
         """Return the combined objective and each member's Ĵ."""
         js = [m.evaluate(actor) for m in self.members]

@@ -13,8 +13,10 @@ robot reward). The actor starts from a discounted LQR on the model linearised wh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from poem_ros.core.critic import TdCritic
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.ensemble import EnsembleDynamics
 from poem_ros.core.local_dynamics import LocalDynamics
@@ -115,7 +117,8 @@ class RolloutObjective:
 
     Each step pays ``penalty`` · softplus((floor − log p(x)) / width) on top of r̂, x the model
     input: nothing inside the data, a pull back that grows with the distance outside it (MOPO's
-    reward penalty, on the mixture's own density).
+    reward penalty, on the mixture's own density). With a ``critic`` the rollout ends in
+    γ^T V(s_T), V fitted by TD(λ) to the rollouts of each gradient step (core/critic.py).
     """
 
     dynamics: LocalDynamics | EnsembleDynamics
@@ -127,6 +130,7 @@ class RolloutObjective:
     width: float
     penalty: float
     uncertainty: float = 0.0
+    critic: TdCritic | None = None
 
     def unsupported(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Return softplus of how far the input's log-density lies below the floor (in widths)."""
@@ -147,29 +151,66 @@ class RolloutObjective:
             return nxt, cost + self.uncertainty * spread
         return self.dynamics.step(states, actions)[0], cost
 
-    def returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
-        """Return each start's penalised discounted return and its penalty alone."""
-        states = self.initial_states
-        ret = torch.zeros(states.shape[0], dtype=torch.float64)
-        paid = torch.zeros(states.shape[0], dtype=torch.float64)
+    def _returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
+                                                torch.Tensor]:
+        """
+        Return each start's Ĵ and penalty, the states s_0 … s_T and the rewards r̂ − penalty.
+
+        States (T + 1) × N × d, rewards T × N; Ĵ summed step by step in the order it always was.
+        """
+        states = [self.initial_states]
+        rewards = []
+        ret = torch.zeros(self.initial_states.shape[0], dtype=torch.float64)
+        paid = torch.zeros(self.initial_states.shape[0], dtype=torch.float64)
         for t in range(self.horizon):
-            actions = act(states)
-            nxt, cost = self.step(states, actions)
-            ret = ret + self.gamma ** t * (self.reward(states, actions, nxt) - cost)
+            actions = act(states[-1])
+            nxt, cost = self.step(states[-1], actions)
+            rewards.append(self.reward(states[-1], actions, nxt) - cost)
+            ret = ret + self.gamma ** t * rewards[-1]
             paid = paid + self.gamma ** t * cost
-            states = nxt
-        return ret, paid
+            states.append(nxt)
+        if self.critic is not None:
+            ret = ret + self.gamma ** self.horizon * self.critic(states[-1])
+        return ret, paid, torch.stack(states), torch.stack(rewards)
+
+    def returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return each start's penalised discounted return (with γ^T V(s_T)) and its penalty."""
+        return self._returns(act)[:2]
 
     def evaluate(self, actor: nn.Module) -> float:
         """Ĵ without gradients."""
         with torch.no_grad():
-            return float(self.returns(actor)[0].mean())
+            return float(self._returns(actor)[0].mean())
 
     def backward(self, actor: nn.Module, scale: float = 1.0) -> float:
-        """Ĵ, and accumulate ``scale``·∇θĴ into the actor's .grad (through the rollout)."""
-        j = self.returns(actor)[0].mean()
+        """
+        Ĵ, and accumulate ``scale``·∇θĴ into the actor's .grad (through the rollout).
+
+        With a critic, V then takes its rollout.critic_steps on this rollout's λ-returns.
+        """
+        ret, _, states, rewards = self._returns(actor)
+        j = ret.mean()
         (scale * j).backward()
+        if self.critic is not None:
+            self.critic.update(states.detach(), rewards.detach(), self.critic.settings.steps)
         return float(j.detach())
+
+    def warm_up(self, actor: nn.Module) -> float:
+        """Fit the critic to the actor's rollouts for rollout.critic_warmup steps; its loss."""
+        if self.critic is None:
+            return float('nan')
+        with torch.no_grad():
+            _, _, states, rewards = self._returns(actor)
+        return self.critic.update(states, rewards, self.critic.settings.warmup)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Return what changes as the actor is optimised (the critic), for a checkpoint."""
+        return {} if self.critic is None else {'critic': self.critic.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s tensors."""
+        if self.critic is not None and 'critic' in state:
+            self.critic.load_state_dict(state['critic'])
 
 
 @dataclass(frozen=True)

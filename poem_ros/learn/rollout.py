@@ -19,6 +19,7 @@ from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from poem_ros.core.averager import distil
+from poem_ros.core.critic import CriticSettings, TdCritic, ValueCritic
 from poem_ros.core.dataset import Transitions
 from poem_ros.core.ensemble import (calibrate_penalty, EnsembleDynamics, held_out_errors,
                                     HeldOutErrors)
@@ -51,6 +52,40 @@ J_HAT_GUARDED = (
     'grows with its distance from the logged (s, a)'
 )
 """What the rollout method's Ĵ is, wherever it is shown."""
+
+
+def _critic(ro: RolloutSettings, dynamics: LocalDynamics, data: Transitions, gamma: float,
+            seed: int) -> TdCritic | None:
+    """Return V beyond the horizon (rollout.critic td), its values in the rewards' units."""
+    if ro.critic == 'off':
+        return None
+    settings = CriticSettings(hidden=tuple(ro.critic_hidden), lr=ro.critic_lr,
+                              steps=ro.critic_steps, lam=ro.critic_lambda,
+                              warmup=ro.critic_warmup, seed=Seeds(seed).critic(),
+                              ceiling=float(data.rewards.max()) / (1.0 - gamma))
+    with torch.no_grad():
+        dim = dynamics.z(torch.as_tensor(data.states[:1])).shape[1]
+    scale = float(np.std(data.rewards)) / (1.0 - gamma) or 1.0
+    return TdCritic(ValueCritic(dynamics.z, dim, settings.hidden, scale, settings.seed), gamma,
+                    settings)
+
+
+def _warm_critic(ro: RolloutSettings, member: RolloutObjective, actor: nn.Module,
+                 log: Log) -> dict[str, Any]:
+    """Fit V to the starting actor's rollouts; what summary.json keeps of the critic."""
+    if member.critic is None:
+        log('rollout: no value beyond T — rollout.critic off')
+        return {'kind': 'off'}
+    before = member.evaluate(actor)
+    loss = member.warm_up(actor)
+    after = member.evaluate(actor)
+    log(f'rollout: value beyond T by TD(λ {ro.critic_lambda:g}) on the rollouts, MLP'
+        f' {list(ro.critic_hidden)}; {ro.critic_warmup} warm-up steps on the starting actor'
+        f' (loss {loss:.3g}, Ĵ {before:.4g} → {after:.4g}), then {ro.critic_steps} after each'
+        " of the actor's — rollout.critic td")
+    return {'kind': 'td', 'lambda': ro.critic_lambda, 'hidden': list(ro.critic_hidden),
+            'warmup_steps': ro.critic_warmup, 'steps_per_actor_step': ro.critic_steps,
+            'warmup_loss': loss, 'j_hat_before_warmup': before}
 
 
 def _horizon(ro: RolloutSettings, data: Transitions) -> tuple[int, str]:
@@ -345,12 +380,14 @@ def build_rollout_problem(
                                         k_choice['value'], trained.get(k_choice['value']), seed,
                                         log)
     member = RolloutObjective(model, reward, torch.as_tensor(s0), setup.gamma, horizon,
-                              floor, ro.support_width, penalty, weight)
+                              floor, ro.support_width, penalty, weight,
+                              _critic(ro, dynamics, data, setup.gamma, seed))
     actor, spec, scale = make_actor(system, setup.policy, setup.behavior.gain, sm, data,
                                     Seeds(seed).actor())
     candidates: list[tuple[str, dict[str, torch.Tensor]]] = []
     start = _starting_actor(ro, setup.averager, system, actor, member, data, seed, log,
                             candidates)
+    critic = _warm_critic(ro, member, actor, log)
     fit_seconds = time.perf_counter() - t0
     settings = replace(optimiser_settings(setup.optimizer, setup.guard, setup.gamma, data, seed),
                        j_bounds=(-sys.float_info.max, sys.float_info.max))
@@ -364,6 +401,7 @@ def build_rollout_problem(
         'penalty': penalty,
         'ensemble': ensemble,
         'initialisation': start,
+        'critic': critic,
         'start_j_hat': member.evaluate(actor),
     }
     summary = {**dynamics_summary(dynamics, f'rollout (T {horizon})'), 'rollout': chosen,

@@ -84,6 +84,10 @@ class Seeds:
         """
         return self.seed + index
 
+    def critic(self) -> int:
+        """Return the initialisation of the rollout method's value beyond the horizon."""
+        return self.seed + 49979687
+
     def optimiser(self) -> int:
         """Return the optimiser loop's seed."""
         return self.seed

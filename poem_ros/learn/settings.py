@@ -259,6 +259,31 @@ class RolloutSettings:
         minimum=0.0,
         maximum=BIG,
     )
+    critic: str = setting(
+        'off',
+        'a value beyond the horizon: td (Ĵ ends in γ^T V(s_T), V an MLP fitted by TD(λ) to the'
+        " actor's model rollouts after each gradient step, the gradient through both) or off"
+        ' (Ĵ stops at T)',
+        choices=('off', 'td'),
+    )
+    critic_hidden: tuple[int, ...] = setting(
+        [64, 64], 'rollout.critic td: hidden widths of V', minimum=1, maximum=4096,
+    )
+    critic_lambda: float = setting(
+        0.95, 'rollout.critic td: λ of the TD(λ) targets (0 one-step, 1 the whole rollout)',
+        minimum=0.0, maximum=1.0,
+    )
+    critic_steps: int = setting(
+        5, "rollout.critic td: V's Adam steps after each of the actor's", minimum=1,
+        maximum=10**4,
+    )
+    critic_warmup: int = setting(
+        500, "rollout.critic td: V's Adam steps on the starting actor's rollouts before the"
+        " actor's first", minimum=0, maximum=10**6,
+    )
+    critic_lr: float = setting(
+        0.001, "rollout.critic td: V's Adam learning rate", above=0.0, maximum=10.0,
+    )
     error_steps: int = setting(
         10,
         'H of the held-out H-step error (open loop under the logged actions) that is reported'

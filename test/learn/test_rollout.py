@@ -131,3 +131,23 @@ def test_an_auto_ensemble_keeps_the_kind_of_lower_held_out_error_and_says_both(
     text = '\n'.join(lines)
     assert 'of 2 mixture member(s)' in text and 'of 2 mlp member(s)' in text and '— kept' in text
     assert ('probabilistic MLPs' in text) == (kept['model'] == 'mlp')
+
+
+def test_a_value_beyond_the_horizon_is_warmed_up_said_and_kept(tmp_path: Path) -> None:
+    setup = arm_setup('reacher', 'random').override({
+        'data': {'episodes': 12},
+        'evaluate': {'gym_episodes': 3},
+        'rollout': {'components': [1], 'lqr_starts': 1, 'horizon': 10, 'critic': 'td',
+                    'critic_hidden': [16], 'critic_warmup': 50, 'critic_steps': 2},
+        'optimizer': {'iterations': 3},
+    })
+    lines: list[str] = []
+    fit_run(setup, generate(setup, seed=0), tmp_path / 'run', 0, lines.append)
+    summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())['rollout']
+    critic = summary['critic']
+    assert critic['kind'] == 'td' and critic['warmup_steps'] == 50
+    assert np.isfinite(critic['warmup_loss']) and critic['warmup_loss'] >= 0
+    # V starts at 0 and the warm-up moves it: Ĵ before it is the LQR start's, after it is not
+    assert critic['j_hat_before_warmup'] == max(summary['initialisation']['candidates_j_hat'])
+    assert summary['start_j_hat'] != critic['j_hat_before_warmup']
+    assert any('value beyond T by TD(λ 0.95)' in line for line in lines)
