@@ -47,9 +47,10 @@ class ValueCritic(nn.Module):
         gen = torch.Generator().manual_seed(seed)
         widths = (dim, *hidden)
         layers: list[nn.Module] = []
-        for a, b in zip(widths[:-1], widths[1:]):
-            layers += [nn.Linear(a, b, dtype=torch.float64), nn.SiLU()]
-        layers.append(nn.Linear(widths[-1], 1, dtype=torch.float64))
+        with torch.random.fork_rng(devices=[]):  # their default draws are overwritten below
+            for a, b in zip(widths[:-1], widths[1:]):
+                layers += [nn.Linear(a, b, dtype=torch.float64), nn.SiLU()]
+            layers.append(nn.Linear(widths[-1], 1, dtype=torch.float64))
         self.net = nn.Sequential(*layers)
         with torch.no_grad():
             for layer in self.net[:-1:2]:

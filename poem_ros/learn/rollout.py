@@ -53,6 +53,12 @@ J_HAT_GUARDED = (
 )
 """What the rollout method's Ĵ is, wherever it is shown."""
 
+J_HAT_CRITIC = (
+    "; past the horizon it is V's opinion: a value learned on the model's own rollouts"
+    ' (rollout.critic td)'
+)
+"""What Ĵ is besides, where it ends in a learned value."""
+
 
 def _critic(ro: RolloutSettings, dynamics: LocalDynamics, data: Transitions, gamma: float,
             seed: int) -> TdCritic | None:
@@ -406,7 +412,7 @@ def build_rollout_problem(
     }
     summary = {**dynamics_summary(dynamics, f'rollout (T {horizon})'), 'rollout': chosen,
                'ensemble': len(model.members) if isinstance(model, EnsembleDynamics) else 1,
-               'j_hat_is': J_HAT_GUARDED}
+               'j_hat_is': J_HAT_GUARDED + (J_HAT_CRITIC if ro.critic == 'td' else '')}
     files = {'rollout.npz': {**dynamics.gmr.mixture.to_numpy(), **dynamics_arrays(dynamics),
                              'reward_coef': reward.coef.numpy(),
                              'support_floor': np.asarray([floor])}}

@@ -151,3 +151,5 @@ def test_a_value_beyond_the_horizon_is_warmed_up_said_and_kept(tmp_path: Path) -
     assert critic['j_hat_before_warmup'] == max(summary['initialisation']['candidates_j_hat'])
     assert summary['start_j_hat'] != critic['j_hat_before_warmup']
     assert any('value beyond T by TD(λ 0.95)' in line for line in lines)
+    kept = json.loads((tmp_path / 'run' / 'summary.json').read_text())
+    assert "V's opinion" in kept['j_hat_is']
