@@ -15,7 +15,8 @@ logged state period). The command in force at a tick is what alignment's zero-or
 from __future__ import annotations
 
 import numpy as np
-from poem_ros.bags.streams import defect_codes, LENGTH, Rows, stack_rows, StateStream, Stream
+from poem_ros.bags.streams import (DEFECT, defect_codes, Defects, LENGTH, Rows, stack_rows,
+                                   StateStream, Stream)
 
 __all__ = ['resample']
 
@@ -77,9 +78,8 @@ def resample(states: StateStream, rewards: Stream | None, rate_hz: float, max_ag
     ticks, opening = _ticks(times, period)
     at = np.searchsorted(times, ticks, side='right') - 1
     stale = ticks - times[at] > max_age_ns
-    why = np.where(
-        stale, 'no state within topics.joint_max_age before a data.rate_hz tick', ''
-    ).astype(object)
+    why = Defects(stale.astype(DEFECT),
+                  ('', 'no state within topics.joint_max_age before a data.rate_hz tick'))
     out = StateStream(
         stamps=ticks,
         times=ticks,

@@ -90,7 +90,7 @@ def _arrays(states: StateStream, commands: Stream | None
     return {
         'stamps': states.stamps, 'times': states.times, 'states': states.states,
         'efforts': efforts.values, 'effort_lengths': efforts.lengths,
-        'defect_codes': lut[codes] if len(states.defects) else np.zeros(0, np.int64),
+        'defect_codes': lut[codes],
         'command_times': (commands.times if commands is not None else np.zeros(0, np.int64)),
         'command_values': cmd.values if cmd is not None else np.zeros((0, width)),
         'command_lengths': cmd.lengths if cmd is not None else np.zeros(0, np.int64),

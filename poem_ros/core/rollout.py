@@ -151,12 +151,13 @@ class RolloutObjective:
             return nxt, cost + self.uncertainty * spread
         return self.dynamics.step(states, actions)[0], cost
 
-    def _returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
-                                                torch.Tensor]:
+    def _returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor],
+                                                list[torch.Tensor]]:
         """
         Return each start's Ĵ and penalty, the states s_0 … s_T and the rewards r̂ − penalty.
 
-        States (T + 1) × N × d, rewards T × N; Ĵ summed step by step in the order it always was.
+        States and rewards a tensor a step (what the critic learns from); Ĵ summed step by step
+        in the order it always was.
         """
         states = [self.initial_states]
         rewards = []
@@ -171,7 +172,7 @@ class RolloutObjective:
             states.append(nxt)
         if self.critic is not None:
             ret = ret + self.gamma ** self.horizon * self.critic(states[-1])
-        return ret, paid, torch.stack(states), torch.stack(rewards)
+        return ret, paid, states, rewards
 
     def returns(self, act: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
         """Return each start's penalised discounted return (with γ^T V(s_T)) and its penalty."""
@@ -192,7 +193,8 @@ class RolloutObjective:
         j = ret.mean()
         (scale * j).backward()
         if self.critic is not None:
-            self.critic.update(states.detach(), rewards.detach(), self.critic.settings.steps)
+            self.critic.update(torch.stack(states).detach(), torch.stack(rewards).detach(),
+                               self.critic.settings.steps)
         return float(j.detach())
 
     def warm_up(self, actor: nn.Module) -> float:
@@ -201,7 +203,8 @@ class RolloutObjective:
             return float('nan')
         with torch.no_grad():
             _, _, states, rewards = self._returns(actor)
-        return self.critic.update(states, rewards, self.critic.settings.warmup)
+        return self.critic.update(torch.stack(states), torch.stack(rewards),
+                                  self.critic.settings.warmup)
 
     def state_dict(self) -> dict[str, Any]:
         """Return what changes as the actor is optimised (the critic), for a checkpoint."""

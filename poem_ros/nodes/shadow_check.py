@@ -120,7 +120,7 @@ class ShadowCheckNode(Node):
         n = len(stamps)
         stream = StateStream(stamps=stamps, times=received, states=states,
                              efforts=Rows(np.zeros((n, 0)), np.zeros(n, np.int64)),
-                             defects=[''] * n)
+                             defects=())
         return StateLog(Path(self.topics.joint_states), stream, None, dict(self.orders), [])
 
     def _report(self, result: dict[str, Any]) -> None:

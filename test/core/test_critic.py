@@ -73,7 +73,7 @@ def test_no_target_is_above_the_ceiling() -> None:
     obj = _with_critic(5, 2000, ceiling=-1.0)
     obj.warm_up(_actor())
     with torch.no_grad():
-        _, _, states, _ = obj._returns(_actor())
+        states = torch.stack(obj._returns(_actor())[2])
         values = obj.critic(states.reshape(-1, 2))
     free = _with_critic(5, 2000)
     free.warm_up(_actor())
