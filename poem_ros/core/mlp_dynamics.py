@@ -12,6 +12,7 @@ limits and its kinematics are the mixture's and the two kinds can sit in one ens
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from poem_ros.core.dataset import Transitions
@@ -97,12 +98,15 @@ def _targets(base: LocalDynamics, data: Transitions) -> tuple[torch.Tensor, torc
 
 
 def fit_mlp_dynamics(data: Transitions, base: LocalDynamics,
-                     settings: MLPSettings = MLPSettings()) -> MLPDynamics:
+                     settings: MLPSettings = MLPSettings(),
+                     progress: Callable[[int, float, float], None] | None = None) -> MLPDynamics:
     """
     Train one member on ``data`` in ``base``'s coordinates; keep the epoch of best held-out MSE.
 
     A seeded ``settings.holdout`` share of the rows (at least one) judges each epoch; training
     stops ``settings.patience`` epochs after the last improvement. float64, as the rollouts are.
+    ``progress(epoch, held-out MSE, best so far)`` is told after every epoch (minutes a member
+    on a big log).
     """
     gen = torch.Generator().manual_seed(int(settings.seed))
     x, y = _targets(base, data)
@@ -119,7 +123,7 @@ def fit_mlp_dynamics(data: Transitions, base: LocalDynamics,
     opt = torch.optim.Adam(model.net.parameters(), lr=settings.lr,
                            weight_decay=settings.weight_decay)
     best, best_state, since = np.inf, None, 0
-    for _ in range(settings.epochs):
+    for epoch in range(settings.epochs):
         for rows in torch.randperm(train.numel(), generator=gen).split(settings.batch):
             idx = train[rows]
             mean, logvar = model.net(x[idx])
@@ -135,8 +139,10 @@ def fit_mlp_dynamics(data: Transitions, base: LocalDynamics,
             best_state = {k: v.clone() for k, v in model.net.state_dict().items()}
         else:
             since += 1
-            if since >= settings.patience:
-                break
+        if progress is not None:
+            progress(epoch + 1, err, best)
+        if since >= settings.patience:
+            break
     if best_state is not None:
         model.net.load_state_dict(best_state)
     for p in model.net.parameters():

@@ -245,8 +245,28 @@ def subsample_episodes(data: Transitions, limit: int, seed: int) -> tuple[Transi
                   f' {ids.size} episodes, seeded; rollout.max_transitions {limit})')
 
 
+def _train_member(data: Transitions, base: LocalDynamics, settings: MLPSettings, log: Log,
+                  name: str, every: int = 25) -> MLPDynamics:
+    """Train one MLP member, its held-out error said every ``every`` epochs and at its end."""
+    told: list[tuple[int, float, float]] = []
+
+    def said(epoch: int, error: float, best: float) -> None:
+        """Keep the epoch's figures; log them on every ``every``-th epoch."""
+        told.append((epoch, error, best))
+        if epoch % every == 0:
+            log(f'rollout: MLP member {name} epoch {epoch}: held-out mse {error:.4g}'
+                f' (best {best:.4g})')
+    member = fit_mlp_dynamics(data, base, settings, said)
+    epochs, _, best = told[-1]
+    log(f'rollout: MLP member {name} trained: {epochs} epoch(s), best held-out mse {best:.4g}'
+        + (f' (stopped: no better for {settings.patience} epochs)' if epochs < settings.epochs
+           else ''))
+    return member
+
+
 def _members(ro: RolloutSettings, ms: MixtureSettings, data: Transitions, base: LocalDynamics,
-             k: int, seed: int, stream: int, kind: str) -> list[LocalDynamics | MLPDynamics]:
+             k: int, seed: int, stream: int, kind: str,
+             log: Log = no_log) -> list[LocalDynamics | MLPDynamics]:
     """
     Return B members, each fitted on its own bootstrap of the logged episodes.
 
@@ -256,12 +276,16 @@ def _members(ro: RolloutSettings, ms: MixtureSettings, data: Transitions, base: 
     seeds = Seeds(seed)
     low, high = base.action_low.numpy(), base.action_high.numpy()
     members: list[LocalDynamics | MLPDynamics] = []
+    if kind == 'mlp':
+        log(f'rollout: training {ro.ensemble} probabilistic MLP member(s) on bootstraps of'
+            f' {len(data)} transitions (at most {ro.mlp_epochs} epochs each)')
     for b in range(ro.ensemble):
         index = stream + b + 1
         sample = bootstrap_episodes(data, seeds.bootstrap(index))
         if kind == 'mlp':
-            members.append(fit_mlp_dynamics(sample, base, MLPSettings(
-                hidden=tuple(ro.mlp_hidden), epochs=ro.mlp_epochs, seed=seeds.network(index))))
+            members.append(_train_member(sample, base, MLPSettings(
+                hidden=tuple(ro.mlp_hidden), epochs=ro.mlp_epochs, seed=seeds.network(index)),
+                log, f'{b + 1}/{ro.ensemble}'))
             continue
         em = em_settings(ms, seeds.mixture(index))
         member = fit_local_dynamics(sample, base.state_map, k, low, high, em)
@@ -311,7 +335,7 @@ def _ensemble(
     kinds = ('mixture', 'mlp') if ro.ensemble_model == 'auto' else (ro.ensemble_model,)
     trials = {
         kind: held_out_errors(EnsembleDynamics(base, _members(ro, ms, train, base, k, seed, 0,
-                                                              kind)),
+                                                              kind, log)),
                               reward, held, ro.error_steps, seed)
         for kind in kinds
     }
@@ -336,7 +360,8 @@ def _ensemble(
     what = f'mixtures (k {k})' if kind == 'mixture' else 'probabilistic MLPs'
     log(f'rollout: ensemble of {ro.ensemble} bootstrap {what}, penalty λ {weight:.4g}'
         f' · u per step — {why}')
-    model = EnsembleDynamics(base, _members(ro, ms, data, base, k, seed, ro.ensemble, kind))
+    model = EnsembleDynamics(base, _members(ro, ms, data, base, k, seed, ro.ensemble, kind,
+                                            log))
     return model, weight, {
         'members': ro.ensemble,
         'model': kind,

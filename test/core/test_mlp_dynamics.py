@@ -3,7 +3,8 @@ A probabilistic MLP of the dynamics in a mixture's coordinates.
 
 On a nonlinear system (x′ = x + 0.1 (v, −sin x − 0.2 v + u)) it learns what one linear expert
 cannot: its held-out one-step error is below the linear mixture's; it is deterministic by its
-seed, keeps the mixture's z scale and limits, and lets the kinematics set the positions.
+seed, keeps the mixture's z scale and limits, lets the kinematics set the positions, and says
+each epoch's held-out error as it trains.
 """
 
 from __future__ import annotations
@@ -70,3 +71,19 @@ def test_the_same_seed_gives_the_same_member_and_the_kinematics_set_the_position
     assert first.state_scale is base.state_scale   # the mixture's coordinates
     big = torch.full((8, 1), 5.0)
     torch.testing.assert_close(first.step(s, big)[0], first.step(s, torch.ones(8, 1))[0])
+
+
+def test_training_says_every_epoch_and_stops_when_the_held_out_error_stalls() -> None:
+    data = _pendulum_data(40)
+    base = _linear(data)
+    eager = MLPSettings(hidden=(32, 32), epochs=200, patience=3, seed=3)
+    told: list[tuple[int, float, float]] = []
+    first = fit_mlp_dynamics(data, base, eager, lambda *row: told.append(row))
+    assert [e for e, _, _ in told] == list(range(1, len(told) + 1))
+    best = [b for _, _, b in told]
+    assert best == sorted(best, reverse=True) and all(err >= b for _, err, b in told)
+    assert len(told) < eager.epochs   # stopped: 3 epochs without a better held-out error
+    assert best[-1] == best[-4] < best[-5] and told[-4][1] == best[-1]
+    silent = fit_mlp_dynamics(data, base, eager)
+    s, a = torch.as_tensor(data.states[:8]), torch.as_tensor(data.actions[:8])
+    assert torch.equal(first.step(s, a)[0], silent.step(s, a)[0])

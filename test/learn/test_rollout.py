@@ -131,6 +131,8 @@ def test_an_auto_ensemble_keeps_the_kind_of_lower_held_out_error_and_says_both(
     text = '\n'.join(lines)
     assert 'of 2 mixture member(s)' in text and 'of 2 mlp member(s)' in text and '— kept' in text
     assert ('probabilistic MLPs' in text) == (kept['model'] == 'mlp')
+    assert 'training 2 probabilistic MLP member(s)' in text
+    assert 'MLP member 2/2 trained: 5 epoch(s), best held-out mse' in text
 
 
 def test_a_value_beyond_the_horizon_is_warmed_up_said_and_kept(tmp_path: Path) -> None:
