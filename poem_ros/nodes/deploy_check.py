@@ -30,7 +30,7 @@ from poem_ros.learn.onnx_actor import ONNX_FILE, OnnxActor
 from poem_ros.learn.run_seal import gate_states_of, SealedRun
 from poem_ros.learn.support import support_of_run
 from poem_ros.nodes.runtime import Commands, header_ns, stamp
-from poem_ros.nodes.serving import serving
+from poem_ros.nodes.serving import serving, spin_until
 from poem_ros.report import deploy_check as dc
 from poem_ros.served_actor import onnx_answer, torch_answer
 from sensor_msgs.msg import JointState
@@ -83,10 +83,12 @@ def replay(cfg: Setup, run: Path, msgs: list[JointState], out: Path, backend: st
     """
     Send ``msgs`` one at a time to a policy server on ``run``; return each one's command.
 
-    NaN rows for the states no command answered within ``timeout`` seconds.
+    NaN rows for the states no command answered within ``timeout`` seconds of being sent or
+    of the last state (an answer that comes late, a busy machine's first inference, still counts).
     """
     commands = Commands(cfg)
     sent = np.full((len(msgs), commands.spec.action_dim), np.nan)
+    rows = {header_ns(msg): i for i, msg in enumerate(msgs)}
     keys = {'backend': backend, 'rate_hz': 0.0, 'max_unsupported_s': 0.0, 'explore_std': 0.0,
             'max_age': 0.0, 'stale_after': 3600.0, 'deadline_ms': REPLAY_DEADLINE_MS}
     with serving(cfg, run, out, 10, **keys) as served:
@@ -103,7 +105,20 @@ def replay(cfg: Setup, run: Path, msgs: list[JointState], out: Path, backend: st
                     break
             if progress is not None:
                 progress(i + 1, len(msgs))
+        if not _late_answers(sent, rows, commands, served.commands):
+            spin_until(served.executor,
+                       lambda: _late_answers(sent, rows, commands, served.commands), timeout)
     return sent
+
+
+def _late_answers(sent: np.ndarray, rows: dict[int, int], commands: Commands,
+                  received: list[Any]) -> bool:
+    """Fill the rows of ``sent`` still unanswered from any command tagged with their state."""
+    for command in received:
+        i = rows.get(commands.answered(command))
+        if i is not None and np.isnan(sent[i]).any():
+            sent[i] = np.asarray(commands.values(command), dtype=np.float64)
+    return not np.isnan(sent).any()
 
 
 def _onnx_contract(sealed: SealedRun) -> Contract | None:

@@ -113,16 +113,18 @@ def serving(
         served = Served(
             executor, node.create_publisher(JointState, names.joint_states, reliable(depth))
         )
-        node.create_subscription(Commands(cfg).msg_class, names.commands, served.on_command,
-                                 depth)
+        commands = node.create_subscription(Commands(cfg).msg_class, names.commands,
+                                            served.on_command, depth)
         node.create_subscription(
             DiagnosticArray,
             '/policy_server/latency',
             lambda m: served.reports.append({kv.key: kv.value for kv in m.status[0].values}),
             10,
         )
+        # the server's command publisher in the graph is not yet our subscription matched to it:
+        # a command sent in between would be lost, so wait for the match itself
         if not spin_until(executor, lambda: served.pub.get_subscription_count() > 0
-                          and node.count_publishers(names.commands), 120.0):
+                          and commands.get_publisher_count() > 0, 120.0):
             raise RuntimeError(f'the policy server did not come up within 120 s; see {proc.log}')
         yield served
     finally:
