@@ -14,8 +14,9 @@ what the actor answers, not how fast the machine running the check is (`poem ben
 from __future__ import annotations
 
 from collections.abc import Callable
+import dataclasses
+from functools import partial
 from pathlib import Path
-import time
 from typing import Any, TYPE_CHECKING
 
 import numpy as np
@@ -87,38 +88,43 @@ def replay(cfg: Setup, run: Path, msgs: list[JointState], out: Path, backend: st
     of the last state (an answer that comes late, a busy machine's first inference, still counts).
     """
     commands = Commands(cfg)
-    sent = np.full((len(msgs), commands.spec.action_dim), np.nan)
-    rows = {header_ns(msg): i for i, msg in enumerate(msgs)}
+    answers = _Answers(commands, np.full((len(msgs), commands.spec.action_dim), np.nan),
+                       {header_ns(msg): i for i, msg in enumerate(msgs)})
     keys = {'backend': backend, 'rate_hz': 0.0, 'max_unsupported_s': 0.0, 'explore_std': 0.0,
             'max_age': 0.0, 'stale_after': 3600.0, 'deadline_ms': REPLAY_DEADLINE_MS}
     with serving(cfg, run, out, 10, **keys) as served:
+        answers.received = served.commands
         for i, msg in enumerate(msgs):
-            want = header_ns(msg)
-            seen = len(served.commands)
             served.pub.publish(msg)
-            deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline:
-                served.executor.spin_once(timeout_sec=0.01)
-                got = [c for c in served.commands[seen:] if commands.answered(c) == want]
-                if got:
-                    sent[i] = np.asarray(commands.values(got[-1]), dtype=np.float64)
-                    break
+            spin_until(served.executor, partial(answers.taken, i), timeout)
             if progress is not None:
                 progress(i + 1, len(msgs))
-        if not _late_answers(sent, rows, commands, served.commands):
-            spin_until(served.executor,
-                       lambda: _late_answers(sent, rows, commands, served.commands), timeout)
-    return sent
+        spin_until(served.executor, answers.taken, timeout)
+    return answers.sent
 
 
-def _late_answers(sent: np.ndarray, rows: dict[int, int], commands: Commands,
-                  received: list[Any]) -> bool:
-    """Fill the rows of ``sent`` still unanswered from any command tagged with their state."""
-    for command in received:
-        i = rows.get(commands.answered(command))
-        if i is not None and np.isnan(sent[i]).any():
-            sent[i] = np.asarray(commands.values(command), dtype=np.float64)
-    return not np.isnan(sent).any()
+@dataclasses.dataclass
+class _Answers:
+    """The command each replayed state got, matched by the stamp of the state it answers."""
+
+    commands: Commands
+    sent: np.ndarray
+    rows: dict[int, int]
+    received: list[Any] = dataclasses.field(default_factory=list)
+    seen: int = 0
+
+    def taken(self, row: int | None = None) -> bool:
+        """
+        Take the commands received since the last call; say whether ``row`` is answered.
+
+        ``row`` None: whether every row is.
+        """
+        for command in self.received[self.seen:]:
+            i = self.rows.get(self.commands.answered(command))
+            if i is not None and np.isnan(self.sent[i]).any():
+                self.sent[i] = np.asarray(self.commands.values(command), dtype=np.float64)
+        self.seen = len(self.received)
+        return not np.isnan(self.sent if row is None else self.sent[row]).any()
 
 
 def _onnx_contract(sealed: SealedRun) -> Contract | None:
